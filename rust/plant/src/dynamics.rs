@@ -1,0 +1,246 @@
+//! The seed's Newton–Euler model: continuous dynamics `Ẋ = f(X, U, w)` and its analytic Jacobians.
+//!
+//! # Frames and conventions
+//!
+//! * State `X = [x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]` (indices [`X`] … [`PSI_DOT`]): position [m]
+//!   in the inertial frame, Z–Y–X Euler angles roll φ, pitch θ, yaw ψ [rad], inertial velocity
+//!   [m/s] and Euler-angle rates [rad/s].
+//! * Input `U = [w₁², w₂², w₃², w₄²]` (squared rotor speeds, [rad²/s²]).
+//! * **z points up.** The seed's prose says the body z axis points down, but its equations
+//!   (`z̈ = cosφ cosθ F_z/m − g`) are those of a z-up frame with thrust along +z. We follow the
+//!   equations: gravity acts along −z and hover thrust is positive.
+//! * An external wrench `w` (force [N] in the inertial frame, torque [N·m] about the body axes)
+//!   is added to the seed's right-hand side: `ẍ += F_x/m`, `φ̈ += τ_x/I_x`, and so on.
+//!
+//! Thrust and moments (seed):
+//! `F_z = α ΣU`, `M_x = Lα(U₄ − U₂)`, `M_y = Lα(U₁ − U₃)`, `M_z = β(U₁ − U₂ + U₃ − U₄)`.
+
+use nalgebra::{SMatrix, SVector, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::params::QuadParams;
+
+/// Number of states.
+pub const NX: usize = 12;
+/// Number of inputs.
+pub const NU: usize = 4;
+
+/// State vector `[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]`.
+pub type State = SVector<f64, NX>;
+/// Input vector `[w₁², w₂², w₃², w₄²]`.
+pub type Input = SVector<f64, NU>;
+/// `∂f/∂X`, 12 × 12.
+pub type StateJacobian = SMatrix<f64, NX, NX>;
+/// `∂f/∂U`, 12 × 4.
+pub type InputJacobian = SMatrix<f64, NX, NU>;
+/// `∂f/∂w` for a wrench `[F_x, F_y, F_z, τ_x, τ_y, τ_z]`, 12 × 6.
+pub type WrenchJacobian = SMatrix<f64, NX, 6>;
+
+/// Index of x [m].
+pub const X: usize = 0;
+/// Index of y [m].
+pub const Y: usize = 1;
+/// Index of z [m] (up).
+pub const Z: usize = 2;
+/// Index of roll φ [rad].
+pub const PHI: usize = 3;
+/// Index of pitch θ [rad].
+pub const THETA: usize = 4;
+/// Index of yaw ψ [rad].
+pub const PSI: usize = 5;
+/// Index of ẋ [m/s].
+pub const X_DOT: usize = 6;
+/// Index of ẏ [m/s].
+pub const Y_DOT: usize = 7;
+/// Index of ż [m/s].
+pub const Z_DOT: usize = 8;
+/// Index of φ̇ [rad/s].
+pub const PHI_DOT: usize = 9;
+/// Index of θ̇ [rad/s].
+pub const THETA_DOT: usize = 10;
+/// Index of ψ̇ [rad/s].
+pub const PSI_DOT: usize = 11;
+
+/// Names of the state entries, in order.
+pub const STATE_NAMES: [&str; NX] = [
+    "x", "y", "z", "phi", "theta", "psi", "x_dot", "y_dot", "z_dot", "phi_dot", "theta_dot",
+    "psi_dot",
+];
+
+/// An external force and torque acting on the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Wrench {
+    /// Force in the inertial frame (z up) [N].
+    pub force: Vector3<f64>,
+    /// Torque about the body axes [N·m], added to `M_x, M_y, M_z`.
+    pub torque: Vector3<f64>,
+}
+
+impl Wrench {
+    /// No force and no torque.
+    pub const ZERO: Wrench = Wrench {
+        force: Vector3::new(0.0, 0.0, 0.0),
+        torque: Vector3::new(0.0, 0.0, 0.0),
+    };
+
+    /// A pure force [N] in the inertial frame.
+    pub fn from_force(force: Vector3<f64>) -> Self {
+        Self {
+            force,
+            torque: Vector3::zeros(),
+        }
+    }
+
+    /// Sum of two wrenches.
+    pub fn add(&self, other: &Wrench) -> Wrench {
+        Wrench {
+            force: self.force + other.force,
+            torque: self.torque + other.torque,
+        }
+    }
+
+    /// True if every component is finite.
+    pub fn is_finite(&self) -> bool {
+        self.force.iter().chain(self.torque.iter()).all(|v| v.is_finite())
+    }
+}
+
+/// Total thrust and body moments `[F_z, M_x, M_y, M_z]` of an input (the seed's mixer).
+#[inline]
+pub fn thrust_and_moments(p: &QuadParams, u: &Input) -> [f64; 4] {
+    let a = p.thrust_coeff;
+    [
+        a * (u[0] + u[1] + u[2] + u[3]),
+        p.arm_length * a * (u[3] - u[1]),
+        p.arm_length * a * (u[0] - u[2]),
+        p.drag_coeff * (u[0] - u[1] + u[2] - u[3]),
+    ]
+}
+
+/// Inverse of [`thrust_and_moments`]: the input that produces `[F_z, M_x, M_y, M_z]`.
+#[inline]
+pub fn mix(p: &QuadParams, thrust: f64, mx: f64, my: f64, mz: f64) -> Input {
+    let t = thrust / (4.0 * p.thrust_coeff);
+    let r = mx / (2.0 * p.arm_length * p.thrust_coeff);
+    let q = my / (2.0 * p.arm_length * p.thrust_coeff);
+    let y = mz / (4.0 * p.drag_coeff.max(f64::MIN_POSITIVE));
+    Input::new(t + q + y, t - r - y, t - q + y, t + r - y)
+}
+
+/// Thrust direction in the inertial frame per unit thrust: the third column of the Z–Y–X rotation
+/// that the seed's translational equations use.
+#[inline]
+fn thrust_direction(sphi: f64, cphi: f64, sth: f64, cth: f64, spsi: f64, cpsi: f64) -> [f64; 3] {
+    [
+        cphi * sth * cpsi + sphi * spsi,
+        cphi * sth * spsi - sphi * cpsi,
+        cphi * cth,
+    ]
+}
+
+/// Continuous dynamics `Ẋ = f(X, U, w)` of the seed's model.
+///
+/// ```
+/// use quadnmpc_plant::{dynamics, Input, QuadParams, State, Wrench};
+/// let p = QuadParams::default();
+/// let u = Input::repeat(p.hover_input());
+/// let xdot = dynamics(&p, &State::zeros(), &u, &Wrench::ZERO);
+/// approx::assert_abs_diff_eq!(xdot.norm(), 0.0, epsilon = 1e-12);
+/// ```
+#[inline]
+pub fn dynamics(p: &QuadParams, x: &State, u: &Input, w: &Wrench) -> State {
+    let [fz, mx, my, mz] = thrust_and_moments(p, u);
+    let (sphi, cphi) = x[PHI].sin_cos();
+    let (sth, cth) = x[THETA].sin_cos();
+    let (spsi, cpsi) = x[PSI].sin_cos();
+    let d = thrust_direction(sphi, cphi, sth, cth, spsi, cpsi);
+    let inv_m = 1.0 / p.mass;
+    let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
+    let mut out = State::zeros();
+    out[X] = x[X_DOT];
+    out[Y] = x[Y_DOT];
+    out[Z] = x[Z_DOT];
+    out[PHI] = pd;
+    out[THETA] = qd;
+    out[PSI] = rd;
+    out[X_DOT] = (d[0] * fz + w.force[0]) * inv_m;
+    out[Y_DOT] = (d[1] * fz + w.force[1]) * inv_m;
+    out[Z_DOT] = (d[2] * fz + w.force[2]) * inv_m - p.gravity;
+    out[PHI_DOT] = (qd * rd * (p.iyy - p.izz) + mx + w.torque[0]) / p.ixx;
+    out[THETA_DOT] = (pd * rd * (p.izz - p.ixx) + my + w.torque[1]) / p.iyy;
+    out[PSI_DOT] = (pd * qd * (p.ixx - p.iyy) + mz + w.torque[2]) / p.izz;
+    out
+}
+
+/// Analytic Jacobians `(∂f/∂X, ∂f/∂U)` of [`dynamics`] at `(x, u)` (independent of `w`).
+///
+/// ```
+/// use quadnmpc_plant::{dynamics_jacobians, Input, QuadParams, State};
+/// let p = QuadParams::default();
+/// let (a, b) = dynamics_jacobians(&p, &State::zeros(), &Input::repeat(p.hover_input()));
+/// assert_eq!(a[(0, 6)], 1.0); // ∂ẋ/∂(ẋ) in the position row
+/// approx::assert_abs_diff_eq!(b[(8, 0)], p.thrust_coeff / p.mass, epsilon = 1e-15);
+/// ```
+pub fn dynamics_jacobians(p: &QuadParams, x: &State, u: &Input) -> (StateJacobian, InputJacobian) {
+    let [fz, _, _, _] = thrust_and_moments(p, u);
+    let (sphi, cphi) = x[PHI].sin_cos();
+    let (sth, cth) = x[THETA].sin_cos();
+    let (spsi, cpsi) = x[PSI].sin_cos();
+    let d = thrust_direction(sphi, cphi, sth, cth, spsi, cpsi);
+    let inv_m = 1.0 / p.mass;
+    let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
+
+    let mut a = StateJacobian::zeros();
+    for i in 0..6 {
+        a[(i, i + 6)] = 1.0;
+    }
+    let k = fz * inv_m;
+    // ẍ row: d0 = cφ sθ cψ + sφ sψ
+    a[(X_DOT, PHI)] = k * (-sphi * sth * cpsi + cphi * spsi);
+    a[(X_DOT, THETA)] = k * (cphi * cth * cpsi);
+    a[(X_DOT, PSI)] = k * (-cphi * sth * spsi + sphi * cpsi);
+    // ÿ row: d1 = cφ sθ sψ − sφ cψ
+    a[(Y_DOT, PHI)] = k * (-sphi * sth * spsi - cphi * cpsi);
+    a[(Y_DOT, THETA)] = k * (cphi * cth * spsi);
+    a[(Y_DOT, PSI)] = k * (cphi * sth * cpsi + sphi * spsi);
+    // z̈ row: d2 = cφ cθ
+    a[(Z_DOT, PHI)] = k * (-sphi * cth);
+    a[(Z_DOT, THETA)] = k * (-cphi * sth);
+    // Euler rows (gyroscopic coupling).
+    a[(PHI_DOT, THETA_DOT)] = rd * (p.iyy - p.izz) / p.ixx;
+    a[(PHI_DOT, PSI_DOT)] = qd * (p.iyy - p.izz) / p.ixx;
+    a[(THETA_DOT, PHI_DOT)] = rd * (p.izz - p.ixx) / p.iyy;
+    a[(THETA_DOT, PSI_DOT)] = pd * (p.izz - p.ixx) / p.iyy;
+    a[(PSI_DOT, PHI_DOT)] = qd * (p.ixx - p.iyy) / p.izz;
+    a[(PSI_DOT, THETA_DOT)] = pd * (p.ixx - p.iyy) / p.izz;
+
+    let mut b = InputJacobian::zeros();
+    let la = p.arm_length * p.thrust_coeff;
+    for j in 0..NU {
+        b[(X_DOT, j)] = d[0] * p.thrust_coeff * inv_m;
+        b[(Y_DOT, j)] = d[1] * p.thrust_coeff * inv_m;
+        b[(Z_DOT, j)] = d[2] * p.thrust_coeff * inv_m;
+    }
+    b[(PHI_DOT, 1)] = -la / p.ixx;
+    b[(PHI_DOT, 3)] = la / p.ixx;
+    b[(THETA_DOT, 0)] = la / p.iyy;
+    b[(THETA_DOT, 2)] = -la / p.iyy;
+    let bz = p.drag_coeff / p.izz;
+    b[(PSI_DOT, 0)] = bz;
+    b[(PSI_DOT, 1)] = -bz;
+    b[(PSI_DOT, 2)] = bz;
+    b[(PSI_DOT, 3)] = -bz;
+    (a, b)
+}
+
+/// `∂f/∂w` for the wrench `[F_x, F_y, F_z, τ_x, τ_y, τ_z]` (constant: `1/m` and `1/I`).
+pub fn wrench_jacobian(p: &QuadParams) -> WrenchJacobian {
+    let mut e = WrenchJacobian::zeros();
+    e[(X_DOT, 0)] = 1.0 / p.mass;
+    e[(Y_DOT, 1)] = 1.0 / p.mass;
+    e[(Z_DOT, 2)] = 1.0 / p.mass;
+    e[(PHI_DOT, 3)] = 1.0 / p.ixx;
+    e[(THETA_DOT, 4)] = 1.0 / p.iyy;
+    e[(PSI_DOT, 5)] = 1.0 / p.izz;
+    e
+}

@@ -1,0 +1,161 @@
+//! Discretisation of the continuous dynamics: explicit Euler (the seed's) and classic RK4, with a
+//! zero-order hold on the input and the wrench over the step, and the Jacobians of both maps.
+
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::{
+    dynamics, dynamics_jacobians, Input, InputJacobian, State, StateJacobian, Wrench,
+};
+use crate::params::QuadParams;
+
+/// One-step integration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Explicit Euler `X⁺ = X + h·f(X, U)`: the seed's discretisation (first order).
+    Euler,
+    /// Classic fourth-order Runge–Kutta.
+    #[default]
+    Rk4,
+}
+
+impl Integrator {
+    /// Parse `"euler"` or `"rk4"` (case-insensitive).
+    pub fn parse(name: &str) -> Option<Self> {
+        match name.to_ascii_lowercase().as_str() {
+            "euler" => Some(Self::Euler),
+            "rk4" => Some(Self::Rk4),
+            _ => None,
+        }
+    }
+
+    /// Lower-case name, the inverse of [`Integrator::parse`].
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Euler => "euler",
+            Self::Rk4 => "rk4",
+        }
+    }
+}
+
+/// One step of length `h` [s] with `u` and `w` held constant.
+#[inline]
+pub fn step(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    h: f64,
+) -> State {
+    match method {
+        Integrator::Euler => x + dynamics(p, x, u, w) * h,
+        Integrator::Rk4 => {
+            let k1 = dynamics(p, x, u, w);
+            let k2 = dynamics(p, &(x + k1 * (0.5 * h)), u, w);
+            let k3 = dynamics(p, &(x + k2 * (0.5 * h)), u, w);
+            let k4 = dynamics(p, &(x + k3 * h), u, w);
+            x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+        }
+    }
+}
+
+/// `substeps` steps of length `dt / substeps` (zero-order hold on `u`, `w` over `dt`).
+#[inline]
+pub fn step_substeps(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    dt: f64,
+    substeps: usize,
+) -> State {
+    let n = substeps.max(1);
+    let h = dt / n as f64;
+    let mut s = *x;
+    for _ in 0..n {
+        s = step(method, p, &s, u, w, h);
+    }
+    s
+}
+
+/// One step together with its Jacobians `(X⁺, ∂X⁺/∂X, ∂X⁺/∂U)`.
+///
+/// ```
+/// use quadnmpc_plant::{step_jacobians, Input, Integrator, QuadParams, State, Wrench};
+/// let p = QuadParams::default();
+/// let (xn, a, b) = step_jacobians(Integrator::Euler, &p, &State::zeros(),
+///     &Input::repeat(p.hover_input() + 1.0), &Wrench::ZERO, 0.1);
+/// approx::assert_abs_diff_eq!(xn[8], 0.1 * 4.0 / p.mass, epsilon = 1e-12);
+/// approx::assert_abs_diff_eq!(a[(0, 6)], 0.1, epsilon = 1e-15);
+/// approx::assert_abs_diff_eq!(b[(8, 0)], 0.1 / p.mass, epsilon = 1e-15);
+/// ```
+pub fn step_jacobians(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    h: f64,
+) -> (State, StateJacobian, InputJacobian) {
+    let eye = StateJacobian::identity();
+    match method {
+        Integrator::Euler => {
+            let f = dynamics(p, x, u, w);
+            let (a, b) = dynamics_jacobians(p, x, u);
+            (x + f * h, eye + a * h, b * h)
+        }
+        Integrator::Rk4 => {
+            let k1 = dynamics(p, x, u, w);
+            let (a1, b1) = dynamics_jacobians(p, x, u);
+            let x2 = x + k1 * (0.5 * h);
+            let k2 = dynamics(p, &x2, u, w);
+            let (a2, b2) = dynamics_jacobians(p, &x2, u);
+            let x3 = x + k2 * (0.5 * h);
+            let k3 = dynamics(p, &x3, u, w);
+            let (a3, b3) = dynamics_jacobians(p, &x3, u);
+            let x4 = x + k3 * h;
+            let k4 = dynamics(p, &x4, u, w);
+            let (a4, b4) = dynamics_jacobians(p, &x4, u);
+
+            // dk_i/dX and dk_i/dU by the chain rule through the stage points.
+            let dk1x = a1;
+            let dk1u = b1;
+            let dk2x = a2 * (eye + dk1x * (0.5 * h));
+            let dk2u = a2 * dk1u * (0.5 * h) + b2;
+            let dk3x = a3 * (eye + dk2x * (0.5 * h));
+            let dk3u = a3 * dk2u * (0.5 * h) + b3;
+            let dk4x = a4 * (eye + dk3x * h);
+            let dk4u = a4 * dk3u * h + b4;
+
+            let c = h / 6.0;
+            let xn = x + (k1 + (k2 + k3) * 2.0 + k4) * c;
+            let ax = eye + (dk1x + (dk2x + dk3x) * 2.0 + dk4x) * c;
+            let bu = (dk1u + (dk2u + dk3u) * 2.0 + dk4u) * c;
+            (xn, ax, bu)
+        }
+    }
+}
+
+/// [`step_substeps`] together with its Jacobians, chained over the substeps.
+pub fn step_substeps_jacobians(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    dt: f64,
+    substeps: usize,
+) -> (State, StateJacobian, InputJacobian) {
+    let n = substeps.max(1);
+    let h = dt / n as f64;
+    let (mut s, mut ax, mut bu) = step_jacobians(method, p, x, u, w, h);
+    for _ in 1..n {
+        let (s2, a2, b2) = step_jacobians(method, p, &s, u, w, h);
+        bu = a2 * bu + b2;
+        ax = a2 * ax;
+        s = s2;
+    }
+    (s, ax, bu)
+}

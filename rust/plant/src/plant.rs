@@ -1,0 +1,186 @@
+//! The simulated plant: RK4 with substeps under a zero-order hold, single and batched.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::{Input, State, Wrench, NU, NX};
+use crate::error::{ensure_finite, PlantError, Result};
+use crate::integrate::{step_substeps, Integrator};
+use crate::params::QuadParams;
+
+/// Default number of integration substeps per control period.
+///
+/// Chosen from the accuracy study in `benchmarks/integrator_accuracy.md` (position error over a
+/// 30 s figure-8 episode against a dt = 1e-4 reference).
+pub const DEFAULT_SUBSTEPS: usize = 4;
+
+/// Batches of at least this many plants are stepped in parallel with rayon; smaller ones on the
+/// calling thread. Measured with `cargo bench -p quadnmpc-plant` (see README).
+pub const DEFAULT_PARALLEL_THRESHOLD: usize = 512;
+
+/// A simulated quadcopter: parameters plus integration settings.
+///
+/// ```
+/// use quadnmpc_plant::{Plant, Input, State, Wrench};
+/// let plant = Plant::default();
+/// let u = Input::repeat(plant.params().hover_input());
+/// let x = plant.step(&State::zeros(), &u, 0.1, &Wrench::ZERO);
+/// approx::assert_abs_diff_eq!(x.norm(), 0.0, epsilon = 1e-12);
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plant {
+    params: QuadParams,
+    /// RK4 substeps per call of [`Plant::step`].
+    substeps: usize,
+    /// Integration method of each substep.
+    integrator: Integrator,
+    /// Batch size from which [`Plant::step_batch`] runs in parallel.
+    parallel_threshold: usize,
+}
+
+impl Default for Plant {
+    fn default() -> Self {
+        Self {
+            params: QuadParams::default(),
+            substeps: DEFAULT_SUBSTEPS,
+            integrator: Integrator::Rk4,
+            parallel_threshold: DEFAULT_PARALLEL_THRESHOLD,
+        }
+    }
+}
+
+impl Plant {
+    /// A plant with validated parameters and `substeps ≥ 1` RK4 substeps.
+    pub fn new(params: QuadParams, substeps: usize) -> Result<Self> {
+        params.validate()?;
+        if substeps == 0 || substeps > 10_000 {
+            return Err(PlantError::InvalidParameter {
+                name: "substeps",
+                value: substeps as f64,
+                reason: "must be in 1..=10000",
+            });
+        }
+        Ok(Self {
+            params,
+            substeps,
+            ..Self::default()
+        })
+    }
+
+    /// Use `integrator` for each substep (RK4 by default).
+    pub fn with_integrator(mut self, integrator: Integrator) -> Self {
+        self.integrator = integrator;
+        self
+    }
+
+    /// Run batches of at least `threshold` plants in parallel.
+    pub fn with_parallel_threshold(mut self, threshold: usize) -> Self {
+        self.parallel_threshold = threshold.max(1);
+        self
+    }
+
+    /// The physical parameters.
+    pub fn params(&self) -> &QuadParams {
+        &self.params
+    }
+
+    /// Substeps per control period.
+    pub fn substeps(&self) -> usize {
+        self.substeps
+    }
+
+    /// Integration method.
+    pub fn integrator(&self) -> Integrator {
+        self.integrator
+    }
+
+    /// Advance one state by `dt` [s] with `u` and `w` held (no validation: the hot path).
+    #[inline]
+    pub fn step(&self, x: &State, u: &Input, dt: f64, w: &Wrench) -> State {
+        step_substeps(self.integrator, &self.params, x, u, w, dt, self.substeps)
+    }
+
+    /// Advance `n` plants in place by `dt` [s].
+    ///
+    /// `states` is a row-major `[n, 12]` buffer, `inputs` `[n, 4]`, `forces` an optional `[n, 3]`
+    /// inertial force per plant [N]. Nothing is allocated; batches of at least the parallel
+    /// threshold are split across rayon's threads. Inputs are validated first (shapes, finite
+    /// `dt` and inputs) and on error nothing is changed.
+    pub fn step_batch(
+        &self,
+        states: &mut [f64],
+        inputs: &[f64],
+        forces: Option<&[f64]>,
+        dt: f64,
+    ) -> Result<()> {
+        let n = check_batch(states, inputs, forces)?;
+        if !dt.is_finite() || dt < 0.0 {
+            return Err(PlantError::InvalidParameter {
+                name: "dt",
+                value: dt,
+                reason: "must be finite and >= 0",
+            });
+        }
+        ensure_finite("u", inputs)?;
+        if let Some(f) = forces {
+            ensure_finite("force", f)?;
+        }
+        let kernel = |(i, x): (usize, &mut [f64])| {
+            let s = State::from_column_slice(x);
+            let u = Input::from_column_slice(&inputs[i * NU..(i + 1) * NU]);
+            let w = match forces {
+                Some(f) => Wrench::from_force(nalgebra::Vector3::from_column_slice(
+                    &f[i * 3..i * 3 + 3],
+                )),
+                None => Wrench::ZERO,
+            };
+            let next = self.step(&s, &u, dt, &w);
+            x.copy_from_slice(next.as_slice());
+        };
+        if n >= self.parallel_threshold {
+            // Chunks of several plants keep rayon's per-task overhead small.
+            let chunk = 64;
+            states
+                .par_chunks_mut(NX * chunk)
+                .enumerate()
+                .for_each(|(c, block)| {
+                    block
+                        .chunks_exact_mut(NX)
+                        .enumerate()
+                        .for_each(|(j, x)| kernel((c * chunk + j, x)));
+                });
+        } else {
+            states.chunks_exact_mut(NX).enumerate().for_each(kernel);
+        }
+        Ok(())
+    }
+}
+
+/// Validate batch buffer shapes; returns `n`.
+fn check_batch(states: &[f64], inputs: &[f64], forces: Option<&[f64]>) -> Result<usize> {
+    if states.len() % NX != 0 {
+        return Err(PlantError::Shape {
+            name: "state",
+            expected: "[n, 12]".into(),
+            got: format!("{} values", states.len()),
+        });
+    }
+    let n = states.len() / NX;
+    if inputs.len() != n * NU {
+        return Err(PlantError::Shape {
+            name: "u",
+            expected: format!("[{n}, 4]"),
+            got: format!("{} values", inputs.len()),
+        });
+    }
+    if let Some(f) = forces {
+        if f.len() != n * 3 {
+            return Err(PlantError::Shape {
+                name: "force",
+                expected: format!("[{n}, 3]"),
+                got: format!("{} values", f.len()),
+            });
+        }
+    }
+    Ok(n)
+}

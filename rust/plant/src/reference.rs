@@ -1,0 +1,321 @@
+//! Reference trajectories: the seed's spiral and figure-8, hover at a point, and user samples.
+//!
+//! Every reference gives position, velocity and acceleration at any time `t` [s] (analytic for
+//! the seed's curves, a natural cubic spline through user samples), a yaw reference, and a full
+//! 12-state reference in one of two attitude forms (see [`AttitudeRef`]).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::State;
+use crate::error::{PlantError, Result};
+use crate::params::QuadParams;
+
+/// Position, velocity, acceleration and yaw of a reference at one time.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RefSample {
+    /// Position, inertial frame, z up [m].
+    pub position: Vector3<f64>,
+    /// Velocity [m/s].
+    pub velocity: Vector3<f64>,
+    /// Acceleration [m/s²].
+    pub acceleration: Vector3<f64>,
+    /// Yaw ψ [rad].
+    pub yaw: f64,
+}
+
+/// How the attitude part of the 12-state reference is formed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AttitudeRef {
+    /// The seed's reference: φ = θ = 0, ψ = yaw reference, all rates zero.
+    #[default]
+    Zero,
+    /// Differential flatness: the roll and pitch whose thrust direction produces the reference
+    /// acceleration (plus gravity) at the reference yaw; rates by central differences in time.
+    Flat,
+}
+
+impl AttitudeRef {
+    /// Parse `"zero"` or `"flat"`.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name.to_ascii_lowercase().as_str() {
+            "zero" => Some(Self::Zero),
+            "flat" | "flatness" => Some(Self::Flat),
+            _ => None,
+        }
+    }
+}
+
+/// A reference trajectory.
+///
+/// ```
+/// use quadnmpc_plant::Reference;
+/// let r = Reference::Figure8;
+/// let s = r.sample(0.5);
+/// approx::assert_abs_diff_eq!(s.position.y, 0.5f64.sin() * 0.5f64.cos(), epsilon = 1e-15);
+/// approx::assert_abs_diff_eq!(s.velocity.x, 0.5f64.cos(), epsilon = 1e-15);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reference {
+    /// The seed's spiral: `x = sin t, y = cos t, z = t` (z up, so it climbs at 1 m/s).
+    Spiral,
+    /// The seed's horizontal figure-8: `x = sin t, y = sin t·cos t, z = 1`.
+    Figure8,
+    /// Hold a point with a fixed yaw.
+    Hover {
+        /// Target position [m].
+        position: Vector3<f64>,
+        /// Target yaw [rad].
+        yaw: f64,
+    },
+    /// A natural cubic spline through user samples (held constant outside the sampled span).
+    Samples(SampledReference),
+}
+
+impl Reference {
+    /// Look up a built-in task by name: `"spiral"`, `"figure8"` (also `"figure-8"`), `"hover"`
+    /// (hover at (0, 0, 1)).
+    pub fn by_name(name: &str) -> Result<Self> {
+        match name.to_ascii_lowercase().as_str() {
+            "spiral" => Ok(Self::Spiral),
+            "figure8" | "figure-8" | "figure_8" => Ok(Self::Figure8),
+            "hover" => Ok(Self::hover(Vector3::new(0.0, 0.0, 1.0), 0.0)),
+            other => Err(PlantError::InvalidReference(format!(
+                "unknown task `{other}`; expected spiral, figure8 or hover"
+            ))),
+        }
+    }
+
+    /// Hover at `position` [m] with `yaw` [rad].
+    pub fn hover(position: Vector3<f64>, yaw: f64) -> Self {
+        Self::Hover { position, yaw }
+    }
+
+    /// A spline reference through `times` [s] (strictly increasing, at least 2) and `positions`
+    /// [m], with an optional yaw per sample [rad] (linearly interpolated).
+    pub fn from_samples(
+        times: Vec<f64>,
+        positions: Vec<Vector3<f64>>,
+        yaw: Option<Vec<f64>>,
+    ) -> Result<Self> {
+        SampledReference::new(times, positions, yaw).map(Self::Samples)
+    }
+
+    /// Short name: `spiral`, `figure8`, `hover` or `samples`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Spiral => "spiral",
+            Self::Figure8 => "figure8",
+            Self::Hover { .. } => "hover",
+            Self::Samples(_) => "samples",
+        }
+    }
+
+    /// Position, velocity, acceleration and yaw at `t` [s].
+    pub fn sample(&self, t: f64) -> RefSample {
+        match self {
+            Self::Spiral => {
+                let (s, c) = t.sin_cos();
+                RefSample {
+                    position: Vector3::new(s, c, t),
+                    velocity: Vector3::new(c, -s, 1.0),
+                    acceleration: Vector3::new(-s, -c, 0.0),
+                    yaw: 0.0,
+                }
+            }
+            Self::Figure8 => {
+                // y = sin t cos t = sin(2t)/2
+                let (s, c) = t.sin_cos();
+                let (s2, c2) = (2.0 * t).sin_cos();
+                RefSample {
+                    position: Vector3::new(s, 0.5 * s2, 1.0),
+                    velocity: Vector3::new(c, c2, 0.0),
+                    acceleration: Vector3::new(-s, -2.0 * s2, 0.0),
+                    yaw: 0.0,
+                }
+            }
+            Self::Hover { position, yaw } => RefSample {
+                position: *position,
+                yaw: *yaw,
+                ..RefSample::default()
+            },
+            Self::Samples(s) => s.sample(t),
+        }
+    }
+
+    /// Full 12-state reference `[p, (φ, θ, ψ), v, (φ̇, θ̇, ψ̇)]` at `t` [s].
+    ///
+    /// With [`AttitudeRef::Flat`], roll and pitch are those whose thrust direction is parallel to
+    /// `a + g·ẑ` at the reference yaw (solving the seed's translational equations), and the rates
+    /// are central differences of those angles with step 1e-4 s.
+    pub fn state(&self, t: f64, attitude: AttitudeRef, params: &QuadParams) -> State {
+        let s = self.sample(t);
+        let mut x = State::zeros();
+        x.fixed_rows_mut::<3>(0).copy_from(&s.position);
+        x.fixed_rows_mut::<3>(6).copy_from(&s.velocity);
+        x[5] = s.yaw;
+        match attitude {
+            AttitudeRef::Zero => {}
+            AttitudeRef::Flat => {
+                let (phi, theta) = flat_roll_pitch(&s.acceleration, s.yaw, params.gravity);
+                x[3] = phi;
+                x[4] = theta;
+                let h = 1e-4;
+                let a = self.sample(t + h);
+                let b = self.sample(t - h);
+                let (pa, ta) = flat_roll_pitch(&a.acceleration, a.yaw, params.gravity);
+                let (pb, tb) = flat_roll_pitch(&b.acceleration, b.yaw, params.gravity);
+                x[9] = (pa - pb) / (2.0 * h);
+                x[10] = (ta - tb) / (2.0 * h);
+                x[11] = (a.yaw - b.yaw) / (2.0 * h);
+            }
+        }
+        x
+    }
+}
+
+/// Roll and pitch [rad] whose thrust direction (the seed's Z–Y–X convention) is parallel to
+/// `acc + g·ẑ` at yaw `yaw`.
+///
+/// ```
+/// use nalgebra::Vector3;
+/// use quadnmpc_plant::reference::flat_roll_pitch;
+/// let (phi, theta) = flat_roll_pitch(&Vector3::new(9.81, 0.0, 0.0), 0.0, 9.81);
+/// approx::assert_abs_diff_eq!(phi, 0.0, epsilon = 1e-15);
+/// approx::assert_abs_diff_eq!(theta, std::f64::consts::FRAC_PI_4, epsilon = 1e-12);
+/// ```
+pub fn flat_roll_pitch(acc: &Vector3<f64>, yaw: f64, gravity: f64) -> (f64, f64) {
+    let t = acc + Vector3::new(0.0, 0.0, gravity);
+    let (s, c) = yaw.sin_cos();
+    // Thrust direction rotated into the yaw frame: (cφ sθ, −sφ, cφ cθ) ∝ (tx', ty', tz).
+    let tx = c * t.x + s * t.y;
+    let ty = -s * t.x + c * t.y;
+    let theta = tx.atan2(t.z);
+    let phi = (-ty).atan2((tx * tx + t.z * t.z).sqrt());
+    (phi, theta)
+}
+
+/// A natural cubic spline through sampled positions, with linearly interpolated yaw.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledReference {
+    times: Vec<f64>,
+    positions: Vec<Vector3<f64>>,
+    /// Second derivatives at the knots (natural spline: zero at both ends).
+    second: Vec<Vector3<f64>>,
+    yaw: Vec<f64>,
+}
+
+impl SampledReference {
+    /// Build the spline; see [`Reference::from_samples`].
+    pub fn new(times: Vec<f64>, positions: Vec<Vector3<f64>>, yaw: Option<Vec<f64>>) -> Result<Self> {
+        let n = times.len();
+        if n < 2 {
+            return Err(PlantError::InvalidReference(format!(
+                "need at least 2 samples, got {n}"
+            )));
+        }
+        if positions.len() != n {
+            return Err(PlantError::InvalidReference(format!(
+                "{n} times but {} positions",
+                positions.len()
+            )));
+        }
+        let yaw = yaw.unwrap_or_else(|| vec![0.0; n]);
+        if yaw.len() != n {
+            return Err(PlantError::InvalidReference(format!(
+                "{n} times but {} yaw values",
+                yaw.len()
+            )));
+        }
+        let finite = times.iter().chain(yaw.iter()).all(|v| v.is_finite())
+            && positions.iter().all(|p| p.iter().all(|v| v.is_finite()));
+        if !finite {
+            return Err(PlantError::InvalidReference("non-finite sample".into()));
+        }
+        if times.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(PlantError::InvalidReference(
+                "times must be strictly increasing".into(),
+            ));
+        }
+        let second = natural_spline_second_derivatives(&times, &positions);
+        Ok(Self {
+            times,
+            positions,
+            second,
+            yaw,
+        })
+    }
+
+    /// Sample times [s].
+    pub fn times(&self) -> &[f64] {
+        &self.times
+    }
+
+    /// Sampled positions [m].
+    pub fn positions(&self) -> &[Vector3<f64>] {
+        &self.positions
+    }
+
+    /// Sampled yaw [rad].
+    pub fn yaws(&self) -> &[f64] {
+        &self.yaw
+    }
+
+    fn sample(&self, t: f64) -> RefSample {
+        let n = self.times.len();
+        if t <= self.times[0] || t >= self.times[n - 1] {
+            let i = if t <= self.times[0] { 0 } else { n - 1 };
+            return RefSample {
+                position: self.positions[i],
+                yaw: self.yaw[i],
+                ..RefSample::default()
+            };
+        }
+        // Interval [t_i, t_{i+1}] containing t.
+        let i = self.times.partition_point(|&ti| ti <= t) - 1;
+        let (t0, t1) = (self.times[i], self.times[i + 1]);
+        let h = t1 - t0;
+        let a = (t1 - t) / h;
+        let b = (t - t0) / h;
+        let (p0, p1) = (self.positions[i], self.positions[i + 1]);
+        let (m0, m1) = (self.second[i], self.second[i + 1]);
+        let position =
+            p0 * a + p1 * b + (m0 * (a * a * a - a) + m1 * (b * b * b - b)) * (h * h / 6.0);
+        let velocity = (p1 - p0) / h + (m1 * (3.0 * b * b - 1.0) - m0 * (3.0 * a * a - 1.0)) * (h / 6.0);
+        let acceleration = m0 * a + m1 * b;
+        let yaw = self.yaw[i] * a + self.yaw[i + 1] * b;
+        RefSample {
+            position,
+            velocity,
+            acceleration,
+            yaw,
+        }
+    }
+}
+
+/// Second derivatives of the natural cubic spline (Thomas algorithm on the tridiagonal system).
+fn natural_spline_second_derivatives(t: &[f64], p: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+    let n = t.len();
+    let mut m = vec![Vector3::zeros(); n];
+    if n < 3 {
+        return m;
+    }
+    let mut c_prime = vec![0.0; n];
+    let mut d_prime = vec![Vector3::zeros(); n];
+    for i in 1..n - 1 {
+        let h0 = t[i] - t[i - 1];
+        let h1 = t[i + 1] - t[i];
+        let a = h0 / 6.0;
+        let b = (h0 + h1) / 3.0;
+        let c = h1 / 6.0;
+        let d = (p[i + 1] - p[i]) / h1 - (p[i] - p[i - 1]) / h0;
+        let denom = b - a * c_prime[i - 1];
+        c_prime[i] = c / denom;
+        d_prime[i] = (d - d_prime[i - 1] * a) / denom;
+    }
+    for i in (1..n - 1).rev() {
+        m[i] = d_prime[i] - m[i + 1] * c_prime[i];
+    }
+    m
+}
