@@ -1,0 +1,3 @@
+//! # quadnmpc-nmpc
+//!
+//! Nonlinear model predictive control of the seed quadcopter (work in progress).
