@@ -1,0 +1,3 @@
+//! # quadnmpc-env
+//!
+//! Batched environment core (work in progress).
