@@ -1,8 +1,31 @@
-//! The extension module `quadnmpc._core` (work in progress).
-#![allow(missing_docs)]
+//! The extension module `quadnmpc._core`: Python bindings of the pure Rust crates.
+//!
+//! This crate only converts and delegates: arrays are read and checked in [`convert`], errors are
+//! mapped in [`errors`], and every computation is a call into `quadnmpc_plant` (and later
+//! `quadnmpc_nmpc`). See `python/quadnmpc/_core.pyi` for the Python-facing documentation.
+
 use pyo3::prelude::*;
 
+pub mod convert;
+pub mod disturbance;
+pub mod dynamics;
+pub mod errors;
+pub mod params;
+pub mod plant;
+pub mod reference;
+
 #[pymodule]
-fn _core(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::register(m)?;
+    m.add_class::<params::PyQuadParams>()?;
+    m.add_class::<plant::PyPlant>()?;
+    m.add_class::<reference::PyReference>()?;
+    m.add_class::<disturbance::PyDisturbance>()?;
+    m.add_function(wrap_pyfunction!(dynamics::dynamics, m)?)?;
+    m.add_function(wrap_pyfunction!(dynamics::dynamics_jacobians, m)?)?;
+    m.add_function(wrap_pyfunction!(dynamics::step_jacobians, m)?)?;
+    m.add_function(wrap_pyfunction!(params::_params_from_dict, m)?)?;
+    m.add_function(wrap_pyfunction!(plant::_bench_step_batch, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,41 @@
+"""quadnmpc: the seed paper's quadcopter simulator and nonlinear MPC, in Rust, from Python.
+
+State order everywhere: ``X = [x, y, z, phi, theta, psi, x_dot, y_dot, z_dot, phi_dot,
+theta_dot, psi_dot]`` (inertial frame, z up, Z-Y-X Euler angles); input ``U = [w1^2, w2^2, w3^2,
+w4^2]`` (squared rotor speeds). See ``quadnmpc._core`` (and its stub ``_core.pyi``) for every
+function's arguments, returns and errors.
+"""
+
+from quadnmpc._core import (
+    ControllerError,
+    Disturbance,
+    InvalidParameterError,
+    InvalidReferenceError,
+    NonFiniteError,
+    Plant,
+    QuadnmpcError,
+    QuadParams,
+    Reference,
+    ShapeError,
+    __version__,
+    dynamics,
+    dynamics_jacobians,
+    step_jacobians,
+)
+
+__all__ = [
+    "ControllerError",
+    "Disturbance",
+    "InvalidParameterError",
+    "InvalidReferenceError",
+    "NonFiniteError",
+    "Plant",
+    "QuadParams",
+    "QuadnmpcError",
+    "Reference",
+    "ShapeError",
+    "__version__",
+    "dynamics",
+    "dynamics_jacobians",
+    "step_jacobians",
+]

@@ -1,0 +1,163 @@
+//! `QuadParams`: the physical parameters, validated on construction.
+
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyString};
+use quadnmpc_plant::QuadParams;
+
+use crate::errors::{IntoPyResult, Kind};
+
+/// Physical parameters of the quadcopter (the seed's table by default), immutable.
+#[pyclass(name = "QuadParams", module = "quadnmpc._core", frozen, eq)]
+#[derive(Debug, Clone, PartialEq)]
+pub struct PyQuadParams {
+    pub(crate) inner: QuadParams,
+}
+
+/// Apply keyword overrides `kwargs` to `base`, then validate.
+pub fn with_overrides(
+    base: QuadParams,
+    kwargs: Option<&Bound<'_, PyDict>>,
+) -> PyResult<QuadParams> {
+    let mut p = base;
+    if let Some(kwargs) = kwargs {
+        for (key, value) in kwargs.iter() {
+            let key = key.cast::<PyString>()?.to_cow()?.into_owned();
+            let v: f64 = value.extract().map_err(|_| {
+                Kind::InvalidParameter.err(format!("parameter `{key}` must be a float"))
+            })?;
+            if !p.set(&key, v) {
+                return Err(Kind::InvalidParameter.err(format!(
+                    "unknown parameter `{key}`; expected one of {}",
+                    QuadParams::FIELDS.join(", ")
+                )));
+            }
+        }
+    }
+    p.validate().py()?;
+    Ok(p)
+}
+
+/// The params of an optional `QuadParams` argument (defaults when `None`).
+pub fn params_or_default(p: Option<&Bound<'_, PyQuadParams>>) -> QuadParams {
+    p.map(|p| p.get().inner).unwrap_or_default()
+}
+
+#[pymethods]
+impl PyQuadParams {
+    #[new]
+    #[pyo3(signature = (**overrides))]
+    fn new(overrides: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        Ok(Self {
+            inner: with_overrides(QuadParams::default(), overrides)?,
+        })
+    }
+
+    /// A copy with some fields replaced.
+    #[pyo3(signature = (**overrides))]
+    fn replace(&self, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        Ok(Self {
+            inner: with_overrides(self.inner, overrides)?,
+        })
+    }
+
+    /// Mass m [kg].
+    #[getter]
+    fn mass(&self) -> f64 {
+        self.inner.mass
+    }
+    /// Gravitational acceleration g [m/s²].
+    #[getter]
+    fn gravity(&self) -> f64 {
+        self.inner.gravity
+    }
+    /// Moment of inertia about body x [kg·m²].
+    #[getter]
+    fn ixx(&self) -> f64 {
+        self.inner.ixx
+    }
+    /// Moment of inertia about body y [kg·m²].
+    #[getter]
+    fn iyy(&self) -> f64 {
+        self.inner.iyy
+    }
+    /// Moment of inertia about body z [kg·m²].
+    #[getter]
+    fn izz(&self) -> f64 {
+        self.inner.izz
+    }
+    /// Rotor-to-centre distance L [m].
+    #[getter]
+    fn arm_length(&self) -> f64 {
+        self.inner.arm_length
+    }
+    /// Thrust coefficient α [N·s²].
+    #[getter]
+    fn thrust_coeff(&self) -> f64 {
+        self.inner.thrust_coeff
+    }
+    /// Drag coefficient β [N·m·s²].
+    #[getter]
+    fn drag_coeff(&self) -> f64 {
+        self.inner.drag_coeff
+    }
+    /// Per-rotor input holding hover, m·g/(4α) [rad²/s²].
+    #[getter]
+    fn hover_input(&self) -> f64 {
+        self.inner.hover_input()
+    }
+
+    /// Field names, in order.
+    #[classattr]
+    fn fields() -> Vec<&'static str> {
+        QuadParams::FIELDS.to_vec()
+    }
+
+    /// All fields as a dict.
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for name in QuadParams::FIELDS {
+            d.set_item(name, self.inner.get(name))?;
+        }
+        Ok(d)
+    }
+
+    fn __repr__(&self) -> String {
+        self.repr()
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let rebuild = py.import("quadnmpc._core")?.getattr("_params_from_dict")?;
+        Ok((rebuild, (slf.get().to_dict(py)?,)))
+    }
+}
+
+impl PyQuadParams {
+    /// `QuadParams(mass=2.0, ...)`.
+    pub(crate) fn repr(&self) -> String {
+        let fields: Vec<String> = QuadParams::FIELDS
+            .iter()
+            .map(|n| format!("{n}={}", fmt_float(self.inner.get(n).unwrap_or(f64::NAN))))
+            .collect();
+        format!("QuadParams({})", fields.join(", "))
+    }
+}
+
+/// Rebuild `QuadParams` from `to_dict()` output (pickle support).
+#[pyfunction]
+pub fn _params_from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyQuadParams> {
+    Ok(PyQuadParams {
+        inner: with_overrides(QuadParams::default(), Some(d))?,
+    })
+}
+
+/// Python-like float rendering (`2.0`, not `2`).
+pub fn fmt_float(v: f64) -> String {
+    if v.is_finite() && v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{v:.1}")
+    } else {
+        format!("{v}")
+    }
+}

@@ -1,0 +1,229 @@
+//! `Plant`: the simulated quadcopter, stepped one at a time or in `[n, 12]` batches.
+
+use std::time::Instant;
+
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use quadnmpc_plant::error::ensure_finite;
+use quadnmpc_plant::plant::DEFAULT_SUBSTEPS;
+use quadnmpc_plant::{Input, Plant, State, NU, NX};
+
+use crate::convert::{array_nd, shape_err, ArrayIn};
+use crate::dynamics::{dt_arg, integrator_arg, substeps_arg};
+use crate::errors::{IntoPyResult, Kind};
+use crate::params::{params_or_default, PyQuadParams};
+
+/// The simulated plant: RK4 substeps under a zero-order hold.
+#[pyclass(name = "Plant", module = "quadnmpc._core", frozen)]
+#[derive(Debug, Clone)]
+pub struct PyPlant {
+    pub(crate) inner: Plant,
+}
+
+/// Shapes of a step call: `n` plants, and whether the call was 1-D.
+struct Batch {
+    n: usize,
+    single: bool,
+}
+
+/// Check `u` and `force` against a state of shape `shape`; returns the batch layout.
+fn batch_layout(shape: &[usize], u: &ArrayIn<'_>, force: Option<&ArrayIn<'_>>) -> PyResult<Batch> {
+    let (n, single) = match shape {
+        [NX] => (1, true),
+        [n, NX] => (*n, false),
+        s => return Err(shape_err("state", "(12,) or (n, 12)", s)),
+    };
+    let (u_shape, f_shape): (Vec<usize>, Vec<usize>) = if single {
+        (vec![NU], vec![3])
+    } else {
+        (vec![n, NU], vec![n, 3])
+    };
+    u.expect_shape(&u_shape)?;
+    if let Some(f) = force {
+        f.expect_shape(&f_shape)?;
+    }
+    Ok(Batch { n, single })
+}
+
+fn optional_array<'py>(
+    obj: Option<&Bound<'py, PyAny>>,
+    name: &'static str,
+) -> PyResult<Option<ArrayIn<'py>>> {
+    match obj {
+        Some(o) if !o.is_none() => Ok(Some(ArrayIn::new(o, name)?)),
+        _ => Ok(None),
+    }
+}
+
+#[pymethods]
+impl PyPlant {
+    #[new]
+    #[pyo3(signature = (params = None, substeps = None, integrator = "rk4", parallel_threshold = None))]
+    fn new(
+        params: Option<&Bound<'_, PyQuadParams>>,
+        substeps: Option<i64>,
+        integrator: &str,
+        parallel_threshold: Option<i64>,
+    ) -> PyResult<Self> {
+        let substeps = match substeps {
+            Some(s) => substeps_arg(s)?,
+            None => DEFAULT_SUBSTEPS,
+        };
+        let mut plant = Plant::new(params_or_default(params), substeps)
+            .py()?
+            .with_integrator(integrator_arg(integrator)?);
+        if let Some(t) = parallel_threshold {
+            let t = usize::try_from(t).map_err(|_| {
+                Kind::InvalidParameter.err(format!("`parallel_threshold` must be >= 1, got {t}"))
+            })?;
+            plant = plant.with_parallel_threshold(t);
+        }
+        Ok(Self { inner: plant })
+    }
+
+    /// The physical parameters.
+    #[getter]
+    fn params(&self) -> PyQuadParams {
+        PyQuadParams {
+            inner: *self.inner.params(),
+        }
+    }
+
+    /// RK4 substeps per step.
+    #[getter]
+    fn substeps(&self) -> usize {
+        self.inner.substeps()
+    }
+
+    /// Integration method of each substep (`"rk4"` or `"euler"`).
+    #[getter]
+    fn integrator(&self) -> &'static str {
+        self.inner.integrator().name()
+    }
+
+    /// Advance by `dt` [s]; 1-D `(12,)` or batched `(n, 12)`; returns a fresh array.
+    #[pyo3(signature = (state, u, dt, force = None))]
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+        u: &Bound<'py, PyAny>,
+        dt: f64,
+        force: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let x = ArrayIn::new(state, "state")?;
+        let u = ArrayIn::new(u, "u")?;
+        let f = optional_array(force, "force")?;
+        let batch = batch_layout(x.shape(), &u, f.as_ref())?;
+        let dt = dt_arg(dt)?;
+        let mut out = x.finite_values()?.into_owned();
+        let u_vals = u.values();
+        let f_vals = f.as_ref().map(|f| f.values());
+        let plant = &self.inner;
+        let u_ref: &[f64] = &u_vals;
+        let f_ref: Option<&[f64]> = f_vals.as_deref();
+        if !batch.single {
+            py.detach(|| plant.step_batch(&mut out, u_ref, f_ref, dt))
+                .py()?;
+        } else {
+            plant.step_batch(&mut out, u_ref, f_ref, dt).py()?;
+        }
+        let shape: Vec<usize> = if batch.single {
+            vec![NX]
+        } else {
+            vec![batch.n, NX]
+        };
+        array_nd(py, &shape, out)
+    }
+
+    /// Advance `states` (a writeable C-contiguous float64 `(n, 12)` or `(12,)` array) in place.
+    #[pyo3(signature = (states, u, dt, force = None))]
+    fn step_inplace<'py>(
+        &self,
+        py: Python<'py>,
+        states: &Bound<'py, PyAny>,
+        u: &Bound<'py, PyAny>,
+        dt: f64,
+        force: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<()> {
+        let arr = states.cast::<PyArrayDyn<f64>>().map_err(|_| {
+            Kind::Shape.err(
+                "`states` must be a numpy.ndarray of dtype float64 (step_inplace writes into it; \
+                 use step() for other array-likes)",
+            )
+        })?;
+        if !arr.is_c_contiguous() {
+            return Err(Kind::Shape
+                .err("`states` must be C-contiguous (use numpy.ascontiguousarray, or step())"));
+        }
+        let u = ArrayIn::new(u, "u")?;
+        let f = optional_array(force, "force")?;
+        let batch = batch_layout(arr.shape(), &u, f.as_ref())?;
+        let dt = dt_arg(dt)?;
+        let mut rw = arr.try_readwrite().map_err(|e| {
+            Kind::Shape.err(format!(
+                "`states` must be writeable and not borrowed elsewhere ({e})"
+            ))
+        })?;
+        let slice = rw
+            .as_slice_mut()
+            .map_err(|e| Kind::Shape.err(format!("`states` must be C-contiguous ({e})")))?;
+        ensure_finite("state", slice).py()?;
+        let u_vals = u.values();
+        let f_vals = f.as_ref().map(|f| f.values());
+        let plant = &self.inner;
+        let u_ref: &[f64] = &u_vals;
+        let f_ref: Option<&[f64]> = f_vals.as_deref();
+        if !batch.single {
+            py.detach(|| plant.step_batch(slice, u_ref, f_ref, dt)).py()
+        } else {
+            plant.step_batch(slice, u_ref, f_ref, dt).py()
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Plant(substeps={}, integrator={:?}, params={})",
+            self.inner.substeps(),
+            self.inner.integrator().name(),
+            PyQuadParams {
+                inner: *self.inner.params()
+            }
+            .repr()
+        )
+    }
+}
+
+/// Time `iters` calls of the pure Rust `Plant::step_batch` on `n` plants (no Python per
+/// iteration); returns the elapsed wall time [s]. For `benchmarks/bench_plant.py`.
+#[pyfunction]
+#[pyo3(signature = (n, iters, substeps = None))]
+pub fn _bench_step_batch(
+    py: Python<'_>,
+    n: usize,
+    iters: usize,
+    substeps: Option<i64>,
+) -> PyResult<f64> {
+    let substeps = match substeps {
+        Some(s) => substeps_arg(s)?,
+        None => DEFAULT_SUBSTEPS,
+    };
+    let plant = Plant::new(Default::default(), substeps).py()?;
+    let hover = plant.params().hover_input();
+    let mut states = vec![0.0; n * NX];
+    for (i, x) in states.chunks_exact_mut(NX).enumerate() {
+        let s = State::from_fn(|k, _| 0.01 * ((i * NX + k) % 7) as f64);
+        x.copy_from_slice(s.as_slice());
+    }
+    let u: Vec<f64> = (0..n)
+        .flat_map(|_| Input::repeat(hover).as_slice().to_vec())
+        .collect();
+    py.detach(|| {
+        let start = Instant::now();
+        for _ in 0..iters {
+            plant.step_batch(&mut states, &u, None, 0.01)?;
+        }
+        Ok(start.elapsed().as_secs_f64())
+    })
+    .py()
+}

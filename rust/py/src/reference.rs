@@ -1,0 +1,164 @@
+//! `Reference`: the seed's spiral and figure-8, hover, and sampled references.
+
+use nalgebra::Vector3;
+use pyo3::prelude::*;
+use quadnmpc_plant::{AttitudeRef, Reference};
+
+use crate::convert::{finite_scalar, shape_err, vector, ArrayIn, Times};
+use crate::errors::{IntoPyResult, Kind};
+use crate::params::{params_or_default, PyQuadParams};
+
+/// A reference trajectory; evaluate it at a time `t` [s] or an array of times.
+#[pyclass(name = "Reference", module = "quadnmpc._core", frozen)]
+#[derive(Debug, Clone)]
+pub struct PyReference {
+    pub(crate) inner: Reference,
+}
+
+/// Parse an attitude-reference name.
+pub fn attitude_arg(name: &str) -> PyResult<AttitudeRef> {
+    AttitudeRef::parse(name).ok_or_else(|| {
+        Kind::InvalidParameter.err(format!(
+            "unknown attitude reference `{name}`; expected \"zero\" or \"flat\""
+        ))
+    })
+}
+
+#[pymethods]
+impl PyReference {
+    /// The seed's spiral `x = sin t, y = cos t, z = t`.
+    #[staticmethod]
+    fn spiral() -> Self {
+        Self {
+            inner: Reference::Spiral,
+        }
+    }
+
+    /// The seed's figure-8 `x = sin t, y = sin t cos t, z = 1`.
+    #[staticmethod]
+    fn figure8() -> Self {
+        Self {
+            inner: Reference::Figure8,
+        }
+    }
+
+    /// Hold `position` [m] at `yaw` [rad].
+    #[staticmethod]
+    #[pyo3(signature = (position = None, yaw = 0.0))]
+    fn hover(position: Option<&Bound<'_, PyAny>>, yaw: f64) -> PyResult<Self> {
+        let p = match position {
+            Some(p) => vector::<3>(p, "position")?,
+            None => [0.0, 0.0, 1.0],
+        };
+        let yaw = finite_scalar(yaw, "yaw")?;
+        Ok(Self {
+            inner: Reference::hover(Vector3::from(p), yaw),
+        })
+    }
+
+    /// A natural cubic spline through `positions` `(n, 3)` [m] at `times` `(n,)` [s].
+    #[staticmethod]
+    #[pyo3(signature = (times, positions, yaw = None))]
+    fn from_samples(
+        times: &Bound<'_, PyAny>,
+        positions: &Bound<'_, PyAny>,
+        yaw: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let t = ArrayIn::new(times, "times")?;
+        let [n] = t.shape() else {
+            return Err(shape_err("times", "(n,)", t.shape()));
+        };
+        let n = *n;
+        let p = ArrayIn::new(positions, "positions")?;
+        p.expect_shape(&[n, 3])?;
+        let pv = p.values();
+        let positions: Vec<Vector3<f64>> = pv
+            .chunks_exact(3)
+            .map(|c| Vector3::new(c[0], c[1], c[2]))
+            .collect();
+        let yaw = match yaw {
+            Some(y) if !y.is_none() => {
+                let y = ArrayIn::new(y, "yaw")?;
+                y.expect_shape(&[n])?;
+                Some(y.values().into_owned())
+            }
+            _ => None,
+        };
+        Ok(Self {
+            inner: Reference::from_samples(t.values().into_owned(), positions, yaw).py()?,
+        })
+    }
+
+    /// A built-in task by name: `"spiral"`, `"figure8"` or `"hover"`.
+    #[staticmethod]
+    fn by_name(name: &str) -> PyResult<Self> {
+        Ok(Self {
+            inner: Reference::by_name(name).py()?,
+        })
+    }
+
+    /// Short name: `spiral`, `figure8`, `hover` or `samples`.
+    #[getter]
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+
+    /// Position [m] at `t`: `(3,)` or `(len(t), 3)`.
+    fn position<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        Times::new(t)?.map(py, 3, |t, out| {
+            out.extend_from_slice(self.inner.sample(t).position.as_slice())
+        })
+    }
+
+    /// Velocity [m/s] at `t`: `(3,)` or `(len(t), 3)`.
+    fn velocity<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        Times::new(t)?.map(py, 3, |t, out| {
+            out.extend_from_slice(self.inner.sample(t).velocity.as_slice())
+        })
+    }
+
+    /// Acceleration [m/s²] at `t`: `(3,)` or `(len(t), 3)`.
+    fn acceleration<'py>(
+        &self,
+        py: Python<'py>,
+        t: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        Times::new(t)?.map(py, 3, |t, out| {
+            out.extend_from_slice(self.inner.sample(t).acceleration.as_slice())
+        })
+    }
+
+    /// Yaw [rad] at `t`: a float or `(len(t),)`.
+    fn yaw<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        Times::new(t)?.map(py, 0, |t, out| out.push(self.inner.sample(t).yaw))
+    }
+
+    /// Full 12-state reference at `t`: `(12,)` or `(len(t), 12)`.
+    #[pyo3(signature = (t, attitude = "zero", params = None))]
+    fn state<'py>(
+        &self,
+        py: Python<'py>,
+        t: &Bound<'py, PyAny>,
+        attitude: &str,
+        params: Option<&Bound<'py, PyQuadParams>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let att = attitude_arg(attitude)?;
+        let p = params_or_default(params);
+        Times::new(t)?.map(py, 12, |t, out| {
+            out.extend_from_slice(self.inner.state(t, att, &p).as_slice())
+        })
+    }
+
+    fn __repr__(&self) -> String {
+        match &self.inner {
+            Reference::Hover { position, yaw } => format!(
+                "Reference.hover(position=({}, {}, {}), yaw={})",
+                position.x, position.y, position.z, yaw
+            ),
+            Reference::Samples(s) => {
+                format!("Reference.from_samples(<{} samples>)", s.times().len())
+            }
+            other => format!("Reference.{}()", other.name()),
+        }
+    }
+}
