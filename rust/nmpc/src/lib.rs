@@ -1,3 +1,28 @@
 //! # quadnmpc-nmpc
 //!
-//! Nonlinear model predictive control of the seed quadcopter (work in progress).
+//! Nonlinear model predictive control of the seed quadcopter (`shared/seed/nmpc-quadcopter-paper.md`):
+//!
+//! * [`settings`] — every option in [`NmpcSettings`] (serde-able, validated), the seed's preset
+//!   [`NmpcSettings::paper`] and the tuned preset [`NmpcSettings::tuned`];
+//! * [`sqp`] — the controller [`Nmpc`]: SQP with Gauss–Newton Hessian, multiple shooting, ℓ1-merit
+//!   line search, warm start, RTI mode, fallbacks;
+//! * [`qp`](crate) — the fixed-pattern sparse QP and its Clarabel backend (internal);
+//! * [`estimator`] — the constant-wrench disturbance observer behind offset-free tracking;
+//! * [`batch`] — many independent OCPs in parallel ([`solve_batch`]).
+//!
+//! Units follow the plant crate: positions [m], angles [rad], inputs `U = w²` [rad²/s²], z up.
+
+pub mod batch;
+pub mod error;
+pub mod estimator;
+mod qp;
+pub mod settings;
+pub mod sqp;
+
+pub use batch::{solve_batch, BatchReference};
+pub use error::{NmpcError, Result};
+pub use estimator::DisturbanceEstimator;
+pub use settings::{
+    EstimatorSettings, InputCostRef, NmpcSettings, QpSettings, SoftConstraints, SqpMode,
+};
+pub use sqp::{Nmpc, NmpcSolution, ReferenceWindow, SolveStatus};

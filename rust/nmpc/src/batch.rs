@@ -1,0 +1,125 @@
+//! Many independent OCPs solved in parallel (one controller per rayon worker).
+
+use nalgebra::Vector3;
+use quadnmpc_plant::{QuadParams, Reference, State, NU, NX};
+use rayon::prelude::*;
+
+use crate::error::{NmpcError, Result};
+use crate::settings::NmpcSettings;
+use crate::sqp::{Nmpc, ReferenceWindow, SolveStatus};
+
+/// Reference of a batch solve.
+#[derive(Debug, Clone, Copy)]
+pub enum BatchReference<'a> {
+    /// One trajectory for every item (each sampled at its own `t + i·T`).
+    Trajectory(&'a Reference),
+    /// Per-item 12-state windows, row-major `[n, N, 12]`.
+    States(&'a [f64]),
+    /// Per-item position windows, row-major `[n, N, 3]` [m].
+    Positions(&'a [f64]),
+}
+
+/// Solve `n` independent OCPs (cold start, no estimator memory) in parallel with rayon.
+///
+/// `states` is row-major `[n, 12]`, `t` has `n` times [s], `out_u` receives `[n, 4]` inputs.
+/// Returns one [`SolveStatus`] per item; every written input is finite and within bounds (a
+/// failed item gets its fallback input). Errors only on invalid settings/parameters or shapes.
+///
+/// ```
+/// use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcSettings, SolveStatus};
+/// use quadnmpc_plant::{QuadParams, Reference};
+/// let states = vec![0.0; 3 * 12];
+/// let t = [0.0, 1.0, 2.0];
+/// let mut u = vec![0.0; 3 * 4];
+/// let st = solve_batch(&NmpcSettings::paper(), &QuadParams::default(), &states, &t,
+///     BatchReference::Trajectory(&Reference::Figure8), &mut u)?;
+/// assert!(st.iter().all(|s| *s == SolveStatus::Converged));
+/// assert!(u.iter().all(|v| (0.0..=100.0).contains(v)));
+/// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
+/// ```
+pub fn solve_batch(
+    settings: &NmpcSettings,
+    params: &QuadParams,
+    states: &[f64],
+    t: &[f64],
+    reference: BatchReference<'_>,
+    out_u: &mut [f64],
+) -> Result<Vec<SolveStatus>> {
+    settings.validate()?;
+    params.validate()?;
+    let n_items = t.len();
+    let horizon = settings.horizon;
+    let shape = |name: &'static str, expected: String, got: usize| NmpcError::Shape {
+        name,
+        expected,
+        got: format!("{got} values"),
+    };
+    if states.len() != n_items * NX {
+        return Err(shape("states", format!("[{n_items}, 12]"), states.len()));
+    }
+    if out_u.len() != n_items * NU {
+        return Err(shape("out_u", format!("[{n_items}, 4]"), out_u.len()));
+    }
+    match reference {
+        BatchReference::States(r) if r.len() != n_items * horizon * NX => {
+            return Err(shape(
+                "reference",
+                format!("[{n_items}, {horizon}, 12]"),
+                r.len(),
+            ));
+        }
+        BatchReference::Positions(r) if r.len() != n_items * horizon * 3 => {
+            return Err(shape(
+                "reference",
+                format!("[{n_items}, {horizon}, 3]"),
+                r.len(),
+            ));
+        }
+        _ => {}
+    }
+    // Build once to surface setup errors, then clone per worker.
+    let proto = Nmpc::new(settings.clone(), *params)?;
+    drop(proto);
+    let hover = params.hover_input();
+    for (i, v) in out_u.iter_mut().enumerate() {
+        *v = hover.clamp(settings.u_min[i % NU], settings.u_max[i % NU]);
+    }
+    let mut statuses = vec![SolveStatus::NonFiniteData; n_items];
+    out_u
+        .par_chunks_mut(NU)
+        .zip(statuses.par_iter_mut())
+        .enumerate()
+        .for_each_init(
+            || Nmpc::new(settings.clone(), *params).ok(),
+            |nmpc, (i, (u_out, st))| {
+                let Some(nmpc) = nmpc.as_mut() else {
+                    return;
+                };
+                nmpc.reset();
+                let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
+                let window_states: Vec<State>;
+                let window_pos: Vec<Vector3<f64>>;
+                let window = match reference {
+                    BatchReference::Trajectory(r) => ReferenceWindow::Trajectory(r),
+                    BatchReference::States(r) => {
+                        let o = i * horizon * NX;
+                        window_states = (0..horizon)
+                            .map(|k| State::from_column_slice(&r[o + k * NX..o + (k + 1) * NX]))
+                            .collect();
+                        ReferenceWindow::States(&window_states)
+                    }
+                    BatchReference::Positions(r) => {
+                        let o = i * horizon * 3;
+                        window_pos = (0..horizon)
+                            .map(|k| Vector3::from_column_slice(&r[o + k * 3..o + (k + 1) * 3]))
+                            .collect();
+                        ReferenceWindow::Positions(&window_pos)
+                    }
+                };
+                let sol = nmpc.solve(&x, t[i], window);
+                u_out.copy_from_slice(sol.u.as_slice());
+                *st = sol.status;
+            },
+        );
+    Ok(statuses)
+}

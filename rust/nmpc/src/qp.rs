@@ -1,0 +1,277 @@
+//! The sparse QP of one SQP iteration and its Clarabel backend.
+//!
+//! Multiple shooting with `X(0)` fixed: the decision vector is
+//! `z = [U₀, X₁, U₁, X₂, …, U_{N−1}, X_N, slacks]`. Clarabel's standard form is
+//! `min ½zᵀPz + qᵀz  s.t.  Az + s = b, s ∈ {0}^{12N} × ℝ₊^m`. The sparsity pattern of `P` and `A`
+//! is fixed at construction (every structural nonzero is stored, also when its value is zero), so
+//! each iteration only overwrites values and Clarabel's `update_A/q/b` can be used.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use quadnmpc_plant::{NU, NX};
+
+use crate::error::{NmpcError, Result};
+use crate::settings::{NmpcSettings, QpSettings};
+
+/// Stage width of the decision vector: one input and the following state.
+pub(crate) const STAGE: usize = NU + NX;
+
+/// Offsets of the blocks of `z` and of the constraint rows.
+#[derive(Debug, Clone)]
+pub(crate) struct Layout {
+    /// Horizon N.
+    pub n: usize,
+    /// Slacks per stage.
+    pub ns: usize,
+    /// Slack indices inside a stage's slack block (None if the constraint is off).
+    pub s_tilt: Option<usize>,
+    pub s_alt: Option<usize>,
+    pub s_rate: Option<usize>,
+    /// Number of variables.
+    pub nz: usize,
+    /// Number of equality rows (12N).
+    pub meq: usize,
+    /// Number of inequality rows.
+    pub mineq: usize,
+    /// First row of the tilt rows (4 per stage), altitude rows (1), rate rows (8), slack rows.
+    pub row_tilt: usize,
+    pub row_alt: usize,
+    pub row_rate: usize,
+    pub row_slack: usize,
+}
+
+impl Layout {
+    pub fn new(s: &NmpcSettings) -> Self {
+        let n = s.horizon;
+        let mut ns = 0;
+        let mut next = || {
+            ns += 1;
+            Some(ns - 1)
+        };
+        let s_tilt = s.soft.tilt_max.and_then(|_| next());
+        let s_alt = s.soft.altitude_min.and_then(|_| next());
+        let s_rate = s.soft.input_rate_max.and_then(|_| next());
+        let meq = NX * n;
+        let row_tilt = meq + 2 * NU * n;
+        let row_alt = row_tilt + if s_tilt.is_some() { 4 * n } else { 0 };
+        let row_rate = row_alt + if s_alt.is_some() { n } else { 0 };
+        let row_slack = row_rate + if s_rate.is_some() { 2 * NU * n } else { 0 };
+        let m = row_slack + ns * n;
+        Self {
+            n,
+            ns,
+            s_tilt,
+            s_alt,
+            s_rate,
+            nz: STAGE * n + ns * n,
+            meq,
+            mineq: m - meq,
+            row_tilt,
+            row_alt,
+            row_rate,
+            row_slack,
+        }
+    }
+
+    /// Index of `U_k` (k = 0..N−1).
+    #[inline]
+    pub fn u(&self, k: usize) -> usize {
+        k * STAGE
+    }
+
+    /// Index of `X_k` (k = 1..N).
+    #[inline]
+    pub fn x(&self, k: usize) -> usize {
+        (k - 1) * STAGE + NU
+    }
+
+    /// Index of slack `j` of stage k (k = 0..N−1).
+    #[inline]
+    pub fn slack(&self, k: usize, j: usize) -> usize {
+        STAGE * self.n + k * self.ns + j
+    }
+
+    /// Total rows.
+    pub fn m(&self) -> usize {
+        self.meq + self.mineq
+    }
+}
+
+/// Fixed-pattern sparse matrix assembled from a triplet list.
+///
+/// Values are written into `trip` (in the order the pattern was declared) and scattered into
+/// `csc.nzval` through `perm`; nothing is allocated after construction.
+#[derive(Debug, Clone)]
+pub(crate) struct PatternMatrix {
+    pub csc: CscMatrix<f64>,
+    /// `perm[t]` = position in `csc.nzval` of triplet `t`.
+    perm: Vec<usize>,
+    pub trip: Vec<f64>,
+}
+
+impl PatternMatrix {
+    /// Build from `(row, col)` pairs (must be unique) and initial values.
+    pub fn new(m: usize, n: usize, rows: &[usize], cols: &[usize], vals: &[f64]) -> Self {
+        let nnz = rows.len();
+        let mut order: Vec<usize> = (0..nnz).collect();
+        order.sort_unstable_by_key(|&t| (cols[t], rows[t]));
+        let mut colptr = vec![0usize; n + 1];
+        let mut rowval = Vec::with_capacity(nnz);
+        let mut nzval = Vec::with_capacity(nnz);
+        let mut perm = vec![0usize; nnz];
+        for (pos, &t) in order.iter().enumerate() {
+            colptr[cols[t] + 1] += 1;
+            rowval.push(rows[t]);
+            nzval.push(vals[t]);
+            perm[t] = pos;
+        }
+        for j in 0..n {
+            colptr[j + 1] += colptr[j];
+        }
+        debug_assert!(order
+            .windows(2)
+            .all(|w| (cols[w[0]], rows[w[0]]) != (cols[w[1]], rows[w[1]])));
+        Self {
+            csc: CscMatrix::new(m, n, colptr, rowval, nzval),
+            perm,
+            trip: vals.to_vec(),
+        }
+    }
+
+    /// Scatter `trip` into the CSC values.
+    pub fn scatter(&mut self) {
+        for (t, &p) in self.perm.iter().enumerate() {
+            self.csc.nzval[p] = self.trip[t];
+        }
+    }
+
+    /// `out += Aᵀ y`.
+    pub fn add_at_y(&self, y: &[f64], out: &mut [f64]) {
+        let c = &self.csc;
+        for (j, o) in out.iter_mut().enumerate().take(c.n) {
+            let mut acc = 0.0;
+            for p in c.colptr[j]..c.colptr[j + 1] {
+                acc += c.nzval[p] * y[c.rowval[p]];
+            }
+            *o += acc;
+        }
+    }
+
+    /// `out = A z`.
+    pub fn mul(&self, z: &[f64], out: &mut [f64]) {
+        out.iter_mut().for_each(|v| *v = 0.0);
+        let c = &self.csc;
+        for (j, zj) in z.iter().enumerate().take(c.n) {
+            for p in c.colptr[j]..c.colptr[j + 1] {
+                out[c.rowval[p]] += c.nzval[p] * zj;
+            }
+        }
+    }
+}
+
+/// Outcome of one QP solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct QpOutcome {
+    pub ok: bool,
+    pub iterations: u32,
+}
+
+/// Clarabel wrapper that keeps one solver alive across QPs when allowed.
+pub(crate) struct QpBackend {
+    settings: DefaultSettings<f64>,
+    reuse: bool,
+    solver: Option<DefaultSolver<f64>>,
+    cones: Vec<SupportedConeT<f64>>,
+    /// Solution (primal, dual) of the last successful solve.
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+}
+
+impl QpBackend {
+    pub fn new(qp: &QpSettings, meq: usize, mineq: usize, nz: usize) -> Self {
+        let settings = DefaultSettings::<f64> {
+            max_iter: qp.max_iter,
+            verbose: false,
+            tol_gap_abs: qp.tol_gap_abs,
+            tol_gap_rel: qp.tol_gap_rel,
+            tol_feas: qp.tol_feas,
+            equilibrate_enable: qp.equilibrate,
+            iterative_refinement_enable: qp.iterative_refinement,
+            presolve_enable: false,
+            input_sparse_dropzeros: false,
+            direct_solve_method: "qdldl".to_string(),
+            ..DefaultSettings::default()
+        };
+        Self {
+            settings,
+            reuse: qp.reuse_solver,
+            solver: None,
+            cones: vec![
+                SupportedConeT::ZeroConeT(meq),
+                SupportedConeT::NonnegativeConeT(mineq),
+            ],
+            x: vec![0.0; nz],
+            y: vec![0.0; meq + mineq],
+        }
+    }
+
+    fn build(
+        &self,
+        p: &CscMatrix<f64>,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+    ) -> Result<DefaultSolver<f64>> {
+        DefaultSolver::new(p, q, a, b, &self.cones, self.settings.clone())
+            .map_err(|e| NmpcError::QpSetup(e.to_string()))
+    }
+
+    /// Solve the QP; on success the solution is in `self.x`, `self.y`.
+    pub fn solve(
+        &mut self,
+        p: &CscMatrix<f64>,
+        q: &Vec<f64>,
+        a: &CscMatrix<f64>,
+        b: &Vec<f64>,
+    ) -> QpOutcome {
+        let updated = match (self.reuse, self.solver.as_mut()) {
+            (true, Some(s)) => s.update_A(&a.nzval).is_ok()
+                && s.update_q(q).is_ok()
+                && s.update_b(b).is_ok(),
+            _ => false,
+        };
+        if !updated {
+            match self.build(p, q, a, b) {
+                Ok(s) => self.solver = Some(s),
+                Err(_) => {
+                    self.solver = None;
+                    return QpOutcome {
+                        ok: false,
+                        iterations: 0,
+                    };
+                }
+            }
+        }
+        let Some(solver) = self.solver.as_mut() else {
+            return QpOutcome {
+                ok: false,
+                iterations: 0,
+            };
+        };
+        solver.solve();
+        let sol = &solver.solution;
+        let ok = matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
+            && sol.x.iter().all(|v| v.is_finite())
+            && sol.z.iter().all(|v| v.is_finite());
+        if ok {
+            self.x.copy_from_slice(&sol.x);
+            self.y.copy_from_slice(&sol.z);
+        }
+        QpOutcome {
+            ok,
+            iterations: sol.iterations,
+        }
+    }
+}

@@ -1,0 +1,395 @@
+//! All NMPC options in one serde-able struct, with the seed's preset ([`NmpcSettings::paper`]) and
+//! the project's tuned preset ([`NmpcSettings::tuned`]).
+//!
+//! Every default lives in exactly one place: the `Default` impls below (which are the paper
+//! preset). The doc line of each field states meaning, unit and default.
+
+use quadnmpc_plant::{AttitudeRef, Integrator, NU, NX};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{NmpcError, Result};
+
+/// What the input cost `‖U − U_ref‖²_R` is measured against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputCostRef {
+    /// `U_ref = 0`: the seed's cost on the absolute squared rotor speeds.
+    #[default]
+    Zero,
+    /// `U_ref = m·g/(4α)` on every rotor: the cost penalises deviation from hover thrust.
+    Hover,
+}
+
+/// Solve mode of the SQP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SqpMode {
+    /// Iterate until the KKT or step tolerance is met or `max_sqp_iterations` is reached.
+    #[default]
+    Full,
+    /// Real-time iteration: exactly one QP per control step (full step, no line search).
+    Rti,
+}
+
+/// Options passed to the Clarabel QP solver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QpSettings {
+    /// Maximum interior-point iterations per QP [-]. Default 50.
+    pub max_iter: u32,
+    /// Absolute duality-gap tolerance [cost units]. Default 1e-7.
+    pub tol_gap_abs: f64,
+    /// Relative duality-gap tolerance [-]. Default 1e-7.
+    pub tol_gap_rel: f64,
+    /// Primal/dual feasibility tolerance [-]. Default 1e-7.
+    pub tol_feas: f64,
+    /// Ruiz equilibration of the QP data (computed once, at solver setup) [-]. Default true.
+    pub equilibrate: bool,
+    /// Iterative refinement of each KKT solve [-]. Default false (measured: no accuracy loss).
+    pub iterative_refinement: bool,
+    /// Keep one Clarabel solver and overwrite its data (`update_A/q/b`) instead of rebuilding it
+    /// for every QP [-]. Default true.
+    pub reuse_solver: bool,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        Self {
+            max_iter: 50,
+            tol_gap_abs: 1e-7,
+            tol_gap_rel: 1e-7,
+            tol_feas: 1e-7,
+            equilibrate: true,
+            iterative_refinement: false,
+            reuse_solver: true,
+        }
+    }
+}
+
+/// Offset-free tracking: a disturbance observer estimating a constant external wrench from the
+/// one-step prediction error of the previously applied input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorSettings {
+    /// Estimate a constant external force and feed it to the prediction model [-]. Default false.
+    pub enabled: bool,
+    /// Also estimate a constant body torque [-]. Default false.
+    pub estimate_torque: bool,
+    /// Observer gain in (0, 1]: fraction of the one-step innovation added per step (1 = deadbeat)
+    /// [-]. Default 0.7.
+    pub gain: f64,
+    /// Saturation of each force component of the estimate [N]. Default 50.
+    pub max_force: f64,
+    /// Saturation of each torque component of the estimate [N·m]. Default 10.
+    pub max_torque: f64,
+}
+
+impl Default for EstimatorSettings {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            estimate_torque: false,
+            gain: 0.7,
+            max_force: 50.0,
+            max_torque: 10.0,
+        }
+    }
+}
+
+/// Optional soft state/input constraints, each relaxed by a non-negative slack per stage so the
+/// QP always stays feasible. A slack `s` costs `l1_weight·s + l2_weight·s²` in the objective.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SoftConstraints {
+    /// Tilt limit `|φ|, |θ| ≤ tilt_max` on every predicted state [rad]. Default None (off).
+    pub tilt_max: Option<f64>,
+    /// Altitude floor `z ≥ altitude_min` on every predicted state [m]. Default None (off).
+    pub altitude_min: Option<f64>,
+    /// Input-rate limit `|U(k) − U(k−1)| ≤ input_rate_max·T` per rotor, with `U(−1)` the input
+    /// applied last [rad²/s³]. Default None (off).
+    pub input_rate_max: Option<f64>,
+    /// Linear (exact-penalty) slack weight [cost units per slack unit]. Default 1e3.
+    pub l1_weight: f64,
+    /// Quadratic slack weight [cost units per slack unit²]. Default 1e2.
+    pub l2_weight: f64,
+}
+
+impl Default for SoftConstraints {
+    fn default() -> Self {
+        Self {
+            tilt_max: None,
+            altitude_min: None,
+            input_rate_max: None,
+            l1_weight: 1e3,
+            l2_weight: 1e2,
+        }
+    }
+}
+
+impl SoftConstraints {
+    /// Number of slack variables per stage implied by the enabled constraints.
+    pub fn slacks_per_stage(&self) -> usize {
+        usize::from(self.tilt_max.is_some())
+            + usize::from(self.altitude_min.is_some())
+            + usize::from(self.input_rate_max.is_some())
+    }
+}
+
+/// Every option of the NMPC. `Default` is the seed's preset ([`NmpcSettings::paper`]).
+///
+/// ```
+/// use quadnmpc_nmpc::NmpcSettings;
+/// let s = NmpcSettings::tuned();
+/// assert!(s.validate().is_ok());
+/// let json = serde_json::to_string(&s).unwrap();
+/// let back: NmpcSettings = serde_json::from_str(&json).unwrap();
+/// assert_eq!(back, s);
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NmpcSettings {
+    /// Prediction horizon N [steps]. Default 18 (seed).
+    pub horizon: usize,
+    /// Sampling time T of the prediction model and the controller [s]. Default 0.1 (seed).
+    pub dt: f64,
+    /// Integrator of the prediction model `X(k+1) = f(X(k), U(k))`. Default Euler (seed).
+    pub integrator: Integrator,
+    /// Integration substeps per sampling time in the prediction model [-]. Default 1.
+    pub substeps: usize,
+    /// Diagonal of the state weight Q over `[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]`
+    /// [1/m², 1/rad², s²/m², s²/rad²]. Default `[5, 5, 5, 1, 1, 1, 0, …, 0]` (seed).
+    pub q_diag: [f64; NX],
+    /// Multiplier of Q at the last stage i = N [-]. Default 1 (seed: same Q on every stage).
+    pub terminal_scale: f64,
+    /// Diagonal of the input weight R [1/(rad²/s²)²]. Default `[0.1; 4]` (seed).
+    pub r_diag: [f64; NU],
+    /// What the input cost is measured against. Default `Zero` (seed: absolute U).
+    pub input_cost_ref: InputCostRef,
+    /// Attitude part of the reference states. Default `Zero` (seed: φ = θ = 0, rates 0).
+    pub attitude_ref: AttitudeRef,
+    /// Lower input bound U_min per rotor [rad²/s²]. Default `[0; 4]` (seed).
+    pub u_min: [f64; NU],
+    /// Upper input bound U_max per rotor [rad²/s²]. Default `[100; 4]` (seed).
+    pub u_max: [f64; NU],
+    /// Full SQP or real-time iteration. Default `Full`.
+    pub mode: SqpMode,
+    /// Maximum SQP iterations (QPs) per solve in `Full` mode [-]. Default 10.
+    pub max_sqp_iterations: u32,
+    /// Scaled KKT tolerance (stationarity / (1 + ‖q‖∞), defects, complementarity) [-]. Default 1e-6.
+    pub tol_kkt: f64,
+    /// Step tolerance on `‖α·Δz‖∞` [mixed units: m, rad, m/s, rad/s, rad²/s²]. Default 1e-6.
+    pub tol_step: f64,
+    /// Backtracking line search on the ℓ1 merit `J + μ‖defects‖₁` in `Full` mode [-]. Default true.
+    pub line_search: bool,
+    /// Armijo sufficient-decrease constant [-]. Default 1e-4.
+    pub armijo: f64,
+    /// Backtracking factor of the line search [-]. Default 0.5.
+    pub backtrack: f64,
+    /// Smallest step length tried by the line search [-]. Default 1/64.
+    pub min_step: f64,
+    /// Initialise each solve from the previous solution shifted by one step [-]. Default true.
+    pub warm_start: bool,
+    /// Offset-free disturbance estimation. Default off.
+    pub estimator: EstimatorSettings,
+    /// Optional soft constraints. Default none.
+    pub soft: SoftConstraints,
+    /// Clarabel options.
+    pub qp: QpSettings,
+}
+
+impl Default for NmpcSettings {
+    fn default() -> Self {
+        let mut q_diag = [0.0; NX];
+        q_diag[..3].copy_from_slice(&[5.0; 3]);
+        q_diag[3..6].copy_from_slice(&[1.0; 3]);
+        Self {
+            horizon: 18,
+            dt: 0.1,
+            integrator: Integrator::Euler,
+            substeps: 1,
+            q_diag,
+            terminal_scale: 1.0,
+            r_diag: [0.1; NU],
+            input_cost_ref: InputCostRef::Zero,
+            attitude_ref: AttitudeRef::Zero,
+            u_min: [0.0; NU],
+            u_max: [100.0; NU],
+            mode: SqpMode::Full,
+            max_sqp_iterations: 10,
+            tol_kkt: 1e-6,
+            tol_step: 1e-6,
+            line_search: true,
+            armijo: 1e-4,
+            backtrack: 0.5,
+            min_step: 1.0 / 64.0,
+            warm_start: true,
+            estimator: EstimatorSettings::default(),
+            soft: SoftConstraints::default(),
+            qp: QpSettings::default(),
+        }
+    }
+}
+
+impl NmpcSettings {
+    /// The seed paper's OCP exactly: N = 18, T = 0.1 s, one Euler step per stage,
+    /// Q = diag(5,5,5,1,1,1, 0…), R = 0.1·I on absolute U, U ∈ [0, 100]⁴, zero attitude reference.
+    pub fn paper() -> Self {
+        Self::default()
+    }
+
+    /// The project's tuned preset (see `rust/nmpc/ABLATION.md` for the effect of each option):
+    ///
+    /// * (a) RK4 prediction model with 2 substeps per T;
+    /// * (b) input cost around hover thrust;
+    /// * (c) flat (differential-flatness) attitude references;
+    /// * (d) velocity and rate weights, heavier position weights;
+    /// * (e) offset-free tracking with a force + torque disturbance observer;
+    /// * (f) soft tilt limit of 0.6 rad (inactive on the seed's tasks; a safety net).
+    pub fn tuned() -> Self {
+        Self {
+            integrator: Integrator::Rk4,
+            substeps: 2,
+            q_diag: [
+                200.0, 200.0, 200.0, 5.0, 5.0, 5.0, 10.0, 10.0, 10.0, 0.5, 0.5, 0.5,
+            ],
+            terminal_scale: 1.0,
+            r_diag: [0.05; NU],
+            input_cost_ref: InputCostRef::Hover,
+            attitude_ref: AttitudeRef::Flat,
+            estimator: EstimatorSettings {
+                enabled: true,
+                estimate_torque: true,
+                ..EstimatorSettings::default()
+            },
+            soft: SoftConstraints {
+                tilt_max: Some(0.6),
+                ..SoftConstraints::default()
+            },
+            ..Self::default()
+        }
+    }
+
+    /// The same settings in real-time-iteration mode (one QP per step).
+    pub fn rti(mut self) -> Self {
+        self.mode = SqpMode::Rti;
+        self
+    }
+
+    /// Check every field; returns the first violation.
+    pub fn validate(&self) -> Result<()> {
+        fn bad(name: &'static str, value: f64, reason: &'static str) -> Result<()> {
+            Err(NmpcError::InvalidSetting {
+                name,
+                value,
+                reason,
+            })
+        }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        if self.horizon == 0 || self.horizon > 1000 {
+            return bad("horizon", self.horizon as f64, "must be in 1..=1000");
+        }
+        if !pos(self.dt) {
+            return bad("dt", self.dt, "must be finite and > 0");
+        }
+        if self.substeps == 0 || self.substeps > 1000 {
+            return bad("substeps", self.substeps as f64, "must be in 1..=1000");
+        }
+        if let Some(v) = self.q_diag.iter().find(|v| !nonneg(**v)) {
+            return bad("q_diag", *v, "entries must be finite and >= 0");
+        }
+        if !nonneg(self.terminal_scale) {
+            return bad("terminal_scale", self.terminal_scale, "must be finite and >= 0");
+        }
+        if let Some(v) = self.r_diag.iter().find(|v| !pos(**v)) {
+            return bad("r_diag", *v, "entries must be finite and > 0");
+        }
+        for j in 0..NU {
+            if !self.u_min[j].is_finite() || !self.u_max[j].is_finite() {
+                return bad("u_min/u_max", f64::NAN, "bounds must be finite");
+            }
+            if self.u_min[j] >= self.u_max[j] {
+                return bad("u_min", self.u_min[j], "must be < u_max");
+            }
+        }
+        if self.max_sqp_iterations == 0 {
+            return bad("max_sqp_iterations", 0.0, "must be >= 1");
+        }
+        if !pos(self.tol_kkt) {
+            return bad("tol_kkt", self.tol_kkt, "must be finite and > 0");
+        }
+        if !pos(self.tol_step) {
+            return bad("tol_step", self.tol_step, "must be finite and > 0");
+        }
+        if !(self.armijo > 0.0 && self.armijo < 0.5) {
+            return bad("armijo", self.armijo, "must be in (0, 0.5)");
+        }
+        if !(self.backtrack > 0.0 && self.backtrack < 1.0) {
+            return bad("backtrack", self.backtrack, "must be in (0, 1)");
+        }
+        if !(self.min_step > 0.0 && self.min_step <= 1.0) {
+            return bad("min_step", self.min_step, "must be in (0, 1]");
+        }
+        let e = &self.estimator;
+        if !(e.gain > 0.0 && e.gain <= 1.0) {
+            return bad("estimator.gain", e.gain, "must be in (0, 1]");
+        }
+        if !nonneg(e.max_force) {
+            return bad("estimator.max_force", e.max_force, "must be finite and >= 0");
+        }
+        if !nonneg(e.max_torque) {
+            return bad("estimator.max_torque", e.max_torque, "must be finite and >= 0");
+        }
+        let s = &self.soft;
+        if let Some(v) = s.tilt_max {
+            if !(v > 0.0 && v < std::f64::consts::FRAC_PI_2) {
+                return bad("soft.tilt_max", v, "must be in (0, π/2)");
+            }
+        }
+        if let Some(v) = s.altitude_min {
+            if !v.is_finite() {
+                return bad("soft.altitude_min", v, "must be finite");
+            }
+        }
+        if let Some(v) = s.input_rate_max {
+            if !pos(v) {
+                return bad("soft.input_rate_max", v, "must be finite and > 0");
+            }
+        }
+        if !nonneg(s.l1_weight) {
+            return bad("soft.l1_weight", s.l1_weight, "must be finite and >= 0");
+        }
+        if !pos(s.l2_weight) {
+            return bad("soft.l2_weight", s.l2_weight, "must be finite and > 0");
+        }
+        let q = &self.qp;
+        if q.max_iter == 0 {
+            return bad("qp.max_iter", 0.0, "must be >= 1");
+        }
+        for (name, v) in [
+            ("qp.tol_gap_abs", q.tol_gap_abs),
+            ("qp.tol_gap_rel", q.tol_gap_rel),
+            ("qp.tol_feas", q.tol_feas),
+        ] {
+            if !pos(v) {
+                return bad(name, v, "must be finite and > 0");
+            }
+        }
+        Ok(())
+    }
+
+    /// Controller name: `nmpc-paper`, `nmpc-tuned`, their `-rti` variants, or `nmpc-custom`.
+    pub fn preset_name(&self) -> &'static str {
+        if *self == Self::paper() {
+            "nmpc-paper"
+        } else if *self == Self::tuned() {
+            "nmpc-tuned"
+        } else if *self == Self::paper().rti() {
+            "nmpc-paper-rti"
+        } else if *self == Self::tuned().rti() {
+            "nmpc-tuned-rti"
+        } else {
+            "nmpc-custom"
+        }
+    }
+}
