@@ -1,3 +1,24 @@
 //! # quadnmpc-env
 //!
-//! Batched environment core (work in progress).
+//! The reinforcement-learning environment of quadnmpc in pure Rust: `n` quadcopters of the seed
+//! paper tracking the seed's references, stepped together on contiguous `[n, …]` buffers
+//! ([`BatchEnv`]). The Python Gymnasium environments (`quadnmpc.envs.QuadEnv`, the vector env and
+//! the Stable-Baselines3 `VecEnv`) are thin layers over it; a single environment is a batch of one.
+//!
+//! * [`config`] — every setting with its default ([`EnvConfig`]);
+//! * [`batch`] — the batch itself: reset, step, autoreset, per-env RNG;
+//!
+//! Observation row (f32, `12 + 3K` values, `t` the episode time, `p_r`/`v_r` the reference):
+//! `[p − p_r(t), φ, θ, ψ, v − v_r(t), φ̇, θ̇, ψ̇, p_r(t + T_l) − p, …, p_r(t + K·T_l) − p]`
+//! with `T_l = lookahead_stride · dt`.
+
+pub mod batch;
+pub mod config;
+pub mod error;
+
+pub use batch::{BatchEnv, DoneReason, NA, NCOST};
+pub use config::{
+    ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
+    InitConfig, RewardConfig, Task, TerminationConfig,
+};
+pub use error::{EnvError, Result};

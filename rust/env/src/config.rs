@@ -1,0 +1,513 @@
+//! Settings of a batch of environments: task, observation, action map, reward, termination,
+//! initial-state distribution, disturbances, domain randomisation and autoreset.
+//!
+//! Every default lives in the [`Default`] impls of this module (and nowhere else); the Python
+//! environment passes its constructor arguments through unchanged.
+
+use quadnmpc_plant::{Integrator, QuadParams, Reference};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{EnvError, Result};
+
+/// The reference trajectory of a task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Task {
+    /// The seed's climbing spiral `x = sin t, y = cos t, z = t`.
+    Spiral,
+    /// The seed's horizontal figure-8 `x = sin t, y = sin t cos t, z = 1`.
+    #[default]
+    Figure8,
+    /// Hover at `(0, 0, 1)` m with zero yaw.
+    Hover,
+}
+
+impl Task {
+    /// Parse `"spiral"`, `"figure8"` (also `"figure-8"`, `"figure_8"`) or `"hover"`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name.to_ascii_lowercase().as_str() {
+            "spiral" => Ok(Self::Spiral),
+            "figure8" | "figure-8" | "figure_8" => Ok(Self::Figure8),
+            "hover" => Ok(Self::Hover),
+            _ => Err(EnvError::InvalidConfig {
+                name: "task",
+                value: name.to_string(),
+                reason: "expected spiral, figure8 or hover",
+            }),
+        }
+    }
+
+    /// Lower-case name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Spiral => "spiral",
+            Self::Figure8 => "figure8",
+            Self::Hover => "hover",
+        }
+    }
+
+    /// The plant crate's reference of this task.
+    pub fn reference(&self) -> Reference {
+        match self {
+            Self::Spiral => Reference::Spiral,
+            Self::Figure8 => Reference::Figure8,
+            Self::Hover => Reference::hover(nalgebra::Vector3::new(0.0, 0.0, 1.0), 0.0),
+        }
+    }
+
+    /// True if the reference is 2π-periodic in the horizontal plane (a phase means something).
+    pub fn is_periodic(&self) -> bool {
+        !matches!(self, Self::Hover)
+    }
+}
+
+/// How an action is mapped onto the rotor inputs `U = w²`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMode {
+    /// `a ∈ [−1, 1]⁴`, per rotor piecewise linear: −1 → `u_min`, 0 → nominal hover input,
+    /// +1 → `u_max`; values outside [−1, 1] are clipped.
+    #[default]
+    Normalized,
+    /// `a = U` itself, clipped to `[u_min, u_max]`.
+    Raw,
+}
+
+impl ActionMode {
+    /// Parse `"normalized"` (also `"normalised"`) or `"raw"`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name.to_ascii_lowercase().as_str() {
+            "normalized" | "normalised" => Ok(Self::Normalized),
+            "raw" => Ok(Self::Raw),
+            _ => Err(EnvError::InvalidConfig {
+                name: "action_mode",
+                value: name.to_string(),
+                reason: "expected normalized or raw",
+            }),
+        }
+    }
+}
+
+/// What happens to a sub-environment that terminated or was truncated (Gymnasium's
+/// `AutoresetMode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AutoresetMode {
+    /// Nothing: the caller resets (the single environment).
+    #[default]
+    Disabled,
+    /// The next `step` resets the sub-environment, ignores its action and returns the reset
+    /// observation with reward 0 and both flags false.
+    NextStep,
+    /// The same `step` resets it: the terminal observation goes to the final-observation buffer
+    /// and the observation buffer holds the reset observation.
+    SameStep,
+}
+
+impl AutoresetMode {
+    /// Parse `"disabled"`, `"next_step"` or `"same_step"` (also Gymnasium's `"NextStep"`, ...).
+    pub fn parse(name: &str) -> Result<Self> {
+        match name.to_ascii_lowercase().replace('_', "").as_str() {
+            "disabled" => Ok(Self::Disabled),
+            "nextstep" => Ok(Self::NextStep),
+            "samestep" => Ok(Self::SameStep),
+            _ => Err(EnvError::InvalidConfig {
+                name: "autoreset_mode",
+                value: name.to_string(),
+                reason: "expected disabled, next_step or same_step",
+            }),
+        }
+    }
+}
+
+/// Reward weights: `reward = −scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU) − penalty·terminated`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Diagonal of `Q_p` on the position error [1/m²]. Default the seed's `[5, 5, 5]`.
+    pub q_position: [f64; 3],
+    /// Diagonal of `Q_a` on the attitude error `(φ, θ, ψ − ψ_ref)` [1/rad²]. Default the seed's
+    /// `[1, 1, 1]`.
+    pub q_attitude: [f64; 3],
+    /// Weight `r` of `R = r·I` on the absolute input `U` [(s²/rad²)²]. Default the seed's 0.1.
+    pub r_input: f64,
+    /// Multiplier from stage cost to reward. Default 0.01, which keeps the per-step reward of a
+    /// hovering vehicle near −0.1 and of a good tracker within [−1, 0].
+    pub scale: f64,
+    /// Extra reward subtracted on the step that terminates (not on truncation). Default 10.
+    pub termination_penalty: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            q_position: [5.0, 5.0, 5.0],
+            q_attitude: [1.0, 1.0, 1.0],
+            r_input: 0.1,
+            scale: 0.01,
+            termination_penalty: 10.0,
+        }
+    }
+}
+
+/// Termination limits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TerminationConfig {
+    /// Largest tilt `acos(cos φ cos θ)` [rad] before the episode terminates. Default 1.4
+    /// (about 80°).
+    pub max_tilt: f64,
+    /// Largest distance to the reference position [m] before the episode terminates. Default 5.
+    pub max_position_error: f64,
+}
+
+impl Default for TerminationConfig {
+    fn default() -> Self {
+        Self {
+            max_tilt: 1.4,
+            max_position_error: 5.0,
+        }
+    }
+}
+
+/// Initial-state distribution.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InitConfig {
+    /// `false`: the seed's `X(0) = 0` at phase 0 (evaluation). `true`: the state is drawn
+    /// uniformly around the reference state at a random phase (training). Default `false`.
+    pub randomize: bool,
+    /// Half-width of the uniform position offset per axis [m]. Default 0.5.
+    pub position: f64,
+    /// Half-width of the uniform roll/pitch/yaw offset [rad]. Default 0.2.
+    pub attitude: f64,
+    /// Half-width of the uniform velocity offset per axis [m/s]. Default 0.5.
+    pub velocity: f64,
+    /// Half-width of the uniform Euler-rate offset per axis [rad/s]. Default 0.2.
+    pub rates: f64,
+    /// With `randomize`, draw the trajectory phase uniformly in [0, 2π) s (periodic tasks only).
+    /// Default `true`.
+    pub random_phase: bool,
+}
+
+impl Default for InitConfig {
+    fn default() -> Self {
+        Self {
+            randomize: false,
+            position: 0.5,
+            attitude: 0.2,
+            velocity: 0.5,
+            rates: 0.2,
+            random_phase: true,
+        }
+    }
+}
+
+/// External forces. All are forces in the inertial frame [N]; any combination may be active.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// The seed's step: `Some((t_start [s], force [N]))`. The seed's is `(15, [5, 0, 0])`
+    /// ([`DisturbanceConfig::SEED_STEP`]). Default `None`.
+    pub step: Option<(f64, [f64; 3])>,
+    /// Constant wind: magnitude drawn uniformly in `[lo, hi]` [N] at reset, horizontal direction
+    /// uniform. Default `None`.
+    pub wind: Option<(f64, f64)>,
+    /// Random gusts: a piecewise-constant schedule drawn at reset.
+    pub gusts: Option<GustConfig>,
+}
+
+impl DisturbanceConfig {
+    /// The seed's disturbance: 5 N along +x from t = 15 s.
+    pub const SEED_STEP: (f64, [f64; 3]) = (15.0, [5.0, 0.0, 0.0]);
+}
+
+/// Gust schedule: segments of uniform random duration; each is calm with probability
+/// `calm_probability`, otherwise a force of uniform magnitude in `[0, max_force]` [N] in a uniform
+/// random direction (3-D).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GustConfig {
+    /// Largest gust force [N]. Default 3.
+    pub max_force: f64,
+    /// Shortest segment [s]. Default 0.5.
+    pub min_duration: f64,
+    /// Longest segment [s]. Default 2.
+    pub max_duration: f64,
+    /// Probability that a segment is calm. Default 0.5.
+    pub calm_probability: f64,
+}
+
+impl Default for GustConfig {
+    fn default() -> Self {
+        Self {
+            max_force: 3.0,
+            min_duration: 0.5,
+            max_duration: 2.0,
+            calm_probability: 0.5,
+        }
+    }
+}
+
+/// Domain randomisation: multiplicative factors on the nominal parameters, each drawn uniformly
+/// in `[lo, hi]` at every reset. `(1, 1)` (the default for each) switches a factor off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DomainRandomization {
+    /// Factor on the mass `m`. Default `(1, 1)`.
+    pub mass: (f64, f64),
+    /// Factor on each of `Ix`, `Iy`, `Iz`, drawn independently. Default `(1, 1)`.
+    pub inertia: (f64, f64),
+    /// Factor on the thrust coefficient `α`. Default `(1, 1)`.
+    pub thrust_coeff: (f64, f64),
+    /// Factor on the drag coefficient `β`. Default `(1, 1)`.
+    pub drag_coeff: (f64, f64),
+}
+
+impl Default for DomainRandomization {
+    fn default() -> Self {
+        Self {
+            mass: (1.0, 1.0),
+            inertia: (1.0, 1.0),
+            thrust_coeff: (1.0, 1.0),
+            drag_coeff: (1.0, 1.0),
+        }
+    }
+}
+
+impl DomainRandomization {
+    /// True if every factor is fixed at 1 (no draw changes the parameters).
+    pub fn is_off(&self) -> bool {
+        [self.mass, self.inertia, self.thrust_coeff, self.drag_coeff]
+            .iter()
+            .all(|&(lo, hi)| lo == 1.0 && hi == 1.0)
+    }
+}
+
+/// All settings of a [`crate::BatchEnv`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Reference trajectory. Default [`Task::Figure8`].
+    pub task: Task,
+    /// Control period `T` [s]. Default the seed's 0.1.
+    pub dt: f64,
+    /// Plant integration substeps per control period. Default 4 (the plant crate's default).
+    pub substeps: usize,
+    /// Integration method of each substep. Default RK4.
+    pub integrator: Integrator,
+    /// Truncate after this many steps (0: never). Default 300 (30 s at T = 0.1 s).
+    pub max_episode_steps: u32,
+    /// Number `K` of future reference positions in the observation. Default 5.
+    pub lookahead: usize,
+    /// Spacing of the look-ahead points in control periods. Default 1.
+    pub lookahead_stride: usize,
+    /// Action map. Default [`ActionMode::Normalized`].
+    pub action_mode: ActionMode,
+    /// Lower input bound `U_min` per rotor [rad²/s²]. Default the seed's 0.
+    pub u_min: f64,
+    /// Upper input bound `U_max` per rotor [rad²/s²]. Default the seed's 100.
+    pub u_max: f64,
+    /// Nominal physical parameters (before domain randomisation). Default the seed's table.
+    pub params: QuadParams,
+    /// Reward weights.
+    pub reward: RewardConfig,
+    /// Termination limits.
+    pub termination: TerminationConfig,
+    /// Initial-state distribution.
+    pub init: InitConfig,
+    /// External forces.
+    pub disturbance: DisturbanceConfig,
+    /// Parameter randomisation.
+    pub randomization: DomainRandomization,
+    /// Autoreset behaviour. Default [`AutoresetMode::Disabled`].
+    pub autoreset: AutoresetMode,
+    /// Batches of at least this many envs are stepped in parallel with rayon. Default 256.
+    pub parallel_threshold: usize,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            task: Task::default(),
+            dt: 0.1,
+            substeps: 4,
+            integrator: Integrator::Rk4,
+            max_episode_steps: 300,
+            lookahead: 5,
+            lookahead_stride: 1,
+            action_mode: ActionMode::default(),
+            u_min: 0.0,
+            u_max: 100.0,
+            params: QuadParams::default(),
+            reward: RewardConfig::default(),
+            termination: TerminationConfig::default(),
+            init: InitConfig::default(),
+            disturbance: DisturbanceConfig::default(),
+            randomization: DomainRandomization::default(),
+            autoreset: AutoresetMode::default(),
+            parallel_threshold: 256,
+        }
+    }
+}
+
+fn bad(name: &'static str, value: impl std::fmt::Debug, reason: &'static str) -> EnvError {
+    EnvError::InvalidConfig {
+        name,
+        value: format!("{value:?}"),
+        reason,
+    }
+}
+
+fn check_range(name: &'static str, (lo, hi): (f64, f64), min: f64) -> Result<()> {
+    if !(lo.is_finite() && hi.is_finite() && lo >= min && lo <= hi) {
+        return Err(bad(
+            name,
+            (lo, hi),
+            "must be a finite range lo <= hi within the domain",
+        ));
+    }
+    Ok(())
+}
+
+impl EnvConfig {
+    /// Length of one observation row: `12 + 3·lookahead`.
+    pub fn obs_dim(&self) -> usize {
+        12 + 3 * self.lookahead
+    }
+
+    /// Nominal hover input `m·g/(4α)` [rad²/s²] that action 0 maps onto.
+    pub fn hover_input(&self) -> f64 {
+        self.params.hover_input()
+    }
+
+    /// Check every setting; returns the first problem found.
+    pub fn validate(&self) -> Result<()> {
+        self.params.validate()?;
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(bad("dt", self.dt, "must be finite and > 0"));
+        }
+        if self.substeps == 0 || self.substeps > 10_000 {
+            return Err(bad("substeps", self.substeps, "must be in 1..=10000"));
+        }
+        if self.lookahead > 100 || self.lookahead_stride == 0 {
+            return Err(bad(
+                "lookahead",
+                (self.lookahead, self.lookahead_stride),
+                "lookahead must be <= 100 and lookahead_stride >= 1",
+            ));
+        }
+        let hover = self.hover_input();
+        if !(self.u_min.is_finite()
+            && self.u_max.is_finite()
+            && self.u_min < hover
+            && hover < self.u_max)
+        {
+            return Err(bad(
+                "u_min/u_max",
+                (self.u_min, self.u_max),
+                "must be finite with u_min < nominal hover input < u_max",
+            ));
+        }
+        let r = &self.reward;
+        let weights = r
+            .q_position
+            .iter()
+            .chain(r.q_attitude.iter())
+            .chain([&r.r_input, &r.scale]);
+        if weights.clone().any(|w| !w.is_finite() || *w < 0.0) {
+            return Err(bad(
+                "reward",
+                r,
+                "weights and scale must be finite and >= 0",
+            ));
+        }
+        if !r.termination_penalty.is_finite() {
+            return Err(bad(
+                "reward.termination_penalty",
+                r.termination_penalty,
+                "must be finite",
+            ));
+        }
+        let t = &self.termination;
+        if !(t.max_tilt > 0.0 && t.max_tilt <= std::f64::consts::PI) {
+            return Err(bad("termination.max_tilt", t.max_tilt, "must be in (0, π]"));
+        }
+        if t.max_position_error.is_nan() || t.max_position_error <= 0.0 {
+            return Err(bad(
+                "termination.max_position_error",
+                t.max_position_error,
+                "must be > 0 (may be infinite)",
+            ));
+        }
+        let i = &self.init;
+        if [i.position, i.attitude, i.velocity, i.rates]
+            .iter()
+            .any(|v| !v.is_finite() || *v < 0.0)
+        {
+            return Err(bad("init", i, "half-widths must be finite and >= 0"));
+        }
+        let d = &self.disturbance;
+        if let Some((t0, f)) = d.step {
+            if !t0.is_finite() || f.iter().any(|v| !v.is_finite()) {
+                return Err(bad(
+                    "disturbance.step",
+                    (t0, f),
+                    "time and force must be finite",
+                ));
+            }
+        }
+        if let Some(w) = d.wind {
+            check_range("disturbance.wind", w, 0.0)?;
+        }
+        if let Some(g) = d.gusts {
+            if !(g.max_force.is_finite()
+                && g.max_force >= 0.0
+                && g.min_duration.is_finite()
+                && g.min_duration >= self.dt.min(0.05)
+                && g.max_duration.is_finite()
+                && g.max_duration >= g.min_duration
+                && (0.0..=1.0).contains(&g.calm_probability))
+            {
+                return Err(bad(
+                    "disturbance.gusts",
+                    g,
+                    "need max_force >= 0, min(dt, 0.05) <= min_duration <= max_duration, \
+                     calm_probability in [0, 1]",
+                ));
+            }
+        }
+        let dr = &self.randomization;
+        check_range("randomization.mass", dr.mass, f64::MIN_POSITIVE)?;
+        check_range("randomization.inertia", dr.inertia, f64::MIN_POSITIVE)?;
+        check_range(
+            "randomization.thrust_coeff",
+            dr.thrust_coeff,
+            f64::MIN_POSITIVE,
+        )?;
+        check_range("randomization.drag_coeff", dr.drag_coeff, 0.0)?;
+        if self.parallel_threshold == 0 {
+            return Err(bad("parallel_threshold", 0, "must be >= 1"));
+        }
+        Ok(())
+    }
+
+    /// Episode horizon [s] that the gust schedule covers (the truncation time, or 300 control
+    /// periods when episodes are never truncated); the last segment holds after it.
+    pub fn gust_horizon(&self) -> f64 {
+        let steps = if self.max_episode_steps > 0 {
+            self.max_episode_steps
+        } else {
+            300
+        };
+        steps as f64 * self.dt
+    }
+
+    /// Capacity of one env's gust schedule.
+    pub fn gust_capacity(&self) -> usize {
+        match self.disturbance.gusts {
+            Some(g) => (self.gust_horizon() / g.min_duration).ceil() as usize + 2,
+            None => 0,
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! Scenario tests of the batch environment.
+
+use approx::assert_abs_diff_eq;
+use quadnmpc_env::{
+    ActionMode, AutoresetMode, BatchEnv, DomainRandomization, DoneReason, EnvConfig, EnvError,
+    GustConfig, Task,
+};
+use quadnmpc_plant::{AttitudeRef, QuadParams, Reference};
+
+/// A configuration that draws every random quantity.
+fn random_cfg(task: Task) -> EnvConfig {
+    let mut cfg = EnvConfig {
+        task,
+        ..EnvConfig::default()
+    };
+    cfg.init.randomize = true;
+    cfg.disturbance.step = Some((1.0, [5.0, 0.0, 0.0]));
+    cfg.disturbance.wind = Some((0.0, 2.0));
+    cfg.disturbance.gusts = Some(GustConfig::default());
+    cfg.randomization = DomainRandomization {
+        mass: (0.8, 1.2),
+        inertia: (0.8, 1.2),
+        thrust_coeff: (0.9, 1.1),
+        drag_coeff: (0.9, 1.1),
+    };
+    cfg
+}
+
+fn actions(n: usize, k: usize) -> Vec<f32> {
+    (0..n * 4)
+        .map(|j| (((j * 7 + k * 13) % 17) as f32 / 17.0 - 0.5) * 0.2)
+        .collect()
+}
+
+#[test]
+fn hover_action_keeps_the_seed_start_at_rest() {
+    let cfg = EnvConfig::default();
+    let mut env = BatchEnv::new(cfg.clone(), 2).unwrap();
+    env.reset(None).unwrap();
+    env.step(&[0.0; 8]).unwrap();
+    assert_abs_diff_eq!(
+        env.states()[..12].iter().map(|v| v.abs()).sum::<f64>(),
+        0.0,
+        epsilon = 1e-12
+    );
+    // Reward: −scale · (position cost against the figure-8 at t = 0.1 + input cost at hover).
+    let t: f64 = 0.1;
+    let p = [t.sin(), t.sin() * t.cos(), 1.0];
+    let cp: f64 = p.iter().map(|e| 5.0 * e * e).sum();
+    let h = QuadParams::default().hover_input();
+    let cu = 0.1 * 4.0 * h * h;
+    assert_abs_diff_eq!(env.costs()[0], cp, epsilon = 1e-12);
+    assert_abs_diff_eq!(env.costs()[2], cu, epsilon = 1e-12);
+    assert_abs_diff_eq!(env.rewards()[0], -0.01 * (cp + cu), epsilon = 1e-12);
+    assert_abs_diff_eq!(env.times()[0], 0.1, epsilon = 1e-15);
+}
+
+#[test]
+fn observation_matches_the_plant_reference() {
+    for task in [Task::Spiral, Task::Figure8, Task::Hover] {
+        let cfg = random_cfg(task);
+        let reference: Reference = task.reference();
+        let mut env = BatchEnv::new(cfg.clone(), 1).unwrap();
+        env.seed(&[7]).unwrap();
+        env.reset(None).unwrap();
+        for k in 0..20 {
+            env.step(&actions(1, k)).unwrap();
+        }
+        let x = env.states();
+        let t = env.phase(0).unwrap() + env.times()[0];
+        let r = reference.state(t, AttitudeRef::Zero, &cfg.params);
+        let o = env.observations();
+        assert_eq!(o.len(), 12 + 3 * cfg.lookahead);
+        for k in 0..3 {
+            assert_abs_diff_eq!(o[k] as f64, x[k] - r[k], epsilon = 1e-5);
+            assert_abs_diff_eq!(o[3 + k] as f64, x[3 + k], epsilon = 1e-6);
+            assert_abs_diff_eq!(o[6 + k] as f64, x[6 + k] - r[6 + k], epsilon = 1e-5);
+            assert_abs_diff_eq!(o[9 + k] as f64, x[9 + k], epsilon = 1e-6);
+        }
+        for j in 0..cfg.lookahead {
+            let pj = reference.sample(t + (j + 1) as f64 * cfg.dt).position;
+            for k in 0..3 {
+                assert_abs_diff_eq!(o[12 + 3 * j + k] as f64, pj[k] - x[k], epsilon = 1e-5);
+            }
+        }
+    }
+}
+
+#[test]
+fn batch_equals_single_envs_bit_for_bit_across_autoresets() {
+    let mut cfg = random_cfg(Task::Figure8);
+    cfg.max_episode_steps = 15;
+    cfg.autoreset = AutoresetMode::SameStep;
+    let n = 5;
+    let seeds: Vec<u64> = (100..100 + n as u64).collect();
+    let mut batch = BatchEnv::new(cfg.clone(), n).unwrap();
+    batch.seed(&seeds).unwrap();
+    batch.reset(None).unwrap();
+    let mut singles: Vec<BatchEnv> = seeds
+        .iter()
+        .map(|&s| {
+            let mut e = BatchEnv::new(cfg.clone(), 1).unwrap();
+            e.seed(&[s]).unwrap();
+            e.reset(None).unwrap();
+            e
+        })
+        .collect();
+    for k in 0..40 {
+        let a = actions(n, k);
+        batch.step(&a).unwrap();
+        for (i, e) in singles.iter_mut().enumerate() {
+            e.step(&a[i * 4..(i + 1) * 4]).unwrap();
+            let d = e.obs_dim();
+            assert_eq!(e.observations(), &batch.observations()[i * d..(i + 1) * d]);
+            assert_eq!(e.states(), &batch.states()[i * 12..(i + 1) * 12]);
+            assert_eq!(e.rewards()[0].to_bits(), batch.rewards()[i].to_bits());
+            assert_eq!(e.truncated()[0], batch.truncated()[i]);
+        }
+    }
+}
+
+#[test]
+fn parallel_and_sequential_paths_agree() {
+    let cfg = random_cfg(Task::Spiral);
+    let n = 300;
+    let seeds: Vec<u64> = (0..n as u64).collect();
+    let mut seq = BatchEnv::new(
+        EnvConfig {
+            parallel_threshold: 100_000,
+            ..cfg.clone()
+        },
+        n,
+    )
+    .unwrap();
+    let mut par = BatchEnv::new(
+        EnvConfig {
+            parallel_threshold: 1,
+            ..cfg
+        },
+        n,
+    )
+    .unwrap();
+    for e in [&mut seq, &mut par] {
+        e.seed(&seeds).unwrap();
+        e.reset(None).unwrap();
+    }
+    for k in 0..30 {
+        let a = actions(n, k);
+        seq.step(&a).unwrap();
+        par.step(&a).unwrap();
+    }
+    assert_eq!(seq.states(), par.states());
+    assert_eq!(seq.observations(), par.observations());
+}
+
+#[test]
+fn same_seed_same_episode_and_unseeded_resets_continue_the_stream() {
+    let cfg = random_cfg(Task::Hover);
+    let mut a = BatchEnv::new(cfg.clone(), 1).unwrap();
+    let mut b = BatchEnv::new(cfg, 1).unwrap();
+    a.seed(&[42]).unwrap();
+    b.seed(&[42]).unwrap();
+    a.reset(None).unwrap();
+    b.reset(None).unwrap();
+    assert_eq!(a.states(), b.states());
+    let first = a.states().to_vec();
+    a.reset(None).unwrap();
+    assert_ne!(a.states(), &first[..]);
+    b.reset(None).unwrap();
+    assert_eq!(a.states(), b.states());
+    assert_eq!(a.params(0).unwrap(), b.params(0).unwrap());
+}
+
+#[test]
+fn next_step_autoreset_ignores_the_action_and_returns_zero_reward() {
+    let cfg = EnvConfig {
+        max_episode_steps: 3,
+        autoreset: AutoresetMode::NextStep,
+        ..EnvConfig::default()
+    };
+    let mut env = BatchEnv::new(cfg, 1).unwrap();
+    env.reset(None).unwrap();
+    for _ in 0..3 {
+        env.step(&[0.1; 4]).unwrap();
+    }
+    assert!(env.truncated()[0] && !env.terminated()[0]);
+    assert!(env.pending_reset(0).unwrap());
+    env.step(&[1.0; 4]).unwrap();
+    assert_eq!(env.rewards()[0], 0.0);
+    assert!(!env.truncated()[0]);
+    assert_eq!(env.step_counts()[0], 0);
+    assert!(env.states().iter().all(|&v| v == 0.0));
+}
+
+#[test]
+fn same_step_autoreset_keeps_the_terminal_observation() {
+    let cfg = EnvConfig {
+        max_episode_steps: 2,
+        autoreset: AutoresetMode::SameStep,
+        ..EnvConfig::default()
+    };
+    let mut env = BatchEnv::new(cfg, 1).unwrap();
+    env.reset(None).unwrap();
+    env.step(&[0.5; 4]).unwrap();
+    env.step(&[0.5; 4]).unwrap();
+    assert!(env.truncated()[0]);
+    assert_eq!(env.step_counts()[0], 0);
+    assert!(env.final_observations()[2] > 0.0); // full thrust: above the reference z = 1
+    assert_eq!(env.observations()[2], -1.0); // reset to X(0) = 0
+    assert_ne!(env.final_observations(), env.observations());
+    assert!(env.rewards()[0] < 0.0);
+}
+
+#[test]
+fn termination_on_tilt_position_error_and_penalty() {
+    let mut env = BatchEnv::new(EnvConfig::default(), 1).unwrap();
+    env.reset(None).unwrap();
+    let mut x = [0.0; 12];
+    x[3] = 1.5;
+    env.set_state(0, &x).unwrap();
+    env.step(&[0.0; 4]).unwrap();
+    assert!(env.terminated()[0]);
+    assert_eq!(env.done_reason(0).unwrap(), DoneReason::Tilt);
+    let c = env.costs();
+    assert_abs_diff_eq!(
+        env.rewards()[0],
+        -0.01 * (c[0] + c[1] + c[2]) - 10.0,
+        epsilon = 1e-12
+    );
+    env.reset(None).unwrap();
+    env.set_state(0, &[9.0, 0., 0., 0., 0., 0., 0., 0., 0., 0., 0., 0.])
+        .unwrap();
+    env.step(&[0.0; 4]).unwrap();
+    assert_eq!(env.done_reason(0).unwrap(), DoneReason::PositionError);
+}
+
+#[test]
+fn bad_actions_are_rejected_and_change_nothing() {
+    let mut env = BatchEnv::new(random_cfg(Task::Figure8), 3).unwrap();
+    assert!(matches!(env.step(&[0.0; 12]), Err(EnvError::State(_))));
+    env.reset(None).unwrap();
+    env.step(&actions(3, 0)).unwrap();
+    let before = env.states().to_vec();
+    let mut a = actions(3, 1);
+    a[6] = f32::NAN;
+    match env.step(&a) {
+        Err(EnvError::NonFiniteAction {
+            env: 1,
+            component: 2,
+            ..
+        }) => {}
+        other => panic!("unexpected {other:?}"),
+    }
+    assert!(matches!(env.step(&[0.0; 8]), Err(EnvError::Shape { .. })));
+    assert_eq!(env.states(), &before[..]);
+}
+
+#[test]
+fn action_map_is_piecewise_linear_and_invertible() {
+    let env = BatchEnv::new(EnvConfig::default(), 1).unwrap();
+    let h = QuadParams::default().hover_input();
+    let u = env.action_to_input(&[-1.0, 0.0, 1.0, 7.0]);
+    assert_eq!(u, [0.0, h, 100.0, 100.0]);
+    let u = env.action_to_input(&[-0.5, 0.5, 0.25, -0.25]);
+    assert_abs_diff_eq!(u[0], 0.5 * h, epsilon = 1e-12);
+    assert_abs_diff_eq!(u[1], h + 0.5 * (100.0 - h), epsilon = 1e-12);
+    let a = env.input_to_action(&u);
+    assert_abs_diff_eq!(a[0], -0.5, epsilon = 1e-6);
+    assert_abs_diff_eq!(a[2], 0.25, epsilon = 1e-6);
+    let raw = BatchEnv::new(
+        EnvConfig {
+            action_mode: ActionMode::Raw,
+            ..EnvConfig::default()
+        },
+        1,
+    )
+    .unwrap();
+    assert_eq!(
+        raw.action_to_input(&[-3.0, 4.0, 50.0, 300.0]),
+        [0.0, 4.0, 50.0, 100.0]
+    );
+}
+
+#[test]
+fn seed_disturbance_step_pushes_along_x_from_15_s() {
+    let mut cfg = EnvConfig::default();
+    cfg.disturbance.step = Some((15.0, [5.0, 0.0, 0.0]));
+    let mut env = BatchEnv::new(cfg, 1).unwrap();
+    env.reset(None).unwrap();
+    for _ in 0..149 {
+        env.step(&[0.0; 4]).unwrap();
+    }
+    assert_eq!(env.disturbance_force(0).unwrap(), [0.0; 3]);
+    env.step(&[0.0; 4]).unwrap();
+    assert_eq!(env.disturbance_force(0).unwrap(), [5.0, 0.0, 0.0]);
+    env.step(&[0.0; 4]).unwrap();
+    assert!(env.states()[6] > 0.0);
+}
+
+#[test]
+fn invalid_settings_are_typed_errors() {
+    let bad = EnvConfig {
+        dt: -1.0,
+        ..EnvConfig::default()
+    };
+    assert!(matches!(
+        BatchEnv::new(bad, 1),
+        Err(EnvError::InvalidConfig { name: "dt", .. })
+    ));
+    assert!(BatchEnv::new(EnvConfig::default(), 0).is_err());
+    let mut cfg = EnvConfig::default();
+    cfg.randomization.mass = (1.2, 0.8);
+    assert!(BatchEnv::new(cfg, 1).is_err());
+}
