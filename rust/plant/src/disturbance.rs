@@ -58,9 +58,13 @@ impl Disturbance {
     }
 
     /// A constant wrench for all time (steady wind).
+    ///
+    /// The single segment starts at `f64::MIN` (finite, so the schedule survives a JSON round
+    /// trip; `-inf` serializes as `null`), hence [`Disturbance::onset`] is `Some(f64::MIN)` and the
+    /// metrics treat the run as nominal (no onset inside the run).
     pub fn constant(w: Wrench) -> Self {
         Self {
-            segments: vec![(f64::NEG_INFINITY, w)],
+            segments: vec![(f64::MIN, w)],
         }
     }
 

@@ -63,7 +63,17 @@ pub const PSI_DOT: usize = 11;
 
 /// Names of the state entries, in order.
 pub const STATE_NAMES: [&str; NX] = [
-    "x", "y", "z", "phi", "theta", "psi", "x_dot", "y_dot", "z_dot", "phi_dot", "theta_dot",
+    "x",
+    "y",
+    "z",
+    "phi",
+    "theta",
+    "psi",
+    "x_dot",
+    "y_dot",
+    "z_dot",
+    "phi_dot",
+    "theta_dot",
     "psi_dot",
 ];
 
@@ -101,7 +111,10 @@ impl Wrench {
 
     /// True if every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.force.iter().chain(self.torque.iter()).all(|v| v.is_finite())
+        self.force
+            .iter()
+            .chain(self.torque.iter())
+            .all(|v| v.is_finite())
     }
 }
 
@@ -117,13 +130,32 @@ pub fn thrust_and_moments(p: &QuadParams, u: &Input) -> [f64; 4] {
     ]
 }
 
-/// Inverse of [`thrust_and_moments`]: the input that produces `[F_z, M_x, M_y, M_z]`.
+/// Inverse of [`thrust_and_moments`]: the input that produces thrust `F_z` [N] and body moments
+/// `M_x, M_y, M_z` [N·m] (no bounds applied).
+///
+/// With `drag_coeff = 0` the yaw moment cannot be produced and `mz` is ignored.
+///
+/// ```
+/// use quadnmpc_plant::{mix, thrust_and_moments, QuadParams};
+/// let p = QuadParams::default();
+/// let u = mix(&p, 20.0, 0.5, -0.3, 0.2);
+/// let [f, mx, my, mz] = thrust_and_moments(&p, &u);
+/// approx::assert_abs_diff_eq!(f, 20.0, epsilon = 1e-12);
+/// approx::assert_abs_diff_eq!(mx, 0.5, epsilon = 1e-12);
+/// approx::assert_abs_diff_eq!(my, -0.3, epsilon = 1e-12);
+/// approx::assert_abs_diff_eq!(mz, 0.2, epsilon = 1e-12);
+/// ```
 #[inline]
 pub fn mix(p: &QuadParams, thrust: f64, mx: f64, my: f64, mz: f64) -> Input {
     let t = thrust / (4.0 * p.thrust_coeff);
     let r = mx / (2.0 * p.arm_length * p.thrust_coeff);
     let q = my / (2.0 * p.arm_length * p.thrust_coeff);
-    let y = mz / (4.0 * p.drag_coeff.max(f64::MIN_POSITIVE));
+    // Previously `mz / (4 · max(β, MIN_POSITIVE))`, which is infinite for β = 0.
+    let y = if p.drag_coeff > 0.0 {
+        mz / (4.0 * p.drag_coeff)
+    } else {
+        0.0
+    };
     Input::new(t + q + y, t - r - y, t - q + y, t + r - y)
 }
 

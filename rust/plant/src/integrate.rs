@@ -40,14 +40,7 @@ impl Integrator {
 
 /// One step of length `h` [s] with `u` and `w` held constant.
 #[inline]
-pub fn step(
-    method: Integrator,
-    p: &QuadParams,
-    x: &State,
-    u: &Input,
-    w: &Wrench,
-    h: f64,
-) -> State {
+pub fn step(method: Integrator, p: &QuadParams, x: &State, u: &Input, w: &Wrench, h: f64) -> State {
     match method {
         Integrator::Euler => x + dynamics(p, x, u, w) * h,
         Integrator::Rk4 => {

@@ -7,7 +7,10 @@
 //! * [`integrate`] — explicit Euler and RK4 maps with their Jacobians;
 //! * [`plant`] — the simulated plant (RK4 substeps, zero-order hold), single and batched;
 //! * [`disturbance`] — time-scheduled external wrenches, including the seed's 5 N step;
-//! * [`reference`] — spiral, figure-8, hover and sampled references with attitude references.
+//! * [`reference`] — spiral, figure-8, hover and sampled references with attitude references;
+//! * [`metrics`] — **the** definitions of the tracking and effort metrics;
+//! * [`sim`] — the closed loop ([`Controller`] trait, [`simulate`], [`SimResult`]);
+//! * [`pid`] — the cascaded PID baseline ([`Pid`], [`PidGains`]).
 //!
 //! State order everywhere: `X = [x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]`, z up (see [`dynamics`]).
 
@@ -15,9 +18,12 @@ pub mod disturbance;
 pub mod dynamics;
 pub mod error;
 pub mod integrate;
+pub mod metrics;
 pub mod params;
+pub mod pid;
 pub mod plant;
 pub mod reference;
+pub mod sim;
 
 pub use disturbance::Disturbance;
 pub use dynamics::{
@@ -26,6 +32,9 @@ pub use dynamics::{
 };
 pub use error::{PlantError, Result};
 pub use integrate::{step, step_jacobians, step_substeps, step_substeps_jacobians, Integrator};
+pub use metrics::{Metrics, MetricsConfig};
 pub use params::QuadParams;
+pub use pid::{Pid, PidGains};
 pub use plant::Plant;
 pub use reference::{AttitudeRef, RefSample, Reference};
+pub use sim::{simulate, ControlInfo, Controller, SimConfig, SimResult};

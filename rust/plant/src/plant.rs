@@ -105,7 +105,23 @@ impl Plant {
     /// `states` is a row-major `[n, 12]` buffer, `inputs` `[n, 4]`, `forces` an optional `[n, 3]`
     /// inertial force per plant [N]. Nothing is allocated; batches of at least the parallel
     /// threshold are split across rayon's threads. Inputs are validated first (shapes, finite
-    /// `dt` and inputs) and on error nothing is changed.
+    /// `dt ≥ 0`, finite states, inputs and forces) and on error nothing is changed.
+    ///
+    /// Each plant gives bit-for-bit the same result as [`Plant::step`], serial or parallel.
+    ///
+    /// ```
+    /// use quadnmpc_plant::{Input, Plant, State, Wrench};
+    /// let plant = Plant::default();
+    /// let hover = plant.params().hover_input();
+    /// let mut states = vec![0.0; 2 * 12];
+    /// states[12 + 2] = 1.0; // second plant at z = 1 m
+    /// let inputs = vec![hover + 1.0; 2 * 4];
+    /// plant.step_batch(&mut states, &inputs, None, 0.1)?;
+    /// let single = plant.step(&State::zeros(), &Input::repeat(hover + 1.0), 0.1, &Wrench::ZERO);
+    /// assert_eq!(&states[..12], single.as_slice());
+    /// approx::assert_abs_diff_eq!(states[12 + 2] - 1.0, states[2], epsilon = 1e-12);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn step_batch(
         &self,
         states: &mut [f64],
@@ -121,6 +137,7 @@ impl Plant {
                 reason: "must be finite and >= 0",
             });
         }
+        ensure_finite("state", states)?;
         ensure_finite("u", inputs)?;
         if let Some(f) = forces {
             ensure_finite("force", f)?;
@@ -129,9 +146,9 @@ impl Plant {
             let s = State::from_column_slice(x);
             let u = Input::from_column_slice(&inputs[i * NU..(i + 1) * NU]);
             let w = match forces {
-                Some(f) => Wrench::from_force(nalgebra::Vector3::from_column_slice(
-                    &f[i * 3..i * 3 + 3],
-                )),
+                Some(f) => {
+                    Wrench::from_force(nalgebra::Vector3::from_column_slice(&f[i * 3..i * 3 + 3]))
+                }
                 None => Wrench::ZERO,
             };
             let next = self.step(&s, &u, dt, &w);

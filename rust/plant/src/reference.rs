@@ -208,7 +208,11 @@ pub struct SampledReference {
 
 impl SampledReference {
     /// Build the spline; see [`Reference::from_samples`].
-    pub fn new(times: Vec<f64>, positions: Vec<Vector3<f64>>, yaw: Option<Vec<f64>>) -> Result<Self> {
+    pub fn new(
+        times: Vec<f64>,
+        positions: Vec<Vector3<f64>>,
+        yaw: Option<Vec<f64>>,
+    ) -> Result<Self> {
         let n = times.len();
         if n < 2 {
             return Err(PlantError::InvalidReference(format!(
@@ -282,7 +286,8 @@ impl SampledReference {
         let (m0, m1) = (self.second[i], self.second[i + 1]);
         let position =
             p0 * a + p1 * b + (m0 * (a * a * a - a) + m1 * (b * b * b - b)) * (h * h / 6.0);
-        let velocity = (p1 - p0) / h + (m1 * (3.0 * b * b - 1.0) - m0 * (3.0 * a * a - 1.0)) * (h / 6.0);
+        let velocity =
+            (p1 - p0) / h + (m1 * (3.0 * b * b - 1.0) - m0 * (3.0 * a * a - 1.0)) * (h / 6.0);
         let acceleration = m0 * a + m1 * b;
         let yaw = self.yaw[i] * a + self.yaw[i + 1] * b;
         RefSample {
