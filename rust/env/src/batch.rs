@@ -65,6 +65,8 @@ struct Slot {
     needs_reset: bool,
     /// Has been reset at least once.
     ready: bool,
+    /// Number of resets so far (tells the expert when to forget its warm start).
+    episode: u64,
 }
 
 /// Uniform draw in `[0, 1)` with 53 random bits.
@@ -292,6 +294,7 @@ impl Ctx {
         slot.reason = DoneReason::None;
         slot.needs_reset = false;
         slot.ready = true;
+        slot.episode += 1;
         *time = 0.0;
         *steps = 0;
         costs.fill(0.0);
@@ -460,6 +463,7 @@ impl BatchEnv {
                 reason: DoneReason::None,
                 needs_reset: false,
                 ready: false,
+                episode: 0,
             })
             .collect();
         Ok(Self {
@@ -671,6 +675,22 @@ impl BatchEnv {
     pub fn pending_reset(&self, i: usize) -> Result<bool> {
         self.check_index(i)?;
         Ok(self.slots[i].needs_reset)
+    }
+
+    /// Number of resets of env `i` so far (0 before the first).
+    pub fn episode(&self, i: usize) -> Result<u64> {
+        self.check_index(i)?;
+        Ok(self.slots[i].episode)
+    }
+
+    /// True once every env has been reset at least once.
+    pub fn is_ready(&self) -> bool {
+        self.slots.iter().all(|s| s.ready)
+    }
+
+    /// The task's reference trajectory (in reference time `phase + t`).
+    pub fn reference(&self) -> &quadnmpc_plant::Reference {
+        &self.ctx.reference
     }
 
     /// Parameters of env `i`'s current episode (after domain randomisation).

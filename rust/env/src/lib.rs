@@ -7,6 +7,7 @@
 //!
 //! * [`config`] — every setting with its default ([`EnvConfig`]);
 //! * [`batch`] — the batch itself: reset, step, autoreset, per-env RNG;
+//! * [`expert`] — the NMPC expert's action for every env's current state, solved in parallel.
 //!
 //! Observation row (f32, `12 + 3K` values, `t` the episode time, `p_r`/`v_r` the reference):
 //! `[p − p_r(t), φ, θ, ψ, v − v_r(t), φ̇, θ̇, ψ̇, p_r(t + T_l) − p, …, p_r(t + K·T_l) − p]`
@@ -15,6 +16,7 @@
 pub mod batch;
 pub mod config;
 pub mod error;
+pub mod expert;
 
 pub use batch::{BatchEnv, DoneReason, NA, NCOST};
 pub use config::{
@@ -22,3 +24,4 @@ pub use config::{
     InitConfig, RewardConfig, Task, TerminationConfig,
 };
 pub use error::{EnvError, Result};
+pub use expert::Expert;

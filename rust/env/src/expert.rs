@@ -1,0 +1,151 @@
+//! The NMPC expert: the action the project's NMPC would apply in every env's current state.
+
+use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow, SolveStatus};
+use quadnmpc_plant::{Input, State, NX};
+use rayon::prelude::*;
+
+use crate::batch::{BatchEnv, NA};
+use crate::error::{EnvError, Result};
+
+/// One env's controller, episode counter, output input row and status.
+type WorkItem<'a> = (
+    usize,
+    (
+        (&'a mut Nmpc, &'a mut u64),
+        (&'a mut [f64], &'a mut SolveStatus),
+    ),
+);
+
+/// One NMPC controller per env of a [`BatchEnv`], solved in parallel.
+///
+/// Each controller uses the env's nominal parameters (not the domain-randomised ones: the expert
+/// sees the true state but not the true model), the env's `dt` and input bounds, and the task's
+/// reference in the env's reference time (`phase + t`). A controller keeps its warm start (and, in
+/// the tuned preset, its disturbance estimate) within an episode and forgets it when its env is
+/// reset; before each solve it is told the input the env actually applied in the last step, so
+/// the estimator stays right when another policy flies.
+///
+/// ```no_run
+/// use quadnmpc_env::{BatchEnv, EnvConfig, Expert};
+/// use quadnmpc_nmpc::NmpcSettings;
+/// let mut env = BatchEnv::new(EnvConfig::default(), 2)?;
+/// env.reset(None)?;
+/// let mut expert = Expert::new(NmpcSettings::paper(), &env)?;
+/// let a = expert.actions(&env)?.to_vec();
+/// env.step(&a)?;
+/// # Ok::<(), quadnmpc_env::EnvError>(())
+/// ```
+pub struct Expert {
+    controllers: Vec<Nmpc>,
+    episodes: Vec<u64>,
+    inputs: Vec<f64>,
+    actions: Vec<f32>,
+    statuses: Vec<SolveStatus>,
+}
+
+impl std::fmt::Debug for Expert {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Expert")
+            .field("num_envs", &self.controllers.len())
+            .finish_non_exhaustive()
+    }
+}
+
+fn nmpc_err(e: quadnmpc_nmpc::NmpcError) -> EnvError {
+    EnvError::Expert {
+        env: 0,
+        message: e.to_string(),
+    }
+}
+
+impl Expert {
+    /// One controller per env of `env` with `settings` (its `dt`, `u_min` and `u_max` are replaced
+    /// by the env's).
+    pub fn new(mut settings: NmpcSettings, env: &BatchEnv) -> Result<Self> {
+        let cfg = env.config();
+        settings.dt = cfg.dt;
+        settings.u_min = [cfg.u_min; 4];
+        settings.u_max = [cfg.u_max; 4];
+        let proto = Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?;
+        drop(proto);
+        let n = env.num_envs();
+        let controllers = (0..n)
+            .map(|_| Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            controllers,
+            episodes: vec![0; n],
+            inputs: vec![0.0; n * NA],
+            actions: vec![0.0; n * NA],
+            statuses: vec![SolveStatus::Converged; n],
+        })
+    }
+
+    /// Solve every env's OCP at its current state (in parallel) and return the actions `[n, 4]`
+    /// in the env's action space. The rotor inputs are in [`Expert::inputs`].
+    pub fn actions(&mut self, env: &BatchEnv) -> Result<&[f32]> {
+        let n = env.num_envs();
+        if n != self.controllers.len() {
+            return Err(EnvError::Shape {
+                name: "env",
+                expected: format!("{} envs", self.controllers.len()),
+                got: format!("{n} envs"),
+            });
+        }
+        if !env.is_ready() {
+            return Err(EnvError::State("expert queried before reset()"));
+        }
+        let states = env.states();
+        let times = env.times();
+        let applied = env.inputs();
+        let steps = env.step_counts();
+        let reference = env.reference();
+        let work = |(i, ((nmpc, ep), (u, st))): WorkItem<'_>| {
+            let episode = env.episode(i).unwrap_or(0);
+            if *ep != episode {
+                nmpc.reset();
+                *ep = episode;
+            } else if steps[i] > 0 {
+                nmpc.set_applied_input(&Input::from_column_slice(&applied[i * NA..(i + 1) * NA]));
+            }
+            let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
+            let t = env.phase(i).unwrap_or(0.0) + times[i];
+            let sol = nmpc.solve(&x, t, ReferenceWindow::Trajectory(reference));
+            u.copy_from_slice(sol.u.as_slice());
+            *st = sol.status;
+        };
+        if n > 1 {
+            self.controllers
+                .par_iter_mut()
+                .zip(self.episodes.par_iter_mut())
+                .zip(
+                    self.inputs
+                        .par_chunks_mut(NA)
+                        .zip(self.statuses.par_iter_mut()),
+                )
+                .enumerate()
+                .for_each(work);
+        } else {
+            self.controllers
+                .iter_mut()
+                .zip(self.episodes.iter_mut())
+                .zip(self.inputs.chunks_mut(NA).zip(self.statuses.iter_mut()))
+                .enumerate()
+                .for_each(work);
+        }
+        for (a, u) in self.actions.chunks_mut(NA).zip(self.inputs.chunks(NA)) {
+            a.copy_from_slice(&env.input_to_action(&[u[0], u[1], u[2], u[3]]));
+        }
+        Ok(&self.actions)
+    }
+
+    /// Rotor inputs `[n, 4]` [rad²/s²] of the last [`Expert::actions`] call.
+    pub fn inputs(&self) -> &[f64] {
+        &self.inputs
+    }
+
+    /// Solver status per env of the last [`Expert::actions`] call.
+    pub fn statuses(&self) -> &[SolveStatus] {
+        &self.statuses
+    }
+}
