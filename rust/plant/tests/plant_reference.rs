@@ -69,11 +69,14 @@ fn batch_without_forces_is_force_free() {
     assert_eq!(a, b);
 }
 
+/// `(states, inputs, forces, dt)` of one batch call.
+type BatchCase = (Vec<f64>, Vec<f64>, Option<Vec<f64>>, f64);
+
 #[test]
 fn batch_errors_leave_the_buffer_unchanged() {
     let plant = Plant::default().with_parallel_threshold(1);
     let (states, inputs, forces) = batch(4);
-    let cases: Vec<(Vec<f64>, Vec<f64>, Option<Vec<f64>>, f64)> = vec![
+    let cases: Vec<BatchCase> = vec![
         (states[..47].to_vec(), inputs.clone(), None, 0.1), // states not [n, 12]
         (states.clone(), inputs[..12].to_vec(), None, 0.1), // inputs not [n, 4]
         (
