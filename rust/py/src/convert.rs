@@ -42,10 +42,13 @@ impl<'py> ArrayIn<'py> {
 
     /// The values in row-major order, borrowed when the array is C-contiguous.
     pub fn values(&self) -> Cow<'_, [f64]> {
-        match self.arr.as_slice() {
-            Ok(s) => Cow::Borrowed(s),
-            Err(_) => Cow::Owned(self.arr.as_array().iter().copied().collect()),
+        // `as_slice` also accepts Fortran-ordered arrays (memory order); only C order is row-major.
+        if self.arr.is_c_contiguous() {
+            if let Ok(s) = self.arr.as_slice() {
+                return Cow::Borrowed(s);
+            }
         }
+        Cow::Owned(self.arr.as_array().iter().copied().collect())
     }
 
     /// The values, checked to be finite.

@@ -10,9 +10,11 @@ pub mod convert;
 pub mod disturbance;
 pub mod dynamics;
 pub mod errors;
+pub mod json;
 pub mod params;
 pub mod plant;
 pub mod reference;
+pub mod sim;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -21,6 +23,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<plant::PyPlant>()?;
     m.add_class::<reference::PyReference>()?;
     m.add_class::<disturbance::PyDisturbance>()?;
+    m.add_class::<sim::PyPid>()?;
+    m.add_class::<sim::PySimResult>()?;
+    m.add_function(wrap_pyfunction!(sim::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(dynamics::dynamics, m)?)?;
     m.add_function(wrap_pyfunction!(dynamics::dynamics_jacobians, m)?)?;
     m.add_function(wrap_pyfunction!(dynamics::step_jacobians, m)?)?;

@@ -24,6 +24,13 @@ pub fn attitude_arg(name: &str) -> PyResult<AttitudeRef> {
     })
 }
 
+impl PyReference {
+    /// Wrap a core reference.
+    pub fn from_inner(inner: Reference) -> Self {
+        Self { inner }
+    }
+}
+
 #[pymethods]
 impl PyReference {
     /// The seed's spiral `x = sin t, y = cos t, z = t`.

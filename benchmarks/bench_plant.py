@@ -1,0 +1,174 @@
+"""Plant stepping speed: quadnmpc from Python vs a NumPy RK4 peer vs the pure Rust kernel.
+
+Run: ``python benchmarks/bench_plant.py`` (or ``make bench``). Prints a table and writes
+``benchmarks/results/bench_plant.json``. This is a measurement, not a test: nothing here asserts on
+time.
+
+Rows, at 1, 64, 1024 and 16384 plants, all with the same model, RK4 and substeps (the plant's
+default, 4 per 0.01 s step):
+
+* ``step``          -- ``Plant.step(states, u, dt)`` returning a fresh array (1-D call at n = 1);
+* ``step_inplace``  -- ``Plant.step_inplace(states, u, dt)`` writing into the caller's array;
+* ``numpy``         -- the seed's equations transcribed with NumPy, vectorised over plants;
+* ``rust_kernel``   -- ``quadnmpc._core._bench_step_batch``: the Rust ``Plant::step_batch`` loop
+  timed inside Rust (no Python per iteration).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+import quadnmpc
+from quadnmpc import _core
+
+SIZES = (1, 64, 1024, 16384)
+DT = 0.01
+
+
+def numpy_dynamics(x: np.ndarray, u: np.ndarray, p: dict[str, float]) -> np.ndarray:
+    """The seed's model on ``[n, 12]`` states and ``[n, 4]`` inputs (z up, no disturbance)."""
+    a, L, b = p["thrust_coeff"], p["arm_length"], p["drag_coeff"]
+    m, g, ix, iy, iz = p["mass"], p["gravity"], p["ixx"], p["iyy"], p["izz"]
+    u1, u2, u3, u4 = u[:, 0], u[:, 1], u[:, 2], u[:, 3]
+    fz = a * (u1 + u2 + u3 + u4)
+    mx = L * a * (u4 - u2)
+    my = L * a * (u1 - u3)
+    mz = b * (u1 - u2 + u3 - u4)
+    phi, th, psi = x[:, 3], x[:, 4], x[:, 5]
+    pd, qd, rd = x[:, 9], x[:, 10], x[:, 11]
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    sth, cth = np.sin(th), np.cos(th)
+    spsi, cpsi = np.sin(psi), np.cos(psi)
+    out = np.empty_like(x)
+    out[:, 0:6] = x[:, 6:12]
+    out[:, 6] = (cphi * sth * cpsi + sphi * spsi) * fz / m
+    out[:, 7] = (cphi * sth * spsi - sphi * cpsi) * fz / m
+    out[:, 8] = cphi * cth * fz / m - g
+    out[:, 9] = (qd * rd * (iy - iz) + mx) / ix
+    out[:, 10] = (pd * rd * (iz - ix) + my) / iy
+    out[:, 11] = (pd * qd * (ix - iy) + mz) / iz
+    return out
+
+
+def numpy_step(x: np.ndarray, u: np.ndarray, dt: float, substeps: int, p: dict) -> np.ndarray:
+    """RK4 with ``substeps`` substeps under a zero-order hold, vectorised over plants."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = numpy_dynamics(x, u, p)
+        k2 = numpy_dynamics(x + 0.5 * h * k1, u, p)
+        k3 = numpy_dynamics(x + 0.5 * h * k2, u, p)
+        k4 = numpy_dynamics(x + h * k3, u, p)
+        x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return x
+
+
+def initial(n: int, hover: float) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    states = np.ascontiguousarray(rng.normal(scale=0.1, size=(n, 12)))
+    u = np.ascontiguousarray(hover + rng.normal(scale=0.1, size=(n, 4)))
+    return states, u
+
+
+def timed(fn, min_time: float) -> tuple[float, int]:
+    """Seconds per call of ``fn`` (best of 3 repeats of a loop lasting about ``min_time``)."""
+    fn()
+    iters = 1
+    while True:
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            fn()
+        el = time.perf_counter() - t0
+        if el >= min_time / 3:
+            break
+        iters *= 2
+    best = el / iters
+    for _ in range(2):
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / iters)
+    return best, iters
+
+
+def bench(n: int, min_time: float) -> dict[str, float]:
+    plant = quadnmpc.Plant()
+    params = plant.params.to_dict()
+    substeps = plant.substeps
+    states, u = initial(n, plant.params.hover_input)
+    single = n == 1
+    x1, u1 = states[0].copy(), u[0].copy()
+
+    if single:
+        t_step, _ = timed(lambda: plant.step(x1, u1, DT), min_time)
+    else:
+        t_step, _ = timed(lambda: plant.step(states, u, DT), min_time)
+    buf = states.copy()
+    t_inplace, _ = timed(lambda: plant.step_inplace(buf, u, DT), min_time)
+    t_numpy, _ = timed(lambda: numpy_step(states, u, DT, substeps, params), min_time)
+
+    # The Rust kernel times its own loop; pick an iteration count lasting about min_time / 3.
+    iters = max(1, int(min_time / 3 / max(t_inplace, 1e-7)))
+    t_rust = min(_core._bench_step_batch(n, iters, substeps) / iters for _ in range(3))
+
+    rate = {k: n / v for k, v in
+            {"step": t_step, "step_inplace": t_inplace, "numpy": t_numpy,
+             "rust_kernel": t_rust}.items()}
+    return {
+        "n": n,
+        "substeps": substeps,
+        "seconds_per_call": {"step": t_step, "step_inplace": t_inplace, "numpy": t_numpy,
+                             "rust_kernel": t_rust},
+        "plant_steps_per_s": rate,
+        "speedup_vs_numpy": {
+            "step": rate["step"] / rate["numpy"],
+            "step_inplace": rate["step_inplace"] / rate["numpy"],
+            "rust_kernel": rate["rust_kernel"] / rate["numpy"],
+        },
+        "rust_kernel_over_python": {
+            "step": rate["rust_kernel"] / rate["step"],
+            "step_inplace": rate["rust_kernel"] / rate["step_inplace"],
+        },
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    ap.add_argument("--min-time", type=float, default=1.0,
+                    help="seconds of timing per (row, size) [default 1.0]")
+    ap.add_argument("--json", type=Path,
+                    default=Path(__file__).resolve().parent / "results" / "bench_plant.json")
+    args = ap.parse_args()
+
+    rows = [bench(n, args.min_time) for n in args.sizes]
+    hdr = (f"{'plants':>7} | {'step /s':>11} {'inplace /s':>11} {'numpy /s':>11} "
+           f"{'rust /s':>11} | {'step/np':>8} {'inpl/np':>8} | {'rust/step':>9} {'rust/inpl':>9}")
+    print(f"plant-steps per second (RK4, {rows[0]['substeps']} substeps, dt = {DT:g} s)")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        s, sp, k = r["plant_steps_per_s"], r["speedup_vs_numpy"], r["rust_kernel_over_python"]
+        print(f"{r['n']:>7} | {s['step']:>11.3e} {s['step_inplace']:>11.3e} {s['numpy']:>11.3e} "
+              f"{s['rust_kernel']:>11.3e} | {sp['step']:>7.1f}x {sp['step_inplace']:>7.1f}x | "
+              f"{k['step']:>8.2f}x {k['step_inplace']:>8.2f}x")
+    out = {
+        "benchmark": "bench_plant",
+        "dt": DT,
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                    "python": platform.python_version(), "numpy": np.__version__},
+        "rows": rows,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,527 @@
+"""Type stubs of the native module ``quadnmpc._core`` (hand-written; checked by mypy.stubtest).
+
+Conventions: state ``X = [x, y, z, phi, theta, psi, x_dot, y_dot, z_dot, phi_dot, theta_dot,
+psi_dot]`` (inertial frame, z up, Z-Y-X Euler angles, SI units); input ``U = [w1^2, w2^2, w3^2,
+w4^2]`` [rad^2/s^2]. Array arguments accept any array-like of floats (NumPy float64 arrays are read
+without a copy); returned arrays are fresh float64 arrays owned by the caller.
+"""
+
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar, TypeAlias, final
+
+import numpy as np
+import numpy.typing as npt
+
+_ArrayLike: TypeAlias = npt.ArrayLike
+_FloatArray: TypeAlias = npt.NDArray[np.float64]
+_Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
+
+__all__ = [
+    "QuadnmpcError",
+    "InvalidParameterError",
+    "ShapeError",
+    "NonFiniteError",
+    "InvalidReferenceError",
+    "ControllerError",
+    "QuadParams",
+    "Plant",
+    "Reference",
+    "Disturbance",
+    "Pid",
+    "SimResult",
+    "simulate",
+    "dynamics",
+    "dynamics_jacobians",
+    "step_jacobians",
+    "_params_from_dict",
+    "_bench_step_batch",
+    "__version__",
+]
+
+__version__: str
+
+class QuadnmpcError(Exception):
+    """Base class of every error raised by quadnmpc."""
+
+class InvalidParameterError(QuadnmpcError, ValueError):
+    """A parameter is out of its domain (e.g. negative mass, unknown keyword, bad dt)."""
+
+class ShapeError(QuadnmpcError, ValueError):
+    """An array has the wrong shape, dtype or memory layout."""
+
+class NonFiniteError(QuadnmpcError, ValueError):
+    """An input contains NaN or infinity."""
+
+class InvalidReferenceError(QuadnmpcError, ValueError):
+    """A reference trajectory cannot be built, or a task name is unknown."""
+
+class ControllerError(QuadnmpcError, RuntimeError):
+    """A controller failed to produce an input."""
+
+@final
+class QuadParams:
+    """Physical parameters of the quadcopter, immutable; defaults are the seed's table.
+
+    Arguments:
+        **overrides: any of ``mass`` [kg] (2.0), ``gravity`` [m/s^2] (9.81), ``ixx``, ``iyy``,
+            ``izz`` [kg m^2] (1.2, 1.2, 2.3), ``arm_length`` [m] (0.25), ``thrust_coeff``
+            [N s^2] (1.0), ``drag_coeff`` [N m s^2] (0.2).
+
+    Raises:
+        InvalidParameterError: unknown keyword, non-float value, or a value out of its domain
+            (mass, inertias, arm length, thrust coefficient must be finite and > 0; gravity and
+            drag coefficient finite and >= 0).
+    """
+
+    fields: ClassVar[list[str]]
+    def __new__(cls, **overrides: float) -> QuadParams: ...
+    def replace(self, **overrides: float) -> QuadParams:
+        """A copy with some fields replaced (validated as in the constructor).
+
+        Raises:
+            InvalidParameterError: as for the constructor.
+        """
+    @property
+    def mass(self) -> float:
+        """Mass m [kg]."""
+    @property
+    def gravity(self) -> float:
+        """Gravitational acceleration g [m/s^2] (acts along -z)."""
+    @property
+    def ixx(self) -> float:
+        """Moment of inertia about body x [kg m^2]."""
+    @property
+    def iyy(self) -> float:
+        """Moment of inertia about body y [kg m^2]."""
+    @property
+    def izz(self) -> float:
+        """Moment of inertia about body z [kg m^2]."""
+    @property
+    def arm_length(self) -> float:
+        """Rotor-to-centre distance L [m]."""
+    @property
+    def thrust_coeff(self) -> float:
+        """Thrust coefficient alpha [N s^2]."""
+    @property
+    def drag_coeff(self) -> float:
+        """Drag coefficient beta [N m s^2]."""
+    @property
+    def hover_input(self) -> float:
+        """Per-rotor input that holds hover, m g / (4 alpha) [rad^2/s^2]."""
+    def to_dict(self) -> dict[str, float]:
+        """Returns:
+        every field by name, in ``QuadParams.fields`` order."""
+    def __reduce__(self) -> tuple[Any, tuple[dict[str, float]]]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+    def __ne__(self, value: object, /) -> bool: ...
+
+def _params_from_dict(d: dict[str, float]) -> QuadParams:
+    """Rebuild ``QuadParams`` from ``to_dict()`` (pickle support)."""
+
+def dynamics(
+    state: _ArrayLike,
+    u: _ArrayLike,
+    params: QuadParams | None = None,
+    force: _ArrayLike | None = None,
+) -> _FloatArray:
+    """Continuous dynamics of the seed's model, ``X_dot = f(X, U, w)``.
+
+    Arguments:
+        state: ``(12,)`` state.
+        u: ``(4,)`` input.
+        params: vehicle parameters (default: the seed's).
+        force: external force ``(3,)`` [N] in the inertial frame, or wrench ``(6,)``
+            ``[Fx, Fy, Fz, tau_x, tau_y, tau_z]`` (torque [N m] about the body axes); None = 0.
+
+    Returns:
+        ``(12,)`` state derivative.
+
+    Raises:
+        ShapeError: an argument has the wrong shape or is not numeric.
+        NonFiniteError: an argument contains NaN or infinity.
+    """
+
+def dynamics_jacobians(
+    state: _ArrayLike, u: _ArrayLike, params: QuadParams | None = None
+) -> tuple[_FloatArray, _FloatArray]:
+    """Analytic Jacobians of :func:`dynamics` (independent of the external wrench).
+
+    Arguments:
+        state: ``(12,)`` state.
+        u: ``(4,)`` input.
+        params: vehicle parameters (default: the seed's).
+
+    Returns:
+        ``(A, B)``: ``A = df/dX`` ``(12, 12)`` and ``B = df/dU`` ``(12, 4)``.
+
+    Raises:
+        ShapeError: wrong shape.
+        NonFiniteError: NaN or infinity.
+    """
+
+def step_jacobians(
+    state: _ArrayLike,
+    u: _ArrayLike,
+    dt: float,
+    params: QuadParams | None = None,
+    method: str = "rk4",
+    force: _ArrayLike | None = None,
+    substeps: int = 1,
+) -> tuple[_FloatArray, _FloatArray, _FloatArray]:
+    """One discrete step (zero-order hold on ``u`` and ``force``) with its Jacobians.
+
+    Arguments:
+        state: ``(12,)`` state.
+        u: ``(4,)`` input.
+        dt: step length [s], > 0.
+        params: vehicle parameters (default: the seed's).
+        method: ``"rk4"`` or ``"euler"`` (the seed's discretisation).
+        force: ``(3,)`` force [N] or ``(6,)`` wrench, held over the step; None = 0.
+        substeps: equal substeps of ``dt / substeps``, in 1..=10000.
+
+    Returns:
+        ``(X_next (12,), dX_next/dX (12, 12), dX_next/dU (12, 4))``.
+
+    Raises:
+        ShapeError: wrong shape.
+        NonFiniteError: NaN or infinity.
+        InvalidParameterError: ``dt <= 0``, unknown ``method``, ``substeps`` out of range.
+    """
+
+@final
+class Plant:
+    """The simulated quadcopter: RK4 substeps per step under a zero-order hold.
+
+    Arguments:
+        params: vehicle parameters (default: the seed's).
+        substeps: integration substeps per step, 1..=10000 (default 4).
+        integrator: ``"rk4"`` (default) or ``"euler"`` per substep.
+        parallel_threshold: batches of at least this many plants are stepped on all cores
+            (default: the plant crate's, 512).
+
+    Raises:
+        InvalidParameterError: bad ``substeps``, ``integrator`` or ``parallel_threshold``.
+    """
+
+    def __new__(
+        cls,
+        params: QuadParams | None = None,
+        substeps: int | None = None,
+        integrator: str = "rk4",
+        parallel_threshold: int | None = None,
+    ) -> Plant: ...
+    @property
+    def params(self) -> QuadParams:
+        """The vehicle parameters."""
+    @property
+    def substeps(self) -> int:
+        """Integration substeps per step."""
+    @property
+    def integrator(self) -> str:
+        """``"rk4"`` or ``"euler"``."""
+    def step(
+        self, state: _ArrayLike, u: _ArrayLike, dt: float, force: _ArrayLike | None = None
+    ) -> _FloatArray:
+        """Advance by ``dt`` with ``u`` and ``force`` held; returns a fresh array.
+
+        Arguments:
+            state: ``(12,)`` for one plant or ``(n, 12)`` for a batch (not modified).
+            u: ``(4,)`` or ``(n, 4)``.
+            dt: step length [s], > 0.
+            force: None, or ``(3,)`` / ``(n, 3)`` inertial force [N].
+
+        Returns:
+            the next state(s), same shape as ``state``. Batched and single calls give identical
+            results bit for bit. The GIL is released during batched steps.
+
+        Raises:
+            ShapeError: shapes disagree.
+            NonFiniteError: NaN or infinity in any argument.
+            InvalidParameterError: ``dt`` not finite or <= 0.
+        """
+    def step_inplace(
+        self, states: _FloatArray, u: _ArrayLike, dt: float, force: _ArrayLike | None = None
+    ) -> None:
+        """Advance ``states`` in place (no copy); the GIL is released for batches.
+
+        Arguments:
+            states: writeable, C-contiguous ``numpy.float64`` array, ``(n, 12)`` or ``(12,)``.
+            u: ``(n, 4)`` (or ``(4,)``).
+            dt: step length [s], > 0.
+            force: None, or ``(n, 3)`` (or ``(3,)``) inertial force [N].
+
+        Raises:
+            ShapeError: ``states`` not a float64 ndarray, not C-contiguous, read-only, or shapes
+                disagree.
+            NonFiniteError: NaN or infinity in any argument.
+            InvalidParameterError: bad ``dt``. On any error ``states`` is left unchanged.
+        """
+
+def _bench_step_batch(n: int, iters: int, substeps: int | None = None) -> float:
+    """Time ``iters`` calls of the Rust ``Plant::step_batch`` on ``n`` plants (dt = 0.01 s, hover
+    inputs) inside Rust, with the GIL released.
+
+    Returns:
+        elapsed wall time [s].
+
+    Raises:
+        InvalidParameterError: bad ``substeps``.
+    """
+
+@final
+class Reference:
+    """A reference trajectory; build it with one of the static constructors.
+
+    Every evaluation method takes ``t`` as a float (returning ``(k,)`` or a float) or a 1-D array
+    of times (returning ``(len(t), k)`` or ``(len(t),)``).
+    """
+
+    @staticmethod
+    def spiral() -> Reference:
+        """The seed's spiral ``x = sin t, y = cos t, z = t`` (climbs at 1 m/s; z up)."""
+    @staticmethod
+    def figure8() -> Reference:
+        """The seed's figure-8 ``x = sin t, y = sin t cos t, z = 1``."""
+    @staticmethod
+    def hover(position: _ArrayLike | None = None, yaw: float = 0.0) -> Reference:
+        """Hold ``position`` ``(3,)`` [m] (default ``(0, 0, 1)``) with ``yaw`` [rad].
+
+        Raises:
+            ShapeError: ``position`` is not ``(3,)``.
+            NonFiniteError: NaN or infinity.
+        """
+    @staticmethod
+    def from_samples(
+        times: _ArrayLike, positions: _ArrayLike, yaw: _ArrayLike | None = None
+    ) -> Reference:
+        """A natural cubic spline through samples (held constant outside their span).
+
+        Arguments:
+            times: ``(n,)`` strictly increasing times [s], n >= 2.
+            positions: ``(n, 3)`` positions [m].
+            yaw: optional ``(n,)`` yaw [rad], linearly interpolated (default 0).
+
+        Raises:
+            ShapeError: shapes disagree.
+            InvalidReferenceError: fewer than 2 samples, non-increasing times, non-finite values.
+        """
+    @staticmethod
+    def by_name(name: str) -> Reference:
+        """``"spiral"``, ``"figure8"`` or ``"hover"`` (at (0, 0, 1)).
+
+        Raises:
+            InvalidReferenceError: unknown name.
+        """
+    @property
+    def name(self) -> str:
+        """``"spiral"``, ``"figure8"``, ``"hover"`` or ``"samples"``."""
+    def position(self, t: float | _ArrayLike) -> _FloatArray:
+        """Position [m]: ``(3,)`` or ``(len(t), 3)``.
+
+        Raises:
+            ShapeError: ``t`` is not a float or 1-D.
+            NonFiniteError: ``t`` is not finite.
+        """
+    def velocity(self, t: float | _ArrayLike) -> _FloatArray:
+        """Velocity [m/s]: ``(3,)`` or ``(len(t), 3)``."""
+    def acceleration(self, t: float | _ArrayLike) -> _FloatArray:
+        """Acceleration [m/s^2]: ``(3,)`` or ``(len(t), 3)``."""
+    def yaw(self, t: float | _ArrayLike) -> Any:
+        """Yaw [rad]: a float, or ``(len(t),)`` for an array of times."""
+    def state(
+        self, t: float | _ArrayLike, attitude: str = "zero", params: QuadParams | None = None
+    ) -> _FloatArray:
+        """Full 12-state reference: ``(12,)`` or ``(len(t), 12)``.
+
+        Arguments:
+            t: time(s) [s].
+            attitude: ``"zero"`` (the seed's: roll = pitch = 0, rates 0) or ``"flat"`` (roll and
+                pitch whose thrust direction produces the reference acceleration).
+            params: vehicle parameters for ``"flat"`` (gravity); default the seed's.
+
+        Raises:
+            InvalidParameterError: unknown ``attitude``.
+        """
+
+@final
+class Disturbance:
+    """A piecewise-constant external wrench: force [N] (inertial frame) and torque [N m] (body)."""
+
+    @staticmethod
+    def none() -> Disturbance:
+        """No disturbance."""
+    @staticmethod
+    def seed_step(
+        axis: _ArrayLike | None = None, amplitude: float = 5.0, t_start: float = 15.0
+    ) -> Disturbance:
+        """A force step of ``amplitude`` [N] along the unit ``axis`` (default +x) from
+        ``t_start`` [s]: the seed's "step of amplitude 5 at 15 s".
+
+        Raises:
+            InvalidParameterError: zero or non-finite axis, non-finite amplitude.
+            NonFiniteError: non-finite ``t_start``.
+        """
+    @staticmethod
+    def constant(force: _ArrayLike, torque: _ArrayLike | None = None) -> Disturbance:
+        """A constant force ``(3,)`` [N] and optional torque ``(3,)`` [N m] for all time.
+
+        Raises:
+            ShapeError: wrong shape.
+            NonFiniteError: NaN or infinity.
+        """
+    @staticmethod
+    def piecewise(segments: Sequence[tuple[float, _ArrayLike]]) -> Disturbance:
+        """From ``[(t_start, force (3,) or wrench (6,)), ...]``; each applies until the next start.
+
+        Raises:
+            InvalidParameterError: empty list or non-increasing times.
+            ShapeError: wrong shape.
+            NonFiniteError: NaN or infinity.
+        """
+    def wrench_at(self, t: float | _ArrayLike) -> _FloatArray:
+        """``[Fx, Fy, Fz, tau_x, tau_y, tau_z]`` at ``t``: ``(6,)`` or ``(len(t), 6)``."""
+    def force_at(self, t: float | _ArrayLike) -> _FloatArray:
+        """Force [N] at ``t``: ``(3,)`` or ``(len(t), 3)``."""
+    @property
+    def onset(self) -> float | None:
+        """First time [s] at which the wrench becomes non-zero."""
+    def is_none(self) -> bool:
+        """True if the schedule never applies a wrench."""
+    @property
+    def segments(self) -> list[tuple[float, _FloatArray]]:
+        """``[(t_start, wrench (6,)), ...]``."""
+
+@final
+class Pid:
+    """The cascaded PID baseline (position PID -> flat attitude -> attitude PD -> mixer).
+
+    Arguments:
+        params: the vehicle model the controller assumes (default: the seed's).
+        **gains: overrides of the default gains (``kp_xy``, ``ki_xy``, ``kd_xy``, ``kp_z``,
+            ``ki_z``, ``kd_z``, ``integral_limit``, ``max_tilt``, ``kp_att``, ``kd_att``,
+            ``kp_yaw``, ``kd_yaw``, ``lead_s``, ``attitude_feedforward``, ``u_min``, ``u_max``);
+            see ``Pid().gains``.
+
+    Raises:
+        InvalidParameterError: unknown gain or value out of its domain.
+    """
+
+    def __new__(cls, params: QuadParams | None = None, **gains: float | bool) -> Pid: ...
+    @property
+    def name(self) -> str:
+        """``"pid"``."""
+    @property
+    def gains(self) -> dict[str, float | bool]:
+        """Every gain by name."""
+    @property
+    def params(self) -> QuadParams:
+        """The model parameters the controller assumes."""
+    def reset(self) -> None:
+        """Clear the integrator and timing state."""
+    def control(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:
+        """The input ``(4,)`` for ``state`` ``(12,)`` at ``t`` [s] along ``reference``.
+
+        Raises:
+            ShapeError: wrong shape.
+            NonFiniteError: NaN or infinity.
+        """
+    def __call__(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:
+        """Same as :meth:`control`."""
+
+@final
+class SimResult:
+    """The recorded run of :func:`simulate` (``K`` control periods). Arrays are fresh copies."""
+
+    @property
+    def t(self) -> _FloatArray:
+        """Sample times ``k dt`` [s], ``(K + 1,)``."""
+    @property
+    def states(self) -> _FloatArray:
+        """States at the samples, ``(K + 1, 12)``."""
+    @property
+    def inputs(self) -> _FloatArray:
+        """Inputs held over each period, ``(K, 4)``."""
+    @property
+    def reference(self) -> _FloatArray:
+        """12-state reference at the samples (zero attitude), ``(K + 1, 12)``."""
+    @property
+    def wrench(self) -> _FloatArray:
+        """External wrench held over each period, ``(K, 6)``."""
+    @property
+    def control_time(self) -> _FloatArray:
+        """Wall time of each control call [s], ``(K,)``."""
+    @property
+    def position_errors(self) -> _FloatArray:
+        """Position error [m] at each sample, ``(K + 1,)``."""
+    @property
+    def info(self) -> dict[str, _FloatArray]:
+        """Controller diagnostics per call: ``iterations``, ``qp_iterations``, ``fallback``,
+        ``converged``, each ``(K,)``."""
+    @property
+    def controller(self) -> str:
+        """Controller name."""
+    @property
+    def reference_name(self) -> str:
+        """Reference name."""
+    @property
+    def diverged(self) -> bool:
+        """True if the run stopped early because the state became non-finite."""
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+    @property
+    def duration(self) -> float:
+        """Requested duration [s]."""
+    def metrics(self, **settings: float | None) -> dict[str, Any]:
+        """The run's metrics (definitions in ``quadnmpc_plant::metrics``).
+
+        Arguments:
+            **settings: overrides of ``threshold`` (0.05 m), ``recovery_threshold`` (0.03 m),
+                ``transient_s`` (3.0 s), ``u_lo`` (0), ``u_hi`` (100), ``disturbance_onset``.
+
+        Returns:
+            ``max_error_after_settling_m``, ``settled``, ``settling_time_s``, ``rms_error_m``,
+            ``max_error_m``, ``final_error_m``, ``peak_error_after_disturbance_m``,
+            ``recovery_time_s``, ``effort_mean_norm``, ``effort_frobenius``, ``effort_integral``,
+            ``u_min``, ``u_max``, ``bound_violations``, ``steps``, ``diverged`` (absent values are
+            None).
+
+        Raises:
+            InvalidParameterError: unknown or invalid setting.
+        """
+    def __len__(self) -> int: ...
+
+def simulate(
+    controller: Pid | _Policy,
+    task: str | Reference,
+    disturbance: Disturbance | None = None,
+    duration: float = 30.0,
+    dt: float = 0.1,
+    initial_state: _ArrayLike | None = None,
+    plant: Plant | None = None,
+    metrics: dict[str, float | None] | None = None,
+) -> SimResult:
+    """Fly ``controller`` along ``task`` in closed loop (zero-order hold, GIL released for Rust
+    controllers).
+
+    Arguments:
+        controller: a :class:`Pid`, or any callable ``policy(t, state (12,), reference) -> u (4,)``
+            (called with the GIL held; a ``reset()`` method, if present, is called first).
+        task: ``"spiral"``, ``"figure8"``, ``"hover"`` or a :class:`Reference`.
+        disturbance: external wrench schedule (default none).
+        duration: simulated time [s] (default 30, the seed's).
+        dt: control period [s] (default 0.1, the seed's).
+        initial_state: ``(12,)`` (default zeros, the seed's).
+        plant: the simulated plant (default ``Plant()``).
+        metrics: metric settings (as :meth:`SimResult.metrics`).
+
+    Returns:
+        the recorded :class:`SimResult`.
+
+    Raises:
+        InvalidReferenceError: unknown task name.
+        InvalidParameterError: bad duration, dt or metric setting.
+        ControllerError: the controller failed or is not a controller.
+        NonFiniteError: the controller returned NaN or infinity.
+        Exception: whatever a Python policy raised, unchanged.
+    """

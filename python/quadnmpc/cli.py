@@ -1,0 +1,254 @@
+"""The ``quadnmpc`` command line.
+
+``quadnmpc bench --json results/bench.json --plots results/`` flies every controller on the seed's
+three scenarios (spiral, figure-8, figure-8 with the 5 N step at 15 s), prints a metrics table with
+the seed's reported values beside ours, writes one JSON record per (controller, scenario) and one
+PNG per scenario.
+
+Controllers and scenarios are registries (:data:`CONTROLLERS`, :data:`SCENARIOS`): adding a row is
+adding an entry, e.g. ``CONTROLLERS["nmpc-paper"] = lambda: Nmpc.paper()`` once the NMPC bindings
+exist.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadnmpc._core import Disturbance, Pid, Plant, SimResult, simulate
+
+#: name -> factory of a fresh controller (anything `simulate` accepts).
+CONTROLLERS: dict[str, Callable[[], Any]] = {
+    "pid": Pid,
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A benchmark scenario: a task and a disturbance."""
+
+    task: str
+    disturbance: Callable[[], Disturbance]
+    label: str
+
+
+#: The seed's three scenarios.
+SCENARIOS: dict[str, Scenario] = {
+    "spiral": Scenario("spiral", Disturbance.none, "descending spiral, nominal"),
+    "figure8": Scenario("figure8", Disturbance.none, "horizontal 8, nominal"),
+    "figure8-disturbed": Scenario(
+        "figure8", Disturbance.seed_step, "horizontal 8, 5 N step along +x at 15 s"
+    ),
+}
+
+#: The seed's table: (max position error [m], settling time [s], control effort (norm of U)).
+SEED_TABLE: dict[str, tuple[float, float, float]] = {
+    "spiral": (0.048, 2.8, 45.2),
+    "figure8": (0.042, 2.5, 38.7),
+    "figure8-disturbed": (0.055, 3.2, 52.1),
+}
+
+U_BOUNDS = (0.0, 100.0)
+
+
+def run_one(controller: str, scenario: str, duration: float, dt: float) -> SimResult:
+    """Simulate one (controller, scenario) pair on the default plant."""
+    sc = SCENARIOS[scenario]
+    return simulate(
+        CONTROLLERS[controller](),
+        sc.task,
+        disturbance=sc.disturbance(),
+        duration=duration,
+        dt=dt,
+        plant=Plant(),
+    )
+
+
+def record(controller: str, scenario: str, result: SimResult) -> dict[str, Any]:
+    """The JSON record of a run: names, every metric, and control-time percentiles."""
+    ct_ms = result.control_time * 1e3
+    rec: dict[str, Any] = {"controller": controller, "scenario": scenario}
+    rec.update(result.metrics())
+    if len(ct_ms):
+        rec["solve_time_p50_ms"] = float(np.percentile(ct_ms, 50))
+        rec["solve_time_p99_ms"] = float(np.percentile(ct_ms, 99))
+        rec["solve_time_max_ms"] = float(ct_ms.max())
+    else:
+        rec["solve_time_p50_ms"] = rec["solve_time_p99_ms"] = rec["solve_time_max_ms"] = None
+    seed = SEED_TABLE.get(scenario)
+    rec["seed_max_error_m"], rec["seed_settling_time_s"], rec["seed_effort_norm"] = (
+        seed if seed else (None, None, None)
+    )
+    return _json_safe(rec)
+
+
+def _json_safe(rec: dict[str, Any]) -> dict[str, Any]:
+    """NaN and infinity become None (strict JSON)."""
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in rec.items()
+    }
+
+
+def _fmt(v: Any, spec: str = ".3f") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return format(v, spec)
+
+
+def table(records: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of the records with the seed's values beside."""
+    head = (
+        f"{'controller':<12} {'scenario':<18} | {'max err m':>9} {'seed':>6} | "
+        f"{'settle s':>8} {'seed':>5} | {'effort':>7} {'seed':>5} | {'rms m':>6} "
+        f"{'peak dist m':>11} {'recov s':>7} {'viol':>4} | {'p50 ms':>7} {'p99 ms':>7}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in records:
+        lines.append(
+            f"{r['controller']:<12} {r['scenario']:<18} | "
+            f"{_fmt(r['max_error_after_settling_m']):>9} {_fmt(r['seed_max_error_m']):>6} | "
+            f"{_fmt(r['settling_time_s'], '.1f'):>8} {_fmt(r['seed_settling_time_s'], '.1f'):>5} | "
+            f"{_fmt(r['effort_mean_norm'], '.1f'):>7} {_fmt(r['seed_effort_norm'], '.1f'):>5} | "
+            f"{_fmt(r['rms_error_m']):>6} {_fmt(r['peak_error_after_disturbance_m']):>11} "
+            f"{_fmt(r['recovery_time_s'], '.1f'):>7} {r['bound_violations']:>4} | "
+            f"{_fmt(r['solve_time_p50_ms'], '.4f'):>7} {_fmt(r['solve_time_p99_ms'], '.4f'):>7}"
+        )
+    lines.append(
+        "max err = max position error after settling (threshold 0.05 m); effort = mean ||U||; "
+        "seed = the paper's NMPC table"
+    )
+    return "\n".join(lines)
+
+
+def plot_scenario(scenario: str, results: dict[str, SimResult], path: Path) -> None:
+    """One PNG: path vs reference (3-D), position error, the four inputs with bounds, control
+    time per step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(13, 9))
+    ax_path = fig.add_subplot(2, 2, 1, projection="3d")
+    ax_err = fig.add_subplot(2, 2, 2)
+    ax_u = fig.add_subplot(2, 2, 3)
+    ax_ct = fig.add_subplot(2, 2, 4)
+
+    first = next(iter(results.values()))
+    ref = first.reference
+    ax_path.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.0, label="reference")
+    styles = ["-", "-.", ":", (0, (5, 1))]
+    for i, (name, r) in enumerate(results.items()):
+        x = r.states
+        ax_path.plot(x[:, 0], x[:, 1], x[:, 2], lw=1.2, label=name)
+        ax_err.semilogy(r.t, np.maximum(r.position_errors, 1e-6), lw=1.2, label=name)
+        tu = r.t[:-1]
+        for j in range(4):
+            ax_u.step(tu, r.inputs[:, j], where="post", lw=1.0, ls=styles[i % len(styles)],
+                      color=f"C{j}", label=f"{name} U{j + 1}")
+        ax_ct.semilogy(tu, np.maximum(r.control_time * 1e3, 1e-6), lw=1.0, label=name)
+    ax_path.set_xlabel("x [m]")
+    ax_path.set_ylabel("y [m]")
+    ax_path.set_zlabel("z [m]")
+    ax_path.set_title("path vs reference")
+    ax_path.legend(fontsize=8)
+    ax_err.axhline(0.05, color="grey", ls="--", lw=0.8, label="0.05 m")
+    onset = SCENARIOS[scenario].disturbance().onset
+    for ax in (ax_err, ax_u):
+        if onset is not None:
+            ax.axvline(onset, color="red", ls=":", lw=0.8)
+    ax_err.set_xlabel("t [s]")
+    ax_err.set_ylabel("position error [m]")
+    ax_err.set_title("tracking error")
+    ax_err.legend(fontsize=8)
+    for b in U_BOUNDS:
+        ax_u.axhline(b, color="grey", ls="--", lw=0.8)
+    ax_u.set_xlabel("t [s]")
+    ax_u.set_ylabel("U = w^2 [rad^2/s^2]")
+    ax_u.set_title("rotor inputs (bounds dashed)")
+    ax_u.legend(fontsize=7, ncol=2)
+    ax_ct.set_xlabel("t [s]")
+    ax_ct.set_ylabel("control time [ms]")
+    ax_ct.set_title("control computation time per step")
+    ax_ct.legend(fontsize=8)
+    fig.suptitle(f"{scenario}: {SCENARIOS[scenario].label}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def bench(args: argparse.Namespace) -> int:
+    controllers = args.controllers or list(CONTROLLERS)
+    scenarios = args.scenarios or list(SCENARIOS)
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise SystemExit(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}")
+    for s in scenarios:
+        if s not in SCENARIOS:
+            raise SystemExit(f"unknown scenario {s!r}; known: {', '.join(SCENARIOS)}")
+
+    records = []
+    by_scenario: dict[str, dict[str, SimResult]] = {s: {} for s in scenarios}
+    for s in scenarios:
+        for c in controllers:
+            result = run_one(c, s, args.duration, args.dt)
+            by_scenario[s][c] = result
+            records.append(record(c, s, result))
+
+    print(f"quadnmpc bench: duration {args.duration:g} s, dt {args.dt:g} s")
+    print(table(records))
+
+    if args.json is not None:
+        out = {
+            "benchmark": "controllers",
+            "duration_s": args.duration,
+            "dt_s": args.dt,
+            "controllers": controllers,
+            "scenarios": {s: SCENARIOS[s].label for s in scenarios},
+            "records": records,
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
+        print(f"wrote {args.json}")
+    if args.plots is not None:
+        for s, results in by_scenario.items():
+            path = args.plots / f"{s}.png"
+            plot_scenario(s, results, path)
+            print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="quadnmpc", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("bench", help="controllers on the seed's scenarios: table, JSON, plots")
+    b.add_argument("--json", type=Path, default=None, help="write the records to this JSON file")
+    b.add_argument("--plots", type=Path, default=None, help="write one PNG per scenario here")
+    b.add_argument("--duration", type=float, default=30.0, help="simulated time [s] (30)")
+    b.add_argument("--dt", type=float, default=0.1, help="control period [s] (0.1)")
+    b.add_argument("--controllers", nargs="+", default=None,
+                   help=f"subset of: {', '.join(CONTROLLERS)}")
+    b.add_argument("--scenarios", nargs="+", default=None,
+                   help=f"subset of: {', '.join(SCENARIOS)}")
+    b.set_defaults(func=bench)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,403 @@
+//! Closed-loop simulation: `Pid`, Python callables as controllers, `simulate` and `SimResult`.
+
+use numpy::PyArray1;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyString};
+use quadnmpc_plant::pid::{Pid, PidGains};
+use quadnmpc_plant::sim::{
+    simulate as plant_simulate, ControlInfo, Controller, SimConfig, SimResult,
+};
+use quadnmpc_plant::{Input, MetricsConfig, Plant, PlantError, Reference, State, NU, NX};
+
+use crate::convert::{array1, array2, vector};
+use crate::disturbance::PyDisturbance;
+use crate::dynamics::state_arg;
+use crate::errors::{IntoPyResult, Kind};
+use crate::json::{kwargs_to_json, serialize, with_overrides};
+use crate::params::{params_or_default, PyQuadParams};
+use crate::plant::PyPlant;
+use crate::reference::PyReference;
+
+/// The seed-tuned cascaded PID baseline (`quadnmpc_plant::pid`).
+#[pyclass(name = "Pid", module = "quadnmpc._core")]
+#[derive(Debug, Clone)]
+pub struct PyPid {
+    inner: Pid,
+}
+
+#[pymethods]
+impl PyPid {
+    #[new]
+    #[pyo3(signature = (params = None, **gains))]
+    fn new(
+        params: Option<&Bound<'_, PyQuadParams>>,
+        gains: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let gains: PidGains =
+            with_overrides(&PidGains::default(), kwargs_to_json(gains)?, "PID gain")?;
+        Ok(Self {
+            inner: Pid::new(params_or_default(params), gains).py()?,
+        })
+    }
+
+    /// Controller name (`"pid"`).
+    #[getter]
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+
+    /// The gains as a dict.
+    #[getter]
+    fn gains<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        serialize(py, self.inner.gains())
+    }
+
+    /// The model parameters the controller assumes.
+    #[getter]
+    fn params(&self) -> PyQuadParams {
+        PyQuadParams {
+            inner: *self.inner.params(),
+        }
+    }
+
+    /// Clear the integrator and timing state.
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    /// One control call: the input `(4,)` for `state` at time `t` [s] along `reference`.
+    fn control<'py>(
+        &mut self,
+        py: Python<'py>,
+        t: f64,
+        state: &Bound<'py, PyAny>,
+        reference: &Bound<'py, PyReference>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let x = state_arg(state)?;
+        let u = self.inner.control(t, &x, &reference.get().inner).py()?;
+        Ok(array1(py, u.as_slice().to_vec()))
+    }
+
+    /// Same as [`control`]: a `Pid` is a policy `(t, state, reference) -> u`.
+    fn __call__<'py>(
+        &mut self,
+        py: Python<'py>,
+        t: f64,
+        state: &Bound<'py, PyAny>,
+        reference: &Bound<'py, PyReference>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        self.control(py, t, state, reference)
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Pid(gains={:?})", self.inner.gains())
+    }
+}
+
+/// A Python callable `policy(t, state, reference) -> u` as a [`Controller`].
+///
+/// The GIL is taken for each call. A Python exception is kept and re-raised unchanged by
+/// [`simulate`] once the Rust loop has stopped.
+struct PyCallableController {
+    policy: Py<PyAny>,
+    reference: Py<PyReference>,
+    name: String,
+    error: Option<PyErr>,
+}
+
+impl PyCallableController {
+    fn fail(&mut self, e: PyErr) -> PlantError {
+        let msg = Python::attach(|py| e.value(py).to_string());
+        self.error = Some(e);
+        PlantError::Controller(format!("Python policy raised: {msg}"))
+    }
+}
+
+impl Controller for PyCallableController {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn reset(&mut self) {
+        let outcome = Python::attach(|py| {
+            let policy = self.policy.bind(py);
+            if policy.hasattr("reset")? {
+                policy.call_method0("reset")?;
+            }
+            Ok::<(), PyErr>(())
+        });
+        if let Err(e) = outcome {
+            self.error = Some(e);
+        }
+    }
+
+    fn control(
+        &mut self,
+        t: f64,
+        state: &State,
+        _reference: &Reference,
+    ) -> quadnmpc_plant::Result<Input> {
+        if self.error.is_some() {
+            return Err(PlantError::Controller(
+                "reset() of the Python policy raised".into(),
+            ));
+        }
+        let outcome = Python::attach(|py| -> PyResult<Input> {
+            let x = array1(py, state.as_slice().to_vec());
+            let u = self
+                .policy
+                .bind(py)
+                .call1((t, x, self.reference.bind(py)))?;
+            Ok(Input::from(vector::<NU>(&u, "u")?))
+        });
+        outcome.map_err(|e| self.fail(e))
+    }
+}
+
+fn policy_name(policy: &Bound<'_, PyAny>) -> String {
+    for attr in ["name", "__name__"] {
+        if let Ok(v) = policy.getattr(attr) {
+            if let Ok(s) = v.cast::<PyString>() {
+                if let Ok(s) = s.to_str() {
+                    return s.to_string();
+                }
+            }
+        }
+    }
+    "python".to_string()
+}
+
+/// The recorded run of [`simulate`]: arrays are fresh copies on every access.
+#[pyclass(name = "SimResult", module = "quadnmpc._core", frozen)]
+pub struct PySimResult {
+    inner: SimResult,
+}
+
+fn states_array<'py>(py: Python<'py>, s: &[State]) -> PyResult<Bound<'py, PyAny>> {
+    let v: Vec<f64> = s.iter().flat_map(|x| x.iter().copied()).collect();
+    Ok(array2(py, s.len(), NX, v)?.into_any())
+}
+
+#[pymethods]
+impl PySimResult {
+    /// Sample times `t_k = k·dt` [s], `(K + 1,)`.
+    #[getter]
+    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        array1(py, self.inner.t.clone())
+    }
+
+    /// States at `t_k`, `(K + 1, 12)`.
+    #[getter]
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        states_array(py, &self.inner.states)
+    }
+
+    /// Inputs held over `[t_k, t_{k+1})`, `(K, 4)`.
+    #[getter]
+    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<f64> = self
+            .inner
+            .inputs
+            .iter()
+            .flat_map(|u| u.iter().copied())
+            .collect();
+        Ok(array2(py, self.inner.inputs.len(), NU, v)?.into_any())
+    }
+
+    /// 12-state reference at `t_k` (zero attitude, the seed's form), `(K + 1, 12)`.
+    #[getter]
+    fn reference<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        states_array(py, &self.inner.reference)
+    }
+
+    /// External wrench `[F, τ]` held over each period, `(K, 6)`.
+    #[getter]
+    fn wrench<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<f64> = self
+            .inner
+            .wrench
+            .iter()
+            .flat_map(|w| {
+                w.force
+                    .iter()
+                    .chain(w.torque.iter())
+                    .copied()
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        Ok(array2(py, self.inner.wrench.len(), 6, v)?.into_any())
+    }
+
+    /// Wall time of each control call [s], `(K,)`.
+    #[getter]
+    fn control_time<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        array1(py, self.inner.control_time_s.clone())
+    }
+
+    /// Position error `‖p_k − p_ref,k‖` [m] at each sample, `(K + 1,)`.
+    #[getter]
+    fn position_errors<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        array1(py, self.inner.position_errors())
+    }
+
+    /// Per-call controller diagnostics: dict of arrays `iterations`, `qp_iterations`, `fallback`,
+    /// `converged`, each `(K,)`.
+    #[getter]
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        let col = |f: &dyn Fn(&ControlInfo) -> f64| -> Vec<f64> {
+            self.inner.info.iter().map(f).collect()
+        };
+        d.set_item("iterations", array1(py, col(&|i| f64::from(i.iterations))))?;
+        d.set_item(
+            "qp_iterations",
+            array1(py, col(&|i| f64::from(i.qp_iterations))),
+        )?;
+        d.set_item(
+            "fallback",
+            array1(py, col(&|i| f64::from(u8::from(i.fallback)))),
+        )?;
+        d.set_item(
+            "converged",
+            array1(py, col(&|i| f64::from(u8::from(i.converged)))),
+        )?;
+        Ok(d)
+    }
+
+    /// Controller name.
+    #[getter]
+    fn controller(&self) -> &str {
+        &self.inner.controller
+    }
+
+    /// Reference name.
+    #[getter]
+    fn reference_name(&self) -> &str {
+        &self.inner.reference_name
+    }
+
+    /// True if the run stopped early on a non-finite state.
+    #[getter]
+    fn diverged(&self) -> bool {
+        self.inner.diverged
+    }
+
+    /// Control period [s].
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.inner.config.dt
+    }
+
+    /// Requested duration [s].
+    #[getter]
+    fn duration(&self) -> f64 {
+        self.inner.config.duration
+    }
+
+    /// The metrics (`quadnmpc_plant::metrics`) as a dict; keyword arguments override the metric
+    /// settings (`threshold`, `recovery_threshold`, `transient_s`, `u_lo`, `u_hi`,
+    /// `disturbance_onset`).
+    #[pyo3(signature = (**settings))]
+    fn metrics<'py>(
+        &self,
+        py: Python<'py>,
+        settings: Option<&Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let overrides = kwargs_to_json(settings)?;
+        if overrides.is_empty() {
+            return serialize(py, &self.inner.metrics());
+        }
+        let cfg: MetricsConfig =
+            with_overrides(&self.inner.config.metrics, overrides, "metric setting")?;
+        cfg.validate().py()?;
+        let mut r = self.inner.clone();
+        r.config.metrics = cfg;
+        serialize(py, &r.metrics())
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.inputs.len()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "SimResult(controller={:?}, reference={:?}, steps={}, diverged={})",
+            self.inner.controller,
+            self.inner.reference_name,
+            self.inner.inputs.len(),
+            self.inner.diverged
+        )
+    }
+}
+
+/// Fly `controller` along `task` and record the run (see `_core.pyi`).
+#[pyfunction]
+#[pyo3(signature = (controller, task, disturbance = None, duration = 30.0, dt = 0.1, initial_state = None, plant = None, metrics = None))]
+#[allow(clippy::too_many_arguments)]
+pub fn simulate<'py>(
+    py: Python<'py>,
+    controller: &Bound<'py, PyAny>,
+    task: &Bound<'py, PyAny>,
+    disturbance: Option<&Bound<'py, PyDisturbance>>,
+    duration: f64,
+    dt: f64,
+    initial_state: Option<&Bound<'py, PyAny>>,
+    plant: Option<&Bound<'py, PyPlant>>,
+    metrics: Option<&Bound<'py, PyDict>>,
+) -> PyResult<PySimResult> {
+    let reference: Bound<'py, PyReference> = if let Ok(r) = task.cast::<PyReference>() {
+        r.clone()
+    } else if let Ok(name) = task.extract::<String>() {
+        Bound::new(py, PyReference::from_inner(Reference::by_name(&name).py()?))?
+    } else {
+        return Err(Kind::InvalidReference
+            .err("`task` must be \"spiral\", \"figure8\", \"hover\" or a quadnmpc.Reference"));
+    };
+    let mut config = SimConfig {
+        duration,
+        dt,
+        ..SimConfig::default()
+    };
+    if let Some(d) = disturbance {
+        config.disturbance = d.get().inner.clone();
+    }
+    if let Some(x0) = initial_state {
+        if !x0.is_none() {
+            config.initial_state = state_arg(x0)?;
+        }
+    }
+    if metrics.is_some() {
+        config.metrics =
+            with_overrides(&config.metrics, kwargs_to_json(metrics)?, "metric setting")?;
+    }
+    config.validate().py()?;
+    let plant: Plant = plant.map(|p| p.get().inner.clone()).unwrap_or_default();
+    let r_inner = reference.get().inner.clone();
+
+    if let Ok(pid) = controller.cast::<PyPid>() {
+        let mut pid = pid.try_borrow_mut()?;
+        let ctrl: &mut Pid = &mut pid.inner;
+        let result = py
+            .detach(|| plant_simulate(&plant, ctrl, &r_inner, &config))
+            .py()?;
+        return Ok(PySimResult { inner: result });
+    }
+    if !controller.is_callable() {
+        return Err(Kind::Controller.err(
+            "`controller` must be a quadnmpc.Pid or a callable policy(t, state, reference) -> u",
+        ));
+    }
+    let mut ctrl = PyCallableController {
+        policy: controller.clone().unbind(),
+        reference: reference.unbind(),
+        name: policy_name(controller),
+        error: None,
+    };
+    let outcome = py.detach(|| plant_simulate(&plant, &mut ctrl, &r_inner, &config));
+    if let Some(e) = ctrl.error.take() {
+        return Err(e);
+    }
+    Ok(PySimResult {
+        inner: outcome.py()?,
+    })
+}

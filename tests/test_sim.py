@@ -1,0 +1,171 @@
+import numpy as np
+import pytest
+
+import quadnmpc
+from quadnmpc import Disturbance, Pid, Plant, QuadParams, Reference, simulate
+
+METRIC_NAMES = {
+    "max_error_after_settling_m",
+    "settled",
+    "settling_time_s",
+    "rms_error_m",
+    "max_error_m",
+    "final_error_m",
+    "peak_error_after_disturbance_m",
+    "recovery_time_s",
+    "effort_mean_norm",
+    "effort_frobenius",
+    "effort_integral",
+    "u_min",
+    "u_max",
+    "bound_violations",
+    "steps",
+    "diverged",
+}
+
+
+def test_pid_tracks_figure8():
+    r = simulate(Pid(), "figure8")
+    assert len(r) == 300 and r.states.shape == (301, 12) and r.inputs.shape == (300, 4)
+    assert r.t[0] == 0.0 and r.t[-1] == pytest.approx(30.0)
+    assert r.reference.shape == (301, 12) and r.control_time.shape == (300,)
+    assert r.controller == "pid" and r.reference_name == "figure8" and not r.diverged
+    np.testing.assert_allclose(r.reference[:, :3], Reference.figure8().position(r.t), atol=1e-14)
+    m = r.metrics()
+    assert METRIC_NAMES <= set(m)
+    assert m["settled"] and m["max_error_after_settling_m"] < 0.05
+    assert m["bound_violations"] == 0 and 0.0 <= m["u_min"] <= m["u_max"] <= 100.0
+    assert m["peak_error_after_disturbance_m"] is None and m["recovery_time_s"] is None
+    np.testing.assert_allclose(
+        r.position_errors, np.linalg.norm(r.states[:, :3] - r.reference[:, :3], axis=1)
+    )
+    assert set(r.info) == {"iterations", "qp_iterations", "fallback", "converged"}
+
+
+def test_disturbed_run_reports_rejection_metrics():
+    r = simulate(Pid(), "figure8", disturbance=Disturbance.seed_step())
+    m = r.metrics()
+    assert m["peak_error_after_disturbance_m"] is not None
+    assert r.wrench.shape == (300, 6)
+    assert r.wrench[149, 0] == 0.0 and r.wrench[150, 0] == 5.0
+    assert m != simulate(Pid(), "figure8").metrics()
+
+
+def test_metric_settings():
+    r = simulate(Pid(), "spiral", duration=10.0)
+    loose = r.metrics(threshold=0.5)
+    assert loose["settling_time_s"] <= r.metrics()["settling_time_s"]
+    with pytest.raises(quadnmpc.InvalidParameterError, match="threshhold"):
+        r.metrics(threshhold=0.5)
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        r.metrics(threshold=-1.0)
+
+
+def test_python_callable_equals_pid_bit_for_bit():
+    inner = Pid()
+    seen = []
+
+    def policy(t, state, reference):
+        seen.append(reference)
+        assert isinstance(state, np.ndarray) and state.shape == (12,)
+        return inner.control(t, state, reference)
+
+    ref = Reference.figure8()
+    a = simulate(policy, ref, duration=5.0)
+    b = simulate(Pid(), ref, duration=5.0)
+    assert a.controller == "policy"
+    assert np.array_equal(a.states, b.states) and np.array_equal(a.inputs, b.inputs)
+    assert len(seen) == 50 and all(s is ref for s in seen)
+
+
+def test_pid_is_callable_and_stateful_object_reset_is_called():
+    class Hover:
+        name = "hover-ff"
+
+        def __init__(self):
+            self.resets = 0
+
+        def reset(self):
+            self.resets += 1
+
+        def __call__(self, t, state, reference):
+            return np.full(4, QuadParams().hover_input)
+
+    h = Hover()
+    r = simulate(h, "hover", duration=1.0)
+    assert h.resets == 1 and r.controller == "hover-ff"
+    np.testing.assert_allclose(r.states, 0.0, atol=1e-12)
+    u = Pid()(0.0, np.zeros(12), Reference.hover())
+    assert u.shape == (4,)
+
+
+def test_callable_exception_propagates_unchanged():
+    class Boom(Exception):
+        pass
+
+    raised = Boom("policy failed at step 3")
+    calls = []
+
+    def policy(t, state, reference):
+        calls.append(t)
+        if len(calls) == 3:
+            raise raised
+        return np.full(4, 4.905)
+
+    with pytest.raises(Boom) as info:
+        simulate(policy, "hover", duration=2.0)
+    assert info.value is raised and len(calls) == 3
+
+
+@pytest.mark.parametrize(
+    "ret,err",
+    [([1.0, 2.0, 3.0], quadnmpc.ShapeError), ([1.0, np.nan, 1.0, 1.0], quadnmpc.NonFiniteError),
+     ("four", quadnmpc.ShapeError)],
+)
+def test_callable_bad_output(ret, err):
+    with pytest.raises(err):
+        simulate(lambda t, x, r: ret, "hover", duration=1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs,err",
+    [
+        ({"task": "circle"}, quadnmpc.InvalidReferenceError),
+        ({"task": 42}, quadnmpc.InvalidReferenceError),
+        ({"duration": -1.0}, quadnmpc.InvalidParameterError),
+        ({"dt": 0.0}, quadnmpc.InvalidParameterError),
+        ({"initial_state": np.zeros(3)}, quadnmpc.ShapeError),
+        ({"initial_state": np.full(12, np.nan)}, quadnmpc.NonFiniteError),
+        ({"metrics": {"bogus": 1.0}}, quadnmpc.InvalidParameterError),
+    ],
+)
+def test_simulate_bad_arguments(kwargs, err):
+    args = {"task": "figure8", **kwargs}
+    with pytest.raises(err):
+        simulate(Pid(), **args)
+
+
+def test_non_controller_is_rejected():
+    with pytest.raises(quadnmpc.ControllerError):
+        simulate(3.0, "hover")
+
+
+def test_pid_gains_and_errors():
+    pid = Pid(kp_xy=1.5, attitude_feedforward=False)
+    assert pid.gains["kp_xy"] == 1.5 and pid.gains["attitude_feedforward"] is False
+    assert pid.name == "pid" and pid.params == QuadParams()
+    with pytest.raises(quadnmpc.InvalidParameterError, match="unknown PID gain"):
+        Pid(kp=1.0)
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        Pid(max_tilt=3.0)
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        Pid(params=QuadParams(), kp_xy="fast")
+
+
+def test_custom_plant_initial_state_and_dt():
+    x0 = np.zeros(12)
+    x0[2] = 1.0
+    r = simulate(Pid(), "hover", duration=2.0, dt=0.05, initial_state=x0,
+                 plant=Plant(substeps=2))
+    assert len(r) == 40 and r.dt == 0.05 and r.duration == 2.0
+    np.testing.assert_allclose(r.states[:, :3], np.tile([0, 0, 1.0], (41, 1)), atol=1e-9)
