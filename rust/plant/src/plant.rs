@@ -8,11 +8,15 @@ use crate::error::{ensure_finite, PlantError, Result};
 use crate::integrate::{step_substeps, Integrator};
 use crate::params::QuadParams;
 
-/// Default number of integration substeps per control period.
+/// Default number of RK4 substeps per control period.
 ///
-/// Chosen from the accuracy study in `benchmarks/integrator_accuracy.md` (position error over a
-/// 30 s figure-8 episode against a dt = 1e-4 reference).
-pub const DEFAULT_SUBSTEPS: usize = 4;
+/// Chosen by the accuracy study in `benchmarks/integrator_accuracy.md`
+/// (`cargo run --release -p quadnmpc-plant --example integrator_accuracy`): replaying the PID's
+/// 30 s figure-8 inputs open-loop at dt = 0.1 s, 8 substeps (h = 12.5 ms) is the smallest count
+/// whose max position error against an RK4 reference with h = 1e-4 s is below 1e-6 m
+/// (5.2e-7 m; 4 substeps give 8.3e-6 m), at about 0.6–1.3 µs per control period on the shared
+/// 2-core development machine (twice the cost of 4 substeps).
+pub const DEFAULT_SUBSTEPS: usize = 8;
 
 /// Batches of at least this many plants are stepped in parallel with rayon; smaller ones on the
 /// calling thread. Measured with `cargo bench -p quadnmpc-plant` (see README).
