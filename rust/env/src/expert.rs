@@ -1,22 +1,41 @@
-//! The NMPC expert: the action the project's NMPC would apply in every env's current state.
+//! Experts: the action the project's NMPC (or its PID baseline) would apply in every env's
+//! current state.
 
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow, SolveStatus};
+use quadnmpc_plant::pid::{Pid, PidGains};
+use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{Input, State, NX};
 use rayon::prelude::*;
 
 use crate::batch::{BatchEnv, NA};
 use crate::error::{EnvError, Result};
 
+/// Which controller an [`Expert`] runs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ExpertKind {
+    /// The NMPC with these settings (e.g. [`NmpcSettings::paper`] or [`NmpcSettings::tuned`]).
+    Nmpc(Box<NmpcSettings>),
+    /// The plant crate's cascaded PID with these gains.
+    Pid(PidGains),
+}
+
+/// One env's controller.
+enum Ctrl {
+    Nmpc(Box<Nmpc>),
+    Pid(Box<Pid>),
+}
+
 /// One env's controller, episode counter, output input row and status.
 type WorkItem<'a> = (
     usize,
     (
-        (&'a mut Nmpc, &'a mut u64),
+        (&'a mut Ctrl, &'a mut u64),
         (&'a mut [f64], &'a mut SolveStatus),
     ),
 );
 
-/// One NMPC controller per env of a [`BatchEnv`], solved in parallel.
+/// One controller per env of a [`BatchEnv`] (NMPC or PID, see [`ExpertKind`]), solved in
+/// parallel.
 ///
 /// Each controller uses the env's nominal parameters (not the domain-randomised ones: the expert
 /// sees the true state but not the true model), the env's `dt` and input bounds, and the task's
@@ -26,17 +45,17 @@ type WorkItem<'a> = (
 /// the estimator stays right when another policy flies.
 ///
 /// ```no_run
-/// use quadnmpc_env::{BatchEnv, EnvConfig, Expert};
+/// use quadnmpc_env::{BatchEnv, EnvConfig, Expert, ExpertKind};
 /// use quadnmpc_nmpc::NmpcSettings;
 /// let mut env = BatchEnv::new(EnvConfig::default(), 2)?;
 /// env.reset(None)?;
-/// let mut expert = Expert::new(NmpcSettings::paper(), &env)?;
+/// let mut expert = Expert::new(ExpertKind::Nmpc(Box::new(NmpcSettings::paper())), &env)?;
 /// let a = expert.actions(&env)?.to_vec();
 /// env.step(&a)?;
 /// # Ok::<(), quadnmpc_env::EnvError>(())
 /// ```
 pub struct Expert {
-    controllers: Vec<Nmpc>,
+    controllers: Vec<Ctrl>,
     episodes: Vec<u64>,
     inputs: Vec<f64>,
     actions: Vec<f32>,
@@ -59,19 +78,31 @@ fn nmpc_err(e: quadnmpc_nmpc::NmpcError) -> EnvError {
 }
 
 impl Expert {
-    /// One controller per env of `env` with `settings` (its `dt`, `u_min` and `u_max` are replaced
-    /// by the env's).
-    pub fn new(mut settings: NmpcSettings, env: &BatchEnv) -> Result<Self> {
+    /// One controller per env of `env`. NMPC settings get the env's `dt`, `u_min` and `u_max`.
+    pub fn new(kind: ExpertKind, env: &BatchEnv) -> Result<Self> {
         let cfg = env.config();
-        settings.dt = cfg.dt;
-        settings.u_min = [cfg.u_min; 4];
-        settings.u_max = [cfg.u_max; 4];
-        let proto = Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?;
-        drop(proto);
         let n = env.num_envs();
-        let controllers = (0..n)
-            .map(|_| Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err))
-            .collect::<Result<Vec<_>>>()?;
+        let controllers = match kind {
+            ExpertKind::Nmpc(settings) => {
+                let mut settings = *settings;
+                settings.dt = cfg.dt;
+                settings.u_min = [cfg.u_min; 4];
+                settings.u_max = [cfg.u_max; 4];
+                let proto = Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?;
+                let mut v = Vec::with_capacity(n);
+                for _ in 1..n {
+                    v.push(Ctrl::Nmpc(Box::new(
+                        Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?,
+                    )));
+                }
+                v.push(Ctrl::Nmpc(Box::new(proto)));
+                v
+            }
+            ExpertKind::Pid(gains) => {
+                let pid = Pid::new(cfg.params, gains)?;
+                (0..n).map(|_| Ctrl::Pid(Box::new(pid.clone()))).collect()
+            }
+        };
         Ok(Self {
             controllers,
             episodes: vec![0; n],
@@ -102,17 +133,38 @@ impl Expert {
         let reference = env.reference();
         let work = |(i, ((nmpc, ep), (u, st))): WorkItem<'_>| {
             let episode = env.episode(i).unwrap_or(0);
-            if *ep != episode {
-                nmpc.reset();
-                *ep = episode;
-            } else if steps[i] > 0 {
-                nmpc.set_applied_input(&Input::from_column_slice(&applied[i * NA..(i + 1) * NA]));
-            }
+            let fresh = *ep != episode;
+            *ep = episode;
             let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
             let t = env.phase(i).unwrap_or(0.0) + times[i];
-            let sol = nmpc.solve(&x, t, ReferenceWindow::Trajectory(reference));
-            u.copy_from_slice(sol.u.as_slice());
-            *st = sol.status;
+            match nmpc {
+                Ctrl::Nmpc(nmpc) => {
+                    if fresh {
+                        nmpc.reset();
+                    } else if steps[i] > 0 {
+                        let ua = Input::from_column_slice(&applied[i * NA..(i + 1) * NA]);
+                        nmpc.set_applied_input(&ua);
+                    }
+                    let sol = nmpc.solve(&x, t, ReferenceWindow::Trajectory(reference));
+                    u.copy_from_slice(sol.u.as_slice());
+                    *st = sol.status;
+                }
+                Ctrl::Pid(pid) => {
+                    if fresh {
+                        Controller::reset(pid.as_mut());
+                    }
+                    match pid.control(t, &x, reference) {
+                        Ok(v) => {
+                            u.copy_from_slice(v.as_slice());
+                            *st = SolveStatus::Converged;
+                        }
+                        Err(_) => {
+                            u.fill(env.config().hover_input());
+                            *st = SolveStatus::NonFiniteData;
+                        }
+                    }
+                }
+            }
         };
         if n > 1 {
             self.controllers
@@ -144,7 +196,8 @@ impl Expert {
         &self.inputs
     }
 
-    /// Solver status per env of the last [`Expert::actions`] call.
+    /// Solver status per env of the last [`Expert::actions`] call (a PID reports `Converged`, or
+    /// `NonFiniteData` when it failed and the hover input was used).
     pub fn statuses(&self) -> &[SolveStatus] {
         &self.statuses
     }

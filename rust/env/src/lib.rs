@@ -24,4 +24,4 @@ pub use config::{
     InitConfig, RewardConfig, Task, TerminationConfig,
 };
 pub use error::{EnvError, Result};
-pub use expert::Expert;
+pub use expert::{Expert, ExpertKind};

@@ -1,26 +1,32 @@
 //! The NMPC expert flies the env (closed loop through the action map).
 
-use quadnmpc_env::{BatchEnv, EnvConfig, Expert, Task};
+use quadnmpc_env::{BatchEnv, EnvConfig, Expert, ExpertKind, Task};
 use quadnmpc_nmpc::NmpcSettings;
+use quadnmpc_plant::pid::PidGains;
 
 #[test]
 fn paper_expert_tracks_the_figure8_through_the_action_space() {
-    fly(NmpcSettings::paper(), 0.5);
+    fly(ExpertKind::Nmpc(Box::new(NmpcSettings::paper())), 0.5);
 }
 
 #[test]
 fn tuned_expert_tracks_the_figure8_closely() {
-    fly(NmpcSettings::tuned(), 0.1);
+    fly(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())), 0.1);
 }
 
-fn fly(settings: NmpcSettings, tol: f32) {
+#[test]
+fn pid_expert_flies_the_figure8() {
+    fly(ExpertKind::Pid(PidGains::default()), 0.5);
+}
+
+fn fly(kind: ExpertKind, tol: f32) {
     let cfg = EnvConfig {
         task: Task::Figure8,
         ..EnvConfig::default()
     };
     let mut env = BatchEnv::new(cfg, 2).unwrap();
     env.reset(None).unwrap();
-    let mut expert = Expert::new(settings, &env).unwrap();
+    let mut expert = Expert::new(kind, &env).unwrap();
     for _ in 0..60 {
         let a = expert.actions(&env).unwrap().to_vec();
         assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
