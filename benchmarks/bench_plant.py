@@ -70,9 +70,13 @@ def numpy_step(x: np.ndarray, u: np.ndarray, dt: float, substeps: int, p: dict) 
 
 
 def initial(n: int, hover: float) -> tuple[np.ndarray, np.ndarray]:
+    """Random positions, velocities and attitudes with zero body rates, and hover inputs: the
+    attitude then stays constant while stepping, so every row times the same work however many
+    steps a buffer has been through."""
     rng = np.random.default_rng(0)
-    states = np.ascontiguousarray(rng.normal(scale=0.1, size=(n, 12)))
-    u = np.ascontiguousarray(hover + rng.normal(scale=0.1, size=(n, 4)))
+    states = np.zeros((n, 12))
+    states[:, 0:9] = rng.normal(scale=0.1, size=(n, 9))
+    u = np.full((n, 4), hover)
     return states, u
 
 
@@ -115,7 +119,10 @@ def bench(n: int, min_time: float) -> dict[str, float]:
 
     # The Rust kernel times its own loop; pick an iteration count lasting about min_time / 3.
     iters = max(1, int(min_time / 3 / max(t_inplace, 1e-7)))
-    t_rust = min(_core._bench_step_batch(n, iters, substeps) / iters for _ in range(3))
+    t_rust = min(
+        _core._bench_step_batch(n, iters, states=states, u=u, dt=DT, plant=plant) / iters
+        for _ in range(3)
+    )
 
     rate = {k: n / v for k, v in
             {"step": t_step, "step_inplace": t_inplace, "numpy": t_numpy,

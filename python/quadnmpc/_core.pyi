@@ -257,15 +257,32 @@ class Plant:
             InvalidParameterError: bad ``dt``. On any error ``states`` is left unchanged.
         """
 
-def _bench_step_batch(n: int, iters: int, substeps: int | None = None) -> float:
-    """Time ``iters`` calls of the Rust ``Plant::step_batch`` on ``n`` plants (dt = 0.01 s, hover
-    inputs) inside Rust, with the GIL released.
+def _bench_step_batch(
+    n: int,
+    iters: int,
+    states: _ArrayLike | None = None,
+    u: _ArrayLike | None = None,
+    dt: float = 0.01,
+    plant: Plant | None = None,
+) -> float:
+    """Time ``iters`` calls of the Rust ``Plant::step_batch`` on ``n`` plants inside Rust (no
+    Python per iteration, GIL released); for ``benchmarks/bench_plant.py``.
+
+    Arguments:
+        n: number of plants.
+        iters: number of batch steps.
+        states: ``(n, 12)`` initial states (copied; default zeros).
+        u: ``(n, 4)`` inputs (default hover).
+        dt: step length [s].
+        plant: the plant (default ``Plant()``).
 
     Returns:
         elapsed wall time [s].
 
     Raises:
-        InvalidParameterError: bad ``substeps``.
+        ShapeError: wrong shapes.
+        NonFiniteError: NaN or infinity.
+        InvalidParameterError: bad ``dt``.
     """
 
 @final

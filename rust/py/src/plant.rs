@@ -6,7 +6,7 @@ use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use quadnmpc_plant::error::ensure_finite;
 use quadnmpc_plant::plant::DEFAULT_SUBSTEPS;
-use quadnmpc_plant::{Input, Plant, State, NU, NX};
+use quadnmpc_plant::{Plant, NU, NX};
 
 use crate::convert::{array_nd, shape_err, ArrayIn};
 use crate::dynamics::{dt_arg, integrator_arg, substeps_arg};
@@ -19,6 +19,10 @@ use crate::params::{params_or_default, PyQuadParams};
 pub struct PyPlant {
     pub(crate) inner: Plant,
 }
+
+/// Batches of at least this many plants are stepped with the GIL released; below it releasing
+/// and re-taking the GIL costs more than the step itself (a few hundred ns vs ~0.6 µs per plant).
+const DETACH_MIN_PLANTS: usize = 8;
 
 /// Shapes of a step call: `n` plants, and whether the call was 1-D.
 struct Batch {
@@ -122,7 +126,7 @@ impl PyPlant {
         let plant = &self.inner;
         let u_ref: &[f64] = &u_vals;
         let f_ref: Option<&[f64]> = f_vals.as_deref();
-        if !batch.single {
+        if batch.n >= DETACH_MIN_PLANTS {
             py.detach(|| plant.step_batch(&mut out, u_ref, f_ref, dt))
                 .py()?;
         } else {
@@ -174,7 +178,7 @@ impl PyPlant {
         let plant = &self.inner;
         let u_ref: &[f64] = &u_vals;
         let f_ref: Option<&[f64]> = f_vals.as_deref();
-        if !batch.single {
+        if batch.n >= DETACH_MIN_PLANTS {
             py.detach(|| plant.step_batch(slice, u_ref, f_ref, dt)).py()
         } else {
             plant.step_batch(slice, u_ref, f_ref, dt).py()
@@ -196,32 +200,42 @@ impl PyPlant {
 
 /// Time `iters` calls of the pure Rust `Plant::step_batch` on `n` plants (no Python per
 /// iteration); returns the elapsed wall time [s]. For `benchmarks/bench_plant.py`.
+///
+/// `states` `(n, 12)` and `u` `(n, 4)` give the workload (copied once; default: zero states and
+/// hover inputs); `plant` the plant (default `Plant()`).
 #[pyfunction]
-#[pyo3(signature = (n, iters, substeps = None))]
+#[pyo3(signature = (n, iters, states = None, u = None, dt = 0.01, plant = None))]
 pub fn _bench_step_batch(
     py: Python<'_>,
     n: usize,
     iters: usize,
-    substeps: Option<i64>,
+    states: Option<&Bound<'_, PyAny>>,
+    u: Option<&Bound<'_, PyAny>>,
+    dt: f64,
+    plant: Option<&Bound<'_, PyPlant>>,
 ) -> PyResult<f64> {
-    let substeps = match substeps {
-        Some(s) => substeps_arg(s)?,
-        None => DEFAULT_SUBSTEPS,
+    let plant: Plant = plant.map(|p| p.get().inner.clone()).unwrap_or_default();
+    let dt = dt_arg(dt)?;
+    let mut states = match states {
+        Some(s) => {
+            let a = ArrayIn::new(s, "states")?;
+            a.expect_shape(&[n, NX])?;
+            a.finite_values()?.into_owned()
+        }
+        None => vec![0.0; n * NX],
     };
-    let plant = Plant::new(Default::default(), substeps).py()?;
-    let hover = plant.params().hover_input();
-    let mut states = vec![0.0; n * NX];
-    for (i, x) in states.chunks_exact_mut(NX).enumerate() {
-        let s = State::from_fn(|k, _| 0.01 * ((i * NX + k) % 7) as f64);
-        x.copy_from_slice(s.as_slice());
-    }
-    let u: Vec<f64> = (0..n)
-        .flat_map(|_| Input::repeat(hover).as_slice().to_vec())
-        .collect();
+    let u = match u {
+        Some(u) => {
+            let a = ArrayIn::new(u, "u")?;
+            a.expect_shape(&[n, NU])?;
+            a.finite_values()?.into_owned()
+        }
+        None => vec![plant.params().hover_input(); n * NU],
+    };
     py.detach(|| {
         let start = Instant::now();
         for _ in 0..iters {
-            plant.step_batch(&mut states, &u, None, 0.01)?;
+            plant.step_batch(&mut states, &u, None, dt)?;
         }
         Ok(start.elapsed().as_secs_f64())
     })
