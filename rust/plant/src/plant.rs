@@ -22,6 +22,9 @@ pub const DEFAULT_SUBSTEPS: usize = 8;
 /// calling thread. Measured with `cargo bench -p quadnmpc-plant` (see README).
 pub const DEFAULT_PARALLEL_THRESHOLD: usize = 512;
 
+/// Smallest number of plants per rayon task in [`Plant::step_batch`].
+const MIN_CHUNK: usize = 16;
+
 /// A simulated quadcopter: parameters plus integration settings.
 ///
 /// ```
@@ -159,8 +162,11 @@ impl Plant {
             x.copy_from_slice(next.as_slice());
         };
         if n >= self.parallel_threshold {
-            // Chunks of several plants keep rayon's per-task overhead small.
-            let chunk = 64;
+            // About four chunks per thread (load balance on a shared machine), at least
+            // `MIN_CHUNK` plants each (rayon's per-task overhead is ~1 µs, a plant ~0.7 µs).
+            let chunk = n
+                .div_ceil(4 * rayon::current_num_threads().max(1))
+                .max(MIN_CHUNK);
             states
                 .par_chunks_mut(NX * chunk)
                 .enumerate()

@@ -1,0 +1,184 @@
+//! Plant throughput: single `Plant::step`, `step_batch` at 1…16384 plants, and a serial vs
+//! parallel sweep behind `plant::DEFAULT_PARALLEL_THRESHOLD`.
+//!
+//! `cargo bench -p quadnmpc-plant --bench plant -- --noplot` runs the criterion groups (short
+//! measurement times), then prints a plant-steps/s table from its own timing loop and writes it to
+//! `benchmarks/results/plant_rust.json`. Nothing here asserts on time.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use criterion::{BenchmarkId, Criterion, Throughput};
+use quadnmpc_plant::plant::DEFAULT_PARALLEL_THRESHOLD;
+use quadnmpc_plant::{Input, Plant, State, Wrench, NU, NX};
+
+const DT: f64 = 0.1;
+const BATCH_SIZES: [usize; 4] = [1, 64, 1024, 16384];
+const SWEEP_SIZES: [usize; 9] = [16, 32, 64, 128, 256, 512, 1024, 4096, 16384];
+
+/// `n` plants near hover with slightly different states and inputs.
+fn buffers(n: usize) -> (Vec<f64>, Vec<f64>) {
+    let hover = Plant::default().params().hover_input();
+    let states = (0..n * NX)
+        .map(|i| 0.01 * ((i % 17) as f64 - 8.0))
+        .collect();
+    let inputs = (0..n * NU)
+        .map(|i| hover + 0.1 * ((i % 5) as f64 - 2.0))
+        .collect();
+    (states, inputs)
+}
+
+fn bench_single(c: &mut Criterion) {
+    let plant = Plant::default();
+    let x = State::from_element(0.01);
+    let u = Input::repeat(plant.params().hover_input() + 0.1);
+    let mut g = c.benchmark_group("plant_step");
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("single", |b| {
+        b.iter(|| plant.step(black_box(&x), black_box(&u), DT, &Wrench::ZERO))
+    });
+    g.finish();
+}
+
+fn bench_batch(c: &mut Criterion) {
+    let plant = Plant::default();
+    let mut g = c.benchmark_group("step_batch");
+    for n in BATCH_SIZES {
+        let (init, inputs) = buffers(n);
+        let mut states = init.clone();
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| reset_and_step(&plant, &mut states, &init, &inputs))
+        });
+    }
+    g.finish();
+}
+
+fn bench_threshold(c: &mut Criterion) {
+    let serial = Plant::default().with_parallel_threshold(usize::MAX);
+    let parallel = Plant::default().with_parallel_threshold(1);
+    let mut g = c.benchmark_group("threshold");
+    for n in SWEEP_SIZES {
+        let (init, inputs) = buffers(n);
+        let mut states = init.clone();
+        g.throughput(Throughput::Elements(n as u64));
+        for (name, plant) in [("serial", &serial), ("parallel", &parallel)] {
+            g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                b.iter(|| reset_and_step(plant, &mut states, &init, &inputs))
+            });
+        }
+    }
+    g.finish();
+}
+
+/// Restore the initial states (so that repeated steps never drift to non-finite values, which
+/// `step_batch` would reject at no cost), then step once. The copy is 96 bytes per plant,
+/// about 1 % of the RK4 work.
+fn reset_and_step(plant: &Plant, states: &mut [f64], init: &[f64], inputs: &[f64]) {
+    states.copy_from_slice(init);
+    plant
+        .step_batch(black_box(states), inputs, None, DT)
+        .expect("finite batch");
+}
+
+/// Plant-steps/s of `plant.step_batch` on `n` plants, timed for about `budget`.
+fn steps_per_s(plant: &Plant, n: usize, budget: Duration) -> f64 {
+    let (init, inputs) = buffers(n);
+    let mut states = init.clone();
+    // Warm-up (rayon pool, caches).
+    for _ in 0..3 {
+        reset_and_step(plant, &mut states, &init, &inputs);
+    }
+    let start = Instant::now();
+    let mut reps = 0usize;
+    while reps < 3 || start.elapsed() < budget {
+        reset_and_step(plant, &mut states, &init, &inputs);
+        reps += 1;
+    }
+    (n * reps) as f64 / start.elapsed().as_secs_f64()
+}
+
+fn summary() {
+    let budget = Duration::from_millis(300);
+    let default = Plant::default();
+    let serial = Plant::default().with_parallel_threshold(usize::MAX);
+    let parallel = Plant::default().with_parallel_threshold(1);
+    let threads = rayon::current_num_threads();
+
+    // Single step.
+    let x = State::from_element(0.01);
+    let u = Input::repeat(default.params().hover_input() + 0.1);
+    let start = Instant::now();
+    let mut reps = 0u64;
+    let mut acc = State::zeros();
+    while start.elapsed() < budget {
+        acc += default.step(black_box(&x), black_box(&u), DT, &Wrench::ZERO);
+        reps += 1;
+    }
+    black_box(acc);
+    let single_ns = start.elapsed().as_secs_f64() * 1e9 / reps as f64;
+
+    println!(
+        "\nplant: RK4 x{} substeps per dt = {DT} s, rayon threads = {threads}",
+        default.substeps()
+    );
+    println!(
+        "single Plant::step: {single_ns:.0} ns ({:.3e} steps/s)\n",
+        1e9 / single_ns
+    );
+    println!("| n | step_batch (default threshold {DEFAULT_PARALLEL_THRESHOLD}) [steps/s] |");
+    println!("|---|---|");
+    let mut batch = Vec::new();
+    for n in BATCH_SIZES {
+        let s = steps_per_s(&default, n, budget);
+        println!("| {n} | {s:.3e} |");
+        batch.push(serde_json::json!({"n": n, "steps_per_s": s}));
+    }
+    println!("\n| n | serial [steps/s] | parallel [steps/s] | parallel / serial |");
+    println!("|---|---|---|---|");
+    let mut sweep = Vec::new();
+    for n in SWEEP_SIZES {
+        let s = steps_per_s(&serial, n, budget);
+        let p = steps_per_s(&parallel, n, budget);
+        println!("| {n} | {s:.3e} | {p:.3e} | {:.2} |", p / s);
+        sweep.push(serde_json::json!({
+            "n": n, "serial_steps_per_s": s, "parallel_steps_per_s": p, "speedup": p / s
+        }));
+    }
+    let json = serde_json::json!({
+        "benchmark": "plant_rust",
+        "command": "cargo bench -p quadnmpc-plant --bench plant -- --noplot",
+        "substeps": default.substeps(),
+        "dt_s": DT,
+        "rayon_threads": threads,
+        "default_parallel_threshold": DEFAULT_PARALLEL_THRESHOLD,
+        "single_step_ns": single_ns,
+        "step_batch": batch,
+        "threshold_sweep": sweep,
+    });
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../benchmarks/results/plant_rust.json"
+    );
+    let text = serde_json::to_string_pretty(&json).unwrap_or_default();
+    match std::fs::write(path, text + "\n") {
+        Ok(()) => println!("\nwrote {path}"),
+        Err(e) => eprintln!("could not write {path}: {e}"),
+    }
+}
+
+fn main() {
+    let mut c = Criterion::default()
+        .measurement_time(Duration::from_secs(1))
+        .warm_up_time(Duration::from_millis(300))
+        .sample_size(20)
+        .configure_from_args();
+    bench_single(&mut c);
+    bench_batch(&mut c);
+    bench_threshold(&mut c);
+    c.final_summary();
+    // Only in a real benchmark run (`cargo bench` passes `--bench`), not under `cargo test`.
+    if std::env::args().any(|a| a == "--bench") {
+        summary();
+    }
+}
