@@ -5,7 +5,7 @@ Run: ``python benchmarks/bench_plant.py`` (or ``make bench``). Prints a table an
 time.
 
 Rows, at 1, 64, 1024 and 16384 plants, all with the same model, RK4 and substeps (the plant's
-default, 4 per 0.01 s step):
+default ``DEFAULT_SUBSTEPS`` per 0.01 s step):
 
 * ``step``          -- ``Plant.step(states, u, dt)`` returning a fresh array (1-D call at n = 1);
 * ``step_inplace``  -- ``Plant.step_inplace(states, u, dt)`` writing into the caller's array;

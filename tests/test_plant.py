@@ -15,8 +15,9 @@ def batch(n, seed=0):
 
 def test_defaults():
     p = Plant()
-    assert p.substeps == 4 and p.integrator == "rk4" and p.params == QuadParams()
-    assert "substeps=4" in repr(p)
+    assert p.substeps == quadnmpc._core.DEFAULT_SUBSTEPS >= 1
+    assert p.integrator == "rk4" and p.params == QuadParams()
+    assert f"substeps={p.substeps}" in repr(p)
 
 
 @pytest.mark.parametrize("n", [1, 3, 64, 700])

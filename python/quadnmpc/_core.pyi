@@ -36,9 +36,15 @@ __all__ = [
     "_params_from_dict",
     "_bench_step_batch",
     "__version__",
+    "DEFAULT_SUBSTEPS",
+    "DEFAULT_PARALLEL_THRESHOLD",
 ]
 
 __version__: str
+DEFAULT_SUBSTEPS: int
+"""RK4 substeps per step of a default ``Plant``."""
+DEFAULT_PARALLEL_THRESHOLD: int
+"""Batch size from which a default ``Plant`` steps on all cores."""
 
 class QuadnmpcError(Exception):
     """Base class of every error raised by quadnmpc."""
@@ -194,10 +200,10 @@ class Plant:
 
     Arguments:
         params: vehicle parameters (default: the seed's).
-        substeps: integration substeps per step, 1..=10000 (default 4).
+        substeps: integration substeps per step, 1..=10000 (default ``DEFAULT_SUBSTEPS``).
         integrator: ``"rk4"`` (default) or ``"euler"`` per substep.
         parallel_threshold: batches of at least this many plants are stepped on all cores
-            (default: the plant crate's, 512).
+            (default ``DEFAULT_PARALLEL_THRESHOLD``).
 
     Raises:
         InvalidParameterError: bad ``substeps``, ``integrator`` or ``parallel_threshold``.

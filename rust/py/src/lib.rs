@@ -32,5 +32,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(params::_params_from_dict, m)?)?;
     m.add_function(wrap_pyfunction!(plant::_bench_step_batch, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("DEFAULT_SUBSTEPS", quadnmpc_plant::plant::DEFAULT_SUBSTEPS)?;
+    m.add(
+        "DEFAULT_PARALLEL_THRESHOLD",
+        quadnmpc_plant::plant::DEFAULT_PARALLEL_THRESHOLD,
+    )?;
     Ok(())
 }
