@@ -13,8 +13,10 @@
 //! Units follow the plant crate: positions [m], angles [rad], inputs `U = w²` [rad²/s²], z up.
 
 pub mod batch;
+mod controller;
 pub mod error;
 pub mod estimator;
+pub mod flat;
 mod qp;
 pub mod settings;
 pub mod sqp;

@@ -18,6 +18,10 @@ pub enum InputCostRef {
     Zero,
     /// `U_ref = m·g/(4α)` on every rotor: the cost penalises deviation from hover thrust.
     Hover,
+    /// `U_ref(k)` = the differential-flatness feed-forward of the reference at `t + (k + ½)T`,
+    /// including the disturbance estimate (see [`crate::flat`]); with explicit state/position
+    /// windows, the input that holds still against the estimated wrench.
+    Feedforward,
 }
 
 /// Solve mode of the SQP.
@@ -240,7 +244,8 @@ impl NmpcSettings {
     /// The project's tuned preset (see `rust/nmpc/ABLATION.md` for the effect of each option):
     ///
     /// * (a) RK4 prediction model with 2 substeps per T;
-    /// * (b) input cost around hover thrust;
+    /// * (b) input cost around the flatness feed-forward (hover thrust plus the thrust and moments
+    ///   the reference and the estimated disturbance need) instead of absolute U;
     /// * (c) flat (differential-flatness) attitude references;
     /// * (d) velocity and rate weights, heavier position weights;
     /// * (e) offset-free tracking with a force + torque disturbance observer;
@@ -254,7 +259,7 @@ impl NmpcSettings {
             ],
             terminal_scale: 1.0,
             r_diag: [0.05; NU],
-            input_cost_ref: InputCostRef::Hover,
+            input_cost_ref: InputCostRef::Feedforward,
             attitude_ref: AttitudeRef::Flat,
             estimator: EstimatorSettings {
                 enabled: true,

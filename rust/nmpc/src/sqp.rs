@@ -25,13 +25,14 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use quadnmpc_plant::dynamics::{PHI, THETA, Z};
 use quadnmpc_plant::{
-    step_substeps, step_substeps_jacobians, Input, InputJacobian, QuadParams, Reference, State,
+    step_substeps, step_substeps_jacobians, AttitudeRef, Input, InputJacobian, QuadParams, Reference, State,
     StateJacobian, Wrench, NU, NX,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::error::{NmpcError, Result};
 use crate::estimator::DisturbanceEstimator;
+use crate::flat::{flat_reference, static_feedforward};
 use crate::qp::{Layout, PatternMatrix, QpBackend};
 use crate::settings::{InputCostRef, NmpcSettings, SqpMode};
 
@@ -160,7 +161,7 @@ pub struct Nmpc {
     ja: Vec<StateJacobian>,
     jb: Vec<InputJacobian>,
     xref: Vec<State>,
-    uref: Input,
+    urefs: Vec<Input>,
     cost_const: f64,
     q_norm: f64,
     wrench: Wrench,
@@ -347,10 +348,6 @@ impl Nmpc {
         let diag: Vec<usize> = (0..lay.nz).collect();
         let p = PatternMatrix::new(lay.nz, lay.nz, &diag, &diag, &pdiag);
 
-        let uref = match settings.input_cost_ref {
-            InputCostRef::Zero => Input::zeros(),
-            InputCostRef::Hover => Input::repeat(params.hover_input()),
-        };
         let backend = QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz);
         let hover = Self::hover_of(&settings, &params);
         let mut nmpc = Self {
@@ -375,7 +372,7 @@ impl Nmpc {
             ja: vec![StateJacobian::zeros(); n],
             jb: vec![InputJacobian::zeros(); n],
             xref: vec![State::zeros(); n],
-            uref,
+            urefs: vec![Input::zeros(); n],
             cost_const: 0.0,
             q_norm: 0.0,
             wrench: Wrench::ZERO,
@@ -656,14 +653,35 @@ impl Nmpc {
             .max(dual / scale)
     }
 
-    /// Fill `xref` from the window; returns false if it is malformed or non-finite.
+    /// Fill `xref` and `urefs` from the window (after the disturbance estimate is known);
+    /// returns false if the window is malformed or non-finite.
     fn set_reference(&mut self, t: f64, reference: &ReferenceWindow<'_>) -> bool {
         let n = self.lay.n;
+        let dt = self.settings.dt;
+        let hover = Input::repeat(self.params.hover_input());
+        let still = static_feedforward(&self.params, &self.wrench);
+        let mode = self.settings.input_cost_ref;
+        for k in 0..n {
+            self.urefs[k] = match mode {
+                InputCostRef::Zero => Input::zeros(),
+                InputCostRef::Hover => hover,
+                InputCostRef::Feedforward => still,
+            };
+        }
         match reference {
             ReferenceWindow::Trajectory(r) => {
+                let flat = self.settings.attitude_ref == AttitudeRef::Flat;
                 for i in 0..n {
-                    let ti = t + (i + 1) as f64 * self.settings.dt;
-                    self.xref[i] = r.state(ti, self.settings.attitude_ref, &self.params);
+                    let ti = t + (i + 1) as f64 * dt;
+                    self.xref[i] = if flat {
+                        flat_reference(r, ti, &self.params, &self.wrench).0
+                    } else {
+                        r.state(ti, AttitudeRef::Zero, &self.params)
+                    };
+                    if mode == InputCostRef::Feedforward {
+                        let tu = t + (i as f64 + 0.5) * dt;
+                        self.urefs[i] = flat_reference(r, tu, &self.params, &self.wrench).1;
+                    }
                 }
             }
             ReferenceWindow::States(s) => {
@@ -682,7 +700,12 @@ impl Nmpc {
                 }
             }
         }
+        for k in 0..n {
+            let u = self.urefs[k];
+            self.urefs[k] = Input::from_fn(|j, _| u[j].clamp(self.settings.u_min[j], self.settings.u_max[j]));
+        }
         self.xref.iter().all(|x| x.iter().all(|v| v.is_finite()))
+            && self.urefs.iter().all(|u| u.iter().all(|v| v.is_finite()))
     }
 
     /// Fill `q` and the cost constant from `xref` and `uref`.
@@ -692,9 +715,10 @@ impl Nmpc {
         let mut c0 = 0.0;
         for k in 0..lay.n {
             let scale = if k + 1 == lay.n { s.terminal_scale } else { 1.0 };
+            let ur = &self.urefs[k];
             for j in 0..NU {
-                self.q[lay.u(k) + j] = -2.0 * s.r_diag[j] * self.uref[j];
-                c0 += s.r_diag[j] * self.uref[j] * self.uref[j];
+                self.q[lay.u(k) + j] = -2.0 * s.r_diag[j] * ur[j];
+                c0 += s.r_diag[j] * ur[j] * ur[j];
             }
             let xr = &self.xref[k];
             for i in 0..NX {
@@ -781,7 +805,7 @@ impl Nmpc {
         let start = Instant::now();
         let finite_state = state.iter().all(|v| v.is_finite()) && t.is_finite();
         self.x0 = *state;
-        if !finite_state || !self.set_reference(t, &reference) {
+        if !finite_state {
             self.last_applied = None;
             let sol = self.fallback(t, SolveStatus::NonFiniteData, start, 0);
             self.u_prev_applied = sol.u;
@@ -811,6 +835,14 @@ impl Nmpc {
             self.wrench = self.estimator.estimate();
         } else {
             self.wrench = Wrench::ZERO;
+        }
+
+        if !self.set_reference(t, &reference) {
+            self.last_applied = None;
+            let sol = self.fallback(t, SolveStatus::NonFiniteData, start, 0);
+            self.u_prev_applied = sol.u;
+            self.last = Some(sol.clone());
+            return sol;
         }
 
         self.set_linear_cost();
