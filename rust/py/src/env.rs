@@ -24,6 +24,7 @@ use quadnmpc_nmpc::NmpcSettings;
 use quadnmpc_plant::pid::PidGains;
 use quadnmpc_plant::NX;
 
+use crate::convert::fmt_shape;
 use crate::errors::{plant_err, Kind};
 
 /// Batch size from which `step` releases the GIL (below it the release costs more than it frees).
@@ -72,7 +73,9 @@ fn read_actions<'a>(
 ) -> PyResult<Cow<'a, [f32]>> {
     let shape_msg = |got: &[usize]| {
         Kind::Shape.err(format!(
-            "action has shape {got:?}, expected {expected:?} (float32, one value per rotor)"
+            "action has shape {}, expected {} (float32, one value per rotor)",
+            fmt_shape(got),
+            fmt_shape(expected)
         ))
     };
     if let Ok(a) = obj.cast::<PyArrayDyn<f32>>() {
@@ -166,7 +169,10 @@ impl PyBatchEnv {
             PyArray1::from_slice(py, &env.states()[i * NX..(i + 1) * NX]),
         )?;
         let r = env.reference_state(i).py()?;
-        d.set_item(intern!(py, "reference"), PyArray1::from_slice(py, r.as_slice()))?;
+        d.set_item(
+            intern!(py, "reference"),
+            PyArray1::from_slice(py, r.as_slice()),
+        )?;
         d.set_item(
             intern!(py, "u"),
             PyArray1::from_slice(py, &env.inputs()[i * NA..(i + 1) * NA]),
@@ -276,7 +282,12 @@ impl PyBatchEnv {
             let trunc = PyArray1::from_slice(py, env.truncated());
             PyTuple::new(
                 py,
-                [obs.into_any(), rew.into_any(), term.into_any(), trunc.into_any()],
+                [
+                    obs.into_any(),
+                    rew.into_any(),
+                    term.into_any(),
+                    trunc.into_any(),
+                ],
             )
         })();
         self.scratch = scratch;

@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 pub mod convert;
 pub mod disturbance;
 pub mod dynamics;
+pub mod env;
 pub mod errors;
 pub mod json;
 pub mod params;
@@ -19,6 +20,7 @@ pub mod sim;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
+    env::register(m)?;
     m.add_class::<params::PyQuadParams>()?;
     m.add_class::<plant::PyPlant>()?;
     m.add_class::<reference::PyReference>()?;
