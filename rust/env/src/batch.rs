@@ -311,7 +311,7 @@ impl Ctx {
         action: &[f32],
         x: &mut [f64],
         obs: &mut [f32],
-        final_obs: &mut [f32],
+        (final_obs, final_x): (&mut [f32], &mut [f64]),
         reward: &mut f64,
         term: &mut bool,
         trunc: &mut bool,
@@ -385,6 +385,7 @@ impl Ctx {
                 AutoresetMode::NextStep => slot.needs_reset = true,
                 AutoresetMode::SameStep => {
                     final_obs.copy_from_slice(obs);
+                    final_x.copy_from_slice(x);
                     self.reset_one(slot, x, obs, time, steps, costs, input);
                     // Keep the terminal step's costs and input for the caller's info.
                     costs[0] = cp;
@@ -399,8 +400,8 @@ impl Ctx {
 
 /// `n` quadcopter environments on contiguous row-major buffers.
 ///
-/// Buffers (all `[n, …]`, row `i` belongs to env `i`): states `[n, 12]` f64, observations and
-/// final observations `[n, 12 + 3K]` f32, rewards `[n]` f64, terminated / truncated `[n]` bool,
+/// Buffers (all `[n, …]`, row `i` belongs to env `i`): states and final states `[n, 12]` f64,
+/// observations and final observations `[n, 12 + 3K]` f32, rewards `[n]` f64, terminated / truncated `[n]` bool,
 /// episode time `[n]` f64 [s], step count `[n]` u32, cost terms `[n, 3]` f64 (unscaled position,
 /// attitude and input costs of the last step) and applied inputs `[n, 4]` f64 [rad²/s²].
 /// [`BatchEnv::step`] writes them in place and allocates nothing.
@@ -428,6 +429,7 @@ pub struct BatchEnv {
     states: Vec<f64>,
     obs: Vec<f32>,
     final_obs: Vec<f32>,
+    final_states: Vec<f64>,
     rewards: Vec<f64>,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
@@ -472,6 +474,7 @@ impl BatchEnv {
             states: vec![0.0; n * NX],
             obs: vec![0.0; n * d],
             final_obs: vec![0.0; n * d],
+            final_states: vec![0.0; n * NX],
             rewards: vec![0.0; n],
             terminated: vec![false; n],
             truncated: vec![false; n],
@@ -579,7 +582,10 @@ impl BatchEnv {
                 (self.slots.par_iter_mut(), actions.par_chunks(NA)),
                 self.states.par_chunks_mut(NX),
                 self.obs.par_chunks_mut(d),
-                self.final_obs.par_chunks_mut(d),
+                (
+                    self.final_obs.par_chunks_mut(d),
+                    self.final_states.par_chunks_mut(NX),
+                ),
                 self.rewards.par_iter_mut(),
                 self.terminated.par_iter_mut(),
                 self.truncated.par_iter_mut(),
@@ -600,7 +606,10 @@ impl BatchEnv {
                     &actions[i * NA..(i + 1) * NA],
                     &mut self.states[i * NX..(i + 1) * NX],
                     &mut self.obs[i * d..(i + 1) * d],
-                    &mut self.final_obs[i * d..(i + 1) * d],
+                    (
+                        &mut self.final_obs[i * d..(i + 1) * d],
+                        &mut self.final_states[i * NX..(i + 1) * NX],
+                    ),
                     &mut self.rewards[i],
                     &mut self.terminated[i],
                     &mut self.truncated[i],
@@ -628,6 +637,12 @@ impl BatchEnv {
     /// (rows of other envs are stale).
     pub fn final_observations(&self) -> &[f32] {
         &self.final_obs
+    }
+
+    /// Terminal states `[n, 12]` of the envs that ended in the last SAME_STEP step (rows of other
+    /// envs are stale).
+    pub fn final_states(&self) -> &[f64] {
+        &self.final_states
     }
 
     /// Rewards `[n]` of the last step.

@@ -207,6 +207,7 @@ fn same_step_autoreset_keeps_the_terminal_observation() {
     assert_eq!(env.step_counts()[0], 0);
     assert!(env.final_observations()[2] > 0.0); // full thrust: above the reference z = 1
     assert_eq!(env.observations()[2], -1.0); // reset to X(0) = 0
+    assert!(env.final_states()[2] > 0.0 && env.states()[2] == 0.0);
     assert_ne!(env.final_observations(), env.observations());
     assert!(env.rewards()[0] < 0.0);
 }

@@ -342,6 +342,11 @@ impl PyBatchEnv {
         rows_f32(py, env.final_observations(), env.obs_dim())
     }
 
+    /// Terminal states `[n, 12]` of the last SAME_STEP step (stale rows elsewhere).
+    fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        rows_f64(py, self.env()?.final_states(), NX)
+    }
+
     /// States `[n, 12]` float64.
     fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         rows_f64(py, self.env()?.states(), NX)
