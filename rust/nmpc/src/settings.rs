@@ -41,11 +41,11 @@ pub enum SqpMode {
 pub struct QpSettings {
     /// Maximum interior-point iterations per QP [-]. Default 50.
     pub max_iter: u32,
-    /// Absolute duality-gap tolerance [cost units]. Default 1e-7.
+    /// Absolute duality-gap tolerance [cost units]. Default 1e-6.
     pub tol_gap_abs: f64,
-    /// Relative duality-gap tolerance [-]. Default 1e-7.
+    /// Relative duality-gap tolerance [-]. Default 1e-6.
     pub tol_gap_rel: f64,
-    /// Primal/dual feasibility tolerance [-]. Default 1e-7.
+    /// Primal/dual feasibility tolerance [-]. Default 1e-6.
     pub tol_feas: f64,
     /// Ruiz equilibration of the QP data (computed once, at solver setup) [-]. Default true.
     pub equilibrate: bool,
@@ -60,9 +60,9 @@ impl Default for QpSettings {
     fn default() -> Self {
         Self {
             max_iter: 50,
-            tol_gap_abs: 1e-7,
-            tol_gap_rel: 1e-7,
-            tol_feas: 1e-7,
+            tol_gap_abs: 1e-6,
+            tol_gap_rel: 1e-6,
+            tol_feas: 1e-6,
             equilibrate: true,
             iterative_refinement: false,
             reuse_solver: true,
@@ -179,7 +179,7 @@ pub struct NmpcSettings {
     pub mode: SqpMode,
     /// Maximum SQP iterations (QPs) per solve in `Full` mode [-]. Default 10.
     pub max_sqp_iterations: u32,
-    /// Scaled KKT tolerance (stationarity / (1 + ‖q‖∞), defects, complementarity) [-]. Default 1e-6.
+    /// Scaled KKT tolerance (stationarity / (1 + ‖q‖∞), defects, complementarity) [-]. Default 1e-5.
     pub tol_kkt: f64,
     /// Step tolerance on `‖α·Δz‖∞` [mixed units: m, rad, m/s, rad/s, rad²/s²]. Default 1e-6.
     pub tol_step: f64,
@@ -220,7 +220,7 @@ impl Default for NmpcSettings {
             u_max: [100.0; NU],
             mode: SqpMode::Full,
             max_sqp_iterations: 10,
-            tol_kkt: 1e-6,
+            tol_kkt: 1e-5,
             tol_step: 1e-6,
             line_search: true,
             armijo: 1e-4,
@@ -249,15 +249,17 @@ impl NmpcSettings {
     /// * (c) flat (differential-flatness) attitude references;
     /// * (d) velocity and rate weights, heavier position weights;
     /// * (e) offset-free tracking with a force + torque disturbance observer;
-    /// * (f) soft tilt limit of 0.6 rad (inactive on the seed's tasks; a safety net).
+    ///
+    /// (f) soft constraints (tilt limit, altitude floor, input-rate limit) are available in
+    /// [`SoftConstraints`] but off: they are inactive on the seed's tasks and cost QP time.
     pub fn tuned() -> Self {
         Self {
             integrator: Integrator::Rk4,
             substeps: 2,
             q_diag: [
-                200.0, 200.0, 200.0, 5.0, 5.0, 5.0, 10.0, 10.0, 10.0, 0.5, 0.5, 0.5,
+                250.0, 250.0, 250.0, 2.0, 2.0, 2.0, 25.0, 25.0, 25.0, 0.5, 0.5, 0.5,
             ],
-            terminal_scale: 1.0,
+            terminal_scale: 5.0,
             r_diag: [0.05; NU],
             input_cost_ref: InputCostRef::Feedforward,
             attitude_ref: AttitudeRef::Flat,
@@ -265,10 +267,6 @@ impl NmpcSettings {
                 enabled: true,
                 estimate_torque: true,
                 ..EstimatorSettings::default()
-            },
-            soft: SoftConstraints {
-                tilt_max: Some(0.6),
-                ..SoftConstraints::default()
             },
             ..Self::default()
         }
