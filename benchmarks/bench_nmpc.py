@@ -1,0 +1,204 @@
+"""NMPC speed benchmark (a harness: it measures and prints, it asserts nothing).
+
+Measured side by side in one run on this machine:
+
+1. per-step solve time (p50 / p99 / max) of full SQP and RTI, both presets, over the seed's three
+   scenarios (30 s closed loop at T = 0.1 s from X(0) = 0), with the closed-loop error of each;
+2. CasADi + IPOPT on the identical OCP (the paper preset): both solvers answer the same sequence
+   of OCPs — the states of the paper preset's own figure-8 closed loop — each warm-started from its
+   previous solution shifted by one step; ratio of the medians printed;
+3. batch label throughput (labels/s) of ``Nmpc.solve_batch`` on all cores.
+
+Run: ``.venv/bin/python benchmarks/bench_nmpc.py`` (writes benchmarks/results/bench_nmpc.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+import quadnmpc
+
+N = 18
+T = 0.1
+
+
+def scenarios():
+    return {
+        "spiral": ("spiral", None),
+        "figure8": ("figure8", None),
+        "figure8-disturbed": ("figure8", quadnmpc.Disturbance.seed_step()),
+    }
+
+
+def pct(values, q):
+    return float(np.percentile(np.asarray(values), q)) * 1e3
+
+
+def closed_loop_rows(duration: float):
+    rows = []
+    runs = {}
+    for preset in ("paper", "tuned"):
+        for mode in ("full", "rti"):
+            for name, (task, dist) in scenarios().items():
+                nmpc = quadnmpc.Nmpc(preset=preset, mode=mode)
+                res = quadnmpc.simulate(nmpc, task, disturbance=dist, duration=duration)
+                m = res.metrics()
+                times = np.asarray(res.control_time)
+                rows.append(
+                    {
+                        "preset": preset,
+                        "mode": mode,
+                        "scenario": name,
+                        "p50_ms": pct(times, 50),
+                        "p99_ms": pct(times, 99),
+                        "max_ms": float(times.max()) * 1e3,
+                        "rms_error_m": m["rms_error_m"],
+                        "max_error_after_settling_m": m["max_error_after_settling_m"],
+                        "bound_violations": m["bound_violations"],
+                    }
+                )
+                runs[(preset, mode, name)] = res
+    # RTI vs full SQP closed-loop error, per preset and scenario.
+    for row in rows:
+        if row["mode"] == "rti":
+            full = next(
+                r
+                for r in rows
+                if r["mode"] == "full"
+                and r["preset"] == row["preset"]
+                and r["scenario"] == row["scenario"]
+            )
+            row["rms_error_minus_full_mm"] = (row["rms_error_m"] - full["rms_error_m"]) * 1e3
+            row["max_error_minus_full_mm"] = (
+                row["max_error_after_settling_m"] - full["max_error_after_settling_m"]
+            ) * 1e3
+    return rows, runs
+
+
+def window(ref, t):
+    return np.array([ref.state(t + (i + 1) * T, attitude="zero") for i in range(N)])
+
+
+def ipopt_comparison(states: np.ndarray, steps: int):
+    """Both solvers on the same OCP sequence, each warm-started from its own previous solution."""
+    from quadnmpc.casadi_ocp import CasadiOcp
+
+    ref = quadnmpc.Reference.figure8()
+    ocp = CasadiOcp(tol=1e-8)
+    ours_full = quadnmpc.Nmpc(preset="paper")
+    ours_rti = quadnmpc.Nmpc(preset="paper", mode="rti")
+    t_ipopt, t_full, t_rti, wall_full = [], [], [], []
+    du, dcost = [], []
+    guess = None
+    for k in range(min(steps, len(states))):
+        t = k * T
+        x = states[k]
+        w = window(ref, t)
+        sol_i = ocp.solve(x, w, *(guess or (None, None)))
+        xg = np.vstack([sol_i.x_pred[1:], sol_i.x_pred[-1:]])
+        ug = np.vstack([sol_i.u_pred[1:], sol_i.u_pred[-1:]])
+        guess = (xg, ug)
+        start = time.perf_counter()
+        sol_f = ours_full.solve(x, t, w)
+        wall_full.append(time.perf_counter() - start)
+        sol_r = ours_rti.solve(x, t, w)
+        t_ipopt.append(sol_i.solve_time)
+        t_full.append(sol_f.solve_time)
+        t_rti.append(sol_r.solve_time)
+        du.append(float(np.abs(sol_f.u - sol_i.u).max()))
+        dcost.append(abs(sol_f.cost - sol_i.cost) / max(abs(sol_i.cost), 1e-12))
+    return {
+        "steps": len(t_ipopt),
+        "ipopt_p50_ms": pct(t_ipopt, 50),
+        "ipopt_p99_ms": pct(t_ipopt, 99),
+        "sqp_p50_ms": pct(t_full, 50),
+        "sqp_p99_ms": pct(t_full, 99),
+        "sqp_python_call_p50_ms": pct(wall_full, 50),
+        "rti_p50_ms": pct(t_rti, 50),
+        "rti_p99_ms": pct(t_rti, 99),
+        "speedup_sqp_vs_ipopt_p50": float(np.median(t_ipopt) / np.median(t_full)),
+        "speedup_rti_vs_ipopt_p50": float(np.median(t_ipopt) / np.median(t_rti)),
+        "max_abs_u_difference_sqp_vs_ipopt": float(np.max(du)),
+        "median_rel_cost_difference_sqp_vs_ipopt": float(np.median(dcost)),
+    }
+
+
+def batch_throughput(n: int, repeats: int):
+    rng = np.random.default_rng(0)
+    ref = quadnmpc.Reference.figure8()
+    t = rng.uniform(0.0, 25.0, n)
+    states = np.array([ref.state(ti, attitude="zero") for ti in t])
+    states[:, 0:3] += rng.uniform(-0.2, 0.2, (n, 3))
+    states[:, 6:9] += rng.uniform(-0.2, 0.2, (n, 3))
+    out = {}
+    for preset in ("paper", "tuned"):
+        for mode in ("full", "rti"):
+            nmpc = quadnmpc.Nmpc(preset=preset, mode=mode)
+            nmpc.solve_batch(states[: min(n, 16)], t[: min(n, 16)])  # warm-up
+            best = np.inf
+            for _ in range(repeats):
+                start = time.perf_counter()
+                nmpc.solve_batch(states, t)
+                best = min(best, time.perf_counter() - start)
+            out[f"{preset}-{mode}"] = n / best
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=30.0)
+    parser.add_argument("--ipopt-steps", type=int, default=150)
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--json", default=str(Path(__file__).parent / "results" / "bench_nmpc.json")
+    )
+    args = parser.parse_args(argv)
+
+    rows, runs = closed_loop_rows(args.duration)
+    print("\nPer-step solve time over 30 s closed loops (Rust-internal timing)")
+    print(
+        f"{'preset':6} {'mode':4} {'scenario':18} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+        f" {'rms err m':>10} {'RTI-full rms mm':>16}"
+    )
+    for r in rows:
+        extra = r.get("rms_error_minus_full_mm")
+        extra_s = f"{extra:16.2f}" if extra is not None else f"{'':16}"
+        print(
+            f"{r['preset']:6} {r['mode']:4} {r['scenario']:18} {r['p50_ms']:8.3f}"
+            f" {r['p99_ms']:8.3f} {r['max_ms']:8.3f} {r['rms_error_m']:10.4f}{extra_s}"
+        )
+
+    states = np.asarray(runs[("paper", "full", "figure8")].states)
+    ip = ipopt_comparison(states, args.ipopt_steps)
+    print(f"\nSame OCP sequence ({ip['steps']} steps of the paper preset's figure-8), warm-started")
+    for key, value in ip.items():
+        print(f"  {key:42} {value:.4g}")
+
+    thr = batch_throughput(args.batch, args.repeats)
+    print(f"\nBatch labels/s ({args.batch} states, {os.cpu_count()} cores)")
+    for key, value in thr.items():
+        print(f"  {key:12} {value:10.0f}")
+
+    result = {
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        "closed_loop": rows,
+        "ipopt": ip,
+        "batch_labels_per_s": thr,
+        "batch_size": args.batch,
+    }
+    path = Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    print(f"\nwrote {path}")
+
+
+if __name__ == "__main__":
+    main()
