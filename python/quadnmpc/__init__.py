@@ -25,6 +25,9 @@ from quadnmpc._core import (
     simulate,
     step_jacobians,
 )
+from quadnmpc.envs import QuadEnv, register_envs
+
+register_envs()
 
 __all__ = [
     "ControllerError",
@@ -34,6 +37,7 @@ __all__ = [
     "NonFiniteError",
     "Pid",
     "Plant",
+    "QuadEnv",
     "QuadParams",
     "QuadnmpcError",
     "Reference",
@@ -42,6 +46,7 @@ __all__ = [
     "__version__",
     "dynamics",
     "dynamics_jacobians",
+    "register_envs",
     "simulate",
     "step_jacobians",
 ]

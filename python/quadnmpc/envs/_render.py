@@ -1,0 +1,92 @@
+"""Matplotlib drawing of the quadcopter, its path and the reference (``render_mode`` support)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def _rotation(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Z-Y-X rotation body -> inertial (the seed's convention)."""
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    return np.array(
+        [
+            [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+            [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+            [-st, sf * ct, cf * ct],
+        ]
+    )
+
+
+class Renderer:
+    """A 3-D view; ``draw`` returns an RGB array (``human=False``) or updates a window."""
+
+    def __init__(self, human: bool = False, size: tuple[int, int] = (480, 480)) -> None:
+        self.human = human
+        dpi = 80
+        figsize = (size[0] / dpi, size[1] / dpi)
+        if human:
+            import matplotlib.pyplot as plt
+
+            plt.ion()
+            self.fig = plt.figure(figsize=figsize, dpi=dpi)
+        else:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            self.fig = Figure(figsize=figsize, dpi=dpi)
+            FigureCanvasAgg(self.fig)
+        self.ax: Any = self.fig.add_subplot(projection="3d")
+
+    def draw(
+        self,
+        *,
+        state: np.ndarray,
+        path: np.ndarray,
+        reference: np.ndarray,
+        ref_now: np.ndarray,
+        time: float,
+        title: str,
+        arm: float = 0.25,
+    ) -> np.ndarray:
+        ax = self.ax
+        ax.cla()
+        ax.plot(reference[:, 0], reference[:, 1], reference[:, 2], "--", color="0.6", lw=1,
+                label="reference")  # fmt: skip
+        ax.plot(path[:, 0], path[:, 1], path[:, 2], color="tab:blue", lw=1.5, label="path")
+        ax.scatter(*ref_now, color="tab:red", s=15)
+        p = state[:3]
+        rot = _rotation(*state[3:6])
+        scale = 2.0 * arm  # drawn larger than life so the attitude is visible
+        for axis, colour in ((np.array([1.0, 0, 0]), "k"), (np.array([0, 1.0, 0]), "0.3")):
+            a = rot @ axis * scale
+            ax.plot(*np.stack([p - a, p + a]).T, color=colour, lw=2.5)
+        up = rot @ np.array([0.0, 0.0, 1.0]) * scale * 0.6
+        ax.plot(*np.stack([p, p + up]).T, color="tab:orange", lw=1.5)
+        pts = np.vstack([reference, path[-100:], p[None]])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1.0) + 0.2
+        ax.set_xlim(centre[0] - half[0], centre[0] + half[0])
+        ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
+        ax.set_zlim(centre[2] - half[2], centre[2] + half[2])
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
+        ax.set_title(f"{title}  t = {time:5.1f} s")
+        ax.legend(loc="upper left", fontsize=8)
+        canvas = self.fig.canvas
+        canvas.draw()
+        if self.human:
+            import matplotlib.pyplot as plt
+
+            plt.pause(0.001)
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+    def close(self) -> None:
+        if self.human:
+            import matplotlib.pyplot as plt
+
+            plt.close(self.fig)

@@ -1,0 +1,384 @@
+"""The quadcopter tracking environment: a Gymnasium ``Env`` over the Rust batch with one env."""
+
+# The Gymnasium-style tables of the class docstring are wider than the line limit.
+# ruff: noqa: E501
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from quadnmpc._core import BatchEnv
+from quadnmpc.envs._config import build_config
+
+__all__ = ["QuadEnv", "observation_names", "rust_seed"]
+
+_EXPERTS = ("paper", "tuned", "pid")
+
+
+def rust_seed(np_random: np.random.Generator) -> int:
+    """The seed of the Rust generator, drawn from a Gymnasium ``np_random``.
+
+    The single env draws it after ``super().reset(seed=s)``; the vector envs draw it from
+    ``gymnasium.utils.seeding.np_random(s + i)`` for sub-env ``i``, so both produce the same
+    episodes.
+    """
+    return int(np_random.integers(0, 2**63, dtype=np.int64))
+
+
+def observation_names(lookahead: int) -> list[str]:
+    """Names of the observation entries, in order (see the observation table of :class:`QuadEnv`)."""
+    names = [
+        "x_err", "y_err", "z_err", "roll", "pitch", "yaw",
+        "vx_err", "vy_err", "vz_err", "roll_rate", "pitch_rate", "yaw_rate",
+    ]  # fmt: skip
+    for j in range(1, lookahead + 1):
+        names += [f"ref{j}_dx", f"ref{j}_dy", f"ref{j}_dz"]
+    return names
+
+
+class QuadEnv(gym.Env):
+    r"""
+    ## Description
+
+    The quadcopter of the seed paper (Newton–Euler model, ``m = 2 kg``, ``I = diag(1.2, 1.2,
+    2.3) kg·m²``, ``L = 0.25 m``, ``α = 1``, ``β = 0.2``; z up) must track a reference
+    trajectory: the seed's climbing spiral ``(sin t, cos t, t)``, its horizontal figure-8
+    ``(sin t, sin t·cos t, 1)`` or hover at ``(0, 0, 1)``. The plant is integrated in Rust
+    (RK4, ``substeps`` per control period ``T = 0.1 s``, input and disturbance held over the
+    period). Ids: ``quadnmpc/Spiral-v0``, ``quadnmpc/Figure8-v0``, ``quadnmpc/Hover-v0``.
+
+    This class is a batch of one of ``quadnmpc._core.BatchEnv``; the vector envs
+    (:class:`quadnmpc.vector.QuadVectorEnv`, :class:`quadnmpc.sb3.QuadVecEnv`) step many of the
+    same environments in one Rust call and produce identical episodes for identical seeds.
+
+    ## Action Space
+
+    ``Box(-1, 1, (4,), float32)``: one value per rotor, mapped piecewise linearly onto the rotor
+    input ``U = w²`` [rad²/s²]: ``-1 → U_min``, ``0 → m·g/(4α)`` (hover of the nominal vehicle,
+    4.905), ``+1 → U_max``. Values outside [-1, 1] are clipped. With ``action_mode="raw"`` the
+    space is ``Box(U_min, U_max, (4,), float32)`` and the action is ``U`` itself (clipped).
+
+    | Num | Action            | Min | Max | Unit (after the map) |
+    |-----|-------------------|-----|-----|----------------------|
+    | 0   | rotor 1 input U₁  | -1  | 1   | rad²/s²              |
+    | 1   | rotor 2 input U₂  | -1  | 1   | rad²/s²              |
+    | 2   | rotor 3 input U₃  | -1  | 1   | rad²/s²              |
+    | 3   | rotor 4 input U₄  | -1  | 1   | rad²/s²              |
+
+    The rotors act through the seed's mixer: ``F_z = α ΣU``, ``M_x = Lα(U₄ − U₂)``,
+    ``M_y = Lα(U₁ − U₃)``, ``M_z = β(U₁ − U₂ + U₃ − U₄)``.
+
+    Actions must have shape ``(4,)`` and a float dtype (float32, or float64 which is converted);
+    a wrong shape or dtype raises ``quadnmpc.ShapeError`` and NaN/∞ raises
+    ``quadnmpc.NonFiniteError`` (both ``ValueError``), leaving the env unchanged.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (12 + 3K,), float32)`` with ``K = lookahead`` (default 5, so 27 values).
+    ``p_r``, ``v_r`` are the reference position and velocity at the current time ``t``; the
+    look-ahead points are ``T_l = lookahead_stride · T`` apart.
+
+    | Num          | Observation                                  | Min  | Max | Unit  |
+    |--------------|----------------------------------------------|------|-----|-------|
+    | 0            | x − x_r(t)                                   | -Inf | Inf | m     |
+    | 1            | y − y_r(t)                                   | -Inf | Inf | m     |
+    | 2            | z − z_r(t)                                   | -Inf | Inf | m     |
+    | 3            | roll φ                                       | -Inf | Inf | rad   |
+    | 4            | pitch θ                                      | -Inf | Inf | rad   |
+    | 5            | yaw ψ                                        | -Inf | Inf | rad   |
+    | 6            | ẋ − ẋ_r(t)                                   | -Inf | Inf | m/s   |
+    | 7            | ẏ − ẏ_r(t)                                   | -Inf | Inf | m/s   |
+    | 8            | ż − ż_r(t)                                   | -Inf | Inf | m/s   |
+    | 9            | roll rate φ̇                                  | -Inf | Inf | rad/s |
+    | 10           | pitch rate θ̇                                 | -Inf | Inf | rad/s |
+    | 11           | yaw rate ψ̇                                   | -Inf | Inf | rad/s |
+    | 12 + 3(j−1)  | x_r(t + j·T_l) − x, j = 1 … K                | -Inf | Inf | m     |
+    | 13 + 3(j−1)  | y_r(t + j·T_l) − y                           | -Inf | Inf | m     |
+    | 14 + 3(j−1)  | z_r(t + j·T_l) − z                           | -Inf | Inf | m     |
+
+    ``observation_names(K)`` gives the names. The full 12-state is in ``info["state"]``.
+
+    ## Rewards
+
+    The negative NMPC stage cost of the seed (``Q = diag(5,5,5,1,1,1)`` on position and attitude
+    error, ``R = 0.1·I`` on the absolute input), scaled:
+
+    ``reward = −reward_scale · (e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r_input · UᵀU) − termination_penalty · terminated``
+
+    with ``e_p = p − p_r(t+T)`` and ``e_a = (φ, θ, ψ − ψ_r)`` of the state after the step and
+    ``U`` the applied input. ``reward_scale`` defaults to 0.01: hovering on the reference earns
+    about −0.096 per step (the input term alone is 9.62), 1 m of position error costs another
+    −0.05. So ``−return / reward_scale`` is the seed's cost ``J`` of the flown episode, on the same
+    scale as the NMPC's objective. The unscaled terms are in ``info``: ``cost_position``,
+    ``cost_attitude``, ``cost_input``.
+
+    ## Starting State
+
+    ``randomize_init=False`` (default, for evaluation): the seed's ``X(0) = 0`` at trajectory
+    phase 0 (the spiral and figure-8 references start 1 m away). ``randomize_init=True`` (for
+    training): the phase is uniform in [0, 2π) s (periodic tasks, if ``random_phase``) and the
+    state is the reference state at that phase plus uniform offsets of half-width ``init_noise``
+    (position 0.5 m, attitude 0.2 rad, velocity 0.5 m/s, rates 0.2 rad/s). Parameters (domain
+    randomisation), wind and the gust schedule are drawn at the same reset. All randomness comes
+    from a xoshiro256++ generator in Rust seeded from ``self.np_random`` when ``reset`` is given
+    a seed (and on the first reset); unseeded resets continue that generator.
+
+    ## Episode End
+
+    Termination: a non-finite state (the state stays at its last finite value), tilt
+    ``acos(cos φ cos θ)`` above ``max_tilt`` (default 1.4 rad ≈ 80°) or position error above
+    ``max_position_error`` (default 5 m). ``info["done_reason"]`` says which.
+    Truncation: after ``max_episode_steps`` steps (default 300 = 30 s, the seed's simulation).
+
+    ## Arguments
+
+    ``gymnasium.make("quadnmpc/Figure8-v0", **kwargs)``; every argument is keyword-only. ``None``
+    means the Rust default (shown; ``QuadEnv.config`` lists all values in force).
+
+    | Parameter              | Type                    | Default        | Description |
+    |------------------------|-------------------------|----------------|-------------|
+    | `task`                 | str                     | `"figure8"`    | `"spiral"`, `"figure8"` or `"hover"` |
+    | `render_mode`          | str \| None             | `None`         | `"rgb_array"` (image of vehicle, path, reference) or `"human"` |
+    | `lookahead`            | int                     | 5              | number K of future reference points in the observation |
+    | `lookahead_stride`     | int                     | 1              | spacing of those points in control periods |
+    | `action_mode`          | str                     | `"normalized"` | `"normalized"` ([-1, 1] map) or `"raw"` (U itself) |
+    | `randomize_init`       | bool                    | `False`        | seed's X(0) = 0 (False) or a random state and phase (True) |
+    | `init_noise`           | dict                    | see above      | half-widths: `position`, `attitude`, `velocity`, `rates` |
+    | `random_phase`         | bool                    | `True`         | with `randomize_init`, draw the trajectory phase |
+    | `disturbance`          | str \| list[str] \| None | `None`        | any of `"step"` (the seed's), `"wind"`, `"gusts"` |
+    | `step_disturbance`     | (float, 3 floats)       | `(15, (5,0,0))`| start [s] and force [N] of the step |
+    | `wind_range`           | (float, float)          | `(0, 2)`       | constant wind force magnitude range [N], random horizontal direction |
+    | `gusts`                | dict                    | `{}`           | `max_force` 3 N, `min_duration` 0.5 s, `max_duration` 2 s, `calm_probability` 0.5 |
+    | `domain_randomization` | dict                    | `None`         | factor ranges on the nominal values: `mass`, `inertia` (per axis), `thrust_coeff`, `drag_coeff`, e.g. `{"mass": (0.8, 1.2)}` |
+    | `substeps`             | int                     | 4              | RK4 substeps per control period |
+    | `integrator`           | str                     | `"rk4"`        | `"rk4"` or `"euler"` |
+    | `dt`                   | float                   | 0.1            | control period T [s] |
+    | `max_episode_steps`    | int                     | 300            | truncation (0: never) |
+    | `q_position`           | 3 floats                | `(5, 5, 5)`    | position weights [1/m²] |
+    | `q_attitude`           | 3 floats                | `(1, 1, 1)`    | attitude weights [1/rad²] |
+    | `r_input`              | float                   | 0.1            | input weight |
+    | `reward_scale`         | float                   | 0.01           | cost → reward multiplier |
+    | `termination_penalty`  | float                   | 10             | subtracted on the terminating step |
+    | `max_tilt`             | float                   | 1.4            | tilt limit [rad] |
+    | `max_position_error`   | float                   | 5              | position error limit [m] |
+    | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |
+    | `params`               | dict \| QuadParams      | seed's table   | nominal parameters |
+    | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
+    | `expert`               | str                     | `"paper"`      | `"paper"` / `"tuned"` NMPC preset or `"pid"` |
+
+    ## Info
+
+    ``time`` [s], ``step``, ``state`` (12,), ``reference`` (12-state reference at ``time``),
+    ``u`` (applied input, 4), ``cost_position``, ``cost_attitude``, ``cost_input``,
+    ``done_reason``, and with ``expert_in_info`` ``expert_action`` (4,).
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        *,
+        task: str = "figure8",
+        render_mode: str | None = None,
+        lookahead: int | None = None,
+        lookahead_stride: int | None = None,
+        action_mode: str = "normalized",
+        randomize_init: bool = False,
+        init_noise: Mapping[str, float] | None = None,
+        random_phase: bool | None = None,
+        disturbance: None | str | Sequence[str] = None,
+        step_disturbance: tuple[float, Sequence[float]] | None = None,
+        wind_range: Sequence[float] | None = None,
+        gusts: Mapping[str, float] | None = None,
+        domain_randomization: Mapping[str, Sequence[float]] | None = None,
+        substeps: int | None = None,
+        integrator: str | None = None,
+        dt: float | None = None,
+        max_episode_steps: int | None = None,
+        q_position: Sequence[float] | None = None,
+        q_attitude: Sequence[float] | None = None,
+        r_input: float | None = None,
+        reward_scale: float | None = None,
+        termination_penalty: float | None = None,
+        max_tilt: float | None = None,
+        max_position_error: float | None = None,
+        u_min: float | None = None,
+        u_max: float | None = None,
+        params: Any = None,
+        expert_in_info: bool = False,
+        expert: str = "paper",
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        if expert not in _EXPERTS:
+            raise ValueError(f"expert must be one of {_EXPERTS}, got {expert!r}")
+        config_json = build_config(
+            task=task,
+            lookahead=lookahead,
+            lookahead_stride=lookahead_stride,
+            action_mode=action_mode,
+            randomize_init=randomize_init,
+            init_noise=init_noise,
+            random_phase=random_phase,
+            disturbance=disturbance,
+            step_disturbance=step_disturbance,
+            wind_range=wind_range,
+            gusts=gusts,
+            domain_randomization=domain_randomization,
+            substeps=substeps,
+            integrator=integrator,
+            dt=dt,
+            max_episode_steps=max_episode_steps,
+            q_position=q_position,
+            q_attitude=q_attitude,
+            r_input=r_input,
+            reward_scale=reward_scale,
+            termination_penalty=termination_penalty,
+            max_tilt=max_tilt,
+            max_position_error=max_position_error,
+            u_min=u_min,
+            u_max=u_max,
+            params=params,
+        )
+        self._core = BatchEnv(config_json, 1)
+        self.config: dict[str, Any] = json.loads(self._core.config_json())
+        self.task: str = self.config["task"]
+        self.render_mode = render_mode
+        self.expert_in_info = bool(expert_in_info)
+        self.expert = expert
+        obs_dim = self._core.obs_dim
+        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        if self.config["action_mode"] == "raw":
+            lo, hi = self.config["u_min"], self.config["u_max"]
+            self.action_space = spaces.Box(lo, hi, (4,), np.float32)
+        else:
+            self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self._seeded = False
+        self._renderer: Any = None
+        self._path: list[np.ndarray] = []
+
+    # -- Gymnasium API -------------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode.
+
+        Args:
+            seed: seeds ``self.np_random`` and, from it, the Rust generator; ``None`` continues
+                the generator (seeded from entropy on the first reset).
+            options: ``{"state": 12 floats}`` starts from that state instead of the drawn one.
+
+        Returns:
+            ``(observation, info)``.
+        """
+        super().reset(seed=seed)
+        if seed is not None or not self._seeded:
+            self._core.seed([rust_seed(self.np_random)])
+            self._seeded = True
+        obs, info = self._core.reset1()
+        if options:
+            unknown = set(options) - {"state"}
+            if unknown:
+                raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'state'")
+            if "state" in options:
+                self._core.set_state(0, [float(v) for v in np.asarray(options["state"]).ravel()])
+                obs = self._core.observations()[0]
+                info = self._core.info(0)
+        if self.expert_in_info:
+            info["expert_action"] = self._core.expert_actions(self.expert)[0]
+        if self.render_mode is not None:
+            self._path = [info["state"][:3].copy()]
+            if self.render_mode == "human":
+                self.render()
+        return obs, info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` for one control period (see the class docstring).
+
+        Raises:
+            ValueError: (``quadnmpc.ShapeError`` / ``NonFiniteError``) for a bad action.
+            RuntimeError: before the first ``reset`` or after ``close``.
+        """
+        out = self._core.step1(action)
+        if self.expert_in_info:
+            out[4]["expert_action"] = self._core.expert_actions(self.expert)[0]
+        if self.render_mode is not None:
+            self._path.append(out[4]["state"][:3].copy())
+            if self.render_mode == "human":
+                self.render()
+        return out
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: an (H, W, 3) uint8 image of the vehicle, its path and the reference;
+        ``human``: draws it in a matplotlib window. ``None`` without a render mode."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode=...")
+            return None
+        from quadnmpc.envs._render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(human=self.render_mode == "human")
+        info = self._core.info(0)
+        # The reference 5 s back and ahead of now, the path of the last 10 s.
+        now = float(info["time"])
+        times = np.linspace(max(now - 5.0, 0.0), now + 5.0, 201)
+        ref = self._core.reference_positions(0, [float(t) for t in times])
+        path = np.asarray(self._path) if self._path else info["state"][None, :3]
+        image = self._renderer.draw(
+            state=info["state"], path=path, reference=ref, ref_now=info["reference"][:3],
+            time=info["time"], title=self.task,
+        )  # fmt: skip
+        return image if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        """Release the Rust env and any figure; later ``step``/``reset`` raise ``RuntimeError``."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._core.close()
+
+    # -- Extras ---------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> np.ndarray:
+        """The true 12-state ``[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]`` (a copy)."""
+        return self._core.states()[0]
+
+    @property
+    def time(self) -> float:
+        """Episode time [s]."""
+        return float(self._core.times()[0])
+
+    @property
+    def core(self) -> BatchEnv:
+        """The underlying ``quadnmpc._core.BatchEnv`` (a batch of one)."""
+        return self._core
+
+    def expert_action(self, kind: str | None = None) -> np.ndarray:
+        """The action (in this env's action space) that the expert ``kind`` (``"paper"``,
+        ``"tuned"`` or ``"pid"``; default: the ``expert`` argument) applies in the current state.
+        The expert keeps its warm start within an episode."""
+        return self._core.expert_actions(kind or self.expert)[0]
+
+    def action_to_input(self, action: Any) -> np.ndarray:
+        """Rotor inputs ``U`` [rad²/s²] of an action (as ``step`` maps it)."""
+        return np.asarray(self._core.action_to_input([float(a) for a in np.ravel(action)]))
+
+    def input_to_action(self, u: Any) -> np.ndarray:
+        """The action that maps onto rotor inputs ``u`` [rad²/s²] (clipped to the bounds)."""
+        a = self._core.input_to_action([float(v) for v in np.ravel(u)])
+        return np.asarray(a, dtype=np.float32)
