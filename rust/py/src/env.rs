@@ -238,6 +238,11 @@ impl PyBatchEnv {
         self.env_mut()?.seed(&seeds).py()
     }
 
+    /// Seed env `i`'s generator; used by its next reset.
+    fn seed_env(&mut self, i: usize, seed: u64) -> PyResult<()> {
+        self.env_mut()?.seed_env(i, seed).py()
+    }
+
     /// Reset the envs where `mask` is true (all if `None`); returns all observations.
     #[pyo3(signature = (mask = None))]
     fn reset<'py>(
