@@ -17,6 +17,7 @@ _FloatArray: TypeAlias = npt.NDArray[np.float64]
 _Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
 
 __all__ = [
+    "BatchEnv",
     "QuadnmpcError",
     "InvalidParameterError",
     "ShapeError",
@@ -548,3 +549,131 @@ def simulate(
         NonFiniteError: the controller returned NaN or infinity.
         Exception: whatever a Python policy raised, unchanged.
     """
+
+_F32Array: TypeAlias = npt.NDArray[np.float32]
+
+@final
+class BatchEnv:
+    """``num_envs`` quadcopter tracking environments stepped together in Rust (the core of
+    ``quadnmpc.envs.QuadEnv``, ``quadnmpc.vector.QuadVectorEnv`` and ``quadnmpc.sb3.QuadVecEnv``;
+    see ``QuadEnv``'s docstring for the observation, action, reward and termination).
+
+    Arguments:
+        config_json: an ``EnvConfig`` as JSON (missing fields take their defaults; see
+            ``quadnmpc.envs._config.build_config``).
+        num_envs: number of environments, >= 1.
+
+    Raises:
+        InvalidParameterError: an invalid or unknown setting.
+
+    Every returned array is fresh. Methods raise ``RuntimeError`` after :meth:`close`.
+    """
+
+    def __new__(cls, config_json: str, num_envs: int = 1) -> BatchEnv: ...
+    @property
+    def num_envs(self) -> int:
+        """Number of environments."""
+    @property
+    def obs_dim(self) -> int:
+        """Length of one observation row, ``12 + 3 * lookahead``."""
+    @property
+    def hover_input(self) -> float:
+        """Nominal hover input [rad^2/s^2] (action 0 in normalized mode)."""
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+    def config_json(self) -> str:
+        """The configuration in force as JSON (defaults filled in)."""
+    def seed(self, seeds: Sequence[int]) -> None:
+        """Seed every env's generator (one ``u64`` per env); used by the next reset."""
+    def seed_env(self, i: int, seed: int) -> None:
+        """Seed env ``i``'s generator; used by its next reset."""
+    def reset(self, mask: npt.NDArray[np.bool_] | None = None) -> _F32Array:
+        """Reset the envs where ``mask`` is true (all if None), continuing their generators.
+
+        Returns:
+            all observations ``(n, obs_dim)`` float32.
+        """
+    def reset1(self) -> tuple[_F32Array, dict[str, Any]]:
+        """Reset a batch of one; returns ``(obs (obs_dim,), info)``."""
+    def step(
+        self, actions: _ArrayLike
+    ) -> tuple[_F32Array, _FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+        """Step every env (GIL released from 8 envs; parallel from ``parallel_threshold``).
+
+        Arguments:
+            actions: ``(n, 4)`` float32 (float64 is converted).
+
+        Returns:
+            ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``.
+
+        Raises:
+            ShapeError: wrong shape or a non-float dtype.
+            NonFiniteError: NaN or infinity. On any error no env changes.
+            RuntimeError: before the first reset.
+        """
+    def step1(self, action: _ArrayLike) -> tuple[_F32Array, float, bool, bool, dict[str, Any]]:
+        """Step a batch of one with ``action`` ``(4,)``: Gymnasium's 5-tuple with Python
+        ``float``/``bool`` and an info dict (``time``, ``step``, ``state``, ``reference``, ``u``,
+        ``cost_position``, ``cost_attitude``, ``cost_input``, ``done_reason``).
+
+        Raises:
+            ShapeError, NonFiniteError, RuntimeError: as :meth:`step`.
+        """
+    def info(self, i: int) -> dict[str, Any]:
+        """The info dict of env ``i`` (as returned by :meth:`step1`)."""
+    def observations(self) -> _F32Array:
+        """Observations ``(n, obs_dim)``."""
+    def final_observations(self) -> _F32Array:
+        """Terminal observations ``(n, obs_dim)`` of the last same-step autoreset (stale rows
+        for envs that did not end)."""
+    def final_states(self) -> _FloatArray:
+        """Terminal states ``(n, 12)`` of the last same-step autoreset."""
+    def states(self) -> _FloatArray:
+        """States ``(n, 12)``."""
+    def rewards(self) -> _FloatArray:
+        """Rewards ``(n,)`` of the last step."""
+    def terminated(self) -> npt.NDArray[np.bool_]:
+        """Terminated flags ``(n,)`` of the last step."""
+    def truncated(self) -> npt.NDArray[np.bool_]:
+        """Truncated flags ``(n,)`` of the last step."""
+    def times(self) -> _FloatArray:
+        """Episode times ``(n,)`` [s]."""
+    def step_counts(self) -> npt.NDArray[np.uint32]:
+        """Steps in the current episode ``(n,)``."""
+    def costs(self) -> _FloatArray:
+        """Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step."""
+    def inputs(self) -> _FloatArray:
+        """Applied rotor inputs ``(n, 4)`` [rad^2/s^2] of the last step."""
+    def reference_states(self) -> _FloatArray:
+        """12-state references ``(n, 12)`` at each env's current time."""
+    def reference_positions(self, i: int, times: Sequence[float]) -> _FloatArray:
+        """Reference positions ``(m, 3)`` of env ``i`` at episode times ``times`` [s]."""
+    def done_reasons(self) -> list[str]:
+        """Why each env terminated: ``none``, ``non_finite``, ``tilt``, ``position_error``."""
+    def params(self, i: int) -> Any:
+        """Parameters of env ``i``'s episode (after domain randomisation) as a dict."""
+    def phase(self, i: int) -> float:
+        """Trajectory phase of env ``i`` [s]."""
+    def disturbance_forces(self) -> _FloatArray:
+        """External forces ``(n, 3)`` [N] acting during each env's next step."""
+    def set_state(self, i: int, state: Sequence[float]) -> None:
+        """Overwrite env ``i``'s state (12 finite floats) and recompute its observation."""
+    def set_autoreset(self, mode: str) -> None:
+        """``"disabled"``, ``"next_step"`` or ``"same_step"``."""
+    def action_to_input(self, action: Sequence[float]) -> list[float]:
+        """Rotor inputs [rad^2/s^2] of one action (clipped as in :meth:`step`)."""
+    def input_to_action(self, u: Sequence[float]) -> list[float]:
+        """The action that maps onto rotor inputs ``u`` (clipped to the bounds)."""
+    def expert_actions(self, kind: str = "paper") -> _F32Array:
+        """Actions ``(n, 4)`` of the expert ``kind`` (``"paper"`` / ``"tuned"`` NMPC or
+        ``"pid"``) for every env's current state, solved in parallel with the GIL released.
+
+        Raises:
+            InvalidParameterError: unknown ``kind``.
+            RuntimeError: before the first reset.
+        """
+    def expert_inputs(self, kind: str = "paper") -> _FloatArray:
+        """Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind``."""
+    def close(self) -> None:
+        """Release the batch."""
