@@ -81,7 +81,8 @@ fn reset_and_step(plant: &Plant, states: &mut [f64], init: &[f64], inputs: &[f64
         .expect("finite batch");
 }
 
-/// Plant-steps/s of `plant.step_batch` on `n` plants, timed for about `budget`.
+/// Plant-steps/s of `plant.step_batch` on `n` plants: the best of `ROUNDS` windows of about
+/// `budget` each. The machine is shared, so the best window is the least disturbed estimate.
 fn steps_per_s(plant: &Plant, n: usize, budget: Duration) -> f64 {
     let (init, inputs) = buffers(n);
     let mut states = init.clone();
@@ -89,17 +90,24 @@ fn steps_per_s(plant: &Plant, n: usize, budget: Duration) -> f64 {
     for _ in 0..3 {
         reset_and_step(plant, &mut states, &init, &inputs);
     }
-    let start = Instant::now();
-    let mut reps = 0usize;
-    while reps < 3 || start.elapsed() < budget {
-        reset_and_step(plant, &mut states, &init, &inputs);
-        reps += 1;
+    let mut best: f64 = 0.0;
+    for _ in 0..ROUNDS {
+        let start = Instant::now();
+        let mut reps = 0usize;
+        while reps < 3 || start.elapsed() < budget {
+            reset_and_step(plant, &mut states, &init, &inputs);
+            reps += 1;
+        }
+        best = best.max((n * reps) as f64 / start.elapsed().as_secs_f64());
     }
-    (n * reps) as f64 / start.elapsed().as_secs_f64()
+    best
 }
 
+/// Timing windows per configuration in the summary.
+const ROUNDS: usize = 5;
+
 fn summary() {
-    let budget = Duration::from_millis(300);
+    let budget = Duration::from_millis(60);
     let default = Plant::default();
     let serial = Plant::default().with_parallel_threshold(usize::MAX);
     let parallel = Plant::default().with_parallel_threshold(1);
@@ -108,15 +116,18 @@ fn summary() {
     // Single step.
     let x = State::from_element(0.01);
     let u = Input::repeat(default.params().hover_input() + 0.1);
-    let start = Instant::now();
-    let mut reps = 0u64;
-    let mut acc = State::zeros();
-    while start.elapsed() < budget {
-        acc += default.step(black_box(&x), black_box(&u), DT, &Wrench::ZERO);
-        reps += 1;
+    let mut single_ns = f64::INFINITY;
+    for _ in 0..ROUNDS {
+        let start = Instant::now();
+        let mut reps = 0u64;
+        let mut acc = State::zeros();
+        while start.elapsed() < budget {
+            acc += default.step(black_box(&x), black_box(&u), DT, &Wrench::ZERO);
+            reps += 1;
+        }
+        black_box(acc);
+        single_ns = single_ns.min(start.elapsed().as_secs_f64() * 1e9 / reps as f64);
     }
-    black_box(acc);
-    let single_ns = start.elapsed().as_secs_f64() * 1e9 / reps as f64;
 
     println!(
         "\nplant: RK4 x{} substeps per dt = {DT} s, rayon threads = {threads}",
@@ -152,6 +163,7 @@ fn summary() {
         "dt_s": DT,
         "rayon_threads": threads,
         "default_parallel_threshold": DEFAULT_PARALLEL_THRESHOLD,
+        "timing": "best of 5 windows of 60 ms per configuration (shared machine)",
         "single_step_ns": single_ns,
         "step_batch": batch,
         "threshold_sweep": sweep,

@@ -6,31 +6,45 @@
 //! ```
 //!
 //! 1. **Position loop** (inertial frame, z up): with `e = p_ref(t) − p`, `ė = v_ref(t) − v`,
-//!    `a_des = a_ref(t + lead_s) + K_p∘e + K_d∘ė + K_i∘∫e dt`. The integral term `K_i∘∫e dt` is
+//!    `a_des = a_ref(t + lead_s) + K_d∘(sat(K_p/K_d∘e) + ė) + K_i∘∫e dt`, where `sat` bounds the
+//!    correction velocity per axis to `±max_correction_speed` — a plain PID
+//!    `K_p∘e + K_d∘ė + K_i∘∫e` for small errors. The integral term `K_i∘∫e dt` is
 //!    clamped per axis to `±integral_limit` and the integral is frozen while the previous output
-//!    saturated (tilt or rotor limits; anti-windup).
+//!    saturated (tilt limit, or collective thrust outside the rotor bounds; anti-windup).
 //! 2. **Thrust and tilt**: the roll and pitch whose thrust direction is parallel to `a_des + g·ẑ`
 //!    at the **measured** yaw ([`flat_roll_pitch`], the inversion of the seed's translational
 //!    equations; the measured rather than the reference yaw, so that a yaw error does not tilt the
-//!    thrust the wrong way), clamped to `±max_tilt`; thrust `F = m (a_des + g·ẑ)·d(φ, θ, ψ)`, the projection on
-//!    the current thrust direction `d`.
+//!    thrust the wrong way), clamped to `±max_tilt`; thrust `F = m (a_des + g·ẑ)·d(φ, θ, ψ)`,
+//!    the projection on the current thrust direction `d`.
 //! 3. **Attitude loop** on the Euler angles (the seed's rotational equations are double
 //!    integrators in them plus gyroscopic terms, which are cancelled):
-//!    `φ̈_des = φ̈_ff + k_d (sat(k_p/k_d · (φ_d − φ)) + φ̇_ff − φ̇)` (likewise θ, and ψ with the yaw
-//!    gains and a wrapped error), where `sat` bounds the rate set-point to `±max_rate` — a plain
-//!    PD `k_p (φ_d − φ) + k_d (φ̇_ff − φ̇)` for small errors. The feed-forward `(φ̇_ff, φ̈_ff)` are the time derivatives of the flat
-//!    attitude of the reference itself (central differences of `flat_roll_pitch(a_ref(t))`),
-//!    enabled by `attitude_feedforward`.
+//!    `φ̈_des = φ̈_ff + k_d (w_set + φ̇_ff − φ̇)` with the rate set-point
+//!    `w_set = sqrt_law(φ_d − φ; k_p/k_d, A)` clamped to `±max_rate` (likewise θ, and ψ with the
+//!    yaw gains and a wrapped error). The square-root law is linear, `(k_p/k_d)·err`, for small
+//!    errors (so the loop is a plain PD `k_p (φ_d − φ) + k_d (φ̇_ff − φ̇)` there) and beyond
+//!    `|err| > A/(k_p/k_d)²` is the speed from which the deceleration `A` stops exactly on target,
+//!    where `A = authority_fraction ×` the angular acceleration the rotors can still produce
+//!    around the current collective thrust. The feed-forward `(φ̇_ff, φ̈_ff)` are the time
+//!    derivatives of the flat attitude of the reference itself (central differences of
+//!    `flat_roll_pitch(a_ref(t))`), enabled by `attitude_feedforward`.
 //! 4. **Mixer** ([`mix`]) with priorities: the collective thrust is kept, the roll/pitch moments
 //!    are scaled down uniformly if needed to keep every rotor in `[u_min, u_max]`, then the yaw
 //!    moment; a final clamp guarantees the bounds.
 //!
-//! The default gains are tuned for the seed's parameters at the seed's control period
-//! `dt = 0.1 s` by a grid search on the seed's three scenarios (settling times plus the peak error
-//! after the 5 N step). The attitude gains place the discrete-time poles of the zero-order-hold
-//! double integrator at `|z| ≈ 0.47` per 0.1 s period. The attitude authority is small — with the
-//! seed's `L = 0.25 m`, `I = 1.2 kg·m²` and `U ≥ 0`, hover thrust allows only about 2 rad/s² of roll
-//! acceleration — which bounds the position bandwidth and hence the disturbance rejection.
+//! # Tuning
+//!
+//! The attitude authority of the seed's vehicle is small: with `L = 0.25 m`, `I = 1.2 kg·m²` and
+//! `U ≥ 0`, hover thrust leaves only about 2 rad/s² of roll or pitch acceleration. A linear
+//! cascade therefore saturates its moments on large errors and falls into limit cycles, which is
+//! why both loops bound their set-points (correction speed, square-root attitude law). The
+//! defaults come from a grid search at the seed's `dt = 0.1 s` scoring settling time, the peak
+//! and residual error after the 5 N step, and the worst tracking error when the plant's mass
+//! (±20 %) or inertia (±30 %) differ from the controller's model. The attitude gains place the
+//! discrete-time poles of the zero-order-hold double integrator at `|z| ≈ 0.47` per period.
+//!
+//! Measured (`cargo run --release -p quadnmpc-plant --example integrator_accuracy`, nominal
+//! model, 30 s from `X(0) = 0`): spiral and figure-8 settle below 0.05 m at 7.8 s with about
+//! 0.02 m steady tracking error; after the seed's 5 N step the peak error is 1.24 m.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -45,11 +59,11 @@ use crate::sim::Controller;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PidGains {
-    /// Horizontal (x, y) position proportional gain [1/s²]. Default 3.0.
+    /// Horizontal (x, y) position proportional gain [1/s²]. Default 2.0.
     pub kp_xy: f64,
-    /// Horizontal position integral gain [1/s³]. Default 3.0.
+    /// Horizontal position integral gain [1/s³]. Default 0.6.
     pub ki_xy: f64,
-    /// Horizontal velocity (derivative) gain [1/s]. Default 2.4.
+    /// Horizontal velocity (derivative) gain [1/s]. Default 2.55.
     pub kd_xy: f64,
     /// Vertical (z) position proportional gain [1/s²]. Default 4.0.
     pub kp_z: f64,
@@ -57,6 +71,10 @@ pub struct PidGains {
     pub ki_z: f64,
     /// Vertical velocity (derivative) gain [1/s]. Default 4.0.
     pub kd_z: f64,
+    /// Bound on the position-correction velocity `(K_p/K_d)·e` added to the reference velocity,
+    /// per axis [m/s]. Default 1.0. Large position errors are then closed at a bounded speed
+    /// instead of building up velocities the tilt limit cannot brake (overshoot limit cycles).
+    pub max_correction_speed: f64,
     /// Per-axis bound on the integral term `K_i∘∫e dt` of the commanded acceleration [m/s²].
     /// Default 4.0 (enough to cancel the seed's 5 N step on 2 kg, 2.5 m/s²).
     pub integral_limit: f64,
@@ -70,6 +88,10 @@ pub struct PidGains {
     /// [rad/s]. Default 1.0. Keeps large attitude errors from saturating the small moment
     /// authority and overshooting (limit cycles).
     pub max_rate: f64,
+    /// Share of the angular-acceleration authority left by the collective thrust that the
+    /// attitude loop plans to decelerate with (square-root law beyond the linear zone) [-].
+    /// Default 0.3; 0 disables the square-root law (plain PD).
+    pub authority_fraction: f64,
     /// Yaw proportional gain [1/s²]. Default 36.0.
     pub kp_yaw: f64,
     /// Yaw rate gain [1/s]. Default 9.6.
@@ -88,17 +110,19 @@ pub struct PidGains {
 impl Default for PidGains {
     fn default() -> Self {
         Self {
-            kp_xy: 3.0,
-            ki_xy: 3.0,
-            kd_xy: 2.4,
+            kp_xy: 2.0,
+            ki_xy: 0.6,
+            kd_xy: 2.55,
             kp_z: 4.0,
             ki_z: 1.0,
             kd_z: 4.0,
+            max_correction_speed: 1.0,
             integral_limit: 4.0,
             max_tilt: 0.5,
             kp_att: 36.0,
             kd_att: 9.6,
             max_rate: 1.0,
+            authority_fraction: 0.3,
             kp_yaw: 36.0,
             kd_yaw: 9.6,
             lead_s: 0.0,
@@ -125,6 +149,7 @@ impl PidGains {
             ("kp_z", self.kp_z),
             ("ki_z", self.ki_z),
             ("kd_z", self.kd_z),
+            ("max_correction_speed", self.max_correction_speed),
             ("integral_limit", self.integral_limit),
             ("kp_att", self.kp_att),
             ("kd_att", self.kd_att),
@@ -132,6 +157,7 @@ impl PidGains {
             ("kd_yaw", self.kd_yaw),
             ("lead_s", self.lead_s),
             ("max_rate", self.max_rate),
+            ("authority_fraction", self.authority_fraction),
         ];
         for (name, value) in non_negative {
             if !value.is_finite() || value < 0.0 {
@@ -262,12 +288,12 @@ impl Pid {
     }
 
     /// Distribute thrust and moments to the rotors with priorities (thrust, roll/pitch, yaw);
-    /// returns the input and whether anything had to be reduced.
+    /// returns the input and whether the collective thrust had to be clamped.
     fn mix_bounded(&self, thrust: f64, mx: f64, my: f64, mz: f64) -> (Input, bool) {
         let (lo, hi) = (self.gains.u_min, self.gains.u_max);
         let base_raw = mix(&self.params, thrust, 0.0, 0.0, 0.0);
         let base = base_raw.map(|v| v.clamp(lo, hi));
-        let mut saturated = base != base_raw;
+        let saturated = base != base_raw;
         let rp = mix(&self.params, 0.0, mx, my, 0.0);
         let yaw = mix(&self.params, 0.0, 0.0, 0.0, mz);
         // Largest λ ∈ [0, 1] with lo ≤ b + λ d ≤ hi for every rotor.
@@ -285,9 +311,24 @@ impl Pid {
         let l_rp = scale(&base, &rp);
         let with_rp = base + rp * l_rp;
         let l_yaw = scale(&with_rp, &yaw);
-        saturated |= l_rp < 1.0 || l_yaw < 1.0;
         let u = (with_rp + yaw * l_yaw).map(|v| v.clamp(lo, hi));
         (u, saturated)
+    }
+}
+
+/// Rate set-point [1/s·unit] that closes `err` with gain `k` [1/s] near zero and, beyond the
+/// linear zone `|err| > a/k²`, at the speed from which a constant deceleration `a` stops exactly
+/// at zero: `sign(err)·sqrt(2a(|err| − a/(2k²)))` (continuous in value and slope). With `a ≤ 0`
+/// the law is linear.
+fn sqrt_controller(err: f64, k: f64, a: f64) -> f64 {
+    if a <= 0.0 || k <= 0.0 {
+        return k * err;
+    }
+    let linear = a / (k * k);
+    if err.abs() <= linear {
+        k * err
+    } else {
+        err.signum() * (2.0 * a * (err.abs() - 0.5 * linear)).sqrt()
     }
 }
 
@@ -348,8 +389,18 @@ impl Controller for Pid {
                 };
             }
         }
-        let a_des =
-            a_ff + kp.component_mul(&e) + kd.component_mul(&ev) + ki.component_mul(&self.integral);
+        // PD as P-position → bounded velocity correction → P-velocity; identical to
+        // `kp·e + kd·ė` while |kp/kd · e| ≤ max_correction_speed on every axis.
+        let mut a_des = a_ff + ki.component_mul(&self.integral);
+        for i in 0..3 {
+            a_des[i] += if kd[i] > 0.0 {
+                let v_corr =
+                    (kp[i] / kd[i] * e[i]).clamp(-g.max_correction_speed, g.max_correction_speed);
+                kd[i] * (v_corr + ev[i])
+            } else {
+                kp[i] * e[i]
+            };
+        }
 
         // 2. Thrust and tilt.
         let (phi_raw, theta_raw) = flat_roll_pitch(&a_des, state[PSI], p.gravity);
@@ -374,11 +425,19 @@ impl Controller for Pid {
             ([0.0; 3], [0.0; 3])
         };
         let (pd, qd, rd) = (state[PHI_DOT], state[THETA_DOT], state[PSI_DOT]);
-        // PD written as P-angle → rate set-point (bounded) → P-rate; identical to
-        // `kp·e + kd·(ω_ff − ω)` while the set-point is inside ±max_rate.
-        let pd_law = |kp: f64, kd: f64, err: f64, w_ff: f64, a_ff: f64, w: f64| {
+        // Angular-acceleration authority left by the collective thrust (rotors at base ± margin).
+        let base = (thrust / (4.0 * p.thrust_coeff)).clamp(g.u_min, g.u_max);
+        let margin = (base - g.u_min).min(g.u_max - base).max(0.0);
+        let share = g.authority_fraction;
+        let auth_roll = share * 2.0 * p.arm_length * p.thrust_coeff * margin / p.ixx;
+        let auth_pitch = share * 2.0 * p.arm_length * p.thrust_coeff * margin / p.iyy;
+        let auth_yaw = share * 4.0 * p.drag_coeff * margin / p.izz;
+        // PD written as P-angle → rate set-point → P-rate; the set-point follows the square-root
+        // law (bounded deceleration `auth`) beyond the linear zone and is clamped to ±max_rate,
+        // so it is exactly `kp·e + kd·(ω_ff − ω)` for small errors.
+        let pd_law = |kp: f64, kd: f64, err: f64, w_ff: f64, a_ff: f64, w: f64, auth: f64| {
             if kd > 0.0 {
-                let w_set = (kp / kd * err).clamp(-g.max_rate, g.max_rate);
+                let w_set = sqrt_controller(err, kp / kd, auth).clamp(-g.max_rate, g.max_rate);
                 a_ff + kd * (w_set + w_ff - w)
             } else {
                 a_ff + kp * err
@@ -391,6 +450,7 @@ impl Controller for Pid {
             rate_ff[0],
             acc_ff[0],
             pd,
+            auth_roll,
         );
         let acc_theta = pd_law(
             g.kp_att,
@@ -399,9 +459,12 @@ impl Controller for Pid {
             rate_ff[1],
             acc_ff[1],
             qd,
+            auth_pitch,
         );
         let yaw_err = wrap_angle(s.yaw - state[PSI]);
-        let acc_psi = pd_law(g.kp_yaw, g.kd_yaw, yaw_err, rate_ff[2], acc_ff[2], rd);
+        let acc_psi = pd_law(
+            g.kp_yaw, g.kd_yaw, yaw_err, rate_ff[2], acc_ff[2], rd, auth_yaw,
+        );
         let mx = p.ixx * acc_phi - qd * rd * (p.iyy - p.izz);
         let my = p.iyy * acc_theta - pd * rd * (p.izz - p.ixx);
         let mz = p.izz * acc_psi - pd * qd * (p.ixx - p.iyy);

@@ -14,7 +14,7 @@ use crate::params::QuadParams;
 /// (`cargo run --release -p quadnmpc-plant --example integrator_accuracy`): replaying the PID's
 /// 30 s figure-8 inputs open-loop at dt = 0.1 s, 8 substeps (h = 12.5 ms) is the smallest count
 /// whose max position error against an RK4 reference with h = 1e-4 s is below 1e-6 m
-/// (5.2e-7 m; 4 substeps give 8.3e-6 m), at about 0.6–1.3 µs per control period on the shared
+/// (3.9e-7 m; 4 substeps give 6.2e-6 m), at about 0.6–1.3 µs per control period on the shared
 /// 2-core development machine (twice the cost of 4 substeps).
 pub const DEFAULT_SUBSTEPS: usize = 8;
 
