@@ -8,8 +8,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import quadnmpc
-from quadnmpc.policies import PidPolicy
 from quadnmpc.envs import ENV_IDS, QuadEnv, observation_names
+from quadnmpc.policies import PidPolicy
 
 IDS = list(ENV_IDS)
 
