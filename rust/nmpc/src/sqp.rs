@@ -440,7 +440,9 @@ impl Nmpc {
         self.estimator.estimate()
     }
 
-    /// Overwrite the disturbance estimate (e.g. from an external observer).
+    /// Overwrite the disturbance estimate fed to the prediction model (e.g. from an external
+    /// observer). With the estimator disabled this wrench is used as given until changed or
+    /// [`Nmpc::reset`]; with it enabled it is the starting point of the next update.
     pub fn set_disturbance_estimate(&mut self, w: Wrench) {
         self.estimator.set_estimate(w);
     }
@@ -832,10 +834,10 @@ impl Nmpc {
                     );
                 }
             }
-            self.wrench = self.estimator.estimate();
-        } else {
-            self.wrench = Wrench::ZERO;
         }
+        // With the estimator off this is the externally set wrench (zero unless
+        // `set_disturbance_estimate` was called).
+        self.wrench = self.estimator.estimate();
 
         if !self.set_reference(t, &reference) {
             self.last_applied = None;

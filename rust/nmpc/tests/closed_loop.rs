@@ -49,13 +49,21 @@ fn offset_free_rejects_steady_wind() {
     assert_inputs_ok(&res);
     let m = res.metrics();
     eprintln!("tuned wind {}", describe("figure8+wind", &m));
-    assert!(m.max_error_after_settling_m <= 0.03, "{m:?}");
+    // After the initial transient the error is that of the nominal run: no offset.
+    let late = |r: &quadnmpc_plant::sim::SimResult| {
+        r.position_errors()
+            .iter()
+            .zip(&r.t)
+            .filter(|(_, t)| **t >= 5.0)
+            .fold(0.0f64, |a, (e, _)| a.max(*e))
+    };
+    assert!(late(&res) < 0.005, "late error {}", late(&res));
+    assert!(m.final_error_m < 1e-3, "{m:?}");
 
     let mut no_est = NmpcSettings::tuned();
     no_est.estimator.enabled = false;
     let res2 = run(&no_est, &Reference::Figure8, &wind);
-    let m2 = res2.metrics();
-    assert!(m2.final_error_m > 5.0 * m.final_error_m.max(1e-3), "{m2:?} vs {m:?}");
+    assert!(late(&res2) > 5.0 * late(&res), "{} vs {}", late(&res2), late(&res));
 }
 
 #[test]
