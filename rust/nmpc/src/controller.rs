@@ -22,7 +22,9 @@ impl Controller for Nmpc {
         state: &State,
         reference: &Reference,
     ) -> quadnmpc_plant::Result<Input> {
-        Ok(self.solve(state, t, ReferenceWindow::Trajectory(reference)).u)
+        Ok(self
+            .solve(state, t, ReferenceWindow::Trajectory(reference))
+            .u)
     }
 
     fn last_info(&self) -> ControlInfo {

@@ -79,7 +79,11 @@ impl DisturbanceEstimator {
         x_now: &State,
         h: f64,
     ) -> Wrench {
-        let finite = x_prev.iter().chain(u.iter()).chain(x_now.iter()).all(|v| v.is_finite());
+        let finite = x_prev
+            .iter()
+            .chain(u.iter())
+            .chain(x_now.iter())
+            .all(|v| v.is_finite());
         if !finite || !(h > 0.0 && h.is_finite()) {
             return self.estimate;
         }

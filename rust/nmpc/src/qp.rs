@@ -7,9 +7,7 @@
 //! each iteration only overwrites values and Clarabel's `update_A/q/b` can be used.
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
-};
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use quadnmpc_plant::{NU, NX};
 
 use crate::error::{NmpcError, Result};
@@ -237,9 +235,9 @@ impl QpBackend {
         b: &Vec<f64>,
     ) -> QpOutcome {
         let updated = match (self.reuse, self.solver.as_mut()) {
-            (true, Some(s)) => s.update_A(&a.nzval).is_ok()
-                && s.update_q(q).is_ok()
-                && s.update_b(b).is_ok(),
+            (true, Some(s)) => {
+                s.update_A(&a.nzval).is_ok() && s.update_q(q).is_ok() && s.update_b(b).is_ok()
+            }
             _ => false,
         };
         if !updated {
@@ -262,8 +260,10 @@ impl QpBackend {
         };
         solver.solve();
         let sol = &solver.solution;
-        let ok = matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
-            && sol.x.iter().all(|v| v.is_finite())
+        let ok = matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) && sol.x.iter().all(|v| v.is_finite())
             && sol.z.iter().all(|v| v.is_finite());
         if ok {
             self.x.copy_from_slice(&sol.x);

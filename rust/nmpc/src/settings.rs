@@ -302,7 +302,11 @@ impl NmpcSettings {
             return bad("q_diag", *v, "entries must be finite and >= 0");
         }
         if !nonneg(self.terminal_scale) {
-            return bad("terminal_scale", self.terminal_scale, "must be finite and >= 0");
+            return bad(
+                "terminal_scale",
+                self.terminal_scale,
+                "must be finite and >= 0",
+            );
         }
         if let Some(v) = self.r_diag.iter().find(|v| !pos(**v)) {
             return bad("r_diag", *v, "entries must be finite and > 0");
@@ -338,10 +342,18 @@ impl NmpcSettings {
             return bad("estimator.gain", e.gain, "must be in (0, 1]");
         }
         if !nonneg(e.max_force) {
-            return bad("estimator.max_force", e.max_force, "must be finite and >= 0");
+            return bad(
+                "estimator.max_force",
+                e.max_force,
+                "must be finite and >= 0",
+            );
         }
         if !nonneg(e.max_torque) {
-            return bad("estimator.max_torque", e.max_torque, "must be finite and >= 0");
+            return bad(
+                "estimator.max_torque",
+                e.max_torque,
+                "must be finite and >= 0",
+            );
         }
         let s = &self.soft;
         if let Some(v) = s.tilt_max {

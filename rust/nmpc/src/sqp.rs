@@ -25,8 +25,8 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use quadnmpc_plant::dynamics::{PHI, THETA, Z};
 use quadnmpc_plant::{
-    step_substeps, step_substeps_jacobians, AttitudeRef, Input, InputJacobian, QuadParams, Reference, State,
-    StateJacobian, Wrench, NU, NX,
+    step_substeps, step_substeps_jacobians, AttitudeRef, Input, InputJacobian, QuadParams,
+    Reference, State, StateJacobian, Wrench, NU, NX,
 };
 use serde::{Deserialize, Serialize};
 
@@ -337,7 +337,11 @@ impl Nmpc {
             for j in 0..NU {
                 pdiag[lay.u(k) + j] = 2.0 * settings.r_diag[j];
             }
-            let scale = if k + 1 == n { settings.terminal_scale } else { 1.0 };
+            let scale = if k + 1 == n {
+                settings.terminal_scale
+            } else {
+                1.0
+            };
             for i in 0..NX {
                 pdiag[lay.x(k + 1) + i] = 2.0 * settings.q_diag[i] * scale;
             }
@@ -389,7 +393,9 @@ impl Nmpc {
         // Set up the solver once on hover data so that construction errors surface here.
         nmpc.cold_start();
         nmpc.linearize();
-        let out = nmpc.backend.solve(&nmpc.p.csc, &nmpc.q, &nmpc.a.csc, &nmpc.b);
+        let out = nmpc
+            .backend
+            .solve(&nmpc.p.csc, &nmpc.q, &nmpc.a.csc, &nmpc.b);
         if !out.ok && out.iterations == 0 {
             return Err(NmpcError::QpSetup(
                 "Clarabel rejected the initial QP".to_string(),
@@ -704,7 +710,8 @@ impl Nmpc {
         }
         for k in 0..n {
             let u = self.urefs[k];
-            self.urefs[k] = Input::from_fn(|j, _| u[j].clamp(self.settings.u_min[j], self.settings.u_max[j]));
+            self.urefs[k] =
+                Input::from_fn(|j, _| u[j].clamp(self.settings.u_min[j], self.settings.u_max[j]));
         }
         self.xref.iter().all(|x| x.iter().all(|v| v.is_finite()))
             && self.urefs.iter().all(|u| u.iter().all(|v| v.is_finite()))
@@ -716,7 +723,11 @@ impl Nmpc {
         let s = &self.settings;
         let mut c0 = 0.0;
         for k in 0..lay.n {
-            let scale = if k + 1 == lay.n { s.terminal_scale } else { 1.0 };
+            let scale = if k + 1 == lay.n {
+                s.terminal_scale
+            } else {
+                1.0
+            };
             let ur = &self.urefs[k];
             for j in 0..NU {
                 self.q[lay.u(k) + j] = -2.0 * s.r_diag[j] * ur[j];
@@ -737,7 +748,13 @@ impl Nmpc {
     }
 
     /// The fallback: the stored plan shifted to `t`, else hover thrust.
-    fn fallback(&mut self, t: f64, status: SolveStatus, start: Instant, qp_iters: u32) -> NmpcSolution {
+    fn fallback(
+        &mut self,
+        t: f64,
+        status: SolveStatus,
+        start: Instant,
+        qp_iters: u32,
+    ) -> NmpcSolution {
         let n = self.lay.n;
         let hover = Self::hover_of(&self.settings, &self.params);
         let shift = self.plan_shift(t);
@@ -854,7 +871,11 @@ impl Nmpc {
         }
 
         let rti = self.settings.mode == SqpMode::Rti;
-        let max_it = if rti { 1 } else { self.settings.max_sqp_iterations };
+        let max_it = if rti {
+            1
+        } else {
+            self.settings.max_sqp_iterations
+        };
         let mut status = SolveStatus::MaxIterations;
         let mut sqp_iters = 0u32;
         let mut qp_iters = 0u32;
@@ -869,7 +890,9 @@ impl Nmpc {
                 status = SolveStatus::Converged;
                 break;
             }
-            let out = self.backend.solve(&self.p.csc, &self.q, &self.a.csc, &self.b);
+            let out = self
+                .backend
+                .solve(&self.p.csc, &self.q, &self.a.csc, &self.b);
             qp_iters += out.iterations;
             if !out.ok {
                 if it == 0 {

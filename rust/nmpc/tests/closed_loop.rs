@@ -4,15 +4,18 @@ mod common;
 
 use common::{assert_inputs_ok, describe, run, scenarios};
 use quadnmpc_nmpc::NmpcSettings;
-use quadnmpc_plant::Reference;
 use quadnmpc_plant::Disturbance;
+use quadnmpc_plant::Reference;
 
 #[test]
 fn paper_preset_stays_in_bounds_and_tracks_coarsely() {
     for (name, r, d) in scenarios() {
         let res = run(&NmpcSettings::paper(), &r, &d);
         assert_inputs_ok(&res);
-        assert!(res.info.iter().all(|i| !i.fallback), "{name}: fallback used");
+        assert!(
+            res.info.iter().all(|i| !i.fallback),
+            "{name}: fallback used"
+        );
         let m = res.metrics();
         eprintln!("paper {}", describe(name, &m));
         // The seed's formulation cannot reach its printed 0.05 m (see ABLATION.md); it does
@@ -26,7 +29,10 @@ fn tuned_preset_meets_tracking_targets() {
     for (name, r, d) in scenarios() {
         let res = run(&NmpcSettings::tuned(), &r, &d);
         assert_inputs_ok(&res);
-        assert!(res.info.iter().all(|i| !i.fallback), "{name}: fallback used");
+        assert!(
+            res.info.iter().all(|i| !i.fallback),
+            "{name}: fallback used"
+        );
         let m = res.metrics();
         eprintln!("tuned {}", describe(name, &m));
         let bound = if name == "spiral" { 0.02 } else { 0.03 };
@@ -63,7 +69,12 @@ fn offset_free_rejects_steady_wind() {
     let mut no_est = NmpcSettings::tuned();
     no_est.estimator.enabled = false;
     let res2 = run(&no_est, &Reference::Figure8, &wind);
-    assert!(late(&res2) > 5.0 * late(&res), "{} vs {}", late(&res2), late(&res));
+    assert!(
+        late(&res2) > 5.0 * late(&res),
+        "{} vs {}",
+        late(&res2),
+        late(&res)
+    );
 }
 
 #[test]
@@ -87,5 +98,10 @@ fn warm_start_reduces_iterations() {
     let cold = run(&cold_s, &Reference::Figure8, &d);
     let it = |r: &quadnmpc_plant::sim::SimResult| r.info.iter().map(|i| i.iterations).sum::<u32>();
     eprintln!("sqp iterations: warm {} cold {}", it(&warm), it(&cold));
-    assert!(it(&warm) * 10 < it(&cold) * 8, "warm {} cold {}", it(&warm), it(&cold));
+    assert!(
+        it(&warm) * 10 < it(&cold) * 8,
+        "warm {} cold {}",
+        it(&warm),
+        it(&cold)
+    );
 }

@@ -44,7 +44,11 @@ fn nan_state_after_a_good_solve_uses_the_shifted_plan() {
     assert!(bad.fallback);
     approx::assert_abs_diff_eq!(bad.u, good.u_pred[1], epsilon = 1e-12);
     // Two steps on: shifted by two.
-    let bad2 = c.solve(&State::repeat(f64::NAN), 0.2, ReferenceWindow::Trajectory(&r));
+    let bad2 = c.solve(
+        &State::repeat(f64::NAN),
+        0.2,
+        ReferenceWindow::Trajectory(&r),
+    );
     approx::assert_abs_diff_eq!(bad2.u, good.u_pred[2], epsilon = 1e-12);
     // And the controller recovers on good data.
     let ok = c.solve(&good.x_pred[1], 0.1 * 3.0, ReferenceWindow::Trajectory(&r));
@@ -77,11 +81,19 @@ fn non_finite_time_and_reference_windows_are_flagged() {
 
 #[test]
 fn absurd_reference_keeps_inputs_in_bounds() {
-    for s in [NmpcSettings::paper(), NmpcSettings::tuned(), NmpcSettings::tuned().rti()] {
+    for s in [
+        NmpcSettings::paper(),
+        NmpcSettings::tuned(),
+        NmpcSettings::tuned().rti(),
+    ] {
         let mut c = nmpc(s);
         let far = vec![Vector3::new(1e6, -1e6, 1e6); 18];
         for k in 0..5 {
-            let sol = c.solve(&State::zeros(), 0.1 * k as f64, ReferenceWindow::Positions(&far));
+            let sol = c.solve(
+                &State::zeros(),
+                0.1 * k as f64,
+                ReferenceWindow::Positions(&far),
+            );
             assert!(in_bounds(&sol.u), "{sol:?}");
             assert!(sol.x_pred.len() == 19 && sol.u_pred.len() == 18);
         }
@@ -117,8 +129,15 @@ fn batch_flags_bad_rows_and_matches_single_solves() {
     states[3 * 12 + 4] = f64::NAN;
     let t: Vec<f64> = (0..n).map(|i| 0.5 * i as f64).collect();
     let mut u = vec![-1.0; n * 4];
-    let st = solve_batch(&s, &p, &states, &t, BatchReference::Trajectory(&Reference::Figure8), &mut u)
-        .unwrap();
+    let st = solve_batch(
+        &s,
+        &p,
+        &states,
+        &t,
+        BatchReference::Trajectory(&Reference::Figure8),
+        &mut u,
+    )
+    .unwrap();
     assert_eq!(st[3], SolveStatus::NonFiniteData);
     assert!(u.iter().all(|v| v.is_finite() && (0.0..=100.0).contains(v)));
     for i in [0usize, 5] {
@@ -131,8 +150,24 @@ fn batch_flags_bad_rows_and_matches_single_solves() {
         }
     }
     // Shape errors are errors, not panics.
-    assert!(solve_batch(&s, &p, &states[..5], &t, BatchReference::Trajectory(&Reference::Spiral), &mut u).is_err());
-    assert!(solve_batch(&s, &p, &states, &t, BatchReference::States(&[0.0; 3]), &mut u).is_err());
+    assert!(solve_batch(
+        &s,
+        &p,
+        &states[..5],
+        &t,
+        BatchReference::Trajectory(&Reference::Spiral),
+        &mut u
+    )
+    .is_err());
+    assert!(solve_batch(
+        &s,
+        &p,
+        &states,
+        &t,
+        BatchReference::States(&[0.0; 3]),
+        &mut u
+    )
+    .is_err());
 }
 
 #[test]
@@ -140,7 +175,13 @@ fn invalid_settings_are_typed_errors() {
     use quadnmpc_nmpc::NmpcError;
     let mut s = NmpcSettings::paper();
     s.horizon = 0;
-    assert!(matches!(Nmpc::new(s, QuadParams::default()), Err(NmpcError::InvalidSetting { name: "horizon", .. })));
+    assert!(matches!(
+        Nmpc::new(s, QuadParams::default()),
+        Err(NmpcError::InvalidSetting {
+            name: "horizon",
+            ..
+        })
+    ));
     let mut s = NmpcSettings::paper();
     s.u_min = [50.0; 4];
     s.u_max = [10.0; 4];
@@ -148,8 +189,14 @@ fn invalid_settings_are_typed_errors() {
     let mut s = NmpcSettings::paper();
     s.dt = f64::NAN;
     assert!(s.validate().is_err());
-    let p = QuadParams { mass: -1.0, ..QuadParams::default() };
-    assert!(matches!(Nmpc::new(NmpcSettings::paper(), p), Err(NmpcError::Plant(_))));
+    let p = QuadParams {
+        mass: -1.0,
+        ..QuadParams::default()
+    };
+    assert!(matches!(
+        Nmpc::new(NmpcSettings::paper(), p),
+        Err(NmpcError::Plant(_))
+    ));
     let bad: Result<NmpcSettings, _> = serde_json::from_str(r#"{"horizon": 10, "nonsense": 1}"#);
     assert!(bad.is_err());
 }

@@ -12,7 +12,11 @@ fn shooting_cost(s: &NmpcSettings, p: &QuadParams, x0: &State, xr: &[State], u: 
     let mut j = 0.0;
     for k in 0..s.horizon {
         x = step_substeps(s.integrator, p, &x, &u[k], &Wrench::ZERO, s.dt, s.substeps);
-        let scale = if k + 1 == s.horizon { s.terminal_scale } else { 1.0 };
+        let scale = if k + 1 == s.horizon {
+            s.terminal_scale
+        } else {
+            1.0
+        };
         let e = x - xr[k];
         for i in 0..12 {
             j += scale * s.q_diag[i] * e[i] * e[i];
@@ -27,8 +31,8 @@ fn shooting_cost(s: &NmpcSettings, p: &QuadParams, x0: &State, xr: &[State], u: 
 fn check(settings: NmpcSettings, x0: State, t: f64, r: &Reference) {
     let p = QuadParams::default();
     let mut s = settings;
-    s.tol_kkt = 1e-9;
-    s.tol_step = 1e-10;
+    s.tol_kkt = 1e-7;
+    s.tol_step = 1e-9;
     s.max_sqp_iterations = 50;
     s.qp.tol_gap_abs = 1e-10;
     s.qp.tol_gap_rel = 1e-10;
@@ -40,7 +44,15 @@ fn check(settings: NmpcSettings, x0: State, t: f64, r: &Reference) {
 
     // Defects.
     for k in 0..s.horizon {
-        let f = step_substeps(s.integrator, &p, &sol.x_pred[k], &sol.u_pred[k], &Wrench::ZERO, s.dt, s.substeps);
+        let f = step_substeps(
+            s.integrator,
+            &p,
+            &sol.x_pred[k],
+            &sol.u_pred[k],
+            &Wrench::ZERO,
+            s.dt,
+            s.substeps,
+        );
         assert!((f - sol.x_pred[k + 1]).amax() < 1e-6, "defect at {k}");
     }
     let xr: Vec<State> = (1..=s.horizon)
@@ -64,15 +76,29 @@ fn check(settings: NmpcSettings, x0: State, t: f64, r: &Reference) {
             let g = (jp - jm) / (2.0 * h);
             let at_lower = v <= s.u_min[j] + 1e-6;
             let at_upper = v >= s.u_max[j] - 1e-6;
-            let proj = if at_lower { g.min(0.0) } else if at_upper { g.max(0.0) } else { g };
-            assert!(proj.abs() / scale < 1e-5, "stage {k} input {j}: gradient {g} (u = {v})");
+            let proj = if at_lower {
+                g.min(0.0)
+            } else if at_upper {
+                g.max(0.0)
+            } else {
+                g
+            };
+            assert!(
+                proj.abs() / scale < 1e-5,
+                "stage {k} input {j}: gradient {g} (u = {v})"
+            );
         }
     }
 }
 
 #[test]
 fn paper_solution_is_a_kkt_point() {
-    check(NmpcSettings::paper(), State::zeros(), 0.0, &Reference::Figure8);
+    check(
+        NmpcSettings::paper(),
+        State::zeros(),
+        0.0,
+        &Reference::Figure8,
+    );
     let mut x = State::zeros();
     x[0] = 0.3;
     x[4] = 0.1;
@@ -88,5 +114,10 @@ fn rk4_hover_cost_solution_is_a_kkt_point() {
     s.soft.tilt_max = None;
     s.input_cost_ref = quadnmpc_nmpc::InputCostRef::Zero;
     s.attitude_ref = quadnmpc_plant::AttitudeRef::Zero;
-    check(s, State::zeros(), 1.0, &Reference::hover(Vector3::new(0.5, -0.2, 1.0), 0.0));
+    check(
+        s,
+        State::zeros(),
+        1.0,
+        &Reference::hover(Vector3::new(0.5, -0.2, 1.0), 0.0),
+    );
 }

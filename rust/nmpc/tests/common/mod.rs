@@ -30,7 +30,10 @@ pub fn assert_inputs_ok(r: &SimResult) {
     assert!(!r.diverged);
     for u in &r.inputs {
         for v in u.iter() {
-            assert!(v.is_finite() && (0.0..=100.0).contains(v), "input {v} out of bounds");
+            assert!(
+                v.is_finite() && (0.0..=100.0).contains(v),
+                "input {v} out of bounds"
+            );
         }
     }
 }
