@@ -102,7 +102,8 @@ pub enum ReferenceWindow<'a> {
     Trajectory(&'a Reference),
     /// Explicit 12-state references `X_r(k+1) … X_r(k+N)` (exactly N).
     States(&'a [State]),
-    /// Positions only `p_r(k+1) … p_r(k+N)` [m] (exactly N); the other entries are zero.
+    /// Positions only `p_r(k+1) … p_r(k+N)` [m] (exactly N); velocity references by finite
+    /// differences of the window, attitude and rate references zero.
     Positions(&'a [Vector3<f64>]),
 }
 
@@ -705,6 +706,13 @@ impl Nmpc {
                 for i in 0..n {
                     self.xref[i] = State::zeros();
                     self.xref[i].fixed_rows_mut::<3>(0).copy_from(&p[i]);
+                    // Velocity reference by finite differences of the window (one-sided at the
+                    // ends; zero for N = 1).
+                    if n > 1 {
+                        let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
+                        let v = (p[b] - p[a]) / ((b - a) as f64 * dt);
+                        self.xref[i].fixed_rows_mut::<3>(6).copy_from(&v);
+                    }
                 }
             }
         }
