@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -80,8 +81,8 @@ def initial(n: int, hover: float) -> tuple[np.ndarray, np.ndarray]:
     return states, u
 
 
-def timed(fn, min_time: float) -> tuple[float, int]:
-    """Seconds per call of ``fn`` (best of 3 repeats of a loop lasting about ``min_time``)."""
+def calibrate(fn, target: float) -> int:
+    """Number of calls of ``fn`` lasting about ``target`` seconds."""
     fn()
     iters = 1
     while True:
@@ -89,49 +90,51 @@ def timed(fn, min_time: float) -> tuple[float, int]:
         for _ in range(iters):
             fn()
         el = time.perf_counter() - t0
-        if el >= min_time / 3:
-            break
+        if el >= target / 4 or iters >= 1 << 24:
+            return max(1, int(iters * target / max(el, 1e-9)))
         iters *= 2
-    best = el / iters
-    for _ in range(2):
-        t0 = time.perf_counter()
-        for _ in range(iters):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / iters)
-    return best, iters
 
 
-def bench(n: int, min_time: float) -> dict[str, float]:
+def loop_time(fn, iters: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        fn()
+    return (time.perf_counter() - t0) / iters
+
+
+def bench(n: int, min_time: float, rounds: int) -> dict:
+    """Seconds per call of each variant: ``rounds`` interleaved rounds (so every variant sees the
+    same machine load, which matters on a shared machine), best round kept."""
     plant = quadnmpc.Plant()
     params = plant.params.to_dict()
     substeps = plant.substeps
     states, u = initial(n, plant.params.hover_input)
-    single = n == 1
     x1, u1 = states[0].copy(), u[0].copy()
-
-    if single:
-        t_step, _ = timed(lambda: plant.step(x1, u1, DT), min_time)
-    else:
-        t_step, _ = timed(lambda: plant.step(states, u, DT), min_time)
     buf = states.copy()
-    t_inplace, _ = timed(lambda: plant.step_inplace(buf, u, DT), min_time)
-    t_numpy, _ = timed(lambda: numpy_step(states, u, DT, substeps, params), min_time)
+    slot = min_time / rounds
 
-    # The Rust kernel times its own loop; pick an iteration count lasting about min_time / 3.
-    iters = max(1, int(min_time / 3 / max(t_inplace, 1e-7)))
-    t_rust = min(
-        _core._bench_step_batch(n, iters, states=states, u=u, dt=DT, plant=plant) / iters
-        for _ in range(3)
-    )
+    variants = {
+        # n = 1 uses the 1-D call, the way a single environment would.
+        "step": (lambda: plant.step(x1, u1, DT)) if n == 1 else (lambda: plant.step(states, u, DT)),
+        "step_inplace": lambda: plant.step_inplace(buf, u, DT),
+        "numpy": lambda: numpy_step(states, u, DT, substeps, params),
+    }
+    iters = {k: calibrate(fn, slot) for k, fn in variants.items()}
+    # The Rust kernel times its own loop (no Python per iteration).
+    rust_iters = iters["step_inplace"]
+    best = {k: math.inf for k in [*variants, "rust_kernel"]}
+    for _ in range(rounds):
+        for k, fn in variants.items():
+            best[k] = min(best[k], loop_time(fn, iters[k]))
+        el = _core._bench_step_batch(n, rust_iters, states=states, u=u, dt=DT, plant=plant)
+        best["rust_kernel"] = min(best["rust_kernel"], el / rust_iters)
 
-    rate = {k: n / v for k, v in
-            {"step": t_step, "step_inplace": t_inplace, "numpy": t_numpy,
-             "rust_kernel": t_rust}.items()}
+    rate = {k: n / v for k, v in best.items()}
     return {
         "n": n,
         "substeps": substeps,
-        "seconds_per_call": {"step": t_step, "step_inplace": t_inplace, "numpy": t_numpy,
-                             "rust_kernel": t_rust},
+        "rounds": rounds,
+        "seconds_per_call": best,
         "plant_steps_per_s": rate,
         "speedup_vs_numpy": {
             "step": rate["step"] / rate["numpy"],
@@ -148,13 +151,15 @@ def bench(n: int, min_time: float) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
-    ap.add_argument("--min-time", type=float, default=1.0,
-                    help="seconds of timing per (row, size) [default 1.0]")
+    ap.add_argument("--min-time", type=float, default=2.0,
+                    help="seconds of timing per (variant, size) [default 2.0]")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="interleaved rounds per size, best kept [default 5]")
     ap.add_argument("--json", type=Path,
                     default=Path(__file__).resolve().parent / "results" / "bench_plant.json")
     args = ap.parse_args()
 
-    rows = [bench(n, args.min_time) for n in args.sizes]
+    rows = [bench(n, args.min_time, args.rounds) for n in args.sizes]
     hdr = (f"{'plants':>7} | {'step /s':>11} {'inplace /s':>11} {'numpy /s':>11} "
            f"{'rust /s':>11} | {'step/np':>8} {'inpl/np':>8} | {'rust/step':>9} {'rust/inpl':>9}")
     print(f"plant-steps per second (RK4, {rows[0]['substeps']} substeps, dt = {DT:g} s)")
@@ -168,6 +173,8 @@ def main() -> None:
     out = {
         "benchmark": "bench_plant",
         "dt": DT,
+        "command": "python benchmarks/bench_plant.py",
+        "load_average_1m_at_end": os.getloadavg()[0],
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                     "python": platform.python_version(), "numpy": np.__version__},
         "rows": rows,

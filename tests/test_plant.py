@@ -169,3 +169,11 @@ def test_non_contiguous_inputs_are_accepted_by_step():
     assert np.array_equal(
         Plant().step(np.asfortranarray(states), u, 0.1), Plant().step(states, u, 0.1)
     )
+
+
+def test_bench_helper_runs_the_rust_kernel():
+    states, u, _ = batch(16)
+    assert quadnmpc._core._bench_step_batch(16, 3) >= 0.0
+    assert quadnmpc._core._bench_step_batch(16, 2, states=states, u=u, plant=Plant()) >= 0.0
+    with pytest.raises(quadnmpc.ShapeError):
+        quadnmpc._core._bench_step_batch(16, 1, states=states[:3])

@@ -214,6 +214,9 @@ pub fn _bench_step_batch(
     dt: f64,
     plant: Option<&Bound<'_, PyPlant>>,
 ) -> PyResult<f64> {
+    if n > 10_000_000 {
+        return Err(Kind::InvalidParameter.err(format!("`n` must be <= 10000000, got {n}")));
+    }
     let plant: Plant = plant.map(|p| p.get().inner.clone()).unwrap_or_default();
     let dt = dt_arg(dt)?;
     let mut states = match states {
