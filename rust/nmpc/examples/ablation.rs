@@ -114,9 +114,7 @@ fn main() {
         "| configuration | scenario | max err after settling [m] | settling [s] | peak after 15 s [m] | recovery [s] | SQP it/step | fallbacks | u range | solve p50 [ms] | solve p99 [ms] |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    let mut run = |label: &str,
-                   ctrl: &mut dyn Controller,
-                   scen: &(&str, Reference, Disturbance)| {
+    let run = |label: &str, ctrl: &mut dyn Controller, scen: &(&str, Reference, Disturbance)| {
         let cfg = SimConfig {
             disturbance: scen.2.clone(),
             ..SimConfig::default()

@@ -84,7 +84,7 @@ impl DisturbanceEstimator {
             .chain(u.iter())
             .chain(x_now.iter())
             .all(|v| v.is_finite());
-        if !finite || !(h > 0.0 && h.is_finite()) {
+        if !(finite && h > 0.0 && h.is_finite()) {
             return self.estimate;
         }
         let pred = step_substeps(integrator, params, x_prev, u, &self.estimate, h, substeps);

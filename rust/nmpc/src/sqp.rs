@@ -635,8 +635,8 @@ impl Nmpc {
         let meq = self.lay.meq;
         // Stationarity: P z + q + Aᵀ y.
         let stat = &mut self.work[..nz];
-        for i in 0..nz {
-            stat[i] = self.p.csc.nzval[i] * self.z[i] + self.q[i];
+        for (i, st) in stat.iter_mut().enumerate() {
+            *st = self.p.csc.nzval[i] * self.z[i] + self.q[i];
         }
         self.a.add_at_y(&self.y, stat);
         let stat_norm = stat.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
@@ -645,8 +645,8 @@ impl Nmpc {
         let mut prim = 0.0f64;
         let mut comp = 0.0f64;
         let mut dual = 0.0f64;
-        for r in 0..m {
-            let slack = self.b[r] - az[r];
+        for (r, azr) in az.iter().enumerate() {
+            let slack = self.b[r] - azr;
             if r < meq {
                 prim = prim.max(slack.abs());
             } else {
@@ -819,7 +819,7 @@ impl Nmpc {
     fn plan_shift(&self, t: f64) -> Option<usize> {
         let tp = self.plan_t?;
         let s = ((t - tp) / self.settings.dt).round();
-        (s.is_finite() && s >= 0.0 && s < 1e9).then_some(s as usize)
+        (0.0..1e9).contains(&s).then_some(s as usize)
     }
 
     /// Solve the OCP for the measured `state` at time `t` [s] and return the input to apply.

@@ -18,11 +18,11 @@ fn shooting_cost(s: &NmpcSettings, p: &QuadParams, x0: &State, xr: &[State], u: 
             1.0
         };
         let e = x - xr[k];
-        for i in 0..12 {
-            j += scale * s.q_diag[i] * e[i] * e[i];
+        for (w, ei) in s.q_diag.iter().zip(e.iter()) {
+            j += scale * w * ei * ei;
         }
-        for i in 0..4 {
-            j += s.r_diag[i] * u[k][i] * u[k][i];
+        for (w, ui) in s.r_diag.iter().zip(u[k].iter()) {
+            j += w * ui * ui;
         }
     }
     j
