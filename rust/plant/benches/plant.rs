@@ -81,26 +81,57 @@ fn reset_and_step(plant: &Plant, states: &mut [f64], init: &[f64], inputs: &[f64
         .expect("finite batch");
 }
 
-/// Plant-steps/s of `plant.step_batch` on `n` plants: the best of `ROUNDS` windows of about
-/// `budget` each. The machine is shared, so the best window is the least disturbed estimate.
-fn steps_per_s(plant: &Plant, n: usize, budget: Duration) -> f64 {
+/// Plant-steps/s of one timing window of about `budget` on prepared buffers.
+fn window(
+    plant: &Plant,
+    states: &mut [f64],
+    init: &[f64],
+    inputs: &[f64],
+    budget: Duration,
+) -> f64 {
+    let n = init.len() / NX;
+    let start = Instant::now();
+    let mut reps = 0usize;
+    while reps < 3 || start.elapsed() < budget {
+        reset_and_step(plant, states, init, inputs);
+        reps += 1;
+    }
+    (n * reps) as f64 / start.elapsed().as_secs_f64()
+}
+
+/// Plant-steps/s of `step_batch` on `n` plants for each plant in `plants`: windows of about
+/// `budget` taken in turn (so all see the same background load), `ROUNDS` rounds. Returns, per
+/// plant, the best window (least disturbed estimate) and the paired ratios to the first plant.
+fn compare(plants: &[&Plant], n: usize, budget: Duration) -> (Vec<f64>, Vec<Vec<f64>>) {
     let (init, inputs) = buffers(n);
     let mut states = init.clone();
-    // Warm-up (rayon pool, caches).
-    for _ in 0..3 {
-        reset_and_step(plant, &mut states, &init, &inputs);
-    }
-    let mut best: f64 = 0.0;
-    for _ in 0..ROUNDS {
-        let start = Instant::now();
-        let mut reps = 0usize;
-        while reps < 3 || start.elapsed() < budget {
-            reset_and_step(plant, &mut states, &init, &inputs);
-            reps += 1;
+    for p in plants {
+        for _ in 0..3 {
+            reset_and_step(p, &mut states, &init, &inputs); // warm-up (rayon pool, caches)
         }
-        best = best.max((n * reps) as f64 / start.elapsed().as_secs_f64());
     }
-    best
+    let mut best = vec![0.0f64; plants.len()];
+    let mut ratios = vec![Vec::new(); plants.len()];
+    for _ in 0..ROUNDS {
+        let rates: Vec<f64> = plants
+            .iter()
+            .map(|p| window(p, &mut states, &init, &inputs, budget))
+            .collect();
+        for (i, r) in rates.iter().enumerate() {
+            best[i] = best[i].max(*r);
+            ratios[i].push(r / rates[0]);
+        }
+    }
+    (best, ratios)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn steps_per_s(plant: &Plant, n: usize, budget: Duration) -> f64 {
+    compare(&[plant], n, budget).0[0]
 }
 
 /// Timing windows per configuration in the summary.
@@ -145,15 +176,17 @@ fn summary() {
         println!("| {n} | {s:.3e} |");
         batch.push(serde_json::json!({"n": n, "steps_per_s": s}));
     }
-    println!("\n| n | serial [steps/s] | parallel [steps/s] | parallel / serial |");
-    println!("|---|---|---|---|");
+    println!("\n| n | serial best [steps/s] | parallel best [steps/s] | best ratio | median paired ratio |");
+    println!("|---|---|---|---|---|");
     let mut sweep = Vec::new();
     for n in SWEEP_SIZES {
-        let s = steps_per_s(&serial, n, budget);
-        let p = steps_per_s(&parallel, n, budget);
-        println!("| {n} | {s:.3e} | {p:.3e} | {:.2} |", p / s);
+        let (best, mut ratios) = compare(&[&serial, &parallel], n, budget);
+        let (s, p) = (best[0], best[1]);
+        let med = median(&mut ratios[1]);
+        println!("| {n} | {s:.3e} | {p:.3e} | {:.2} | {med:.2} |", p / s);
         sweep.push(serde_json::json!({
-            "n": n, "serial_steps_per_s": s, "parallel_steps_per_s": p, "speedup": p / s
+            "n": n, "serial_steps_per_s": s, "parallel_steps_per_s": p,
+            "speedup_best": p / s, "speedup_median_paired": med
         }));
     }
     let json = serde_json::json!({
@@ -163,7 +196,7 @@ fn summary() {
         "dt_s": DT,
         "rayon_threads": threads,
         "default_parallel_threshold": DEFAULT_PARALLEL_THRESHOLD,
-        "timing": "best of 5 windows of 60 ms per configuration (shared machine)",
+        "timing": "5 rounds of 60 ms windows per configuration, serial and parallel in turn; best window and median paired ratio (shared machine)",
         "single_step_ns": single_ns,
         "step_batch": batch,
         "threshold_sweep": sweep,

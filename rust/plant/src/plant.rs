@@ -19,8 +19,14 @@ use crate::params::QuadParams;
 pub const DEFAULT_SUBSTEPS: usize = 8;
 
 /// Batches of at least this many plants are stepped in parallel with rayon; smaller ones on the
-/// calling thread. Measured with `cargo bench -p quadnmpc-plant` (see README).
-pub const DEFAULT_PARALLEL_THRESHOLD: usize = 512;
+/// calling thread.
+///
+/// Chosen from `cargo bench -p quadnmpc-plant --bench plant` (`benchmarks/plant_threshold.md`):
+/// on the shared 2-core machine, with the second core free, parallel stepping loses below 64
+/// plants and wins by 1.2–1.3× at 64–128, 1.5× at 256 and up to 1.9× at 16384; with the second
+/// core busy it still loses at 64–128 (0.9×) but not from 256 on. 256 is the smallest size that
+/// won in every run.
+pub const DEFAULT_PARALLEL_THRESHOLD: usize = 256;
 
 /// Smallest number of plants per rayon task in [`Plant::step_batch`].
 const MIN_CHUNK: usize = 16;
