@@ -737,6 +737,40 @@ impl BatchEnv {
         self.reference_state_at(i, self.times[i])
     }
 
+    /// The 12-state references of every env at its current time into `out` (`[n, 12]`): the
+    /// same values as [`BatchEnv::reference_state`], computed in one (parallel) pass.
+    pub fn reference_states_into(&self, out: &mut [f64]) -> Result<()> {
+        if out.len() != self.n * NX {
+            return Err(shape("out", format!("[{}, 12]", self.n), out.len()));
+        }
+        let ctx = &self.ctx;
+        let task = ctx.cfg.task;
+        let yaw = ctx.reference.sample(0.0).yaw;
+        let kernel = |((row, slot), t): ((&mut [f64], &Slot), &f64)| {
+            let tr = slot.phase + t;
+            let (s, c) = tr.sin_cos();
+            let p = ref_pos(task, s, c, tr);
+            let v = ref_vel(task, s, c);
+            row.fill(0.0);
+            row[..3].copy_from_slice(&p);
+            row[5] = yaw;
+            row[6..9].copy_from_slice(&v);
+        };
+        if self.n >= ctx.cfg.parallel_threshold {
+            out.par_chunks_mut(NX)
+                .zip(self.slots.par_iter())
+                .zip(self.times.par_iter())
+                .with_min_len(256)
+                .for_each(kernel);
+        } else {
+            out.chunks_mut(NX)
+                .zip(self.slots.iter())
+                .zip(self.times.iter())
+                .for_each(kernel);
+        }
+        Ok(())
+    }
+
     /// External force [N] (inertial frame) acting on env `i` during its next step.
     pub fn disturbance_force(&self, i: usize) -> Result<[f64; 3]> {
         self.check_index(i)?;

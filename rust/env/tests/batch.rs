@@ -313,3 +313,21 @@ fn invalid_settings_are_typed_errors() {
     cfg.randomization.mass = (1.2, 0.8);
     assert!(BatchEnv::new(cfg, 1).is_err());
 }
+
+#[test]
+fn batched_reference_states_equal_the_per_env_ones() {
+    for task in [Task::Spiral, Task::Figure8, Task::Hover] {
+        let mut env = BatchEnv::new(random_cfg(task), 4).unwrap();
+        env.seed(&[1, 2, 3, 4]).unwrap();
+        env.reset(None).unwrap();
+        env.step(&actions(4, 0)).unwrap();
+        let mut out = vec![0.0; 4 * 12];
+        env.reference_states_into(&mut out).unwrap();
+        for i in 0..4 {
+            let r = env.reference_state(i).unwrap();
+            for k in 0..12 {
+                assert_abs_diff_eq!(out[i * 12 + k], r[k], epsilon = 1e-12);
+            }
+        }
+    }
+}

@@ -395,10 +395,8 @@ impl PyBatchEnv {
     /// 12-state references `[n, 12]` at each env's current time.
     fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let env = self.env()?;
-        let mut v = Vec::with_capacity(env.num_envs() * NX);
-        for i in 0..env.num_envs() {
-            v.extend_from_slice(env.reference_state(i).py()?.as_slice());
-        }
+        let mut v = vec![0.0; env.num_envs() * NX];
+        env.reference_states_into(&mut v).py()?;
         rows_f64(py, &v, NX)
     }
 

@@ -1,0 +1,296 @@
+"""Environment throughput: env-steps/s of the quadnmpc environments and their peers.
+
+Rows (all in this one run, same machine, same workload: the figure-8 task from the seed's start,
+hover actions, autoreset at 300 steps):
+
+* ``QuadEnv`` (single env, Python loop), raw and under ``gym.make``'s wrappers;
+* ``QuadVectorEnv`` (Rust batch) at 1, 16, 256, 4096 envs, and the bare ``_core.BatchEnv.step``;
+* Gymnasium ``SyncVectorEnv`` over :class:`NumpyQuadEnv` (a pure-NumPy transcription of the same
+  environment) at 1, 16, 256 envs;
+* SB3 ``DummyVecEnv`` / ``SubprocVecEnv`` over ``QuadEnv`` and our ``QuadVecEnv`` at 16 envs;
+* SB3 PPO training fps on ``QuadVecEnv`` vs ``DummyVecEnv`` (16 envs).
+
+Prints a table and writes JSON (default ``benchmarks/results/bench_env.json``). Never asserts.
+
+    python benchmarks/bench_env.py [--quick] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+import quadnmpc
+from quadnmpc._core import BatchEnv
+from quadnmpc.envs import QuadEnv
+from quadnmpc.vector import QuadVectorEnv
+
+# -- The pure-NumPy peer ------------------------------------------------------------------------
+
+M, G, IX, IY, IZ, L, ALPHA, BETA = 2.0, 9.81, 1.2, 1.2, 2.3, 0.25, 1.0, 0.2
+HOVER = M * G / (4 * ALPHA)
+U_MIN, U_MAX, DT, SUBSTEPS, K = 0.0, 100.0, 0.1, 4, 5
+Q_P, Q_A, R_U, SCALE, PENALTY = 5.0, 1.0, 0.1, 0.01, 10.0
+
+
+def numpy_dynamics(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The seed's Newton-Euler right-hand side (z up), in NumPy."""
+    fz = ALPHA * u.sum()
+    mx = L * ALPHA * (u[3] - u[1])
+    my = L * ALPHA * (u[0] - u[2])
+    mz = BETA * (u[0] - u[1] + u[2] - u[3])
+    sf, cf = np.sin(x[3]), np.cos(x[3])
+    st, ct = np.sin(x[4]), np.cos(x[4])
+    sp, cp = np.sin(x[5]), np.cos(x[5])
+    p, q, r = x[9], x[10], x[11]
+    return np.array(
+        [
+            x[6], x[7], x[8], p, q, r,
+            (cf * st * cp + sf * sp) * fz / M,
+            (cf * st * sp - sf * cp) * fz / M,
+            cf * ct * fz / M - G,
+            (q * r * (IY - IZ) + mx) / IX,
+            (p * r * (IZ - IX) + my) / IY,
+            (p * q * (IX - IY) + mz) / IZ,
+        ]
+    )  # fmt: skip
+
+
+def figure8(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity of the seed's figure-8 at ``t``."""
+    return (
+        np.array([np.sin(t), np.sin(t) * np.cos(t), 1.0]),
+        np.array([np.cos(t), np.cos(2 * t), 0.0]),
+    )
+
+
+class NumpyQuadEnv(gym.Env):
+    """``quadnmpc/Figure8-v0`` (seed start, no randomisation) transcribed to NumPy: same RK4
+    substeps, observation, action map, reward and termination. The benchmark's peer."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, max_episode_steps: int = 300) -> None:
+        self.observation_space = spaces.Box(-np.inf, np.inf, (12 + 3 * K,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.max_episode_steps = max_episode_steps
+        self.x = np.zeros(12)
+        self.k = 0
+
+    def _obs(self) -> np.ndarray:
+        t = self.k * DT
+        p, v = figure8(t)
+        x = self.x
+        parts = [x[:3] - p, x[3:6], x[6:9] - v, x[9:12]]
+        parts += [figure8(t + j * DT)[0] - x[:3] for j in range(1, K + 1)]
+        return np.concatenate(parts).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.x = np.zeros(12)
+        self.k = 0
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        u = np.where(a >= 0, HOVER + a * (U_MAX - HOVER), HOVER + a * (HOVER - U_MIN))
+        h = DT / SUBSTEPS
+        x = self.x
+        for _ in range(SUBSTEPS):
+            k1 = numpy_dynamics(x, u)
+            k2 = numpy_dynamics(x + 0.5 * h * k1, u)
+            k3 = numpy_dynamics(x + 0.5 * h * k2, u)
+            k4 = numpy_dynamics(x + h * k3, u)
+            x = x + (k1 + 2 * (k2 + k3) + k4) * (h / 6)
+        self.k += 1
+        finite = bool(np.isfinite(x).all())
+        if finite:
+            self.x = x
+        p, _ = figure8(self.k * DT)
+        e = self.x[:3] - p
+        cost = Q_P * e @ e + Q_A * self.x[3:6] @ self.x[3:6] + R_U * u @ u
+        tilt = np.cos(self.x[3]) * np.cos(self.x[4]) < np.cos(1.4)
+        terminated = (not finite) or bool(tilt) or bool(e @ e > 25.0)
+        truncated = self.k >= self.max_episode_steps
+        reward = -SCALE * cost - (PENALTY if terminated else 0.0)
+        return self._obs(), float(reward), terminated, truncated, {}
+
+
+# -- Timing helpers -----------------------------------------------------------------------------
+
+
+def timed(fn, min_time: float) -> tuple[float, int]:
+    """Run ``fn()`` (one batch of work returning its env-steps) until ``min_time`` s elapsed."""
+    fn()  # warm-up
+    steps, start = 0, time.perf_counter()
+    while True:
+        steps += fn()
+        elapsed = time.perf_counter() - start
+        if elapsed >= min_time:
+            return steps / elapsed, steps
+
+
+def bench_single(min_time: float, make) -> float:
+    env = make()
+    env.reset(seed=0)
+    a = np.zeros(4, np.float32)
+    step = env.step
+
+    def run() -> int:
+        for _ in range(1000):
+            _, _, terminated, truncated, _ = step(a)
+            if terminated or truncated:
+                env.reset()
+        return 1000
+
+    rate, _ = timed(run, min_time)
+    env.close()
+    return rate
+
+
+def bench_gym_vector(env, n: int, min_time: float, chunk: int) -> float:
+    env.reset(seed=0)
+    a = np.zeros((n, 4), np.float32)
+
+    def run() -> int:
+        for _ in range(chunk):
+            env.step(a)
+        return chunk * n
+
+    rate, _ = timed(run, min_time)
+    env.close()
+    return rate
+
+
+def bench_core(n: int, min_time: float, chunk: int) -> float:
+    core = BatchEnv(json.dumps({"autoreset": "next_step"}), n)
+    core.reset()
+    a = np.zeros((n, 4), np.float32)
+
+    def run() -> int:
+        for _ in range(chunk):
+            core.step(a)
+        return chunk * n
+
+    rate, _ = timed(run, min_time)
+    return rate
+
+
+def bench_sb3(venv, n: int, min_time: float, chunk: int) -> float:
+    venv.reset()
+    a = np.zeros((n, 4), np.float32)
+
+    def run() -> int:
+        for _ in range(chunk):
+            venv.step(a)
+        return chunk * n
+
+    rate, _ = timed(run, min_time)
+    venv.close()
+    return rate
+
+
+def bench_ppo(venv, timesteps: int) -> float:
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", venv, n_steps=128, batch_size=512, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=2048)  # warm-up (torch init)
+    start = time.perf_counter()
+    model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
+    return timesteps / (time.perf_counter() - start)
+
+
+# -- Main ---------------------------------------------------------------------------------------
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="shorter timings (noisier)")
+    parser.add_argument("--json", default=str(Path(__file__).parent / "results" / "bench_env.json"))
+    parser.add_argument("--no-sb3", action="store_true", help="skip the SB3 rows")
+    args = parser.parse_args()
+    t = 0.5 if args.quick else 2.0
+    rows: list[dict[str, Any]] = []
+
+    def add(name: str, n: int, rate: float, note: str = "") -> None:
+        rows.append({"name": name, "num_envs": n, "env_steps_per_s": rate, "note": note})
+        print(f"  {name:<44} n={n:>5}  {rate:>14,.0f} env-steps/s  {note}", flush=True)
+
+    print("single env")
+    add("QuadEnv.step (raw env)", 1, bench_single(t, QuadEnv))
+    add("gym.make QuadEnv (TimeLimit, OrderEnforcing, checker)", 1,
+        bench_single(t, lambda: gym.make("quadnmpc/Figure8-v0")))  # fmt: skip
+    add("NumpyQuadEnv.step (pure-NumPy peer)", 1, bench_single(t, NumpyQuadEnv))
+
+    print("vector envs")
+    for n in (1, 16, 256, 4096):
+        chunk = max(1, 20_000 // n)
+        add("QuadVectorEnv (Rust batch)", n, bench_gym_vector(QuadVectorEnv(n), n, t, chunk))
+    for n in (256, 4096):
+        add("_core.BatchEnv.step (no info dict)", n, bench_core(n, t, max(1, 20_000 // n)))
+    for n in (1, 16, 256):
+        envs = gym.vector.SyncVectorEnv([NumpyQuadEnv for _ in range(n)])
+        add("SyncVectorEnv(NumpyQuadEnv)", n, bench_gym_vector(envs, n, t, max(1, 2000 // n)))
+
+    if not args.no_sb3:
+        try:
+            from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+            from quadnmpc.sb3 import QuadVecEnv
+        except ImportError:
+            print("stable-baselines3 not installed: SB3 rows skipped")
+        else:
+            print("SB3 vec envs")
+            n = 16
+            add("sb3 QuadVecEnv (Rust batch)", n, bench_sb3(QuadVecEnv(n), n, t, 1000))
+            add("sb3 DummyVecEnv(QuadEnv)", n,
+                bench_sb3(DummyVecEnv([QuadEnv for _ in range(n)]), n, t, 200))  # fmt: skip
+            add("sb3 SubprocVecEnv(QuadEnv)", n,
+                bench_sb3(SubprocVecEnv([QuadEnv for _ in range(n)]), n, t, 50))  # fmt: skip
+            print("SB3 PPO training (n_steps=128, batch 512, 1 epoch, MLP, CPU)")
+            steps = 8192 if args.quick else 32768
+            add("PPO fps on sb3 QuadVecEnv", n, bench_ppo(QuadVecEnv(n), steps), "train fps")
+            dummy = DummyVecEnv([QuadEnv for _ in range(n)])
+            add("PPO fps on DummyVecEnv(QuadEnv)", n, bench_ppo(dummy, steps), "train fps")
+
+    def rate(name: str, n: int) -> float:
+        return next(r["env_steps_per_s"] for r in rows if r["name"] == name and r["num_envs"] == n)
+
+    ratio16 = rate("QuadVectorEnv (Rust batch)", 16) / rate("SyncVectorEnv(NumpyQuadEnv)", 16)
+    summary = {
+        "single_env_steps_per_s": rate("QuadEnv.step (raw env)", 1),
+        "vector_4096_env_steps_per_s": rate("QuadVectorEnv (Rust batch)", 4096),
+        "vector_16_vs_numpy_sync_16": ratio16,
+    }
+    print("\nsummary (targets: single >= 150k/s, 4096 envs >= 2M/s, 16 envs >= 10x NumPy peer)")
+    for key, value in summary.items():
+        print(f"  {key:<34} {value:,.1f}")
+    out = {
+        "rows": rows,
+        "summary": summary,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "quadnmpc": quadnmpc.__version__,
+        },
+        "command": "python benchmarks/bench_env.py" + (" --quick" if args.quick else ""),
+        "unix_time": time.time(),
+    }
+    path = Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
