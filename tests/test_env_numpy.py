@@ -1,0 +1,31 @@
+"""QuadEnv against an independent NumPy transcription of the seed's equations (the benchmark's
+peer, ``benchmarks/bench_env.py::NumpyQuadEnv``)."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+from quadnmpc.envs import QuadEnv
+
+_spec = importlib.util.spec_from_file_location(
+    "bench_env", Path(__file__).parents[1] / "benchmarks" / "bench_env.py"
+)
+bench_env = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench_env)
+
+
+def test_rust_env_matches_the_numpy_transcription():
+    ours, peer = QuadEnv(task="figure8"), bench_env.NumpyQuadEnv()
+    oa, _ = ours.reset(seed=0)
+    ob, _ = peer.reset(seed=0)
+    np.testing.assert_allclose(oa, ob, atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        a = rng.uniform(-0.05, 0.05, 4).astype(np.float32)
+        oa, ra, ta, _, ia = ours.step(a)
+        ob, rb, tb, _, _ = peer.step(a)
+        np.testing.assert_allclose(oa, ob, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(ia["state"], peer.x, rtol=1e-9, atol=1e-9)
+        assert ra == np.float64(rb) or abs(ra - rb) < 1e-9 * max(1.0, abs(rb))
+        assert ta == tb
