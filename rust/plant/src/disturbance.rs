@@ -38,6 +38,17 @@ impl Disturbance {
     }
 
     /// A schedule from `(t_start [s], wrench)` pairs with strictly increasing finite times.
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::{Disturbance, Wrench};
+    /// let gust = Wrench::from_force(Vector3::new(0.0, 3.0, 0.0));
+    /// let d = Disturbance::piecewise(vec![(2.0, gust), (2.5, Wrench::ZERO)])?;
+    /// approx::assert_abs_diff_eq!(d.wrench_at(2.2).force.y, 3.0, epsilon = 0.0);
+    /// approx::assert_abs_diff_eq!(d.wrench_at(2.5).force.y, 0.0, epsilon = 0.0);
+    /// assert!(Disturbance::piecewise(vec![(2.0, gust), (1.0, gust)]).is_err());
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn piecewise(segments: Vec<(f64, Wrench)>) -> Result<Self> {
         for (i, (t, w)) in segments.iter().enumerate() {
             if !t.is_finite() || !w.is_finite() {
@@ -69,7 +80,17 @@ impl Disturbance {
     }
 
     /// A force step: zero before `t_start` [s], `amplitude` [N] along the unit vector `axis`
-    /// (inertial frame) from then on.
+    /// (inertial frame; normalised here) from then on.
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::Disturbance;
+    /// let d = Disturbance::force_step(1.0, Vector3::new(0.0, 0.0, -2.0), 4.0)?;
+    /// approx::assert_abs_diff_eq!(d.wrench_at(1.0).force, Vector3::new(0.0, 0.0, -4.0),
+    ///     epsilon = 1e-15);
+    /// assert_eq!(d.onset(), Some(1.0));
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn force_step(t_start: f64, axis: Vector3<f64>, amplitude: f64) -> Result<Self> {
         let norm = axis.norm();
         if !norm.is_finite() || norm == 0.0 || !amplitude.is_finite() {

@@ -118,7 +118,18 @@ impl Wrench {
     }
 }
 
-/// Total thrust and body moments `[F_z, M_x, M_y, M_z]` of an input (the seed's mixer).
+/// Total thrust `F_z` [N] and body moments `M_x, M_y, M_z` [N·m] of an input (the seed's
+/// equations).
+///
+/// ```
+/// use quadnmpc_plant::{thrust_and_moments, Input, QuadParams};
+/// let p = QuadParams::default();
+/// let [f, mx, my, mz] = thrust_and_moments(&p, &Input::new(1.0, 2.0, 3.0, 4.0));
+/// approx::assert_abs_diff_eq!(f, 10.0, epsilon = 1e-15); // α ΣU
+/// approx::assert_abs_diff_eq!(mx, 0.25 * 2.0, epsilon = 1e-15); // Lα(U₄ − U₂)
+/// approx::assert_abs_diff_eq!(my, 0.25 * -2.0, epsilon = 1e-15); // Lα(U₁ − U₃)
+/// approx::assert_abs_diff_eq!(mz, 0.2 * -2.0, epsilon = 1e-15); // β(U₁ − U₂ + U₃ − U₄)
+/// ```
 #[inline]
 pub fn thrust_and_moments(p: &QuadParams, u: &Input) -> [f64; 4] {
     let a = p.thrust_coeff;
@@ -266,6 +277,14 @@ pub fn dynamics_jacobians(p: &QuadParams, x: &State, u: &Input) -> (StateJacobia
 }
 
 /// `∂f/∂w` for the wrench `[F_x, F_y, F_z, τ_x, τ_y, τ_z]` (constant: `1/m` and `1/I`).
+///
+/// ```
+/// use quadnmpc_plant::{wrench_jacobian, QuadParams};
+/// let p = QuadParams::default();
+/// let e = wrench_jacobian(&p);
+/// approx::assert_abs_diff_eq!(e[(6, 0)], 1.0 / p.mass, epsilon = 1e-15);
+/// approx::assert_abs_diff_eq!(e[(11, 5)], 1.0 / p.izz, epsilon = 1e-15);
+/// ```
 pub fn wrench_jacobian(p: &QuadParams) -> WrenchJacobian {
     let mut e = WrenchJacobian::zeros();
     e[(X_DOT, 0)] = 1.0 / p.mass;

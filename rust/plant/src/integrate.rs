@@ -39,6 +39,16 @@ impl Integrator {
 }
 
 /// One step of length `h` [s] with `u` and `w` held constant.
+///
+/// ```
+/// use quadnmpc_plant::{step, Input, Integrator, QuadParams, State, Wrench};
+/// let p = QuadParams::default();
+/// // One newton of extra thrust: z̈ = 4/m, exact for both methods in one step from rest.
+/// let u = Input::repeat(p.hover_input() + 1.0);
+/// let x = step(Integrator::Rk4, &p, &State::zeros(), &u, &Wrench::ZERO, 0.1);
+/// approx::assert_abs_diff_eq!(x[2], 0.5 * (4.0 / p.mass) * 0.01, epsilon = 1e-12);
+/// approx::assert_abs_diff_eq!(x[8], (4.0 / p.mass) * 0.1, epsilon = 1e-12);
+/// ```
 #[inline]
 pub fn step(method: Integrator, p: &QuadParams, x: &State, u: &Input, w: &Wrench, h: f64) -> State {
     match method {
@@ -53,7 +63,19 @@ pub fn step(method: Integrator, p: &QuadParams, x: &State, u: &Input, w: &Wrench
     }
 }
 
-/// `substeps` steps of length `dt / substeps` (zero-order hold on `u`, `w` over `dt`).
+/// `substeps` steps of length `dt / substeps` (zero-order hold on `u`, `w` over `dt`);
+/// `substeps = 0` is treated as 1.
+///
+/// ```
+/// use quadnmpc_plant::{step, step_substeps, Input, Integrator, QuadParams, State, Wrench};
+/// let p = QuadParams::default();
+/// let u = Input::new(6.0, 4.0, 5.0, 5.5);
+/// let w = Wrench::ZERO;
+/// let x0 = State::zeros();
+/// let two = step_substeps(Integrator::Rk4, &p, &x0, &u, &w, 0.1, 2);
+/// let by_hand = step(Integrator::Rk4, &p, &step(Integrator::Rk4, &p, &x0, &u, &w, 0.05), &u, &w, 0.05);
+/// approx::assert_abs_diff_eq!(two, by_hand, epsilon = 1e-15);
+/// ```
 #[inline]
 pub fn step_substeps(
     method: Integrator,
@@ -131,7 +153,20 @@ pub fn step_jacobians(
     }
 }
 
-/// [`step_substeps`] together with its Jacobians, chained over the substeps.
+/// [`step_substeps`] together with its Jacobians `(X⁺, ∂X⁺/∂X, ∂X⁺/∂U)`, chained over the
+/// substeps.
+///
+/// ```
+/// use quadnmpc_plant::{step_substeps, step_substeps_jacobians, Input, Integrator, QuadParams,
+///     State, Wrench};
+/// let p = QuadParams::default();
+/// let (x, u, w) = (State::zeros(), Input::new(6.0, 4.0, 5.0, 5.5), Wrench::ZERO);
+/// let (xn, _a, b) = step_substeps_jacobians(Integrator::Rk4, &p, &x, &u, &w, 0.1, 4);
+/// approx::assert_abs_diff_eq!(xn, step_substeps(Integrator::Rk4, &p, &x, &u, &w, 0.1, 4),
+///     epsilon = 1e-14);
+/// // ∂ż⁺/∂U₁ at zero attitude is α·dt/m (thrust acts along +z for the whole step).
+/// approx::assert_abs_diff_eq!(b[(8, 0)], 0.1 / p.mass, epsilon = 1e-3);
+/// ```
 pub fn step_substeps_jacobians(
     method: Integrator,
     p: &QuadParams,

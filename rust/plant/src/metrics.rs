@@ -221,7 +221,20 @@ impl Metrics {
     /// `inputs` normally has `t.len() − 1` entries but any length is accepted (effort over what
     /// is given). Errors: shape mismatch, non-finite values, invalid `config`.
     ///
-    /// See the [module docs](self) for an example.
+    /// ```
+    /// use quadnmpc_plant::metrics::{Metrics, MetricsConfig};
+    /// use quadnmpc_plant::Input;
+    /// // A disturbance at t = 0.2 s lifts the error to 0.1 m; back below 0.03 m from t = 0.4 s.
+    /// let t = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5];
+    /// let e = [0.01, 0.01, 0.1, 0.05, 0.02, 0.01];
+    /// let cfg = MetricsConfig { disturbance_onset: Some(0.2), ..MetricsConfig::default() };
+    /// let m = Metrics::evaluate(&t, &e, &[Input::repeat(5.0); 5], 0.1, &cfg)?;
+    /// assert_eq!(m.settling_time_s, Some(0.0));
+    /// approx::assert_abs_diff_eq!(m.peak_error_after_disturbance_m.unwrap(), 0.1, epsilon = 0.0);
+    /// approx::assert_abs_diff_eq!(m.recovery_time_s.unwrap(), 0.2, epsilon = 1e-12);
+    /// approx::assert_abs_diff_eq!(m.effort_frobenius, (5.0f64 * 100.0).sqrt(), epsilon = 1e-12);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn evaluate(
         t: &[f64],
         errors: &[f64],

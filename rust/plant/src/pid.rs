@@ -237,6 +237,15 @@ const FF_STEP: f64 = 1e-3;
 impl Pid {
     /// A PID for a vehicle with `params` (its model: mass, inertias, mixer) and `gains`, both
     /// validated.
+    ///
+    /// ```
+    /// use quadnmpc_plant::{Pid, PidGains, QuadParams};
+    /// let pid = Pid::new(QuadParams::default(), PidGains { kp_xy: 1.5, ..PidGains::default() })?;
+    /// approx::assert_abs_diff_eq!(pid.gains().kp_xy, 1.5, epsilon = 0.0);
+    /// assert!(Pid::new(QuadParams::default(), PidGains { u_max: -1.0, ..PidGains::default() })
+    ///     .is_err());
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn new(params: QuadParams, gains: PidGains) -> Result<Self> {
         params.validate()?;
         gains.validate()?;

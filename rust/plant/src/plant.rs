@@ -63,7 +63,18 @@ impl Default for Plant {
 }
 
 impl Plant {
-    /// A plant with validated parameters and `substeps ≥ 1` RK4 substeps.
+    /// A plant with validated parameters and `1 ≤ substeps ≤ 10000` RK4 substeps per call of
+    /// [`Plant::step`].
+    ///
+    /// ```
+    /// use quadnmpc_plant::{Plant, QuadParams};
+    /// let plant = Plant::new(QuadParams { mass: 1.5, ..QuadParams::default() }, 16)?;
+    /// assert_eq!(plant.substeps(), 16);
+    /// approx::assert_abs_diff_eq!(plant.params().mass, 1.5, epsilon = 0.0);
+    /// assert!(Plant::new(QuadParams { mass: -1.0, ..QuadParams::default() }, 16).is_err());
+    /// assert!(Plant::new(QuadParams::default(), 0).is_err());
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn new(params: QuadParams, substeps: usize) -> Result<Self> {
         params.validate()?;
         if substeps == 0 || substeps > 10_000 {

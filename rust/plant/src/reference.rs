@@ -94,6 +94,17 @@ impl Reference {
 
     /// A spline reference through `times` [s] (strictly increasing, at least 2) and `positions`
     /// [m], with an optional yaw per sample [rad] (linearly interpolated).
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::Reference;
+    /// let p = vec![Vector3::zeros(), Vector3::new(1.0, 0.0, 1.0), Vector3::new(2.0, 1.0, 1.0)];
+    /// let r = Reference::from_samples(vec![0.0, 1.0, 2.0], p, None)?;
+    /// approx::assert_abs_diff_eq!(r.sample(1.0).position, Vector3::new(1.0, 0.0, 1.0),
+    ///     epsilon = 1e-12);
+    /// assert!(Reference::from_samples(vec![0.0, 0.0], vec![Vector3::zeros(); 2], None).is_err());
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn from_samples(
         times: Vec<f64>,
         positions: Vec<Vector3<f64>>,
@@ -149,6 +160,18 @@ impl Reference {
     /// With [`AttitudeRef::Flat`], roll and pitch are those whose thrust direction is parallel to
     /// `a + g·ẑ` at the reference yaw (solving the seed's translational equations), and the rates
     /// are central differences of those angles with step 1e-4 s.
+    ///
+    /// ```
+    /// use quadnmpc_plant::{AttitudeRef, QuadParams, Reference};
+    /// let p = QuadParams::default();
+    /// let x = Reference::Figure8.state(0.0, AttitudeRef::Zero, &p);
+    /// approx::assert_abs_diff_eq!(x[2], 1.0, epsilon = 1e-15); // z = 1
+    /// approx::assert_abs_diff_eq!(x[6], 1.0, epsilon = 1e-15); // ẋ = cos 0
+    /// assert_eq!((x[3], x[4]), (0.0, 0.0));
+    /// // At t = π/2 the figure-8 accelerates along −x: pitch forward-negative.
+    /// let x = Reference::Figure8.state(std::f64::consts::FRAC_PI_2, AttitudeRef::Flat, &p);
+    /// approx::assert_abs_diff_eq!(x[4], (-1.0f64).atan2(p.gravity), epsilon = 1e-9);
+    /// ```
     pub fn state(&self, t: f64, attitude: AttitudeRef, params: &QuadParams) -> State {
         let s = self.sample(t);
         let mut x = State::zeros();

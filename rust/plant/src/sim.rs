@@ -169,12 +169,33 @@ pub struct SimResult {
 
 impl SimResult {
     /// Position errors `e_k` [m] at the recorded samples (see [`crate::metrics`]).
+    ///
+    /// ```
+    /// use quadnmpc_plant::{simulate, Pid, Plant, Reference, SimConfig};
+    /// let cfg = SimConfig { duration: 1.0, ..SimConfig::default() };
+    /// let r = simulate(&Plant::default(), &mut Pid::default(), &Reference::Figure8, &cfg)?;
+    /// let e = r.position_errors();
+    /// assert_eq!(e.len(), 11);
+    /// approx::assert_abs_diff_eq!(e[0], 1.0, epsilon = 1e-12); // X(0) = 0, p_ref(0) = (0, 0, 1)
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn position_errors(&self) -> Vec<f64> {
         position_errors(&self.states, &self.reference)
     }
 
     /// The metrics of this run (see [`crate::metrics`]), with the disturbance onset of
     /// [`SimConfig::disturbance_onset`].
+    ///
+    /// ```
+    /// use quadnmpc_plant::{simulate, Disturbance, Pid, Plant, Reference, SimConfig};
+    /// let cfg = SimConfig { disturbance: Disturbance::seed_step(), ..SimConfig::default() };
+    /// let r = simulate(&Plant::default(), &mut Pid::default(), &Reference::Figure8, &cfg)?;
+    /// let m = r.metrics();
+    /// assert!(m.settled && m.max_error_after_settling_m < 0.05);
+    /// assert!(m.peak_error_after_disturbance_m.is_some()); // onset 15 s taken from the schedule
+    /// approx::assert_abs_diff_eq!(m.effort_integral, m.effort_mean_norm * 30.0, epsilon = 1e-9);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn metrics(&self) -> Metrics {
         let config = MetricsConfig {
             disturbance_onset: self.config.disturbance_onset(),
