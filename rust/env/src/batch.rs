@@ -93,7 +93,12 @@ struct Ctx {
     look_dt: f64,
     look_sc: (f64, f64),
     obs_dim: usize,
+    /// Yaw of the task's reference [rad] (constant for every task).
+    ref_yaw: f64,
 }
+
+/// An env's observation row and 12-state reference row.
+type ObsOut<'a> = (&'a mut [f32], &'a mut [f64]);
 
 /// Position and velocity of the reference at `t` given `(sin t, cos t)`.
 #[inline]
@@ -117,8 +122,10 @@ fn ref_vel(task: Task, s: f64, c: f64) -> [f64; 3] {
 impl Ctx {
     fn new(cfg: EnvConfig) -> Self {
         let look_dt = cfg.dt * cfg.lookahead_stride as f64;
+        let reference = cfg.task.reference();
         Self {
-            reference: cfg.task.reference(),
+            ref_yaw: reference.sample(0.0).yaw,
+            reference,
             hover: cfg.hover_input(),
             cos_max_tilt: cfg.termination.max_tilt.cos(),
             max_err2: cfg.termination.max_position_error.powi(2),
@@ -186,14 +193,19 @@ impl Ctx {
         f
     }
 
-    /// Observation row of state `x` at episode time `t` of an env with `phase`.
+    /// Observation row (and 12-state reference row) of state `x` at episode time `t` of an env
+    /// with `phase`.
     #[inline]
-    fn write_obs(&self, x: &[f64], phase: f64, t: f64, obs: &mut [f32]) {
+    fn write_obs(&self, x: &[f64], phase: f64, t: f64, (obs, refx): ObsOut<'_>) {
         let task = self.cfg.task;
         let tr = phase + t;
         let (mut s, mut c) = tr.sin_cos();
         let p = ref_pos(task, s, c, tr);
         let v = ref_vel(task, s, c);
+        refx.fill(0.0);
+        refx[..3].copy_from_slice(&p);
+        refx[5] = self.ref_yaw;
+        refx[6..9].copy_from_slice(&v);
         for k in 0..3 {
             obs[k] = (x[k] - p[k]) as f32;
             obs[3 + k] = x[3 + k] as f32;
@@ -220,7 +232,7 @@ impl Ctx {
         &self,
         slot: &mut Slot,
         x: &mut [f64],
-        obs: &mut [f32],
+        obs: ObsOut<'_>,
         time: &mut f64,
         steps: &mut u32,
         costs: &mut [f64],
@@ -310,7 +322,7 @@ impl Ctx {
         slot: &mut Slot,
         action: &[f32],
         x: &mut [f64],
-        obs: &mut [f32],
+        (obs, refx): ObsOut<'_>,
         (final_obs, final_x): (&mut [f32], &mut [f64]),
         reward: &mut f64,
         term: &mut bool,
@@ -322,7 +334,7 @@ impl Ctx {
     ) {
         let cfg = &self.cfg;
         if cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset {
-            self.reset_one(slot, x, obs, time, steps, costs, input);
+            self.reset_one(slot, x, (obs, refx), time, steps, costs, input);
             *reward = 0.0;
             *term = false;
             *trunc = false;
@@ -378,7 +390,7 @@ impl Ctx {
         *term = reason != DoneReason::None;
         *trunc = cfg.max_episode_steps > 0 && *steps >= cfg.max_episode_steps;
         *reward = -rw.scale * (cp + ca + cu) - if *term { rw.termination_penalty } else { 0.0 };
-        self.write_obs(x, slot.phase, *time, obs);
+        self.write_obs(x, slot.phase, *time, (&mut *obs, &mut *refx));
         if *term || *trunc {
             match cfg.autoreset {
                 AutoresetMode::Disabled => {}
@@ -386,7 +398,7 @@ impl Ctx {
                 AutoresetMode::SameStep => {
                     final_obs.copy_from_slice(obs);
                     final_x.copy_from_slice(x);
-                    self.reset_one(slot, x, obs, time, steps, costs, input);
+                    self.reset_one(slot, x, (obs, refx), time, steps, costs, input);
                     // Keep the terminal step's costs and input for the caller's info.
                     costs[0] = cp;
                     costs[1] = ca;
@@ -400,7 +412,8 @@ impl Ctx {
 
 /// `n` quadcopter environments on contiguous row-major buffers.
 ///
-/// Buffers (all `[n, …]`, row `i` belongs to env `i`): states and final states `[n, 12]` f64,
+/// Buffers (all `[n, …]`, row `i` belongs to env `i`): states, final states and references
+/// `[n, 12]` f64,
 /// observations and final observations `[n, 12 + 3K]` f32, rewards `[n]` f64, terminated / truncated `[n]` bool,
 /// episode time `[n]` f64 [s], step count `[n]` u32, cost terms `[n, 3]` f64 (unscaled position,
 /// attitude and input costs of the last step) and applied inputs `[n, 4]` f64 [rad²/s²].
@@ -428,6 +441,7 @@ pub struct BatchEnv {
     slots: Vec<Slot>,
     states: Vec<f64>,
     obs: Vec<f32>,
+    refs: Vec<f64>,
     final_obs: Vec<f32>,
     final_states: Vec<f64>,
     rewards: Vec<f64>,
@@ -473,6 +487,7 @@ impl BatchEnv {
             slots,
             states: vec![0.0; n * NX],
             obs: vec![0.0; n * d],
+            refs: vec![0.0; n * NX],
             final_obs: vec![0.0; n * d],
             final_states: vec![0.0; n * NX],
             rewards: vec![0.0; n],
@@ -540,7 +555,10 @@ impl BatchEnv {
             self.ctx.reset_one(
                 &mut self.slots[i],
                 &mut self.states[i * NX..(i + 1) * NX],
-                &mut self.obs[i * d..(i + 1) * d],
+                (
+                    &mut self.obs[i * d..(i + 1) * d],
+                    &mut self.refs[i * NX..(i + 1) * NX],
+                ),
                 &mut self.times[i],
                 &mut self.steps[i],
                 &mut self.costs[i * NCOST..(i + 1) * NCOST],
@@ -581,7 +599,7 @@ impl BatchEnv {
             (
                 (self.slots.par_iter_mut(), actions.par_chunks(NA)),
                 self.states.par_chunks_mut(NX),
-                self.obs.par_chunks_mut(d),
+                (self.obs.par_chunks_mut(d), self.refs.par_chunks_mut(NX)),
                 (
                     self.final_obs.par_chunks_mut(d),
                     self.final_states.par_chunks_mut(NX),
@@ -605,7 +623,10 @@ impl BatchEnv {
                     &mut self.slots[i],
                     &actions[i * NA..(i + 1) * NA],
                     &mut self.states[i * NX..(i + 1) * NX],
-                    &mut self.obs[i * d..(i + 1) * d],
+                    (
+                        &mut self.obs[i * d..(i + 1) * d],
+                        &mut self.refs[i * NX..(i + 1) * NX],
+                    ),
                     (
                         &mut self.final_obs[i * d..(i + 1) * d],
                         &mut self.final_states[i * NX..(i + 1) * NX],
@@ -737,38 +758,11 @@ impl BatchEnv {
         self.reference_state_at(i, self.times[i])
     }
 
-    /// The 12-state references of every env at its current time into `out` (`[n, 12]`): the
-    /// same values as [`BatchEnv::reference_state`], computed in one (parallel) pass.
-    pub fn reference_states_into(&self, out: &mut [f64]) -> Result<()> {
-        if out.len() != self.n * NX {
-            return Err(shape("out", format!("[{}, 12]", self.n), out.len()));
-        }
-        let ctx = &self.ctx;
-        let task = ctx.cfg.task;
-        let yaw = ctx.reference.sample(0.0).yaw;
-        let kernel = |((row, slot), t): ((&mut [f64], &Slot), &f64)| {
-            let tr = slot.phase + t;
-            let (s, c) = tr.sin_cos();
-            let p = ref_pos(task, s, c, tr);
-            let v = ref_vel(task, s, c);
-            row.fill(0.0);
-            row[..3].copy_from_slice(&p);
-            row[5] = yaw;
-            row[6..9].copy_from_slice(&v);
-        };
-        if self.n >= ctx.cfg.parallel_threshold {
-            out.par_chunks_mut(NX)
-                .zip(self.slots.par_iter())
-                .zip(self.times.par_iter())
-                .with_min_len(256)
-                .for_each(kernel);
-        } else {
-            out.chunks_mut(NX)
-                .zip(self.slots.iter())
-                .zip(self.times.iter())
-                .for_each(kernel);
-        }
-        Ok(())
+    /// 12-state references `[n, 12]` of every env at its current time (position, yaw and
+    /// velocity of the task; zero roll, pitch and rates: the seed's attitude reference), written
+    /// with the observations.
+    pub fn reference_states(&self) -> &[f64] {
+        &self.refs
     }
 
     /// External force [N] (inertial frame) acting on env `i` during its next step.
@@ -792,7 +786,10 @@ impl BatchEnv {
             x,
             self.slots[i].phase,
             self.times[i],
-            &mut self.obs[i * d..(i + 1) * d],
+            (
+                &mut self.obs[i * d..(i + 1) * d],
+                &mut self.refs[i * NX..(i + 1) * NX],
+            ),
         );
         Ok(())
     }

@@ -321,8 +321,7 @@ fn batched_reference_states_equal_the_per_env_ones() {
         env.seed(&[1, 2, 3, 4]).unwrap();
         env.reset(None).unwrap();
         env.step(&actions(4, 0)).unwrap();
-        let mut out = vec![0.0; 4 * 12];
-        env.reference_states_into(&mut out).unwrap();
+        let out = env.reference_states().to_vec();
         for i in 0..4 {
             let r = env.reference_state(i).unwrap();
             for k in 0..12 {

@@ -394,10 +394,7 @@ impl PyBatchEnv {
 
     /// 12-state references `[n, 12]` at each env's current time.
     fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let env = self.env()?;
-        let mut v = vec![0.0; env.num_envs() * NX];
-        env.reference_states_into(&mut v).py()?;
-        rows_f64(py, &v, NX)
+        rows_f64(py, self.env()?.reference_states(), NX)
     }
 
     /// Reference positions `[m, 3]` of env `i` at episode times `times` [s].
