@@ -443,3 +443,47 @@ fn pid_reset_clears_the_integral() {
     assert_eq!(pid.name(), "pid");
     assert!(pid.control(0.0, &State::repeat(f64::NAN), &r).is_err());
 }
+
+mod metric_properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(128))]
+
+        /// Invariants of the definitions on random error and input sequences.
+        #[test]
+        fn metric_invariants(
+            e in prop::collection::vec(0.0..0.2f64, 2..80),
+            u in prop::collection::vec(prop::array::uniform4(-10.0..110.0f64), 1..80),
+            onset in prop::option::of(0.05..8.0f64),
+        ) {
+            let t = times(e.len());
+            let inputs: Vec<Input> = u.iter().map(|v| Input::from_column_slice(v)).collect();
+            let cfg = MetricsConfig { disturbance_onset: onset, ..MetricsConfig::default() };
+            let m = Metrics::evaluate(&t, &e, &inputs, DT, &cfg).unwrap();
+            let window_end = match onset {
+                Some(td) => t.iter().filter(|&&tk| tk < td - 1e-9).count(),
+                None => e.len(),
+            };
+            if let Some(ts) = m.settling_time_s {
+                prop_assert!(m.settled);
+                let k = t.iter().position(|&tk| tk == ts).unwrap();
+                prop_assert!(e[k..window_end].iter().all(|&v| v < cfg.threshold));
+                prop_assert!(k == 0 || e[k - 1] >= cfg.threshold);
+                prop_assert!(m.max_error_after_settling_m < cfg.threshold);
+            } else {
+                prop_assert!(!m.settled);
+            }
+            prop_assert!(m.rms_error_m <= m.max_error_m + 1e-15);
+            prop_assert!(m.max_error_after_settling_m <= m.max_error_m);
+            let k = inputs.len() as f64;
+            prop_assert!(m.effort_mean_norm <= m.effort_frobenius / k.sqrt() + 1e-9);
+            prop_assert!((m.effort_integral - m.effort_mean_norm * k * DT).abs() < 1e-9);
+            prop_assert!(m.u_min <= m.u_max);
+            let outside = u.iter().flatten().filter(|&&v| !(0.0..=100.0).contains(&v)).count();
+            prop_assert_eq!(m.bound_violations, outside);
+            prop_assert_eq!(m.peak_error_after_disturbance_m.is_some(), onset.is_some() && window_end < e.len());
+        }
+    }
+}
