@@ -105,3 +105,30 @@ fn warm_start_reduces_iterations() {
         it(&cold)
     );
 }
+
+#[test]
+fn soft_constraints_bind_without_infeasibility() {
+    let mut s = NmpcSettings::tuned();
+    s.soft.tilt_max = Some(0.1);
+    s.soft.input_rate_max = Some(50.0); // |ΔU| ≤ 5 per step
+    s.soft.altitude_min = Some(0.5);
+    let res = run(&s, &Reference::Figure8, &Disturbance::none());
+    assert_inputs_ok(&res);
+    assert!(res.info.iter().all(|i| !i.fallback));
+    // Tilt: the figure-8 alone would need ≈0.2 rad; the exact ℓ1 penalty keeps it near 0.1.
+    let tilt = res.states[30..]
+        .iter()
+        .fold(0.0f64, |a, x| a.max(x[3].abs()).max(x[4].abs()));
+    assert!(tilt <= 0.1 + 0.02, "max tilt {tilt}");
+    // Input rate after the first step (U(−1) is hover at the start).
+    let rate = res.inputs[1..]
+        .iter()
+        .zip(&res.inputs[..res.inputs.len() - 1])
+        .fold(0.0f64, |a, (u1, u0)| a.max((u1 - u0).amax()));
+    assert!(rate <= 5.0 + 0.5, "max input step {rate}");
+    // Altitude floor from t = 3 s (the vehicle starts at z = 0 below the floor).
+    let zmin = res.states[30..]
+        .iter()
+        .fold(f64::INFINITY, |a, x| a.min(x[2]));
+    assert!(zmin >= 0.5 - 0.02, "min altitude {zmin}");
+}
