@@ -201,7 +201,7 @@ def test_termination_limits_and_truncation():
     env.reset(seed=0, options={"state": [0, 0, 1, 0.6, 0, 0, 0, 0, 0, 0, 0, 0]})
     _, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
     assert terminated and not truncated and info["done_reason"] == "tilt"
-    assert reward < -10.0  # includes the termination penalty
+    assert reward < -299.0  # includes the termination penalty: 1 per remaining step
     env.reset(seed=0, options={"state": [6, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0]})
     *_, terminated, _, info = env.step(np.zeros(4, np.float32))
     assert terminated and info["done_reason"] == "position_error"

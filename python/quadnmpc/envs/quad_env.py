@@ -109,13 +109,18 @@ class QuadEnv(gym.Env):
     The negative NMPC stage cost of the seed (``Q = diag(5,5,5,1,1,1)`` on position and attitude
     error, ``R = 0.1·I`` on the absolute input), scaled:
 
-    ``reward = −reward_scale · (e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r_input · UᵀU) − termination_penalty · terminated``
+    ``reward = −reward_scale · (e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r_input · UᵀU)``
+
+    and on the step ``k`` that terminates (not on truncation) additionally
+    ``− termination_penalty · max(max_episode_steps − k, 1)``
 
     with ``e_p = p − p_r(t+T)`` and ``e_a = (φ, θ, ψ − ψ_r)`` of the state after the step and
     ``U`` the applied input. ``reward_scale`` defaults to 0.01: hovering on the reference earns
     about −0.096 per step (the input term alone is 9.62), 1 m of position error costs another
-    −0.05. So ``−return / reward_scale`` is the seed's cost ``J`` of the flown episode, on the same
-    scale as the NMPC's objective. The unscaled terms are in ``info``: ``cost_position``,
+    −0.05. So, for an episode that does not terminate, ``−return / reward_scale`` is the seed's
+    cost ``J`` of the flown episode, on the same scale as the NMPC's objective. The termination
+    penalty (default 1 per remaining step, about the reward of spending the rest of the episode
+    4.5 m off the reference) makes ending an episode early never pay. The unscaled terms are in ``info``: ``cost_position``,
     ``cost_attitude``, ``cost_input``.
 
     ## Starting State
@@ -164,7 +169,7 @@ class QuadEnv(gym.Env):
     | `q_attitude`           | 3 floats                | `(1, 1, 1)`    | attitude weights [1/rad²] |
     | `r_input`              | float                   | 0.1            | input weight |
     | `reward_scale`         | float                   | 0.01           | cost → reward multiplier |
-    | `termination_penalty`  | float                   | 10             | subtracted on the terminating step |
+    | `termination_penalty`  | float                   | 1              | per remaining step, subtracted on the terminating step |
     | `max_tilt`             | float                   | 1.4            | tilt limit [rad] |
     | `max_position_error`   | float                   | 5              | position error limit [m] |
     | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |

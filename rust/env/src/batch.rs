@@ -389,7 +389,11 @@ impl Ctx {
         slot.reason = reason;
         *term = reason != DoneReason::None;
         *trunc = cfg.max_episode_steps > 0 && *steps >= cfg.max_episode_steps;
-        *reward = -rw.scale * (cp + ca + cu) - if *term { rw.termination_penalty } else { 0.0 };
+        *reward = -rw.scale * (cp + ca + cu);
+        if *term {
+            let remaining = cfg.max_episode_steps.saturating_sub(*steps).max(1);
+            *reward -= rw.termination_penalty * remaining as f64;
+        }
         self.write_obs(x, slot.phase, *time, (&mut *obs, &mut *refx));
         if *term || *trunc {
             match cfg.autoreset {

@@ -120,7 +120,8 @@ impl AutoresetMode {
     }
 }
 
-/// Reward weights: `reward = −scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU) − penalty·terminated`.
+/// Reward weights: `reward = −scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU)`, minus
+/// `termination_penalty · max(max_episode_steps − k, 1)` on the step `k` that terminates.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
@@ -134,7 +135,10 @@ pub struct RewardConfig {
     /// Multiplier from stage cost to reward. Default 0.01, which keeps the per-step reward of a
     /// hovering vehicle near −0.1 and of a good tracker within [−1, 0].
     pub scale: f64,
-    /// Extra reward subtracted on the step that terminates (not on truncation). Default 10.
+    /// Penalty per remaining step of the episode, subtracted once on the step that terminates
+    /// (not on truncation; with `max_episode_steps = 0` it counts one step). Default 1.0: about
+    /// the reward of spending the rest of the episode 4.5 m from the reference, so ending an
+    /// episode early never pays.
     pub termination_penalty: f64,
 }
 
@@ -145,7 +149,7 @@ impl Default for RewardConfig {
             q_attitude: [1.0, 1.0, 1.0],
             r_input: 0.1,
             scale: 0.01,
-            termination_penalty: 10.0,
+            termination_penalty: 1.0,
         }
     }
 }

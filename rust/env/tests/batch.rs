@@ -225,7 +225,7 @@ fn termination_on_tilt_position_error_and_penalty() {
     let c = env.costs();
     assert_abs_diff_eq!(
         env.rewards()[0],
-        -0.01 * (c[0] + c[1] + c[2]) - 10.0,
+        -0.01 * (c[0] + c[1] + c[2]) - 299.0, // 1 per remaining step of 300
         epsilon = 1e-12
     );
     env.reset(None).unwrap();
