@@ -80,8 +80,8 @@ pub struct NmpcSolution {
     pub qp_iterations: u32,
     /// Wall time of the call [s].
     pub solve_time_s: f64,
-    /// Scaled KKT residual of the returned iterate (see [`crate::NmpcSettings::tol_kkt`]);
-    /// `NaN` if it was not evaluated (fallback).
+    /// Scaled KKT residual (see [`crate::NmpcSettings::tol_kkt`]) of the returned iterate in
+    /// `Full` mode; in `Rti` mode of the warm start before the step; `NaN` for a fallback.
     pub kkt_residual: f64,
     /// OCP cost `J` of the returned plan (seed's units; constant terms included).
     pub cost: f64,
