@@ -239,7 +239,8 @@ class Plant:
 
         Returns:
             the next state(s), same shape as ``state``. Batched and single calls give identical
-            results bit for bit. The GIL is released during batched steps.
+            results bit for bit. The GIL is released during batched steps of at least 8
+            plants.
 
         Raises:
             ShapeError: shapes disagree.
@@ -249,7 +250,7 @@ class Plant:
     def step_inplace(
         self, states: _FloatArray, u: _ArrayLike, dt: float, force: _ArrayLike | None = None
     ) -> None:
-        """Advance ``states`` in place (no copy); the GIL is released for batches.
+        """Advance ``states`` in place (no copy); the GIL is released for batches of at least 8.
 
         Arguments:
             states: writeable, C-contiguous ``numpy.float64`` array, ``(n, 12)`` or ``(12,)``.
