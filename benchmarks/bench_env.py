@@ -39,7 +39,7 @@ from quadnmpc.vector import QuadVectorEnv
 M, G, IX, IY, IZ, L, ALPHA, BETA = 2.0, 9.81, 1.2, 1.2, 2.3, 0.25, 1.0, 0.2
 HOVER = M * G / (4 * ALPHA)
 U_MIN, U_MAX, DT, SUBSTEPS, K = 0.0, 100.0, 0.1, 4, 5
-Q_P, Q_A, R_U, SCALE, PENALTY = 5.0, 1.0, 0.1, 0.01, 10.0
+Q_P, Q_A, R_U, SCALE, PENALTY = 5.0, 1.0, 0.1, 0.01, 1.0
 
 
 def numpy_dynamics(x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -121,7 +121,9 @@ class NumpyQuadEnv(gym.Env):
         tilt = np.cos(self.x[3]) * np.cos(self.x[4]) < np.cos(1.4)
         terminated = (not finite) or bool(tilt) or bool(e @ e > 25.0)
         truncated = self.k >= self.max_episode_steps
-        reward = -SCALE * cost - (PENALTY if terminated else 0.0)
+        reward = -SCALE * cost
+        if terminated:  # per remaining step of the episode
+            reward -= PENALTY * max(self.max_episode_steps - self.k, 1)
         return self._obs(), float(reward), terminated, truncated, {}
 
 
