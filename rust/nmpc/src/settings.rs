@@ -243,7 +243,8 @@ impl NmpcSettings {
 
     /// The project's tuned preset (see `rust/nmpc/ABLATION.md` for the effect of each option):
     ///
-    /// * (a) RK4 prediction model with 2 substeps per T;
+    /// * (a) RK4 prediction model, one step of T (2 or 4 substeps give the same closed-loop
+    ///   errors to 0.1 mm at up to twice the Jacobian cost);
     /// * (b) input cost around the flatness feed-forward (hover thrust plus the thrust and moments
     ///   the reference and the estimated disturbance need) instead of absolute U;
     /// * (c) flat (differential-flatness) attitude references;
@@ -255,7 +256,7 @@ impl NmpcSettings {
     pub fn tuned() -> Self {
         Self {
             integrator: Integrator::Rk4,
-            substeps: 2,
+            substeps: 1,
             q_diag: [
                 250.0, 250.0, 250.0, 2.0, 2.0, 2.0, 25.0, 25.0, 25.0, 0.5, 0.5, 0.5,
             ],
