@@ -201,14 +201,24 @@ def bench_sb3(venv, n: int, min_time: float, chunk: int) -> float:
     return rate
 
 
-def bench_ppo(venv, timesteps: int) -> float:
+def bench_ppo(venvs: dict[str, Any], timesteps: int, rounds: int) -> dict[str, float]:
+    """PPO training fps per vec env, the runs interleaved (A B A B …) so that load from other
+    jobs on the machine hits both alike; the median of ``rounds`` runs each."""
     from stable_baselines3 import PPO
 
-    model = PPO("MlpPolicy", venv, n_steps=128, batch_size=512, n_epochs=1, seed=0, device="cpu")
-    model.learn(total_timesteps=2048)  # warm-up (torch init)
-    start = time.perf_counter()
-    model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
-    return timesteps / (time.perf_counter() - start)
+    models = {
+        name: PPO("MlpPolicy", venv, n_steps=128, batch_size=512, n_epochs=1, seed=0, device="cpu")
+        for name, venv in venvs.items()
+    }
+    for model in models.values():
+        model.learn(total_timesteps=2048)  # warm-up (torch init)
+    fps: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(rounds):
+        for name, model in models.items():
+            start = time.perf_counter()
+            model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
+            fps[name].append(timesteps / (time.perf_counter() - start))
+    return {name: float(np.median(values)) for name, values in fps.items()}
 
 
 # -- Main ---------------------------------------------------------------------------------------
@@ -259,10 +269,13 @@ def main() -> None:
             add("sb3 SubprocVecEnv(QuadEnv)", n,
                 bench_sb3(SubprocVecEnv([QuadEnv for _ in range(n)]), n, t, 50))  # fmt: skip
             print("SB3 PPO training (n_steps=128, batch 512, 1 epoch, MLP, CPU)")
-            steps = 8192 if args.quick else 32768
-            add("PPO fps on sb3 QuadVecEnv", n, bench_ppo(QuadVecEnv(n), steps), "train fps")
-            dummy = DummyVecEnv([QuadEnv for _ in range(n)])
-            add("PPO fps on DummyVecEnv(QuadEnv)", n, bench_ppo(dummy, steps), "train fps")
+            steps, rounds = (4096, 1) if args.quick else (8192, 5)
+            venvs = {
+                "PPO fps on sb3 QuadVecEnv": QuadVecEnv(n),
+                "PPO fps on DummyVecEnv(QuadEnv)": DummyVecEnv([QuadEnv for _ in range(n)]),
+            }
+            for name, fps in bench_ppo(venvs, steps, rounds).items():
+                add(name, n, fps, f"train fps, median of {rounds}")
 
     def rate(name: str, n: int) -> float:
         return next(r["env_steps_per_s"] for r in rows if r["name"] == name and r["num_envs"] == n)
