@@ -30,7 +30,7 @@
 //!
 //! # Disturbance rejection
 //!
-//! Both are `None` when there is no disturbance onset.
+//! Both are `None` when there is no disturbance onset, or no sample at or after it.
 //!
 //! * `peak_error_after_disturbance_m` [m]: `max e_k` over `t_k ≥ t_d`.
 //! * `recovery_time_s` [s]: `t_r − t_d`, where `t_r` is the first sample time `≥ t_d` from which
