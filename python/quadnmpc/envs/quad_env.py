@@ -119,9 +119,10 @@ class QuadEnv(gym.Env):
     about −0.096 per step (the input term alone is 9.62), 1 m of position error costs another
     −0.05. So, for an episode that does not terminate, ``−return / reward_scale`` is the seed's
     cost ``J`` of the flown episode, on the same scale as the NMPC's objective. The termination
-    penalty (default 1 per remaining step, about the reward of spending the rest of the episode
-    4.5 m off the reference) makes ending an episode early never pay. The unscaled terms are in ``info``: ``cost_position``,
-    ``cost_attitude``, ``cost_input``.
+    penalty (default 1 per remaining step, about the reward of flying on 4.5 m off the
+    reference at hover input) makes crashing worse than flying on anywhere inside the limits at
+    moderate inputs, so a policy is not paid for ending an episode early. The unscaled terms are
+    in ``info``: ``cost_position``, ``cost_attitude``, ``cost_input``.
 
     ## Starting State
 

@@ -137,8 +137,8 @@ pub struct RewardConfig {
     pub scale: f64,
     /// Penalty per remaining step of the episode, subtracted once on the step that terminates
     /// (not on truncation; with `max_episode_steps = 0` it counts one step). Default 1.0: about
-    /// the reward of spending the rest of the episode 4.5 m from the reference, so ending an
-    /// episode early never pays.
+    /// the reward of flying on 4.5 m from the reference at hover input, so crashing is worse than
+    /// flying on inside the limits at moderate inputs.
     pub termination_penalty: f64,
 }
 
