@@ -43,6 +43,8 @@ class _SubEnv:
     """
 
     render_mode: str | None = None
+    _owner: QuadVecEnv
+    index: int
 
     def __init__(self, owner: QuadVecEnv, index: int) -> None:
         object.__setattr__(self, "_owner", owner)

@@ -96,20 +96,20 @@ def build_config(
     if action_mode not in ("normalized", "normalised", "raw"):
         raise ValueError(f"action_mode must be 'normalized' or 'raw', got {action_mode!r}")
     cfg["action_mode"] = "raw" if action_mode == "raw" else "normalized"
-    for key, value in (
+    for key, count in (
         ("lookahead", lookahead),
         ("lookahead_stride", lookahead_stride),
         ("substeps", substeps),
         ("max_episode_steps", max_episode_steps),
         ("parallel_threshold", parallel_threshold),
     ):
-        if value is not None:
-            if int(value) != value or value < 0:
-                raise ValueError(f"`{key}` must be a non-negative integer, got {value!r}")
-            cfg[key] = int(value)
-    for key, value in (("dt", dt), ("u_min", u_min), ("u_max", u_max)):
-        if value is not None:
-            cfg[key] = float(value)
+        if count is not None:
+            if int(count) != count or count < 0:
+                raise ValueError(f"`{key}` must be a non-negative integer, got {count!r}")
+            cfg[key] = int(count)
+    for key, number in (("dt", dt), ("u_min", u_min), ("u_max", u_max)):
+        if number is not None:
+            cfg[key] = float(number)
     if integrator is not None:
         cfg["integrator"] = str(integrator).lower()
     if autoreset is not None:
@@ -118,10 +118,10 @@ def build_config(
     init: dict[str, Any] = {"randomize": bool(randomize_init)}
     if random_phase is not None:
         init["random_phase"] = bool(random_phase)
-    for key, value in (init_noise or {}).items():
+    for key, width in (init_noise or {}).items():
         if key not in _INIT_KEYS:
             raise ValueError(f"unknown init_noise key {key!r}; expected {', '.join(_INIT_KEYS)}")
-        init[key] = float(value)
+        init[key] = float(width)
     cfg["init"] = init
 
     active = _disturbance_set(disturbance)
@@ -139,12 +139,12 @@ def build_config(
 
     if domain_randomization:
         dr = {}
-        for key, value in domain_randomization.items():
+        for key, factors in domain_randomization.items():
             if key not in _DR_KEYS:
                 raise ValueError(
                     f"unknown domain_randomization key {key!r}; expected {', '.join(_DR_KEYS)}"
                 )
-            dr[key] = _pair(f"domain_randomization[{key!r}]", value)
+            dr[key] = _pair(f"domain_randomization[{key!r}]", factors)
         cfg["randomization"] = dr
 
     reward: dict[str, Any] = {}
@@ -152,13 +152,13 @@ def build_config(
         reward["q_position"] = _triple("q_position", q_position)
     if q_attitude is not None:
         reward["q_attitude"] = _triple("q_attitude", q_attitude)
-    for key, value in (
+    for key, weight in (
         ("r_input", r_input),
         ("scale", reward_scale),
         ("termination_penalty", termination_penalty),
     ):
-        if value is not None:
-            reward[key] = float(value)
+        if weight is not None:
+            reward[key] = float(weight)
     cfg["reward"] = reward
 
     term: dict[str, Any] = {}

@@ -77,7 +77,7 @@ class Renderer:
         ax.set_zlabel("z [m]")
         ax.set_title(f"{title}  t = {time:5.1f} s")
         ax.legend(loc="upper left", fontsize=8)
-        canvas = self.fig.canvas
+        canvas: Any = self.fig.canvas
         canvas.draw()
         if self.human:
             import matplotlib.pyplot as plt
