@@ -64,12 +64,12 @@ class QuadEnv(gym.Env):
     4.905), ``+1 → U_max``. Values outside [-1, 1] are clipped. With ``action_mode="raw"`` the
     space is ``Box(U_min, U_max, (4,), float32)`` and the action is ``U`` itself (clipped).
 
-    | Num | Action            | Min | Max | Unit (after the map) |
-    |-----|-------------------|-----|-----|----------------------|
-    | 0   | rotor 1 input U₁  | -1  | 1   | rad²/s²              |
-    | 1   | rotor 2 input U₂  | -1  | 1   | rad²/s²              |
-    | 2   | rotor 3 input U₃  | -1  | 1   | rad²/s²              |
-    | 3   | rotor 4 input U₄  | -1  | 1   | rad²/s²              |
+    | Num | Action            | Min | Max | Name | Unit (after the map) |
+    |-----|-------------------|-----|-----|------|----------------------|
+    | 0   | rotor 1 input U₁  | -1  | 1   | `u1` | rad²/s²              |
+    | 1   | rotor 2 input U₂  | -1  | 1   | `u2` | rad²/s²              |
+    | 2   | rotor 3 input U₃  | -1  | 1   | `u3` | rad²/s²              |
+    | 3   | rotor 4 input U₄  | -1  | 1   | `u4` | rad²/s²              |
 
     The rotors act through the seed's mixer: ``F_z = α ΣU``, ``M_x = Lα(U₄ − U₂)``,
     ``M_y = Lα(U₁ − U₃)``, ``M_z = β(U₁ − U₂ + U₃ − U₄)``.
@@ -84,25 +84,25 @@ class QuadEnv(gym.Env):
     ``p_r``, ``v_r`` are the reference position and velocity at the current time ``t``; the
     look-ahead points are ``T_l = lookahead_stride · T`` apart.
 
-    | Num          | Observation                                  | Min  | Max | Unit  |
-    |--------------|----------------------------------------------|------|-----|-------|
-    | 0            | x − x_r(t)                                   | -Inf | Inf | m     |
-    | 1            | y − y_r(t)                                   | -Inf | Inf | m     |
-    | 2            | z − z_r(t)                                   | -Inf | Inf | m     |
-    | 3            | roll φ                                       | -Inf | Inf | rad   |
-    | 4            | pitch θ                                      | -Inf | Inf | rad   |
-    | 5            | yaw ψ                                        | -Inf | Inf | rad   |
-    | 6            | ẋ − ẋ_r(t)                                   | -Inf | Inf | m/s   |
-    | 7            | ẏ − ẏ_r(t)                                   | -Inf | Inf | m/s   |
-    | 8            | ż − ż_r(t)                                   | -Inf | Inf | m/s   |
-    | 9            | roll rate φ̇                                  | -Inf | Inf | rad/s |
-    | 10           | pitch rate θ̇                                 | -Inf | Inf | rad/s |
-    | 11           | yaw rate ψ̇                                   | -Inf | Inf | rad/s |
-    | 12 + 3(j−1)  | x_r(t + j·T_l) − x, j = 1 … K                | -Inf | Inf | m     |
-    | 13 + 3(j−1)  | y_r(t + j·T_l) − y                           | -Inf | Inf | m     |
-    | 14 + 3(j−1)  | z_r(t + j·T_l) − z                           | -Inf | Inf | m     |
+    | Num          | Observation                     | Min  | Max | Name         | Unit  |
+    |--------------|---------------------------------|------|-----|--------------|-------|
+    | 0            | x − x_r(t)                      | -Inf | Inf | `x_err`      | m     |
+    | 1            | y − y_r(t)                      | -Inf | Inf | `y_err`      | m     |
+    | 2            | z − z_r(t)                      | -Inf | Inf | `z_err`      | m     |
+    | 3            | roll φ                          | -Inf | Inf | `roll`       | rad   |
+    | 4            | pitch θ                         | -Inf | Inf | `pitch`      | rad   |
+    | 5            | yaw ψ                           | -Inf | Inf | `yaw`        | rad   |
+    | 6            | ẋ − ẋ_r(t)                      | -Inf | Inf | `vx_err`     | m/s   |
+    | 7            | ẏ − ẏ_r(t)                      | -Inf | Inf | `vy_err`     | m/s   |
+    | 8            | ż − ż_r(t)                      | -Inf | Inf | `vz_err`     | m/s   |
+    | 9            | roll rate φ̇                    | -Inf | Inf | `roll_rate`  | rad/s |
+    | 10           | pitch rate θ̇                   | -Inf | Inf | `pitch_rate` | rad/s |
+    | 11           | yaw rate ψ̇                     | -Inf | Inf | `yaw_rate`   | rad/s |
+    | 12 + 3(j−1)  | x_r(t + j·T_l) − x, j = 1 … K   | -Inf | Inf | `ref{j}_dx`  | m     |
+    | 13 + 3(j−1)  | y_r(t + j·T_l) − y              | -Inf | Inf | `ref{j}_dy`  | m     |
+    | 14 + 3(j−1)  | z_r(t + j·T_l) − z              | -Inf | Inf | `ref{j}_dz`  | m     |
 
-    ``observation_names(K)`` gives the names. The full 12-state is in ``info["state"]``.
+    ``observation_names(K)`` lists the names. The full 12-state is in ``info["state"]``.
 
     ## Rewards
 
