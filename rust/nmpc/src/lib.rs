@@ -4,7 +4,7 @@
 //!
 //! * [`settings`] — every option in [`NmpcSettings`] (serde-able, validated), the seed's preset
 //!   [`NmpcSettings::paper`] and the tuned preset [`NmpcSettings::tuned`];
-//! * [`sqp`] — the controller [`Nmpc`]: SQP with Gauss–Newton Hessian, multiple shooting, ℓ1-merit
+//! * [`sqp`] — the controller [`Nmpc`]: SQP with exact (convexified) or Gauss–Newton Hessian, multiple shooting, ℓ1-merit
 //!   line search, warm start, RTI mode, fallbacks;
 //! * [`qp`](crate) — the fixed-pattern sparse QP and its Clarabel backend (internal);
 //! * [`estimator`] — the constant-wrench disturbance observer behind offset-free tracking;
@@ -25,6 +25,7 @@ pub use batch::{solve_batch, BatchReference};
 pub use error::{NmpcError, Result};
 pub use estimator::DisturbanceEstimator;
 pub use settings::{
-    EstimatorSettings, InputCostRef, NmpcSettings, QpSettings, SoftConstraints, SqpMode,
+    EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
+    SqpMode,
 };
 pub use sqp::{Nmpc, NmpcSolution, ReferenceWindow, SolveStatus};

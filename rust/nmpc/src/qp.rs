@@ -226,17 +226,22 @@ impl QpBackend {
             .map_err(|e| NmpcError::QpSetup(e.to_string()))
     }
 
-    /// Solve the QP; on success the solution is in `self.x`, `self.y`.
+    /// Solve the QP; on success the solution is in `self.x`, `self.y`. `p_changed`: overwrite
+    /// the values of `P` too (same pattern).
     pub fn solve(
         &mut self,
         p: &CscMatrix<f64>,
         q: &Vec<f64>,
         a: &CscMatrix<f64>,
         b: &Vec<f64>,
+        p_changed: bool,
     ) -> QpOutcome {
         let updated = match (self.reuse, self.solver.as_mut()) {
             (true, Some(s)) => {
-                s.update_A(&a.nzval).is_ok() && s.update_q(q).is_ok() && s.update_b(b).is_ok()
+                (!p_changed || s.update_P(&p.nzval).is_ok())
+                    && s.update_A(&a.nzval).is_ok()
+                    && s.update_q(q).is_ok()
+                    && s.update_b(b).is_ok()
             }
             _ => false,
         };

@@ -35,6 +35,21 @@ pub enum SqpMode {
     Rti,
 }
 
+/// Hessian of the QP of each SQP iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HessianApprox {
+    /// Gauss–Newton: the (constant, diagonal) cost Hessian only; constraint curvature ignored.
+    GaussNewton,
+    /// Exact Lagrangian Hessian: the cost Hessian plus `−Σ λ_kᵀ ∇²f(X_k, U_k)` of the dynamics
+    /// (central differences of the analytic Jacobians, multipliers from the previous QP), each
+    /// stage block convexified by eigenvalue clipping so that the QP stays convex. A solve falls
+    /// back to Gauss–Newton once the KKT residual contracts by less than 1/2 per iteration (from
+    /// the third iteration on).
+    #[default]
+    Exact,
+}
+
 /// Options passed to the Clarabel QP solver.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -183,6 +198,10 @@ pub struct NmpcSettings {
     pub tol_kkt: f64,
     /// Step tolerance on `‖α·Δz‖∞` [mixed units: m, rad, m/s, rad/s, rad²/s²]. Default 1e-6.
     pub tol_step: f64,
+    /// Hessian of the SQP subproblems. Default `Exact` (measured on the paper preset's closed
+    /// loops: 2.1–2.6 instead of 4.1–5.6 SQP iterations per step; the tuned preset sets
+    /// `GaussNewton`, see `ABLATION.md`).
+    pub hessian: HessianApprox,
     /// Backtracking line search on the ℓ1 merit `J + μ‖defects‖₁` in `Full` mode [-]. Default true.
     pub line_search: bool,
     /// Armijo sufficient-decrease constant [-]. Default 1e-4.
@@ -222,6 +241,7 @@ impl Default for NmpcSettings {
             max_sqp_iterations: 10,
             tol_kkt: 1e-5,
             tol_step: 1e-6,
+            hessian: HessianApprox::Exact,
             line_search: true,
             armijo: 1e-4,
             backtrack: 0.5,
@@ -250,6 +270,8 @@ impl NmpcSettings {
     /// * (c) flat (differential-flatness) attitude references;
     /// * (d) velocity and rate weights, heavier position weights;
     /// * (e) offset-free tracking with a force + torque disturbance observer;
+    /// * Gauss–Newton Hessian (the exact one is slower here: RK4 second derivatives cost more
+    ///   than the iterations they save, which are ≈1.1 per step already);
     ///
     /// (f) soft constraints (tilt limit, altitude floor, input-rate limit) are available in
     /// [`SoftConstraints`] but off: they are inactive on the seed's tasks and cost QP time.
@@ -264,6 +286,7 @@ impl NmpcSettings {
             r_diag: [0.05; NU],
             input_cost_ref: InputCostRef::Feedforward,
             attitude_ref: AttitudeRef::Flat,
+            hessian: HessianApprox::GaussNewton,
             estimator: EstimatorSettings {
                 enabled: true,
                 estimate_torque: true,

@@ -1,4 +1,5 @@
-//! The NMPC controller: the seed's OCP solved by SQP (Gauss–Newton, multiple shooting, Clarabel).
+//! The NMPC controller: the seed's OCP solved by SQP (exact or Gauss–Newton Hessian, multiple
+//! shooting, Clarabel).
 //!
 //! # The OCP
 //!
@@ -13,8 +14,11 @@
 //! 1. Linearise `f` at the iterate with the plant crate's analytic Jacobians
 //!    ([`quadnmpc_plant::step_substeps_jacobians`]);
 //! 2. check the scaled KKT residual with the current multipliers (stop if `≤ tol_kkt`);
-//! 3. solve the QP in the absolute variables (the cost is already quadratic, so its Gauss–Newton
-//!    Hessian is exact and constant: only `A`, `b` and — once per solve — `q` change);
+//! 3. solve the QP in the absolute variables. With [`HessianApprox::GaussNewton`] its Hessian is
+//!    the constant cost Hessian (only `A`, `b` and — once per solve — `q` change); with
+//!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (central
+//!    differences of the analytic Jacobians, on the entries where the model is nonlinear),
+//!    convexified by clipping negative eigenvalues, and `q` the matching correction;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
 //!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
 //!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;
@@ -34,7 +38,10 @@ use crate::error::{NmpcError, Result};
 use crate::estimator::DisturbanceEstimator;
 use crate::flat::{flat_reference, static_feedforward};
 use crate::qp::{Layout, PatternMatrix, QpBackend};
-use crate::settings::{InputCostRef, NmpcSettings, SqpMode};
+use crate::settings::{HessianApprox, InputCostRef, NmpcSettings, SqpMode};
+
+/// Width of one stage block `[X_k, U_k]` of the Lagrangian Hessian.
+const W: usize = NX + NU;
 
 /// Outcome of one NMPC solve. Whatever the status, the returned input is finite and inside
 /// `[U_min, U_max]`.
@@ -139,9 +146,22 @@ pub struct Nmpc {
     settings: NmpcSettings,
     params: QuadParams,
     lay: Layout,
-    /// Cost Hessian (diagonal, upper triangle) — constant.
+    /// QP Hessian (upper triangle): the diagonal cost Hessian, plus the convexified stage blocks
+    /// of the constraint curvature with [`HessianApprox::Exact`].
     p: PatternMatrix,
+    /// Diagonal of the cost Hessian (constant).
+    pdiag: Vec<f64>,
+    /// Linear cost term of the OCP.
     q: Vec<f64>,
+    /// Linear term passed to the QP (`q` minus the curvature term with the exact Hessian).
+    q_qp: Vec<f64>,
+    /// Exact Hessian: indices (into `[X_k, U_k]`) on which the dynamics are nonlinear, the first
+    /// of them that is an input index, and the first off-diagonal `P` triplet of each stage.
+    nl: Vec<usize>,
+    nl_u: usize,
+    trip_p: Vec<usize>,
+    /// `P` in the Clarabel solver is the plain cost Hessian.
+    p_is_diag: bool,
     a: PatternMatrix,
     b: Vec<f64>,
     /// Triplet index of the first `A_k` entry of stage k (k ≥ 1) and of the `B_k` entries.
@@ -350,15 +370,42 @@ impl Nmpc {
                 pdiag[lay.slack(k, j)] = 2.0 * settings.soft.l2_weight;
             }
         }
-        let diag: Vec<usize> = (0..lay.nz).collect();
-        let p = PatternMatrix::new(lay.nz, lay.nz, &diag, &diag, &pdiag);
+        let exact = settings.hessian == HessianApprox::Exact;
+        let nl = if exact {
+            Self::nonlinear_indices(&settings, &params)
+        } else {
+            Vec::new()
+        };
+        let nl_u = nl.iter().position(|&j| j >= NX).unwrap_or(nl.len());
+        let mut prow: Vec<usize> = (0..lay.nz).collect();
+        let mut pcol = prow.clone();
+        let mut pval = pdiag.clone();
+        let mut trip_p = vec![0; n];
+        for (k, tp) in trip_p.iter_mut().enumerate() {
+            *tp = prow.len();
+            let act = if k == 0 { &nl[nl_u..] } else { &nl[..] };
+            for a in 0..act.len() {
+                for b in a + 1..act.len() {
+                    prow.push(Self::stage_index(&lay, k, act[a]));
+                    pcol.push(Self::stage_index(&lay, k, act[b]));
+                    pval.push(0.0);
+                }
+            }
+        }
+        let p = PatternMatrix::new(lay.nz, lay.nz, &prow, &pcol, &pval);
 
         let backend = QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz);
         let hover = Self::hover_of(&settings, &params);
         let mut nmpc = Self {
             estimator: DisturbanceEstimator::new(settings.estimator.clone()),
             p,
+            pdiag,
             q: vec![0.0; lay.nz],
+            q_qp: vec![0.0; lay.nz],
+            nl,
+            nl_u,
+            trip_p,
+            p_is_diag: true,
             a,
             b,
             trip_a,
@@ -396,7 +443,7 @@ impl Nmpc {
         nmpc.linearize();
         let out = nmpc
             .backend
-            .solve(&nmpc.p.csc, &nmpc.q, &nmpc.a.csc, &nmpc.b);
+            .solve(&nmpc.p.csc, &nmpc.q, &nmpc.a.csc, &nmpc.b, false);
         if !out.ok && out.iterations == 0 {
             return Err(NmpcError::QpSetup(
                 "Clarabel rejected the initial QP".to_string(),
@@ -607,9 +654,152 @@ impl Nmpc {
         }
     }
 
+    /// Index in `z` of entry `j` of the stage block `[X_k, U_k]` (`j ≥ NX` for k = 0).
+    fn stage_index(lay: &Layout, k: usize, j: usize) -> usize {
+        if j < NX {
+            lay.x(k) + j
+        } else {
+            lay.u(k) + (j - NX)
+        }
+    }
+
+    /// `[∂fᵀλ/∂X; ∂fᵀλ/∂U]` at `(x, u)` with entry `j` of `[x, u]` moved by `h`.
+    fn lagrangian_gradient(&self, x: &State, u: &Input, j: usize, h: f64, lam: &State) -> [f64; W] {
+        let (mut x, mut u) = (*x, *u);
+        if j < NX {
+            x[j] += h;
+        } else {
+            u[j - NX] += h;
+        }
+        let (_, a, b) = step_substeps_jacobians(
+            self.settings.integrator,
+            &self.params,
+            &x,
+            &u,
+            &self.wrench,
+            self.settings.dt,
+            self.settings.substeps,
+        );
+        let ga = a.tr_mul(lam);
+        let gb = b.tr_mul(lam);
+        let mut g = [0.0; W];
+        g[..NX].copy_from_slice(ga.as_slice());
+        g[NX..].copy_from_slice(gb.as_slice());
+        g
+    }
+
+    /// Indices of `[X, U]` on which the Jacobians of the model depend (structural, probed at
+    /// random points), i.e. the rows/columns where `∇²(λᵀf)` can be nonzero.
+    fn nonlinear_indices(settings: &NmpcSettings, params: &QuadParams) -> Vec<usize> {
+        let mut used = [false; W];
+        let mut seed = 0x0e55_u64;
+        for _ in 0..4 {
+            let x = State::from_fn(|_, _| lcg(&mut seed));
+            let u = Input::from_fn(|_, _| 10.0 + 5.0 * lcg(&mut seed));
+            let jac = |x: &State, u: &Input| {
+                let (_, a, b) = step_substeps_jacobians(
+                    settings.integrator,
+                    params,
+                    x,
+                    u,
+                    &Wrench::ZERO,
+                    settings.dt,
+                    settings.substeps,
+                );
+                (a, b)
+            };
+            let (a0, b0) = jac(&x, &u);
+            for (j, flag) in used.iter_mut().enumerate() {
+                let (mut x1, mut u1) = (x, u);
+                if j < NX {
+                    x1[j] += 1e-3;
+                } else {
+                    u1[j - NX] += 1e-3;
+                }
+                let (a1, b1) = jac(&x1, &u1);
+                *flag |= a1 != a0 || b1 != b0;
+            }
+        }
+        (0..W).filter(|&j| used[j]).collect()
+    }
+
+    /// Exact Hessian: write `P = diag(cost) − Σ_k ∇²(λ_kᵀ f_k)` (stage blocks convexified by
+    /// clipping negative eigenvalues to 0) and `q_qp = q − (P − diag(cost)) z` so that the QP in
+    /// the absolute variables has the SQP step's model. `λ_k` = current multipliers of stage k's
+    /// defect rows (`X_{k+1} − f(X_k, U_k) = 0`); second derivatives by central differences of
+    /// the analytic Jacobians.
+    fn exact_hessian(&mut self) {
+        let nz = self.lay.nz;
+        self.q_qp.copy_from_slice(&self.q);
+        self.p.trip[..nz].copy_from_slice(&self.pdiag);
+        for k in 0..self.lay.n {
+            let act: Vec<usize> = if k == 0 {
+                self.nl[self.nl_u..].to_vec()
+            } else {
+                self.nl.clone()
+            };
+            let m = act.len();
+            let t0 = self.trip_p[k];
+            let lam = State::from_column_slice(&self.y[k * NX..(k + 1) * NX]);
+            if m == 0 {
+                continue;
+            }
+            let x = self.xk(&self.z, k);
+            let u = self.uk(&self.z, k);
+            let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
+            if lam.iter().any(|v| *v != 0.0) {
+                for (c, &j) in act.iter().enumerate() {
+                    let wj = if j < NX { x[j] } else { u[j - NX] };
+                    let step = 1e-5 * (1.0 + wj.abs());
+                    let gp = self.lagrangian_gradient(&x, &u, j, step, &lam);
+                    let gm = self.lagrangian_gradient(&x, &u, j, -step, &lam);
+                    for (r, &i) in act.iter().enumerate() {
+                        h[(r, c)] = -(gp[i] - gm[i]) / (2.0 * step);
+                    }
+                }
+                h = (&h + h.transpose()) * 0.5;
+            }
+            let idx: Vec<usize> = act
+                .iter()
+                .map(|&j| Self::stage_index(&self.lay, k, j))
+                .collect();
+            for (r, &i) in idx.iter().enumerate() {
+                h[(r, r)] += self.pdiag[i];
+            }
+            let mut eig = h.clone().symmetric_eigen();
+            if eig.eigenvalues.iter().any(|v| *v < 0.0) {
+                eig.eigenvalues.iter_mut().for_each(|v| *v = v.max(0.0));
+                h = eig.recompose();
+            }
+            let mut t = t0;
+            for a in 0..m {
+                self.p.trip[idx[a]] = h[(a, a)];
+                for b in a + 1..m {
+                    self.p.trip[t] = h[(a, b)];
+                    t += 1;
+                }
+                let mut corr = 0.0;
+                for b in 0..m {
+                    let hab = h[(a, b)] - if a == b { self.pdiag[idx[a]] } else { 0.0 };
+                    corr += hab * self.z[idx[b]];
+                }
+                self.q_qp[idx[a]] -= corr;
+            }
+        }
+        self.p.scatter();
+    }
+
+    /// Reset `P` to the cost Hessian (off-diagonal stage entries zero).
+    fn gauss_newton_hessian(&mut self) {
+        let nz = self.lay.nz;
+        self.p.trip[..nz].copy_from_slice(&self.pdiag);
+        self.p.trip[nz..].iter_mut().for_each(|v| *v = 0.0);
+        self.p.scatter();
+    }
+
     /// Cost gradient-free evaluation: `J(z) = ½zᵀPz + qᵀz + const`.
     fn cost(&self, z: &[f64]) -> f64 {
-        let pd = &self.p.csc.nzval;
+        let pd = &self.pdiag;
         let mut j = self.cost_const;
         for i in 0..z.len() {
             j += (0.5 * pd[i] * z[i] + self.q[i]) * z[i];
@@ -636,7 +826,7 @@ impl Nmpc {
         // Stationarity: P z + q + Aᵀ y.
         let stat = &mut self.work[..nz];
         for (i, st) in stat.iter_mut().enumerate() {
-            *st = self.p.csc.nzval[i] * self.z[i] + self.q[i];
+            *st = self.pdiag[i] * self.z[i] + self.q[i];
         }
         self.a.add_at_y(&self.y, stat);
         let stat_norm = stat.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
@@ -890,17 +1080,35 @@ impl Nmpc {
         let mut mu = 0.0f64;
         let mut kkt = f64::NAN;
         let mut linearized = false;
+        // Exact Hessian until the KKT residual stops contracting (ratio > 1/2 from the third
+        // iteration on: the convexified model is poor far from a solution), then Gauss–Newton.
+        let mut exact = !self.nl.is_empty();
+        let mut prev_kkt = f64::INFINITY;
         for it in 0..max_it {
             self.linearize();
             linearized = true;
             kkt = self.kkt();
+            if exact && it >= 2 && kkt > 0.5 * prev_kkt {
+                exact = false;
+                self.gauss_newton_hessian();
+            }
+            prev_kkt = kkt;
             if !rti && kkt <= self.settings.tol_kkt {
                 status = SolveStatus::Converged;
                 break;
             }
-            let out = self
-                .backend
-                .solve(&self.p.csc, &self.q, &self.a.csc, &self.b);
+            if exact {
+                self.exact_hessian();
+            }
+            let q_qp = if exact { &self.q_qp } else { &self.q };
+            let out = self.backend.solve(
+                &self.p.csc,
+                q_qp,
+                &self.a.csc,
+                &self.b,
+                exact || !self.p_is_diag,
+            );
+            self.p_is_diag = !exact;
             qp_iters += out.iterations;
             if !out.ok {
                 if it == 0 {
@@ -993,7 +1201,7 @@ impl Nmpc {
         let phi0 = self.cost(&self.z) + mu * c0;
         let mut dir = -mu * c0;
         for i in 0..self.lay.nz {
-            dir += (self.p.csc.nzval[i] * self.z[i] + self.q[i]) * self.dz[i];
+            dir += (self.pdiag[i] * self.z[i] + self.q[i]) * self.dz[i];
         }
         if dir >= 0.0 {
             return 1.0;

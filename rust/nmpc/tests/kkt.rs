@@ -28,7 +28,7 @@ fn shooting_cost(s: &NmpcSettings, p: &QuadParams, x0: &State, xr: &[State], u: 
     j
 }
 
-fn check(settings: NmpcSettings, x0: State, t: f64, r: &Reference) {
+fn check(settings: NmpcSettings, x0: State, t: f64, r: &Reference) -> quadnmpc_nmpc::NmpcSolution {
     let p = QuadParams::default();
     let mut s = settings;
     s.tol_kkt = 1e-7;
@@ -89,6 +89,7 @@ fn check(settings: NmpcSettings, x0: State, t: f64, r: &Reference) {
             );
         }
     }
+    sol
 }
 
 #[test]
@@ -119,5 +120,65 @@ fn rk4_hover_cost_solution_is_a_kkt_point() {
         State::zeros(),
         1.0,
         &Reference::hover(Vector3::new(0.5, -0.2, 1.0), 0.0),
+    );
+}
+
+#[test]
+fn exact_and_gauss_newton_hessians_reach_the_same_kkt_point() {
+    use quadnmpc_nmpc::HessianApprox;
+    let mut x = State::zeros();
+    x[0] = -0.2;
+    x[3] = 0.1;
+    x[8] = 0.4;
+    x[10] = -0.1;
+    for (x0, t, r) in [
+        (State::zeros(), 0.0, Reference::Spiral),
+        (x, 4.0, Reference::Figure8),
+    ] {
+        let mut sols = Vec::new();
+        for h in [HessianApprox::GaussNewton, HessianApprox::Exact] {
+            let mut s = NmpcSettings::paper();
+            s.hessian = h;
+            sols.push(check(s, x0, t, &r));
+        }
+        let (gn, ex) = (&sols[0], &sols[1]);
+        approx::assert_relative_eq!(gn.cost, ex.cost, max_relative = 1e-8);
+        for (a, b) in gn.u_pred.iter().zip(&ex.u_pred) {
+            assert!((a - b).amax() < 1e-4, "{a} vs {b}");
+        }
+        // From a cold start the convexified exact Hessian is a poor model and the solve falls
+        // back to Gauss–Newton after a few iterations.
+        assert!(
+            ex.sqp_iterations <= gn.sqp_iterations + 3,
+            "exact {} vs Gauss-Newton {}",
+            ex.sqp_iterations,
+            gn.sqp_iterations
+        );
+    }
+}
+
+#[test]
+fn exact_hessian_needs_fewer_sqp_iterations_in_closed_loop() {
+    use quadnmpc_nmpc::HessianApprox;
+    use quadnmpc_plant::sim::{simulate, SimConfig};
+    use quadnmpc_plant::Plant;
+    let cfg = SimConfig {
+        duration: 5.0,
+        ..SimConfig::default()
+    };
+    let mut its = Vec::new();
+    for h in [HessianApprox::GaussNewton, HessianApprox::Exact] {
+        let mut s = NmpcSettings::paper();
+        s.hessian = h;
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        let res = simulate(&Plant::default(), &mut c, &Reference::Figure8, &cfg).unwrap();
+        assert!(res.info.iter().all(|i| !i.fallback));
+        its.push(res.info.iter().map(|i| i.iterations).sum::<u32>());
+    }
+    assert!(
+        its[1] * 3 < its[0] * 2,
+        "exact {} vs Gauss-Newton {}",
+        its[1],
+        its[0]
     );
 }
