@@ -29,7 +29,7 @@ run: setup
 test: setup-test
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	cargo test --workspace
+	cargo test --workspace --release
 	$(VENV)/bin/ruff check python tests benchmarks
 	$(VENV)/bin/pytest -q tests
 

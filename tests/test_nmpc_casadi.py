@@ -69,8 +69,10 @@ def test_paper_preset_matches_ipopt(ipopt, task, t0, x0):
     assert u_rel <= 1e-3, (sol.u, ref_sol.u)
     assert cost_rel <= 1e-5, (sol.cost, ref_sol.cost)
     # The whole plans agree too (a looser check on every stage).
-    np.testing.assert_allclose(sol.u_pred, ref_sol.u_pred, atol=1e-2 * np.abs(ref_sol.u_pred).max())
-    np.testing.assert_allclose(sol.x_pred, ref_sol.x_pred, atol=1e-3 * (1 + np.abs(ref_sol.x_pred).max()))
+    u_scale = np.abs(ref_sol.u_pred).max()
+    x_scale = 1.0 + np.abs(ref_sol.x_pred).max()
+    np.testing.assert_allclose(sol.u_pred, ref_sol.u_pred, atol=1e-2 * u_scale)
+    np.testing.assert_allclose(sol.x_pred, ref_sol.x_pred, atol=1e-3 * x_scale)
 
 
 def test_ipopt_transcription_matches_seed_dynamics():
