@@ -12,6 +12,7 @@ pub mod dynamics;
 pub mod env;
 pub mod errors;
 pub mod json;
+pub mod nmpc;
 pub mod params;
 pub mod plant;
 pub mod reference;
@@ -26,6 +27,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<reference::PyReference>()?;
     m.add_class::<disturbance::PyDisturbance>()?;
     m.add_class::<sim::PyPid>()?;
+    m.add_class::<nmpc::PyNmpc>()?;
+    m.add_class::<nmpc::PyNmpcResult>()?;
+    m.add_class::<nmpc::PyNmpcBatchResult>()?;
     m.add_class::<sim::PySimResult>()?;
     m.add_function(wrap_pyfunction!(sim::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(dynamics::dynamics, m)?)?;

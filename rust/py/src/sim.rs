@@ -3,6 +3,7 @@
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
+use quadnmpc_nmpc::Nmpc;
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::{
     simulate as plant_simulate, ControlInfo, Controller, SimConfig, SimResult,
@@ -14,6 +15,7 @@ use crate::disturbance::PyDisturbance;
 use crate::dynamics::state_arg;
 use crate::errors::{IntoPyResult, Kind};
 use crate::json::{kwargs_to_json, serialize, with_overrides};
+use crate::nmpc::PyNmpc;
 use crate::params::{params_or_default, PyQuadParams};
 use crate::plant::PyPlant;
 use crate::reference::PyReference;
@@ -382,9 +384,17 @@ pub fn simulate<'py>(
             .py()?;
         return Ok(PySimResult { inner: result });
     }
+    if let Ok(nmpc) = controller.cast::<PyNmpc>() {
+        let mut nmpc = nmpc.try_borrow_mut()?;
+        let ctrl: &mut Nmpc = &mut nmpc.inner;
+        let result = py
+            .detach(|| plant_simulate(&plant, ctrl, &r_inner, &config))
+            .py()?;
+        return Ok(PySimResult { inner: result });
+    }
     if !controller.is_callable() {
         return Err(Kind::Controller.err(
-            "`controller` must be a quadnmpc.Pid or a callable policy(t, state, reference) -> u",
+            "`controller` must be a quadnmpc.Pid, a quadnmpc.Nmpc or a callable policy(t, state, reference) -> u",
         ));
     }
     let mut ctrl = PyCallableController {
