@@ -454,6 +454,157 @@ class Pid:
         """Same as :meth:`control`."""
 
 @final
+class NmpcResult:
+    """One NMPC solve. Whatever the status, ``u`` is finite and within ``[u_min, u_max]``."""
+
+    @property
+    def u(self) -> _FloatArray:
+        """The input to apply now, ``(4,)``."""
+    @property
+    def status(self) -> str:
+        """``"converged"``, ``"rti_step"``, ``"max_iterations"``, ``"qp_failure"`` or
+        ``"non_finite_data"``."""
+    @property
+    def cost(self) -> float:
+        """OCP cost ``J`` of the returned plan."""
+    @property
+    def iterations(self) -> int:
+        """SQP iterations (QPs solved) in this call."""
+    @property
+    def qp_iterations(self) -> int:
+        """Clarabel interior-point iterations, summed over the QPs."""
+    @property
+    def solve_time(self) -> float:
+        """Wall time of the solve [s], measured in Rust."""
+    @property
+    def kkt_residual(self) -> float:
+        """Scaled KKT residual of the returned iterate (NaN for a fallback)."""
+    @property
+    def fallback(self) -> bool:
+        """True if ``u`` is a fallback (the shifted previous plan, else hover thrust)."""
+    @property
+    def x_pred(self) -> _FloatArray:
+        """Predicted states ``X(k) .. X(k+N)``, ``(N + 1, 12)``."""
+    @property
+    def u_pred(self) -> _FloatArray:
+        """Planned inputs ``U(k) .. U(k+N-1)``, ``(N, 4)``."""
+    @property
+    def disturbance(self) -> _FloatArray:
+        """Wrench ``[F, tau]`` fed to the prediction model (the disturbance estimate), ``(6,)``."""
+
+@final
+class NmpcBatchResult:
+    """A batch solve of ``n`` independent OCPs."""
+
+    @property
+    def u(self) -> _FloatArray:
+        """Inputs ``(n, 4)``, finite and within the bounds."""
+    @property
+    def status(self) -> list[str]:
+        """Status of each item (as :attr:`NmpcResult.status`)."""
+    @property
+    def fallback(self) -> npt.NDArray[np.bool_]:
+        """``(n,)``: the item's input is a fallback."""
+    def __len__(self) -> int: ...
+
+@final
+class Nmpc:
+    """The NMPC expert: SQP (Gauss-Newton, multiple shooting) over Clarabel QPs.
+
+    Arguments:
+        preset: ``"paper"`` (the seed's OCP exactly: N = 18, T = 0.1 s, Euler model,
+            Q = diag(5,5,5,1,1,1,0..), R = 0.1 I on absolute U, 0 <= U <= 100, zero attitude
+            reference) or ``"tuned"`` (see ``rust/nmpc/ABLATION.md``).
+        params: the vehicle model the controller assumes (default: the seed's table).
+        reference: default reference (a :class:`Reference` or task name) for :meth:`solve`
+            calls without one.
+        **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.
+            ``mode="rti"``, ``horizon=20``, ``q_diag=[...]``; nested settings as dicts, merged
+            into the preset's: ``qp={"max_iter": 30}``, ``estimator={"enabled": True}``.
+
+    Raises:
+        InvalidParameterError: unknown preset or setting, or a value out of its domain.
+    """
+
+    def __new__(
+        cls,
+        preset: str = "paper",
+        params: QuadParams | None = None,
+        reference: Reference | str | None = None,
+        **overrides: Any,
+    ) -> Nmpc: ...
+    def solve(
+        self, state: _ArrayLike, t: float, reference: Reference | str | _ArrayLike | None = None
+    ) -> NmpcResult:
+        """Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
+        from the previous solve.
+
+        Arguments:
+            state: the measured state. NaN or infinity is not an error: the result is a flagged
+                fallback (status ``"non_finite_data"``).
+            t: current time [s].
+            reference: a :class:`Reference` or task name (sampled at ``t + T .. t + N T``), an
+                ``(N, 3)`` array of positions or an ``(N, 12)`` array of states; default the
+                constructor's ``reference``.
+
+        Raises:
+            ShapeError: a state or reference array of the wrong shape.
+            NonFiniteError: a reference array with NaN or infinity.
+            InvalidReferenceError: no reference given and none set at construction.
+        """
+    def solve_batch(
+        self,
+        states: _ArrayLike,
+        t: float | _ArrayLike,
+        reference: Reference | str | _ArrayLike | None = None,
+    ) -> NmpcBatchResult:
+        """Solve ``n`` independent OCPs in parallel on all cores (GIL released). Each item starts
+        cold (no warm start, no disturbance estimate); this object's own state is untouched.
+
+        Arguments:
+            states: ``(n, 12)``.
+            t: one time for all, or ``(n,)``.
+            reference: a :class:`Reference` or task name, or ``(n, N, 3)`` / ``(n, N, 12)``.
+
+        Raises:
+            ShapeError: wrong shapes.
+            NonFiniteError: NaN or infinity in ``t`` or a reference array.
+        """
+    def reset(self) -> None:
+        """Forget the warm start, the previous plan and the disturbance estimate."""
+    def control(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:
+        """The input ``(4,)`` for ``state`` at ``t`` (the policy interface of :func:`simulate`)."""
+    def __call__(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:
+        """Same as :meth:`control`."""
+    @property
+    def name(self) -> str:
+        """``"nmpc-paper"``, ``"nmpc-tuned"``, ``"nmpc-paper-rti"``, ``"nmpc-tuned-rti"`` or
+        ``"nmpc-custom"``."""
+    @property
+    def horizon(self) -> int:
+        """Prediction horizon N."""
+    @property
+    def dt(self) -> float:
+        """Sampling time T [s]."""
+    @property
+    def settings(self) -> dict[str, Any]:
+        """Every setting (the preset with the overrides applied)."""
+    @property
+    def params(self) -> QuadParams:
+        """The model parameters the controller assumes."""
+    @property
+    def disturbance_estimate(self) -> _FloatArray:
+        """The wrench ``[F, tau]`` ``(6,)`` the prediction model uses."""
+    def set_disturbance_estimate(self, wrench: _ArrayLike) -> None:
+        """Set the wrench ``(6,)`` the prediction model uses (overwritten by the estimator when
+        offset-free tracking is on).
+
+        Raises:
+            ShapeError: not ``(6,)``.
+            NonFiniteError: NaN or infinity.
+        """
+
+@final
 class SimResult:
     """The recorded run of :func:`simulate` (``K`` control periods). Arrays are fresh copies."""
 
@@ -517,7 +668,7 @@ class SimResult:
     def __len__(self) -> int: ...
 
 def simulate(
-    controller: Pid | _Policy,
+    controller: Pid | Nmpc | _Policy,
     task: str | Reference,
     disturbance: Disturbance | None = None,
     duration: float = 30.0,
@@ -530,7 +681,7 @@ def simulate(
     controllers).
 
     Arguments:
-        controller: a :class:`Pid`, or any callable ``policy(t, state (12,), reference) -> u (4,)``
+        controller: a :class:`Pid`, an :class:`Nmpc`, or any callable ``policy(t, state (12,), reference) -> u (4,)``
             (called with the GIL held; a ``reset()`` method, if present, is called first).
         task: ``"spiral"``, ``"figure8"``, ``"hover"`` or a :class:`Reference`.
         disturbance: external wrench schedule (default none).

@@ -6,8 +6,7 @@ the seed's reported values beside ours, writes one JSON record per (controller, 
 PNG per scenario.
 
 Controllers and scenarios are registries (:data:`CONTROLLERS`, :data:`SCENARIOS`): adding a row is
-adding an entry, e.g. ``CONTROLLERS["nmpc-paper"] = lambda: Nmpc.paper()`` once the NMPC bindings
-exist.
+adding an entry, e.g. ``CONTROLLERS["nmpc-tuned-rti"] = lambda: Nmpc("tuned", mode="rti")``.
 """
 
 from __future__ import annotations
@@ -23,10 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from quadnmpc._core import Disturbance, Pid, Plant, SimResult, simulate
+from quadnmpc._core import Disturbance, Nmpc, Pid, Plant, SimResult, simulate
 
 #: name -> factory of a fresh controller (anything `simulate` accepts).
 CONTROLLERS: dict[str, Callable[[], Any]] = {
+    "nmpc-paper": lambda: Nmpc("paper"),
+    "nmpc-tuned": lambda: Nmpc("tuned"),
     "pid": Pid,
 }
 
