@@ -681,8 +681,9 @@ def simulate(
     controllers).
 
     Arguments:
-        controller: a :class:`Pid`, an :class:`Nmpc`, or any callable ``policy(t, state (12,), reference) -> u (4,)``
-            (called with the GIL held; a ``reset()`` method, if present, is called first).
+        controller: a :class:`Pid`, an :class:`Nmpc`, or any callable
+            ``policy(t, state (12,), reference) -> u (4,)`` (called with the GIL held; a
+            ``reset()`` method, if present, is called first).
         task: ``"spiral"``, ``"figure8"``, ``"hover"`` or a :class:`Reference`.
         disturbance: external wrench schedule (default none).
         duration: simulated time [s] (default 30, the seed's).
