@@ -55,7 +55,8 @@ def test_paper_preset_matches_ipopt(ipopt, task, t0, x0):
 
     nmpc = quadnmpc.Nmpc(
         preset="paper",
-        tol_kkt=1e-10,
+        # The scaled KKT residual floors near 1e-9 (Clarabel's dual accuracy): ask for 1e-8.
+        tol_kkt=1e-8,
         tol_step=1e-10,
         max_sqp_iterations=200,
         qp={"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 200},
