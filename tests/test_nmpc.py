@@ -167,7 +167,9 @@ def test_batch_equals_cold_single_solves():
         batch = Nmpc(preset).solve_batch(states, t, ref)
         assert batch.u.shape == (6, 4) and len(batch) == 6
         assert not batch.fallback.any()
-        single = np.array([Nmpc(preset).solve(x, ti, ref).u for x, ti in zip(states, t, strict=True)])
+        single = np.array(
+            [Nmpc(preset).solve(x, ti, ref).u for x, ti in zip(states, t, strict=True)]
+        )
         np.testing.assert_array_equal(batch.u, single)
 
 
