@@ -42,6 +42,8 @@ lint: setup-test
 bench: setup-test
 	cargo bench -p quadnmpc-plant --bench plant -- --noplot
 	$(PY) benchmarks/bench_plant.py
+	$(PY) benchmarks/bench_nmpc.py
+	$(PY) benchmarks/bench_env.py
 
 fmt:
 	cargo fmt --all
