@@ -42,7 +42,7 @@ pub enum HessianApprox {
     /// Gauss–Newton: the (constant, diagonal) cost Hessian only; constraint curvature ignored.
     GaussNewton,
     /// Exact Lagrangian Hessian: the cost Hessian plus `−Σ λ_kᵀ ∇²f(X_k, U_k)` of the dynamics
-    /// (central differences of the analytic Jacobians, multipliers from the previous QP), each
+    /// (forward differences of the analytic Jacobians, multipliers from the previous QP), each
     /// stage block convexified by eigenvalue clipping so that the QP stays convex. A solve falls
     /// back to Gauss–Newton once the KKT residual contracts by less than 1/2 per iteration (from
     /// the third iteration on).
@@ -296,11 +296,14 @@ impl NmpcSettings {
         }
     }
 
-    /// The same settings in real-time-iteration mode: one QP per step, full step, and Clarabel
-    /// tolerances loosened to 1e-5 (measured: 5.1 instead of 6.0 interior-point iterations per
-    /// QP, −15 % time, identical closed-loop error on the figure-8).
+    /// The same settings in real-time-iteration mode: one QP per step, full step, Gauss–Newton
+    /// Hessian (measured on the paper preset: the exact one costs 25 % more per step for 0.4–0.8
+    /// mm less error), and Clarabel tolerances loosened to 1e-5 (measured: 5.1 instead of 6.0
+    /// interior-point iterations per QP, −15 % time, identical closed-loop error on the
+    /// figure-8).
     pub fn rti(mut self) -> Self {
         self.mode = SqpMode::Rti;
+        self.hessian = HessianApprox::GaussNewton;
         self.qp.tol_gap_abs = 1e-5;
         self.qp.tol_gap_rel = 1e-5;
         self.qp.tol_feas = 1e-5;

@@ -16,7 +16,7 @@
 //! 2. check the scaled KKT residual with the current multipliers (stop if `≤ tol_kkt`);
 //! 3. solve the QP in the absolute variables. With [`HessianApprox::GaussNewton`] its Hessian is
 //!    the constant cost Hessian (only `A`, `b` and — once per solve — `q` change); with
-//!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (central
+//!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (forward
 //!    differences of the analytic Jacobians, on the entries where the model is nonlinear),
 //!    convexified by clipping negative eigenvalues, and `q` the matching correction;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
@@ -726,8 +726,9 @@ impl Nmpc {
     /// Exact Hessian: write `P = diag(cost) − Σ_k ∇²(λ_kᵀ f_k)` (stage blocks convexified by
     /// clipping negative eigenvalues to 0) and `q_qp = q − (P − diag(cost)) z` so that the QP in
     /// the absolute variables has the SQP step's model. `λ_k` = current multipliers of stage k's
-    /// defect rows (`X_{k+1} − f(X_k, U_k) = 0`); second derivatives by central differences of
-    /// the analytic Jacobians.
+    /// defect rows (`X_{k+1} − f(X_k, U_k) = 0`); second derivatives by forward differences of
+    /// the analytic Jacobians (step √ε·(1 + |w_j|); the Hessian only shapes the step, the
+    /// converged point is fixed by the exact gradients).
     fn exact_hessian(&mut self) {
         let nz = self.lay.nz;
         self.q_qp.copy_from_slice(&self.q);
@@ -748,13 +749,16 @@ impl Nmpc {
             let u = self.uk(&self.z, k);
             let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
             if lam.iter().any(|v| *v != 0.0) {
+                // Forward differences from the Jacobians of `linearize` at this iterate.
+                let mut g0 = [0.0; W];
+                g0[..NX].copy_from_slice(self.ja[k].tr_mul(&lam).as_slice());
+                g0[NX..].copy_from_slice(self.jb[k].tr_mul(&lam).as_slice());
                 for (c, &j) in act.iter().enumerate() {
                     let wj = if j < NX { x[j] } else { u[j - NX] };
-                    let step = 1e-5 * (1.0 + wj.abs());
+                    let step = 1.5e-8 * (1.0 + wj.abs());
                     let gp = self.lagrangian_gradient(&x, &u, j, step, &lam);
-                    let gm = self.lagrangian_gradient(&x, &u, j, -step, &lam);
                     for (r, &i) in act.iter().enumerate() {
-                        h[(r, c)] = -(gp[i] - gm[i]) / (2.0 * step);
+                        h[(r, c)] = -(gp[i] - g0[i]) / step;
                     }
                 }
                 h = (&h + h.transpose()) * 0.5;
