@@ -140,7 +140,7 @@ def batch_throughput(n: int, repeats: int):
     out = {}
     for preset in ("paper", "tuned"):
         for mode in ("full", "rti"):
-            nmpc = quadnmpc.Nmpc(preset=preset, mode=mode)
+            nmpc = quadnmpc.Nmpc(preset=preset, mode=mode, reference=ref)
             nmpc.solve_batch(states[: min(n, 16)], t[: min(n, 16)])  # warm-up
             best = np.inf
             for _ in range(repeats):
