@@ -85,16 +85,24 @@ pub fn solve_batch(
         *v = hover.clamp(settings.u_min[i % NU], settings.u_max[i % NU]);
     }
     let mut statuses = vec![SolveStatus::NonFiniteData; n_items];
+    // One controller per block of items (a few blocks per thread): building an `Nmpc` sets up a
+    // Clarabel solver and its factorisation, which costs more than a solve, so it must not happen
+    // per item (rayon's `for_each_init` would call its init once per split job).
+    let blocks_per_thread = 4;
+    let block = n_items
+        .div_ceil(rayon::current_num_threads().max(1) * blocks_per_thread)
+        .max(1);
     out_u
-        .par_chunks_mut(NU)
-        .zip(statuses.par_iter_mut())
+        .par_chunks_mut(NU * block)
+        .zip(statuses.par_chunks_mut(block))
         .enumerate()
-        .for_each_init(
-            || Nmpc::new(settings.clone(), *params).ok(),
-            |nmpc, (i, (u_out, st))| {
-                let Some(nmpc) = nmpc.as_mut() else {
-                    return;
-                };
+        .for_each(|(b, (u_block, st_block))| {
+            let Ok(mut nmpc) = Nmpc::new(settings.clone(), *params) else {
+                return;
+            };
+            let items = u_block.chunks_exact_mut(NU).zip(st_block.iter_mut());
+            for (j, (u_out, st)) in items.enumerate() {
+                let i = b * block + j;
                 nmpc.reset();
                 let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
                 let window_states: Vec<State>;
@@ -119,7 +127,7 @@ pub fn solve_batch(
                 let sol = nmpc.solve(&x, t[i], window);
                 u_out.copy_from_slice(sol.u.as_slice());
                 *st = sol.status;
-            },
-        );
+            }
+        });
     Ok(statuses)
 }
