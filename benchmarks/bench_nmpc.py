@@ -151,6 +151,45 @@ def batch_throughput(n: int, repeats: int):
     return out
 
 
+def markdown(result) -> str:
+    """The README's NMPC speed tables."""
+    out = [
+        "| preset | mode | scenario | p50 [ms] | p99 [ms] | max [ms] | rms err [m] "
+        "| RTI − full rms [mm] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["closed_loop"]:
+        d = r.get("rms_error_minus_full_mm")
+        out.append(
+            f"| {r['preset']} | {r['mode']} | {r['scenario']} | {r['p50_ms']:.3f} "
+            f"| {r['p99_ms']:.3f} | {r['max_ms']:.3f} | {r['rms_error_m']:.4f} "
+            f"| {'' if d is None else f'{d:.2f}'} |"
+        )
+    ip = result["ipopt"]
+    out += [
+        "",
+        f"Same OCP sequence ({ip['steps']} paper-preset figure-8 states), each solver "
+        "warm-started:",
+        "",
+        "| solver | p50 [ms] | p99 [ms] | IPOPT p50 / p50 |",
+        "|---|---|---|---|",
+        f"| CasADi + IPOPT | {ip['ipopt_p50_ms']:.3f} | {ip['ipopt_p99_ms']:.3f} | 1 |",
+        f"| SQP (full) | {ip['sqp_p50_ms']:.3f} | {ip['sqp_p99_ms']:.3f} "
+        f"| {ip['speedup_sqp_vs_ipopt_p50']:.1f}× |",
+        f"| RTI | {ip['rti_p50_ms']:.3f} | {ip['rti_p99_ms']:.3f} "
+        f"| {ip['speedup_rti_vs_ipopt_p50']:.1f}× |",
+        "",
+        "Largest first-input difference SQP vs IPOPT "
+        f"{ip['max_abs_u_difference_sqp_vs_ipopt']:.1e}, "
+        f"median relative cost difference {ip['median_rel_cost_difference_sqp_vs_ipopt']:.1e}.",
+        "",
+        f"Batch labels/s ({result['batch_size']} states, cold starts, all cores): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in result["batch_labels_per_s"].items())
+        + ".",
+    ]
+    return "\n".join(out)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0)
@@ -160,6 +199,7 @@ def main(argv=None):
     parser.add_argument(
         "--json", default=str(Path(__file__).parent / "results" / "bench_nmpc.json")
     )
+    parser.add_argument("--markdown", default=None, help="also write the tables as Markdown")
     args = parser.parse_args(argv)
 
     rows, runs = closed_loop_rows(args.duration)
@@ -198,6 +238,9 @@ def main(argv=None):
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2))
     print(f"\nwrote {path}")
+    if args.markdown:
+        Path(args.markdown).write_text(markdown(result) + "\n")
+        print(f"wrote {args.markdown}")
 
 
 if __name__ == "__main__":

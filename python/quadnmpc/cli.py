@@ -131,6 +131,26 @@ def table(records: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def markdown_table(records: Sequence[dict[str, Any]]) -> str:
+    """The same table as :func:`table`, as Markdown (the README's results table)."""
+    lines = [
+        "| controller | scenario | max err [m] (seed) | settle [s] (seed) | effort ‖U‖ (seed) "
+        "| rms [m] | peak dist [m] | recov [s] | viol | p50 [ms] | p99 [ms] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        lines.append(
+            f"| {r['controller']} | {r['scenario']} "
+            f"| {_fmt(r['max_error_after_settling_m'])} ({_fmt(r['seed_max_error_m'])}) "
+            f"| {_fmt(r['settling_time_s'], '.1f')} ({_fmt(r['seed_settling_time_s'], '.1f')}) "
+            f"| {_fmt(r['effort_mean_norm'], '.1f')} ({_fmt(r['seed_effort_norm'], '.1f')}) "
+            f"| {_fmt(r['rms_error_m'])} | {_fmt(r['peak_error_after_disturbance_m'])} "
+            f"| {_fmt(r['recovery_time_s'], '.1f')} | {r['bound_violations']} "
+            f"| {_fmt(r['solve_time_p50_ms'], '.3f')} | {_fmt(r['solve_time_p99_ms'], '.3f')} |"
+        )
+    return "\n".join(lines)
+
+
 def plot_scenario(scenario: str, results: dict[str, SimResult], path: Path) -> None:
     """One PNG: path vs reference (3-D), position error, the four inputs with bounds, control
     time per step."""
@@ -222,6 +242,10 @@ def bench(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
         print(f"wrote {args.json}")
+    if args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(markdown_table(records) + "\n")
+        print(f"wrote {args.markdown}")
     if args.plots is not None:
         for s, results in by_scenario.items():
             path = args.plots / f"{s}.png"
@@ -236,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="controllers on the seed's scenarios: table, JSON, plots")
     b.add_argument("--json", type=Path, default=None, help="write the records to this JSON file")
     b.add_argument("--plots", type=Path, default=None, help="write one PNG per scenario here")
+    b.add_argument("--markdown", type=Path, default=None, help="write the table as Markdown here")
     b.add_argument("--duration", type=float, default=30.0, help="simulated time [s] (30)")
     b.add_argument("--dt", type=float, default=0.1, help="control period [s] (0.1)")
     b.add_argument("--controllers", nargs="+", default=None,
