@@ -2,7 +2,7 @@
 //!
 //! `cargo run --release -p quadnmpc-nmpc --example ablation`
 //!
-//! Rows: the paper preset, the tuned preset, the tuned preset minus each of its options (a)–(e),
+//! Rows: the paper preset (exact Hessian) and its Gauss–Newton variant, the tuned preset, the tuned preset minus each of its options (a)–(e),
 //! the tuned preset plus the soft constraints (f), both presets in RTI mode, Clarabel option
 //! variants, and an "oracle" that is told the true disturbance at the sample it starts (a lower
 //! bound for any causal disturbance estimate). Each run: 30 s, T = 0.1 s, X(0) = 0,
@@ -10,7 +10,7 @@
 //! `quadnmpc_plant::metrics`; solve times are wall-clock `control` times on this machine
 //! (p50/p99 over the 300 steps). Prints a Markdown table; never asserts.
 
-use quadnmpc_nmpc::{InputCostRef, Nmpc, NmpcSettings};
+use quadnmpc_nmpc::{HessianApprox, InputCostRef, Nmpc, NmpcSettings};
 use quadnmpc_plant::sim::{simulate, ControlInfo, Controller, SimConfig};
 use quadnmpc_plant::{
     AttitudeRef, Disturbance, Input, Integrator, Plant, QuadParams, Reference, State,
@@ -56,8 +56,11 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
 
 fn main() {
     let tuned = NmpcSettings::tuned();
+    let mut paper_gn = NmpcSettings::paper();
+    paper_gn.hessian = HessianApprox::GaussNewton;
     let mut rows: Vec<(String, NmpcSettings)> = vec![
         ("paper".into(), NmpcSettings::paper()),
+        ("paper, Gauss–Newton Hessian".into(), paper_gn),
         ("tuned".into(), tuned.clone()),
     ];
     let mut s = tuned.clone();

@@ -2,14 +2,15 @@
 //!
 //! `cargo run --release -p quadnmpc-nmpc --example speed [repeats]`
 //!
-//! Rows: paper / tuned × full SQP / RTI × spiral / figure-8, each a 30 s closed loop from
+//! Rows: paper / tuned × full SQP / RTI × spiral / figure-8 (plus the paper preset's full SQP with
+//! the Gauss–Newton instead of the exact Hessian), each a 30 s closed loop from
 //! X(0) = 0 on `Plant::default()`. Every run is repeated `repeats` times (default 3), the
 //! configurations interleaved so that all see the same machine load; per-step times are pooled
 //! over the repeats. Prints a Markdown table with p50/p99 per-step wall time, SQP iterations and
 //! Clarabel iterations per step, and the max error after settling (to show the solution did not
 //! change). Never asserts.
 
-use quadnmpc_nmpc::{Nmpc, NmpcSettings};
+use quadnmpc_nmpc::{HessianApprox, Nmpc, NmpcSettings};
 use quadnmpc_plant::sim::{simulate, SimConfig};
 use quadnmpc_plant::{Disturbance, Plant, QuadParams, Reference};
 
@@ -24,8 +25,11 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(3);
+    let mut paper_gn = NmpcSettings::paper();
+    paper_gn.hessian = HessianApprox::GaussNewton;
     let configs = [
         ("paper", "full", NmpcSettings::paper()),
+        ("paper", "full, Gauss–Newton", paper_gn),
         ("paper", "RTI", NmpcSettings::paper().rti()),
         ("tuned", "full", NmpcSettings::tuned()),
         ("tuned", "RTI", NmpcSettings::tuned().rti()),
