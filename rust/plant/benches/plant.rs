@@ -1,5 +1,6 @@
-//! Plant throughput: single `Plant::step`, `step_batch` at 1…16384 plants, and a serial vs
-//! parallel sweep behind `plant::DEFAULT_PARALLEL_THRESHOLD`.
+//! Plant throughput: single `Plant::step`, `step_batch` at 1…16384 plants, the lane kernel
+//! against the scalar per-plant loop it replaced, and a serial vs parallel sweep behind
+//! `plant::DEFAULT_PARALLEL_THRESHOLD`.
 //!
 //! `cargo bench -p quadnmpc-plant --bench plant -- --noplot` runs the criterion groups (short
 //! measurement times), then prints a plant-steps/s table from its own timing loop and writes it to
@@ -10,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use quadnmpc_plant::plant::DEFAULT_PARALLEL_THRESHOLD;
-use quadnmpc_plant::{Input, Plant, State, Wrench, NU, NX};
+use quadnmpc_plant::{step_substeps, Input, Plant, State, Wrench, NU, NX};
 
 const DT: f64 = 0.1;
 const BATCH_SIZES: [usize; 4] = [1, 64, 1024, 16384];
@@ -81,41 +82,60 @@ fn reset_and_step(plant: &Plant, states: &mut [f64], init: &[f64], inputs: &[f64
         .expect("finite batch");
 }
 
-/// Plant-steps/s of one timing window of about `budget` on prepared buffers.
-fn window(
-    plant: &Plant,
-    states: &mut [f64],
-    init: &[f64],
-    inputs: &[f64],
-    budget: Duration,
-) -> f64 {
+/// A batch stepping function `(states [n, 12], inputs [n, 4])`.
+type BatchFn<'a> = &'a dyn Fn(&mut [f64], &[f64]);
+
+/// The scalar loop that `step_batch` ran before the lane kernel (serial): one
+/// `integrate::step_substeps` per row, as a paired reference for the speed-up.
+fn scalar_loop(plant: &Plant, states: &mut [f64], inputs: &[f64]) {
+    for (x, u) in states.chunks_exact_mut(NX).zip(inputs.chunks_exact(NU)) {
+        let s = State::from_column_slice(x);
+        let u = Input::from_column_slice(u);
+        let next = step_substeps(
+            plant.integrator(),
+            plant.params(),
+            &s,
+            &u,
+            &Wrench::ZERO,
+            DT,
+            plant.substeps(),
+        );
+        x.copy_from_slice(next.as_slice());
+    }
+}
+
+/// Plant-steps/s of one timing window of about `budget` on prepared buffers (each call first
+/// restores the initial states, as [`reset_and_step`]).
+fn window(f: BatchFn, states: &mut [f64], init: &[f64], inputs: &[f64], budget: Duration) -> f64 {
     let n = init.len() / NX;
     let start = Instant::now();
     let mut reps = 0usize;
     while reps < 3 || start.elapsed() < budget {
-        reset_and_step(plant, states, init, inputs);
+        states.copy_from_slice(init);
+        f(black_box(&mut *states), inputs);
         reps += 1;
     }
     (n * reps) as f64 / start.elapsed().as_secs_f64()
 }
 
-/// Plant-steps/s of `step_batch` on `n` plants for each plant in `plants`: windows of about
-/// `budget` taken in turn (so all see the same background load), `ROUNDS` rounds. Returns, per
-/// plant, the best window (least disturbed estimate) and the paired ratios to the first plant.
-fn compare(plants: &[&Plant], n: usize, budget: Duration) -> (Vec<f64>, Vec<Vec<f64>>) {
+/// Plant-steps/s of each function in `fns` on `n` plants: windows of about `budget` taken in
+/// turn (so all see the same background load), `ROUNDS` rounds. Returns, per function, the best
+/// window (least disturbed estimate) and the paired ratios to the first function.
+fn compare_fns(fns: &[BatchFn], n: usize, budget: Duration) -> (Vec<f64>, Vec<Vec<f64>>) {
     let (init, inputs) = buffers(n);
     let mut states = init.clone();
-    for p in plants {
+    for f in fns {
         for _ in 0..3 {
-            reset_and_step(p, &mut states, &init, &inputs); // warm-up (rayon pool, caches)
+            states.copy_from_slice(&init);
+            f(&mut states, &inputs); // warm-up (rayon pool, caches)
         }
     }
-    let mut best = vec![0.0f64; plants.len()];
-    let mut ratios = vec![Vec::new(); plants.len()];
+    let mut best = vec![0.0f64; fns.len()];
+    let mut ratios = vec![Vec::new(); fns.len()];
     for _ in 0..ROUNDS {
-        let rates: Vec<f64> = plants
+        let rates: Vec<f64> = fns
             .iter()
-            .map(|p| window(p, &mut states, &init, &inputs, budget))
+            .map(|f| window(*f, &mut states, &init, &inputs, budget))
             .collect();
         for (i, r) in rates.iter().enumerate() {
             best[i] = best[i].max(*r);
@@ -123,6 +143,18 @@ fn compare(plants: &[&Plant], n: usize, budget: Duration) -> (Vec<f64>, Vec<Vec<
         }
     }
     (best, ratios)
+}
+
+/// [`compare_fns`] for `step_batch` of each plant.
+fn compare(plants: &[&Plant], n: usize, budget: Duration) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let fns: Vec<_> = plants
+        .iter()
+        .map(|p| {
+            move |s: &mut [f64], u: &[f64]| p.step_batch(s, u, None, DT).expect("finite batch")
+        })
+        .collect();
+    let refs: Vec<BatchFn> = fns.iter().map(|f| f as BatchFn).collect();
+    compare_fns(&refs, n, budget)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -176,6 +208,25 @@ fn summary() {
         println!("| {n} | {s:.3e} |");
         batch.push(serde_json::json!({"n": n, "steps_per_s": s}));
     }
+    println!("\n| n | scalar loop (before) [steps/s] | lane kernel, serial [steps/s] | best ratio | median paired ratio |");
+    println!("|---|---|---|---|---|");
+    let mut kernel = Vec::new();
+    let lanes = |s: &mut [f64], u: &[f64]| serial.step_batch(s, u, None, DT).expect("finite");
+    let scalar = |s: &mut [f64], u: &[f64]| scalar_loop(&serial, s, u);
+    for n in BATCH_SIZES {
+        let (best, mut ratios) = compare_fns(&[&scalar, &lanes], n, budget);
+        let med = median(&mut ratios[1]);
+        println!(
+            "| {n} | {:.3e} | {:.3e} | {:.2} | {med:.2} |",
+            best[0],
+            best[1],
+            best[1] / best[0]
+        );
+        kernel.push(serde_json::json!({
+            "n": n, "scalar_loop_steps_per_s": best[0], "lane_kernel_steps_per_s": best[1],
+            "speedup_best": best[1] / best[0], "speedup_median_paired": med
+        }));
+    }
     println!("\n| n | serial best [steps/s] | parallel best [steps/s] | best ratio | median paired ratio |");
     println!("|---|---|---|---|---|");
     let mut sweep = Vec::new();
@@ -199,6 +250,7 @@ fn summary() {
         "timing": "5 rounds of 60 ms windows per configuration, serial and parallel in turn; best window and median paired ratio (shared machine)",
         "single_step_ns": single_ns,
         "step_batch": batch,
+        "lane_kernel_vs_scalar_loop": kernel,
         "threshold_sweep": sweep,
     });
     let path = concat!(

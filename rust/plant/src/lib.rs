@@ -24,6 +24,7 @@ pub mod pid;
 pub mod plant;
 pub mod reference;
 pub mod sim;
+pub mod simd;
 
 pub use disturbance::Disturbance;
 pub use dynamics::{

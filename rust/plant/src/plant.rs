@@ -5,8 +5,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{Input, State, Wrench, NU, NX};
 use crate::error::{ensure_finite, PlantError, Result};
-use crate::integrate::{step_substeps, Integrator};
+use crate::integrate::Integrator;
 use crate::params::QuadParams;
+use crate::simd::{Stepper, LANES};
 
 /// Default number of RK4 substeps per control period.
 ///
@@ -118,10 +119,27 @@ impl Plant {
         self.integrator
     }
 
+    /// The lane kernel's settings for a call of period `dt` [s].
+    fn stepper(&self, dt: f64) -> Stepper<'_> {
+        Stepper {
+            method: self.integrator,
+            params: &self.params,
+            substeps: self.substeps,
+            dt,
+        }
+    }
+
     /// Advance one state by `dt` [s] with `u` and `w` held (no validation: the hot path).
+    ///
+    /// Runs the lane kernel of [`crate::simd`] with one used lane, so it agrees bit for bit with
+    /// [`Plant::step_batch`]; it agrees with the scalar [`crate::integrate::step_substeps`] to
+    /// about 1e-15 relative (`tests/simd_kernel.rs`).
     #[inline]
     pub fn step(&self, x: &State, u: &Input, dt: f64, w: &Wrench) -> State {
-        step_substeps(self.integrator, &self.params, x, u, w, dt, self.substeps)
+        let mut s: [f64; NX] = (*x).into();
+        let u: [f64; NU] = (*u).into();
+        self.stepper(dt).one(&mut s, &u, w);
+        State::from(s)
     }
 
     /// Advance `n` plants in place by `dt` [s].
@@ -166,35 +184,26 @@ impl Plant {
         if let Some(f) = forces {
             ensure_finite("force", f)?;
         }
-        let kernel = |(i, x): (usize, &mut [f64])| {
-            let s = State::from_column_slice(x);
-            let u = Input::from_column_slice(&inputs[i * NU..(i + 1) * NU]);
-            let w = match forces {
-                Some(f) => {
-                    Wrench::from_force(nalgebra::Vector3::from_column_slice(&f[i * 3..i * 3 + 3]))
-                }
-                None => Wrench::ZERO,
-            };
-            let next = self.step(&s, &u, dt, &w);
-            x.copy_from_slice(next.as_slice());
-        };
+        let stepper = self.stepper(dt);
         if n >= self.parallel_threshold {
             // About four chunks per thread (load balance on a shared machine), at least
-            // `MIN_CHUNK` plants each (rayon's per-task overhead is ~1 µs, a plant ~0.7 µs).
+            // `MIN_CHUNK` plants each (rayon's per-task overhead is ~1 µs), a whole number of
+            // lane groups so that only the last chunk has padded lanes.
             let chunk = n
                 .div_ceil(4 * rayon::current_num_threads().max(1))
-                .max(MIN_CHUNK);
+                .max(MIN_CHUNK)
+                .next_multiple_of(LANES);
             states
                 .par_chunks_mut(NX * chunk)
                 .enumerate()
                 .for_each(|(c, block)| {
-                    block
-                        .chunks_exact_mut(NX)
-                        .enumerate()
-                        .for_each(|(j, x)| kernel((c * chunk + j, x)));
+                    let (i0, m) = (c * chunk, block.len() / NX);
+                    let u = &inputs[i0 * NU..(i0 + m) * NU];
+                    let f = forces.map(|f| &f[i0 * 3..(i0 + m) * 3]);
+                    stepper.rows(block, u, f);
                 });
         } else {
-            states.chunks_exact_mut(NX).enumerate().for_each(kernel);
+            stepper.rows(states, inputs, forces);
         }
         Ok(())
     }

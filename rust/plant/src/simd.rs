@@ -1,0 +1,354 @@
+//! Lane-parallel integrator behind [`Plant::step`](crate::Plant::step) and
+//! [`Plant::step_batch`](crate::Plant::step_batch): [`LANES`] = 4 plants stepped at once with
+//! `wide::f64x4`.
+//!
+//! # How lanes work
+//!
+//! A [`Block`] holds [`LANES`] plants in structure-of-arrays form: entry `i` of the state is one
+//! `f64x4` whose lane `j` is state `i` of plant `j` (likewise the held input, force and torque).
+//! The batch stepper gathers up to [`LANES`] rows of a row-major `[n, 12]` batch into a block,
+//! runs [`Block::step`] (the RK4/Euler arithmetic of [`crate::integrate::step_substeps`], lane by
+//! lane) and scatters the lanes back. A short last group is padded by repeating its last plant
+//! (finite, and discarded). A single [`Plant::step`](crate::Plant::step) is one block with one
+//! used lane.
+//!
+//! # Sines and cosines
+//!
+//! Each dynamics evaluation needs `sin`/`cos` of `φ, θ, ψ`, which dominated the scalar kernel.
+//! Here they are computed in full (`wide`'s vectorised `sin_cos`) only once per call; every later
+//! stage point and substep gets them by angle addition from the substep's start,
+//! `sin(a + δ) = sin a cos δ + cos a sin δ`, with `sin δ`, `cos δ` from short Taylor series of the
+//! (small) increment `δ` [rad]. Lanes whose increment exceeds [`SMALL_ANGLE`] take a full
+//! `sin_cos` instead.
+//!
+//! Every operation is lane-wise IEEE arithmetic, so a plant's result does not depend on its lane,
+//! its neighbours or how a batch is split: batch and single stepping, serial and parallel, agree
+//! bit for bit. They do **not** agree bit for bit with the scalar
+//! [`crate::integrate::step_substeps`] (which uses `std`'s `sin_cos`); `tests/simd_kernel.rs`
+//! bounds the difference (largest relative deviation over one 0.1 s step measured ≈ 3e-15, asserted
+//! ≤ 1e-12).
+//!
+//! Speed: `cargo bench -p quadnmpc-plant --bench plant -- --noplot` prints the lane kernel
+//! against the scalar per-plant loop it replaced (`benchmarks/plant_threshold.md`).
+
+use wide::f64x4;
+
+use crate::dynamics::{
+    Wrench, NU, NX, PHI, PHI_DOT, PSI, PSI_DOT, THETA, THETA_DOT, X, X_DOT, Y, Y_DOT, Z, Z_DOT,
+};
+use crate::integrate::Integrator;
+use crate::params::QuadParams;
+
+/// Plants per block (lanes of `f64x4`).
+pub const LANES: usize = 4;
+
+/// Model constants, derived from [`QuadParams`] exactly as [`crate::dynamics::dynamics`] derives
+/// them, splatted across lanes.
+#[derive(Debug, Clone, Copy)]
+struct Coeffs {
+    /// `α` [N·s²/rad²].
+    thrust: f64x4,
+    /// `Lα` [N·m·s²/rad²].
+    arm_thrust: f64x4,
+    /// `β` [N·m·s²/rad²].
+    drag: f64x4,
+    /// `1/m` [1/kg].
+    inv_m: f64x4,
+    /// `g` [m/s²].
+    gravity: f64x4,
+    /// `I_x, I_y, I_z` [kg·m²].
+    ixx: f64x4,
+    iyy: f64x4,
+    izz: f64x4,
+    /// `I_y − I_z, I_z − I_x, I_x − I_y` [kg·m²].
+    iyy_izz: f64x4,
+    izz_ixx: f64x4,
+    ixx_iyy: f64x4,
+}
+
+impl Coeffs {
+    fn new(p: &QuadParams) -> Self {
+        let s = f64x4::splat;
+        Self {
+            thrust: s(p.thrust_coeff),
+            arm_thrust: s(p.arm_length * p.thrust_coeff),
+            drag: s(p.drag_coeff),
+            inv_m: s(1.0 / p.mass),
+            gravity: s(p.gravity),
+            ixx: s(p.ixx),
+            iyy: s(p.iyy),
+            izz: s(p.izz),
+            iyy_izz: s(p.iyy - p.izz),
+            izz_ixx: s(p.izz - p.ixx),
+            ixx_iyy: s(p.ixx - p.iyy),
+        }
+    }
+}
+
+/// [`LANES`] plants in structure-of-arrays form (see the [module docs](self)).
+#[derive(Debug, Clone, Copy)]
+pub struct Block {
+    /// State `[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]` per lane ([m], [rad], [m/s], [rad/s]).
+    pub x: [f64x4; NX],
+    /// Held input `[w₁², w₂², w₃², w₄²]` per lane [rad²/s²].
+    pub u: [f64x4; NU],
+    /// Held external force per lane, inertial frame, z up [N].
+    pub force: [f64x4; 3],
+    /// Held external torque per lane, body axes [N·m].
+    pub torque: [f64x4; 3],
+}
+
+impl Default for Block {
+    fn default() -> Self {
+        let z = f64x4::ZERO;
+        Self {
+            x: [z; NX],
+            u: [z; NU],
+            force: [z; 3],
+            torque: [z; 3],
+        }
+    }
+}
+
+/// Thrust [N] and moments [N·m] of the held inputs plus the external wrench, per lane: the
+/// right-hand-side terms that do not change within a step.
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    fz: f64x4,
+    mx: f64x4,
+    my: f64x4,
+    mz: f64x4,
+    force: [f64x4; 3],
+    torque: [f64x4; 3],
+}
+
+/// Sines and cosines of the three Euler angles `φ, θ, ψ` of a stage point, per lane.
+#[derive(Debug, Clone, Copy)]
+struct Trig {
+    sin: [f64x4; 3],
+    cos: [f64x4; 3],
+}
+
+/// `sin δ`, `cos δ` by their Taylor series to `δ¹¹` and `δ¹²`: the truncation error is below
+/// `|δ|¹³/13! ≈ 2e-18` for `|δ| ≤` [`SMALL_ANGLE`].
+#[inline(always)]
+fn small_sin_cos(d: f64x4) -> (f64x4, f64x4) {
+    let s = f64x4::splat;
+    let d2 = d * d;
+    let sp = s(-1.0 / 39_916_800.0);
+    let sp = d2 * sp + s(1.0 / 362_880.0);
+    let sp = d2 * sp + s(-1.0 / 5040.0);
+    let sp = d2 * sp + s(1.0 / 120.0);
+    let sp = d2 * sp + s(-1.0 / 6.0);
+    let sin = d + d * (d2 * sp);
+    let cp = s(1.0 / 479_001_600.0);
+    let cp = d2 * cp + s(-1.0 / 3_628_800.0);
+    let cp = d2 * cp + s(1.0 / 40_320.0);
+    let cp = d2 * cp + s(-1.0 / 720.0);
+    let cp = d2 * cp + s(1.0 / 24.0);
+    let cp = d2 * cp + s(-0.5);
+    let cos = s(1.0) + d2 * cp;
+    (sin, cos)
+}
+
+/// Largest angle increment [rad] handled by the angle-addition update of [`Trig::advance`];
+/// larger ones (body rates above ~20 rad/s at the default substep) take a full `sin_cos`.
+const SMALL_ANGLE: f64 = 0.25;
+
+impl Trig {
+    /// Full `sin_cos` of the angles of `x` (`wide`'s vectorised Cephes polynomials).
+    #[inline(always)]
+    fn of(x: &[f64x4; NX]) -> Self {
+        let (s0, c0) = x[PHI].sin_cos();
+        let (s1, c1) = x[THETA].sin_cos();
+        let (s2, c2) = x[PSI].sin_cos();
+        Self {
+            sin: [s0, s1, s2],
+            cos: [c0, c1, c2],
+        }
+    }
+
+    /// The sines and cosines at the angles of `to`, given these at the angles of `from`, by
+    /// angle addition with the increments `δ = to − from`. Lanes with `|δ| >` [`SMALL_ANGLE`]
+    /// (only those, so a lane never depends on its neighbours) get a full `sin_cos` instead.
+    #[inline(always)]
+    fn advance(&self, from: &[f64x4; NX], to: &[f64x4; NX]) -> Self {
+        let mut out = *self;
+        let mut big = f64x4::ZERO;
+        for k in 0..3 {
+            let d = to[PHI + k] - from[PHI + k];
+            let (sd, cd) = small_sin_cos(d);
+            out.sin[k] = self.sin[k] * cd + self.cos[k] * sd;
+            out.cos[k] = self.cos[k] * cd - self.sin[k] * sd;
+            big |= d.abs().simd_gt(f64x4::splat(SMALL_ANGLE));
+        }
+        if big.any() {
+            let full = Self::of(to);
+            for k in 0..3 {
+                out.sin[k] = big.select(full.sin[k], out.sin[k]);
+                out.cos[k] = big.select(full.cos[k], out.cos[k]);
+            }
+        }
+        out
+    }
+}
+
+/// `Ẋ = f(X, U, w)` for all lanes: the same operations, in the same order, as
+/// [`crate::dynamics::dynamics`], with the sines and cosines of the angles of `x` given.
+#[inline(always)]
+fn dynamics(c: &Coeffs, x: &[f64x4; NX], t: &Trig, h: &Held) -> [f64x4; NX] {
+    let [sphi, sth, spsi] = t.sin;
+    let [cphi, cth, cpsi] = t.cos;
+    let cs = cphi * sth;
+    let d0 = cs * cpsi + sphi * spsi;
+    let d1 = cs * spsi - sphi * cpsi;
+    let d2 = cphi * cth;
+    let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
+    let mut out = [f64x4::ZERO; NX];
+    out[X] = x[X_DOT];
+    out[Y] = x[Y_DOT];
+    out[Z] = x[Z_DOT];
+    out[PHI] = pd;
+    out[THETA] = qd;
+    out[PSI] = rd;
+    out[X_DOT] = (d0 * h.fz + h.force[0]) * c.inv_m;
+    out[Y_DOT] = (d1 * h.fz + h.force[1]) * c.inv_m;
+    out[Z_DOT] = (d2 * h.fz + h.force[2]) * c.inv_m - c.gravity;
+    out[PHI_DOT] = (qd * rd * c.iyy_izz + h.mx + h.torque[0]) / c.ixx;
+    out[THETA_DOT] = (pd * rd * c.izz_ixx + h.my + h.torque[1]) / c.iyy;
+    out[PSI_DOT] = (pd * qd * c.ixx_iyy + h.mz + h.torque[2]) / c.izz;
+    out
+}
+
+/// `x + k·s`, entry by entry.
+#[inline(always)]
+fn axpy(x: &[f64x4; NX], k: &[f64x4; NX], s: f64x4) -> [f64x4; NX] {
+    std::array::from_fn(|i| x[i] + k[i] * s)
+}
+
+impl Block {
+    /// Advance every lane by `dt` [s] in `substeps` steps of `method` (`substeps = 0` is treated
+    /// as 1), input and wrench held: lane-wise the arithmetic of
+    /// [`crate::integrate::step_substeps`].
+    ///
+    /// ```
+    /// use quadnmpc_plant::simd::Block;
+    /// use quadnmpc_plant::{step_substeps, Input, Integrator, QuadParams, State, Wrench};
+    /// let p = QuadParams::default();
+    /// let mut b = Block::default();
+    /// b.x[3] = wide::f64x4::new([0.1, 0.2, -0.3, 0.4]); // roll φ [rad] of lanes 0..4
+    /// b.u = [wide::f64x4::splat(p.hover_input() + 0.5); 4];
+    /// b.step(Integrator::Rk4, &p, 0.1, 8);
+    /// let mut x0 = State::zeros();
+    /// x0[3] = 0.2;
+    /// let u = Input::repeat(p.hover_input() + 0.5);
+    /// let scalar = step_substeps(Integrator::Rk4, &p, &x0, &u, &Wrench::ZERO, 0.1, 8);
+    /// for i in 0..12 {
+    ///     approx::assert_relative_eq!(b.x[i].to_array()[1], scalar[i], max_relative = 1e-12,
+    ///         epsilon = 1e-15);
+    /// }
+    /// ```
+    pub fn step(&mut self, method: Integrator, p: &QuadParams, dt: f64, substeps: usize) {
+        let c = Coeffs::new(p);
+        let u = &self.u;
+        // `thrust_and_moments`, once per call (it does not change within the step).
+        let held = Held {
+            fz: c.thrust * (u[0] + u[1] + u[2] + u[3]),
+            mx: c.arm_thrust * (u[3] - u[1]),
+            my: c.arm_thrust * (u[0] - u[2]),
+            mz: c.drag * (u[0] - u[1] + u[2] - u[3]),
+            force: self.force,
+            torque: self.torque,
+        };
+        let n = substeps.max(1);
+        let h = dt / n as f64;
+        let hv = f64x4::splat(h);
+        let half = f64x4::splat(0.5 * h);
+        let sixth = f64x4::splat(h / 6.0);
+        let two = f64x4::splat(2.0);
+        let mut x = self.x;
+        let mut t = Trig::of(&x);
+        for sub in 0..n {
+            let next = match method {
+                Integrator::Euler => axpy(&x, &dynamics(&c, &x, &t, &held), hv),
+                Integrator::Rk4 => {
+                    let k1 = dynamics(&c, &x, &t, &held);
+                    let x2 = axpy(&x, &k1, half);
+                    let k2 = dynamics(&c, &x2, &t.advance(&x, &x2), &held);
+                    let x3 = axpy(&x, &k2, half);
+                    let k3 = dynamics(&c, &x3, &t.advance(&x, &x3), &held);
+                    let x4 = axpy(&x, &k3, hv);
+                    let k4 = dynamics(&c, &x4, &t.advance(&x, &x4), &held);
+                    std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * two + k4[i]) * sixth)
+                }
+            };
+            if sub + 1 < n {
+                t = t.advance(&x, &next);
+            }
+            x = next;
+        }
+        self.x = x;
+    }
+}
+
+/// The integration settings of one call: method, parameters, substeps and period `dt` [s].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Stepper<'a> {
+    /// Integration method of each substep.
+    pub method: Integrator,
+    /// Physical parameters.
+    pub params: &'a QuadParams,
+    /// Substeps per call (0 is treated as 1).
+    pub substeps: usize,
+    /// Control period [s].
+    pub dt: f64,
+}
+
+impl Stepper<'_> {
+    /// Step up to [`LANES`] plants stored as rows: `states` `[m, 12]`, `inputs` `[m, 4]`,
+    /// `forces` `[m, 3]` inertial force [N] (or none), `m ≤ LANES`; `torque` [N·m] is applied to
+    /// every plant. Unused lanes are padded with zeros.
+    fn group(&self, states: &mut [f64], inputs: &[f64], forces: Option<&[f64]>, torque: [f64; 3]) {
+        let m = states.len() / NX;
+        debug_assert!(m <= LANES && inputs.len() == m * NU);
+        // Unused lanes repeat the last plant (finite, and discarded).
+        let gather = |src: &[f64], width: usize, i: usize| {
+            f64x4::new(std::array::from_fn(|j| src[j.min(m - 1) * width + i]))
+        };
+        let mut b = Block {
+            x: std::array::from_fn(|i| gather(states, NX, i)),
+            u: std::array::from_fn(|i| gather(inputs, NU, i)),
+            force: match forces {
+                Some(f) => std::array::from_fn(|i| gather(f, 3, i)),
+                None => [f64x4::ZERO; 3],
+            },
+            torque: torque.map(f64x4::splat),
+        };
+        b.step(self.method, self.params, self.dt, self.substeps);
+        for (i, v) in b.x.iter().enumerate() {
+            let a = v.to_array();
+            for (j, row) in states.chunks_exact_mut(NX).enumerate() {
+                row[i] = a[j];
+            }
+        }
+    }
+
+    /// Step `n` plants stored as rows (`states` `[n, 12]`, `inputs` `[n, 4]`, `forces` `[n, 3]`
+    /// [N] or none) in groups of [`LANES`], on the calling thread.
+    pub(crate) fn rows(&self, states: &mut [f64], inputs: &[f64], forces: Option<&[f64]>) {
+        for (g, rows) in states.chunks_mut(NX * LANES).enumerate() {
+            let m = rows.len() / NX;
+            let i0 = g * LANES;
+            let u = &inputs[i0 * NU..(i0 + m) * NU];
+            let f = forces.map(|f| &f[i0 * 3..(i0 + m) * 3]);
+            self.group(rows, u, f, [0.0; 3]);
+        }
+    }
+
+    /// A single plant as one used lane of a [`Block`] (the other lanes are zero).
+    pub(crate) fn one(&self, x: &mut [f64; NX], u: &[f64; NU], w: &Wrench) {
+        let force = [w.force[0], w.force[1], w.force[2]];
+        let torque = [w.torque[0], w.torque[1], w.torque[2]];
+        self.group(x, u, Some(&force), torque);
+    }
+}
