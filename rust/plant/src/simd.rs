@@ -8,9 +8,10 @@
 //! `f64x4` whose lane `j` is state `i` of plant `j` (likewise the held input, force and torque).
 //! The batch stepper gathers up to [`LANES`] rows of a row-major `[n, 12]` batch into a block,
 //! runs [`Block::step`] (the RK4/Euler arithmetic of [`crate::integrate::step_substeps`], lane by
-//! lane) and scatters the lanes back. A short last group is padded by repeating its last plant
-//! (finite, and discarded). A single [`Plant::step`](crate::Plant::step) is one block with one
-//! used lane.
+//! lane) and scatters the lanes back. A last group of three plants is padded by repeating its
+//! last plant (finite, and discarded); a last group of one or two plants, and a single
+//! [`Plant::step`](crate::Plant::step), run the same kernel on `f64x2` lanes (see [`Lane`]), at
+//! half the work of a padded `f64x4`.
 //!
 //! # Sines and cosines
 //!
@@ -22,16 +23,19 @@
 //! `sin_cos` instead.
 //!
 //! Every operation is lane-wise IEEE arithmetic, so a plant's result does not depend on its lane,
-//! its neighbours or how a batch is split: batch and single stepping, serial and parallel, agree
-//! bit for bit. They do **not** agree bit for bit with the scalar
-//! [`crate::integrate::step_substeps`] (which uses `std`'s `sin_cos`); `tests/simd_kernel.rs`
-//! bounds the difference (largest relative deviation over one 0.1 s step measured ≈ 3e-15, asserted
-//! ≤ 1e-12).
+//! its neighbours, the lane width or how a batch is split: batch and single stepping, serial and
+//! parallel, agree bit for bit. They do **not** agree bit for bit with the scalar
+//! [`crate::integrate::step_substeps`] (`std`'s `sin`/`cos` at every stage); `tests/simd_kernel.rs`
+//! bounds the difference: over one 0.1 s step (8 substeps) the largest deviation per entry,
+//! relative to `max(|x|, 1)`, measured 1.0e-15 (RK4 and Euler, angles up to ±50 rad, rates up
+//! to ±60 rad/s), asserted ≤ 1e-12.
 //!
 //! Speed: `cargo bench -p quadnmpc-plant --bench plant -- --noplot` prints the lane kernel
 //! against the scalar per-plant loop it replaced (`benchmarks/plant_threshold.md`).
 
-use wide::f64x4;
+use std::ops::{Add, BitOr, Div, Mul, Sub};
+
+use wide::{f64x2, f64x4};
 
 use crate::dynamics::{
     Wrench, NU, NX, PHI, PHI_DOT, PSI, PSI_DOT, THETA, THETA_DOT, X, X_DOT, Y, Y_DOT, Z, Z_DOT,
@@ -42,33 +46,95 @@ use crate::params::QuadParams;
 /// Plants per block (lanes of `f64x4`).
 pub const LANES: usize = 4;
 
+/// A vector of `f64` lanes, lane-wise IEEE arithmetic. Implemented by `wide::f64x4` (batches)
+/// and `wide::f64x2` (a single [`Plant::step`](crate::Plant::step): half the work of a padded
+/// `f64x4`). Both run the same operations per lane, `sin_cos` included (`wide` uses one
+/// algorithm for both widths), so a plant's result does not depend on the width.
+pub trait Lane:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + BitOr<Output = Self>
+{
+    /// All lanes zero.
+    const ZERO: Self;
+    /// All lanes `v`.
+    fn splat(v: f64) -> Self;
+    /// `(sin, cos)` per lane [rad → 1].
+    fn sin_cos(self) -> (Self, Self);
+    /// `|v|` per lane.
+    fn abs(self) -> Self;
+    /// Mask (all bits set) where `self > other`.
+    fn gt(self, other: Self) -> Self;
+    /// `t` where the mask `self` is set, else `f`.
+    fn select(self, t: Self, f: Self) -> Self;
+    /// True if any lane of the mask is set.
+    fn any(self) -> bool;
+}
+
+macro_rules! impl_lane {
+    ($t:ty) => {
+        impl Lane for $t {
+            const ZERO: Self = <$t>::ZERO;
+            #[inline(always)]
+            fn splat(v: f64) -> Self {
+                <$t>::splat(v)
+            }
+            #[inline(always)]
+            fn sin_cos(self) -> (Self, Self) {
+                <$t>::sin_cos(self)
+            }
+            #[inline(always)]
+            fn abs(self) -> Self {
+                <$t>::abs(self)
+            }
+            #[inline(always)]
+            fn gt(self, other: Self) -> Self {
+                <$t>::simd_gt(self, other)
+            }
+            #[inline(always)]
+            fn select(self, t: Self, f: Self) -> Self {
+                <$t>::select(self, t, f)
+            }
+            #[inline(always)]
+            fn any(self) -> bool {
+                <$t>::any(self)
+            }
+        }
+    };
+}
+impl_lane!(f64x4);
+impl_lane!(f64x2);
+
 /// Model constants, derived from [`QuadParams`] exactly as [`crate::dynamics::dynamics`] derives
 /// them, splatted across lanes.
 #[derive(Debug, Clone, Copy)]
-struct Coeffs {
+struct Coeffs<L> {
     /// `α` [N·s²/rad²].
-    thrust: f64x4,
+    thrust: L,
     /// `Lα` [N·m·s²/rad²].
-    arm_thrust: f64x4,
+    arm_thrust: L,
     /// `β` [N·m·s²/rad²].
-    drag: f64x4,
+    drag: L,
     /// `1/m` [1/kg].
-    inv_m: f64x4,
+    inv_m: L,
     /// `g` [m/s²].
-    gravity: f64x4,
+    gravity: L,
     /// `I_x, I_y, I_z` [kg·m²].
-    ixx: f64x4,
-    iyy: f64x4,
-    izz: f64x4,
+    ixx: L,
+    iyy: L,
+    izz: L,
     /// `I_y − I_z, I_z − I_x, I_x − I_y` [kg·m²].
-    iyy_izz: f64x4,
-    izz_ixx: f64x4,
-    ixx_iyy: f64x4,
+    iyy_izz: L,
+    izz_ixx: L,
+    ixx_iyy: L,
 }
 
-impl Coeffs {
+impl<L: Lane> Coeffs<L> {
     fn new(p: &QuadParams) -> Self {
-        let s = f64x4::splat;
+        let s = L::splat;
         Self {
             thrust: s(p.thrust_coeff),
             arm_thrust: s(p.arm_length * p.thrust_coeff),
@@ -113,37 +179,33 @@ impl Default for Block {
 /// Thrust [N] and moments [N·m] of the held inputs plus the external wrench, per lane: the
 /// right-hand-side terms that do not change within a step.
 #[derive(Debug, Clone, Copy)]
-struct Held {
-    fz: f64x4,
-    mx: f64x4,
-    my: f64x4,
-    mz: f64x4,
-    force: [f64x4; 3],
-    torque: [f64x4; 3],
+struct Held<L> {
+    fz: L,
+    mx: L,
+    my: L,
+    mz: L,
+    force: [L; 3],
+    torque: [L; 3],
 }
 
 /// Sines and cosines of the three Euler angles `φ, θ, ψ` of a stage point, per lane.
 #[derive(Debug, Clone, Copy)]
-struct Trig {
-    sin: [f64x4; 3],
-    cos: [f64x4; 3],
+struct Trig<L> {
+    sin: [L; 3],
+    cos: [L; 3],
 }
 
-/// `sin δ`, `cos δ` by their Taylor series to `δ¹¹` and `δ¹²`: the truncation error is below
-/// `|δ|¹³/13! ≈ 2e-18` for `|δ| ≤` [`SMALL_ANGLE`].
+/// `sin δ`, `cos δ` by their Taylor series to `δ⁷` and `δ⁸`: the truncation error is below
+/// `|δ|⁹/9! ≈ 2e-17` for `|δ| ≤` [`SMALL_ANGLE`].
 #[inline(always)]
-fn small_sin_cos(d: f64x4) -> (f64x4, f64x4) {
-    let s = f64x4::splat;
+fn small_sin_cos<L: Lane>(d: L) -> (L, L) {
+    let s = L::splat;
     let d2 = d * d;
-    let sp = s(-1.0 / 39_916_800.0);
-    let sp = d2 * sp + s(1.0 / 362_880.0);
-    let sp = d2 * sp + s(-1.0 / 5040.0);
+    let sp = s(-1.0 / 5040.0);
     let sp = d2 * sp + s(1.0 / 120.0);
     let sp = d2 * sp + s(-1.0 / 6.0);
     let sin = d + d * (d2 * sp);
-    let cp = s(1.0 / 479_001_600.0);
-    let cp = d2 * cp + s(-1.0 / 3_628_800.0);
-    let cp = d2 * cp + s(1.0 / 40_320.0);
+    let cp = s(1.0 / 40_320.0);
     let cp = d2 * cp + s(-1.0 / 720.0);
     let cp = d2 * cp + s(1.0 / 24.0);
     let cp = d2 * cp + s(-0.5);
@@ -151,14 +213,15 @@ fn small_sin_cos(d: f64x4) -> (f64x4, f64x4) {
     (sin, cos)
 }
 
-/// Largest angle increment [rad] handled by the angle-addition update of [`Trig::advance`];
-/// larger ones (body rates above ~20 rad/s at the default substep) take a full `sin_cos`.
-const SMALL_ANGLE: f64 = 0.25;
+/// Largest angle increment [rad] handled by the angle-addition update of [`Trig::advance`]
+/// (body rates up to 10 rad/s within a stage, 5 rad/s over a substep at the default 12.5 ms);
+/// larger ones take a full `sin_cos`.
+pub const SMALL_ANGLE: f64 = 0.0625;
 
-impl Trig {
+impl<L: Lane> Trig<L> {
     /// Full `sin_cos` of the angles of `x` (`wide`'s vectorised Cephes polynomials).
     #[inline(always)]
-    fn of(x: &[f64x4; NX]) -> Self {
+    fn of(x: &[L; NX]) -> Self {
         let (s0, c0) = x[PHI].sin_cos();
         let (s1, c1) = x[THETA].sin_cos();
         let (s2, c2) = x[PSI].sin_cos();
@@ -172,15 +235,15 @@ impl Trig {
     /// angle addition with the increments `δ = to − from`. Lanes with `|δ| >` [`SMALL_ANGLE`]
     /// (only those, so a lane never depends on its neighbours) get a full `sin_cos` instead.
     #[inline(always)]
-    fn advance(&self, from: &[f64x4; NX], to: &[f64x4; NX]) -> Self {
+    fn advance(&self, from: &[L; NX], to: &[L; NX]) -> Self {
         let mut out = *self;
-        let mut big = f64x4::ZERO;
+        let mut big = L::ZERO;
         for k in 0..3 {
             let d = to[PHI + k] - from[PHI + k];
             let (sd, cd) = small_sin_cos(d);
             out.sin[k] = self.sin[k] * cd + self.cos[k] * sd;
             out.cos[k] = self.cos[k] * cd - self.sin[k] * sd;
-            big |= d.abs().simd_gt(f64x4::splat(SMALL_ANGLE));
+            big = big | d.abs().gt(L::splat(SMALL_ANGLE));
         }
         if big.any() {
             let full = Self::of(to);
@@ -196,7 +259,7 @@ impl Trig {
 /// `Ẋ = f(X, U, w)` for all lanes: the same operations, in the same order, as
 /// [`crate::dynamics::dynamics`], with the sines and cosines of the angles of `x` given.
 #[inline(always)]
-fn dynamics(c: &Coeffs, x: &[f64x4; NX], t: &Trig, h: &Held) -> [f64x4; NX] {
+fn dynamics<L: Lane>(c: &Coeffs<L>, x: &[L; NX], t: &Trig<L>, h: &Held<L>) -> [L; NX] {
     let [sphi, sth, spsi] = t.sin;
     let [cphi, cth, cpsi] = t.cos;
     let cs = cphi * sth;
@@ -204,7 +267,7 @@ fn dynamics(c: &Coeffs, x: &[f64x4; NX], t: &Trig, h: &Held) -> [f64x4; NX] {
     let d1 = cs * spsi - sphi * cpsi;
     let d2 = cphi * cth;
     let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
-    let mut out = [f64x4::ZERO; NX];
+    let mut out = [L::ZERO; NX];
     out[X] = x[X_DOT];
     out[Y] = x[Y_DOT];
     out[Z] = x[Z_DOT];
@@ -222,7 +285,7 @@ fn dynamics(c: &Coeffs, x: &[f64x4; NX], t: &Trig, h: &Held) -> [f64x4; NX] {
 
 /// `x + k·s`, entry by entry.
 #[inline(always)]
-fn axpy(x: &[f64x4; NX], k: &[f64x4; NX], s: f64x4) -> [f64x4; NX] {
+fn axpy<L: Lane>(x: &[L; NX], k: &[L; NX], s: L) -> [L; NX] {
     std::array::from_fn(|i| x[i] + k[i] * s)
 }
 
@@ -249,45 +312,60 @@ impl Block {
     /// }
     /// ```
     pub fn step(&mut self, method: Integrator, p: &QuadParams, dt: f64, substeps: usize) {
-        let c = Coeffs::new(p);
-        let u = &self.u;
-        // `thrust_and_moments`, once per call (it does not change within the step).
-        let held = Held {
-            fz: c.thrust * (u[0] + u[1] + u[2] + u[3]),
-            mx: c.arm_thrust * (u[3] - u[1]),
-            my: c.arm_thrust * (u[0] - u[2]),
-            mz: c.drag * (u[0] - u[1] + u[2] - u[3]),
-            force: self.force,
-            torque: self.torque,
-        };
-        let n = substeps.max(1);
-        let h = dt / n as f64;
-        let hv = f64x4::splat(h);
-        let half = f64x4::splat(0.5 * h);
-        let sixth = f64x4::splat(h / 6.0);
-        let two = f64x4::splat(2.0);
-        let mut x = self.x;
-        let mut t = Trig::of(&x);
-        for sub in 0..n {
-            let next = match method {
-                Integrator::Euler => axpy(&x, &dynamics(&c, &x, &t, &held), hv),
-                Integrator::Rk4 => {
-                    let k1 = dynamics(&c, &x, &t, &held);
-                    let x2 = axpy(&x, &k1, half);
-                    let k2 = dynamics(&c, &x2, &t.advance(&x, &x2), &held);
-                    let x3 = axpy(&x, &k2, half);
-                    let k3 = dynamics(&c, &x3, &t.advance(&x, &x3), &held);
-                    let x4 = axpy(&x, &k3, hv);
-                    let k4 = dynamics(&c, &x4, &t.advance(&x, &x4), &held);
-                    std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * two + k4[i]) * sixth)
-                }
-            };
-            if sub + 1 < n {
-                t = t.advance(&x, &next);
+        let w = (self.force, self.torque);
+        integrate(method, p, dt, substeps, &mut self.x, &self.u, &w);
+    }
+}
+
+/// The lane kernel behind [`Block::step`], for any [`Lane`] width: advance `x` by `dt` [s] in
+/// `substeps` steps (0 is treated as 1) with the input `u` and the wrench `w = (force [N],
+/// torque [N·m])` held.
+#[inline(always)]
+fn integrate<L: Lane>(
+    method: Integrator,
+    p: &QuadParams,
+    dt: f64,
+    substeps: usize,
+    x: &mut [L; NX],
+    u: &[L; NU],
+    w: &([L; 3], [L; 3]),
+) {
+    let c = Coeffs::new(p);
+    // `thrust_and_moments`, once per call (it does not change within the step).
+    let held = Held {
+        fz: c.thrust * (u[0] + u[1] + u[2] + u[3]),
+        mx: c.arm_thrust * (u[3] - u[1]),
+        my: c.arm_thrust * (u[0] - u[2]),
+        mz: c.drag * (u[0] - u[1] + u[2] - u[3]),
+        force: w.0,
+        torque: w.1,
+    };
+    let n = substeps.max(1);
+    let h = dt / n as f64;
+    let hv = L::splat(h);
+    let half = L::splat(0.5 * h);
+    let sixth = L::splat(h / 6.0);
+    let two = L::splat(2.0);
+    let mut t = Trig::of(x);
+    for sub in 0..n {
+        let s = &*x;
+        let next = match method {
+            Integrator::Euler => axpy(s, &dynamics(&c, s, &t, &held), hv),
+            Integrator::Rk4 => {
+                let k1 = dynamics(&c, s, &t, &held);
+                let x2 = axpy(s, &k1, half);
+                let k2 = dynamics(&c, &x2, &t.advance(s, &x2), &held);
+                let x3 = axpy(s, &k2, half);
+                let k3 = dynamics(&c, &x3, &t.advance(s, &x3), &held);
+                let x4 = axpy(s, &k3, hv);
+                let k4 = dynamics(&c, &x4, &t.advance(s, &x4), &held);
+                std::array::from_fn(|i| s[i] + (k1[i] + (k2[i] + k3[i]) * two + k4[i]) * sixth)
             }
-            x = next;
+        };
+        if sub + 1 < n {
+            t = t.advance(s, &next);
         }
-        self.x = x;
+        *x = next;
     }
 }
 
@@ -306,11 +384,14 @@ pub(crate) struct Stepper<'a> {
 
 impl Stepper<'_> {
     /// Step up to [`LANES`] plants stored as rows: `states` `[m, 12]`, `inputs` `[m, 4]`,
-    /// `forces` `[m, 3]` inertial force [N] (or none), `m ≤ LANES`; `torque` [N·m] is applied to
-    /// every plant. Unused lanes are padded with zeros.
-    fn group(&self, states: &mut [f64], inputs: &[f64], forces: Option<&[f64]>, torque: [f64; 3]) {
+    /// `forces` `[m, 3]` inertial force [N] (or none), `m ≤ LANES`, no torque.
+    fn group(&self, states: &mut [f64], inputs: &[f64], forces: Option<&[f64]>) {
         let m = states.len() / NX;
-        debug_assert!(m <= LANES && inputs.len() == m * NU);
+        debug_assert!((1..=LANES).contains(&m) && inputs.len() == m * NU);
+        if m <= 2 {
+            self.group_narrow(states, inputs, forces);
+            return;
+        }
         // Unused lanes repeat the last plant (finite, and discarded).
         let gather = |src: &[f64], width: usize, i: usize| {
             f64x4::new(std::array::from_fn(|j| src[j.min(m - 1) * width + i]))
@@ -322,10 +403,41 @@ impl Stepper<'_> {
                 Some(f) => std::array::from_fn(|i| gather(f, 3, i)),
                 None => [f64x4::ZERO; 3],
             },
-            torque: torque.map(f64x4::splat),
+            torque: [f64x4::ZERO; 3],
         };
         b.step(self.method, self.params, self.dt, self.substeps);
         for (i, v) in b.x.iter().enumerate() {
+            let a = v.to_array();
+            for (j, row) in states.chunks_exact_mut(NX).enumerate() {
+                row[i] = a[j];
+            }
+        }
+    }
+
+    /// [`Stepper::group`] for one or two plants in `f64x2` lanes (half the work of a padded
+    /// `f64x4`, the same per-lane arithmetic).
+    fn group_narrow(&self, states: &mut [f64], inputs: &[f64], forces: Option<&[f64]>) {
+        let m = states.len() / NX;
+        let gather = |src: &[f64], width: usize, i: usize| {
+            f64x2::new(std::array::from_fn(|j| src[j.min(m - 1) * width + i]))
+        };
+        let mut x: [f64x2; NX] = std::array::from_fn(|i| gather(states, NX, i));
+        let u: [f64x2; NU] = std::array::from_fn(|i| gather(inputs, NU, i));
+        let force = match forces {
+            Some(f) => std::array::from_fn(|i| gather(f, 3, i)),
+            None => [f64x2::ZERO; 3],
+        };
+        let w = (force, [f64x2::ZERO; 3]);
+        integrate(
+            self.method,
+            self.params,
+            self.dt,
+            self.substeps,
+            &mut x,
+            &u,
+            &w,
+        );
+        for (i, v) in x.iter().enumerate() {
             let a = v.to_array();
             for (j, row) in states.chunks_exact_mut(NX).enumerate() {
                 row[i] = a[j];
@@ -341,14 +453,31 @@ impl Stepper<'_> {
             let i0 = g * LANES;
             let u = &inputs[i0 * NU..(i0 + m) * NU];
             let f = forces.map(|f| &f[i0 * 3..(i0 + m) * 3]);
-            self.group(rows, u, f, [0.0; 3]);
+            self.group(rows, u, f);
         }
     }
 
-    /// A single plant as one used lane of a [`Block`] (the other lanes are zero).
+    /// A single plant as one used lane of an `f64x2` (the same per-lane arithmetic as a
+    /// [`Block`], at half the work of a padded `f64x4`).
     pub(crate) fn one(&self, x: &mut [f64; NX], u: &[f64; NU], w: &Wrench) {
-        let force = [w.force[0], w.force[1], w.force[2]];
-        let torque = [w.torque[0], w.torque[1], w.torque[2]];
-        self.group(x, u, Some(&force), torque);
+        let s = f64x2::splat;
+        let mut xl: [f64x2; NX] = x.map(s);
+        let ul: [f64x2; NU] = u.map(s);
+        let wl = (
+            [w.force[0], w.force[1], w.force[2]].map(s),
+            [w.torque[0], w.torque[1], w.torque[2]].map(s),
+        );
+        integrate(
+            self.method,
+            self.params,
+            self.dt,
+            self.substeps,
+            &mut xl,
+            &ul,
+            &wl,
+        );
+        for (v, l) in x.iter_mut().zip(&xl) {
+            *v = l.to_array()[0];
+        }
     }
 }

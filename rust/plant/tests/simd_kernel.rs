@@ -28,12 +28,7 @@ fn xorshift(mut seed: u64) -> impl FnMut() -> f64 {
     }
 }
 
-/// A random state: positions ±5 m, angles ±`angle` rad, velocities ±3 m/s, rates ±2 rad/s.
-fn random_state(rnd: &mut impl FnMut() -> f64, angle: f64) -> State {
-    random_state_rates(rnd, angle, 2.0)
-}
-
-/// As [`random_state`] with body rates ±`rate` rad/s.
+/// A random state: positions ±5 m, angles ±`angle` rad, velocities ±3 m/s, rates ±`rate` rad/s.
 fn random_state_rates(rnd: &mut impl FnMut() -> f64, angle: f64, rate: f64) -> State {
     State::from_fn(|i, _| match i {
         0..=2 => 5.0 * rnd(),
@@ -89,7 +84,10 @@ fn lane_kernel_matches_scalar_kernel() {
 fn lanes_are_independent() {
     let p = QuadParams::default();
     let mut rnd = xorshift(7);
-    let xs: Vec<State> = (0..LANES).map(|_| random_state(&mut rnd, 1.0)).collect();
+    // Lane 1 fast enough (40 rad/s) for the full `sin_cos` fallback, the others not.
+    let xs: Vec<State> = (0..LANES)
+        .map(|j| random_state_rates(&mut rnd, 1.0, if j == 1 { 40.0 } else { 2.0 }))
+        .collect();
     let us: Vec<Input> = (0..LANES)
         .map(|_| Input::from_fn(|_, _| p.hover_input() + rnd()))
         .collect();
@@ -126,7 +124,9 @@ proptest! {
         let p = QuadParams::default();
         let plant = Plant::new(p, substeps).unwrap();
         let mut rnd = xorshift(seed | 1);
-        let mut states: Vec<f64> = (0..n).flat_map(|_| random_state(&mut rnd, 2.0).data.0[0]).collect();
+        let mut states: Vec<f64> = (0..n)
+            // Some plants fast enough (40 rad/s) for the full `sin_cos` fallback.
+            .flat_map(|i| random_state_rates(&mut rnd, 2.0, if (seed >> i) & 1 == 1 { 40.0 } else { 2.0 }).data.0[0]).collect();
         let inputs: Vec<f64> = (0..n * NU).map(|_| p.hover_input() + 2.0 * rnd()).collect();
         let forces: Vec<f64> = (0..n * 3).map(|_| rnd()).collect();
         let before = states.clone();
