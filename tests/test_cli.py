@@ -10,7 +10,8 @@ from quadnmpc import cli
 def test_bench_writes_json_and_plots(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "quadnmpc.cli", "bench", "--duration", "16",
-         "--json", str(tmp_path / "bench.json"), "--plots", str(tmp_path / "plots")],
+         "--json", str(tmp_path / "bench.json"), "--plots", str(tmp_path / "plots"),
+         "--markdown", str(tmp_path / "table.md")],
         capture_output=True,
         text=True,
         timeout=300,
@@ -20,8 +21,13 @@ def test_bench_writes_json_and_plots(tmp_path):
     data = json.loads((tmp_path / "bench.json").read_text())
     records = data["records"]
     assert {(r["controller"], r["scenario"]) for r in records} == {
-        ("pid", "spiral"), ("pid", "figure8"), ("pid", "figure8-disturbed")
+        (c, s)
+        for c in ("nmpc-paper", "nmpc-tuned", "pid")
+        for s in ("spiral", "figure8", "figure8-disturbed")
     }
+    assert all(r["bound_violations"] == 0 for r in records)
+    table = (tmp_path / "table.md").read_text().splitlines()
+    assert len(table) == 2 + len(records) and table[2].startswith("| nmpc-paper | spiral |")
     for r in records:
         assert METRIC_NAMES | {"controller", "scenario", "solve_time_p50_ms",
                                "solve_time_p99_ms"} <= set(r)
@@ -34,7 +40,7 @@ def test_bench_writes_json_and_plots(tmp_path):
 
 
 def test_registries_are_extensible():
-    assert "pid" in cli.CONTROLLERS
+    assert {"nmpc-paper", "nmpc-tuned", "pid"} <= set(cli.CONTROLLERS)
     assert set(cli.SCENARIOS) == set(cli.SEED_TABLE) == {"spiral", "figure8",
                                                           "figure8-disturbed"}
     assert cli.SEED_TABLE["figure8-disturbed"] == (0.055, 3.2, 52.1)
