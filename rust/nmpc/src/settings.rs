@@ -202,6 +202,15 @@ pub struct NmpcSettings {
     /// loops: 2.1–2.6 instead of 4.1–5.6 SQP iterations per step; the tuned preset sets
     /// `GaussNewton`, see `ABLATION.md`).
     pub hessian: HessianApprox,
+    /// Trust region on each QP's input step in solves that start from the shifted previous plan
+    /// (cold starts use the plain bounds): the QP's bounds become
+    /// `max(U_min, Ū − r) ≤ U ≤ min(U_max, Ū + r)` around the iterate `Ū`, per rotor; `None`: the
+    /// plain bounds [rad²/s²]. The converged point is unchanged (the KKT test uses the true
+    /// bounds), but Clarabel needs fewer interior-point iterations when no bound is far from the
+    /// solution (measured with U_max = 100: 9.0 → 5.9–6.7 per QP on the paper preset's spiral,
+    /// 12.8 → 9.7–10.5 on its figure-8, 4.8 → 3.5 on the tuned spiral). Default `Some(10)`;
+    /// [`NmpcSettings::rti`] sets `None`.
+    pub qp_input_step_max: Option<f64>,
     /// Backtracking line search on the ℓ1 merit `J + μ‖defects‖₁` in `Full` mode [-]. Default true.
     pub line_search: bool,
     /// Armijo sufficient-decrease constant [-]. Default 1e-4.
@@ -242,6 +251,7 @@ impl Default for NmpcSettings {
             tol_kkt: 1e-5,
             tol_step: 1e-6,
             hessian: HessianApprox::Exact,
+            qp_input_step_max: Some(10.0),
             line_search: true,
             armijo: 1e-4,
             backtrack: 0.5,
@@ -298,12 +308,14 @@ impl NmpcSettings {
 
     /// The same settings in real-time-iteration mode: one QP per step, full step, Gauss–Newton
     /// Hessian (measured on the paper preset: the exact one costs 25 % more per step for 0.4–0.8
-    /// mm less error), and Clarabel tolerances loosened to 1e-5 (measured: 5.1 instead of 6.0
+    /// mm less error), no input trust region (a single step must not be truncated: with r = 10
+    /// the tuned figure-8's transient error grows from 0.031 to 0.047 m), and Clarabel tolerances loosened to 1e-5 (measured: 5.1 instead of 6.0
     /// interior-point iterations per QP, −15 % time, identical closed-loop error on the
     /// figure-8).
     pub fn rti(mut self) -> Self {
         self.mode = SqpMode::Rti;
         self.hessian = HessianApprox::GaussNewton;
+        self.qp_input_step_max = None;
         self.qp.tol_gap_abs = 1e-5;
         self.qp.tol_gap_rel = 1e-5;
         self.qp.tol_feas = 1e-5;
@@ -359,6 +371,11 @@ impl NmpcSettings {
         }
         if !pos(self.tol_step) {
             return bad("tol_step", self.tol_step, "must be finite and > 0");
+        }
+        if let Some(r) = self.qp_input_step_max {
+            if !pos(r) {
+                return bad("qp_input_step_max", r, "must be finite and > 0");
+            }
         }
         if !(self.armijo > 0.0 && self.armijo < 0.5) {
             return bad("armijo", self.armijo, "must be in (0, 0.5)");

@@ -19,6 +19,10 @@
 //!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (forward
 //!    differences of the analytic Jacobians, on the entries where the model is nonlinear),
 //!    convexified by clipping negative eigenvalues, and `q` the matching correction;
+//!    With [`NmpcSettings::qp_input_step_max`] the QP's input bounds are intersected with a box
+//!    `|U − Ū| ≤ r` around the iterate when the solve starts from the shifted previous plan
+//!    (Clarabel's iteration count grows with the distance to far-away bounds); the KKT test uses
+//!    the true bounds;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
 //!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
 //!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;
@@ -155,6 +159,7 @@ pub struct Nmpc {
     q: Vec<f64>,
     /// Linear term passed to the QP (`q` minus the curvature term with the exact Hessian).
     q_qp: Vec<f64>,
+    b_qp: Vec<f64>,
     /// Exact Hessian: indices (into `[X_k, U_k]`) on which the dynamics are nonlinear, the first
     /// of them that is an input index, and the first off-diagonal `P` triplet of each stage.
     nl: Vec<usize>,
@@ -402,6 +407,7 @@ impl Nmpc {
             pdiag,
             q: vec![0.0; lay.nz],
             q_qp: vec![0.0; lay.nz],
+            b_qp: vec![0.0; lay.m()],
             nl,
             nl_u,
             trip_p,
@@ -793,6 +799,22 @@ impl Nmpc {
         self.p.scatter();
     }
 
+    /// `b_qp` = `b` with the input bound rows tightened to `|U − Ū| ≤ r` around the iterate `Ū`
+    /// (a box trust region; the KKT test and the merit keep the true bounds in `b`).
+    fn input_trust_region(&mut self, r: f64) {
+        self.b_qp.copy_from_slice(&self.b);
+        let rb = self.lay.meq;
+        for k in 0..self.lay.n {
+            let ou = self.lay.u(k);
+            for j in 0..NU {
+                let (upper, lower) = (rb + 2 * NU * k + j, rb + 2 * NU * k + NU + j);
+                let u = self.z[ou + j];
+                self.b_qp[upper] = self.b[upper].min(u + r);
+                self.b_qp[lower] = self.b[lower].min(r - u);
+            }
+        }
+    }
+
     /// Reset `P` to the cost Hessian (off-diagonal stage entries zero).
     fn gauss_newton_hessian(&mut self) {
         let nz = self.lay.nz;
@@ -1067,10 +1089,16 @@ impl Nmpc {
         }
 
         self.set_linear_cost();
-        match (self.settings.warm_start, self.plan_shift(t)) {
-            (true, Some(s)) if s < self.lay.n => self.shifted_start(s),
-            _ => self.cold_start(),
-        }
+        let warm = match (self.settings.warm_start, self.plan_shift(t)) {
+            (true, Some(s)) if s < self.lay.n => {
+                self.shifted_start(s);
+                true
+            }
+            _ => {
+                self.cold_start();
+                false
+            }
+        };
 
         let rti = self.settings.mode == SqpMode::Rti;
         let max_it = if rti {
@@ -1104,12 +1132,18 @@ impl Nmpc {
             if exact {
                 self.exact_hessian();
             }
+            // Only around a warm start: from hover the first steps are large.
+            let trust = self.settings.qp_input_step_max.filter(|_| warm);
+            if let Some(r) = trust {
+                self.input_trust_region(r);
+            }
             let q_qp = if exact { &self.q_qp } else { &self.q };
+            let b_qp = if trust.is_some() { &self.b_qp } else { &self.b };
             let out = self.backend.solve(
                 &self.p.csc,
                 q_qp,
                 &self.a.csc,
-                &self.b,
+                b_qp,
                 exact || !self.p_is_diag,
             );
             self.p_is_diag = !exact;
