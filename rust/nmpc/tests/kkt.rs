@@ -182,3 +182,30 @@ fn exact_hessian_needs_fewer_sqp_iterations_in_closed_loop() {
         its[0]
     );
 }
+
+#[test]
+fn input_trust_region_does_not_change_converged_closed_loop() {
+    use quadnmpc_plant::sim::{simulate, SimConfig};
+    use quadnmpc_plant::Plant;
+    let cfg = SimConfig {
+        duration: 3.0,
+        ..SimConfig::default()
+    };
+    let mut inputs = Vec::new();
+    for trust in [None, Some(10.0)] {
+        let mut s = NmpcSettings::paper();
+        s.qp_input_step_max = trust;
+        s.tol_kkt = 1e-8;
+        s.max_sqp_iterations = 40;
+        s.qp.tol_gap_abs = 1e-10;
+        s.qp.tol_gap_rel = 1e-10;
+        s.qp.tol_feas = 1e-10;
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        let res = simulate(&Plant::default(), &mut c, &Reference::Figure8, &cfg).unwrap();
+        assert!(res.info.iter().all(|i| !i.fallback));
+        inputs.push(res.inputs);
+    }
+    for (a, b) in inputs[0].iter().zip(&inputs[1]) {
+        assert!((a - b).amax() < 1e-5, "{a} vs {b}");
+    }
+}
