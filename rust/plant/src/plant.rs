@@ -26,7 +26,9 @@ pub const DEFAULT_SUBSTEPS: usize = 8;
 /// on the shared 2-core machine, with the second core free, parallel stepping loses below 64
 /// plants and wins by 1.2–1.3× at 64–128, 1.5× at 256 and up to 1.9× at 16384; with the second
 /// core busy it still loses at 64–128 (0.9×) but not from 256 on. 256 is the smallest size that
-/// won in every run.
+/// won in every run. Kept with the lane kernel of [`crate::simd`] (each plant ≈ 2.7× cheaper, so
+/// the crossover can only move up; with the second core busy parallel stepping loses ≤ 9 % from
+/// 256 on).
 pub const DEFAULT_PARALLEL_THRESHOLD: usize = 256;
 
 /// Smallest number of plants per rayon task in [`Plant::step_batch`].
