@@ -2,8 +2,9 @@
 //!
 //! `cargo run --release -p quadnmpc-nmpc --example speed [repeats]`
 //!
-//! Rows: paper / tuned × full SQP / RTI × spiral / figure-8 (plus the paper preset's full SQP with
-//! the Gauss–Newton instead of the exact Hessian), each a 30 s closed loop from
+//! Rows: paper / tuned × full SQP / RTI × spiral / figure-8, plus the full SQP without each of
+//! this crate's speed options (Gauss–Newton instead of the exact Hessian, no input trust region;
+//! "before" = both off, the algorithm before they were added), each a 30 s closed loop from
 //! X(0) = 0 on `Plant::default()`. Every run is repeated `repeats` times (default 3), the
 //! configurations interleaved so that all see the same machine load; per-step times are pooled
 //! over the repeats. Prints a Markdown table with p50/p99 per-step wall time, SQP iterations and
@@ -27,11 +28,20 @@ fn main() {
         .unwrap_or(3);
     let mut paper_gn = NmpcSettings::paper();
     paper_gn.hessian = HessianApprox::GaussNewton;
+    let mut paper_no_tr = NmpcSettings::paper();
+    paper_no_tr.qp_input_step_max = None;
+    let mut paper_before = paper_no_tr.clone();
+    paper_before.hessian = HessianApprox::GaussNewton;
+    let mut tuned_no_tr = NmpcSettings::tuned();
+    tuned_no_tr.qp_input_step_max = None;
     let configs = [
         ("paper", "full", NmpcSettings::paper()),
+        ("paper", "full, before (GN, no trust region)", paper_before),
         ("paper", "full, Gauss–Newton", paper_gn),
+        ("paper", "full, no trust region", paper_no_tr),
         ("paper", "RTI", NmpcSettings::paper().rti()),
         ("tuned", "full", NmpcSettings::tuned()),
+        ("tuned", "full, before (no trust region)", tuned_no_tr),
         ("tuned", "RTI", NmpcSettings::tuned().rti()),
     ];
     let scenarios = [
