@@ -30,8 +30,20 @@
 //! relative to `max(|x|, 1)`, measured 1.0e-15 (RK4 and Euler, angles up to ±50 rad, rates up
 //! to ±60 rad/s), asserted ≤ 1e-12.
 //!
-//! Speed: `cargo bench -p quadnmpc-plant --bench plant -- --noplot` prints the lane kernel
-//! against the scalar per-plant loop it replaced (`benchmarks/plant_threshold.md`).
+//! # Speed
+//!
+//! `cargo bench -p quadnmpc-plant --bench plant -- --noplot` prints the lane kernel against the
+//! scalar per-plant loop it replaced, windows interleaved (`benchmarks/plant_threshold.md`). On
+//! the shared 2-core development machine (baseline x86-64 build: SSE2, no FMA, so an `f64x4` is
+//! two 128-bit halves), serial, median paired ratio: 2.8× at 64 plants (3.3e6 vs 1.2e6
+//! plant-steps/s, one step = 8 RK4 substeps), 2.7× at 1024 and 16384, 1.2× for a single plant
+//! (`f64x2`, 635 ns per `Plant::step`).
+//!
+//! What did not help (same table, 64 plants): `wide`'s `sin_cos` at every stage point, 1.0× (on
+//! SSE2 its range reduction needs 64-bit integer compares and conversions that `wide` emulates
+//! lane by lane), and 0.3× for a single plant padded into an `f64x4`; `std`'s scalar `sin`/`cos`
+//! per lane at every stage with everything else vectorised, 1.24×. Without any trigonometry the
+//! kernel would run at ≈ 6e6 plant-steps/s, the bound for this layout.
 
 use std::ops::{Add, BitOr, Div, Mul, Sub};
 
@@ -213,7 +225,7 @@ fn small_sin_cos<L: Lane>(d: L) -> (L, L) {
     (sin, cos)
 }
 
-/// Largest angle increment [rad] handled by the angle-addition update of [`Trig::advance`]
+/// Largest angle increment [rad] handled by the angle-addition update of the sines and cosines
 /// (body rates up to 10 rad/s within a stage, 5 rad/s over a substep at the default 12.5 ms);
 /// larger ones take a full `sin_cos`.
 pub const SMALL_ANGLE: f64 = 0.0625;
