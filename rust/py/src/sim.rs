@@ -3,7 +3,6 @@
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
-use quadnmpc_nmpc::Nmpc;
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::{
     simulate as plant_simulate, ControlInfo, Controller, SimConfig, SimResult,
@@ -376,21 +375,18 @@ pub fn simulate<'py>(
     let plant: Plant = plant.map(|p| p.get().inner.clone()).unwrap_or_default();
     let r_inner = reference.get().inner.clone();
 
-    if let Ok(pid) = controller.cast::<PyPid>() {
-        let mut pid = pid.try_borrow_mut()?;
-        let ctrl: &mut Pid = &mut pid.inner;
+    // Rust controllers run with the GIL released.
+    let native = |ctrl: &mut (dyn Controller + Send)| -> PyResult<PySimResult> {
         let result = py
             .detach(|| plant_simulate(&plant, ctrl, &r_inner, &config))
             .py()?;
-        return Ok(PySimResult { inner: result });
+        Ok(PySimResult { inner: result })
+    };
+    if let Ok(pid) = controller.cast::<PyPid>() {
+        return native(&mut pid.try_borrow_mut()?.inner);
     }
     if let Ok(nmpc) = controller.cast::<PyNmpc>() {
-        let mut nmpc = nmpc.try_borrow_mut()?;
-        let ctrl: &mut Nmpc = &mut nmpc.inner;
-        let result = py
-            .detach(|| plant_simulate(&plant, ctrl, &r_inner, &config))
-            .py()?;
-        return Ok(PySimResult { inner: result });
+        return native(&mut nmpc.try_borrow_mut()?.inner);
     }
     if !controller.is_callable() {
         return Err(Kind::Controller.err(
