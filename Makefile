@@ -47,7 +47,7 @@ bench: setup-test
 
 fmt:
 	cargo fmt --all
-	$(VENV)/bin/ruff format python tests benchmarks || true
+	$(VENV)/bin/ruff format python tests benchmarks
 
 clean:
 	rm -rf $(VENV) target
