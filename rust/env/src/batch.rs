@@ -457,16 +457,20 @@ pub struct BatchEnv {
     inputs: Vec<f64>,
 }
 
+/// Largest batch [`BatchEnv::new`] accepts (2²⁴ envs, ≈ 3 GiB of state and observation buffers):
+/// a larger request is an error, never an allocation failure.
+pub const MAX_ENVS: usize = 1 << 24;
+
 impl BatchEnv {
     /// A batch of `n ≥ 1` environments with a validated configuration. Every env's RNG starts
     /// from seed `i`; call [`BatchEnv::seed`] and then [`BatchEnv::reset`] before stepping.
     pub fn new(cfg: EnvConfig, n: usize) -> Result<Self> {
         cfg.validate()?;
-        if n == 0 {
+        if n == 0 || n > MAX_ENVS {
             return Err(EnvError::InvalidConfig {
                 name: "num_envs",
-                value: "0".into(),
-                reason: "must be >= 1",
+                value: n.to_string(),
+                reason: "must be in 1..=16777216",
             });
         }
         let ctx = Ctx::new(cfg);

@@ -9,6 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EnvError, Result};
 
+/// Most gust segments one env's schedule may hold (see [`EnvConfig::gust_capacity`]).
+pub const MAX_GUST_SEGMENTS: usize = 1_000_000;
+
 /// The reference trajectory of a task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -388,8 +391,15 @@ impl EnvConfig {
     /// Check every setting; returns the first problem found.
     pub fn validate(&self) -> Result<()> {
         self.params.validate()?;
-        if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(bad("dt", self.dt, "must be finite and > 0"));
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 10.0) {
+            return Err(bad("dt", self.dt, "must be in (0, 10] s"));
+        }
+        if self.max_episode_steps > 100_000_000 {
+            return Err(bad(
+                "max_episode_steps",
+                self.max_episode_steps,
+                "must be <= 1e8 (0 = never truncate)",
+            ));
         }
         if self.substeps == 0 || self.substeps > 10_000 {
             return Err(bad("substeps", self.substeps, "must be in 1..=10000"));
@@ -493,6 +503,14 @@ impl EnvConfig {
         if self.parallel_threshold == 0 {
             return Err(bad("parallel_threshold", 0, "must be >= 1"));
         }
+        // Checked last: the capacity is only meaningful once the gust settings are valid.
+        if self.gust_capacity() > MAX_GUST_SEGMENTS {
+            return Err(bad(
+                "disturbance.gusts.min_duration",
+                self.gust_capacity(),
+                "the episode would need more than 1e6 gust segments per env",
+            ));
+        }
         Ok(())
     }
 
@@ -507,10 +525,10 @@ impl EnvConfig {
         steps as f64 * self.dt
     }
 
-    /// Capacity of one env's gust schedule.
+    /// Capacity of one env's gust schedule (bounded by [`MAX_GUST_SEGMENTS`] in `validate`).
     pub fn gust_capacity(&self) -> usize {
         match self.disturbance.gusts {
-            Some(g) => (self.gust_horizon() / g.min_duration).ceil() as usize + 2,
+            Some(g) => ((self.gust_horizon() / g.min_duration).ceil() as usize).saturating_add(2),
             None => 0,
         }
     }

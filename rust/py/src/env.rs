@@ -456,11 +456,17 @@ impl PyBatchEnv {
 
     /// Rotor inputs [rad²/s²] of one action `(4,)` (clipped as in `step`).
     fn action_to_input(&self, action: [f32; 4]) -> PyResult<[f64; 4]> {
+        if action.iter().any(|a| !a.is_finite()) {
+            return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
+        }
         Ok(self.env()?.action_to_input(&action))
     }
 
     /// The action `(4,)` that maps onto rotor inputs `u` [rad²/s²] (clipped to the bounds).
     fn input_to_action(&self, u: [f64; 4]) -> PyResult<[f32; 4]> {
+        if u.iter().any(|v| !v.is_finite()) {
+            return Err(Kind::NonFinite.err("input_to_action: non-finite input"));
+        }
         Ok(self.env()?.input_to_action(&u))
     }
 
