@@ -6,7 +6,7 @@
 //! the tuned preset plus the soft constraints (f), both presets in RTI mode, Clarabel option
 //! variants, and an "oracle" that is told the true disturbance at the sample it starts (a lower
 //! bound for any causal disturbance estimate). Each run: 30 s, T = 0.1 s, X(0) = 0,
-//! `Plant::default()` (RK4, 4 substeps), true parameters. Metrics are those of
+//! `Plant::default()` (RK4, 8 substeps), true parameters. Metrics are those of
 //! `quadnmpc_plant::metrics`; solve times are wall-clock `control` times on this machine
 //! (p50/p99 over the 300 steps). Prints a Markdown table; never asserts.
 
