@@ -31,14 +31,31 @@ def test_nmpc_policy_flies_the_figure8(preset):
     total, errors = _fly(env, NmpcPolicy(env, preset=preset))
     assert len(errors) == 300
     # After the 1 m initial offset is flown out, the vehicle stays near the figure-8.
-    assert errors[50:].max() < (0.5 if preset == "paper" else 0.1)
-    assert total < 0
+    # Measured: 0.344 m (paper, the preset's documented offset) and 2e-4 m (tuned).
+    assert errors[50:].max() < (0.4 if preset == "paper" else 0.005)
+
+
+def test_paper_preset_earns_the_best_return():
+    """The reward is the seed's stage cost, which the paper preset minimises: in closed loop its
+    return beats both the tuned preset (which optimises another cost) and the PID."""
+    totals = {}
+    for name, make in {
+        "paper": lambda env: NmpcPolicy(env, preset="paper"),
+        "tuned": lambda env: NmpcPolicy(env, preset="tuned"),
+        "pid": PidPolicy,
+    }.items():
+        env = gym.make("quadnmpc/Figure8-v0")
+        totals[name], _ = _fly(env, make(env))
+    assert totals["paper"] > totals["tuned"]
+    assert totals["paper"] > totals["pid"]
 
 
 def test_pid_policy_flies_the_figure8():
     env = gym.make("quadnmpc/Figure8-v0")
     _, errors = _fly(env, PidPolicy(env))
-    assert errors[50:].max() < 1.0
+    # Measured: 0.145 m after 5 s, 0.019 m after 10 s.
+    assert errors[50:].max() < 0.2
+    assert errors[100:].max() < 0.03
 
 
 def test_nmpc_policy_through_evaluate_policy_without_termination():
