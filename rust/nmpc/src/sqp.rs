@@ -98,7 +98,9 @@ pub struct NmpcSolution {
     pub cost: f64,
     /// Predicted states `X(k) … X(k+N)` (N + 1; `X(k)` is the measured state).
     pub x_pred: Vec<State>,
-    /// Planned inputs `U(k) … U(k+N−1)` (N).
+    /// Planned inputs `U(k) … U(k+N−1)` (N): the plan as solved (or the shifted plan of a
+    /// fallback); `u` is its first entry after the finite/bounds safeguard, so the two can differ
+    /// when that safeguard acted.
     pub u_pred: Vec<Input>,
     /// `true` if `u` is a fallback (shifted previous plan, else hover thrust).
     pub fallback: bool,
