@@ -33,12 +33,27 @@ fn fly(kind: ExpertKind, tol: f32) {
         env.step(&a).unwrap();
         assert!(env.terminated().iter().all(|t| !t));
     }
-    // After 6 s the position error (first three observation entries) is small.
+    // After 6 s every env's position error (first three observation entries) is small.
     let o = env.observations();
-    let err = (o[0].powi(2) + o[1].powi(2) + o[2].powi(2)).sqrt();
-    assert!(err < tol, "position error {err}");
-    // The expert's input round-trips through the action map.
-    let u = expert.inputs();
-    let back = env.action_to_input(&[o[0], 0.0, 0.0, 0.0]);
-    assert!(back.iter().all(|v| v.is_finite()) && u.iter().all(|v| (0.0..=100.0).contains(v)));
+    let d = o.len() / 2;
+    for i in 0..2 {
+        let e = &o[i * d..i * d + 3];
+        let err = (e[0].powi(2) + e[1].powi(2) + e[2].powi(2)).sqrt();
+        assert!(err < tol, "env {i}: position error {err}");
+    }
+    // The expert's actions map back onto its inputs (to f32 precision of the action).
+    let a = expert.actions(&env).unwrap().to_vec();
+    let u = expert.inputs().to_vec();
+    for i in 0..2 {
+        let action: [f32; 4] = a[i * 4..i * 4 + 4].try_into().unwrap();
+        let back = env.action_to_input(&action);
+        for j in 0..4 {
+            assert!(
+                (back[j] - u[i * 4 + j]).abs() <= 1e-5 * (1.0 + u[i * 4 + j].abs()),
+                "env {i} rotor {j}: {} vs {}",
+                back[j],
+                u[i * 4 + j]
+            );
+        }
+    }
 }
