@@ -13,6 +13,7 @@
 //! Units follow the plant crate: positions [m], angles [rad], inputs `U = w²` [rad²/s²], z up.
 
 pub mod batch;
+pub(crate) mod condense;
 mod controller;
 pub mod error;
 pub mod estimator;

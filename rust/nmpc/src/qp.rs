@@ -206,10 +206,13 @@ impl QpBackend {
             settings,
             reuse: qp.reuse_solver,
             solver: None,
-            cones: vec![
-                SupportedConeT::ZeroConeT(meq),
-                SupportedConeT::NonnegativeConeT(mineq),
-            ],
+            cones: [
+                (meq > 0).then_some(SupportedConeT::ZeroConeT(meq)),
+                (mineq > 0).then_some(SupportedConeT::NonnegativeConeT(mineq)),
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
             x: vec![0.0; nz],
             y: vec![0.0; meq + mineq],
         }

@@ -69,6 +69,14 @@ pub struct QpSettings {
     /// Keep one Clarabel solver and overwrite its data (`update_A/q/b`) instead of rebuilding it
     /// for every QP [-]. Default true.
     pub reuse_solver: bool,
+    /// Eliminate the states (condensing, [`crate::condense`]) and give Clarabel the dense QP in
+    /// the inputs and slacks instead of the sparse multiple-shooting QP [-]. Same solution;
+    /// default true (measured in `rust/nmpc/ABLATION.md`).
+    pub condensing: bool,
+    /// With condensing: first minimise without the inequality rows (slacks at zero) by a dense
+    /// Cholesky solve, and call Clarabel only if that point violates a row. When it does not,
+    /// it is the QP's exact optimum [-]. Default true.
+    pub unconstrained_shortcut: bool,
 }
 
 impl Default for QpSettings {
@@ -81,6 +89,8 @@ impl Default for QpSettings {
             equilibrate: true,
             iterative_refinement: false,
             reuse_solver: true,
+            condensing: true,
+            unconstrained_shortcut: true,
         }
     }
 }
@@ -192,6 +202,10 @@ pub struct NmpcSettings {
     pub u_max: [f64; NU],
     /// Full SQP or real-time iteration. Default `Full`.
     pub mode: SqpMode,
+    /// In `Rti` mode, solve a call that has no previous plan to start from (the first call,
+    /// after [`crate::Nmpc::reset`] or a time jump) by full SQP iterations, so that the real-time
+    /// iterations start from a converged plan instead of the hover guess [-]. Default true.
+    pub rti_converge_cold_start: bool,
     /// Maximum SQP iterations (QPs) per solve in `Full` mode [-]. Default 10.
     pub max_sqp_iterations: u32,
     /// Scaled KKT tolerance (stationarity / (1 + ‖q‖∞), defects, complementarity) [-]. Default 1e-5.
@@ -247,6 +261,7 @@ impl Default for NmpcSettings {
             u_min: [0.0; NU],
             u_max: [100.0; NU],
             mode: SqpMode::Full,
+            rti_converge_cold_start: true,
             max_sqp_iterations: 10,
             tol_kkt: 1e-5,
             tol_step: 1e-6,

@@ -38,6 +38,7 @@ use quadnmpc_plant::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::condense::CondensedQp;
 use crate::error::{NmpcError, Result};
 use crate::estimator::DisturbanceEstimator;
 use crate::flat::{flat_reference, static_feedforward};
@@ -177,6 +178,8 @@ pub struct Nmpc {
     pat_a: Vec<(usize, usize)>,
     pat_b: Vec<(usize, usize)>,
     backend: QpBackend,
+    /// The condensed QP, used instead of `backend` with [`crate::QpSettings::condensing`].
+    condensed: Option<CondensedQp>,
     /// Current iterate and multipliers.
     z: Vec<f64>,
     y: Vec<f64>,
@@ -402,6 +405,10 @@ impl Nmpc {
         let p = PatternMatrix::new(lay.nz, lay.nz, &prow, &pcol, &pval);
 
         let backend = QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz);
+        let condensed = settings
+            .qp
+            .condensing
+            .then(|| CondensedQp::new(&settings.qp, &lay, &a.csc));
         let hover = Self::hover_of(&settings, &params);
         let mut nmpc = Self {
             estimator: DisturbanceEstimator::new(settings.estimator.clone()),
@@ -421,6 +428,7 @@ impl Nmpc {
             pat_a,
             pat_b,
             backend,
+            condensed,
             z: vec![0.0; lay.nz],
             y: vec![0.0; lay.m()],
             dz: vec![0.0; lay.nz],
@@ -449,9 +457,7 @@ impl Nmpc {
         // Set up the solver once on hover data so that construction errors surface here.
         nmpc.cold_start();
         nmpc.linearize();
-        let out = nmpc
-            .backend
-            .solve(&nmpc.p.csc, &nmpc.q, &nmpc.a.csc, &nmpc.b, false);
+        let out = nmpc.qp_solve(false, false, false);
         if !out.ok && out.iterations == 0 {
             return Err(NmpcError::QpSetup(
                 "Clarabel rejected the initial QP".to_string(),
@@ -1102,7 +1108,8 @@ impl Nmpc {
             }
         };
 
-        let rti = self.settings.mode == SqpMode::Rti;
+        let rti =
+            self.settings.mode == SqpMode::Rti && (warm || !self.settings.rti_converge_cold_start);
         let max_it = if rti {
             1
         } else {
@@ -1139,15 +1146,7 @@ impl Nmpc {
             if let Some(r) = trust {
                 self.input_trust_region(r);
             }
-            let q_qp = if exact { &self.q_qp } else { &self.q };
-            let b_qp = if trust.is_some() { &self.b_qp } else { &self.b };
-            let out = self.backend.solve(
-                &self.p.csc,
-                q_qp,
-                &self.a.csc,
-                b_qp,
-                exact || !self.p_is_diag,
-            );
+            let out = self.qp_solve(exact, trust.is_some(), exact || !self.p_is_diag);
             self.p_is_diag = !exact;
             qp_iters += out.iterations;
             if !out.ok {
@@ -1161,10 +1160,14 @@ impl Nmpc {
                 break;
             }
             sqp_iters += 1;
-            for i in 0..self.lay.nz {
-                self.dz[i] = self.backend.x[i] - self.z[i];
+            let (qx, qy) = match &self.condensed {
+                Some(c) => (&c.x, &c.y),
+                None => (&self.backend.x, &self.backend.y),
+            };
+            for ((d, x), z) in self.dz.iter_mut().zip(qx).zip(&self.z) {
+                *d = x - z;
             }
-            let ymax = self.backend.y[..self.lay.meq]
+            let ymax = qy[..self.lay.meq]
                 .iter()
                 .fold(0.0f64, |a, v| a.max(v.abs()));
             mu = mu.max(1.1 * ymax + 1e-6);
@@ -1179,8 +1182,12 @@ impl Nmpc {
                 self.z[i] += d;
                 step = step.max(d.abs());
             }
-            for r in 0..self.lay.m() {
-                self.y[r] += alpha * (self.backend.y[r] - self.y[r]);
+            let qy = match &self.condensed {
+                Some(c) => &c.y,
+                None => &self.backend.y,
+            };
+            for (y, qy) in self.y.iter_mut().zip(qy) {
+                *y += alpha * (qy - *y);
             }
             linearized = false;
             if rti {
@@ -1229,6 +1236,19 @@ impl Nmpc {
         sol
     }
 
+    /// Solve the QP of the current linearisation (`exact`: with `q_qp`; `trust`: with `b_qp`;
+    /// `p_changed`: `P`'s values changed since the last solve) with the configured backend.
+    fn qp_solve(&mut self, exact: bool, trust: bool, p_changed: bool) -> crate::qp::QpOutcome {
+        let q = if exact { &self.q_qp } else { &self.q };
+        let b = if trust { &self.b_qp } else { &self.b };
+        match self.condensed.as_mut() {
+            Some(c) => c.solve(&self.p.csc, q, &self.a.csc, b, &self.ja, &self.jb),
+            None => self
+                .backend
+                .solve(&self.p.csc, q, &self.a.csc, b, p_changed),
+        }
+    }
+
     fn finish_fallback(&mut self, t: f64, sol: &NmpcSolution) {
         self.last_applied = Some((t, self.x0, sol.u));
         self.u_prev_applied = sol.u;
@@ -1260,5 +1280,174 @@ impl Nmpc {
             }
             alpha *= self.settings.backtrack;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The three QP paths (sparse Clarabel, condensed Clarabel, condensed with the
+    //! unconstrained shortcut) solve the same QP: one SQP step from the same iterate gives the
+    //! same QP cost, primal and dual solution (to Clarabel's accuracy on this ill-conditioned
+    //! QP: the rates carry no weight, so the cost is flat to 1e-9 along some input directions).
+
+    use super::*;
+
+    struct QpRun {
+        z: Vec<f64>,
+        y: Vec<f64>,
+        /// `½zᵀPz + qᵀz` of the QP (Gauss–Newton: P is the cost Hessian).
+        cost: f64,
+        ipm_iterations: u32,
+    }
+
+    /// One QP from the cold start (RTI, no cold-start convergence) with tight Clarabel
+    /// tolerances.
+    fn one_qp(
+        mut s: NmpcSettings,
+        condensing: bool,
+        shortcut: bool,
+        x0: &State,
+        r: &Reference,
+    ) -> QpRun {
+        s.mode = SqpMode::Rti;
+        s.hessian = HessianApprox::GaussNewton;
+        s.rti_converge_cold_start = false;
+        s.qp.condensing = condensing;
+        s.qp.unconstrained_shortcut = shortcut;
+        s.qp.tol_gap_abs = 1e-11;
+        s.qp.tol_gap_rel = 1e-11;
+        s.qp.tol_feas = 1e-11;
+        s.qp.max_iter = 200;
+        s.qp.iterative_refinement = true;
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        let sol = c.solve(x0, 0.3, ReferenceWindow::Trajectory(r));
+        assert_eq!(sol.status, SolveStatus::RtiStep, "{sol:?}");
+        let cost = (0..c.lay.nz)
+            .map(|i| (0.5 * c.pdiag[i] * c.z[i] + c.q[i]) * c.z[i])
+            .sum();
+        QpRun {
+            z: c.z.clone(),
+            y: c.y.clone(),
+            cost,
+            ipm_iterations: sol.qp_iterations,
+        }
+    }
+
+    /// The exact-Hessian QP (nonzero multipliers, stage blocks coupling X_k and U_k): a full
+    /// solve at `x0`, then one RTI step from that plan for a perturbed state.
+    fn exact_hessian_qp(condensing: bool, shortcut: bool, x0: &State, x1: &State) -> QpRun {
+        let mut s = NmpcSettings::paper();
+        s.qp.condensing = condensing;
+        s.qp.unconstrained_shortcut = shortcut;
+        s.qp.tol_gap_abs = 1e-11;
+        s.qp.tol_gap_rel = 1e-11;
+        s.qp.tol_feas = 1e-11;
+        s.qp.max_iter = 200;
+        s.qp.iterative_refinement = true;
+        s.tol_kkt = 1e-6;
+        s.max_sqp_iterations = 30;
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        let r = Reference::Figure8;
+        let first = c.solve(x0, 0.0, ReferenceWindow::Trajectory(&r));
+        assert_eq!(first.status, SolveStatus::Converged);
+        assert!(c.y[..c.lay.meq].iter().any(|v| v.abs() > 1e-3));
+        c.settings.mode = SqpMode::Rti;
+        let sol = c.solve(x1, 0.1, ReferenceWindow::Trajectory(&r));
+        assert_eq!(sol.status, SolveStatus::RtiStep, "{sol:?}");
+        // The step's QP had coupled stage blocks.
+        assert!(c.p.trip[c.lay.nz..].iter().any(|v| v.abs() > 1e-6));
+        QpRun {
+            z: c.z.clone(),
+            y: c.y.clone(),
+            cost: sol.cost,
+            ipm_iterations: sol.qp_iterations,
+        }
+    }
+
+    fn max_diff(a: &[f64], b: &[f64]) -> (f64, f64) {
+        let scale = 1.0 + a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let err = a
+            .iter()
+            .zip(b)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        (err, scale)
+    }
+
+    fn assert_same(a: &QpRun, b: &QpRun, tol: f64, what: &str) {
+        let (ez, sz) = max_diff(&a.z, &b.z);
+        let (ey, sy) = max_diff(&a.y, &b.y);
+        let ec = (a.cost - b.cost).abs() / (1.0 + a.cost.abs());
+        assert!(ez <= tol * sz, "{what} primal: {ez:e} (scale {sz})");
+        assert!(ey <= tol * sy, "{what} dual: {ey:e} (scale {sy})");
+        assert!(ec <= 1e-8, "{what} cost: {} vs {}", a.cost, b.cost);
+    }
+
+    fn check_paths(s: NmpcSettings, x0: State, r: &Reference, expect_shortcut: bool) {
+        let sparse = one_qp(s.clone(), false, false, &x0, r);
+        let condensed = one_qp(s.clone(), true, false, &x0, r);
+        let shortcut = one_qp(s, true, true, &x0, r);
+        assert!(sparse.ipm_iterations > 0 && condensed.ipm_iterations > 0);
+        assert_eq!(shortcut.ipm_iterations == 0, expect_shortcut);
+        assert_same(&sparse, &condensed, 3e-5, "condensed");
+        // The shortcut's Cholesky solve is exact: it matches the sparse IPM more closely.
+        let tol = if expect_shortcut { 1e-6 } else { 3e-5 };
+        assert_same(&sparse, &shortcut, tol, "shortcut");
+    }
+
+    #[test]
+    fn paths_agree_on_the_exact_hessian_qp() {
+        let mut x0 = State::zeros();
+        x0[2] = 1.0;
+        let mut x1 = x0;
+        x1[0] = 0.05;
+        x1[7] = 0.3;
+        let sparse = exact_hessian_qp(false, false, &x0, &x1);
+        let condensed = exact_hessian_qp(true, false, &x0, &x1);
+        let shortcut = exact_hessian_qp(true, true, &x0, &x1);
+        assert_eq!(shortcut.ipm_iterations, 0);
+        // (A 1 % error in the condensed cross terms S_k Γ shows as 1e-2 here.)
+        assert_same(&sparse, &condensed, 3e-5, "condensed");
+        assert_same(&sparse, &shortcut, 3e-5, "shortcut");
+    }
+
+    #[test]
+    fn paths_agree_without_active_constraints() {
+        let mut x0 = State::zeros();
+        x0[0] = 0.1;
+        x0[2] = 1.0;
+        check_paths(NmpcSettings::paper(), x0, &Reference::Figure8, true);
+    }
+
+    #[test]
+    fn paths_agree_with_active_input_bounds() {
+        // 2 m below the reference and falling, with a lowered upper bound: the rotors saturate.
+        let mut x0 = State::zeros();
+        x0[2] = -1.0;
+        x0[8] = -3.0;
+        let r = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+        let mut s = NmpcSettings::paper();
+        s.u_max = [15.0; NU];
+        check_paths(s, x0, &r, false);
+    }
+
+    #[test]
+    fn paths_agree_with_active_soft_constraints() {
+        // A tilt limit the 1 m step violates, an altitude floor above the start, rate limits.
+        let mut s = NmpcSettings::tuned();
+        s.soft.tilt_max = Some(0.05);
+        s.soft.altitude_min = Some(0.2);
+        s.soft.input_rate_max = Some(50.0);
+        check_paths(s, State::zeros(), &Reference::Spiral, false);
+    }
+
+    #[test]
+    fn inactive_soft_constraints_keep_the_shortcut() {
+        let mut s = NmpcSettings::tuned();
+        s.soft.tilt_max = Some(1.2);
+        s.soft.altitude_min = Some(-10.0);
+        let mut x0 = State::zeros();
+        x0[2] = 1.0;
+        let r = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+        check_paths(s, x0, &r, true);
     }
 }

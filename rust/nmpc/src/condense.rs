@@ -1,0 +1,450 @@
+//! Condensing: the multiple-shooting QP of [`crate::qp`] with the states eliminated.
+//!
+//! The sparse QP has the variables `z = [U₀, X₁, U₁, …, X_N, slacks]` and the defect rows
+//! `X_{k+1} = A_k X_k + B_k U_k + c_k` (`X_0` fixed, so `X_1 = B_0 U_0 + c_0`). Substituting
+//! `X_k = Σ_{j<k} Γ_{k,j} U_j + x̄_k` (`Γ_{k+1,j} = A_k Γ_{k,j}`, `Γ_{k+1,k} = B_k`,
+//! `x̄_{k+1} = A_k x̄_k + c_k`) leaves a QP in `w = [U₀ … U_{N−1}, slacks]` with a dense
+//! `4N × 4N` Hessian, no equality rows, and the same inequality rows (those on states become
+//! dense rows on the earlier inputs). Clarabel's KKT system is then about a third the size of
+//! the sparse one (216 instead of 660 rows on the paper preset) and each interior-point iteration
+//! correspondingly cheaper; see `rust/nmpc/ABLATION.md` for the measured speed.
+//!
+//! The condensed Hessian is built in `O(N²)` block operations with the backward recursion
+//! `Λ_{l,j} = Q_l Γ_{l,j} + A_lᵀ Λ_{l+1,j}`, `H_{ij} = B_iᵀ Λ_{i+1,j} + S_i Γ_{i,j} + δ_{ij} R_i`
+//! (`i ≥ j`; `[Q_k S_kᵀ; S_k R_k]` the QP Hessian's stage block on `[X_k, U_k]`). After the solve
+//! the states follow by forward simulation of the linear model and the defect multipliers by the
+//! backward recursion of the stationarity condition in `X_k`,
+//! `λ_{k−1} = A_kᵀ λ_k − (Q_k X_k + S_kᵀ U_k + q_{X_k} + (A_ineqᵀ μ)_{X_k})`,
+//! so the caller receives the full primal–dual solution of the sparse QP, as from
+//! [`QpBackend`] on the uncondensed problem.
+
+use clarabel::algebra::CscMatrix;
+use nalgebra::{SMatrix, SVector};
+use quadnmpc_plant::{InputJacobian, State, StateJacobian, NU, NX};
+
+use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, STAGE};
+use crate::settings::QpSettings;
+
+type StageQ = SMatrix<f64, NX, NX>;
+type StageS = SMatrix<f64, NU, NX>;
+type StageR = SMatrix<f64, NU, NU>;
+type InputVec = SVector<f64, NU>;
+
+/// What an index of the sparse `z` refers to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Var {
+    /// Entry `j` of `U_k`.
+    U(usize, usize),
+    /// Entry `i` of `X_k` (k ≥ 1).
+    X(usize, usize),
+    /// Slack number `s` (column `4N + s` of `w`).
+    S(usize),
+}
+
+fn classify(lay: &Layout, i: usize) -> Var {
+    let body = STAGE * lay.n;
+    if i >= body {
+        return Var::S(i - body);
+    }
+    let (k, r) = (i / STAGE, i % STAGE);
+    if r < NU {
+        Var::U(k, r)
+    } else {
+        Var::X(k + 1, r - NU)
+    }
+}
+
+/// Index of `Γ_{k,j}` (k = 1..N, j < k) in the packed lower-triangular block list.
+#[inline]
+fn tri(k: usize, j: usize) -> usize {
+    (k - 1) * k / 2 + j
+}
+
+/// Sentinel of [`CondensedQp::a_lookup`]: the condensed row has no entry in this column.
+const NONE: u32 = u32::MAX;
+
+/// The condensed QP and its own Clarabel solver.
+pub(crate) struct CondensedQp {
+    lay: Layout,
+    /// Input columns of `w` (4N).
+    nuw: usize,
+    /// Stage blocks of the sparse QP Hessian: `Q_k` (k = 1..N), `S_k`, `R_k` (k = 0..N−1;
+    /// `S_0` unused), diagonal of the slacks.
+    hq: Vec<StageQ>,
+    hs: Vec<StageS>,
+    hr: Vec<StageR>,
+    hslack: Vec<f64>,
+    gamma: Vec<InputJacobian>,
+    xbar: Vec<State>,
+    lam: Vec<InputJacobian>,
+    v: Vec<State>,
+    /// Condensed Hessian (dense upper triangle of the input block, then the slack diagonal).
+    p: PatternMatrix,
+    q: Vec<f64>,
+    /// Condensed inequality rows and right-hand side.
+    a: PatternMatrix,
+    b: Vec<f64>,
+    /// `a_lookup[r·nw + c]`: triplet of `a` at (inequality row r, column c of `w`).
+    a_lookup: Vec<u32>,
+    nw: usize,
+    backend: QpBackend,
+    /// Try [`Self::unconstrained_optimum`] before Clarabel.
+    shortcut: bool,
+    hdense: nalgebra::DMatrix<f64>,
+    /// Condensed primal and dual solution.
+    w: Vec<f64>,
+    wy: Vec<f64>,
+    /// Full primal–dual solution of the sparse QP (valid after a successful solve).
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    work: Vec<f64>,
+}
+
+impl CondensedQp {
+    /// Set up for the sparse QP with layout `lay` and inequality pattern `a_sparse` (rows
+    /// `lay.meq..` are condensed; the defect rows are rebuilt from the Jacobians at each solve).
+    pub fn new(qp: &QpSettings, lay: &Layout, a_sparse: &CscMatrix<f64>) -> Self {
+        let n = lay.n;
+        let nuw = NU * n;
+        let nw = nuw + lay.ns * n;
+        let (meq, mineq) = (lay.meq, lay.mineq);
+
+        // Pattern of the condensed inequality rows: a state entry of stage k fills the columns
+        // of U_0 … U_{k−1}.
+        let mut used = vec![false; mineq * nw];
+        for c in 0..a_sparse.n {
+            for p in a_sparse.colptr[c]..a_sparse.colptr[c + 1] {
+                let r = a_sparse.rowval[p];
+                if r < meq {
+                    continue;
+                }
+                let row = &mut used[(r - meq) * nw..(r - meq + 1) * nw];
+                match classify(lay, c) {
+                    Var::U(k, j) => row[NU * k + j] = true,
+                    Var::S(s) => row[nuw + s] = true,
+                    Var::X(k, _) => row[..NU * k].iter_mut().for_each(|u| *u = true),
+                }
+            }
+        }
+        let (mut rows, mut cols) = (Vec::new(), Vec::new());
+        let mut a_lookup = vec![NONE; mineq * nw];
+        for (idx, _) in used.iter().enumerate().filter(|(_, u)| **u) {
+            a_lookup[idx] = rows.len() as u32;
+            rows.push(idx / nw);
+            cols.push(idx % nw);
+        }
+        let vals = vec![0.0; rows.len()];
+        let a = PatternMatrix::new(mineq, nw, &rows, &cols, &vals);
+
+        // Hessian pattern: dense upper triangle of the inputs, diagonal of the slacks; triplet
+        // (r, c) of the input block is at c(c+1)/2 + r, the order PatternMatrix sorts into.
+        let (mut prow, mut pcol) = (Vec::new(), Vec::new());
+        for c in 0..nuw {
+            for r in 0..=c {
+                prow.push(r);
+                pcol.push(c);
+            }
+        }
+        for s in nuw..nw {
+            prow.push(s);
+            pcol.push(s);
+        }
+        let pval = vec![1.0; prow.len()];
+        let p = PatternMatrix::new(nw, nw, &prow, &pcol, &pval);
+
+        Self {
+            lay: lay.clone(),
+            nuw,
+            hq: vec![StageQ::zeros(); n + 1],
+            hs: vec![StageS::zeros(); n],
+            hr: vec![StageR::zeros(); n],
+            hslack: vec![0.0; lay.ns * n],
+            gamma: vec![InputJacobian::zeros(); n * (n + 1) / 2],
+            xbar: vec![State::zeros(); n + 1],
+            lam: vec![InputJacobian::zeros(); n + 2],
+            v: vec![State::zeros(); n + 2],
+            p,
+            q: vec![0.0; nw],
+            a,
+            b: vec![0.0; mineq],
+            a_lookup,
+            nw,
+            backend: QpBackend::new(qp, 0, mineq, nw),
+            shortcut: qp.unconstrained_shortcut,
+            hdense: nalgebra::DMatrix::zeros(nuw, nuw),
+            w: vec![0.0; nw],
+            wy: vec![0.0; mineq],
+            x: vec![0.0; lay.nz],
+            y: vec![0.0; lay.m()],
+            work: vec![0.0; lay.nz],
+        }
+    }
+
+    /// Copy the stage blocks out of the sparse QP Hessian (upper triangle, stage-block-diagonal
+    /// by construction of [`crate::Nmpc`]).
+    fn stage_blocks(&mut self, p: &CscMatrix<f64>) {
+        self.hq.iter_mut().for_each(|m| m.fill(0.0));
+        self.hs.iter_mut().for_each(|m| m.fill(0.0));
+        self.hr.iter_mut().for_each(|m| m.fill(0.0));
+        self.hslack.iter_mut().for_each(|v| *v = 0.0);
+        for c in 0..p.n {
+            for idx in p.colptr[c]..p.colptr[c + 1] {
+                let v = p.nzval[idx];
+                match (classify(&self.lay, p.rowval[idx]), classify(&self.lay, c)) {
+                    (Var::X(k, a), Var::X(l, b)) if k == l => {
+                        self.hq[k][(a, b)] = v;
+                        self.hq[k][(b, a)] = v;
+                    }
+                    (Var::X(k, a), Var::U(l, b)) if k == l => self.hs[k][(b, a)] = v,
+                    (Var::U(k, a), Var::X(l, b)) if k == l => self.hs[k][(a, b)] = v,
+                    (Var::U(k, a), Var::U(l, b)) if k == l => {
+                        self.hr[k][(a, b)] = v;
+                        self.hr[k][(b, a)] = v;
+                    }
+                    (Var::S(s), Var::S(t)) if s == t => self.hslack[s] = v,
+                    // Nmpc never couples stages or slacks in P; an entry here is a bug there.
+                    _ => debug_assert!(v == 0.0, "P entry outside the stage blocks"),
+                }
+            }
+        }
+    }
+
+    /// Solve the sparse QP `min ½zᵀPz + qᵀz s.t. Az + s = b` (as assembled by [`crate::Nmpc`],
+    /// defect rows `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by condensing; on success the
+    /// full solution is in `self.x`, `self.y`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve(
+        &mut self,
+        p: &CscMatrix<f64>,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> QpOutcome {
+        let n = self.lay.n;
+        let meq = self.lay.meq;
+        self.stage_blocks(p);
+        let c = |k: usize| State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+
+        // Sensitivities Γ_{k,j} and the free trajectory x̄_k.
+        self.xbar[0] = State::zeros();
+        for k in 0..n {
+            self.xbar[k + 1] = if k == 0 {
+                c(0)
+            } else {
+                ja[k] * self.xbar[k] + c(k)
+            };
+            for j in 0..k {
+                self.gamma[tri(k + 1, j)] = ja[k] * self.gamma[tri(k, j)];
+            }
+            self.gamma[tri(k + 1, k)] = jb[k];
+        }
+
+        // Hessian, one block column j at a time.
+        let lay = &self.lay;
+        let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
+        for j in 0..n {
+            self.lam[n + 1] = InputJacobian::zeros();
+            for l in (j + 1..=n).rev() {
+                let mut lam = self.hq[l] * self.gamma[tri(l, j)];
+                if l < n {
+                    lam += ja[l].tr_mul(&self.lam[l + 1]);
+                }
+                self.lam[l] = lam;
+            }
+            for (i, jbi) in jb.iter().enumerate().take(n).skip(j) {
+                let mut h = jbi.tr_mul(&self.lam[i + 1]);
+                if i > j {
+                    h += self.hs[i] * self.gamma[tri(i, j)];
+                } else {
+                    h += self.hr[i];
+                }
+                // Block (i, j), i ≥ j, is the upper-triangle block at rows 4j.., columns 4i..
+                for a_ in 0..NU {
+                    let col = NU * i + a_;
+                    let rmax = if i == j { a_ + 1 } else { NU };
+                    for b_ in 0..rmax {
+                        let row = NU * j + b_;
+                        self.p.trip[col * (col + 1) / 2 + row] = h[(a_, b_)];
+                    }
+                }
+            }
+        }
+        for (s, &h) in self.hslack.iter().enumerate() {
+            self.p.trip[self.nuw * (self.nuw + 1) / 2 + s] = h;
+        }
+        self.p.scatter();
+
+        // Linear term: v_l = Q_l x̄_l + q_{X_l} + A_lᵀ v_{l+1}; g_i = q_{U_i} + S_i x̄_i + B_iᵀ v_{i+1}.
+        self.v[n + 1] = State::zeros();
+        for l in (1..=n).rev() {
+            let mut v = self.hq[l] * self.xbar[l] + xq(l);
+            if l < n {
+                v += ja[l].tr_mul(&self.v[l + 1]);
+            }
+            self.v[l] = v;
+        }
+        for i in 0..n {
+            let mut g = InputVec::from_column_slice(&q[lay.u(i)..lay.u(i) + NU])
+                + jb[i].tr_mul(&self.v[i + 1]);
+            if i > 0 {
+                g += self.hs[i] * self.xbar[i];
+            }
+            self.q[NU * i..NU * (i + 1)].copy_from_slice(g.as_slice());
+        }
+        let body = STAGE * n;
+        self.q[self.nuw..].copy_from_slice(&q[body..]);
+
+        // Inequality rows.
+        self.a.trip.iter_mut().for_each(|v| *v = 0.0);
+        self.b.copy_from_slice(&b[meq..]);
+        let nw = self.nw;
+        for col in 0..a.n {
+            for idx in a.colptr[col]..a.colptr[col + 1] {
+                let r = a.rowval[idx];
+                if r < meq {
+                    continue;
+                }
+                let (rl, v) = (r - meq, a.nzval[idx]);
+                let look = &self.a_lookup[rl * nw..(rl + 1) * nw];
+                match classify(lay, col) {
+                    Var::U(k, j) => self.a.trip[look[NU * k + j] as usize] += v,
+                    Var::S(s) => self.a.trip[look[self.nuw + s] as usize] += v,
+                    Var::X(k, i) => {
+                        self.b[rl] -= v * self.xbar[k][i];
+                        for j in 0..k {
+                            let g = &self.gamma[tri(k, j)];
+                            for b_ in 0..NU {
+                                self.a.trip[look[NU * j + b_] as usize] += v * g[(i, b_)];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        self.a.scatter();
+
+        if self.shortcut && self.unconstrained_optimum() {
+            self.expand(q, a, b, ja, jb);
+            return QpOutcome {
+                ok: true,
+                iterations: 0,
+            };
+        }
+        let out = self
+            .backend
+            .solve(&self.p.csc, &self.q, &self.a.csc, &self.b, true);
+        if out.ok {
+            self.w.copy_from_slice(&self.backend.x);
+            self.wy.copy_from_slice(&self.backend.y);
+            self.expand(q, a, b, ja, jb);
+        }
+        out
+    }
+
+    /// The inactive-constraint shortcut: minimise over the inputs with every slack at zero and
+    /// no inequality rows (a dense Cholesky solve of `H U = −g`). If that point satisfies every
+    /// inequality row it is the optimum of the full condensed QP (a convex QP whose relaxation's
+    /// minimiser is feasible), with the multipliers zero except those of the slacks' sign rows,
+    /// which equal the slacks' linear weights. Returns false (nothing written) otherwise.
+    fn unconstrained_optimum(&mut self) -> bool {
+        let nuw = self.nuw;
+        if !self.q[nuw..].iter().all(|v| *v >= 0.0) {
+            return false;
+        }
+        for c in 0..nuw {
+            for r in 0..=c {
+                let v = self.p.trip[c * (c + 1) / 2 + r];
+                self.hdense[(r, c)] = v;
+                self.hdense[(c, r)] = v;
+            }
+        }
+        let Some(chol) = self.hdense.clone().cholesky() else {
+            return false;
+        };
+        let mut u = nalgebra::DVector::from_column_slice(&self.q[..nuw]);
+        u.neg_mut();
+        chol.solve_mut(&mut u);
+        if !u.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.w[..nuw].copy_from_slice(u.as_slice());
+        self.w[nuw..].iter_mut().for_each(|v| *v = 0.0);
+        self.a.mul(&self.w, &mut self.wy);
+        let feasible = self
+            .wy
+            .iter()
+            .zip(&self.b)
+            .all(|(aw, b)| *aw <= *b + 1e-9 * (1.0 + b.abs()));
+        if !feasible {
+            return false;
+        }
+        // Duals: zero on every row but each slack's own sign row `−s ≤ 0`, whose multiplier
+        // balances the slack's linear cost (stationarity in s at s = 0).
+        self.wy.iter_mut().for_each(|v| *v = 0.0);
+        let row0 = self.lay.row_slack - self.lay.meq;
+        for s in 0..self.nw - nuw {
+            self.wy[row0 + s] = self.q[nuw + s];
+        }
+        true
+    }
+
+    /// Fill `x`, `y` (the sparse QP's solution) from the condensed solution.
+    fn expand(
+        &mut self,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) {
+        let lay = &self.lay;
+        let (n, meq) = (lay.n, lay.meq);
+        let w = &self.w;
+        let u = |k: usize| InputVec::from_column_slice(&w[NU * k..NU * (k + 1)]);
+        let body = STAGE * n;
+        self.x[body..].copy_from_slice(&w[self.nuw..]);
+        let mut xk = State::zeros();
+        for k in 0..n {
+            let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+            let uk = u(k);
+            xk = if k == 0 {
+                jb[0] * uk + c
+            } else {
+                ja[k] * xk + jb[k] * uk + c
+            };
+            self.x[lay.u(k)..lay.u(k) + NU].copy_from_slice(uk.as_slice());
+            self.x[lay.x(k + 1)..lay.x(k + 1) + NX].copy_from_slice(xk.as_slice());
+        }
+
+        // Inequality multipliers as solved; defect multipliers from stationarity in X_k.
+        self.y[..meq].iter_mut().for_each(|v| *v = 0.0);
+        self.y[meq..].copy_from_slice(&self.wy);
+        self.work.iter_mut().for_each(|v| *v = 0.0);
+        let c = a;
+        for (j, o) in self.work.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for idx in c.colptr[j]..c.colptr[j + 1] {
+                acc += c.nzval[idx] * self.y[c.rowval[idx]];
+            }
+            *o = acc;
+        }
+        let mut lam = State::zeros();
+        for k in (1..=n).rev() {
+            let ox = lay.x(k);
+            let xk = State::from_column_slice(&self.x[ox..ox + NX]);
+            let mut g = self.hq[k] * xk
+                + State::from_column_slice(&q[ox..ox + NX])
+                + State::from_column_slice(&self.work[ox..ox + NX]);
+            if k < n {
+                let ou = lay.u(k);
+                g += self.hs[k].tr_mul(&InputVec::from_column_slice(&self.x[ou..ou + NU]));
+                lam = ja[k].tr_mul(&lam) - g;
+            } else {
+                lam = -g;
+            }
+            self.y[(k - 1) * NX..k * NX].copy_from_slice(lam.as_slice());
+        }
+    }
+}
