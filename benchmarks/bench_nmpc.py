@@ -79,6 +79,12 @@ def closed_loop_rows(duration: float):
             row["max_error_minus_full_mm"] = (
                 row["max_error_after_settling_m"] - full["max_error_after_settling_m"]
             ) * 1e3
+            # Largest gap between the two error curves at the same sample (the max-after-settling
+            # difference also moves when one run crosses the settling threshold a sample earlier).
+            key = (row["preset"], row["scenario"])
+            e_rti = np.asarray(runs[(key[0], "rti", key[1])].position_errors)
+            e_full = np.asarray(runs[(key[0], "full", key[1])].position_errors)
+            row["pointwise_max_error_gap_mm"] = float(np.abs(e_rti - e_full).max()) * 1e3
     return rows, runs
 
 
@@ -155,15 +161,17 @@ def markdown(result) -> str:
     """The README's NMPC speed tables."""
     out = [
         "| preset | mode | scenario | p50 [ms] | p99 [ms] | max [ms] | rms err [m] "
-        "| RTI − full rms [mm] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| max err after settling [m] | RTI − full rms [mm] | max_t abs(e_RTI − e_full) [mm] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["closed_loop"]:
         d = r.get("rms_error_minus_full_mm")
+        g = r.get("pointwise_max_error_gap_mm")
         out.append(
             f"| {r['preset']} | {r['mode']} | {r['scenario']} | {r['p50_ms']:.3f} "
             f"| {r['p99_ms']:.3f} | {r['max_ms']:.3f} | {r['rms_error_m']:.4f} "
-            f"| {'' if d is None else f'{d:.2f}'} |"
+            f"| {r['max_error_after_settling_m']:.4f} "
+            f"| {'' if d is None else f'{d:.2f}'} | {'' if g is None else f'{g:.2f}'} |"
         )
     ip = result["ipopt"]
     out += [
@@ -206,11 +214,14 @@ def main(argv=None):
     print("\nPer-step solve time over 30 s closed loops (Rust-internal timing)")
     print(
         f"{'preset':6} {'mode':4} {'scenario':18} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
-        f" {'rms err m':>10} {'RTI-full rms mm':>16}"
+        f" {'rms err m':>10} {'RTI-full rms mm':>16} {'pointwise gap mm':>17}"
     )
     for r in rows:
         extra = r.get("rms_error_minus_full_mm")
-        extra_s = f"{extra:16.2f}" if extra is not None else f"{'':16}"
+        gap = r.get("pointwise_max_error_gap_mm")
+        extra_s = (
+            f"{extra:16.2f} {gap:17.2f}" if extra is not None else f"{'':16} {'':17}"
+        )
         print(
             f"{r['preset']:6} {r['mode']:4} {r['scenario']:18} {r['p50_ms']:8.3f}"
             f" {r['p99_ms']:8.3f} {r['max_ms']:8.3f} {r['rms_error_m']:10.4f}{extra_s}"

@@ -95,7 +95,11 @@ def test_result_fields():
     x0[:3] += 0.02
     r = Nmpc("tuned").solve(x0, 2.0, ref)
     assert r.status == "converged" and not r.fallback
-    assert r.iterations >= 1 and r.qp_iterations >= r.iterations
+    # Near the reference no bound is active: every QP is solved by the unconstrained shortcut.
+    assert r.iterations >= 1 and r.qp_iterations == 0
+    ipm = Nmpc("tuned", qp={"unconstrained_shortcut": False}).solve(x0, 2.0, ref)
+    assert ipm.qp_iterations >= ipm.iterations >= 1
+    np.testing.assert_allclose(ipm.u, r.u, rtol=1e-4)
     assert r.solve_time > 0 and np.isfinite(r.cost) and r.cost > 0
     assert r.kkt_residual <= Nmpc("tuned").settings["tol_kkt"] * 10
     assert in_bounds(r.u) and in_bounds(r.u_pred)
@@ -146,7 +150,9 @@ def test_failures_give_flagged_fallbacks():
     r = n.solve(np.zeros(12), float("inf"), ref)
     assert r.status == "non_finite_data" and r.fallback and in_bounds(r.u)
     # A QP that cannot finish (one interior-point iteration allowed).
-    r = Nmpc("paper", qp={"max_iter": 1}).solve(np.zeros(12), 0.0, ref)
+    r = Nmpc("paper", qp={"max_iter": 1, "unconstrained_shortcut": False}).solve(
+        np.zeros(12), 0.0, ref
+    )
     assert r.status == "qp_failure" and r.fallback and in_bounds(r.u)
     # An absurd reference 1e6 m away: whatever happens, the input is safe.
     far = np.zeros((N, 3))

@@ -223,7 +223,8 @@ impl PyNmpcResult {
         self.inner.sqp_iterations
     }
 
-    /// Clarabel interior-point iterations, summed over the QPs.
+    /// Clarabel interior-point iterations, summed over the QPs (0 for a QP solved by the
+    /// unconstrained shortcut, see `qp.unconstrained_shortcut`).
     #[getter]
     fn qp_iterations(&self) -> u32 {
         self.inner.qp_iterations
