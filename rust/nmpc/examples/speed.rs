@@ -2,9 +2,11 @@
 //!
 //! `cargo run --release -p quadnmpc-nmpc --example speed [repeats]`
 //!
-//! Rows: paper / tuned × full SQP / RTI × spiral / figure-8, plus the full SQP without each of
-//! this crate's speed options (Gauss–Newton instead of the exact Hessian, no input trust region;
-//! "before" = both off, the algorithm before they were added), each a 30 s closed loop from
+//! Rows: paper / tuned × full SQP / RTI × spiral / figure-8, plus each preset without each of
+//! this crate's speed options — the unconstrained shortcut off ("no shortcut": every QP through
+//! Clarabel, the algorithm before the shortcut), Clarabel on the condensed instead of the sparse
+//! QP ("condensed QP"; with the shortcut on it only matters when the shortcut fails), Gauss–Newton instead of the exact Hessian, no input
+//! trust region, and RTI without the converged cold start. Each is a 30 s closed loop from
 //! X(0) = 0 on `Plant::default()`. Every run is repeated `repeats` times (default 3), the
 //! configurations interleaved so that all see the same machine load; per-step times are pooled
 //! over the repeats. Prints a Markdown table with p50/p99 per-step wall time, SQP iterations and
@@ -26,23 +28,67 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(3);
-    let mut paper_gn = NmpcSettings::paper();
-    paper_gn.hessian = HessianApprox::GaussNewton;
-    let mut paper_no_tr = NmpcSettings::paper();
-    paper_no_tr.qp_input_step_max = None;
-    let mut paper_before = paper_no_tr.clone();
-    paper_before.hessian = HessianApprox::GaussNewton;
-    let mut tuned_no_tr = NmpcSettings::tuned();
-    tuned_no_tr.qp_input_step_max = None;
+    let variant = |base: NmpcSettings, f: &dyn Fn(&mut NmpcSettings)| {
+        let mut s = base;
+        f(&mut s);
+        s
+    };
+    let condensed = |s: &mut NmpcSettings| s.qp.condensing = true;
+    let no_shortcut = |s: &mut NmpcSettings| s.qp.unconstrained_shortcut = false;
+    let gauss_newton = |s: &mut NmpcSettings| s.hessian = HessianApprox::GaussNewton;
+    let no_trust = |s: &mut NmpcSettings| s.qp_input_step_max = None;
+    let rti_cold = |s: &mut NmpcSettings| s.rti_converge_cold_start = false;
+    let paper = NmpcSettings::paper;
+    let tuned = NmpcSettings::tuned;
     let configs = [
-        ("paper", "full", NmpcSettings::paper()),
-        ("paper", "full, before (GN, no trust region)", paper_before),
-        ("paper", "full, Gauss–Newton", paper_gn),
-        ("paper", "full, no trust region", paper_no_tr),
-        ("paper", "RTI", NmpcSettings::paper().rti()),
-        ("tuned", "full", NmpcSettings::tuned()),
-        ("tuned", "full, before (no trust region)", tuned_no_tr),
-        ("tuned", "RTI", NmpcSettings::tuned().rti()),
+        ("paper", "full", paper()),
+        ("paper", "full, condensed QP", variant(paper(), &condensed)),
+        ("paper", "full, no shortcut", variant(paper(), &no_shortcut)),
+        (
+            "paper",
+            "full, Gauss–Newton",
+            variant(paper(), &gauss_newton),
+        ),
+        (
+            "paper",
+            "full, no trust region",
+            variant(paper(), &no_trust),
+        ),
+        ("paper", "RTI", paper().rti()),
+        (
+            "paper",
+            "RTI, condensed QP",
+            variant(paper().rti(), &condensed),
+        ),
+        (
+            "paper",
+            "RTI, no shortcut",
+            variant(paper().rti(), &no_shortcut),
+        ),
+        (
+            "paper",
+            "RTI, cold start not converged",
+            variant(paper().rti(), &rti_cold),
+        ),
+        ("tuned", "full", tuned()),
+        ("tuned", "full, condensed QP", variant(tuned(), &condensed)),
+        ("tuned", "full, no shortcut", variant(tuned(), &no_shortcut)),
+        ("tuned", "RTI", tuned().rti()),
+        (
+            "tuned",
+            "RTI, condensed QP",
+            variant(tuned().rti(), &condensed),
+        ),
+        (
+            "tuned",
+            "RTI, no shortcut",
+            variant(tuned().rti(), &no_shortcut),
+        ),
+        (
+            "tuned",
+            "RTI, cold start not converged",
+            variant(tuned().rti(), &rti_cold),
+        ),
     ];
     let scenarios = [
         ("spiral", Reference::Spiral),

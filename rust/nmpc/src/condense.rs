@@ -5,9 +5,12 @@
 //! `X_k = Σ_{j<k} Γ_{k,j} U_j + x̄_k` (`Γ_{k+1,j} = A_k Γ_{k,j}`, `Γ_{k+1,k} = B_k`,
 //! `x̄_{k+1} = A_k x̄_k + c_k`) leaves a QP in `w = [U₀ … U_{N−1}, slacks]` with a dense
 //! `4N × 4N` Hessian, no equality rows, and the same inequality rows (those on states become
-//! dense rows on the earlier inputs). Clarabel's KKT system is then about a third the size of
-//! the sparse one (216 instead of 660 rows on the paper preset) and each interior-point iteration
-//! correspondingly cheaper; see `rust/nmpc/ABLATION.md` for the measured speed.
+//! dense rows on the earlier inputs). Its main use is the unconstrained shortcut: when the
+//! minimiser of the condensed QP without inequality rows (one dense Cholesky solve of the
+//! `4N × 4N` Hessian) satisfies every row, it is the QP's optimum and Clarabel is not called.
+//! Clarabel can also be given the condensed QP itself ([`crate::QpSettings::condensing`]); its
+//! KKT system is a third the size of the sparse one (216 instead of 660 rows on the paper preset)
+//! but dense, and measured no faster (`rust/nmpc/ABLATION.md`).
 //!
 //! The condensed Hessian is built in `O(N²)` block operations with the backward recursion
 //! `Λ_{l,j} = Q_l Γ_{l,j} + A_lᵀ Λ_{l+1,j}`, `H_{ij} = B_iᵀ Λ_{i+1,j} + S_i Γ_{i,j} + δ_{ij} R_i`
@@ -89,7 +92,7 @@ pub(crate) struct CondensedQp {
     nw: usize,
     backend: QpBackend,
     /// Try [`Self::unconstrained_optimum`] before Clarabel.
-    shortcut: bool,
+    pub shortcut: bool,
     hdense: nalgebra::DMatrix<f64>,
     /// Condensed primal and dual solution.
     w: Vec<f64>,
@@ -210,7 +213,9 @@ impl CondensedQp {
     }
 
     /// Solve the sparse QP `min ½zᵀPz + qᵀz s.t. Az + s = b` (as assembled by [`crate::Nmpc`],
-    /// defect rows `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by condensing; on success the
+    /// defect rows `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by condensing: first by the
+    /// unconstrained shortcut (if enabled), then — if `clarabel` — by Clarabel on the condensed
+    /// QP. Returns `None` if the shortcut did not apply and `clarabel` is false; on success the
     /// full solution is in `self.x`, `self.y`.
     #[allow(clippy::too_many_arguments)]
     pub fn solve(
@@ -221,7 +226,8 @@ impl CondensedQp {
         b: &[f64],
         ja: &[StateJacobian],
         jb: &[InputJacobian],
-    ) -> QpOutcome {
+        clarabel: bool,
+    ) -> Option<QpOutcome> {
         let n = self.lay.n;
         let meq = self.lay.meq;
         self.stage_blocks(p);
@@ -327,10 +333,13 @@ impl CondensedQp {
 
         if self.shortcut && self.unconstrained_optimum() {
             self.expand(q, a, b, ja, jb);
-            return QpOutcome {
+            return Some(QpOutcome {
                 ok: true,
                 iterations: 0,
-            };
+            });
+        }
+        if !clarabel {
+            return None;
         }
         let out = self
             .backend
@@ -340,7 +349,7 @@ impl CondensedQp {
             self.wy.copy_from_slice(&self.backend.y);
             self.expand(q, a, b, ja, jb);
         }
-        out
+        Some(out)
     }
 
     /// The inactive-constraint shortcut: minimise over the inputs with every slack at zero and

@@ -69,13 +69,16 @@ pub struct QpSettings {
     /// Keep one Clarabel solver and overwrite its data (`update_A/q/b`) instead of rebuilding it
     /// for every QP [-]. Default true.
     pub reuse_solver: bool,
-    /// Eliminate the states (condensing, [`crate::condense`]) and give Clarabel the dense QP in
-    /// the inputs and slacks instead of the sparse multiple-shooting QP [-]. Same solution;
-    /// default true (measured in `rust/nmpc/ABLATION.md`).
+    /// Give Clarabel the condensed QP ([`crate::condense`]: states eliminated, dense in the
+    /// inputs and slacks) instead of the sparse multiple-shooting QP [-]. Same solution; default
+    /// false (measured in `rust/nmpc/ABLATION.md`: the condensed QP needs about twice the
+    /// interior-point iterations at the same cost per iteration).
     pub condensing: bool,
-    /// With condensing: first minimise without the inequality rows (slacks at zero) by a dense
-    /// Cholesky solve, and call Clarabel only if that point violates a row. When it does not,
-    /// it is the QP's exact optimum [-]. Default true.
+    /// First minimise the condensed QP without its inequality rows (slacks at zero) by a dense
+    /// Cholesky solve, and call Clarabel only if that point violates a row; when it does not,
+    /// it is the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
+    /// `rust/nmpc/ABLATION.md`: 4–10× faster per step, on the seed's tasks almost no QP has an
+    /// active bound).
     pub unconstrained_shortcut: bool,
 }
 
@@ -89,7 +92,7 @@ impl Default for QpSettings {
             equilibrate: true,
             iterative_refinement: false,
             reuse_solver: true,
-            condensing: true,
+            condensing: false,
             unconstrained_shortcut: true,
         }
     }

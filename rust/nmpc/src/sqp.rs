@@ -179,8 +179,13 @@ pub struct Nmpc {
     pat_a: Vec<(usize, usize)>,
     pat_b: Vec<(usize, usize)>,
     backend: QpBackend,
-    /// The condensed QP, used instead of `backend` with [`crate::QpSettings::condensing`].
+    /// The condensed QP, for [`crate::QpSettings::condensing`] and
+    /// [`crate::QpSettings::unconstrained_shortcut`].
     condensed: Option<CondensedQp>,
+    /// The last QP's solution is in `condensed` (else in `backend`).
+    qp_condensed: bool,
+    /// `P` changed since `backend` last saw it (QPs answered by `condensed` in between).
+    p_stale: bool,
     /// Current iterate and multipliers.
     z: Vec<f64>,
     y: Vec<f64>,
@@ -406,9 +411,7 @@ impl Nmpc {
         let p = PatternMatrix::new(lay.nz, lay.nz, &prow, &pcol, &pval);
 
         let backend = QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz);
-        let condensed = settings
-            .qp
-            .condensing
+        let condensed = (settings.qp.condensing || settings.qp.unconstrained_shortcut)
             .then(|| CondensedQp::new(&settings.qp, &lay, &a.csc));
         let hover = Self::hover_of(&settings, &params);
         let mut nmpc = Self {
@@ -430,6 +433,8 @@ impl Nmpc {
             pat_b,
             backend,
             condensed,
+            qp_condensed: false,
+            p_stale: false,
             z: vec![0.0; lay.nz],
             y: vec![0.0; lay.m()],
             dz: vec![0.0; lay.nz],
@@ -458,7 +463,15 @@ impl Nmpc {
         // Set up the solver once on hover data so that construction errors surface here.
         nmpc.cold_start();
         nmpc.linearize();
+        // (Through Clarabel, so that its setup happens here and not in the first solve.)
+        let shortcut = nmpc.condensed.as_ref().is_some_and(|c| c.shortcut);
+        if let Some(c) = nmpc.condensed.as_mut() {
+            c.shortcut = false;
+        }
         let out = nmpc.qp_solve(false, false, false);
+        if let Some(c) = nmpc.condensed.as_mut() {
+            c.shortcut = shortcut;
+        }
         if !out.ok && out.iterations == 0 {
             return Err(NmpcError::QpSetup(
                 "Clarabel rejected the initial QP".to_string(),
@@ -1161,9 +1174,9 @@ impl Nmpc {
                 break;
             }
             sqp_iters += 1;
-            let (qx, qy) = match &self.condensed {
-                Some(c) => (&c.x, &c.y),
-                None => (&self.backend.x, &self.backend.y),
+            let (qx, qy) = match (&self.condensed, self.qp_condensed) {
+                (Some(c), true) => (&c.x, &c.y),
+                _ => (&self.backend.x, &self.backend.y),
             };
             for ((d, x), z) in self.dz.iter_mut().zip(qx).zip(&self.z) {
                 *d = x - z;
@@ -1183,9 +1196,9 @@ impl Nmpc {
                 self.z[i] += d;
                 step = step.max(d.abs());
             }
-            let qy = match &self.condensed {
-                Some(c) => &c.y,
-                None => &self.backend.y,
+            let qy = match (&self.condensed, self.qp_condensed) {
+                (Some(c), true) => &c.y,
+                _ => &self.backend.y,
             };
             for (y, qy) in self.y.iter_mut().zip(qy) {
                 *y += alpha * (qy - *y);
@@ -1238,16 +1251,26 @@ impl Nmpc {
     }
 
     /// Solve the QP of the current linearisation (`exact`: with `q_qp`; `trust`: with `b_qp`;
-    /// `p_changed`: `P`'s values changed since the last solve) with the configured backend.
+    /// `p_changed`: `P`'s values changed since the last solve): the unconstrained shortcut if
+    /// enabled and applicable, else Clarabel on the condensed or the sparse QP. Sets
+    /// `qp_condensed` to where the solution is.
     fn qp_solve(&mut self, exact: bool, trust: bool, p_changed: bool) -> crate::qp::QpOutcome {
         let q = if exact { &self.q_qp } else { &self.q };
         let b = if trust { &self.b_qp } else { &self.b };
-        match self.condensed.as_mut() {
-            Some(c) => c.solve(&self.p.csc, q, &self.a.csc, b, &self.ja, &self.jb),
-            None => self
-                .backend
-                .solve(&self.p.csc, q, &self.a.csc, b, p_changed),
+        if let Some(c) = self.condensed.as_mut() {
+            let clarabel = self.settings.qp.condensing;
+            if let Some(out) = c.solve(&self.p.csc, q, &self.a.csc, b, &self.ja, &self.jb, clarabel)
+            {
+                self.qp_condensed = true;
+                // The sparse solver did not see this QP's P.
+                self.p_stale |= p_changed;
+                return out;
+            }
         }
+        self.qp_condensed = false;
+        let p_changed = p_changed || std::mem::take(&mut self.p_stale);
+        self.backend
+            .solve(&self.p.csc, q, &self.a.csc, b, p_changed)
     }
 
     fn finish_fallback(&mut self, t: f64, sol: &NmpcSolution) {
@@ -1386,13 +1409,20 @@ mod tests {
     fn check_paths(s: NmpcSettings, x0: State, r: &Reference, expect_shortcut: bool) {
         let sparse = one_qp(s.clone(), false, false, &x0, r);
         let condensed = one_qp(s.clone(), true, false, &x0, r);
-        let shortcut = one_qp(s, true, true, &x0, r);
+        let shortcut = one_qp(s.clone(), true, true, &x0, r);
+        // The default: the shortcut, else Clarabel on the sparse QP.
+        let default = one_qp(s, false, true, &x0, r);
         assert!(sparse.ipm_iterations > 0 && condensed.ipm_iterations > 0);
         assert_eq!(shortcut.ipm_iterations == 0, expect_shortcut);
+        assert_eq!(default.ipm_iterations == 0, expect_shortcut);
         assert_same(&sparse, &condensed, 3e-5, "condensed");
         // The shortcut's Cholesky solve is exact: it matches the sparse IPM more closely.
         let tol = if expect_shortcut { 1e-6 } else { 3e-5 };
         assert_same(&sparse, &shortcut, tol, "shortcut");
+        if !expect_shortcut {
+            assert_eq!(default.ipm_iterations, sparse.ipm_iterations);
+            assert_same(&sparse, &default, 1e-12, "default");
+        }
     }
 
     #[test]
@@ -1405,7 +1435,10 @@ mod tests {
         let sparse = exact_hessian_qp(false, false, &x0, &x1);
         let condensed = exact_hessian_qp(true, false, &x0, &x1);
         let shortcut = exact_hessian_qp(true, true, &x0, &x1);
+        let default = exact_hessian_qp(false, true, &x0, &x1);
         assert_eq!(shortcut.ipm_iterations, 0);
+        assert_eq!(default.ipm_iterations, 0);
+        assert_same(&shortcut, &default, 1e-9, "default");
         // (A 1 % error in the condensed cross terms S_k Γ shows as 1e-2 here.)
         assert_same(&sparse, &condensed, 3e-5, "condensed");
         assert_same(&sparse, &shortcut, 3e-5, "shortcut");
