@@ -77,7 +77,7 @@ pub struct QpSettings {
     /// First minimise the condensed QP without its inequality rows (slacks at zero) by a dense
     /// Cholesky solve, and call Clarabel only if that point violates a row; when it does not,
     /// it is the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
-    /// `rust/nmpc/ABLATION.md`: 4–10× faster per step, on the seed's tasks almost no QP has an
+    /// `rust/nmpc/ABLATION.md`: 3–11× faster per step, on the seed's tasks almost no QP has an
     /// active bound).
     pub unconstrained_shortcut: bool,
 }

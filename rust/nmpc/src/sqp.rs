@@ -22,7 +22,9 @@
 //!    With [`NmpcSettings::qp_input_step_max`] the QP's input bounds are intersected with a box
 //!    `|U − Ū| ≤ r` around the iterate when the solve starts from the shifted previous plan
 //!    (Clarabel's iteration count grows with the distance to far-away bounds); the KKT test uses
-//!    the true bounds;
+//!    the true bounds. The QP is first tried by the unconstrained shortcut of
+//!    [`crate::QpSettings::unconstrained_shortcut`] (condensed, no inequality rows, one Cholesky
+//!    solve — exact whenever no row is violated), else solved by Clarabel;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
 //!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
 //!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;
