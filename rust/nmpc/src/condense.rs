@@ -63,6 +63,9 @@ fn tri(k: usize, j: usize) -> usize {
     (k - 1) * k / 2 + j
 }
 
+/// Rounds of working-set changes the shortcut may take before leaving the QP to Clarabel.
+const MAX_ACTIVE_SET_ROUNDS: usize = 16;
+
 /// Sentinel of [`CondensedQp::a_lookup`]: the condensed row has no entry in this column.
 const NONE: u32 = u32::MAX;
 
@@ -89,6 +92,11 @@ pub(crate) struct CondensedQp {
     b: Vec<f64>,
     /// `a_lookup[r·nw + c]`: triplet of `a` at (inequality row r, column c of `w`).
     a_lookup: Vec<u32>,
+    /// Per inequality row: `Some((column, ±1))` if it is a bound row `±w_col ≤ b`.
+    bound_row: Vec<Option<(usize, f64)>>,
+    /// Active-set work: the bound row each input column is fixed by, and the free columns.
+    fixed: Vec<Option<usize>>,
+    free: Vec<usize>,
     nw: usize,
     backend: QpBackend,
     /// Try [`Self::unconstrained_optimum`] before Clarabel.
@@ -139,6 +147,27 @@ impl CondensedQp {
         let vals = vec![0.0; rows.len()];
         let a = PatternMatrix::new(mineq, nw, &rows, &cols, &vals);
 
+        // Bound rows `±U_j ≤ b`: a single ±1 entry on an input column (constant coefficients).
+        let mut entries: Vec<Vec<(usize, f64)>> = vec![Vec::new(); mineq];
+        for c in 0..a_sparse.n {
+            for p in a_sparse.colptr[c]..a_sparse.colptr[c + 1] {
+                let r = a_sparse.rowval[p];
+                if r >= meq {
+                    entries[r - meq].push((c, a_sparse.nzval[p]));
+                }
+            }
+        }
+        let bound_row = entries
+            .iter()
+            .map(|e| match e.as_slice() {
+                [(c, v)] if v.abs() == 1.0 => match classify(lay, *c) {
+                    Var::U(k, j) => Some((NU * k + j, *v)),
+                    _ => None,
+                },
+                _ => None,
+            })
+            .collect();
+
         // Hessian pattern: dense upper triangle of the inputs, diagonal of the slacks; triplet
         // (r, c) of the input block is at c(c+1)/2 + r, the order PatternMatrix sorts into.
         let (mut prow, mut pcol) = (Vec::new(), Vec::new());
@@ -171,6 +200,9 @@ impl CondensedQp {
             a,
             b: vec![0.0; mineq],
             a_lookup,
+            bound_row,
+            fixed: vec![None; nuw],
+            free: Vec::with_capacity(nuw),
             nw,
             backend: QpBackend::new(qp, 0, mineq, nw),
             shortcut: qp.unconstrained_shortcut,
@@ -352,11 +384,15 @@ impl CondensedQp {
         Some(out)
     }
 
-    /// The inactive-constraint shortcut: minimise over the inputs with every slack at zero and
-    /// no inequality rows (a dense Cholesky solve of `H U = −g`). If that point satisfies every
-    /// inequality row it is the optimum of the full condensed QP (a convex QP whose relaxation's
-    /// minimiser is feasible), with the multipliers zero except those of the slacks' sign rows,
-    /// which equal the slacks' linear weights. Returns false (nothing written) otherwise.
+    /// The shortcut: minimise over the inputs with every slack at zero and the inequality rows
+    /// replaced by a working set of bound rows held as equalities (empty at first), by a dense
+    /// Cholesky solve of the reduced system. Violated bound rows join the working set, then
+    /// working-set rows whose multiplier is negative leave it (at most [`MAX_ACTIVE_SET_ROUNDS`]
+    /// rounds). When the point satisfies every row with non-negative
+    /// multipliers it satisfies the KKT conditions of the convex QP, so it is its optimum: the
+    /// multipliers are those of the working set, those of the slacks' sign rows (equal to the
+    /// slacks' linear weights) and zero elsewhere. Returns false (Clarabel decides) if a row other
+    /// than a bound row is violated, the rounds run out, or a factorisation fails.
     fn unconstrained_optimum(&mut self) -> bool {
         let nuw = self.nuw;
         if !self.q[nuw..].iter().all(|v| *v >= 0.0) {
@@ -369,34 +405,99 @@ impl CondensedQp {
                 self.hdense[(c, r)] = v;
             }
         }
-        let Some(chol) = self.hdense.clone().cholesky() else {
-            return false;
-        };
-        let mut u = nalgebra::DVector::from_column_slice(&self.q[..nuw]);
-        u.neg_mut();
-        chol.solve_mut(&mut u);
-        if !u.iter().all(|v| v.is_finite()) {
-            return false;
+        self.fixed.iter_mut().for_each(|f| *f = None);
+        let tol = |b: f64| 1e-9 * (1.0 + b.abs());
+        for _round in 0..MAX_ACTIVE_SET_ROUNDS {
+            // Reduced system on the free columns, the fixed ones at their bounds.
+            self.free.clear();
+            for c in 0..nuw {
+                match self.fixed[c] {
+                    Some(r) => {
+                        let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
+                        self.w[c] = self.b[r] / sign;
+                    }
+                    None => self.free.push(c),
+                }
+            }
+            self.w[nuw..].iter_mut().for_each(|v| *v = 0.0);
+            let nf = self.free.len();
+            let h = &self.hdense;
+            let free = &self.free;
+            let hff = nalgebra::DMatrix::from_fn(nf, nf, |i, j| h[(free[i], free[j])]);
+            let mut rhs = nalgebra::DVector::from_fn(nf, |i, _| {
+                let c = free[i];
+                let fixed_part: f64 = (0..nuw)
+                    .filter(|&j| self.fixed[j].is_some())
+                    .map(|j| h[(c, j)] * self.w[j])
+                    .sum();
+                -(self.q[c] + fixed_part)
+            });
+            if nf > 0 {
+                let Some(chol) = hff.cholesky() else {
+                    return false;
+                };
+                chol.solve_mut(&mut rhs);
+            }
+            if !rhs.iter().all(|v| v.is_finite()) {
+                return false;
+            }
+            for (i, &c) in self.free.iter().enumerate() {
+                self.w[c] = rhs[i];
+            }
+
+            // Primal feasibility: add every violated bound row.
+            self.a.mul(&self.w, &mut self.wy);
+            let mut added = false;
+            for r in 0..self.wy.len() {
+                if self.wy[r] <= self.b[r] + tol(self.b[r]) {
+                    continue;
+                }
+                match self.bound_row[r] {
+                    Some((c, _)) if self.fixed[c].is_none() => {
+                        self.fixed[c] = Some(r);
+                        added = true;
+                    }
+                    // A non-bound row, or a fixed column violating its other bound.
+                    _ => return false,
+                }
+            }
+            if added {
+                continue;
+            }
+
+            // Dual feasibility: stationarity in a fixed column c, `(Hw + g)_c + sign·μ = 0`;
+            // every column with a negative multiplier is released.
+            let mut released = false;
+            for c in 0..nuw {
+                let Some(r) = self.fixed[c] else { continue };
+                let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
+                let grad: f64 = self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
+                if -grad / sign < -1e-9 * (1.0 + grad.abs()) {
+                    self.fixed[c] = None;
+                    released = true;
+                }
+            }
+            if released {
+                continue;
+            }
+
+            // Optimal: multipliers of the working set, the slacks' sign rows, zero elsewhere.
+            self.wy.iter_mut().for_each(|v| *v = 0.0);
+            for c in 0..nuw {
+                if let Some(r) = self.fixed[c] {
+                    let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
+                    let grad: f64 =
+                        self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
+                    self.wy[r] = -grad / sign;
+                }
+            }
+            let row0 = self.lay.row_slack - self.lay.meq;
+            for s in 0..self.nw - nuw {
+                self.wy[row0 + s] = self.q[nuw + s];
+            }
+            return true;
         }
-        self.w[..nuw].copy_from_slice(u.as_slice());
-        self.w[nuw..].iter_mut().for_each(|v| *v = 0.0);
-        self.a.mul(&self.w, &mut self.wy);
-        let feasible = self
-            .wy
-            .iter()
-            .zip(&self.b)
-            .all(|(aw, b)| *aw <= *b + 1e-9 * (1.0 + b.abs()));
-        if !feasible {
-            return false;
-        }
-        // Duals: zero on every row but each slack's own sign row `−s ≤ 0`, whose multiplier
-        // balances the slack's linear cost (stationarity in s at s = 0).
-        self.wy.iter_mut().for_each(|v| *v = 0.0);
-        let row0 = self.lay.row_slack - self.lay.meq;
-        for s in 0..self.nw - nuw {
-            self.wy[row0 + s] = self.q[nuw + s];
-        }
-        true
+        false
     }
 
     /// Fill `x`, `y` (the sparse QP's solution) from the condensed solution.

@@ -1408,6 +1408,11 @@ mod tests {
         assert!(ec <= 1e-8, "{what} cost: {} vs {}", a.cost, b.cost);
     }
 
+    /// Number of defect rows (12N) of a run's multiplier vector (N = 18 in these tests).
+    fn s_meq(_run: &QpRun) -> usize {
+        NX * 18
+    }
+
     fn check_paths(s: NmpcSettings, x0: State, r: &Reference, expect_shortcut: bool) {
         let sparse = one_qp(s.clone(), false, false, &x0, r);
         let condensed = one_qp(s.clone(), true, false, &x0, r);
@@ -1418,8 +1423,14 @@ mod tests {
         assert_eq!(shortcut.ipm_iterations == 0, expect_shortcut);
         assert_eq!(default.ipm_iterations == 0, expect_shortcut);
         assert_same(&sparse, &condensed, 3e-5, "condensed");
-        // The shortcut's Cholesky solve is exact: it matches the sparse IPM more closely.
-        let tol = if expect_shortcut { 1e-6 } else { 3e-5 };
+        // The shortcut's Cholesky solve is exact: without active bounds it matches the sparse IPM
+        // more closely.
+        let any_active = sparse.y[s_meq(&sparse)..].iter().any(|v| v.abs() > 1e-3);
+        let tol = if expect_shortcut && !any_active {
+            1e-6
+        } else {
+            3e-5
+        };
         assert_same(&sparse, &shortcut, tol, "shortcut");
         if !expect_shortcut {
             assert_eq!(default.ipm_iterations, sparse.ipm_iterations);
@@ -1456,14 +1467,41 @@ mod tests {
 
     #[test]
     fn paths_agree_with_active_input_bounds() {
-        // 2 m below the reference and falling, with a lowered upper bound: the rotors saturate.
+        // 2 m below the reference and falling, with a lowered upper bound: the rotors saturate,
+        // and the shortcut's working set finds the active bounds.
         let mut x0 = State::zeros();
         x0[2] = -1.0;
         x0[8] = -3.0;
         let r = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
         let mut s = NmpcSettings::paper();
         s.u_max = [15.0; NU];
-        check_paths(s, x0, &r, false);
+        let sparse = one_qp(s.clone(), false, false, &x0, &r);
+        let active = sparse.y[s_meq(&sparse)..]
+            .iter()
+            .filter(|v| v.abs() > 1e-3)
+            .count();
+        assert!(active >= 4, "{active} active bounds");
+        check_paths(s, x0, &r, true);
+    }
+
+    #[test]
+    fn paths_agree_with_upper_and_lower_bounds_active() {
+        // Rolling fast with a tight box: some rotors at the lower, some at the upper bound.
+        let mut x0 = State::zeros();
+        x0[2] = 1.0;
+        x0[3] = 0.4;
+        x0[9] = 3.0;
+        let r = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+        let mut s = NmpcSettings::paper();
+        s.u_min = [3.0; NU];
+        s.u_max = [7.0; NU];
+        let sparse = one_qp(s.clone(), false, false, &x0, &r);
+        let (u, meq) = (&sparse.z, s_meq(&sparse));
+        let lay = Layout::new(&s);
+        let at = |v: f64| (0..18).any(|k| (0..NU).any(|j| (u[lay.u(k) + j] - v).abs() < 1e-6));
+        assert!(at(3.0) && at(7.0), "both bounds active");
+        assert!(sparse.y[meq..].iter().any(|v| *v > 1e-3));
+        check_paths(s, x0, &r, true);
     }
 
     #[test]

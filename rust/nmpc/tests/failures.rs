@@ -103,7 +103,9 @@ fn absurd_reference_keeps_inputs_in_bounds() {
 #[test]
 fn forced_qp_failure_falls_back() {
     let mut s = NmpcSettings::tuned();
+    // Clarabel allowed one interior-point iteration, and no shortcut around it.
     s.qp.max_iter = 1;
+    s.qp.unconstrained_shortcut = false;
     let mut c = nmpc(s);
     let sol = c.solve(
         &State::zeros(),
