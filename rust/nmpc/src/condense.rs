@@ -12,9 +12,10 @@
 //! KKT system is a third the size of the sparse one (216 instead of 660 rows on the paper preset)
 //! but dense, and measured no faster (`rust/nmpc/ABLATION.md`).
 //!
-//! The condensed Hessian is built in `O(N²)` block operations with the backward recursion
-//! `Λ_{l,j} = Q_l Γ_{l,j} + A_lᵀ Λ_{l+1,j}`, `H_{ij} = B_iᵀ Λ_{i+1,j} + S_i Γ_{i,j} + δ_{ij} R_i`
-//! (`i ≥ j`; `[Q_k S_kᵀ; S_k R_k]` the QP Hessian's stage block on `[X_k, U_k]`). After the solve
+//! The condensed Hessian is built in `O(N²)` block operations: with the backward recursion
+//! `P_l = Q_l + A_lᵀ P_{l+1} A_l` (`P_N = Q_N`), `H_{ij} = (B_iᵀ P_{i+1} A_i + S_i) Γ_{i,j}` for
+//! `i > j` and `H_{jj} = R_j + B_jᵀ P_{j+1} B_j` (`[Q_k S_kᵀ; S_k R_k]` the QP Hessian's stage
+//! block on `[X_k, U_k]`). After the solve
 //! the states follow by forward simulation of the linear model and the defect multipliers by the
 //! backward recursion of the stationarity condition in `X_k`,
 //! `λ_{k−1} = A_kᵀ λ_k − (Q_k X_k + S_kᵀ U_k + q_{X_k} + (A_ineqᵀ μ)_{X_k})`,
@@ -82,7 +83,8 @@ pub(crate) struct CondensedQp {
     hslack: Vec<f64>,
     gamma: Vec<InputJacobian>,
     xbar: Vec<State>,
-    lam: Vec<InputJacobian>,
+    /// `P_l` of the Hessian recursion (l = 1..N).
+    pmat: Vec<StageQ>,
     v: Vec<State>,
     /// Condensed Hessian (dense upper triangle of the input block, then the slack diagonal).
     p: PatternMatrix,
@@ -96,6 +98,7 @@ pub(crate) struct CondensedQp {
     bound_row: Vec<Option<(usize, f64)>>,
     /// Active-set work: the bound row each input column is fixed by, and the free columns.
     fixed: Vec<Option<usize>>,
+    fixed_cols: Vec<usize>,
     free: Vec<usize>,
     nw: usize,
     backend: QpBackend,
@@ -193,7 +196,7 @@ impl CondensedQp {
             hslack: vec![0.0; lay.ns * n],
             gamma: vec![InputJacobian::zeros(); n * (n + 1) / 2],
             xbar: vec![State::zeros(); n + 1],
-            lam: vec![InputJacobian::zeros(); n + 2],
+            pmat: vec![StageQ::zeros(); n + 1],
             v: vec![State::zeros(); n + 2],
             p,
             q: vec![0.0; nw],
@@ -202,6 +205,7 @@ impl CondensedQp {
             a_lookup,
             bound_row,
             fixed: vec![None; nuw],
+            fixed_cols: Vec::with_capacity(nuw),
             free: Vec::with_capacity(nuw),
             nw,
             backend: QpBackend::new(qp, 0, mineq, nw),
@@ -279,33 +283,34 @@ impl CondensedQp {
             self.gamma[tri(k + 1, k)] = jb[k];
         }
 
-        // Hessian, one block column j at a time.
+        // Hessian. With P_l = Q_l + A_lᵀ P_{l+1} A_l (P_N = Q_N), Λ_{l,j} = P_l Γ_{l,j}, so
+        // H_ij = K_i Γ_{i,j} (i > j) with K_i = B_iᵀ P_{i+1} A_i + S_i, H_jj = R_j + B_jᵀ P_{j+1} B_j.
         let lay = &self.lay;
         let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
-        for j in 0..n {
-            self.lam[n + 1] = InputJacobian::zeros();
-            for l in (j + 1..=n).rev() {
-                let mut lam = self.hq[l] * self.gamma[tri(l, j)];
-                if l < n {
-                    lam += ja[l].tr_mul(&self.lam[l + 1]);
+        self.pmat[n] = self.hq[n];
+        for l in (1..n).rev() {
+            let pa = self.pmat[l + 1] * ja[l];
+            self.pmat[l] = self.hq[l] + ja[l].tr_mul(&pa);
+        }
+        let put = |trip: &mut [f64], i: usize, j: usize, h: &StageR| {
+            // Block (i, j), i ≥ j, is the upper-triangle block at rows 4j.., columns 4i..
+            for a_ in 0..NU {
+                let col = NU * i + a_;
+                let rmax = if i == j { a_ + 1 } else { NU };
+                for b_ in 0..rmax {
+                    trip[col * (col + 1) / 2 + NU * j + b_] = h[(a_, b_)];
                 }
-                self.lam[l] = lam;
             }
-            for (i, jbi) in jb.iter().enumerate().take(n).skip(j) {
-                let mut h = jbi.tr_mul(&self.lam[i + 1]);
-                if i > j {
-                    h += self.hs[i] * self.gamma[tri(i, j)];
-                } else {
-                    h += self.hr[i];
-                }
-                // Block (i, j), i ≥ j, is the upper-triangle block at rows 4j.., columns 4i..
-                for a_ in 0..NU {
-                    let col = NU * i + a_;
-                    let rmax = if i == j { a_ + 1 } else { NU };
-                    for b_ in 0..rmax {
-                        let row = NU * j + b_;
-                        self.p.trip[col * (col + 1) / 2 + row] = h[(a_, b_)];
-                    }
+        };
+        for i in 0..n {
+            let bp = jb[i].tr_mul(&self.pmat[i + 1]);
+            let hii = self.hr[i] + bp * jb[i];
+            put(&mut self.p.trip, i, i, &hii);
+            if i > 0 {
+                let k = bp * ja[i] + self.hs[i];
+                for j in 0..i {
+                    let hij = k * self.gamma[tri(i, j)];
+                    put(&mut self.p.trip, i, j, &hij);
                 }
             }
         }
@@ -405,16 +410,20 @@ impl CondensedQp {
                 self.hdense[(c, r)] = v;
             }
         }
-        self.fixed.iter_mut().for_each(|f| *f = None);
+        // Start from the working set of the previous shortcut (the active bounds rarely change
+        // between consecutive QPs); any start is valid since the result is verified.
         let tol = |b: f64| 1e-9 * (1.0 + b.abs());
         for _round in 0..MAX_ACTIVE_SET_ROUNDS {
             // Reduced system on the free columns, the fixed ones at their bounds.
             self.free.clear();
+            let mut fixed_cols = std::mem::take(&mut self.fixed_cols);
+            fixed_cols.clear();
             for c in 0..nuw {
                 match self.fixed[c] {
                     Some(r) => {
                         let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
                         self.w[c] = self.b[r] / sign;
+                        fixed_cols.push(c);
                     }
                     None => self.free.push(c),
                 }
@@ -426,19 +435,19 @@ impl CondensedQp {
             let hff = nalgebra::DMatrix::from_fn(nf, nf, |i, j| h[(free[i], free[j])]);
             let mut rhs = nalgebra::DVector::from_fn(nf, |i, _| {
                 let c = free[i];
-                let fixed_part: f64 = (0..nuw)
-                    .filter(|&j| self.fixed[j].is_some())
-                    .map(|j| h[(c, j)] * self.w[j])
-                    .sum();
+                let fixed_part: f64 = fixed_cols.iter().map(|&j| h[(c, j)] * self.w[j]).sum();
                 -(self.q[c] + fixed_part)
             });
             if nf > 0 {
                 let Some(chol) = hff.cholesky() else {
+                    self.fixed.iter_mut().for_each(|f| *f = None);
                     return false;
                 };
                 chol.solve_mut(&mut rhs);
             }
+            self.fixed_cols = fixed_cols;
             if !rhs.iter().all(|v| v.is_finite()) {
+                self.fixed.iter_mut().for_each(|f| *f = None);
                 return false;
             }
             for (i, &c) in self.free.iter().enumerate() {
@@ -458,7 +467,10 @@ impl CondensedQp {
                         added = true;
                     }
                     // A non-bound row, or a fixed column violating its other bound.
-                    _ => return false,
+                    _ => {
+                        self.fixed.iter_mut().for_each(|f| *f = None);
+                        return false;
+                    }
                 }
             }
             if added {
@@ -497,6 +509,7 @@ impl CondensedQp {
             }
             return true;
         }
+        self.fixed.iter_mut().for_each(|f| *f = None);
         false
     }
 
