@@ -33,6 +33,22 @@ def test_presets_and_overrides():
     assert custom.settings["estimator"] == tuned.settings["estimator"]
 
 
+def test_rti_mode_selects_the_rti_variant():
+    for preset in ("paper", "tuned"):
+        full = Nmpc(preset).settings
+        rti = Nmpc(preset, mode="rti")
+        s = rti.settings
+        assert rti.name == f"nmpc-{preset}-rti"
+        assert s["mode"] == "rti" and s["hessian"] == "gauss_newton"
+        assert s["qp_input_step_max"] is None
+        assert s["qp"]["tol_gap_abs"] == 1e-5 and full["qp"]["tol_gap_abs"] == 1e-6
+        assert s["q_diag"] == full["q_diag"] and s["integrator"] == full["integrator"]
+    # Other overrides still apply on top of the RTI variant.
+    s = Nmpc("paper", mode="rti", hessian="exact", qp={"tol_gap_abs": 1e-7}).settings
+    assert s["hessian"] == "exact" and s["qp"]["tol_gap_abs"] == 1e-7
+    assert s["qp"]["tol_feas"] == 1e-5
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [

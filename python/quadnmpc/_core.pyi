@@ -513,7 +513,8 @@ class NmpcBatchResult:
 
 @final
 class Nmpc:
-    """The NMPC expert: SQP (Gauss-Newton, multiple shooting) over Clarabel QPs.
+    """The NMPC expert: SQP (exact or Gauss-Newton Hessian, multiple shooting) whose QPs are
+    solved by condensing with a verified bound working set, else by Clarabel.
 
     Arguments:
         preset: ``"paper"`` (the seed's OCP exactly: N = 18, T = 0.1 s, Euler model,
@@ -525,6 +526,9 @@ class Nmpc:
         **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.
             ``mode="rti"``, ``horizon=20``, ``q_diag=[...]``; nested settings as dicts, merged
             into the preset's: ``qp={"max_iter": 30}``, ``estimator={"enabled": True}``.
+            ``mode="rti"`` starts from the preset's real-time-iteration variant
+            (``NmpcSettings::rti``: Gauss-Newton Hessian, no input trust region, QP tolerances
+            1e-5); the other overrides apply on top of it.
 
     Raises:
         InvalidParameterError: unknown preset or setting, or a value out of its domain.

@@ -217,7 +217,8 @@ pub struct NmpcSettings {
     pub tol_step: f64,
     /// Hessian of the SQP subproblems. Default `Exact` (measured on the paper preset's closed
     /// loops: 2.1–2.6 instead of 4.1–5.6 SQP iterations per step; the tuned preset sets
-    /// `GaussNewton`, see `ABLATION.md`).
+    /// `GaussNewton`, see `ABLATION.md`). `Exact` applies to warm-started solves; a cold start
+    /// (no previous plan) and a solve whose KKT residual stops contracting use Gauss–Newton.
     pub hessian: HessianApprox,
     /// Trust region on each QP's input step in solves that start from the shifted previous plan
     /// (cold starts use the plain bounds): the QP's bounds become

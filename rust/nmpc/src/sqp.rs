@@ -1137,9 +1137,11 @@ impl Nmpc {
         let mut mu = 0.0f64;
         let mut kkt = f64::NAN;
         let mut linearized = false;
-        // Exact Hessian until the KKT residual stops contracting (ratio > 1/2 from the third
-        // iteration on: the convexified model is poor far from a solution), then Gauss–Newton.
-        let mut exact = !self.nl.is_empty();
+        // Exact Hessian only from a warm start, and only until the KKT residual stops
+        // contracting (ratio > 1/2 from the third iteration on): far from a solution the
+        // convexified model is poor (cold starts with it: 1820 instead of 2330 paper labels/s in
+        // `solve_batch`, ABLATION.md), so Gauss–Newton is used there.
+        let mut exact = !self.nl.is_empty() && warm;
         let mut prev_kkt = f64::INFINITY;
         for it in 0..max_it {
             self.linearize();

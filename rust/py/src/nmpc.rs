@@ -113,7 +113,7 @@ fn merge(base: &mut Value, over: Value, path: &str) -> PyResult<()> {
 
 /// The settings of `preset` with `overrides` applied, validated.
 fn settings_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<NmpcSettings> {
-    let base = match preset {
+    let mut base = match preset {
         "paper" => NmpcSettings::paper(),
         "tuned" => NmpcSettings::tuned(),
         other => {
@@ -122,6 +122,15 @@ fn settings_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResul
             )))
         }
     };
+    // `mode="rti"` starts from the preset's RTI variant (`NmpcSettings::rti`); the other
+    // overrides still apply on top of it.
+    if let Some(d) = overrides {
+        if let Some(mode) = d.get_item("mode")? {
+            if mode.extract::<String>().is_ok_and(|m| m == "rti") {
+                base = base.rti();
+            }
+        }
+    }
     let mut v = serde_json::to_value(&base)
         .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
     if let Some(d) = overrides {
