@@ -476,7 +476,7 @@ class NmpcResult:
     @property
     def qp_iterations(self) -> int:
         """Clarabel interior-point iterations, summed over the QPs (0 for a QP solved by the
-        unconstrained shortcut, see ``qp.unconstrained_shortcut``)."""
+        condensed shortcut, see ``qp.unconstrained_shortcut``)."""
     @property
     def solve_time(self) -> float:
         """Wall time of the solve [s], measured in Rust."""

@@ -3,7 +3,7 @@
 //! `cargo run --release -p quadnmpc-nmpc --example speed [repeats]`
 //!
 //! Rows: paper / tuned × full SQP / RTI × spiral / figure-8, plus each preset without each of
-//! this crate's speed options — the unconstrained shortcut off ("no shortcut": every QP through
+//! this crate's speed options — the shortcut off ("no shortcut": every QP through
 //! Clarabel, the algorithm before the shortcut), Clarabel on the condensed instead of the sparse
 //! QP ("condensed QP"; with the shortcut on it only matters when the shortcut fails), Gauss–Newton instead of the exact Hessian, no input
 //! trust region, and RTI without the converged cold start. Each is a 30 s closed loop from

@@ -5,10 +5,11 @@
 //! `X_k = Σ_{j<k} Γ_{k,j} U_j + x̄_k` (`Γ_{k+1,j} = A_k Γ_{k,j}`, `Γ_{k+1,k} = B_k`,
 //! `x̄_{k+1} = A_k x̄_k + c_k`) leaves a QP in `w = [U₀ … U_{N−1}, slacks]` with a dense
 //! `4N × 4N` Hessian, no equality rows, and the same inequality rows (those on states become
-//! dense rows on the earlier inputs). Its main use is the unconstrained shortcut: when the
-//! minimiser of the condensed QP without inequality rows (one dense Cholesky solve of the
-//! `4N × 4N` Hessian) satisfies every row, it is the QP's optimum and Clarabel is not called.
-//! Clarabel can also be given the condensed QP itself ([`crate::QpSettings::condensing`]); its
+//! dense rows on the earlier inputs). Its main use is the shortcut
+//! ([`crate::QpSettings::unconstrained_shortcut`]): dense Cholesky solves of the `4N × 4N`
+//! Hessian with a working set of input bounds held as equalities, until a point satisfies every
+//! row with non-negative multipliers — then it is the QP's exact optimum and Clarabel is not
+//! called (see [`CondensedQp::solve`]). Clarabel can also be given the condensed QP itself ([`crate::QpSettings::condensing`]); its
 //! KKT system is a third the size of the sparse one (216 instead of 660 rows on the paper preset)
 //! but dense, and measured no faster (`rust/nmpc/ABLATION.md`).
 //!
@@ -102,7 +103,7 @@ pub(crate) struct CondensedQp {
     free: Vec<usize>,
     nw: usize,
     backend: QpBackend,
-    /// Try [`Self::unconstrained_optimum`] before Clarabel.
+    /// Try [`Self::shortcut_optimum`] before Clarabel.
     pub shortcut: bool,
     hdense: nalgebra::DMatrix<f64>,
     /// Condensed primal and dual solution.
@@ -250,7 +251,7 @@ impl CondensedQp {
 
     /// Solve the sparse QP `min ½zᵀPz + qᵀz s.t. Az + s = b` (as assembled by [`crate::Nmpc`],
     /// defect rows `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by condensing: first by the
-    /// unconstrained shortcut (if enabled), then — if `clarabel` — by Clarabel on the condensed
+    /// shortcut (if enabled), then — if `clarabel` — by Clarabel on the condensed
     /// QP. Returns `None` if the shortcut did not apply and `clarabel` is false; on success the
     /// full solution is in `self.x`, `self.y`.
     #[allow(clippy::too_many_arguments)]
@@ -368,7 +369,7 @@ impl CondensedQp {
         }
         self.a.scatter();
 
-        if self.shortcut && self.unconstrained_optimum() {
+        if self.shortcut && self.shortcut_optimum() {
             self.expand(q, a, b, ja, jb);
             return Some(QpOutcome {
                 ok: true,
@@ -398,7 +399,7 @@ impl CondensedQp {
     /// multipliers are those of the working set, those of the slacks' sign rows (equal to the
     /// slacks' linear weights) and zero elsewhere. Returns false (Clarabel decides) if a row other
     /// than a bound row is violated, the rounds run out, or a factorisation fails.
-    fn unconstrained_optimum(&mut self) -> bool {
+    fn shortcut_optimum(&mut self) -> bool {
         let nuw = self.nuw;
         if !self.q[nuw..].iter().all(|v| *v >= 0.0) {
             return false;

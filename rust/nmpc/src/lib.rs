@@ -7,7 +7,7 @@
 //! * [`sqp`] — the controller [`Nmpc`]: SQP with exact (convexified) or Gauss–Newton Hessian, multiple shooting, ℓ1-merit
 //!   line search, warm start, RTI mode, fallbacks;
 //! * [`qp`](crate) — the fixed-pattern sparse QP and its Clarabel backend (internal);
-//! * [`condense`](crate) — the QP with the states eliminated, and the unconstrained shortcut that
+//! * [`condense`](crate) — the QP with the states eliminated, and the shortcut that
 //!   answers most QPs without Clarabel (internal);
 //! * [`estimator`] — the constant-wrench disturbance observer behind offset-free tracking;
 //! * [`batch`] — many independent OCPs in parallel ([`solve_batch`]).

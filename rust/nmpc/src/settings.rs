@@ -74,10 +74,11 @@ pub struct QpSettings {
     /// false (measured in `rust/nmpc/ABLATION.md`: the condensed QP needs about twice the
     /// interior-point iterations at the same cost per iteration).
     pub condensing: bool,
-    /// First minimise the condensed QP without its inequality rows (slacks at zero) by a dense
-    /// Cholesky solve, and call Clarabel only if that point violates a row; when it does not,
-    /// it is the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
-    /// `rust/nmpc/ABLATION.md`: 3–11× faster per step, on the seed's tasks almost no QP has an
+    /// First solve the condensed QP by dense Cholesky solves with the slacks at zero and a
+    /// working set of input bounds held as equalities, and call Clarabel only if that does not
+    /// reach a point that satisfies every row with non-negative multipliers — such a point is
+    /// the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
+    /// `rust/nmpc/ABLATION.md`: 3–13× faster per step; on the seed's tasks almost no QP has an
     /// active bound).
     pub unconstrained_shortcut: bool,
 }

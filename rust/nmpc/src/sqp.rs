@@ -22,9 +22,10 @@
 //!    With [`NmpcSettings::qp_input_step_max`] the QP's input bounds are intersected with a box
 //!    `|U − Ū| ≤ r` around the iterate when the solve starts from the shifted previous plan
 //!    (Clarabel's iteration count grows with the distance to far-away bounds); the KKT test uses
-//!    the true bounds. The QP is first tried by the unconstrained shortcut of
-//!    [`crate::QpSettings::unconstrained_shortcut`] (condensed, no inequality rows, one Cholesky
-//!    solve — exact whenever no row is violated), else solved by Clarabel;
+//!    the true bounds. The QP is first tried by the shortcut of
+//!    [`crate::QpSettings::unconstrained_shortcut`] (condensed, Cholesky solves with a verified
+//!    working set of input bounds — the exact optimum whenever it settles), else solved by
+//!    Clarabel;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
 //!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
 //!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;
@@ -1255,7 +1256,7 @@ impl Nmpc {
     }
 
     /// Solve the QP of the current linearisation (`exact`: with `q_qp`; `trust`: with `b_qp`;
-    /// `p_changed`: `P`'s values changed since the last solve): the unconstrained shortcut if
+    /// `p_changed`: `P`'s values changed since the last solve): the shortcut if
     /// enabled and applicable, else Clarabel on the condensed or the sparse QP. Sets
     /// `qp_condensed` to where the solution is.
     fn qp_solve(&mut self, exact: bool, trust: bool, p_changed: bool) -> crate::qp::QpOutcome {
@@ -1314,7 +1315,7 @@ impl Nmpc {
 #[cfg(test)]
 mod tests {
     //! The three QP paths (sparse Clarabel, condensed Clarabel, condensed with the
-    //! unconstrained shortcut) solve the same QP: one SQP step from the same iterate gives the
+    //! shortcut) solve the same QP: one SQP step from the same iterate gives the
     //! same QP cost, primal and dual solution (to Clarabel's accuracy on this ill-conditioned
     //! QP: the rates carry no weight, so the cost is flat to 1e-9 along some input directions).
 

@@ -233,7 +233,7 @@ impl PyNmpcResult {
     }
 
     /// Clarabel interior-point iterations, summed over the QPs (0 for a QP solved by the
-    /// unconstrained shortcut, see `qp.unconstrained_shortcut`).
+    /// condensed shortcut, see `qp.unconstrained_shortcut`).
     #[getter]
     fn qp_iterations(&self) -> u32 {
         self.inner.qp_iterations
