@@ -59,6 +59,7 @@ def test_rti_mode_selects_the_rti_variant():
         {"mode": "sometimes"},
         {"q_diag": [1.0, 2.0]},
         {"u_min": [50.0] * 4, "u_max": [10.0] * 4},
+        {"horizon": 101, "qp": {"condensing": True}},
     ],
 )
 def test_bad_settings_raise_typed_errors(kwargs):

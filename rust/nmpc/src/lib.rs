@@ -29,6 +29,6 @@ pub use error::{NmpcError, Result};
 pub use estimator::DisturbanceEstimator;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
-    SqpMode,
+    SqpMode, MAX_CONDENSED_HORIZON,
 };
 pub use sqp::{Nmpc, NmpcSolution, ReferenceWindow, SolveStatus};

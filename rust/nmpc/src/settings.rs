@@ -50,7 +50,12 @@ pub enum HessianApprox {
     Exact,
 }
 
-/// Options passed to the Clarabel QP solver.
+/// Longest horizon for which the QP is condensed ([`QpSettings::condensing`],
+/// [`QpSettings::unconstrained_shortcut`]): the condensed QP stores `N(N+1)/2` sensitivity
+/// blocks and a dense `4N × 4N` Hessian.
+pub const MAX_CONDENSED_HORIZON: usize = 100;
+
+/// Options of the QP solves: Clarabel's settings and the condensed shortcut.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct QpSettings {
@@ -72,14 +77,15 @@ pub struct QpSettings {
     /// Give Clarabel the condensed QP ([`crate::condense`]: states eliminated, dense in the
     /// inputs and slacks) instead of the sparse multiple-shooting QP [-]. Same solution; default
     /// false (measured in `rust/nmpc/ABLATION.md`: the condensed QP needs about twice the
-    /// interior-point iterations at the same cost per iteration).
+    /// interior-point iterations at the same cost per iteration). At most
+    /// [`MAX_CONDENSED_HORIZON`] stages.
     pub condensing: bool,
     /// First solve the condensed QP by dense Cholesky solves with the slacks at zero and a
     /// working set of input bounds held as equalities, and call Clarabel only if that does not
     /// reach a point that satisfies every row with non-negative multipliers — such a point is
     /// the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
     /// `rust/nmpc/ABLATION.md`: 3–13× faster per step; on the seed's tasks almost no QP has an
-    /// active bound).
+    /// active bound). Skipped for horizons above [`MAX_CONDENSED_HORIZON`].
     pub unconstrained_shortcut: bool,
 }
 
@@ -447,6 +453,13 @@ impl NmpcSettings {
             return bad("soft.l2_weight", s.l2_weight, "must be finite and > 0");
         }
         let q = &self.qp;
+        if q.condensing && self.horizon > MAX_CONDENSED_HORIZON {
+            return bad(
+                "horizon",
+                self.horizon as f64,
+                "must be <= 100 with qp.condensing (the condensed QP is dense)",
+            );
+        }
         if q.max_iter == 0 {
             return bad("qp.max_iter", 0.0, "must be >= 1");
         }

@@ -414,7 +414,11 @@ impl Nmpc {
         let p = PatternMatrix::new(lay.nz, lay.nz, &prow, &pcol, &pval);
 
         let backend = QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz);
-        let condensed = (settings.qp.condensing || settings.qp.unconstrained_shortcut)
+        // (Condensing stores O(N²) sensitivity blocks and a dense 4N × 4N Hessian: long
+        // horizons keep the sparse QP only.)
+        let condensed = (settings.qp.condensing
+            || (settings.qp.unconstrained_shortcut
+                && settings.horizon <= crate::MAX_CONDENSED_HORIZON))
             .then(|| CondensedQp::new(&settings.qp, &lay, &a.csc));
         let hover = Self::hover_of(&settings, &params);
         let mut nmpc = Self {
@@ -1515,6 +1519,26 @@ mod tests {
         s.soft.altitude_min = Some(0.2);
         s.soft.input_rate_max = Some(50.0);
         check_paths(s, State::zeros(), &Reference::Spiral, false);
+    }
+
+    #[test]
+    fn long_horizons_skip_the_shortcut_and_reject_condensing() {
+        let mut s = NmpcSettings::paper();
+        s.horizon = crate::MAX_CONDENSED_HORIZON + 1;
+        let mut c = Nmpc::new(s.clone(), QuadParams::default()).unwrap();
+        assert!(c.condensed.is_none());
+        let mut x0 = State::zeros();
+        x0[2] = 1.0;
+        let sol = c.solve(&x0, 0.0, ReferenceWindow::Trajectory(&Reference::Figure8));
+        assert!(!sol.fallback && sol.qp_iterations > 0, "{:?}", sol.status);
+        s.qp.condensing = true;
+        assert!(matches!(
+            Nmpc::new(s, QuadParams::default()),
+            Err(NmpcError::InvalidSetting {
+                name: "horizon",
+                ..
+            })
+        ));
     }
 
     #[test]
