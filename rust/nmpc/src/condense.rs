@@ -97,8 +97,9 @@ pub(crate) struct CondensedQp {
     a_lookup: Vec<u32>,
     /// Per inequality row: `Some((column, ±1))` if it is a bound row `±w_col ≤ b`.
     bound_row: Vec<Option<(usize, f64)>>,
-    /// Active-set work: the bound row each input column is fixed by, and the free columns.
-    fixed: Vec<Option<usize>>,
+    /// Active-set work: the bound row (and its sign) each input column is fixed by, and the
+    /// free columns.
+    fixed: Vec<Option<(usize, f64)>>,
     fixed_cols: Vec<usize>,
     free: Vec<usize>,
     nw: usize,
@@ -400,6 +401,18 @@ impl CondensedQp {
     /// slacks' linear weights) and zero elsewhere. Returns false (Clarabel decides) if a row other
     /// than a bound row is violated, the rounds run out, or a factorisation fails.
     fn shortcut_optimum(&mut self) -> bool {
+        let ok = self.working_set_solve();
+        if !ok {
+            self.fixed.iter_mut().for_each(|f| *f = None);
+        }
+        ok
+    }
+
+    /// The rounds of [`Self::shortcut_optimum`]. The Cholesky factor of the free block is kept
+    /// across rounds and updated by removing / inserting a row and column per working-set change
+    /// (O(n²) each, nalgebra's `remove_column` / `insert_column`), so only the first round pays
+    /// a full factorisation.
+    fn working_set_solve(&mut self) -> bool {
         let nuw = self.nuw;
         if !self.q[nuw..].iter().all(|v| *v >= 0.0) {
             return false;
@@ -411,51 +424,51 @@ impl CondensedQp {
                 self.hdense[(c, r)] = v;
             }
         }
+        let h = &self.hdense;
         // Start from the working set of the previous shortcut (the active bounds rarely change
         // between consecutive QPs); any start is valid since the result is verified.
+        self.free.clear();
+        self.free
+            .extend((0..nuw).filter(|&c| self.fixed[c].is_none()));
+        let free = &self.free;
+        let nf = free.len();
+        let mut chol = if nf > 0 {
+            match nalgebra::DMatrix::from_fn(nf, nf, |i, j| h[(free[i], free[j])]).cholesky() {
+                Some(c) => Some(c),
+                None => return false,
+            }
+        } else {
+            None
+        };
         let tol = |b: f64| 1e-9 * (1.0 + b.abs());
         for _round in 0..MAX_ACTIVE_SET_ROUNDS {
-            // Reduced system on the free columns, the fixed ones at their bounds.
-            self.free.clear();
-            let mut fixed_cols = std::mem::take(&mut self.fixed_cols);
-            fixed_cols.clear();
+            // Reduced system on the free columns (sorted, as factored), the fixed ones at their
+            // bounds.
+            self.fixed_cols.clear();
             for c in 0..nuw {
-                match self.fixed[c] {
-                    Some(r) => {
-                        let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
-                        self.w[c] = self.b[r] / sign;
-                        fixed_cols.push(c);
-                    }
-                    None => self.free.push(c),
+                if let Some((r, sign)) = self.fixed[c] {
+                    self.w[c] = self.b[r] / sign;
+                    self.fixed_cols.push(c);
                 }
             }
             self.w[nuw..].iter_mut().for_each(|v| *v = 0.0);
-            let nf = self.free.len();
-            let h = &self.hdense;
-            let free = &self.free;
-            let hff = nalgebra::DMatrix::from_fn(nf, nf, |i, j| h[(free[i], free[j])]);
-            let mut rhs = nalgebra::DVector::from_fn(nf, |i, _| {
+            let (free, fixed_cols, w) = (&self.free, &self.fixed_cols, &self.w);
+            let mut rhs = nalgebra::DVector::from_fn(free.len(), |i, _| {
                 let c = free[i];
-                let fixed_part: f64 = fixed_cols.iter().map(|&j| h[(c, j)] * self.w[j]).sum();
+                let fixed_part: f64 = fixed_cols.iter().map(|&j| h[(c, j)] * w[j]).sum();
                 -(self.q[c] + fixed_part)
             });
-            if nf > 0 {
-                let Some(chol) = hff.cholesky() else {
-                    self.fixed.iter_mut().for_each(|f| *f = None);
-                    return false;
-                };
-                chol.solve_mut(&mut rhs);
+            if let Some(f) = &chol {
+                f.solve_mut(&mut rhs);
             }
-            self.fixed_cols = fixed_cols;
             if !rhs.iter().all(|v| v.is_finite()) {
-                self.fixed.iter_mut().for_each(|f| *f = None);
                 return false;
             }
             for (i, &c) in self.free.iter().enumerate() {
                 self.w[c] = rhs[i];
             }
 
-            // Primal feasibility: add every violated bound row.
+            // Primal feasibility: every violated bound row joins the working set.
             self.a.mul(&self.w, &mut self.wy);
             let mut added = false;
             for r in 0..self.wy.len() {
@@ -463,31 +476,53 @@ impl CondensedQp {
                     continue;
                 }
                 match self.bound_row[r] {
-                    Some((c, _)) if self.fixed[c].is_none() => {
-                        self.fixed[c] = Some(r);
+                    Some((c, sign)) if self.fixed[c].is_none() => {
+                        self.fixed[c] = Some((r, sign));
                         added = true;
                     }
                     // A non-bound row, or a fixed column violating its other bound.
-                    _ => {
-                        self.fixed.iter_mut().for_each(|f| *f = None);
-                        return false;
-                    }
+                    _ => return false,
                 }
             }
             if added {
+                // Drop the newly fixed columns from the factor, last position first.
+                for pos in (0..self.free.len()).rev() {
+                    let c = self.free[pos];
+                    if self.fixed[c].is_some() {
+                        self.free.remove(pos);
+                        chol = chol
+                            .and_then(|f| (f.l_dirty().nrows() > 1).then(|| f.remove_column(pos)));
+                    }
+                }
                 continue;
             }
 
             // Dual feasibility: stationarity in a fixed column c, `(Hw + g)_c + sign·μ = 0`;
-            // every column with a negative multiplier is released.
+            // every column with a negative multiplier leaves the working set.
             let mut released = false;
             for c in 0..nuw {
-                let Some(r) = self.fixed[c] else { continue };
-                let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
+                let Some((_, sign)) = self.fixed[c] else {
+                    continue;
+                };
                 let grad: f64 = self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
                 if -grad / sign < -1e-9 * (1.0 + grad.abs()) {
                     self.fixed[c] = None;
                     released = true;
+                    // Insert c into the factor at its sorted position.
+                    let pos = self.free.partition_point(|&f| f < c);
+                    self.free.insert(pos, c);
+                    let col =
+                        nalgebra::DVector::from_fn(self.free.len(), |i, _| h[(self.free[i], c)]);
+                    chol = match chol {
+                        Some(f) => Some(f.insert_column(pos, col)),
+                        None => nalgebra::DMatrix::from_element(1, 1, h[(c, c)]).cholesky(),
+                    };
+                    if !chol
+                        .as_ref()
+                        .is_some_and(|f| f.l_dirty().iter().all(|v| v.is_finite()))
+                    {
+                        return false;
+                    }
                 }
             }
             if released {
@@ -497,8 +532,7 @@ impl CondensedQp {
             // Optimal: multipliers of the working set, the slacks' sign rows, zero elsewhere.
             self.wy.iter_mut().for_each(|v| *v = 0.0);
             for c in 0..nuw {
-                if let Some(r) = self.fixed[c] {
-                    let (_, sign) = self.bound_row[r].expect("working-set rows are bounds");
+                if let Some((r, sign)) = self.fixed[c] {
                     let grad: f64 =
                         self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
                     self.wy[r] = -grad / sign;
@@ -510,7 +544,6 @@ impl CondensedQp {
             }
             return true;
         }
-        self.fixed.iter_mut().for_each(|f| *f = None);
         false
     }
 
