@@ -221,6 +221,13 @@ impl CondensedQp {
         }
     }
 
+    /// Forget the working set carried from the previous QP, so that a solve after
+    /// [`crate::Nmpc::reset`] does not depend on the history (results are reproducible bit for
+    /// bit).
+    pub fn reset(&mut self) {
+        self.fixed.iter_mut().for_each(|f| *f = None);
+    }
+
     /// Copy the stage blocks out of the sparse QP Hessian (upper triangle, stage-block-diagonal
     /// by construction of [`crate::Nmpc`]).
     fn stage_blocks(&mut self, p: &CscMatrix<f64>) {

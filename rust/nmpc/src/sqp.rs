@@ -522,6 +522,9 @@ impl Nmpc {
         self.wrench = Wrench::ZERO;
         self.u_prev_applied = Self::hover_of(&self.settings, &self.params);
         self.y.iter_mut().for_each(|v| *v = 0.0);
+        if let Some(c) = self.condensed.as_mut() {
+            c.reset();
+        }
     }
 
     /// Current disturbance estimate fed to the prediction model (zero if offset-free is off).

@@ -202,3 +202,37 @@ fn invalid_settings_are_typed_errors() {
     let bad: Result<NmpcSettings, _> = serde_json::from_str(r#"{"horizon": 10, "nonsense": 1}"#);
     assert!(bad.is_err());
 }
+
+#[test]
+fn reset_makes_solves_reproducible() {
+    // A state where input bounds are active, so the QPs carry a working set between them.
+    let mut s = NmpcSettings::paper();
+    s.u_max = [15.0; 4];
+    let mut x = State::zeros();
+    x[2] = -1.0;
+    x[8] = -3.0;
+    let r = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+    let fresh = nmpc(s.clone()).solve(&x, 0.0, ReferenceWindow::Trajectory(&r));
+    assert!(fresh
+        .u_pred
+        .iter()
+        .any(|u| u.iter().any(|v| *v >= 15.0 - 1e-9)));
+
+    // Some history on other states and references, then reset.
+    let mut c = nmpc(s);
+    for k in 0..20 {
+        let mut y = State::zeros();
+        y[0] = 0.3 * k as f64;
+        y[9] = 2.0 - 0.2 * k as f64;
+        c.solve(
+            &y,
+            0.1 * k as f64,
+            ReferenceWindow::Trajectory(&Reference::Figure8),
+        );
+    }
+    c.reset();
+    let again = c.solve(&x, 0.0, ReferenceWindow::Trajectory(&r));
+    assert_eq!(again.u_pred, fresh.u_pred);
+    assert_eq!(again.x_pred, fresh.x_pred);
+    assert_eq!(again.sqp_iterations, fresh.sqp_iterations);
+}
