@@ -1150,6 +1150,10 @@ impl Nmpc {
         // convexified model is poor (cold starts with it: 1820 instead of 2330 paper labels/s in
         // `solve_batch`, ABLATION.md), so Gauss–Newton is used there.
         let mut exact = !self.nl.is_empty() && warm;
+        if !exact && !self.nl.is_empty() {
+            // `P` may still hold the previous solve's exact-Hessian blocks.
+            self.gauss_newton_hessian();
+        }
         let mut prev_kkt = f64::INFINITY;
         for it in 0..max_it {
             self.linearize();

@@ -218,17 +218,16 @@ fn reset_makes_solves_reproducible() {
         .iter()
         .any(|u| u.iter().any(|v| *v >= 15.0 - 1e-9)));
 
-    // Some history on other states and references, then reset.
+    // Some history: a warm-started closed loop along the figure-8 (exact-Hessian QPs), then
+    // reset.
     let mut c = nmpc(s);
+    let plant = quadnmpc_plant::Plant::default();
+    let mut y = State::zeros();
+    y[2] = 1.0;
     for k in 0..20 {
-        let mut y = State::zeros();
-        y[0] = 0.3 * k as f64;
-        y[9] = 2.0 - 0.2 * k as f64;
-        c.solve(
-            &y,
-            0.1 * k as f64,
-            ReferenceWindow::Trajectory(&Reference::Figure8),
-        );
+        let t = 0.1 * k as f64;
+        let sol = c.solve(&y, t, ReferenceWindow::Trajectory(&Reference::Figure8));
+        y = plant.step(&y, &sol.u, 0.1, &quadnmpc_plant::Wrench::ZERO);
     }
     c.reset();
     let again = c.solve(&x, 0.0, ReferenceWindow::Trajectory(&r));
