@@ -91,8 +91,8 @@ pub struct NmpcSolution {
     pub status: SolveStatus,
     /// SQP iterations (QPs solved) in this call.
     pub sqp_iterations: u32,
-    /// Total Clarabel interior-point iterations in this call (QPs solved by the unconstrained
-    /// shortcut of [`crate::QpSettings::unconstrained_shortcut`] add 0).
+    /// Total Clarabel interior-point iterations in this call (QPs solved by the shortcut of
+    /// [`crate::QpSettings::unconstrained_shortcut`] add 0).
     pub qp_iterations: u32,
     /// Wall time of the call [s].
     pub solve_time_s: f64,
