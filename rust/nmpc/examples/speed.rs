@@ -28,68 +28,41 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(3);
-    let variant = |base: NmpcSettings, f: &dyn Fn(&mut NmpcSettings)| {
-        let mut s = base;
-        f(&mut s);
-        s
-    };
-    let condensed = |s: &mut NmpcSettings| s.qp.condensing = true;
-    let no_shortcut = |s: &mut NmpcSettings| s.qp.unconstrained_shortcut = false;
-    let gauss_newton = |s: &mut NmpcSettings| s.hessian = HessianApprox::GaussNewton;
-    let no_trust = |s: &mut NmpcSettings| s.qp_input_step_max = None;
-    let rti_cold = |s: &mut NmpcSettings| s.rti_converge_cold_start = false;
-    let paper = NmpcSettings::paper;
-    let tuned = NmpcSettings::tuned;
-    let configs = [
-        ("paper", "full", paper()),
-        ("paper", "full, condensed QP", variant(paper(), &condensed)),
-        ("paper", "full, no shortcut", variant(paper(), &no_shortcut)),
-        (
-            "paper",
-            "full, Gauss–Newton",
-            variant(paper(), &gauss_newton),
-        ),
-        (
-            "paper",
-            "full, no trust region",
-            variant(paper(), &no_trust),
-        ),
-        ("paper", "RTI", paper().rti()),
-        (
-            "paper",
-            "RTI, condensed QP",
-            variant(paper().rti(), &condensed),
-        ),
-        (
-            "paper",
-            "RTI, no shortcut",
-            variant(paper().rti(), &no_shortcut),
-        ),
-        (
-            "paper",
-            "RTI, cold start not converged",
-            variant(paper().rti(), &rti_cold),
-        ),
-        ("tuned", "full", tuned()),
-        ("tuned", "full, condensed QP", variant(tuned(), &condensed)),
-        ("tuned", "full, no shortcut", variant(tuned(), &no_shortcut)),
-        ("tuned", "RTI", tuned().rti()),
-        (
-            "tuned",
-            "RTI, condensed QP",
-            variant(tuned().rti(), &condensed),
-        ),
-        (
-            "tuned",
-            "RTI, no shortcut",
-            variant(tuned().rti(), &no_shortcut),
-        ),
-        (
-            "tuned",
-            "RTI, cold start not converged",
-            variant(tuned().rti(), &rti_cold),
-        ),
-    ];
+    type Edit = fn(&mut NmpcSettings);
+    let condensed: Edit = |s| s.qp.condensing = true;
+    let no_shortcut: Edit = |s| s.qp.unconstrained_shortcut = false;
+    let gauss_newton: Edit = |s| s.hessian = HessianApprox::GaussNewton;
+    let no_trust: Edit = |s| s.qp_input_step_max = None;
+    let rti_cold: Edit = |s| s.rti_converge_cold_start = false;
+    // Per preset and mode: the defaults, then one row per option turned the other way.
+    let mut configs: Vec<(&str, String, NmpcSettings)> = Vec::new();
+    for (preset, base) in [
+        ("paper", NmpcSettings::paper()),
+        ("tuned", NmpcSettings::tuned()),
+    ] {
+        let full: Vec<(&str, Edit)> = match preset {
+            "paper" => vec![
+                ("condensed QP", condensed),
+                ("no shortcut", no_shortcut),
+                ("Gauss–Newton", gauss_newton),
+                ("no trust region", no_trust),
+            ],
+            _ => vec![("condensed QP", condensed), ("no shortcut", no_shortcut)],
+        };
+        let rti = vec![
+            ("condensed QP", condensed),
+            ("no shortcut", no_shortcut),
+            ("cold start not converged", rti_cold),
+        ];
+        for (mode, settings, edits) in [("full", base.clone(), full), ("RTI", base.rti(), rti)] {
+            configs.push((preset, mode.to_string(), settings.clone()));
+            for (what, edit) in edits {
+                let mut s = settings.clone();
+                edit(&mut s);
+                configs.push((preset, format!("{mode}, {what}"), s));
+            }
+        }
+    }
     let scenarios = [
         ("spiral", Reference::Spiral),
         ("figure8", Reference::Figure8),

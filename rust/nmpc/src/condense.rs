@@ -505,46 +505,42 @@ impl CondensedQp {
             }
 
             // Dual feasibility: stationarity in a fixed column c, `(Hw + g)_c + sign·μ = 0`;
-            // every column with a negative multiplier leaves the working set.
+            // every column with a negative multiplier leaves the working set. The multipliers
+            // are written to `wy` (zero elsewhere), which is the answer if none leaves.
+            self.wy.iter_mut().for_each(|v| *v = 0.0);
             let mut released = false;
             for c in 0..nuw {
-                let Some((_, sign)) = self.fixed[c] else {
+                let Some((r, sign)) = self.fixed[c] else {
                     continue;
                 };
                 let grad: f64 = self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
-                if -grad / sign < -1e-9 * (1.0 + grad.abs()) {
-                    self.fixed[c] = None;
-                    released = true;
-                    // Insert c into the factor at its sorted position.
-                    let pos = self.free.partition_point(|&f| f < c);
-                    self.free.insert(pos, c);
-                    let col =
-                        nalgebra::DVector::from_fn(self.free.len(), |i, _| h[(self.free[i], c)]);
-                    chol = match chol {
-                        Some(f) => Some(f.insert_column(pos, col)),
-                        None => nalgebra::DMatrix::from_element(1, 1, h[(c, c)]).cholesky(),
-                    };
-                    if !chol
-                        .as_ref()
-                        .is_some_and(|f| f.l_dirty().iter().all(|v| v.is_finite()))
-                    {
-                        return false;
-                    }
+                let mu = -grad / sign;
+                self.wy[r] = mu;
+                if mu >= -1e-9 * (1.0 + grad.abs()) {
+                    continue;
+                }
+                self.fixed[c] = None;
+                released = true;
+                // Insert c into the factor at its sorted position.
+                let pos = self.free.partition_point(|&f| f < c);
+                self.free.insert(pos, c);
+                let col = nalgebra::DVector::from_fn(self.free.len(), |i, _| h[(self.free[i], c)]);
+                chol = match chol {
+                    Some(f) => Some(f.insert_column(pos, col)),
+                    None => nalgebra::DMatrix::from_element(1, 1, h[(c, c)]).cholesky(),
+                };
+                if !chol
+                    .as_ref()
+                    .is_some_and(|f| f.l_dirty().iter().all(|v| v.is_finite()))
+                {
+                    return false;
                 }
             }
             if released {
                 continue;
             }
 
-            // Optimal: multipliers of the working set, the slacks' sign rows, zero elsewhere.
-            self.wy.iter_mut().for_each(|v| *v = 0.0);
-            for c in 0..nuw {
-                if let Some((r, sign)) = self.fixed[c] {
-                    let grad: f64 =
-                        self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
-                    self.wy[r] = -grad / sign;
-                }
-            }
+            // Optimal: the working set's multipliers (above), the slacks' sign rows.
             let row0 = self.lay.row_slack - self.lay.meq;
             for s in 0..self.nw - nuw {
                 self.wy[row0 + s] = self.q[nuw + s];
