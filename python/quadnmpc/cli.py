@@ -18,11 +18,14 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from quadnmpc._core import Disturbance, Nmpc, Pid, Plant, SimResult, simulate
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: name -> factory of a fresh controller (anything `simulate` accepts).
 CONTROLLERS: dict[str, Callable[[], Any]] = {
@@ -41,12 +44,16 @@ class Scenario:
     label: str
 
 
-#: The seed's three scenarios.
+#: The seed's three scenarios; each label names the reference it flies (z up: the spiral climbs).
 SCENARIOS: dict[str, Scenario] = {
-    "spiral": Scenario("spiral", Disturbance.none, "descending spiral, nominal"),
-    "figure8": Scenario("figure8", Disturbance.none, "horizontal 8, nominal"),
+    "spiral": Scenario("spiral", Disturbance.none, "climbing spiral (sin t, cos t, t), nominal"),
+    "figure8": Scenario(
+        "figure8", Disturbance.none, "horizontal figure-8 (sin t, sin t cos t, 1), nominal"
+    ),
     "figure8-disturbed": Scenario(
-        "figure8", Disturbance.seed_step, "horizontal 8, 5 N step along +x at 15 s"
+        "figure8",
+        Disturbance.seed_step,
+        "horizontal figure-8 (sin t, sin t cos t, 1), 5 N step along +x at 15 s",
     ),
 }
 
@@ -74,9 +81,14 @@ def run_one(controller: str, scenario: str, duration: float, dt: float) -> SimRe
 
 
 def record(controller: str, scenario: str, result: SimResult) -> dict[str, Any]:
-    """The JSON record of a run: names, every metric, and control-time percentiles."""
+    """The JSON record of a run: names, the task flown, every metric, the control-time
+    percentiles and the per-step control times they come from [ms]."""
     ct_ms = result.control_time * 1e3
-    rec: dict[str, Any] = {"controller": controller, "scenario": scenario}
+    rec: dict[str, Any] = {
+        "controller": controller,
+        "scenario": scenario,
+        "task": SCENARIOS[scenario].task,
+    }
     rec.update(result.metrics())
     if len(ct_ms):
         rec["solve_time_p50_ms"] = float(np.percentile(ct_ms, 50))
@@ -88,6 +100,8 @@ def record(controller: str, scenario: str, result: SimResult) -> dict[str, Any]:
     rec["seed_max_error_m"], rec["seed_settling_time_s"], rec["seed_effort_norm"] = (
         seed if seed else (None, None, None)
     )
+    # Per-step control times, so the percentiles above can be recomputed from the JSON alone.
+    rec["solve_times_ms"] = [float(v) for v in ct_ms]
     return _json_safe(rec)
 
 
@@ -151,15 +165,29 @@ def markdown_table(records: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot_scenario(scenario: str, results: dict[str, SimResult], path: Path) -> None:
-    """One PNG: path vs reference (3-D), position error, the four inputs with bounds, control
-    time per step."""
-    import matplotlib
+def _input_axis_range(inputs: Sequence[np.ndarray]) -> tuple[float, float]:
+    """A y-range fitted to the inputs (5 % margin, at least 0.5 rad^2/s^2 wide)."""
+    finite = [u[np.isfinite(u)] for u in inputs if np.size(u)]
+    data = np.concatenate(finite) if finite else np.zeros(0)
+    if data.size == 0:
+        return U_BOUNDS
+    lo, hi = float(data.min()), float(data.max())
+    pad = max(0.05 * (hi - lo), 0.25)
+    return lo - pad, hi + pad
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(13, 9))
+def scenario_figure(scenario: str, results: dict[str, SimResult]) -> Figure:
+    """The figure of one scenario: path vs reference (3-D), position error, the four inputs on an
+    axis fitted to them (the bounds drawn where they fall inside it), control time per step.
+
+    Built without pyplot (no window, no global state); :func:`plot_scenario` saves it.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    sc = SCENARIOS[scenario]
+    fig = Figure(figsize=(13, 9))
+    FigureCanvasAgg(fig)
     ax_path = fig.add_subplot(2, 2, 1, projection="3d")
     ax_err = fig.add_subplot(2, 2, 2)
     ax_u = fig.add_subplot(2, 2, 3)
@@ -176,7 +204,7 @@ def plot_scenario(scenario: str, results: dict[str, SimResult], path: Path) -> N
         tu = r.t[:-1]
         for j in range(4):
             ax_u.step(tu, r.inputs[:, j], where="post", lw=1.0, ls=styles[i % len(styles)],
-                      color=f"C{j}", label=f"{name} U{j + 1}")
+                      color=f"C{j}", label=f"{name} U{j + 1}")  # fmt: skip
         ax_ct.semilogy(tu, np.maximum(r.control_time * 1e3, 1e-6), lw=1.0, label=name)
     ax_path.set_xlabel("x [m]")
     ax_path.set_ylabel("y [m]")
@@ -184,29 +212,44 @@ def plot_scenario(scenario: str, results: dict[str, SimResult], path: Path) -> N
     ax_path.set_title("path vs reference")
     ax_path.legend(fontsize=8)
     ax_err.axhline(0.05, color="grey", ls="--", lw=0.8, label="0.05 m")
-    onset = SCENARIOS[scenario].disturbance().onset
-    for ax in (ax_err, ax_u):
-        if onset is not None:
-            ax.axvline(onset, color="red", ls=":", lw=0.8)
+    onset = sc.disturbance().onset
+    if onset is not None:
+        for ax in (ax_err, ax_u):
+            ax.axvline(onset, color="red", ls=":", lw=0.8, label=f"step at {onset:g} s")
     ax_err.set_xlabel("t [s]")
     ax_err.set_ylabel("position error [m]")
     ax_err.set_title("tracking error")
     ax_err.legend(fontsize=8)
-    for b in U_BOUNDS:
-        ax_u.axhline(b, color="grey", ls="--", lw=0.8)
+
+    lo, hi = _input_axis_range([r.inputs for r in results.values()])
+    ax_u.set_ylim(lo, hi)
+    shown = [b for b in U_BOUNDS if lo <= b <= hi]
+    for b in shown:
+        ax_u.axhline(b, color="grey", ls="--", lw=0.8, label=f"bound U = {b:g}", gid="u-bound")
+    hidden = [b for b in U_BOUNDS if b not in shown]
     ax_u.set_xlabel("t [s]")
     ax_u.set_ylabel("U = w^2 [rad^2/s^2]")
-    ax_u.set_title("rotor inputs (bounds dashed)")
+    notes = []
+    if shown:
+        notes.append("bound " + ", ".join(f"{b:g}" for b in shown) + " dashed")
+    if hidden:
+        notes.append("bound " + ", ".join(f"{b:g}" for b in hidden) + " off the axis")
+    ax_u.set_title("rotor inputs (" + "; ".join(notes) + ")")
     ax_u.legend(fontsize=7, ncol=2)
     ax_ct.set_xlabel("t [s]")
     ax_ct.set_ylabel("control time [ms]")
     ax_ct.set_title("control computation time per step")
     ax_ct.legend(fontsize=8)
-    fig.suptitle(f"{scenario}: {SCENARIOS[scenario].label}")
+    fig.suptitle(f"{scenario}: {sc.label}")
     fig.tight_layout()
+    return fig
+
+
+def plot_scenario(scenario: str, results: dict[str, SimResult], path: Path) -> None:
+    """Write :func:`scenario_figure` as a PNG to ``path``."""
+    fig = scenario_figure(scenario, results)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def bench(args: argparse.Namespace) -> int:
@@ -263,10 +306,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--markdown", type=Path, default=None, help="write the table as Markdown here")
     b.add_argument("--duration", type=float, default=30.0, help="simulated time [s] (30)")
     b.add_argument("--dt", type=float, default=0.1, help="control period [s] (0.1)")
-    b.add_argument("--controllers", nargs="+", default=None,
-                   help=f"subset of: {', '.join(CONTROLLERS)}")
-    b.add_argument("--scenarios", nargs="+", default=None,
-                   help=f"subset of: {', '.join(SCENARIOS)}")
+    b.add_argument(
+        "--controllers", nargs="+", default=None, help=f"subset of: {', '.join(CONTROLLERS)}"
+    )
+    b.add_argument(
+        "--scenarios", nargs="+", default=None, help=f"subset of: {', '.join(SCENARIOS)}"
+    )
     b.set_defaults(func=bench)
     return ap
 
