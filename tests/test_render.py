@@ -1,0 +1,95 @@
+"""What the ``rgb_array`` renderer draws: the vehicle where and how it is, and the path it flew.
+
+The renderer colours the path ``tab:blue`` (31, 119, 180) and nothing else in that colour but the
+legend's sample line; "blue pixels" below are pixels near that colour (anti-aliasing included).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import quadnmpc  # noqa: F401  (registers the ids)
+from quadnmpc.envs._render import Renderer
+
+TAB_BLUE = np.array([31, 119, 180])
+
+
+def blue_mask(image: np.ndarray) -> np.ndarray:
+    """Pixels whose colour is the path's (blended with the white/grey background)."""
+    px = image.astype(int)
+    r, g, b = px[..., 0], px[..., 1], px[..., 2]
+    return (b - r > 60) & (b - g > 25)
+
+
+def make_env(**kwargs):
+    return gym.make("quadnmpc/Figure8-v0", render_mode="rgb_array", **kwargs)
+
+
+def render_from(state) -> np.ndarray:
+    env = make_env()
+    env.reset(seed=0, options={"state": state})
+    image = env.render()
+    env.close()
+    return image
+
+
+def test_image_is_rgb_uint8():
+    env = make_env()
+    env.reset(seed=0)
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    assert image.shape[0] >= 100 and image.shape[1] >= 100
+    # Not a blank canvas: dark pixels (axes, the vehicle's arms) and light ones (background).
+    assert (image.sum(-1) < 150).sum() > 100 and (image.sum(-1) > 600).sum() > 10_000
+
+
+@pytest.mark.parametrize(
+    "other",
+    [
+        # Same position, the vehicle rolled and pitched: only the drawn attitude can differ.
+        [0.0, 0.0, 1.0, 0.4, -0.3, 0.0] + [0.0] * 6,
+        # Same attitude, another position inside the reference's box (same axis limits).
+        [0.5, 0.2, 0.8] + [0.0] * 9,
+    ],
+    ids=["attitude", "position"],
+)
+def test_different_states_give_different_images(other):
+    base = render_from([0.0, 0.0, 1.0] + [0.0] * 9)
+    again = render_from([0.0, 0.0, 1.0] + [0.0] * 9)
+    moved = render_from(other)
+    np.testing.assert_array_equal(base, again)  # the image is a function of the state
+    changed = np.any(base != moved, axis=-1)
+    assert changed.sum() > 200, changed.sum()
+
+
+def test_env_draws_the_flown_path():
+    env = make_env()
+    env.reset(seed=0)
+    at_start = blue_mask(env.render()).sum()  # only the legend's sample line
+    for _ in range(60):  # 6 s along the figure-8 under the expert (about 4 m of path)
+        env.step(env.unwrapped.expert_action())
+    after = blue_mask(env.render()).sum()
+    env.close()
+    assert after > at_start + 250, (at_start, after)  # measured: 40 -> 570
+
+
+def test_renderer_draws_the_path_it_is_given():
+    """Same scene with and without the path: the images differ in path-coloured pixels, along the
+    path's projection."""
+    t = np.linspace(0.0, 4.0, 41)
+    path = np.stack([np.sin(t), np.sin(t) * np.cos(t), np.full_like(t, 1.0)], axis=1)
+    ref_t = np.linspace(0.0, 9.0, 201)
+    reference = np.stack([np.sin(ref_t), np.sin(ref_t) * np.cos(ref_t), np.ones_like(ref_t)], 1)
+    state = np.r_[path[-1], np.zeros(9)]
+    common = dict(state=state, reference=reference, ref_now=path[-1], time=4.0, title="figure8")
+    with_path = Renderer().draw(path=path, **common)
+    without = Renderer().draw(path=path[-1:], **common)
+    new_blue = blue_mask(with_path) & ~blue_mask(without)
+    assert new_blue.sum() > 250, new_blue.sum()  # measured: 510
+    assert (blue_mask(without) & ~blue_mask(with_path)).sum() < 20
+    # The new blue pixels spread over the path's extent (x in [-1, 1] projects across the view),
+    # not a blob: they span a good part of the image width (measured: 123 of 480 columns).
+    cols = np.flatnonzero(new_blue.any(axis=0))
+    assert cols.max() - cols.min() > with_path.shape[1] // 8
