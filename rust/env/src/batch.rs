@@ -5,6 +5,7 @@ use quadnmpc_plant::{step_substeps, Input, QuadParams, State, Wrench, NX};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{ActionMode, AutoresetMode, EnvConfig, Task};
 use crate::error::{EnvError, Result};
@@ -13,45 +14,77 @@ use crate::error::{EnvError, Result};
 pub const NA: usize = 4;
 /// Number of per-step cost terms in [`BatchEnv::costs`]: position, attitude, input.
 pub const NCOST: usize = 3;
+/// Number of signed, scaled reward terms in [`BatchEnv::reward_terms`]: position, attitude,
+/// input, termination. They sum to the reward exactly (added in this order).
+pub const NREWARD: usize = 4;
+/// Largest magnitude of an observation entry [f32] and of a cost term: a finite state beyond it
+/// ends the episode with [`DoneReason::Overflow`].
+const F32_CAP: f64 = f32::MAX as f64;
 /// Time tolerance [s] when comparing the episode time with disturbance switching times.
 const TIME_EPS: f64 = 1e-9;
 
-/// Why a sub-environment terminated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Why a sub-environment's episode ended in its last step (or [`DoneReason::None`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[repr(u8)]
 pub enum DoneReason {
-    /// Not terminated.
+    /// The episode goes on.
     #[default]
     None = 0,
-    /// The integrated state was NaN or infinite (the state is left at its last finite value).
+    /// Terminated: the integrated state was NaN or infinite (the state is left at its last
+    /// finite value).
     NonFinite = 1,
-    /// Tilt `acos(cos φ cos θ)` above [`crate::TerminationConfig::max_tilt`].
+    /// Terminated: tilt `acos(cos φ cos θ)` above [`crate::TerminationConfig::max_tilt`].
     Tilt = 2,
-    /// Distance to the reference above [`crate::TerminationConfig::max_position_error`].
+    /// Terminated: distance to the reference above
+    /// [`crate::TerminationConfig::max_position_error`].
     PositionError = 3,
+    /// Terminated: the state is finite but its observation or a cost term does not fit in
+    /// float32 (e.g. after an oversized `dt`); the observation is saturated at ±`f32::MAX` and
+    /// the cost terms at `f32::MAX`, so observation and reward stay finite.
+    Overflow = 4,
+    /// Truncated: the episode reached [`crate::EnvConfig::max_episode_steps`].
+    TimeLimit = 5,
 }
 
 impl DoneReason {
-    /// Short name (`"none"`, `"non_finite"`, `"tilt"`, `"position_error"`).
+    /// Every reason, in discriminant order.
+    pub const ALL: [DoneReason; 6] = [
+        Self::None,
+        Self::NonFinite,
+        Self::Tilt,
+        Self::PositionError,
+        Self::Overflow,
+        Self::TimeLimit,
+    ];
+
+    /// Short name (`"none"`, `"non_finite"`, `"tilt"`, `"position_error"`, `"overflow"`,
+    /// `"time_limit"`).
     pub fn name(&self) -> &'static str {
         match self {
             Self::None => "none",
             Self::NonFinite => "non_finite",
             Self::Tilt => "tilt",
             Self::PositionError => "position_error",
+            Self::Overflow => "overflow",
+            Self::TimeLimit => "time_limit",
         }
+    }
+
+    /// True for the reasons that terminate an episode (not `None`, not `TimeLimit`).
+    pub fn terminates(&self) -> bool {
+        !matches!(self, Self::None | Self::TimeLimit)
     }
 }
 
 /// One segment of a gust schedule: from `t_start` [s] the force [N] applies.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 struct Gust {
     t_start: f64,
     force: [f64; 3],
 }
 
 /// Per-env data that is not part of the exchanged buffers.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct Slot {
     rng: Xoshiro256PlusPlus,
     params: QuadParams,
@@ -60,7 +93,6 @@ struct Slot {
     wind: [f64; 3],
     gusts: Vec<Gust>,
     gust_cursor: usize,
-    reason: DoneReason,
     /// NEXT_STEP: the next step resets this env.
     needs_reset: bool,
     /// Has been reset at least once.
@@ -81,6 +113,254 @@ fn uniform(rng: &mut Xoshiro256PlusPlus, lo: f64, hi: f64) -> f64 {
     lo + (hi - lo) * unit(rng)
 }
 
+/// A zero-filled buffer of `len` values, or [`EnvError::OutOfMemory`] if the allocator refuses.
+fn try_filled<T: Clone>(what: &'static str, len: usize, value: T) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len)
+        .map_err(|_| EnvError::OutOfMemory {
+            what,
+            bytes: len.saturating_mul(std::mem::size_of::<T>()),
+        })?;
+    v.resize(len, value);
+    Ok(v)
+}
+
+/// `gusts` with room for `cap` segments in all (reserved fallibly: reset never allocates).
+fn reserve_gusts(mut gusts: Vec<Gust>, cap: usize) -> Result<Vec<Gust>> {
+    let more = cap.saturating_sub(gusts.len());
+    gusts
+        .try_reserve_exact(more)
+        .map_err(|_| EnvError::OutOfMemory {
+            what: "gust schedules",
+            bytes: more.saturating_mul(std::mem::size_of::<Gust>()),
+        })?;
+    Ok(gusts)
+}
+
+/// The per-env outputs of a step, one row per env, on contiguous row-major buffers: states
+/// `[n, 12]` f64, observations `[n, obs_dim]` f32, 12-state references `[n, 12]` f64 (position,
+/// yaw and velocity of the task at the env's time; zero roll, pitch and rates: the seed's attitude
+/// reference), rewards `[n]`, reward terms `[n, 4]` (see [`NREWARD`]), terminated / truncated
+/// `[n]`, episode times `[n]` [s], step counts `[n]`, unscaled cost terms `[n, 3]`, applied inputs
+/// `[n, 4]` [rad²/s²] and done reasons `[n]`.
+///
+/// [`BatchEnv::current`] holds the last step's rows; with [`AutoresetMode::SameStep`],
+/// [`BatchEnv::terminal`] holds the terminal rows of the envs that ended in the last step.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct StepBuffers {
+    states: Vec<f64>,
+    obs: Vec<f32>,
+    refs: Vec<f64>,
+    rewards: Vec<f64>,
+    reward_terms: Vec<f64>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    times: Vec<f64>,
+    steps: Vec<u32>,
+    costs: Vec<f64>,
+    inputs: Vec<f64>,
+    reasons: Vec<DoneReason>,
+}
+
+/// One env's rows of a [`StepBuffers`].
+struct Row<'a> {
+    x: &'a mut [f64],
+    obs: &'a mut [f32],
+    refx: &'a mut [f64],
+    reward: &'a mut f64,
+    terms: &'a mut [f64],
+    term: &'a mut bool,
+    trunc: &'a mut bool,
+    time: &'a mut f64,
+    steps: &'a mut u32,
+    costs: &'a mut [f64],
+    input: &'a mut [f64],
+    reason: &'a mut DoneReason,
+}
+
+impl Row<'_> {
+    /// Copy every field of `src` into this row.
+    fn copy_from(&mut self, src: &Row<'_>) {
+        self.x.copy_from_slice(src.x);
+        self.obs.copy_from_slice(src.obs);
+        self.refx.copy_from_slice(src.refx);
+        *self.reward = *src.reward;
+        self.terms.copy_from_slice(src.terms);
+        *self.term = *src.term;
+        *self.trunc = *src.trunc;
+        *self.time = *src.time;
+        *self.steps = *src.steps;
+        self.costs.copy_from_slice(src.costs);
+        self.input.copy_from_slice(src.input);
+        *self.reason = *src.reason;
+    }
+}
+
+impl StepBuffers {
+    fn new(n: usize, d: usize) -> Result<Self> {
+        let rows = |what, width: usize| {
+            n.checked_mul(width).ok_or(EnvError::OutOfMemory {
+                what,
+                bytes: usize::MAX,
+            })
+        };
+        Ok(Self {
+            states: try_filled("states", rows("states", NX)?, 0.0)?,
+            obs: try_filled("observations", rows("observations", d)?, 0.0)?,
+            refs: try_filled("references", rows("references", NX)?, 0.0)?,
+            rewards: try_filled("rewards", n, 0.0)?,
+            reward_terms: try_filled("reward terms", rows("reward terms", NREWARD)?, 0.0)?,
+            terminated: try_filled("terminated", n, false)?,
+            truncated: try_filled("truncated", n, false)?,
+            times: try_filled("times", n, 0.0)?,
+            steps: try_filled("step counts", n, 0)?,
+            costs: try_filled("costs", rows("costs", NCOST)?, 0.0)?,
+            inputs: try_filled("inputs", rows("inputs", NA)?, 0.0)?,
+            reasons: try_filled("done reasons", n, DoneReason::None)?,
+        })
+    }
+
+    /// True if every buffer has `n` rows of the right width.
+    fn has_rows(&self, n: usize, d: usize) -> bool {
+        self.states.len() == n * NX
+            && self.obs.len() == n * d
+            && self.refs.len() == n * NX
+            && self.rewards.len() == n
+            && self.reward_terms.len() == n * NREWARD
+            && self.terminated.len() == n
+            && self.truncated.len() == n
+            && self.times.len() == n
+            && self.steps.len() == n
+            && self.costs.len() == n * NCOST
+            && self.inputs.len() == n * NA
+            && self.reasons.len() == n
+    }
+
+    fn row(&mut self, i: usize, d: usize) -> Row<'_> {
+        Row {
+            x: &mut self.states[i * NX..(i + 1) * NX],
+            obs: &mut self.obs[i * d..(i + 1) * d],
+            refx: &mut self.refs[i * NX..(i + 1) * NX],
+            reward: &mut self.rewards[i],
+            terms: &mut self.reward_terms[i * NREWARD..(i + 1) * NREWARD],
+            term: &mut self.terminated[i],
+            trunc: &mut self.truncated[i],
+            time: &mut self.times[i],
+            steps: &mut self.steps[i],
+            costs: &mut self.costs[i * NCOST..(i + 1) * NCOST],
+            input: &mut self.inputs[i * NA..(i + 1) * NA],
+            reason: &mut self.reasons[i],
+        }
+    }
+
+    fn par_rows(&mut self, d: usize) -> impl IndexedParallelIterator<Item = Row<'_>> {
+        (
+            (
+                self.states.par_chunks_mut(NX),
+                self.obs.par_chunks_mut(d),
+                self.refs.par_chunks_mut(NX),
+                self.rewards.par_iter_mut(),
+            ),
+            (
+                self.reward_terms.par_chunks_mut(NREWARD),
+                self.terminated.par_iter_mut(),
+                self.truncated.par_iter_mut(),
+                self.times.par_iter_mut(),
+            ),
+            (
+                self.steps.par_iter_mut(),
+                self.costs.par_chunks_mut(NCOST),
+                self.inputs.par_chunks_mut(NA),
+                self.reasons.par_iter_mut(),
+            ),
+        )
+            .into_par_iter()
+            .map(
+                |(
+                    (x, obs, refx, reward),
+                    (terms, term, trunc, time),
+                    (steps, costs, input, reason),
+                )| {
+                    Row {
+                        x,
+                        obs,
+                        refx,
+                        reward,
+                        terms,
+                        term,
+                        trunc,
+                        time,
+                        steps,
+                        costs,
+                        input,
+                        reason,
+                    }
+                },
+            )
+    }
+
+    /// States `[n, 12]`: `[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]` (m, rad, m/s, rad/s; z up).
+    pub fn states(&self) -> &[f64] {
+        &self.states
+    }
+
+    /// Observations `[n, obs_dim]`.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// 12-state references `[n, 12]` at each env's time.
+    pub fn reference_states(&self) -> &[f64] {
+        &self.refs
+    }
+
+    /// Rewards `[n]`.
+    pub fn rewards(&self) -> &[f64] {
+        &self.rewards
+    }
+
+    /// Signed, scaled reward terms `[n, 4]`: position, attitude, input, termination
+    /// (`((r_p + r_a) + r_u) + r_t` is the reward, bit for bit).
+    pub fn reward_terms(&self) -> &[f64] {
+        &self.reward_terms
+    }
+
+    /// Termination flags `[n]`.
+    pub fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+
+    /// Truncation flags `[n]`.
+    pub fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+
+    /// Episode times `[n]` [s].
+    pub fn times(&self) -> &[f64] {
+        &self.times
+    }
+
+    /// Steps taken in the episode `[n]`.
+    pub fn step_counts(&self) -> &[u32] {
+        &self.steps
+    }
+
+    /// Unscaled cost terms `[n, 3]`: `e_pᵀQ_p e_p`, `e_aᵀQ_a e_a`, `r·UᵀU`.
+    pub fn costs(&self) -> &[f64] {
+        &self.costs
+    }
+
+    /// Applied rotor inputs `[n, 4]` [rad²/s²] (after clipping).
+    pub fn inputs(&self) -> &[f64] {
+        &self.inputs
+    }
+
+    /// Done reasons `[n]`.
+    pub fn done_reasons(&self) -> &[DoneReason] {
+        &self.reasons
+    }
+}
+
 /// Constants derived once from the configuration.
 #[derive(Debug, Clone)]
 struct Ctx {
@@ -95,10 +375,9 @@ struct Ctx {
     obs_dim: usize,
     /// Yaw of the task's reference [rad] (constant for every task).
     ref_yaw: f64,
+    /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
+    gust_cap: usize,
 }
-
-/// An env's observation row and 12-state reference row.
-type ObsOut<'a> = (&'a mut [f32], &'a mut [f64]);
 
 /// Position and velocity of the reference at `t` given `(sin t, cos t)`.
 #[inline]
@@ -132,6 +411,7 @@ impl Ctx {
             look_dt,
             look_sc: look_dt.sin_cos(),
             obs_dim: cfg.obs_dim(),
+            gust_cap: cfg.gust_capacity(),
             cfg,
         }
     }
@@ -194,9 +474,10 @@ impl Ctx {
     }
 
     /// Observation row (and 12-state reference row) of state `x` at episode time `t` of an env
-    /// with `phase`.
+    /// with `phase`. Returns `false` if an entry did not fit in float32 (it is then saturated
+    /// at ±`f32::MAX`).
     #[inline]
-    fn write_obs(&self, x: &[f64], phase: f64, t: f64, (obs, refx): ObsOut<'_>) {
+    fn write_obs(&self, x: &[f64], phase: f64, t: f64, obs: &mut [f32], refx: &mut [f64]) -> bool {
         let task = self.cfg.task;
         let tr = phase + t;
         let (mut s, mut c) = tr.sin_cos();
@@ -224,20 +505,22 @@ impl Ctx {
                 obs[12 + 3 * j + k] = (pk[k] - x[k]) as f32;
             }
         }
+        if obs.iter().all(|o| o.is_finite()) {
+            return true;
+        }
+        for o in obs.iter_mut().filter(|o| !o.is_finite()) {
+            // A finite f64 beyond the f32 range becomes ±inf; NaN cannot arise from finite data.
+            *o = if o.is_nan() {
+                0.0
+            } else {
+                f32::MAX.copysign(*o)
+            };
+        }
+        false
     }
 
-    /// Reset one env: draw its episode from its RNG and write its buffers.
-    #[allow(clippy::too_many_arguments)]
-    fn reset_one(
-        &self,
-        slot: &mut Slot,
-        x: &mut [f64],
-        obs: ObsOut<'_>,
-        time: &mut f64,
-        steps: &mut u32,
-        costs: &mut [f64],
-        input: &mut [f64],
-    ) {
+    /// Reset one env: draw its episode from its RNG and write its row.
+    fn reset_one(&self, slot: &mut Slot, r: &mut Row<'_>) {
         let cfg = &self.cfg;
         let rng = &mut slot.rng;
         // 1. Parameters (domain randomisation).
@@ -255,7 +538,7 @@ impl Ctx {
         // 2. Phase and initial state.
         let init = &cfg.init;
         slot.phase = 0.0;
-        x.fill(0.0);
+        r.x.fill(0.0);
         if init.randomize {
             if init.random_phase && cfg.task.is_periodic() {
                 slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
@@ -264,7 +547,7 @@ impl Ctx {
             let pr = ref_pos(cfg.task, s, c, slot.phase);
             let vr = ref_vel(cfg.task, s, c);
             let widths = [init.position, init.attitude, init.velocity, init.rates];
-            for (i, xi) in x.iter_mut().enumerate() {
+            for (i, xi) in r.x.iter_mut().enumerate() {
                 let base = match i {
                     0..=2 => pr[i],
                     6..=8 => vr[i - 6],
@@ -287,7 +570,7 @@ impl Ctx {
         if let Some(g) = d.gusts {
             let horizon = cfg.gust_horizon();
             let mut t = 0.0;
-            while t < horizon && slot.gusts.len() < slot.gusts.capacity() {
+            while t < horizon && slot.gusts.len() < self.gust_cap {
                 let dur = uniform(rng, g.min_duration, g.max_duration);
                 let calm = unit(rng) < g.calm_probability;
                 let mag = uniform(rng, 0.0, g.max_force);
@@ -303,46 +586,33 @@ impl Ctx {
                 t += dur;
             }
         }
-        slot.reason = DoneReason::None;
         slot.needs_reset = false;
         slot.ready = true;
         slot.episode += 1;
-        *time = 0.0;
-        *steps = 0;
-        costs.fill(0.0);
-        input.fill(0.0);
-        self.write_obs(x, slot.phase, 0.0, obs);
+        *r.time = 0.0;
+        *r.steps = 0;
+        *r.reward = 0.0;
+        r.terms.fill(0.0);
+        *r.term = false;
+        *r.trunc = false;
+        *r.reason = DoneReason::None;
+        r.costs.fill(0.0);
+        r.input.fill(0.0);
+        self.write_obs(r.x, slot.phase, 0.0, r.obs, r.refx);
     }
 
-    /// Step one env (see [`BatchEnv::step`]).
-    #[allow(clippy::too_many_arguments)]
+    /// Step one env (see [`BatchEnv::step`]); `terminal` is the env's row of the terminal
+    /// buffers (SAME_STEP autoreset only).
     #[inline]
-    fn step_one(
-        &self,
-        slot: &mut Slot,
-        action: &[f32],
-        x: &mut [f64],
-        (obs, refx): ObsOut<'_>,
-        (final_obs, final_x): (&mut [f32], &mut [f64]),
-        reward: &mut f64,
-        term: &mut bool,
-        trunc: &mut bool,
-        time: &mut f64,
-        steps: &mut u32,
-        costs: &mut [f64],
-        input: &mut [f64],
-    ) {
+    fn step_one(&self, slot: &mut Slot, action: &[f32], mut r: Row<'_>, terminal: Option<Row<'_>>) {
         let cfg = &self.cfg;
         if cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset {
-            self.reset_one(slot, x, (obs, refx), time, steps, costs, input);
-            *reward = 0.0;
-            *term = false;
-            *trunc = false;
+            self.reset_one(slot, &mut r);
             return;
         }
         let u = self.input_of(action);
-        let w = Wrench::from_force(self.force_at(slot, *time));
-        let s0 = State::from_column_slice(x);
+        let w = Wrench::from_force(self.force_at(slot, *r.time));
+        let s0 = State::from_column_slice(r.x);
         let s1 = step_substeps(
             cfg.integrator,
             &slot.params,
@@ -352,17 +622,17 @@ impl Ctx {
             cfg.dt,
             cfg.substeps,
         );
-        *steps += 1;
-        *time = *steps as f64 * cfg.dt;
+        *r.steps = r.steps.saturating_add(1);
+        *r.time = *r.steps as f64 * cfg.dt;
         let mut reason = DoneReason::None;
         if s1.iter().all(|v| v.is_finite()) {
-            x.copy_from_slice(s1.as_slice());
+            r.x.copy_from_slice(s1.as_slice());
         } else {
             reason = DoneReason::NonFinite;
         }
-        input.copy_from_slice(u.as_slice());
+        r.input.copy_from_slice(u.as_slice());
         // Stage cost of the new state against the reference at the new time.
-        let tr = slot.phase + *time;
+        let tr = slot.phase + *r.time;
         let (s, c) = tr.sin_cos();
         let p = ref_pos(cfg.task, s, c, tr);
         let rw = &cfg.reward;
@@ -370,63 +640,82 @@ impl Ctx {
         let mut err2 = 0.0;
         let mut ca = 0.0;
         for k in 0..3 {
-            let e = x[k] - p[k];
+            let e = r.x[k] - p[k];
             err2 += e * e;
             cp += rw.q_position[k] * e * e;
-            ca += rw.q_attitude[k] * x[3 + k] * x[3 + k];
+            ca += rw.q_attitude[k] * r.x[3 + k] * r.x[3 + k];
         }
         let cu = rw.r_input * u.norm_squared();
-        costs[0] = cp;
-        costs[1] = ca;
-        costs[2] = cu;
+        let mut costs = [cp, ca, cu];
+        let obs_fits = self.write_obs(r.x, slot.phase, *r.time, r.obs, r.refx);
+        // `!(c <= cap)` also catches NaN (an infinite error times a zero weight).
+        if !obs_fits || costs.iter().any(|c| !(*c <= F32_CAP)) {
+            costs
+                .iter_mut()
+                .for_each(|c| *c = if *c <= F32_CAP { *c } else { F32_CAP });
+            if reason == DoneReason::None {
+                reason = DoneReason::Overflow;
+            }
+        }
+        r.costs.copy_from_slice(&costs);
         if reason == DoneReason::None {
-            if x[3].cos() * x[4].cos() < self.cos_max_tilt {
+            if r.x[3].cos() * r.x[4].cos() < self.cos_max_tilt {
                 reason = DoneReason::Tilt;
             } else if err2 > self.max_err2 {
                 reason = DoneReason::PositionError;
             }
         }
-        slot.reason = reason;
-        *term = reason != DoneReason::None;
-        *trunc = cfg.max_episode_steps > 0 && *steps >= cfg.max_episode_steps;
-        *reward = -rw.scale * (cp + ca + cu);
-        if *term {
-            let remaining = cfg.max_episode_steps.saturating_sub(*steps).max(1);
-            *reward -= rw.termination_penalty * remaining as f64;
+        *r.term = reason.terminates();
+        *r.trunc = cfg.max_episode_steps.is_some_and(|limit| *r.steps >= limit);
+        if reason == DoneReason::None && *r.trunc {
+            reason = DoneReason::TimeLimit;
         }
-        self.write_obs(x, slot.phase, *time, (&mut *obs, &mut *refx));
-        if *term || *trunc {
+        *r.reason = reason;
+        let penalty = if *r.term {
+            -rw.termination_penalty * cfg.remaining_steps(*r.steps) as f64
+        } else {
+            0.0
+        };
+        let terms = [
+            -rw.scale * costs[0],
+            -rw.scale * costs[1],
+            -rw.scale * costs[2],
+            penalty,
+        ];
+        r.terms.copy_from_slice(&terms);
+        *r.reward = ((terms[0] + terms[1]) + terms[2]) + terms[3];
+        if *r.term || *r.trunc {
             match cfg.autoreset {
                 AutoresetMode::Disabled => {}
                 AutoresetMode::NextStep => slot.needs_reset = true,
                 AutoresetMode::SameStep => {
-                    final_obs.copy_from_slice(obs);
-                    final_x.copy_from_slice(x);
-                    self.reset_one(slot, x, (obs, refx), time, steps, costs, input);
-                    // Keep the terminal step's costs and input for the caller's info.
-                    costs[0] = cp;
-                    costs[1] = ca;
-                    costs[2] = cu;
-                    input.copy_from_slice(u.as_slice());
+                    if let Some(mut t) = terminal {
+                        t.copy_from(&r);
+                    }
+                    let (reward, term, trunc) = (*r.reward, *r.term, *r.trunc);
+                    self.reset_one(slot, &mut r);
+                    // Gymnasium's SAME_STEP: the step returns the terminal reward and flags
+                    // with the reset observation; the info (and these rows) are the reset's.
+                    (*r.reward, *r.term, *r.trunc) = (reward, term, trunc);
                 }
             }
         }
     }
 }
 
-/// `n` quadcopter environments on contiguous row-major buffers.
+/// `n` quadcopter environments on contiguous row-major buffers ([`StepBuffers`]).
 ///
-/// Buffers (all `[n, …]`, row `i` belongs to env `i`): states, final states and references
-/// `[n, 12]` f64,
-/// observations and final observations `[n, 12 + 3K]` f32, rewards `[n]` f64, terminated / truncated `[n]` bool,
-/// episode time `[n]` f64 [s], step count `[n]` u32, cost terms `[n, 3]` f64 (unscaled position,
-/// attitude and input costs of the last step) and applied inputs `[n, 4]` f64 [rad²/s²].
-/// [`BatchEnv::step`] writes them in place and allocates nothing.
+/// [`BatchEnv::step`] writes the buffers in place and allocates nothing; every buffer is
+/// reserved fallibly at construction, so an oversized batch is [`EnvError::OutOfMemory`], never
+/// an abort.
 ///
 /// Randomness: each env owns a xoshiro256++ generator, seeded by [`BatchEnv::seed`]; every reset
 /// draws, in order, the parameter factors (if domain randomisation is on), the phase and the
 /// initial-state offsets (if `init.randomize`), the wind and the gust schedule. So env `i` of a
 /// batch and a single env seeded alike produce identical episodes.
+///
+/// The whole batch (configuration, buffers, generators, schedules) is `Serialize` /
+/// `Deserialize`: a deserialized copy steps exactly as the original would.
 ///
 /// ```
 /// use quadnmpc_env::{BatchEnv, EnvConfig};
@@ -438,32 +727,87 @@ impl Ctx {
 /// approx::assert_abs_diff_eq!(env.states()[2], 0.0, epsilon = 1e-12);
 /// assert!(env.terminated().iter().all(|t| !t));
 /// ```
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(try_from = "Snapshot", into = "Snapshot")]
 pub struct BatchEnv {
     ctx: Ctx,
     n: usize,
     slots: Vec<Slot>,
-    states: Vec<f64>,
-    obs: Vec<f32>,
-    refs: Vec<f64>,
-    final_obs: Vec<f32>,
-    final_states: Vec<f64>,
-    rewards: Vec<f64>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    times: Vec<f64>,
-    steps: Vec<u32>,
-    costs: Vec<f64>,
-    inputs: Vec<f64>,
+    cur: StepBuffers,
+    /// Terminal rows of the last SAME_STEP step (empty in the other autoreset modes).
+    fin: StepBuffers,
 }
 
-/// Largest batch [`BatchEnv::new`] accepts (2²⁴ envs, ≈ 3 GiB of state and observation buffers):
-/// a larger request is an error, never an allocation failure.
+/// The serialized form of a [`BatchEnv`] (its derived constants are rebuilt on load).
+#[derive(Serialize, Deserialize)]
+struct Snapshot {
+    cfg: EnvConfig,
+    n: usize,
+    slots: Vec<Slot>,
+    cur: StepBuffers,
+    fin: StepBuffers,
+}
+
+impl From<BatchEnv> for Snapshot {
+    fn from(e: BatchEnv) -> Self {
+        Self {
+            cfg: e.ctx.cfg,
+            n: e.n,
+            slots: e.slots,
+            cur: e.cur,
+            fin: e.fin,
+        }
+    }
+}
+
+impl TryFrom<Snapshot> for BatchEnv {
+    type Error = EnvError;
+
+    /// Check that a deserialized batch is consistent (so that no later call can index out of
+    /// bounds), then rebuild its derived constants.
+    fn try_from(s: Snapshot) -> Result<Self> {
+        s.cfg.validate()?;
+        let d = s.cfg.obs_dim();
+        let consistent = (1..=MAX_ENVS).contains(&s.n)
+            && s.slots.len() == s.n
+            && s.cur.has_rows(s.n, d)
+            && (s.fin.has_rows(s.n, d) || s.fin.has_rows(0, d))
+            && s.slots
+                .iter()
+                .all(|sl| sl.gusts.is_empty() || sl.gust_cursor < sl.gusts.len());
+        if !consistent {
+            return Err(EnvError::InvalidConfig {
+                name: "snapshot",
+                value: format!("{} envs", s.n),
+                reason: "buffers, slots and configuration do not agree",
+            });
+        }
+        let ctx = Ctx::new(s.cfg);
+        let mut slots = s.slots;
+        for slot in &mut slots {
+            let gusts = std::mem::take(&mut slot.gusts);
+            slot.gusts = reserve_gusts(gusts, ctx.gust_cap)?;
+        }
+        Ok(Self {
+            ctx,
+            n: s.n,
+            slots,
+            cur: s.cur,
+            fin: s.fin,
+        })
+    }
+}
+
+/// Largest batch [`BatchEnv::new`] accepts (2²⁴ envs, ≈ 3 GiB of state and observation buffers).
 pub const MAX_ENVS: usize = 1 << 24;
 
 impl BatchEnv {
     /// A batch of `n ≥ 1` environments with a validated configuration. Every env's RNG starts
     /// from seed `i`; call [`BatchEnv::seed`] and then [`BatchEnv::reset`] before stepping.
+    ///
+    /// # Errors
+    /// [`EnvError::InvalidConfig`] for a bad setting or `n` outside `1..=`[`MAX_ENVS`],
+    /// [`EnvError::OutOfMemory`] if the buffers cannot be allocated.
     pub fn new(cfg: EnvConfig, n: usize) -> Result<Self> {
         cfg.validate()?;
         if n == 0 || n > MAX_ENVS {
@@ -475,36 +819,38 @@ impl BatchEnv {
         }
         let ctx = Ctx::new(cfg);
         let d = ctx.obs_dim;
-        let cap = ctx.cfg.gust_capacity();
-        let slots = (0..n)
-            .map(|i| Slot {
+        let cap = ctx.gust_cap;
+        let mut slots = Vec::new();
+        slots
+            .try_reserve_exact(n)
+            .map_err(|_| EnvError::OutOfMemory {
+                what: "env slots",
+                bytes: n.saturating_mul(std::mem::size_of::<Slot>()),
+            })?;
+        for i in 0..n {
+            slots.push(Slot {
                 rng: Xoshiro256PlusPlus::seed_from_u64(i as u64),
                 params: ctx.cfg.params,
                 phase: 0.0,
                 wind: [0.0; 3],
-                gusts: Vec::with_capacity(cap),
+                gusts: reserve_gusts(Vec::new(), cap)?,
                 gust_cursor: 0,
-                reason: DoneReason::None,
                 needs_reset: false,
                 ready: false,
                 episode: 0,
-            })
-            .collect();
+            });
+        }
+        let cur = StepBuffers::new(n, d)?;
+        let fin = if ctx.cfg.autoreset == AutoresetMode::SameStep {
+            StepBuffers::new(n, d)?
+        } else {
+            StepBuffers::default()
+        };
         Ok(Self {
             n,
             slots,
-            states: vec![0.0; n * NX],
-            obs: vec![0.0; n * d],
-            refs: vec![0.0; n * NX],
-            final_obs: vec![0.0; n * d],
-            final_states: vec![0.0; n * NX],
-            rewards: vec![0.0; n],
-            terminated: vec![false; n],
-            truncated: vec![false; n],
-            times: vec![0.0; n],
-            steps: vec![0; n],
-            costs: vec![0.0; n * NCOST],
-            inputs: vec![0.0; n * NA],
+            cur,
+            fin,
             ctx,
         })
     }
@@ -525,9 +871,38 @@ impl BatchEnv {
     }
 
     /// Change the autoreset mode (pending NEXT_STEP resets are dropped).
-    pub fn set_autoreset(&mut self, mode: AutoresetMode) {
+    ///
+    /// # Errors
+    /// [`EnvError::OutOfMemory`] if SAME_STEP's terminal buffers cannot be allocated (nothing
+    /// changes then).
+    pub fn set_autoreset(&mut self, mode: AutoresetMode) -> Result<()> {
+        if mode == AutoresetMode::SameStep && !self.fin.has_rows(self.n, self.ctx.obs_dim) {
+            self.fin = StepBuffers::new(self.n, self.ctx.obs_dim)?;
+        } else if mode != AutoresetMode::SameStep {
+            self.fin = StepBuffers::default();
+        }
         self.ctx.cfg.autoreset = mode;
         self.slots.iter_mut().for_each(|s| s.needs_reset = false);
+        Ok(())
+    }
+
+    /// Change the episode length (`None`: never truncate). It applies to the running episodes
+    /// (truncation and termination penalty) and to the gust schedules drawn from the next reset.
+    ///
+    /// # Errors
+    /// [`EnvError::InvalidConfig`] as [`EnvConfig::validate`], [`EnvError::OutOfMemory`] if the
+    /// longer gust schedules cannot be reserved; nothing changes then.
+    pub fn set_max_episode_steps(&mut self, limit: Option<u32>) -> Result<()> {
+        let mut cfg = self.ctx.cfg.clone();
+        cfg.max_episode_steps = limit;
+        cfg.validate()?;
+        let cap = cfg.gust_capacity();
+        for slot in &mut self.slots {
+            let gusts = std::mem::take(&mut slot.gusts);
+            slot.gusts = reserve_gusts(gusts, cap)?;
+        }
+        self.ctx = Ctx::new(cfg);
+        Ok(())
     }
 
     /// Seed every env's generator: `seeds` has length `n`. Takes effect at the next reset.
@@ -560,21 +935,8 @@ impl BatchEnv {
             if mask.is_some_and(|m| !m[i]) {
                 continue;
             }
-            self.ctx.reset_one(
-                &mut self.slots[i],
-                &mut self.states[i * NX..(i + 1) * NX],
-                (
-                    &mut self.obs[i * d..(i + 1) * d],
-                    &mut self.refs[i * NX..(i + 1) * NX],
-                ),
-                &mut self.times[i],
-                &mut self.steps[i],
-                &mut self.costs[i * NCOST..(i + 1) * NCOST],
-                &mut self.inputs[i * NA..(i + 1) * NA],
-            );
-            self.rewards[i] = 0.0;
-            self.terminated[i] = false;
-            self.truncated[i] = false;
+            let mut row = self.cur.row(i, d);
+            self.ctx.reset_one(&mut self.slots[i], &mut row);
         }
         Ok(())
     }
@@ -585,8 +947,8 @@ impl BatchEnv {
     /// [`ActionMode::Normalized`] each component is clipped to [−1, 1] and mapped per rotor,
     /// piecewise linearly, onto `[u_min, hover, u_max]`; in [`ActionMode::Raw`] it is clipped to
     /// `[u_min, u_max]`. The plant advances by `dt` with the input and the disturbance force held,
-    /// then reward, termination, truncation, the observation and, per the autoreset mode, a reset
-    /// are computed. Batches of at least `parallel_threshold` envs run on rayon's threads.
+    /// then the observation, reward terms, termination, truncation and, per the autoreset mode, a
+    /// reset are computed. Batches of at least `parallel_threshold` envs run on rayon's threads.
     pub fn step(&mut self, actions: &[f32]) -> Result<()> {
         if actions.len() != self.n * NA {
             return Err(shape("action", format!("[{}, 4]", self.n), actions.len()));
@@ -603,116 +965,116 @@ impl BatchEnv {
         }
         let ctx = &self.ctx;
         let d = ctx.obs_dim;
+        let same_step = self.fin.has_rows(self.n, d);
         if self.n >= ctx.cfg.parallel_threshold {
-            (
-                (self.slots.par_iter_mut(), actions.par_chunks(NA)),
-                self.states.par_chunks_mut(NX),
-                (self.obs.par_chunks_mut(d), self.refs.par_chunks_mut(NX)),
-                (
-                    self.final_obs.par_chunks_mut(d),
-                    self.final_states.par_chunks_mut(NX),
-                ),
-                self.rewards.par_iter_mut(),
-                self.terminated.par_iter_mut(),
-                self.truncated.par_iter_mut(),
-                self.times.par_iter_mut(),
-                self.steps.par_iter_mut(),
-                self.costs.par_chunks_mut(NCOST),
-                self.inputs.par_chunks_mut(NA),
-            )
-                .into_par_iter()
-                .with_min_len(64)
-                .for_each(|((slot, a), x, o, fo, r, te, tr, t, st, c, u)| {
-                    ctx.step_one(slot, a, x, o, fo, r, te, tr, t, st, c, u)
-                });
+            let work = (
+                self.slots.par_iter_mut(),
+                actions.par_chunks(NA),
+                self.cur.par_rows(d),
+            );
+            if same_step {
+                (work, self.fin.par_rows(d))
+                    .into_par_iter()
+                    .with_min_len(64)
+                    .for_each(|((slot, a, row), fin)| ctx.step_one(slot, a, row, Some(fin)));
+            } else {
+                work.into_par_iter()
+                    .with_min_len(64)
+                    .for_each(|(slot, a, row)| ctx.step_one(slot, a, row, None));
+            }
         } else {
             for i in 0..self.n {
+                let fin = same_step.then(|| self.fin.row(i, d));
                 ctx.step_one(
                     &mut self.slots[i],
                     &actions[i * NA..(i + 1) * NA],
-                    &mut self.states[i * NX..(i + 1) * NX],
-                    (
-                        &mut self.obs[i * d..(i + 1) * d],
-                        &mut self.refs[i * NX..(i + 1) * NX],
-                    ),
-                    (
-                        &mut self.final_obs[i * d..(i + 1) * d],
-                        &mut self.final_states[i * NX..(i + 1) * NX],
-                    ),
-                    &mut self.rewards[i],
-                    &mut self.terminated[i],
-                    &mut self.truncated[i],
-                    &mut self.times[i],
-                    &mut self.steps[i],
-                    &mut self.costs[i * NCOST..(i + 1) * NCOST],
-                    &mut self.inputs[i * NA..(i + 1) * NA],
+                    self.cur.row(i, d),
+                    fin,
                 );
             }
         }
         Ok(())
     }
 
-    /// States `[n, 12]`: `[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]` (m, rad, m/s, rad/s; z up).
+    /// The last step's rows of every env (after a SAME_STEP autoreset: the reset rows).
+    pub fn current(&self) -> &StepBuffers {
+        &self.cur
+    }
+
+    /// With [`AutoresetMode::SameStep`], the terminal rows of the envs that ended in the last
+    /// step (rows of other envs are stale); `None` in the other modes.
+    pub fn terminal(&self) -> Option<&StepBuffers> {
+        self.fin
+            .has_rows(self.n, self.ctx.obs_dim)
+            .then_some(&self.fin)
+    }
+
+    /// States `[n, 12]` (see [`StepBuffers::states`]).
     pub fn states(&self) -> &[f64] {
-        &self.states
+        &self.cur.states
     }
 
     /// Observations `[n, obs_dim]` (after a SAME_STEP autoreset: the reset observation).
     pub fn observations(&self) -> &[f32] {
-        &self.obs
+        &self.cur.obs
     }
 
     /// Terminal observations `[n, obs_dim]` of the envs that ended in the last SAME_STEP step
-    /// (rows of other envs are stale).
+    /// (rows of other envs are stale; empty in the other autoreset modes).
     pub fn final_observations(&self) -> &[f32] {
-        &self.final_obs
+        &self.fin.obs
     }
 
     /// Terminal states `[n, 12]` of the envs that ended in the last SAME_STEP step (rows of other
-    /// envs are stale).
+    /// envs are stale; empty in the other autoreset modes).
     pub fn final_states(&self) -> &[f64] {
-        &self.final_states
+        &self.fin.states
     }
 
     /// Rewards `[n]` of the last step.
     pub fn rewards(&self) -> &[f64] {
-        &self.rewards
+        &self.cur.rewards
+    }
+
+    /// Signed, scaled reward terms `[n, 4]` of the last step (see [`StepBuffers::reward_terms`]).
+    pub fn reward_terms(&self) -> &[f64] {
+        &self.cur.reward_terms
     }
 
     /// Termination flags `[n]` of the last step.
     pub fn terminated(&self) -> &[bool] {
-        &self.terminated
+        &self.cur.terminated
     }
 
     /// Truncation flags `[n]` of the last step.
     pub fn truncated(&self) -> &[bool] {
-        &self.truncated
+        &self.cur.truncated
     }
 
     /// Episode time `[n]` [s] (after a SAME_STEP autoreset: 0).
     pub fn times(&self) -> &[f64] {
-        &self.times
+        &self.cur.times
     }
 
     /// Steps taken in the current episode `[n]`.
     pub fn step_counts(&self) -> &[u32] {
-        &self.steps
+        &self.cur.steps
     }
 
     /// Unscaled cost terms `[n, 3]` of the last step: `e_pᵀQ_p e_p`, `e_aᵀQ_a e_a`, `r·UᵀU`.
     pub fn costs(&self) -> &[f64] {
-        &self.costs
+        &self.cur.costs
     }
 
     /// Rotor inputs `[n, 4]` [rad²/s²] applied in the last step (after clipping).
     pub fn inputs(&self) -> &[f64] {
-        &self.inputs
+        &self.cur.inputs
     }
 
-    /// Why env `i` terminated in its last step.
+    /// Why env `i`'s episode ended in its last step.
     pub fn done_reason(&self, i: usize) -> Result<DoneReason> {
         self.check_index(i)?;
-        Ok(self.slots[i].reason)
+        Ok(self.cur.reasons[i])
     }
 
     /// Whether env `i` will be reset by the next step (NEXT_STEP mode).
@@ -763,42 +1125,53 @@ impl BatchEnv {
     /// The reference of env `i` at its current time.
     pub fn reference_state(&self, i: usize) -> Result<State> {
         self.check_index(i)?;
-        self.reference_state_at(i, self.times[i])
+        self.reference_state_at(i, self.cur.times[i])
     }
 
-    /// 12-state references `[n, 12]` of every env at its current time (position, yaw and
-    /// velocity of the task; zero roll, pitch and rates: the seed's attitude reference), written
-    /// with the observations.
+    /// 12-state references `[n, 12]` of every env at its current time (see
+    /// [`StepBuffers::reference_states`]).
     pub fn reference_states(&self) -> &[f64] {
-        &self.refs
+        &self.cur.refs
     }
 
     /// External force [N] (inertial frame) acting on env `i` during its next step.
     pub fn disturbance_force(&self, i: usize) -> Result<[f64; 3]> {
         self.check_index(i)?;
         let mut slot = self.slots[i].clone();
-        let f = self.ctx.force_at(&mut slot, self.times[i]);
+        let f = self.ctx.force_at(&mut slot, self.cur.times[i]);
         Ok([f.x, f.y, f.z])
     }
 
     /// Overwrite env `i`'s state (12 finite values) and recompute its observation.
+    ///
+    /// # Errors
+    /// [`EnvError::Shape`] / [`EnvError::Plant`] (non-finite) for a bad state, and
+    /// [`EnvError::InvalidConfig`] for a state whose observation does not fit in float32; the
+    /// env is unchanged then.
     pub fn set_state(&mut self, i: usize, x: &[f64]) -> Result<()> {
         self.check_index(i)?;
         if x.len() != NX {
             return Err(shape("state", "[12]".into(), x.len()));
         }
         quadnmpc_plant::error::ensure_finite("state", x)?;
-        self.states[i * NX..(i + 1) * NX].copy_from_slice(x);
         let d = self.ctx.obs_dim;
-        self.ctx.write_obs(
-            x,
-            self.slots[i].phase,
-            self.times[i],
-            (
-                &mut self.obs[i * d..(i + 1) * d],
-                &mut self.refs[i * NX..(i + 1) * NX],
-            ),
-        );
+        let mut obs = vec![0.0f32; d];
+        let mut refx = [0.0; NX];
+        let phase = self.slots[i].phase;
+        if !self
+            .ctx
+            .write_obs(x, phase, self.cur.times[i], &mut obs, &mut refx)
+        {
+            return Err(EnvError::InvalidConfig {
+                name: "state",
+                value: format!("{x:?}"),
+                reason: "its observation does not fit in float32 (|entries| < 3.4e38)",
+            });
+        }
+        let row = self.cur.row(i, d);
+        row.x.copy_from_slice(x);
+        row.obs.copy_from_slice(&obs);
+        row.refx.copy_from_slice(&refx);
         Ok(())
     }
 

@@ -11,6 +11,17 @@ use crate::error::{EnvError, Result};
 
 /// Most gust segments one env's schedule may hold (see [`EnvConfig::gust_capacity`]).
 pub const MAX_GUST_SEGMENTS: usize = 1_000_000;
+/// Default episode length: 300 control periods, 30 s at the seed's T = 0.1 s (the seed's
+/// simulation).
+pub const DEFAULT_MAX_EPISODE_STEPS: u32 = 300;
+/// Longest episode [`EnvConfig::max_episode_steps`] accepts.
+pub const MAX_EPISODE_STEPS_LIMIT: u32 = 100_000_000;
+/// Default RK4 substeps per control period of the env's plant: 4. The plant crate's own default
+/// (`quadnmpc_plant::plant::DEFAULT_SUBSTEPS`, 8, used by `Plant` and the controller benchmark)
+/// is the accurate one (3.9e-7 m open-loop error over the 30 s figure-8); 4 substeps keep that
+/// error at 6.2e-6 m — far below anything a policy can resolve — at twice the env throughput
+/// (`benchmarks/integrator_accuracy.md`).
+pub const DEFAULT_ENV_SUBSTEPS: usize = 4;
 
 /// The reference trajectory of a task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -139,7 +150,7 @@ pub struct RewardConfig {
     /// hovering vehicle near −0.1 and of a good tracker within [−1, 0].
     pub scale: f64,
     /// Penalty per remaining step of the episode, subtracted once on the step that terminates
-    /// (not on truncation; with `max_episode_steps = 0` it counts one step). Default 1.0: about
+    /// (not on truncation; without an episode limit it counts one step). Default 1.0: about
     /// the reward of flying on 4.5 m from the reference at hover input, so crashing is worse than
     /// flying on inside the limits at moderate inputs.
     pub termination_penalty: f64,
@@ -227,6 +238,8 @@ pub struct DisturbanceConfig {
 impl DisturbanceConfig {
     /// The seed's disturbance: 5 N along +x from t = 15 s.
     pub const SEED_STEP: (f64, [f64; 3]) = (15.0, [5.0, 0.0, 0.0]);
+    /// Wind magnitude range [N] used when wind is switched on without a range: 0 to 2 N.
+    pub const DEFAULT_WIND_RANGE: (f64, f64) = (0.0, 2.0);
 }
 
 /// Gust schedule: segments of uniform random duration; each is calm with probability
@@ -299,12 +312,15 @@ pub struct EnvConfig {
     pub task: Task,
     /// Control period `T` [s]. Default the seed's 0.1.
     pub dt: f64,
-    /// Plant integration substeps per control period. Default 4 (the plant crate's default).
+    /// Plant integration substeps per control period. Default [`DEFAULT_ENV_SUBSTEPS`] (4; the
+    /// plant crate's `Plant` uses 8, see that constant for why the env differs).
     pub substeps: usize,
     /// Integration method of each substep. Default RK4.
     pub integrator: Integrator,
-    /// Truncate after this many steps (0: never). Default 300 (30 s at T = 0.1 s).
-    pub max_episode_steps: u32,
+    /// Truncate after this many steps (`None`: never). Default
+    /// `Some(`[`DEFAULT_MAX_EPISODE_STEPS`]`)` (30 s at T = 0.1 s). It also sets the termination
+    /// penalty's remaining steps and the horizon of the gust schedule.
+    pub max_episode_steps: Option<u32>,
     /// Number `K` of future reference positions in the observation. Default 5.
     pub lookahead: usize,
     /// Spacing of the look-ahead points in control periods. Default 1.
@@ -338,9 +354,9 @@ impl Default for EnvConfig {
         Self {
             task: Task::default(),
             dt: 0.1,
-            substeps: 4,
+            substeps: DEFAULT_ENV_SUBSTEPS,
             integrator: Integrator::Rk4,
-            max_episode_steps: 300,
+            max_episode_steps: Some(DEFAULT_MAX_EPISODE_STEPS),
             lookahead: 5,
             lookahead_stride: 1,
             action_mode: ActionMode::default(),
@@ -394,12 +410,14 @@ impl EnvConfig {
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 10.0) {
             return Err(bad("dt", self.dt, "must be in (0, 10] s"));
         }
-        if self.max_episode_steps > 100_000_000 {
-            return Err(bad(
-                "max_episode_steps",
-                self.max_episode_steps,
-                "must be <= 1e8 (0 = never truncate)",
-            ));
+        if let Some(steps) = self.max_episode_steps {
+            if steps == 0 || steps > MAX_EPISODE_STEPS_LIMIT {
+                return Err(bad(
+                    "max_episode_steps",
+                    steps,
+                    "must be in 1..=1e8 (None: never truncate)",
+                ));
+            }
         }
         if self.substeps == 0 || self.substeps > 10_000 {
             return Err(bad("substeps", self.substeps, "must be in 1..=10000"));
@@ -514,15 +532,19 @@ impl EnvConfig {
         Ok(())
     }
 
-    /// Episode horizon [s] that the gust schedule covers (the truncation time, or 300 control
-    /// periods when episodes are never truncated); the last segment holds after it.
+    /// Episode horizon [s] that the gust schedule covers (the truncation time, or
+    /// [`DEFAULT_MAX_EPISODE_STEPS`] control periods when episodes are never truncated); the last
+    /// segment holds after it.
     pub fn gust_horizon(&self) -> f64 {
-        let steps = if self.max_episode_steps > 0 {
-            self.max_episode_steps
-        } else {
-            300
-        };
+        let steps = self.max_episode_steps.unwrap_or(DEFAULT_MAX_EPISODE_STEPS);
         steps as f64 * self.dt
+    }
+
+    /// Steps left after step `k` for the termination penalty: `max(max_episode_steps − k, 1)`,
+    /// and 1 without a limit.
+    pub fn remaining_steps(&self, k: u32) -> u32 {
+        self.max_episode_steps
+            .map_or(1, |limit| limit.saturating_sub(k).max(1))
     }
 
     /// Capacity of one env's gust schedule (bounded by [`MAX_GUST_SEGMENTS`] in `validate`).

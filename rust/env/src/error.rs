@@ -59,6 +59,15 @@ pub enum EnvError {
         /// The solver's message.
         message: String,
     },
+    /// A buffer could not be allocated (the batch, or a gust schedule, is too large for the
+    /// machine).
+    #[error("out of memory: cannot allocate {bytes} bytes for {what}")]
+    OutOfMemory {
+        /// What was being allocated.
+        what: &'static str,
+        /// Its size [bytes] (`usize::MAX` if the size itself overflows).
+        bytes: usize,
+    },
     /// An error from the plant crate.
     #[error(transparent)]
     Plant(#[from] PlantError),

@@ -18,10 +18,11 @@ pub mod config;
 pub mod error;
 pub mod expert;
 
-pub use batch::{BatchEnv, DoneReason, NA, NCOST};
+pub use batch::{BatchEnv, DoneReason, StepBuffers, MAX_ENVS, NA, NCOST, NREWARD};
 pub use config::{
     ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
-    InitConfig, RewardConfig, Task, TerminationConfig,
+    InitConfig, RewardConfig, Task, TerminationConfig, DEFAULT_ENV_SUBSTEPS,
+    DEFAULT_MAX_EPISODE_STEPS, MAX_EPISODE_STEPS_LIMIT,
 };
 pub use error::{EnvError, Result};
 pub use expert::{Expert, ExpertKind};

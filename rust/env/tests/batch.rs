@@ -89,7 +89,7 @@ fn observation_matches_the_plant_reference() {
 #[test]
 fn batch_equals_single_envs_bit_for_bit_across_autoresets() {
     let mut cfg = random_cfg(Task::Figure8);
-    cfg.max_episode_steps = 15;
+    cfg.max_episode_steps = Some(15);
     cfg.autoreset = AutoresetMode::SameStep;
     let n = 5;
     let seeds: Vec<u64> = (100..100 + n as u64).collect();
@@ -174,7 +174,7 @@ fn same_seed_same_episode_and_unseeded_resets_continue_the_stream() {
 #[test]
 fn next_step_autoreset_ignores_the_action_and_returns_zero_reward() {
     let cfg = EnvConfig {
-        max_episode_steps: 3,
+        max_episode_steps: Some(3),
         autoreset: AutoresetMode::NextStep,
         ..EnvConfig::default()
     };
@@ -195,7 +195,7 @@ fn next_step_autoreset_ignores_the_action_and_returns_zero_reward() {
 #[test]
 fn same_step_autoreset_keeps_the_terminal_observation() {
     let cfg = EnvConfig {
-        max_episode_steps: 2,
+        max_episode_steps: Some(2),
         autoreset: AutoresetMode::SameStep,
         ..EnvConfig::default()
     };
