@@ -639,8 +639,8 @@ impl Ctx {
         let mut cp = 0.0;
         let mut err2 = 0.0;
         let mut ca = 0.0;
-        for k in 0..3 {
-            let e = r.x[k] - p[k];
+        for (k, pk) in p.iter().enumerate() {
+            let e = r.x[k] - pk;
             err2 += e * e;
             cp += rw.q_position[k] * e * e;
             ca += rw.q_attitude[k] * r.x[3 + k] * r.x[3 + k];
@@ -648,11 +648,12 @@ impl Ctx {
         let cu = rw.r_input * u.norm_squared();
         let mut costs = [cp, ca, cu];
         let obs_fits = self.write_obs(r.x, slot.phase, *r.time, r.obs, r.refx);
-        // `!(c <= cap)` also catches NaN (an infinite error times a zero weight).
-        if !obs_fits || costs.iter().any(|c| !(*c <= F32_CAP)) {
+        // False for NaN too (an infinite error times a zero weight).
+        let fits = |c: f64| c <= F32_CAP;
+        if !obs_fits || !costs.iter().all(|&c| fits(c)) {
             costs
                 .iter_mut()
-                .for_each(|c| *c = if *c <= F32_CAP { *c } else { F32_CAP });
+                .for_each(|c| *c = if fits(*c) { *c } else { F32_CAP });
             if reason == DoneReason::None {
                 reason = DoneReason::Overflow;
             }
