@@ -7,13 +7,11 @@ needs ``stable-baselines3`` (``pip install 'quadnmpc[rl]'``); ``import quadnmpc`
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnv,
     VecEnvIndices,
@@ -21,9 +19,16 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from quadnmpc._core import BatchEnv
-from quadnmpc.envs._config import build_config
-from quadnmpc.envs.quad_env import _EXPERTS, rust_seed
+from quadnmpc._core import BatchEnv, IndexOutOfRangeError, InvalidParameterError, StateError
+from quadnmpc.envs._common import (
+    action_space,
+    check_expert,
+    make_core,
+    observation_space,
+    reset_state_option,
+    seed_core,
+    state_row,
+)
 
 __all__ = ["QuadVecEnv"]
 
@@ -39,7 +44,8 @@ class _SubEnv:
     Read-only attributes: ``state`` (12,), ``time`` [s], ``step_count``, ``params`` (dict),
     ``phase`` [s], ``observation_space``, ``action_space``, ``config``, ``task``, ``index``,
     ``render_mode`` (None). Methods: ``set_state(state)``, ``expert_action(kind=None)``,
-    ``get_wrapper_attr(name)``. ``set_attr`` of any other name stores a per-sub-env attribute.
+    ``get_wrapper_attr(name)``, ``set_wrapper_attr(name, value)`` (as Gymnasium's ``Env``).
+    ``set_attr`` of any other name stores a per-sub-env attribute.
     """
 
     render_mode: str | None = None
@@ -93,7 +99,7 @@ class _SubEnv:
 
     def set_state(self, state: Any) -> None:
         """Overwrite this sub-env's state (12 floats); its observation follows."""
-        self._owner.core.set_state(self.index, [float(v) for v in np.ravel(state)])
+        self._owner.core.set_state(self.index, state_row(state))
 
     def expert_action(self, kind: str | None = None) -> np.ndarray:
         """The expert's action for this sub-env's current state."""
@@ -102,6 +108,14 @@ class _SubEnv:
     def get_wrapper_attr(self, name: str) -> Any:
         return getattr(self, name)
 
+    def set_wrapper_attr(self, name: str, value: Any, *, force: bool = True) -> bool:
+        """Set ``name`` (Gymnasium's ``Env.set_wrapper_attr``: there are no wrappers, so the
+        attribute is set on this view; read-only attributes raise ``AttributeError``)."""
+        if not force and not hasattr(self, name):
+            return False
+        setattr(self, name, value)
+        return True
+
 
 class QuadVecEnv(VecEnv):
     """``num_envs`` quadcopter envs as an SB3 ``VecEnv``, stepped in one Rust call.
@@ -109,10 +123,14 @@ class QuadVecEnv(VecEnv):
     Takes every :class:`quadnmpc.envs.QuadEnv` argument except ``render_mode`` (applied to every
     sub-env). Semantics follow SB3's ``DummyVecEnv`` over ``QuadEnv``:
 
-    * ``step`` returns ``(obs, rewards (float32), dones, infos)``; a sub-env that finished is reset
-      in the same step, its ``infos[i]`` holds ``"terminal_observation"`` and
-      ``"TimeLimit.truncated"`` (truncated and not terminated). Other infos are empty dicts (keep
-      the step lean; the state is available through ``get_attr("state")``).
+    * ``step`` returns ``(obs, rewards (float32), dones, infos)``; ``infos[i]`` is the single
+      env's info plus ``"TimeLimit.truncated"`` (``full_info=True``, default; ``False`` keeps only
+      the episode-end keys, for speed). A sub-env that finished is reset in the same step; its
+      ``infos[i]`` is its terminal info plus ``"terminal_observation"`` and
+      ``"TimeLimit.truncated"`` (truncated and not terminated), and ``reset_infos[i]`` its reset info — as ``DummyVecEnv`` over ``QuadEnv``.
+    * ``max_episode_steps`` (default 300, ``-1``: no limit) is the episode length, owned by the
+      Rust core (SB3's ``make_vec_env`` over ``gym.make`` uses ``TimeLimit`` instead; the single
+      env then follows the wrapper).
     * ``seed(s)`` makes the next ``reset()`` seed sub-env ``i`` with ``s + i``, exactly as
       ``QuadEnv.reset(seed=s + i)``; ``seed()`` draws ``s`` at random. Seeds and options are
       used once. Observations then equal ``DummyVecEnv`` over ``QuadEnv`` bit for bit.
@@ -124,7 +142,8 @@ class QuadVecEnv(VecEnv):
       per-env Gymnasium wrappers; use ``VecMonitor`` for episode statistics).
     * ``expert_actions(kind)`` gives the NMPC/PID expert's actions for all sub-envs.
 
-    Bad actions (shape, dtype, NaN/∞) raise ``ValueError`` and change no sub-env.
+    Bad actions (shape, dtype, NaN/∞, ``None``) raise ``ShapeError`` / ``NonFiniteError`` (both
+    ``ValueError``) and change no sub-env.
     """
 
     def __init__(
@@ -133,49 +152,39 @@ class QuadVecEnv(VecEnv):
         *,
         expert: str = "paper",
         render_mode: str | None = None,
+        full_info: bool = True,
         **kwargs: Any,
     ) -> None:
         if render_mode is not None:
-            raise ValueError("QuadVecEnv does not render; use a single QuadEnv to render")
-        if expert not in _EXPERTS:
-            raise ValueError(f"expert must be one of {_EXPERTS}, got {expert!r}")
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        n = int(num_envs)
-        self.expert = expert
-        self._core = BatchEnv(build_config(autoreset="same_step", **kwargs), n)
-        self.config: dict[str, Any] = json.loads(self._core.config_json())
-        obs_space = spaces.Box(-np.inf, np.inf, (self._core.obs_dim,), np.float32)
-        if self.config["action_mode"] == "raw":
-            act_space = spaces.Box(self.config["u_min"], self.config["u_max"], (4,), np.float32)
-        else:
-            act_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+            raise InvalidParameterError(
+                "QuadVecEnv does not render; use a single QuadEnv to render"
+            )
+        self.expert = check_expert(expert)
+        self.full_info = bool(full_info)
+        self._core = make_core(num_envs, autoreset="same_step", **kwargs)
+        n = self._core.num_envs
+        self.config: dict[str, Any] = self._core.config()
         self._views = [_SubEnv(self, i) for i in range(n)]
         self._seeded = np.zeros(n, dtype=bool)
-        self._actions: Any = None
-        super().__init__(n, obs_space, act_space)
+        self._actions: Any = _NO_ACTIONS
+        super().__init__(n, observation_space(self._core), action_space(self.config))
 
     # -- SB3 VecEnv API -------------------------------------------------------------------------
 
     def reset(self) -> VecEnvObs:
         """Reset every sub-env (with the seeds and options set since the last reset)."""
-        for i, s in enumerate(self._seeds):
-            if s is not None or not self._seeded[i]:
-                self._core.seed_env(i, rust_seed(seeding.np_random(s)[0]))
-                self._seeded[i] = True
+        states = [reset_state_option(opts, {"state"}) for opts in self._options]
+        rows = [None if x is None else state_row(x) for x in states]
+        seed_core(self._core, self._seeds, self._seeded)
         obs = self._core.reset()
-        changed = False
-        for i, opts in enumerate(self._options):
-            if not opts:
-                continue
-            unknown = set(opts) - {"state"}
-            if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'state'")
-            self._core.set_state(i, [float(v) for v in np.ravel(opts["state"])])
-            changed = True
-        if changed:
+        for i, x in enumerate(rows):
+            if x is not None:
+                self._core.set_state(i, x)
+        if any(x is not None for x in rows):
             obs = self._core.observations()
-        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self.reset_infos = (
+            self._core.info_list() if self.full_info else [{} for _ in range(self.num_envs)]
+        )
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -184,15 +193,25 @@ class QuadVecEnv(VecEnv):
         self._actions = actions
 
     def step_wait(self) -> VecEnvStepReturn:
-        if self._actions is None:
-            raise RuntimeError("step_wait() called without step_async()")
-        actions, self._actions = self._actions, None
+        if self._actions is _NO_ACTIONS:
+            raise StateError("step_wait() called without step_async()")
+        actions, self._actions = self._actions, _NO_ACTIONS
         obs, rewards, terminated, truncated = self._core.step(actions)
         dones = terminated | truncated
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if self.full_info:
+            infos: list[dict[str, Any]] = self._core.info_list()
+            for info in infos:
+                info["TimeLimit.truncated"] = False
+        else:
+            infos = [{} for _ in range(self.num_envs)]
         if dones.any():
             final = self._core.final_observations()
+            terminal = self._core.info_list(terminal=True) if self.full_info else None
             for i in np.flatnonzero(dones):
+                if terminal is not None:
+                    self.reset_infos[i] = infos[i]
+                    del self.reset_infos[i]["TimeLimit.truncated"]
+                    infos[i] = terminal[i]
                 infos[i]["terminal_observation"] = final[i]
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         return obs, rewards.astype(np.float32), dones, infos
@@ -233,6 +252,13 @@ class QuadVecEnv(VecEnv):
         return [int(i) % self.num_envs if -self.num_envs <= i < self.num_envs else _bad(i, self)
                 for i in indices]  # fmt: skip
 
+    def __getstate__(self) -> dict[str, Any]:
+        return self.__dict__.copy()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._views = [_SubEnv(self, i) for i in range(self.num_envs)]
+
     # -- Extras ---------------------------------------------------------------------------------
 
     def expert_actions(self, kind: str | None = None) -> np.ndarray:
@@ -252,4 +278,8 @@ class QuadVecEnv(VecEnv):
 
 
 def _bad(i: int, env: QuadVecEnv) -> int:
-    raise IndexError(f"env index {i} out of range for {env.num_envs} envs")
+    raise IndexOutOfRangeError(f"env index {i} out of range for {env.num_envs} envs")
+
+
+#: ``step_wait`` without a ``step_async`` (``None`` is an action, and a bad one).
+_NO_ACTIONS = object()

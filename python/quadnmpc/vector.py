@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from quadnmpc._core import BatchEnv
-from quadnmpc.envs._config import build_config
-from quadnmpc.envs.quad_env import _EXPERTS, rust_seed
+from quadnmpc._core import BatchEnv, InvalidParameterError, ShapeError
+from quadnmpc.envs._common import (
+    action_space,
+    check_expert,
+    make_core,
+    observation_space,
+    reset_state_option,
+    seed_core,
+    seeds_for,
+)
 
 __all__ = ["QuadVectorEnv", "seeds_for"]
 
@@ -25,24 +30,14 @@ _MODES = {
 }
 
 
-def seeds_for(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int | None]:
-    """Per-sub-env seeds after Gymnasium's convention: an int ``s`` gives ``s + i``."""
-    if seed is None:
-        return [None] * num_envs
-    if isinstance(seed, int | np.integer):
-        return [int(seed) + i for i in range(num_envs)]
-    seeds = list(seed)
-    if len(seeds) != num_envs:
-        raise ValueError(f"got {len(seeds)} seeds for {num_envs} envs")
-    return [None if s is None else int(s) for s in seeds]
-
-
 class QuadVectorEnv(VectorEnv):
     """``num_envs`` :class:`quadnmpc.envs.QuadEnv` environments in one Rust batch.
 
     ``gymnasium.make_vec("quadnmpc/Figure8-v0", num_envs=n)`` builds this class (the ids'
     ``vector_entry_point``). Every :class:`~quadnmpc.envs.QuadEnv` argument except
-    ``render_mode`` is accepted and applies to every sub-env.
+    ``render_mode`` is accepted and applies to every sub-env. ``max_episode_steps`` (300 by
+    default and from the registry; ``-1``: no limit) is the episode length, owned by the Rust
+    core: there is no ``TimeLimit`` for vector envs.
 
     * ``step`` runs all sub-envs in one Rust call on contiguous buffers, with the GIL released
       and, from 256 envs on, in parallel across cores. Arrays returned are fresh.
@@ -56,11 +51,15 @@ class QuadVectorEnv(VectorEnv):
       does, so observations equal those of ``n`` single envs bit for bit, autoresets included.
     * ``expert_actions(kind)`` returns the expert's actions for every sub-env's current state,
       solved in parallel in Rust.
-    * A bad action (shape, dtype, NaN/∞) raises ``ValueError`` before any sub-env moves.
+    * A bad action (shape, dtype, NaN/∞) raises ``ShapeError`` / ``NonFiniteError`` (both
+      ``ValueError``) before any sub-env moves.
 
-    ``info`` holds batched arrays (with Gymnasium's ``_key`` masks): ``time`` (n,), ``state``
-    (n, 12), ``reference`` (n, 12), ``u`` (n, 4), ``cost_position``, ``cost_attitude``,
-    ``cost_input`` (n,), and ``expert_action`` (n, 4) with ``expert_in_info=True``.
+    ``info`` holds the single env's keys as batched arrays with Gymnasium's ``_key`` masks,
+    exactly as ``SyncVectorEnv`` over :class:`~quadnmpc.envs.QuadEnv` assembles them: ``time``
+    (n,) float64, ``step`` (n,) int64, ``state`` and ``reference`` (n, 12), ``u`` (n, 4), the cost
+    and reward terms (n,) float64, ``done_reason`` (n,) object, and ``expert_action`` (n, 4)
+    float32 with ``expert_in_info=True``. A sub-env reset in the step (either autoreset mode)
+    reports its reset info; with SAME_STEP, ``final_info`` holds the terminal infos.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -76,35 +75,29 @@ class QuadVectorEnv(VectorEnv):
         **kwargs: Any,
     ) -> None:
         if render_mode is not None:
-            raise ValueError("QuadVectorEnv does not render; use a single QuadEnv to render")
-        if isinstance(autoreset_mode, str):
+            raise InvalidParameterError(
+                "QuadVectorEnv does not render; use a single QuadEnv to render"
+            )
+        try:
             autoreset_mode = AutoresetMode(autoreset_mode)
-        if autoreset_mode not in _MODES:
-            raise ValueError(f"unsupported autoreset_mode {autoreset_mode!r}")
-        if expert not in _EXPERTS:
-            raise ValueError(f"expert must be one of {_EXPERTS}, got {expert!r}")
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self.num_envs = int(num_envs)
+        except ValueError:
+            raise InvalidParameterError(
+                f"unsupported autoreset_mode {autoreset_mode!r}; expected one of "
+                f"{[m.value for m in _MODES]}"
+            ) from None
+        self.expert = check_expert(expert)
+        self._core = make_core(num_envs, autoreset=_MODES[autoreset_mode], **kwargs)
+        self.num_envs = self._core.num_envs
         self.autoreset_mode = autoreset_mode
         self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
         self.render_mode = None
         self.expert_in_info = bool(expert_in_info)
-        self.expert = expert
-        config_json = build_config(autoreset=_MODES[autoreset_mode], **kwargs)
-        self._core = BatchEnv(config_json, self.num_envs)
-        self.config: dict[str, Any] = json.loads(self._core.config_json())
-        obs_dim = self._core.obs_dim
-        self.single_observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-        if self.config["action_mode"] == "raw":
-            lo, hi = self.config["u_min"], self.config["u_max"]
-            self.single_action_space = spaces.Box(lo, hi, (4,), np.float32)
-        else:
-            self.single_action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.config: dict[str, Any] = self._core.config()
+        self.single_observation_space = observation_space(self._core)
+        self.single_action_space = action_space(self.config)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._seeded = np.zeros(self.num_envs, dtype=bool)
-        self._all_true = np.ones(self.num_envs, dtype=bool)
 
     def reset(
         self,
@@ -126,22 +119,17 @@ class QuadVectorEnv(VectorEnv):
         if seed is not None:
             first = seed if isinstance(seed, int | np.integer) else next(iter(seed), None)
             self._np_random, self._np_random_seed = seeding.np_random(first)
+        reset_state_option(options, {"reset_mask"})
         mask = None
-        if options:
-            unknown = set(options) - {"reset_mask"}
-            if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; supported: reset_mask")
-            mask = np.asarray(options["reset_mask"], dtype=bool)
-            if mask.shape != (self.num_envs,):
-                raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
-        per_env = seeds_for(seed, self.num_envs)
-        need = np.ones(self.num_envs, dtype=bool) if mask is None else mask
-        for i, s in enumerate(per_env):
-            # Seed exactly as QuadEnv.reset(seed=s) does; unseeded first resets use entropy.
-            if need[i] and (s is not None or not self._seeded[i]):
-                self._core.seed_env(i, rust_seed(seeding.np_random(s)[0]))
-                self._seeded[i] = True
-        obs = self._core.reset(None if mask is None else mask)
+        if options and options.get("reset_mask") is not None:
+            mask = np.asarray(options["reset_mask"])
+            if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+                raise ShapeError(
+                    f"reset_mask must be a bool array of shape ({self.num_envs},), "
+                    f"got {mask.dtype} {mask.shape}"
+                )
+        seed_core(self._core, seeds_for(seed, self.num_envs), self._seeded, mask)
+        obs = self._core.reset(mask)
         return obs, self._info(None)
 
     def step(
@@ -150,8 +138,9 @@ class QuadVectorEnv(VectorEnv):
         """Step every sub-env with ``actions`` of shape ``(num_envs, 4)``.
 
         Raises:
-            ValueError: bad shape, dtype or a non-finite value (no sub-env is changed).
-            RuntimeError: before ``reset`` or after ``close``.
+            ShapeError, NonFiniteError: bad shape, dtype or a non-finite value (no sub-env is
+                changed).
+            StateError: before ``reset`` or after ``close``.
         """
         obs, rewards, terminated, truncated = self._core.step(actions)
         done = terminated | truncated
@@ -160,39 +149,18 @@ class QuadVectorEnv(VectorEnv):
 
     def _info(self, done: np.ndarray | None) -> dict[str, Any]:
         core = self._core
-        mask = self._all_true
-        costs = core.costs()
-        info: dict[str, Any] = {
-            "time": core.times(),
-            "state": core.states(),
-            "reference": core.reference_states(),
-            "u": core.inputs(),
-            "cost_position": costs[:, 0].copy(),
-            "cost_attitude": costs[:, 1].copy(),
-            "cost_input": costs[:, 2].copy(),
-        }
-        for key in list(info):
-            info["_" + key] = mask.copy()
+        info = core.infos()
         if self.expert_in_info:
             info["expert_action"] = core.expert_actions(self.expert)
-            info["_expert_action"] = mask.copy()
+            info["_expert_action"] = np.ones(self.num_envs, dtype=bool)
         if done is not None and done.any():
             final_obs_rows = core.final_observations()
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):
                 final_obs[i] = final_obs_rows[i]
-            final_info = {
-                "state": core.final_states(),
-                "u": info["u"].copy(),
-                "cost_position": info["cost_position"].copy(),
-                "cost_attitude": info["cost_attitude"].copy(),
-                "cost_input": info["cost_input"].copy(),
-            }
-            for key in list(final_info):
-                final_info["_" + key] = done.copy()
             info["final_obs"] = final_obs
             info["_final_obs"] = done.copy()
-            info["final_info"] = final_info
+            info["final_info"] = core.infos(terminal=True, mask=done)
             info["_final_info"] = done.copy()
         return info
 

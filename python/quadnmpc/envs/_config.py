@@ -1,39 +1,93 @@
-"""Constructor arguments of the quadnmpc environments -> the Rust ``EnvConfig`` (as JSON).
+"""Constructor arguments of the quadnmpc environments -> the Rust ``EnvConfig`` (a mapping).
 
 Only the arguments a caller gives are sent; every other setting keeps its default, which lives in
-the Rust crate (``rust/env/src/config.rs``) and is reported by ``QuadEnv.config``.
+the Rust crate (``rust/env/src/config.rs``), is exported as ``quadnmpc._core.ENV_DEFAULTS`` and
+reported by ``QuadEnv.config``. The mapping crosses into Rust through serde (``pythonize``).
 """
 
 from __future__ import annotations
 
-import json
+import operator
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-#: The seed's disturbance: a 5 N force along +x from t = 15 s.
-SEED_STEP: tuple[float, tuple[float, float, float]] = (15.0, (5.0, 0.0, 0.0))
-#: Wind magnitude range [N] used when ``disturbance`` contains ``"wind"`` and no range is given.
-DEFAULT_WIND_RANGE: tuple[float, float] = (0.0, 2.0)
+from quadnmpc._core import (
+    DEFAULT_WIND_RANGE,
+    MAX_EPISODE_STEPS_LIMIT,
+    SEED_STEP,
+    InvalidParameterError,
+    ShapeError,
+)
+
+__all__ = ["DEFAULT_WIND_RANGE", "SEED_STEP", "build_config", "count", "episode_limit"]
 
 _DISTURBANCES = ("step", "wind", "gusts")
 _DR_KEYS = ("mass", "inertia", "thrust_coeff", "drag_coeff")
 _INIT_KEYS = ("position", "attitude", "velocity", "rates")
 
 
+def count(name: str, value: Any, *, minimum: int = 0, maximum: int | None = None) -> int:
+    """``value`` as an ``int`` in ``[minimum, maximum]`` (any integral type: ``int``, NumPy
+    integers and 0-d integer arrays; ``bool`` is refused).
+
+    Raises:
+        InvalidParameterError: for a non-integral value (``inf``, ``2.5``, ``"4"``) or one out of
+            range (``2**64``).
+    """
+    if isinstance(value, bool | np.bool_):
+        raise InvalidParameterError(f"`{name}` must be an integer, got {value!r}")
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise InvalidParameterError(f"`{name}` must be an integer, got {value!r}") from None
+    if n < minimum or (maximum is not None and n > maximum):
+        top = "" if maximum is None else f" and <= {maximum}"
+        raise InvalidParameterError(f"`{name}` must be >= {minimum}{top}, got {n}")
+    return n
+
+
+def episode_limit(value: Any) -> int | None:
+    """Gymnasium's episode-length convention -> the Rust setting: ``-1`` means no limit
+    (``None``); otherwise an integer in ``1 ..= 1e8``.
+
+    Raises:
+        InvalidParameterError: for any other value.
+    """
+    if value is None:
+        return None
+    n = count("max_episode_steps", value, minimum=-1, maximum=MAX_EPISODE_STEPS_LIMIT)
+    if n == 0:
+        raise InvalidParameterError(
+            "`max_episode_steps` must be >= 1, or -1 for no limit (Gymnasium's convention), got 0"
+        )
+    return None if n == -1 else n
+
+
+def _floats(name: str, value: Any, n: int) -> list[float]:
+    try:
+        arr = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise ShapeError(f"`{name}` must be {n} numbers, got {value!r}") from None
+    if arr.shape != (n,):
+        raise ShapeError(f"`{name}` must be {n} numbers, got {value!r}")
+    return [float(v) for v in arr]
+
+
 def _pair(name: str, value: Any) -> list[float]:
-    arr = np.asarray(value, dtype=np.float64).ravel()
-    if arr.shape != (2,):
-        raise ValueError(f"`{name}` must be a (low, high) pair, got {value!r}")
-    return [float(arr[0]), float(arr[1])]
+    return _floats(name, value, 2)
 
 
 def _triple(name: str, value: Any) -> list[float]:
-    arr = np.asarray(value, dtype=np.float64).ravel()
-    if arr.shape != (3,):
-        raise ValueError(f"`{name}` must have 3 values, got {value!r}")
-    return [float(v) for v in arr]
+    return _floats(name, value, 3)
+
+
+def _number(name: str, value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"`{name}` must be a number, got {value!r}") from None
 
 
 def _disturbance_set(disturbance: None | str | Sequence[str]) -> set[str]:
@@ -49,7 +103,7 @@ def _disturbance_set(disturbance: None | str | Sequence[str]) -> set[str]:
             if part == "seed":
                 part = "step"
             if part not in _DISTURBANCES:
-                raise ValueError(
+                raise InvalidParameterError(
                     f"unknown disturbance {part!r}; expected any of {', '.join(_DISTURBANCES)}"
                 )
             out.add(part)
@@ -73,7 +127,7 @@ def build_config(
     substeps: int | None = None,
     integrator: str | None = None,
     dt: float | None = None,
-    max_episode_steps: int | None = None,
+    max_episode_steps: int | None | str = "default",
     q_position: Sequence[float] | None = None,
     q_attitude: Sequence[float] | None = None,
     r_input: float | None = None,
@@ -86,30 +140,39 @@ def build_config(
     params: Mapping[str, float] | None = None,
     autoreset: str | None = None,
     parallel_threshold: int | None = None,
-) -> str:
-    """Translate the environment arguments into the Rust ``EnvConfig`` JSON.
+) -> dict[str, Any]:
+    """Translate the environment arguments into the Rust ``EnvConfig`` mapping.
+
+    ``max_episode_steps``: ``"default"`` keeps the Rust default (300), ``None`` or ``-1`` means
+    no limit, an integer ``n >= 1`` truncates after ``n`` steps.
 
     Raises:
-        ValueError: for an argument of the wrong form (the Rust side validates the values).
+        InvalidParameterError, ShapeError: for an argument of the wrong form (the Rust side
+            validates the values).
     """
-    cfg: dict[str, Any] = {"task": str(task).lower().replace("-", "").replace("_", "")}
+    if not isinstance(task, str):
+        raise InvalidParameterError(f"`task` must be a string, got {task!r}")
+    cfg: dict[str, Any] = {"task": task.lower().replace("-", "").replace("_", "")}
     if action_mode not in ("normalized", "normalised", "raw"):
-        raise ValueError(f"action_mode must be 'normalized' or 'raw', got {action_mode!r}")
+        raise InvalidParameterError(
+            f"action_mode must be 'normalized' or 'raw', got {action_mode!r}"
+        )
     cfg["action_mode"] = "raw" if action_mode == "raw" else "normalized"
-    for key, count in (
+    for key, value in (
         ("lookahead", lookahead),
         ("lookahead_stride", lookahead_stride),
         ("substeps", substeps),
-        ("max_episode_steps", max_episode_steps),
         ("parallel_threshold", parallel_threshold),
     ):
-        if count is not None:
-            if int(count) != count or count < 0:
-                raise ValueError(f"`{key}` must be a non-negative integer, got {count!r}")
-            cfg[key] = int(count)
+        if value is not None:
+            cfg[key] = count(key, value, maximum=2**32)
+    if not (isinstance(max_episode_steps, str) and max_episode_steps == "default"):
+        cfg["max_episode_steps"] = episode_limit(
+            -1 if max_episode_steps is None else max_episode_steps
+        )
     for key, number in (("dt", dt), ("u_min", u_min), ("u_max", u_max)):
         if number is not None:
-            cfg[key] = float(number)
+            cfg[key] = _number(key, number)
     if integrator is not None:
         cfg["integrator"] = str(integrator).lower()
     if autoreset is not None:
@@ -120,28 +183,33 @@ def build_config(
         init["random_phase"] = bool(random_phase)
     for key, width in (init_noise or {}).items():
         if key not in _INIT_KEYS:
-            raise ValueError(f"unknown init_noise key {key!r}; expected {', '.join(_INIT_KEYS)}")
-        init[key] = float(width)
+            raise InvalidParameterError(
+                f"unknown init_noise key {key!r}; expected {', '.join(_INIT_KEYS)}"
+            )
+        init[key] = _number(f"init_noise[{key!r}]", width)
     cfg["init"] = init
 
     active = _disturbance_set(disturbance)
     dist: dict[str, Any] = {}
     if "step" in active or step_disturbance is not None:
         t0, force = step_disturbance if step_disturbance is not None else SEED_STEP
-        dist["step"] = [float(t0), _triple("step_disturbance force", force)]
+        dist["step"] = [
+            _number("step_disturbance time", t0),
+            _triple("step_disturbance force", force),
+        ]
     if "wind" in active or wind_range is not None:
         dist["wind"] = _pair(
             "wind_range", wind_range if wind_range is not None else DEFAULT_WIND_RANGE
         )
     if "gusts" in active or gusts is not None:
-        dist["gusts"] = {str(k): float(v) for k, v in (gusts or {}).items()}
+        dist["gusts"] = {str(k): _number(f"gusts[{k!r}]", v) for k, v in (gusts or {}).items()}
     cfg["disturbance"] = dist
 
     if domain_randomization:
         dr = {}
         for key, factors in domain_randomization.items():
             if key not in _DR_KEYS:
-                raise ValueError(
+                raise InvalidParameterError(
                     f"unknown domain_randomization key {key!r}; expected {', '.join(_DR_KEYS)}"
                 )
             dr[key] = _pair(f"domain_randomization[{key!r}]", factors)
@@ -158,19 +226,20 @@ def build_config(
         ("termination_penalty", termination_penalty),
     ):
         if weight is not None:
-            reward[key] = float(weight)
+            reward[key] = _number(key, weight)
     cfg["reward"] = reward
 
     term: dict[str, Any] = {}
     if max_tilt is not None:
-        term["max_tilt"] = float(max_tilt)
+        term["max_tilt"] = _number("max_tilt", max_tilt)
     if max_position_error is not None:
-        # JSON has no infinity: "no limit" is sent as a huge finite distance.
-        term["max_position_error"] = min(float(max_position_error), 1e300)
+        term["max_position_error"] = _number("max_position_error", max_position_error)
     cfg["termination"] = term
 
     if params is not None:
         if hasattr(params, "to_dict"):
             params = params.to_dict()
-        cfg["params"] = {str(k): float(v) for k, v in dict(params).items()}
-    return json.dumps(cfg)
+        if not isinstance(params, Mapping):
+            raise InvalidParameterError(f"`params` must be a dict or QuadParams, got {params!r}")
+        cfg["params"] = {str(k): _number(f"params[{k!r}]", v) for k, v in params.items()}
+    return cfg

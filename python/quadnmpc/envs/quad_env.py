@@ -5,30 +5,26 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from quadnmpc._core import BatchEnv
-from quadnmpc.envs._config import build_config
+from quadnmpc._core import BatchEnv, InvalidParameterError
+from quadnmpc.envs._common import (
+    action_space,
+    check_expert,
+    enclosing_time_limit,
+    make_core,
+    observation_space,
+    reset_state_option,
+    rust_seed,
+    state_row,
+)
+from quadnmpc.envs._config import episode_limit
 
 __all__ = ["QuadEnv", "observation_names", "rust_seed"]
-
-_EXPERTS = ("paper", "tuned", "pid")
-
-
-def rust_seed(np_random: np.random.Generator) -> int:
-    """The seed of the Rust generator, drawn from a Gymnasium ``np_random``.
-
-    The single env draws it after ``super().reset(seed=s)``; the vector envs draw it from
-    ``gymnasium.utils.seeding.np_random(s + i)`` for sub-env ``i``, so both produce the same
-    episodes.
-    """
-    return int(np_random.integers(0, 2**63, dtype=np.int64))
 
 
 def observation_names(lookahead: int) -> list[str]:
@@ -137,10 +133,19 @@ class QuadEnv(gym.Env):
 
     ## Episode End
 
-    Termination: a non-finite state (the state stays at its last finite value), tilt
-    ``acos(cos φ cos θ)`` above ``max_tilt`` (default 1.4 rad ≈ 80°) or position error above
-    ``max_position_error`` (default 5 m). ``info["done_reason"]`` says which.
-    Truncation: after ``max_episode_steps`` steps (default 300 = 30 s, the seed's simulation).
+    Termination: a non-finite state (the state stays at its last finite value; reason
+    ``"non_finite"``), a finite state whose observation or cost does not fit in float32
+    (``"overflow"``; observation and reward stay finite), tilt ``acos(cos φ cos θ)`` above
+    ``max_tilt`` (default 1.4 rad ≈ 80°; ``"tilt"``) or position error above
+    ``max_position_error`` (default 5 m; ``"position_error"``).
+    Truncation: after the episode length (``"time_limit"``). ``info["done_reason"]`` names the
+    reason (``"none"`` while the episode goes on).
+
+    The episode length has one owner. Under ``gymnasium.make`` it is the ``TimeLimit`` wrapper's
+    (the registry's 300 = 30 s, the seed's simulation, or ``make(..., max_episode_steps=n)``;
+    ``-1`` means no limit and no wrapper); the env reads it from the wrapper at every reset, so
+    its own truncation, reason, termination penalty and gust horizon agree with it. Constructed
+    directly, the env's ``max_episode_steps`` argument sets it (default 300, ``-1``: no limit).
 
     ## Arguments
 
@@ -165,7 +170,7 @@ class QuadEnv(gym.Env):
     | `substeps`             | int                     | 4              | RK4 substeps per control period |
     | `integrator`           | str                     | `"rk4"`        | `"rk4"` or `"euler"` |
     | `dt`                   | float                   | 0.1            | control period T [s] |
-    | `max_episode_steps`    | int                     | 300            | truncation (0: never) |
+    | `max_episode_steps`    | int                     | 300            | episode length when constructed directly (`-1`: no limit; under `gym.make`, `TimeLimit`'s) |
     | `q_position`           | 3 floats                | `(5, 5, 5)`    | position weights [1/m²] |
     | `q_attitude`           | 3 floats                | `(1, 1, 1)`    | attitude weights [1/rad²] |
     | `r_input`              | float                   | 0.1            | input weight |
@@ -181,12 +186,22 @@ class QuadEnv(gym.Env):
     ## Info
 
     ``time`` [s], ``step``, ``state`` (12,), ``reference`` (12-state reference at ``time``),
-    ``u`` (applied input, 4), ``cost_position``, ``cost_attitude``, ``cost_input``,
-    ``done_reason``, and with ``expert_in_info`` ``expert_action`` (4,).
+    ``u`` (applied input, 4), the unscaled ``cost_position``, ``cost_attitude``, ``cost_input``,
+    the signed, scaled ``reward_position``, ``reward_attitude``, ``reward_input``,
+    ``reward_termination`` (their sum, in this order, is the reward, exactly), ``done_reason``,
+    and with ``expert_in_info`` ``expert_action`` (4,). The reset info has the same keys (zero
+    costs, rewards and input).
+
+    ## Copies
+
+    ``pickle`` and ``copy.deepcopy`` copy the complete state (configuration, Rust generator,
+    episode, ``np_random``): a copy steps exactly as the original would. Objects are not shared
+    between threads: a call while another thread is inside one raises ``quadnmpc.StateError``.
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version (the reward terms, the ``"time_limit"`` / ``"overflow"`` reasons and the
+      episode length read from ``TimeLimit`` were added without changing any episode).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -225,13 +240,17 @@ class QuadEnv(gym.Env):
         expert: str = "paper",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
+            raise InvalidParameterError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        if expert not in _EXPERTS:
-            raise ValueError(f"expert must be one of {_EXPERTS}, got {expert!r}")
-        config_json = build_config(
+        self.expert = check_expert(expert)
+        #: The episode length given to the constructor (``"default"``: the Rust default).
+        self._own_limit: int | None | str = (
+            "default" if max_episode_steps is None else episode_limit(max_episode_steps)
+        )
+        self._core = make_core(
+            1,
             task=task,
             lookahead=lookahead,
             lookahead_stride=lookahead_stride,
@@ -247,7 +266,7 @@ class QuadEnv(gym.Env):
             substeps=substeps,
             integrator=integrator,
             dt=dt,
-            max_episode_steps=max_episode_steps,
+            max_episode_steps=self._own_limit,
             q_position=q_position,
             q_attitude=q_attitude,
             r_input=r_input,
@@ -259,19 +278,14 @@ class QuadEnv(gym.Env):
             u_max=u_max,
             params=params,
         )
-        self._core = BatchEnv(config_json, 1)
-        self.config: dict[str, Any] = json.loads(self._core.config_json())
+        self._config: dict[str, Any] | None = None
         self.task: str = self.config["task"]
         self.render_mode = render_mode
         self.expert_in_info = bool(expert_in_info)
-        self.expert = expert
-        obs_dim = self._core.obs_dim
-        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-        if self.config["action_mode"] == "raw":
-            lo, hi = self.config["u_min"], self.config["u_max"]
-            self.action_space = spaces.Box(lo, hi, (4,), np.float32)
-        else:
-            self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = observation_space(self._core)
+        self.action_space = action_space(self.config)
+        #: The episode length last read from an enclosing ``TimeLimit`` (see ``reset``).
+        self._wrapper_limit: int | None = None
         self._seeded = False
         self._renderer: Any = None
         self._path: list[np.ndarray] = []
@@ -291,19 +305,18 @@ class QuadEnv(gym.Env):
         Returns:
             ``(observation, info)``.
         """
+        state = reset_state_option(options, {"state"})
+        x0 = None if state is None else state_row(state)
         super().reset(seed=seed)
+        self._sync_episode_limit(enclosing_time_limit(self))
         if seed is not None or not self._seeded:
             self._core.seed([rust_seed(self.np_random)])
             self._seeded = True
         obs, info = self._core.reset1()
-        if options:
-            unknown = set(options) - {"state"}
-            if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; supported: 'state'")
-            if "state" in options:
-                self._core.set_state(0, [float(v) for v in np.asarray(options["state"]).ravel()])
-                obs = self._core.observations()[0]
-                info = self._core.info(0)
+        if x0 is not None:
+            self._core.set_state(0, x0)
+            obs = self._core.observations()[0]
+            info = self._core.info(0)
         if self.expert_in_info:
             info["expert_action"] = self._core.expert_actions(self.expert)[0]
         if self.render_mode is not None:
@@ -312,12 +325,43 @@ class QuadEnv(gym.Env):
                 self.render()
         return obs, info
 
+    def _sync_episode_limit(self, wrapper: gym.wrappers.TimeLimit | None) -> None:
+        """Make the core's episode length the one owner's: an enclosing ``TimeLimit``'s, else
+        (under ``gym.make``, which gives the length to ``TimeLimit`` only) no limit, else the
+        constructor's."""
+        if wrapper is not None:
+            self._wrapper_limit = int(wrapper._max_episode_steps)
+            limit: int | None | str = self._wrapper_limit
+        elif self._wrapper_limit is not None:
+            limit = self._wrapper_limit  # reset directly, wrapped before: keep its length
+        elif self.spec is not None:
+            limit = None  # gym.make(..., max_episode_steps=-1): no TimeLimit, no limit
+        else:
+            limit = self._own_limit
+        if limit == "default":
+            return
+        if limit != self.config["max_episode_steps"]:
+            self._core.set_max_episode_steps(limit)
+            self.config["max_episode_steps"] = limit
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """Every setting in force (a copy of the Rust ``EnvConfig``)."""
+        if self._config is None:
+            self._config = self._core.config()
+        return self._config
+
+    @property
+    def max_episode_steps(self) -> int | None:
+        """The episode length in force (``None``: no limit)."""
+        return self.config["max_episode_steps"]
+
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply ``action`` for one control period (see the class docstring).
 
         Raises:
-            ValueError: (``quadnmpc.ShapeError`` / ``NonFiniteError``) for a bad action.
-            RuntimeError: before the first ``reset`` or after ``close``.
+            ShapeError, NonFiniteError: (``ValueError`` subclasses) for a bad action.
+            StateError: (a ``RuntimeError``) before the first ``reset`` or after ``close``.
         """
         out = self._core.step1(action)
         if self.expert_in_info:
@@ -350,8 +394,13 @@ class QuadEnv(gym.Env):
         )  # fmt: skip
         return image if self.render_mode == "rgb_array" else None
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # a figure is not copied; the copy draws its own
+        return state
+
     def close(self) -> None:
-        """Release the Rust env and any figure; later ``step``/``reset`` raise ``RuntimeError``."""
+        """Release the Rust env and any figure; later ``step``/``reset`` raise ``StateError``."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -382,9 +431,8 @@ class QuadEnv(gym.Env):
 
     def action_to_input(self, action: Any) -> np.ndarray:
         """Rotor inputs ``U`` [rad²/s²] of an action (as ``step`` maps it)."""
-        return np.asarray(self._core.action_to_input([float(a) for a in np.ravel(action)]))
+        return np.asarray(self._core.action_to_input(action))
 
     def input_to_action(self, u: Any) -> np.ndarray:
         """The action that maps onto rotor inputs ``u`` [rad²/s²] (clipped to the bounds)."""
-        a = self._core.input_to_action([float(v) for v in np.ravel(u)])
-        return np.asarray(a, dtype=np.float32)
+        return np.asarray(self._core.input_to_action(u), dtype=np.float32)

@@ -202,3 +202,124 @@ impl Times {
         }
     }
 }
+
+/// Outputs of at least this many bytes are allocated through `numpy.empty`, which raises
+/// `MemoryError` when the machine cannot satisfy them (the direct C-API path aborts instead).
+const LARGE_OUTPUT_BYTES: usize = 1 << 20;
+
+/// A fresh `[rows, cols]` array holding the row-major values `v` (any element type NumPy knows).
+pub fn fresh_rows<'py, T: numpy::Element + Copy>(
+    py: Python<'py>,
+    v: &[T],
+    cols: usize,
+) -> PyResult<Bound<'py, PyArray2<T>>> {
+    use numpy::ndarray::ArrayView2;
+    use numpy::{PyArrayMethods, ToPyArray};
+    let rows = v.len() / cols.max(1);
+    let view = ArrayView2::from_shape((rows, cols), v)
+        .map_err(|e| Kind::Shape.err(format!("internal shape error: {e}")))?;
+    if std::mem::size_of_val(v) < LARGE_OUTPUT_BYTES {
+        return Ok(view.to_pyarray(py));
+    }
+    let np = py.import(pyo3::intern!(py, "numpy"))?;
+    let dtype = numpy::dtype::<T>(py);
+    let out = np
+        .call_method1(pyo3::intern!(py, "empty"), ((rows, cols), dtype))?
+        .cast_into::<PyArray2<T>>()?;
+    out.readwrite()
+        .as_slice_mut()
+        .map_err(|e| Kind::Shape.err(format!("internal layout error: {e}")))?
+        .copy_from_slice(v);
+    Ok(out)
+}
+
+/// A fresh 1-D array of `v` (see [`fresh_rows`] for large outputs).
+pub fn fresh_vec<'py, T: numpy::Element + Copy>(
+    py: Python<'py>,
+    v: &[T],
+) -> PyResult<Bound<'py, PyAny>> {
+    use numpy::PyArrayMethods;
+    if std::mem::size_of_val(v) < LARGE_OUTPUT_BYTES {
+        return Ok(PyArray1::from_slice(py, v).into_any());
+    }
+    Ok(fresh_rows(py, v, 1)?.reshape([v.len()])?.into_any())
+}
+
+/// Read a float array (float32 or float64, any memory layout, strides or byte order) of exactly
+/// `expected` shape into `out` as float32 values in logical (row-major index) order. Lists and
+/// other sequences go through `numpy.asarray(obj, dtype=float64)`; ragged or non-numeric input
+/// is a `ShapeError`. Finite float64 values beyond the float32 range saturate at ±`f32::MAX`.
+pub fn read_f32_into(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    expected: &[usize],
+    out: &mut Vec<f32>,
+) -> PyResult<()> {
+    use numpy::{PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray};
+    let py = obj.py();
+    let shape_msg = |got: &[usize]| {
+        Kind::Shape.err(format!(
+            "`{name}` has shape {}, expected {} (float32 or float64)",
+            fmt_shape(got),
+            fmt_shape(expected)
+        ))
+    };
+    let arr = match obj.cast::<PyUntypedArray>() {
+        Ok(a) => a.clone(),
+        Err(_) => {
+            let np = py.import(pyo3::intern!(py, "numpy"))?;
+            let converted = np.call_method1(
+                pyo3::intern!(py, "asarray"),
+                (obj, pyo3::intern!(py, "float64")),
+            );
+            match converted {
+                Ok(a) => a.cast_into::<PyUntypedArray>().map_err(|_| {
+                    Kind::Shape.err(format!("`{name}` must be an array of floats"))
+                })?,
+                Err(e) => {
+                    return Err(Kind::Shape.err(format!(
+                        "`{name}` must be a (non-ragged) array of floats (dtype float32 or float64): {}",
+                        e.value(py)
+                    )))
+                }
+            }
+        }
+    };
+    let descr = arr.dtype();
+    if descr.kind() != b'f' || !matches!(descr.itemsize(), 4 | 8) {
+        return Err(Kind::Shape.err(format!(
+            "`{name}` dtype must be float32 or float64, got {}",
+            descr.str()?
+        )));
+    }
+    if arr.shape() != expected {
+        return Err(shape_msg(arr.shape()));
+    }
+    let arr = if descr.is_native_byteorder() == Some(false) {
+        let native = descr.call_method1(pyo3::intern!(py, "newbyteorder"), ("=",))?;
+        arr.call_method1(pyo3::intern!(py, "astype"), (native,))?
+            .cast_into::<PyUntypedArray>()?
+    } else {
+        arr
+    };
+    out.clear();
+    if let Ok(a) = arr.cast::<PyArrayDyn<f32>>() {
+        let ro = a.readonly();
+        match ro.as_slice() {
+            // `as_slice` also accepts Fortran order (memory order): only C order is row-major.
+            Ok(s) if a.is_c_contiguous() => out.extend_from_slice(s),
+            _ => out.extend(ro.as_array().iter().copied()),
+        }
+    } else {
+        let a = arr.cast::<PyArrayDyn<f64>>()?;
+        let ro = a.readonly();
+        out.extend(ro.as_array().iter().map(|&v| {
+            if v.is_finite() {
+                v.clamp(-(f32::MAX as f64), f32::MAX as f64) as f32
+            } else {
+                v as f32
+            }
+        }));
+    }
+    Ok(())
+}

@@ -2,399 +2,515 @@
 //!
 //! The Gymnasium classes in `python/quadnmpc/envs`, `vector.py` and `sb3.py` are thin layers over
 //! this class. It converts and delegates: every array it returns is fresh (callers may keep
-//! them), batch steps and expert solves release the GIL, and every Rust error becomes a typed
-//! exception (see [`env_err`]).
+//! them), batch steps and expert solves release the GIL, the info dicts of every wrapper are
+//! built here from the Rust buffers, and every Rust error becomes a typed exception
+//! ([`crate::errors`]). A `BatchEnv` is not shared between threads: a call while another thread
+//! is inside one raises `StateError` (it is never blocked, never a pyo3 borrow error).
 
-use std::borrow::Cow;
-use std::collections::HashMap;
+use std::collections::BTreeMap;
+use std::sync::{Mutex, MutexGuard, TryLockError};
 
-use numpy::ndarray::ArrayView2;
-use numpy::{
-    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyUntypedArray,
-    PyUntypedArrayMethods, ToPyArray,
-};
-use pyo3::exceptions::{PyIndexError, PyRuntimeError};
+use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
 use pyo3::{intern, IntoPyObjectExt};
 use quadnmpc_env::{
-    AutoresetMode, BatchEnv as RustBatchEnv, EnvConfig, EnvError, Expert, ExpertKind, NA, NCOST,
+    AutoresetMode, BatchEnv as RustBatchEnv, DoneReason, EnvConfig, EnvError, Expert, ExpertKind,
+    StepBuffers, NA, NCOST, NREWARD,
 };
 use quadnmpc_nmpc::NmpcSettings;
 use quadnmpc_plant::pid::PidGains;
 use quadnmpc_plant::NX;
+use serde::{Deserialize, Serialize};
 
-use crate::convert::fmt_shape;
-use crate::errors::{plant_err, Kind};
+use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
+use crate::errors::{busy_err, env_err, IntoPyResult, Kind};
 
 /// Batch size from which `step` releases the GIL (below it the release costs more than it frees).
 const DETACH_THRESHOLD: usize = 8;
 
-/// Map an env error onto its typed Python exception.
-pub fn env_err(e: EnvError) -> PyErr {
-    match e {
-        EnvError::InvalidConfig { .. } => Kind::InvalidParameter.err(e.to_string()),
-        EnvError::Shape { .. } => Kind::Shape.err(e.to_string()),
-        EnvError::NonFiniteAction { .. } => Kind::NonFinite.err(e.to_string()),
-        EnvError::Index { .. } => PyIndexError::new_err(e.to_string()),
-        EnvError::State(_) => PyRuntimeError::new_err(e.to_string()),
-        EnvError::Expert { .. } => Kind::Controller.err(e.to_string()),
-        EnvError::Plant(p) => plant_err(p),
-    }
-}
-
-trait EnvResult<T> {
-    fn py(self) -> PyResult<T>;
-}
-
-impl<T> EnvResult<T> for Result<T, EnvError> {
-    fn py(self) -> PyResult<T> {
-        self.map_err(env_err)
-    }
-}
+/// Names of the unscaled cost terms, in [`StepBuffers::costs`] column order.
+const COST_KEYS: [&str; NCOST] = ["cost_position", "cost_attitude", "cost_input"];
+/// Names of the signed, scaled reward terms, in [`StepBuffers::reward_terms`] column order.
+const REWARD_KEYS: [&str; NREWARD] = [
+    "reward_position",
+    "reward_attitude",
+    "reward_input",
+    "reward_termination",
+];
 
 fn closed_err() -> PyErr {
-    PyRuntimeError::new_err("the environment is closed")
+    Kind::State.err("the environment is closed")
 }
 
-/// `n` quadcopter environments stepped together in Rust (see `_core.pyi`).
-#[pyclass(name = "BatchEnv", module = "quadnmpc._core")]
-pub struct PyBatchEnv {
-    inner: Option<RustBatchEnv>,
-    experts: HashMap<String, Expert>,
-    scratch: Vec<f32>,
-}
-
-/// Read actions into `scratch` (or borrow them) after checking type, dtype and shape.
-fn read_actions<'a>(
-    obj: &'a Bound<'_, PyAny>,
-    expected: &[usize],
-    scratch: &'a mut Vec<f32>,
-) -> PyResult<Cow<'a, [f32]>> {
-    let shape_msg = |got: &[usize]| {
-        Kind::Shape.err(format!(
-            "action has shape {}, expected {} (float32, one value per rotor)",
-            fmt_shape(got),
-            fmt_shape(expected)
-        ))
-    };
-    if let Ok(a) = obj.cast::<PyArrayDyn<f32>>() {
-        if a.shape() != expected {
-            return Err(shape_msg(a.shape()));
-        }
-        let ro = a.readonly();
-        scratch.clear();
-        match ro.as_slice() {
-            Ok(s) => scratch.extend_from_slice(s),
-            Err(_) => scratch.extend(ro.as_array().iter().copied()),
-        }
-        return Ok(Cow::Borrowed(scratch.as_slice()));
-    }
-    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
-        if a.shape() != expected {
-            return Err(shape_msg(a.shape()));
-        }
-        let ro = a.readonly();
-        scratch.clear();
-        scratch.extend(ro.as_array().iter().map(|&v| {
-            if v.is_finite() {
-                v.clamp(-(f32::MAX as f64), f32::MAX as f64) as f32
-            } else {
-                v as f32
-            }
-        }));
-        return Ok(Cow::Borrowed(scratch.as_slice()));
-    }
-    if let Ok(a) = obj.cast::<PyUntypedArray>() {
-        let dtype = a.dtype();
-        return Err(Kind::Shape.err(format!(
-            "action dtype must be float32 (or float64), got {}",
-            dtype.str()?
-        )));
-    }
-    // Lists, tuples, scalars: through numpy.asarray, then the checks above.
-    let np = obj.py().import(intern!(obj.py(), "numpy"))?;
-    let arr = np.call_method1(intern!(obj.py(), "asarray"), (obj,))?;
-    if arr.cast::<PyUntypedArray>().is_err() {
-        return Err(Kind::Shape.err("action must be an array of floats"));
-    }
-    let owned = {
-        let mut tmp = Vec::with_capacity(expected.iter().product());
-        let v = read_actions(&arr, expected, &mut tmp)?.into_owned();
-        v
-    };
-    Ok(Cow::Owned(owned))
-}
-
-fn rows_f32<'py>(py: Python<'py>, v: &[f32], cols: usize) -> PyResult<Bound<'py, PyArray2<f32>>> {
-    let a = ArrayView2::from_shape((v.len() / cols.max(1), cols), v)
-        .map_err(|e| Kind::Shape.err(format!("internal shape error: {e}")))?;
-    Ok(a.to_pyarray(py))
-}
-
-fn rows_f64<'py>(py: Python<'py>, v: &[f64], cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let a = ArrayView2::from_shape((v.len() / cols.max(1), cols), v)
-        .map_err(|e| Kind::Shape.err(format!("internal shape error: {e}")))?;
-    Ok(a.to_pyarray(py))
-}
-
+/// The expert kinds `expert_actions` accepts, and their controllers.
 fn expert_kind(name: &str) -> PyResult<ExpertKind> {
     match name {
-        "paper" | "nmpc-paper" | "nmpc" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::paper()))),
-        "tuned" | "nmpc-tuned" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned()))),
+        "paper" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::paper()))),
+        "tuned" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned()))),
         "pid" => Ok(ExpertKind::Pid(PidGains::default())),
         other => Err(Kind::InvalidParameter.err(format!(
-            "unknown expert `{other}`; expected paper, tuned or pid"
+            "unknown expert `{other}`; expected \"paper\", \"tuned\" or \"pid\""
         ))),
     }
 }
 
-impl PyBatchEnv {
+/// The configuration from a Python mapping (missing keys take their Rust defaults).
+fn config_from(obj: Option<&Bound<'_, PyAny>>) -> PyResult<EnvConfig> {
+    match obj {
+        None => Ok(EnvConfig::default()),
+        Some(o) if o.is_none() => Ok(EnvConfig::default()),
+        Some(o) => pythonize::depythonize::<EnvConfig>(o)
+            .map_err(|e| Kind::InvalidParameter.err(format!("invalid env config: {e}"))),
+    }
+}
+
+/// The state behind the lock.
+struct Inner {
+    env: Option<RustBatchEnv>,
+    /// One expert per kind, created on first use (sorted, so snapshots are deterministic).
+    experts: BTreeMap<String, Expert>,
+    scratch: Vec<f32>,
+}
+
+impl Inner {
     fn env(&self) -> PyResult<&RustBatchEnv> {
-        self.inner.as_ref().ok_or_else(closed_err)
+        self.env.as_ref().ok_or_else(closed_err)
     }
 
     fn env_mut(&mut self) -> PyResult<&mut RustBatchEnv> {
-        self.inner.as_mut().ok_or_else(closed_err)
+        self.env.as_mut().ok_or_else(closed_err)
     }
 
-    /// The info dict of env `i` (time, step, state, reference, input, cost terms, done reason).
-    fn info_of<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+    fn buffers(&self, terminal: bool) -> PyResult<&StepBuffers> {
         let env = self.env()?;
-        let d = PyDict::new(py);
-        d.set_item(intern!(py, "time"), env.times()[i])?;
-        d.set_item(intern!(py, "step"), env.step_counts()[i])?;
-        d.set_item(
-            intern!(py, "state"),
-            PyArray1::from_slice(py, &env.states()[i * NX..(i + 1) * NX]),
-        )?;
-        let r = env.reference_state(i).py()?;
-        d.set_item(
-            intern!(py, "reference"),
-            PyArray1::from_slice(py, r.as_slice()),
-        )?;
-        d.set_item(
-            intern!(py, "u"),
-            PyArray1::from_slice(py, &env.inputs()[i * NA..(i + 1) * NA]),
-        )?;
-        let c = &env.costs()[i * NCOST..(i + 1) * NCOST];
-        d.set_item(intern!(py, "cost_position"), c[0])?;
-        d.set_item(intern!(py, "cost_attitude"), c[1])?;
-        d.set_item(intern!(py, "cost_input"), c[2])?;
-        d.set_item(intern!(py, "done_reason"), env.done_reason(i).py()?.name())?;
-        Ok(d)
+        if terminal {
+            env.terminal().ok_or_else(|| {
+                Kind::State.err("terminal rows exist only with autoreset \"same_step\"")
+            })
+        } else {
+            Ok(env.current())
+        }
     }
+}
+
+/// What `pickle` stores of a `BatchEnv`: the batch (experts are not yet serializable: a copy
+/// rebuilds them, from a cold start, on its first `expert_actions` call).
+#[derive(Serialize, Deserialize)]
+struct Snapshot {
+    env: RustBatchEnv,
+}
+
+/// `n` quadcopter environments stepped together in Rust (see `_core.pyi`).
+#[pyclass(name = "BatchEnv", module = "quadnmpc._core", frozen)]
+pub struct PyBatchEnv {
+    inner: Mutex<Inner>,
+}
+
+impl PyBatchEnv {
+    fn wrap(env: RustBatchEnv, experts: BTreeMap<String, Expert>) -> Self {
+        let n = env.num_envs();
+        Self {
+            inner: Mutex::new(Inner {
+                env: Some(env),
+                experts,
+                scratch: Vec::with_capacity(n * NA),
+            }),
+        }
+    }
+
+    /// The state, or `StateError` if another thread is inside a call on this env.
+    fn lock(&self) -> PyResult<MutexGuard<'_, Inner>> {
+        match self.inner.try_lock() {
+            Ok(g) => Ok(g),
+            Err(TryLockError::WouldBlock) => Err(busy_err("BatchEnv")),
+            // Only a panic poisons the lock, and none crosses this module; the data are whole.
+            Err(TryLockError::Poisoned(p)) => Ok(p.into_inner()),
+        }
+    }
+}
+
+/// Per-env info values of row `i` (Python scalars and fresh arrays).
+fn info_row<'py>(py: Python<'py>, b: &StepBuffers, i: usize) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item(intern!(py, "time"), b.times()[i])?;
+    d.set_item(intern!(py, "step"), b.step_counts()[i])?;
+    d.set_item(
+        intern!(py, "state"),
+        PyArray1::from_slice(py, &b.states()[i * NX..(i + 1) * NX]),
+    )?;
+    d.set_item(
+        intern!(py, "reference"),
+        PyArray1::from_slice(py, &b.reference_states()[i * NX..(i + 1) * NX]),
+    )?;
+    d.set_item(
+        intern!(py, "u"),
+        PyArray1::from_slice(py, &b.inputs()[i * NA..(i + 1) * NA]),
+    )?;
+    for (k, key) in COST_KEYS.iter().enumerate() {
+        d.set_item(key, b.costs()[i * NCOST + k])?;
+    }
+    for (k, key) in REWARD_KEYS.iter().enumerate() {
+        d.set_item(key, b.reward_terms()[i * NREWARD + k])?;
+    }
+    d.set_item(intern!(py, "done_reason"), b.done_reasons()[i].name())?;
+    Ok(d)
+}
+
+/// Column `k` of a `[n, width]` buffer, with the rows outside `mask` zeroed.
+fn column(v: &[f64], width: usize, k: usize, mask: Option<&[bool]>) -> Vec<f64> {
+    v.chunks_exact(width)
+        .enumerate()
+        .map(|(i, row)| match mask {
+            Some(m) if !m[i] => 0.0,
+            _ => row[k],
+        })
+        .collect()
+}
+
+/// `v` with the rows outside `mask` zeroed (a copy).
+fn masked<T: Copy + Default>(v: &[T], width: usize, mask: Option<&[bool]>) -> Vec<T> {
+    let mut out = v.to_vec();
+    if let Some(m) = mask {
+        for (row, keep) in out.chunks_exact_mut(width).zip(m) {
+            if !keep {
+                row.fill(T::default());
+            }
+        }
+    }
+    out
+}
+
+/// Batched info arrays with Gymnasium's `_key` masks, as `SyncVectorEnv` assembles them from the
+/// single envs' infos: `time` (n,) float64, `step` (n,) int64, `state` / `reference` (n, 12),
+/// `u` (n, 4), the cost and reward terms (n,) float64 and `done_reason` (n,) object. Rows outside
+/// `mask` are zero (`None` for `done_reason`) and masked out.
+fn info_batch<'py>(
+    py: Python<'py>,
+    b: &StepBuffers,
+    mask: Option<&[bool]>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let n = b.times().len();
+    let d = PyDict::new(py);
+    let keep: Vec<bool> = mask.map_or_else(|| vec![true; n], <[bool]>::to_vec);
+    let put = |key: &str, value: Bound<'py, PyAny>| -> PyResult<()> {
+        d.set_item(key, value)?;
+        d.set_item(format!("_{key}"), PyArray1::from_slice(py, &keep))
+    };
+    put("time", fresh_vec(py, &masked(b.times(), 1, mask))?)?;
+    let steps: Vec<i64> = masked(b.step_counts(), 1, mask)
+        .into_iter()
+        .map(i64::from)
+        .collect();
+    put("step", fresh_vec(py, &steps)?)?;
+    put(
+        "state",
+        fresh_rows(py, &masked(b.states(), NX, mask), NX)?.into_any(),
+    )?;
+    put(
+        "reference",
+        fresh_rows(py, &masked(b.reference_states(), NX, mask), NX)?.into_any(),
+    )?;
+    put(
+        "u",
+        fresh_rows(py, &masked(b.inputs(), NA, mask), NA)?.into_any(),
+    )?;
+    for (k, key) in COST_KEYS.iter().enumerate() {
+        put(key, fresh_vec(py, &column(b.costs(), NCOST, k, mask))?)?;
+    }
+    for (k, key) in REWARD_KEYS.iter().enumerate() {
+        put(
+            key,
+            fresh_vec(py, &column(b.reward_terms(), NREWARD, k, mask))?,
+        )?;
+    }
+    let names = reason_names(py);
+    let reasons: Vec<Py<PyAny>> = b
+        .done_reasons()
+        .iter()
+        .zip(&keep)
+        .map(|(r, &k)| {
+            if k {
+                names[*r as usize].clone_ref(py)
+            } else {
+                py.None()
+            }
+        })
+        .collect();
+    put("done_reason", PyArray1::from_vec(py, reasons).into_any())?;
+    Ok(d)
+}
+
+/// The done-reason names as interned Python strings, in discriminant order.
+fn reason_names(py: Python<'_>) -> Vec<Py<PyAny>> {
+    DoneReason::ALL
+        .iter()
+        .map(|r| PyString::intern(py, r.name()).into_any().unbind())
+        .collect()
+}
+
+/// A boolean mask of length `n` from any array-like of bools.
+fn bool_mask(obj: &Bound<'_, PyAny>, n: usize, name: &str) -> PyResult<Vec<bool>> {
+    let py = obj.py();
+    let np = py.import(intern!(py, "numpy"))?;
+    let arr = np
+        .call_method1(intern!(py, "asarray"), (obj, intern!(py, "bool")))
+        .map_err(|e| Kind::Shape.err(format!("`{name}` must be an array of bools: {e}")))?;
+    let a = arr
+        .cast::<PyArray1<bool>>()
+        .map_err(|_| Kind::Shape.err(format!("`{name}` must have shape ({n},)")))?;
+    let v = a.readonly().as_array().to_vec();
+    if v.len() != n {
+        return Err(Kind::Shape.err(format!(
+            "`{name}` must have shape ({n},), got ({},)",
+            v.len()
+        )));
+    }
+    Ok(v)
 }
 
 #[pymethods]
 impl PyBatchEnv {
-    /// A batch of `num_envs` envs configured by `config_json` (an `EnvConfig` as JSON; missing
-    /// fields take their defaults).
+    /// A batch of `num_envs` envs configured by the mapping `config` (an `EnvConfig`; missing
+    /// keys take their defaults).
     #[new]
-    #[pyo3(signature = (config_json, num_envs = 1))]
-    fn new(config_json: &str, num_envs: usize) -> PyResult<Self> {
-        let cfg: EnvConfig = serde_json::from_str(config_json)
-            .map_err(|e| Kind::InvalidParameter.err(format!("invalid env config: {e}")))?;
-        let inner = RustBatchEnv::new(cfg, num_envs).py()?;
-        Ok(Self {
-            inner: Some(inner),
-            experts: HashMap::new(),
-            scratch: Vec::with_capacity(num_envs * NA),
-        })
+    #[pyo3(signature = (config = None, num_envs = 1))]
+    fn new(config: Option<&Bound<'_, PyAny>>, num_envs: usize) -> PyResult<Self> {
+        let cfg = config_from(config)?;
+        Ok(Self::wrap(
+            RustBatchEnv::new(cfg, num_envs).py()?,
+            BTreeMap::new(),
+        ))
     }
 
     /// Number of environments.
     #[getter]
     fn num_envs(&self) -> PyResult<usize> {
-        Ok(self.env()?.num_envs())
+        Ok(self.lock()?.env()?.num_envs())
     }
 
     /// Length of one observation row.
     #[getter]
     fn obs_dim(&self) -> PyResult<usize> {
-        Ok(self.env()?.obs_dim())
+        Ok(self.lock()?.env()?.obs_dim())
     }
 
     /// Nominal hover input [rad²/s²] (action 0 in normalized mode).
     #[getter]
     fn hover_input(&self) -> PyResult<f64> {
-        Ok(self.env()?.config().hover_input())
+        Ok(self.lock()?.env()?.config().hover_input())
     }
 
     /// True after `close()`.
     #[getter]
-    fn closed(&self) -> bool {
-        self.inner.is_none()
+    fn closed(&self) -> PyResult<bool> {
+        Ok(self.lock()?.env.is_none())
     }
 
-    /// The full configuration as JSON (defaults filled in).
-    fn config_json(&self) -> PyResult<String> {
-        serde_json::to_string(self.env()?.config())
-            .map_err(|e| Kind::InvalidParameter.err(e.to_string()))
+    /// The full configuration as a dict (defaults filled in).
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        pythonize::pythonize(py, g.env()?.config())
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
     }
 
     /// Seed every env's generator (`len(seeds) == num_envs`); used by the next reset.
-    fn seed(&mut self, seeds: Vec<u64>) -> PyResult<()> {
-        self.env_mut()?.seed(&seeds).py()
+    fn seed(&self, seeds: Vec<u64>) -> PyResult<()> {
+        self.lock()?.env_mut()?.seed(&seeds).py()
     }
 
     /// Seed env `i`'s generator; used by its next reset.
-    fn seed_env(&mut self, i: usize, seed: u64) -> PyResult<()> {
-        self.env_mut()?.seed_env(i, seed).py()
+    fn seed_env(&self, i: usize, seed: u64) -> PyResult<()> {
+        self.lock()?.env_mut()?.seed_env(i, seed).py()
     }
 
     /// Reset the envs where `mask` is true (all if `None`); returns all observations.
     #[pyo3(signature = (mask = None))]
     fn reset<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
-        mask: Option<PyReadonlyArray1<'py, bool>>,
-    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let m = mask.as_ref().map(|m| m.as_array().to_vec());
-        let env = self.env_mut()?;
+        mask: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let mut g = self.lock()?;
+        let env = g.env_mut()?;
+        let m = match mask {
+            Some(m) if !m.is_none() => Some(bool_mask(m, env.num_envs(), "mask")?),
+            _ => None,
+        };
         env.reset(m.as_deref()).py()?;
-        rows_f32(py, env.observations(), env.obs_dim())
+        Ok(fresh_rows(py, env.observations(), env.obs_dim())?.into_any())
     }
 
     /// Reset a batch of one; returns `(obs, info)`.
-    fn reset1<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
-        let env = self.env_mut()?;
+    fn reset1<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let mut g = self.lock()?;
+        let env = g.env_mut()?;
         env.reset(None).py()?;
         let obs = PyArray1::from_slice(py, &env.observations()[..env.obs_dim()]);
-        let info = self.info_of(py, 0)?;
+        let info = info_row(py, env.current(), 0)?;
         PyTuple::new(py, [obs.into_any(), info.into_any()])
     }
 
     /// Step every env with `actions` `[n, 4]`; returns `(obs, rewards, terminated, truncated)`.
     fn step<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         actions: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyTuple>> {
-        let n = self.env()?.num_envs();
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let result = (|| {
-            let a = read_actions(actions, &[n, NA], &mut scratch)?;
-            let env = self.inner.as_mut().ok_or_else(closed_err)?;
-            if n >= DETACH_THRESHOLD {
-                py.detach(|| env.step(&a)).py()?;
-            } else {
-                env.step(&a).py()?;
-            }
-            let obs = rows_f32(py, env.observations(), env.obs_dim())?;
-            let rew = PyArray1::from_slice(py, env.rewards());
-            let term = PyArray1::from_slice(py, env.terminated());
-            let trunc = PyArray1::from_slice(py, env.truncated());
-            PyTuple::new(
-                py,
-                [
-                    obs.into_any(),
-                    rew.into_any(),
-                    term.into_any(),
-                    trunc.into_any(),
-                ],
-            )
-        })();
-        self.scratch = scratch;
-        result
+        let mut g = self.lock()?;
+        let inner = &mut *g;
+        let env = inner.env.as_mut().ok_or_else(closed_err)?;
+        let n = env.num_envs();
+        read_f32_into(actions, "action", &[n, NA], &mut inner.scratch)?;
+        let a = &inner.scratch;
+        if n >= DETACH_THRESHOLD {
+            py.detach(|| env.step(a)).py()?;
+        } else {
+            env.step(a).py()?;
+        }
+        PyTuple::new(
+            py,
+            [
+                fresh_rows(py, env.observations(), env.obs_dim())?.into_any(),
+                fresh_vec(py, env.rewards())?,
+                fresh_vec(py, env.terminated())?,
+                fresh_vec(py, env.truncated())?,
+            ],
+        )
     }
 
     /// Step a batch of one with `action` `(4,)`; returns Gymnasium's
     /// `(obs, reward: float, terminated: bool, truncated: bool, info: dict)`.
     fn step1<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         action: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyTuple>> {
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let stepped = (|| {
-            let a = read_actions(action, &[NA], &mut scratch)?;
-            let env = self.inner.as_mut().ok_or_else(closed_err)?;
-            if env.num_envs() != 1 {
-                return Err(Kind::Shape.err("step1() needs a batch of one env"));
-            }
-            env.step(&a).py()
-        })();
-        self.scratch = scratch;
-        stepped?;
-        let env = self.env()?;
+        let mut g = self.lock()?;
+        let inner = &mut *g;
+        let env = inner.env.as_mut().ok_or_else(closed_err)?;
+        if env.num_envs() != 1 {
+            return Err(Kind::Shape.err("step1() needs a batch of one env"));
+        }
+        read_f32_into(action, "action", &[NA], &mut inner.scratch)?;
+        env.step(&inner.scratch).py()?;
         let obs = PyArray1::from_slice(py, env.observations());
         let reward = env.rewards()[0].into_bound_py_any(py)?;
         let term = env.terminated()[0].into_bound_py_any(py)?;
         let trunc = env.truncated()[0].into_bound_py_any(py)?;
-        let info = self.info_of(py, 0)?;
+        let info = info_row(py, env.current(), 0)?;
         PyTuple::new(py, [obs.into_any(), reward, term, trunc, info.into_any()])
     }
 
-    /// Info dict of env `i` (see `_core.pyi`).
-    fn info<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
-        let n = self.env()?.num_envs();
+    /// Info dict of env `i` (`terminal=True`: its terminal info of the last SAME_STEP step).
+    #[pyo3(signature = (i, terminal = false))]
+    fn info<'py>(&self, py: Python<'py>, i: usize, terminal: bool) -> PyResult<Bound<'py, PyDict>> {
+        let g = self.lock()?;
+        let n = g.env()?.num_envs();
         if i >= n {
             return Err(env_err(EnvError::Index { index: i, n }));
         }
-        self.info_of(py, i)
+        info_row(py, g.buffers(terminal)?, i)
+    }
+
+    /// Infos of every env as batched arrays with `_key` masks (see `_core.pyi`); `terminal=True`:
+    /// the terminal infos of the envs in `mask` (the last SAME_STEP step's).
+    #[pyo3(signature = (terminal = false, mask = None))]
+    fn infos<'py>(
+        &self,
+        py: Python<'py>,
+        terminal: bool,
+        mask: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let g = self.lock()?;
+        let n = g.env()?.num_envs();
+        let m = match mask {
+            Some(m) if !m.is_none() => Some(bool_mask(m, n, "mask")?),
+            _ => None,
+        };
+        info_batch(py, g.buffers(terminal)?, m.as_deref())
+    }
+
+    /// Infos of every env as a list of per-env dicts (the single env's info), e.g. for SB3;
+    /// `terminal=True`: the terminal infos of the last SAME_STEP step.
+    #[pyo3(signature = (terminal = false))]
+    fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
+        let g = self.lock()?;
+        let b = g.buffers(terminal)?;
+        let rows = (0..b.times().len())
+            .map(|i| info_row(py, b, i))
+            .collect::<PyResult<Vec<_>>>()?;
+        PyList::new(py, rows)
     }
 
     /// Observations `[n, obs_dim]` float32.
-    fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let env = self.env()?;
-        rows_f32(py, env.observations(), env.obs_dim())
+    fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let env = g.env()?;
+        Ok(fresh_rows(py, env.observations(), env.obs_dim())?.into_any())
     }
 
     /// Terminal observations `[n, obs_dim]` of the last SAME_STEP step (stale rows elsewhere).
-    fn final_observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let env = self.env()?;
-        rows_f32(py, env.final_observations(), env.obs_dim())
+    fn final_observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let d = g.env()?.obs_dim();
+        Ok(fresh_rows(py, g.buffers(true)?.observations(), d)?.into_any())
     }
 
     /// Terminal states `[n, 12]` of the last SAME_STEP step (stale rows elsewhere).
-    fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        rows_f64(py, self.env()?.final_states(), NX)
+    fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        Ok(fresh_rows(py, g.buffers(true)?.states(), NX)?.into_any())
     }
 
     /// States `[n, 12]` float64.
-    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        rows_f64(py, self.env()?.states(), NX)
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(fresh_rows(py, self.lock()?.env()?.states(), NX)?.into_any())
     }
 
     /// Rewards `[n]` of the last step.
-    fn rewards<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        Ok(PyArray1::from_slice(py, self.env()?.rewards()))
+    fn rewards<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        fresh_vec(py, self.lock()?.env()?.rewards())
+    }
+
+    /// Signed, scaled reward terms `[n, 4]` (position, attitude, input, termination).
+    fn reward_terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(fresh_rows(py, self.lock()?.env()?.reward_terms(), NREWARD)?.into_any())
     }
 
     /// Terminated flags `[n]` of the last step.
-    fn terminated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
-        Ok(PyArray1::from_slice(py, self.env()?.terminated()))
+    fn terminated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        fresh_vec(py, self.lock()?.env()?.terminated())
     }
 
     /// Truncated flags `[n]` of the last step.
-    fn truncated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
-        Ok(PyArray1::from_slice(py, self.env()?.truncated()))
+    fn truncated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        fresh_vec(py, self.lock()?.env()?.truncated())
     }
 
     /// Episode times `[n]` [s].
-    fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        Ok(PyArray1::from_slice(py, self.env()?.times()))
+    fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        fresh_vec(py, self.lock()?.env()?.times())
     }
 
     /// Steps in the current episode `[n]`.
-    fn step_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<u32>>> {
-        Ok(PyArray1::from_slice(py, self.env()?.step_counts()))
+    fn step_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        fresh_vec(py, self.lock()?.env()?.step_counts())
     }
 
     /// Unscaled cost terms `[n, 3]` (position, attitude, input) of the last step.
-    fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        rows_f64(py, self.env()?.costs(), NCOST)
+    fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(fresh_rows(py, self.lock()?.env()?.costs(), NCOST)?.into_any())
     }
 
     /// Applied rotor inputs `[n, 4]` [rad²/s²] of the last step.
-    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        rows_f64(py, self.env()?.inputs(), NA)
+    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(fresh_rows(py, self.lock()?.env()?.inputs(), NA)?.into_any())
     }
 
     /// 12-state references `[n, 12]` at each env's current time.
-    fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        rows_f64(py, self.env()?.reference_states(), NX)
+    fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(fresh_rows(py, self.lock()?.env()?.reference_states(), NX)?.into_any())
     }
 
     /// Reference positions `[m, 3]` of env `i` at episode times `times` [s].
@@ -403,119 +519,160 @@ impl PyBatchEnv {
         py: Python<'py>,
         i: usize,
         times: Vec<f64>,
-    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let env = self.env()?;
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let env = g.env()?;
         let mut v = Vec::with_capacity(times.len() * 3);
         for t in times {
             v.extend_from_slice(&env.reference_state_at(i, t).py()?.as_slice()[..3]);
         }
-        rows_f64(py, &v, 3)
+        Ok(fresh_rows(py, &v, 3)?.into_any())
     }
 
-    /// Why each env terminated in its last step (`"none"`, `"non_finite"`, `"tilt"`,
-    /// `"position_error"`).
+    /// Why each env's episode ended in its last step (see `_core.pyi`).
     fn done_reasons(&self) -> PyResult<Vec<&'static str>> {
-        let env = self.env()?;
-        (0..env.num_envs())
-            .map(|i| env.done_reason(i).map(|r| r.name()).py())
-            .collect()
+        let g = self.lock()?;
+        Ok(g.env()?
+            .current()
+            .done_reasons()
+            .iter()
+            .map(DoneReason::name)
+            .collect())
     }
 
     /// Parameters of env `i`'s current episode as a dict.
     fn params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyAny>> {
-        let p = self.env()?.params(i).py()?;
-        crate::json::serialize(py, &p)
+        let p = self.lock()?.env()?.params(i).py()?;
+        pythonize::pythonize(py, &p)
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
     }
 
     /// Trajectory phase of env `i` [s].
     fn phase(&self, i: usize) -> PyResult<f64> {
-        self.env()?.phase(i).py()
+        self.lock()?.env()?.phase(i).py()
     }
 
     /// External forces `[n, 3]` [N] acting during each env's next step.
-    fn disturbance_forces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let env = self.env()?;
+    fn disturbance_forces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let env = g.env()?;
         let mut v = Vec::with_capacity(env.num_envs() * 3);
         for i in 0..env.num_envs() {
             v.extend_from_slice(&env.disturbance_force(i).py()?);
         }
-        rows_f64(py, &v, 3)
+        Ok(fresh_rows(py, &v, 3)?.into_any())
     }
 
     /// Overwrite env `i`'s state (12 finite floats) and recompute its observation.
-    fn set_state(&mut self, i: usize, state: Vec<f64>) -> PyResult<()> {
-        self.env_mut()?.set_state(i, &state).py()
+    fn set_state(&self, i: usize, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        let x = crate::convert::vector::<NX>(state, "state")?;
+        self.lock()?.env_mut()?.set_state(i, &x).py()
     }
 
     /// Set the autoreset mode: `"disabled"`, `"next_step"` or `"same_step"`.
-    fn set_autoreset(&mut self, mode: &str) -> PyResult<()> {
+    fn set_autoreset(&self, mode: &str) -> PyResult<()> {
         let m = AutoresetMode::parse(mode).py()?;
-        self.env_mut()?.set_autoreset(m);
-        Ok(())
+        self.lock()?.env_mut()?.set_autoreset(m).py()
+    }
+
+    /// Set the episode length (`None`: never truncate); applies to the running episodes.
+    #[pyo3(signature = (steps))]
+    fn set_max_episode_steps(&self, steps: Option<u32>) -> PyResult<()> {
+        self.lock()?.env_mut()?.set_max_episode_steps(steps).py()
     }
 
     /// Rotor inputs [rad²/s²] of one action `(4,)` (clipped as in `step`).
-    fn action_to_input(&self, action: [f32; 4]) -> PyResult<[f64; 4]> {
-        if action.iter().any(|a| !a.is_finite()) {
+    fn action_to_input(&self, action: &Bound<'_, PyAny>) -> PyResult<[f64; 4]> {
+        let mut a = Vec::with_capacity(NA);
+        read_f32_into(action, "action", &[NA], &mut a)?;
+        if a.iter().any(|v| !v.is_finite()) {
             return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
         }
-        Ok(self.env()?.action_to_input(&action))
+        Ok(self
+            .lock()?
+            .env()?
+            .action_to_input(&[a[0], a[1], a[2], a[3]]))
     }
 
     /// The action `(4,)` that maps onto rotor inputs `u` [rad²/s²] (clipped to the bounds).
-    fn input_to_action(&self, u: [f64; 4]) -> PyResult<[f32; 4]> {
-        if u.iter().any(|v| !v.is_finite()) {
-            return Err(Kind::NonFinite.err("input_to_action: non-finite input"));
-        }
-        Ok(self.env()?.input_to_action(&u))
+    fn input_to_action(&self, u: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
+        let u = crate::convert::vector::<NA>(u, "u")?;
+        Ok(self.lock()?.env()?.input_to_action(&u))
     }
 
     /// Actions `[n, 4]` of the expert `kind` (`"paper"`, `"tuned"` NMPC or `"pid"`) for every
     /// env's current state, solved in parallel with the GIL released. Each kind keeps one
     /// controller per env (warm starts persist within an episode).
     #[pyo3(signature = (kind = "paper"))]
-    fn expert_actions<'py>(
-        &mut self,
-        py: Python<'py>,
-        kind: &str,
-    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let env = self.inner.as_ref().ok_or_else(closed_err)?;
-        if !self.experts.contains_key(kind) {
+    fn expert_actions<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
+        let mut g = self.lock()?;
+        let inner = &mut *g;
+        let env = inner.env.as_ref().ok_or_else(closed_err)?;
+        if !inner.experts.contains_key(kind) {
             let k = expert_kind(kind)?;
             let expert = py.detach(|| Expert::new(k, env)).py()?;
-            self.experts.insert(kind.to_string(), expert);
+            inner.experts.insert(kind.to_string(), expert);
         }
-        let expert = self
+        let expert = inner
             .experts
             .get_mut(kind)
-            .ok_or_else(|| PyRuntimeError::new_err("expert cache"))?;
+            .ok_or_else(|| Kind::Base.err("internal: expert cache"))?;
         let a = py.detach(|| expert.actions(env).map(|a| a.to_vec())).py()?;
-        rows_f32(py, &a, NA)
+        Ok(fresh_rows(py, &a, NA)?.into_any())
     }
 
     /// Rotor inputs `[n, 4]` [rad²/s²] of the last `expert_actions(kind)` call.
     #[pyo3(signature = (kind = "paper"))]
-    fn expert_inputs<'py>(
-        &self,
-        py: Python<'py>,
-        kind: &str,
-    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        match self.experts.get(kind) {
-            Some(e) => rows_f64(py, e.inputs(), NA),
-            None => Err(PyRuntimeError::new_err(format!(
-                "expert `{kind}` has not been queried yet"
+    fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
+        expert_kind(kind)?;
+        let g = self.lock()?;
+        match g.experts.get(kind) {
+            Some(e) => Ok(fresh_rows(py, e.inputs(), NA)?.into_any()),
+            None => Err(Kind::State.err(format!(
+                "expert `{kind}` has not been queried yet: call expert_actions(\"{kind}\") first"
             ))),
         }
     }
 
-    /// Release the batch; later calls raise `RuntimeError`.
-    fn close(&mut self) {
-        self.inner = None;
-        self.experts.clear();
+    /// Release the batch; later calls raise `StateError`.
+    fn close(&self) -> PyResult<()> {
+        let mut g = self.lock()?;
+        g.env = None;
+        g.experts.clear();
+        Ok(())
     }
 
-    fn __repr__(&self) -> String {
-        match &self.inner {
+    /// The complete state (configuration, buffers, generators, schedules, experts with their
+    /// warm starts) as bytes: `BatchEnv.from_bytes` rebuilds a batch that steps exactly as this
+    /// one would.
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let g = self.lock()?;
+        let snap = SnapshotRef { env: g.env()? };
+        let bytes = postcard::to_allocvec(&snap)
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
+        Ok(PyBytes::new(py, &bytes))
+    }
+
+    /// Rebuild a batch from `to_bytes()`.
+    #[staticmethod]
+    fn from_bytes(data: &[u8]) -> PyResult<Self> {
+        let snap: Snapshot = postcard::from_bytes(data).map_err(|e| {
+            Kind::InvalidParameter.err(format!("not a BatchEnv snapshot of this version: {e}"))
+        })?;
+        Ok(Self::wrap(snap.env, BTreeMap::new()))
+    }
+
+    /// Pickle support (`pickle`, `copy.deepcopy`): the full state, see `to_bytes`.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let ctor = slf.getattr(intern!(py, "from_bytes"))?;
+        let bytes = slf.get().to_bytes(py)?;
+        PyTuple::new(py, [ctor, PyTuple::new(py, [bytes.into_any()])?.into_any()])
+    }
+
+    fn __repr__(&self) -> PyResult<String> {
+        let g = self.lock()?;
+        Ok(match &g.env {
             Some(e) => format!(
                 "BatchEnv(task={}, num_envs={}, obs_dim={})",
                 e.config().task.name(),
@@ -523,11 +680,40 @@ impl PyBatchEnv {
                 e.obs_dim()
             ),
             None => "BatchEnv(closed)".to_string(),
-        }
+        })
     }
 }
 
-/// Add the env classes to the module.
+/// The borrowed form of [`Snapshot`], for writing.
+#[derive(Serialize)]
+struct SnapshotRef<'a> {
+    env: &'a RustBatchEnv,
+}
+
+/// Add the env classes and the env defaults to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_class::<PyBatchEnv>()
+    let py = m.py();
+    m.add_class::<PyBatchEnv>()?;
+    let defaults = pythonize::pythonize(py, &EnvConfig::default())
+        .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
+    m.add("ENV_DEFAULTS", defaults)?;
+    let (t0, f) = quadnmpc_env::DisturbanceConfig::SEED_STEP;
+    m.add("SEED_STEP", (t0, (f[0], f[1], f[2])))?;
+    m.add(
+        "DEFAULT_WIND_RANGE",
+        quadnmpc_env::DisturbanceConfig::DEFAULT_WIND_RANGE,
+    )?;
+    m.add(
+        "DONE_REASONS",
+        DoneReason::ALL
+            .iter()
+            .map(DoneReason::name)
+            .collect::<Vec<_>>(),
+    )?;
+    m.add("MAX_ENVS", quadnmpc_env::MAX_ENVS)?;
+    m.add(
+        "MAX_EPISODE_STEPS_LIMIT",
+        quadnmpc_env::MAX_EPISODE_STEPS_LIMIT,
+    )?;
+    Ok(())
 }

@@ -6,17 +6,25 @@
 //! ├── ShapeError(QuadnmpcError, ValueError)              PlantError::Shape
 //! ├── NonFiniteError(QuadnmpcError, ValueError)          PlantError::NonFinite
 //! ├── InvalidReferenceError(QuadnmpcError, ValueError)   PlantError::InvalidReference
-//! └── ControllerError(QuadnmpcError, RuntimeError)       PlantError::Controller
+//! ├── ControllerError(QuadnmpcError, RuntimeError)       PlantError::Controller, EnvError::Expert
+//! ├── StateError(QuadnmpcError, RuntimeError)            EnvError::State, closed objects,
+//! │                                                      an object used by two threads at once
+//! ├── IndexOutOfRangeError(QuadnmpcError, IndexError)    EnvError::Index
+//! └── OutOfMemoryError(QuadnmpcError, MemoryError)       EnvError::OutOfMemory
 //! ```
+//!
+//! This file is the one place where Rust errors become Python classes: [`plant_err`],
+//! [`env_err`] (and the NMPC's `nmpc_err`).
 //!
 //! The classes are created once per interpreter with `type(name, bases, ns)`, because
 //! `create_exception!` allows a single base only and each class here also derives from the
 //! matching builtin so that `except ValueError` keeps working.
 
-use pyo3::exceptions::{PyException, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyException, PyIndexError, PyMemoryError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple, PyType};
+use quadnmpc_env::EnvError;
 use quadnmpc_plant::PlantError;
 
 /// One exception class of the hierarchy.
@@ -34,17 +42,27 @@ pub enum Kind {
     InvalidReference,
     /// A controller failed.
     Controller,
+    /// A call out of order: before `reset`, after `close`, or while another thread uses the
+    /// same object.
+    State,
+    /// An index out of range.
+    Index,
+    /// An allocation the machine cannot satisfy.
+    Memory,
 }
 
 impl Kind {
     /// Every class, base first.
-    pub const ALL: [Kind; 6] = [
+    pub const ALL: [Kind; 9] = [
         Kind::Base,
         Kind::InvalidParameter,
         Kind::Shape,
         Kind::NonFinite,
         Kind::InvalidReference,
         Kind::Controller,
+        Kind::State,
+        Kind::Index,
+        Kind::Memory,
     ];
 
     /// Python class name.
@@ -56,6 +74,9 @@ impl Kind {
             Kind::NonFinite => "NonFiniteError",
             Kind::InvalidReference => "InvalidReferenceError",
             Kind::Controller => "ControllerError",
+            Kind::State => "StateError",
+            Kind::Index => "IndexOutOfRangeError",
+            Kind::Memory => "OutOfMemoryError",
         }
     }
 
@@ -71,11 +92,20 @@ impl Kind {
                 "A reference trajectory cannot be built, or a task name is unknown."
             }
             Kind::Controller => "A controller failed to produce an input.",
+            Kind::State => {
+                "A call out of order: before reset(), after close(), or while another thread \
+                 uses the same object (quadnmpc objects are not shared between threads)."
+            }
+            Kind::Index => "An index (e.g. a sub-environment's) is out of range.",
+            Kind::Memory => "An allocation the machine cannot satisfy (e.g. a huge batch).",
         }
     }
 
     fn cell(self) -> &'static PyOnceLock<Py<PyType>> {
-        static CELLS: [PyOnceLock<Py<PyType>>; 6] = [
+        static CELLS: [PyOnceLock<Py<PyType>>; 9] = [
+            PyOnceLock::new(),
+            PyOnceLock::new(),
+            PyOnceLock::new(),
             PyOnceLock::new(),
             PyOnceLock::new(),
             PyOnceLock::new(),
@@ -93,7 +123,9 @@ impl Kind {
             .get_or_try_init(py, || -> PyResult<Py<PyType>> {
                 let builtin = match self {
                     Kind::Base => py.get_type::<PyException>(),
-                    Kind::Controller => py.get_type::<PyRuntimeError>(),
+                    Kind::Controller | Kind::State => py.get_type::<PyRuntimeError>(),
+                    Kind::Index => py.get_type::<PyIndexError>(),
+                    Kind::Memory => py.get_type::<PyMemoryError>(),
                     _ => py.get_type::<PyValueError>(),
                 };
                 let bases = if self == Kind::Base {
@@ -135,6 +167,29 @@ pub fn plant_err(e: PlantError) -> PyErr {
     kind.err(e.to_string())
 }
 
+/// Convert an env error into its typed Python exception.
+pub fn env_err(e: EnvError) -> PyErr {
+    let kind = match &e {
+        EnvError::InvalidConfig { .. } => Kind::InvalidParameter,
+        EnvError::Shape { .. } => Kind::Shape,
+        EnvError::NonFiniteAction { .. } => Kind::NonFinite,
+        EnvError::Index { .. } => Kind::Index,
+        EnvError::State(_) => Kind::State,
+        EnvError::Expert { .. } => Kind::Controller,
+        EnvError::OutOfMemory { .. } => Kind::Memory,
+        EnvError::Plant(p) => return plant_err(p.clone()),
+    };
+    kind.err(e.to_string())
+}
+
+/// The error of a call made while another thread uses the same object.
+pub fn busy_err(class: &str) -> PyErr {
+    Kind::State.err(format!(
+        "this {class} is in use by another thread: quadnmpc objects are not shared between \
+         threads (give each thread its own, e.g. one env or Nmpc per worker)"
+    ))
+}
+
 /// `Result<T, PlantError>` → `PyResult<T>`.
 pub trait IntoPyResult<T> {
     /// Map the error with [`plant_err`].
@@ -144,6 +199,12 @@ pub trait IntoPyResult<T> {
 impl<T> IntoPyResult<T> for Result<T, PlantError> {
     fn py(self) -> PyResult<T> {
         self.map_err(plant_err)
+    }
+}
+
+impl<T> IntoPyResult<T> for Result<T, EnvError> {
+    fn py(self) -> PyResult<T> {
+        self.map_err(env_err)
     }
 }
 

@@ -240,7 +240,7 @@ pub fn _bench_step_batch(
         for _ in 0..iters {
             plant.step_batch(&mut states, &u, None, dt)?;
         }
-        Ok(start.elapsed().as_secs_f64())
+        Ok::<_, quadnmpc_plant::PlantError>(start.elapsed().as_secs_f64())
     })
     .py()
 }
