@@ -127,7 +127,8 @@ class QuadVecEnv(VecEnv):
       env's info plus ``"TimeLimit.truncated"`` (``full_info=True``, default; ``False`` keeps only
       the episode-end keys, for speed). A sub-env that finished is reset in the same step; its
       ``infos[i]`` is its terminal info plus ``"terminal_observation"`` and
-      ``"TimeLimit.truncated"`` (truncated and not terminated), and ``reset_infos[i]`` its reset info — as ``DummyVecEnv`` over ``QuadEnv``.
+      ``"TimeLimit.truncated"`` (truncated and not terminated), and ``reset_infos[i]`` its
+      reset info — as ``DummyVecEnv`` over ``QuadEnv``.
     * ``max_episode_steps`` (default 300, ``-1``: no limit) is the episode length, owned by the
       Rust core (SB3's ``make_vec_env`` over ``gym.make`` uses ``TimeLimit`` instead; the single
       env then follows the wrapper).
