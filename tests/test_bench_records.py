@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 
@@ -78,9 +80,6 @@ def bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     argv = ["bench", "--duration", str(DURATION), "--dt", str(DT)]
     argv += ["--json", str(out / "bench.json"), "--markdown", str(out / "table.md")]
-    import contextlib
-    import io
-
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
         assert cli.main(argv) == 0
