@@ -1,15 +1,33 @@
-"""Garbage in, typed (or ordinary Python) exceptions out: nothing may panic across the FFI.
+"""Garbage in, typed (or argument-parsing) exceptions out: nothing may panic across the FFI.
 
 pyo3 turns a Rust panic into ``pyo3_runtime.PanicException``, a ``BaseException`` that is not an
-``Exception``; every call below must raise an ``Exception`` or succeed.
+``Exception``. Every call below catches ``BaseException`` and checks the type: a panic always
+fails; any other error must be one of :data:`ALLOWED` (a ``quadnmpc.QuadnmpcError``, or what
+pyo3's argument parsing raises: ``TypeError``, ``OverflowError`` for an int out of the target
+range), except where a site documents another builtin (``BatchEnv``: ``RuntimeError`` before
+``reset`` / after ``close``, ``IndexError`` for an env index out of range).
+
+:data:`SITES` lists every public function, constructor and method of every class of
+``quadnmpc._core``; :func:`test_every_public_name_is_fuzzed` fails when one is added without a
+site here. Each site is called with each argument replaced in turn by every value of
+:data:`GARBAGE` (or of the site's own list for that argument).
 """
 
+from __future__ import annotations
+
 import itertools
+import json
+import pickle
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 import quadnmpc as q
+from quadnmpc import _core
 
 BAD = [
     None,
@@ -32,8 +50,611 @@ BAD = [
     np.full(12, np.inf),
 ]
 
-PLANT = q.Plant()
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+#: Wrong types, huge and negative ints, non-finite floats, empty and mis-shaped arrays, odd
+#: dtypes and memory layouts, NaN arrays of the right shapes.
+GARBAGE: list[Any] = BAD + [
+    True,
+    0,
+    2**31,
+    2**63,
+    -(2**63),
+    2**64,
+    np.int64(-1),
+    1e308,
+    -1e308,
+    float("inf"),
+    float("-inf"),
+    "",
+    "\x00",
+    "x" * 10_000,
+    {},
+    {"a": 1},
+    (1.0, "a"),
+    object(),
+    lambda *a: None,
+    np.zeros(4),
+    np.full(3, np.nan),
+    np.full(4, np.nan),
+    np.full(6, np.nan),
+    np.full((2, 12), np.nan),
+    np.zeros((2, 4)),
+    np.zeros((12, 2))[:, 0],  # strided
+    np.zeros(24)[::-2],  # negative stride
+    np.zeros(12, dtype=">f8"),  # big-endian
+    _readonly(np.zeros(12)),
+    np.zeros(12, dtype=np.int64),
+    np.zeros(12, dtype=bool),
+    np.zeros((1, 12), order="F"),
+    np.full((18, 3), np.nan),
+    np.zeros((18, 13)),
+    np.zeros((2, 18, 3)),
+]
+
+#: Garbage for an iteration count: no value that is valid but would run for minutes.
+GARBAGE_COUNT = [v for v in GARBAGE if not (isinstance(v, int) and 100 < v < 2**64)]
+
+#: Broken environment configurations (``BatchEnv``'s JSON).
+GARBAGE_JSON = GARBAGE + [
+    "{",
+    "[]",
+    "null",
+    '{"task": 3}',
+    '{"task": "loop"}',
+    '{"dt": -1}',
+    '{"dt": 1e-300}',
+    '{"dt": "nan"}',
+    '{"u_min": 200, "u_max": 100}',
+    '{"lookahead": -1}',
+    '{"lookahead": 1e30}',
+    '{"lookahead_stride": 0}',
+    '{"substeps": 0}',
+    '{"substeps": 18446744073709551616}',
+    '{"max_episode_steps": -5}',
+    '{"reward_scale": 1e400}',
+    '{"unknown": 1}',
+    '{"params": {"mass": -1}}',
+    '{"params": {"mass": 0}}',
+    '{"disturbance": {"step": [15.0, [1e308, 1e308, 1e308]]}}',
+    '{"disturbance": {"step": [15.0]}}',
+    '{"disturbance": {"wind": [5.0, 1.0]}}',
+    '{"disturbance": {"gusts": {"rate": -1}}}',
+    '{"domain_randomization": {"mass": [2.0, 1.0]}}',
+    '{"domain_randomization": {"mass": [-1.0, 0.0]}}',
+    '{"init": {"randomize": true, "position": 1e308}}',
+    '{"autoreset": "sometimes"}',
+    '{"parallel_threshold": 0}',
+]
+
+PARSING = (TypeError, OverflowError)
+ALLOWED: tuple[type[BaseException], ...] = (q.QuadnmpcError, *PARSING)
+BATCH_ENV_ALLOWED = (*ALLOWED, RuntimeError, IndexError)
+
+#: Untyped errors the bindings raise today, against the README's "every error is a typed
+#: exception": plain ``ValueError`` from argument conversion (a length-4 list for
+#: ``action_to_input`` / ``input_to_action``, a ragged nested list as ``step``'s actions) and a
+#: plain ``RuntimeError`` from ``expert_inputs`` of a kind never queried (an unknown kind, too).
+#: Tolerated by :func:`test_no_panic_and_typed_errors` (no panic, still), and checked strictly
+#: by :func:`test_known_untyped_errors` (xfail, strict: it fails once they are typed, so this
+#: list shrinks with the fix).
+KNOWN_UNTYPED: dict[str, type[Exception]] = {
+    "BatchEnv.step": ValueError,
+    "BatchEnv.step.before_reset": ValueError,
+    "BatchEnv.step1": ValueError,
+    "BatchEnv.action_to_input": ValueError,
+    "BatchEnv.input_to_action": ValueError,
+    "BatchEnv.expert_inputs": RuntimeError,
+}
+
+N = 18
+ENV_JSON = '{"task": "figure8"}'
+
+
+def fresh_env(reset: bool = True) -> _core.BatchEnv:
+    env = _core.BatchEnv(ENV_JSON, 2)
+    if reset:
+        env.seed([1, 2])
+        env.reset()
+    return env
+
+
+def nmpc_result() -> _core.NmpcResult:
+    return q.Nmpc("paper").solve(np.zeros(12), 0.0, "figure8")
+
+
+def _env_accessors(env: _core.BatchEnv) -> list[Any]:
+    """Every argument-free accessor of a ``BatchEnv``."""
+    names = ("config_json", "observations", "final_observations", "final_states", "states",
+             "rewards", "terminated", "truncated", "times", "step_counts", "costs", "inputs",
+             "reference_states", "done_reasons", "disturbance_forces")  # fmt: skip
+    return [getattr(env, name)() for name in names] + [
+        env.num_envs,
+        env.obs_dim,
+        env.hover_input,
+        env.closed,
+    ]
+
+
+@dataclass
+class Site:
+    """A call: ``make()`` returns the callable (fresh, with its object), then it is called with
+    ``args`` / ``kwargs`` in which one entry at a time is replaced by garbage."""
+
+    make: Callable[[], Callable[..., Any]]
+    args: tuple[Any, ...] = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    garbage: dict[int | str, list[Any]] = field(default_factory=dict)
+    allowed: tuple[type[BaseException], ...] = ALLOWED
+    #: The unmodified call raises (an allowed error) by design; otherwise it must succeed, so
+    #: that every garbage call reaches past the valid arguments.
+    base_raises: bool = False
+
+
+Z12, Z4, Z3 = np.zeros(12), np.full(4, 4.905), np.zeros(3)
 REF = q.Reference.figure8()
+
+SITES: dict[str, Site] = {
+    # -- module functions
+    "dynamics": Site(lambda: q.dynamics, (Z12, Z4), {"params": None, "force": Z3}),
+    "dynamics_jacobians": Site(lambda: q.dynamics_jacobians, (Z12, Z4), {"params": None}),
+    "step_jacobians": Site(
+        lambda: q.step_jacobians,
+        (Z12, Z4, 0.1),
+        {"params": None, "method": "rk4", "force": Z3, "substeps": 1},
+    ),
+    "_params_from_dict": Site(lambda: _core._params_from_dict, ({"mass": 2.0},)),
+    "_params_from_dict.value": Site(lambda: lambda v: _core._params_from_dict({"mass": v}), (2.0,)),
+    "_bench_step_batch": Site(
+        lambda: _core._bench_step_batch,
+        (2, 1),
+        {"states": np.zeros((2, 12)), "u": np.full((2, 4), 4.9), "dt": 0.01, "plant": None},
+        garbage={1: GARBAGE_COUNT},
+    ),
+    "simulate": Site(
+        lambda: q.simulate,
+        (q.Pid(), "hover"),
+        {
+            "disturbance": None,
+            "duration": 0.3,
+            "dt": 0.1,
+            "initial_state": Z12,
+            "plant": None,
+            "metrics": None,
+        },  # fmt: skip
+        garbage={"duration": [v for v in GARBAGE if not (isinstance(v, int) and v > 100)]},
+    ),
+    "simulate.nmpc": Site(
+        lambda: q.simulate,
+        (q.Nmpc("tuned"), "figure8"),
+        {"duration": 0.3, "initial_state": Z12},
+        garbage={"duration": [v for v in GARBAGE if not (isinstance(v, int) and v > 100)]},
+    ),
+    "simulate.metrics": Site(
+        lambda: lambda v: q.simulate(q.Pid(), "hover", duration=0.3, metrics={"threshold": v}),
+        (0.05,),
+    ),
+    "simulate.policy_output": Site(
+        lambda: lambda v: q.simulate(lambda t, x, r: v, "hover", duration=0.3), (Z4,)
+    ),
+    # -- QuadParams
+    "QuadParams": Site(lambda: lambda v: q.QuadParams(mass=v), (2.0,)),
+    "QuadParams.replace": Site(lambda: lambda v: q.QuadParams().replace(gravity=v), (9.81,)),
+    "QuadParams.to_dict": Site(lambda: q.QuadParams().to_dict),
+    "QuadParams.eq": Site(lambda: q.QuadParams().__eq__, (q.QuadParams(),)),
+    # -- Plant
+    "Plant": Site(
+        lambda: q.Plant,
+        (),
+        {"params": None, "substeps": 8, "integrator": "rk4", "parallel_threshold": 64},
+        garbage={"substeps": GARBAGE_COUNT, "parallel_threshold": GARBAGE},
+    ),
+    "Plant.step": Site(
+        lambda: q.Plant().step,
+        (np.zeros((2, 12)), np.full((2, 4), 4.9), 0.1),
+        {"force": np.zeros((2, 3))},
+    ),  # fmt: skip
+    "Plant.step.single": Site(lambda: q.Plant().step, (Z12, Z4, 0.1), {"force": Z3}),
+    "Plant.step_inplace": Site(
+        lambda: q.Plant().step_inplace,
+        (np.zeros((2, 12)), np.full((2, 4), 4.9), 0.1),
+        {"force": np.zeros((2, 3))},
+    ),
+    # -- Reference
+    "Reference.hover": Site(lambda: q.Reference.hover, (), {"position": Z3, "yaw": 0.0}),
+    "Reference.from_samples": Site(
+        lambda: q.Reference.from_samples,
+        (np.array([0.0, 1.0, 2.0]), np.zeros((3, 3))),
+        {"yaw": np.zeros(3)},
+    ),
+    "Reference.by_name": Site(lambda: q.Reference.by_name, ("spiral",)),
+    "Reference.spiral": Site(lambda: q.Reference.spiral),
+    "Reference.figure8": Site(lambda: q.Reference.figure8),
+    "Reference.position": Site(lambda: REF.position, (1.0,)),
+    "Reference.velocity": Site(lambda: REF.velocity, (1.0,)),
+    "Reference.acceleration": Site(lambda: REF.acceleration, (1.0,)),
+    "Reference.yaw": Site(lambda: REF.yaw, (1.0,)),
+    "Reference.state": Site(lambda: REF.state, (1.0,), {"attitude": "flat", "params": None}),
+    "Reference.samples.position": Site(
+        lambda: q.Reference.from_samples([0.0, 1.0], np.zeros((2, 3))).position, (0.5,)
+    ),
+    # -- Disturbance
+    "Disturbance.none": Site(lambda: q.Disturbance.none),
+    "Disturbance.seed_step": Site(
+        lambda: q.Disturbance.seed_step, (), {"axis": [1, 0, 0], "amplitude": 5.0, "t_start": 15.0}
+    ),
+    "Disturbance.constant": Site(lambda: q.Disturbance.constant, (Z3,), {"torque": Z3}),
+    "Disturbance.piecewise": Site(lambda: q.Disturbance.piecewise, ([(1.0, Z3)],)),
+    "Disturbance.piecewise.segment": Site(
+        lambda: lambda t, w: q.Disturbance.piecewise([(t, w), (2.0, np.zeros(6))]), (1.0, Z3)
+    ),
+    "Disturbance.wrench_at": Site(lambda: q.Disturbance.seed_step().wrench_at, (1.0,)),
+    "Disturbance.force_at": Site(lambda: q.Disturbance.seed_step().force_at, (1.0,)),
+    "Disturbance.is_none": Site(lambda: q.Disturbance.seed_step().is_none),
+    "Disturbance.properties": Site(
+        lambda: lambda t: (lambda d: (d.segments, d.onset))(q.Disturbance.seed_step(t_start=t)),
+        (15.0,),
+    ),
+    # -- Pid
+    "Pid": Site(lambda: lambda v: q.Pid(kp_xy=v), (1.0,)),
+    "Pid.params": Site(lambda: lambda v: q.Pid(params=v), (q.QuadParams(),)),
+    "Pid.control": Site(lambda: q.Pid().control, (0.0, Z12, REF)),
+    "Pid.call": Site(lambda: q.Pid(), (0.0, Z12, REF)),
+    "Pid.reset": Site(lambda: q.Pid().reset),
+    # -- Nmpc
+    "Nmpc": Site(lambda: q.Nmpc, ("paper",), {"params": None, "reference": "figure8"}),
+    "Nmpc.overrides": Site(
+        lambda: lambda name, v: q.Nmpc("tuned", **{name: v}),
+        ("horizon", 10),
+        garbage={
+            0: GARBAGE_COUNT,
+            1: [v for v in GARBAGE if not (isinstance(v, int) and 100 < v < 2**64)],
+        },
+    ),
+    "Nmpc.solve": Site(lambda: q.Nmpc("tuned").solve, (Z12, 0.0, "figure8")),
+    "Nmpc.solve.no_reference": Site(lambda: q.Nmpc("paper").solve, (Z12, 0.0), base_raises=True),
+    "Nmpc.solve_batch": Site(lambda: q.Nmpc("paper").solve_batch, (np.zeros((2, 12)), 0.0, REF)),
+    "Nmpc.solve_batch.arrays": Site(
+        lambda: q.Nmpc("paper", mode="rti").solve_batch,
+        (np.zeros((2, 12)), np.zeros(2), np.zeros((2, N, 3))),
+    ),
+    "Nmpc.control": Site(lambda: q.Nmpc("paper").control, (0.0, Z12, REF)),
+    "Nmpc.call": Site(lambda: q.Nmpc("paper"), (0.0, Z12, REF)),
+    "Nmpc.set_disturbance_estimate": Site(
+        lambda: q.Nmpc("tuned").set_disturbance_estimate, (np.zeros(6),)
+    ),
+    "Nmpc.reset": Site(lambda: q.Nmpc("tuned").reset),
+    # -- results: not constructible from Python; their accessors on real and fallback results
+    "NmpcResult.new": Site(lambda: _core.NmpcResult, base_raises=True),
+    "NmpcResult.fields": Site(
+        lambda: (
+            lambda state: [
+                getattr(q.Nmpc("paper").solve(state, 0.0, "figure8"), name)
+                for name in (
+                    "u",
+                    "status",
+                    "cost",
+                    "iterations",
+                    "qp_iterations",
+                    "solve_time",
+                    "kkt_residual",
+                    "fallback",
+                    "x_pred",
+                    "u_pred",
+                    "disturbance",
+                )
+            ]
+        ),  # fmt: skip
+        (Z12,),
+    ),
+    "NmpcBatchResult.new": Site(lambda: _core.NmpcBatchResult, base_raises=True),
+    "NmpcBatchResult.fields": Site(
+        lambda: (
+            lambda states: (lambda r: (r.u, r.status, r.fallback, len(r)))(
+                q.Nmpc("paper").solve_batch(states, 0.0, "figure8")
+            )
+        ),
+        (np.zeros((2, 12)),),
+    ),
+    "SimResult.new": Site(lambda: _core.SimResult, base_raises=True),
+    "SimResult.fields": Site(
+        lambda: (
+            lambda x0: (
+                lambda r: (
+                    r.t,
+                    r.states,
+                    r.inputs,
+                    r.reference,
+                    r.wrench,
+                    r.control_time,
+                    r.position_errors,
+                    r.info,
+                    r.controller,
+                    r.reference_name,
+                    r.diverged,
+                    r.dt,
+                    r.duration,
+                    len(r),
+                    r.metrics(),
+                )
+            )(q.simulate(q.Pid(), "hover", duration=0.5, initial_state=x0))
+        ),  # fmt: skip
+        (Z12,),
+    ),
+    # -- BatchEnv
+    "BatchEnv": Site(lambda: _core.BatchEnv, (ENV_JSON, 2), garbage={0: GARBAGE_JSON, 1: BAD}),
+    "BatchEnv.seed": Site(lambda: fresh_env(False).seed, ([1, 2],)),
+    "BatchEnv.seed_env": Site(lambda: fresh_env(False).seed_env, (0, 1), allowed=BATCH_ENV_ALLOWED),
+    "BatchEnv.reset": Site(lambda: fresh_env().reset, (np.array([True, False]),)),
+    "BatchEnv.reset1": Site(lambda: _core.BatchEnv(ENV_JSON, 1).reset1),
+    "BatchEnv.reset1.batch": Site(lambda: fresh_env().reset1, allowed=BATCH_ENV_ALLOWED),
+    "BatchEnv.step": Site(lambda: fresh_env().step, (np.zeros((2, 4), dtype=np.float32),)),
+    "BatchEnv.step.before_reset": Site(
+        lambda: fresh_env(False).step,
+        (np.zeros((2, 4)),),
+        allowed=BATCH_ENV_ALLOWED,
+        base_raises=True,
+    ),
+    "BatchEnv.step1": Site(
+        lambda: (lambda e: (e.reset1(), e.step1)[1])(_core.BatchEnv(ENV_JSON, 1)), (np.zeros(4),)
+    ),
+    "BatchEnv.info": Site(lambda: fresh_env().info, (0,), allowed=BATCH_ENV_ALLOWED),
+    "BatchEnv.reference_positions": Site(
+        lambda: fresh_env().reference_positions, (0, [0.0, 1.0]), allowed=BATCH_ENV_ALLOWED
+    ),
+    "BatchEnv.params": Site(lambda: fresh_env().params, (0,), allowed=BATCH_ENV_ALLOWED),
+    "BatchEnv.phase": Site(lambda: fresh_env().phase, (0,), allowed=BATCH_ENV_ALLOWED),
+    "BatchEnv.set_state": Site(
+        lambda: fresh_env().set_state, (0, [0.0] * 12), allowed=BATCH_ENV_ALLOWED
+    ),
+    "BatchEnv.set_autoreset": Site(lambda: fresh_env().set_autoreset, ("same_step",)),
+    "BatchEnv.action_to_input": Site(lambda: fresh_env().action_to_input, ([0.0] * 4,)),
+    "BatchEnv.input_to_action": Site(lambda: fresh_env().input_to_action, ([4.9] * 4,)),
+    "BatchEnv.expert_actions": Site(lambda: fresh_env().expert_actions, ("tuned",)),
+    "BatchEnv.expert_inputs": Site(
+        lambda: (lambda e: (e.expert_actions("pid"), e.expert_inputs)[1])(fresh_env()),
+        ("pid",),
+    ),  # fmt: skip
+    "BatchEnv.accessors": Site(lambda: lambda: _env_accessors(fresh_env())),
+    "BatchEnv.accessors.before_reset": Site(
+        lambda: lambda: _env_accessors(fresh_env(False)), allowed=BATCH_ENV_ALLOWED
+    ),
+    "BatchEnv.after_close": Site(
+        lambda: lambda v: (lambda e: (e.close(), e.step(v)))(fresh_env()),
+        (np.zeros((2, 4)),),
+        allowed=BATCH_ENV_ALLOWED,
+        base_raises=True,
+    ),
+    "BatchEnv.close_twice": Site(lambda: (lambda e: (e.close(), e.close))(fresh_env())[1]),
+}
+
+
+def _json_garbage() -> list[Any]:
+    """Garbage that survives ``json.dumps`` (for the environment's JSON configuration)."""
+    return [None, "abc", "", 3, -1, 0, 2**64, 2**80, 1e308, -1e308, True, [], {}, [[1, 2], [3]],
+            [1e308] * 3, [-1.0] * 3, [-1.0, 2.0], [2.0, -1.0], [0.0, 0.0], {"a": 1}]  # fmt: skip
+
+
+def _set_path(cfg: dict[str, Any], path: tuple[str, ...], value: Any) -> dict[str, Any]:
+    node = cfg
+    for key in path[:-1]:
+        node = node.setdefault(key, {})
+    node[path[-1]] = value
+    return cfg
+
+
+def _env_with(path: tuple[str, ...]) -> Callable[[Any], Any]:
+    def run(value: Any) -> Any:
+        env = _core.BatchEnv(json.dumps(_set_path({}, path, value)), 2)
+        env.seed([1, 2])
+        env.reset()
+        env.step(np.zeros((2, 4), dtype=np.float32))
+        env.expert_actions("pid")
+        return env.observations()
+
+    return run
+
+
+def _leaves(d: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    out = []
+    for key, value in d.items():
+        if isinstance(value, dict) and value:
+            out += _leaves(value, (*prefix, key))
+        out.append((*prefix, key))
+    return out
+
+
+def _generated_sites() -> dict[str, Site]:
+    """One site per named setting: every field, gain, NMPC setting, metric and env config key."""
+    sites: dict[str, Site] = {}
+    for name, value in q.QuadParams().to_dict().items():
+        sites[f"QuadParams.{name}"] = Site(
+            lambda n=name: lambda v: q.QuadParams(**{n: v}), (value,)
+        )
+    sites["QuadParams.unknown"] = Site(
+        lambda: lambda v: q.QuadParams(unknown=v), (1.0,), base_raises=True
+    )
+    for name, value in q.Pid().gains.items():
+        sites[f"Pid.gain.{name}"] = Site(
+            lambda n=name: lambda v: q.Pid(**{n: v}).control(0.0, Z12, REF), (value,)
+        )
+    settings = q.Nmpc("tuned").settings
+    for path in _leaves(settings):
+        value = settings
+        for key in path:
+            value = value[key]
+
+        def solve_with(v: Any, path: tuple[str, ...] = path) -> Any:
+            nmpc = q.Nmpc("tuned", **_set_path({}, path, v))
+            nmpc.solve(Z12, 0.0, "figure8")
+            return nmpc.solve(Z12, 0.1, "figure8").u
+
+        sites["Nmpc.setting." + ".".join(path)] = Site(
+            lambda f=solve_with: f, (value,), garbage={0: GARBAGE_COUNT}
+        )
+    result = q.simulate(q.Pid(), "figure8", duration=1.0)
+    for name in ("threshold", "recovery_threshold", "transient_s", "u_lo", "u_hi",
+                 "disturbance_onset", "unknown"):  # fmt: skip
+        sites[f"SimResult.metrics.{name}"] = Site(
+            lambda n=name: lambda v: result.metrics(**{n: v}),
+            (0.05,),
+            base_raises=name == "unknown",
+        )
+    config = json.loads(_core.BatchEnv("{}", 1).config_json())
+    for path in _leaves(config):
+        default = config
+        for key in path:
+            default = default[key]
+        sites["BatchEnv.config." + ".".join(path)] = Site(
+            lambda p=path: _env_with(p), (default,), garbage={0: _json_garbage()}
+        )
+    return sites
+
+
+SITES.update(_generated_sites())
+
+
+#: Pickling every class (``__reduce__``): works, or a TypeError for the unpicklable ones.
+PICKLED = {
+    "QuadParams": q.QuadParams,
+    "Plant": q.Plant,
+    "Reference": q.Reference.spiral,
+    "Disturbance": q.Disturbance.seed_step,
+    "Pid": q.Pid,
+    "Nmpc": q.Nmpc,
+    "NmpcResult": nmpc_result,
+    "NmpcBatchResult": lambda: q.Nmpc().solve_batch(np.zeros((1, 12)), 0.0, REF),
+    "SimResult": lambda: q.simulate(q.Pid(), "hover", duration=0.3),
+    "BatchEnv": fresh_env,
+}
+
+
+def _cases(site: Site):
+    slots: list[int | str] = [*range(len(site.args)), *site.kwargs]
+    for slot in slots:
+        for value in site.garbage.get(slot, GARBAGE):
+            yield slot, value
+
+
+def _call(site: Site, slot: int | str, value: Any):
+    args, kwargs = list(site.args), dict(site.kwargs)
+    if isinstance(slot, int):
+        args[slot] = value
+    else:
+        kwargs[slot] = value
+    return site.make()(*args, **kwargs)
+
+
+def _outcome(fn: Callable[[], Any], allowed) -> str | None:
+    """None if ``fn`` returned or raised an allowed exception, else a description."""
+    try:
+        fn()
+    except BaseException as e:  # noqa: BLE001 - a PanicException is a BaseException
+        name = type(e).__name__
+        if name == "PanicException" or not isinstance(e, Exception):
+            return f"PANIC {name}: {e}"
+        if not isinstance(e, allowed):
+            return f"untyped {type(e).__module__}.{name}: {e}"
+    return None
+
+
+def _problems(name: str, allowed: tuple[type[BaseException], ...]) -> list[str]:
+    site = SITES[name]
+    calls: list[tuple[int | str | None, Any]] = [(None, None), *_cases(site)]
+    bad = []
+    if not site.base_raises:
+        try:
+            site.make()(*site.args, **site.kwargs)
+        except Exception as e:  # a miswired site: its garbage would never get past this error
+            bad.append(f"{name}: the valid call raised {type(e).__name__}: {e}")
+    for slot, value in calls:
+        if slot is None:
+            fn = lambda: site.make()(*site.args, **site.kwargs)  # noqa: E731
+        else:
+            fn = lambda slot=slot, value=value: _call(site, slot, value)  # noqa: E731
+        problem = _outcome(fn, allowed)
+        if problem:
+            bad.append(f"{name}[{slot}={value!r:.40}]: {problem[:200]}")
+    return bad
+
+
+@pytest.mark.filterwarnings("ignore::numpy.exceptions.ComplexWarning")
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("name", list(SITES))
+def test_no_panic_and_typed_errors(name):
+    site = SITES[name]
+    allowed = site.allowed + ((KNOWN_UNTYPED[name],) if name in KNOWN_UNTYPED else ())
+    bad = _problems(name, allowed)
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.xfail(strict=True, reason="BatchEnv raises plain ValueError/RuntimeError here")
+@pytest.mark.filterwarnings("ignore::numpy.exceptions.ComplexWarning")
+@pytest.mark.parametrize("name", list(KNOWN_UNTYPED))
+def test_known_untyped_errors(name):
+    bad = _problems(name, SITES[name].allowed)
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("name", list(PICKLED))
+def test_pickling_does_not_panic(name):
+    obj = PICKLED[name]()
+    problem = _outcome(lambda: pickle.loads(pickle.dumps(obj)), ALLOWED)
+    assert problem is None, problem
+
+
+def test_every_public_name_is_fuzzed():
+    """Each public function and class of ``quadnmpc._core`` has a site, and each of its public
+    methods and properties is called or read somewhere in this file."""
+    covered = " ".join(SITES) + " " + Path(__file__).read_text()
+    missing = []
+    for name in dir(_core):
+        obj = getattr(_core, name)
+        if name.startswith("__") or not callable(obj):
+            continue
+        if isinstance(obj, type) and issubclass(obj, BaseException):
+            continue
+        if not isinstance(obj, type):
+            if name not in SITES:
+                missing.append(name)
+            continue
+        if not any(s == name or s.startswith(name + ".") for s in SITES):
+            missing.append(name)
+        for member in dir(obj):
+            if member.startswith("_") and member not in ("__call__", "__len__"):
+                continue
+            if member in ("__call__", "__len__") and member not in vars(obj):
+                continue
+            token = {"__call__": "call", "__len__": "len("}.get(member, member)
+            if token not in covered:
+                missing.append(f"{name}.{member}")
+    assert not missing, missing
+
+
+def test_outcome_helper():
+    """The checker itself: a PanicException (BaseException) and an untyped error are reported."""
+
+    class PanicException(BaseException):
+        pass
+
+    def panic():
+        raise PanicException("boom")
+
+    def untyped():
+        raise ValueError("plain")
+
+    assert _outcome(panic, ALLOWED).startswith("PANIC")
+    assert _outcome(untyped, ALLOWED).startswith("untyped")
+    assert _outcome(lambda: q.dynamics([1], [2]), ALLOWED) is None  # ShapeError: allowed
+    assert _outcome(lambda: q.QuadParams(mass="x"), ALLOWED) is None
+
+
+# The original table of calls (kept: a few of them are not covered above).
+PLANT = q.Plant()
 DIST = q.Disturbance.seed_step()
 
 CALLS = {
@@ -71,7 +692,5 @@ CALLS = {
 @pytest.mark.filterwarnings("ignore::numpy.exceptions.ComplexWarning")
 @pytest.mark.parametrize("name,value", list(itertools.product(CALLS, range(len(BAD)))))
 def test_no_panic(name, value):
-    try:
-        CALLS[name](BAD[value])
-    except Exception:
-        pass
+    problem = _outcome(lambda: CALLS[name](BAD[value]), ALLOWED)
+    assert problem is None, problem
