@@ -31,7 +31,7 @@ test: setup-test
 	cargo clippy --workspace --all-targets -- -D warnings
 	cargo test --workspace --release
 	$(VENV)/bin/ruff check python tests benchmarks
-	$(VENV)/bin/pytest -q tests
+	QUADNMPC_NO_SKIP=1 $(VENV)/bin/pytest -q -rs tests
 
 lint: setup-test
 	cargo fmt --all -- --check
