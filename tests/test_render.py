@@ -93,3 +93,35 @@ def test_renderer_draws_the_path_it_is_given():
     # not a blob: they span a good part of the image width (measured: 123 of 480 columns).
     cols = np.flatnonzero(new_blue.any(axis=0))
     assert cols.max() - cols.min() > with_path.shape[1] // 8
+
+
+def test_path_outside_the_view_is_not_drawn_over_the_labels():
+    """mplot3d does not clip: a spiral flown from z = 0 to 25 m, viewed around its last 10 s,
+    must leave no path pixels outside the projected axes box (the tick labels live there)."""
+    from mpl_toolkits.mplot3d import proj3d
+
+    t = np.linspace(0.0, 25.0, 251)
+    path = np.stack([np.sin(t), np.cos(t), t], axis=1)
+    ref_t = np.linspace(20.0, 30.0, 201)
+    reference = np.stack([np.sin(ref_t), np.cos(ref_t), ref_t], axis=1)
+    renderer = Renderer()
+    image = renderer.draw(state=np.r_[path[-1], np.zeros(9)], path=path, reference=reference,
+                          ref_now=path[-1], time=25.0, title="spiral")  # fmt: skip
+    ax = renderer.ax
+    corners = np.array(list(np.broadcast(*np.ix_(ax.get_xlim(), ax.get_ylim(), ax.get_zlim()))))
+    x2, y2, _ = proj3d.proj_transform(*corners.T, ax.get_proj())
+    px = ax.transData.transform(np.column_stack([x2, y2]))
+    height = image.shape[0]
+    left, right = px[:, 0].min() - 3, px[:, 0].max() + 3
+    top, bottom = height - px[:, 1].max() - 3, height - px[:, 1].min() + 3
+    legend = ax.get_legend().get_window_extent()
+    rows, cols = np.nonzero(blue_mask(image))
+    in_legend = (
+        (cols >= legend.x0)
+        & (cols <= legend.x1)
+        & (height - rows >= legend.y0)
+        & (height - rows <= legend.y1)
+    )
+    outside = ~in_legend & ((cols < left) | (cols > right) | (rows < top) | (rows > bottom))
+    assert rows.size > 300  # the visible part of the path is drawn
+    assert outside.sum() == 0, (outside.sum(), (left, right, top, bottom))

@@ -56,9 +56,17 @@ class Renderer:
         ax.cla()
         ax.plot(reference[:, 0], reference[:, 1], reference[:, 2], "--", color="0.6", lw=1,
                 label="reference")  # fmt: skip
-        ax.plot(path[:, 0], path[:, 1], path[:, 2], color="tab:blue", lw=1.5, label="path")
-        ax.scatter(*ref_now, color="tab:red", s=15)
         p = state[:3]
+        # The view: the reference, the last 100 path points and the vehicle, at least 2 m wide.
+        pts = np.vstack([reference, path[-100:], p[None]])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1.0) + 0.2
+        # mplot3d does not clip lines to the axes box: older path points outside the view would
+        # be drawn over the tick labels, so they are left out (the line breaks there).
+        inside = np.all(np.abs(path - centre) <= half, axis=1)
+        shown = np.where(inside[:, None], path, np.nan)
+        ax.plot(shown[:, 0], shown[:, 1], shown[:, 2], color="tab:blue", lw=1.5, label="path")
+        ax.scatter(*ref_now, color="tab:red", s=15)
         rot = _rotation(*state[3:6])
         scale = 2.0 * arm  # drawn larger than life so the attitude is visible
         for axis, colour in ((np.array([1.0, 0, 0]), "k"), (np.array([0, 1.0, 0]), "0.3")):
@@ -66,9 +74,6 @@ class Renderer:
             ax.plot(*np.stack([p - a, p + a]).T, color=colour, lw=2.5)
         up = rot @ np.array([0.0, 0.0, 1.0]) * scale * 0.6
         ax.plot(*np.stack([p, p + up]).T, color="tab:orange", lw=1.5)
-        pts = np.vstack([reference, path[-100:], p[None]])
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, 1.0) + 0.2
         ax.set_xlim(centre[0] - half[0], centre[0] + half[0])
         ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
         ax.set_zlim(centre[2] - half[2], centre[2] + half[2])
