@@ -27,7 +27,7 @@ use clarabel::algebra::CscMatrix;
 use nalgebra::{SMatrix, SVector};
 use quadnmpc_plant::{InputJacobian, State, StateJacobian, NU, NX};
 
-use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, STAGE};
+use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus, STAGE};
 use crate::settings::QpSettings;
 
 type StageQ = SMatrix<f64, NX, NX>;
@@ -228,6 +228,26 @@ impl CondensedQp {
         self.fixed.iter_mut().for_each(|f| *f = None);
     }
 
+    /// The shortcut's working set: per input column of `w`, the bound row (index among the
+    /// inequality rows) and sign it is fixed by.
+    pub fn working_set(&self) -> &[Option<(usize, f64)>] {
+        &self.fixed
+    }
+
+    /// Restore a working set from [`Self::working_set`]; false (and nothing changed) if it does
+    /// not fit this QP (wrong length, or an entry that is not the bound row of its column).
+    pub fn set_working_set(&mut self, ws: &[Option<(usize, f64)>]) -> bool {
+        let fits = ws.len() == self.fixed.len()
+            && ws.iter().enumerate().all(|(c, f)| match f {
+                None => true,
+                Some((r, sign)) => self.bound_row.get(*r) == Some(&Some((c, *sign))),
+            });
+        if fits {
+            self.fixed.copy_from_slice(ws);
+        }
+        fits
+    }
+
     /// Copy the stage blocks out of the sparse QP Hessian (upper triangle, stage-block-diagonal
     /// by construction of [`crate::Nmpc`]).
     fn stage_blocks(&mut self, p: &CscMatrix<f64>) {
@@ -380,7 +400,7 @@ impl CondensedQp {
         if self.shortcut && self.shortcut_optimum() {
             self.expand(q, a, b, ja, jb);
             return Some(QpOutcome {
-                ok: true,
+                status: QpStatus::Shortcut,
                 iterations: 0,
             });
         }
@@ -390,7 +410,7 @@ impl CondensedQp {
         let out = self
             .backend
             .solve(&self.p.csc, &self.q, &self.a.csc, &self.b, true);
-        if out.ok {
+        if out.ok() {
             self.w.copy_from_slice(&self.backend.x);
             self.wy.copy_from_slice(&self.backend.y);
             self.expand(q, a, b, ja, jb);

@@ -27,8 +27,9 @@ pub mod sqp;
 pub use batch::{solve_batch, BatchReference};
 pub use error::{NmpcError, Result};
 pub use estimator::DisturbanceEstimator;
+pub use qp::QpStatus;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
     SqpMode, MAX_CONDENSED_HORIZON,
 };
-pub use sqp::{Nmpc, NmpcSolution, ReferenceWindow, SolveStatus};
+pub use sqp::{Nmpc, NmpcSolution, NmpcState, ReferenceWindow, SolveStatus};

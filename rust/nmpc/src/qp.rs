@@ -10,6 +10,8 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use quadnmpc_plant::{NU, NX};
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{NmpcError, Result};
 use crate::settings::{NmpcSettings, QpSettings};
 
@@ -169,11 +171,134 @@ impl PatternMatrix {
     }
 }
 
+/// How one QP of an SQP iteration ended: Clarabel's own [`SolverStatus`] when Clarabel ran,
+/// else which other path answered or why none could. Names (as shown in Python) come from
+/// [`QpStatus::name`] only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpStatus {
+    /// Answered by the condensed shortcut ([`crate::QpSettings::unconstrained_shortcut`]): the
+    /// QP's exact optimum, without Clarabel.
+    Shortcut,
+    /// Clarabel ran and ended with this status.
+    Clarabel(SolverStatus),
+    /// Clarabel reported a solution that is not finite (with this status).
+    NonFiniteSolution(SolverStatus),
+    /// Clarabel rejected the QP data at setup.
+    SetupFailed,
+    /// Failure injected by [`crate::QpSettings::fail_at_iteration`] (testing hook).
+    Injected,
+}
+
+impl QpStatus {
+    /// The QP produced a usable (finite) solution.
+    pub fn is_ok(&self) -> bool {
+        matches!(
+            self,
+            Self::Shortcut | Self::Clarabel(SolverStatus::Solved | SolverStatus::AlmostSolved)
+        )
+    }
+
+    /// Lower-case name: `"shortcut"`, Clarabel's status in snake case (`"solved"`,
+    /// `"almost_solved"`, `"max_iterations"`, …), `"non_finite_solution"`, `"setup_failed"`
+    /// or `"injected_failure"`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Shortcut => "shortcut",
+            Self::Clarabel(s) => clarabel_name(*s),
+            Self::NonFiniteSolution(_) => "non_finite_solution",
+            Self::SetupFailed => "setup_failed",
+            Self::Injected => "injected_failure",
+        }
+    }
+
+    /// Every name [`QpStatus::name`] can return.
+    pub const NAMES: [&'static str; 16] = [
+        "shortcut",
+        "unsolved",
+        "solved",
+        "primal_infeasible",
+        "dual_infeasible",
+        "almost_solved",
+        "almost_primal_infeasible",
+        "almost_dual_infeasible",
+        "max_iterations",
+        "max_time",
+        "numerical_error",
+        "insufficient_progress",
+        "callback_terminated",
+        "non_finite_solution",
+        "setup_failed",
+        "injected_failure",
+    ];
+}
+
+fn clarabel_name(s: SolverStatus) -> &'static str {
+    match s {
+        SolverStatus::Unsolved => "unsolved",
+        SolverStatus::Solved => "solved",
+        SolverStatus::PrimalInfeasible => "primal_infeasible",
+        SolverStatus::DualInfeasible => "dual_infeasible",
+        SolverStatus::AlmostSolved => "almost_solved",
+        SolverStatus::AlmostPrimalInfeasible => "almost_primal_infeasible",
+        SolverStatus::AlmostDualInfeasible => "almost_dual_infeasible",
+        SolverStatus::MaxIterations => "max_iterations",
+        SolverStatus::MaxTime => "max_time",
+        SolverStatus::NumericalError => "numerical_error",
+        SolverStatus::InsufficientProgress => "insufficient_progress",
+        SolverStatus::CallbackTerminated => "callback_terminated",
+    }
+}
+
+impl Serialize for QpStatus {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for QpStatus {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        let clarabel = [
+            SolverStatus::Unsolved,
+            SolverStatus::Solved,
+            SolverStatus::PrimalInfeasible,
+            SolverStatus::DualInfeasible,
+            SolverStatus::AlmostSolved,
+            SolverStatus::AlmostPrimalInfeasible,
+            SolverStatus::AlmostDualInfeasible,
+            SolverStatus::MaxIterations,
+            SolverStatus::MaxTime,
+            SolverStatus::NumericalError,
+            SolverStatus::InsufficientProgress,
+            SolverStatus::CallbackTerminated,
+        ];
+        match name.as_str() {
+            "shortcut" => Ok(Self::Shortcut),
+            // (The status behind a non-finite solution is not kept in the name.)
+            "non_finite_solution" => Ok(Self::NonFiniteSolution(SolverStatus::Solved)),
+            "setup_failed" => Ok(Self::SetupFailed),
+            "injected_failure" => Ok(Self::Injected),
+            other => clarabel
+                .into_iter()
+                .find(|s| clarabel_name(*s) == other)
+                .map(Self::Clarabel)
+                .ok_or_else(|| serde::de::Error::custom(format!("unknown QP status `{other}`"))),
+        }
+    }
+}
+
 /// Outcome of one QP solve.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct QpOutcome {
-    pub ok: bool,
+    pub status: QpStatus,
     pub iterations: u32,
+}
+
+impl QpOutcome {
+    /// The QP produced a usable solution.
+    pub fn ok(&self) -> bool {
+        self.status.is_ok()
+    }
 }
 
 /// Clarabel wrapper that keeps one solver alive across QPs when allowed.
@@ -254,7 +379,7 @@ impl QpBackend {
                 Err(_) => {
                     self.solver = None;
                     return QpOutcome {
-                        ok: false,
+                        status: QpStatus::SetupFailed,
                         iterations: 0,
                     };
                 }
@@ -262,23 +387,23 @@ impl QpBackend {
         }
         let Some(solver) = self.solver.as_mut() else {
             return QpOutcome {
-                ok: false,
+                status: QpStatus::SetupFailed,
                 iterations: 0,
             };
         };
         solver.solve();
         let sol = &solver.solution;
-        let ok = matches!(
-            sol.status,
-            SolverStatus::Solved | SolverStatus::AlmostSolved
-        ) && sol.x.iter().all(|v| v.is_finite())
-            && sol.z.iter().all(|v| v.is_finite());
-        if ok {
+        let finite = sol.x.iter().all(|v| v.is_finite()) && sol.z.iter().all(|v| v.is_finite());
+        let status = match QpStatus::Clarabel(sol.status) {
+            s if s.is_ok() && !finite => QpStatus::NonFiniteSolution(sol.status),
+            s => s,
+        };
+        if status.is_ok() {
             self.x.copy_from_slice(&sol.x);
             self.y.copy_from_slice(&sol.z);
         }
         QpOutcome {
-            ok,
+            status,
             iterations: sol.iterations,
         }
     }

@@ -87,6 +87,10 @@ pub struct QpSettings {
     /// `rust/nmpc/ABLATION.md`: 3–13× faster per step; on the seed's tasks almost no QP has an
     /// active bound). Skipped for horizons above [`MAX_CONDENSED_HORIZON`].
     pub unconstrained_shortcut: bool,
+    /// Testing hook: the QP of this SQP iteration (0-based, counted in every solve) fails
+    /// without being solved, as a Clarabel failure would (status
+    /// [`crate::QpStatus::Injected`]) [-]. Default None (off).
+    pub fail_at_iteration: Option<u32>,
 }
 
 impl Default for QpSettings {
@@ -101,6 +105,7 @@ impl Default for QpSettings {
             reuse_solver: true,
             condensing: false,
             unconstrained_shortcut: true,
+            fail_at_iteration: None,
         }
     }
 }

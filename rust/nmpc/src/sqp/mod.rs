@@ -1,0 +1,228 @@
+//! The NMPC controller: the seed's OCP solved by SQP (exact or Gauss–Newton Hessian, multiple
+//! shooting, Clarabel).
+//!
+//! # The OCP
+//!
+//! `min Σ_{i=1..N} ‖X(i) − X_r(i)‖²_{Q_i} + Σ_{j=0..N−1} ‖U(j) − U_ref‖²_R + slack penalties`
+//! s.t. `X(i+1) = f(X(i), U(i), ŵ)`, `X(0) = X_measured`, `U_min ≤ U(i) ≤ U_max`, and the
+//! optional soft constraints of [`crate::SoftConstraints`]. `f` is one step of length T of the
+//! chosen integrator (with substeps), `ŵ` the disturbance estimate (zero unless offset-free
+//! tracking is on), `Q_N = terminal_scale·Q`.
+//!
+//! # One SQP iteration
+//!
+//! 1. Linearise `f` at the iterate with the plant crate's analytic Jacobians
+//!    ([`quadnmpc_plant::step_substeps_jacobians`]);
+//! 2. check the scaled KKT residual with the current multipliers (stop if `≤ tol_kkt`);
+//! 3. solve the QP in the absolute variables. With [`HessianApprox::GaussNewton`] its Hessian is
+//!    the constant cost Hessian (only `A`, `b` and — once per solve — `q` change); with
+//!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (forward
+//!    differences of the analytic Jacobians, on the entries where the model is nonlinear),
+//!    convexified by clipping negative eigenvalues, and `q` the matching correction;
+//!    With [`NmpcSettings::qp_input_step_max`] the QP's input bounds are intersected with a box
+//!    `|U − Ū| ≤ r` around the iterate when the solve starts from the shifted previous plan
+//!    (Clarabel's iteration count grows with the distance to far-away bounds); the KKT test uses
+//!    the true bounds. The QP is first tried by the shortcut of
+//!    [`crate::QpSettings::unconstrained_shortcut`] (condensed, Cholesky solves with a verified
+//!    working set of input bounds — the exact optimum whenever it settles), else solved by
+//!    Clarabel;
+//! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
+//!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
+//!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;
+//! 5. stop if `‖α Δz‖∞ ≤ tol_step`.
+//!
+//! # Files
+//!
+//! | file | responsibility |
+//! |---|---|
+//! | [`solution`] | [`SolveStatus`], [`NmpcSolution`], [`ReferenceWindow`] |
+//! | `structure` | layout and sparsity patterns fixed at setup |
+//! | `subproblem` | the QP's data and its dispatch to the shortcut / Clarabel |
+//! | `linearize` | the model along the plan and its Jacobians in the defect rows |
+//! | `hessian` | Gauss–Newton and exact (convexified) Hessians |
+//! | `cost` | reference window, linear cost, `J` |
+//! | `merit` | ℓ1 merit, line search, KKT residual |
+//! | `warm` | cold / warm start, fallback |
+//! | `state` | the controller's state across calls, as a serde value ([`NmpcState`]) |
+//! | `solve` | construction and the outer SQP loop |
+
+mod cost;
+mod hessian;
+mod linearize;
+mod merit;
+pub mod solution;
+mod solve;
+mod state;
+mod structure;
+mod subproblem;
+#[cfg(test)]
+mod tests;
+mod warm;
+
+use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench, NU, NX};
+
+pub use solution::{NmpcSolution, ReferenceWindow, SolveStatus};
+pub use state::NmpcState;
+
+use crate::estimator::DisturbanceEstimator;
+use crate::settings::NmpcSettings;
+use hessian::SolverHessian;
+use structure::Structure;
+use subproblem::{QpData, QpSolvers};
+
+/// Width of one stage block `[X_k, U_k]` of the Lagrangian Hessian.
+const W: usize = NX + NU;
+
+/// The NMPC controller. Holds the preallocated QP, the Clarabel solver, the warm start, the
+/// previous plan (fallback) and the disturbance estimator.
+///
+/// ```
+/// use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow, SolveStatus};
+/// use quadnmpc_plant::{Plant, QuadParams, Reference, State, Wrench};
+/// let plant = Plant::default();
+/// let mut nmpc = Nmpc::new(NmpcSettings::tuned(), QuadParams::default())?;
+/// let reference = Reference::Figure8;
+/// let mut x = State::zeros();
+/// for k in 0..30 {
+///     let t = k as f64 * 0.1;
+///     let sol = nmpc.solve(&x, t, ReferenceWindow::Trajectory(&reference));
+///     assert!(!sol.fallback);
+///     assert!(sol.u.iter().all(|u| (0.0..=100.0).contains(u)));
+///     x = plant.step(&x, &sol.u, 0.1, &Wrench::ZERO);
+/// }
+/// // After 3 s the vehicle is on the figure-8 to within 5 cm.
+/// let p = reference.sample(3.0).position;
+/// assert!((x.fixed_rows::<3>(0) - p).norm() < 0.05);
+/// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
+/// ```
+pub struct Nmpc {
+    settings: NmpcSettings,
+    params: QuadParams,
+    /// Layout and patterns, fixed at setup.
+    st: Structure,
+    /// The QP's data (values rewritten every iteration on the fixed patterns).
+    qp: QpData,
+    /// The QP solvers and their memory between QPs.
+    solvers: QpSolvers,
+    /// What the `P` last given to a QP solver holds.
+    p_in_solver: SolverHessian,
+    /// The SQP iterate of the current solve.
+    it: Iterate,
+    /// Per-solve scratch data.
+    ws: Workspace,
+    /// What carries over from one call to the next.
+    mem: Memory,
+}
+
+/// The SQP iterate and what it was computed for.
+#[derive(Debug, Clone)]
+struct Iterate {
+    /// Primal iterate `z = [U₀, X₁, …, X_N, slacks]`.
+    z: Vec<f64>,
+    /// Multipliers of the QP rows (defects, then inequalities).
+    y: Vec<f64>,
+    /// Measured state `X(k)` of this call.
+    x0: State,
+    /// Wrench fed to the prediction model in this call.
+    wrench: Wrench,
+}
+
+/// Scratch data of one solve (overwritten before being read).
+#[derive(Debug, Clone)]
+struct Workspace {
+    /// QP step `Δz` and the line search's trial point.
+    dz: Vec<f64>,
+    ztrial: Vec<f64>,
+    work: Vec<f64>,
+    work2: Vec<f64>,
+    /// Jacobians `∂f/∂X`, `∂f/∂U` of each stage at the iterate.
+    ja: Vec<StateJacobian>,
+    jb: Vec<InputJacobian>,
+    /// State and input references of the stages.
+    xref: Vec<State>,
+    urefs: Vec<Input>,
+}
+
+/// Memory across calls.
+#[derive(Debug, Clone)]
+struct Memory {
+    /// Previous accepted plan (z and duals) and its time [s].
+    plan_z: Vec<f64>,
+    plan_y: Vec<f64>,
+    plan_t: Option<f64>,
+    /// Last (t, x, u) returned, for the estimator.
+    last_applied: Option<(f64, State, Input)>,
+    /// Input applied last (`U(−1)` of the rate limit).
+    u_prev_applied: Input,
+    estimator: DisturbanceEstimator,
+    last: Option<NmpcSolution>,
+}
+
+impl std::fmt::Debug for Nmpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Nmpc")
+            .field("settings", &self.settings)
+            .field("params", &self.params)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Nmpc {
+    /// The settings.
+    pub fn settings(&self) -> &NmpcSettings {
+        &self.settings
+    }
+
+    /// The model parameters.
+    pub fn params(&self) -> &QuadParams {
+        &self.params
+    }
+
+    /// Horizon N.
+    pub fn horizon(&self) -> usize {
+        self.st.lay.n
+    }
+
+    /// Number of QP variables and constraint rows `(n, m)`.
+    pub fn qp_dimensions(&self) -> (usize, usize) {
+        (self.st.lay.nz, self.st.lay.m())
+    }
+
+    /// Forget the warm start, the previous plan, the disturbance estimate and the last solution.
+    pub fn reset(&mut self) {
+        self.mem.plan_t = None;
+        self.mem.last_applied = None;
+        self.mem.last = None;
+        self.mem.estimator.reset();
+        self.it.wrench = Wrench::ZERO;
+        self.mem.u_prev_applied = self.st.hover;
+        self.it.y.iter_mut().for_each(|v| *v = 0.0);
+        self.solvers.reset();
+    }
+
+    /// Current disturbance estimate fed to the prediction model (zero if offset-free is off).
+    pub fn disturbance_estimate(&self) -> Wrench {
+        self.mem.estimator.estimate()
+    }
+
+    /// Overwrite the disturbance estimate fed to the prediction model (e.g. from an external
+    /// observer). With the estimator disabled this wrench is used as given until changed or
+    /// [`Nmpc::reset`]; with it enabled it is the starting point of the next update.
+    pub fn set_disturbance_estimate(&mut self, w: Wrench) {
+        self.mem.estimator.set_estimate(w);
+    }
+
+    /// Declare the input that was actually applied after the last solve (if it differs from the
+    /// returned one, e.g. after external saturation); used by the estimator and the rate limit.
+    pub fn set_applied_input(&mut self, u: &Input) {
+        if let Some((_, _, ua)) = self.mem.last_applied.as_mut() {
+            *ua = *u;
+        }
+        self.mem.u_prev_applied = *u;
+    }
+
+    /// The last solution, if any.
+    pub fn last_solution(&self) -> Option<&NmpcSolution> {
+        self.mem.last.as_ref()
+    }
+}

@@ -1,0 +1,387 @@
+//! Building the controller and the outer SQP loop that ties the pieces together:
+//! linearise → KKT test → Hessian → QP → line search → step.
+
+use std::time::Instant;
+
+use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench};
+
+use super::hessian::SolverHessian;
+use super::merit::Decrease;
+use super::structure::Structure;
+use super::subproblem::{
+    HessianValues, InputBounds, LinearTerm, QpData, QpRequest, QpSolvers, Route,
+};
+use super::warm::{FallbackInfo, Start};
+use super::{Iterate, Memory, Nmpc, NmpcSolution, ReferenceWindow, SolveStatus, Workspace};
+use crate::error::{NmpcError, Result};
+use crate::estimator::DisturbanceEstimator;
+use crate::qp::QpStatus;
+use crate::settings::{HessianApprox, NmpcSettings, SqpMode};
+
+impl Nmpc {
+    /// Build the controller: validates `settings` and `params`, fixes the QP sparsity pattern
+    /// (structural nonzeros of the integrator's Jacobians, probed at random points) and sets up
+    /// the Clarabel solver.
+    pub fn new(settings: NmpcSettings, params: QuadParams) -> Result<Self> {
+        settings.validate()?;
+        params.validate()?;
+        let (st, init) = Structure::new(&settings, &params);
+        let lay = &st.lay;
+        let (n, nz, m) = (lay.n, lay.nz, lay.m());
+        let solvers = QpSolvers::new(&settings, lay, &init.a);
+        let mut nmpc = Self {
+            qp: QpData {
+                p: init.p,
+                a: init.a,
+                b: init.b,
+                q: vec![0.0; nz],
+                q_qp: vec![0.0; nz],
+                b_qp: vec![0.0; m],
+                cost_const: 0.0,
+                q_norm: 0.0,
+            },
+            solvers,
+            p_in_solver: SolverHessian::CostOnly,
+            it: Iterate {
+                z: vec![0.0; nz],
+                y: vec![0.0; m],
+                x0: State::zeros(),
+                wrench: Wrench::ZERO,
+            },
+            ws: Workspace {
+                dz: vec![0.0; nz],
+                ztrial: vec![0.0; nz],
+                work: vec![0.0; m.max(nz)],
+                work2: vec![0.0; m.max(nz)],
+                ja: vec![StateJacobian::zeros(); n],
+                jb: vec![InputJacobian::zeros(); n],
+                xref: vec![State::zeros(); n],
+                urefs: vec![Input::zeros(); n],
+            },
+            mem: Memory {
+                plan_z: vec![0.0; nz],
+                plan_y: vec![0.0; m],
+                plan_t: None,
+                last_applied: None,
+                u_prev_applied: st.hover,
+                estimator: DisturbanceEstimator::new(settings.estimator.clone()),
+                last: None,
+            },
+            st,
+            settings,
+            params,
+        };
+        // Set up the solver once on hover data so that construction errors surface here
+        // (through Clarabel, so that its setup happens here and not in the first solve).
+        nmpc.cold_start();
+        nmpc.linearize();
+        let out = nmpc.solvers.solve(
+            &nmpc.qp,
+            &nmpc.ws.ja,
+            &nmpc.ws.jb,
+            QpRequest {
+                linear: LinearTerm::Cost,
+                bounds: InputBounds::True,
+                hessian: HessianValues::Unchanged,
+                route: Route::ClarabelOnly,
+                iteration: 0,
+            },
+        );
+        if !out.ok() && out.iterations == 0 {
+            return Err(NmpcError::QpSetup(
+                "Clarabel rejected the initial QP".to_string(),
+            ));
+        }
+        nmpc.reset();
+        Ok(nmpc)
+    }
+
+    /// Solve the OCP for the measured `state` at time `t` [s] and return the input to apply.
+    ///
+    /// Never panics and never returns a non-finite or out-of-bounds input: on any failure the
+    /// solution is a flagged fallback (see [`SolveStatus`]). If offset-free tracking is enabled,
+    /// the estimator is first updated assuming the input returned by the previous call was held
+    /// since then (override with [`Nmpc::set_applied_input`]).
+    pub fn solve(&mut self, state: &State, t: f64, reference: ReferenceWindow<'_>) -> NmpcSolution {
+        self.solve_interruptible(state, t, reference, &mut || false)
+    }
+
+    /// [`Nmpc::solve`], calling `interrupt` between SQP iterations (before each iteration after
+    /// the first): when it returns `true` the solve stops with [`SolveStatus::Interrupted`] and
+    /// the last accepted iterate, which is stored as the plan of a normal solve. The callback
+    /// does not change the numbers: a solve that is never interrupted is bit for bit the one of
+    /// [`Nmpc::solve`].
+    ///
+    /// ```
+    /// use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow, SolveStatus};
+    /// use quadnmpc_plant::{QuadParams, Reference, State};
+    /// let mut nmpc = Nmpc::new(NmpcSettings::paper(), QuadParams::default())?;
+    /// let r = Reference::Figure8;
+    /// let sol = nmpc.solve_interruptible(&State::zeros(), 0.0, (&r).into(), &mut || true);
+    /// assert_eq!(sol.status, SolveStatus::Interrupted);
+    /// assert_eq!(sol.sqp_iterations, 1);
+    /// assert!(!sol.fallback);
+    /// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
+    /// ```
+    pub fn solve_interruptible(
+        &mut self,
+        state: &State,
+        t: f64,
+        reference: ReferenceWindow<'_>,
+        interrupt: &mut dyn FnMut() -> bool,
+    ) -> NmpcSolution {
+        let start = Instant::now();
+        let rejected = FallbackInfo {
+            status: SolveStatus::NonFiniteData,
+            qp_iterations: 0,
+            qp_status: None,
+        };
+        self.it.x0 = *state;
+        if !(state.iter().all(|v| v.is_finite()) && t.is_finite()) {
+            let sol = self.fallback(t, rejected, start);
+            self.finish_rejected(&sol);
+            return sol;
+        }
+        self.update_estimate(state, t);
+        // With the estimator off this is the externally set wrench (zero unless
+        // `set_disturbance_estimate` was called).
+        self.it.wrench = self.mem.estimator.estimate();
+        if !self.set_reference(t, &reference) {
+            let sol = self.fallback(t, rejected, start);
+            self.finish_rejected(&sol);
+            return sol;
+        }
+        self.set_linear_cost();
+        let started = self.initial_guess(t);
+        let warm = started == Start::Warm;
+
+        let rti =
+            self.settings.mode == SqpMode::Rti && (warm || !self.settings.rti_converge_cold_start);
+        let max_it = if rti {
+            1
+        } else {
+            self.settings.max_sqp_iterations
+        };
+        let mut status = SolveStatus::MaxIterations;
+        let mut sqp_iters = 0u32;
+        let mut qp_iters = 0u32;
+        let mut qp_status = None;
+        let mut mu = 0.0f64;
+        let mut kkt = f64::NAN;
+        let mut linearized = false;
+        // The last accepted step failed the Armijo test (and nothing verified the iterate since).
+        let mut unverified = false;
+        // Exact Hessian only from a warm start, and only until the KKT residual stops
+        // contracting (ratio > 1/2 from the third iteration on): far from a solution the
+        // convexified model is poor (cold starts with it: 1820 instead of 2330 paper labels/s in
+        // `solve_batch`, ABLATION.md), so Gauss–Newton is used there.
+        let has_curvature = !self.st.nl.is_empty();
+        let mut hessian = if has_curvature && warm {
+            HessianApprox::Exact
+        } else {
+            HessianApprox::GaussNewton
+        };
+        if hessian == HessianApprox::GaussNewton && has_curvature {
+            // `P` may still hold the previous solve's exact-Hessian blocks.
+            self.gauss_newton_hessian();
+        }
+        let mut prev_kkt = f64::INFINITY;
+        for it in 0..max_it {
+            if it > 0 && interrupt() {
+                status = SolveStatus::Interrupted;
+                break;
+            }
+            self.linearize();
+            linearized = true;
+            kkt = self.kkt();
+            if hessian == HessianApprox::Exact && it >= 2 && kkt > 0.5 * prev_kkt {
+                hessian = HessianApprox::GaussNewton;
+                self.gauss_newton_hessian();
+            }
+            prev_kkt = kkt;
+            if !rti && kkt <= self.settings.tol_kkt {
+                status = SolveStatus::Converged;
+                unverified = false;
+                break;
+            }
+            let exact = hessian == HessianApprox::Exact;
+            if exact {
+                self.exact_hessian();
+            }
+            // Only around a warm start: from hover the first steps are large.
+            let trust = self.settings.qp_input_step_max.filter(|_| warm);
+            if let Some(r) = trust {
+                self.qp.input_trust_region(&self.st.lay, &self.it.z, r);
+            }
+            let p_changed = exact || self.p_in_solver == SolverHessian::WithCurvature;
+            let out = self.solvers.solve(
+                &self.qp,
+                &self.ws.ja,
+                &self.ws.jb,
+                QpRequest {
+                    linear: if exact {
+                        LinearTerm::CurvatureCorrected
+                    } else {
+                        LinearTerm::Cost
+                    },
+                    bounds: if trust.is_some() {
+                        InputBounds::TrustRegion
+                    } else {
+                        InputBounds::True
+                    },
+                    hessian: if p_changed {
+                        HessianValues::Changed
+                    } else {
+                        HessianValues::Unchanged
+                    },
+                    route: Route::ShortcutFirst,
+                    iteration: it,
+                },
+            );
+            self.p_in_solver = if exact {
+                SolverHessian::WithCurvature
+            } else {
+                SolverHessian::CostOnly
+            };
+            qp_iters += out.iterations;
+            qp_status = Some(out.status);
+            if !out.ok() {
+                if it == 0 {
+                    let info = FallbackInfo {
+                        status: SolveStatus::QpFailure,
+                        qp_iterations: qp_iters,
+                        qp_status,
+                    };
+                    let sol = self.fallback(t, info, start);
+                    self.finish_fallback(t, &sol);
+                    return sol;
+                }
+                status = SolveStatus::QpFailure;
+                linearized = true;
+                break;
+            }
+            sqp_iters += 1;
+            let (qx, qy) = self.solvers.solution();
+            for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
+                *d = x - z;
+            }
+            let ymax = qy[..self.st.lay.meq]
+                .iter()
+                .fold(0.0f64, |a, v| a.max(v.abs()));
+            mu = mu.max(1.1 * ymax + 1e-6);
+            let (alpha, decrease) = if rti || !self.settings.line_search {
+                (1.0, Decrease::Accepted)
+            } else {
+                let s = self.line_search(mu);
+                (s.alpha, s.decrease)
+            };
+            unverified = decrease == Decrease::Insufficient;
+            let mut step = 0.0f64;
+            for i in 0..self.st.lay.nz {
+                let d = alpha * self.ws.dz[i];
+                self.it.z[i] += d;
+                step = step.max(d.abs());
+            }
+            let (_, qy) = self.solvers.solution();
+            for (y, qy) in self.it.y.iter_mut().zip(qy) {
+                *y += alpha * (qy - *y);
+            }
+            linearized = false;
+            if rti {
+                status = SolveStatus::RtiStep;
+                break;
+            }
+            if step <= self.settings.tol_step {
+                status = SolveStatus::Converged;
+                break;
+            }
+        }
+        if !linearized && !rti && status != SolveStatus::Converged {
+            // Evaluate the KKT residual of the final iterate (max-iterations case).
+            self.linearize();
+            kkt = self.kkt();
+        }
+        if unverified && matches!(status, SolveStatus::Converged | SolveStatus::MaxIterations) {
+            status = SolveStatus::InsufficientDecrease;
+        }
+        self.finish(
+            t,
+            state,
+            start,
+            status,
+            (sqp_iters, qp_iters, qp_status),
+            kkt,
+        )
+    }
+
+    /// Offset-free: update the disturbance estimate from the last step's prediction error.
+    fn update_estimate(&mut self, state: &State, t: f64) {
+        if !self.settings.estimator.enabled {
+            return;
+        }
+        if let Some((tp, xp, up)) = self.mem.last_applied {
+            let h = t - tp;
+            if h > 0.0 && h <= 5.0 * self.settings.dt {
+                let sub = ((self.settings.substeps as f64) * h / self.settings.dt)
+                    .ceil()
+                    .max(1.0) as usize;
+                self.mem.estimator.update(
+                    &self.params,
+                    self.settings.integrator,
+                    sub,
+                    &xp,
+                    &up,
+                    state,
+                    h,
+                );
+            }
+        }
+    }
+
+    /// The solution of the final iterate (a fallback if it is not finite), stored as the plan.
+    fn finish(
+        &mut self,
+        t: f64,
+        state: &State,
+        start: Instant,
+        status: SolveStatus,
+        (sqp_iters, qp_iters, qp_status): (u32, u32, Option<QpStatus>),
+        kkt: f64,
+    ) -> NmpcSolution {
+        let n = self.st.lay.n;
+        if !self.it.z.iter().all(|v| v.is_finite()) {
+            let info = FallbackInfo {
+                status: SolveStatus::QpFailure,
+                qp_iterations: qp_iters,
+                qp_status,
+            };
+            let sol = self.fallback(t, info, start);
+            self.finish_fallback(t, &sol);
+            return sol;
+        }
+        let x_pred: Vec<State> = (0..=n).map(|k| self.xk(&self.it.z, k)).collect();
+        let u_pred: Vec<Input> = (0..n).map(|k| self.uk(&self.it.z, k)).collect();
+        let u = self.safe_input(&u_pred[0]);
+        let sol = NmpcSolution {
+            u,
+            status,
+            sqp_iterations: sqp_iters,
+            qp_iterations: qp_iters,
+            qp_status,
+            solve_time_s: start.elapsed().as_secs_f64(),
+            kkt_residual: kkt,
+            cost: self.cost(&self.it.z),
+            x_pred,
+            u_pred,
+            fallback: false,
+            disturbance: self.it.wrench,
+        };
+        self.mem.plan_z.copy_from_slice(&self.it.z);
+        self.mem.plan_y.copy_from_slice(&self.it.y);
+        self.mem.plan_t = Some(t);
+        self.mem.last_applied = Some((t, *state, u));
+        self.mem.u_prev_applied = u;
+        self.mem.last = Some(sol.clone());
+        sol
+    }
+}

@@ -1,0 +1,139 @@
+//! The controller's state across calls as a plain serde value ([`NmpcState`]), so that a
+//! controller can be saved and restored (Python's `pickle` and `copy.deepcopy`) and the copy
+//! solves bit for bit as the original would.
+//!
+//! What is kept is everything a later solve reads before overwriting it: the configuration,
+//! the stored plan and its multipliers, the estimator's estimate, the last applied input, the
+//! last solution, the wrench of the last call (reported by a fallback), the shortcut's working
+//! set and what the QP solvers hold of `P`. The iterate, the workspace and the QP data are
+//! rewritten at the start of every solve and are rebuilt by [`Nmpc::new`].
+
+use quadnmpc_plant::{Input, QuadParams, State, Wrench};
+use serde::{Deserialize, Serialize};
+
+use super::hessian::SolverHessian;
+use super::{Nmpc, NmpcSolution};
+use crate::error::{NmpcError, Result};
+use crate::settings::NmpcSettings;
+
+/// Format version of [`NmpcState`].
+const VERSION: u32 = 1;
+
+/// A snapshot of an [`Nmpc`]: configuration and memory across calls (see the module docs).
+///
+/// ```
+/// use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow};
+/// use quadnmpc_plant::{QuadParams, Reference, State};
+/// let r = Reference::Figure8;
+/// let mut a = Nmpc::new(NmpcSettings::tuned(), QuadParams::default())?;
+/// a.solve(&State::zeros(), 0.0, (&r).into());
+/// let json = serde_json::to_string(&a.state()).unwrap();
+/// let mut b = Nmpc::from_state(serde_json::from_str(&json).unwrap())?;
+/// let (sa, sb) = (a.solve(&State::zeros(), 0.1, (&r).into()), b.solve(&State::zeros(), 0.1, (&r).into()));
+/// assert_eq!(sa.u, sb.u); // bit for bit
+/// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NmpcState {
+    version: u32,
+    settings: NmpcSettings,
+    params: QuadParams,
+    plan_z: Vec<f64>,
+    plan_y: Vec<f64>,
+    plan_t: Option<f64>,
+    last_applied: Option<(f64, State, Input)>,
+    u_prev_applied: Input,
+    estimate: Wrench,
+    last: Option<NmpcSolution>,
+    wrench: Wrench,
+    p_in_solver: SolverHessian,
+    p_stale: bool,
+    working_set: Option<Vec<Option<(usize, f64)>>>,
+}
+
+impl NmpcState {
+    /// The settings of the saved controller.
+    pub fn settings(&self) -> &NmpcSettings {
+        &self.settings
+    }
+}
+
+impl Nmpc {
+    /// Snapshot of the configuration and of the memory across calls.
+    pub fn state(&self) -> NmpcState {
+        NmpcState {
+            version: VERSION,
+            settings: self.settings.clone(),
+            params: self.params,
+            plan_z: self.mem.plan_z.clone(),
+            plan_y: self.mem.plan_y.clone(),
+            plan_t: self.mem.plan_t,
+            last_applied: self.mem.last_applied,
+            u_prev_applied: self.mem.u_prev_applied,
+            estimate: self.mem.estimator.estimate(),
+            last: self.mem.last.clone(),
+            wrench: self.it.wrench,
+            p_in_solver: self.p_in_solver,
+            p_stale: self.solvers.p_stale,
+            working_set: self
+                .solvers
+                .condensed
+                .as_ref()
+                .map(|c| c.working_set().to_vec()),
+        }
+    }
+
+    /// A controller in the state `s` (built with [`Nmpc::new`], then given the saved memory).
+    ///
+    /// Errors: invalid settings or parameters, or a state whose sizes do not fit its own
+    /// settings ([`NmpcError::Shape`]).
+    pub fn from_state(s: NmpcState) -> Result<Self> {
+        let shape = |name: &'static str, expected: usize, got: usize| NmpcError::Shape {
+            name,
+            expected: format!("{expected} values"),
+            got: format!("{got} values"),
+        };
+        if s.version != VERSION {
+            return Err(NmpcError::InvalidSetting {
+                name: "state.version",
+                value: s.version as f64,
+                reason: "unsupported state version (expected 1)",
+            });
+        }
+        let mut c = Self::new(s.settings, s.params)?;
+        let (nz, m, n) = (c.st.lay.nz, c.st.lay.m(), c.st.lay.n);
+        if s.plan_z.len() != nz {
+            return Err(shape("state.plan_z", nz, s.plan_z.len()));
+        }
+        if s.plan_y.len() != m {
+            return Err(shape("state.plan_y", m, s.plan_y.len()));
+        }
+        if let Some(last) = &s.last {
+            if last.u_pred.len() != n || last.x_pred.len() != n + 1 {
+                return Err(shape("state.last.u_pred", n, last.u_pred.len()));
+            }
+        }
+        match (c.solvers.condensed.as_mut(), &s.working_set) {
+            (Some(cq), Some(ws)) => {
+                if !cq.set_working_set(ws) {
+                    return Err(shape("state.working_set", cq.working_set().len(), ws.len()));
+                }
+            }
+            (None, None) => {}
+            (Some(cq), None) => return Err(shape("state.working_set", cq.working_set().len(), 0)),
+            (None, Some(ws)) => return Err(shape("state.working_set", 0, ws.len())),
+        }
+        c.mem.plan_z = s.plan_z;
+        c.mem.plan_y = s.plan_y;
+        c.mem.plan_t = s.plan_t;
+        c.mem.last_applied = s.last_applied;
+        c.mem.u_prev_applied = s.u_prev_applied;
+        c.mem.estimator.set_estimate(s.estimate);
+        c.mem.last = s.last;
+        c.it.wrench = s.wrench;
+        c.p_in_solver = s.p_in_solver;
+        c.solvers.p_stale = s.p_stale;
+        Ok(c)
+    }
+}

@@ -1,0 +1,195 @@
+//! The QP of one SQP iteration: its data (values rewritten on the fixed patterns of
+//! [`super::structure`]) and the dispatch to the solvers — the condensed shortcut, else Clarabel
+//! on the condensed or the sparse QP.
+
+use quadnmpc_plant::{InputJacobian, StateJacobian, NU};
+
+use crate::condense::CondensedQp;
+use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus};
+use crate::settings::NmpcSettings;
+
+/// The QP's data: `min ½zᵀPz + q_·ᵀz s.t. Az + s = b_·` (see [`crate::qp`]).
+pub(super) struct QpData {
+    /// QP Hessian (upper triangle): the diagonal cost Hessian, plus the convexified stage blocks
+    /// of the constraint curvature with [`crate::HessianApprox::Exact`].
+    pub p: PatternMatrix,
+    /// Constraint matrix (defect rows rewritten by each linearisation).
+    pub a: PatternMatrix,
+    /// Right-hand side with the true input bounds.
+    pub b: Vec<f64>,
+    /// Linear cost term of the OCP.
+    pub q: Vec<f64>,
+    /// Linear term with the exact Hessian's curvature correction (`q − (P − diag) z`).
+    pub q_qp: Vec<f64>,
+    /// Right-hand side with the input bounds tightened to the trust region.
+    pub b_qp: Vec<f64>,
+    /// Constant term of the OCP cost (so that `½zᵀPz + qᵀz + cost_const = J`).
+    pub cost_const: f64,
+    /// `‖q‖∞`, the scale of the KKT residual.
+    pub q_norm: f64,
+}
+
+impl QpData {
+    /// `b_qp` = `b` with the input bound rows tightened to `|U − Ū| ≤ r` around the inputs `Ū`
+    /// of `z` (a box trust region; the KKT test and the merit keep the true bounds in `b`).
+    pub fn input_trust_region(&mut self, lay: &Layout, z: &[f64], r: f64) {
+        self.b_qp.copy_from_slice(&self.b);
+        let rb = lay.meq;
+        for k in 0..lay.n {
+            let ou = lay.u(k);
+            for j in 0..NU {
+                let (upper, lower) = (rb + 2 * NU * k + j, rb + 2 * NU * k + NU + j);
+                let u = z[ou + j];
+                self.b_qp[upper] = self.b[upper].min(u + r);
+                self.b_qp[lower] = self.b[lower].min(r - u);
+            }
+        }
+    }
+}
+
+/// Which linear term the QP uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum LinearTerm {
+    /// The OCP's `q` (Gauss–Newton).
+    Cost,
+    /// `q_qp`, corrected for the exact Hessian's curvature.
+    CurvatureCorrected,
+}
+
+/// Which input bounds the QP uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum InputBounds {
+    /// The true bounds `b`.
+    True,
+    /// The trust region `b_qp`.
+    TrustRegion,
+}
+
+/// Whether the values of `P` changed since the previous QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum HessianValues {
+    Unchanged,
+    Changed,
+}
+
+/// Which solvers may answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Route {
+    /// The shortcut if enabled and applicable, else Clarabel.
+    ShortcutFirst,
+    /// Clarabel only (used once at setup, so that its setup happens there).
+    ClarabelOnly,
+}
+
+/// One QP to solve.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct QpRequest {
+    pub linear: LinearTerm,
+    pub bounds: InputBounds,
+    pub hessian: HessianValues,
+    pub route: Route,
+    /// SQP iteration of the solve this QP belongs to (0-based), for
+    /// [`crate::QpSettings::fail_at_iteration`].
+    pub iteration: u32,
+}
+
+/// Where the last successful QP's primal–dual solution is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum SolutionAt {
+    Sparse,
+    Condensed,
+}
+
+/// The QP solvers and what they remember between QPs.
+pub(super) struct QpSolvers {
+    /// Clarabel on the sparse multiple-shooting QP.
+    pub backend: QpBackend,
+    /// The condensed QP, for [`crate::QpSettings::condensing`] and
+    /// [`crate::QpSettings::unconstrained_shortcut`].
+    pub condensed: Option<CondensedQp>,
+    /// Where the last QP's solution is.
+    pub at: SolutionAt,
+    /// `P` changed since `backend` last saw it (QPs answered by `condensed` in between).
+    pub p_stale: bool,
+    /// Testing hook: [`crate::QpSettings::fail_at_iteration`].
+    fail_at: Option<u32>,
+    /// Give Clarabel the condensed QP.
+    condensing: bool,
+}
+
+impl QpSolvers {
+    pub fn new(settings: &NmpcSettings, lay: &Layout, a: &PatternMatrix) -> Self {
+        // (Condensing stores O(N²) sensitivity blocks and a dense 4N × 4N Hessian: long
+        // horizons keep the sparse QP only.)
+        let condensed = (settings.qp.condensing
+            || (settings.qp.unconstrained_shortcut
+                && settings.horizon <= crate::MAX_CONDENSED_HORIZON))
+            .then(|| CondensedQp::new(&settings.qp, lay, &a.csc));
+        Self {
+            backend: QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz),
+            condensed,
+            at: SolutionAt::Sparse,
+            p_stale: false,
+            fail_at: settings.qp.fail_at_iteration,
+            condensing: settings.qp.condensing,
+        }
+    }
+
+    /// Solve the QP `data` describes with the model Jacobians `ja`, `jb` (for condensing).
+    pub fn solve(
+        &mut self,
+        data: &QpData,
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+        req: QpRequest,
+    ) -> QpOutcome {
+        if self.fail_at == Some(req.iteration) && req.route == Route::ShortcutFirst {
+            return QpOutcome {
+                status: QpStatus::Injected,
+                iterations: 0,
+            };
+        }
+        let q = match req.linear {
+            LinearTerm::Cost => &data.q,
+            LinearTerm::CurvatureCorrected => &data.q_qp,
+        };
+        let b = match req.bounds {
+            InputBounds::True => &data.b,
+            InputBounds::TrustRegion => &data.b_qp,
+        };
+        let p_changed = req.hessian == HessianValues::Changed;
+        if let Some(c) = self.condensed.as_mut() {
+            let shortcut = c.shortcut;
+            if req.route == Route::ClarabelOnly {
+                c.shortcut = false;
+            }
+            let out = c.solve(&data.p.csc, q, &data.a.csc, b, ja, jb, self.condensing);
+            c.shortcut = shortcut;
+            if let Some(out) = out {
+                self.at = SolutionAt::Condensed;
+                // The sparse solver did not see this QP's P.
+                self.p_stale |= p_changed;
+                return out;
+            }
+        }
+        self.at = SolutionAt::Sparse;
+        let p_changed = p_changed || std::mem::take(&mut self.p_stale);
+        self.backend
+            .solve(&data.p.csc, q, &data.a.csc, b, p_changed)
+    }
+
+    /// Primal and dual solution of the last successful QP.
+    pub fn solution(&self) -> (&[f64], &[f64]) {
+        match (&self.condensed, self.at) {
+            (Some(c), SolutionAt::Condensed) => (&c.x, &c.y),
+            _ => (&self.backend.x, &self.backend.y),
+        }
+    }
+
+    /// Forget the shortcut's working set.
+    pub fn reset(&mut self) {
+        if let Some(c) = self.condensed.as_mut() {
+            c.reset();
+        }
+    }
+}
