@@ -34,6 +34,8 @@ def test_bench_writes_json_and_plots(tmp_path):
     assert "figure8-disturbed" in out.stdout and "0.048" in out.stdout
     data = json.loads((tmp_path / "bench.json").read_text())
     records = data["records"]
+    assert "climbing" in data["scenarios"]["spiral"]
+    assert "5 N step along +x at 15 s" in data["scenarios"]["figure8-disturbed"]
     assert {(r["controller"], r["scenario"]) for r in records} == {
         (c, s)
         for c in ("nmpc-paper", "nmpc-tuned", "pid")
