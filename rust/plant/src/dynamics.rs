@@ -14,6 +14,17 @@
 //!
 //! Thrust and moments (seed):
 //! `F_z = α ΣU`, `M_x = Lα(U₄ − U₂)`, `M_y = Lα(U₁ − U₃)`, `M_z = β(U₁ − U₂ + U₃ − U₄)`.
+//!
+//! # One kernel
+//!
+//! The right-hand side is written once, generic over [`Real`]: [`dynamics`] runs it on `f64`
+//! with `std`'s `sin`/`cos`, and the lane-parallel integrator of [`crate::simd`] (behind
+//! [`Plant::step`](crate::Plant::step) and [`Plant::step_batch`](crate::Plant::step_batch)) runs
+//! the same operations, in the same order, on `wide::f64x4` / `f64x2` lanes with the sines and
+//! cosines it maintains itself. The thrust and moments, the thrust direction and the six
+//! second-order equations exist nowhere else in the crate.
+
+use std::ops::{Add, Div, Mul, Sub};
 
 use nalgebra::{SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
@@ -132,13 +143,7 @@ impl Wrench {
 /// ```
 #[inline]
 pub fn thrust_and_moments(p: &QuadParams, u: &Input) -> [f64; 4] {
-    let a = p.thrust_coeff;
-    [
-        a * (u[0] + u[1] + u[2] + u[3]),
-        p.arm_length * a * (u[3] - u[1]),
-        p.arm_length * a * (u[0] - u[2]),
-        p.drag_coeff * (u[0] - u[1] + u[2] - u[3]),
-    ]
+    Coeffs::new(p).thrust_and_moments(&[u[0], u[1], u[2], u[3]])
 }
 
 /// Inverse of [`thrust_and_moments`]: the input that produces thrust `F_z` [N] and body moments
@@ -170,15 +175,172 @@ pub fn mix(p: &QuadParams, thrust: f64, mx: f64, my: f64, mz: f64) -> Input {
     Input::new(t + q + y, t - r - y, t - q + y, t + r - y)
 }
 
-/// Thrust direction in the inertial frame per unit thrust: the third column of the Z–Y–X rotation
-/// that the seed's translational equations use.
-#[inline]
-fn thrust_direction(sphi: f64, cphi: f64, sth: f64, cth: f64, spsi: f64, cpsi: f64) -> [f64; 3] {
-    [
-        cphi * sth * cpsi + sphi * spsi,
-        cphi * sth * spsi - sphi * cpsi,
-        cphi * cth,
-    ]
+/// The arithmetic the right-hand side needs: `+ − × ÷`, constants and `sin`/`cos`.
+///
+/// Implemented by `f64` (this module's [`dynamics`], `std`'s `sin_cos`) and by `wide::f64x4`
+/// and `wide::f64x2` (the lane kernel of [`crate::simd`], lane-wise IEEE arithmetic and `wide`'s
+/// vectorised `sin_cos`). No fused multiply-add: every implementation rounds each operation, so
+/// lane `j` of a vector evaluation equals the `f64` evaluation on lane `j`'s values bit for bit
+/// whenever the sines and cosines agree.
+pub trait Real:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self>
+{
+    /// Zero (all lanes).
+    const ZERO: Self;
+    /// `v` (in all lanes).
+    fn splat(v: f64) -> Self;
+    /// `(sin v, cos v)` [rad → 1] (per lane).
+    fn sin_cos(self) -> (Self, Self);
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn sin_cos(self) -> (Self, Self) {
+        f64::sin_cos(self)
+    }
+}
+
+/// Model constants derived from [`QuadParams`] once per call (in every lane).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Coeffs<T> {
+    /// `α` [N·s²/rad²].
+    pub thrust: T,
+    /// `Lα` [N·m·s²/rad²].
+    pub arm_thrust: T,
+    /// `β` [N·m·s²/rad²].
+    pub drag: T,
+    /// `1/m` [1/kg].
+    pub inv_m: T,
+    /// `g` [m/s²].
+    pub gravity: T,
+    /// `I_x, I_y, I_z` [kg·m²].
+    pub ixx: T,
+    pub iyy: T,
+    pub izz: T,
+    /// `I_y − I_z, I_z − I_x, I_x − I_y` [kg·m²].
+    pub iyy_izz: T,
+    pub izz_ixx: T,
+    pub ixx_iyy: T,
+}
+
+impl<T: Real> Coeffs<T> {
+    /// The constants of `p`.
+    #[inline(always)]
+    pub fn new(p: &QuadParams) -> Self {
+        let s = T::splat;
+        Self {
+            thrust: s(p.thrust_coeff),
+            arm_thrust: s(p.arm_length * p.thrust_coeff),
+            drag: s(p.drag_coeff),
+            inv_m: s(1.0 / p.mass),
+            gravity: s(p.gravity),
+            ixx: s(p.ixx),
+            iyy: s(p.iyy),
+            izz: s(p.izz),
+            iyy_izz: s(p.iyy - p.izz),
+            izz_ixx: s(p.izz - p.ixx),
+            ixx_iyy: s(p.ixx - p.iyy),
+        }
+    }
+
+    /// The seed's `[F_z, M_x, M_y, M_z]` [N, N·m] of the input `u` [rad²/s²].
+    #[inline(always)]
+    pub fn thrust_and_moments(&self, u: &[T; NU]) -> [T; 4] {
+        [
+            self.thrust * (u[0] + u[1] + u[2] + u[3]),
+            self.arm_thrust * (u[3] - u[1]),
+            self.arm_thrust * (u[0] - u[2]),
+            self.drag * (u[0] - u[1] + u[2] - u[3]),
+        ]
+    }
+}
+
+/// The right-hand-side terms that do not change while the input and the wrench are held:
+/// thrust `F_z` [N], moments `M_x, M_y, M_z` [N·m], external force (inertial frame) [N] and
+/// torque (body axes) [N·m].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Held<T> {
+    pub fz: T,
+    pub mx: T,
+    pub my: T,
+    pub mz: T,
+    pub force: [T; 3],
+    pub torque: [T; 3],
+}
+
+impl<T: Real> Held<T> {
+    /// The held terms of input `u` [rad²/s²] and the wrench `(force [N], torque [N·m])`.
+    #[inline(always)]
+    pub fn new(c: &Coeffs<T>, u: &[T; NU], force: [T; 3], torque: [T; 3]) -> Self {
+        let [fz, mx, my, mz] = c.thrust_and_moments(u);
+        Self {
+            fz,
+            mx,
+            my,
+            mz,
+            force,
+            torque,
+        }
+    }
+}
+
+/// Sines and cosines of the Euler angles `φ, θ, ψ` of a state.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Trig<T> {
+    pub sin: [T; 3],
+    pub cos: [T; 3],
+}
+
+impl<T: Real> Trig<T> {
+    /// [`Real::sin_cos`] of the angles of `x`.
+    #[inline(always)]
+    pub fn of(x: &[T; NX]) -> Self {
+        let (s0, c0) = x[PHI].sin_cos();
+        let (s1, c1) = x[THETA].sin_cos();
+        let (s2, c2) = x[PSI].sin_cos();
+        Self {
+            sin: [s0, s1, s2],
+            cos: [c0, c1, c2],
+        }
+    }
+
+    /// Thrust direction in the inertial frame per unit thrust: the third column of the Z–Y–X
+    /// rotation that the seed's translational equations use.
+    #[inline(always)]
+    pub fn thrust_direction(&self) -> [T; 3] {
+        let [sphi, sth, spsi] = self.sin;
+        let [cphi, cth, cpsi] = self.cos;
+        let cs = cphi * sth;
+        [cs * cpsi + sphi * spsi, cs * spsi - sphi * cpsi, cphi * cth]
+    }
+}
+
+/// `Ẋ = f(X, U, w)` of the seed's model at state `x`, with the sines and cosines `t` of its
+/// angles and the held terms `h` given: **the** right-hand side, for [`dynamics`] (`f64`) and the
+/// lane kernel of [`crate::simd`] (`f64x4`, `f64x2`).
+#[inline(always)]
+pub(crate) fn rhs<T: Real>(c: &Coeffs<T>, x: &[T; NX], t: &Trig<T>, h: &Held<T>) -> [T; NX] {
+    let d = t.thrust_direction();
+    let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
+    let mut out = [T::ZERO; NX];
+    out[X] = x[X_DOT];
+    out[Y] = x[Y_DOT];
+    out[Z] = x[Z_DOT];
+    out[PHI] = pd;
+    out[THETA] = qd;
+    out[PSI] = rd;
+    out[X_DOT] = (d[0] * h.fz + h.force[0]) * c.inv_m;
+    out[Y_DOT] = (d[1] * h.fz + h.force[1]) * c.inv_m;
+    out[Z_DOT] = (d[2] * h.fz + h.force[2]) * c.inv_m - c.gravity;
+    out[PHI_DOT] = (qd * rd * c.iyy_izz + h.mx + h.torque[0]) / c.ixx;
+    out[THETA_DOT] = (pd * rd * c.izz_ixx + h.my + h.torque[1]) / c.iyy;
+    out[PSI_DOT] = (pd * qd * c.ixx_iyy + h.mz + h.torque[2]) / c.izz;
+    out
 }
 
 /// Continuous dynamics `Ẋ = f(X, U, w)` of the seed's model.
@@ -192,27 +354,10 @@ fn thrust_direction(sphi: f64, cphi: f64, sth: f64, cth: f64, spsi: f64, cpsi: f
 /// ```
 #[inline]
 pub fn dynamics(p: &QuadParams, x: &State, u: &Input, w: &Wrench) -> State {
-    let [fz, mx, my, mz] = thrust_and_moments(p, u);
-    let (sphi, cphi) = x[PHI].sin_cos();
-    let (sth, cth) = x[THETA].sin_cos();
-    let (spsi, cpsi) = x[PSI].sin_cos();
-    let d = thrust_direction(sphi, cphi, sth, cth, spsi, cpsi);
-    let inv_m = 1.0 / p.mass;
-    let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
-    let mut out = State::zeros();
-    out[X] = x[X_DOT];
-    out[Y] = x[Y_DOT];
-    out[Z] = x[Z_DOT];
-    out[PHI] = pd;
-    out[THETA] = qd;
-    out[PSI] = rd;
-    out[X_DOT] = (d[0] * fz + w.force[0]) * inv_m;
-    out[Y_DOT] = (d[1] * fz + w.force[1]) * inv_m;
-    out[Z_DOT] = (d[2] * fz + w.force[2]) * inv_m - p.gravity;
-    out[PHI_DOT] = (qd * rd * (p.iyy - p.izz) + mx + w.torque[0]) / p.ixx;
-    out[THETA_DOT] = (pd * rd * (p.izz - p.ixx) + my + w.torque[1]) / p.iyy;
-    out[PSI_DOT] = (pd * qd * (p.ixx - p.iyy) + mz + w.torque[2]) / p.izz;
-    out
+    let c = Coeffs::new(p);
+    let held = Held::new(&c, &(*u).into(), w.force.into(), w.torque.into());
+    let x: [f64; NX] = (*x).into();
+    State::from(rhs(&c, &x, &Trig::of(&x), &held))
 }
 
 /// Analytic Jacobians `(∂f/∂X, ∂f/∂U)` of [`dynamics`] at `(x, u)` (independent of `w`).
@@ -226,10 +371,10 @@ pub fn dynamics(p: &QuadParams, x: &State, u: &Input, w: &Wrench) -> State {
 /// ```
 pub fn dynamics_jacobians(p: &QuadParams, x: &State, u: &Input) -> (StateJacobian, InputJacobian) {
     let [fz, _, _, _] = thrust_and_moments(p, u);
-    let (sphi, cphi) = x[PHI].sin_cos();
-    let (sth, cth) = x[THETA].sin_cos();
-    let (spsi, cpsi) = x[PSI].sin_cos();
-    let d = thrust_direction(sphi, cphi, sth, cth, spsi, cpsi);
+    let t = Trig::<f64>::of(&(*x).into());
+    let d = t.thrust_direction();
+    let [sphi, sth, spsi] = t.sin;
+    let [cphi, cth, cpsi] = t.cos;
     let inv_m = 1.0 / p.mass;
     let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
 

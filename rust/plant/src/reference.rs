@@ -155,6 +155,57 @@ impl Reference {
         }
     }
 
+    /// Position [m] at `t` [s], given `s = sin t` and `c = cos t`: the fast path for callers that
+    /// walk a time grid and rotate `(s, c)` by the grid spacing (`sin(t + h) = s cos h + c sin h`,
+    /// `cos(t + h) = c cos h − s sin h`) instead of calling `sin`/`cos` per point, as the batch
+    /// environment's look-ahead does.
+    ///
+    /// The seed's curves are polynomials in `(sin t, cos t, t)`: spiral `(s, c, t)`, figure-8
+    /// `(s, s·c, 1)`. [`Reference::sample`] writes the figure-8's `y` as `½ sin 2t`, so the two
+    /// agree to rounding, not bit for bit (largest difference 2.2e-16 m over −10³ ≤ t ≤ 10⁴ s,
+    /// `tests/plant_reference.rs`); for the spiral they agree bit for bit. Hover returns its target and a sampled reference its spline at `t`
+    /// (`s` and `c` unused).
+    ///
+    /// ```
+    /// use quadnmpc_plant::Reference;
+    /// let t = 0.7f64;
+    /// let (s, c) = t.sin_cos();
+    /// let p = Reference::Figure8.position_sc(s, c, t);
+    /// approx::assert_abs_diff_eq!(p, Reference::Figure8.sample(t).position, epsilon = 1e-15);
+    /// assert_eq!(Reference::Spiral.position_sc(s, c, t), Reference::Spiral.sample(t).position);
+    /// ```
+    #[inline]
+    pub fn position_sc(&self, s: f64, c: f64, t: f64) -> Vector3<f64> {
+        match self {
+            Self::Spiral => Vector3::new(s, c, t),
+            Self::Figure8 => Vector3::new(s, s * c, 1.0),
+            Self::Hover { position, .. } => *position,
+            Self::Samples(r) => r.sample(t).position,
+        }
+    }
+
+    /// Velocity [m/s] at `t` [s], given `s = sin t` and `c = cos t` (see
+    /// [`Reference::position_sc`]): spiral `(c, −s, 1)`, figure-8 `(c, c² − s², 0)` (`cos 2t`
+    /// in [`Reference::sample`], equal to rounding), zero for hover, the spline's for samples.
+    ///
+    /// ```
+    /// use quadnmpc_plant::Reference;
+    /// let t = 0.7f64;
+    /// let (s, c) = t.sin_cos();
+    /// let v = Reference::Figure8.velocity_sc(s, c, t);
+    /// approx::assert_abs_diff_eq!(v, Reference::Figure8.sample(t).velocity, epsilon = 1e-15);
+    /// assert_eq!(Reference::Spiral.velocity_sc(s, c, t), Reference::Spiral.sample(t).velocity);
+    /// ```
+    #[inline]
+    pub fn velocity_sc(&self, s: f64, c: f64, t: f64) -> Vector3<f64> {
+        match self {
+            Self::Spiral => Vector3::new(c, -s, 1.0),
+            Self::Figure8 => Vector3::new(c, c * c - s * s, 0.0),
+            Self::Hover { .. } => Vector3::zeros(),
+            Self::Samples(r) => r.sample(t).velocity,
+        }
+    }
+
     /// Full 12-state reference `[p, (φ, θ, ψ), v, (φ̇, θ̇, ψ̇)]` at `t` [s].
     ///
     /// With [`AttitudeRef::Flat`], roll and pitch are those whose thrust direction is parallel to

@@ -8,8 +8,9 @@
 //! `f64x4` whose lane `j` is state `i` of plant `j` (likewise the held input, force and torque).
 //! The batch stepper gathers up to [`LANES`] rows of a row-major `[n, 12]` batch into a block,
 //! runs [`Block::step`] (the RK4/Euler arithmetic of [`crate::integrate::step_substeps`], lane by
-//! lane) and scatters the lanes back. A last group of three plants is padded by repeating its
-//! last plant (finite, and discarded); a last group of one or two plants, and a single
+//! lane, on the one right-hand side of [`mod@crate::dynamics`], generic over [`Real`]) and
+//! scatters the lanes back. A last group of three plants is padded by repeating its last plant
+//! (finite, and discarded); a last group of one or two plants, and a single
 //! [`Plant::step`](crate::Plant::step), run the same kernel on `f64x2` lanes (see [`Lane`]), at
 //! half the work of a padded `f64x4`.
 //!
@@ -45,37 +46,23 @@
 //! per lane at every stage with everything else vectorised, 1.24×. Without any trigonometry the
 //! kernel would run at ≈ 6e6 plant-steps/s, the bound for this layout.
 
-use std::ops::{Add, BitOr, Div, Mul, Sub};
+use std::ops::BitOr;
 
 use wide::{f64x2, f64x4};
 
-use crate::dynamics::{
-    Wrench, NU, NX, PHI, PHI_DOT, PSI, PSI_DOT, THETA, THETA_DOT, X, X_DOT, Y, Y_DOT, Z, Z_DOT,
-};
+use crate::dynamics::{rhs, Coeffs, Held, Real, Trig, Wrench, NU, NX, PHI};
 use crate::integrate::Integrator;
 use crate::params::QuadParams;
 
 /// Plants per block (lanes of `f64x4`).
 pub const LANES: usize = 4;
 
-/// A vector of `f64` lanes, lane-wise IEEE arithmetic. Implemented by `wide::f64x4` (batches)
-/// and `wide::f64x2` (a single [`Plant::step`](crate::Plant::step): half the work of a padded
-/// `f64x4`). Both run the same operations per lane, `sin_cos` included (`wide` uses one
-/// algorithm for both widths), so a plant's result does not depend on the width.
-pub trait Lane:
-    Copy
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + BitOr<Output = Self>
-{
-    /// All lanes zero.
-    const ZERO: Self;
-    /// All lanes `v`.
-    fn splat(v: f64) -> Self;
-    /// `(sin, cos)` per lane [rad → 1].
-    fn sin_cos(self) -> (Self, Self);
+/// A vector of `f64` lanes, lane-wise IEEE arithmetic: [`Real`] plus the masks of the
+/// angle-addition update. Implemented by `wide::f64x4` (batches) and `wide::f64x2` (a single
+/// [`Plant::step`](crate::Plant::step): half the work of a padded `f64x4`). Both run the same
+/// operations per lane, `sin_cos` included (`wide` uses one algorithm for both widths), so a
+/// plant's result does not depend on the width.
+pub trait Lane: Real + BitOr<Output = Self> {
     /// `|v|` per lane.
     fn abs(self) -> Self;
     /// Mask (all bits set) where `self > other`.
@@ -88,7 +75,7 @@ pub trait Lane:
 
 macro_rules! impl_lane {
     ($t:ty) => {
-        impl Lane for $t {
+        impl Real for $t {
             const ZERO: Self = <$t>::ZERO;
             #[inline(always)]
             fn splat(v: f64) -> Self {
@@ -98,6 +85,8 @@ macro_rules! impl_lane {
             fn sin_cos(self) -> (Self, Self) {
                 <$t>::sin_cos(self)
             }
+        }
+        impl Lane for $t {
             #[inline(always)]
             fn abs(self) -> Self {
                 <$t>::abs(self)
@@ -119,49 +108,6 @@ macro_rules! impl_lane {
 }
 impl_lane!(f64x4);
 impl_lane!(f64x2);
-
-/// Model constants, derived from [`QuadParams`] exactly as [`crate::dynamics::dynamics`] derives
-/// them, splatted across lanes.
-#[derive(Debug, Clone, Copy)]
-struct Coeffs<L> {
-    /// `α` [N·s²/rad²].
-    thrust: L,
-    /// `Lα` [N·m·s²/rad²].
-    arm_thrust: L,
-    /// `β` [N·m·s²/rad²].
-    drag: L,
-    /// `1/m` [1/kg].
-    inv_m: L,
-    /// `g` [m/s²].
-    gravity: L,
-    /// `I_x, I_y, I_z` [kg·m²].
-    ixx: L,
-    iyy: L,
-    izz: L,
-    /// `I_y − I_z, I_z − I_x, I_x − I_y` [kg·m²].
-    iyy_izz: L,
-    izz_ixx: L,
-    ixx_iyy: L,
-}
-
-impl<L: Lane> Coeffs<L> {
-    fn new(p: &QuadParams) -> Self {
-        let s = L::splat;
-        Self {
-            thrust: s(p.thrust_coeff),
-            arm_thrust: s(p.arm_length * p.thrust_coeff),
-            drag: s(p.drag_coeff),
-            inv_m: s(1.0 / p.mass),
-            gravity: s(p.gravity),
-            ixx: s(p.ixx),
-            iyy: s(p.iyy),
-            izz: s(p.izz),
-            iyy_izz: s(p.iyy - p.izz),
-            izz_ixx: s(p.izz - p.ixx),
-            ixx_iyy: s(p.ixx - p.iyy),
-        }
-    }
-}
 
 /// [`LANES`] plants in structure-of-arrays form (see the [module docs](self)).
 #[derive(Debug, Clone, Copy)]
@@ -188,25 +134,6 @@ impl Default for Block {
     }
 }
 
-/// Thrust [N] and moments [N·m] of the held inputs plus the external wrench, per lane: the
-/// right-hand-side terms that do not change within a step.
-#[derive(Debug, Clone, Copy)]
-struct Held<L> {
-    fz: L,
-    mx: L,
-    my: L,
-    mz: L,
-    force: [L; 3],
-    torque: [L; 3],
-}
-
-/// Sines and cosines of the three Euler angles `φ, θ, ψ` of a stage point, per lane.
-#[derive(Debug, Clone, Copy)]
-struct Trig<L> {
-    sin: [L; 3],
-    cos: [L; 3],
-}
-
 /// `sin δ`, `cos δ` by their Taylor series to `δ⁷` and `δ⁸`: the truncation error is below
 /// `|δ|⁹/9! ≈ 2e-17` for `|δ| ≤` [`SMALL_ANGLE`].
 #[inline(always)]
@@ -231,18 +158,6 @@ fn small_sin_cos<L: Lane>(d: L) -> (L, L) {
 pub const SMALL_ANGLE: f64 = 0.0625;
 
 impl<L: Lane> Trig<L> {
-    /// Full `sin_cos` of the angles of `x` (`wide`'s vectorised Cephes polynomials).
-    #[inline(always)]
-    fn of(x: &[L; NX]) -> Self {
-        let (s0, c0) = x[PHI].sin_cos();
-        let (s1, c1) = x[THETA].sin_cos();
-        let (s2, c2) = x[PSI].sin_cos();
-        Self {
-            sin: [s0, s1, s2],
-            cos: [c0, c1, c2],
-        }
-    }
-
     /// The sines and cosines at the angles of `to`, given these at the angles of `from`, by
     /// angle addition with the increments `δ = to − from`. Lanes with `|δ| >` [`SMALL_ANGLE`]
     /// (only those, so a lane never depends on its neighbours) get a full `sin_cos` instead.
@@ -266,33 +181,6 @@ impl<L: Lane> Trig<L> {
         }
         out
     }
-}
-
-/// `Ẋ = f(X, U, w)` for all lanes: the same operations, in the same order, as
-/// [`crate::dynamics::dynamics`], with the sines and cosines of the angles of `x` given.
-#[inline(always)]
-fn dynamics<L: Lane>(c: &Coeffs<L>, x: &[L; NX], t: &Trig<L>, h: &Held<L>) -> [L; NX] {
-    let [sphi, sth, spsi] = t.sin;
-    let [cphi, cth, cpsi] = t.cos;
-    let cs = cphi * sth;
-    let d0 = cs * cpsi + sphi * spsi;
-    let d1 = cs * spsi - sphi * cpsi;
-    let d2 = cphi * cth;
-    let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
-    let mut out = [L::ZERO; NX];
-    out[X] = x[X_DOT];
-    out[Y] = x[Y_DOT];
-    out[Z] = x[Z_DOT];
-    out[PHI] = pd;
-    out[THETA] = qd;
-    out[PSI] = rd;
-    out[X_DOT] = (d0 * h.fz + h.force[0]) * c.inv_m;
-    out[Y_DOT] = (d1 * h.fz + h.force[1]) * c.inv_m;
-    out[Z_DOT] = (d2 * h.fz + h.force[2]) * c.inv_m - c.gravity;
-    out[PHI_DOT] = (qd * rd * c.iyy_izz + h.mx + h.torque[0]) / c.ixx;
-    out[THETA_DOT] = (pd * rd * c.izz_ixx + h.my + h.torque[1]) / c.iyy;
-    out[PSI_DOT] = (pd * qd * c.ixx_iyy + h.mz + h.torque[2]) / c.izz;
-    out
 }
 
 /// `x + k·s`, entry by entry.
@@ -343,15 +231,8 @@ fn integrate<L: Lane>(
     w: &([L; 3], [L; 3]),
 ) {
     let c = Coeffs::new(p);
-    // `thrust_and_moments`, once per call (it does not change within the step).
-    let held = Held {
-        fz: c.thrust * (u[0] + u[1] + u[2] + u[3]),
-        mx: c.arm_thrust * (u[3] - u[1]),
-        my: c.arm_thrust * (u[0] - u[2]),
-        mz: c.drag * (u[0] - u[1] + u[2] - u[3]),
-        force: w.0,
-        torque: w.1,
-    };
+    // Thrust and moments once per call (they do not change within the step).
+    let held = Held::new(&c, u, w.0, w.1);
     let n = substeps.max(1);
     let h = dt / n as f64;
     let hv = L::splat(h);
@@ -362,15 +243,15 @@ fn integrate<L: Lane>(
     for sub in 0..n {
         let s = &*x;
         let next = match method {
-            Integrator::Euler => axpy(s, &dynamics(&c, s, &t, &held), hv),
+            Integrator::Euler => axpy(s, &rhs(&c, s, &t, &held), hv),
             Integrator::Rk4 => {
-                let k1 = dynamics(&c, s, &t, &held);
+                let k1 = rhs(&c, s, &t, &held);
                 let x2 = axpy(s, &k1, half);
-                let k2 = dynamics(&c, &x2, &t.advance(s, &x2), &held);
+                let k2 = rhs(&c, &x2, &t.advance(s, &x2), &held);
                 let x3 = axpy(s, &k2, half);
-                let k3 = dynamics(&c, &x3, &t.advance(s, &x3), &held);
+                let k3 = rhs(&c, &x3, &t.advance(s, &x3), &held);
                 let x4 = axpy(s, &k3, hv);
-                let k4 = dynamics(&c, &x4, &t.advance(s, &x4), &held);
+                let k4 = rhs(&c, &x4, &t.advance(s, &x4), &held);
                 std::array::from_fn(|i| s[i] + (k1[i] + (k2[i] + k3[i]) * two + k4[i]) * sixth)
             }
         };
@@ -490,6 +371,58 @@ impl Stepper<'_> {
         );
         for (v, l) in x.iter_mut().zip(&xl) {
             *v = l.to_array()[0];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::{dynamics, Input, State};
+
+    /// The shared right-hand side on `f64x4` lanes equals, lane by lane and bit for bit, the
+    /// `f64` evaluation of [`dynamics`] when both are given `std`'s sines and cosines (no
+    /// contraction or reordering differs between the two instantiations).
+    #[test]
+    fn lane_rhs_equals_scalar_rhs_bit_for_bit() {
+        let p = QuadParams {
+            mass: 1.7,
+            ixx: 0.9,
+            ..QuadParams::default()
+        };
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 6.0 - 3.0
+        };
+        for _ in 0..200 {
+            let xs: [State; LANES] = std::array::from_fn(|_| State::from_fn(|_, _| rnd()));
+            let us: [Input; LANES] = std::array::from_fn(|_| Input::from_fn(|_, _| 5.0 + rnd()));
+            let ws: [Wrench; LANES] = std::array::from_fn(|_| Wrench {
+                force: std::array::from_fn(|_| rnd()).into(),
+                torque: std::array::from_fn(|_| rnd()).into(),
+            });
+            let lanes = |f: &dyn Fn(usize) -> f64| f64x4::new(std::array::from_fn(f));
+            let x: [f64x4; NX] = std::array::from_fn(|i| lanes(&|j| xs[j][i]));
+            let u: [f64x4; NU] = std::array::from_fn(|i| lanes(&|j| us[j][i]));
+            let force = std::array::from_fn(|i| lanes(&|j| ws[j].force[i]));
+            let torque = std::array::from_fn(|i| lanes(&|j| ws[j].torque[i]));
+            let sc: [[(f64, f64); 3]; LANES] =
+                std::array::from_fn(|j| std::array::from_fn(|k| xs[j][PHI + k].sin_cos()));
+            let trig = Trig {
+                sin: std::array::from_fn(|k| lanes(&|j| sc[j][k].0)),
+                cos: std::array::from_fn(|k| lanes(&|j| sc[j][k].1)),
+            };
+            let c = Coeffs::new(&p);
+            let out = rhs(&c, &x, &trig, &Held::new(&c, &u, force, torque));
+            for j in 0..LANES {
+                let want = dynamics(&p, &xs[j], &us[j], &ws[j]);
+                for i in 0..NX {
+                    assert_eq!(out[i].to_array()[j].to_bits(), want[i].to_bits(), "{i} {j}");
+                }
+            }
         }
     }
 }

@@ -249,6 +249,65 @@ fn analytic_derivatives_of_the_seed_references() {
     assert!((s.position - Vector3::new(t.sin(), t.sin() * t.cos(), 1.0)).norm() < 1e-15);
 }
 
+/// `Reference::position_sc` / `velocity_sc` (the fast path given `sin t`, `cos t`) against
+/// `Reference::sample`: bit for bit for the spiral, hover and samples, to rounding for the
+/// figure-8 (whose `sample` writes `½ sin 2t`, `cos 2t`); the batch env's formulas exactly; and
+/// the env's use, `(sin, cos)` rotated along a look-ahead grid. Prints the measured deviations.
+#[test]
+fn sin_cos_fast_path_matches_sample() {
+    let grid = (-2000..=20_000).map(|i| 0.5 * i as f64 + 0.013 * (i % 7) as f64);
+    let mut worst_fig8 = 0.0f64;
+    for t in grid {
+        let (s, c) = t.sin_cos();
+        for r in [Reference::Spiral, Reference::Figure8] {
+            let (p, v) = (r.position_sc(s, c, t), r.velocity_sc(s, c, t));
+            let want = r.sample(t);
+            match r {
+                Reference::Spiral => {
+                    assert_eq!((p, v), (want.position, want.velocity), "spiral at {t}");
+                    assert_eq!((p, v), (Vector3::new(s, c, t), Vector3::new(c, -s, 1.0)));
+                }
+                _ => {
+                    let d = (p - want.position).amax().max((v - want.velocity).amax());
+                    assert!(d <= 1e-15, "figure-8 at {t}: {d:e}");
+                    worst_fig8 = worst_fig8.max(d);
+                    // The batch env's formulas (`rust/env/src/batch.rs`), bit for bit.
+                    assert_eq!(p, Vector3::new(s, s * c, 1.0));
+                    assert_eq!(v, Vector3::new(c, c * c - s * s, 0.0));
+                }
+            }
+        }
+        let hover = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+        assert_eq!(hover.position_sc(s, c, t), hover.sample(t).position);
+        assert_eq!(hover.velocity_sc(s, c, t), Vector3::zeros());
+    }
+    let r = spline();
+    for i in -10..80 {
+        let t = 0.05 * i as f64;
+        let (s, c) = t.sin_cos();
+        assert_eq!(r.position_sc(s, c, t), r.sample(t).position);
+        assert_eq!(r.velocity_sc(s, c, t), r.sample(t).velocity);
+    }
+    // The look-ahead: (sin, cos) rotated by h = 0.1 s for 50 points from t0 = 37.3 s.
+    let (h, t0) = (0.1f64, 37.3f64);
+    let (sh, ch) = h.sin_cos();
+    let (mut s, mut c) = t0.sin_cos();
+    let mut worst_rot = 0.0f64;
+    for k in 1..=50 {
+        (s, c) = (s * ch + c * sh, c * ch - s * sh);
+        let t = t0 + k as f64 * h;
+        for r in [Reference::Spiral, Reference::Figure8] {
+            let d = (r.position_sc(s, c, t) - r.sample(t).position).amax();
+            worst_rot = worst_rot.max(d);
+        }
+    }
+    assert!(worst_rot <= 1e-13, "rotated look-ahead: {worst_rot:e}");
+    println!(
+        "figure-8 fast path vs sample: {worst_fig8:.2e} m (|t| <= 1e4 s); \
+         50 rotated look-ahead points: {worst_rot:.2e} m"
+    );
+}
+
 fn spline() -> Reference {
     let times: Vec<f64> = vec![0.0, 0.5, 1.2, 2.0, 2.4, 3.5];
     let positions = times
