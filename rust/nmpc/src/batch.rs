@@ -19,21 +19,31 @@ pub enum BatchReference<'a> {
     Positions(&'a [f64]),
 }
 
+/// Outcome of one item of [`solve_batch`]: the flags of its [`crate::NmpcSolution`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchItem {
+    /// How the item's solve ended.
+    pub status: SolveStatus,
+    /// The item's input is a fallback ([`crate::NmpcSolution::fallback`]; e.g. a QP failure on
+    /// the first SQP iteration, but not on a later one).
+    pub fallback: bool,
+}
+
 /// Solve `n` independent OCPs (cold start, no estimator memory) in parallel with rayon.
 ///
 /// `states` is row-major `[n, 12]`, `t` has `n` times [s], `out_u` receives `[n, 4]` inputs.
-/// Returns one [`SolveStatus`] per item; every written input is finite and within bounds (a
+/// Returns one [`BatchItem`] (status and fallback flag) per item; every written input is finite and within bounds (a
 /// failed item gets its fallback input). Errors only on invalid settings/parameters or shapes.
 ///
 /// ```
-/// use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcSettings, SolveStatus};
+/// use quadnmpc_nmpc::{solve_batch, BatchItem, BatchReference, NmpcSettings, SolveStatus};
 /// use quadnmpc_plant::{QuadParams, Reference};
 /// let states = vec![0.0; 3 * 12];
 /// let t = [0.0, 1.0, 2.0];
 /// let mut u = vec![0.0; 3 * 4];
 /// let st = solve_batch(&NmpcSettings::paper(), &QuadParams::default(), &states, &t,
 ///     BatchReference::Trajectory(&Reference::Figure8), &mut u)?;
-/// assert!(st.iter().all(|s| *s == SolveStatus::Converged));
+/// assert!(st.iter().all(|s| s.status == SolveStatus::Converged && !s.fallback));
 /// assert!(u.iter().all(|v| (0.0..=100.0).contains(v)));
 /// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
 /// ```
@@ -44,7 +54,7 @@ pub fn solve_batch(
     t: &[f64],
     reference: BatchReference<'_>,
     out_u: &mut [f64],
-) -> Result<Vec<SolveStatus>> {
+) -> Result<Vec<BatchItem>> {
     settings.validate()?;
     params.validate()?;
     let n_items = t.len();
@@ -84,7 +94,13 @@ pub fn solve_batch(
     for (i, v) in out_u.iter_mut().enumerate() {
         *v = hover.clamp(settings.u_min[i % NU], settings.u_max[i % NU]);
     }
-    let mut statuses = vec![SolveStatus::NonFiniteData; n_items];
+    let mut statuses = vec![
+        BatchItem {
+            status: SolveStatus::NonFiniteData,
+            fallback: true,
+        };
+        n_items
+    ];
     // One controller per block of items (a few blocks per thread): building an `Nmpc` sets up a
     // Clarabel solver and its factorisation, which costs more than a solve, so it must not happen
     // per item (rayon's `for_each_init` would call its init once per split job).
@@ -126,7 +142,10 @@ pub fn solve_batch(
                 };
                 let sol = nmpc.solve(&x, t[i], window);
                 u_out.copy_from_slice(sol.u.as_slice());
-                *st = sol.status;
+                *st = BatchItem {
+                    status: sol.status,
+                    fallback: sol.fallback,
+                };
             }
         });
     Ok(statuses)

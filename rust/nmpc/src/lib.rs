@@ -24,12 +24,13 @@ mod qp;
 pub mod settings;
 pub mod sqp;
 
-pub use batch::{solve_batch, BatchReference};
+pub use batch::{solve_batch, BatchItem, BatchReference};
 pub use error::{NmpcError, Result};
 pub use estimator::DisturbanceEstimator;
 pub use qp::QpStatus;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
-    SqpMode, MAX_CONDENSED_HORIZON,
+    SqpMode, MAX_CONDENSED_HORIZON, MAX_QP_ITERATIONS, MAX_SQP_ITERATIONS, MIN_STEP_TOLERANCE,
+    MIN_TOLERANCE,
 };
 pub use sqp::{Nmpc, NmpcSolution, NmpcState, ReferenceWindow, SolveStatus};

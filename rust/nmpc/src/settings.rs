@@ -55,17 +55,30 @@ pub enum HessianApprox {
 /// blocks and a dense `4N × 4N` Hessian.
 pub const MAX_CONDENSED_HORIZON: usize = 100;
 
+/// Largest [`NmpcSettings::max_sqp_iterations`] accepted by [`NmpcSettings::validate`].
+pub const MAX_SQP_ITERATIONS: u32 = 1000;
+
+/// Largest [`QpSettings::max_iter`] accepted by [`NmpcSettings::validate`].
+pub const MAX_QP_ITERATIONS: u32 = 1000;
+
+/// Smallest KKT and QP tolerance accepted by [`NmpcSettings::validate`] (relative tolerances
+/// below it are not met in double precision on this problem's scaling).
+pub const MIN_TOLERANCE: f64 = 1e-12;
+
+/// Smallest [`NmpcSettings::tol_step`] accepted by [`NmpcSettings::validate`].
+pub const MIN_STEP_TOLERANCE: f64 = 1e-14;
+
 /// Options of the QP solves: Clarabel's settings and the condensed shortcut.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct QpSettings {
-    /// Maximum interior-point iterations per QP [-]. Default 50.
+    /// Maximum interior-point iterations per QP, at most [`MAX_QP_ITERATIONS`] [-]. Default 50.
     pub max_iter: u32,
-    /// Absolute duality-gap tolerance [cost units]. Default 1e-6.
+    /// Absolute duality-gap tolerance, in [1e-12, 1] [cost units]. Default 1e-6.
     pub tol_gap_abs: f64,
-    /// Relative duality-gap tolerance [-]. Default 1e-6.
+    /// Relative duality-gap tolerance, in [1e-12, 1] [-]. Default 1e-6.
     pub tol_gap_rel: f64,
-    /// Primal/dual feasibility tolerance [-]. Default 1e-6.
+    /// Primal/dual feasibility tolerance, in [1e-12, 1] [-]. Default 1e-6.
     pub tol_feas: f64,
     /// Ruiz equilibration of the QP data (computed once, at solver setup) [-]. Default true.
     pub equilibrate: bool,
@@ -221,11 +234,14 @@ pub struct NmpcSettings {
     /// after [`crate::Nmpc::reset`] or a time jump) by full SQP iterations, so that the real-time
     /// iterations start from a converged plan instead of the hover guess [-]. Default true.
     pub rti_converge_cold_start: bool,
-    /// Maximum SQP iterations (QPs) per solve in `Full` mode [-]. Default 10.
+    /// Maximum SQP iterations (QPs) per solve in `Full` mode, at most [`MAX_SQP_ITERATIONS`] [-].
+    /// Default 10.
     pub max_sqp_iterations: u32,
-    /// Scaled KKT tolerance (stationarity / (1 + ‖q‖∞), defects, complementarity) [-]. Default 1e-5.
+    /// Scaled KKT tolerance (stationarity / (1 + ‖q‖∞), defects, complementarity), in
+    /// [1e-12, 1] [-]. Default 1e-5.
     pub tol_kkt: f64,
-    /// Step tolerance on `‖α·Δz‖∞` [mixed units: m, rad, m/s, rad/s, rad²/s²]. Default 1e-6.
+    /// Step tolerance on `‖α·Δz‖∞`, in [1e-14, 1] [mixed units: m, rad, m/s, rad/s, rad²/s²].
+    /// Default 1e-6.
     pub tol_step: f64,
     /// Hessian of the SQP subproblems. Default `Exact` (measured on the paper preset's closed
     /// loops: 2.1–2.6 instead of 4.1–5.6 SQP iterations per step; the tuned preset sets
@@ -394,14 +410,20 @@ impl NmpcSettings {
                 return bad("u_min", self.u_min[j], "must be < u_max");
             }
         }
-        if self.max_sqp_iterations == 0 {
-            return bad("max_sqp_iterations", 0.0, "must be >= 1");
+        // Bounds that keep one solve short (at most MAX_SQP_ITERATIONS × MAX_QP_ITERATIONS
+        // interior-point iterations) and tolerances that floating point can meet.
+        if self.max_sqp_iterations == 0 || self.max_sqp_iterations > MAX_SQP_ITERATIONS {
+            return bad(
+                "max_sqp_iterations",
+                self.max_sqp_iterations as f64,
+                "must be in 1..=1000",
+            );
         }
-        if !pos(self.tol_kkt) {
-            return bad("tol_kkt", self.tol_kkt, "must be finite and > 0");
+        if !(self.tol_kkt.is_finite() && (MIN_TOLERANCE..=1.0).contains(&self.tol_kkt)) {
+            return bad("tol_kkt", self.tol_kkt, "must be in [1e-12, 1]");
         }
-        if !pos(self.tol_step) {
-            return bad("tol_step", self.tol_step, "must be finite and > 0");
+        if !(self.tol_step.is_finite() && (MIN_STEP_TOLERANCE..=1.0).contains(&self.tol_step)) {
+            return bad("tol_step", self.tol_step, "must be in [1e-14, 1]");
         }
         if let Some(r) = self.qp_input_step_max {
             if !pos(r) {
@@ -465,16 +487,16 @@ impl NmpcSettings {
                 "must be <= 100 with qp.condensing (the condensed QP is dense)",
             );
         }
-        if q.max_iter == 0 {
-            return bad("qp.max_iter", 0.0, "must be >= 1");
+        if q.max_iter == 0 || q.max_iter > MAX_QP_ITERATIONS {
+            return bad("qp.max_iter", q.max_iter as f64, "must be in 1..=1000");
         }
         for (name, v) in [
             ("qp.tol_gap_abs", q.tol_gap_abs),
             ("qp.tol_gap_rel", q.tol_gap_rel),
             ("qp.tol_feas", q.tol_feas),
         ] {
-            if !pos(v) {
-                return bad(name, v, "must be finite and > 0");
+            if !(v.is_finite() && (MIN_TOLERANCE..=1.0).contains(&v)) {
+                return bad(name, v, "must be in [1e-12, 1]");
             }
         }
         Ok(())

@@ -140,13 +140,15 @@ fn batch_flags_bad_rows_and_matches_single_solves() {
         &mut u,
     )
     .unwrap();
-    assert_eq!(st[3], SolveStatus::NonFiniteData);
+    assert_eq!(st[3].status, SolveStatus::NonFiniteData);
+    assert!(st[3].fallback);
     assert!(u.iter().all(|v| v.is_finite() && (0.0..=100.0).contains(v)));
     for i in [0usize, 5] {
         let mut c = Nmpc::new(s.clone(), p).unwrap();
         let x = State::from_column_slice(&states[i * 12..(i + 1) * 12]);
         let sol = c.solve(&x, t[i], ReferenceWindow::Trajectory(&Reference::Figure8));
-        assert_eq!(st[i], sol.status);
+        assert_eq!(st[i].status, sol.status);
+        assert_eq!(st[i].fallback, sol.fallback);
         for j in 0..4 {
             approx::assert_abs_diff_eq!(u[i * 4 + j], sol.u[j], epsilon = 1e-9);
         }
@@ -199,6 +201,29 @@ fn invalid_settings_are_typed_errors() {
         Nmpc::new(NmpcSettings::paper(), p),
         Err(NmpcError::Plant(_))
     ));
+    // Bounds that keep a solve short and tolerances reachable in floating point.
+    type Edit = fn(&mut NmpcSettings);
+    let bounded: [(&str, Edit); 5] = [
+        ("max_sqp_iterations", |s| s.max_sqp_iterations = 1001),
+        ("qp.max_iter", |s| s.qp.max_iter = 1001),
+        ("tol_kkt", |s| s.tol_kkt = 1e-13),
+        ("tol_step", |s| s.tol_step = 1e-15),
+        ("qp.tol_feas", |s| s.qp.tol_feas = 1e-13),
+    ];
+    for (field, set) in bounded {
+        let mut s = NmpcSettings::paper();
+        set(&mut s);
+        assert!(
+            matches!(s.validate(), Err(NmpcError::InvalidSetting { name, .. }) if name == field),
+            "{field}"
+        );
+    }
+    let mut s = NmpcSettings::paper();
+    s.max_sqp_iterations = 1000;
+    s.qp.max_iter = 1000;
+    s.tol_kkt = 1e-12;
+    s.tol_step = 1e-14;
+    assert!(s.validate().is_ok());
     let bad: Result<NmpcSettings, _> = serde_json::from_str(r#"{"horizon": 10, "nonsense": 1}"#);
     assert!(bad.is_err());
 }

@@ -9,7 +9,8 @@ use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use quadnmpc_nmpc::{
-    solve_batch, BatchReference, Nmpc, NmpcError, NmpcSettings, NmpcSolution, ReferenceWindow,
+    solve_batch, BatchItem, BatchReference, Nmpc, NmpcError, NmpcSettings, NmpcSolution,
+    ReferenceWindow,
 };
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{QuadParams, Reference, State, Wrench, NU, NX};
@@ -296,7 +297,7 @@ fn wrench_vec(w: &Wrench) -> Vec<f64> {
 #[pyclass(name = "NmpcBatchResult", module = "quadnmpc._core", frozen)]
 pub struct PyNmpcBatchResult {
     u: Vec<f64>,
-    status: Vec<&'static str>,
+    items: Vec<BatchItem>,
 }
 
 #[pymethods]
@@ -304,28 +305,25 @@ impl PyNmpcBatchResult {
     /// Inputs `(n, 4)`: finite and within the bounds.
     #[getter]
     fn u<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        Ok(array2(py, self.status.len(), NU, self.u.clone())?.into_any())
+        Ok(array2(py, self.items.len(), NU, self.u.clone())?.into_any())
     }
 
     /// Status of each item.
     #[getter]
     fn status(&self) -> Vec<&'static str> {
-        self.status.clone()
+        self.items.iter().map(|i| i.status.name()).collect()
     }
 
-    /// `(n,)` bool: the item's input is a fallback (its solve did not produce a plan).
+    /// `(n,)` bool: the item's input is a fallback (the solver's own flag, see
+    /// `NmpcSolution::fallback`).
     #[getter]
     fn fallback<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let v: Vec<bool> = self
-            .status
-            .iter()
-            .map(|s| matches!(*s, "qp_failure" | "non_finite_data"))
-            .collect();
+        let v: Vec<bool> = self.items.iter().map(|i| i.fallback).collect();
         Ok(numpy::PyArray1::from_vec(py, v).into_any())
     }
 
     fn __len__(&self) -> usize {
-        self.status.len()
+        self.items.len()
     }
 }
 
@@ -459,7 +457,7 @@ impl PyNmpc {
         let settings = self.inner.settings().clone();
         let params = *self.inner.params();
         let mut u = vec![0.0; n * NU];
-        let statuses = py
+        let items = py
             .detach(|| {
                 let br = match &owned {
                     Owned::Trajectory(r) => BatchReference::Trajectory(r),
@@ -469,10 +467,7 @@ impl PyNmpc {
                 solve_batch(&settings, &params, &xs, &times, br, &mut u)
             })
             .map_err(nmpc_err)?;
-        Ok(PyNmpcBatchResult {
-            u,
-            status: statuses.iter().map(|s| s.name()).collect(),
-        })
+        Ok(PyNmpcBatchResult { u, items })
     }
 
     /// Forget the warm start, the previous plan and the disturbance estimate.
