@@ -7,7 +7,7 @@ without a copy); returned arrays are fresh float64 arrays owned by the caller.
 """
 
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar, TypeAlias, final
+from typing import Any, ClassVar, Literal, TypeAlias, final
 
 import numpy as np
 import numpy.typing as npt
@@ -15,6 +15,58 @@ import numpy.typing as npt
 _ArrayLike: TypeAlias = npt.ArrayLike
 _FloatArray: TypeAlias = npt.NDArray[np.float64]
 _Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
+
+_NmpcPreset: TypeAlias = Literal["paper", "tuned"]
+"""Presets of :class:`Nmpc`."""
+_NmpcMode: TypeAlias = Literal["full", "rti"]
+"""Values of the ``mode`` setting of :class:`Nmpc`."""
+_NmpcName: TypeAlias = Literal[
+    "nmpc-paper", "nmpc-tuned", "nmpc-paper-rti", "nmpc-tuned-rti", "nmpc-custom"
+]
+"""Values of :attr:`Nmpc.name`."""
+_NmpcStatus: TypeAlias = Literal[
+    "converged",
+    "rti_step",
+    "max_iterations",
+    "insufficient_decrease",
+    "qp_failure",
+    "non_finite_data",
+    "interrupted",
+]
+"""How an NMPC solve ended (:attr:`NmpcResult.status`):
+
+- ``"converged"``: KKT or step tolerance met;
+- ``"rti_step"``: RTI mode, the one QP of the step solved and its full step taken;
+- ``"max_iterations"``: ``max_sqp_iterations`` reached, the last iterate is used;
+- ``"insufficient_decrease"``: the solve ended right after a step that the line search accepted
+  at ``min_step`` without the Armijo sufficient decrease (the iterate is used, not a fallback);
+- ``"qp_failure"``: a QP failed; a fallback if it was the first QP of the solve, else the last
+  accepted iterate (``fallback`` tells which);
+- ``"non_finite_data"``: NaN or infinity in the state, time or reference: fallback;
+- ``"interrupted"``: stopped between SQP iterations (never returned to Python: the solve raises
+  ``KeyboardInterrupt`` instead).
+"""
+_QpStatus: TypeAlias = Literal[
+    "shortcut",
+    "unsolved",
+    "solved",
+    "primal_infeasible",
+    "dual_infeasible",
+    "almost_solved",
+    "almost_primal_infeasible",
+    "almost_dual_infeasible",
+    "max_iterations",
+    "max_time",
+    "numerical_error",
+    "insufficient_progress",
+    "callback_terminated",
+    "non_finite_solution",
+    "setup_failed",
+    "injected_failure",
+]
+"""How a QP ended (:attr:`NmpcResult.qp_status`): ``"shortcut"`` (the condensed shortcut's exact
+optimum, no Clarabel), Clarabel's own status, or ``"non_finite_solution"``, ``"setup_failed"``,
+``"injected_failure"`` (the ``qp.fail_at_iteration`` testing hook)."""
 
 __all__ = [
     "BatchEnv",
@@ -464,12 +516,14 @@ class NmpcResult:
     def u(self) -> _FloatArray:
         """The input to apply now, ``(4,)``."""
     @property
-    def status(self) -> str:
-        """``"converged"``, ``"rti_step"``, ``"max_iterations"``, ``"qp_failure"`` or
-        ``"non_finite_data"``."""
+    def status(self) -> _NmpcStatus:
+        """How the solve ended (see ``_NmpcStatus``)."""
+    @property
+    def qp_status(self) -> _QpStatus | None:
+        """How the last QP of the solve ended (``None`` if no QP ran, e.g. for non-finite data)."""
     @property
     def cost(self) -> float:
-        """OCP cost ``J`` of the returned plan."""
+        """OCP cost ``J`` of the returned plan (NaN for a fallback)."""
     @property
     def iterations(self) -> int:
         """SQP iterations (QPs solved) in this call."""
@@ -504,11 +558,13 @@ class NmpcBatchResult:
     def u(self) -> _FloatArray:
         """Inputs ``(n, 4)``, finite and within the bounds."""
     @property
-    def status(self) -> list[str]:
+    def status(self) -> list[_NmpcStatus]:
         """Status of each item (as :attr:`NmpcResult.status`)."""
     @property
     def fallback(self) -> npt.NDArray[np.bool_]:
-        """``(n,)``: the item's input is a fallback."""
+        """``(n,)``: the item's input is a fallback — the solver's own flag, as
+        :attr:`NmpcResult.fallback` of the same solve (a QP failure after the first SQP iteration
+        keeps the iterate: status ``"qp_failure"``, no fallback)."""
     def __len__(self) -> int: ...
 
 @final
@@ -526,9 +582,22 @@ class Nmpc:
         **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.
             ``mode="rti"``, ``horizon=20``, ``q_diag=[...]``; nested settings as dicts, merged
             into the preset's: ``qp={"max_iter": 30}``, ``estimator={"enabled": True}``.
-            ``mode="rti"`` starts from the preset's real-time-iteration variant
-            (``NmpcSettings::rti``: Gauss-Newton Hessian, no input trust region, QP tolerances
-            1e-5); the other overrides apply on top of it.
+            NumPy scalars and 0-d arrays are read as the Python values they hold.
+            ``mode="rti"`` (see ``_NmpcMode``) starts from the preset's real-time-iteration
+            variant (``NmpcSettings::rti``: Gauss-Newton Hessian, no input trust region, QP
+            tolerances 1e-5); the other overrides apply on top of it. Solves are bounded:
+            ``max_sqp_iterations`` and ``qp.max_iter`` at most 1000, tolerances at least 1e-12
+            (``tol_step`` 1e-14). ``qp={"fail_at_iteration": k}`` is a testing hook: the QP of SQP
+            iteration ``k`` (0-based) of every solve fails as a Clarabel failure would.
+
+    Thread safety: an ``Nmpc`` is one control loop's state (warm start, plan, disturbance
+    estimate). It must not be shared between threads: a call made while another call on the same
+    object runs (e.g. a solve with the GIL released) raises :class:`ControllerError`. Give each
+    thread its own copy (``copy.deepcopy``).
+
+    Pickling: ``pickle`` and ``copy.deepcopy`` keep the configuration and the full state (plan,
+    multipliers, estimator, working set, Hessian memory, last solution), so a copy solves bit for
+    bit as the original would on the same calls.
 
     Raises:
         InvalidParameterError: unknown preset or setting, or a value out of its domain.
@@ -536,7 +605,7 @@ class Nmpc:
 
     def __new__(
         cls,
-        preset: str = "paper",
+        preset: _NmpcPreset = "paper",
         params: QuadParams | None = None,
         reference: Reference | str | None = None,
         **overrides: Any,
@@ -545,7 +614,7 @@ class Nmpc:
         self, state: _ArrayLike, t: float, reference: Reference | str | _ArrayLike | None = None
     ) -> NmpcResult:
         """Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
-        from the previous solve.
+        from the previous solve. Ctrl-C is checked between SQP iterations.
 
         Arguments:
             state: the measured state. NaN or infinity is not an error: the result is a flagged
@@ -559,6 +628,9 @@ class Nmpc:
             ShapeError: a state or reference array of the wrong shape.
             NonFiniteError: a reference array with NaN or infinity.
             InvalidReferenceError: no reference given and none set at construction.
+            ControllerError: another call on this object is running (see the class docs).
+            KeyboardInterrupt: Ctrl-C during the solve (the controller keeps the last iterate
+                as its plan and stays usable).
         """
     def solve_batch(
         self,
@@ -581,11 +653,12 @@ class Nmpc:
     def reset(self) -> None:
         """Forget the warm start, the previous plan and the disturbance estimate."""
     def control(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:
-        """The input ``(4,)`` for ``state`` at ``t`` (the policy interface of :func:`simulate`)."""
+        """The input ``(4,)`` for ``state`` at ``t`` (the policy interface of :func:`simulate`;
+        Ctrl-C checked between SQP iterations, as :meth:`solve`)."""
     def __call__(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:
         """Same as :meth:`control`."""
     @property
-    def name(self) -> str:
+    def name(self) -> _NmpcName:
         """``"nmpc-paper"``, ``"nmpc-tuned"``, ``"nmpc-paper-rti"``, ``"nmpc-tuned-rti"`` or
         ``"nmpc-custom"``."""
     @property
@@ -610,6 +683,16 @@ class Nmpc:
         Raises:
             ShapeError: not ``(6,)``.
             NonFiniteError: NaN or infinity.
+        """
+    def __reduce__(self) -> tuple[type[Nmpc], tuple[()], bytes]:
+        """Pickle support: ``(Nmpc, (), state)``, the state being the configuration and the full
+        solver state as bytes (used by ``copy.deepcopy`` too)."""
+    def __setstate__(self, state: bytes) -> None:
+        """Restore a state from :meth:`__reduce__`.
+
+        Raises:
+            InvalidParameterError: not a state saved by ``__reduce__``, or its settings are
+                invalid.
         """
 
 @final

@@ -3,17 +3,24 @@
 //! Settings are the `quadnmpc_nmpc::NmpcSettings` struct: a preset's values, deep-merged with the
 //! keyword overrides (nested dicts for `qp`, `estimator`, `soft`), deserialized by serde — so the
 //! field names, defaults and validation live only in the Rust crate.
+//!
+//! Every error raised here is a `quadnmpc.QuadnmpcError` subclass (or pyo3's own argument
+//! parsing error, or `KeyboardInterrupt` from a solve interrupted by Ctrl-C). An `Nmpc` is one
+//! control loop's state: concurrent calls on one object raise `ControllerError` (see [`lock`]).
+//! `pickle` and `copy.deepcopy` carry the configuration and the full state (`NmpcState`).
 
 use nalgebra::Vector3;
 use numpy::PyArray1;
+use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 use quadnmpc_nmpc::{
-    solve_batch, BatchItem, BatchReference, Nmpc, NmpcError, NmpcSettings, NmpcSolution,
+    solve_batch, BatchItem, BatchReference, Nmpc, NmpcError, NmpcSettings, NmpcSolution, NmpcState,
     ReferenceWindow,
 };
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{QuadParams, Reference, State, Wrench, NU, NX};
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::convert::{array1, array2, shape_err, ArrayIn, Times};
@@ -33,10 +40,55 @@ pub fn nmpc_err(e: NmpcError) -> PyErr {
     }
 }
 
+/// `e` as a quadnmpc error: kept if it already is one (or is not an `Exception`, e.g.
+/// `KeyboardInterrupt`), else re-raised as `kind` with the original as `__cause__`.
+fn typed(e: PyErr, kind: Kind, context: &str) -> PyErr {
+    Python::attach(|py| {
+        let keep = !e.is_instance_of::<PyException>(py)
+            || Kind::Base
+                .class(py)
+                .is_ok_and(|base| e.is_instance(py, base.as_any()));
+        if keep {
+            return e;
+        }
+        let new = kind.err(format!("{context}: {}", e.value(py)));
+        new.set_cause(py, Some(e));
+        new
+    })
+}
+
+/// `value.item()` for a NumPy scalar (`np.int64`, `np.bool_`, `np.float32`, …) or 0-d array,
+/// so that it is read as the Python value it holds; `None` for anything else.
+fn numpy_item<'py>(v: &Bound<'py, PyAny>) -> Option<Bound<'py, PyAny>> {
+    let zero_d = v
+        .cast::<numpy::PyUntypedArray>()
+        .is_ok_and(|a| numpy::PyUntypedArrayMethods::ndim(a) == 0);
+    let scalar = v
+        .get_type()
+        .module()
+        .is_ok_and(|m| m.to_str().is_ok_and(|m| m == "numpy"))
+        && v.cast::<numpy::PyUntypedArray>().is_err();
+    if zero_d || scalar {
+        v.call_method0("item").ok()
+    } else {
+        None
+    }
+}
+
 /// A Python value (scalars, str, None, dicts, lists/tuples/arrays) as JSON.
 fn to_json(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
+    let bad = |e: PyErr| {
+        typed(
+            e,
+            Kind::InvalidParameter,
+            &format!("invalid value for `{key}`"),
+        )
+    };
     if v.is_none() {
         return Ok(Value::Null);
+    }
+    if let Some(item) = numpy_item(v) {
+        return to_json(key, &item);
     }
     if let Ok(b) = v.cast::<PyBool>() {
         return Ok(Value::Bool(b.is_true()));
@@ -48,12 +100,12 @@ fn to_json(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
         return Ok(Value::Number(i.into()));
     }
     if let Ok(s) = v.cast::<PyString>() {
-        return Ok(Value::String(s.to_str()?.to_string()));
+        return Ok(Value::String(s.to_str().map_err(bad)?.to_string()));
     }
     if let Ok(d) = v.cast::<PyDict>() {
         let mut m = serde_json::Map::new();
         for (k, x) in d.iter() {
-            let k: String = k.extract()?;
+            let k: String = k.extract().map_err(bad)?;
             let path = format!("{key}.{k}");
             m.insert(k, to_json(&path, &x)?);
         }
@@ -63,7 +115,10 @@ fn to_json(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
         || v.cast::<PyTuple>().is_ok()
         || v.cast::<numpy::PyUntypedArray>().is_ok()
     {
-        let items: Vec<Bound<'_, PyAny>> = v.try_iter()?.collect::<PyResult<_>>()?;
+        let items: Vec<Bound<'_, PyAny>> = v
+            .try_iter()
+            .and_then(|it| it.collect::<PyResult<_>>())
+            .map_err(bad)?;
         return items
             .iter()
             .map(|x| to_json(key, x))
@@ -71,7 +126,7 @@ fn to_json(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
             .map(Value::Array);
     }
     if v.cast::<PyFloat>().is_ok() || v.extract::<f64>().is_ok() {
-        let f: f64 = v.extract()?;
+        let f: f64 = v.extract().map_err(bad)?;
         return serde_json::Number::from_f64(f)
             .map(Value::Number)
             .ok_or_else(|| Kind::NonFinite.err(format!("non-finite value in `{key}`")));
@@ -125,8 +180,10 @@ fn settings_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResul
     };
     // `mode="rti"` starts from the preset's RTI variant (`NmpcSettings::rti`); the other
     // overrides still apply on top of it.
+    let bad = |e: PyErr| typed(e, Kind::InvalidParameter, "invalid NMPC setting");
     if let Some(d) = overrides {
-        if let Some(mode) = d.get_item("mode")? {
+        if let Some(mode) = d.get_item("mode").map_err(bad)? {
+            let mode = numpy_item(&mode).unwrap_or(mode);
             if mode.extract::<String>().is_ok_and(|m| m == "rti") {
                 base = base.rti();
             }
@@ -136,7 +193,7 @@ fn settings_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResul
         .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
     if let Some(d) = overrides {
         for (k, x) in d.iter() {
-            let k: String = k.extract()?;
+            let k: String = k.extract().map_err(bad)?;
             let value = to_json(&k, &x)?;
             let mut one = serde_json::Map::new();
             one.insert(k, value);
@@ -172,7 +229,10 @@ fn reference_arg(obj: &Bound<'_, PyAny>, horizon: usize) -> PyResult<RefArg> {
         return Ok(RefArg::Trajectory(r.get().inner.clone()));
     }
     if let Ok(name) = obj.cast::<PyString>() {
-        return Reference::by_name(name.to_str()?)
+        let name = name
+            .to_str()
+            .map_err(|e| typed(e, Kind::InvalidReference, "invalid task name"))?;
+        return Reference::by_name(name)
             .map(RefArg::Trajectory)
             .map_err(plant_err);
     }
@@ -215,10 +275,19 @@ impl PyNmpcResult {
         array1(py, self.inner.u.as_slice().to_vec())
     }
 
-    /// `"converged"`, `"rti_step"`, `"max_iterations"`, `"qp_failure"` or `"non_finite_data"`.
+    /// One of `SolveStatus::name`: `"converged"`, `"rti_step"`, `"max_iterations"`,
+    /// `"insufficient_decrease"`, `"qp_failure"`, `"non_finite_data"`, `"interrupted"`.
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status.name()
+    }
+
+    /// How the last QP ended: `"shortcut"`, Clarabel's status (`"solved"`, `"max_iterations"`,
+    /// …) or `"setup_failed"` / `"non_finite_solution"` / `"injected_failure"`; `None` if no QP
+    /// ran.
+    #[getter]
+    fn qp_status(&self) -> Option<&'static str> {
+        self.inner.qp_status.map(|s| s.name())
     }
 
     /// OCP cost `J` of the returned plan.
@@ -334,6 +403,48 @@ pub struct PyNmpc {
     default_reference: Option<Reference>,
 }
 
+/// Message of the error raised when an `Nmpc` is used by two calls at once.
+const SHARED: &str = "this Nmpc is in use by another call: an Nmpc must not be shared between \
+    threads (it holds one control loop's warm start, plan and disturbance estimate); give each \
+    thread its own, e.g. copy.deepcopy(nmpc)";
+
+/// Exclusive access to the controller, or `ControllerError` if another call holds it.
+fn lock<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRefMut<'py, PyNmpc>> {
+    slf.try_borrow_mut()
+        .map_err(|_| Kind::Controller.err(SHARED))
+}
+
+/// Shared access to the controller, or `ControllerError` if a call is running on it.
+fn read<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRef<'py, PyNmpc>> {
+    slf.try_borrow().map_err(|_| Kind::Controller.err(SHARED))
+}
+
+/// A solve that checks for signals (Ctrl-C) between SQP iterations: the GIL is taken back
+/// briefly for `check_signals`, and a raised exception (`KeyboardInterrupt`) stops the solve and
+/// is returned next to its (interrupted) solution.
+fn solve_checking_signals(
+    nmpc: &mut Nmpc,
+    x: &State,
+    t: f64,
+    window: ReferenceWindow<'_>,
+) -> (NmpcSolution, Option<PyErr>) {
+    let mut pending = None;
+    let sol =
+        nmpc.solve_interruptible(
+            x,
+            t,
+            window,
+            &mut || match Python::attach(|py| py.check_signals()) {
+                Ok(()) => false,
+                Err(e) => {
+                    pending = Some(e);
+                    true
+                }
+            },
+        );
+    (sol, pending)
+}
+
 impl PyNmpc {
     fn resolve_reference(&self, reference: Option<&Bound<'_, PyAny>>) -> PyResult<RefArg> {
         match reference {
@@ -348,6 +459,65 @@ impl PyNmpc {
                 }),
         }
     }
+}
+
+/// A reference that pickles (the plant crate's `Reference` has no serde).
+#[derive(Serialize, Deserialize)]
+enum SavedReference {
+    Spiral,
+    Figure8,
+    Hover {
+        position: [f64; 3],
+        yaw: f64,
+    },
+    Samples {
+        times: Vec<f64>,
+        positions: Vec<[f64; 3]>,
+        yaw: Vec<f64>,
+    },
+}
+
+impl SavedReference {
+    fn save(r: &Reference) -> Self {
+        match r {
+            Reference::Spiral => Self::Spiral,
+            Reference::Figure8 => Self::Figure8,
+            Reference::Hover { position, yaw } => Self::Hover {
+                position: (*position).into(),
+                yaw: *yaw,
+            },
+            Reference::Samples(s) => Self::Samples {
+                times: s.times().to_vec(),
+                positions: s.positions().iter().map(|p| (*p).into()).collect(),
+                yaw: s.yaws().to_vec(),
+            },
+        }
+    }
+
+    fn load(self) -> PyResult<Reference> {
+        Ok(match self {
+            Self::Spiral => Reference::Spiral,
+            Self::Figure8 => Reference::Figure8,
+            Self::Hover { position, yaw } => Reference::hover(position.into(), yaw),
+            Self::Samples {
+                times,
+                positions,
+                yaw,
+            } => Reference::from_samples(
+                times,
+                positions.into_iter().map(Vector3::from).collect(),
+                Some(yaw),
+            )
+            .map_err(plant_err)?,
+        })
+    }
+}
+
+/// What `pickle` stores of an `Nmpc` (as JSON bytes).
+#[derive(Serialize, Deserialize)]
+struct Pickled {
+    nmpc: NmpcState,
+    default_reference: Option<SavedReference>,
 }
 
 #[pymethods]
@@ -378,35 +548,41 @@ impl PyNmpc {
         })
     }
 
-    /// Solve the OCP from `state` at time `t` [s] (GIL released).
+    /// Solve the OCP from `state` at time `t` [s] (GIL released; Ctrl-C checked between SQP
+    /// iterations).
     #[pyo3(signature = (state, t, reference = None))]
     fn solve(
-        &mut self,
-        py: Python<'_>,
+        slf: &Bound<'_, Self>,
         state: &Bound<'_, PyAny>,
         t: f64,
         reference: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyNmpcResult> {
+        let py = slf.py();
+        let mut this = lock(slf)?;
         // Non-finite states and times are the solver's to flag (status non_finite_data, fallback
         // input), never an exception: the expert must always answer.
         let a = ArrayIn::new(state, "state")?;
         a.expect_shape(&[NX])?;
         let x = State::from_column_slice(&a.values());
-        let r = self.resolve_reference(reference)?;
-        let inner = &mut self.inner;
-        let sol = py.detach(|| inner.solve(&x, t, r.window()));
-        Ok(PyNmpcResult { inner: sol })
+        let r = this.resolve_reference(reference)?;
+        let inner = &mut this.inner;
+        let (sol, interrupted) = py.detach(|| solve_checking_signals(inner, &x, t, r.window()));
+        match interrupted {
+            Some(e) => Err(e),
+            None => Ok(PyNmpcResult { inner: sol }),
+        }
     }
 
     /// Solve `n` independent OCPs in parallel on all cores (cold starts; GIL released).
     #[pyo3(signature = (states, t, reference = None))]
     fn solve_batch(
-        &self,
-        py: Python<'_>,
+        slf: &Bound<'_, Self>,
         states: &Bound<'_, PyAny>,
         t: &Bound<'_, PyAny>,
         reference: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyNmpcBatchResult> {
+        let py = slf.py();
+        let this = read(slf)?;
         let a = ArrayIn::new(states, "states")?;
         let n = match a.shape() {
             [n, NX] => *n,
@@ -420,7 +596,7 @@ impl PyNmpc {
                 return Err(shape_err("t", &format!("a float or ({n},)"), &[v.len()]))
             }
         };
-        let h = self.inner.horizon();
+        let h = this.inner.horizon();
         enum Owned {
             Trajectory(Reference),
             Flat(Vec<f64>, bool),
@@ -445,7 +621,7 @@ impl PyNmpc {
                     }
                 }
             }
-            other => match self.resolve_reference(other)? {
+            other => match this.resolve_reference(other)? {
                 RefArg::Trajectory(r) => Owned::Trajectory(r),
                 RefArg::States(_) | RefArg::Positions(_) => {
                     return Err(Kind::InvalidReference.err(
@@ -454,8 +630,9 @@ impl PyNmpc {
                 }
             },
         };
-        let settings = self.inner.settings().clone();
-        let params = *self.inner.params();
+        let settings = this.inner.settings().clone();
+        let params = *this.inner.params();
+        drop(this);
         let mut u = vec![0.0; n * NU];
         let items = py
             .detach(|| {
@@ -471,91 +648,132 @@ impl PyNmpc {
     }
 
     /// Forget the warm start, the previous plan and the disturbance estimate.
-    fn reset(&mut self) {
-        self.inner.reset();
+    fn reset(slf: &Bound<'_, Self>) -> PyResult<()> {
+        lock(slf)?.inner.reset();
+        Ok(())
     }
 
     /// One control call `(t, state, reference) -> u` (the `simulate` policy interface).
     fn control<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         t: f64,
         state: &Bound<'py, PyAny>,
         reference: &Bound<'py, PyReference>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let py = slf.py();
+        let mut this = lock(slf)?;
         let x = state_arg(state)?;
         let r = reference.get().inner.clone();
-        let inner = &mut self.inner;
-        let u = py.detach(|| inner.control(t, &x, &r)).map_err(plant_err)?;
-        Ok(array1(py, u.as_slice().to_vec()))
+        let inner = &mut this.inner;
+        let window = ReferenceWindow::Trajectory(&r);
+        let (sol, interrupted) = py.detach(|| solve_checking_signals(inner, &x, t, window));
+        match interrupted {
+            Some(e) => Err(e),
+            None => Ok(array1(py, sol.u.as_slice().to_vec())),
+        }
     }
 
     /// Same as `control`.
     fn __call__<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         t: f64,
         state: &Bound<'py, PyAny>,
         reference: &Bound<'py, PyReference>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        self.control(py, t, state, reference)
+        Self::control(slf, t, state, reference)
     }
 
     /// Controller name: `nmpc-paper`, `nmpc-tuned`, `…-rti` or `nmpc-custom`.
     #[getter]
-    fn name(&self) -> String {
-        Controller::name(&self.inner)
+    fn name(slf: &Bound<'_, Self>) -> PyResult<String> {
+        Ok(Controller::name(&read(slf)?.inner))
     }
 
     /// Prediction horizon N.
     #[getter]
-    fn horizon(&self) -> usize {
-        self.inner.horizon()
+    fn horizon(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        Ok(read(slf)?.inner.horizon())
     }
 
     /// Sampling time T [s].
     #[getter]
-    fn dt(&self) -> f64 {
-        self.inner.settings().dt
+    fn dt(slf: &Bound<'_, Self>) -> PyResult<f64> {
+        Ok(read(slf)?.inner.settings().dt)
     }
 
     /// Every setting, as a dict (the preset plus the overrides).
     #[getter]
-    fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        serialize(py, self.inner.settings())
+    fn settings<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        serialize(slf.py(), read(slf)?.inner.settings())
     }
 
     /// The model parameters the controller assumes.
     #[getter]
-    fn params(&self) -> PyQuadParams {
-        PyQuadParams {
-            inner: *self.inner.params(),
-        }
+    fn params(slf: &Bound<'_, Self>) -> PyResult<PyQuadParams> {
+        Ok(PyQuadParams {
+            inner: *read(slf)?.inner.params(),
+        })
     }
 
     /// The disturbance estimate `[F, τ]` fed to the prediction model, `(6,)`.
     #[getter]
-    fn disturbance_estimate<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        array1(py, wrench_vec(&self.inner.disturbance_estimate()))
+    fn disturbance_estimate<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let w = read(slf)?.inner.disturbance_estimate();
+        Ok(array1(slf.py(), wrench_vec(&w)))
     }
 
     /// Set the wrench `[F, τ]` (6,) the prediction model uses (overwritten by the estimator when
     /// offset-free tracking is on).
-    fn set_disturbance_estimate(&mut self, wrench: &Bound<'_, PyAny>) -> PyResult<()> {
+    fn set_disturbance_estimate(slf: &Bound<'_, Self>, wrench: &Bound<'_, PyAny>) -> PyResult<()> {
         let w = crate::convert::vector::<6>(wrench, "wrench")?;
-        self.inner.set_disturbance_estimate(Wrench {
+        lock(slf)?.inner.set_disturbance_estimate(Wrench {
             force: Vector3::new(w[0], w[1], w[2]),
             torque: Vector3::new(w[3], w[4], w[5]),
         });
         Ok(())
     }
 
-    fn __repr__(&self) -> String {
-        format!(
+    /// Pickle support: `(Nmpc, (), state)` with the configuration and the full state as bytes;
+    /// `copy.deepcopy` goes through it too.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyType>, Bound<'py, PyTuple>, Bound<'py, PyBytes>)> {
+        let py = slf.py();
+        let this = read(slf)?;
+        let pickled = Pickled {
+            nmpc: this.inner.state(),
+            default_reference: this.default_reference.as_ref().map(SavedReference::save),
+        };
+        let bytes = serde_json::to_vec(&pickled)
+            .map_err(|e| Kind::Controller.err(format!("cannot save the Nmpc's state: {e}")))?;
+        Ok((slf.get_type(), PyTuple::empty(py), PyBytes::new(py, &bytes)))
+    }
+
+    /// Restore the state saved by `__reduce__`.
+    fn __setstate__(slf: &Bound<'_, Self>, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        let bytes = state
+            .cast::<PyBytes>()
+            .map_err(|_| Kind::InvalidParameter.err("Nmpc state must be bytes"))?;
+        let pickled: Pickled = serde_json::from_slice(bytes.as_bytes())
+            .map_err(|e| Kind::InvalidParameter.err(format!("invalid Nmpc state: {e}")))?;
+        let inner = Nmpc::from_state(pickled.nmpc).map_err(nmpc_err)?;
+        let default_reference = pickled
+            .default_reference
+            .map(SavedReference::load)
+            .transpose()?;
+        let mut this = lock(slf)?;
+        this.inner = inner;
+        this.default_reference = default_reference;
+        Ok(())
+    }
+
+    fn __repr__(slf: &Bound<'_, Self>) -> PyResult<String> {
+        let this = read(slf)?;
+        Ok(format!(
             "Nmpc(name={:?}, horizon={}, dt={})",
-            Controller::name(&self.inner),
-            self.inner.horizon(),
-            self.inner.settings().dt
-        )
+            Controller::name(&this.inner),
+            this.inner.horizon(),
+            this.inner.settings().dt
+        ))
     }
 }

@@ -1,0 +1,77 @@
+"""Ctrl-C stops a long NMPC solve: the SQP loop checks for signals between iterations while the
+GIL is released, and the solve raises ``KeyboardInterrupt``."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+SCRIPT = textwrap.dedent(
+    """
+    import json
+    import sys
+    import numpy as np
+    import quadnmpc as q
+
+    # A solve that cannot converge before its caps: KKT tolerance far below the accuracy of
+    # Clarabel's QPs (no exact shortcut), 1000 SQP iterations on a long horizon.
+    n = q.Nmpc(
+        "paper",
+        horizon=200,
+        max_sqp_iterations=1000,
+        tol_kkt=1e-12,
+        tol_step=1e-14,
+        qp={"unconstrained_shortcut": False, "max_iter": 1000},
+    )
+    far = np.zeros((200, 3))
+    far[:, 0] = 50.0
+    print("solving", flush=True)
+    try:
+        r = n.solve(np.zeros(12), 0.0, far)
+    except KeyboardInterrupt:
+        # How the solve ended, from the controller's saved state (its last solution).
+        last = json.loads(n.__reduce__()[2])["nmpc"]["last"]
+        print("interrupted", last["status"], last["sqp_iterations"], flush=True)
+        # The controller stays usable.
+        n.reset()
+        print("usable", n.horizon, flush=True)
+        sys.exit(3)
+    print("finished", r.status, r.iterations, flush=True)
+    """
+)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_sigint_interrupts_a_long_solve():
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.strip() == "solving", line + (proc.stderr.read() if proc.stderr else "")
+        # Let the solve get into its SQP loop (with the GIL released), then Ctrl-C.
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert "finished" not in out, out
+    assert proc.returncode == 3, (proc.returncode, out, err)
+    # The SQP loop itself stopped (a KeyboardInterrupt raised only after the whole solve would
+    # leave a solution with status "max_iterations" after 1000 iterations).
+    words = out.split()
+    status, iterations = words[words.index("interrupted") + 1 : words.index("interrupted") + 3]
+    assert status == "interrupted" and int(iterations) < 1000, out
+    assert "usable 200" in out
