@@ -4,8 +4,8 @@ pyo3 turns a Rust panic into ``pyo3_runtime.PanicException``, a ``BaseException`
 ``Exception``. Every call below catches ``BaseException`` and checks the type: a panic always
 fails; any other error must be one of :data:`ALLOWED` (a ``quadnmpc.QuadnmpcError``, or what
 pyo3's argument parsing raises: ``TypeError``, ``OverflowError`` for an int out of the target
-range), except where a site documents another builtin (``BatchEnv``: ``RuntimeError`` before
-``reset`` / after ``close``, ``IndexError`` for an env index out of range).
+range); ``BatchEnv``'s out-of-order calls and bad indices are typed too (``StateError``,
+``IndexOutOfRangeError``).
 
 :data:`SITES` lists every public function, constructor and method of every class of
 ``quadnmpc._core``; :func:`test_every_public_name_is_fuzzed` fails when one is added without a
@@ -99,8 +99,9 @@ GARBAGE: list[Any] = BAD + [
 #: Garbage for an iteration count: no value that is valid but would run for minutes.
 GARBAGE_COUNT = [v for v in GARBAGE if not (isinstance(v, int) and 100 < v < 2**64)]
 
-#: Broken environment configurations (``BatchEnv``'s JSON).
-GARBAGE_JSON = GARBAGE + [
+#: Broken environment configurations (``BatchEnv``'s mapping; the strings that parse as JSON are
+#: passed as the objects they describe, the others as themselves).
+_BROKEN_CONFIGS = [
     "{",
     "[]",
     "null",
@@ -131,32 +132,26 @@ GARBAGE_JSON = GARBAGE + [
     '{"parallel_threshold": 0}',
 ]
 
+
+def _as_config(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+GARBAGE_CONFIG = GARBAGE + [_as_config(t) for t in _BROKEN_CONFIGS] + [{"task": object()}]
+
 PARSING = (TypeError, OverflowError)
 ALLOWED: tuple[type[BaseException], ...] = (q.QuadnmpcError, *PARSING)
-BATCH_ENV_ALLOWED = (*ALLOWED, RuntimeError, IndexError)
-
-#: Untyped errors the bindings raise today, against the README's "every error is a typed
-#: exception": plain ``ValueError`` from argument conversion (a length-4 list for
-#: ``action_to_input`` / ``input_to_action``, a ragged nested list as ``step``'s actions) and a
-#: plain ``RuntimeError`` from ``expert_inputs`` of a kind never queried (an unknown kind, too).
-#: Tolerated by :func:`test_no_panic_and_typed_errors` (no panic, still), and checked strictly
-#: by :func:`test_known_untyped_errors` (xfail, strict: it fails once they are typed, so this
-#: list shrinks with the fix).
-KNOWN_UNTYPED: dict[str, type[Exception]] = {
-    "BatchEnv.step": ValueError,
-    "BatchEnv.step.before_reset": ValueError,
-    "BatchEnv.step1": ValueError,
-    "BatchEnv.action_to_input": ValueError,
-    "BatchEnv.input_to_action": ValueError,
-    "BatchEnv.expert_inputs": RuntimeError,
-}
+BATCH_ENV_ALLOWED = ALLOWED
 
 N = 18
-ENV_JSON = '{"task": "figure8"}'
+ENV_CONFIG = {"task": "figure8"}
 
 
-def fresh_env(reset: bool = True) -> _core.BatchEnv:
-    env = _core.BatchEnv(ENV_JSON, 2)
+def fresh_env(reset: bool = True, **config: Any) -> _core.BatchEnv:
+    env = _core.BatchEnv({**ENV_CONFIG, **config}, 2)
     if reset:
         env.seed([1, 2])
         env.reset()
@@ -169,9 +164,11 @@ def nmpc_result() -> _core.NmpcResult:
 
 def _env_accessors(env: _core.BatchEnv) -> list[Any]:
     """Every argument-free accessor of a ``BatchEnv``."""
-    names = ("config_json", "observations", "final_observations", "final_states", "states",
-             "rewards", "terminated", "truncated", "times", "step_counts", "costs", "inputs",
-             "reference_states", "done_reasons", "disturbance_forces")  # fmt: skip
+    names = ("config", "observations", "states", "rewards", "reward_terms", "terminated",
+             "truncated", "times", "step_counts", "costs", "inputs", "reference_states",
+             "done_reasons", "disturbance_forces", "info_list", "infos")  # fmt: skip
+    if env.config()["autoreset"] == "same_step":
+        names += ("final_observations", "final_states")
     return [getattr(env, name)() for name in names] + [
         env.num_envs,
         env.obs_dim,
@@ -342,6 +339,7 @@ SITES: dict[str, Site] = {
                     "qp_iterations",
                     "solve_time",
                     "kkt_residual",
+                    "qp_status",
                     "fallback",
                     "x_pred",
                     "u_pred",
@@ -386,11 +384,11 @@ SITES: dict[str, Site] = {
         (Z12,),
     ),
     # -- BatchEnv
-    "BatchEnv": Site(lambda: _core.BatchEnv, (ENV_JSON, 2), garbage={0: GARBAGE_JSON, 1: BAD}),
+    "BatchEnv": Site(lambda: _core.BatchEnv, (ENV_CONFIG, 2), garbage={0: GARBAGE_CONFIG, 1: BAD}),
     "BatchEnv.seed": Site(lambda: fresh_env(False).seed, ([1, 2],)),
     "BatchEnv.seed_env": Site(lambda: fresh_env(False).seed_env, (0, 1), allowed=BATCH_ENV_ALLOWED),
     "BatchEnv.reset": Site(lambda: fresh_env().reset, (np.array([True, False]),)),
-    "BatchEnv.reset1": Site(lambda: _core.BatchEnv(ENV_JSON, 1).reset1),
+    "BatchEnv.reset1": Site(lambda: _core.BatchEnv(ENV_CONFIG, 1).reset1),
     "BatchEnv.reset1.batch": Site(lambda: fresh_env().reset1, allowed=BATCH_ENV_ALLOWED),
     "BatchEnv.step": Site(lambda: fresh_env().step, (np.zeros((2, 4), dtype=np.float32),)),
     "BatchEnv.step.before_reset": Site(
@@ -400,7 +398,7 @@ SITES: dict[str, Site] = {
         base_raises=True,
     ),
     "BatchEnv.step1": Site(
-        lambda: (lambda e: (e.reset1(), e.step1)[1])(_core.BatchEnv(ENV_JSON, 1)), (np.zeros(4),)
+        lambda: (lambda e: (e.reset1(), e.step1)[1])(_core.BatchEnv(ENV_CONFIG, 1)), (np.zeros(4),)
     ),
     "BatchEnv.info": Site(lambda: fresh_env().info, (0,), allowed=BATCH_ENV_ALLOWED),
     "BatchEnv.reference_positions": Site(
@@ -420,6 +418,9 @@ SITES: dict[str, Site] = {
         ("pid",),
     ),  # fmt: skip
     "BatchEnv.accessors": Site(lambda: lambda: _env_accessors(fresh_env())),
+    "BatchEnv.accessors.same_step": Site(
+        lambda: lambda: _env_accessors(fresh_env(autoreset="same_step"))
+    ),
     "BatchEnv.accessors.before_reset": Site(
         lambda: lambda: _env_accessors(fresh_env(False)), allowed=BATCH_ENV_ALLOWED
     ),
@@ -429,12 +430,19 @@ SITES: dict[str, Site] = {
         allowed=BATCH_ENV_ALLOWED,
         base_raises=True,
     ),
+    "BatchEnv.infos": Site(lambda: fresh_env().infos, (False, np.array([True, False]))),
+    "BatchEnv.infos.terminal": Site(lambda: fresh_env().infos, (True,), base_raises=True),
+    "BatchEnv.info_list": Site(lambda: fresh_env().info_list, (False,)),
+    "BatchEnv.set_max_episode_steps": Site(lambda: fresh_env().set_max_episode_steps, (50,)),
+    "BatchEnv.from_bytes": Site(lambda: _core.BatchEnv.from_bytes, (fresh_env().to_bytes(),)),
+    "BatchEnv.to_bytes": Site(lambda: fresh_env().to_bytes),
+    "BatchEnv.reward_terms": Site(lambda: fresh_env().reward_terms),
     "BatchEnv.close_twice": Site(lambda: (lambda e: (e.close(), e.close))(fresh_env())[1]),
 }
 
 
-def _json_garbage() -> list[Any]:
-    """Garbage that survives ``json.dumps`` (for the environment's JSON configuration)."""
+def _config_garbage() -> list[Any]:
+    """Garbage values for one key of the environment's configuration mapping."""
     return [None, "abc", "", 3, -1, 0, 2**64, 2**80, 1e308, -1e308, True, [], {}, [[1, 2], [3]],
             [1e308] * 3, [-1.0] * 3, [-1.0, 2.0], [2.0, -1.0], [0.0, 0.0], {"a": 1}]  # fmt: skip
 
@@ -449,7 +457,7 @@ def _set_path(cfg: dict[str, Any], path: tuple[str, ...], value: Any) -> dict[st
 
 def _env_with(path: tuple[str, ...]) -> Callable[[Any], Any]:
     def run(value: Any) -> Any:
-        env = _core.BatchEnv(json.dumps(_set_path({}, path, value)), 2)
+        env = _core.BatchEnv(_set_path({}, path, value), 2)
         env.seed([1, 2])
         env.reset()
         env.step(np.zeros((2, 4), dtype=np.float32))
@@ -504,13 +512,13 @@ def _generated_sites() -> dict[str, Site]:
             (0.05,),
             base_raises=name == "unknown",
         )
-    config = json.loads(_core.BatchEnv("{}", 1).config_json())
+    config = _core.BatchEnv({}, 1).config()
     for path in _leaves(config):
         default = config
         for key in path:
             default = default[key]
         sites["BatchEnv.config." + ".".join(path)] = Site(
-            lambda p=path: _env_with(p), (default,), garbage={0: _json_garbage()}
+            lambda p=path: _env_with(p), (default,), garbage={0: _config_garbage() + [float("nan"), float("inf"), object()]}
         )
     return sites
 
@@ -587,16 +595,8 @@ def _problems(name: str, allowed: tuple[type[BaseException], ...]) -> list[str]:
 @pytest.mark.parametrize("name", list(SITES))
 def test_no_panic_and_typed_errors(name):
     site = SITES[name]
-    allowed = site.allowed + ((KNOWN_UNTYPED[name],) if name in KNOWN_UNTYPED else ())
+    allowed = site.allowed
     bad = _problems(name, allowed)
-    assert not bad, "\n".join(bad)
-
-
-@pytest.mark.xfail(strict=True, reason="BatchEnv raises plain ValueError/RuntimeError here")
-@pytest.mark.filterwarnings("ignore::numpy.exceptions.ComplexWarning")
-@pytest.mark.parametrize("name", list(KNOWN_UNTYPED))
-def test_known_untyped_errors(name):
-    bad = _problems(name, SITES[name].allowed)
     assert not bad, "\n".join(bad)
 
 

@@ -6,7 +6,7 @@ w4^2]`` [rad^2/s^2]. Array arguments accept any array-like of floats (NumPy floa
 without a copy); returned arrays are fresh float64 arrays owned by the caller.
 """
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Literal, TypeAlias, final
 
 import numpy as np
@@ -17,6 +17,14 @@ _FloatArray: TypeAlias = npt.NDArray[np.float64]
 _Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
 
 _NmpcPreset: TypeAlias = Literal["paper", "tuned"]
+_ExpertName: TypeAlias = Literal["paper", "tuned", "pid"]
+"""Experts of the envs: the NMPC presets and the PID baseline."""
+_AutoresetName: TypeAlias = Literal["disabled", "next_step", "same_step"]
+"""Autoreset modes of a ``BatchEnv``."""
+_DoneReason: TypeAlias = Literal[
+    "none", "non_finite", "tilt", "position_error", "overflow", "time_limit"
+]
+"""Why an episode ended (``"none"``: it goes on)."""
 """Presets of :class:`Nmpc`."""
 _NmpcMode: TypeAlias = Literal["full", "rti"]
 """Values of the ``mode`` setting of :class:`Nmpc`."""
@@ -94,6 +102,15 @@ __all__ = [
     "__version__",
     "DEFAULT_SUBSTEPS",
     "DEFAULT_PARALLEL_THRESHOLD",
+    "ENV_DEFAULTS",
+    "SEED_STEP",
+    "DEFAULT_WIND_RANGE",
+    "DONE_REASONS",
+    "MAX_ENVS",
+    "MAX_EPISODE_STEPS_LIMIT",
+    "StateError",
+    "IndexOutOfRangeError",
+    "OutOfMemoryError",
 ]
 
 __version__: str
@@ -101,6 +118,18 @@ DEFAULT_SUBSTEPS: int
 """RK4 substeps per step of a default ``Plant``."""
 DEFAULT_PARALLEL_THRESHOLD: int
 """Batch size from which a default ``Plant`` steps on all cores."""
+ENV_DEFAULTS: dict[str, Any]
+"""The env's default configuration (``EnvConfig::default()`` in Rust), as a dict."""
+SEED_STEP: tuple[float, tuple[float, float, float]]
+"""The seed's disturbance: start [s] and force [N] of the step, ``(15, (5, 0, 0))``."""
+DEFAULT_WIND_RANGE: tuple[float, float]
+"""Wind magnitude range [N] used when wind is switched on without a range."""
+DONE_REASONS: list[str]
+"""Every ``done_reason``, in order."""
+MAX_ENVS: int
+"""Largest ``num_envs`` of a ``BatchEnv``."""
+MAX_EPISODE_STEPS_LIMIT: int
+"""Largest episode length."""
 
 class QuadnmpcError(Exception):
     """Base class of every error raised by quadnmpc."""
@@ -119,6 +148,16 @@ class InvalidReferenceError(QuadnmpcError, ValueError):
 
 class ControllerError(QuadnmpcError, RuntimeError):
     """A controller failed to produce an input."""
+
+class StateError(QuadnmpcError, RuntimeError):
+    """A call out of order: before reset(), after close(), or while another thread uses the
+    same object (quadnmpc objects are not shared between threads)."""
+
+class IndexOutOfRangeError(QuadnmpcError, IndexError):
+    """An index (e.g. a sub-environment's) is out of range."""
+
+class OutOfMemoryError(QuadnmpcError, MemoryError):
+    """An allocation the machine cannot satisfy (e.g. a huge batch)."""
 
 @final
 class QuadParams:
@@ -803,17 +842,22 @@ class BatchEnv:
     see ``QuadEnv``'s docstring for the observation, action, reward and termination).
 
     Arguments:
-        config_json: an ``EnvConfig`` as JSON (missing fields take their defaults; see
-            ``quadnmpc.envs._config.build_config``).
-        num_envs: number of environments, >= 1.
+        config: an ``EnvConfig`` as a mapping (missing keys take their defaults, see
+            :data:`ENV_DEFAULTS`; ``quadnmpc.envs._config.build_config`` builds it from the env
+            arguments). Crosses into Rust through serde.
+        num_envs: number of environments, ``1 ..= MAX_ENVS``.
 
     Raises:
         InvalidParameterError: an invalid or unknown setting.
+        OutOfMemoryError: the machine cannot hold the batch's buffers.
 
-    Every returned array is fresh. Methods raise ``RuntimeError`` after :meth:`close`.
+    Every returned array is fresh. Methods raise :class:`StateError` after :meth:`close`, and
+    when another thread is inside a call on the same batch (a ``BatchEnv`` is not shared between
+    threads: give each thread its own). ``pickle`` / ``copy.deepcopy`` copy the complete state
+    (see :meth:`to_bytes`).
     """
 
-    def __new__(cls, config_json: str, num_envs: int = 1) -> BatchEnv: ...
+    def __new__(cls, config: Mapping[str, Any] | None = None, num_envs: int = 1) -> BatchEnv: ...
     @property
     def num_envs(self) -> int:
         """Number of environments."""
@@ -826,14 +870,15 @@ class BatchEnv:
     @property
     def closed(self) -> bool:
         """True after :meth:`close`."""
-    def config_json(self) -> str:
-        """The configuration in force as JSON (defaults filled in)."""
+    def config(self) -> dict[str, Any]:
+        """The configuration in force as a dict (defaults filled in)."""
     def seed(self, seeds: Sequence[int]) -> None:
         """Seed every env's generator (one ``u64`` per env); used by the next reset."""
     def seed_env(self, i: int, seed: int) -> None:
         """Seed env ``i``'s generator; used by its next reset."""
-    def reset(self, mask: npt.NDArray[np.bool_] | None = None) -> _F32Array:
-        """Reset the envs where ``mask`` is true (all if None), continuing their generators.
+    def reset(self, mask: _ArrayLike | None = None) -> _F32Array:
+        """Reset the envs where ``mask`` (bools, ``(n,)``) is true (all if None), continuing
+        their generators.
 
         Returns:
             all observations ``(n, obs_dim)`` float32.
@@ -846,37 +891,59 @@ class BatchEnv:
         """Step every env (GIL released from 8 envs; parallel from ``parallel_threshold``).
 
         Arguments:
-            actions: ``(n, 4)`` float32 (float64 is converted).
+            actions: ``(n, 4)`` float32 or float64, any memory layout, strides or byte order
+                (read by index); a nested list of numbers.
 
         Returns:
             ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``.
 
         Raises:
-            ShapeError: wrong shape or a non-float dtype.
+            ShapeError: wrong shape, a ragged list or a non-float dtype.
             NonFiniteError: NaN or infinity. On any error no env changes.
-            RuntimeError: before the first reset.
+            StateError: before the first reset.
         """
     def step1(self, action: _ArrayLike) -> tuple[_F32Array, float, bool, bool, dict[str, Any]]:
         """Step a batch of one with ``action`` ``(4,)``: Gymnasium's 5-tuple with Python
-        ``float``/``bool`` and an info dict (``time``, ``step``, ``state``, ``reference``, ``u``,
-        ``cost_position``, ``cost_attitude``, ``cost_input``, ``done_reason``).
+        ``float``/``bool`` and the info dict of :meth:`info`.
 
         Raises:
-            ShapeError, NonFiniteError, RuntimeError: as :meth:`step`.
+            ShapeError, NonFiniteError, StateError: as :meth:`step`.
         """
-    def info(self, i: int) -> dict[str, Any]:
-        """The info dict of env ``i`` (as returned by :meth:`step1`)."""
+    def info(self, i: int, terminal: bool = False) -> dict[str, Any]:
+        """The info dict of env ``i``: ``time``, ``step``, ``state``, ``reference``, ``u``,
+        ``cost_position``, ``cost_attitude``, ``cost_input``, ``reward_position``,
+        ``reward_attitude``, ``reward_input``, ``reward_termination`` (summing, in this order, to
+        the reward) and ``done_reason``. ``terminal=True``: the env's terminal info of the last
+        same-step autoreset.
+
+        Raises:
+            IndexOutOfRangeError: ``i >= num_envs``.
+            StateError: ``terminal=True`` outside the same-step mode.
+        """
+    def infos(self, terminal: bool = False, mask: _ArrayLike | None = None) -> dict[str, Any]:
+        """The infos of every env as batched arrays with Gymnasium's ``_key`` masks, exactly as
+        ``SyncVectorEnv`` assembles the single envs' infos (``time`` float64, ``step`` int64,
+        ``done_reason`` object, ...). ``terminal=True``: the terminal infos; rows outside
+        ``mask`` are zero (``None``) and masked out."""
+    def info_list(self, terminal: bool = False) -> list[dict[str, Any]]:
+        """The infos of every env as a list of per-env dicts (as :meth:`info`)."""
     def observations(self) -> _F32Array:
         """Observations ``(n, obs_dim)``."""
     def final_observations(self) -> _F32Array:
         """Terminal observations ``(n, obs_dim)`` of the last same-step autoreset (stale rows
-        for envs that did not end)."""
+        for envs that did not end).
+
+        Raises:
+            StateError: outside the same-step mode.
+        """
     def final_states(self) -> _FloatArray:
         """Terminal states ``(n, 12)`` of the last same-step autoreset."""
     def states(self) -> _FloatArray:
         """States ``(n, 12)``."""
     def rewards(self) -> _FloatArray:
         """Rewards ``(n,)`` of the last step."""
+    def reward_terms(self) -> _FloatArray:
+        """Signed, scaled reward terms ``(n, 4)``: position, attitude, input, termination."""
     def terminated(self) -> npt.NDArray[np.bool_]:
         """Terminated flags ``(n,)`` of the last step."""
     def truncated(self) -> npt.NDArray[np.bool_]:
@@ -893,31 +960,53 @@ class BatchEnv:
         """12-state references ``(n, 12)`` at each env's current time."""
     def reference_positions(self, i: int, times: Sequence[float]) -> _FloatArray:
         """Reference positions ``(m, 3)`` of env ``i`` at episode times ``times`` [s]."""
-    def done_reasons(self) -> list[str]:
-        """Why each env terminated: ``none``, ``non_finite``, ``tilt``, ``position_error``."""
-    def params(self, i: int) -> Any:
+    def done_reasons(self) -> list[_DoneReason]:
+        """Why each env's episode ended in its last step (``"none"`` while it goes on)."""
+    def params(self, i: int) -> dict[str, float]:
         """Parameters of env ``i``'s episode (after domain randomisation) as a dict."""
     def phase(self, i: int) -> float:
         """Trajectory phase of env ``i`` [s]."""
     def disturbance_forces(self) -> _FloatArray:
         """External forces ``(n, 3)`` [N] acting during each env's next step."""
-    def set_state(self, i: int, state: Sequence[float]) -> None:
-        """Overwrite env ``i``'s state (12 finite floats) and recompute its observation."""
-    def set_autoreset(self, mode: str) -> None:
-        """``"disabled"``, ``"next_step"`` or ``"same_step"``."""
-    def action_to_input(self, action: Sequence[float]) -> list[float]:
+    def set_state(self, i: int, state: _ArrayLike) -> None:
+        """Overwrite env ``i``'s state (12 finite floats) and recompute its observation.
+
+        Raises:
+            ShapeError, NonFiniteError: a bad state.
+            InvalidParameterError: a state whose observation does not fit in float32.
+        """
+    def set_autoreset(self, mode: _AutoresetName) -> None:
+        """Change the autoreset mode (pending next-step resets are dropped)."""
+    def set_max_episode_steps(self, steps: int | None) -> None:
+        """Change the episode length (``None``: no limit); applies to the running episodes."""
+    def action_to_input(self, action: _ArrayLike) -> list[float]:
         """Rotor inputs [rad^2/s^2] of one action (clipped as in :meth:`step`)."""
-    def input_to_action(self, u: Sequence[float]) -> list[float]:
+    def input_to_action(self, u: _ArrayLike) -> list[float]:
         """The action that maps onto rotor inputs ``u`` (clipped to the bounds)."""
-    def expert_actions(self, kind: str = "paper") -> _F32Array:
+    def expert_actions(self, kind: _ExpertName = "paper") -> _F32Array:
         """Actions ``(n, 4)`` of the expert ``kind`` (``"paper"`` / ``"tuned"`` NMPC or
         ``"pid"``) for every env's current state, solved in parallel with the GIL released.
 
         Raises:
             InvalidParameterError: unknown ``kind``.
-            RuntimeError: before the first reset.
+            StateError: before the first reset.
         """
-    def expert_inputs(self, kind: str = "paper") -> _FloatArray:
-        """Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind``."""
+    def expert_inputs(self, kind: _ExpertName = "paper") -> _FloatArray:
+        """Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind``.
+
+        Raises:
+            StateError: ``kind`` has not been queried yet.
+        """
     def close(self) -> None:
         """Release the batch."""
+    def to_bytes(self) -> bytes:
+        """The complete state (configuration, buffers, generators, schedules, experts with their
+        warm starts): :meth:`from_bytes` rebuilds a batch that steps exactly as this one."""
+    @staticmethod
+    def from_bytes(data: bytes) -> BatchEnv:
+        """Rebuild a batch from :meth:`to_bytes`.
+
+        Raises:
+            InvalidParameterError: bytes that are not a consistent snapshot of this version.
+        """
+    def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...

@@ -7,7 +7,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ActionMode, AutoresetMode, EnvConfig, Task};
+use crate::config::{ActionMode, AutoresetMode, EnvConfig};
 use crate::error::{EnvError, Result};
 
 /// Number of action components (one per rotor).
@@ -379,26 +379,20 @@ struct Ctx {
     gust_cap: usize,
 }
 
-/// Position and velocity of the reference at `t` given `(sin t, cos t)`.
-#[inline]
-fn ref_pos(task: Task, s: f64, c: f64, t: f64) -> [f64; 3] {
-    match task {
-        Task::Spiral => [s, c, t],
-        Task::Figure8 => [s, s * c, 1.0],
-        Task::Hover => [0.0, 0.0, 1.0],
-    }
-}
-
-#[inline]
-fn ref_vel(task: Task, s: f64, c: f64) -> [f64; 3] {
-    match task {
-        Task::Spiral => [c, -s, 1.0],
-        Task::Figure8 => [c, c * c - s * s, 0.0],
-        Task::Hover => [0.0, 0.0, 0.0],
-    }
-}
-
 impl Ctx {
+    /// Reference position [m] at reference time `t`, given `(sin t, cos t)` (the plant crate's
+    /// formula: [`quadnmpc_plant::Reference::position_sc`]).
+    #[inline]
+    fn ref_pos(&self, s: f64, c: f64, t: f64) -> [f64; 3] {
+        self.reference.position_sc(s, c, t).into()
+    }
+
+    /// Reference velocity [m/s] at reference time `t`, given `(sin t, cos t)`.
+    #[inline]
+    fn ref_vel(&self, s: f64, c: f64, t: f64) -> [f64; 3] {
+        self.reference.velocity_sc(s, c, t).into()
+    }
+
     fn new(cfg: EnvConfig) -> Self {
         let look_dt = cfg.dt * cfg.lookahead_stride as f64;
         let reference = cfg.task.reference();
@@ -478,11 +472,10 @@ impl Ctx {
     /// at ±`f32::MAX`).
     #[inline]
     fn write_obs(&self, x: &[f64], phase: f64, t: f64, obs: &mut [f32], refx: &mut [f64]) -> bool {
-        let task = self.cfg.task;
         let tr = phase + t;
         let (mut s, mut c) = tr.sin_cos();
-        let p = ref_pos(task, s, c, tr);
-        let v = ref_vel(task, s, c);
+        let p = self.ref_pos(s, c, tr);
+        let v = self.ref_vel(s, c, tr);
         refx.fill(0.0);
         refx[..3].copy_from_slice(&p);
         refx[5] = self.ref_yaw;
@@ -500,7 +493,7 @@ impl Ctx {
             c = c * ch - s * sh;
             s = s2;
             let tk = tr + (j + 1) as f64 * self.look_dt;
-            let pk = ref_pos(task, s, c, tk);
+            let pk = self.ref_pos(s, c, tk);
             for k in 0..3 {
                 obs[12 + 3 * j + k] = (pk[k] - x[k]) as f32;
             }
@@ -544,8 +537,8 @@ impl Ctx {
                 slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
             }
             let (s, c) = slot.phase.sin_cos();
-            let pr = ref_pos(cfg.task, s, c, slot.phase);
-            let vr = ref_vel(cfg.task, s, c);
+            let pr = self.ref_pos(s, c, slot.phase);
+            let vr = self.ref_vel(s, c, slot.phase);
             let widths = [init.position, init.attitude, init.velocity, init.rates];
             for (i, xi) in r.x.iter_mut().enumerate() {
                 let base = match i {
@@ -634,7 +627,7 @@ impl Ctx {
         // Stage cost of the new state against the reference at the new time.
         let tr = slot.phase + *r.time;
         let (s, c) = tr.sin_cos();
-        let p = ref_pos(cfg.task, s, c, tr);
+        let p = self.ref_pos(s, c, tr);
         let rw = &cfg.reward;
         let mut cp = 0.0;
         let mut err2 = 0.0;

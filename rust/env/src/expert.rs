@@ -1,11 +1,12 @@
 //! Experts: the action the project's NMPC (or its PID baseline) would apply in every env's
 //! current state.
 
-use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow, SolveStatus};
+use quadnmpc_nmpc::{Nmpc, NmpcSettings, NmpcState, ReferenceWindow, SolveStatus};
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{Input, State, NX};
 use rayon::prelude::*;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::batch::{BatchEnv, NA};
 use crate::error::{EnvError, Result};
@@ -60,6 +61,85 @@ pub struct Expert {
     inputs: Vec<f64>,
     actions: Vec<f32>,
     statuses: Vec<SolveStatus>,
+}
+
+/// The serialized form of one controller: the NMPC as its [`NmpcState`] in JSON (the state's
+/// own format, which writes NaN and ±∞ as strings), the PID as itself.
+#[derive(Serialize, Deserialize)]
+enum CtrlState {
+    Nmpc(String),
+    Pid(Box<Pid>),
+}
+
+/// The serialized form of an [`Expert`].
+#[derive(Serialize, Deserialize)]
+struct ExpertState {
+    controllers: Vec<CtrlState>,
+    episodes: Vec<u64>,
+    inputs: Vec<f64>,
+    actions: Vec<f32>,
+    statuses: Vec<SolveStatus>,
+}
+
+/// An expert serializes as its controllers' states (warm starts, estimates, integrators), so a
+/// deserialized copy gives bit-identical actions on the same later calls.
+impl Serialize for Expert {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::Error;
+        let controllers = self
+            .controllers
+            .iter()
+            .map(|c| match c {
+                Ctrl::Nmpc(n) => serde_json::to_string(&n.state())
+                    .map(CtrlState::Nmpc)
+                    .map_err(S::Error::custom),
+                Ctrl::Pid(p) => Ok(CtrlState::Pid(p.clone())),
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        ExpertState {
+            controllers,
+            episodes: self.episodes.clone(),
+            inputs: self.inputs.clone(),
+            actions: self.actions.clone(),
+            statuses: self.statuses.clone(),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Expert {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error;
+        let st = ExpertState::deserialize(d)?;
+        let n = st.controllers.len();
+        if st.episodes.len() != n
+            || st.inputs.len() != n * NA
+            || st.actions.len() != n * NA
+            || st.statuses.len() != n
+        {
+            return Err(D::Error::custom(
+                "expert buffers do not match its controllers",
+            ));
+        }
+        let controllers = st
+            .controllers
+            .into_iter()
+            .map(|c| match c {
+                CtrlState::Nmpc(json) => serde_json::from_str::<NmpcState>(&json)
+                    .map_err(D::Error::custom)
+                    .and_then(|s| Nmpc::from_state(s).map_err(D::Error::custom))
+                    .map(|n| Ctrl::Nmpc(Box::new(n))),
+                CtrlState::Pid(p) => Ok(Ctrl::Pid(p)),
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        Ok(Self {
+            controllers,
+            episodes: st.episodes,
+            inputs: st.inputs,
+            actions: st.actions,
+            statuses: st.statuses,
+        })
+    }
 }
 
 impl std::fmt::Debug for Expert {
@@ -189,6 +269,11 @@ impl Expert {
             a.copy_from_slice(&env.input_to_action(&[u[0], u[1], u[2], u[3]]));
         }
         Ok(&self.actions)
+    }
+
+    /// Number of envs (controllers).
+    pub fn num_envs(&self) -> usize {
+        self.controllers.len()
     }
 
     /// Rotor inputs `[n, 4]` [rad²/s²] of the last [`Expert::actions`] call.

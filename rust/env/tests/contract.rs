@@ -265,3 +265,33 @@ fn an_inconsistent_snapshot_is_refused() {
     assert!(postcard::from_bytes::<BatchEnv>(&bytes[..bytes.len() - 3]).is_err());
     assert!(postcard::from_bytes::<BatchEnv>(&bytes).is_ok());
 }
+
+#[test]
+fn an_expert_snapshot_acts_exactly_as_the_original() {
+    use quadnmpc_env::{Expert, ExpertKind};
+    use quadnmpc_nmpc::NmpcSettings;
+    use quadnmpc_plant::pid::PidGains;
+    for kind in [
+        ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())),
+        ExpertKind::Pid(PidGains::default()),
+    ] {
+        let mut env = BatchEnv::new(random_cfg(), 2).unwrap();
+        env.seed(&[5, 6]).unwrap();
+        env.reset(None).unwrap();
+        let mut expert = Expert::new(kind, &env).unwrap();
+        for _ in 0..15 {
+            let a = expert.actions(&env).unwrap().to_vec();
+            env.step(&a).unwrap();
+        }
+        let bytes = postcard::to_allocvec(&(&env, &expert)).unwrap();
+        let (mut env2, mut expert2): (BatchEnv, Expert) = postcard::from_bytes(&bytes).unwrap();
+        for _ in 0..15 {
+            let a = expert.actions(&env).unwrap().to_vec();
+            let b = expert2.actions(&env2).unwrap().to_vec();
+            assert_eq!(a, b);
+            env.step(&a).unwrap();
+            env2.step(&b).unwrap();
+        }
+        assert_eq!(env.current(), env2.current());
+    }
+}

@@ -207,7 +207,7 @@ impl PidGains {
 /// approx::assert_abs_diff_eq!(u, quadnmpc_plant::Input::repeat(4.905), epsilon = 1e-9);
 /// # Ok::<(), quadnmpc_plant::PlantError>(())
 /// ```
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Pid {
     params: QuadParams,
     gains: PidGains,

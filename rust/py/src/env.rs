@@ -94,11 +94,12 @@ impl Inner {
     }
 }
 
-/// What `pickle` stores of a `BatchEnv`: the batch (experts are not yet serializable: a copy
-/// rebuilds them, from a cold start, on its first `expert_actions` call).
+/// What `pickle` stores of a `BatchEnv`: the batch and its experts (controllers with their warm
+/// starts and estimates).
 #[derive(Serialize, Deserialize)]
 struct Snapshot {
     env: RustBatchEnv,
+    experts: BTreeMap<String, Expert>,
 }
 
 /// `n` quadcopter environments stepped together in Rust (see `_core.pyi`).
@@ -647,7 +648,10 @@ impl PyBatchEnv {
     /// one would.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let g = self.lock()?;
-        let snap = SnapshotRef { env: g.env()? };
+        let snap = SnapshotRef {
+            env: g.env()?,
+            experts: &g.experts,
+        };
         let bytes = postcard::to_allocvec(&snap)
             .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
         Ok(PyBytes::new(py, &bytes))
@@ -659,7 +663,16 @@ impl PyBatchEnv {
         let snap: Snapshot = postcard::from_bytes(data).map_err(|e| {
             Kind::InvalidParameter.err(format!("not a BatchEnv snapshot of this version: {e}"))
         })?;
-        Ok(Self::wrap(snap.env, BTreeMap::new()))
+        if let Some((kind, _)) = snap
+            .experts
+            .iter()
+            .find(|(_, e)| e.num_envs() != snap.env.num_envs())
+        {
+            return Err(Kind::InvalidParameter.err(format!(
+                "not a consistent BatchEnv snapshot: expert `{kind}` has the wrong number of envs"
+            )));
+        }
+        Ok(Self::wrap(snap.env, snap.experts))
     }
 
     /// Pickle support (`pickle`, `copy.deepcopy`): the full state, see `to_bytes`.
@@ -688,6 +701,7 @@ impl PyBatchEnv {
 #[derive(Serialize)]
 struct SnapshotRef<'a> {
     env: &'a RustBatchEnv,
+    experts: &'a BTreeMap<String, Expert>,
 }
 
 /// Add the env classes and the env defaults to the module.
