@@ -518,7 +518,9 @@ def _generated_sites() -> dict[str, Site]:
         for key in path:
             default = default[key]
         sites["BatchEnv.config." + ".".join(path)] = Site(
-            lambda p=path: _env_with(p), (default,), garbage={0: _config_garbage() + [float("nan"), float("inf"), object()]}
+            lambda p=path: _env_with(p),
+            (default,),
+            garbage={0: _config_garbage() + [float("nan"), float("inf"), object()]},
         )
     return sites
 
