@@ -338,8 +338,9 @@ class Plant:
 
         Raises:
             ShapeError: shapes disagree.
-            NonFiniteError: NaN or infinity in any argument.
-            InvalidParameterError: ``dt`` not finite or <= 0.
+            NonFiniteError: NaN or infinity in any argument (``dt`` included).
+            InvalidParameterError: ``dt <= 0``.
+            OutOfMemoryError: the output batch cannot be allocated.
         """
     def step_inplace(
         self, states: _FloatArray, u: _ArrayLike, dt: float, force: _ArrayLike | None = None
@@ -355,8 +356,8 @@ class Plant:
         Raises:
             ShapeError: ``states`` not a float64 ndarray, not C-contiguous, read-only, or shapes
                 disagree.
-            NonFiniteError: NaN or infinity in any argument.
-            InvalidParameterError: bad ``dt``. On any error ``states`` is left unchanged.
+            NonFiniteError: NaN or infinity in any argument (``dt`` included).
+            InvalidParameterError: ``dt <= 0``. On any error ``states`` is left unchanged.
         """
 
 def _bench_step_batch(

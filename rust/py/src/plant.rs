@@ -77,7 +77,7 @@ impl PyPlant {
             .py()?
             .with_integrator(integrator_arg(integrator)?);
         if let Some(t) = parallel_threshold {
-            let t = usize::try_from(t).map_err(|_| {
+            let t = usize::try_from(t).ok().filter(|&t| t >= 1).ok_or_else(|| {
                 Kind::InvalidParameter.err(format!("`parallel_threshold` must be >= 1, got {t}"))
             })?;
             plant = plant.with_parallel_threshold(t);
@@ -120,7 +120,17 @@ impl PyPlant {
         let f = optional_array(force, "force")?;
         let batch = batch_layout(x.shape(), &u, f.as_ref())?;
         let dt = dt_arg(dt)?;
-        let mut out = x.finite_values()?.into_owned();
+        let x0 = x.finite_values()?;
+        let mut out = Vec::new();
+        out.try_reserve_exact(x0.len()).map_err(|_| {
+            Kind::Memory.err(format!(
+                "cannot allocate the output of {} plants ({} bytes)",
+                batch.n,
+                std::mem::size_of_val(&*x0)
+            ))
+        })?;
+        out.extend_from_slice(&x0);
+        drop(x0);
         let u_vals = u.values();
         let f_vals = f.as_ref().map(|f| f.values());
         let plant = &self.inner;
