@@ -5,8 +5,8 @@ hover actions, autoreset at 300 steps):
 
 * ``QuadEnv`` (single env, Python loop), raw and under ``gym.make``'s wrappers;
 * ``QuadVectorEnv`` (Rust batch) at 1, 16, 256, 4096 envs, and the bare ``_core.BatchEnv.step``;
-* Gymnasium ``SyncVectorEnv`` over :class:`NumpyQuadEnv` (a pure-NumPy transcription of the same
-  environment) at 1, 16, 256 envs;
+* Gymnasium ``SyncVectorEnv`` over :class:`quadnmpc._numpy_env.NumpyQuadEnv` (a pure-NumPy
+  transcription of the same environment, on :mod:`quadnmpc._numpy_model`) at 1, 16, 256 envs;
 * SB3 ``DummyVecEnv`` / ``SubprocVecEnv`` over ``QuadEnv`` and our ``QuadVecEnv`` at 16 envs;
 * SB3 PPO training fps on ``QuadVecEnv`` vs ``DummyVecEnv`` (16 envs).
 
@@ -27,105 +27,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 import quadnmpc
 from quadnmpc._core import BatchEnv
+from quadnmpc._numpy_env import NumpyQuadEnv
 from quadnmpc.envs import QuadEnv
 from quadnmpc.vector import QuadVectorEnv
-
-# -- The pure-NumPy peer ------------------------------------------------------------------------
-
-M, G, IX, IY, IZ, L, ALPHA, BETA = 2.0, 9.81, 1.2, 1.2, 2.3, 0.25, 1.0, 0.2
-HOVER = M * G / (4 * ALPHA)
-U_MIN, U_MAX, DT, SUBSTEPS, K = 0.0, 100.0, 0.1, 4, 5
-Q_P, Q_A, R_U, SCALE, PENALTY = 5.0, 1.0, 0.1, 0.01, 1.0
-
-
-def numpy_dynamics(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The seed's Newton-Euler right-hand side (z up), in NumPy."""
-    fz = ALPHA * u.sum()
-    mx = L * ALPHA * (u[3] - u[1])
-    my = L * ALPHA * (u[0] - u[2])
-    mz = BETA * (u[0] - u[1] + u[2] - u[3])
-    sf, cf = np.sin(x[3]), np.cos(x[3])
-    st, ct = np.sin(x[4]), np.cos(x[4])
-    sp, cp = np.sin(x[5]), np.cos(x[5])
-    p, q, r = x[9], x[10], x[11]
-    return np.array(
-        [
-            x[6], x[7], x[8], p, q, r,
-            (cf * st * cp + sf * sp) * fz / M,
-            (cf * st * sp - sf * cp) * fz / M,
-            cf * ct * fz / M - G,
-            (q * r * (IY - IZ) + mx) / IX,
-            (p * r * (IZ - IX) + my) / IY,
-            (p * q * (IX - IY) + mz) / IZ,
-        ]
-    )  # fmt: skip
-
-
-def figure8(t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Position and velocity of the seed's figure-8 at ``t``."""
-    return (
-        np.array([np.sin(t), np.sin(t) * np.cos(t), 1.0]),
-        np.array([np.cos(t), np.cos(2 * t), 0.0]),
-    )
-
-
-class NumpyQuadEnv(gym.Env):
-    """``quadnmpc/Figure8-v0`` (seed start, no randomisation) transcribed to NumPy: same RK4
-    substeps, observation, action map, reward and termination. The benchmark's peer."""
-
-    metadata = {"render_modes": []}
-
-    def __init__(self, max_episode_steps: int = 300) -> None:
-        self.observation_space = spaces.Box(-np.inf, np.inf, (12 + 3 * K,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self.max_episode_steps = max_episode_steps
-        self.x = np.zeros(12)
-        self.k = 0
-
-    def _obs(self) -> np.ndarray:
-        t = self.k * DT
-        p, v = figure8(t)
-        x = self.x
-        parts = [x[:3] - p, x[3:6], x[6:9] - v, x[9:12]]
-        parts += [figure8(t + j * DT)[0] - x[:3] for j in range(1, K + 1)]
-        return np.concatenate(parts).astype(np.float32)
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        self.x = np.zeros(12)
-        self.k = 0
-        return self._obs(), {}
-
-    def step(self, action: np.ndarray):
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        u = np.where(a >= 0, HOVER + a * (U_MAX - HOVER), HOVER + a * (HOVER - U_MIN))
-        h = DT / SUBSTEPS
-        x = self.x
-        for _ in range(SUBSTEPS):
-            k1 = numpy_dynamics(x, u)
-            k2 = numpy_dynamics(x + 0.5 * h * k1, u)
-            k3 = numpy_dynamics(x + 0.5 * h * k2, u)
-            k4 = numpy_dynamics(x + h * k3, u)
-            x = x + (k1 + 2 * (k2 + k3) + k4) * (h / 6)
-        self.k += 1
-        finite = bool(np.isfinite(x).all())
-        if finite:
-            self.x = x
-        p, _ = figure8(self.k * DT)
-        e = self.x[:3] - p
-        cost = Q_P * e @ e + Q_A * self.x[3:6] @ self.x[3:6] + R_U * u @ u
-        tilt = np.cos(self.x[3]) * np.cos(self.x[4]) < np.cos(1.4)
-        terminated = (not finite) or bool(tilt) or bool(e @ e > 25.0)
-        truncated = self.k >= self.max_episode_steps
-        reward = -SCALE * cost
-        if terminated:  # per remaining step of the episode
-            reward -= PENALTY * max(self.max_episode_steps - self.k, 1)
-        return self._obs(), float(reward), terminated, truncated, {}
-
 
 # -- Timing helpers -----------------------------------------------------------------------------
 

@@ -9,7 +9,8 @@ default ``DEFAULT_SUBSTEPS`` per 0.01 s step):
 
 * ``step``          -- ``Plant.step(states, u, dt)`` returning a fresh array (1-D call at n = 1);
 * ``step_inplace``  -- ``Plant.step_inplace(states, u, dt)`` writing into the caller's array;
-* ``numpy``         -- the seed's equations transcribed with NumPy, vectorised over plants;
+* ``numpy``         -- the seed's equations transcribed with NumPy, vectorised over plants
+  (:func:`quadnmpc._numpy_model.rk4`, the tests' transcription);
 * ``rust_kernel``   -- ``quadnmpc._core._bench_step_batch``: the Rust ``Plant::step_batch`` loop
   timed inside Rust (no Python per iteration).
 """
@@ -28,46 +29,10 @@ import numpy as np
 
 import quadnmpc
 from quadnmpc import _core
+from quadnmpc._numpy_model import rk4
 
 SIZES = (1, 64, 1024, 16384)
 DT = 0.01
-
-
-def numpy_dynamics(x: np.ndarray, u: np.ndarray, p: dict[str, float]) -> np.ndarray:
-    """The seed's model on ``[n, 12]`` states and ``[n, 4]`` inputs (z up, no disturbance)."""
-    a, L, b = p["thrust_coeff"], p["arm_length"], p["drag_coeff"]
-    m, g, ix, iy, iz = p["mass"], p["gravity"], p["ixx"], p["iyy"], p["izz"]
-    u1, u2, u3, u4 = u[:, 0], u[:, 1], u[:, 2], u[:, 3]
-    fz = a * (u1 + u2 + u3 + u4)
-    mx = L * a * (u4 - u2)
-    my = L * a * (u1 - u3)
-    mz = b * (u1 - u2 + u3 - u4)
-    phi, th, psi = x[:, 3], x[:, 4], x[:, 5]
-    pd, qd, rd = x[:, 9], x[:, 10], x[:, 11]
-    sphi, cphi = np.sin(phi), np.cos(phi)
-    sth, cth = np.sin(th), np.cos(th)
-    spsi, cpsi = np.sin(psi), np.cos(psi)
-    out = np.empty_like(x)
-    out[:, 0:6] = x[:, 6:12]
-    out[:, 6] = (cphi * sth * cpsi + sphi * spsi) * fz / m
-    out[:, 7] = (cphi * sth * spsi - sphi * cpsi) * fz / m
-    out[:, 8] = cphi * cth * fz / m - g
-    out[:, 9] = (qd * rd * (iy - iz) + mx) / ix
-    out[:, 10] = (pd * rd * (iz - ix) + my) / iy
-    out[:, 11] = (pd * qd * (ix - iy) + mz) / iz
-    return out
-
-
-def numpy_step(x: np.ndarray, u: np.ndarray, dt: float, substeps: int, p: dict) -> np.ndarray:
-    """RK4 with ``substeps`` substeps under a zero-order hold, vectorised over plants."""
-    h = dt / substeps
-    for _ in range(substeps):
-        k1 = numpy_dynamics(x, u, p)
-        k2 = numpy_dynamics(x + 0.5 * h * k1, u, p)
-        k3 = numpy_dynamics(x + 0.5 * h * k2, u, p)
-        k4 = numpy_dynamics(x + h * k3, u, p)
-        x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-    return x
 
 
 def initial(n: int, hover: float) -> tuple[np.ndarray, np.ndarray]:
@@ -117,7 +82,7 @@ def bench(n: int, min_time: float, rounds: int) -> dict:
         # n = 1 uses the 1-D call, the way a single environment would.
         "step": (lambda: plant.step(x1, u1, DT)) if n == 1 else (lambda: plant.step(states, u, DT)),
         "step_inplace": lambda: plant.step_inplace(buf, u, DT),
-        "numpy": lambda: numpy_step(states, u, DT, substeps, params),
+        "numpy": lambda: rk4(states, u, DT, substeps, params),
     }
     iters = {k: calibrate(fn, slot) for k, fn in variants.items()}
     # The Rust kernel times its own loop (no Python per iteration).

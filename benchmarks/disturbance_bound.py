@@ -39,33 +39,13 @@ import casadi as ca
 import numpy as np
 
 import quadnmpc
+from quadnmpc._numpy_model import figure8, rk4
 from quadnmpc.casadi_ocp import NU, NX, SEED_PARAMS, seed_dynamics
 
 FORCE = (5.0, 0.0, 0.0)
 HORIZON = 3.0
 T_GUST = 15.0
 TARGET = 0.10
-
-
-def np_dynamics(x: np.ndarray, u: np.ndarray, p: dict[str, float], f: np.ndarray) -> np.ndarray:
-    """The seed's model in NumPy (z up) with an inertial force ``f`` [N]; independent of CasADi."""
-    a, arm, b = p["thrust_coeff"], p["arm_length"], p["drag_coeff"]
-    m, g, ix, iy, iz = p["mass"], p["gravity"], p["ixx"], p["iyy"], p["izz"]
-    fz = a * u.sum()
-    mx = arm * a * (u[3] - u[1])
-    my = arm * a * (u[0] - u[2])
-    mz = b * (u[0] - u[1] + u[2] - u[3])
-    phi, th, psi = x[3], x[4], x[5]
-    pd, qd, rd = x[9], x[10], x[11]
-    out = np.empty(NX)
-    out[0:6] = x[6:12]
-    out[6] = ((np.cos(phi) * np.sin(th) * np.cos(psi) + np.sin(phi) * np.sin(psi)) * fz + f[0]) / m
-    out[7] = ((np.cos(phi) * np.sin(th) * np.sin(psi) - np.sin(phi) * np.cos(psi)) * fz + f[1]) / m
-    out[8] = (np.cos(phi) * np.cos(th) * fz + f[2]) / m - g
-    out[9] = (qd * rd * (iy - iz) + mx) / ix
-    out[10] = (pd * rd * (iz - ix) + my) / iy
-    out[11] = (pd * qd * (ix - iy) + mz) / iz
-    return out
 
 
 def np_simulate(x0, u_seq, dt, p, f, h_fine=1e-3):
@@ -77,11 +57,7 @@ def np_simulate(x0, u_seq, dt, p, f, h_fine=1e-3):
     t = 0.0
     for u in u_seq:
         for _ in range(sub):
-            k1 = np_dynamics(x, u, p, f)
-            k2 = np_dynamics(x + 0.5 * h * k1, u, p, f)
-            k3 = np_dynamics(x + 0.5 * h * k2, u, p, f)
-            k4 = np_dynamics(x + h * k3, u, p, f)
-            x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+            x = rk4(x, u, h, 1, p, force=f)
             t += h
             ts.append(t)
             xs.append(x.copy())
@@ -93,8 +69,7 @@ def p_ref_np(scenario: str, t: np.ndarray) -> np.ndarray:
     t = np.asarray(t, dtype=float)
     if scenario == "A":
         return np.zeros((t.size, 3))
-    tt = T_GUST + t
-    return np.stack([np.sin(tt), np.sin(tt) * np.cos(tt), np.ones_like(tt)], axis=1)
+    return figure8(T_GUST + t)[0].reshape(t.size, 3)
 
 
 def initial_state(scenario: str, p: dict[str, float]) -> np.ndarray:
@@ -204,9 +179,7 @@ def guesses(scenario, dt, n, substeps, x0, p, n_random, rng):
         xg = np.tile(x0, (ts.size, 1))
         xg[:, 0:3] = p_ref_np(scenario, ts)
         if scenario == "B":
-            tt = T_GUST + ts
-            xg[:, 6] = np.cos(tt)
-            xg[:, 7] = np.cos(2 * tt)
+            xg[:, 6:8] = figure8(T_GUST + ts)[1][:, 0:2]
         if name.startswith("random") and int(name[6:]) % 2 == 1:
             # odd random starts: open-loop simulated states (consistent but drifting)
             _, xs = np_simulate(x0, u, dt, p, f, h_fine=dt / substeps)

@@ -1,8 +1,9 @@
-"""The bindings against an independent NumPy transcription of the seed's equations.
+"""The bindings against the independent NumPy transcription of the seed's equations.
 
-The transcription below is written from the paper (shared/seed/nmpc-quadcopter-paper.md), not from
-the Rust code: thrust and moments, the six second-order equations (z up, gravity along -z), plus
-the external wrench added to the right-hand side; RK4 with substeps under a zero-order hold.
+The transcription, :mod:`quadnmpc._numpy_model`, is written from the paper
+(shared/seed/nmpc-quadcopter-paper.md), not from the Rust code: thrust and moments, the six
+second-order equations (z up, gravity along -z), plus the external wrench added to the right-hand
+side; RK4 and Euler with substeps under a zero-order hold.
 """
 
 import numpy as np
@@ -10,54 +11,7 @@ import pytest
 
 import quadnmpc
 from quadnmpc import QuadParams
-
-SEED = {
-    "mass": 2.0,
-    "gravity": 9.81,
-    "ixx": 1.2,
-    "iyy": 1.2,
-    "izz": 2.3,
-    "arm_length": 0.25,
-    "thrust_coeff": 1.0,
-    "drag_coeff": 0.2,
-}
-
-
-def seed_rhs(X, U, p=SEED, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0)):
-    """X_dot of the seed's model for one state (12,) and input (4,)."""
-    x, y, z, phi, th, psi, xd, yd, zd, phid, thd, psid = X
-    w1, w2, w3, w4 = U
-    m, g = p["mass"], p["gravity"]
-    Ix, Iy, Iz = p["ixx"], p["iyy"], p["izz"]
-    L, a, b = p["arm_length"], p["thrust_coeff"], p["drag_coeff"]
-    Fz = a * (w1 + w2 + w3 + w4)
-    Mx = L * a * (w4 - w2)
-    My = L * a * (w1 - w3)
-    Mz = b * (w1 - w2 + w3 - w4)
-    c, s = np.cos, np.sin
-    xdd = (c(phi) * s(th) * c(psi) + s(phi) * s(psi)) * Fz / m + force[0] / m
-    ydd = (c(phi) * s(th) * s(psi) - s(phi) * c(psi)) * Fz / m + force[1] / m
-    zdd = (c(phi) * c(th)) * Fz / m - g + force[2] / m
-    phidd = (thd * psid * (Iy - Iz) + Mx + torque[0]) / Ix
-    thdd = (phid * psid * (Iz - Ix) + My + torque[1]) / Iy
-    psidd = (phid * thd * (Ix - Iy) + Mz + torque[2]) / Iz
-    return np.array([xd, yd, zd, phid, thd, psid, xdd, ydd, zdd, phidd, thdd, psidd])
-
-
-def seed_rk4(X, U, dt, substeps, p=SEED, force=(0.0, 0.0, 0.0)):
-    h = dt / substeps
-    X = np.array(X, dtype=float)
-    for _ in range(substeps):
-        k1 = seed_rhs(X, U, p, force)
-        k2 = seed_rhs(X + 0.5 * h * k1, U, p, force)
-        k3 = seed_rhs(X + 0.5 * h * k2, U, p, force)
-        k4 = seed_rhs(X + h * k3, U, p, force)
-        X = X + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return X
-
-
-def seed_euler(X, U, dt, p=SEED):
-    return np.asarray(X) + dt * seed_rhs(X, U, p)
+from quadnmpc._numpy_model import SEED_PARAMS, euler, rhs, rk4
 
 
 def random_case(rng):
@@ -68,7 +22,7 @@ def random_case(rng):
 
 
 def random_params(rng):
-    return {k: v * rng.uniform(0.5, 1.5) for k, v in SEED.items()}
+    return {k: v * rng.uniform(0.5, 1.5) for k, v in SEED_PARAMS.items()}
 
 
 def test_dynamics_matches_transcription_on_random_states():
@@ -76,7 +30,7 @@ def test_dynamics_matches_transcription_on_random_states():
     for _ in range(200):
         X, U, F = random_case(rng)
         got = quadnmpc.dynamics(X, U, force=F)
-        np.testing.assert_allclose(got, seed_rhs(X, U, force=F), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got, rhs(X, U, force=F), rtol=1e-12, atol=1e-12)
 
 
 def test_dynamics_with_random_params_and_wrench():
@@ -86,7 +40,25 @@ def test_dynamics_with_random_params_and_wrench():
         T = rng.normal(size=3)
         p = random_params(rng)
         got = quadnmpc.dynamics(X, U, QuadParams(**p), np.concatenate([F, T]))
-        np.testing.assert_allclose(got, seed_rhs(X, U, p, F, T), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got, rhs(X, U, p, force=F, torque=T), rtol=1e-12, atol=1e-12)
+
+
+def test_transcription_batches_rows_and_takes_the_seed_defaults():
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(9, 12))
+    U = rng.uniform(0.0, 30.0, size=(9, 4))
+    F, T = rng.normal(size=(9, 3)), rng.normal(size=(9, 3))
+    for f in (lambda x, u, force, torque: rhs(x, u, force=force, torque=torque),
+              lambda x, u, force, torque: rk4(x, u, 0.1, 3, force=force, torque=torque),
+              lambda x, u, force, torque: euler(x, u, 0.1, 2, force=force, torque=torque)):
+        batch = f(X, U, F, T)
+        assert batch.shape == (9, 12)
+        rows = np.stack([f(X[i], U[i], F[i], T[i]) for i in range(9)])
+        assert np.array_equal(batch, rows)
+    assert np.array_equal(rhs(X, U, {"mass": 2.0}), rhs(X, U))
+    assert SEED_PARAMS == QuadParams().to_dict()
+    with pytest.raises(KeyError, match="masss"):
+        rhs(X, U, {"masss": 1.0})
 
 
 def test_hover_is_an_equilibrium():
@@ -108,7 +80,7 @@ def test_plant_step_matches_transcribed_rk4(substeps):
     for _ in range(50):
         X, U, F = random_case(rng)
         got = plant.step(X, U, 0.1, force=F)
-        np.testing.assert_allclose(got, seed_rk4(X, U, 0.1, substeps, p, F), rtol=1e-12,
+        np.testing.assert_allclose(got, rk4(X, U, 0.1, substeps, p, force=F), rtol=1e-12,
                                    atol=1e-12)
 
 
@@ -117,7 +89,7 @@ def test_euler_plant_matches_transcribed_euler():
     plant = quadnmpc.Plant(substeps=1, integrator="euler")
     for _ in range(20):
         X, U, _ = random_case(rng)
-        np.testing.assert_allclose(plant.step(X, U, 0.1), seed_euler(X, U, 0.1), rtol=1e-12,
+        np.testing.assert_allclose(plant.step(X, U, 0.1), euler(X, U, 0.1), rtol=1e-12,
                                    atol=1e-12)
 
 
@@ -136,8 +108,8 @@ def test_dynamics_jacobians_vs_finite_differences():
         X, U, _ = random_case(rng)
         A, B = quadnmpc.dynamics_jacobians(X, U)
         assert A.shape == (12, 12) and B.shape == (12, 4)
-        np.testing.assert_allclose(A, fd_jacobian(lambda x, U=U: seed_rhs(x, U), X), atol=1e-6)
-        np.testing.assert_allclose(B, fd_jacobian(lambda u, X=X: seed_rhs(X, u), U), atol=1e-6)
+        np.testing.assert_allclose(A, fd_jacobian(lambda x, U=U: rhs(x, U), X), atol=1e-6)
+        np.testing.assert_allclose(B, fd_jacobian(lambda u, X=X: rhs(X, u), U), atol=1e-6)
 
 
 @pytest.mark.parametrize("method,substeps", [("euler", 1), ("rk4", 1), ("rk4", 3)])
@@ -147,8 +119,8 @@ def test_step_jacobians_vs_finite_differences(method, substeps):
 
     def step(x, u):
         if method == "euler":
-            return seed_euler(x, u, dt)
-        return seed_rk4(x, u, dt, substeps)
+            return euler(x, u, dt)
+        return rk4(x, u, dt, substeps)
 
     for _ in range(10):
         X, U, _ = random_case(rng)

@@ -1,22 +1,15 @@
-"""QuadEnv against an independent NumPy transcription of the seed's equations (the benchmark's
-peer, ``benchmarks/bench_env.py::NumpyQuadEnv``)."""
-
-import importlib.util
-from pathlib import Path
+"""QuadEnv against an independent NumPy transcription of the same environment
+(:class:`quadnmpc._numpy_env.NumpyQuadEnv`, built on :mod:`quadnmpc._numpy_model`; also the speed
+peer of ``benchmarks/bench_env.py``)."""
 
 import numpy as np
 
+from quadnmpc._numpy_env import NumpyQuadEnv
 from quadnmpc.envs import QuadEnv
-
-_spec = importlib.util.spec_from_file_location(
-    "bench_env", Path(__file__).parents[1] / "benchmarks" / "bench_env.py"
-)
-bench_env = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench_env)
 
 
 def test_rust_env_matches_the_numpy_transcription():
-    ours, peer = QuadEnv(task="figure8"), bench_env.NumpyQuadEnv()
+    ours, peer = QuadEnv(task="figure8"), NumpyQuadEnv()
     oa, _ = ours.reset(seed=0)
     ob, _ = peer.reset(seed=0)
     np.testing.assert_allclose(oa, ob, atol=1e-6)

@@ -3,6 +3,7 @@ import pytest
 
 import quadnmpc
 from quadnmpc import Plant, QuadParams
+from quadnmpc._numpy_model import euler, rk4
 
 
 def batch(n, seed=0):
@@ -30,6 +31,16 @@ def test_batch_equals_single_bit_for_bit(n):
     assert np.array_equal(out, singles)
     out_nf = plant.step(states, u, 0.1)
     assert np.array_equal(out_nf[0], plant.step(states[0], u[0], 0.1))
+
+
+@pytest.mark.parametrize("integrator,substeps", [("rk4", 8), ("rk4", 1), ("euler", 3)])
+def test_batch_matches_the_numpy_transcription(integrator, substeps):
+    plant = Plant(substeps=substeps, integrator=integrator)
+    states, u, force = batch(37, seed=3)
+    method = rk4 if integrator == "rk4" else euler
+    expected = method(states, u, 0.1, substeps, force=force)
+    np.testing.assert_allclose(plant.step(states, u, 0.1, force), expected, rtol=1e-12,
+                               atol=1e-12)
 
 
 def test_parallel_batches_equal_serial_bit_for_bit():
