@@ -81,14 +81,9 @@ def test_status_names_are_the_stubs_literals():
     names = stub_literal("_NmpcName")
     assert Nmpc("paper").name in names and Nmpc("tuned", mode="rti").name in names
     assert Nmpc("paper", horizon=10).name in names
-    qp_statuses = stub_literal("_QpStatus")
-    seen = set()
     for kwargs in ({}, {"qp": {"max_iter": 1, "unconstrained_shortcut": False}}):
         r = Nmpc("paper", **kwargs).solve(np.zeros(12), 0.0, "spiral")
         assert r.status in statuses
-        assert r.qp_status in qp_statuses
-        seen.add(r.qp_status)
-    assert "max_iterations" in seen  # Clarabel's own status, not a generic failure
 
 
 def test_insufficient_decrease_is_reported():
@@ -117,7 +112,6 @@ def test_batch_fallback_is_the_solvers_own_flag(fail_at):
     singles = [Nmpc("paper", qp={"fail_at_iteration": fail_at}).solve(x, 0.0, ref) for x in states]
     batch = n.solve_batch(states, 0.0, ref)
     assert [s.status for s in singles] == ["qp_failure"] * 3 == batch.status
-    assert all(s.qp_status == "injected_failure" for s in singles)
     np.testing.assert_array_equal(batch.fallback, [s.fallback for s in singles])
     assert batch.fallback.tolist() == [fail_at == 0] * 3
     np.testing.assert_array_equal(batch.u, [s.u for s in singles])

@@ -19,7 +19,7 @@ FIELDS = ("u", "x_pred", "u_pred", "cost", "kkt_residual", "disturbance")
 def assert_same(a, b) -> None:
     for name in FIELDS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    for name in ("status", "qp_status", "iterations", "qp_iterations", "fallback"):
+    for name in ("status", "iterations", "qp_iterations", "fallback"):
         assert getattr(a, name) == getattr(b, name), name
 
 

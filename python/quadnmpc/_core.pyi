@@ -46,27 +46,6 @@ _NmpcStatus: TypeAlias = Literal[
 - ``"interrupted"``: stopped between SQP iterations (never returned to Python: the solve raises
   ``KeyboardInterrupt`` instead).
 """
-_QpStatus: TypeAlias = Literal[
-    "shortcut",
-    "unsolved",
-    "solved",
-    "primal_infeasible",
-    "dual_infeasible",
-    "almost_solved",
-    "almost_primal_infeasible",
-    "almost_dual_infeasible",
-    "max_iterations",
-    "max_time",
-    "numerical_error",
-    "insufficient_progress",
-    "callback_terminated",
-    "non_finite_solution",
-    "setup_failed",
-    "injected_failure",
-]
-"""How a QP ended (:attr:`NmpcResult.qp_status`): ``"shortcut"`` (the condensed shortcut's exact
-optimum, no Clarabel), Clarabel's own status, or ``"non_finite_solution"``, ``"setup_failed"``,
-``"injected_failure"`` (the ``qp.fail_at_iteration`` testing hook)."""
 
 __all__ = [
     "BatchEnv",
@@ -518,9 +497,6 @@ class NmpcResult:
     @property
     def status(self) -> _NmpcStatus:
         """How the solve ended (see ``_NmpcStatus``)."""
-    @property
-    def qp_status(self) -> _QpStatus | None:
-        """How the last QP of the solve ended (``None`` if no QP ran, e.g. for non-finite data)."""
     @property
     def cost(self) -> float:
         """OCP cost ``J`` of the returned plan (NaN for a fallback)."""

@@ -282,14 +282,6 @@ impl PyNmpcResult {
         self.inner.status.name()
     }
 
-    /// How the last QP ended: `"shortcut"`, Clarabel's status (`"solved"`, `"max_iterations"`,
-    /// …) or `"setup_failed"` / `"non_finite_solution"` / `"injected_failure"`; `None` if no QP
-    /// ran.
-    #[getter]
-    fn qp_status(&self) -> Option<&'static str> {
-        self.inner.qp_status.map(|s| s.name())
-    }
-
     /// OCP cost `J` of the returned plan.
     #[getter]
     fn cost(&self) -> f64 {
