@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import quadnmpc
+from quadnmpc._numpy_model import spiral
 from quadnmpc.envs import ENV_IDS, QuadEnv, observation_names
 from quadnmpc.policies import PidPolicy
 
@@ -104,13 +105,11 @@ def test_observation_against_a_numpy_transcription():
         obs, *_, info = env.step(env.action_space.sample() * 0.1)
     x, t, phase = info["state"], info["time"], env.core.phase(0)
     tr = phase + t
-    p_ref = np.array([np.sin(tr), np.cos(tr), tr])
-    v_ref = np.array([np.cos(tr), -np.sin(tr), 1.0])
+    p_ref, v_ref = spiral(tr)
     expected = np.concatenate(
         [x[:3] - p_ref, x[3:6], x[6:9] - v_ref, x[9:12]]
-        + [np.array([np.sin(tr + 0.1 * j), np.cos(tr + 0.1 * j), tr + 0.1 * j]) - x[:3]
-           for j in (1, 2)]
-    )  # fmt: skip
+        + [spiral(tr + 0.1 * j)[0] - x[:3] for j in (1, 2)]
+    )
     np.testing.assert_allclose(obs, expected, rtol=1e-5, atol=1e-5)
 
 

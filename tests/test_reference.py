@@ -3,15 +3,17 @@ import pytest
 
 import quadnmpc
 from quadnmpc import Reference
+from quadnmpc._numpy_model import figure8, spiral, thrust_direction
 
 T = np.linspace(-3.0, 40.0, 97)
 
 
 def test_spiral_matches_the_seed_formulas():
     r = Reference.spiral()
-    s, c = np.sin(T), np.cos(T)
-    np.testing.assert_allclose(r.position(T), np.stack([s, c, T], 1), atol=1e-14)
-    np.testing.assert_allclose(r.velocity(T), np.stack([c, -s, np.ones_like(T)], 1), atol=1e-14)
+    p, v = spiral(T)
+    np.testing.assert_allclose(r.position(T), p, atol=1e-14)
+    np.testing.assert_allclose(r.velocity(T), v, atol=1e-14)
+    s, c = np.sin(T), np.cos(T)  # the acceleration, which the transcription does not carry
     np.testing.assert_allclose(r.acceleration(T), np.stack([-s, -c, 0 * T], 1), atol=1e-14)
     np.testing.assert_array_equal(r.yaw(T), np.zeros_like(T))
     assert r.name == "spiral" and repr(r) == "Reference.spiral()"
@@ -19,10 +21,10 @@ def test_spiral_matches_the_seed_formulas():
 
 def test_figure8_matches_the_seed_formulas():
     r = Reference.figure8()
-    s, c = np.sin(T), np.cos(T)
-    np.testing.assert_allclose(r.position(T), np.stack([s, s * c, np.ones_like(T)], 1),
-                               atol=1e-14)
-    np.testing.assert_allclose(r.velocity(T), np.stack([c, c * c - s * s, 0 * T], 1), atol=1e-14)
+    p, v = figure8(T)
+    np.testing.assert_allclose(r.position(T), p, atol=1e-14)
+    np.testing.assert_allclose(r.velocity(T), v, atol=1e-14)
+    s, c = np.sin(T), np.cos(T)  # the acceleration, which the transcription does not carry
     np.testing.assert_allclose(r.acceleration(T), np.stack([-s, -4 * s * c, 0 * T], 1),
                                atol=1e-14)
 
@@ -54,12 +56,7 @@ def test_flat_attitude_points_thrust_along_required_acceleration():
     g = quadnmpc.QuadParams().gravity
     for t in np.linspace(0.0, 6.0, 13):
         x = r.state(t, attitude="flat")
-        phi, th, psi = x[3:6]
-        d = np.array([
-            np.cos(phi) * np.sin(th) * np.cos(psi) + np.sin(phi) * np.sin(psi),
-            np.cos(phi) * np.sin(th) * np.sin(psi) - np.sin(phi) * np.cos(psi),
-            np.cos(phi) * np.cos(th),
-        ])
+        d = np.array(thrust_direction(*x[3:6]))
         need = r.acceleration(t) + np.array([0, 0, g])
         np.testing.assert_allclose(np.cross(d, need), 0.0, atol=1e-12)
         assert d @ need > 0

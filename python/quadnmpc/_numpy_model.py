@@ -43,6 +43,7 @@ __all__ = [
     "rhs",
     "rk4",
     "spiral",
+    "thrust_direction",
 ]
 
 #: Number of states and of inputs.
@@ -79,6 +80,15 @@ def hover_input(params: Params | None = None) -> float:
     return p["mass"] * p["gravity"] / (4.0 * p["thrust_coeff"])
 
 
+def thrust_direction(phi: Any, theta: Any, psi: Any) -> tuple[Any, Any, Any]:
+    """Thrust direction per unit thrust in the inertial frame, the seed's brackets
+    ``(cφ sθ cψ + sφ sψ, cφ sθ sψ − sφ cψ, cφ cθ)``, for angles [rad] (scalars or arrays)."""
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    cth, sth = np.cos(theta), np.sin(theta)
+    cpsi, spsi = np.cos(psi), np.sin(psi)
+    return (cphi * sth * cpsi + sphi * spsi, cphi * sth * spsi - sphi * cpsi, cphi * cth)
+
+
 def _rhs(x: NDArray, u: NDArray, p: Params, force, torque) -> NDArray:
     # Columns first (x.T[i] is entry i of one state, or column i of a batch), so that the same
     # lines serve one state (scalars: fast) and a batch (vectors).
@@ -92,13 +102,9 @@ def _rhs(x: NDArray, u: NDArray, p: Params, force, torque) -> NDArray:
     mz = beta * (u[0] - u[1] + u[2] - u[3])
     phi, th, psi = x[3], x[4], x[5]
     phid, thd, psid = x[9], x[10], x[11]
-    cphi, sphi = np.cos(phi), np.sin(phi)
-    cth, sth = np.cos(th), np.sin(th)
-    cpsi, spsi = np.cos(psi), np.sin(psi)
     # Total force along x, y, z (inertial) [N] and moments (body) [N·m].
-    fx = (cphi * sth * cpsi + sphi * spsi) * fz
-    fy = (cphi * sth * spsi - sphi * cpsi) * fz
-    fzi = (cphi * cth) * fz
+    dx, dy, dz = thrust_direction(phi, th, psi)
+    fx, fy, fzi = dx * fz, dy * fz, dz * fz
     if force is not None:
         f = np.asarray(force, dtype=float).T
         fx, fy, fzi = fx + f[0], fy + f[1], fzi + f[2]
