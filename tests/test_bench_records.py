@@ -20,6 +20,7 @@ import pytest
 
 import quadnmpc as q
 from quadnmpc import cli
+from quadnmpc._numpy_model import figure8, spiral
 
 DURATION = 16.0  # long enough to include the 5 N step at 15 s
 DT = 0.1
@@ -40,10 +41,7 @@ SCENARIOS = {
 
 def seed_reference(task: str, t: np.ndarray) -> np.ndarray:
     """The seed's reference positions, from the paper's formulas (z up)."""
-    if task == "spiral":
-        return np.stack([np.sin(t), np.cos(t), t], axis=-1)
-    assert task == "figure8"
-    return np.stack([np.sin(t), np.sin(t) * np.cos(t), np.ones_like(t)], axis=-1)
+    return {"spiral": spiral, "figure8": figure8}[task](t)[0]
 
 
 #: Markdown columns: header -> (record key, format) or a pair "value (seed value)".

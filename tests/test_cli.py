@@ -8,6 +8,7 @@ import pytest
 from test_sim import METRIC_NAMES
 
 from quadnmpc import cli
+from quadnmpc._numpy_model import figure8, spiral
 
 
 def test_bench_writes_json_and_plots(tmp_path):
@@ -77,8 +78,8 @@ def test_unknown_scenario_exits_with_message(capsys):
 # -- the figures say what they show ----------------------------------------------------------
 
 SEED_FORMULAS = {
-    "spiral": lambda t: np.stack([np.sin(t), np.cos(t), t], axis=-1),
-    "figure8": lambda t: np.stack([np.sin(t), np.sin(t) * np.cos(t), np.ones_like(t)], axis=-1),
+    "spiral": lambda t: spiral(t)[0],
+    "figure8": lambda t: figure8(t)[0],
 }
 
 
