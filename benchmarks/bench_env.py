@@ -81,7 +81,7 @@ def bench_gym_vector(env, n: int, min_time: float, chunk: int) -> float:
 
 
 def bench_core(n: int, min_time: float, chunk: int) -> float:
-    core = BatchEnv(json.dumps({"autoreset": "next_step"}), n)
+    core = BatchEnv({"autoreset": "next_step"}, n)
     core.reset()
     a = np.zeros((n, 4), np.float32)
 

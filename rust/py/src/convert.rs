@@ -264,6 +264,20 @@ pub fn read_f32_into(
             fmt_shape(expected)
         ))
     };
+    // Fast path: a native-endian float32 array (the common case of every env step).
+    if let Ok(a) = obj.cast::<PyArrayDyn<f32>>() {
+        if a.shape() != expected {
+            return Err(shape_msg(a.shape()));
+        }
+        let ro = a.readonly();
+        out.clear();
+        match ro.as_slice() {
+            // `as_slice` also accepts Fortran order (memory order): only C order is row-major.
+            Ok(s) if a.is_c_contiguous() => out.extend_from_slice(s),
+            _ => out.extend(ro.as_array().iter().copied()),
+        }
+        return Ok(());
+    }
     let arr = match obj.cast::<PyUntypedArray>() {
         Ok(a) => a.clone(),
         Err(_) => {

@@ -12,6 +12,7 @@ use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
 use pyo3::{intern, IntoPyObjectExt};
 use quadnmpc_env::{
@@ -131,30 +132,75 @@ impl PyBatchEnv {
     }
 }
 
+/// The info keys and done-reason names as Python strings, made once per interpreter (an info
+/// dict is built on every step: no key is re-created or re-hashed).
+struct Names {
+    time: Py<PyString>,
+    step: Py<PyString>,
+    state: Py<PyString>,
+    reference: Py<PyString>,
+    u: Py<PyString>,
+    costs: [Py<PyString>; NCOST],
+    rewards: [Py<PyString>; NREWARD],
+    done_reason: Py<PyString>,
+    reasons: Vec<Py<PyString>>,
+    /// Every key and its Gymnasium mask key (`_key`), in [`info_batch`]'s order.
+    batched: Vec<(Py<PyString>, Py<PyString>)>,
+}
+
+fn names(py: Python<'_>) -> &'static Names {
+    static NAMES: PyOnceLock<Names> = PyOnceLock::new();
+    NAMES.get_or_init(py, || {
+        let s = |k: &str| PyString::intern(py, k).unbind();
+        Names {
+            time: s("time"),
+            step: s("step"),
+            state: s("state"),
+            reference: s("reference"),
+            u: s("u"),
+            costs: COST_KEYS.map(s),
+            rewards: REWARD_KEYS.map(s),
+            done_reason: s("done_reason"),
+            reasons: DoneReason::ALL.iter().map(|r| s(r.name())).collect(),
+            batched: ["time", "step", "state", "reference", "u"]
+                .iter()
+                .chain(COST_KEYS.iter())
+                .chain(REWARD_KEYS.iter())
+                .chain(["done_reason"].iter())
+                .map(|k| (s(k), s(&format!("_{k}"))))
+                .collect(),
+        }
+    })
+}
+
 /// Per-env info values of row `i` (Python scalars and fresh arrays).
 fn info_row<'py>(py: Python<'py>, b: &StepBuffers, i: usize) -> PyResult<Bound<'py, PyDict>> {
+    let k = names(py);
     let d = PyDict::new(py);
-    d.set_item(intern!(py, "time"), b.times()[i])?;
-    d.set_item(intern!(py, "step"), b.step_counts()[i])?;
+    d.set_item(k.time.bind(py), b.times()[i])?;
+    d.set_item(k.step.bind(py), b.step_counts()[i])?;
     d.set_item(
-        intern!(py, "state"),
+        k.state.bind(py),
         PyArray1::from_slice(py, &b.states()[i * NX..(i + 1) * NX]),
     )?;
     d.set_item(
-        intern!(py, "reference"),
+        k.reference.bind(py),
         PyArray1::from_slice(py, &b.reference_states()[i * NX..(i + 1) * NX]),
     )?;
     d.set_item(
-        intern!(py, "u"),
+        k.u.bind(py),
         PyArray1::from_slice(py, &b.inputs()[i * NA..(i + 1) * NA]),
     )?;
-    for (k, key) in COST_KEYS.iter().enumerate() {
-        d.set_item(key, b.costs()[i * NCOST + k])?;
+    for (j, key) in k.costs.iter().enumerate() {
+        d.set_item(key.bind(py), b.costs()[i * NCOST + j])?;
     }
-    for (k, key) in REWARD_KEYS.iter().enumerate() {
-        d.set_item(key, b.reward_terms()[i * NREWARD + k])?;
+    for (j, key) in k.rewards.iter().enumerate() {
+        d.set_item(key.bind(py), b.reward_terms()[i * NREWARD + j])?;
     }
-    d.set_item(intern!(py, "done_reason"), b.done_reasons()[i].name())?;
+    d.set_item(
+        k.done_reason.bind(py),
+        k.reasons[b.done_reasons()[i] as usize].bind(py),
+    )?;
     Ok(d)
 }
 
@@ -192,62 +238,44 @@ fn info_batch<'py>(
     mask: Option<&[bool]>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let n = b.times().len();
-    let d = PyDict::new(py);
     let keep: Vec<bool> = mask.map_or_else(|| vec![true; n], <[bool]>::to_vec);
-    let put = |key: &str, value: Bound<'py, PyAny>| -> PyResult<()> {
-        d.set_item(key, value)?;
-        d.set_item(format!("_{key}"), PyArray1::from_slice(py, &keep))
-    };
-    put("time", fresh_vec(py, &masked(b.times(), 1, mask))?)?;
     let steps: Vec<i64> = masked(b.step_counts(), 1, mask)
         .into_iter()
         .map(i64::from)
         .collect();
-    put("step", fresh_vec(py, &steps)?)?;
-    put(
-        "state",
-        fresh_rows(py, &masked(b.states(), NX, mask), NX)?.into_any(),
-    )?;
-    put(
-        "reference",
-        fresh_rows(py, &masked(b.reference_states(), NX, mask), NX)?.into_any(),
-    )?;
-    put(
-        "u",
-        fresh_rows(py, &masked(b.inputs(), NA, mask), NA)?.into_any(),
-    )?;
-    for (k, key) in COST_KEYS.iter().enumerate() {
-        put(key, fresh_vec(py, &column(b.costs(), NCOST, k, mask))?)?;
-    }
-    for (k, key) in REWARD_KEYS.iter().enumerate() {
-        put(
-            key,
-            fresh_vec(py, &column(b.reward_terms(), NREWARD, k, mask))?,
-        )?;
-    }
-    let names = reason_names(py);
+    let k = names(py);
     let reasons: Vec<Py<PyAny>> = b
         .done_reasons()
         .iter()
         .zip(&keep)
-        .map(|(r, &k)| {
-            if k {
-                names[*r as usize].clone_ref(py)
+        .map(|(r, &kept)| {
+            if kept {
+                k.reasons[*r as usize].clone_ref(py).into_any()
             } else {
                 py.None()
             }
         })
         .collect();
-    put("done_reason", PyArray1::from_vec(py, reasons).into_any())?;
+    let mut values = vec![
+        fresh_vec(py, &masked(b.times(), 1, mask))?,
+        fresh_vec(py, &steps)?,
+        fresh_rows(py, &masked(b.states(), NX, mask), NX)?.into_any(),
+        fresh_rows(py, &masked(b.reference_states(), NX, mask), NX)?.into_any(),
+        fresh_rows(py, &masked(b.inputs(), NA, mask), NA)?.into_any(),
+    ];
+    for j in 0..NCOST {
+        values.push(fresh_vec(py, &column(b.costs(), NCOST, j, mask))?);
+    }
+    for j in 0..NREWARD {
+        values.push(fresh_vec(py, &column(b.reward_terms(), NREWARD, j, mask))?);
+    }
+    values.push(PyArray1::from_vec(py, reasons).into_any());
+    let d = PyDict::new(py);
+    for ((key, mask_key), value) in k.batched.iter().zip(values) {
+        d.set_item(key.bind(py), value)?;
+        d.set_item(mask_key.bind(py), PyArray1::from_slice(py, &keep))?;
+    }
     Ok(d)
-}
-
-/// The done-reason names as interned Python strings, in discriminant order.
-fn reason_names(py: Python<'_>) -> Vec<Py<PyAny>> {
-    DoneReason::ALL
-        .iter()
-        .map(|r| PyString::intern(py, r.name()).into_any().unbind())
-        .collect()
 }
 
 /// A boolean mask of length `n` from any array-like of bools.
