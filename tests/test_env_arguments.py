@@ -109,7 +109,8 @@ def test_action_mode_raw_takes_the_input_itself():
 def test_u_min_and_u_max_bound_the_map():
     env, _ = _reset(u_min=1.0, u_max=60.0)
     u = env.step(np.array([-1, 1, -0.5, 0.5], np.float32))[4]["u"]
-    np.testing.assert_allclose(u, [1.0, 60.0, 1.0 + 0.5 * (HOVER - 1.0), HOVER + 0.5 * (60 - HOVER)])
+    expected = [1.0, 60.0, 1.0 + 0.5 * (HOVER - 1.0), HOVER + 0.5 * (60 - HOVER)]
+    np.testing.assert_allclose(u, expected)
 
 
 def test_randomize_init_init_noise_and_random_phase():
