@@ -339,7 +339,6 @@ SITES: dict[str, Site] = {
                     "qp_iterations",
                     "solve_time",
                     "kkt_residual",
-                    "qp_status",
                     "fallback",
                     "x_pred",
                     "u_pred",
