@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+import quadnmpc
 from quadnmpc.envs import QuadEnv
 from quadnmpc.policies import NmpcPolicy, PidPolicy, find_cores
 from quadnmpc.vector import QuadVectorEnv
@@ -82,7 +83,7 @@ def test_policies_predict_batches_on_vector_envs():
         assert actions.shape == (4, 4)
         # A second solve at the same state, warm-started: equal to the solver tolerance.
         np.testing.assert_allclose(actions, vec.expert_actions(policy.kind), atol=1e-3)
-    with pytest.raises(ValueError):
+    with pytest.raises(quadnmpc.ShapeError):
         NmpcPolicy(vec).predict(obs[0])
 
 
@@ -115,7 +116,7 @@ def test_expert_action_maps_back_onto_the_nmpc_input():
 
 
 def test_policy_needs_a_quadnmpc_env():
-    with pytest.raises(TypeError):
+    with pytest.raises(quadnmpc.InvalidParameterError, match="not .a wrapper of. a quadnmpc"):
         NmpcPolicy(gym.make("CartPole-v1"))
-    with pytest.raises(ValueError):
+    with pytest.raises(quadnmpc.InvalidParameterError, match="preset"):
         NmpcPolicy(QuadEnv(), preset="fast")

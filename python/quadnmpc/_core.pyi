@@ -18,6 +18,10 @@ _Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
 
 _NmpcPreset: TypeAlias = Literal["paper", "tuned"]
 _ExpertName: TypeAlias = Literal["paper", "tuned", "pid"]
+_TaskName: TypeAlias = Literal["spiral", "figure8", "hover"]
+"""The seed's tasks (names are also accepted case-insensitively and as ``"figure-8"``)."""
+_Integrator: TypeAlias = Literal["rk4", "euler"]
+_AttitudeRef: TypeAlias = Literal["zero", "flat"]
 """Experts of the envs: the NMPC presets and the PID baseline."""
 _AutoresetName: TypeAlias = Literal["disabled", "next_step", "same_step"]
 """Autoreset modes of a ``BatchEnv``."""
@@ -244,7 +248,7 @@ def step_jacobians(
     u: _ArrayLike,
     dt: float,
     params: QuadParams | None = None,
-    method: str = "rk4",
+    method: _Integrator = "rk4",
     force: _ArrayLike | None = None,
     substeps: int = 1,
 ) -> tuple[_FloatArray, _FloatArray, _FloatArray]:
@@ -287,7 +291,7 @@ class Plant:
         cls,
         params: QuadParams | None = None,
         substeps: int | None = None,
-        integrator: str = "rk4",
+        integrator: _Integrator = "rk4",
         parallel_threshold: int | None = None,
     ) -> Plant: ...
     @property
@@ -405,7 +409,7 @@ class Reference:
             InvalidReferenceError: fewer than 2 samples, non-increasing times, non-finite values.
         """
     @staticmethod
-    def by_name(name: str) -> Reference:
+    def by_name(name: _TaskName | str) -> Reference:
         """``"spiral"``, ``"figure8"`` or ``"hover"`` (at (0, 0, 1)).
 
         Raises:
@@ -428,7 +432,7 @@ class Reference:
     def yaw(self, t: float | _ArrayLike) -> Any:
         """Yaw [rad]: a float, or ``(len(t),)`` for an array of times."""
     def state(
-        self, t: float | _ArrayLike, attitude: str = "zero", params: QuadParams | None = None
+        self, t: float | _ArrayLike, attitude: _AttitudeRef = "zero", params: QuadParams | None = None
     ) -> _FloatArray:
         """Full 12-state reference: ``(12,)`` or ``(len(t), 12)``.
 
@@ -623,11 +627,11 @@ class Nmpc:
         cls,
         preset: _NmpcPreset = "paper",
         params: QuadParams | None = None,
-        reference: Reference | str | None = None,
+        reference: Reference | _TaskName | None = None,
         **overrides: Any,
     ) -> Nmpc: ...
     def solve(
-        self, state: _ArrayLike, t: float, reference: Reference | str | _ArrayLike | None = None
+        self, state: _ArrayLike, t: float, reference: Reference | _TaskName | _ArrayLike | None = None
     ) -> NmpcResult:
         """Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
         from the previous solve. Ctrl-C is checked between SQP iterations.
@@ -652,7 +656,7 @@ class Nmpc:
         self,
         states: _ArrayLike,
         t: float | _ArrayLike,
-        reference: Reference | str | _ArrayLike | None = None,
+        reference: Reference | _TaskName | _ArrayLike | None = None,
     ) -> NmpcBatchResult:
         """Solve ``n`` independent OCPs in parallel on all cores (GIL released). Each item starts
         cold (no warm start, no disturbance estimate); this object's own state is untouched.
@@ -776,7 +780,7 @@ class SimResult:
 
 def simulate(
     controller: Pid | Nmpc | _Policy,
-    task: str | Reference,
+    task: _TaskName | Reference,
     disturbance: Disturbance | None = None,
     duration: float = 30.0,
     dt: float = 0.1,

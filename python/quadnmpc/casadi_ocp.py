@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quadnmpc._core import InvalidParameterError
+
 NX = 12
 NU = 4
 
@@ -113,7 +115,9 @@ class CasadiOcp:
         import casadi as ca
 
         if integrator not in ("euler", "rk4"):
-            raise ValueError(f"integrator must be 'euler' or 'rk4', got {integrator!r}")
+            raise InvalidParameterError(
+                f"integrator must be 'euler' or 'rk4', got {integrator!r}"
+            )
         self.horizon = n = int(horizon)
         self.dt = float(dt)
         self.u_min, self.u_max = float(u_min), float(u_max)

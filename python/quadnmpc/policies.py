@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from quadnmpc._core import InvalidParameterError, ShapeError
+
 __all__ = ["ExpertPolicy", "NmpcPolicy", "PidPolicy", "find_cores"]
 
 
@@ -59,7 +61,7 @@ def find_cores(env: Any) -> list[Any]:
                 cores.extend(find_cores(sub))
             return cores
         node = getattr(node, "venv", None) or getattr(node, "env", None)
-    raise TypeError(
+    raise InvalidParameterError(
         f"{type(env).__name__} is not (a wrapper of) a quadnmpc environment; pass the QuadEnv, "
         "QuadVectorEnv, QuadVecEnv or DummyVecEnv of QuadEnvs that you step"
     )
@@ -108,12 +110,12 @@ class ExpertPolicy:
         obs = np.asarray(observation)
         if obs.ndim == 1:
             if len(actions) != 1:
-                raise ValueError(
+                raise ShapeError(
                     f"single observation given but the bound env has {len(actions)} sub-envs"
                 )
             return actions[0], state
         if obs.shape[0] != len(actions):
-            raise ValueError(
+            raise ShapeError(
                 f"batch of {obs.shape[0]} observations but the bound env has {len(actions)} "
                 "sub-envs"
             )
@@ -132,7 +134,7 @@ class NmpcPolicy(ExpertPolicy):
 
     def __init__(self, env: Any, preset: str = "paper") -> None:
         if preset not in ("paper", "tuned"):
-            raise ValueError(f"preset must be 'paper' or 'tuned', got {preset!r}")
+            raise InvalidParameterError(f"preset must be 'paper' or 'tuned', got {preset!r}")
         super().__init__(env, preset)
         self.preset = preset
 
