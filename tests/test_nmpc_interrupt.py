@@ -19,8 +19,9 @@ SCRIPT = textwrap.dedent(
     import numpy as np
     import quadnmpc as q
 
-    # A solve that cannot converge before its caps: KKT tolerance far below the accuracy of
-    # Clarabel's QPs (no exact shortcut), 1000 SQP iterations on a long horizon.
+    # Solves that cannot converge before their caps: KKT tolerance far below the accuracy of
+    # Clarabel's QPs (no exact shortcut), 1000 SQP iterations on a long horizon (about 15 s per
+    # solve uninterrupted; the batch of 64 takes minutes).
     n = q.Nmpc(
         "paper",
         horizon=200,
@@ -33,24 +34,31 @@ SCRIPT = textwrap.dedent(
     far[:, 0] = 50.0
     print("solving", flush=True)
     try:
-        r = n.solve(np.zeros(12), 0.0, far)
+        if sys.argv[1] == "solve":
+            r = n.solve(np.zeros(12), 0.0, far)
+        else:
+            r = n.solve_batch(np.zeros((64, 12)), 0.0, np.repeat(far[None], 64, axis=0))
     except KeyboardInterrupt:
-        # How the solve ended, from the controller's saved state (its last solution).
-        last = json.loads(n.__reduce__()[2])["nmpc"]["last"]
-        print("interrupted", last["status"], last["sqp_iterations"], flush=True)
+        if sys.argv[1] == "solve":
+            # How the solve ended, from the controller's saved state (its last solution).
+            last = json.loads(n.__reduce__()[2])["nmpc"]["last"]
+            print("interrupted", last["status"], last["sqp_iterations"], flush=True)
+        else:
+            print("interrupted", flush=True)
         # The controller stays usable.
         n.reset()
         print("usable", n.horizon, flush=True)
         sys.exit(3)
-    print("finished", r.status, r.iterations, flush=True)
+    print("finished", flush=True)
     """
 )
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-def test_sigint_interrupts_a_long_solve():
+@pytest.mark.parametrize("call", ["solve", "solve_batch"])
+def test_sigint_interrupts_a_long_solve(call):
     proc = subprocess.Popen(
-        [sys.executable, "-c", SCRIPT],
+        [sys.executable, "-c", SCRIPT, call],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -62,6 +70,7 @@ def test_sigint_interrupts_a_long_solve():
         # Let the solve get into its SQP loop (with the GIL released), then Ctrl-C.
         time.sleep(1.0)
         os.kill(proc.pid, signal.SIGINT)
+        # (A hang guard only: without the interrupt the batch would run for minutes.)
         out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -69,9 +78,11 @@ def test_sigint_interrupts_a_long_solve():
             proc.communicate()
     assert "finished" not in out, out
     assert proc.returncode == 3, (proc.returncode, out, err)
-    # The SQP loop itself stopped (a KeyboardInterrupt raised only after the whole solve would
-    # leave a solution with status "max_iterations" after 1000 iterations).
-    words = out.split()
-    status, iterations = words[words.index("interrupted") + 1 : words.index("interrupted") + 3]
-    assert status == "interrupted" and int(iterations) < 1000, out
     assert "usable 200" in out
+    if call == "solve":
+        # The SQP loop itself stopped (a KeyboardInterrupt raised only after the whole solve
+        # would leave a solution with status "max_iterations" after 1000 iterations).
+        words = out.split()
+        at = words.index("interrupted")
+        status, iterations = words[at + 1 : at + 3]
+        assert status == "interrupted" and int(iterations) < 1000, out

@@ -614,8 +614,9 @@ class Nmpc:
         t: float | _ArrayLike,
         reference: Reference | str | _ArrayLike | None = None,
     ) -> NmpcBatchResult:
-        """Solve ``n`` independent OCPs in parallel on all cores (GIL released). Each item starts
-        cold (no warm start, no disturbance estimate); this object's own state is untouched.
+        """Solve ``n`` independent OCPs in parallel on all cores (GIL released; Ctrl-C checked
+        every 50 ms, raising ``KeyboardInterrupt``). Each item starts cold (no warm start, no
+        disturbance estimate); this object's own state is untouched.
 
         Arguments:
             states: ``(n, 12)``.

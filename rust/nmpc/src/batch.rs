@@ -55,6 +55,33 @@ pub fn solve_batch(
     reference: BatchReference<'_>,
     out_u: &mut [f64],
 ) -> Result<Vec<BatchItem>> {
+    solve_batch_interruptible(settings, params, states, t, reference, out_u, &|| false)
+}
+
+/// [`solve_batch`], checking `interrupt` before each item and between the SQP iterations of
+/// each solve (from any worker thread): once it returns `true`, the running solves stop with
+/// [`SolveStatus::Interrupted`] (their iterate's input) and the items not yet started are
+/// reported as `Interrupted` fallbacks (hover input). Never interrupted, the result is bit for
+/// bit that of [`solve_batch`].
+///
+/// ```
+/// use quadnmpc_nmpc::{solve_batch_interruptible, BatchReference, NmpcSettings, SolveStatus};
+/// use quadnmpc_plant::{QuadParams, Reference};
+/// let mut u = vec![0.0; 2 * 4];
+/// let items = solve_batch_interruptible(&NmpcSettings::paper(), &QuadParams::default(),
+///     &[0.0; 24], &[0.0, 0.0], BatchReference::Trajectory(&Reference::Spiral), &mut u, &|| true)?;
+/// assert!(items.iter().all(|i| i.status == SolveStatus::Interrupted && i.fallback));
+/// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
+/// ```
+pub fn solve_batch_interruptible(
+    settings: &NmpcSettings,
+    params: &QuadParams,
+    states: &[f64],
+    t: &[f64],
+    reference: BatchReference<'_>,
+    out_u: &mut [f64],
+    interrupt: &(dyn Fn() -> bool + Sync),
+) -> Result<Vec<BatchItem>> {
     settings.validate()?;
     params.validate()?;
     let n_items = t.len();
@@ -119,6 +146,13 @@ pub fn solve_batch(
             let items = u_block.chunks_exact_mut(NU).zip(st_block.iter_mut());
             for (j, (u_out, st)) in items.enumerate() {
                 let i = b * block + j;
+                if interrupt() {
+                    *st = BatchItem {
+                        status: SolveStatus::Interrupted,
+                        fallback: true,
+                    };
+                    continue;
+                }
                 nmpc.reset();
                 let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
                 let window_states: Vec<State>;
@@ -140,7 +174,7 @@ pub fn solve_batch(
                         ReferenceWindow::Positions(&window_pos)
                     }
                 };
-                let sol = nmpc.solve(&x, t[i], window);
+                let sol = nmpc.solve_interruptible(&x, t[i], window, &mut || interrupt());
                 u_out.copy_from_slice(sol.u.as_slice());
                 *st = BatchItem {
                     status: sol.status,

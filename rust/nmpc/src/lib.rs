@@ -4,13 +4,16 @@
 //!
 //! * [`settings`] — every option in [`NmpcSettings`] (serde-able, validated), the seed's preset
 //!   [`NmpcSettings::paper`] and the tuned preset [`NmpcSettings::tuned`];
-//! * [`sqp`] — the controller [`Nmpc`]: SQP with exact (convexified) or Gauss–Newton Hessian, multiple shooting, ℓ1-merit
-//!   line search, warm start, RTI mode, fallbacks;
-//! * [`qp`](crate) — the fixed-pattern sparse QP and its Clarabel backend (internal);
+//! * [`sqp`] — the controller [`Nmpc`]: SQP with exact (convexified) or Gauss–Newton Hessian,
+//!   multiple shooting, ℓ1-merit line search, warm start, RTI mode, fallbacks, interrupts, and
+//!   its saved state [`NmpcState`] (split by responsibility, see the module's file table);
+//! * [`qp`](crate) — the fixed-pattern sparse QP and its Clarabel backend (internal), whose
+//!   outcome is the typed [`QpStatus`] (Clarabel's own `SolverStatus` kept);
 //! * [`condense`](crate) — the QP with the states eliminated, and the shortcut that
 //!   answers most QPs without Clarabel (internal);
 //! * [`estimator`] — the constant-wrench disturbance observer behind offset-free tracking;
-//! * [`batch`] — many independent OCPs in parallel ([`solve_batch`]).
+//! * [`batch`] — many independent OCPs in parallel ([`solve_batch`],
+//!   [`solve_batch_interruptible`]).
 //!
 //! Units follow the plant crate: positions [m], angles [rad], inputs `U = w²` [rad²/s²], z up.
 
@@ -24,7 +27,7 @@ mod qp;
 pub mod settings;
 pub mod sqp;
 
-pub use batch::{solve_batch, BatchItem, BatchReference};
+pub use batch::{solve_batch, solve_batch_interruptible, BatchItem, BatchReference};
 pub use error::{NmpcError, Result};
 pub use estimator::DisturbanceEstimator;
 pub use qp::QpStatus;

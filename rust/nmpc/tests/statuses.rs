@@ -3,7 +3,8 @@
 
 use nalgebra::Vector3;
 use quadnmpc_nmpc::{
-    solve_batch, BatchReference, Nmpc, NmpcSettings, QpStatus, ReferenceWindow, SolveStatus,
+    solve_batch, solve_batch_interruptible, BatchReference, Nmpc, NmpcSettings, QpStatus,
+    ReferenceWindow, SolveStatus,
 };
 use quadnmpc_plant::{QuadParams, Reference, State};
 
@@ -158,4 +159,28 @@ fn an_interrupt_stops_between_iterations() {
         &mut || false,
     );
     assert_eq!((sa.u_pred, sa.status), (sb.u_pred, sb.status));
+}
+
+#[test]
+fn an_interrupted_batch_stops_and_an_uninterrupted_one_is_the_plain_batch() {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    let s = NmpcSettings::tuned();
+    let p = QuadParams::default();
+    let n = 8;
+    let states: Vec<f64> = (0..n * 12).map(|i| 0.01 * (i % 12) as f64).collect();
+    let t: Vec<f64> = (0..n).map(|i| 0.3 * i as f64).collect();
+    let r = BatchReference::Trajectory(&Reference::Figure8);
+    let (mut u1, mut u2) = (vec![0.0; n * 4], vec![0.0; n * 4]);
+    let plain = solve_batch(&s, &p, &states, &t, r, &mut u1).unwrap();
+    let never = solve_batch_interruptible(&s, &p, &states, &t, r, &mut u2, &|| false).unwrap();
+    assert_eq!(plain, never);
+    assert_eq!(u1, u2);
+    // Stop after a few checks: the remaining items are interrupted, and every input is safe.
+    let checks = AtomicU32::new(0);
+    let stop = || checks.fetch_add(1, Ordering::Relaxed) >= 3;
+    let items = solve_batch_interruptible(&s, &p, &states, &t, r, &mut u2, &stop).unwrap();
+    assert!(items.iter().any(|i| i.status == SolveStatus::Interrupted));
+    assert!(u2
+        .iter()
+        .all(|v| v.is_finite() && (0.0..=100.0).contains(v)));
 }

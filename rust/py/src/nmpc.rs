@@ -9,14 +9,18 @@
 //! control loop's state: concurrent calls on one object raise `ControllerError` (see [`lock`]).
 //! `pickle` and `copy.deepcopy` carry the configuration and the full state (`NmpcState`).
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
+use std::time::Duration;
+
 use nalgebra::Vector3;
 use numpy::PyArray1;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 use quadnmpc_nmpc::{
-    solve_batch, BatchItem, BatchReference, Nmpc, NmpcError, NmpcSettings, NmpcSolution, NmpcState,
-    ReferenceWindow,
+    solve_batch_interruptible, BatchItem, BatchReference, Nmpc, NmpcError, NmpcSettings,
+    NmpcSolution, NmpcState, ReferenceWindow,
 };
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{QuadParams, Reference, State, Wrench, NU, NX};
@@ -437,6 +441,44 @@ fn solve_checking_signals(
     (sol, pending)
 }
 
+/// Run `batch` (given the stop flag to poll) on a helper thread while this thread checks for
+/// signals every 50 ms: a raised exception (`KeyboardInterrupt`) sets the flag, and is returned
+/// next to the batch's result. (Signals are only delivered to the main thread, and rayon's
+/// workers never run on it, so the check cannot happen inside the solves.)
+fn batch_checking_signals<R: Send>(
+    batch: impl FnOnce(&(dyn Fn() -> bool + Sync)) -> R + Send,
+) -> (R, Option<PyErr>) {
+    let stop = AtomicBool::new(false);
+    let mut pending = None;
+    let result = std::thread::scope(|scope| {
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let flag = &stop;
+        let worker = scope.spawn(move || {
+            let r = batch(&|| flag.load(Ordering::Relaxed));
+            let _ = done_tx.send(());
+            r
+        });
+        loop {
+            match done_rx.recv_timeout(Duration::from_millis(50)) {
+                Err(RecvTimeoutError::Timeout) if pending.is_none() => {
+                    if let Err(e) = Python::attach(|py| py.check_signals()) {
+                        pending = Some(e);
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        worker.join()
+    });
+    match result {
+        Ok(r) => (r, pending),
+        // The batch core never panics on user input; if it did, re-raise it here as Rust would.
+        Err(panic) => std::panic::resume_unwind(panic),
+    }
+}
+
 impl PyNmpc {
     fn resolve_reference(&self, reference: Option<&Bound<'_, PyAny>>) -> PyResult<RefArg> {
         match reference {
@@ -626,17 +668,23 @@ impl PyNmpc {
         let params = *this.inner.params();
         drop(this);
         let mut u = vec![0.0; n * NU];
-        let items = py
-            .detach(|| {
-                let br = match &owned {
-                    Owned::Trajectory(r) => BatchReference::Trajectory(r),
-                    Owned::Flat(v, true) => BatchReference::States(v),
-                    Owned::Flat(v, false) => BatchReference::Positions(v),
-                };
-                solve_batch(&settings, &params, &xs, &times, br, &mut u)
+        let (items, interrupted) = py.detach(|| {
+            let br = match &owned {
+                Owned::Trajectory(r) => BatchReference::Trajectory(r),
+                Owned::Flat(v, true) => BatchReference::States(v),
+                Owned::Flat(v, false) => BatchReference::Positions(v),
+            };
+            batch_checking_signals(|stop| {
+                solve_batch_interruptible(&settings, &params, &xs, &times, br, &mut u, stop)
             })
-            .map_err(nmpc_err)?;
-        Ok(PyNmpcBatchResult { u, items })
+        });
+        if let Some(e) = interrupted {
+            return Err(e);
+        }
+        Ok(PyNmpcBatchResult {
+            u,
+            items: items.map_err(nmpc_err)?,
+        })
     }
 
     /// Forget the warm start, the previous plan and the disturbance estimate.

@@ -29,7 +29,8 @@ pub enum SolveStatus {
     /// The state, time or reference contained NaN/∞: fallback input.
     NonFiniteData,
     /// The interrupt callback of [`crate::Nmpc::solve_interruptible`] asked to stop between two
-    /// SQP iterations: the last accepted iterate is used (as for `MaxIterations`).
+    /// SQP iterations: the last accepted iterate is used (as for `MaxIterations`). In
+    /// [`crate::solve_batch_interruptible`], also an item that was never started (a fallback).
     Interrupted,
 }
 
