@@ -27,7 +27,7 @@ use clarabel::algebra::CscMatrix;
 use nalgebra::{SMatrix, SVector};
 use quadnmpc_plant::{InputJacobian, State, StateJacobian, NU, NX};
 
-use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus, STAGE};
+use crate::qp::{HessianValues, Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus, STAGE};
 use crate::settings::QpSettings;
 
 type StageQ = SMatrix<f64, NX, NX>;
@@ -70,6 +70,15 @@ const MAX_ACTIVE_SET_ROUNDS: usize = 16;
 
 /// Sentinel of [`CondensedQp::a_lookup`]: the condensed row has no entry in this column.
 const NONE: u32 = u32::MAX;
+
+/// What [`CondensedQp::solve`] does when the shortcut does not settle the QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum OnShortcutMiss {
+    /// Solve the condensed QP by Clarabel ([`crate::QpSettings::condensing`]).
+    Clarabel,
+    /// Return `None` (the caller solves the sparse QP).
+    GiveUp,
+}
 
 /// The condensed QP and its own Clarabel solver.
 pub(crate) struct CondensedQp {
@@ -279,8 +288,9 @@ impl CondensedQp {
 
     /// Solve the sparse QP `min ½zᵀPz + qᵀz s.t. Az + s = b` (as assembled by [`crate::Nmpc`],
     /// defect rows `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by condensing: first by the
-    /// shortcut (if enabled), then — if `clarabel` — by Clarabel on the condensed
-    /// QP. Returns `None` if the shortcut did not apply and `clarabel` is false; on success the
+    /// shortcut (if enabled), then — with [`OnShortcutMiss::Clarabel`] — by Clarabel on the
+    /// condensed QP. Returns `None` if the shortcut did not apply and `miss` is
+    /// [`OnShortcutMiss::GiveUp`]; on success the
     /// full solution is in `self.x`, `self.y`.
     #[allow(clippy::too_many_arguments)]
     pub fn solve(
@@ -291,7 +301,7 @@ impl CondensedQp {
         b: &[f64],
         ja: &[StateJacobian],
         jb: &[InputJacobian],
-        clarabel: bool,
+        miss: OnShortcutMiss,
     ) -> Option<QpOutcome> {
         let n = self.lay.n;
         let meq = self.lay.meq;
@@ -404,12 +414,16 @@ impl CondensedQp {
                 iterations: 0,
             });
         }
-        if !clarabel {
+        if miss == OnShortcutMiss::GiveUp {
             return None;
         }
-        let out = self
-            .backend
-            .solve(&self.p.csc, &self.q, &self.a.csc, &self.b, true);
+        let out = self.backend.solve(
+            &self.p.csc,
+            &self.q,
+            &self.a.csc,
+            &self.b,
+            HessianValues::Changed,
+        );
         if out.ok() {
             self.w.copy_from_slice(&self.backend.x);
             self.wy.copy_from_slice(&self.backend.y);

@@ -301,6 +301,15 @@ impl QpOutcome {
     }
 }
 
+/// Whether the values of `P` changed since the previous QP (same pattern).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum HessianValues {
+    /// The solver's `P` is still right.
+    Unchanged,
+    /// Overwrite the solver's `P`.
+    Changed,
+}
+
 /// Clarabel wrapper that keeps one solver alive across QPs when allowed.
 pub(crate) struct QpBackend {
     settings: DefaultSettings<f64>,
@@ -354,16 +363,17 @@ impl QpBackend {
             .map_err(|e| NmpcError::QpSetup(e.to_string()))
     }
 
-    /// Solve the QP; on success the solution is in `self.x`, `self.y`. `p_changed`: overwrite
-    /// the values of `P` too (same pattern).
+    /// Solve the QP; on success the solution is in `self.x`, `self.y`. With
+    /// [`HessianValues::Changed`] the values of `P` are overwritten too (same pattern).
     pub fn solve(
         &mut self,
         p: &CscMatrix<f64>,
         q: &Vec<f64>,
         a: &CscMatrix<f64>,
         b: &Vec<f64>,
-        p_changed: bool,
+        hessian: HessianValues,
     ) -> QpOutcome {
+        let p_changed = hessian == HessianValues::Changed;
         let updated = match (self.reuse, self.solver.as_mut()) {
             (true, Some(s)) => {
                 (!p_changed || s.update_P(&p.nzval).is_ok())

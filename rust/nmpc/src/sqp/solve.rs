@@ -15,8 +15,34 @@ use super::warm::{FallbackInfo, Start};
 use super::{Iterate, Memory, Nmpc, NmpcSolution, ReferenceWindow, SolveStatus, Workspace};
 use crate::error::{NmpcError, Result};
 use crate::estimator::DisturbanceEstimator;
-use crate::qp::QpStatus;
+use crate::qp::{QpOutcome, QpStatus};
 use crate::settings::{HessianApprox, NmpcSettings, SqpMode};
+
+/// How many SQP iterations a solve may take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Schedule {
+    /// Until the KKT or step tolerance, or `max_sqp_iterations`.
+    Full,
+    /// One QP and its full step (real-time iteration).
+    Rti,
+}
+
+/// What a solve counts.
+#[derive(Debug, Clone, Copy, Default)]
+struct Counts {
+    sqp_iterations: u32,
+    qp_iterations: u32,
+    /// Outcome of the last QP.
+    qp_status: Option<QpStatus>,
+}
+
+/// A step taken by [`Nmpc::take_step`].
+#[derive(Debug, Clone, Copy)]
+struct Taken {
+    /// `‖α Δz‖∞`.
+    length: f64,
+    decrease: Decrease,
+}
 
 impl Nmpc {
     /// Build the controller: validates `settings` and `params`, fixes the QP sparsity pattern
@@ -152,20 +178,20 @@ impl Nmpc {
             return sol;
         }
         self.set_linear_cost();
-        let started = self.initial_guess(t);
-        let warm = started == Start::Warm;
-
-        let rti =
-            self.settings.mode == SqpMode::Rti && (warm || !self.settings.rti_converge_cold_start);
-        let max_it = if rti {
-            1
+        let start_kind = self.initial_guess(t);
+        let schedule = if self.settings.mode == SqpMode::Rti
+            && (start_kind == Start::Warm || !self.settings.rti_converge_cold_start)
+        {
+            Schedule::Rti
         } else {
-            self.settings.max_sqp_iterations
+            Schedule::Full
+        };
+        let max_it = match schedule {
+            Schedule::Rti => 1,
+            Schedule::Full => self.settings.max_sqp_iterations,
         };
         let mut status = SolveStatus::MaxIterations;
-        let mut sqp_iters = 0u32;
-        let mut qp_iters = 0u32;
-        let mut qp_status = None;
+        let mut count = Counts::default();
         let mut mu = 0.0f64;
         let mut kkt = f64::NAN;
         let mut linearized = false;
@@ -176,7 +202,7 @@ impl Nmpc {
         // convexified model is poor (cold starts with it: 1820 instead of 2330 paper labels/s in
         // `solve_batch`, ABLATION.md), so Gauss–Newton is used there.
         let has_curvature = !self.st.nl.is_empty();
-        let mut hessian = if has_curvature && warm {
+        let mut hessian = if has_curvature && start_kind == Start::Warm {
             HessianApprox::Exact
         } else {
             HessianApprox::GaussNewton
@@ -199,104 +225,42 @@ impl Nmpc {
                 self.gauss_newton_hessian();
             }
             prev_kkt = kkt;
-            if !rti && kkt <= self.settings.tol_kkt {
+            if schedule == Schedule::Full && kkt <= self.settings.tol_kkt {
                 status = SolveStatus::Converged;
                 unverified = false;
                 break;
             }
-            let exact = hessian == HessianApprox::Exact;
-            if exact {
-                self.exact_hessian();
-            }
-            // Only around a warm start: from hover the first steps are large.
-            let trust = self.settings.qp_input_step_max.filter(|_| warm);
-            if let Some(r) = trust {
-                self.qp.input_trust_region(&self.st.lay, &self.it.z, r);
-            }
-            let p_changed = exact || self.p_in_solver == SolverHessian::WithCurvature;
-            let out = self.solvers.solve(
-                &self.qp,
-                &self.ws.ja,
-                &self.ws.jb,
-                QpRequest {
-                    linear: if exact {
-                        LinearTerm::CurvatureCorrected
-                    } else {
-                        LinearTerm::Cost
-                    },
-                    bounds: if trust.is_some() {
-                        InputBounds::TrustRegion
-                    } else {
-                        InputBounds::True
-                    },
-                    hessian: if p_changed {
-                        HessianValues::Changed
-                    } else {
-                        HessianValues::Unchanged
-                    },
-                    route: Route::ShortcutFirst,
-                    iteration: it,
-                },
-            );
-            self.p_in_solver = if exact {
-                SolverHessian::WithCurvature
-            } else {
-                SolverHessian::CostOnly
-            };
-            qp_iters += out.iterations;
-            qp_status = Some(out.status);
+            let out = self.solve_qp(it, hessian, start_kind);
+            count.qp_iterations += out.iterations;
+            count.qp_status = Some(out.status);
             if !out.ok() {
                 if it == 0 {
                     let info = FallbackInfo {
                         status: SolveStatus::QpFailure,
-                        qp_iterations: qp_iters,
-                        qp_status,
+                        qp_iterations: count.qp_iterations,
+                        qp_status: count.qp_status,
                     };
                     let sol = self.fallback(t, info, start);
                     self.finish_fallback(t, &sol);
                     return sol;
                 }
                 status = SolveStatus::QpFailure;
-                linearized = true;
                 break;
             }
-            sqp_iters += 1;
-            let (qx, qy) = self.solvers.solution();
-            for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
-                *d = x - z;
-            }
-            let ymax = qy[..self.st.lay.meq]
-                .iter()
-                .fold(0.0f64, |a, v| a.max(v.abs()));
-            mu = mu.max(1.1 * ymax + 1e-6);
-            let (alpha, decrease) = if rti || !self.settings.line_search {
-                (1.0, Decrease::Accepted)
-            } else {
-                let s = self.line_search(mu);
-                (s.alpha, s.decrease)
-            };
-            unverified = decrease == Decrease::Insufficient;
-            let mut step = 0.0f64;
-            for i in 0..self.st.lay.nz {
-                let d = alpha * self.ws.dz[i];
-                self.it.z[i] += d;
-                step = step.max(d.abs());
-            }
-            let (_, qy) = self.solvers.solution();
-            for (y, qy) in self.it.y.iter_mut().zip(qy) {
-                *y += alpha * (qy - *y);
-            }
+            count.sqp_iterations += 1;
+            let taken = self.take_step(&mut mu, schedule);
+            unverified = taken.decrease == Decrease::Insufficient;
             linearized = false;
-            if rti {
+            if schedule == Schedule::Rti {
                 status = SolveStatus::RtiStep;
                 break;
             }
-            if step <= self.settings.tol_step {
+            if taken.length <= self.settings.tol_step {
                 status = SolveStatus::Converged;
                 break;
             }
         }
-        if !linearized && !rti && status != SolveStatus::Converged {
+        if !linearized && schedule == Schedule::Full && status != SolveStatus::Converged {
             // Evaluate the KKT residual of the final iterate (max-iterations case).
             self.linearize();
             kkt = self.kkt();
@@ -304,14 +268,84 @@ impl Nmpc {
         if unverified && matches!(status, SolveStatus::Converged | SolveStatus::MaxIterations) {
             status = SolveStatus::InsufficientDecrease;
         }
-        self.finish(
-            t,
-            state,
-            start,
-            status,
-            (sqp_iters, qp_iters, qp_status),
-            kkt,
-        )
+        self.finish(t, state, start, status, count, kkt)
+    }
+
+    /// The QP of SQP iteration `it` at the current linearisation: with the exact Hessian's
+    /// curvature if `hessian` is exact, the input trust region around a warm start.
+    fn solve_qp(&mut self, it: u32, hessian: HessianApprox, start: Start) -> QpOutcome {
+        let exact = hessian == HessianApprox::Exact;
+        if exact {
+            self.exact_hessian();
+        }
+        // Only around a warm start: from hover the first steps are large.
+        let trust = self
+            .settings
+            .qp_input_step_max
+            .filter(|_| start == Start::Warm);
+        if let Some(r) = trust {
+            self.qp.input_trust_region(&self.st.lay, &self.it.z, r);
+        }
+        let p_changed = exact || self.p_in_solver == SolverHessian::WithCurvature;
+        let request = QpRequest {
+            linear: if exact {
+                LinearTerm::CurvatureCorrected
+            } else {
+                LinearTerm::Cost
+            },
+            bounds: if trust.is_some() {
+                InputBounds::TrustRegion
+            } else {
+                InputBounds::True
+            },
+            hessian: if p_changed {
+                HessianValues::Changed
+            } else {
+                HessianValues::Unchanged
+            },
+            route: Route::ShortcutFirst,
+            iteration: it,
+        };
+        let out = self
+            .solvers
+            .solve(&self.qp, &self.ws.ja, &self.ws.jb, request);
+        self.p_in_solver = if exact {
+            SolverHessian::WithCurvature
+        } else {
+            SolverHessian::CostOnly
+        };
+        out
+    }
+
+    /// Move the iterate towards the QP's solution: `Δz` from the QP, penalty `mu` raised to
+    /// `1.1‖λ‖∞`, step length from the line search (full step in RTI mode or without line
+    /// search), primal and dual update.
+    fn take_step(&mut self, mu: &mut f64, schedule: Schedule) -> Taken {
+        let (qx, qy) = self.solvers.solution();
+        for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
+            *d = x - z;
+        }
+        let ymax = qy[..self.st.lay.meq]
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        *mu = mu.max(1.1 * ymax + 1e-6);
+        let (alpha, decrease) = if schedule == Schedule::Rti || !self.settings.line_search {
+            (1.0, Decrease::Accepted)
+        } else {
+            let s = self.line_search(*mu);
+            (s.alpha, s.decrease)
+        };
+        let mut length = 0.0f64;
+        for i in 0..self.st.lay.nz {
+            let d = alpha * self.ws.dz[i];
+            self.it.z[i] += d;
+            length = length.max(d.abs());
+        }
+        let (_, qy) = self.solvers.solution();
+        for (y, qy) in self.it.y.iter_mut().zip(qy) {
+            *y += alpha * (qy - *y);
+        }
+        Taken { length, decrease }
     }
 
     /// Offset-free: update the disturbance estimate from the last step's prediction error.
@@ -345,15 +379,15 @@ impl Nmpc {
         state: &State,
         start: Instant,
         status: SolveStatus,
-        (sqp_iters, qp_iters, qp_status): (u32, u32, Option<QpStatus>),
+        count: Counts,
         kkt: f64,
     ) -> NmpcSolution {
         let n = self.st.lay.n;
         if !self.it.z.iter().all(|v| v.is_finite()) {
             let info = FallbackInfo {
                 status: SolveStatus::QpFailure,
-                qp_iterations: qp_iters,
-                qp_status,
+                qp_iterations: count.qp_iterations,
+                qp_status: count.qp_status,
             };
             let sol = self.fallback(t, info, start);
             self.finish_fallback(t, &sol);
@@ -365,9 +399,9 @@ impl Nmpc {
         let sol = NmpcSolution {
             u,
             status,
-            sqp_iterations: sqp_iters,
-            qp_iterations: qp_iters,
-            qp_status,
+            sqp_iterations: count.sqp_iterations,
+            qp_iterations: count.qp_iterations,
+            qp_status: count.qp_status,
             solve_time_s: start.elapsed().as_secs_f64(),
             kkt_residual: kkt,
             cost: self.cost(&self.it.z),

@@ -4,7 +4,8 @@
 
 use quadnmpc_plant::{InputJacobian, StateJacobian, NU};
 
-use crate::condense::CondensedQp;
+use crate::condense::{CondensedQp, OnShortcutMiss};
+pub(super) use crate::qp::HessianValues;
 use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus};
 use crate::settings::NmpcSettings;
 
@@ -65,13 +66,6 @@ pub(super) enum InputBounds {
     TrustRegion,
 }
 
-/// Whether the values of `P` changed since the previous QP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum HessianValues {
-    Unchanged,
-    Changed,
-}
-
 /// Which solvers may answer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Route {
@@ -113,8 +107,9 @@ pub(super) struct QpSolvers {
     pub p_stale: bool,
     /// Testing hook: [`crate::QpSettings::fail_at_iteration`].
     fail_at: Option<u32>,
-    /// Give Clarabel the condensed QP.
-    condensing: bool,
+    /// Give Clarabel the condensed QP when the shortcut misses
+    /// ([`crate::QpSettings::condensing`]).
+    on_miss: OnShortcutMiss,
 }
 
 impl QpSolvers {
@@ -131,7 +126,11 @@ impl QpSolvers {
             at: SolutionAt::Sparse,
             p_stale: false,
             fail_at: settings.qp.fail_at_iteration,
-            condensing: settings.qp.condensing,
+            on_miss: if settings.qp.condensing {
+                OnShortcutMiss::Clarabel
+            } else {
+                OnShortcutMiss::GiveUp
+            },
         }
     }
 
@@ -163,7 +162,7 @@ impl QpSolvers {
             if req.route == Route::ClarabelOnly {
                 c.shortcut = false;
             }
-            let out = c.solve(&data.p.csc, q, &data.a.csc, b, ja, jb, self.condensing);
+            let out = c.solve(&data.p.csc, q, &data.a.csc, b, ja, jb, self.on_miss);
             c.shortcut = shortcut;
             if let Some(out) = out {
                 self.at = SolutionAt::Condensed;
@@ -173,9 +172,12 @@ impl QpSolvers {
             }
         }
         self.at = SolutionAt::Sparse;
-        let p_changed = p_changed || std::mem::take(&mut self.p_stale);
-        self.backend
-            .solve(&data.p.csc, q, &data.a.csc, b, p_changed)
+        let hessian = if p_changed || std::mem::take(&mut self.p_stale) {
+            HessianValues::Changed
+        } else {
+            HessianValues::Unchanged
+        };
+        self.backend.solve(&data.p.csc, q, &data.a.csc, b, hessian)
     }
 
     /// Primal and dual solution of the last successful QP.
