@@ -567,9 +567,11 @@ class Nmpc:
             iteration ``k`` (0-based) of every solve fails as a Clarabel failure would.
 
     Thread safety: an ``Nmpc`` is one control loop's state (warm start, plan, disturbance
-    estimate). It must not be shared between threads: a call made while another call on the same
-    object runs (e.g. a solve with the GIL released) raises :class:`ControllerError`. Give each
-    thread its own copy (``copy.deepcopy``).
+    estimate). It must not be shared between threads: any call made while :meth:`solve` or
+    :meth:`control` runs on the same object (with the GIL released) raises
+    :class:`ControllerError`, as does a solve started while another call holds the object.
+    Give each thread its own copy (``copy.deepcopy``). :meth:`solve_batch` reads only the
+    settings and holds the object just long enough to copy them.
 
     Pickling: ``pickle`` and ``copy.deepcopy`` keep the configuration and the full state (plan,
     multipliers, estimator, working set, Hessian memory, last solution), so a copy solves bit for
@@ -626,6 +628,8 @@ class Nmpc:
         Raises:
             ShapeError: wrong shapes.
             NonFiniteError: NaN or infinity in ``t`` or a reference array.
+            ControllerError: a solve on this object is running (see the class docs).
+            KeyboardInterrupt: Ctrl-C during the batch.
         """
     def reset(self) -> None:
         """Forget the warm start, the previous plan and the disturbance estimate."""
