@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from quadnmpc._core import ENV_DEFAULTS
 from quadnmpc.envs._config import SEED_STEP
 from quadnmpc.envs.quad_env import QuadEnv, observation_names, rust_seed
 
@@ -17,8 +18,9 @@ ENV_IDS: dict[str, str] = {
     "quadnmpc/Hover-v0": "hover",
 }
 
-#: Episode length of every id: 30 s at T = 0.1 s (the seed's simulation).
-MAX_EPISODE_STEPS = 300
+#: Episode length of every id (the Rust default, 300 steps: 30 s at T = 0.1 s, the seed's
+#: simulation); ``gym.make`` gives it to ``TimeLimit``, ``gym.make_vec`` to the vector env.
+MAX_EPISODE_STEPS: int = ENV_DEFAULTS["max_episode_steps"]
 
 
 def register_envs() -> None:
