@@ -432,7 +432,10 @@ class Reference:
     def yaw(self, t: float | _ArrayLike) -> Any:
         """Yaw [rad]: a float, or ``(len(t),)`` for an array of times."""
     def state(
-        self, t: float | _ArrayLike, attitude: _AttitudeRef = "zero", params: QuadParams | None = None
+        self,
+        t: float | _ArrayLike,
+        attitude: _AttitudeRef = "zero",
+        params: QuadParams | None = None,
     ) -> _FloatArray:
         """Full 12-state reference: ``(12,)`` or ``(len(t), 12)``.
 
@@ -633,7 +636,10 @@ class Nmpc:
         **overrides: Any,
     ) -> Nmpc: ...
     def solve(
-        self, state: _ArrayLike, t: float, reference: Reference | _TaskName | _ArrayLike | None = None
+        self,
+        state: _ArrayLike,
+        t: float,
+        reference: Reference | _TaskName | _ArrayLike | None = None,
     ) -> NmpcResult:
         """Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
         from the previous solve. Ctrl-C is checked between SQP iterations.
