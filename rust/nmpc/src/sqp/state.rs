@@ -7,6 +7,13 @@
 //! last solution, the wrench of the last call (reported by a fallback), the shortcut's working
 //! set and what the QP solvers hold of `P`. The iterate, the workspace and the QP data are
 //! rewritten at the start of every solve and are rebuilt by [`Nmpc::new`].
+//!
+//! The Clarabel solvers are not saved: [`Nmpc::new`] sets them up on the same hover QP as the
+//! original's construction did (so the equilibration, fixed at setup, is the same), and with
+//! `qp.reuse_solver` they are never rebuilt afterwards (Clarabel's data updates cannot fail with
+//! presolve and zero-dropping off); without it every QP builds its own. Each QP overwrites the
+//! solver's `q`, `A`, `b`, and `P` whenever `P` differs from what the solver holds — which is
+//! what `p_in_solver` and `p_stale` record.
 
 use quadnmpc_plant::{Input, QuadParams, State, Wrench};
 use serde::{Deserialize, Serialize};
