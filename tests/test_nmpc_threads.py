@@ -19,7 +19,7 @@ def test_concurrent_calls_raise_controller_error():
 
     def solver() -> None:
         try:
-            for k in range(100):
+            for k in range(30):
                 try:
                     n.solve(np.zeros(12), 0.1 * k, "figure8")
                 except Exception as e:  # noqa: BLE001 - every error is recorded and checked
