@@ -1,4 +1,4 @@
-"""An ``Nmpc`` shared between threads: a concurrent call raises a typed ``ControllerError`` that
+"""An ``Nmpc`` shared between threads: a concurrent call raises a typed ``StateError`` that
 says so, never pyo3's "Already borrowed" ``RuntimeError``."""
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def test_concurrent_calls_raise_controller_error():
     assert polls > 0
     assert errors, "no concurrent call was detected"
     for e in errors:
-        assert isinstance(e, quadnmpc.ControllerError), repr(e)
+        assert isinstance(e, quadnmpc.StateError), repr(e)
         assert isinstance(e, quadnmpc.QuadnmpcError) and isinstance(e, RuntimeError)
         assert "must not be shared between threads" in str(e)
     # The object still works afterwards.

@@ -43,6 +43,7 @@ _NmpcStatus: TypeAlias = Literal[
     "insufficient_decrease",
     "qp_failure",
     "non_finite_data",
+    "invalid_reference",
     "interrupted",
 ]
 """How an NMPC solve ended (:attr:`NmpcResult.status`):
@@ -55,6 +56,7 @@ _NmpcStatus: TypeAlias = Literal[
 - ``"qp_failure"``: a QP failed; a fallback if it was the first QP of the solve, else the last
   accepted iterate (``fallback`` tells which);
 - ``"non_finite_data"``: NaN or infinity in the state, time or reference: fallback;
+- ``"invalid_reference"``: (Rust API) a reference window without ``N`` entries: fallback;
 - ``"interrupted"``: stopped between SQP iterations (never returned to Python: the solve raises
   ``KeyboardInterrupt`` instead).
 """
@@ -616,7 +618,7 @@ class Nmpc:
     Thread safety: an ``Nmpc`` is one control loop's state (warm start, plan, disturbance
     estimate). It must not be shared between threads: any call made while :meth:`solve` or
     :meth:`control` runs on the same object (with the GIL released) raises
-    :class:`ControllerError`, as does a solve started while another call holds the object.
+    :class:`StateError`, as does a solve started while another call holds the object.
     Give each thread its own copy (``copy.deepcopy``). :meth:`solve_batch` reads only the
     settings and holds the object just long enough to copy them.
 
@@ -656,7 +658,7 @@ class Nmpc:
             ShapeError: a state or reference array of the wrong shape.
             NonFiniteError: a reference array with NaN or infinity.
             InvalidReferenceError: no reference given and none set at construction.
-            ControllerError: another call on this object is running (see the class docs).
+            StateError: another call on this object is running (see the class docs).
             KeyboardInterrupt: Ctrl-C during the solve (the controller keeps the last iterate
                 as its plan and stays usable).
         """
@@ -678,7 +680,7 @@ class Nmpc:
         Raises:
             ShapeError: wrong shapes.
             NonFiniteError: NaN or infinity in ``t`` or a reference array.
-            ControllerError: a solve on this object is running (see the class docs).
+            StateError: a solve on this object is running (see the class docs).
             KeyboardInterrupt: Ctrl-C during the batch.
         """
     def reset(self) -> None:

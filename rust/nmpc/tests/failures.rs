@@ -72,10 +72,14 @@ fn non_finite_time_and_reference_windows_are_flagged() {
     assert_eq!(sol.status, SolveStatus::NonFiniteData);
     assert!(sol.fallback && in_bounds(&sol.u));
 
-    // Wrong window length.
+    // Wrong window length: its own status, not "non-finite data".
     let short = vec![Vector3::zeros(); 3];
     let sol = c.solve(&State::zeros(), 0.0, ReferenceWindow::Positions(&short));
-    assert_eq!(sol.status, SolveStatus::NonFiniteData);
+    assert_eq!(sol.status, SolveStatus::InvalidReference);
+    assert!(sol.fallback && in_bounds(&sol.u));
+    let long = vec![State::zeros(); 19];
+    let sol = c.solve(&State::zeros(), 0.0, ReferenceWindow::States(&long));
+    assert_eq!(sol.status, SolveStatus::InvalidReference);
     assert!(sol.fallback && in_bounds(&sol.u));
 }
 

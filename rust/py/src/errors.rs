@@ -14,7 +14,7 @@
 //! ```
 //!
 //! This file is the one place where Rust errors become Python classes: [`plant_err`],
-//! [`env_err`] (and the NMPC's `nmpc_err`).
+//! [`env_err`] and [`nmpc_err`].
 //!
 //! The classes are created once per interpreter with `type(name, bases, ns)`, because
 //! `create_exception!` allows a single base only and each class here also derives from the
@@ -25,6 +25,7 @@ use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple, PyType};
 use quadnmpc_env::EnvError;
+use quadnmpc_nmpc::NmpcError;
 use quadnmpc_plant::PlantError;
 
 /// One exception class of the hierarchy.
@@ -178,6 +179,17 @@ pub fn env_err(e: EnvError) -> PyErr {
         EnvError::Expert { .. } => Kind::Controller,
         EnvError::OutOfMemory { .. } => Kind::Memory,
         EnvError::Plant(p) => return plant_err(p.clone()),
+    };
+    kind.err(e.to_string())
+}
+
+/// Convert an NMPC error into its typed Python exception.
+pub fn nmpc_err(e: NmpcError) -> PyErr {
+    let kind = match &e {
+        NmpcError::InvalidSetting { .. } => Kind::InvalidParameter,
+        NmpcError::Shape { .. } => Kind::Shape,
+        NmpcError::QpSetup(_) => Kind::Controller,
+        NmpcError::Plant(p) => return plant_err(p.clone()),
     };
     kind.err(e.to_string())
 }

@@ -19,8 +19,8 @@ use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 use quadnmpc_nmpc::{
-    solve_batch_interruptible, BatchItem, BatchReference, Nmpc, NmpcError, NmpcSettings,
-    NmpcSolution, NmpcState, ReferenceWindow,
+    solve_batch_interruptible, BatchItem, BatchReference, Nmpc, NmpcSettings, NmpcSolution,
+    NmpcState, ReferenceWindow,
 };
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{QuadParams, Reference, State, Wrench, NU, NX};
@@ -29,20 +29,10 @@ use serde_json::Value;
 
 use crate::convert::{array1, array2, shape_err, ArrayIn, Times};
 use crate::dynamics::state_arg;
-use crate::errors::{plant_err, Kind};
+use crate::errors::{nmpc_err, plant_err, Kind};
 use crate::json::serialize;
 use crate::params::{params_or_default, PyQuadParams};
 use crate::reference::PyReference;
-
-/// Map an NMPC error onto its typed Python exception.
-pub fn nmpc_err(e: NmpcError) -> PyErr {
-    match e {
-        NmpcError::InvalidSetting { .. } => Kind::InvalidParameter.err(e.to_string()),
-        NmpcError::Shape { .. } => Kind::Shape.err(e.to_string()),
-        NmpcError::QpSetup(_) => Kind::Controller.err(e.to_string()),
-        NmpcError::Plant(p) => plant_err(p),
-    }
-}
 
 /// `e` as a quadnmpc error: kept if it already is one (or is not an `Exception`, e.g.
 /// `KeyboardInterrupt`), else re-raised as `kind` with the original as `__cause__`.
@@ -404,15 +394,14 @@ const SHARED: &str = "this Nmpc is in use by another call: an Nmpc must not be s
     threads (it holds one control loop's warm start, plan and disturbance estimate); give each \
     thread its own, e.g. copy.deepcopy(nmpc)";
 
-/// Exclusive access to the controller, or `ControllerError` if another call holds it.
-fn lock<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRefMut<'py, PyNmpc>> {
-    slf.try_borrow_mut()
-        .map_err(|_| Kind::Controller.err(SHARED))
+/// Exclusive access to the controller, or `StateError` if another call holds it.
+pub(crate) fn lock<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRefMut<'py, PyNmpc>> {
+    slf.try_borrow_mut().map_err(|_| Kind::State.err(SHARED))
 }
 
-/// Shared access to the controller, or `ControllerError` if a call is running on it.
+/// Shared access to the controller, or `StateError` if a call is running on it.
 fn read<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRef<'py, PyNmpc>> {
-    slf.try_borrow().map_err(|_| Kind::Controller.err(SHARED))
+    slf.try_borrow().map_err(|_| Kind::State.err(SHARED))
 }
 
 /// A solve that checks for signals (Ctrl-C) between SQP iterations: the GIL is taken back

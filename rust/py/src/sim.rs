@@ -383,10 +383,15 @@ pub fn simulate<'py>(
         Ok(PySimResult { inner: result })
     };
     if let Ok(pid) = controller.cast::<PyPid>() {
-        return native(&mut pid.try_borrow_mut()?.inner);
+        return native(
+            &mut pid
+                .try_borrow_mut()
+                .map_err(|_| crate::errors::busy_err("Pid"))?
+                .inner,
+        );
     }
     if let Ok(nmpc) = controller.cast::<PyNmpc>() {
-        return native(&mut nmpc.try_borrow_mut()?.inner);
+        return native(&mut crate::nmpc::lock(nmpc)?.inner);
     }
     if !controller.is_callable() {
         return Err(Kind::Controller.err(

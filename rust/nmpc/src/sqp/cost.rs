@@ -3,14 +3,20 @@
 
 use quadnmpc_plant::{AttitudeRef, Input, State, NU, NX};
 
-use super::{Nmpc, ReferenceWindow};
+use super::{Nmpc, ReferenceWindow, SolveStatus};
 use crate::flat::{flat_reference, static_feedforward};
 use crate::settings::InputCostRef;
 
 impl Nmpc {
-    /// Fill `xref` and `urefs` from the window (after the disturbance estimate is known);
-    /// returns false if the window is malformed or non-finite.
-    pub(super) fn set_reference(&mut self, t: f64, reference: &ReferenceWindow<'_>) -> bool {
+    /// Fill `xref` and `urefs` from the window (after the disturbance estimate is known).
+    ///
+    /// Errors: [`SolveStatus::InvalidReference`] for a window that does not hold `N` entries,
+    /// [`SolveStatus::NonFiniteData`] for one (or a trajectory sample) with NaN/∞.
+    pub(super) fn set_reference(
+        &mut self,
+        t: f64,
+        reference: &ReferenceWindow<'_>,
+    ) -> Result<(), SolveStatus> {
         let n = self.st.lay.n;
         let dt = self.settings.dt;
         let wrench = self.it.wrench;
@@ -43,13 +49,13 @@ impl Nmpc {
             }
             ReferenceWindow::States(s) => {
                 if s.len() != n {
-                    return false;
+                    return Err(SolveStatus::InvalidReference);
                 }
                 xref.copy_from_slice(s);
             }
             ReferenceWindow::Positions(p) => {
                 if p.len() != n {
-                    return false;
+                    return Err(SolveStatus::InvalidReference);
                 }
                 for i in 0..n {
                     xref[i] = State::zeros();
@@ -69,8 +75,13 @@ impl Nmpc {
             let v = *u;
             *u = Input::from_fn(|j, _| v[j].clamp(lo[j], hi[j]));
         }
-        xref.iter().all(|x| x.iter().all(|v| v.is_finite()))
-            && urefs.iter().all(|u| u.iter().all(|v| v.is_finite()))
+        let finite = xref.iter().all(|x| x.iter().all(|v| v.is_finite()))
+            && urefs.iter().all(|u| u.iter().all(|v| v.is_finite()));
+        if finite {
+            Ok(())
+        } else {
+            Err(SolveStatus::NonFiniteData)
+        }
     }
 
     /// Fill `q` and the cost constant from `xref` and `urefs`.

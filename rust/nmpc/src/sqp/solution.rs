@@ -28,6 +28,9 @@ pub enum SolveStatus {
     QpFailure,
     /// The state, time or reference contained NaN/∞: fallback input.
     NonFiniteData,
+    /// The reference window does not hold `N` entries (explicit states or positions): fallback
+    /// input.
+    InvalidReference,
     /// The interrupt callback of [`crate::Nmpc::solve_interruptible`] asked to stop between two
     /// SQP iterations: the last accepted iterate is used (as for `MaxIterations`). In
     /// [`crate::solve_batch_interruptible`], also an item that was never started (a fallback).
@@ -36,13 +39,14 @@ pub enum SolveStatus {
 
 impl SolveStatus {
     /// Every status, in declaration order.
-    pub const ALL: [SolveStatus; 7] = [
+    pub const ALL: [SolveStatus; 8] = [
         Self::Converged,
         Self::RtiStep,
         Self::MaxIterations,
         Self::InsufficientDecrease,
         Self::QpFailure,
         Self::NonFiniteData,
+        Self::InvalidReference,
         Self::Interrupted,
     ];
 
@@ -55,6 +59,7 @@ impl SolveStatus {
             Self::InsufficientDecrease => "insufficient_decrease",
             Self::QpFailure => "qp_failure",
             Self::NonFiniteData => "non_finite_data",
+            Self::InvalidReference => "invalid_reference",
             Self::Interrupted => "interrupted",
         }
     }

@@ -172,8 +172,9 @@ impl Nmpc {
         // With the estimator off this is the externally set wrench (zero unless
         // `set_disturbance_estimate` was called).
         self.it.wrench = self.mem.estimator.estimate();
-        if !self.set_reference(t, &reference) {
-            let sol = self.fallback(t, rejected, start);
+        if let Err(status) = self.set_reference(t, &reference) {
+            let info = FallbackInfo { status, ..rejected };
+            let sol = self.fallback(t, info, start);
             self.finish_rejected(&sol);
             return sol;
         }
