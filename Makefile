@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 RESULTS ?= results
 
-.PHONY: run test setup setup-test lint bench fmt clean
+.PHONY: run test setup setup-test lint bench fmt clean mutants mutants-rust mutants-py setup-mutants
 
 $(VENV)/.created:
 	python3 -m venv $(VENV)
@@ -44,6 +44,36 @@ bench: setup-test
 	$(PY) benchmarks/bench_plant.py
 	$(PY) benchmarks/bench_nmpc.py
 	$(PY) benchmarks/bench_env.py
+
+## mutants: mutation testing, scoped to fit well under an hour on 2 cores (not part of `test`);
+## scores and the surviving mutants judged harmless are in docs/testing.md
+mutants: mutants-rust mutants-py
+
+# cargo-mutants edits the tree in place (one mutant at a time, restored after each) so the
+# `mutants` profile's incremental build in target/ is reused: do not edit rust/ during a run.
+CARGO_MUTANTS := cargo mutants --in-place --test-tool cargo --profile mutants \
+	--no-shuffle --minimum-test-timeout 60
+MUTANTS_ENV  := -p quadnmpc-env -f rust/env/src/config.rs -F 'validate|check_range'
+MUTANTS_NMPC := -p quadnmpc-nmpc -f rust/nmpc/src/sqp/merit.rs -f rust/nmpc/src/sqp/warm.rs
+
+mutants-rust:
+	@cargo mutants --version >/dev/null 2>&1 || cargo install --locked cargo-mutants
+	$(CARGO_MUTANTS) $(MUTANTS_ENV) -o target/mutants-env -- --lib --tests
+	$(CARGO_MUTANTS) $(MUTANTS_NMPC) -o target/mutants-nmpc -- --lib --tests
+
+## setup-mutants: setup-test plus mutmut
+setup-mutants: $(VENV)/.created
+	$(PIP) install --quiet -e '.[test,rl,mutants]'
+
+# mutmut 3 maps file paths to modules by stripping `src/` only, so it runs in a staging copy with
+# python/ as src/; its configuration is [tool.mutmut] in pyproject.toml.
+MUTMUT_DIR := target/mutmut
+mutants-py: setup-mutants
+	rm -rf $(MUTMUT_DIR) && mkdir -p $(MUTMUT_DIR)
+	cp -r python $(MUTMUT_DIR)/src
+	cp -r tests pyproject.toml $(MUTMUT_DIR)/
+	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 2
+	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
 fmt:
 	cargo fmt --all
