@@ -25,7 +25,7 @@ pub(super) struct Step {
 
 impl Nmpc {
     /// `‖c(z)‖₁` of the shooting defects `f(X_k, U_k) − X_{k+1}` (forward simulation).
-    fn defect_l1(&self, z: &[f64]) -> f64 {
+    pub(super) fn defect_l1(&self, z: &[f64]) -> f64 {
         let mut sum = 0.0;
         for k in 0..self.st.lay.n {
             let f = self.model_step(&self.xk(z, k), &self.uk(z, k));
@@ -35,15 +35,23 @@ impl Nmpc {
         sum
     }
 
+    /// Slope of the merit along `ws.dz` as the Armijo test models it: `∇J·Δz − μ‖c‖₁`, the
+    /// one-sided derivative of `φ` along a step that closes the linearised defects (`c0` is
+    /// `‖c(z)‖₁` at `it.z`).
+    pub(super) fn merit_slope(&self, mu: f64, c0: f64) -> f64 {
+        let mut dir = -mu * c0;
+        for i in 0..self.st.lay.nz {
+            dir += (self.st.pdiag[i] * self.it.z[i] + self.qp.q[i]) * self.ws.dz[i];
+        }
+        dir
+    }
+
     /// Backtracking on the ℓ1 merit with penalty `mu` along `ws.dz`; returns the accepted step.
     pub(super) fn line_search(&mut self, mu: f64) -> Step {
         let nz = self.st.lay.nz;
         let c0 = self.defect_l1(&self.it.z);
         let phi0 = self.cost(&self.it.z) + mu * c0;
-        let mut dir = -mu * c0;
-        for i in 0..nz {
-            dir += (self.st.pdiag[i] * self.it.z[i] + self.qp.q[i]) * self.ws.dz[i];
-        }
+        let dir = self.merit_slope(mu, c0);
         let accepted = |alpha| Step {
             alpha,
             decrease: Decrease::Accepted,

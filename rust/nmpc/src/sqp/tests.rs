@@ -237,3 +237,310 @@ fn inactive_soft_constraints_keep_the_shortcut() {
     let r = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
     check_paths(s, x0, &r, true);
 }
+
+/// The line search on the ℓ1 merit `φ = J + μ‖c‖₁`, checked on a controller whose iterate and
+/// step are set by hand.
+mod line_search {
+    use approx::assert_relative_eq;
+
+    use super::merit::Decrease;
+    use super::*;
+
+    /// A controller at the cold start from hover at the origin (zero defects), with a zero
+    /// linear cost term so that `J(z) = const + ½ Σ pᵢ zᵢ²`.
+    fn at_cold_start() -> Nmpc {
+        let mut c = Nmpc::new(NmpcSettings::tuned(), QuadParams::default()).unwrap();
+        c.it.x0 = State::zeros();
+        c.cold_start();
+        c.qp.q.iter_mut().for_each(|v| *v = 0.0);
+        c.ws.dz.iter_mut().for_each(|v| *v = 0.0);
+        c
+    }
+
+    fn merit(c: &Nmpc, mu: f64, z: &[f64]) -> f64 {
+        c.cost(z) + mu * c.defect_l1(z)
+    }
+
+    /// Along a step that closes the shooting defects, the slope the Armijo test uses is the
+    /// merit's one-sided derivative `∇J·Δz − μ‖c‖₁` (central finite difference, h = 1e-7).
+    #[test]
+    fn slope_is_the_merit_derivative_along_a_defect_closing_step() {
+        let mut c = at_cold_start();
+        let o = c.st.lay.x(1);
+        c.it.z[o] += 0.1; // X₁'s x position off the simulated trajectory: ‖c‖₁ = 0.2
+        c.ws.dz[o] = -0.1; // the step back onto it
+        let mu = 50.0;
+        let c0 = c.defect_l1(&c.it.z);
+        assert!((c0 - 0.2).abs() < 1e-9, "‖c‖₁ = {c0}");
+        let h = 1e-7;
+        let trial = |a: f64| -> Vec<f64> {
+            c.it.z
+                .iter()
+                .zip(&c.ws.dz)
+                .map(|(z, d)| z + a * d)
+                .collect()
+        };
+        let fd = (merit(&c, mu, &trial(h)) - merit(&c, mu, &c.it.z)) / h;
+        let slope = c.merit_slope(mu, c0);
+        assert!(slope < -0.9 * mu * c0, "slope {slope}");
+        assert_relative_eq!(slope, fd, max_relative = 1e-4);
+    }
+
+    /// A step four times the minimiser of the cost along one input: φ(α) − φ(0) ∝ 8α² − 4α, so
+    /// α = 1 and α = ½ fail the Armijo test and α = ¼ (the third trial) passes it.
+    #[test]
+    fn backtracks_to_the_first_step_that_decreases_the_merit_enough() {
+        let mut c = at_cold_start();
+        let i = c.st.lay.u(0);
+        let p = c.st.pdiag[i];
+        assert!(p > 0.0);
+        c.ws.dz[i] = -4.0 * c.it.z[i]; // gradient p·zᵢ, Newton step −zᵢ
+        let step = c.line_search(0.0);
+        assert_eq!(step.decrease, Decrease::Accepted);
+        assert_eq!(step.alpha, 0.25);
+        // The accepted trial point is z + αΔz, with the merit below φ(0).
+        let want: Vec<f64> =
+            c.it.z
+                .iter()
+                .zip(&c.ws.dz)
+                .map(|(z, d)| z + 0.25 * d)
+                .collect();
+        assert_eq!(c.ws.ztrial, want);
+        assert!(merit(&c, 0.0, &want) < merit(&c, 0.0, &c.it.z));
+    }
+
+    /// A direction along which the merit does not decrease at all (the null step at an
+    /// infeasible iterate: model slope `−μ‖c‖₁ < 0`, yet φ(α) = φ(0)) is backtracked down to
+    /// `min_step` = 1/64, which is taken and reported as insufficient decrease.
+    #[test]
+    fn a_step_without_decrease_ends_at_min_step_with_insufficient_decrease() {
+        let mut c = at_cold_start();
+        let o = c.st.lay.x(1);
+        c.it.z[o] += 0.1;
+        let step = c.line_search(10.0);
+        assert_eq!(step.decrease, Decrease::Insufficient);
+        assert_eq!(step.alpha, c.settings.min_step);
+        assert_eq!(step.alpha, 1.0 / 64.0);
+    }
+
+    /// An ascent direction of the merit (positive model slope) is taken whole, unexamined.
+    #[test]
+    fn an_ascent_direction_is_taken_whole() {
+        let mut c = at_cold_start();
+        let i = c.st.lay.u(0);
+        c.ws.dz[i] = c.it.z[i];
+        let step = c.line_search(0.0);
+        assert_eq!(step.decrease, Decrease::Accepted);
+        assert_eq!(step.alpha, 1.0);
+    }
+}
+
+/// Which start a solve takes: the stored plan shifted by `s` whole steps while `s < N`, the cold
+/// start once the plan is N or more steps old.
+mod warm_start {
+    use super::warm::Start;
+    use super::*;
+
+    #[test]
+    fn a_plan_is_reused_for_fewer_than_n_steps_then_dropped() {
+        let mut c = Nmpc::new(NmpcSettings::tuned(), QuadParams::default()).unwrap();
+        let r = Reference::Figure8;
+        let sol = c.solve(&State::zeros(), 0.0, ReferenceWindow::Trajectory(&r));
+        assert!(!sol.fallback, "{sol:?}");
+        let (n, dt) = (c.st.lay.n, c.settings.dt);
+        assert_eq!(c.plan_shift((n - 1) as f64 * dt), Some(n - 1));
+        assert_eq!(c.initial_guess(0.0), Start::Warm);
+        assert_eq!(c.initial_guess((n - 1) as f64 * dt), Start::Warm);
+        assert_eq!(c.initial_guess(n as f64 * dt), Start::Cold);
+        assert_eq!(c.initial_guess(3.0 * n as f64 * dt), Start::Cold);
+        // A plan from the future is never shifted backwards.
+        assert_eq!(c.plan_shift(-dt), None);
+        assert_eq!(c.initial_guess(-dt), Start::Cold);
+    }
+
+    /// The cold start simulates hover thrust forward from `x0`: from a moving state the planned
+    /// states drift with the velocity instead of repeating `x0`.
+    #[test]
+    fn the_cold_start_is_the_forward_simulation_of_hover_thrust() {
+        let mut c = Nmpc::new(NmpcSettings::tuned(), QuadParams::default()).unwrap();
+        let mut x0 = State::zeros();
+        x0[2] = 1.0;
+        x0[6] = 1.0; // 1 m/s along x
+        c.it.x0 = x0;
+        c.cold_start();
+        let hover = c.st.hover;
+        let mut x = x0;
+        for k in 0..c.st.lay.n {
+            assert_eq!(c.uk(&c.it.z, k), hover);
+            x = c.model_step(&x, &hover);
+            assert_eq!(c.xk(&c.it.z, k + 1), x, "stage {}", k + 1);
+        }
+        assert!(
+            x[0] > 0.5 * c.st.lay.n as f64 * c.settings.dt,
+            "x position {}",
+            x[0]
+        );
+    }
+
+    /// The warm start shifts the stored plan by `s` stages: inputs, slacks and every per-stage
+    /// multiplier block (dynamics, input bounds, tilt, altitude, input rate, slack bounds) come
+    /// from `s` stages later (the last stage repeated), states too, and the states past the
+    /// plan's end are the model's prediction from the stage before.
+    #[test]
+    fn the_warm_start_shifts_every_stage_block_of_the_plan() {
+        let mut s = NmpcSettings::paper();
+        s.soft.tilt_max = Some(0.5);
+        s.soft.altitude_min = Some(-10.0);
+        s.soft.input_rate_max = Some(1e4);
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        let r = Reference::Figure8;
+        let mut x0 = State::zeros();
+        x0[6] = 0.5;
+        let sol = c.solve(&x0, 0.0, ReferenceWindow::Trajectory(&r));
+        assert!(!sol.fallback, "{sol:?}");
+        // Distinct multipliers, so that any mix-up of rows shows.
+        for (j, y) in c.mem.plan_y.iter_mut().enumerate() {
+            *y = 1.0 + j as f64;
+        }
+        let (n, dt) = (c.st.lay.n, c.settings.dt);
+        let lay = c.st.lay.clone();
+        assert!(lay.ns > 0 && lay.s_tilt.is_some() && lay.s_alt.is_some() && lay.s_rate.is_some());
+        let shift = 3;
+        assert_eq!(c.initial_guess(shift as f64 * dt), Start::Warm);
+        let (plan_z, plan_y) = (c.mem.plan_z.clone(), c.mem.plan_y.clone());
+        for k in 0..n {
+            let src = (k + shift).min(n - 1);
+            assert_eq!(c.uk(&c.it.z, k), c.uk(&plan_z, src), "input {k}");
+            for j in 0..lay.ns {
+                assert_eq!(
+                    c.it.z[lay.slack(k, j)],
+                    plan_z[lay.slack(src, j)],
+                    "slack {k},{j}"
+                );
+            }
+        }
+        for k in 1..=n {
+            if k + shift <= n {
+                assert_eq!(c.xk(&c.it.z, k), c.xk(&plan_z, k + shift), "state {k}");
+            } else {
+                let xp = c.xk(&c.it.z, k - 1);
+                let up = c.uk(&c.it.z, k - 1);
+                assert_eq!(c.xk(&c.it.z, k), c.model_step(&xp, &up), "state {k}");
+            }
+        }
+        let blocks = [
+            (0, NX),
+            (lay.meq, 2 * NU),
+            (lay.row_tilt, 4),
+            (lay.row_alt, 1),
+            (lay.row_rate, 2 * NU),
+            (lay.row_slack, lay.ns),
+        ];
+        let mut rows = 0;
+        for (start, w) in blocks {
+            for k in 0..n {
+                let src = (k + shift).min(n - 1);
+                for i in 0..w {
+                    assert_eq!(c.it.y[start + k * w + i], plan_y[start + src * w + i]);
+                }
+            }
+            rows += n * w;
+        }
+        assert_eq!(rows, c.it.y.len(), "the blocks cover every row");
+    }
+
+    /// The fallback input follows the same rule: the plan shifted by `s < N` stages, else hover.
+    #[test]
+    fn the_fallback_uses_the_plan_for_fewer_than_n_steps_then_hover() {
+        let mut c = Nmpc::new(NmpcSettings::tuned(), QuadParams::default()).unwrap();
+        let r = Reference::Figure8;
+        let sol = c.solve(&State::zeros(), 0.0, ReferenceWindow::Trajectory(&r));
+        assert!(!sol.fallback, "{sol:?}");
+        let (n, dt) = (c.st.lay.n, c.settings.dt);
+        let info = warm::FallbackInfo {
+            status: SolveStatus::QpFailure,
+            qp_iterations: 0,
+            qp_status: None,
+        };
+        let plan_z = c.mem.plan_z.clone();
+        let late = c.fallback((n - 1) as f64 * dt, info, std::time::Instant::now());
+        assert!(late.fallback);
+        assert_eq!(late.u_pred, vec![c.uk(&plan_z, n - 1); n]);
+        assert_ne!(late.u_pred[0], c.st.hover);
+        let mid = c.fallback(2.0 * dt, info, std::time::Instant::now());
+        assert_eq!(mid.x_pred[0], State::zeros());
+        for k in 0..n {
+            assert_eq!(
+                mid.u_pred[k],
+                c.uk(&plan_z, (k + 2).min(n - 1)),
+                "input {k}"
+            );
+            assert_eq!(
+                mid.x_pred[k + 1],
+                c.xk(&plan_z, (k + 3).min(n)),
+                "state {}",
+                k + 1
+            );
+        }
+        let stale = c.fallback(n as f64 * dt, info, std::time::Instant::now());
+        assert_eq!(stale.u_pred, vec![c.st.hover; n]);
+        assert_eq!(stale.u, c.st.hover);
+    }
+}
+
+/// The scaled KKT residual and what a rejected call leaves behind.
+mod residual {
+    use approx::assert_relative_eq;
+
+    use super::*;
+
+    fn converged() -> Nmpc {
+        let mut s = NmpcSettings::paper();
+        s.tol_kkt = 1e-6;
+        s.max_sqp_iterations = 30;
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        let r = Reference::Figure8;
+        let sol = c.solve(&State::zeros(), 0.0, ReferenceWindow::Trajectory(&r));
+        assert_eq!(sol.status, SolveStatus::Converged, "{sol:?}");
+        c
+    }
+
+    /// A multiplier λ on an inactive input bound (slack > 1) makes complementarity the largest
+    /// term: the residual is `|y·slack| / (1 + ‖q‖∞)`.
+    #[test]
+    fn complementarity_of_an_inactive_bound_is_scaled_by_one_plus_q_norm() {
+        let mut c = converged();
+        c.linearize();
+        assert!(c.kkt() < 1e-3, "{}", c.kkt());
+        let row = c.st.lay.meq; // first input-bound row (stage 0)
+        let mut az = vec![0.0; c.st.lay.m()];
+        c.qp.a.mul(&c.it.z, &mut az);
+        let slack = c.qp.b[row] - az[row];
+        assert!(slack > 1.0, "slack {slack}");
+        c.it.y[row] += 1e3;
+        let scale = 1.0 + c.qp.q_norm;
+        assert!(c.qp.q_norm > 1.0, "‖q‖∞ = {}", c.qp.q_norm);
+        assert_relative_eq!(c.kkt(), c.it.y[row] * slack / scale, max_relative = 1e-12);
+    }
+
+    /// A call with a non-finite state answers with the fallback, which becomes the last
+    /// solution; no input counts as applied.
+    #[test]
+    fn a_rejected_state_leaves_its_fallback_as_the_last_solution() {
+        let mut c = converged();
+        let r = Reference::Figure8;
+        let mut bad = State::zeros();
+        bad[3] = f64::NAN;
+        let sol = c.solve(&bad, 0.1, ReferenceWindow::Trajectory(&r));
+        assert!(sol.fallback);
+        assert_eq!(sol.status, SolveStatus::NonFiniteData);
+        let last = c.last_solution().unwrap(); // (NaN cost and residual: compare fields)
+        assert_eq!(
+            (last.status, last.fallback, last.u),
+            (sol.status, true, sol.u)
+        );
+        assert_eq!(last.u_pred, sol.u_pred);
+        assert!(c.mem.last_applied.is_none());
+        assert_eq!(c.mem.u_prev_applied, sol.u);
+    }
+}
