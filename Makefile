@@ -66,13 +66,15 @@ setup-mutants: $(VENV)/.created
 	$(PIP) install --quiet -e '.[test,rl,mutants]'
 
 # mutmut 3 maps file paths to modules by stripping `src/` only, so it runs in a staging copy with
-# python/ as src/; its configuration is [tool.mutmut] in pyproject.toml.
+# python/ as src/; its configuration is [tool.mutmut] in pyproject.toml. `build_config` (274
+# mutants, each running every selected test) is left out to keep the run within the hour.
 MUTMUT_DIR := target/mutmut
+MUTMUT_NAMES := 'quadnmpc.envs._common.*' 'quadnmpc.envs._config.x_[!b]*'
 mutants-py: setup-mutants
 	rm -rf $(MUTMUT_DIR) && mkdir -p $(MUTMUT_DIR)
 	cp -r python $(MUTMUT_DIR)/src
 	cp -r tests pyproject.toml $(MUTMUT_DIR)/
-	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 2
+	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 2 $(MUTMUT_NAMES)
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
 fmt:
