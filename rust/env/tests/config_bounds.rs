@@ -329,3 +329,28 @@ fn remaining_steps_for_the_termination_penalty() {
     c.max_episode_steps = None;
     assert_eq!(c.remaining_steps(3), 1);
 }
+
+#[test]
+fn exactly_1e6_gust_segments_are_allowed() {
+    // capacity = ceil(horizon / min_duration) + 2, horizon = steps · dt.
+    let at = |steps: u32| {
+        move |c: &mut EnvConfig| {
+            c.dt = 1.0;
+            c.max_episode_steps = Some(steps);
+            c.disturbance.gusts = Some(GustConfig {
+                min_duration: 1.0,
+                max_duration: 1.0,
+                ..GustConfig::default()
+            });
+        }
+    };
+    let mut c = EnvConfig::default();
+    at(999_998)(&mut c);
+    assert_eq!(c.gust_capacity(), 1_000_000);
+    accepted("1e6 segments", at(999_998));
+    refused(
+        "1e6 + 1 segments",
+        "disturbance.gusts.min_duration",
+        at(999_999),
+    );
+}

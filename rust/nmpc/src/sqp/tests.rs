@@ -309,6 +309,24 @@ mod line_search {
         assert!(merit(&c, 0.0, &want) < merit(&c, 0.0, &c.it.z));
     }
 
+    /// The Armijo test itself: along `Δz = −t·zᵢ` on one input, `φ(α) − φ(0) = p zᵢ² (½t²α² − tα)`
+    /// and `φ'(0) = −t p zᵢ²`, so α passes `φ(α) ≤ φ(0) + armijo·α·φ'` iff
+    /// `tα ≤ 2(1 − armijo)`: `t = 2 − 3·armijo` takes the full step, `t = 2 − armijo` and
+    /// `t = 4 − 8·armijo` (which the test at α = ½ takes, but not with `armijo/α` for
+    /// `armijo·α`) take α = ½.
+    #[test]
+    fn a_step_passes_iff_it_gives_armijo_times_the_predicted_decrease() {
+        for (t_of, want) in [((2.0, 3.0), 1.0), ((2.0, 1.0), 0.5), ((4.0, 8.0), 0.5)] {
+            let mut c = at_cold_start();
+            let i = c.st.lay.u(0);
+            let t = t_of.0 - t_of.1 * c.settings.armijo;
+            c.ws.dz[i] = -t * c.it.z[i];
+            let step = c.line_search(0.0);
+            assert_eq!(step.decrease, Decrease::Accepted);
+            assert_eq!(step.alpha, want, "t = {t}");
+        }
+    }
+
     /// A direction along which the merit does not decrease at all (the null step at an
     /// infeasible iterate: model slope `−μ‖c‖₁ < 0`, yet φ(α) = φ(0)) is backtracked down to
     /// `min_step` = 1/64, which is taken and reported as insufficient decrease.
@@ -521,6 +539,35 @@ mod residual {
         let scale = 1.0 + c.qp.q_norm;
         assert!(c.qp.q_norm > 1.0, "‖q‖∞ = {}", c.qp.q_norm);
         assert_relative_eq!(c.kkt(), c.it.y[row] * slack / scale, max_relative = 1e-12);
+    }
+
+    /// A negative multiplier −λ on an input-bound row breaks the dual sign by λ: the residual is
+    /// the largest of `|y·slack|`, `λ` (dual sign) and `|λ + y_old|·‖A_r‖∞ = λ + y_old`
+    /// (stationarity, a bound row has one ±1), each over `1 + ‖q‖∞`. On the bound row with the
+    /// smallest slack and λ = ½(1 + ‖q‖∞) the dual-sign term is the one that matters.
+    #[test]
+    fn a_negative_multiplier_is_a_dual_sign_violation_scaled_by_one_plus_q_norm() {
+        let mut c = converged();
+        c.linearize();
+        let lay = &c.st.lay;
+        let mut az = vec![0.0; lay.m()];
+        c.qp.a.mul(&c.it.z, &mut az);
+        let rows = lay.meq..lay.meq + 2 * NU * lay.n;
+        let slack_of = |r: usize| c.qp.b[r] - az[r];
+        let row = rows
+            .min_by(|&a, &b| slack_of(a).total_cmp(&slack_of(b)))
+            .unwrap();
+        let slack = slack_of(row);
+        let scale = 1.0 + c.qp.q_norm;
+        let lambda = 0.5 * scale;
+        let y_old = c.it.y[row];
+        assert!(
+            (0.0..1.0).contains(&slack) && y_old.abs() < 0.1 * lambda,
+            "{slack} {y_old}"
+        );
+        c.it.y[row] = -lambda;
+        let want = (lambda + y_old).abs().max(lambda * slack).max(lambda) / scale;
+        assert_relative_eq!(c.kkt(), want, max_relative = 1e-3);
     }
 
     /// A call with a non-finite state answers with the fallback, which becomes the last
