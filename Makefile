@@ -74,7 +74,7 @@ mutants-py: setup-mutants
 	rm -rf $(MUTMUT_DIR) && mkdir -p $(MUTMUT_DIR)
 	cp -r python $(MUTMUT_DIR)/src
 	cp -r tests pyproject.toml $(MUTMUT_DIR)/
-	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 2 $(MUTMUT_NAMES)
+	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 1 $(MUTMUT_NAMES)
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
 fmt:
