@@ -457,3 +457,15 @@ def test_defaults_are_read_from_rust():
     assert tuple(env.config["disturbance"]["wind"]) == tuple(DEFAULT_WIND_RANGE)
     assert quadnmpc.envs.SEED_STEP == SEED_STEP
     assert QuadEnv().config == ENV_DEFAULTS | {"autoreset": "disabled"}
+
+
+def test_none_means_the_default_episode_length_in_every_constructor():
+    assert QuadEnv(max_episode_steps=None).config["max_episode_steps"] == 300
+    assert QuadVectorEnv(2, max_episode_steps=None).config["max_episode_steps"] == 300
+    assert QuadVectorEnv(2, max_episode_steps=-1).config["max_episode_steps"] is None
+    assert QuadEnv(max_episode_steps=-1).config["max_episode_steps"] is None
+    pytest.importorskip("stable_baselines3")
+    from quadnmpc.sb3 import QuadVecEnv
+
+    assert QuadVecEnv(2, max_episode_steps=None).config["max_episode_steps"] == 300
+    assert QuadVecEnv(2, max_episode_steps=-1).config["max_episode_steps"] is None

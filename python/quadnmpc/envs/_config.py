@@ -127,7 +127,7 @@ def build_config(
     substeps: int | None = None,
     integrator: str | None = None,
     dt: float | None = None,
-    max_episode_steps: int | None | str = "default",
+    max_episode_steps: int | None = None,
     q_position: Sequence[float] | None = None,
     q_attitude: Sequence[float] | None = None,
     r_input: float | None = None,
@@ -143,8 +143,8 @@ def build_config(
 ) -> dict[str, Any]:
     """Translate the environment arguments into the Rust ``EnvConfig`` mapping.
 
-    ``max_episode_steps``: ``"default"`` keeps the Rust default (300), ``None`` or ``-1`` means
-    no limit, an integer ``n >= 1`` truncates after ``n`` steps.
+    ``max_episode_steps``: ``None`` keeps the Rust default (300), ``-1`` means no limit
+    (Gymnasium's convention), an integer ``n >= 1`` truncates after ``n`` steps.
 
     Raises:
         InvalidParameterError, ShapeError: for an argument of the wrong form (the Rust side
@@ -166,10 +166,8 @@ def build_config(
     ):
         if value is not None:
             cfg[key] = count(key, value, maximum=2**32)
-    if not (isinstance(max_episode_steps, str) and max_episode_steps == "default"):
-        cfg["max_episode_steps"] = episode_limit(
-            -1 if max_episode_steps is None else max_episode_steps
-        )
+    if max_episode_steps is not None:
+        cfg["max_episode_steps"] = episode_limit(max_episode_steps)
     for key, number in (("dt", dt), ("u_min", u_min), ("u_max", u_max)):
         if number is not None:
             cfg[key] = _number(key, number)

@@ -266,7 +266,7 @@ class QuadEnv(gym.Env):
             substeps=substeps,
             integrator=integrator,
             dt=dt,
-            max_episode_steps=self._own_limit,
+            max_episode_steps=max_episode_steps,
             q_position=q_position,
             q_attitude=q_attitude,
             r_input=r_input,
