@@ -170,7 +170,9 @@ def main() -> None:
         else:
             print("SB3 vec envs")
             n = 16
-            add("sb3 QuadVecEnv (Rust batch)", n, bench_sb3(QuadVecEnv(n), n, t, 1000))
+            add("sb3 QuadVecEnv (Rust batch, full infos)", n, bench_sb3(QuadVecEnv(n), n, t, 1000))
+            add("sb3 QuadVecEnv (Rust batch, full_info=False)", n,
+                bench_sb3(QuadVecEnv(n, full_info=False), n, t, 1000))  # fmt: skip
             add("sb3 DummyVecEnv(QuadEnv)", n,
                 bench_sb3(DummyVecEnv([QuadEnv for _ in range(n)]), n, t, 200))  # fmt: skip
             add("sb3 SubprocVecEnv(QuadEnv)", n,
