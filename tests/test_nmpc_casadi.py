@@ -47,13 +47,9 @@ def ipopt():
     return casadi_ocp.CasadiOcp(tol=1e-12)
 
 
-@pytest.mark.parametrize("task,t0,x0", cases())
-def test_paper_preset_matches_ipopt(ipopt, task, t0, x0):
-    window = reference_window(task, t0)
-    ref_sol = ipopt.solve(x0, window)
-    assert ref_sol.success, ref_sol.status
-
-    nmpc = quadnmpc.Nmpc(
+def converged_paper_nmpc() -> quadnmpc.Nmpc:
+    """The paper preset solved to convergence: the solver settings every IPOPT comparison uses."""
+    return quadnmpc.Nmpc(
         preset="paper",
         # The scaled KKT residual floors near 1e-9 (Clarabel's dual accuracy): ask for 1e-8.
         tol_kkt=1e-8,
@@ -61,7 +57,15 @@ def test_paper_preset_matches_ipopt(ipopt, task, t0, x0):
         max_sqp_iterations=200,
         qp={"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 200},
     )
-    sol = nmpc.solve(x0, t0, window)
+
+
+@pytest.mark.parametrize("task,t0,x0", cases())
+def test_paper_preset_matches_ipopt(ipopt, task, t0, x0):
+    window = reference_window(task, t0)
+    ref_sol = ipopt.solve(x0, window)
+    assert ref_sol.success, ref_sol.status
+
+    sol = converged_paper_nmpc().solve(x0, t0, window)
     assert sol.status == "converged", sol.status
     assert not sol.fallback
 

@@ -134,7 +134,7 @@ def test_converged_sqp_matches_ipopt_to_1e8_in_the_first_input():
     first input: ``tests/test_nmpc_casadi.py``" — that test asserts 1e-3; this one asserts the
     stated figure, on the same seven OCPs with the same solver settings."""
     casadi_ocp = pytest.importorskip("quadnmpc.casadi_ocp")
-    from test_nmpc_casadi import cases, reference_window
+    from test_nmpc_casadi import cases, converged_paper_nmpc, reference_window
 
     ipopt = casadi_ocp.CasadiOcp(tol=1e-12)
     rel = []
@@ -142,14 +142,7 @@ def test_converged_sqp_matches_ipopt_to_1e8_in_the_first_input():
         window = reference_window(task, t0)
         ref_sol = ipopt.solve(x0, window)
         assert ref_sol.success, ref_sol.status
-        nmpc = q.Nmpc(
-            preset="paper",
-            tol_kkt=1e-8,
-            tol_step=1e-10,
-            max_sqp_iterations=200,
-            qp={"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 200},
-        )
-        sol = nmpc.solve(x0, t0, window)
+        sol = converged_paper_nmpc().solve(x0, t0, window)
         assert sol.status == "converged" and not sol.fallback
         rel.append(np.linalg.norm(sol.u - ref_sol.u) / np.linalg.norm(ref_sol.u))
     assert max(rel) <= CASADI_U_REL, rel

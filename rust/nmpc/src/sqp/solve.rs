@@ -45,6 +45,19 @@ struct Taken {
 }
 
 impl Nmpc {
+    /// The fallback of a solve whose QP failed before any step was accepted (or whose iterate
+    /// is not finite): status `qp_failure`, with what the solve counted.
+    fn qp_failure_fallback(&mut self, t: f64, count: Counts, start: Instant) -> NmpcSolution {
+        let info = FallbackInfo {
+            status: SolveStatus::QpFailure,
+            qp_iterations: count.qp_iterations,
+            qp_status: count.qp_status,
+        };
+        let sol = self.fallback(t, info, start);
+        self.finish_fallback(t, &sol);
+        sol
+    }
+
     /// Build the controller: validates `settings` and `params`, fixes the QP sparsity pattern
     /// (structural nonzeros of the integrator's Jacobians, probed at random points) and sets up
     /// the Clarabel solver.
@@ -236,14 +249,7 @@ impl Nmpc {
             count.qp_status = Some(out.status);
             if !out.ok() {
                 if it == 0 {
-                    let info = FallbackInfo {
-                        status: SolveStatus::QpFailure,
-                        qp_iterations: count.qp_iterations,
-                        qp_status: count.qp_status,
-                    };
-                    let sol = self.fallback(t, info, start);
-                    self.finish_fallback(t, &sol);
-                    return sol;
+                    return self.qp_failure_fallback(t, count, start);
                 }
                 status = SolveStatus::QpFailure;
                 break;
@@ -385,14 +391,7 @@ impl Nmpc {
     ) -> NmpcSolution {
         let n = self.st.lay.n;
         if !self.it.z.iter().all(|v| v.is_finite()) {
-            let info = FallbackInfo {
-                status: SolveStatus::QpFailure,
-                qp_iterations: count.qp_iterations,
-                qp_status: count.qp_status,
-            };
-            let sol = self.fallback(t, info, start);
-            self.finish_fallback(t, &sol);
-            return sol;
+            return self.qp_failure_fallback(t, count, start);
         }
         let x_pred: Vec<State> = (0..=n).map(|k| self.xk(&self.it.z, k)).collect();
         let u_pred: Vec<Input> = (0..n).map(|k| self.uk(&self.it.z, k)).collect();
