@@ -590,6 +590,12 @@ class NmpcBatchResult:
         """``(n,)``: the item's input is a fallback — the solver's own flag, as
         :attr:`NmpcResult.fallback` of the same solve (a QP failure after the first SQP iteration
         keeps the iterate: status ``"qp_failure"``, no fallback)."""
+    @property
+    def cost(self) -> _FloatArray:
+        """``(n,)`` float64: each item's OCP cost ``J`` (``NaN`` for a fallback)."""
+    @property
+    def iterations(self) -> npt.NDArray[np.int64]:
+        """``(n,)`` int64: each item's SQP iterations."""
     def __len__(self) -> int: ...
 
 @final

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -313,7 +314,49 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenarios", nargs="+", default=None, help=f"subset of: {', '.join(SCENARIOS)}"
     )
     b.set_defaults(func=bench)
+    s = sub.add_parser(
+        "serve",
+        help="the shared-memory env and expert server (iceoryx2; see quadnmpc.shm)",
+        description="Serve batched envs, NMPC labels and rollouts to other processes of this "
+        "user over iceoryx2 shared memory, until SIGINT/SIGTERM.",
+    )
+    s.add_argument("--name", default="default", help="server name (default: 'default')")
+    s.add_argument("--threads", type=int, default=0, help="label threads (0: every core)")
+    s.add_argument("--max-clients", type=int, default=None, help="client processes at once (32)")
+    s.add_argument("--max-envs-per-session", type=int, default=None, help="envs per session (65536)")
+    s.add_argument("--max-total-envs", type=int, default=None, help="envs of all sessions (262144)")
+    s.add_argument("--max-payload-bytes", type=int, default=None, help="largest payload (256 MiB)")
+    s.add_argument(
+        "--cleanup",
+        action="store_true",
+        help="remove what killed quadnmpc servers and clients left in /dev/shm and "
+        "iceoryx2's folder, then exit",
+    )
+    s.set_defaults(func=serve)
     return ap
+
+
+def serve(args: argparse.Namespace) -> int:
+    from quadnmpc import _core
+
+    if args.cleanup:
+        cleaned, failed = _core.cleanup()
+        print(f"removed the resources of {cleaned} dead iceoryx2 nodes ({failed} failed)")
+        return 0 if failed == 0 else 1
+
+    def ready() -> None:
+        print(f"quadnmpc server {args.name!r} ready (pid {os.getpid()})", flush=True)
+
+    _core.serve(
+        args.name,
+        args.threads,
+        max_clients=args.max_clients,
+        max_envs_per_session=args.max_envs_per_session,
+        max_total_envs=args.max_total_envs,
+        max_payload_bytes=args.max_payload_bytes,
+        ready=ready,
+    )
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -162,13 +162,17 @@ class QuadVecEnv(VecEnv):
             )
         self.expert = check_expert(expert)
         self.full_info = bool(full_info)
-        self._core = make_core(num_envs, autoreset="same_step", **kwargs)
+        self._core = self._new_core(num_envs, autoreset="same_step", **kwargs)
         n = self._core.num_envs
         self.config: dict[str, Any] = self._core.config()
         self._views = [_SubEnv(self, i) for i in range(n)]
         self._seeded = np.zeros(n, dtype=bool)
         self._actions: Any = _NO_ACTIONS
         super().__init__(n, observation_space(self._core), action_space(self.config))
+
+    def _new_core(self, num_envs: Any, **kwargs: Any) -> BatchEnv:
+        """The batch behind the env (a subclass may put it elsewhere, see ``quadnmpc.shm``)."""
+        return make_core(num_envs, **kwargs)
 
     # -- SB3 VecEnv API -------------------------------------------------------------------------
 
@@ -197,7 +201,11 @@ class QuadVecEnv(VecEnv):
         if self._actions is _NO_ACTIONS:
             raise StateError("step_wait() called without step_async()")
         actions, self._actions = self._actions, _NO_ACTIONS
-        obs, rewards, terminated, truncated = self._core.step(actions)
+        return self._step_result(*self._core.step(actions))
+
+    def _step_result(
+        self, obs: np.ndarray, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray
+    ) -> VecEnvStepReturn:
         dones = terminated | truncated
         if self.full_info:
             infos: list[dict[str, Any]] = self._core.info_list()

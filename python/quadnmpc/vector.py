@@ -86,7 +86,7 @@ class QuadVectorEnv(VectorEnv):
                 f"{[m.value for m in _MODES]}"
             ) from None
         self.expert = check_expert(expert)
-        self._core = make_core(num_envs, autoreset=_MODES[autoreset_mode], **kwargs)
+        self._core = self._new_core(num_envs, autoreset=_MODES[autoreset_mode], **kwargs)
         self.num_envs = self._core.num_envs
         self.autoreset_mode = autoreset_mode
         self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
@@ -98,6 +98,10 @@ class QuadVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._seeded = np.zeros(self.num_envs, dtype=bool)
+
+    def _new_core(self, num_envs: Any, **kwargs: Any) -> BatchEnv:
+        """The batch behind the env (a subclass may put it elsewhere, see ``quadnmpc.shm``)."""
+        return make_core(num_envs, **kwargs)
 
     def reset(
         self,
@@ -142,7 +146,11 @@ class QuadVectorEnv(VectorEnv):
                 changed).
             StateError: before ``reset`` or after ``close``.
         """
-        obs, rewards, terminated, truncated = self._core.step(actions)
+        return self._step_result(*self._core.step(actions))
+
+    def _step_result(
+        self, obs: np.ndarray, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         done = terminated | truncated
         info = self._info(done if self.autoreset_mode == AutoresetMode.SAME_STEP else None)
         return obs, rewards, terminated, truncated, info

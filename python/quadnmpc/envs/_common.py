@@ -47,8 +47,10 @@ def check_expert(expert: Any) -> str:
     return expert
 
 
-def make_core(num_envs: Any, **kwargs: Any) -> BatchEnv:
-    """The Rust batch of ``num_envs`` envs configured by the env arguments ``kwargs``.
+def make_core(num_envs: Any, *, factory: Any = None, **kwargs: Any) -> BatchEnv:
+    """The Rust batch of ``num_envs`` envs configured by the env arguments ``kwargs``
+    (``factory(config, n)`` builds it: ``BatchEnv`` by default, ``ShmBatchEnv`` for the
+    shared-memory envs).
 
     Raises:
         InvalidParameterError, ShapeError: for a bad argument (nothing is allocated).
@@ -57,7 +59,7 @@ def make_core(num_envs: Any, **kwargs: Any) -> BatchEnv:
     from quadnmpc._core import MAX_ENVS
 
     n = count("num_envs", num_envs, minimum=1, maximum=MAX_ENVS)
-    return BatchEnv(build_config(**kwargs), n)
+    return (factory or BatchEnv)(build_config(**kwargs), n)
 
 
 def observation_space(core: BatchEnv) -> spaces.Box:

@@ -24,7 +24,18 @@ const F32_CAP: f64 = f32::MAX as f64;
 const TIME_EPS: f64 = 1e-9;
 
 /// Why a sub-environment's episode ended in its last step (or [`DoneReason::None`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    bytemuck::NoUninit,
+    bytemuck::CheckedBitPattern,
+)]
 #[repr(u8)]
 pub enum DoneReason {
     /// The episode goes on.
@@ -196,7 +207,83 @@ impl Row<'_> {
     }
 }
 
+/// A borrowed view of the rows of a step: the accessors of [`StepBuffers`] over slices that
+/// may live elsewhere (e.g. in a shared-memory response, see `quadnmpc-server`).
+#[derive(Debug, Clone, Copy)]
+pub struct StepView<'a> {
+    /// States `[n, 12]`.
+    pub states: &'a [f64],
+    /// Observations `[n, obs_dim]`.
+    pub obs: &'a [f32],
+    /// 12-state references `[n, 12]`.
+    pub refs: &'a [f64],
+    /// Rewards `[n]`.
+    pub rewards: &'a [f64],
+    /// Reward terms `[n, 4]`.
+    pub reward_terms: &'a [f64],
+    /// Termination flags `[n]`.
+    pub terminated: &'a [bool],
+    /// Truncation flags `[n]`.
+    pub truncated: &'a [bool],
+    /// Episode times `[n]` [s].
+    pub times: &'a [f64],
+    /// Step counts `[n]`.
+    pub steps: &'a [u32],
+    /// Unscaled cost terms `[n, 3]`.
+    pub costs: &'a [f64],
+    /// Applied inputs `[n, 4]`.
+    pub inputs: &'a [f64],
+    /// Done reasons `[n]`.
+    pub reasons: &'a [DoneReason],
+}
+
+impl StepView<'_> {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// True if the view has no rows.
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// True if every slice has `n` rows of the right width for observations of `obs_dim`.
+    pub fn has_rows(&self, n: usize, obs_dim: usize) -> bool {
+        self.states.len() == n * NX
+            && self.obs.len() == n * obs_dim
+            && self.refs.len() == n * NX
+            && self.rewards.len() == n
+            && self.reward_terms.len() == n * NREWARD
+            && self.terminated.len() == n
+            && self.truncated.len() == n
+            && self.times.len() == n
+            && self.steps.len() == n
+            && self.costs.len() == n * NCOST
+            && self.inputs.len() == n * NA
+            && self.reasons.len() == n
+    }
+}
+
 impl StepBuffers {
+    /// The rows as a [`StepView`].
+    pub fn view(&self) -> StepView<'_> {
+        StepView {
+            states: &self.states,
+            obs: &self.obs,
+            refs: &self.refs,
+            rewards: &self.rewards,
+            reward_terms: &self.reward_terms,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            times: &self.times,
+            steps: &self.steps,
+            costs: &self.costs,
+            inputs: &self.inputs,
+            reasons: &self.reasons,
+        }
+    }
+
     fn new(n: usize, d: usize) -> Result<Self> {
         let rows = |what, width: usize| {
             n.checked_mul(width).ok_or(EnvError::OutOfMemory {
@@ -222,18 +309,7 @@ impl StepBuffers {
 
     /// True if every buffer has `n` rows of the right width.
     fn has_rows(&self, n: usize, d: usize) -> bool {
-        self.states.len() == n * NX
-            && self.obs.len() == n * d
-            && self.refs.len() == n * NX
-            && self.rewards.len() == n
-            && self.reward_terms.len() == n * NREWARD
-            && self.terminated.len() == n
-            && self.truncated.len() == n
-            && self.times.len() == n
-            && self.steps.len() == n
-            && self.costs.len() == n * NCOST
-            && self.inputs.len() == n * NA
-            && self.reasons.len() == n
+        self.view().has_rows(n, d)
     }
 
     fn row(&mut self, i: usize, d: usize) -> Row<'_> {

@@ -276,6 +276,11 @@ impl Expert {
         self.controllers.len()
     }
 
+    /// The actions `[n, 4]` of the last [`Expert::actions`] call.
+    pub fn last_actions(&self) -> &[f32] {
+        &self.actions
+    }
+
     /// Rotor inputs `[n, 4]` [rad²/s²] of the last [`Expert::actions`] call.
     pub fn inputs(&self) -> &[f64] {
         &self.inputs

@@ -20,13 +20,29 @@ pub enum BatchReference<'a> {
 }
 
 /// Outcome of one item of [`solve_batch`]: the flags of its [`crate::NmpcSolution`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BatchItem {
     /// How the item's solve ended.
     pub status: SolveStatus,
     /// The item's input is a fallback ([`crate::NmpcSolution::fallback`]; e.g. a QP failure on
     /// the first SQP iteration, but not on a later one).
     pub fallback: bool,
+    /// OCP cost `J` of the item's plan ([`crate::NmpcSolution::cost`]; `NaN` for a fallback).
+    pub cost: f64,
+    /// SQP iterations of the item's solve ([`crate::NmpcSolution::sqp_iterations`]).
+    pub sqp_iterations: u32,
+}
+
+impl BatchItem {
+    /// The item of a solve that did not run (a fallback with status `status`).
+    fn not_run(status: SolveStatus) -> Self {
+        Self {
+            status,
+            fallback: true,
+            cost: f64::NAN,
+            sqp_iterations: 0,
+        }
+    }
 }
 
 /// Solve `n` independent OCPs (cold start, no estimator memory) in parallel with rayon.
@@ -121,13 +137,7 @@ pub fn solve_batch_interruptible(
     for (i, v) in out_u.iter_mut().enumerate() {
         *v = hover.clamp(settings.u_min[i % NU], settings.u_max[i % NU]);
     }
-    let mut statuses = vec![
-        BatchItem {
-            status: SolveStatus::NonFiniteData,
-            fallback: true,
-        };
-        n_items
-    ];
+    let mut statuses = vec![BatchItem::not_run(SolveStatus::NonFiniteData); n_items];
     // One controller per block of items (a few blocks per thread): building an `Nmpc` sets up a
     // Clarabel solver and its factorisation, which costs more than a solve, so it must not happen
     // per item (rayon's `for_each_init` would call its init once per split job).
@@ -147,10 +157,7 @@ pub fn solve_batch_interruptible(
             for (j, (u_out, st)) in items.enumerate() {
                 let i = b * block + j;
                 if interrupt() {
-                    *st = BatchItem {
-                        status: SolveStatus::Interrupted,
-                        fallback: true,
-                    };
+                    *st = BatchItem::not_run(SolveStatus::Interrupted);
                     continue;
                 }
                 nmpc.reset();
@@ -179,6 +186,8 @@ pub fn solve_batch_interruptible(
                 *st = BatchItem {
                     status: sol.status,
                     fallback: sol.fallback,
+                    cost: sol.cost,
+                    sqp_iterations: sol.sqp_iterations,
                 };
             }
         });

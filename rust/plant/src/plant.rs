@@ -213,7 +213,7 @@ impl Plant {
 
 /// Validate batch buffer shapes; returns `n`.
 fn check_batch(states: &[f64], inputs: &[f64], forces: Option<&[f64]>) -> Result<usize> {
-    if states.len() % NX != 0 {
+    if !states.len().is_multiple_of(NX) {
         return Err(PlantError::Shape {
             name: "state",
             expected: "[n, 12]".into(),

@@ -17,7 +17,7 @@ use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
 use pyo3::{intern, IntoPyObjectExt};
 use quadnmpc_env::{
     AutoresetMode, BatchEnv as RustBatchEnv, DoneReason, EnvConfig, EnvError, Expert, ExpertKind,
-    StepBuffers, NA, NCOST, NREWARD,
+    StepBuffers, StepView, NA, NCOST, NREWARD,
 };
 use quadnmpc_nmpc::NmpcSettings;
 use quadnmpc_plant::pid::PidGains;
@@ -45,7 +45,7 @@ fn closed_err() -> PyErr {
 }
 
 /// The expert kinds `expert_actions` accepts, and their controllers.
-fn expert_kind(name: &str) -> PyResult<ExpertKind> {
+pub(crate) fn expert_kind(name: &str) -> PyResult<ExpertKind> {
     match name {
         "paper" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::paper()))),
         "tuned" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned()))),
@@ -57,7 +57,7 @@ fn expert_kind(name: &str) -> PyResult<ExpertKind> {
 }
 
 /// The configuration from a Python mapping (missing keys take their Rust defaults).
-fn config_from(obj: Option<&Bound<'_, PyAny>>) -> PyResult<EnvConfig> {
+pub(crate) fn config_from(obj: Option<&Bound<'_, PyAny>>) -> PyResult<EnvConfig> {
     match obj {
         None => Ok(EnvConfig::default()),
         Some(o) if o.is_none() => Ok(EnvConfig::default()),
@@ -174,32 +174,36 @@ fn names(py: Python<'_>) -> &'static Names {
 }
 
 /// Per-env info values of row `i` (Python scalars and fresh arrays).
-fn info_row<'py>(py: Python<'py>, b: &StepBuffers, i: usize) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn info_row<'py>(
+    py: Python<'py>,
+    b: &StepView<'_>,
+    i: usize,
+) -> PyResult<Bound<'py, PyDict>> {
     let k = names(py);
     let d = PyDict::new(py);
-    d.set_item(k.time.bind(py), b.times()[i])?;
-    d.set_item(k.step.bind(py), b.step_counts()[i])?;
+    d.set_item(k.time.bind(py), b.times[i])?;
+    d.set_item(k.step.bind(py), b.steps[i])?;
     d.set_item(
         k.state.bind(py),
-        PyArray1::from_slice(py, &b.states()[i * NX..(i + 1) * NX]),
+        PyArray1::from_slice(py, &b.states[i * NX..(i + 1) * NX]),
     )?;
     d.set_item(
         k.reference.bind(py),
-        PyArray1::from_slice(py, &b.reference_states()[i * NX..(i + 1) * NX]),
+        PyArray1::from_slice(py, &b.refs[i * NX..(i + 1) * NX]),
     )?;
     d.set_item(
         k.u.bind(py),
-        PyArray1::from_slice(py, &b.inputs()[i * NA..(i + 1) * NA]),
+        PyArray1::from_slice(py, &b.inputs[i * NA..(i + 1) * NA]),
     )?;
     for (j, key) in k.costs.iter().enumerate() {
-        d.set_item(key.bind(py), b.costs()[i * NCOST + j])?;
+        d.set_item(key.bind(py), b.costs[i * NCOST + j])?;
     }
     for (j, key) in k.rewards.iter().enumerate() {
-        d.set_item(key.bind(py), b.reward_terms()[i * NREWARD + j])?;
+        d.set_item(key.bind(py), b.reward_terms[i * NREWARD + j])?;
     }
     d.set_item(
         k.done_reason.bind(py),
-        k.reasons[b.done_reasons()[i] as usize].bind(py),
+        k.reasons[b.reasons[i] as usize].bind(py),
     )?;
     Ok(d)
 }
@@ -232,20 +236,20 @@ fn masked<T: Copy + Default>(v: &[T], width: usize, mask: Option<&[bool]>) -> Ve
 /// single envs' infos: `time` (n,) float64, `step` (n,) int64, `state` / `reference` (n, 12),
 /// `u` (n, 4), the cost and reward terms (n,) float64 and `done_reason` (n,) object. Rows outside
 /// `mask` are zero (`None` for `done_reason`) and masked out.
-fn info_batch<'py>(
+pub(crate) fn info_batch<'py>(
     py: Python<'py>,
-    b: &StepBuffers,
+    b: &StepView<'_>,
     mask: Option<&[bool]>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let n = b.times().len();
+    let n = b.times.len();
     let keep: Vec<bool> = mask.map_or_else(|| vec![true; n], <[bool]>::to_vec);
-    let steps: Vec<i64> = masked(b.step_counts(), 1, mask)
+    let steps: Vec<i64> = masked(b.steps, 1, mask)
         .into_iter()
         .map(i64::from)
         .collect();
     let k = names(py);
     let reasons: Vec<Py<PyAny>> = b
-        .done_reasons()
+        .reasons
         .iter()
         .zip(&keep)
         .map(|(r, &kept)| {
@@ -257,17 +261,17 @@ fn info_batch<'py>(
         })
         .collect();
     let mut values = vec![
-        fresh_vec(py, &masked(b.times(), 1, mask))?,
+        fresh_vec(py, &masked(b.times, 1, mask))?,
         fresh_vec(py, &steps)?,
-        fresh_rows(py, &masked(b.states(), NX, mask), NX)?.into_any(),
-        fresh_rows(py, &masked(b.reference_states(), NX, mask), NX)?.into_any(),
-        fresh_rows(py, &masked(b.inputs(), NA, mask), NA)?.into_any(),
+        fresh_rows(py, &masked(b.states, NX, mask), NX)?.into_any(),
+        fresh_rows(py, &masked(b.refs, NX, mask), NX)?.into_any(),
+        fresh_rows(py, &masked(b.inputs, NA, mask), NA)?.into_any(),
     ];
     for j in 0..NCOST {
-        values.push(fresh_vec(py, &column(b.costs(), NCOST, j, mask))?);
+        values.push(fresh_vec(py, &column(b.costs, NCOST, j, mask))?);
     }
     for j in 0..NREWARD {
-        values.push(fresh_vec(py, &column(b.reward_terms(), NREWARD, j, mask))?);
+        values.push(fresh_vec(py, &column(b.reward_terms, NREWARD, j, mask))?);
     }
     values.push(PyArray1::from_vec(py, reasons).into_any());
     let d = PyDict::new(py);
@@ -279,7 +283,7 @@ fn info_batch<'py>(
 }
 
 /// A boolean mask of length `n` from any array-like of bools.
-fn bool_mask(obj: &Bound<'_, PyAny>, n: usize, name: &str) -> PyResult<Vec<bool>> {
+pub(crate) fn bool_mask(obj: &Bound<'_, PyAny>, n: usize, name: &str) -> PyResult<Vec<bool>> {
     let py = obj.py();
     let np = py.import(intern!(py, "numpy"))?;
     let arr = np
@@ -376,7 +380,7 @@ impl PyBatchEnv {
         let env = g.env_mut()?;
         env.reset(None).py()?;
         let obs = PyArray1::from_slice(py, &env.observations()[..env.obs_dim()]);
-        let info = info_row(py, env.current(), 0)?;
+        let info = info_row(py, &env.current().view(), 0)?;
         PyTuple::new(py, [obs.into_any(), info.into_any()])
     }
 
@@ -427,7 +431,7 @@ impl PyBatchEnv {
         let reward = env.rewards()[0].into_bound_py_any(py)?;
         let term = env.terminated()[0].into_bound_py_any(py)?;
         let trunc = env.truncated()[0].into_bound_py_any(py)?;
-        let info = info_row(py, env.current(), 0)?;
+        let info = info_row(py, &env.current().view(), 0)?;
         PyTuple::new(py, [obs.into_any(), reward, term, trunc, info.into_any()])
     }
 
@@ -439,7 +443,7 @@ impl PyBatchEnv {
         if i >= n {
             return Err(env_err(EnvError::Index { index: i, n }));
         }
-        info_row(py, g.buffers(terminal)?, i)
+        info_row(py, &g.buffers(terminal)?.view(), i)
     }
 
     /// Infos of every env as batched arrays with `_key` masks (see `_core.pyi`); `terminal=True`:
@@ -457,7 +461,7 @@ impl PyBatchEnv {
             Some(m) if !m.is_none() => Some(bool_mask(m, n, "mask")?),
             _ => None,
         };
-        info_batch(py, g.buffers(terminal)?, m.as_deref())
+        info_batch(py, &g.buffers(terminal)?.view(), m.as_deref())
     }
 
     /// Infos of every env as a list of per-env dicts (the single env's info), e.g. for SB3;
@@ -465,9 +469,9 @@ impl PyBatchEnv {
     #[pyo3(signature = (terminal = false))]
     fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
         let g = self.lock()?;
-        let b = g.buffers(terminal)?;
-        let rows = (0..b.times().len())
-            .map(|i| info_row(py, b, i))
+        let b = g.buffers(terminal)?.view();
+        let rows = (0..b.len())
+            .map(|i| info_row(py, &b, i))
             .collect::<PyResult<Vec<_>>>()?;
         PyList::new(py, rows)
     }

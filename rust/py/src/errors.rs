@@ -10,7 +10,10 @@
 //! ├── StateError(QuadnmpcError, RuntimeError)            EnvError::State, closed objects,
 //! │                                                      an object used by two threads at once
 //! ├── IndexOutOfRangeError(QuadnmpcError, IndexError)    EnvError::Index
-//! └── OutOfMemoryError(QuadnmpcError, MemoryError)       EnvError::OutOfMemory
+//! ├── OutOfMemoryError(QuadnmpcError, MemoryError)       EnvError::OutOfMemory
+//! └── ServerError(QuadnmpcError, ConnectionError)        quadnmpc_server::ClientError: no
+//!     └── ServerLimitError(ServerError)                  server, timeout, server gone, a
+//!                                                        malformed exchange; a server limit
 //! ```
 //!
 //! This file is the one place where Rust errors become Python classes: [`plant_err`],
@@ -20,7 +23,9 @@
 //! `create_exception!` allows a single base only and each class here also derives from the
 //! matching builtin so that `except ValueError` keeps working.
 
-use pyo3::exceptions::{PyException, PyIndexError, PyMemoryError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{
+    PyConnectionError, PyException, PyIndexError, PyMemoryError, PyRuntimeError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple, PyType};
@@ -50,11 +55,15 @@ pub enum Kind {
     Index,
     /// An allocation the machine cannot satisfy.
     Memory,
+    /// The shared-memory server is not there, did not answer or answered nonsense.
+    Server,
+    /// A limit of the shared-memory server would be exceeded.
+    ServerLimit,
 }
 
 impl Kind {
     /// Every class, base first.
-    pub const ALL: [Kind; 9] = [
+    pub const ALL: [Kind; 11] = [
         Kind::Base,
         Kind::InvalidParameter,
         Kind::Shape,
@@ -64,6 +73,8 @@ impl Kind {
         Kind::State,
         Kind::Index,
         Kind::Memory,
+        Kind::Server,
+        Kind::ServerLimit,
     ];
 
     /// Python class name.
@@ -78,6 +89,8 @@ impl Kind {
             Kind::State => "StateError",
             Kind::Index => "IndexOutOfRangeError",
             Kind::Memory => "OutOfMemoryError",
+            Kind::Server => "ServerError",
+            Kind::ServerLimit => "ServerLimitError",
         }
     }
 
@@ -99,11 +112,21 @@ impl Kind {
             }
             Kind::Index => "An index (e.g. a sub-environment's) is out of range.",
             Kind::Memory => "An allocation the machine cannot satisfy (e.g. a huge batch).",
+            Kind::Server => {
+                "The shared-memory server is not running, did not answer within the timeout, \
+                 died, or refused a malformed request."
+            }
+            Kind::ServerLimit => {
+                "A limit of the shared-memory server (clients, sessions, envs, payload size, live \
+                 responses) would be exceeded."
+            }
         }
     }
 
     fn cell(self) -> &'static PyOnceLock<Py<PyType>> {
-        static CELLS: [PyOnceLock<Py<PyType>>; 9] = [
+        static CELLS: [PyOnceLock<Py<PyType>>; 11] = [
+            PyOnceLock::new(),
+            PyOnceLock::new(),
             PyOnceLock::new(),
             PyOnceLock::new(),
             PyOnceLock::new(),
@@ -127,9 +150,11 @@ impl Kind {
                     Kind::Controller | Kind::State => py.get_type::<PyRuntimeError>(),
                     Kind::Index => py.get_type::<PyIndexError>(),
                     Kind::Memory => py.get_type::<PyMemoryError>(),
+                    Kind::Server => py.get_type::<PyConnectionError>(),
+                    Kind::ServerLimit => Kind::Server.class(py)?,
                     _ => py.get_type::<PyValueError>(),
                 };
-                let bases = if self == Kind::Base {
+                let bases = if self == Kind::Base || self == Kind::ServerLimit {
                     PyTuple::new(py, [builtin])?
                 } else {
                     PyTuple::new(py, [Kind::Base.class(py)?, builtin])?
@@ -190,6 +215,33 @@ pub fn nmpc_err(e: NmpcError) -> PyErr {
         NmpcError::Shape { .. } => Kind::Shape,
         NmpcError::QpSetup(_) => Kind::Controller,
         NmpcError::Plant(p) => return plant_err(p.clone()),
+    };
+    kind.err(e.to_string())
+}
+
+/// Convert a shared-memory client error into its typed Python exception: a request the server
+/// refused gets the class of its reason (a bad action is a `ShapeError` or `NonFiniteError`, as
+/// in process); the transport's failures are `ServerError`.
+pub fn client_err(e: quadnmpc_server::ClientError) -> PyErr {
+    use quadnmpc_server::protocol::Status;
+    use quadnmpc_server::ClientError as E;
+    let kind = match &e {
+        E::Refused { status, .. } => match status {
+            Status::InvalidParameter => Kind::InvalidParameter,
+            Status::Shape => Kind::Shape,
+            Status::NonFinite => Kind::NonFinite,
+            Status::State => Kind::State,
+            Status::IndexOutOfRange => Kind::Index,
+            Status::OutOfMemory => Kind::Memory,
+            Status::InvalidReference => Kind::InvalidReference,
+            Status::Controller => Kind::Controller,
+            Status::Limit => Kind::ServerLimit,
+            Status::Ok | Status::BadRequest | Status::UnknownSession | Status::Internal => {
+                Kind::Server
+            }
+        },
+        E::TooManyLive(_) => Kind::ServerLimit,
+        _ => Kind::Server,
     };
     kind.err(e.to_string())
 }

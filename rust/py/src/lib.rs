@@ -16,12 +16,14 @@ pub mod nmpc;
 pub mod params;
 pub mod plant;
 pub mod reference;
+pub mod shm;
 pub mod sim;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     env::register(m)?;
+    shm::register(m)?;
     m.add_class::<params::PyQuadParams>()?;
     m.add_class::<plant::PyPlant>()?;
     m.add_class::<reference::PyReference>()?;

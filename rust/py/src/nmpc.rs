@@ -377,6 +377,24 @@ impl PyNmpcBatchResult {
         Ok(numpy::PyArray1::from_vec(py, v).into_any())
     }
 
+    /// `(n,)` float64: each item's OCP cost `J` (`NaN` for a fallback).
+    #[getter]
+    fn cost<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<f64> = self.items.iter().map(|i| i.cost).collect();
+        Ok(numpy::PyArray1::from_vec(py, v).into_any())
+    }
+
+    /// `(n,)` int64: each item's SQP iterations.
+    #[getter]
+    fn iterations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v: Vec<i64> = self
+            .items
+            .iter()
+            .map(|i| i64::from(i.sqp_iterations))
+            .collect();
+        Ok(numpy::PyArray1::from_vec(py, v).into_any())
+    }
+
     fn __len__(&self) -> usize {
         self.items.len()
     }
@@ -400,7 +418,7 @@ pub(crate) fn lock<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRefMut<'py, PyNm
 }
 
 /// Shared access to the controller, or `StateError` if a call is running on it.
-fn read<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRef<'py, PyNmpc>> {
+pub(crate) fn read<'py>(slf: &Bound<'py, PyNmpc>) -> PyResult<PyRef<'py, PyNmpc>> {
     slf.try_borrow().map_err(|_| Kind::State.err(SHARED))
 }
 

@@ -1,0 +1,1001 @@
+//! `quadnmpc._core.ShmBatchEnv`, `ShmExpert` and `serve`: the shared-memory server and its
+//! clients (`quadnmpc_server`) for Python.
+//!
+//! `ShmBatchEnv` has the methods of `BatchEnv` (so `quadnmpc.shm.ShmVectorEnv` and `ShmVecEnv`
+//! are the in-process env classes over it), but its envs live in a server process. The arrays
+//! `step` and `reset` return are read-only NumPy views of the response in shared memory: their
+//! base is the `ShmReply` that holds the sample, so a view stays valid for as long as it exists
+//! (SB3 reading the previous step's observation after the next `step` is safe). A client may hold
+//! at most `MAX_LIVE` responses at once; with `copy=True` every array is a private copy and
+//! responses are returned at once.
+//!
+//! This is the one module of the crate with `unsafe` code: building the views.
+#![allow(unsafe_code)]
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
+use std::time::Duration;
+
+use numpy::ndarray::{ArrayView, IxDyn};
+use numpy::{PyArray, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple};
+use quadnmpc_env::{BatchEnv as RustBatchEnv, EnvConfig, StepView, NA};
+use quadnmpc_plant::NX;
+use quadnmpc_server::client::{Sent, Target};
+use quadnmpc_server::protocol::{self, flags, label as lsec, Op, RequestHeader, Section};
+use quadnmpc_server::server::{ServerConfig, MAX_ACTIVE_REQUESTS};
+use quadnmpc_server::{Client, ClientError, Limits, Reply};
+
+use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
+use crate::env::{bool_mask, config_from, info_batch, info_row};
+use crate::errors::{busy_err, client_err, IntoPyResult, Kind};
+
+/// Responses one client can hold at once (views, the latest step, one in flight).
+pub const MAX_LIVE: usize = MAX_ACTIVE_REQUESTS;
+
+fn protocol_err(e: protocol::DecodeError) -> PyErr {
+    Kind::Server.err(format!("invalid response from the server: {e}"))
+}
+
+fn timeout_of(seconds: f64) -> PyResult<Duration> {
+    if seconds.is_finite() && seconds > 0.0 && seconds <= 86_400.0 {
+        Ok(Duration::from_secs_f64(seconds))
+    } else {
+        Err(Kind::InvalidParameter.err(format!(
+            "timeout must be in (0, 86400] seconds, got {seconds}"
+        )))
+    }
+}
+
+/// A response held in shared memory; the base object of the views into it.
+#[pyclass(name = "ShmReply", module = "quadnmpc._core", frozen)]
+pub struct PyReply {
+    /// Holds the sample (in a `Mutex` only to make the class `Sync`; never locked).
+    _reply: Mutex<Reply>,
+    /// Start and length of the payload: the sample stays mapped and unchanged while `reply`
+    /// lives, so the address is stable.
+    ptr: usize,
+    len: usize,
+    header: protocol::ResponseHeader,
+}
+
+impl PyReply {
+    fn new(reply: Reply) -> Self {
+        let p = reply.payload();
+        let (ptr, len) = (p.as_ptr() as usize, p.len());
+        let header = *reply.header();
+        Self {
+            _reply: Mutex::new(reply),
+            ptr,
+            len,
+            header,
+        }
+    }
+
+    /// The payload.
+    fn payload(&self) -> &[u8] {
+        // SAFETY: `ptr..ptr+len` is the payload of the sample owned by `self._reply`, which is
+        // neither moved nor written while it is alive (responses are read-only for clients), and
+        // `self` outlives the returned borrow.
+        unsafe { std::slice::from_raw_parts(self.ptr as *const u8, self.len) }
+    }
+
+    fn rows(&self, block: usize) -> PyResult<StepView<'_>> {
+        protocol::step_view(self.payload(), &self.header, block).map_err(protocol_err)
+    }
+
+    fn has_block(&self, block: usize) -> bool {
+        let bit = if block == 0 {
+            protocol::response_flags::CURRENT
+        } else {
+            protocol::response_flags::TERMINAL
+        };
+        self.header.flags & bit != 0
+    }
+}
+
+#[pymethods]
+impl PyReply {
+    /// Size of the payload [bytes].
+    #[getter]
+    fn nbytes(&self) -> usize {
+        self.len
+    }
+
+    fn __repr__(&self) -> String {
+        format!("ShmReply(op={}, {} bytes)", self.header.op, self.len)
+    }
+}
+
+/// A read-only view of `values` (inside `owner`'s payload) with `shape`, based on `owner`.
+fn view<'py, T: numpy::Element>(
+    owner: &Bound<'py, PyReply>,
+    values: &[T],
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyAny>> {
+    debug_assert_eq!(values.len(), shape.iter().product::<usize>());
+    // SAFETY: `values` lies in the payload of `owner` (checked and aligned by
+    // `protocol::step_view`), has `shape.product()` elements, and is never written while
+    // `owner` lives.
+    let a = unsafe { ArrayView::from_shape_ptr(IxDyn(shape), values.as_ptr()) };
+    // SAFETY: `owner` becomes the array's base object, so the sample outlives the array; the
+    // memory is not reallocated while `owner` lives (see `PyReply::payload`).
+    let arr = unsafe { PyArray::borrow_from_array(&a, owner.clone().into_any()) };
+    arr.readwrite().make_nonwriteable();
+    Ok(arr.into_any())
+}
+
+/// Returned arrays: views of the reply, or copies with `copy=True`.
+fn array<'py, T: numpy::Element + Copy>(
+    py: Python<'py>,
+    owner: &Bound<'py, PyReply>,
+    values: &[T],
+    cols: Option<usize>,
+    copy: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    match (copy, cols) {
+        (true, Some(c)) => Ok(fresh_rows(py, values, c)?.into_any()),
+        (true, None) => fresh_vec(py, values),
+        (false, Some(c)) => view(owner, values, &[values.len() / c.max(1), c]),
+        (false, None) => view(owner, values, &[values.len()]),
+    }
+}
+
+struct ShmInner {
+    client: Client,
+    session: u64,
+    n: usize,
+    d: usize,
+    /// A one-env batch of the same config: validates locally and answers the pure functions
+    /// (`action_to_input`, `input_to_action`, `config`).
+    local: RustBatchEnv,
+    latest: Option<Py<PyReply>>,
+    sent: Option<Sent>,
+    seeds: Vec<u64>,
+    scratch: Vec<f32>,
+    copy: bool,
+    closed: bool,
+}
+
+impl ShmInner {
+    fn check_open(&self) -> PyResult<()> {
+        if self.closed {
+            Err(Kind::State.err("the ShmBatchEnv is closed"))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn header(&self, op: Op) -> RequestHeader {
+        let mut h = RequestHeader::new(op);
+        h.session = self.session;
+        h
+    }
+
+    fn latest<'py>(&self, py: Python<'py>) -> PyResult<&Bound<'py, PyReply>> {
+        self.check_open()?;
+        match &self.latest {
+            Some(r) if r.get().has_block(0) => Ok(r.bind(py)),
+            _ => Err(Kind::State.err("call reset() before stepping or reading the envs")),
+        }
+    }
+
+    fn rows<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyReply>> {
+        let r = self.latest(py)?;
+        if terminal && !r.get().has_block(1) {
+            return Err(Kind::State.err("terminal rows exist only with autoreset \"same_step\""));
+        }
+        Ok(r.clone())
+    }
+
+    fn request(&mut self, py: Python<'_>, h: RequestHeader, body: &[&[u8]]) -> PyResult<Reply> {
+        if self.sent.is_some() {
+            return Err(Kind::State.err("a step was sent and not received: call recv() first"));
+        }
+        let client = &self.client;
+        py.detach(|| client.request(Target::Step, h, body))
+            .map_err(client_err)
+    }
+
+    /// Make `reply` the latest (if it holds step rows) and return it.
+    fn keep<'py>(&mut self, py: Python<'py>, reply: Reply) -> PyResult<Bound<'py, PyReply>> {
+        let r = Bound::new(py, PyReply::new(reply))?;
+        if r.get().has_block(0) {
+            if r.get().header.count as usize != self.n || r.get().header.obs_dim as usize != self.d
+            {
+                return Err(Kind::Server.err("the server answered with rows of another session"));
+            }
+            self.latest = Some(r.clone().unbind());
+        }
+        Ok(r)
+    }
+
+    fn step_tuple<'py>(
+        &self,
+        py: Python<'py>,
+        r: &Bound<'py, PyReply>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        let v = r.get().rows(0)?;
+        let c = self.copy;
+        PyTuple::new(
+            py,
+            [
+                array(py, r, v.obs, Some(self.d), c)?,
+                array(py, r, v.rewards, None, c)?,
+                array(py, r, v.terminated, None, c)?,
+                array(py, r, v.truncated, None, c)?,
+            ],
+        )
+    }
+
+    fn call(
+        &mut self,
+        py: Python<'_>,
+        method: &str,
+        args: serde_json::Value,
+    ) -> PyResult<serde_json::Value> {
+        self.check_open()?;
+        let body = serde_json::json!({"method": method, "args": args}).to_string();
+        let reply = self.request(py, self.header(Op::Call), &[body.as_bytes()])?;
+        let r = self.keep(py, reply)?;
+        let [o, l] = r.get().header.sections[Section::BODY];
+        let bytes = &r.get().payload()[o as usize..(o + l) as usize];
+        serde_json::from_slice(bytes).map_err(|e| Kind::Server.err(format!("bad call reply: {e}")))
+    }
+}
+
+impl Drop for ShmInner {
+    fn drop(&mut self) {
+        if !self.closed {
+            // Best effort: the server also frees the session when this process's node dies.
+            let h = self.header(Op::Close);
+            let _ = self.client.send(Target::Step, h, &[]);
+        }
+    }
+}
+
+/// `num_envs` envs in a server process (see `_core.pyi`).
+#[pyclass(name = "ShmBatchEnv", module = "quadnmpc._core", frozen)]
+pub struct PyShmBatchEnv {
+    inner: Mutex<ShmInner>,
+}
+
+impl PyShmBatchEnv {
+    fn lock(&self) -> PyResult<MutexGuard<'_, ShmInner>> {
+        match self.inner.try_lock() {
+            Ok(g) => Ok(g),
+            Err(TryLockError::WouldBlock) => Err(busy_err("ShmBatchEnv")),
+            Err(TryLockError::Poisoned(p)) => Ok(p.into_inner()),
+        }
+    }
+}
+
+fn expert_code(kind: &str) -> PyResult<u64> {
+    quadnmpc_server::sessions::EXPERTS
+        .iter()
+        .position(|&k| k == kind)
+        .map(|i| i as u64)
+        .ok_or_else(|| {
+            Kind::InvalidParameter.err(format!(
+                "unknown expert `{kind}`; expected \"paper\", \"tuned\" or \"pid\""
+            ))
+        })
+}
+
+#[pymethods]
+impl PyShmBatchEnv {
+    #[new]
+    #[pyo3(signature = (config = None, num_envs = 1, *, server = "default", timeout = 5.0, copy = false))]
+    fn new(
+        py: Python<'_>,
+        config: Option<&Bound<'_, PyAny>>,
+        num_envs: usize,
+        server: &str,
+        timeout: f64,
+        copy: bool,
+    ) -> PyResult<Self> {
+        let cfg: EnvConfig = config_from(config)?;
+        let local = RustBatchEnv::new(cfg.clone(), 1).py()?;
+        if num_envs == 0 || num_envs > quadnmpc_env::MAX_ENVS {
+            return Err(Kind::InvalidParameter.err(format!(
+                "num_envs must be in 1..={}, got {num_envs}",
+                quadnmpc_env::MAX_ENVS
+            )));
+        }
+        let timeout = timeout_of(timeout)?;
+        let body = serde_json::to_vec(&cfg)
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
+        let name = server.to_string();
+        let (client, reply) = py
+            .detach(|| -> Result<(Client, Reply), ClientError> {
+                let client = Client::connect(&name, timeout)?;
+                let mut h = RequestHeader::new(Op::Open);
+                h.count = u32::try_from(num_envs).unwrap_or(u32::MAX);
+                let reply = client.request(Target::Step, h, &[&body])?;
+                Ok((client, reply))
+            })
+            .map_err(client_err)?;
+        let h = *reply.header();
+        drop(reply);
+        Ok(Self {
+            inner: Mutex::new(ShmInner {
+                client,
+                session: h.session,
+                n: h.count as usize,
+                d: h.obs_dim as usize,
+                local,
+                latest: None,
+                sent: None,
+                seeds: Vec::new(),
+                scratch: Vec::with_capacity(num_envs * NA),
+                copy,
+                closed: false,
+            }),
+        })
+    }
+
+    #[getter]
+    fn num_envs(&self) -> PyResult<usize> {
+        Ok(self.lock()?.n)
+    }
+
+    #[getter]
+    fn obs_dim(&self) -> PyResult<usize> {
+        Ok(self.lock()?.d)
+    }
+
+    #[getter]
+    fn hover_input(&self) -> PyResult<f64> {
+        Ok(self.lock()?.local.action_to_input(&[0.0; 4])[0])
+    }
+
+    #[getter]
+    fn closed(&self) -> PyResult<bool> {
+        Ok(self.lock()?.closed)
+    }
+
+    /// The session id on the server.
+    #[getter]
+    fn session(&self) -> PyResult<u64> {
+        Ok(self.lock()?.session)
+    }
+
+    /// The server's name.
+    #[getter]
+    fn server(&self) -> PyResult<String> {
+        Ok(self.lock()?.client.name().to_string())
+    }
+
+    /// Seconds to wait for each response.
+    #[getter]
+    fn timeout(&self) -> PyResult<f64> {
+        Ok(self.lock()?.client.timeout().as_secs_f64())
+    }
+
+    #[setter]
+    fn set_timeout(&self, seconds: f64) -> PyResult<()> {
+        let t = timeout_of(seconds)?;
+        self.lock()?.client.set_timeout(t);
+        Ok(())
+    }
+
+    /// Whether returned arrays are copies (`True`) or views of shared memory.
+    #[getter]
+    fn copy(&self) -> PyResult<bool> {
+        Ok(self.lock()?.copy)
+    }
+
+    /// The configuration as a dict.
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        pythonize::pythonize(py, g.local.config())
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
+    }
+
+    /// Seed every env (one seed each) at the next `reset`.
+    fn seed(&self, seeds: Vec<u64>) -> PyResult<()> {
+        let mut g = self.lock()?;
+        g.check_open()?;
+        if seeds.len() != g.n {
+            return Err(Kind::Shape.err(format!("expected {} seeds, got {}", g.n, seeds.len())));
+        }
+        g.seeds = seeds
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &s)| [i as u64, s])
+            .collect();
+        Ok(())
+    }
+
+    /// Seed env `i` at the next `reset` (sent with it: no round trip).
+    fn seed_env(&self, i: usize, seed: u64) -> PyResult<()> {
+        let mut g = self.lock()?;
+        g.check_open()?;
+        if i >= g.n {
+            return Err(Kind::Index.err(format!("env index {i} out of range for {} envs", g.n)));
+        }
+        g.seeds.extend([i as u64, seed]);
+        Ok(())
+    }
+
+    /// Reset every env (or those of `mask`); returns the observations.
+    #[pyo3(signature = (mask = None))]
+    fn reset<'py>(
+        &self,
+        py: Python<'py>,
+        mask: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let mut g = self.lock()?;
+        g.check_open()?;
+        let n = g.n;
+        let mut h = g.header(Op::Reset);
+        let mut mask_bytes = Vec::new();
+        if let Some(m) = mask.filter(|m| !m.is_none()) {
+            let m = bool_mask(m, n, "mask")?;
+            mask_bytes = m.iter().map(|&b| u8::from(b)).collect();
+            mask_bytes.resize(protocol::aligned(n), 0);
+            h.flags |= flags::MASK;
+        }
+        let seeds = std::mem::take(&mut g.seeds);
+        h.arg = (seeds.len() / 2) as u64;
+        let reply = g.request(py, h, &[&mask_bytes, bytemuck::cast_slice(&seeds)]);
+        let reply = match reply {
+            Ok(r) => r,
+            Err(e) => {
+                g.seeds = seeds;
+                return Err(e);
+            }
+        };
+        let r = g.keep(py, reply)?;
+        let v = r.get().rows(0)?;
+        array(py, &r, v.obs, Some(g.d), g.copy)
+    }
+
+    /// Step every env with `actions` `[n, 4]`; returns `(obs, rewards, terminated, truncated)`.
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        self.send(py, actions, None)?;
+        self.recv(py)
+    }
+
+    /// Send a step without waiting for it (`recv()` returns its result); with `expert`, the
+    /// response also carries that expert's actions for the new states (`expert_actions()` then
+    /// answers without a round trip).
+    #[pyo3(signature = (actions, expert = None))]
+    fn send(
+        &self,
+        py: Python<'_>,
+        actions: &Bound<'_, PyAny>,
+        expert: Option<&str>,
+    ) -> PyResult<()> {
+        let mut g = self.lock()?;
+        g.check_open()?;
+        if g.sent.is_some() {
+            return Err(Kind::State.err("a step was already sent: call recv() first"));
+        }
+        if g.latest.is_none() {
+            return Err(Kind::State.err("call reset() before step()"));
+        }
+        let n = g.n;
+        let inner = &mut *g;
+        read_f32_into(actions, "action", &[n, NA], &mut inner.scratch)?;
+        if let Some(k) = inner.scratch.iter().position(|v| !v.is_finite()) {
+            return Err(Kind::NonFinite.err(format!(
+                "non-finite action for env {} (component {}): {}",
+                k / NA,
+                k % NA,
+                inner.scratch[k]
+            )));
+        }
+        let mut h = inner.header(Op::Step);
+        if let Some(kind) = expert {
+            h.flags |= flags::EXPERT;
+            h.arg = expert_code(kind)?;
+        }
+        let client = &inner.client;
+        let body: &[u8] = bytemuck::cast_slice(&inner.scratch);
+        let sent = py
+            .detach(|| client.send(Target::Step, h, &[body]))
+            .map_err(client_err)?;
+        inner.sent = Some(sent);
+        Ok(())
+    }
+
+    /// Wait for the step sent by `send()`; returns `(obs, rewards, terminated, truncated)`.
+    fn recv<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let mut g = self.lock()?;
+        g.check_open()?;
+        let sent = g
+            .sent
+            .take()
+            .ok_or_else(|| Kind::State.err("recv() without a step sent by send()"))?;
+        let client = &g.client;
+        let reply = py.detach(|| client.wait(sent)).map_err(client_err)?;
+        let r = g.keep(py, reply)?;
+        g.step_tuple(py, &r)
+    }
+
+    /// Info of env `i` as a dict (the single env's info).
+    #[pyo3(signature = (i, terminal = false))]
+    fn info<'py>(&self, py: Python<'py>, i: usize, terminal: bool) -> PyResult<Bound<'py, PyDict>> {
+        let g = self.lock()?;
+        if i >= g.n {
+            return Err(Kind::Index.err(format!("env index {i} out of range for {} envs", g.n)));
+        }
+        let r = g.rows(py, terminal)?;
+        let v = r.get().rows(usize::from(terminal))?;
+        info_row(py, &v, i)
+    }
+
+    /// Batched info arrays with Gymnasium's `_key` masks (as `BatchEnv.infos`).
+    #[pyo3(signature = (terminal = false, mask = None))]
+    fn infos<'py>(
+        &self,
+        py: Python<'py>,
+        terminal: bool,
+        mask: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let g = self.lock()?;
+        let m = match mask.filter(|m| !m.is_none()) {
+            Some(m) => Some(bool_mask(m, g.n, "mask")?),
+            None => None,
+        };
+        let r = g.rows(py, terminal)?;
+        let v = r.get().rows(usize::from(terminal))?;
+        info_batch(py, &v, m.as_deref())
+    }
+
+    /// Infos of every env as a list of per-env dicts.
+    #[pyo3(signature = (terminal = false))]
+    fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
+        let g = self.lock()?;
+        let r = g.rows(py, terminal)?;
+        let v = r.get().rows(usize::from(terminal))?;
+        let rows = (0..v.len())
+            .map(|i| info_row(py, &v, i))
+            .collect::<PyResult<Vec<_>>>()?;
+        PyList::new(py, rows)
+    }
+
+    /// Observations `[n, obs_dim]` float32 (a view, or a copy with `copy=True`).
+    fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        let v = r.get().rows(0)?;
+        array(py, &r, v.obs, Some(g.d), g.copy)
+    }
+
+    /// Terminal observations of the last SAME_STEP step (a fresh array).
+    fn final_observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, true)?;
+        Ok(fresh_rows(py, r.get().rows(1)?.obs, g.d)?.into_any())
+    }
+
+    /// Terminal states of the last SAME_STEP step (a fresh array).
+    fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, true)?;
+        Ok(fresh_rows(py, r.get().rows(1)?.states, NX)?.into_any())
+    }
+
+    /// True states `[n, 12]` (a fresh array).
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        Ok(fresh_rows(py, r.get().rows(0)?.states, NX)?.into_any())
+    }
+
+    /// Rewards `[n]` (fresh).
+    fn rewards<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        fresh_vec(py, r.get().rows(0)?.rewards)
+    }
+
+    /// Reward terms `[n, 4]` (fresh).
+    fn reward_terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        Ok(fresh_rows(py, r.get().rows(0)?.reward_terms, quadnmpc_env::NREWARD)?.into_any())
+    }
+
+    /// Termination flags `[n]` (fresh).
+    fn terminated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        fresh_vec(py, r.get().rows(0)?.terminated)
+    }
+
+    /// Truncation flags `[n]` (fresh).
+    fn truncated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        fresh_vec(py, r.get().rows(0)?.truncated)
+    }
+
+    /// Episode times `[n]` [s] (fresh).
+    fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        fresh_vec(py, r.get().rows(0)?.times)
+    }
+
+    /// Step counts `[n]` (fresh).
+    fn step_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        fresh_vec(py, r.get().rows(0)?.steps)
+    }
+
+    /// Cost terms `[n, 3]` (fresh).
+    fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        Ok(fresh_rows(py, r.get().rows(0)?.costs, quadnmpc_env::NCOST)?.into_any())
+    }
+
+    /// Applied inputs `[n, 4]` (fresh).
+    fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        Ok(fresh_rows(py, r.get().rows(0)?.inputs, NA)?.into_any())
+    }
+
+    /// 12-state references `[n, 12]` (fresh).
+    fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        Ok(fresh_rows(py, r.get().rows(0)?.refs, NX)?.into_any())
+    }
+
+    /// Why each env's episode ended in its last step.
+    fn done_reasons(&self, py: Python<'_>) -> PyResult<Vec<&'static str>> {
+        let g = self.lock()?;
+        let r = g.rows(py, false)?;
+        Ok(r.get().rows(0)?.reasons.iter().map(|d| d.name()).collect())
+    }
+
+    /// Parameters of env `i`'s current episode as a dict.
+    fn params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyAny>> {
+        let v = self
+            .lock()?
+            .call(py, "params", serde_json::json!({"i": i}))?;
+        pythonize::pythonize(py, &v).map_err(|e| Kind::Base.err(format!("internal error: {e}")))
+    }
+
+    /// Trajectory phase of env `i` [s].
+    fn phase(&self, py: Python<'_>, i: usize) -> PyResult<f64> {
+        let v = self
+            .lock()?
+            .call(py, "phase", serde_json::json!({"i": i}))?;
+        v.as_f64()
+            .ok_or_else(|| Kind::Server.err("bad phase reply"))
+    }
+
+    /// External forces `[n, 3]` [N] acting during each env's next step.
+    fn disturbance_forces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v = self
+            .lock()?
+            .call(py, "disturbance_forces", serde_json::Value::Null)?;
+        let rows: Vec<[f64; 3]> =
+            serde_json::from_value(v).map_err(|e| Kind::Server.err(e.to_string()))?;
+        let flat: Vec<f64> = rows.into_iter().flatten().collect();
+        Ok(fresh_rows(py, &flat, 3)?.into_any())
+    }
+
+    /// Overwrite env `i`'s state (12 finite floats).
+    fn set_state(&self, py: Python<'_>, i: usize, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        let x = crate::convert::vector::<NX>(state, "state")?;
+        self.lock()?.call(
+            py,
+            "set_state",
+            serde_json::json!({"i": i, "state": x.to_vec()}),
+        )?;
+        Ok(())
+    }
+
+    /// Set the autoreset mode.
+    fn set_autoreset(&self, py: Python<'_>, mode: &str) -> PyResult<()> {
+        let mut g = self.lock()?;
+        let m = quadnmpc_env::AutoresetMode::parse(mode).py()?;
+        g.call(py, "set_autoreset", serde_json::json!({"mode": mode}))?;
+        g.local.set_autoreset(m).py()
+    }
+
+    /// Set the episode length (`None`: never truncate).
+    #[pyo3(signature = (steps))]
+    fn set_max_episode_steps(&self, py: Python<'_>, steps: Option<u32>) -> PyResult<()> {
+        let mut g = self.lock()?;
+        g.local.set_max_episode_steps(steps).py()?;
+        g.call(
+            py,
+            "set_max_episode_steps",
+            serde_json::json!({"steps": steps}),
+        )?;
+        Ok(())
+    }
+
+    /// Rotor inputs of one action (as `BatchEnv.action_to_input`).
+    fn action_to_input(&self, action: &Bound<'_, PyAny>) -> PyResult<[f64; 4]> {
+        let mut a = Vec::with_capacity(NA);
+        read_f32_into(action, "action", &[NA], &mut a)?;
+        if a.iter().any(|v| !v.is_finite()) {
+            return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
+        }
+        Ok(self
+            .lock()?
+            .local
+            .action_to_input(&[a[0], a[1], a[2], a[3]]))
+    }
+
+    /// The action of rotor inputs (as `BatchEnv.input_to_action`).
+    fn input_to_action(&self, u: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
+        let u = crate::convert::vector::<4>(u, "u")?;
+        Ok(self.lock()?.local.input_to_action(&u))
+    }
+
+    /// The expert's actions `[n, 4]` float32 for the current states. If the last step was sent
+    /// with this `expert`, its actions come with that response.
+    #[pyo3(signature = (kind = "paper"))]
+    fn expert_actions<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
+        let code = expert_code(kind)?;
+        let mut g = self.lock()?;
+        let r = g.latest(py)?.clone();
+        let h = &r.get().header;
+        if h.flags & protocol::response_flags::EXPERT != 0 && u64::from(h.expert) == code + 1 {
+            let e = protocol::section::<f32>(r.get().payload(), h, Section::EXPERT, g.n * NA)
+                .map_err(protocol_err)?;
+            return Ok(fresh_rows(py, e, NA)?.into_any());
+        }
+        let mut req = g.header(Op::Expert);
+        req.arg = code;
+        let reply = g.request(py, req, &[])?;
+        let e =
+            protocol::section::<f32>(reply.payload(), reply.header(), Section::EXPERT, g.n * NA)
+                .map_err(protocol_err)?;
+        Ok(fresh_rows(py, e, NA)?.into_any())
+    }
+
+    /// The expert's rotor inputs `[n, 4]` for the current states.
+    #[pyo3(signature = (kind = "paper"))]
+    fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
+        let code = expert_code(kind)?;
+        let mut g = self.lock()?;
+        g.check_open()?;
+        let mut req = g.header(Op::Expert);
+        req.arg = code;
+        let reply = g.request(py, req, &[])?;
+        let u = protocol::section::<f64>(reply.payload(), reply.header(), Section::BODY, g.n * NA)
+            .map_err(protocol_err)?;
+        Ok(fresh_rows(py, u, NA)?.into_any())
+    }
+
+    /// Close the session on the server (idempotent).
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        let mut g = self.lock()?;
+        if g.closed {
+            return Ok(());
+        }
+        g.sent = None;
+        let h = g.header(Op::Close);
+        let result = g.request(py, h, &[]);
+        g.closed = true;
+        g.latest = None;
+        match result {
+            Ok(_) | Err(_) => Ok(()),
+        }
+    }
+
+    fn __repr__(&self) -> PyResult<String> {
+        let g = self.lock()?;
+        Ok(format!(
+            "ShmBatchEnv(num_envs={}, server={:?}, session={}{})",
+            g.n,
+            g.client.name(),
+            g.session,
+            if g.closed { ", closed" } else { "" }
+        ))
+    }
+}
+
+/// NMPC labels from a server (see `_core.pyi`).
+#[pyclass(name = "ShmExpert", module = "quadnmpc._core", frozen)]
+pub struct PyShmExpert {
+    client: Mutex<Client>,
+}
+
+#[pymethods]
+impl PyShmExpert {
+    #[new]
+    #[pyo3(signature = (*, server = "default", timeout = 30.0))]
+    fn new(py: Python<'_>, server: &str, timeout: f64) -> PyResult<Self> {
+        let timeout = timeout_of(timeout)?;
+        let name = server.to_string();
+        let client = py
+            .detach(|| Client::connect(&name, timeout))
+            .map_err(client_err)?;
+        Ok(Self {
+            client: Mutex::new(client),
+        })
+    }
+
+    /// What the server said of itself (version, limits, pid) as a dict.
+    fn server_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let c = self.client.try_lock().map_err(|_| busy_err("ShmExpert"))?;
+        pythonize::pythonize(py, c.info()).map_err(|e| Kind::Base.err(e.to_string()))
+    }
+
+    /// Label `states` `(n, 12)` at `times` `(n,)` with the settings and model of `nmpc` (cold
+    /// starts, as `nmpc.solve_batch`): returns `(u (n, 4), status list, fallback (n,), cost
+    /// (n,), iterations (n,))`. `reference`: a task name, or windows `(n, N, 12|3)`.
+    #[pyo3(signature = (states, times, nmpc, reference = None))]
+    fn label<'py>(
+        &self,
+        py: Python<'py>,
+        states: &Bound<'py, PyAny>,
+        times: &Bound<'py, PyAny>,
+        nmpc: &Bound<'py, crate::nmpc::PyNmpc>,
+        reference: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        let c = self.client.try_lock().map_err(|_| busy_err("ShmExpert"))?;
+        let (settings, params) = {
+            let m = crate::nmpc::read(nmpc)?;
+            (m.inner.settings().clone(), *m.inner.params())
+        };
+        let horizon = settings.horizon;
+        let xs = f64_rows(states, "states")?;
+        if xs.1.len() != 2 || xs.1[1] != NX {
+            return Err(Kind::Shape.err(format!("states must have shape (n, 12), got {:?}", xs.1)));
+        }
+        let n = xs.1[0];
+        let ts = f64_rows(times, "times")?;
+        if ts.1 != [n] {
+            return Err(Kind::Shape.err(format!("times must have shape ({n},), got {:?}", ts.1)));
+        }
+        let (task, kind, refs) = match reference.filter(|r| !r.is_none()) {
+            None => ("figure8".to_string(), "task", Vec::new()),
+            Some(r) => match r.extract::<String>() {
+                Ok(task) => (task, "task", Vec::new()),
+                Err(_) => {
+                    let (v, shape) = f64_rows(r, "reference")?;
+                    let kind = match shape.as_slice() {
+                        [m, hh, NX] if *m == n && *hh == horizon => "states",
+                        [m, hh, 3] if *m == n && *hh == horizon => "positions",
+                        s => {
+                            return Err(Kind::Shape.err(format!(
+                                "reference must be a task name, ({n}, {horizon}, 3) or \
+                                 ({n}, {horizon}, 12), got {s:?}"
+                            )))
+                        }
+                    };
+                    (String::new(), kind, v)
+                }
+            },
+        };
+        let spec = serde_json::json!({
+            "settings": settings,
+            "params": params,
+            "task": task,
+            "reference": kind,
+        })
+        .to_string();
+        let mut spec_bytes = spec.into_bytes();
+        let json_len = spec_bytes.len();
+        spec_bytes.resize(protocol::aligned(json_len), b' ');
+        let mut h = RequestHeader::new(Op::Label);
+        h.count = u32::try_from(n).map_err(|_| Kind::ServerLimit.err("too many items"))?;
+        h.arg = json_len as u64;
+        let body: [&[u8]; 4] = [
+            &spec_bytes,
+            bytemuck::cast_slice(&xs.0),
+            bytemuck::cast_slice(&ts.0),
+            bytemuck::cast_slice(&refs),
+        ];
+        let reply = py
+            .detach(|| c.request(Target::Label, h, &body))
+            .map_err(client_err)?;
+        let (p, h) = (reply.payload(), reply.header());
+        let u = protocol::section::<f64>(p, h, lsec::U, n * NA).map_err(protocol_err)?;
+        let status = protocol::section::<u8>(p, h, lsec::STATUS, n).map_err(protocol_err)?;
+        let fallback =
+            protocol::checked_section::<bool>(p, h, lsec::FALLBACK, n).map_err(protocol_err)?;
+        let cost = protocol::section::<f64>(p, h, lsec::COST, n).map_err(protocol_err)?;
+        let iters = protocol::section::<u32>(p, h, lsec::ITERATIONS, n).map_err(protocol_err)?;
+        let names: Vec<&str> = status
+            .iter()
+            .map(|&s| {
+                quadnmpc_nmpc::SolveStatus::ALL
+                    .get(s as usize)
+                    .map_or("unknown", |x| x.name())
+            })
+            .collect();
+        let iters: Vec<i64> = iters.iter().map(|&k| i64::from(k)).collect();
+        PyTuple::new(
+            py,
+            [
+                fresh_rows(py, u, NA)?.into_any(),
+                names.into_pyobject(py)?.into_any(),
+                fresh_vec(py, fallback)?,
+                fresh_vec(py, cost)?,
+                fresh_vec(py, &iters)?,
+            ],
+        )
+    }
+}
+
+/// Values of a float array (any layout, float32/float64, lists) and its shape.
+fn f64_rows(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let a = crate::convert::ArrayIn::new(obj, name)?;
+    let shape = a.shape().to_vec();
+    let v = a.finite_values()?.into_owned();
+    Ok((v, shape))
+}
+
+/// Run a server until SIGINT/SIGTERM (the GIL released). `ready` is called (with the GIL) when it
+/// serves.
+#[pyfunction]
+#[pyo3(signature = (name = "default", threads = 0, *, max_clients = None, max_envs_per_session = None, max_total_envs = None, max_payload_bytes = None, ready = None))]
+#[allow(clippy::too_many_arguments)]
+pub fn serve(
+    py: Python<'_>,
+    name: &str,
+    threads: usize,
+    max_clients: Option<usize>,
+    max_envs_per_session: Option<usize>,
+    max_total_envs: Option<usize>,
+    max_payload_bytes: Option<usize>,
+    ready: Option<Py<PyAny>>,
+) -> PyResult<()> {
+    let d = Limits::default();
+    let cfg = ServerConfig {
+        name: name.to_string(),
+        threads,
+        limits: Limits {
+            max_clients: max_clients.unwrap_or(d.max_clients),
+            max_envs_per_session: max_envs_per_session.unwrap_or(d.max_envs_per_session),
+            max_total_envs: max_total_envs.unwrap_or(d.max_total_envs),
+            max_payload_bytes: max_payload_bytes.unwrap_or(d.max_payload_bytes),
+            ..d
+        },
+        ..Default::default()
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let result = py.detach(|| {
+        quadnmpc_server::serve(&cfg, stop.clone(), || {
+            if let Some(cb) = &ready {
+                Python::attach(|py| {
+                    let _ = cb.call0(py);
+                });
+            }
+        })
+    });
+    stop.store(true, Ordering::Relaxed);
+    result.map_err(|e| match e {
+        quadnmpc_server::server::ServeError::Invalid(m) => Kind::InvalidParameter.err(m),
+        other => Kind::Server.err(other.to_string()),
+    })
+}
+
+/// Remove what killed iceoryx2 processes of this user left behind; returns
+/// `(cleaned, failed)` node counts.
+#[pyfunction]
+pub fn cleanup(py: Python<'_>) -> (u64, u64) {
+    py.detach(quadnmpc_server::cleanup)
+}
+
+/// Add the classes and functions to the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyReply>()?;
+    m.add_class::<PyShmBatchEnv>()?;
+    m.add_class::<PyShmExpert>()?;
+    m.add_function(wrap_pyfunction!(serve, m)?)?;
+    m.add_function(wrap_pyfunction!(cleanup, m)?)?;
+    m.add("SHM_MAX_LIVE", MAX_LIVE)?;
+    m.add("SHM_PROTOCOL_VERSION", protocol::PROTOCOL_VERSION)?;
+    Ok(())
+}

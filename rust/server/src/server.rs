@@ -1,0 +1,490 @@
+//! The iceoryx2 side of the server: services, wait loops, dead-client reclamation, cleanup.
+//!
+//! Services of a server named `NAME` (all iceoryx2 `ipc` services of the current user):
+//!
+//! * `quadnmpc/NAME/step` — request–response `[u8] → [u8]`, one server port; clients notify
+//!   `quadnmpc/NAME/step/ready` (event) after sending a request;
+//! * `quadnmpc/NAME/label` — the same for labels, with `quadnmpc/NAME/label/ready`;
+//! * `quadnmpc/NAME/client/ID` — an event service each client creates; the server notifies it
+//!   after sending that client a response.
+//!
+//! Each service loop blocks in a [`WaitSet`] (no busy loop when idle); after a request it keeps
+//! polling for [`ServerConfig::spin`] before it blocks again, which saves the wake-up latency of
+//! back-to-back requests.
+
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use serde_json::{json, Value};
+
+type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
+
+use crate::protocol::PROTOCOL_VERSION;
+use crate::sessions::{Limits, Plan, Sessions};
+
+/// Name a plain `quadnmpc serve` uses.
+pub const DEFAULT_NAME: &str = "default";
+/// How often the server looks for dead clients and the stop flag.
+pub const TICK: Duration = Duration::from_millis(100);
+/// Requests a client may have in flight or held (live zero-copy responses) at once.
+pub const MAX_ACTIVE_REQUESTS: usize = 8;
+
+/// What the server is asked to do.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// Server name (letters, digits, `-`, `_`, `.`): part of every service name.
+    pub name: String,
+    /// Threads of the label pool (0: the number of cores).
+    pub threads: usize,
+    /// Limits of clients, sessions, envs and payloads.
+    pub limits: Limits,
+    /// How long a service loop keeps polling after a request before it blocks.
+    pub spin: Duration,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            name: DEFAULT_NAME.into(),
+            threads: 0,
+            limits: Limits::default(),
+            spin: Duration::from_micros(50),
+        }
+    }
+}
+
+/// A server failure (setting up services, or iceoryx2 refusing to run).
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// Bad name or setting.
+    #[error("invalid server setting: {0}")]
+    Invalid(String),
+    /// An iceoryx2 call failed.
+    #[error("{0}")]
+    Ipc(String),
+    /// A server of that name is already running.
+    #[error("a quadnmpc server named `{0}` is already running for this user")]
+    Running(String),
+}
+
+fn ipc<E: core::fmt::Debug>(what: &str) -> impl FnOnce(E) -> ServeError + '_ {
+    move |e| ServeError::Ipc(format!("{what}: {e:?}"))
+}
+
+/// Quiet iceoryx2's own log (e.g. "no config file was loaded") unless `IOX2_LOG_LEVEL` asks
+/// for more.
+pub(crate) fn quiet_log() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+}
+
+/// Check a server name: 1–64 of `[A-Za-z0-9_.-]`.
+pub fn check_name(name: &str) -> Result<(), ServeError> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(ServeError::Invalid(format!(
+            "server name `{name}` must be 1-64 letters, digits, '-', '_' or '.'"
+        )))
+    }
+}
+
+/// Service names of server `name`.
+pub struct Names {
+    /// Step request–response service.
+    pub step: String,
+    /// Its request event.
+    pub step_ready: String,
+    /// Label request–response service.
+    pub label: String,
+    /// Its request event.
+    pub label_ready: String,
+    /// Prefix of the per-client response events.
+    pub client_prefix: String,
+}
+
+impl Names {
+    /// The names of server `name`.
+    pub fn new(name: &str) -> Self {
+        Self {
+            step: format!("quadnmpc/{name}/step"),
+            step_ready: format!("quadnmpc/{name}/step/ready"),
+            label: format!("quadnmpc/{name}/label"),
+            label_ready: format!("quadnmpc/{name}/label/ready"),
+            client_prefix: format!("quadnmpc/{name}/client/"),
+        }
+    }
+
+    /// The response event of client `id`.
+    pub fn client(&self, id: u128) -> String {
+        format!("{}{id:032x}", self.client_prefix)
+    }
+}
+
+fn service_name(s: &str) -> Result<ServiceName, ServeError> {
+    ServiceName::new(s).map_err(ipc("service name"))
+}
+
+/// The request–response service `name` with the server's fixed limits.
+pub(crate) fn rr_builder<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &ServiceName,
+    max_clients: usize,
+) -> iceoryx2::service::builder::request_response::Builder<[u8], (), [u8], (), S> {
+    let align = Alignment::new(protocol_align()).expect("8 is a power of two");
+    node.service_builder(name)
+        .request_response::<[u8], [u8]>()
+        .request_payload_alignment(align)
+        .response_payload_alignment(align)
+        .max_servers(1)
+        .max_clients(max_clients)
+        .max_nodes(max_clients + 2)
+        .max_active_requests_per_client(MAX_ACTIVE_REQUESTS)
+        .max_loaned_requests(2)
+        .max_response_buffer_size(1)
+        .max_borrowed_responses_per_pending_response(1)
+}
+
+const fn protocol_align() -> usize {
+    crate::protocol::ALIGN
+}
+
+/// One request–response service served by one thread.
+struct Endpoint {
+    node: Node<ipc::Service>,
+    server: iceoryx2::port::server::Server<ipc::Service, [u8], (), [u8], ()>,
+    _ready: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    notifiers: HashMap<u128, Notifier<ipc::Service>>,
+    names: Names,
+    spin: Duration,
+    info: Value,
+}
+
+impl Endpoint {
+    /// The endpoint and the listener of its request event (kept apart: the wait set borrows it).
+    fn new(cfg: &ServerConfig, rr: &str, ready: &str) -> Result<(Self, Listener), ServeError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(ipc("node"))?;
+        let max_clients = cfg.limits.max_clients;
+        let svc = rr_builder(&node, &service_name(rr)?, max_clients)
+            .create()
+            .map_err(|e| match format!("{e:?}") {
+                s if s.contains("AlreadyExists") => ServeError::Running(cfg.name.clone()),
+                s => ServeError::Ipc(format!("step service: {s}")),
+            })?;
+        let server = svc
+            .server_builder()
+            .initial_max_slice_len(1 << 16)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(ipc("server port"))?;
+        let ready = node
+            .service_builder(&service_name(ready)?)
+            .event()
+            .max_notifiers(max_clients + 2)
+            .max_listeners(2)
+            .max_nodes(max_clients + 2)
+            .create()
+            .map_err(ipc("ready event"))?;
+        let listener = ready.listener_builder().create().map_err(ipc("listener"))?;
+        let info = json!({
+            "protocol": PROTOCOL_VERSION,
+            "version": env!("CARGO_PKG_VERSION"),
+            "name": cfg.name,
+            "limits": cfg.limits,
+            "node": format!("{:032x}", node.id().value()),
+            "pid": std::process::id(),
+            "max_active_requests": MAX_ACTIVE_REQUESTS,
+        });
+        let endpoint = Self {
+            node,
+            server,
+            _ready: ready,
+            notifiers: HashMap::new(),
+            names: Names::new(&cfg.name),
+            spin: cfg.spin,
+            info,
+        };
+        Ok((endpoint, listener))
+    }
+
+    /// Serve every waiting request with `handler`; then poll for `spin` before returning.
+    fn drain(&mut self, listener: &Listener, handler: &mut dyn Handler) {
+        let _ = listener.try_wait(|_| {});
+        let mut idle_since = Instant::now();
+        loop {
+            match self.server.receive() {
+                Ok(Some(req)) => {
+                    let payload = req.payload();
+                    let client = crate::protocol::request_header(payload)
+                        .map(|h| h.client_id())
+                        .ok();
+                    let plan = handler.process(payload, &self.info);
+                    if let Ok(mut out) = req.loan_slice(plan.len()) {
+                        handler.write(&plan, out.payload_mut());
+                        if out.send().is_ok() {
+                            if let Some(id) = client {
+                                self.notify(id);
+                            }
+                        }
+                    }
+                    idle_since = Instant::now();
+                }
+                Ok(None) => {
+                    if idle_since.elapsed() >= self.spin {
+                        return;
+                    }
+                    std::hint::spin_loop();
+                }
+                Err(_) => return,
+            }
+        }
+    }
+
+    /// Wake client `id` (its response event), opening its notifier on first use.
+    fn notify(&mut self, id: u128) {
+        if !self.notifiers.contains_key(&id) {
+            let Ok(name) = service_name(&self.names.client(id)) else {
+                return;
+            };
+            let Ok(svc) = self.node.service_builder(&name).event().open() else {
+                return;
+            };
+            let Ok(n) = svc.notifier_builder().create() else {
+                return;
+            };
+            self.notifiers.insert(id, n);
+        }
+        if let Some(n) = self.notifiers.get(&id) {
+            if n.notify().is_err() {
+                self.notifiers.remove(&id);
+            }
+        }
+    }
+
+    /// Drop notifiers of clients that are not alive any more.
+    fn forget(&mut self, alive: &HashSet<u128>) {
+        self.notifiers.retain(|id, _| alive.contains(id));
+    }
+}
+
+/// What serves the requests of one service.
+trait Handler {
+    /// Perform a request and plan its response.
+    fn process(&mut self, payload: &[u8], info: &Value) -> Plan;
+    /// Write a planned response.
+    fn write(&self, plan: &Plan, out: &mut [u8]);
+}
+
+impl Handler for Sessions {
+    fn process(&mut self, payload: &[u8], info: &Value) -> Plan {
+        Sessions::process(self, payload, info)
+    }
+
+    fn write(&self, plan: &Plan, out: &mut [u8]) {
+        Sessions::write(self, plan, out);
+    }
+}
+
+/// The label service: ping and label requests, solved on the label pool; no sessions.
+struct Labeller<'a> {
+    sessions: Sessions,
+    pool: &'a rayon::ThreadPool,
+}
+
+impl Handler for Labeller<'_> {
+    fn process(&mut self, payload: &[u8], info: &Value) -> Plan {
+        use crate::protocol::Op;
+        let op = crate::protocol::request_header(payload).map(|h| Op::from_code(h.op));
+        match op {
+            Ok(Some(Op::Label | Op::Ping)) | Err(_) => {
+                let s = &mut self.sessions;
+                self.pool.install(|| s.process(payload, info))
+            }
+            Ok(_) => self.sessions.refuse(
+                payload,
+                "the label service serves only label and ping requests",
+            ),
+        }
+    }
+
+    fn write(&self, plan: &Plan, out: &mut [u8]) {
+        self.sessions.write(plan, out);
+    }
+}
+
+/// The ids of every live iceoryx2 node of this user; removes the stale resources of dead ones.
+fn alive_nodes(node: &Node<ipc::Service>) -> HashSet<u128> {
+    let mut alive = HashSet::new();
+    let mut dead = false;
+    let _ = Node::<ipc::Service>::list(node.config(), |state| {
+        match state {
+            NodeState::Alive(v) => {
+                alive.insert(v.id().value());
+            }
+            NodeState::Dead(_) => dead = true,
+            // Not ours to judge: keep their sessions.
+            NodeState::Inaccessible(id) | NodeState::Undefined(id) => {
+                alive.insert(id.value());
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if dead {
+        let _ = node.try_cleanup_dead_nodes();
+    }
+    alive
+}
+
+/// Run the server until `stop` is set or the process gets SIGINT/SIGTERM. Blocks; call it from
+/// a thread (or the CLI). `ready` is called once every service is up.
+pub fn serve(
+    cfg: &ServerConfig,
+    stop: Arc<AtomicBool>,
+    ready: impl FnOnce(),
+) -> Result<(), ServeError> {
+    quiet_log();
+    check_name(&cfg.name)?;
+    if cfg.limits.max_clients == 0 {
+        return Err(ServeError::Invalid("max_clients must be at least 1".into()));
+    }
+    let names = Names::new(&cfg.name);
+    // A server of this name that was killed leaves its services behind: clear them first.
+    cleanup_dead();
+    let (mut step, step_listener) = Endpoint::new(cfg, &names.step, &names.step_ready)?;
+    let threads = if cfg.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        cfg.threads
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("quadnmpc-label-{i}"))
+        .build()
+        .map_err(|e| ServeError::Invalid(format!("label thread pool: {e}")))?;
+    let limits = cfg.limits;
+    let signals = Arc::new(AtomicBool::new(false));
+    std::thread::scope(|scope| -> Result<(), ServeError> {
+        let label_stop = stop.clone();
+        let label_signals = signals.clone();
+        let (up_tx, up_rx) = std::sync::mpsc::channel();
+        let label_thread = scope.spawn(move || {
+            // iceoryx2 `ipc` ports are not `Send`: the label endpoint lives on its thread.
+            let (mut label, listener) = match Endpoint::new(cfg, &names.label, &names.label_ready) {
+                Ok(l) => {
+                    let _ = up_tx.send(Ok(()));
+                    l
+                }
+                Err(e) => {
+                    let _ = up_tx.send(Err(e));
+                    return Ok(());
+                }
+            };
+            let ws = WaitSetBuilder::new()
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<ipc::Service>()
+                .map_err(ipc("waitset"))?;
+            let listener_guard = ws.attach_notification(&listener).map_err(ipc("attach"))?;
+            let tick = ws.attach_interval(TICK).map_err(ipc("attach"))?;
+            let mut labeller = Labeller {
+                sessions: Sessions::new(limits),
+                pool: &pool,
+            };
+            let run = ws.wait_and_process(|id| {
+                if id.has_event_from(&tick) {
+                    if label_stop.load(Ordering::Relaxed) || label_signals.load(Ordering::Relaxed) {
+                        return CallbackProgression::Stop;
+                    }
+                    if !label.notifiers.is_empty() {
+                        let alive = alive_nodes(&label.node);
+                        label.forget(&alive);
+                    }
+                }
+                if id.has_event_from(&listener_guard) {
+                    label.drain(&listener, &mut labeller);
+                }
+                CallbackProgression::Continue
+            });
+            drop(listener_guard);
+            drop(tick);
+            run.map(|_| ()).map_err(ipc("label wait"))
+        });
+
+        let ws = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(ipc("waitset"))?;
+        let listener_guard = ws
+            .attach_notification(&step_listener)
+            .map_err(ipc("attach"))?;
+        let tick = ws.attach_interval(TICK).map_err(ipc("attach"))?;
+        let mut sessions = Sessions::new(limits);
+        match up_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                signals.store(true, Ordering::Relaxed);
+                return Err(e);
+            }
+            Err(_) => return Err(ServeError::Ipc("label thread ended early".into())),
+        }
+        ready();
+        let run = ws.wait_and_process(|id| {
+            if id.has_event_from(&tick) {
+                if stop.load(Ordering::Relaxed) {
+                    return CallbackProgression::Stop;
+                }
+                let owners = sessions.owners();
+                if !owners.is_empty() || !step.notifiers.is_empty() {
+                    let alive = alive_nodes(&step.node);
+                    for owner in owners.difference(&alive) {
+                        sessions.drop_client(*owner);
+                    }
+                    step.forget(&alive);
+                }
+            }
+            if id.has_event_from(&listener_guard) {
+                step.drain(&step_listener, &mut sessions);
+            }
+            CallbackProgression::Continue
+        });
+        signals.store(true, Ordering::Relaxed);
+        drop(listener_guard);
+        drop(tick);
+        let result = run.map(|_| ()).map_err(ipc("step wait"));
+        label_thread
+            .join()
+            .map_err(|_| ServeError::Ipc("label thread panicked".into()))??;
+        result
+    })
+}
+
+/// Remove the stale iceoryx2 resources (shared memory, service files) of every dead node of this
+/// user — what a killed server or client left behind. Returns `(cleaned, failed)`.
+pub fn cleanup_dead() -> (u64, u64) {
+    quiet_log();
+    let Ok(node) = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+    else {
+        return (0, 0);
+    };
+    let s = node.try_cleanup_dead_nodes();
+    (s.cleanups, s.failed_cleanups)
+}
+
+/// [`cleanup_dead`], as `quadnmpc serve --cleanup` runs it.
+pub fn cleanup() -> (u64, u64) {
+    cleanup_dead()
+}

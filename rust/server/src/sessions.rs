@@ -1,0 +1,824 @@
+//! What the server does with a request, independent of the transport: sessions of batched envs
+//! with their experts ([`Sessions`]) and NMPC labelling ([`label`]). A request is processed in
+//! two phases — [`Sessions::process`] performs it and returns a [`Plan`] (status, layout and
+//! what to write), [`Sessions::write`] fills the response payload — so the transport can loan
+//! a shared-memory sample of exactly the right size and have the rows written straight into it.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+
+use quadnmpc_env::{BatchEnv, EnvConfig, EnvError, Expert, ExpertKind, NA};
+use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcError, NmpcSettings, SolveStatus};
+use quadnmpc_plant::pid::PidGains;
+use quadnmpc_plant::{QuadParams, NX};
+use serde_json::{json, Value};
+
+use crate::protocol::{
+    self, flags, label as lsec, response_flags, Layout, Op, RequestHeader, ResponseHeader, Section,
+    Status, REQUEST_HEADER_LEN, RESPONSE_HEADER_LEN,
+};
+
+/// The server's limits; a request that would exceed one gets [`Status::Limit`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Limits {
+    /// Client processes connected at once (fixed in the iceoryx2 services when they are created).
+    pub max_clients: usize,
+    /// Open sessions per client.
+    pub max_sessions_per_client: usize,
+    /// Envs of one session.
+    pub max_envs_per_session: usize,
+    /// Envs of all sessions together.
+    pub max_total_envs: usize,
+    /// Largest request or response payload [bytes].
+    pub max_payload_bytes: usize,
+    /// Items of one label request.
+    pub max_label_items: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_clients: 32,
+            max_sessions_per_client: 16,
+            max_envs_per_session: 1 << 16,
+            max_total_envs: 1 << 18,
+            max_payload_bytes: 1 << 28,
+            max_label_items: 1 << 16,
+        }
+    }
+}
+
+/// Expert codes of [`RequestHeader::arg`] for [`Op::Step`] and [`Op::Expert`].
+pub const EXPERTS: [&str; 3] = ["paper", "tuned", "pid"];
+
+fn expert_kind(code: u64) -> Option<ExpertKind> {
+    Some(match code {
+        0 => ExpertKind::Nmpc(Box::new(NmpcSettings::paper())),
+        1 => ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())),
+        2 => ExpertKind::Pid(PidGains::default()),
+        _ => return None,
+    })
+}
+
+/// A failed request: its status and message.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Failure {
+    /// Why.
+    pub status: Status,
+    /// What, for a person.
+    pub message: String,
+}
+
+impl Failure {
+    fn new(status: Status, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            message: message.into(),
+        }
+    }
+}
+
+fn bad(message: impl Into<String>) -> Failure {
+    Failure::new(Status::BadRequest, message)
+}
+
+impl From<EnvError> for Failure {
+    fn from(e: EnvError) -> Self {
+        let status = match &e {
+            EnvError::InvalidConfig { .. } => Status::InvalidParameter,
+            EnvError::Shape { .. } => Status::Shape,
+            EnvError::NonFiniteAction { .. } => Status::NonFinite,
+            EnvError::Index { .. } => Status::IndexOutOfRange,
+            EnvError::State(_) => Status::State,
+            EnvError::Expert { .. } => Status::Controller,
+            EnvError::OutOfMemory { .. } => Status::OutOfMemory,
+            EnvError::Plant(p) => plant_status(p),
+        };
+        Self::new(status, e.to_string())
+    }
+}
+
+impl From<NmpcError> for Failure {
+    fn from(e: NmpcError) -> Self {
+        let status = match &e {
+            NmpcError::InvalidSetting { .. } => Status::InvalidParameter,
+            NmpcError::Shape { .. } => Status::Shape,
+            NmpcError::QpSetup(_) => Status::Controller,
+            NmpcError::Plant(p) => plant_status(p),
+        };
+        Self::new(status, e.to_string())
+    }
+}
+
+fn plant_status(e: &quadnmpc_plant::PlantError) -> Status {
+    match e {
+        quadnmpc_plant::PlantError::NonFinite { .. } => Status::NonFinite,
+        quadnmpc_plant::PlantError::Shape { .. } => Status::Shape,
+        _ => Status::InvalidParameter,
+    }
+}
+
+type Result<T> = std::result::Result<T, Failure>;
+
+/// What the response of a processed request holds.
+#[derive(Debug, Clone)]
+pub enum Content {
+    /// Only the body bytes.
+    Body(Vec<u8>),
+    /// The step payload of a session (and a body).
+    Step {
+        /// Session id.
+        session: u64,
+        /// Include the terminal rows.
+        terminal: bool,
+        /// Expert code whose last actions to include.
+        expert: Option<u64>,
+        /// Body bytes.
+        body: Vec<u8>,
+    },
+    /// Label results (computed already).
+    Label(LabelResult),
+}
+
+/// A processed request: the header and layout of its response and what to write.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The response header (sections filled in).
+    pub header: ResponseHeader,
+    /// Section layout; `layout.len` is the payload size.
+    pub layout: Layout,
+    /// What goes in the sections.
+    pub content: Content,
+}
+
+impl Plan {
+    fn error(req: Option<&RequestHeader>, f: Failure) -> Self {
+        let mut p = Self::body(req, f.message.into_bytes());
+        p.header.status = f.status as u16;
+        p
+    }
+
+    fn body(req: Option<&RequestHeader>, body: Vec<u8>) -> Self {
+        let mut layout = Layout::default();
+        layout.add(Section::BODY, body.len());
+        Self::with(req, layout, Content::Body(body))
+    }
+
+    fn with(req: Option<&RequestHeader>, layout: Layout, content: Content) -> Self {
+        let mut header: ResponseHeader = bytemuck::Zeroable::zeroed();
+        header.magic = protocol::MAGIC;
+        header.version = protocol::PROTOCOL_VERSION;
+        if let Some(r) = req {
+            header.op = r.op;
+            header.seq = r.seq;
+            header.session = r.session;
+        }
+        header.sections = layout.sections;
+        Self {
+            header,
+            layout,
+            content,
+        }
+    }
+
+    /// Payload size [bytes].
+    pub fn len(&self) -> usize {
+        self.layout.len
+    }
+
+    /// True for a header-only payload (never: every response has a header).
+    pub fn is_empty(&self) -> bool {
+        self.layout.len == 0
+    }
+
+    /// The status of the plan.
+    pub fn status(&self) -> Status {
+        Status::from_code(self.header.status)
+    }
+}
+
+/// One open session: a batch of envs, owned by one client, with its experts.
+struct Session {
+    owner: u128,
+    env: BatchEnv,
+    experts: BTreeMap<u64, Expert>,
+    /// Expert code whose actions the last `Step`/`Expert` computed.
+    last_expert: Option<u64>,
+}
+
+impl Session {
+    fn expert(&mut self, code: u64) -> Result<&[f32]> {
+        if !self.experts.contains_key(&code) {
+            let kind = expert_kind(code).ok_or_else(|| {
+                Failure::new(
+                    Status::InvalidParameter,
+                    format!("unknown expert code {code}"),
+                )
+            })?;
+            let e = Expert::new(kind, &self.env)?;
+            self.experts.insert(code, e);
+        }
+        let e = self.experts.get_mut(&code).expect("inserted above");
+        self.last_expert = Some(code);
+        Ok(e.actions(&self.env)?)
+    }
+}
+
+/// Every open session of the server.
+pub struct Sessions {
+    limits: Limits,
+    sessions: HashMap<u64, Session>,
+    next_id: u64,
+    total_envs: usize,
+}
+
+impl Sessions {
+    /// No sessions yet.
+    pub fn new(limits: Limits) -> Self {
+        Self {
+            limits,
+            sessions: HashMap::new(),
+            next_id: 1,
+            total_envs: 0,
+        }
+    }
+
+    /// The limits.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// Open sessions.
+    pub fn len(&self) -> usize {
+        self.sessions.len()
+    }
+
+    /// True if no session is open.
+    pub fn is_empty(&self) -> bool {
+        self.sessions.is_empty()
+    }
+
+    /// Envs of all open sessions.
+    pub fn total_envs(&self) -> usize {
+        self.total_envs
+    }
+
+    /// The clients that own at least one session.
+    pub fn owners(&self) -> HashSet<u128> {
+        self.sessions.values().map(|s| s.owner).collect()
+    }
+
+    /// Close every session of `client`; returns how many were closed.
+    pub fn drop_client(&mut self, client: u128) -> usize {
+        let ids: Vec<u64> = self
+            .sessions
+            .iter()
+            .filter(|(_, s)| s.owner == client)
+            .map(|(&id, _)| id)
+            .collect();
+        for id in &ids {
+            self.remove(*id);
+        }
+        ids.len()
+    }
+
+    fn remove(&mut self, id: u64) {
+        if let Some(s) = self.sessions.remove(&id) {
+            self.total_envs -= s.env.num_envs();
+        }
+    }
+
+    fn session(&mut self, h: &RequestHeader) -> Result<&mut Session> {
+        match self.sessions.get_mut(&h.session) {
+            Some(s) if s.owner == h.client_id() => Ok(s),
+            _ => Err(Failure::new(
+                Status::UnknownSession,
+                format!("no session {} is open for this client", h.session),
+            )),
+        }
+    }
+
+    /// Perform the request in `payload` (any bytes) and plan its response. Never panics on bad
+    /// input: a malformed request gets an error plan and changes nothing.
+    pub fn process(&mut self, payload: &[u8], info: &Value) -> Plan {
+        let h = match protocol::request_header(payload) {
+            Ok(h) => h,
+            Err(e) => return Plan::error(None, bad(e.to_string())),
+        };
+        let body = &payload[REQUEST_HEADER_LEN..];
+        if h.body_len != body.len() as u64 {
+            return Plan::error(
+                Some(&h),
+                bad(format!(
+                    "body_len {} does not match the {} bytes after the header",
+                    h.body_len,
+                    body.len()
+                )),
+            );
+        }
+        let plan = match Op::from_code(h.op) {
+            None => Err(bad(format!("unknown op {}", h.op))),
+            Some(op) => self.dispatch(op, &h, body, info),
+        };
+        let plan = match plan {
+            Ok(p) => p,
+            Err(f) => Plan::error(Some(&h), f),
+        };
+        if plan.len() > self.limits.max_payload_bytes {
+            return Plan::error(
+                Some(&h),
+                Failure::new(
+                    Status::Limit,
+                    format!(
+                        "the response would be {} bytes, above the server's max_payload_bytes {}",
+                        plan.len(),
+                        self.limits.max_payload_bytes
+                    ),
+                ),
+            );
+        }
+        plan
+    }
+
+    fn dispatch(&mut self, op: Op, h: &RequestHeader, body: &[u8], info: &Value) -> Result<Plan> {
+        match op {
+            Op::Ping => Ok(Plan::body(Some(h), info.to_string().into_bytes())),
+            Op::Open => self.open(h, body),
+            Op::Close => {
+                self.session(h)?;
+                self.remove(h.session);
+                Ok(Plan::body(Some(h), Vec::new()))
+            }
+            Op::Reset => self.reset(h, body),
+            Op::Step => self.step(h, body),
+            Op::Expert => self.expert(h),
+            Op::Call => self.call(h, body),
+            Op::Label => {
+                let r = label(h, body, &self.limits)?;
+                Ok(r.plan(h))
+            }
+        }
+    }
+
+    fn open(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+        let n = h.count as usize;
+        let owned = self
+            .sessions
+            .values()
+            .filter(|s| s.owner == h.client_id())
+            .count();
+        if owned >= self.limits.max_sessions_per_client {
+            return Err(Failure::new(
+                Status::Limit,
+                format!(
+                    "this client has {owned} sessions open, the server's max_sessions_per_client"
+                ),
+            ));
+        }
+        if n == 0 {
+            return Err(Failure::new(
+                Status::InvalidParameter,
+                "num_envs must be at least 1",
+            ));
+        }
+        if n > self.limits.max_envs_per_session {
+            return Err(Failure::new(
+                Status::Limit,
+                format!(
+                    "num_envs {n} is above the server's max_envs_per_session {}",
+                    self.limits.max_envs_per_session
+                ),
+            ));
+        }
+        if self.total_envs + n > self.limits.max_total_envs {
+            return Err(Failure::new(
+                Status::Limit,
+                format!(
+                    "{n} more envs would exceed the server's max_total_envs {} ({} in use)",
+                    self.limits.max_total_envs, self.total_envs
+                ),
+            ));
+        }
+        let payload = Layout::step(n, 12 + 3 * 64, true, true).len;
+        if payload > self.limits.max_payload_bytes {
+            return Err(Failure::new(
+                Status::Limit,
+                format!(
+                    "{n} envs need responses of up to {payload} bytes, above the server's \
+                     max_payload_bytes {}",
+                    self.limits.max_payload_bytes
+                ),
+            ));
+        }
+        let cfg: EnvConfig = serde_json::from_slice(body).map_err(|e| {
+            Failure::new(Status::InvalidParameter, format!("invalid env config: {e}"))
+        })?;
+        let env = BatchEnv::new(cfg, n)?;
+        let reply = json!({
+            "config": env.config(),
+            "hover_input": env.action_to_input(&[0.0; 4]),
+            "obs_dim": env.obs_dim(),
+        });
+        let id = self.next_id;
+        self.next_id += 1;
+        let d = env.obs_dim();
+        self.total_envs += n;
+        self.sessions.insert(
+            id,
+            Session {
+                owner: h.client_id(),
+                env,
+                experts: BTreeMap::new(),
+                last_expert: None,
+            },
+        );
+        let mut p = Plan::body(Some(h), reply.to_string().into_bytes());
+        p.header.session = id;
+        p.header.count = n as u32;
+        p.header.obs_dim = d as u32;
+        Ok(p)
+    }
+
+    fn step_plan(&mut self, h: &RequestHeader, expert: Option<u64>, body: Vec<u8>) -> Result<Plan> {
+        let s = self.session(h)?;
+        let n = s.env.num_envs();
+        let d = s.env.obs_dim();
+        let terminal = s.env.terminal().is_some();
+        let mut layout = Layout::step(n, d, terminal, expert.is_some());
+        layout.add(Section::BODY, body.len());
+        let mut p = Plan::with(
+            Some(h),
+            layout,
+            Content::Step {
+                session: h.session,
+                terminal,
+                expert,
+                body,
+            },
+        );
+        p.header.count = n as u32;
+        p.header.obs_dim = d as u32;
+        p.header.flags = response_flags::CURRENT
+            | if terminal {
+                response_flags::TERMINAL
+            } else {
+                0
+            }
+            | if expert.is_some() {
+                response_flags::EXPERT
+            } else {
+                0
+            };
+        p.header.expert = expert.map_or(0, |c| c as u32 + 1);
+        Ok(p)
+    }
+
+    fn reset(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+        let s = self.session(h)?;
+        let n = s.env.num_envs();
+        let (mask, rest) = if h.flags & flags::MASK != 0 {
+            let m = body.get(..n).ok_or_else(|| {
+                Failure::new(Status::Shape, format!("reset mask must have {n} bytes"))
+            })?;
+            let m: Vec<bool> = m
+                .iter()
+                .map(|&b| match b {
+                    0 => Ok(false),
+                    1 => Ok(true),
+                    _ => Err(Failure::new(
+                        Status::Shape,
+                        "reset mask bytes must be 0 or 1",
+                    )),
+                })
+                .collect::<Result<_>>()?;
+            (Some(m), &body[protocol::aligned(n).min(body.len())..])
+        } else {
+            (None, body)
+        };
+        let pairs = h.arg as usize;
+        if rest.len() != pairs.saturating_mul(16) {
+            return Err(Failure::new(
+                Status::Shape,
+                format!(
+                    "{pairs} (env, seed) pairs need {} bytes, got {}",
+                    pairs * 16,
+                    rest.len()
+                ),
+            ));
+        }
+        let seeds: Vec<u64> = bytemuck::pod_collect_to_vec(rest);
+        if let Some(p) = seeds.chunks_exact(2).find(|p| p[0] as usize >= n) {
+            return Err(Failure::new(
+                Status::IndexOutOfRange,
+                format!("env index {} out of range for {n} envs", p[0]),
+            ));
+        }
+        for p in seeds.chunks_exact(2) {
+            s.env.seed_env(p[0] as usize, p[1])?;
+        }
+        s.env.reset(mask.as_deref())?;
+        self.step_plan(h, None, Vec::new())
+    }
+
+    fn step(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+        let expert = (h.flags & flags::EXPERT != 0).then_some(h.arg);
+        let s = self.session(h)?;
+        let n = s.env.num_envs();
+        if body.len() != n * NA * 4 {
+            return Err(Failure::new(
+                Status::Shape,
+                format!(
+                    "actions must be ({n}, 4) float32 ({} bytes), got {} bytes",
+                    n * NA * 4,
+                    body.len()
+                ),
+            ));
+        }
+        if let Some(code) = expert {
+            expert_kind(code).ok_or_else(|| {
+                Failure::new(
+                    Status::InvalidParameter,
+                    format!("unknown expert code {code}"),
+                )
+            })?;
+        }
+        let actions: Vec<f32> = bytemuck::pod_collect_to_vec(body);
+        s.env.step(&actions)?;
+        if let Some(code) = expert {
+            s.expert(code)?;
+        }
+        self.step_plan(h, expert, Vec::new())
+    }
+
+    fn expert(&mut self, h: &RequestHeader) -> Result<Plan> {
+        let s = self.session(h)?;
+        s.expert(h.arg)?;
+        let inputs: Vec<u8> = bytemuck::cast_slice(s.experts[&h.arg].inputs()).to_vec();
+        let n = s.env.num_envs();
+        let mut layout = Layout::default();
+        layout.add(Section::EXPERT, n * NA * 4);
+        layout.add(Section::BODY, inputs.len());
+        let mut p = Plan::with(
+            Some(h),
+            layout,
+            Content::Step {
+                session: h.session,
+                terminal: false,
+                expert: Some(h.arg),
+                body: inputs,
+            },
+        );
+        p.header.count = n as u32;
+        p.header.obs_dim = s.env.obs_dim() as u32;
+        p.header.flags = response_flags::EXPERT;
+        p.header.expert = h.arg as u32 + 1;
+        Ok(p)
+    }
+
+    fn call(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+        let v: Value = serde_json::from_slice(body)
+            .map_err(|e| bad(format!("a call must be JSON {{\"method\", \"args\"}}: {e}")))?;
+        let method = v["method"].as_str().unwrap_or_default().to_string();
+        let args = &v["args"];
+        let s = self.session(h)?;
+        let index = || -> Result<usize> {
+            args["i"].as_u64().map(|i| i as usize).ok_or_else(|| {
+                Failure::new(
+                    Status::InvalidParameter,
+                    format!("{method}: `i` must be an env index"),
+                )
+            })
+        };
+        let out = match method.as_str() {
+            "params" => serde_json::to_value(s.env.params(index()?)?).unwrap_or(Value::Null),
+            "phase" => json!(s.env.phase(index()?)?),
+            "disturbance_forces" => {
+                let f: std::result::Result<Vec<[f64; 3]>, EnvError> = (0..s.env.num_envs())
+                    .map(|i| s.env.disturbance_force(i))
+                    .collect();
+                json!(f?)
+            }
+            "set_state" => {
+                let x: Vec<f64> = serde_json::from_value(args["state"].clone()).map_err(|e| {
+                    Failure::new(
+                        Status::Shape,
+                        format!("set_state: `state` must be 12 floats: {e}"),
+                    )
+                })?;
+                s.env.set_state(index()?, &x)?;
+                Value::Null
+            }
+            "set_autoreset" => {
+                let mode = args["mode"].as_str().unwrap_or_default();
+                s.env
+                    .set_autoreset(quadnmpc_env::AutoresetMode::parse(mode)?)?;
+                Value::Null
+            }
+            "set_max_episode_steps" => {
+                let steps =
+                    match &args["steps"] {
+                        Value::Null => None,
+                        x => Some(x.as_u64().and_then(|v| u32::try_from(v).ok()).ok_or_else(
+                            || {
+                                Failure::new(
+                                    Status::InvalidParameter,
+                                    "steps must be a u32 or null",
+                                )
+                            },
+                        )?),
+                    };
+                s.env.set_max_episode_steps(steps)?;
+                Value::Null
+            }
+            other => {
+                return Err(Failure::new(
+                    Status::InvalidParameter,
+                    format!("unknown method `{other}`"),
+                ))
+            }
+        };
+        let body = out.to_string().into_bytes();
+        if s.env.is_ready() {
+            self.step_plan(h, None, body)
+        } else {
+            Ok(Plan::body(Some(h), body))
+        }
+    }
+
+    /// The error plan of a request this service does not serve.
+    pub fn refuse(&self, payload: &[u8], why: &str) -> Plan {
+        let h = protocol::request_header(payload).ok();
+        Plan::error(h.as_ref(), bad(why))
+    }
+
+    /// Write the response of `plan` into `out` (exactly `plan.len()` bytes).
+    pub fn write(&self, plan: &Plan, out: &mut [u8]) {
+        out[..RESPONSE_HEADER_LEN].copy_from_slice(bytemuck::bytes_of(&plan.header));
+        let l = &plan.layout;
+        match &plan.content {
+            Content::Body(b) => out[l.range(Section::BODY)].copy_from_slice(b),
+            Content::Step {
+                session,
+                terminal,
+                expert,
+                body,
+            } => {
+                if let Some(s) = self.sessions.get(session) {
+                    if plan.header.flags & response_flags::CURRENT != 0 {
+                        protocol::write_step_rows(out, l, 0, &s.env.current().view());
+                    }
+                    if *terminal {
+                        if let Some(t) = s.env.terminal() {
+                            protocol::write_step_rows(out, l, 1, &t.view());
+                        }
+                    }
+                    if let Some(e) = expert.and_then(|c| s.experts.get(&c)) {
+                        out[l.range(Section::EXPERT)]
+                            .copy_from_slice(bytemuck::cast_slice(e.last_actions()));
+                    }
+                }
+                out[l.range(Section::BODY)].copy_from_slice(body);
+            }
+            Content::Label(r) => r.write(out, l),
+        }
+    }
+}
+
+/// The outputs of a label request.
+#[derive(Debug, Clone, Default)]
+pub struct LabelResult {
+    u: Vec<f64>,
+    status: Vec<u8>,
+    fallback: Vec<bool>,
+    cost: Vec<f64>,
+    iterations: Vec<u32>,
+}
+
+impl LabelResult {
+    fn plan(self, h: &RequestHeader) -> Plan {
+        let n = self.cost.len();
+        let mut layout = Layout::default();
+        layout.add(lsec::U, n * NA * 8);
+        layout.add(lsec::STATUS, n);
+        layout.add(lsec::FALLBACK, n);
+        layout.add(lsec::COST, n * 8);
+        layout.add(lsec::ITERATIONS, n * 4);
+        let mut p = Plan::with(Some(h), layout, Content::Label(self));
+        p.header.count = n as u32;
+        p
+    }
+
+    fn write(&self, out: &mut [u8], l: &Layout) {
+        out[l.range(lsec::U)].copy_from_slice(bytemuck::cast_slice(&self.u));
+        out[l.range(lsec::STATUS)].copy_from_slice(&self.status);
+        out[l.range(lsec::FALLBACK)].copy_from_slice(bytemuck::cast_slice(&self.fallback));
+        out[l.range(lsec::COST)].copy_from_slice(bytemuck::cast_slice(&self.cost));
+        out[l.range(lsec::ITERATIONS)].copy_from_slice(bytemuck::cast_slice(&self.iterations));
+    }
+}
+
+/// The JSON header of a label request.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LabelSpec {
+    /// The controller's settings, complete (e.g. `NmpcSettings::tuned()` serialized).
+    settings: NmpcSettings,
+    /// The model the controller assumes (default: the seed's table).
+    #[serde(default)]
+    params: Option<QuadParams>,
+    /// Task whose reference the items track (with `reference: "task"`).
+    #[serde(default)]
+    task: Option<String>,
+    /// `"task"`, `"states"` or `"positions"` (windows in the body).
+    #[serde(default = "default_reference")]
+    reference: String,
+}
+
+fn default_reference() -> String {
+    "task".into()
+}
+
+/// Perform a label request (see [`protocol::label`]) on the current rayon pool.
+pub fn label(h: &RequestHeader, body: &[u8], limits: &Limits) -> Result<LabelResult> {
+    let n = h.count as usize;
+    if n > limits.max_label_items {
+        return Err(Failure::new(
+            Status::Limit,
+            format!(
+                "{n} items are above the server's max_label_items {}",
+                limits.max_label_items
+            ),
+        ));
+    }
+    let json_len = h.arg as usize;
+    let spec_bytes = body.get(..json_len).ok_or_else(|| {
+        bad(format!(
+            "label JSON of {json_len} bytes does not fit the body"
+        ))
+    })?;
+    let spec: LabelSpec = serde_json::from_slice(spec_bytes).map_err(|e| {
+        Failure::new(
+            Status::InvalidParameter,
+            format!("invalid label request: {e}"),
+        )
+    })?;
+    let settings = spec.settings;
+    let params = spec.params.unwrap_or_default();
+    let rest = &body[protocol::aligned(json_len).min(body.len())..];
+    let horizon = settings.horizon;
+    let width = match spec.reference.as_str() {
+        "task" => 0,
+        "states" => NX,
+        "positions" => 3,
+        other => {
+            return Err(Failure::new(
+                Status::InvalidParameter,
+                format!("unknown reference kind `{other}`; expected task, states or positions"),
+            ))
+        }
+    };
+    let floats = n * NX + n + n * horizon * width;
+    if rest.len() != floats * 8 {
+        return Err(Failure::new(
+            Status::Shape,
+            format!(
+                "{n} items need {} bytes of states, times and references, got {}",
+                floats * 8,
+                rest.len()
+            ),
+        ));
+    }
+    let values: Vec<f64> = bytemuck::pod_collect_to_vec(rest);
+    let (states, tail) = values.split_at(n * NX);
+    let (times, windows) = tail.split_at(n);
+    if let Some(k) = states
+        .iter()
+        .chain(times)
+        .chain(windows)
+        .position(|v| !v.is_finite())
+    {
+        return Err(Failure::new(
+            Status::NonFinite,
+            format!("value {k} of the label request is not finite"),
+        ));
+    }
+    let reference;
+    let br = match width {
+        0 => {
+            let task = quadnmpc_env::Task::parse(spec.task.as_deref().unwrap_or("figure8"))?;
+            reference = task.reference();
+            BatchReference::Trajectory(&reference)
+        }
+        NX => BatchReference::States(windows),
+        _ => BatchReference::Positions(windows),
+    };
+    let mut u = vec![0.0; n * NA];
+    let items = solve_batch(&settings, &params, states, times, br, &mut u)?;
+    let code = |s: SolveStatus| SolveStatus::ALL.iter().position(|&x| x == s).unwrap_or(0) as u8;
+    Ok(LabelResult {
+        u,
+        status: items.iter().map(|i| code(i.status)).collect(),
+        fallback: items.iter().map(|i| i.fallback).collect(),
+        cost: items.iter().map(|i| i.cost).collect(),
+        iterations: items.iter().map(|i| i.sqp_iterations).collect(),
+    })
+}
