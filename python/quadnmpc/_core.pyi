@@ -96,6 +96,15 @@ __all__ = [
     "StateError",
     "IndexOutOfRangeError",
     "OutOfMemoryError",
+    "ServerError",
+    "ServerLimitError",
+    "ShmReply",
+    "ShmBatchEnv",
+    "ShmExpert",
+    "serve",
+    "cleanup",
+    "SHM_MAX_LIVE",
+    "SHM_PROTOCOL_VERSION",
 ]
 
 __version__: str
@@ -115,6 +124,11 @@ MAX_ENVS: int
 """Largest ``num_envs`` of a ``BatchEnv``."""
 MAX_EPISODE_STEPS_LIMIT: int
 """Largest episode length."""
+SHM_MAX_LIVE: int
+"""Responses one shared-memory client (a :class:`ShmBatchEnv`) may hold at once: the latest
+step, one in flight and those still referenced by views (8)."""
+SHM_PROTOCOL_VERSION: int
+"""Version of the shared-memory protocol between :func:`serve` and its clients."""
 
 class QuadnmpcError(Exception):
     """Base class of every error raised by quadnmpc."""
@@ -143,6 +157,14 @@ class IndexOutOfRangeError(QuadnmpcError, IndexError):
 
 class OutOfMemoryError(QuadnmpcError, MemoryError):
     """An allocation the machine cannot satisfy (e.g. a huge batch)."""
+
+class ServerError(QuadnmpcError, ConnectionError):
+    """The shared-memory server is not running, did not answer within the timeout, died, or
+    refused a malformed request."""
+
+class ServerLimitError(ServerError):
+    """A limit of the shared-memory server (clients, sessions, envs, payload size, live
+    responses) would be exceeded."""
 
 @final
 class QuadParams:
@@ -1010,3 +1032,346 @@ class BatchEnv:
             InvalidParameterError: bytes that are not a consistent snapshot of this version.
         """
     def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
+
+_ShmStep: TypeAlias = tuple[_F32Array, _FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]
+
+@final
+class ShmReply:
+    """A response of the server held in shared memory: the ``.base`` of the read-only views
+    that :class:`ShmBatchEnv` returns. It keeps its sample mapped and unchanged for as long as
+    it lives, and counts against the client's :data:`SHM_MAX_LIVE` responses. Not constructible
+    from Python."""
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the payload [bytes]."""
+
+@final
+class ShmBatchEnv:
+    """``num_envs`` environments stepped by a :func:`serve` process (``quadnmpc serve``), with
+    the methods of :class:`BatchEnv` (the core of ``quadnmpc.shm.ShmVectorEnv`` and
+    ``ShmVecEnv``). Same configuration, seeds and actions give the same observations, rewards,
+    flags and infos as :class:`BatchEnv`, bit for bit.
+
+    Arguments:
+        config: an ``EnvConfig`` as a mapping (as for :class:`BatchEnv`); validated here, then
+            sent to the server.
+        num_envs: number of environments, ``1 ..= MAX_ENVS`` (and within the server's
+            ``max_envs_per_session``).
+        server: name of the server to connect to (``"default"``: a plain ``quadnmpc serve``).
+        timeout: seconds to wait for each response, in ``(0, 86400]``.
+        copy: return private arrays instead of shared-memory views (see below).
+
+    Raises:
+        InvalidParameterError: an invalid or unknown setting, ``num_envs`` or ``timeout`` out of
+            range.
+        ServerError: no server of that name runs for this user, or it did not answer in time.
+        ServerLimitError: the server's limits of clients, sessions or envs would be exceeded.
+
+    **Zero copy.** The arrays that :meth:`reset`, :meth:`step`, :meth:`recv` and
+    :meth:`observations` return are read-only NumPy views of the response in shared memory
+    (``flags.writeable`` and ``flags.owndata`` false; ``.base`` is the :class:`ShmReply`). A view
+    keeps its response alive for as long as it exists, so reading the previous step's arrays
+    after the next step is safe; but a client holds at most :data:`SHM_MAX_LIVE` responses at
+    once, and beyond that a request raises :class:`ServerLimitError`. Copy what you store
+    (``np.array(obs)``), or pass ``copy=True``: then every array is a private copy. Every other
+    returned array is fresh.
+
+    **Round trips.** :meth:`reset`, :meth:`step` (:meth:`send` + :meth:`recv`), :meth:`params`,
+    :meth:`phase`, :meth:`disturbance_forces`, the setters, :meth:`expert_actions`,
+    :meth:`expert_inputs` and :meth:`close` ask the server; the other accessors read the latest
+    response, and :meth:`config`, :meth:`action_to_input`, :meth:`input_to_action` and
+    :attr:`hover_input` are answered locally. A request may raise :class:`ServerError` (timeout,
+    the server died) besides the errors of the matching :class:`BatchEnv` method.
+
+    Methods that reach the envs raise :class:`StateError` after :meth:`close`; requests raise
+    it between :meth:`send` and :meth:`recv`; every method raises it when another thread is
+    inside a call on the same object (an ``ShmBatchEnv`` is not shared between threads).
+    Dropping the object closes its session; the server also frees the sessions of a client
+    process that dies. Not picklable.
+    """
+
+    def __new__(
+        cls,
+        config: Mapping[str, Any] | None = None,
+        num_envs: int = 1,
+        *,
+        server: str = "default",
+        timeout: float = 5.0,
+        copy: bool = False,
+    ) -> ShmBatchEnv: ...
+    @property
+    def num_envs(self) -> int:
+        """Number of environments."""
+    @property
+    def obs_dim(self) -> int:
+        """Length of one observation row, ``12 + 3 * lookahead``."""
+    @property
+    def hover_input(self) -> float:
+        """Nominal hover input [rad^2/s^2] (action 0 in normalized mode)."""
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+    @property
+    def session(self) -> int:
+        """The id of this batch's session on the server."""
+    @property
+    def server(self) -> str:
+        """The server's name."""
+    @property
+    def timeout(self) -> float:
+        """Seconds to wait for each response; settable, in ``(0, 86400]``
+        (:class:`InvalidParameterError` otherwise)."""
+    @timeout.setter
+    def timeout(self, seconds: float) -> None: ...
+    @property
+    def copy(self) -> bool:
+        """True if returned arrays are private copies, False if they are read-only views of
+        shared memory."""
+    def config(self) -> dict[str, Any]:
+        """The configuration in force as a dict (defaults filled in)."""
+    def seed(self, seeds: Sequence[int]) -> None:
+        """Seed every env's generator (one ``u64`` per env); sent with the next :meth:`reset`.
+
+        Raises:
+            ShapeError: not one seed per env.
+        """
+    def seed_env(self, i: int, seed: int) -> None:
+        """Seed env ``i``'s generator; sent with its next :meth:`reset` (no round trip).
+
+        Raises:
+            IndexOutOfRangeError: ``i >= num_envs``.
+        """
+    def reset(self, mask: _ArrayLike | None = None) -> _F32Array:
+        """Reset the envs where ``mask`` (bools, ``(n,)``) is true (all if None), continuing
+        their generators (as :meth:`BatchEnv.reset`).
+
+        Returns:
+            all observations ``(n, obs_dim)`` float32: a read-only view unless ``copy=True``.
+        """
+    def step(self, actions: _ArrayLike) -> _ShmStep:
+        """Step every env: :meth:`send` then :meth:`recv`.
+
+        Arguments:
+            actions: ``(n, 4)`` float32 or float64, any memory layout, strides or byte order; a
+                nested list of numbers (checked here, before anything is sent).
+
+        Returns:
+            ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``:
+            read-only views unless ``copy=True``.
+
+        Raises:
+            ShapeError: wrong shape, a ragged list or a non-float dtype.
+            NonFiniteError: NaN or infinity. On any error no env changes.
+            StateError: before the first reset, or a step sent and not received.
+            ServerLimitError: :data:`SHM_MAX_LIVE` responses are still alive.
+            ServerError: no answer within :attr:`timeout`, or the server is gone.
+        """
+    def send(self, actions: _ArrayLike, expert: _ExpertName | None = None) -> None:
+        """Send a step with ``actions`` and return at once; :meth:`recv` waits for its result
+        (so the caller can work while the server steps).
+
+        Arguments:
+            actions: as for :meth:`step` (checked here, before anything is sent).
+            expert: ``"paper"``, ``"tuned"`` or ``"pid"``: the response also carries that
+                expert's actions for the new states, and :meth:`expert_actions` of the same
+                ``kind`` then answers without a round trip.
+
+        Raises:
+            ShapeError, NonFiniteError: a bad action (nothing is sent).
+            InvalidParameterError: unknown ``expert``.
+            StateError: before the first reset, or a step already sent and not received.
+            ServerLimitError: :data:`SHM_MAX_LIVE` responses are still alive.
+            ServerError: the server is gone.
+        """
+    def recv(self) -> _ShmStep:
+        """Wait for the step sent by :meth:`send`.
+
+        Returns:
+            what :meth:`step` returns.
+
+        Raises:
+            StateError: no step was sent.
+            ServerError: no answer within :attr:`timeout`, or the server is gone.
+            ControllerError: the expert requested by :meth:`send` failed.
+        """
+    def info(self, i: int, terminal: bool = False) -> dict[str, Any]:
+        """The info dict of env ``i`` (as :meth:`BatchEnv.info`), from the latest response.
+
+        Raises:
+            IndexOutOfRangeError: ``i >= num_envs``.
+            StateError: ``terminal=True`` outside the same-step mode.
+        """
+    def infos(self, terminal: bool = False, mask: _ArrayLike | None = None) -> dict[str, Any]:
+        """The infos of every env as batched arrays with Gymnasium's ``_key`` masks (as
+        :meth:`BatchEnv.infos`)."""
+    def info_list(self, terminal: bool = False) -> list[dict[str, Any]]:
+        """The infos of every env as a list of per-env dicts (as :meth:`info`)."""
+    def observations(self) -> _F32Array:
+        """Observations ``(n, obs_dim)``: a read-only view unless ``copy=True``."""
+    def final_observations(self) -> _F32Array:
+        """Terminal observations ``(n, obs_dim)`` of the last same-step autoreset (stale rows
+        for envs that did not end).
+
+        Raises:
+            StateError: outside the same-step mode.
+        """
+    def final_states(self) -> _FloatArray:
+        """Terminal states ``(n, 12)`` of the last same-step autoreset."""
+    def states(self) -> _FloatArray:
+        """States ``(n, 12)``."""
+    def rewards(self) -> _FloatArray:
+        """Rewards ``(n,)`` of the last step."""
+    def reward_terms(self) -> _FloatArray:
+        """Signed, scaled reward terms ``(n, 4)``: position, attitude, input, termination."""
+    def terminated(self) -> npt.NDArray[np.bool_]:
+        """Terminated flags ``(n,)`` of the last step."""
+    def truncated(self) -> npt.NDArray[np.bool_]:
+        """Truncated flags ``(n,)`` of the last step."""
+    def times(self) -> _FloatArray:
+        """Episode times ``(n,)`` [s]."""
+    def step_counts(self) -> npt.NDArray[np.uint32]:
+        """Steps in the current episode ``(n,)``."""
+    def costs(self) -> _FloatArray:
+        """Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step."""
+    def inputs(self) -> _FloatArray:
+        """Applied rotor inputs ``(n, 4)`` [rad^2/s^2] of the last step."""
+    def reference_states(self) -> _FloatArray:
+        """12-state references ``(n, 12)`` at each env's current time."""
+    def done_reasons(self) -> list[_DoneReason]:
+        """Why each env's episode ended in its last step (``"none"`` while it goes on)."""
+    def params(self, i: int) -> dict[str, float]:
+        """Parameters of env ``i``'s episode (after domain randomisation) as a dict."""
+    def phase(self, i: int) -> float:
+        """Trajectory phase of env ``i`` [s]."""
+    def disturbance_forces(self) -> _FloatArray:
+        """External forces ``(n, 3)`` [N] acting during each env's next step."""
+    def set_state(self, i: int, state: _ArrayLike) -> None:
+        """Overwrite env ``i``'s state (12 finite floats) and recompute its observation.
+
+        Raises:
+            ShapeError, NonFiniteError: a bad state.
+            InvalidParameterError: a state whose observation does not fit in float32.
+        """
+    def set_autoreset(self, mode: _AutoresetName) -> None:
+        """Change the autoreset mode (pending next-step resets are dropped)."""
+    def set_max_episode_steps(self, steps: int | None) -> None:
+        """Change the episode length (``None``: no limit); applies to the running episodes."""
+    def action_to_input(self, action: _ArrayLike) -> list[float]:
+        """Rotor inputs [rad^2/s^2] of one action (as :meth:`BatchEnv.action_to_input`)."""
+    def input_to_action(self, u: _ArrayLike) -> list[float]:
+        """The action that maps onto rotor inputs ``u`` (as :meth:`BatchEnv.input_to_action`)."""
+    def expert_actions(self, kind: _ExpertName = "paper") -> _F32Array:
+        """Actions ``(n, 4)`` of the expert ``kind`` for every env's current state, solved on
+        the server; taken from the latest response without a round trip if its step was sent
+        with ``expert=kind`` (see :meth:`send`).
+
+        Raises:
+            InvalidParameterError: unknown ``kind``.
+            StateError: before the first reset.
+        """
+    def expert_inputs(self, kind: _ExpertName = "paper") -> _FloatArray:
+        """Rotor inputs ``(n, 4)`` of the expert ``kind`` for every env's current state. Unlike
+        :meth:`BatchEnv.expert_inputs` this asks the server to solve again (a round trip).
+
+        Raises:
+            InvalidParameterError: unknown ``kind``.
+            StateError: before the first reset.
+        """
+    def close(self) -> None:
+        """Close the session on the server (idempotent; a server that is gone is not an
+        error)."""
+
+@final
+class ShmExpert:
+    """NMPC labels solved on the cores of a :func:`serve` process (the core of
+    ``quadnmpc.shm.ExpertClient``).
+
+    Arguments:
+        server: name of the server to connect to (``"default"``: a plain ``quadnmpc serve``).
+        timeout: seconds to wait for each response, in ``(0, 86400]``.
+
+    Raises:
+        InvalidParameterError: ``timeout`` out of range.
+        ServerError: no server of that name runs for this user, or it did not answer in time.
+        ServerLimitError: the server's limit of clients would be exceeded.
+
+    Methods raise :class:`StateError` when another thread is inside a call on the same object.
+    """
+
+    def __new__(cls, *, server: str = "default", timeout: float = 30.0) -> ShmExpert: ...
+    def server_info(self) -> dict[str, Any]:
+        """What the server said of itself when this client connected: ``protocol``,
+        ``version``, ``name``, ``limits``, ``node``, ``pid``, ``max_active_requests``."""
+    def label(
+        self,
+        states: _ArrayLike,
+        times: _ArrayLike,
+        nmpc: Nmpc,
+        reference: _TaskName | str | _ArrayLike | None = None,
+    ) -> tuple[
+        _FloatArray,
+        list[_NmpcStatus],
+        npt.NDArray[np.bool_],
+        _FloatArray,
+        npt.NDArray[np.int64],
+    ]:
+        """Solve ``n`` independent OCPs on the server with the settings and model of ``nmpc``,
+        each from a cold start: bit for bit what ``nmpc.solve_batch(states, times, reference)``
+        returns (``nmpc``'s own state is neither used nor changed).
+
+        Arguments:
+            states: ``(n, 12)``.
+            times: ``(n,)`` [s].
+            reference: a task name (``None``: ``"figure8"``, not ``nmpc``'s default reference),
+                or windows ``(n, N, 3)`` of positions / ``(n, N, 12)`` of states.
+
+        Returns:
+            ``(u (n, 4), status (list of n), fallback (n,) bool, cost (n,) float64,
+            iterations (n,) int64)``, as the fields of :class:`NmpcBatchResult`.
+
+        Raises:
+            ShapeError: wrong shapes.
+            NonFiniteError: NaN or infinity in an array.
+            InvalidParameterError: unknown task name (the server's answer; ``solve_batch``
+                raises :class:`InvalidReferenceError`).
+            ServerLimitError: more items (``max_label_items``) or bytes than the server takes.
+            ServerError: no answer within the timeout, or the server is gone.
+        """
+
+def serve(
+    name: str = "default",
+    threads: int = 0,
+    *,
+    max_clients: int | None = None,
+    max_envs_per_session: int | None = None,
+    max_total_envs: int | None = None,
+    max_payload_bytes: int | None = None,
+    ready: Callable[[], object] | None = None,
+) -> None:
+    """Run a shared-memory server of envs and NMPC labels (what ``quadnmpc serve`` runs) until
+    the process gets SIGINT or SIGTERM, with the GIL released; then return after a clean
+    shutdown that removes its shared memory.
+
+    Arguments:
+        name: server name, 1-64 of letters, digits, ``-``, ``_``, ``.`` (unique per user).
+        threads: label threads (0: every core).
+        max_clients: client processes at once (default 32), >= 1.
+        max_envs_per_session: envs of one :class:`ShmBatchEnv` (default 65536).
+        max_total_envs: envs of all sessions together (default 262144).
+        max_payload_bytes: largest request or response payload (default 256 MiB).
+        ready: called (with the GIL, its result and exceptions ignored) once the server serves.
+
+    Raises:
+        InvalidParameterError: a bad name or setting.
+        ServerError: a server of that name is already running for this user, or iceoryx2
+            failed.
+    """
+
+def cleanup() -> tuple[int, int]:
+    """Remove the shared memory and service files that killed iceoryx2 processes (servers and
+    clients) of this user left behind (``quadnmpc serve --cleanup``).
+
+    Returns:
+        ``(cleaned, failed)`` node counts.
+    """

@@ -323,7 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--name", default="default", help="server name (default: 'default')")
     s.add_argument("--threads", type=int, default=0, help="label threads (0: every core)")
     s.add_argument("--max-clients", type=int, default=None, help="client processes at once (32)")
-    s.add_argument("--max-envs-per-session", type=int, default=None, help="envs per session (65536)")
+    s.add_argument(
+        "--max-envs-per-session", type=int, default=None, help="envs per session (65536)"
+    )
     s.add_argument("--max-total-envs", type=int, default=None, help="envs of all sessions (262144)")
     s.add_argument("--max-payload-bytes", type=int, default=None, help="largest payload (256 MiB)")
     s.add_argument(

@@ -32,7 +32,9 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -45,6 +47,7 @@ from quadnmpc._core import (
     ServerError,
     ShmBatchEnv,
     ShmExpert,
+    ShmStream,
     cleanup,
 )
 from quadnmpc.envs._common import make_core
@@ -56,7 +59,7 @@ __all__ = [
     "LabelResult",
     "Server",
     "ServerError",
-    "ShmVecEnv",
+    "RolloutStream",
     "ShmVectorEnv",
     "cleanup",
     "server_name",
@@ -80,9 +83,9 @@ def server_name(server: Server | str | None) -> str:
 class Server:
     """A ``quadnmpc serve`` child process, as a context manager.
 
-    ``with Server() as srv:`` starts the server, waits until it answers a ping and stops it (SIGTERM,
-    a clean shutdown that removes its shared memory) on exit. Pass ``srv`` (or its ``name``) as
-    ``server=`` to the clients.
+    ``with Server() as srv:`` starts the server, waits until it answers a ping and stops it
+    (SIGTERM, a clean shutdown that removes its shared memory) on exit. Pass ``srv`` (or its
+    ``name``) as ``server=`` to the clients.
 
     Args:
         name: server name; ``None``: a name unique to this process (``py-<pid>-<k>``).
@@ -132,17 +135,18 @@ class Server:
         """Start the child and wait until it answers (``ServerError`` if it does not)."""
         if self.process is not None and self.process.poll() is None:
             return self
+        # The child's stderr goes to a file (a pipe nobody reads could fill and block it).
+        self._stderr = tempfile.TemporaryFile()
         self.process = subprocess.Popen(
             self.command(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=self._stderr,
         )  # fmt: skip
         deadline = time.monotonic() + self.startup_timeout
         while True:
             if self.process.poll() is not None:
-                err = self.process.stderr.read().decode(errors="replace") if self.process.stderr else ""
                 raise ServerError(
                     f"quadnmpc serve --name {self.name} exited with {self.process.returncode}: "
-                    f"{err.strip()}"
+                    f"{self.stderr().strip()}"
                 )
             try:
                 ShmExpert(server=self.name, timeout=1.0)
@@ -155,6 +159,15 @@ class Server:
                         f"{self.startup_timeout} s"
                     ) from None
                 time.sleep(0.02)
+
+    def stderr(self) -> str:
+        """What the child wrote to stderr so far."""
+        f = getattr(self, "_stderr", None)
+        if f is None or f.closed:
+            return ""
+        f.flush()
+        f.seek(0)
+        return f.read().decode(errors="replace")
 
     @property
     def pid(self) -> int | None:
@@ -174,8 +187,6 @@ class Server:
                 p.kill()
                 p.wait()
                 cleanup()
-        if p.stderr is not None:
-            p.stderr.close()
         return p.returncode
 
     def __enter__(self) -> Server:
@@ -265,6 +276,13 @@ def _vec_env_class() -> type:
         ) -> None:
             self._factory = _shm_factory(server, timeout, copy)
             super().__init__(num_envs, **kwargs)
+            if not copy:
+                # SB3 turns observations into tensors with `torch.as_tensor`, which warns that a
+                # read-only array (our shared-memory views) makes a read-only tensor; SB3 never
+                # writes to it.
+                warnings.filterwarnings(
+                    "ignore", message="The given NumPy array is not writable", category=UserWarning
+                )
 
         def _new_core(self, num_envs: Any, **kwargs: Any) -> ShmBatchEnv:
             return make_core(num_envs, factory=self._factory, **kwargs)
@@ -363,3 +381,104 @@ class ExpertClient:
     def server_info(self) -> dict[str, Any]:
         """The server's version, limits and pid."""
         return self._core.server_info()
+
+
+class RolloutStream:
+    """Expert rollouts flown on the server, as an iterator of chunks.
+
+    The server flies ``num_envs`` envs (built from the env arguments ``env_kwargs``, autoreset
+    same-step) closed loop with ``expert`` (``"paper"``, ``"tuned"`` or ``"pid"``), adding Gaussian
+    noise of std ``noise`` (action units, clipped to the action space; DART-style) to the
+    expert's action, and publishes ``chunk_steps`` steps of every env at a time. Each chunk is a
+    dict of ``[T, n, ...]`` arrays: ``obs`` (before the action), ``next_obs`` (after it; the
+    terminal observation where an episode ended), ``action`` (applied), ``expert_action``,
+    ``reward``, ``terminated``, ``truncated``, ``state`` and ``time`` (true state and episode
+    time before the action), ``episode`` (per-env episode index), and ``chunk`` (its index from
+    0: a gap means a chunk this reader missed). Env ``i`` is seeded with ``seed + i``.
+
+    Arrays are read-only views of shared memory (``copy=True``: private copies); a reader may
+    hold at most 4 chunks at once. The stream stops after ``max_chunks`` chunks (iteration ends)
+    or when closed. Other processes can read the same stream with :meth:`attach`.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        server: Server | str | None = None,
+        expert: str = "paper",
+        chunk_steps: int = 64,
+        noise: float = 0.0,
+        seed: int = 0,
+        max_chunks: int | None = None,
+        timeout: float = 30.0,
+        copy: bool = False,
+        **env_kwargs: Any,
+    ) -> None:
+        from quadnmpc.envs._common import check_expert
+        from quadnmpc.envs._config import build_config, count
+
+        n = count("num_envs", num_envs, minimum=1)
+        self._core = ShmStream(
+            build_config(**env_kwargs), n, expert=check_expert(expert),
+            chunk_steps=count("chunk_steps", chunk_steps, minimum=1), noise=float(noise),
+            seed=int(seed), max_chunks=max_chunks, server=server_name(server),
+            timeout=timeout, copy=copy,
+        )  # fmt: skip
+        self.num_envs = n
+        self.server = server_name(server)
+
+    @classmethod
+    def attach(
+        cls,
+        stream: int,
+        *,
+        server: Server | str | None = None,
+        timeout: float = 30.0,
+        copy: bool = False,
+    ) -> RolloutStream:
+        """Read the stream ``stream`` (its ``stream`` id) opened by another client."""
+        self = cls.__new__(cls)
+        self._core = ShmStream.attach(stream, server=server_name(server), timeout=timeout,
+                                      copy=copy)  # fmt: skip
+        self.num_envs = None
+        self.server = server_name(server)
+        return self
+
+    @property
+    def stream(self) -> int:
+        """The stream's id on the server."""
+        return self._core.stream
+
+    def __iter__(self) -> RolloutStream:
+        return self
+
+    def __next__(self) -> dict[str, Any]:
+        chunk = self._core.next()
+        if chunk is None:
+            raise StopIteration
+        return chunk
+
+    def to_arrays(self, chunks: int | None = None) -> dict[str, np.ndarray]:
+        """Read ``chunks`` chunks (all that remain if ``None`` and the stream has
+        ``max_chunks``) and concatenate them along time: ``[chunks * T, n, ...]`` copies."""
+        if chunks is None and self._core.finished:
+            raise InvalidParameterError("the stream has no chunks left")
+        parts: list[dict[str, Any]] = []
+        for chunk in self:
+            parts.append({k: np.array(v) for k, v in chunk.items() if k != "chunk"})
+            if chunks is not None and len(parts) >= chunks:
+                break
+        if not parts:
+            return {}
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def close(self) -> None:
+        """Stop the stream (if this client opened it); idempotent."""
+        self._core.close()
+
+    def __enter__(self) -> RolloutStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

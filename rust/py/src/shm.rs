@@ -22,8 +22,10 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 use quadnmpc_env::{BatchEnv as RustBatchEnv, EnvConfig, StepView, NA};
 use quadnmpc_plant::NX;
+use quadnmpc_server::client::{Chunk, Subscription};
 use quadnmpc_server::client::{Sent, Target};
 use quadnmpc_server::protocol::{self, flags, label as lsec, Op, RequestHeader, Section};
+use quadnmpc_server::rollout::chunk;
 use quadnmpc_server::server::{ServerConfig, MAX_ACTIVE_REQUESTS};
 use quadnmpc_server::{Client, ClientError, Limits, Reply};
 
@@ -52,12 +54,20 @@ fn timeout_of(seconds: f64) -> PyResult<Duration> {
 #[pyclass(name = "ShmReply", module = "quadnmpc._core", frozen)]
 pub struct PyReply {
     /// Holds the sample (in a `Mutex` only to make the class `Sync`; never locked).
-    _reply: Mutex<Reply>,
+    _held: Mutex<Held>,
     /// Start and length of the payload: the sample stays mapped and unchanged while `reply`
     /// lives, so the address is stable.
     ptr: usize,
     len: usize,
     header: protocol::ResponseHeader,
+}
+
+/// What a [`PyReply`] keeps alive: a response or a rollout chunk (never read: holding it keeps
+/// the sample borrowed, dropping it returns the sample).
+#[allow(dead_code)]
+enum Held {
+    Reply(Reply),
+    Chunk(Chunk),
 }
 
 impl PyReply {
@@ -66,7 +76,19 @@ impl PyReply {
         let (ptr, len) = (p.as_ptr() as usize, p.len());
         let header = *reply.header();
         Self {
-            _reply: Mutex::new(reply),
+            _held: Mutex::new(Held::Reply(reply)),
+            ptr,
+            len,
+            header,
+        }
+    }
+
+    fn chunk(chunk: Chunk) -> Self {
+        let p = chunk.payload();
+        let (ptr, len) = (p.as_ptr() as usize, p.len());
+        let header = *chunk.header();
+        Self {
+            _held: Mutex::new(Held::Chunk(chunk)),
             ptr,
             len,
             header,
@@ -75,7 +97,7 @@ impl PyReply {
 
     /// The payload.
     fn payload(&self) -> &[u8] {
-        // SAFETY: `ptr..ptr+len` is the payload of the sample owned by `self._reply`, which is
+        // SAFETY: `ptr..ptr+len` is the payload of the sample owned by `self._held`, which is
         // neither moved nor written while it is alive (responses are read-only for clients), and
         // `self` outlives the returned borrow.
         unsafe { std::slice::from_raw_parts(self.ptr as *const u8, self.len) }
@@ -761,7 +783,7 @@ impl PyShmBatchEnv {
         Ok(fresh_rows(py, e, NA)?.into_any())
     }
 
-    /// The expert's rotor inputs `[n, 4]` for the current states.
+    /// Rotor inputs `[n, 4]` of the last `expert_actions(kind)` call (no new solve).
     #[pyo3(signature = (kind = "paper"))]
     fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let code = expert_code(kind)?;
@@ -769,6 +791,7 @@ impl PyShmBatchEnv {
         g.check_open()?;
         let mut req = g.header(Op::Expert);
         req.arg = code;
+        req.flags = flags::LAST;
         let reply = g.request(py, req, &[])?;
         let u = protocol::section::<f64>(reply.payload(), reply.header(), Section::BODY, g.n * NA)
             .map_err(protocol_err)?;
@@ -928,6 +951,263 @@ impl PyShmExpert {
     }
 }
 
+struct StreamInner {
+    client: Client,
+    sub: Option<Subscription>,
+    owner: bool,
+    n: usize,
+    d: usize,
+    steps: usize,
+    copy: bool,
+}
+
+/// A rollout stream of the server (see `_core.pyi`).
+#[pyclass(name = "ShmStream", module = "quadnmpc._core", frozen)]
+pub struct PyShmStream {
+    inner: Mutex<StreamInner>,
+}
+
+impl PyShmStream {
+    fn lock(&self) -> PyResult<MutexGuard<'_, StreamInner>> {
+        match self.inner.try_lock() {
+            Ok(g) => Ok(g),
+            Err(TryLockError::WouldBlock) => Err(busy_err("ShmStream")),
+            Err(TryLockError::Poisoned(p)) => Ok(p.into_inner()),
+        }
+    }
+}
+
+#[pymethods]
+impl PyShmStream {
+    #[new]
+    #[pyo3(signature = (config = None, num_envs = 1, *, expert = "paper", chunk_steps = 64, noise = 0.0, seed = 0, max_chunks = None, server = "default", timeout = 30.0, copy = false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        config: Option<&Bound<'_, PyAny>>,
+        num_envs: usize,
+        expert: &str,
+        chunk_steps: usize,
+        noise: f64,
+        seed: u64,
+        max_chunks: Option<u64>,
+        server: &str,
+        timeout: f64,
+        copy: bool,
+    ) -> PyResult<Self> {
+        let cfg: EnvConfig = config_from(config)?;
+        RustBatchEnv::new(cfg.clone(), 1).py()?;
+        let code = expert_code(expert)?;
+        let timeout = timeout_of(timeout)?;
+        if num_envs == 0 || num_envs > u32::MAX as usize {
+            return Err(
+                Kind::InvalidParameter.err(format!("num_envs must be >= 1, got {num_envs}"))
+            );
+        }
+        let spec = serde_json::json!({
+            "config": cfg,
+            "chunk_steps": chunk_steps,
+            "noise": noise,
+            "seed": seed,
+            "max_chunks": max_chunks,
+        })
+        .to_string();
+        let name = server.to_string();
+        let inner = py
+            .detach(|| -> Result<StreamInner, ClientError> {
+                let client = Client::connect(&name, timeout)?;
+                let mut h = RequestHeader::new(Op::StreamOpen);
+                h.count = num_envs as u32;
+                h.arg = code;
+                let reply = client.request(Target::Step, h, &[spec.as_bytes()])?;
+                let info: serde_json::Value = serde_json::from_slice(reply.body())
+                    .map_err(|e| ClientError::Protocol(e.to_string()))?;
+                drop(reply);
+                let id = info["stream"].as_u64().unwrap_or(0);
+                let sub = client.subscribe(id)?;
+                let mut start = RequestHeader::new(Op::StreamStart);
+                start.arg = id;
+                client.request(Target::Step, start, &[])?;
+                Ok(StreamInner {
+                    n: info["num_envs"].as_u64().unwrap_or(0) as usize,
+                    d: info["obs_dim"].as_u64().unwrap_or(0) as usize,
+                    steps: info["chunk_steps"].as_u64().unwrap_or(0) as usize,
+                    client,
+                    sub: Some(sub),
+                    owner: true,
+                    copy,
+                })
+            })
+            .map_err(client_err)?;
+        Ok(Self {
+            inner: Mutex::new(inner),
+        })
+    }
+
+    /// Subscribe to stream `stream` that another client opened (its chunks from now on).
+    #[staticmethod]
+    #[pyo3(signature = (stream, *, server = "default", timeout = 30.0, copy = false))]
+    fn attach(
+        py: Python<'_>,
+        stream: u64,
+        server: &str,
+        timeout: f64,
+        copy: bool,
+    ) -> PyResult<Self> {
+        let timeout = timeout_of(timeout)?;
+        let name = server.to_string();
+        let (client, sub) = py
+            .detach(|| -> Result<(Client, Subscription), ClientError> {
+                let client = Client::connect(&name, timeout)?;
+                let sub = client.subscribe(stream)?;
+                Ok((client, sub))
+            })
+            .map_err(client_err)?;
+        Ok(Self {
+            inner: Mutex::new(StreamInner {
+                client,
+                sub: Some(sub),
+                owner: false,
+                n: 0,
+                d: 0,
+                steps: 0,
+                copy,
+            }),
+        })
+    }
+
+    /// The stream id.
+    #[getter]
+    fn stream(&self) -> PyResult<u64> {
+        let g = self.lock()?;
+        g.sub
+            .as_ref()
+            .map(Subscription::id)
+            .ok_or_else(|| Kind::State.err("the stream is closed"))
+    }
+
+    /// True once the last chunk was read (or the stream was closed).
+    #[getter]
+    fn finished(&self) -> PyResult<bool> {
+        let g = self.lock()?;
+        Ok(g.sub.as_ref().is_none_or(Subscription::finished))
+    }
+
+    /// The next chunk as a dict of `[T, n, …]` arrays, or `None` after the last one.
+    fn next<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let mut g = self.lock()?;
+        let inner = &mut *g;
+        let Some(sub) = inner.sub.as_mut() else {
+            return Err(Kind::State.err("the stream is closed"));
+        };
+        let client = &inner.client;
+        let Some(c) = py.detach(|| client.next_chunk(sub)).map_err(client_err)? else {
+            return Ok(None);
+        };
+        let r = Bound::new(py, PyReply::chunk(c))?;
+        let h = r.get().header;
+        let (n, d, t) = (h.count as usize, h.obs_dim as usize, h.steps as usize);
+        if inner.owner && (n != inner.n || d != inner.d || t != inner.steps) {
+            return Err(Kind::Server.err("a chunk of another shape than the stream's"));
+        }
+        let p = r.get().payload();
+        let rows = n * t;
+        let bad = protocol_err;
+        let out = PyDict::new(py);
+        let copy = inner.copy;
+        let put = |key: &str, a: Bound<'py, PyAny>| out.set_item(key, a);
+        let shaped = |a: Bound<'py, PyAny>, shape: Vec<usize>| a.call_method1("reshape", (shape,));
+        let f32s = |k: usize, w: usize| protocol::section::<f32>(p, &h, k, rows * w).map_err(bad);
+        let f64s = |k: usize, w: usize| protocol::section::<f64>(p, &h, k, rows * w).map_err(bad);
+        let bools = |k: usize| protocol::checked_section::<bool>(p, &h, k, rows).map_err(bad);
+        put(
+            "obs",
+            shaped(
+                array(py, &r, f32s(chunk::OBS, d)?, Some(d), copy)?,
+                vec![t, n, d],
+            )?,
+        )?;
+        put(
+            "next_obs",
+            shaped(
+                array(py, &r, f32s(chunk::NEXT_OBS, d)?, Some(d), copy)?,
+                vec![t, n, d],
+            )?,
+        )?;
+        put(
+            "action",
+            shaped(
+                array(py, &r, f32s(chunk::ACTION, NA)?, Some(NA), copy)?,
+                vec![t, n, NA],
+            )?,
+        )?;
+        put(
+            "expert_action",
+            shaped(
+                array(py, &r, f32s(chunk::EXPERT, NA)?, Some(NA), copy)?,
+                vec![t, n, NA],
+            )?,
+        )?;
+        put(
+            "reward",
+            shaped(
+                array(py, &r, f64s(chunk::REWARD, 1)?, None, copy)?,
+                vec![t, n],
+            )?,
+        )?;
+        put(
+            "terminated",
+            shaped(
+                array(py, &r, bools(chunk::TERMINATED)?, None, copy)?,
+                vec![t, n],
+            )?,
+        )?;
+        put(
+            "truncated",
+            shaped(
+                array(py, &r, bools(chunk::TRUNCATED)?, None, copy)?,
+                vec![t, n],
+            )?,
+        )?;
+        put(
+            "state",
+            shaped(
+                array(py, &r, f64s(chunk::STATE, NX)?, Some(NX), copy)?,
+                vec![t, n, NX],
+            )?,
+        )?;
+        put(
+            "time",
+            shaped(
+                array(py, &r, f64s(chunk::TIME, 1)?, None, copy)?,
+                vec![t, n],
+            )?,
+        )?;
+        let ep = protocol::section::<u32>(p, &h, chunk::EPISODE, rows).map_err(bad)?;
+        put(
+            "episode",
+            shaped(array(py, &r, ep, None, copy)?, vec![t, n])?,
+        )?;
+        out.set_item("chunk", h.seq)?;
+        Ok(Some(out))
+    }
+
+    /// Stop the stream (if this client opened it) and unsubscribe; idempotent.
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        let mut g = self.lock()?;
+        let Some(sub) = g.sub.take() else {
+            return Ok(());
+        };
+        if g.owner {
+            let mut h = RequestHeader::new(Op::StreamClose);
+            h.arg = sub.id();
+            let client = &g.client;
+            let _ = py.detach(|| client.request(Target::Step, h, &[]));
+        }
+        Ok(())
+    }
+}
+
 /// Values of a float array (any layout, float32/float64, lists) and its shape.
 fn f64_rows(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<(Vec<f64>, Vec<usize>)> {
     let a = crate::convert::ArrayIn::new(obj, name)?;
@@ -981,6 +1261,32 @@ pub fn serve(
     })
 }
 
+/// Send raw bytes to a server (tests of malformed requests): returns `(status, body)` of the
+/// response, `status` 0 for success.
+#[pyfunction]
+#[pyo3(signature = (server, payload, label = false, timeout = 5.0))]
+pub fn _shm_request(
+    py: Python<'_>,
+    server: &str,
+    payload: &[u8],
+    label: bool,
+    timeout: f64,
+) -> PyResult<(u16, Vec<u8>)> {
+    let timeout = timeout_of(timeout)?;
+    let target = if label { Target::Label } else { Target::Step };
+    let name = server.to_string();
+    let result = py.detach(|| -> Result<Reply, ClientError> {
+        let c = Client::connect(&name, timeout)?;
+        let sent = c.send_raw(target, payload)?;
+        c.wait(sent)
+    });
+    match result {
+        Ok(r) => Ok((0, r.body().to_vec())),
+        Err(ClientError::Refused { status, message }) => Ok((status as u16, message.into_bytes())),
+        Err(e) => Err(client_err(e)),
+    }
+}
+
 /// Remove what killed iceoryx2 processes of this user left behind; returns
 /// `(cleaned, failed)` node counts.
 #[pyfunction]
@@ -993,8 +1299,10 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyReply>()?;
     m.add_class::<PyShmBatchEnv>()?;
     m.add_class::<PyShmExpert>()?;
+    m.add_class::<PyShmStream>()?;
     m.add_function(wrap_pyfunction!(serve, m)?)?;
     m.add_function(wrap_pyfunction!(cleanup, m)?)?;
+    m.add_function(wrap_pyfunction!(_shm_request, m)?)?;
     m.add("SHM_MAX_LIVE", MAX_LIVE)?;
     m.add("SHM_PROTOCOL_VERSION", protocol::PROTOCOL_VERSION)?;
     Ok(())

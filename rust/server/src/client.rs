@@ -115,6 +115,46 @@ pub struct Sent {
     op: u16,
 }
 
+/// A subscription to a rollout stream (see [`crate::rollout`]).
+pub struct Subscription {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, [u8], ()>,
+    listener: Listener<Svc>,
+    _service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>,
+    _event: EventFactory<Svc>,
+    id: u64,
+    finished: bool,
+}
+
+impl Subscription {
+    /// The stream id.
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
+    /// True once the stream's last chunk was read.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+}
+
+/// A chunk of a rollout stream: the shared-memory sample and its checked header.
+pub struct Chunk {
+    sample: iceoryx2::sample::Sample<Svc, [u8], ()>,
+    header: ResponseHeader,
+}
+
+impl Chunk {
+    /// The whole payload, in place in shared memory.
+    pub fn payload(&self) -> &[u8] {
+        self.sample.payload()
+    }
+
+    /// The checked header (`seq`: chunk index, `steps`: steps per chunk).
+    pub fn header(&self) -> &ResponseHeader {
+        &self.header
+    }
+}
+
 /// A received response: the shared-memory sample and its checked header.
 pub struct Reply {
     response: Response<Svc, [u8], ()>,
@@ -295,6 +335,24 @@ impl Client {
         })
     }
 
+    /// Send `payload` exactly as given (no header is filled in: for tests of malformed
+    /// requests). The response is matched by order, not by sequence number.
+    pub fn send_raw(&self, target: Target, payload: &[u8]) -> Result<Sent> {
+        let port = match target {
+            Target::Step => &self.step,
+            Target::Label => &self.label,
+        };
+        let mut req = port.client.loan_slice(payload.len()).map_err(ipc("loan"))?;
+        req.payload_mut().copy_from_slice(payload);
+        let pending = req.send().map_err(ipc("send"))?;
+        port.ready.notify().map_err(ipc("notify"))?;
+        Ok(Sent {
+            pending,
+            seq: u64::MAX,
+            op: 0,
+        })
+    }
+
     /// True while the server's node is alive.
     fn server_alive(&self) -> bool {
         let mut alive = false;
@@ -344,7 +402,7 @@ impl Client {
     fn check(&self, sent: Sent, response: Response<Svc, [u8], ()>) -> Result<Reply> {
         let header = protocol::response_header(response.payload())
             .map_err(|e| ClientError::Protocol(e.to_string()))?;
-        if header.seq != sent.seq || header.op != sent.op {
+        if sent.seq != u64::MAX && (header.seq != sent.seq || header.op != sent.op) {
             return Err(ClientError::Protocol(format!(
                 "response to request {}/{} for request {}/{}",
                 header.op, header.seq, sent.op, sent.seq
@@ -361,6 +419,102 @@ impl Client {
                 status,
                 message: String::from_utf8_lossy(reply.body()).into_owned(),
             }),
+        }
+    }
+
+    /// Subscribe to rollout stream `id` of this server.
+    pub fn subscribe(&self, id: u64) -> Result<Subscription> {
+        let (service, event) = crate::rollout::stream_names(&self.name, id);
+        let missing = |e: &dyn core::fmt::Debug| ClientError::Refused {
+            status: Status::UnknownSession,
+            message: format!("no rollout stream {id} on server `{}` ({e:?})", self.name),
+        };
+        let svc = self
+            .node
+            .service_builder(&ServiceName::new(&service).map_err(ipc("service name"))?)
+            .publish_subscribe::<[u8]>()
+            .payload_alignment(Alignment::new(protocol::ALIGN).expect("power of two"))
+            .open()
+            .map_err(|e| missing(&e))?;
+        let subscriber = svc
+            .subscriber_builder()
+            .buffer_size(crate::rollout::SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| match format!("{e:?}") {
+                s if s.contains("ExceedsMaxSupported") => ClientError::Refused {
+                    status: Status::Limit,
+                    message: format!("stream {id} has its maximum of subscribers ({s})"),
+                },
+                s => ClientError::Ipc(format!("subscriber: {s}")),
+            })?;
+        let ev = self
+            .node
+            .service_builder(&ServiceName::new(&event).map_err(ipc("service name"))?)
+            .event()
+            .open()
+            .map_err(|e| missing(&e))?;
+        let listener = ev
+            .listener_builder()
+            .create()
+            .map_err(|e| match format!("{e:?}") {
+                s if s.contains("ExceedsMaxSupported") => ClientError::Refused {
+                    status: Status::Limit,
+                    message: format!("stream {id} has its maximum of subscribers ({s})"),
+                },
+                s => ClientError::Ipc(format!("stream listener: {s}")),
+            })?;
+        Ok(Subscription {
+            subscriber,
+            listener,
+            _service: svc,
+            _event: ev,
+            id,
+            finished: false,
+        })
+    }
+
+    /// The next chunk of `sub` (waiting at most the timeout); `None` once the stream's last
+    /// chunk was read.
+    pub fn next_chunk(&self, sub: &mut Subscription) -> Result<Option<Chunk>> {
+        if sub.finished {
+            return Ok(None);
+        }
+        let start = Instant::now();
+        let mut next_check = LIVENESS;
+        loop {
+            let got = sub.subscriber.receive().map_err(|e| match e {
+                iceoryx2::port::ReceiveError::ExceedsMaxBorrows => {
+                    ClientError::TooManyLive(crate::rollout::SUBSCRIBER_BUFFER)
+                }
+                e => ClientError::Ipc(format!("receive: {e:?}")),
+            })?;
+            if let Some(sample) = got {
+                let header = protocol::response_header(sample.payload())
+                    .map_err(|e| ClientError::Protocol(e.to_string()))?;
+                if header.flags & protocol::response_flags::LAST_CHUNK != 0 {
+                    sub.finished = true;
+                }
+                return Ok(Some(Chunk { sample, header }));
+            }
+            let waited = start.elapsed();
+            if waited < self.spin {
+                std::hint::spin_loop();
+                continue;
+            }
+            if waited >= self.timeout {
+                return Err(ClientError::Timeout {
+                    name: self.name.clone(),
+                    timeout: self.timeout,
+                });
+            }
+            if waited >= next_check {
+                next_check = waited + LIVENESS;
+                if !self.server_alive() {
+                    return Err(ClientError::ServerGone(self.name.clone()));
+                }
+            }
+            let slice = (next_check.saturating_sub(waited)).min(self.timeout - waited);
+            let _ = sub.listener.timed_wait(|_| {}, slice);
         }
     }
 

@@ -15,6 +15,7 @@
 
 pub mod client;
 pub mod protocol;
+pub mod rollout;
 pub mod server;
 pub mod sessions;
 

@@ -44,6 +44,13 @@ pub enum Op {
     Call = 7,
     /// Label a batch of states with the NMPC (see [`label`]).
     Label = 8,
+    /// Open a rollout stream (paused): `count` envs, `arg` the expert code, body a JSON
+    /// `StreamSpec`. The response's body names the stream's services (see `rollout`).
+    StreamOpen = 9,
+    /// Start the stream `arg`.
+    StreamStart = 10,
+    /// Stop and remove the stream `arg`.
+    StreamClose = 11,
 }
 
 impl Op {
@@ -58,6 +65,9 @@ impl Op {
             6 => Self::Expert,
             7 => Self::Call,
             8 => Self::Label,
+            9 => Self::StreamOpen,
+            10 => Self::StreamStart,
+            11 => Self::StreamClose,
             _ => return None,
         })
     }
@@ -69,6 +79,9 @@ pub mod flags {
     pub const MASK: u32 = 1;
     /// [`super::Op::Step`]: add the expert's actions for the new state.
     pub const EXPERT: u32 = 2;
+    /// [`super::Op::Expert`]: return the actions and inputs of the expert's last solve instead
+    /// of solving again.
+    pub const LAST: u32 = 4;
 }
 
 /// The outcome of a request ([`ResponseHeader::status`]); anything but `Ok` carries a UTF-8
@@ -190,7 +203,9 @@ pub struct ResponseHeader {
     /// [`Status`] code.
     pub status: u16,
     /// Zero.
-    pub reserved: [u16; 3],
+    pub reserved: u16,
+    /// Time steps of a rollout chunk (0 in responses).
+    pub steps: u32,
     /// The request's sequence number.
     pub seq: u64,
     /// The session (the new one for [`Op::Open`]).
@@ -218,6 +233,8 @@ pub mod response_flags {
     pub const TERMINAL: u32 = 2;
     /// The payload holds the expert's actions.
     pub const EXPERT: u32 = 4;
+    /// The last chunk of a rollout stream.
+    pub const LAST_CHUNK: u32 = 8;
 }
 
 /// Section indices of a step payload: the twelve row buffers of the current step (`OBS` …

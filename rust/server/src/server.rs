@@ -430,7 +430,13 @@ pub fn serve(
             .attach_notification(&step_listener)
             .map_err(ipc("attach"))?;
         let tick = ws.attach_interval(TICK).map_err(ipc("attach"))?;
-        let mut sessions = Sessions::new(limits);
+        let (stream_tx, stream_rx) = std::sync::mpsc::channel();
+        let rollout_halt = signals.clone();
+        let server_name = cfg.name.clone();
+        let rollout_thread = scope.spawn(move || {
+            crate::rollout::run(&server_name, stream_rx, rollout_halt);
+        });
+        let mut sessions = Sessions::new(limits).with_streams(&cfg.name, stream_tx);
         match up_rx.recv() {
             Ok(Ok(())) => {}
             Ok(Err(e)) => {
@@ -462,7 +468,11 @@ pub fn serve(
         signals.store(true, Ordering::Relaxed);
         drop(listener_guard);
         drop(tick);
+        drop(sessions);
         let result = run.map(|_| ()).map_err(ipc("step wait"));
+        rollout_thread
+            .join()
+            .map_err(|_| ServeError::Ipc("rollout thread panicked".into()))?;
         label_thread
             .join()
             .map_err(|_| ServeError::Ipc("label thread panicked".into()))??;

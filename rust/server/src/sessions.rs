@@ -16,6 +16,7 @@ use crate::protocol::{
     self, flags, label as lsec, response_flags, Layout, Op, RequestHeader, ResponseHeader, Section,
     Status, REQUEST_HEADER_LEN, RESPONSE_HEADER_LEN,
 };
+use crate::rollout::{Command, StreamSpec};
 
 /// The server's limits; a request that would exceed one gets [`Status::Limit`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -229,6 +230,10 @@ pub struct Sessions {
     sessions: HashMap<u64, Session>,
     next_id: u64,
     total_envs: usize,
+    /// The rollout thread (absent: streams are refused) and the owner and size of each stream.
+    streams: Option<std::sync::mpsc::Sender<Command>>,
+    stream_owners: HashMap<u64, (u128, usize)>,
+    server_name: String,
 }
 
 impl Sessions {
@@ -239,7 +244,17 @@ impl Sessions {
             sessions: HashMap::new(),
             next_id: 1,
             total_envs: 0,
+            streams: None,
+            stream_owners: HashMap::new(),
+            server_name: String::new(),
         }
+    }
+
+    /// Serve rollout streams of server `name` through the rollout thread behind `tx`.
+    pub(crate) fn with_streams(mut self, name: &str, tx: std::sync::mpsc::Sender<Command>) -> Self {
+        self.streams = Some(tx);
+        self.server_name = name.to_string();
+        self
     }
 
     /// The limits.
@@ -262,12 +277,16 @@ impl Sessions {
         self.total_envs
     }
 
-    /// The clients that own at least one session.
+    /// The clients that own at least one session or stream.
     pub fn owners(&self) -> HashSet<u128> {
-        self.sessions.values().map(|s| s.owner).collect()
+        self.sessions
+            .values()
+            .map(|s| s.owner)
+            .chain(self.stream_owners.values().map(|s| s.0))
+            .collect()
     }
 
-    /// Close every session of `client`; returns how many were closed.
+    /// Close every session and stream of `client`; returns how many were closed.
     pub fn drop_client(&mut self, client: u128) -> usize {
         let ids: Vec<u64> = self
             .sessions
@@ -278,7 +297,35 @@ impl Sessions {
         for id in &ids {
             self.remove(*id);
         }
-        ids.len()
+        let streams: Vec<u64> = self
+            .stream_owners
+            .iter()
+            .filter(|(_, s)| s.0 == client)
+            .map(|(&id, _)| id)
+            .collect();
+        for id in &streams {
+            self.close_stream(*id);
+        }
+        ids.len() + streams.len()
+    }
+
+    fn close_stream(&mut self, id: u64) {
+        if let Some((_, n)) = self.stream_owners.remove(&id) {
+            self.total_envs -= n;
+            if let Some(tx) = &self.streams {
+                let _ = tx.send(Command::Close(id));
+            }
+        }
+    }
+
+    fn stream_of(&self, h: &RequestHeader) -> Result<u64> {
+        match self.stream_owners.get(&h.arg) {
+            Some((owner, _)) if *owner == h.client_id() => Ok(h.arg),
+            _ => Err(Failure::new(
+                Status::UnknownSession,
+                format!("no stream {} is open for this client", h.arg),
+            )),
+        }
     }
 
     fn remove(&mut self, id: u64) {
@@ -341,7 +388,12 @@ impl Sessions {
 
     fn dispatch(&mut self, op: Op, h: &RequestHeader, body: &[u8], info: &Value) -> Result<Plan> {
         match op {
-            Op::Ping => Ok(Plan::body(Some(h), info.to_string().into_bytes())),
+            Op::Ping => {
+                let mut v = info.clone();
+                v["sessions"] = json!(self.sessions.len());
+                v["envs"] = json!(self.total_envs);
+                Ok(Plan::body(Some(h), v.to_string().into_bytes()))
+            }
             Op::Open => self.open(h, body),
             Op::Close => {
                 self.session(h)?;
@@ -356,21 +408,132 @@ impl Sessions {
                 let r = label(h, body, &self.limits)?;
                 Ok(r.plan(h))
             }
+            Op::StreamOpen => self.open_stream(h, body),
+            Op::StreamStart => {
+                let id = self.stream_of(h)?;
+                if let Some(tx) = &self.streams {
+                    let _ = tx.send(Command::Start(id));
+                }
+                Ok(Plan::body(Some(h), Vec::new()))
+            }
+            Op::StreamClose => {
+                let id = self.stream_of(h)?;
+                self.close_stream(id);
+                Ok(Plan::body(Some(h), Vec::new()))
+            }
         }
     }
 
-    fn open(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+    fn open_stream(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+        let tx = self.streams.clone().ok_or_else(|| {
+            Failure::new(
+                Status::BadRequest,
+                "this service does not run rollout streams",
+            )
+        })?;
         let n = h.count as usize;
+        self.check_envs(h, n)?;
+        let mut spec: StreamSpec = serde_json::from_slice(body).map_err(|e| {
+            Failure::new(
+                Status::InvalidParameter,
+                format!("invalid stream spec: {e}"),
+            )
+        })?;
+        if spec.chunk_steps == 0 || spec.chunk_steps > 1 << 16 {
+            return Err(Failure::new(
+                Status::InvalidParameter,
+                format!("chunk_steps must be in 1..=65536, got {}", spec.chunk_steps),
+            ));
+        }
+        if !(spec.noise.is_finite() && spec.noise >= 0.0) {
+            return Err(Failure::new(
+                Status::InvalidParameter,
+                format!("noise must be finite and >= 0, got {}", spec.noise),
+            ));
+        }
+        spec.config.autoreset = quadnmpc_env::AutoresetMode::SameStep;
+        let mut env = BatchEnv::new(spec.config.clone(), n)?;
+        let layout = crate::rollout::chunk_layout(n, env.obs_dim(), spec.chunk_steps);
+        if layout.len > self.limits.max_payload_bytes {
+            return Err(Failure::new(
+                Status::Limit,
+                format!(
+                    "a chunk of {} steps of {n} envs is {} bytes, above the server's \
+                     max_payload_bytes {}",
+                    spec.chunk_steps, layout.len, self.limits.max_payload_bytes
+                ),
+            ));
+        }
+        for i in 0..n {
+            env.seed_env(i, spec.seed.wrapping_add(i as u64))?;
+        }
+        env.reset(None)?;
+        let kind = expert_kind(h.arg).ok_or_else(|| {
+            Failure::new(
+                Status::InvalidParameter,
+                format!("unknown expert code {}", h.arg),
+            )
+        })?;
+        let expert = Expert::new(kind, &env)?;
+        let id = self.next_id;
+        self.next_id += 1;
+        let (reply_tx, reply_rx) = std::sync::mpsc::channel();
+        let obs_dim = env.obs_dim();
+        let steps = spec.chunk_steps;
+        tx.send(Command::Open {
+            id,
+            env: Box::new(env),
+            expert: Box::new(expert),
+            spec: Box::new(spec),
+            reply: reply_tx,
+        })
+        .map_err(|_| Failure::new(Status::Internal, "the rollout thread is gone"))?;
+        match reply_rx.recv_timeout(std::time::Duration::from_secs(10)) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(Failure::new(Status::Internal, e)),
+            Err(_) => {
+                return Err(Failure::new(
+                    Status::Internal,
+                    "the rollout thread did not answer",
+                ))
+            }
+        }
+        self.stream_owners.insert(id, (h.client_id(), n));
+        self.total_envs += n;
+        let (service, event) = crate::rollout::stream_names(&self.server_name, id);
+        let reply = json!({
+            "stream": id,
+            "service": service,
+            "event": event,
+            "num_envs": n,
+            "obs_dim": obs_dim,
+            "chunk_steps": steps,
+            "chunk_bytes": layout.len,
+        });
+        let mut p = Plan::body(Some(h), reply.to_string().into_bytes());
+        p.header.count = n as u32;
+        p.header.obs_dim = obs_dim as u32;
+        Ok(p)
+    }
+
+    /// Refuse `n` more envs for this client if a limit would be exceeded.
+    fn check_envs(&self, h: &RequestHeader, n: usize) -> Result<()> {
         let owned = self
             .sessions
             .values()
             .filter(|s| s.owner == h.client_id())
-            .count();
+            .count()
+            + self
+                .stream_owners
+                .values()
+                .filter(|s| s.0 == h.client_id())
+                .count();
         if owned >= self.limits.max_sessions_per_client {
             return Err(Failure::new(
                 Status::Limit,
                 format!(
-                    "this client has {owned} sessions open, the server's max_sessions_per_client"
+                    "this client has {owned} sessions and streams open, the server's \
+                     max_sessions_per_client"
                 ),
             ));
         }
@@ -398,6 +561,12 @@ impl Sessions {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    fn open(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
+        let n = h.count as usize;
+        self.check_envs(h, n)?;
         let payload = Layout::step(n, 12 + 3 * 64, true, true).len;
         if payload > self.limits.max_payload_bytes {
             return Err(Failure::new(
@@ -551,7 +720,15 @@ impl Sessions {
 
     fn expert(&mut self, h: &RequestHeader) -> Result<Plan> {
         let s = self.session(h)?;
-        s.expert(h.arg)?;
+        if h.flags & flags::LAST == 0 {
+            s.expert(h.arg)?;
+        } else if !s.experts.contains_key(&h.arg) {
+            let name = EXPERTS.get(h.arg as usize).copied().unwrap_or("?");
+            return Err(Failure::new(
+                Status::State,
+                format!("expert `{name}` has not been queried yet: call expert_actions(\"{name}\") first"),
+            ));
+        }
         let inputs: Vec<u8> = bytemuck::cast_slice(s.experts[&h.arg].inputs()).to_vec();
         let n = s.env.num_envs();
         let mut layout = Layout::default();
@@ -804,7 +981,8 @@ pub fn label(h: &RequestHeader, body: &[u8], limits: &Limits) -> Result<LabelRes
     let reference;
     let br = match width {
         0 => {
-            let task = quadnmpc_env::Task::parse(spec.task.as_deref().unwrap_or("figure8"))?;
+            let task = quadnmpc_env::Task::parse(spec.task.as_deref().unwrap_or("figure8"))
+                .map_err(|e| Failure::new(Status::InvalidReference, e.to_string()))?;
             reference = task.reference();
             BatchReference::Trajectory(&reference)
         }
