@@ -101,8 +101,10 @@ __all__ = [
     "ShmReply",
     "ShmBatchEnv",
     "ShmExpert",
+    "ShmStream",
     "serve",
     "cleanup",
+    "_shm_request",
     "SHM_MAX_LIVE",
     "SHM_PROTOCOL_VERSION",
 ]
@@ -1271,12 +1273,13 @@ class ShmBatchEnv:
             StateError: before the first reset.
         """
     def expert_inputs(self, kind: _ExpertName = "paper") -> _FloatArray:
-        """Rotor inputs ``(n, 4)`` of the expert ``kind`` for every env's current state. Unlike
-        :meth:`BatchEnv.expert_inputs` this asks the server to solve again (a round trip).
+        """Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind`` (or of the
+        last step sent with ``expert=kind``), as :meth:`BatchEnv.expert_inputs`: read from the
+        server's expert without a new solve (one round trip).
 
         Raises:
             InvalidParameterError: unknown ``kind``.
-            StateError: before the first reset.
+            StateError: ``kind`` has not been queried yet.
         """
     def close(self) -> None:
         """Close the session on the server (idempotent; a server that is gone is not an
@@ -1333,11 +1336,102 @@ class ShmExpert:
         Raises:
             ShapeError: wrong shapes.
             NonFiniteError: NaN or infinity in an array.
-            InvalidParameterError: unknown task name (the server's answer; ``solve_batch``
-                raises :class:`InvalidReferenceError`).
+            InvalidReferenceError: unknown task name (as ``solve_batch``).
             ServerLimitError: more items (``max_label_items``) or bytes than the server takes.
             ServerError: no answer within the timeout, or the server is gone.
         """
+
+@final
+class ShmStream:
+    """A rollout stream of a :func:`serve` process (the core of
+    ``quadnmpc.shm.RolloutStream``): the server flies ``num_envs`` envs closed loop with the
+    expert ``expert`` and publishes ``chunk_steps`` steps of every env at a time; :meth:`next`
+    reads them chunk by chunk.
+
+    Arguments:
+        config: an ``EnvConfig`` as a mapping (as for :class:`BatchEnv`; the autoreset mode is
+            forced to ``"same_step"``); validated here, then sent to the server.
+        num_envs: number of environments, >= 1 (and within the server's limits).
+        expert: ``"paper"``, ``"tuned"`` or ``"pid"``.
+        chunk_steps: steps per chunk, ``1 ..= 65536``.
+        noise: std of the Gaussian noise added to the expert's action (action units, clipped
+            to the action space; DART-style), finite and >= 0.
+        seed: env ``i`` is seeded with ``seed + i``; the noise generator with ``seed``.
+        max_chunks: the stream stops after this many chunks (``None``: when closed).
+        server: name of the server to connect to (``"default"``: a plain ``quadnmpc serve``).
+        timeout: seconds to wait for each response and chunk, in ``(0, 86400]``.
+        copy: return private arrays instead of shared-memory views.
+
+    Raises:
+        InvalidParameterError: an invalid or unknown setting, ``expert``, ``num_envs``,
+            ``chunk_steps``, ``noise`` or ``timeout``.
+        ServerError: no server of that name runs for this user, or it did not answer in time.
+        ServerLimitError: the server's limits of clients, sessions, envs or payload bytes (a
+            chunk) would be exceeded.
+
+    The arrays of a chunk are read-only views of shared memory (their ``.base`` is a
+    :class:`ShmReply`) unless ``copy=True``; a reader holds at most 4 chunks at once. Dropping
+    the object stops a stream it opened (the server frees the streams of a client that is
+    gone). Methods raise :class:`StateError` when another thread is inside a call on the same
+    object. Not picklable.
+    """
+
+    def __new__(
+        cls,
+        config: Mapping[str, Any] | None = None,
+        num_envs: int = 1,
+        *,
+        expert: _ExpertName = "paper",
+        chunk_steps: int = 64,
+        noise: float = 0.0,
+        seed: int = 0,
+        max_chunks: int | None = None,
+        server: str = "default",
+        timeout: float = 30.0,
+        copy: bool = False,
+    ) -> ShmStream: ...
+    @staticmethod
+    def attach(
+        stream: int, *, server: str = "default", timeout: float = 30.0, copy: bool = False
+    ) -> ShmStream:
+        """Subscribe to the stream of id ``stream`` that another client opened (its chunks from
+        now on); :meth:`close` then only unsubscribes.
+
+        Raises:
+            InvalidParameterError: ``timeout`` out of range.
+            ServerError: no server of that name, or no stream of that id on it.
+            ServerLimitError: the stream has its maximum of subscribers (8), or the server its
+                maximum of clients.
+        """
+    @property
+    def stream(self) -> int:
+        """The stream's id on the server (what :meth:`attach` takes).
+
+        Raises:
+            StateError: after :meth:`close`.
+        """
+    @property
+    def finished(self) -> bool:
+        """True once the last chunk (of ``max_chunks``) was read, or after :meth:`close`."""
+    def next(self) -> dict[str, Any] | None:
+        """The next chunk (waiting at most the timeout), or ``None`` after the last one.
+
+        Returns:
+            a dict of ``[T, n, ...]`` arrays (``T = chunk_steps``): ``obs`` (float32, before
+            the action), ``next_obs`` (float32, after it; the terminal observation where an
+            episode ended), ``action`` (float32, applied), ``expert_action`` (float32),
+            ``reward`` (float64), ``terminated``, ``truncated`` (bool), ``state`` (float64
+            ``[T, n, 12]``) and ``time`` (float64 [s]; true state and episode time before the
+            action), ``episode`` (uint32, per-env episode index), and ``chunk``: the chunk's
+            index from 0 (a gap means a chunk this reader missed).
+
+        Raises:
+            StateError: after :meth:`close`.
+            ServerLimitError: 4 chunks of this reader are still alive.
+            ServerError: no chunk within the timeout, or the server is gone.
+        """
+    def close(self) -> None:
+        """Stop the stream (if this client opened it) and unsubscribe; idempotent."""
 
 def serve(
     name: str = "default",
@@ -1374,4 +1468,25 @@ def cleanup() -> tuple[int, int]:
 
     Returns:
         ``(cleaned, failed)`` node counts.
+    """
+
+def _shm_request(
+    server: str, payload: bytes, label: bool = False, timeout: float = 5.0
+) -> tuple[int, bytes]:
+    """Send ``payload`` to the server ``server`` exactly as given (no request header is filled
+    in) and wait for its response: for tests of malformed requests.
+
+    Arguments:
+        label: send to the label service (:class:`ShmExpert`'s) instead of the step service.
+        timeout: seconds to wait for the response, in ``(0, 86400]``.
+
+    Returns:
+        ``(status, body)``: ``0`` and the response body, or the protocol's status code of a
+        refused request (``1`` bad request, ``2`` unknown session, ``3`` invalid parameter,
+        ...) and the server's message.
+
+    Raises:
+        InvalidParameterError: ``timeout`` out of range.
+        ServerError: no server of that name, no answer within the timeout, or a response
+            that is not valid.
     """

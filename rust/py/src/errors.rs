@@ -241,6 +241,7 @@ pub fn client_err(e: quadnmpc_server::ClientError) -> PyErr {
             }
         },
         E::TooManyLive(_) => Kind::ServerLimit,
+        E::InvalidName(_) => Kind::InvalidParameter,
         _ => Kind::Server,
     };
     kind.err(e.to_string())

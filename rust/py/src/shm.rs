@@ -847,10 +847,16 @@ impl PyShmExpert {
         })
     }
 
-    /// What the server said of itself (version, limits, pid) as a dict.
+    /// The server's version, limits, pid and current load (open sessions and envs), as a dict
+    /// (a fresh ping of the step service).
     fn server_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let c = self.client.try_lock().map_err(|_| busy_err("ShmExpert"))?;
-        pythonize::pythonize(py, c.info()).map_err(|e| Kind::Base.err(e.to_string()))
+        let reply = py
+            .detach(|| c.request(Target::Step, RequestHeader::new(Op::Ping), &[]))
+            .map_err(client_err)?;
+        let v: serde_json::Value = serde_json::from_slice(reply.body())
+            .map_err(|e| Kind::Server.err(format!("bad ping reply: {e}")))?;
+        pythonize::pythonize(py, &v).map_err(|e| Kind::Base.err(e.to_string()))
     }
 
     /// Label `states` `(n, 12)` at `times` `(n,)` with the settings and model of `nmpc` (cold

@@ -40,6 +40,9 @@ pub enum ClientError {
         /// What iceoryx2 said.
         detail: String,
     },
+    /// Not a valid server name.
+    #[error("{0}")]
+    InvalidName(String),
     /// The server did not answer in time.
     #[error("the quadnmpc server `{name}` did not answer within {timeout:?}")]
     Timeout {
@@ -97,7 +100,8 @@ struct Port {
 pub struct Client {
     node: Node<Svc>,
     step: Port,
-    label: Port,
+    /// The label port, opened on first use (a client port costs a shared-memory segment).
+    label: std::sync::Mutex<Option<Port>>,
     listener: Listener<Svc>,
     _own: EventFactory<Svc>,
     name: String,
@@ -221,10 +225,7 @@ impl Client {
     /// Connect to the server `name`, waiting at most `timeout` for each response.
     pub fn connect(name: &str, timeout: Duration) -> Result<Self> {
         crate::server::quiet_log();
-        crate::server::check_name(name).map_err(|e| ClientError::NoServer {
-            name: name.into(),
-            detail: e.to_string(),
-        })?;
+        crate::server::check_name(name).map_err(|e| ClientError::InvalidName(e.to_string()))?;
         let names = Names::new(name);
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -241,11 +242,10 @@ impl Client {
             .map_err(ipc("response event"))?;
         let listener = own.listener_builder().create().map_err(ipc("listener"))?;
         let step = port(&node, &names.step, &names.step_ready, name)?;
-        let label = port(&node, &names.label, &names.label_ready, name)?;
         let mut c = Self {
             node,
             step,
-            label,
+            label: std::sync::Mutex::new(None),
             listener,
             _own: own,
             name: name.into(),
@@ -294,9 +294,13 @@ impl Client {
     /// Send a request: `header` (its magic, version, seq, client and body length are filled in)
     /// followed by the concatenated `body` parts.
     pub fn send(&self, target: Target, mut header: RequestHeader, body: &[&[u8]]) -> Result<Sent> {
-        let port = match target {
+        let label;
+        let port: &Port = match target {
             Target::Step => &self.step,
-            Target::Label => &self.label,
+            Target::Label => {
+                label = self.label_port()?;
+                label.as_ref().expect("opened by label_port")
+            }
         };
         let body_len: usize = body.iter().map(|b| b.len()).sum();
         header.seq = self.seq.fetch_add(1, Ordering::Relaxed);
@@ -338,9 +342,13 @@ impl Client {
     /// Send `payload` exactly as given (no header is filled in: for tests of malformed
     /// requests). The response is matched by order, not by sequence number.
     pub fn send_raw(&self, target: Target, payload: &[u8]) -> Result<Sent> {
-        let port = match target {
+        let label;
+        let port: &Port = match target {
             Target::Step => &self.step,
-            Target::Label => &self.label,
+            Target::Label => {
+                label = self.label_port()?;
+                label.as_ref().expect("opened by label_port")
+            }
         };
         let mut req = port.client.loan_slice(payload.len()).map_err(ipc("loan"))?;
         req.payload_mut().copy_from_slice(payload);
@@ -351,6 +359,21 @@ impl Client {
             seq: u64::MAX,
             op: 0,
         })
+    }
+
+    /// The label port (opened on first use), locked.
+    fn label_port(&self) -> Result<std::sync::MutexGuard<'_, Option<Port>>> {
+        let mut g = self.label.lock().unwrap_or_else(|p| p.into_inner());
+        if g.is_none() {
+            let names = Names::new(&self.name);
+            *g = Some(port(
+                &self.node,
+                &names.label,
+                &names.label_ready,
+                &self.name,
+            )?);
+        }
+        Ok(g)
     }
 
     /// True while the server's node is alive.

@@ -110,6 +110,8 @@ pub(crate) enum Command {
         env: Box<BatchEnv>,
         expert: Box<Expert>,
         spec: Box<StreamSpec>,
+        /// Set when the stream is closed (or its owner died): stop waiting for readers.
+        closing: Arc<AtomicBool>,
         reply: Sender<Result<(), String>>,
     },
     /// Start (or resume) a stream.
@@ -147,9 +149,9 @@ impl Stream {
         node: &Node<ipc::Service>,
         server: &str,
         id: u64,
-        env: BatchEnv,
-        expert: Expert,
-        spec: StreamSpec,
+        (env, expert, spec): (BatchEnv, Expert, StreamSpec),
+        closing: Arc<AtomicBool>,
+        halt: Arc<AtomicBool>,
     ) -> Result<Self, String> {
         let (s, e) = stream_names(server, id);
         let name = |x: &str| ServiceName::new(x).map_err(|err| format!("{err:?}"));
@@ -175,8 +177,9 @@ impl Stream {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(1)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
-                if info.elapsed_time >= STALL_TIMEOUT {
+            .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+                let give_up = closing.load(Ordering::Relaxed) || halt.load(Ordering::Relaxed);
+                if give_up || info.elapsed_time >= STALL_TIMEOUT {
                     iceoryx2::port::BackpressureAction::DiscardData
                 } else {
                     if info.retries > 64 {
@@ -323,11 +326,14 @@ pub(crate) fn run(server: &str, commands: Receiver<Command>, stop: Arc<AtomicBoo
                     env,
                     expert,
                     spec,
+                    closing,
                     reply,
                 } => {
-                    let r = Stream::open(&node, server, id, *env, *expert, *spec).map(|s| {
-                        streams.insert(id, s);
-                    });
+                    let parts = (*env, *expert, *spec);
+                    let r =
+                        Stream::open(&node, server, id, parts, closing, stop.clone()).map(|s| {
+                            streams.insert(id, s);
+                        });
                     let _ = reply.send(r);
                 }
                 Command::Start(id) => {

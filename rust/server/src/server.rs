@@ -178,25 +178,33 @@ impl Endpoint {
             .create::<ipc::Service>()
             .map_err(ipc("node"))?;
         let max_clients = cfg.limits.max_clients;
+        // Open or create: a client of a killed server may still hold the service open; the
+        // dead server's port was removed by `cleanup_dead`, and `max_servers(1)` refuses a second
+        // live server.
         let svc = rr_builder(&node, &service_name(rr)?, max_clients)
-            .create()
-            .map_err(|e| match format!("{e:?}") {
-                s if s.contains("AlreadyExists") => ServeError::Running(cfg.name.clone()),
-                s => ServeError::Ipc(format!("step service: {s}")),
+            .open_or_create()
+            .map_err(|e| {
+                ServeError::Ipc(format!(
+                    "service {rr}: {e:?} (a stale service of another version or other limits: \
+                     stop its clients or run `quadnmpc serve --cleanup`)"
+                ))
             })?;
         let server = svc
             .server_builder()
             .initial_max_slice_len(1 << 16)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
-            .map_err(ipc("server port"))?;
+            .map_err(|e| match format!("{e:?}") {
+                s if s.contains("ExceedsMaxSupported") => ServeError::Running(cfg.name.clone()),
+                s => ServeError::Ipc(format!("server port: {s}")),
+            })?;
         let ready = node
             .service_builder(&service_name(ready)?)
             .event()
             .max_notifiers(max_clients + 2)
             .max_listeners(2)
             .max_nodes(max_clients + 2)
-            .create()
+            .open_or_create()
             .map_err(ipc("ready event"))?;
         let listener = ready.listener_builder().create().map_err(ipc("listener"))?;
         let info = json!({
@@ -268,7 +276,8 @@ impl Endpoint {
             self.notifiers.insert(id, n);
         }
         if let Some(n) = self.notifiers.get(&id) {
-            if n.notify().is_err() {
+            let r = n.notify();
+            if r.is_err() {
                 self.notifiers.remove(&id);
             }
         }

@@ -5,6 +5,8 @@
 //! a shared-memory sample of exactly the right size and have the rows written straight into it.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use quadnmpc_env::{BatchEnv, EnvConfig, EnvError, Expert, ExpertKind, NA};
 use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcError, NmpcSettings, SolveStatus};
@@ -38,7 +40,7 @@ pub struct Limits {
 impl Default for Limits {
     fn default() -> Self {
         Self {
-            max_clients: 32,
+            max_clients: 16,
             max_sessions_per_client: 16,
             max_envs_per_session: 1 << 16,
             max_total_envs: 1 << 18,
@@ -232,7 +234,7 @@ pub struct Sessions {
     total_envs: usize,
     /// The rollout thread (absent: streams are refused) and the owner and size of each stream.
     streams: Option<std::sync::mpsc::Sender<Command>>,
-    stream_owners: HashMap<u64, (u128, usize)>,
+    stream_owners: HashMap<u64, (u128, usize, Arc<AtomicBool>)>,
     server_name: String,
 }
 
@@ -310,7 +312,9 @@ impl Sessions {
     }
 
     fn close_stream(&mut self, id: u64) {
-        if let Some((_, n)) = self.stream_owners.remove(&id) {
+        if let Some((_, n, closing)) = self.stream_owners.remove(&id) {
+            // A stream waiting on a full reader gives up at once.
+            closing.store(true, Ordering::Relaxed);
             self.total_envs -= n;
             if let Some(tx) = &self.streams {
                 let _ = tx.send(Command::Close(id));
@@ -320,7 +324,7 @@ impl Sessions {
 
     fn stream_of(&self, h: &RequestHeader) -> Result<u64> {
         match self.stream_owners.get(&h.arg) {
-            Some((owner, _)) if *owner == h.client_id() => Ok(h.arg),
+            Some((owner, ..)) if *owner == h.client_id() => Ok(h.arg),
             _ => Err(Failure::new(
                 Status::UnknownSession,
                 format!("no stream {} is open for this client", h.arg),
@@ -445,6 +449,12 @@ impl Sessions {
                 format!("chunk_steps must be in 1..=65536, got {}", spec.chunk_steps),
             ));
         }
+        if spec.max_chunks == Some(0) {
+            return Err(Failure::new(
+                Status::InvalidParameter,
+                "max_chunks must be at least 1 (or None: until closed)",
+            ));
+        }
         if !(spec.noise.is_finite() && spec.noise >= 0.0) {
             return Err(Failure::new(
                 Status::InvalidParameter,
@@ -478,6 +488,7 @@ impl Sessions {
         let id = self.next_id;
         self.next_id += 1;
         let (reply_tx, reply_rx) = std::sync::mpsc::channel();
+        let closing = Arc::new(AtomicBool::new(false));
         let obs_dim = env.obs_dim();
         let steps = spec.chunk_steps;
         tx.send(Command::Open {
@@ -485,6 +496,7 @@ impl Sessions {
             env: Box::new(env),
             expert: Box::new(expert),
             spec: Box::new(spec),
+            closing: closing.clone(),
             reply: reply_tx,
         })
         .map_err(|_| Failure::new(Status::Internal, "the rollout thread is gone"))?;
@@ -498,7 +510,7 @@ impl Sessions {
                 ))
             }
         }
-        self.stream_owners.insert(id, (h.client_id(), n));
+        self.stream_owners.insert(id, (h.client_id(), n, closing));
         self.total_envs += n;
         let (service, event) = crate::rollout::stream_names(&self.server_name, id);
         let reply = json!({

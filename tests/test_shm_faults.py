@@ -1,0 +1,194 @@
+"""Faults of the shared-memory server, in bounded loops: clients SIGKILLed mid-episode while
+another steps, the server SIGKILLed and restarted, connect/disconnect cycles, clean shutdown,
+``quadnmpc serve --cleanup``."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import quadnmpc as q
+from quadnmpc.shm import ExpertClient, Server, ShmVectorEnv
+
+#: Where iceoryx2 keeps its resources (shared memory and service/node files).
+ROOTS = (Path("/dev/shm"), Path("/tmp/iceoryx2"))
+
+
+def iox_files() -> set[str]:
+    out = set()
+    for root in ROOTS:
+        if root.exists():
+            for p in root.rglob("*"):
+                if p.is_file() and ("iox2" in p.name or root.name == "iceoryx2"):
+                    out.add(str(p))
+    return out
+
+
+def rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError("no VmRSS")
+
+
+def load(srv: Server) -> tuple[int, int]:
+    info = ExpertClient(srv).server_info()
+    return info["sessions"], info["envs"]
+
+
+#: A process that forks clients on demand: each child opens a session of 64 envs, resets,
+#: says "ready" and steps until it is killed. Forking from one process that imported quadnmpc
+#: once makes a client in milliseconds instead of a Python start-up.
+LAUNCHER = r"""
+import os, sys
+import numpy as np
+from quadnmpc.shm import ShmVectorEnv
+name = sys.argv[1]
+for line in sys.stdin:
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        env = ShmVectorEnv(64, server=name, task="figure8", randomize_init=True)
+        env.reset(seed=os.getpid())
+        os.write(w, b"r")
+        a = np.zeros((64, 4), np.float32)
+        while True:
+            env.step(a)
+    os.close(w)
+    ok = os.read(r, 1) == b"r"
+    os.close(r)
+    print(pid if ok else -1, flush=True)
+    while True:
+        try:
+            if os.waitpid(-1, os.WNOHANG) == (0, 0):
+                break
+        except ChildProcessError:
+            break
+"""
+
+
+def test_killed_clients_never_disturb_another_and_their_sessions_are_reclaimed():
+    with Server() as srv:
+        env = ShmVectorEnv(8, server=srv, task="figure8", timeout=5.0)
+        env.reset(seed=0)
+        errors: list[BaseException] = []
+        steps = [0]
+        stop = threading.Event()
+
+        def step_forever() -> None:
+            a = np.zeros((8, 4), np.float32)
+            try:
+                while not stop.is_set():
+                    env.step(a)
+                    steps[0] += 1
+            except BaseException as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        launcher = subprocess.Popen(
+            [sys.executable, "-c", LAUNCHER, srv.name], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        stepper = threading.Thread(target=step_forever)
+        stepper.start()
+        rng = np.random.default_rng(0)
+        try:
+            for _ in range(100):
+                launcher.stdin.write("go\n")
+                launcher.stdin.flush()
+                pid = int(launcher.stdout.readline())
+                assert pid > 0, "a child could not open its session"
+                time.sleep(rng.uniform(0, 0.01))  # mid-episode
+                os.kill(pid, signal.SIGKILL)
+            before = steps[0]
+            deadline = time.monotonic() + 1.0
+            while load(srv) != (1, 8) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            reclaimed_in = 1.0 - (deadline - time.monotonic())
+            assert load(srv) == (1, 8), f"dead sessions left after 1 s: {load(srv)}"
+        finally:
+            stop.set()
+            stepper.join()
+            launcher.stdin.close()
+            launcher.wait(10)
+        assert not errors, errors
+        assert steps[0] > before > 100, "the other client kept stepping"
+        print(f"reclaimed within {reclaimed_in:.2f} s, {steps[0]} steps by the other client")
+
+
+def test_a_killed_server_is_a_server_error_and_a_restart_serves_again():
+    name = f"restart-{os.getpid()}"
+    srv = Server(name).start()
+    env = ShmVectorEnv(4, server=srv, timeout=3.0)
+    env.reset(seed=0)
+    env.step(np.zeros((4, 4), np.float32))
+    os.kill(srv.pid, signal.SIGKILL)
+    srv.process.wait()
+    t = time.monotonic()
+    with pytest.raises(q.ServerError):
+        env.step(np.zeros((4, 4), np.float32))
+    assert time.monotonic() - t < 3.5, "the error must come within the timeout"
+    with pytest.raises(q.ServerError):
+        env.step(np.zeros((4, 4), np.float32))
+    with Server(name) as again:  # cleans what the killed server left, then serves
+        fresh = ShmVectorEnv(4, server=again)
+        fresh.reset(seed=0)
+        fresh.step(np.zeros((4, 4), np.float32))
+        fresh.close()
+
+
+def test_connect_disconnect_cycles_leave_files_and_memory_flat():
+    with Server(max_clients=4) as srv:
+        a = np.zeros((2, 4), np.float32)
+
+        def cycle() -> None:
+            env = ShmVectorEnv(2, server=srv)
+            env.reset(seed=0)
+            env.step(a)
+            env.close()
+
+        for _ in range(50):
+            cycle()
+        files, rss = len(iox_files()), rss_kib(srv.pid)
+        counts = []
+        for k in range(1000):
+            cycle()
+            if k % 100 == 99:
+                counts.append(len(iox_files()))
+        # iceoryx2 removes some port files lazily: the count wobbles but must not grow.
+        assert max(counts) <= files + 24, (files, counts)
+        assert max(counts[5:]) <= max(counts[:5]) + 8, counts
+        growth = rss_kib(srv.pid) - rss
+        assert growth < 8 * 1024, f"server memory grew by {growth} KiB over 1000 cycles"
+        assert load(srv) == (0, 0)
+
+
+def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_files():
+    before = iox_files()
+    with Server() as srv:
+        env = ShmVectorEnv(2, server=srv)
+        env.reset(seed=0)
+        assert iox_files() - before, "a running server has resources"
+        env.close()
+        del env
+    assert iox_files() == before, sorted(iox_files() - before)
+
+    srv = Server().start()
+    os.kill(srv.pid, signal.SIGKILL)
+    srv.process.wait()
+    assert iox_files() - before, "a killed server leaves its resources"
+    out = subprocess.run(
+        [sys.executable, "-m", "quadnmpc", "serve", "--cleanup"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "removed the resources of" in out.stdout
+    assert iox_files() == before, sorted(iox_files() - before)
