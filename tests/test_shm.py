@@ -154,6 +154,22 @@ def test_holding_too_many_responses_is_a_typed_error_and_recovers(srv):
     env.step(a)  # the responses are back: stepping works again
 
 
+def test_views_caught_in_reference_cycles_do_not_exhaust_the_slots(srv):
+    """Cyclic garbage holding views (SB3's callbacks keep frames alive, for one) is collected
+    when the slots run out, instead of failing."""
+    env = ShmVectorEnv(2, server=srv)
+    env.reset(seed=0)
+    a = np.zeros((2, 4), np.float32)
+    gc.disable()
+    try:
+        for _ in range(3 * _core.SHM_MAX_LIVE):
+            cycle = [env.step(a)[0]]
+            cycle.append(cycle)
+            del cycle
+    finally:
+        gc.enable()
+
+
 def test_bad_actions_raise_before_anything_moves(srv):
     shm, ref = ShmVectorEnv(2, server=srv), QuadVectorEnv(2)
     assert_same(shm.reset(seed=5), ref.reset(seed=5))

@@ -130,6 +130,22 @@ impl PyReply {
     }
 }
 
+/// `call()`, and once more after a full garbage collection if every sample slot is held: views
+/// caught in reference cycles (SB3's callbacks keep frames alive, for one) are only freed by the
+/// cyclic collector, and that is no reason to fail.
+fn retry_after_gc<T>(
+    py: Python<'_>,
+    mut call: impl FnMut() -> Result<T, ClientError>,
+) -> PyResult<T> {
+    match call() {
+        Err(ClientError::TooManyLive(_)) => {
+            py.import("gc")?.call_method0("collect")?;
+            call().map_err(client_err)
+        }
+        other => other.map_err(client_err),
+    }
+}
+
 /// A read-only view of `values` (inside `owner`'s payload) with `shape`, based on `owner`.
 fn view<'py, T: numpy::Element>(
     owner: &Bound<'py, PyReply>,
@@ -216,8 +232,7 @@ impl ShmInner {
             return Err(Kind::State.err("a step was sent and not received: call recv() first"));
         }
         let client = &self.client;
-        py.detach(|| client.request(Target::Step, h, body))
-            .map_err(client_err)
+        retry_after_gc(py, || py.detach(|| client.request(Target::Step, h, body)))
     }
 
     /// Make `reply` the latest (if it holds step rows) and return it.
@@ -520,9 +535,7 @@ impl PyShmBatchEnv {
         }
         let client = &inner.client;
         let body: &[u8] = bytemuck::cast_slice(&inner.scratch);
-        let sent = py
-            .detach(|| client.send(Target::Step, h, &[body]))
-            .map_err(client_err)?;
+        let sent = retry_after_gc(py, || py.detach(|| client.send(Target::Step, h, &[body])))?;
         inner.sent = Some(sent);
         Ok(())
     }
@@ -1107,7 +1120,7 @@ impl PyShmStream {
             return Err(Kind::State.err("the stream is closed"));
         };
         let client = &inner.client;
-        let Some(c) = py.detach(|| client.next_chunk(sub)).map_err(client_err)? else {
+        let Some(c) = retry_after_gc(py, || py.detach(|| client.next_chunk(&mut *sub)))? else {
             return Ok(None);
         };
         let r = Bound::new(py, PyReply::chunk(c))?;
