@@ -44,6 +44,7 @@ bench: setup-test
 	$(PY) benchmarks/bench_plant.py
 	$(PY) benchmarks/bench_nmpc.py
 	$(PY) benchmarks/bench_env.py
+	$(PY) benchmarks/bench_shm.py
 
 ## mutants: mutation testing, scoped to fit well under an hour on 2 cores (not part of `test`);
 ## scores and the surviving mutants judged harmless are in docs/testing.md

@@ -1304,8 +1304,9 @@ class ShmExpert:
 
     def __new__(cls, *, server: str = "default", timeout: float = 30.0) -> ShmExpert: ...
     def server_info(self) -> dict[str, Any]:
-        """What the server said of itself when this client connected: ``protocol``,
-        ``version``, ``name``, ``limits``, ``node``, ``pid``, ``max_active_requests``."""
+        """A fresh ping of the server's step service: ``protocol``, ``version``, ``name``,
+        ``limits``, ``node``, ``pid``, ``max_active_requests`` and its current load,
+        ``sessions`` (open sessions and streams) and ``envs`` (their envs)."""
     def label(
         self,
         states: _ArrayLike,

@@ -379,7 +379,7 @@ class ExpertClient:
         return LabelResult(u, status, fallback, cost, iterations)
 
     def server_info(self) -> dict[str, Any]:
-        """The server's version, limits and pid."""
+        """The server's version, limits, pid and load (``sessions``, ``envs``)."""
         return self._core.server_info()
 
 
