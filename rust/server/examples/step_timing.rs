@@ -8,12 +8,18 @@ use quadnmpc_server::protocol::{Op, RequestHeader};
 
 fn main() {
     let server = std::env::args().nth(1).expect("server name");
-    let n: usize = std::env::args().nth(2).map_or(1024, |v| v.parse().expect("n"));
+    let n: usize = std::env::args()
+        .nth(2)
+        .map_or(1024, |v| v.parse().expect("n"));
     let c = quadnmpc_server::Client::connect(&server, Duration::from_secs(5)).expect("connect");
     let mut h = RequestHeader::new(Op::Open);
     h.count = n as u32;
     let cfg = serde_json::to_vec(&EnvConfig::default()).expect("config");
-    let session = c.request(Target::Step, h, &[&cfg]).expect("open").header().session;
+    let session = c
+        .request(Target::Step, h, &[&cfg])
+        .expect("open")
+        .header()
+        .session;
     let mut reset = RequestHeader::new(Op::Reset);
     reset.session = session;
     c.request(Target::Step, reset, &[]).expect("reset");
@@ -26,7 +32,8 @@ fn main() {
         let t = Instant::now();
         let mut k = 0;
         while t.elapsed() < Duration::from_secs(1) {
-            c.request(Target::Step, step, &[bytemuck::cast_slice(&actions)]).expect("step");
+            c.request(Target::Step, step, &[bytemuck::cast_slice(&actions)])
+                .expect("step");
             k += 1;
         }
         let shm = t.elapsed() / k;
@@ -37,6 +44,9 @@ fn main() {
             k += 1;
         }
         let loc = t.elapsed() / k;
-        println!("round {round}: server {shm:?}/step, in process {loc:?}/step, ratio {:.2}", loc.as_secs_f64() / shm.as_secs_f64());
+        println!(
+            "round {round}: server {shm:?}/step, in process {loc:?}/step, ratio {:.2}",
+            loc.as_secs_f64() / shm.as_secs_f64()
+        );
     }
 }

@@ -24,7 +24,7 @@ use serde_json::{json, Value};
 
 type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 
-use crate::protocol::PROTOCOL_VERSION;
+use crate::protocol::{Status, PROTOCOL_VERSION};
 use crate::sessions::{Limits, Plan, Sessions};
 
 /// Name a plain `quadnmpc serve` uses.
@@ -239,8 +239,21 @@ impl Endpoint {
                     let client = crate::protocol::request_header(payload)
                         .map(|h| h.client_id())
                         .ok();
-                    let plan = handler.process(payload, &self.info);
-                    if let Ok(mut out) = req.loan_slice(plan.len()) {
+                    let mut plan = handler.process(payload, &self.info);
+                    let mut out = req.loan_slice(plan.len());
+                    if let Err(e) = &out {
+                        // Answer with a short error rather than leave the client to time out.
+                        plan = Sessions::failure(
+                            payload,
+                            Status::OutOfMemory,
+                            &format!(
+                                "the server cannot loan a response of {} bytes: {e:?}",
+                                plan.len()
+                            ),
+                        );
+                        out = req.loan_slice(plan.len());
+                    }
+                    if let Ok(mut out) = out {
                         handler.write(&plan, out.payload_mut());
                         if out.send().is_ok() {
                             if let Some(id) = client {

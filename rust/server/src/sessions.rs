@@ -835,8 +835,13 @@ impl Sessions {
 
     /// The error plan of a request this service does not serve.
     pub fn refuse(&self, payload: &[u8], why: &str) -> Plan {
+        Self::failure(payload, Status::BadRequest, why)
+    }
+
+    /// An error plan answering the request in `payload` with `status` and `message`.
+    pub fn failure(payload: &[u8], status: Status, message: &str) -> Plan {
         let h = protocol::request_header(payload).ok();
-        Plan::error(h.as_ref(), bad(why))
+        Plan::error(h.as_ref(), Failure::new(status, message))
     }
 
     /// Write the response of `plan` into `out` (exactly `plan.len()` bytes).
