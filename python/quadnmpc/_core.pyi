@@ -1442,6 +1442,7 @@ def serve(
     max_envs_per_session: int | None = None,
     max_total_envs: int | None = None,
     max_payload_bytes: int | None = None,
+    spin_us: int | None = None,
     ready: Callable[[], object] | None = None,
 ) -> None:
     """Run a shared-memory server of envs and NMPC labels (what ``quadnmpc serve`` runs) until
@@ -1451,10 +1452,12 @@ def serve(
     Arguments:
         name: server name, 1-64 of letters, digits, ``-``, ``_``, ``.`` (unique per user).
         threads: label threads (0: every core).
-        max_clients: client processes at once (default 32), >= 1.
+        max_clients: client processes at once (default 16), >= 1.
         max_envs_per_session: envs of one :class:`ShmBatchEnv` (default 65536).
         max_total_envs: envs of all sessions together (default 262144).
         max_payload_bytes: largest request or response payload (default 256 MiB).
+        spin_us: how long a service polls after a request before it blocks, in µs (default
+            50, at most 100000).
         ready: called (with the GIL, its result and exceptions ignored) once the server serves.
 
     Raises:

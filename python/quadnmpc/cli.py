@@ -329,6 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-total-envs", type=int, default=None, help="envs of all sessions (262144)")
     s.add_argument("--max-payload-bytes", type=int, default=None, help="largest payload (256 MiB)")
     s.add_argument(
+        "--spin-us", type=int, default=None,
+        help="how long a service polls after a request before it blocks [µs] (50)",
+    )  # fmt: skip
+    s.add_argument(
         "--cleanup",
         action="store_true",
         help="remove what killed quadnmpc servers and clients left in /dev/shm and "
@@ -356,6 +360,7 @@ def serve(args: argparse.Namespace) -> int:
         max_envs_per_session=args.max_envs_per_session,
         max_total_envs=args.max_total_envs,
         max_payload_bytes=args.max_payload_bytes,
+        spin_us=args.spin_us,
         ready=ready,
     )
     return 0

@@ -1238,7 +1238,7 @@ fn f64_rows(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<(Vec<f64>, V
 /// Run a server until SIGINT/SIGTERM (the GIL released). `ready` is called (with the GIL) when it
 /// serves.
 #[pyfunction]
-#[pyo3(signature = (name = "default", threads = 0, *, max_clients = None, max_envs_per_session = None, max_total_envs = None, max_payload_bytes = None, ready = None))]
+#[pyo3(signature = (name = "default", threads = 0, *, max_clients = None, max_envs_per_session = None, max_total_envs = None, max_payload_bytes = None, spin_us = None, ready = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn serve(
     py: Python<'_>,
@@ -1248,9 +1248,15 @@ pub fn serve(
     max_envs_per_session: Option<usize>,
     max_total_envs: Option<usize>,
     max_payload_bytes: Option<usize>,
+    spin_us: Option<u64>,
     ready: Option<Py<PyAny>>,
 ) -> PyResult<()> {
     let d = Limits::default();
+    let base = ServerConfig::default();
+    let spin = spin_us.map_or(base.spin, Duration::from_micros);
+    if spin > Duration::from_millis(100) {
+        return Err(Kind::InvalidParameter.err("spin_us must be at most 100000"));
+    }
     let cfg = ServerConfig {
         name: name.to_string(),
         threads,
@@ -1261,7 +1267,7 @@ pub fn serve(
             max_payload_bytes: max_payload_bytes.unwrap_or(d.max_payload_bytes),
             ..d
         },
-        ..Default::default()
+        spin,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let result = py.detach(|| {

@@ -1,5 +1,6 @@
-//! `cargo run --release -p quadnmpc-server -- [--name NAME] [--threads K] [--cleanup]`: the
-//! server for Rust users (Python users run `quadnmpc serve`, the same library).
+//! `cargo run --release -p quadnmpc-server -- [--name NAME] [--threads K] [--spin-us US]
+//! [--cleanup]`: the server for Rust users (Python users run `quadnmpc serve`, the same
+//! library). `--spin-us` is how long a service polls after a request before it blocks (50).
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -19,9 +20,17 @@ fn main() {
                     None => exit("--threads needs a number"),
                 }
             }
+            "--spin-us" => {
+                cfg.spin = match args.next().and_then(|v| v.parse().ok()) {
+                    Some(us) => std::time::Duration::from_micros(us),
+                    None => exit("--spin-us needs a number of microseconds"),
+                }
+            }
             "--cleanup" => clean = true,
             "-h" | "--help" => {
-                println!("usage: quadnmpc-server [--name NAME] [--threads K] [--cleanup]");
+                println!(
+                    "usage: quadnmpc-server [--name NAME] [--threads K] [--spin-us US] [--cleanup]"
+                );
                 return;
             }
             other => exit(&format!("unknown argument `{other}`")),
