@@ -335,10 +335,14 @@ def test_rollout_stream_without_noise_is_the_expert_closed_loop(srv):
     core.reset()
     for t in range(30):
         np.testing.assert_array_equal(arr["obs"][t], core.observations())
+        np.testing.assert_array_equal(arr["state"][t], core.states())
+        np.testing.assert_array_equal(arr["time"][t], core.times())
         a = core.expert_actions("pid")
         np.testing.assert_array_equal(arr["expert_action"][t], a)
-        _, r, _, _ = core.step(a)
+        _, r, term, trunc = core.step(a)
         np.testing.assert_array_equal(arr["reward"][t], r)
+        np.testing.assert_array_equal(arr["terminated"][t], term)
+        np.testing.assert_array_equal(arr["truncated"][t], trunc)
 
 
 def test_a_second_reader_attaches_to_a_running_stream(srv):

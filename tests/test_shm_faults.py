@@ -119,6 +119,7 @@ def test_killed_clients_never_disturb_another_and_their_sessions_are_reclaimed()
             stepper.join()
             launcher.stdin.close()
             launcher.wait(10)
+            launcher.stdout.close()
         assert not errors, errors
         assert steps[0] > before > 100, "the other client kept stepping"
         print(f"reclaimed within {reclaimed_in:.2f} s, {steps[0]} steps by the other client")
@@ -132,6 +133,7 @@ def test_a_killed_server_is_a_server_error_and_a_restart_serves_again():
     env.step(np.zeros((4, 4), np.float32))
     os.kill(srv.pid, signal.SIGKILL)
     srv.process.wait()
+    assert srv.stop() == -signal.SIGKILL
     t = time.monotonic()
     with pytest.raises(q.ServerError):
         env.step(np.zeros((4, 4), np.float32))
@@ -184,6 +186,7 @@ def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_fi
     srv = Server().start()
     os.kill(srv.pid, signal.SIGKILL)
     srv.process.wait()
+    srv.stop()
     assert iox_files() - before, "a killed server leaves its resources"
     out = subprocess.run(
         [sys.executable, "-m", "quadnmpc", "serve", "--cleanup"],

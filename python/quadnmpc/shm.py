@@ -164,7 +164,7 @@ class Server:
         """What the child wrote to stderr so far."""
         f = getattr(self, "_stderr", None)
         if f is None or f.closed:
-            return ""
+            return getattr(self, "_stderr_text", "")
         f.flush()
         f.seek(0)
         return f.read().decode(errors="replace")
@@ -187,6 +187,10 @@ class Server:
                 p.kill()
                 p.wait()
                 cleanup()
+        f = getattr(self, "_stderr", None)
+        if f is not None and not f.closed:
+            self._stderr_text = self.stderr()
+            f.close()
         return p.returncode
 
     def __enter__(self) -> Server:
@@ -200,11 +204,19 @@ class Server:
         return f"Server({self.name!r}, {state})"
 
 
-def _shm_factory(server: Any, timeout: float, copy: bool) -> Any:
-    return partial(ShmBatchEnv, server=server_name(server), timeout=timeout, copy=copy)
+class _ServerCore:
+    """Mixed in before an in-process env class: its batch is a session on a server."""
+
+    _factory: Any
+
+    def _serve_from(self, server: Server | str | None, timeout: float, copy: bool) -> None:
+        self._factory = partial(ShmBatchEnv, server=server_name(server), timeout=timeout, copy=copy)
+
+    def _new_core(self, num_envs: Any, **kwargs: Any) -> ShmBatchEnv:
+        return make_core(num_envs, factory=self._factory, **kwargs)
 
 
-class ShmVectorEnv(QuadVectorEnv):
+class ShmVectorEnv(_ServerCore, QuadVectorEnv):
     """:class:`~quadnmpc.vector.QuadVectorEnv` whose envs live in a server process.
 
     Takes every ``QuadVectorEnv`` argument, plus ``server`` (a :class:`Server`, a name or
@@ -225,11 +237,8 @@ class ShmVectorEnv(QuadVectorEnv):
         copy: bool = False,
         **kwargs: Any,
     ) -> None:
-        self._factory = _shm_factory(server, timeout, copy)
+        self._serve_from(server, timeout, copy)
         super().__init__(num_envs, **kwargs)
-
-    def _new_core(self, num_envs: Any, **kwargs: Any) -> ShmBatchEnv:
-        return make_core(num_envs, factory=self._factory, **kwargs)
 
     def step(
         self, actions: Any
@@ -257,7 +266,7 @@ class ShmVectorEnv(QuadVectorEnv):
 def _vec_env_class() -> type:
     from quadnmpc.sb3 import QuadVecEnv
 
-    class ShmVecEnv(QuadVecEnv):
+    class ShmVecEnv(_ServerCore, QuadVecEnv):
         """:class:`~quadnmpc.sb3.QuadVecEnv` whose envs live in a server process.
 
         Takes every ``QuadVecEnv`` argument plus ``server``, ``timeout`` and ``copy`` (see
@@ -274,7 +283,8 @@ def _vec_env_class() -> type:
             copy: bool = False,
             **kwargs: Any,
         ) -> None:
-            self._factory = _shm_factory(server, timeout, copy)
+            self._serve_from(server, timeout, copy)
+            self._sent = False
             super().__init__(num_envs, **kwargs)
             if not copy:
                 # SB3 turns observations into tensors with `torch.as_tensor`, which warns that a
@@ -284,9 +294,6 @@ def _vec_env_class() -> type:
                     "ignore", message="The given NumPy array is not writable", category=UserWarning
                 )
 
-        def _new_core(self, num_envs: Any, **kwargs: Any) -> ShmBatchEnv:
-            return make_core(num_envs, factory=self._factory, **kwargs)
-
         def step_async(self, actions: np.ndarray) -> None:
             self._core.send(actions)
             self._sent = True
@@ -294,7 +301,7 @@ def _vec_env_class() -> type:
         def step_wait(self) -> Any:
             from quadnmpc._core import StateError
 
-            if not getattr(self, "_sent", False):
+            if not self._sent:
                 raise StateError("step_wait() called without step_async()")
             self._sent = False
             return self._step_result(*self._core.recv())

@@ -208,6 +208,24 @@ pub(crate) fn info_row<'py>(
     Ok(d)
 }
 
+/// Every row's info dict, as a list (the single env's infos, e.g. for SB3).
+pub(crate) fn info_rows<'py>(py: Python<'py>, b: &StepView<'_>) -> PyResult<Bound<'py, PyList>> {
+    let rows = (0..b.len())
+        .map(|i| info_row(py, b, i))
+        .collect::<PyResult<Vec<_>>>()?;
+    PyList::new(py, rows)
+}
+
+/// One finite action `(4,)` (any float array-like), for `action_to_input`.
+pub(crate) fn one_action(action: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
+    let mut a = Vec::with_capacity(NA);
+    read_f32_into(action, "action", &[NA], &mut a)?;
+    if a.iter().any(|v| !v.is_finite()) {
+        return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
+    }
+    Ok([a[0], a[1], a[2], a[3]])
+}
+
 /// Column `k` of a `[n, width]` buffer, with the rows outside `mask` zeroed.
 fn column(v: &[f64], width: usize, k: usize, mask: Option<&[bool]>) -> Vec<f64> {
     v.chunks_exact(width)
@@ -469,11 +487,7 @@ impl PyBatchEnv {
     #[pyo3(signature = (terminal = false))]
     fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
         let g = self.lock()?;
-        let b = g.buffers(terminal)?.view();
-        let rows = (0..b.len())
-            .map(|i| info_row(py, &b, i))
-            .collect::<PyResult<Vec<_>>>()?;
-        PyList::new(py, rows)
+        info_rows(py, &g.buffers(terminal)?.view())
     }
 
     /// Observations `[n, obs_dim]` float32.
@@ -616,15 +630,8 @@ impl PyBatchEnv {
 
     /// Rotor inputs [rad²/s²] of one action `(4,)` (clipped as in `step`).
     fn action_to_input(&self, action: &Bound<'_, PyAny>) -> PyResult<[f64; 4]> {
-        let mut a = Vec::with_capacity(NA);
-        read_f32_into(action, "action", &[NA], &mut a)?;
-        if a.iter().any(|v| !v.is_finite()) {
-            return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
-        }
-        Ok(self
-            .lock()?
-            .env()?
-            .action_to_input(&[a[0], a[1], a[2], a[3]]))
+        let a = one_action(action)?;
+        Ok(self.lock()?.env()?.action_to_input(&a))
     }
 
     /// The action `(4,)` that maps onto rotor inputs `u` [rad²/s²] (clipped to the bounds).

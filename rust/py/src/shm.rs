@@ -30,7 +30,7 @@ use quadnmpc_server::server::{ServerConfig, MAX_ACTIVE_REQUESTS};
 use quadnmpc_server::{Client, ClientError, Limits, Reply};
 
 use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
-use crate::env::{bool_mask, config_from, info_batch, info_row};
+use crate::env::{bool_mask, config_from, info_batch, info_row, info_rows};
 use crate::errors::{busy_err, client_err, IntoPyResult, Kind};
 
 /// Responses one client can hold at once (views, the latest step, one in flight).
@@ -589,11 +589,7 @@ impl PyShmBatchEnv {
     fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
         let g = self.lock()?;
         let r = g.rows(py, terminal)?;
-        let v = r.get().rows(usize::from(terminal))?;
-        let rows = (0..v.len())
-            .map(|i| info_row(py, &v, i))
-            .collect::<PyResult<Vec<_>>>()?;
-        PyList::new(py, rows)
+        info_rows(py, &r.get().rows(usize::from(terminal))?)
     }
 
     /// Observations `[n, obs_dim]` float32 (a view, or a copy with `copy=True`).
@@ -757,15 +753,8 @@ impl PyShmBatchEnv {
 
     /// Rotor inputs of one action (as `BatchEnv.action_to_input`).
     fn action_to_input(&self, action: &Bound<'_, PyAny>) -> PyResult<[f64; 4]> {
-        let mut a = Vec::with_capacity(NA);
-        read_f32_into(action, "action", &[NA], &mut a)?;
-        if a.iter().any(|v| !v.is_finite()) {
-            return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
-        }
-        Ok(self
-            .lock()?
-            .local
-            .action_to_input(&[a[0], a[1], a[2], a[3]]))
+        let a = crate::env::one_action(action)?;
+        Ok(self.lock()?.local.action_to_input(&a))
     }
 
     /// The action of rotor inputs (as `BatchEnv.input_to_action`).

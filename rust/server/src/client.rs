@@ -394,11 +394,25 @@ impl Client {
     /// Wait for the response of `sent` (at most the timeout). A refused request is
     /// [`ClientError::Refused`].
     pub fn wait(&self, sent: Sent) -> Result<Reply> {
+        let response = self.poll(&self.listener, || {
+            sent.pending.receive().map_err(ipc("receive"))
+        })?;
+        self.check(sent, response)
+    }
+
+    /// Call `attempt` until it yields a value: spin for the first [`Client::spin`], then block
+    /// on `listener` in slices, checking every [`LIVENESS`] that the server is alive; at most
+    /// the timeout.
+    fn poll<T>(
+        &self,
+        listener: &Listener<Svc>,
+        mut attempt: impl FnMut() -> Result<Option<T>>,
+    ) -> Result<T> {
         let start = Instant::now();
         let mut next_check = LIVENESS;
         loop {
-            if let Some(r) = sent.pending.receive().map_err(ipc("receive"))? {
-                return self.check(sent, r);
+            if let Some(v) = attempt()? {
+                return Ok(v);
             }
             let waited = start.elapsed();
             if waited < self.spin {
@@ -418,7 +432,7 @@ impl Client {
                 }
             }
             let slice = (next_check.saturating_sub(waited)).min(self.timeout - waited);
-            let _ = self.listener.timed_wait(|_| {}, slice);
+            let _ = listener.timed_wait(|_| {}, slice);
         }
     }
 
@@ -502,43 +516,21 @@ impl Client {
         if sub.finished {
             return Ok(None);
         }
-        let start = Instant::now();
-        let mut next_check = LIVENESS;
-        loop {
-            let got = sub.subscriber.receive().map_err(|e| match e {
+        let subscriber = &sub.subscriber;
+        let sample = self.poll(&sub.listener, || {
+            subscriber.receive().map_err(|e| match e {
                 iceoryx2::port::ReceiveError::ExceedsMaxBorrows => {
                     ClientError::TooManyLive(crate::rollout::SUBSCRIBER_BUFFER)
                 }
                 e => ClientError::Ipc(format!("receive: {e:?}")),
-            })?;
-            if let Some(sample) = got {
-                let header = protocol::response_header(sample.payload())
-                    .map_err(|e| ClientError::Protocol(e.to_string()))?;
-                if header.flags & protocol::response_flags::LAST_CHUNK != 0 {
-                    sub.finished = true;
-                }
-                return Ok(Some(Chunk { sample, header }));
-            }
-            let waited = start.elapsed();
-            if waited < self.spin {
-                std::hint::spin_loop();
-                continue;
-            }
-            if waited >= self.timeout {
-                return Err(ClientError::Timeout {
-                    name: self.name.clone(),
-                    timeout: self.timeout,
-                });
-            }
-            if waited >= next_check {
-                next_check = waited + LIVENESS;
-                if !self.server_alive() {
-                    return Err(ClientError::ServerGone(self.name.clone()));
-                }
-            }
-            let slice = (next_check.saturating_sub(waited)).min(self.timeout - waited);
-            let _ = sub.listener.timed_wait(|_| {}, slice);
+            })
+        })?;
+        let header = protocol::response_header(sample.payload())
+            .map_err(|e| ClientError::Protocol(e.to_string()))?;
+        if header.flags & protocol::response_flags::LAST_CHUNK != 0 {
+            sub.finished = true;
         }
+        Ok(Some(Chunk { sample, header }))
     }
 
     /// [`Client::send`] then [`Client::wait`].
