@@ -265,6 +265,151 @@ impl StepView<'_> {
     }
 }
 
+/// Mutable rows of a step, laid out as [`StepView`]'s: where [`BatchEnv::step_into`] copies each
+/// env's new rows while they are still in cache (e.g. the sections of a shared-memory response).
+#[derive(Debug)]
+pub struct StepRowsMut<'a> {
+    /// States `[n, 12]`.
+    pub states: &'a mut [f64],
+    /// Observations `[n, obs_dim]`.
+    pub obs: &'a mut [f32],
+    /// 12-state references `[n, 12]`.
+    pub refs: &'a mut [f64],
+    /// Rewards `[n]`.
+    pub rewards: &'a mut [f64],
+    /// Reward terms `[n, 4]`.
+    pub reward_terms: &'a mut [f64],
+    /// Termination flags `[n]`.
+    pub terminated: &'a mut [bool],
+    /// Truncation flags `[n]`.
+    pub truncated: &'a mut [bool],
+    /// Episode times `[n]` [s].
+    pub times: &'a mut [f64],
+    /// Step counts `[n]`.
+    pub steps: &'a mut [u32],
+    /// Unscaled cost terms `[n, 3]`.
+    pub costs: &'a mut [f64],
+    /// Applied inputs `[n, 4]`.
+    pub inputs: &'a mut [f64],
+    /// Done reasons `[n]`.
+    pub reasons: &'a mut [DoneReason],
+}
+
+impl<'a> StepRowsMut<'a> {
+    /// The rows, read-only.
+    pub fn view(&self) -> StepView<'_> {
+        StepView {
+            states: self.states,
+            obs: self.obs,
+            refs: self.refs,
+            rewards: self.rewards,
+            reward_terms: self.reward_terms,
+            terminated: self.terminated,
+            truncated: self.truncated,
+            times: self.times,
+            steps: self.steps,
+            costs: self.costs,
+            inputs: self.inputs,
+            reasons: self.reasons,
+        }
+    }
+
+    /// The same rows, reborrowed.
+    fn reborrow(&mut self) -> StepRowsMut<'_> {
+        StepRowsMut {
+            states: self.states,
+            obs: self.obs,
+            refs: self.refs,
+            rewards: self.rewards,
+            reward_terms: self.reward_terms,
+            terminated: self.terminated,
+            truncated: self.truncated,
+            times: self.times,
+            steps: self.steps,
+            costs: self.costs,
+            inputs: self.inputs,
+            reasons: self.reasons,
+        }
+    }
+
+    /// Row `i` (observations of `d` floats).
+    fn into_row(self, i: usize, d: usize) -> Row<'a> {
+        Row {
+            x: &mut self.states[i * NX..(i + 1) * NX],
+            obs: &mut self.obs[i * d..(i + 1) * d],
+            refx: &mut self.refs[i * NX..(i + 1) * NX],
+            reward: &mut self.rewards[i],
+            terms: &mut self.reward_terms[i * NREWARD..(i + 1) * NREWARD],
+            term: &mut self.terminated[i],
+            trunc: &mut self.truncated[i],
+            time: &mut self.times[i],
+            steps: &mut self.steps[i],
+            costs: &mut self.costs[i * NCOST..(i + 1) * NCOST],
+            input: &mut self.inputs[i * NA..(i + 1) * NA],
+            reason: &mut self.reasons[i],
+        }
+    }
+
+    /// Every row, in parallel.
+    fn into_par_rows(self, d: usize) -> impl IndexedParallelIterator<Item = Row<'a>> {
+        (
+            (
+                self.states.par_chunks_mut(NX),
+                self.obs.par_chunks_mut(d),
+                self.refs.par_chunks_mut(NX),
+                self.rewards.par_iter_mut(),
+            ),
+            (
+                self.reward_terms.par_chunks_mut(NREWARD),
+                self.terminated.par_iter_mut(),
+                self.truncated.par_iter_mut(),
+                self.times.par_iter_mut(),
+            ),
+            (
+                self.steps.par_iter_mut(),
+                self.costs.par_chunks_mut(NCOST),
+                self.inputs.par_chunks_mut(NA),
+                self.reasons.par_iter_mut(),
+            ),
+        )
+            .into_par_iter()
+            .map(
+                |(
+                    (x, obs, refx, reward),
+                    (terms, term, trunc, time),
+                    (steps, costs, input, reason),
+                )| {
+                    Row {
+                        x,
+                        obs,
+                        refx,
+                        reward,
+                        terms,
+                        term,
+                        trunc,
+                        time,
+                        steps,
+                        costs,
+                        input,
+                        reason,
+                    }
+                },
+            )
+    }
+}
+
+/// `Some(row)` of `rows` for each of `n` envs in parallel, or `None` for each without `rows`.
+fn par_optional_rows(
+    rows: Option<StepRowsMut<'_>>,
+    n: usize,
+    d: usize,
+) -> impl IndexedParallelIterator<Item = Option<Row<'_>>> {
+    match rows {
+        Some(r) => rayon::iter::Either::Left(r.into_par_rows(d).map(Some)),
+        None => rayon::iter::Either::Right(rayon::iter::repeat_n((), n).map(|()| None)),
+    }
+}
+
 impl StepBuffers {
     /// The rows as a [`StepView`].
     pub fn view(&self) -> StepView<'_> {
@@ -312,67 +457,22 @@ impl StepBuffers {
         self.view().has_rows(n, d)
     }
 
-    fn row(&mut self, i: usize, d: usize) -> Row<'_> {
-        Row {
-            x: &mut self.states[i * NX..(i + 1) * NX],
-            obs: &mut self.obs[i * d..(i + 1) * d],
-            refx: &mut self.refs[i * NX..(i + 1) * NX],
-            reward: &mut self.rewards[i],
-            terms: &mut self.reward_terms[i * NREWARD..(i + 1) * NREWARD],
-            term: &mut self.terminated[i],
-            trunc: &mut self.truncated[i],
-            time: &mut self.times[i],
-            steps: &mut self.steps[i],
-            costs: &mut self.costs[i * NCOST..(i + 1) * NCOST],
-            input: &mut self.inputs[i * NA..(i + 1) * NA],
-            reason: &mut self.reasons[i],
+    /// The rows, writable.
+    fn rows_mut(&mut self) -> StepRowsMut<'_> {
+        StepRowsMut {
+            states: &mut self.states,
+            obs: &mut self.obs,
+            refs: &mut self.refs,
+            rewards: &mut self.rewards,
+            reward_terms: &mut self.reward_terms,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            times: &mut self.times,
+            steps: &mut self.steps,
+            costs: &mut self.costs,
+            inputs: &mut self.inputs,
+            reasons: &mut self.reasons,
         }
-    }
-
-    fn par_rows(&mut self, d: usize) -> impl IndexedParallelIterator<Item = Row<'_>> {
-        (
-            (
-                self.states.par_chunks_mut(NX),
-                self.obs.par_chunks_mut(d),
-                self.refs.par_chunks_mut(NX),
-                self.rewards.par_iter_mut(),
-            ),
-            (
-                self.reward_terms.par_chunks_mut(NREWARD),
-                self.terminated.par_iter_mut(),
-                self.truncated.par_iter_mut(),
-                self.times.par_iter_mut(),
-            ),
-            (
-                self.steps.par_iter_mut(),
-                self.costs.par_chunks_mut(NCOST),
-                self.inputs.par_chunks_mut(NA),
-                self.reasons.par_iter_mut(),
-            ),
-        )
-            .into_par_iter()
-            .map(
-                |(
-                    (x, obs, refx, reward),
-                    (terms, term, trunc, time),
-                    (steps, costs, input, reason),
-                )| {
-                    Row {
-                        x,
-                        obs,
-                        refx,
-                        reward,
-                        terms,
-                        term,
-                        trunc,
-                        time,
-                        steps,
-                        costs,
-                        input,
-                        reason,
-                    }
-                },
-            )
     }
 
     /// States `[n, 12]`: `[x, y, z, φ, θ, ψ, ẋ, ẏ, ż, φ̇, θ̇, ψ̇]` (m, rad, m/s, rad/s; z up).
@@ -673,10 +773,16 @@ impl Ctx {
     /// Step one env (see [`BatchEnv::step`]); `terminal` is the env's row of the terminal
     /// buffers (SAME_STEP autoreset only).
     #[inline]
-    fn step_one(&self, slot: &mut Slot, action: &[f32], mut r: Row<'_>, terminal: Option<Row<'_>>) {
+    fn step_one(
+        &self,
+        slot: &mut Slot,
+        action: &[f32],
+        r: &mut Row<'_>,
+        terminal: Option<&mut Row<'_>>,
+    ) {
         let cfg = &self.cfg;
         if cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset {
-            self.reset_one(slot, &mut r);
+            self.reset_one(slot, r);
             return;
         }
         let u = self.input_of(action);
@@ -759,11 +865,11 @@ impl Ctx {
                 AutoresetMode::Disabled => {}
                 AutoresetMode::NextStep => slot.needs_reset = true,
                 AutoresetMode::SameStep => {
-                    if let Some(mut t) = terminal {
-                        t.copy_from(&r);
+                    if let Some(t) = terminal {
+                        t.copy_from(r);
                     }
                     let (reward, term, trunc) = (*r.reward, *r.term, *r.trunc);
-                    self.reset_one(slot, &mut r);
+                    self.reset_one(slot, r);
                     // Gymnasium's SAME_STEP: the step returns the terminal reward and flags
                     // with the reset observation; the info (and these rows) are the reset's.
                     (*r.reward, *r.term, *r.trunc) = (reward, term, trunc);
@@ -1005,7 +1111,7 @@ impl BatchEnv {
             if mask.is_some_and(|m| !m[i]) {
                 continue;
             }
-            let mut row = self.cur.row(i, d);
+            let mut row = self.cur.rows_mut().into_row(i, d);
             self.ctx.reset_one(&mut self.slots[i], &mut row);
         }
         Ok(())
@@ -1020,6 +1126,46 @@ impl BatchEnv {
     /// then the observation, reward terms, termination, truncation and, per the autoreset mode, a
     /// reset are computed. Batches of at least `parallel_threshold` envs run on rayon's threads.
     pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        self.check_step(actions)?;
+        self.step_rows(actions, None, None);
+        Ok(())
+    }
+
+    /// [`BatchEnv::step`], then each env's new rows are also copied into `out` and, with
+    /// [`AutoresetMode::SameStep`], its terminal rows (stale for envs that did not end, as in
+    /// [`BatchEnv::terminal`]) into `terminal_out`, row by row on the thread that stepped it.
+    ///
+    /// Afterwards `out` holds what `current().view()` holds (and `terminal_out` what
+    /// `terminal().view()` holds), without a second pass over the buffers. The shapes of `out` and
+    /// `terminal_out` are checked with the actions; on error nothing changes.
+    pub fn step_into(
+        &mut self,
+        actions: &[f32],
+        out: StepRowsMut<'_>,
+        terminal_out: Option<StepRowsMut<'_>>,
+    ) -> Result<()> {
+        self.check_step(actions)?;
+        let (n, d) = (self.n, self.ctx.obs_dim);
+        if !out.view().has_rows(n, d) {
+            return Err(shape("out", format!("{n} rows"), out.view().len()));
+        }
+        match (&terminal_out, self.terminal().is_some()) {
+            (Some(t), true) if !t.view().has_rows(n, d) => {
+                return Err(shape("terminal_out", format!("{n} rows"), t.view().len()));
+            }
+            (Some(_), false) => {
+                return Err(EnvError::State(
+                    "terminal_out is only written with autoreset_mode SAME_STEP",
+                ));
+            }
+            _ => {}
+        }
+        self.step_rows(actions, Some(out), terminal_out);
+        Ok(())
+    }
+
+    /// Check `actions` and the batch as [`BatchEnv::step`] does, changing nothing.
+    pub fn check_step(&self, actions: &[f32]) -> Result<()> {
         if actions.len() != self.n * NA {
             return Err(shape("action", format!("[{}, 4]", self.n), actions.len()));
         }
@@ -1033,37 +1179,65 @@ impl BatchEnv {
         if self.slots.iter().any(|s| !s.ready) {
             return Err(EnvError::State("step() called before reset()"));
         }
+        Ok(())
+    }
+
+    /// Step every env (checked inputs), copying rows into the mirrors that are given.
+    fn step_rows(
+        &mut self,
+        actions: &[f32],
+        mut out: Option<StepRowsMut<'_>>,
+        mut terminal_out: Option<StepRowsMut<'_>>,
+    ) {
         let ctx = &self.ctx;
-        let d = ctx.obs_dim;
-        let same_step = self.fin.has_rows(self.n, d);
-        if self.n >= ctx.cfg.parallel_threshold {
-            let work = (
-                self.slots.par_iter_mut(),
-                actions.par_chunks(NA),
-                self.cur.par_rows(d),
-            );
-            if same_step {
-                (work, self.fin.par_rows(d))
-                    .into_par_iter()
-                    .with_min_len(64)
-                    .for_each(|((slot, a, row), fin)| ctx.step_one(slot, a, row, Some(fin)));
-            } else {
-                work.into_par_iter()
-                    .with_min_len(64)
-                    .for_each(|(slot, a, row)| ctx.step_one(slot, a, row, None));
+        let (n, d) = (self.n, ctx.obs_dim);
+        let same_step = self.fin.has_rows(n, d);
+        let fin = same_step.then(|| self.fin.rows_mut());
+        let terminal_out = terminal_out.take().filter(|_| same_step);
+        let step = |slot: &mut Slot,
+                    a: &[f32],
+                    mut row: Row<'_>,
+                    mut fin: Option<Row<'_>>,
+                    out: Option<Row<'_>>,
+                    tout: Option<Row<'_>>| {
+            ctx.step_one(slot, a, &mut row, fin.as_mut());
+            if let Some(mut o) = out {
+                o.copy_from(&row);
             }
+            if let (Some(mut t), Some(f)) = (tout, fin) {
+                t.copy_from(&f);
+            }
+        };
+        if n >= ctx.cfg.parallel_threshold {
+            (
+                (
+                    self.slots.par_iter_mut(),
+                    actions.par_chunks(NA),
+                    self.cur.rows_mut().into_par_rows(d),
+                ),
+                (
+                    par_optional_rows(fin, n, d),
+                    par_optional_rows(out.take(), n, d),
+                    par_optional_rows(terminal_out, n, d),
+                ),
+            )
+                .into_par_iter()
+                .with_min_len(64)
+                .for_each(|((slot, a, row), (fin, out, tout))| step(slot, a, row, fin, out, tout));
         } else {
-            for i in 0..self.n {
-                let fin = same_step.then(|| self.fin.row(i, d));
-                ctx.step_one(
+            let mut fin = fin;
+            let mut terminal_out = terminal_out;
+            for i in 0..n {
+                step(
                     &mut self.slots[i],
                     &actions[i * NA..(i + 1) * NA],
-                    self.cur.row(i, d),
-                    fin,
+                    self.cur.rows_mut().into_row(i, d),
+                    fin.as_mut().map(|f| f.reborrow().into_row(i, d)),
+                    out.as_mut().map(|o| o.reborrow().into_row(i, d)),
+                    terminal_out.as_mut().map(|t| t.reborrow().into_row(i, d)),
                 );
             }
         }
-        Ok(())
     }
 
     /// The last step's rows of every env (after a SAME_STEP autoreset: the reset rows).
@@ -1238,7 +1412,7 @@ impl BatchEnv {
                 reason: "its observation does not fit in float32 (|entries| < 3.4e38)",
             });
         }
-        let row = self.cur.row(i, d);
+        let row = self.cur.rows_mut().into_row(i, d);
         row.x.copy_from_slice(x);
         row.obs.copy_from_slice(&obs);
         row.refx.copy_from_slice(&refx);

@@ -18,7 +18,9 @@ pub mod config;
 pub mod error;
 pub mod expert;
 
-pub use batch::{BatchEnv, DoneReason, StepBuffers, StepView, MAX_ENVS, NA, NCOST, NREWARD};
+pub use batch::{
+    BatchEnv, DoneReason, StepBuffers, StepRowsMut, StepView, MAX_ENVS, NA, NCOST, NREWARD,
+};
 pub use config::{
     ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
     InitConfig, RewardConfig, Task, TerminationConfig, DEFAULT_ENV_SUBSTEPS,

@@ -3,7 +3,7 @@
 use approx::assert_abs_diff_eq;
 use quadnmpc_env::{
     ActionMode, AutoresetMode, BatchEnv, DomainRandomization, DoneReason, EnvConfig, EnvError,
-    GustConfig, Task,
+    GustConfig, StepRowsMut, StepView, Task, NA, NCOST, NREWARD,
 };
 use quadnmpc_plant::{AttitudeRef, QuadParams, Reference};
 
@@ -329,4 +329,138 @@ fn batched_reference_states_equal_the_per_env_ones() {
             }
         }
     }
+}
+
+/// Owned buffers for [`BatchEnv::step_into`]'s mirrors.
+struct Mirror {
+    states: Vec<f64>,
+    obs: Vec<f32>,
+    refs: Vec<f64>,
+    rewards: Vec<f64>,
+    reward_terms: Vec<f64>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    times: Vec<f64>,
+    steps: Vec<u32>,
+    costs: Vec<f64>,
+    inputs: Vec<f64>,
+    reasons: Vec<DoneReason>,
+}
+
+impl Mirror {
+    fn new(n: usize, d: usize) -> Self {
+        Self {
+            states: vec![-1.0; n * 12],
+            obs: vec![-1.0; n * d],
+            refs: vec![-1.0; n * 12],
+            rewards: vec![-1.0; n],
+            reward_terms: vec![-1.0; n * NREWARD],
+            terminated: vec![true; n],
+            truncated: vec![true; n],
+            times: vec![-1.0; n],
+            steps: vec![7; n],
+            costs: vec![-1.0; n * NCOST],
+            inputs: vec![-1.0; n * NA],
+            reasons: vec![DoneReason::Tilt; n],
+        }
+    }
+
+    fn rows(&mut self) -> StepRowsMut<'_> {
+        StepRowsMut {
+            states: &mut self.states,
+            obs: &mut self.obs,
+            refs: &mut self.refs,
+            rewards: &mut self.rewards,
+            reward_terms: &mut self.reward_terms,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            times: &mut self.times,
+            steps: &mut self.steps,
+            costs: &mut self.costs,
+            inputs: &mut self.inputs,
+            reasons: &mut self.reasons,
+        }
+    }
+}
+
+fn assert_same_rows(a: &StepView<'_>, b: &StepView<'_>, what: &str) {
+    assert_eq!(a.states, b.states, "{what}: states");
+    assert_eq!(a.obs, b.obs, "{what}: obs");
+    assert_eq!(a.refs, b.refs, "{what}: refs");
+    assert_eq!(a.rewards, b.rewards, "{what}: rewards");
+    assert_eq!(a.reward_terms, b.reward_terms, "{what}: reward terms");
+    assert_eq!(a.terminated, b.terminated, "{what}: terminated");
+    assert_eq!(a.truncated, b.truncated, "{what}: truncated");
+    assert_eq!(a.times, b.times, "{what}: times");
+    assert_eq!(a.steps, b.steps, "{what}: steps");
+    assert_eq!(a.costs, b.costs, "{what}: costs");
+    assert_eq!(a.inputs, b.inputs, "{what}: inputs");
+    assert_eq!(a.reasons, b.reasons, "{what}: reasons");
+}
+
+#[test]
+fn step_into_mirrors_every_row_of_step_bit_for_bit() {
+    let n = 70;
+    for autoreset in [AutoresetMode::NextStep, AutoresetMode::SameStep] {
+        for threshold in [1, 100_000] {
+            let mut cfg = random_cfg(Task::Figure8);
+            cfg.autoreset = autoreset;
+            cfg.parallel_threshold = threshold;
+            cfg.max_episode_steps = Some(9);
+            let mut plain = BatchEnv::new(cfg.clone(), n).unwrap();
+            let mut mirrored = BatchEnv::new(cfg, n).unwrap();
+            let d = plain.obs_dim();
+            let seeds: Vec<u64> = (0..n as u64).collect();
+            for e in [&mut plain, &mut mirrored] {
+                e.seed(&seeds).unwrap();
+                e.reset(None).unwrap();
+            }
+            let (mut out, mut fin) = (Mirror::new(n, d), Mirror::new(n, d));
+            let mut ended = 0;
+            for k in 0..25 {
+                // Large actions on some envs: tilts and position errors end episodes early.
+                let a: Vec<f32> = actions(n, k).iter().map(|v| v * 12.0).collect();
+                plain.step(&a).unwrap();
+                let same = autoreset == AutoresetMode::SameStep;
+                mirrored
+                    .step_into(&a, out.rows(), same.then(|| fin.rows()))
+                    .unwrap();
+                let what = format!("{autoreset:?}, threshold {threshold}, step {k}");
+                assert_same_rows(&out.rows().view(), &mirrored.current().view(), &what);
+                assert_same_rows(&plain.current().view(), &mirrored.current().view(), &what);
+                if same {
+                    let t = mirrored.terminal().unwrap().view();
+                    assert_same_rows(&fin.rows().view(), &t, &what);
+                    assert_same_rows(&plain.terminal().unwrap().view(), &t, &what);
+                }
+                ended += plain.terminated().iter().filter(|&&t| t).count();
+            }
+            assert!(
+                ended > 0,
+                "no episode ended: the terminal rows were not exercised"
+            );
+        }
+    }
+}
+
+#[test]
+fn step_into_with_wrong_mirrors_is_an_error_and_changes_nothing() {
+    let n = 5;
+    let mut env = BatchEnv::new(EnvConfig::default(), n).unwrap();
+    env.reset(None).unwrap();
+    let d = env.obs_dim();
+    let before = env.states().to_vec();
+    let mut short = Mirror::new(n - 1, d);
+    assert!(env.step_into(&[0.1; 20], short.rows(), None).is_err());
+    let (mut out, mut fin) = (Mirror::new(n, d), Mirror::new(n, d));
+    // NEXT_STEP has no terminal rows to mirror.
+    assert!(matches!(
+        env.step_into(&[0.1; 20], out.rows(), Some(fin.rows())),
+        Err(EnvError::State(_))
+    ));
+    assert!(env.step_into(&[f32::NAN; 20], out.rows(), None).is_err());
+    assert_eq!(env.states(), &before[..]);
+    assert_eq!(out.steps, vec![7; n], "a failed step_into wrote its mirror");
+    env.step_into(&[0.1; 20], out.rows(), None).unwrap();
+    assert_eq!(out.steps, vec![1; n]);
 }

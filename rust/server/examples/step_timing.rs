@@ -28,10 +28,12 @@ fn main() {
     step.session = session;
     let mut local = BatchEnv::new(EnvConfig::default(), n).expect("env");
     local.reset(None).expect("reset");
-    for round in 0..3 {
+    let slice = Duration::from_millis(200);
+    let (mut shm_all, mut loc_all) = (Vec::new(), Vec::new());
+    for round in 0..15 {
         let t = Instant::now();
         let mut k = 0;
-        while t.elapsed() < Duration::from_secs(1) {
+        while t.elapsed() < slice {
             c.request(Target::Step, step, &[bytemuck::cast_slice(&actions)])
                 .expect("step");
             k += 1;
@@ -39,14 +41,23 @@ fn main() {
         let shm = t.elapsed() / k;
         let t = Instant::now();
         let mut k = 0;
-        while t.elapsed() < Duration::from_secs(1) {
+        while t.elapsed() < slice {
             local.step(&actions).expect("step");
             k += 1;
         }
         let loc = t.elapsed() / k;
+        shm_all.push(shm);
+        loc_all.push(loc);
         println!(
             "round {round}: server {shm:?}/step, in process {loc:?}/step, ratio {:.2}",
             loc.as_secs_f64() / shm.as_secs_f64()
         );
     }
+    shm_all.sort();
+    loc_all.sort();
+    let (s, l) = (shm_all[shm_all.len() / 2], loc_all[loc_all.len() / 2]);
+    println!(
+        "median: server {s:?}/step, in process {l:?}/step, ratio {:.2}",
+        l.as_secs_f64() / s.as_secs_f64()
+    );
 }

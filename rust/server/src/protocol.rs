@@ -537,6 +537,48 @@ pub fn write_step_rows(
     put(Section::REASON, bytemuck::cast_slice(v.reasons));
 }
 
+/// The sections of blocks `0..blocks` of a step payload laid out by `layout`, as writable rows
+/// (for [`quadnmpc_env::BatchEnv::step_into`]); `None` if a section is misaligned for its type
+/// or holds bytes that are not a valid `bool` / done reason (a loaned payload is zeroed).
+pub fn step_rows_mut<'a>(
+    out: &'a mut [u8],
+    layout: &Layout,
+    blocks: usize,
+) -> Option<Vec<quadnmpc_env::StepRowsMut<'a>>> {
+    use bytemuck::{checked::try_cast_slice_mut as checked, try_cast_slice_mut as pod};
+    let mut wanted: Vec<usize> = (0..blocks * Section::TERMINAL).collect();
+    wanted.sort_by_key(|&i| layout.sections[i][0]);
+    let mut parts: Vec<Option<&'a mut [u8]>> = (0..NSECTIONS).map(|_| None).collect();
+    let (mut rest, mut at) = (out, 0usize);
+    for i in wanted {
+        let r = layout.range(i);
+        let (_, tail) = std::mem::take(&mut rest).split_at_mut_checked(r.start.checked_sub(at)?)?;
+        let (part, tail) = tail.split_at_mut_checked(r.len())?;
+        parts[i] = Some(part);
+        (rest, at) = (tail, r.end);
+    }
+    let mut take = |i: usize| parts[i].take();
+    (0..blocks)
+        .map(|b| {
+            let o = b * Section::TERMINAL;
+            Some(quadnmpc_env::StepRowsMut {
+                obs: pod(take(o + Section::OBS)?).ok()?,
+                states: pod(take(o + Section::STATE)?).ok()?,
+                refs: pod(take(o + Section::REFERENCE)?).ok()?,
+                rewards: pod(take(o + Section::REWARD)?).ok()?,
+                reward_terms: pod(take(o + Section::REWARD_TERMS)?).ok()?,
+                terminated: checked(take(o + Section::TERMINATED)?).ok()?,
+                truncated: checked(take(o + Section::TRUNCATED)?).ok()?,
+                times: pod(take(o + Section::TIME)?).ok()?,
+                steps: pod(take(o + Section::STEP)?).ok()?,
+                costs: pod(take(o + Section::COST)?).ok()?,
+                inputs: pod(take(o + Section::INPUT)?).ok()?,
+                reasons: checked(take(o + Section::REASON)?).ok()?,
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -552,6 +594,29 @@ mod tests {
             }
         }
         assert_eq!(l.range(Section::EXPERT).len(), 3 * 4 * 4);
+    }
+
+    #[test]
+    fn step_rows_mut_splits_an_aligned_payload_and_refuses_bad_flags() {
+        let (n, d) = (3, 18);
+        let l = Layout::step(n, d, true, false);
+        let mut words = vec![0u64; l.len.div_ceil(8)];
+        let out = &mut bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..l.len];
+        let rows = step_rows_mut(out, &l, 2).expect("aligned, zeroed payload");
+        assert_eq!(rows.len(), 2);
+        for r in &rows {
+            assert!(r.view().has_rows(n, d));
+        }
+        drop(rows);
+        // A byte that is not a bool in a terminal flag section: no rows (the copying path).
+        let t = l.range(Section::TERMINAL + Section::TERMINATED).start;
+        out[t] = 2;
+        assert!(step_rows_mut(out, &l, 2).is_none());
+        assert_eq!(step_rows_mut(out, &l, 1).map(|r| r.len()), Some(1));
+        // Misaligned (shifted by one byte): no rows.
+        let l2 = Layout::step(n, d, false, false);
+        let shifted = &mut bytemuck::cast_slice_mut::<u64, u8>(&mut words)[1..=l2.len];
+        assert!(step_rows_mut(shifted, &l2, 1).is_none());
     }
 
     #[test]

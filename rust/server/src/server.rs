@@ -307,7 +307,7 @@ trait Handler {
     /// Perform a request and plan its response.
     fn process(&mut self, payload: &[u8], info: &Value) -> Plan;
     /// Write a planned response.
-    fn write(&self, plan: &Plan, out: &mut [u8]);
+    fn write(&mut self, plan: &Plan, out: &mut [u8]);
 }
 
 impl Handler for Sessions {
@@ -315,7 +315,7 @@ impl Handler for Sessions {
         Sessions::process(self, payload, info)
     }
 
-    fn write(&self, plan: &Plan, out: &mut [u8]) {
+    fn write(&mut self, plan: &Plan, out: &mut [u8]) {
         Sessions::write(self, plan, out);
     }
 }
@@ -342,7 +342,7 @@ impl Handler for Labeller<'_> {
         }
     }
 
-    fn write(&self, plan: &Plan, out: &mut [u8]) {
+    fn write(&mut self, plan: &Plan, out: &mut [u8]) {
         self.sessions.write(plan, out);
     }
 }

@@ -135,6 +135,9 @@ pub enum Content {
         terminal: bool,
         /// Expert code whose last actions to include.
         expert: Option<u64>,
+        /// Checked actions of a step still to take: [`Sessions::write`] steps the envs straight
+        /// into the response (`BatchEnv::step_into`), so the rows are written once, in parallel.
+        pending: Option<Vec<f32>>,
         /// Body bytes.
         body: Vec<u8>,
     },
@@ -619,7 +622,13 @@ impl Sessions {
         Ok(p)
     }
 
-    fn step_plan(&mut self, h: &RequestHeader, expert: Option<u64>, body: Vec<u8>) -> Result<Plan> {
+    fn step_plan(
+        &mut self,
+        h: &RequestHeader,
+        expert: Option<u64>,
+        pending: Option<Vec<f32>>,
+        body: Vec<u8>,
+    ) -> Result<Plan> {
         let s = self.session(h)?;
         let n = s.env.num_envs();
         let d = s.env.obs_dim();
@@ -633,6 +642,7 @@ impl Sessions {
                 session: h.session,
                 terminal,
                 expert,
+                pending,
                 body,
             },
         );
@@ -697,7 +707,7 @@ impl Sessions {
             s.env.seed_env(p[0] as usize, p[1])?;
         }
         s.env.reset(mask.as_deref())?;
-        self.step_plan(h, None, Vec::new())
+        self.step_plan(h, None, None, Vec::new())
     }
 
     fn step(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
@@ -723,11 +733,13 @@ impl Sessions {
             })?;
         }
         let actions: Vec<f32> = bytemuck::pod_collect_to_vec(body);
-        s.env.step(&actions)?;
         if let Some(code) = expert {
+            s.env.step(&actions)?;
             s.expert(code)?;
+            return self.step_plan(h, expert, None, Vec::new());
         }
-        self.step_plan(h, expert, Vec::new())
+        s.env.check_step(&actions)?;
+        self.step_plan(h, None, Some(actions), Vec::new())
     }
 
     fn expert(&mut self, h: &RequestHeader) -> Result<Plan> {
@@ -753,6 +765,7 @@ impl Sessions {
                 session: h.session,
                 terminal: false,
                 expert: Some(h.arg),
+                pending: None,
                 body: inputs,
             },
         );
@@ -827,7 +840,7 @@ impl Sessions {
         };
         let body = out.to_string().into_bytes();
         if s.env.is_ready() {
-            self.step_plan(h, None, body)
+            self.step_plan(h, None, None, body)
         } else {
             Ok(Plan::body(Some(h), body))
         }
@@ -844,8 +857,9 @@ impl Sessions {
         Plan::error(h.as_ref(), Failure::new(status, message))
     }
 
-    /// Write the response of `plan` into `out` (exactly `plan.len()` bytes).
-    pub fn write(&self, plan: &Plan, out: &mut [u8]) {
+    /// Write the response of `plan` into `out` (exactly `plan.len()` bytes); a planned step
+    /// ([`Content::Step`] with `pending` actions, checked by [`Sessions::process`]) is taken here.
+    pub fn write(&mut self, plan: &Plan, out: &mut [u8]) {
         out[..RESPONSE_HEADER_LEN].copy_from_slice(bytemuck::bytes_of(&plan.header));
         let l = &plan.layout;
         match &plan.content {
@@ -854,14 +868,23 @@ impl Sessions {
                 session,
                 terminal,
                 expert,
+                pending,
                 body,
             } => {
-                if let Some(s) = self.sessions.get(session) {
-                    if plan.header.flags & response_flags::CURRENT != 0 {
-                        protocol::write_step_rows(out, l, 0, &s.env.current().view());
-                    }
-                    if *terminal {
-                        if let Some(t) = s.env.terminal() {
+                if let Some(s) = self.sessions.get_mut(session) {
+                    let fused = pending
+                        .as_ref()
+                        .is_some_and(|a| step_in_place(&mut s.env, a, *terminal, out, l));
+                    if !fused {
+                        if let Some(a) = pending {
+                            // Sections that cannot be cast: step, then copy the rows. The actions
+                            // were checked in `process`, so this cannot fail.
+                            let _ = s.env.step(a);
+                        }
+                        if plan.header.flags & response_flags::CURRENT != 0 {
+                            protocol::write_step_rows(out, l, 0, &s.env.current().view());
+                        }
+                        if let Some(t) = s.env.terminal().filter(|_| *terminal) {
                             protocol::write_step_rows(out, l, 1, &t.view());
                         }
                     }
@@ -875,6 +898,25 @@ impl Sessions {
             Content::Label(r) => r.write(out, l),
         }
     }
+}
+
+/// Step `env` with checked `actions` straight into the step sections of `out` (the rows are
+/// written once, by the thread that steps each env); false, with nothing changed, if the
+/// sections cannot be cast to the rows' types.
+fn step_in_place(
+    env: &mut BatchEnv,
+    actions: &[f32],
+    terminal: bool,
+    out: &mut [u8],
+    l: &Layout,
+) -> bool {
+    let blocks = if terminal { 2 } else { 1 };
+    let Some(rows) = protocol::step_rows_mut(out, l, blocks) else {
+        return false;
+    };
+    let mut rows = rows.into_iter();
+    rows.next()
+        .is_some_and(|cur| env.step_into(actions, cur, rows.next()).is_ok())
 }
 
 /// The outputs of a label request.
