@@ -1,5 +1,7 @@
 """Gymnasium environments of quadnmpc: ``quadnmpc/Spiral-v0``, ``quadnmpc/Figure8-v0``,
-``quadnmpc/Hover-v0`` (registered by ``import quadnmpc``; see :class:`QuadEnv`)."""
+``quadnmpc/Hover-v0`` (the seed's problem: its cost as the reward) and their ``-v1`` versions for
+learning (a symmetric action map around hover, a tracking reward with a survival bonus, random
+starts); registered by ``import quadnmpc``; see :class:`QuadEnv`."""
 
 from __future__ import annotations
 
@@ -9,13 +11,34 @@ from quadnmpc._core import ENV_DEFAULTS
 from quadnmpc.envs._config import SEED_STEP
 from quadnmpc.envs.quad_env import QuadEnv, observation_names, rust_seed
 
-__all__ = ["ENV_IDS", "SEED_STEP", "QuadEnv", "observation_names", "register_envs", "rust_seed"]
+__all__ = [
+    "ENV_IDS",
+    "SEED_STEP",
+    "V1_KWARGS",
+    "QuadEnv",
+    "observation_names",
+    "register_envs",
+    "rust_seed",
+]
 
 #: Registered ids and their task.
 ENV_IDS: dict[str, str] = {
     "quadnmpc/Spiral-v0": "spiral",
     "quadnmpc/Figure8-v0": "figure8",
     "quadnmpc/Hover-v0": "hover",
+    "quadnmpc/Spiral-v1": "spiral",
+    "quadnmpc/Figure8-v1": "figure8",
+    "quadnmpc/Hover-v1": "hover",
+}
+
+#: What the ``-v1`` ids change against ``-v0`` (any of it can be overridden in ``gym.make``):
+#: actions ``U = U_hover·(1 + 0.5·a)``, the tracking reward (``QuadEnv``'s Rewards section) and
+#: random starts around the reference. ``-v0`` stays the seed's problem, for comparability.
+V1_KWARGS: dict[str, object] = {
+    "action_mode": "relative",
+    "reward": "tracking",
+    "termination_penalty": 0.0,
+    "randomize_init": True,
 }
 
 #: Episode length of every id (the Rust default, 300 steps: 30 s at T = 0.1 s, the seed's
@@ -34,5 +57,5 @@ def register_envs() -> None:
             entry_point="quadnmpc.envs.quad_env:QuadEnv",
             vector_entry_point="quadnmpc.vector:QuadVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
-            kwargs={"task": task},
+            kwargs={"task": task, **(V1_KWARGS if env_id.endswith("-v1") else {})},
         )

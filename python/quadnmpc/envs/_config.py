@@ -26,6 +26,15 @@ __all__ = ["DEFAULT_WIND_RANGE", "SEED_STEP", "build_config", "count", "episode_
 _DISTURBANCES = ("step", "wind", "gusts")
 _DR_KEYS = ("mass", "inertia", "thrust_coeff", "drag_coeff")
 _INIT_KEYS = ("position", "attitude", "velocity", "rates")
+_REWARD_KINDS = ("cost", "tracking")
+#: ``tracking_weights`` keys -> the Rust ``RewardConfig`` fields of the tracking reward.
+_TRACKING_KEYS = {
+    "alive": "alive",
+    "position": "w_position",
+    "velocity": "w_velocity",
+    "attitude": "w_attitude",
+    "input": "w_input",
+}
 
 
 def count(name: str, value: Any, *, minimum: int = 0, maximum: int | None = None) -> int:
@@ -116,6 +125,7 @@ def build_config(
     lookahead: int | None = None,
     lookahead_stride: int | None = None,
     action_mode: str = "normalized",
+    action_scale: float | None = None,
     randomize_init: bool = False,
     init_noise: Mapping[str, float] | None = None,
     random_phase: bool | None = None,
@@ -133,6 +143,8 @@ def build_config(
     r_input: float | None = None,
     reward_scale: float | None = None,
     termination_penalty: float | None = None,
+    reward: str | None = None,
+    tracking_weights: Mapping[str, float] | None = None,
     max_tilt: float | None = None,
     max_position_error: float | None = None,
     u_min: float | None = None,
@@ -153,11 +165,13 @@ def build_config(
     if not isinstance(task, str):
         raise InvalidParameterError(f"`task` must be a string, got {task!r}")
     cfg: dict[str, Any] = {"task": task.lower().replace("-", "").replace("_", "")}
-    if action_mode not in ("normalized", "normalised", "raw"):
+    if action_mode not in ("normalized", "normalised", "raw", "relative"):
         raise InvalidParameterError(
-            f"action_mode must be 'normalized' or 'raw', got {action_mode!r}"
+            f"action_mode must be 'normalized', 'raw' or 'relative', got {action_mode!r}"
         )
-    cfg["action_mode"] = "raw" if action_mode == "raw" else "normalized"
+    cfg["action_mode"] = "normalized" if action_mode == "normalised" else action_mode
+    if action_scale is not None:
+        cfg["action_scale"] = _number("action_scale", action_scale)
     for key, value in (
         ("lookahead", lookahead),
         ("lookahead_stride", lookahead_stride),
@@ -213,19 +227,31 @@ def build_config(
             dr[key] = _pair(f"domain_randomization[{key!r}]", factors)
         cfg["randomization"] = dr
 
-    reward: dict[str, Any] = {}
+    reward_cfg: dict[str, Any] = {}
     if q_position is not None:
-        reward["q_position"] = _triple("q_position", q_position)
+        reward_cfg["q_position"] = _triple("q_position", q_position)
     if q_attitude is not None:
-        reward["q_attitude"] = _triple("q_attitude", q_attitude)
+        reward_cfg["q_attitude"] = _triple("q_attitude", q_attitude)
     for key, weight in (
         ("r_input", r_input),
         ("scale", reward_scale),
         ("termination_penalty", termination_penalty),
     ):
         if weight is not None:
-            reward[key] = _number(key, weight)
-    cfg["reward"] = reward
+            reward_cfg[key] = _number(key, weight)
+    if reward is not None:
+        if reward not in _REWARD_KINDS:
+            raise InvalidParameterError(
+                f"reward must be one of {', '.join(map(repr, _REWARD_KINDS))}, got {reward!r}"
+            )
+        reward_cfg["kind"] = reward
+    for key, weight in (tracking_weights or {}).items():
+        if key not in _TRACKING_KEYS:
+            raise InvalidParameterError(
+                f"unknown tracking_weights key {key!r}; expected {', '.join(_TRACKING_KEYS)}"
+            )
+        reward_cfg[_TRACKING_KEYS[key]] = _number(f"tracking_weights[{key!r}]", weight)
+    cfg["reward"] = reward_cfg
 
     term: dict[str, Any] = {}
     if max_tilt is not None:

@@ -120,6 +120,17 @@ class QuadEnv(gym.Env):
     moderate inputs, so a policy is not paid for ending an episode early. The unscaled terms are
     in ``info``: ``cost_position``, ``cost_attitude``, ``cost_input``.
 
+    ``reward="tracking"`` (the ``-v1`` ids) pays for tracking and for staying in the air:
+
+    ``reward = alive − w_p·σ(|e_p|) − w_v·σ(|e_v|) − w_a·σ(|e_a|) − w_u·mean((U/U_hover − 1)²)``
+
+    with ``σ(e) = e / (1 + e)`` (linear near 0, below 1; errors in m, m/s, rad), ``e_v`` the
+    velocity error and the weights of ``tracking_weights`` (``alive`` 1, ``position`` 0.6,
+    ``velocity`` 0.15, ``attitude`` 0.15, ``input`` 0.1): every step flown earns more than 0, so
+    ending an episode early never pays, and the ``-v1`` ids need no termination penalty (they set
+    it to 0). The
+    seed's cost terms stay in ``info`` under either reward, so ``J`` is always reported.
+
     ## Starting State
 
     ``randomize_init=False`` (default, for evaluation): the seed's ``X(0) = 0`` at trajectory
@@ -158,7 +169,8 @@ class QuadEnv(gym.Env):
     | `render_mode`          | str \| None             | `None`         | `"rgb_array"` (image of vehicle, path, reference) or `"human"` |
     | `lookahead`            | int                     | 5              | number K of future reference points in the observation |
     | `lookahead_stride`     | int                     | 1              | spacing of those points in control periods |
-    | `action_mode`          | str                     | `"normalized"` | `"normalized"` ([-1, 1] map) or `"raw"` (U itself) |
+    | `action_mode`          | str                     | `"normalized"` | `"normalized"` ([-1, 1] map), `"raw"` (U itself) or `"relative"` (U = U_hover·(1 + action_scale·a); the `-v1` ids) |
+    | `action_scale`         | float                   | 0.5            | with `"relative"`: input change per unit of action, relative to hover |
     | `randomize_init`       | bool                    | `False`        | seed's X(0) = 0 (False) or a random state and phase (True) |
     | `init_noise`           | dict                    | see above      | half-widths: `position`, `attitude`, `velocity`, `rates` |
     | `random_phase`         | bool                    | `True`         | with `randomize_init`, draw the trajectory phase |
@@ -176,6 +188,8 @@ class QuadEnv(gym.Env):
     | `r_input`              | float                   | 0.1            | input weight |
     | `reward_scale`         | float                   | 0.01           | cost → reward multiplier |
     | `termination_penalty`  | float                   | 1              | per remaining step, subtracted on the terminating step |
+    | `reward`               | str                     | `"cost"`       | `"cost"` (the seed's stage cost, the `-v0` ids) or `"tracking"` (the `-v1` ids, see Rewards) |
+    | `tracking_weights`     | dict                    | see Rewards    | tracking reward: `alive` 1, `position` 0.6, `velocity` 0.15, `attitude` 0.15, `input` 0.1 |
     | `max_tilt`             | float                   | 1.4            | tilt limit [rad] |
     | `max_position_error`   | float                   | 5              | position error limit [m] |
     | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |
@@ -187,8 +201,9 @@ class QuadEnv(gym.Env):
 
     ``time`` [s], ``step``, ``state`` (12,), ``reference`` (12-state reference at ``time``),
     ``u`` (applied input, 4), the unscaled ``cost_position``, ``cost_attitude``, ``cost_input``,
-    the signed, scaled ``reward_position``, ``reward_attitude``, ``reward_input``,
-    ``reward_termination`` (their sum, in this order, is the reward, exactly), ``done_reason``,
+    the signed reward terms ``reward_position``, ``reward_attitude``, ``reward_input``,
+    ``reward_termination``, ``reward_velocity``, ``reward_alive`` (their sum, in this order, is
+    the reward, exactly; the last two are 0 with ``reward="cost"``), ``done_reason``,
     and with ``expert_in_info`` ``expert_action`` (4,). The reset info has the same keys (zero
     costs, rewards and input).
 
@@ -214,6 +229,7 @@ class QuadEnv(gym.Env):
         lookahead: int | None = None,
         lookahead_stride: int | None = None,
         action_mode: str = "normalized",
+        action_scale: float | None = None,
         randomize_init: bool = False,
         init_noise: Mapping[str, float] | None = None,
         random_phase: bool | None = None,
@@ -231,6 +247,8 @@ class QuadEnv(gym.Env):
         r_input: float | None = None,
         reward_scale: float | None = None,
         termination_penalty: float | None = None,
+        reward: str | None = None,
+        tracking_weights: Mapping[str, float] | None = None,
         max_tilt: float | None = None,
         max_position_error: float | None = None,
         u_min: float | None = None,
@@ -255,6 +273,7 @@ class QuadEnv(gym.Env):
             lookahead=lookahead,
             lookahead_stride=lookahead_stride,
             action_mode=action_mode,
+            action_scale=action_scale,
             randomize_init=randomize_init,
             init_noise=init_noise,
             random_phase=random_phase,
@@ -272,6 +291,8 @@ class QuadEnv(gym.Env):
             r_input=r_input,
             reward_scale=reward_scale,
             termination_penalty=termination_penalty,
+            reward=reward,
+            tracking_weights=tracking_weights,
             max_tilt=max_tilt,
             max_position_error=max_position_error,
             u_min=u_min,

@@ -7,7 +7,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ActionMode, AutoresetMode, EnvConfig};
+use crate::config::{ActionMode, AutoresetMode, EnvConfig, RewardKind};
 use crate::error::{EnvError, Result};
 
 /// Number of action components (one per rotor).
@@ -15,8 +15,9 @@ pub const NA: usize = 4;
 /// Number of per-step cost terms in [`BatchEnv::costs`]: position, attitude, input.
 pub const NCOST: usize = 3;
 /// Number of signed, scaled reward terms in [`BatchEnv::reward_terms`]: position, attitude,
-/// input, termination. They sum to the reward exactly (added in this order).
-pub const NREWARD: usize = 4;
+/// input, termination, velocity, alive (the last two are zero with `RewardKind::Cost`). They
+/// sum to the reward exactly, added in this order.
+pub const NREWARD: usize = 6;
 /// Largest magnitude of an observation entry [f32] and of a cost term: a finite state beyond it
 /// ends the episode with [`DoneReason::Overflow`].
 const F32_CAP: f64 = f32::MAX as f64;
@@ -151,7 +152,7 @@ fn reserve_gusts(mut gusts: Vec<Gust>, cap: usize) -> Result<Vec<Gust>> {
 /// The per-env outputs of a step, one row per env, on contiguous row-major buffers: states
 /// `[n, 12]` f64, observations `[n, obs_dim]` f32, 12-state references `[n, 12]` f64 (position,
 /// yaw and velocity of the task at the env's time; zero roll, pitch and rates: the seed's attitude
-/// reference), rewards `[n]`, reward terms `[n, 4]` (see [`NREWARD`]), terminated / truncated
+/// reference), rewards `[n]`, reward terms `[n, 6]` (see [`NREWARD`]), terminated / truncated
 /// `[n]`, episode times `[n]` [s], step counts `[n]`, unscaled cost terms `[n, 3]`, applied inputs
 /// `[n, 4]` [rad²/s²] and done reasons `[n]`.
 ///
@@ -219,7 +220,7 @@ pub struct StepView<'a> {
     pub refs: &'a [f64],
     /// Rewards `[n]`.
     pub rewards: &'a [f64],
-    /// Reward terms `[n, 4]`.
+    /// Reward terms `[n, 6]` (see [`NREWARD`]).
     pub reward_terms: &'a [f64],
     /// Termination flags `[n]`.
     pub terminated: &'a [bool],
@@ -277,7 +278,7 @@ pub struct StepRowsMut<'a> {
     pub refs: &'a mut [f64],
     /// Rewards `[n]`.
     pub rewards: &'a mut [f64],
-    /// Reward terms `[n, 4]`.
+    /// Reward terms `[n, 6]` (see [`NREWARD`]).
     pub reward_terms: &'a mut [f64],
     /// Termination flags `[n]`.
     pub terminated: &'a mut [bool],
@@ -495,8 +496,8 @@ impl StepBuffers {
         &self.rewards
     }
 
-    /// Signed, scaled reward terms `[n, 4]`: position, attitude, input, termination
-    /// (`((r_p + r_a) + r_u) + r_t` is the reward, bit for bit).
+    /// Signed reward terms `[n, 6]`: position, attitude, input, termination, velocity, alive
+    /// (`((((r_p + r_a) + r_u) + r_t) + r_v) + r_alive` is the reward, bit for bit).
     pub fn reward_terms(&self) -> &[f64] {
         &self.reward_terms
     }
@@ -600,6 +601,9 @@ impl Ctx {
                 }
             }
             ActionMode::Raw => (a[i] as f64).clamp(lo, hi),
+            ActionMode::Relative => {
+                (h * (1.0 + self.cfg.action_scale * (a[i] as f64).clamp(-1.0, 1.0))).clamp(lo, hi)
+            }
         })
     }
 
@@ -617,6 +621,8 @@ impl Ctx {
                 }
             }
             ActionMode::Raw => u as f32,
+            // Inputs beyond the relative range map onto its ends.
+            ActionMode::Relative => ((u / h - 1.0) / self.cfg.action_scale).clamp(-1.0, 1.0) as f32,
         }
     }
 
@@ -852,14 +858,39 @@ impl Ctx {
         } else {
             0.0
         };
-        let terms = [
-            -rw.scale * costs[0],
-            -rw.scale * costs[1],
-            -rw.scale * costs[2],
-            penalty,
-        ];
+        let terms = match rw.kind {
+            RewardKind::Cost => [
+                -rw.scale * costs[0],
+                -rw.scale * costs[1],
+                -rw.scale * costs[2],
+                penalty,
+                0.0,
+                0.0,
+            ],
+            RewardKind::Tracking => {
+                // |e| / (1 + |e|): linear near 0, bounded by 1, so every step flown pays
+                // `alive − Σ w > 0` at least with the default weights.
+                let sat = |n2: f64| n2.sqrt() / (1.0 + n2.sqrt());
+                let norm = |v: [f64; 3]| sat(v.iter().map(|e| e * e).sum::<f64>());
+                let e_v = [0, 1, 2].map(|k| r.x[6 + k] - r.refx[6 + k]);
+                let e_a = [r.x[3], r.x[4], r.x[5] - self.ref_yaw];
+                let du = u
+                    .iter()
+                    .map(|ui| (ui / self.hover - 1.0).powi(2))
+                    .sum::<f64>()
+                    / 4.0;
+                [
+                    -rw.w_position * sat(err2),
+                    -rw.w_attitude * norm(e_a),
+                    -rw.w_input * du,
+                    penalty,
+                    -rw.w_velocity * norm(e_v),
+                    rw.alive,
+                ]
+            }
+        };
         r.terms.copy_from_slice(&terms);
-        *r.reward = ((terms[0] + terms[1]) + terms[2]) + terms[3];
+        *r.reward = ((((terms[0] + terms[1]) + terms[2]) + terms[3]) + terms[4]) + terms[5];
         if *r.term || *r.trunc {
             match cfg.autoreset {
                 AutoresetMode::Disabled => {}

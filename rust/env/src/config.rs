@@ -85,6 +85,10 @@ pub enum ActionMode {
     Normalized,
     /// `a = U` itself, clipped to `[u_min, u_max]`.
     Raw,
+    /// Symmetric around hover: `U = U_hover · (1 + action_scale · a)` per rotor, `a` clipped to
+    /// [−1, 1] and `U` to `[u_min, u_max]` (one unit up or down changes the input by the same
+    /// amount; the `-v1` envs use it).
+    Relative,
 }
 
 impl ActionMode {
@@ -93,10 +97,11 @@ impl ActionMode {
         match name.to_ascii_lowercase().as_str() {
             "normalized" | "normalised" => Ok(Self::Normalized),
             "raw" => Ok(Self::Raw),
+            "relative" => Ok(Self::Relative),
             _ => Err(EnvError::InvalidConfig {
                 name: "action_mode",
                 value: name.to_string(),
-                reason: "expected normalized or raw",
+                reason: "expected normalized, raw or relative",
             }),
         }
     }
@@ -134,11 +139,31 @@ impl AutoresetMode {
     }
 }
 
-/// Reward weights: `reward = −scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU)`, minus
-/// `termination_penalty · max(max_episode_steps − k, 1)` on the step `k` that terminates.
+/// What the reward pays for (every kind reports the seed's cost terms in `costs` alike).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardKind {
+    /// The seed's stage cost, scaled and negated (the `-v0` envs):
+    /// `−scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU)`.
+    #[default]
+    Cost,
+    /// Tracking with a survival bonus (the `-v1` envs):
+    /// `alive − w_position·σ(|e_p|) − w_velocity·σ(|e_v|) − w_attitude·σ(|e_a|) −
+    /// w_input·mean((U/U_hover − 1)²)` with `σ(e) = e / (1 + e)` (linear near 0, below 1).
+    Tracking,
+}
+
+/// Reward settings. [`RewardKind::Cost`]:
+/// `reward = −scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU)`; [`RewardKind::Tracking`]:
+/// `alive − w_position·σ(|e_p|) − w_velocity·σ(|e_v|) − w_attitude·σ(|e_a|) −
+/// w_input·mean((U/U_hover − 1)²)`, `σ(e) = e / (1 + e)`. Both subtract `termination_penalty · max(max_episode_steps − k, 1)` on the step `k` that
+/// terminates. The signed terms are reported in the order position, attitude, input,
+/// termination, velocity, alive, and sum to the reward in that order.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
+    /// What the reward pays for. Default [`RewardKind::Cost`].
+    pub kind: RewardKind,
     /// Diagonal of `Q_p` on the position error [1/m²]. Default the seed's `[5, 5, 5]`.
     pub q_position: [f64; 3],
     /// Diagonal of `Q_a` on the attitude error `(φ, θ, ψ − ψ_ref)` [1/rad²]. Default the seed's
@@ -154,16 +179,33 @@ pub struct RewardConfig {
     /// the reward of flying on 4.5 m from the reference at hover input, so crashing is worse than
     /// flying on inside the limits at moderate inputs.
     pub termination_penalty: f64,
+    /// Tracking: bonus per step flown. Default 1.
+    pub alive: f64,
+    /// Tracking: weight on `σ(|e_p|)`, `e_p` in m (1 m error costs half the weight). Default 0.6.
+    pub w_position: f64,
+    /// Tracking: weight on `σ(|e_v|)`, `e_v` in m/s. Default 0.15.
+    pub w_velocity: f64,
+    /// Tracking: weight on `σ(|(φ, θ, ψ − ψ_ref)|)`, in rad. Default 0.15.
+    pub w_attitude: f64,
+    /// Tracking: weight on the mean squared relative deviation of the inputs from hover [1].
+    /// Default 0.1.
+    pub w_input: f64,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
         Self {
+            kind: RewardKind::Cost,
             q_position: [5.0, 5.0, 5.0],
             q_attitude: [1.0, 1.0, 1.0],
             r_input: 0.1,
             scale: 0.01,
             termination_penalty: 1.0,
+            alive: 1.0,
+            w_position: 0.6,
+            w_velocity: 0.15,
+            w_attitude: 0.15,
+            w_input: 0.1,
         }
     }
 }
@@ -327,6 +369,10 @@ pub struct EnvConfig {
     pub lookahead_stride: usize,
     /// Action map. Default [`ActionMode::Normalized`].
     pub action_mode: ActionMode,
+    /// Relative change of a rotor's input per unit of action with [`ActionMode::Relative`]
+    /// (`U = U_hover · (1 + action_scale · a)`). Default 0.5: `a ∈ [−1, 1]` spans half to one and
+    /// a half times the hover input.
+    pub action_scale: f64,
     /// Lower input bound `U_min` per rotor [rad²/s²]. Default the seed's 0.
     pub u_min: f64,
     /// Upper input bound `U_max` per rotor [rad²/s²]. Default the seed's 100.
@@ -360,6 +406,7 @@ impl Default for EnvConfig {
             lookahead: 5,
             lookahead_stride: 1,
             action_mode: ActionMode::default(),
+            action_scale: 0.5,
             u_min: 0.0,
             u_max: 100.0,
             params: QuadParams::default(),
@@ -441,12 +488,27 @@ impl EnvConfig {
                 "must be finite with u_min < nominal hover input < u_max",
             ));
         }
+        if !(self.action_scale.is_finite() && self.action_scale > 0.0 && self.action_scale <= 100.0)
+        {
+            return Err(bad(
+                "action_scale",
+                self.action_scale,
+                "must be in (0, 100]",
+            ));
+        }
         let r = &self.reward;
         let weights = r
             .q_position
             .iter()
             .chain(r.q_attitude.iter())
-            .chain([&r.r_input, &r.scale]);
+            .chain([&r.r_input, &r.scale])
+            .chain([
+                &r.alive,
+                &r.w_position,
+                &r.w_velocity,
+                &r.w_attitude,
+                &r.w_input,
+            ]);
         if weights.clone().any(|w| !w.is_finite() || *w < 0.0) {
             return Err(bad(
                 "reward",

@@ -23,7 +23,7 @@ pub use batch::{
 };
 pub use config::{
     ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
-    InitConfig, RewardConfig, Task, TerminationConfig, DEFAULT_ENV_SUBSTEPS,
+    InitConfig, RewardConfig, RewardKind, Task, TerminationConfig, DEFAULT_ENV_SUBSTEPS,
     DEFAULT_MAX_EPISODE_STEPS, MAX_EPISODE_STEPS_LIMIT,
 };
 pub use error::{EnvError, Result};

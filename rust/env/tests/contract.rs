@@ -1,7 +1,11 @@
 //! The step contract: episode length and done reasons, reward terms, SAME_STEP terminal rows,
 //! float32 overflow, snapshots.
 
-use quadnmpc_env::{AutoresetMode, BatchEnv, DoneReason, EnvConfig, EnvError, GustConfig, Task};
+use approx::assert_abs_diff_eq;
+use quadnmpc_env::{
+    AutoresetMode, BatchEnv, DoneReason, EnvConfig, EnvError, GustConfig, RewardKind, Task, NREWARD,
+};
+use quadnmpc_plant::QuadParams;
 
 fn random_cfg() -> EnvConfig {
     let mut cfg = EnvConfig {
@@ -94,27 +98,61 @@ fn the_termination_penalty_counts_the_steps_left_of_the_actual_limit() {
 
 #[test]
 fn reward_terms_sum_to_the_reward_bit_for_bit() {
-    let mut env = BatchEnv::new(random_cfg(), 8).unwrap();
-    env.seed(&[3, 1, 4, 1, 5, 9, 2, 6]).unwrap();
-    env.reset(None).unwrap();
-    let mut terminated = 0;
-    for k in 0..200 {
-        env.step(&wobble(8, k)).unwrap();
-        let (t, c) = (env.reward_terms(), env.costs());
-        for i in 0..8 {
-            let r = &t[i * 4..i * 4 + 4];
-            assert_eq!(((r[0] + r[1]) + r[2]) + r[3], env.rewards()[i]);
-            assert_eq!(r[0], -0.01 * c[i * 3]);
-            assert_eq!(r[2], -0.01 * c[i * 3 + 2]);
-            assert_eq!(r[3] != 0.0, env.terminated()[i]);
-            terminated += env.terminated()[i] as usize;
+    for kind in [RewardKind::Cost, RewardKind::Tracking] {
+        let mut cfg = random_cfg();
+        cfg.reward.kind = kind;
+        cfg.reward.termination_penalty = 0.5;
+        let mut env = BatchEnv::new(cfg, 8).unwrap();
+        env.seed(&[3, 1, 4, 1, 5, 9, 2, 6]).unwrap();
+        env.reset(None).unwrap();
+        let mut terminated = 0;
+        for k in 0..200 {
+            env.step(&wobble(8, k)).unwrap();
+            let (t, c) = (env.reward_terms(), env.costs());
+            let (x, refs, u) = (env.states(), env.reference_states(), env.inputs());
+            for i in 0..8 {
+                let r = &t[i * NREWARD..(i + 1) * NREWARD];
+                let sum = ((((r[0] + r[1]) + r[2]) + r[3]) + r[4]) + r[5];
+                assert_eq!(sum, env.rewards()[i], "{kind:?}");
+                assert_eq!(r[3] != 0.0, env.terminated()[i]);
+                terminated += env.terminated()[i] as usize;
+                let (xi, ri) = (&x[i * 12..i * 12 + 12], &refs[i * 12..i * 12 + 12]);
+                let dist = |a: usize| {
+                    let d = (a..a + 3)
+                        .map(|k| (xi[k] - ri[k]).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    d / (1.0 + d)
+                };
+                match kind {
+                    RewardKind::Cost => {
+                        assert_eq!(r[0], -0.01 * c[i * 3]);
+                        assert_eq!(r[2], -0.01 * c[i * 3 + 2]);
+                        assert_eq!((r[4], r[5]), (0.0, 0.0));
+                    }
+                    RewardKind::Tracking => {
+                        if env.terminated()[i] || env.truncated()[i] {
+                            continue;
+                        }
+                        assert_abs_diff_eq!(r[0], -0.6 * dist(0), epsilon = 1e-12);
+                        assert_abs_diff_eq!(r[4], -0.15 * dist(6), epsilon = 1e-12);
+                        let h = QuadParams::default().hover_input();
+                        let du: f64 = u[i * 4..i * 4 + 4]
+                            .iter()
+                            .map(|v| (v / h - 1.0).powi(2))
+                            .sum();
+                        assert_abs_diff_eq!(r[2], -0.1 * du / 4.0, epsilon = 1e-12);
+                        assert_eq!(r[5], 1.0);
+                    }
+                }
+            }
+            if env.terminated().iter().any(|&d| d) {
+                let mask: Vec<bool> = env.terminated().to_vec();
+                env.reset(Some(&mask)).unwrap();
+            }
         }
-        if env.terminated().iter().any(|&d| d) {
-            let mask: Vec<bool> = env.terminated().to_vec();
-            env.reset(Some(&mask)).unwrap();
-        }
+        assert!(terminated > 0, "the test should see terminations");
     }
-    assert!(terminated > 0, "the test should see terminations");
 }
 
 #[test]

@@ -38,6 +38,8 @@ const REWARD_KEYS: [&str; NREWARD] = [
     "reward_attitude",
     "reward_input",
     "reward_termination",
+    "reward_velocity",
+    "reward_alive",
 ];
 
 fn closed_err() -> PyErr {
@@ -346,7 +348,7 @@ impl PyBatchEnv {
         Ok(self.lock()?.env()?.obs_dim())
     }
 
-    /// Nominal hover input [rad²/s²] (action 0 in normalized mode).
+    /// Nominal hover input [rad²/s²] (action 0 in normalized and relative mode).
     #[getter]
     fn hover_input(&self) -> PyResult<f64> {
         Ok(self.lock()?.env()?.config().hover_input())
