@@ -339,7 +339,54 @@ def build_parser() -> argparse.ArgumentParser:
         "iceoryx2's folder, then exit",
     )
     s.set_defaults(func=serve)
+    t = sub.add_parser(
+        "train",
+        help="train an SB3 agent on a -v1 env with the shipped recipe (needs the rl extra)",
+        description="Train ALGO on TASK with the recipe in quadnmpc.train.RECIPES; writes "
+        "model.zip, vecnormalize.pkl and run.json (env settings, recipe, evaluations) to --out.",
+    )
+    t.add_argument("algo", choices=["ppo", "sac"])
+    t.add_argument("--task", default="hover", choices=["hover", "figure8", "spiral"])
+    t.add_argument("--timesteps", type=int, default=None, help="env steps (the recipe's)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--n-envs", type=int, default=None, help="batched envs (the recipe's)")
+    t.add_argument("--out", type=Path, default=None, help="folder (runs/ALGO-TASK-SEED)")
+    t.add_argument("--init", type=Path, default=None, help="start from this saved run's policy")
+    t.add_argument("--eval-every", type=int, default=None, help="steps between evaluations")
+    t.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log folder")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=train_cmd)
     return ap
+
+
+def train_cmd(args: argparse.Namespace) -> int:
+    from quadnmpc.train import train
+
+    out = args.out or Path("runs") / f"{args.algo}-{args.task}-{args.seed}"
+    policy = train(
+        args.algo,
+        args.task,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        out=out,
+        n_envs=args.n_envs,
+        init=args.init,
+        eval_every=args.eval_every,
+        progress=False if args.no_progress else None,
+        tensorboard=args.tensorboard,
+    )
+    for e in policy.info["evaluations"]:
+        print(
+            f"{e['timesteps']:>9} steps {e['wall_s']:7.1f} s: flew {e['steps']:>3} steps, "
+            f"final error {e['final_error_m']:.3f} m, max over the last 10 s "
+            f"{e['max_error_last_10s_m']:.3f} m, return {e['return']:.1f}"
+        )
+    f = policy.info["final"]
+    print(
+        f"trained {args.algo} on {args.task} in {policy.info['wall_s']:.0f} s; from the seed's "
+        f"start it flies {f['steps']} steps, final error {f['final_error_m']:.3f} m; wrote {out}"
+    )
+    return 0
 
 
 def serve(args: argparse.Namespace) -> int:

@@ -1,0 +1,361 @@
+"""Train Stable-Baselines3 agents on the ``-v1`` envs with the recipes shipped here.
+
+``quadnmpc train ppo --task hover --timesteps 1000000 --out runs/ppo-hover`` (or
+:func:`train`) builds ``n_envs`` batched envs (:class:`quadnmpc.sb3.QuadVecEnv` with the
+``-v1`` settings), wraps them in ``VecMonitor`` and, per recipe, ``VecNormalize``, trains, evaluates
+the policy on the seed's start every ``eval_every`` steps, and writes to ``out``:
+
+- ``model.zip`` — the SB3 model;
+- ``vecnormalize.pkl`` — the normalisation statistics (when the recipe normalises);
+- ``run.json`` — the algorithm, task, env settings, recipe, seed and the evaluation log, so
+  :func:`load` rebuilds exactly the training env and its observation pipeline.
+
+Every hyperparameter lives in :data:`RECIPES`. Needs the ``rl`` extra (``stable-baselines3``);
+a progress bar when ``tqdm`` and ``rich`` are installed, TensorBoard logs when ``tensorboard``
+is.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadnmpc._core import InvalidParameterError
+from quadnmpc.envs import V1_KWARGS
+
+__all__ = [
+    "ALGOS",
+    "RECIPES",
+    "Recipe",
+    "TrainedPolicy",
+    "evaluate",
+    "load",
+    "recipe",
+    "train",
+]
+
+ALGOS = ("ppo", "sac")
+TASKS = ("hover", "figure8", "spiral")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How to train ``algo`` on a task: everything that is not the seed or the budget.
+
+    Attributes:
+        n_envs: batched envs (one ``QuadVecEnv``).
+        timesteps: default budget [env steps].
+        normalize: wrap the envs in ``VecNormalize`` (observations and rewards).
+        hyperparameters: keyword arguments of the SB3 algorithm (``{}``: SB3's defaults).
+        env_kwargs: env settings on top of the ``-v1`` ones (:data:`quadnmpc.envs.V1_KWARGS`).
+    """
+
+    n_envs: int = 16
+    timesteps: int = 1_000_000
+    normalize: bool = True
+    hyperparameters: Mapping[str, Any] = field(default_factory=dict)
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n_envs": self.n_envs,
+            "timesteps": self.timesteps,
+            "normalize": self.normalize,
+            "hyperparameters": dict(self.hyperparameters),
+            "env_kwargs": dict(self.env_kwargs),
+        }
+
+
+#: ``RECIPES[algo][task]``. PPO: SB3's default hyperparameters on 16 envs with normalised
+#: observations and rewards (what "a standard PPO" means here). SAC: SB3's defaults with a
+#: shorter warm-up; 4 envs, one gradient step per env step.
+RECIPES: dict[str, dict[str, Recipe]] = {
+    "ppo": {task: Recipe() for task in TASKS},
+    "sac": {
+        task: Recipe(
+            n_envs=4,
+            timesteps=300_000,
+            hyperparameters={"learning_starts": 5_000, "gradient_steps": 4},
+        )
+        for task in TASKS
+    },
+}
+
+
+def recipe(algo: str, task: str) -> Recipe:
+    """The shipped recipe of ``algo`` on ``task``.
+
+    Raises:
+        InvalidParameterError: unknown algorithm or task.
+    """
+    if algo not in RECIPES:
+        raise InvalidParameterError(f"unknown algorithm {algo!r}; expected one of {ALGOS}")
+    if task not in RECIPES[algo]:
+        raise InvalidParameterError(f"unknown task {task!r}; expected one of {TASKS}")
+    return RECIPES[algo][task]
+
+
+def _algo_class(algo: str) -> Any:
+    from stable_baselines3 import PPO, SAC
+
+    return {"ppo": PPO, "sac": SAC}[algo]
+
+
+def env_settings(task: str, rec: Recipe) -> dict[str, Any]:
+    """The training env's settings: the ``-v1`` ones, then the recipe's."""
+    return {"task": task, **V1_KWARGS, **dict(rec.env_kwargs)}
+
+
+def make_vec_env(settings: Mapping[str, Any], n_envs: int, seed: int | None) -> Any:
+    """``VecMonitor(QuadVecEnv(n_envs, **settings))``, seeded."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from quadnmpc.sb3 import QuadVecEnv
+
+    venv = VecMonitor(QuadVecEnv(n_envs, **settings))
+    if seed is not None:
+        venv.seed(seed)
+    return venv
+
+
+@dataclass
+class TrainedPolicy:
+    """A trained SB3 model with the observation pipeline it was trained with.
+
+    ``predict(obs)`` takes raw env observations (one ``(obs_dim,)`` or a batch), normalises them
+    with the saved ``VecNormalize`` statistics (frozen) and returns the model's actions.
+    """
+
+    model: Any
+    obs_rms: Any | None
+    clip_obs: float
+    epsilon: float
+    settings: dict[str, Any]
+    info: dict[str, Any]
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if self.obs_rms is None:
+            return obs
+        z = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def predict(self, obs: Any, deterministic: bool = True) -> np.ndarray:
+        action, _ = self.model.predict(self.normalize(obs), deterministic=deterministic)
+        return np.asarray(action, dtype=np.float32)
+
+    def make_env(self, **overrides: Any) -> Any:
+        """A single :class:`quadnmpc.envs.QuadEnv` with the training settings (``overrides``
+        on top, e.g. ``randomize_init=False`` for the seed's start)."""
+        from quadnmpc.envs import QuadEnv
+
+        return QuadEnv(**{**self.settings, **overrides})
+
+
+def _policy_from(model: Any, vecnorm: Any | None, settings: dict[str, Any], info: dict[str, Any]):
+    if vecnorm is None:
+        return TrainedPolicy(model, None, 10.0, 1e-8, settings, info)
+    return TrainedPolicy(
+        model, copy.deepcopy(vecnorm.obs_rms), vecnorm.clip_obs, vecnorm.epsilon, settings, info
+    )
+
+
+def evaluate(policy: TrainedPolicy, *, task: str | None = None, **env_overrides: Any) -> dict:
+    """Fly ``policy`` deterministically for one episode from the seed's start (``X(0) = 0``);
+    returns the steps flown, whether it flew the whole episode, the final, maximum (over the
+    last 10 s) and rms position error [m] and the return.
+
+    ``task`` and ``env_overrides`` change the env (default: the training env at the seed's
+    start).
+    """
+    overrides = {"randomize_init": False, **env_overrides}
+    if task is not None:
+        overrides["task"] = task
+    env = policy.make_env(**overrides)
+    obs, _ = env.reset(seed=0)
+    errors, ret, steps = [], 0.0, 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy.predict(obs))
+        ret += float(reward)
+        steps += 1
+        errors.append(float(np.linalg.norm(info["state"][:3] - info["reference"][:3])))
+        if terminated or truncated:
+            break
+    env.close()
+    e = np.asarray(errors)
+    last = e[-min(len(e), int(round(10.0 / env.config["dt"]))) :]
+    return {
+        "steps": steps,
+        "survived": not terminated,
+        "final_error_m": float(e[-1]),
+        "max_error_last_10s_m": float(last.max()),
+        "rms_error_m": float(np.sqrt(np.mean(e**2))),
+        "return": ret,
+    }
+
+
+def train(
+    algo: str,
+    task: str,
+    *,
+    timesteps: int | None = None,
+    seed: int = 0,
+    out: str | Path | None = None,
+    n_envs: int | None = None,
+    init: str | Path | None = None,
+    eval_every: int | None = None,
+    progress: bool | None = None,
+    tensorboard: str | Path | None = None,
+    hyperparameters: Mapping[str, Any] | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    verbose: int = 0,
+) -> TrainedPolicy:
+    """Train ``algo`` (``"ppo"``, ``"sac"``) on ``task`` with its recipe.
+
+    Args:
+        timesteps: env steps (default: the recipe's).
+        seed: seeds the envs, the model and torch.
+        out: folder for ``model.zip``, ``vecnormalize.pkl`` and ``run.json`` (``None``: not
+            saved).
+        n_envs: batched envs (default: the recipe's).
+        init: a saved run (a folder written by ``train``, or by ``quadnmpc imitate``) whose
+            policy weights (and normalisation statistics) to start from.
+        eval_every: evaluate on the seed's start every this many steps (default: 10 times per
+            run); the log is in ``run.json`` and ``TrainedPolicy.info["evaluations"]``.
+        progress: a progress bar (default: when ``tqdm`` and ``rich`` are installed).
+        tensorboard: TensorBoard log folder (used when ``tensorboard`` is installed).
+        hyperparameters, env_kwargs: override the recipe's.
+
+    Raises:
+        InvalidParameterError: unknown algorithm or task, or a bad budget.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    rec = recipe(algo, task)
+    timesteps = int(rec.timesteps if timesteps is None else timesteps)
+    if timesteps < 1:
+        raise InvalidParameterError(f"timesteps must be >= 1, got {timesteps}")
+    n_envs = int(rec.n_envs if n_envs is None else n_envs)
+    hp = {**dict(rec.hyperparameters), **dict(hyperparameters or {})}
+    settings = {**env_settings(task, rec), **dict(env_kwargs or {})}
+    venv = make_vec_env(settings, n_envs, seed)
+    if rec.normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
+    start = None if init is None else load(init)
+    if start is not None and start.obs_rms is not None and isinstance(venv, VecNormalize):
+        venv.obs_rms = copy.deepcopy(start.obs_rms)
+    if tensorboard is not None and importlib.util.find_spec("tensorboard") is None:
+        tensorboard = None
+    model = _algo_class(algo)(
+        "MlpPolicy",
+        venv,
+        seed=seed,
+        device="cpu",
+        verbose=verbose,
+        tensorboard_log=None if tensorboard is None else str(tensorboard),
+        **hp,
+    )
+    if start is not None:
+        model.policy.load_state_dict(start.model.policy.state_dict())
+    every = int(eval_every) if eval_every else max(n_envs, timesteps // 10)
+    evaluations: list[dict[str, Any]] = []
+    info: dict[str, Any] = {
+        "algo": algo,
+        "task": task,
+        "seed": seed,
+        "timesteps": timesteps,
+        "n_envs": n_envs,
+        "recipe": rec.to_dict(),
+        "hyperparameters": hp,
+        "init": None if init is None else str(init),
+        "evaluations": evaluations,
+    }
+    started = time.perf_counter()
+
+    def snapshot() -> TrainedPolicy:
+        vn = venv if isinstance(venv, VecNormalize) else None
+        return _policy_from(model, vn, settings, info)
+
+    class _Eval(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_eval = every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += every
+                record = {"timesteps": int(self.num_timesteps),
+                          "wall_s": time.perf_counter() - started,
+                          **evaluate(snapshot())}  # fmt: skip
+                evaluations.append(record)
+                for k, v in record.items():
+                    self.logger.record(f"eval/{k}", v)
+            return True
+
+    if progress is None:
+        progress = all(importlib.util.find_spec(m) is not None for m in ("tqdm", "rich"))
+    model.learn(timesteps, callback=_Eval(), progress_bar=bool(progress))
+    info["wall_s"] = time.perf_counter() - started
+    info["final"] = evaluate(snapshot())
+    policy = snapshot()
+    if out is not None:
+        save(policy, out)
+    venv.close()
+    return policy
+
+
+def save(policy: TrainedPolicy, out: str | Path) -> Path:
+    """Write ``model.zip``, ``vecnormalize.pkl`` (if any) and ``run.json`` into ``out``."""
+    import pickle
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    policy.model.save(folder / "model.zip")
+    if policy.obs_rms is not None:
+        with open(folder / "vecnormalize.pkl", "wb") as f:
+            pickle.dump(
+                {"obs_rms": policy.obs_rms, "clip_obs": policy.clip_obs, "epsilon": policy.epsilon},
+                f,
+            )
+    run = {**policy.info, "settings": policy.settings}
+    (folder / "run.json").write_text(json.dumps(run, indent=2, default=_json_default) + "\n")
+    return folder
+
+
+def _json_default(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, tuple):
+        return list(v)
+    raise TypeError(f"not JSON serialisable: {v!r}")
+
+
+def load(path: str | Path) -> TrainedPolicy:
+    """A policy saved by :func:`train` (a folder with ``model.zip`` and ``run.json``).
+
+    Raises:
+        FileNotFoundError: no saved run there.
+    """
+    import pickle
+
+    folder = Path(path)
+    run = json.loads((folder / "run.json").read_text())
+    model = _algo_class(run["algo"]).load(folder / "model.zip", device="cpu")
+    norm = folder / "vecnormalize.pkl"
+    settings = run.pop("settings")
+    if norm.exists():
+        with open(norm, "rb") as f:
+            stats = pickle.load(f)
+        return TrainedPolicy(
+            model, stats["obs_rms"], stats["clip_obs"], stats["epsilon"], settings, run
+        )
+    return TrainedPolicy(model, None, 10.0, 1e-8, settings, run)
