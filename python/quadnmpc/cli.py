@@ -356,7 +356,61 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=train_cmd)
+    c = sub.add_parser(
+        "collect",
+        help="fly an expert on the batched -v1 envs and write a Minari dataset (data extra)",
+        description="Fly EXPERT on TASK (random starts, optional DART action noise) and write "
+        "the Minari dataset quadnmpc/TASK/EXPERT-v0 (infos: expert action, state, time).",
+    )
+    c.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral"])
+    c.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
+    c.add_argument("--episodes", type=int, default=1000)
+    c.add_argument("--noise", type=float, default=0.0, help="σ of the action noise (0)")
+    c.add_argument("--n-envs", type=int, default=64, help="envs flown at once (64)")
+    c.add_argument("--seed", type=int, default=0, help="episode k is seeded seed + k")
+    c.add_argument(
+        "--domain-randomization", type=float, default=None, metavar="F",
+        help="draw mass, inertia, thrust and drag factors in [1 - F, 1 + F] per episode",
+    )  # fmt: skip
+    c.add_argument("--disturbance", nargs="*", default=None, help="any of step, wind, gusts")
+    c.add_argument("--dataset", default=None, help="dataset id (quadnmpc/TASK/EXPERT-v0)")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.set_defaults(func=collect_cmd)
     return ap
+
+
+def collect_cmd(args: argparse.Namespace) -> int:
+    import time
+
+    from quadnmpc.data import collect
+
+    env_kwargs: dict[str, Any] = {}
+    if args.domain_randomization:
+        f = float(args.domain_randomization)
+        env_kwargs["domain_randomization"] = {
+            k: (1.0 - f, 1.0 + f) for k in ("mass", "inertia", "thrust_coeff", "drag_coeff")
+        }
+    if args.disturbance:
+        env_kwargs["disturbance"] = list(args.disturbance)
+    start = time.perf_counter()
+    data = collect(
+        args.task,
+        args.expert,
+        args.episodes,
+        noise=args.noise,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        env_kwargs=env_kwargs,
+        dataset=args.dataset,
+        progress=False if args.no_progress else None,
+        overwrite=args.overwrite,
+    )
+    print(
+        f"wrote {data.spec.dataset_id}: {data.total_episodes} episodes, {data.total_steps} "
+        f"steps in {time.perf_counter() - start:.1f} s"
+    )
+    return 0
 
 
 def train_cmd(args: argparse.Namespace) -> int:

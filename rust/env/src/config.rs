@@ -451,6 +451,22 @@ impl EnvConfig {
         self.params.hover_input()
     }
 
+    /// The rotor inputs an action can reach `(lo, hi)` [rad²/s²]: `[u_min, u_max]`, narrowed with
+    /// [`ActionMode::Relative`] to `U_hover · (1 ± action_scale)`. The env's experts plan within
+    /// these bounds, so their actions are never clipped by the action map.
+    pub fn input_bounds(&self) -> (f64, f64) {
+        match self.action_mode {
+            ActionMode::Relative => {
+                let h = self.hover_input();
+                (
+                    self.u_min.max(h * (1.0 - self.action_scale)),
+                    self.u_max.min(h * (1.0 + self.action_scale)),
+                )
+            }
+            ActionMode::Normalized | ActionMode::Raw => (self.u_min, self.u_max),
+        }
+    }
+
     /// Check every setting; returns the first problem found.
     pub fn validate(&self) -> Result<()> {
         self.params.validate()?;

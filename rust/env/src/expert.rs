@@ -158,7 +158,8 @@ fn nmpc_err(e: quadnmpc_nmpc::NmpcError) -> EnvError {
 }
 
 impl Expert {
-    /// One controller per env of `env`. NMPC settings get the env's `dt`, `u_min` and `u_max`.
+    /// One controller per env of `env`. NMPC settings get the env's `dt` and the input bounds its
+    /// actions reach ([`EnvConfig::input_bounds`](crate::EnvConfig::input_bounds)).
     pub fn new(kind: ExpertKind, env: &BatchEnv) -> Result<Self> {
         let cfg = env.config();
         let n = env.num_envs();
@@ -166,8 +167,9 @@ impl Expert {
             ExpertKind::Nmpc(settings) => {
                 let mut settings = *settings;
                 settings.dt = cfg.dt;
-                settings.u_min = [cfg.u_min; 4];
-                settings.u_max = [cfg.u_max; 4];
+                let (lo, hi) = cfg.input_bounds();
+                settings.u_min = [lo; 4];
+                settings.u_max = [hi; 4];
                 let proto = Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?;
                 let mut v = Vec::with_capacity(n);
                 for _ in 1..n {

@@ -57,3 +57,38 @@ fn fly(kind: ExpertKind, tol: f32) {
         }
     }
 }
+
+#[test]
+fn nmpc_expert_plans_within_the_relative_action_range() {
+    use quadnmpc_env::ActionMode;
+    let cfg = EnvConfig {
+        task: Task::Figure8,
+        action_mode: ActionMode::Relative,
+        action_scale: 0.5,
+        ..EnvConfig::default()
+    };
+    let h = cfg.hover_input();
+    assert_eq!(cfg.input_bounds(), (0.5 * h, 1.5 * h));
+    let mut env = BatchEnv::new(cfg, 2).unwrap();
+    env.reset(None).unwrap();
+    let mut expert = Expert::new(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())), &env).unwrap();
+    let mut saturated = 0;
+    for _ in 0..100 {
+        let a = expert.actions(&env).unwrap().to_vec();
+        // The planned inputs are reachable: mapping the actions back gives the same inputs.
+        for (u, ai) in expert.inputs().iter().zip(&a) {
+            assert!(
+                (0.5 * h - 1e-9..=1.5 * h + 1e-9).contains(u),
+                "input {u} outside the range"
+            );
+            assert!((h * (1.0 + 0.5 * f64::from(*ai)) - u).abs() < 1e-5);
+            saturated += usize::from(ai.abs() > 0.999);
+        }
+        env.step(&a).unwrap();
+        assert!(env.terminated().iter().all(|t| !t));
+    }
+    // From X(0) = 0, 1 m off the reference, the expert uses the whole range at first.
+    assert!(saturated > 0);
+    let o = env.observations();
+    assert!(o[..3].iter().all(|e| e.abs() < 0.1), "{:?}", &o[..3]);
+}

@@ -1,0 +1,105 @@
+"""``quadnmpc.data``: expert rollouts on the batched envs and the Minari datasets made of them."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from quadnmpc import InvalidParameterError
+from quadnmpc.data import collect, dataset_id, env_id, rollouts
+from quadnmpc.envs import V1_KWARGS, QuadEnv
+
+
+def test_rollouts_replay_in_a_single_env_with_the_episode_seed():
+    eps = list(rollouts("figure8", "pid", 5, n_envs=3, seed=10, env_kwargs={"action_scale": 1.0}))
+    assert [e.seed for e in eps] == [10, 11, 12, 13, 14]
+    for e in eps:
+        env = QuadEnv(task="figure8", **V1_KWARGS, action_scale=1.0, expert_in_info=True,
+                      expert="pid")  # fmt: skip
+        obs, info = env.reset(seed=e.seed)
+        np.testing.assert_array_equal(obs, e.observations[0])
+        np.testing.assert_array_equal(info["state"], e.infos["state"][0])
+        for t, a in enumerate(e.actions):
+            # Without noise the executed action is the expert's label of the same state.
+            np.testing.assert_array_equal(a, e.infos["expert_action"][t])
+            obs, r, term, trunc, info = env.step(a)
+            np.testing.assert_array_equal(obs, e.observations[t + 1])
+            np.testing.assert_array_equal(info["state"], e.infos["state"][t + 1])
+            assert info["time"] == e.infos["time"][t + 1] and r == e.rewards[t]
+            assert (term, trunc) == (e.terminations[t], e.truncations[t])
+            if not (term or trunc):
+                np.testing.assert_array_equal(
+                    info["expert_action"], e.infos["expert_action"][t + 1]
+                )
+        assert e.terminations[-1] or e.truncations[-1]
+        assert not (e.terminations[:-1] | e.truncations[:-1]).any()
+
+
+def test_noise_perturbs_the_executed_action_not_the_label():
+    clean = next(rollouts("hover", "pid", 1, seed=3))
+    noisy = next(rollouts("hover", "pid", 1, seed=3, noise=0.2))
+    np.testing.assert_array_equal(clean.observations[0], noisy.observations[0])
+    np.testing.assert_array_equal(clean.infos["expert_action"][0], noisy.infos["expert_action"][0])
+    d = noisy.actions - noisy.infos["expert_action"][: len(noisy.actions)]
+    assert 0.1 < d[np.abs(noisy.actions) < 1].std() < 0.3
+    assert np.abs(noisy.actions).max() <= 1.0
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(InvalidParameterError):
+        next(rollouts("loop", "pid", 1))
+    with pytest.raises(InvalidParameterError):
+        next(rollouts("hover", "lqr", 1))
+    with pytest.raises(InvalidParameterError):
+        next(rollouts("hover", "pid", 0))
+    with pytest.raises(InvalidParameterError):
+        next(rollouts("hover", "pid", 1, noise=float("nan")))
+
+
+def test_a_minari_dataset_round_trips_and_rebuilds_its_env(tmp_path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    kwargs = {"action_scale": 1.0, "domain_randomization": {"mass": (0.9, 1.1)}}
+    data = collect("hover", "pid", 6, n_envs=4, seed=5, noise=0.05, env_kwargs=kwargs,
+                   progress=False)  # fmt: skip
+    name = dataset_id("hover", "pid")
+    assert name == "quadnmpc/hover/pid-v0" and name in minari.list_local_datasets()
+    back = minari.load_dataset(name)
+    assert back.total_episodes == 6 and data.total_steps == back.total_steps
+    expected = list(rollouts("hover", "pid", 6, n_envs=4, seed=5, noise=0.05, env_kwargs=kwargs))
+    for ep, e in zip(back.iterate_episodes(), expected, strict=True):
+        np.testing.assert_array_equal(ep.observations, e.observations)
+        np.testing.assert_array_equal(ep.actions, e.actions)
+        np.testing.assert_array_equal(ep.rewards, e.rewards)
+        np.testing.assert_array_equal(ep.infos["expert_action"], e.infos["expert_action"])
+        np.testing.assert_array_equal(ep.infos["state"], e.infos["state"])
+    env = back.recover_environment()
+    assert env.spec.id == env_id("hover")
+    cfg = env.unwrapped.config
+    assert cfg["action_scale"] == 1.0 and cfg["randomization"]["mass"] == (0.9, 1.1)
+    assert back.recover_environment(eval_env=True).unwrapped.config["init"]["randomize"] is False
+    # The env rebuilt from the dataset replays an episode's start from its seed.
+    obs, _ = env.reset(seed=5)
+    first = next(back.iterate_episodes())
+    np.testing.assert_array_equal(obs, first.observations[0])
+    with pytest.raises(InvalidParameterError, match="exists"):
+        collect("hover", "pid", 1, progress=False)
+    collect("hover", "pid", 2, progress=False, overwrite=True)
+    assert minari.load_dataset(name).total_episodes == 2
+    assert isinstance(gym.spec(env_id("hover")), gym.envs.registration.EnvSpec)
+
+
+def test_the_cli_collects_a_dataset(tmp_path, monkeypatch, capsys):
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    from quadnmpc.cli import main
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    args = ["collect", "--task", "spiral", "--expert", "pid", "--episodes", "3", "--noise", "0.1",
+            "--domain-randomization", "0.1", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    assert "wrote quadnmpc/spiral/pid-v0: 3 episodes" in capsys.readouterr().out
+    back = minari.load_dataset("quadnmpc/spiral/pid-v0")
+    assert back.recover_environment().unwrapped.config["randomization"]["inertia"] == (0.9, 1.1)
