@@ -377,7 +377,59 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=collect_cmd)
+    im = sub.add_parser(
+        "imitate",
+        help="behaviour cloning from a Minari dataset, or DAgger online (rl extra)",
+        description="Train an SB3 ActorCriticPolicy by imitation; writes the run format of "
+        "`quadnmpc train` (fine-tune it with `quadnmpc train ppo --init OUT`).",
+    )
+    im.add_argument("method", choices=["bc", "dagger"])
+    im.add_argument("--dataset", default=None, help="bc: Minari dataset id")
+    im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral"])
+    im.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
+    im.add_argument("--iterations", type=int, default=8, help="dagger rounds (8)")
+    im.add_argument("--episodes", type=int, default=64, help="dagger episodes per round (64)")
+    im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
+    im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 10)")
+    im.add_argument("--seed", type=int, default=0)
+    im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
+    im.set_defaults(func=imitate_cmd)
     return ap
+
+
+def imitate_cmd(args: argparse.Namespace) -> int:
+    from quadnmpc.imitate import bc, dagger
+
+    if args.method == "bc":
+        if not args.dataset:
+            print("quadnmpc imitate bc: --dataset is required", file=sys.stderr)
+            return 2
+        out = args.out or Path("runs") / f"bc-{args.dataset.replace('/', '-')}-{args.seed}"
+        policy = bc(args.dataset, epochs=args.epochs or 30, seed=args.seed, out=out)
+    else:
+        out = args.out or Path("runs") / f"dagger-{args.task}-{args.expert}-{args.seed}"
+        policy = dagger(
+            args.task,
+            args.expert,
+            iterations=args.iterations,
+            episodes=args.episodes,
+            epochs=args.epochs or 10,
+            beta=args.beta,
+            seed=args.seed,
+            out=out,
+        )
+        for e in policy.info["evaluations"]:
+            print(
+                f"round {e['iteration']}: {e['pairs']:>8} labels, flew {e['steps']:>3} steps, "
+                f"final error {e['final_error_m']:.3f} m, rms {e['rms_error_m']:.3f} m "
+                f"({e['wall_s']:.0f} s)"
+            )
+    f = policy.info["final"]
+    print(
+        f"{args.method}: from the seed's start the policy flies {f['steps']} steps, final "
+        f"error {f['final_error_m']:.3f} m, rms {f['rms_error_m']:.3f} m; wrote {out}"
+    )
+    return 0
 
 
 def collect_cmd(args: argparse.Namespace) -> int:

@@ -116,7 +116,7 @@ def _batch(
         times.append(np.array(core.times()))
         length += alive
         alive &= ~(np.asarray(te) | np.asarray(tr))
-        label.append(np.array(core.expert_actions(expert)) if alive.any() else label[-1])
+        label.append(np.array(core.expert_actions(expert)))
     stack = {k: np.stack(v, axis=1) for k, v in (
         ("obs", obs), ("label", label), ("state", states), ("time", times), ("a", actions),
         ("r", rewards), ("te", terms), ("tr", truncs))}  # fmt: skip

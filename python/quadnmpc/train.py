@@ -251,6 +251,9 @@ def train(
     if rec.normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
     start = None if init is None else load(init)
+    if start is not None:
+        # The saved network's shape (e.g. the imitation learner's wider layers).
+        hp.setdefault("policy_kwargs", dict(start.model.policy_kwargs))
     if start is not None and start.obs_rms is not None and isinstance(venv, VecNormalize):
         venv.obs_rms = copy.deepcopy(start.obs_rms)
     if tensorboard is not None and importlib.util.find_spec("tensorboard") is None:

@@ -1,0 +1,265 @@
+"""Behaviour cloning and DAgger on torch, into SB3 policies (``quadnmpc imitate bc|dagger``).
+
+The ``imitation`` package pins Gymnasium 0.29 and cannot live beside Gymnasium 1.x, so these two
+loops are written here, small: the learner is the ``ActorCriticPolicy`` of an SB3 ``PPO`` model
+(so ``model.predict`` works and ``quadnmpc train ppo --init RUN`` fine-tunes it), trained by
+regressing its mean action on the expert's labels, with observations normalised by statistics
+that are saved like ``VecNormalize``'s. Both write the run format of :mod:`quadnmpc.train`
+(``model.zip``, ``vecnormalize.pkl``, ``run.json``), so :func:`quadnmpc.train.load` reads them.
+
+- :func:`bc` — from a Minari dataset written by :func:`quadnmpc.data.collect` (observations and
+  the expert's clean action of each step).
+- :func:`dagger` — online: the first iteration flies the expert (β = 1), later ones fly the
+  learner, executing the expert's action with probability β (β-mixing, ``beta`` decaying
+  geometrically); every visited state is labelled by the expert in one batched Rust call per
+  step, the data aggregated and the learner retrained.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadnmpc._core import InvalidParameterError
+from quadnmpc.envs import V1_KWARGS, rust_seed
+from quadnmpc.envs._common import check_expert, make_core
+from quadnmpc.train import TrainedPolicy, evaluate, make_vec_env, save
+
+__all__ = ["bc", "dagger", "fit", "new_policy"]
+
+#: The learner's network (actor and critic): wider than SB3's default 64-64, to hold an NMPC.
+NET_ARCH = {"pi": [256, 256], "vf": [256, 256]}
+
+
+def new_policy(task: str, settings: Mapping[str, Any], seed: int = 0) -> Any:
+    """An untrained SB3 ``PPO`` model for ``task`` with :data:`NET_ARCH` (its policy is the
+    learner)."""
+    from stable_baselines3 import PPO
+
+    venv = make_vec_env(settings, 1, seed)
+    return PPO("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs={"net_arch": NET_ARCH})
+
+
+class _Normalizer:
+    """Observation statistics in ``VecNormalize``'s form (``RunningMeanStd``)."""
+
+    def __init__(self, obs: np.ndarray) -> None:
+        from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+        self.rms = RunningMeanStd(shape=obs.shape[1:])
+        self.rms.update(obs.astype(np.float64))
+
+
+def fit(
+    model: Any,
+    obs_rms: Any,
+    obs: np.ndarray,
+    labels: np.ndarray,
+    *,
+    epochs: int = 20,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    seed: int = 0,
+    clip_obs: float = 10.0,
+    epsilon: float = 1e-8,
+) -> list[float]:
+    """Regress the policy's mean action on ``labels`` (MSE, Adam) for ``epochs`` passes over
+    ``(obs, labels)``; returns the mean loss of each epoch."""
+    import torch
+
+    policy = model.policy
+    z = np.clip((obs - obs_rms.mean) / np.sqrt(obs_rms.var + epsilon), -clip_obs, clip_obs)
+    x = torch.as_tensor(z, dtype=torch.float32)
+    y = torch.as_tensor(labels, dtype=torch.float32)
+    opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    losses = []
+    policy.set_training_mode(True)
+    for _ in range(epochs):
+        perm = torch.randperm(len(x), generator=gen)
+        total = 0.0
+        for k in range(0, len(x), batch_size):
+            idx = perm[k : k + batch_size]
+            mean = policy.get_distribution(x[idx]).distribution.mean
+            loss = torch.mean((mean - y[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        losses.append(total / len(x))
+    policy.set_training_mode(False)
+    return losses
+
+
+def _wrap(model: Any, rms: Any, settings: dict[str, Any], info: dict[str, Any]) -> TrainedPolicy:
+    return TrainedPolicy(model, copy.deepcopy(rms), 10.0, 1e-8, settings, info)
+
+
+def _set_std(model: Any, log_std: float) -> None:
+    import torch
+
+    with torch.no_grad():
+        model.policy.log_std.fill_(log_std)
+
+
+def bc(
+    dataset: str | Any,
+    *,
+    epochs: int = 30,
+    seed: int = 0,
+    out: str | Path | None = None,
+    log_std: float = -1.6,
+    max_episodes: int | None = None,
+) -> TrainedPolicy:
+    """Behaviour cloning from a Minari dataset (an id or a ``MinariDataset``) written by
+    :func:`quadnmpc.data.collect`: pairs (observation, the expert's clean action) of every step.
+
+    ``log_std`` sets the policy's action noise afterwards (std ≈ 0.2: PPO can fine-tune it
+    without first shaking the vehicle off its course).
+    """
+    import minari
+
+    data = minari.load_dataset(dataset) if isinstance(dataset, str) else dataset
+    obs, labels = [], []
+    for k, ep in enumerate(data.iterate_episodes()):
+        if max_episodes is not None and k >= max_episodes:
+            break
+        obs.append(ep.observations)
+        labels.append(ep.infos["expert_action"])
+    x, y = np.concatenate(obs), np.concatenate(labels)
+    env = data.recover_environment()
+    settings = {**dict(env.spec.kwargs)}
+    task = settings["task"]
+    model = new_policy(task, settings, seed)
+    rms = _Normalizer(x).rms
+    started = time.perf_counter()
+    losses = fit(model, rms, x, y, epochs=epochs, seed=seed)
+    _set_std(model, log_std)
+    info: dict[str, Any] = {
+        "algo": "ppo",
+        "task": task,
+        "seed": seed,
+        "method": "bc",
+        "dataset": data.spec.dataset_id,
+        "pairs": int(len(x)),
+        "epochs": epochs,
+        "losses": losses,
+        "evaluations": [],
+        "wall_s": time.perf_counter() - started,
+    }
+    policy = _wrap(model, rms, settings, info)
+    info["final"] = evaluate(policy)
+    if out is not None:
+        save(policy, out)
+    return policy
+
+
+def dagger(
+    task: str,
+    expert: str = "tuned",
+    *,
+    iterations: int = 8,
+    episodes: int = 64,
+    epochs: int = 10,
+    beta: float = 0.5,
+    seed: int = 0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    out: str | Path | None = None,
+    log_std: float = -1.6,
+    max_steps: int | None = None,
+) -> TrainedPolicy:
+    """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
+
+    Round 0 flies the expert; round ``k ≥ 1`` flies the learner and executes the expert's action
+    with probability ``beta ** k`` per env and step. Every visited state's expert action (one
+    batched call per step) is added to the data set, then the learner is trained for ``epochs``
+    passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
+    seed's start after every round; ``info["relabels"]`` counts the labels per round.
+
+    Raises:
+        InvalidParameterError: bad counts, ``beta`` outside [0, 1] or an unknown expert.
+    """
+    check_expert(expert)
+    if iterations < 1 or episodes < 1 or epochs < 1:
+        raise InvalidParameterError("iterations, episodes and epochs must be >= 1")
+    if not 0.0 <= beta <= 1.0:
+        raise InvalidParameterError(f"beta must be in [0, 1], got {beta!r}")
+    settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
+    model = new_policy(task, settings, seed)
+    rng = np.random.default_rng(seed)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    rms = None
+    evaluations: list[dict[str, Any]] = []
+    relabels: list[int] = []
+    info: dict[str, Any] = {"algo": "ppo", "task": task, "seed": seed, "method": "dagger",
+                            "expert": expert, "iterations": iterations, "episodes": episodes,
+                            "epochs": epochs, "beta": beta, "evaluations": evaluations,
+                            "relabels": relabels}  # fmt: skip
+    started = time.perf_counter()
+    for k in range(iterations):
+        p_expert = 1.0 if k == 0 else beta**k
+        learner = None if k == 0 else _wrap(model, rms, settings, info)
+        seeds = [seed + k * episodes + i for i in range(episodes)]
+        x, y, _ = rollout(settings, expert, seeds, learner, p_expert, rng, max_steps)
+        xs.append(x)
+        ys.append(y)
+        relabels.append(int(len(x)))
+        allx, ally = np.concatenate(xs), np.concatenate(ys)
+        rms = _Normalizer(allx).rms
+        fit(model, rms, allx, ally, epochs=epochs, seed=seed + k)
+        record = {"iteration": k, "p_expert": p_expert, "pairs": int(len(allx)),
+                  "wall_s": time.perf_counter() - started,
+                  **evaluate(_wrap(model, rms, settings, info))}  # fmt: skip
+        evaluations.append(record)
+    _set_std(model, log_std)
+    info["wall_s"] = time.perf_counter() - started
+    policy = _wrap(model, rms, settings, info)
+    info["final"] = evaluate(policy)
+    if out is not None:
+        save(policy, out)
+    return policy
+
+
+def rollout(
+    settings: Mapping[str, Any],
+    expert: str,
+    seeds: list[int],
+    learner: TrainedPolicy | None,
+    p_expert: float,
+    rng: Any,
+    max_steps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fly ``len(seeds)`` envs (seeded as ``QuadEnv.reset(seed=s)``) until each episode ends,
+    executing per env and step the expert's action with probability ``p_expert`` and the
+    learner's otherwise; returns every visited observation, the expert's action there (one
+    batched call per step) and the executed actions ``[steps, n, 4]``."""
+    from gymnasium.utils.seeding import np_random
+
+    core = make_core(len(seeds), **settings)
+    core.seed([rust_seed(np_random(s)[0]) for s in seeds])
+    obs = np.array(core.reset())
+    alive = np.ones(len(seeds), dtype=bool)
+    xs, ys, executed = [], [], []
+    steps = 0
+    while alive.any() and (max_steps is None or steps < max_steps):
+        label = np.array(core.expert_actions(expert))
+        xs.append(obs[alive])
+        ys.append(label[alive])
+        action = label
+        if learner is not None and p_expert < 1.0:
+            mine = learner.predict(obs)
+            use_expert = rng.random(len(seeds)) < p_expert
+            action = np.where(use_expert[:, None], label, mine)
+        action = np.clip(action, -1.0, 1.0).astype(np.float32)
+        executed.append(action)
+        o, _, te, tr = core.step(action)
+        obs = np.array(o)
+        alive &= ~(np.asarray(te) | np.asarray(tr))
+        steps += 1
+    return np.concatenate(xs), np.concatenate(ys), np.stack(executed)

@@ -1,0 +1,117 @@
+"""``quadnmpc.imitate``: BC lowers the action error on held-out expert data, DAgger labels every
+visited state with the expert, and both save runs that reload and fine-tune."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from gymnasium.utils.seeding import np_random  # noqa: E402
+
+from quadnmpc import InvalidParameterError  # noqa: E402
+from quadnmpc.data import rollouts  # noqa: E402
+from quadnmpc.envs import V1_KWARGS, rust_seed  # noqa: E402
+from quadnmpc.envs._common import make_core  # noqa: E402
+from quadnmpc.imitate import _Normalizer, bc, dagger, fit, new_policy, rollout  # noqa: E402
+from quadnmpc.train import TrainedPolicy, load, train  # noqa: E402
+
+SETTINGS = {"task": "figure8", **V1_KWARGS, "action_scale": 1.0}
+
+
+def pairs(seed: int, episodes: int):
+    eps = list(rollouts("figure8", "pid", episodes, seed=seed, env_kwargs={"action_scale": 1.0}))
+    x = np.concatenate([e.observations for e in eps])
+    y = np.concatenate([e.infos["expert_action"] for e in eps])
+    return x, y
+
+
+def test_fitting_lowers_the_action_error_on_held_out_expert_data():
+    x, y = pairs(0, 6)
+    hx, hy = pairs(100, 3)  # other episodes: held out
+    model = new_policy("figure8", SETTINGS)
+    rms = _Normalizer(x).rms
+    policy = TrainedPolicy(model, rms, 10.0, 1e-8, SETTINGS, {})
+    before = np.mean((policy.predict(hx) - hy) ** 2)
+    losses = fit(model, rms, x, y, epochs=15)
+    after = np.mean((policy.predict(hx) - hy) ** 2)
+    assert losses[-1] < losses[0]
+    assert after < 0.5 * before, (before, after)
+
+
+def test_dagger_labels_every_visited_state_with_the_experts_batch_call():
+    rng = np.random.default_rng(0)
+    model = new_policy("figure8", SETTINGS)
+    x0, _ = pairs(0, 2)
+    learner = TrainedPolicy(model, _Normalizer(x0).rms, 10.0, 1e-8, SETTINGS, {})
+    seeds = [7, 8, 9]
+    x, y, executed = rollout(SETTINGS, "pid", seeds, learner, 0.5, rng, max_steps=40)
+    # Replay the executed actions in a fresh batch: the labels are the expert's there.
+    core = make_core(3, **SETTINGS)
+    core.seed([rust_seed(np_random(s)[0]) for s in seeds])
+    obs = np.array(core.reset())
+    alive = np.ones(3, dtype=bool)
+    k, learner_steps = 0, 0
+    for a in executed:
+        label = np.array(core.expert_actions("pid"))
+        n = int(alive.sum())
+        learner_steps += int((a != label)[alive].any(axis=1).sum())
+        np.testing.assert_array_equal(x[k : k + n], obs[alive])
+        np.testing.assert_array_equal(y[k : k + n], label[alive])
+        k += n
+        o, _, te, tr = core.step(a)
+        obs = np.array(o)
+        alive &= ~(np.asarray(te) | np.asarray(tr))
+    assert k == len(x)
+    # The learner flew some of the steps (β = 0.5), the expert the others.
+    assert 0 < learner_steps < k
+
+
+def test_dagger_saves_a_run_that_reloads_and_fine_tunes(tmp_path):
+    out = tmp_path / "dagger"
+    policy = dagger("figure8", "pid", iterations=2, episodes=4, epochs=2, out=out, max_steps=30,
+                    env_kwargs={"action_scale": 1.0})  # fmt: skip
+    assert [e["iteration"] for e in policy.info["evaluations"]] == [0, 1]
+    assert policy.info["relabels"][0] == 4 * 30
+    again = load(out)
+    obs = np.random.default_rng(1).normal(0, 1, (8, again.model.observation_space.shape[0]))
+    np.testing.assert_array_equal(again.predict(obs), policy.predict(obs))
+    assert np.allclose(again.model.policy.log_std.detach().numpy(), -1.6)
+    tuned = train("ppo", "figure8", timesteps=128, n_envs=2, init=out, progress=False,
+                  hyperparameters={"n_steps": 64, "batch_size": 64, "n_epochs": 1})  # fmt: skip
+    assert tuned.model.policy_kwargs["net_arch"] == policy.model.policy_kwargs["net_arch"]
+
+
+def test_bc_trains_from_a_minari_dataset(tmp_path, monkeypatch):
+    pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    from quadnmpc.data import collect
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    data = collect("hover", "pid", 4, progress=False, env_kwargs={"action_scale": 1.0})
+    policy = bc(data, epochs=3, out=tmp_path / "bc")
+    assert policy.info["pairs"] == data.total_steps + data.total_episodes
+    assert policy.info["losses"][-1] < policy.info["losses"][0]
+    assert policy.settings["action_scale"] == 1.0
+    assert load(tmp_path / "bc").info["method"] == "bc"
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "lqr")
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "pid", iterations=0)
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "pid", beta=1.5)
+
+
+def test_the_cli_runs_dagger_and_refuses_bc_without_a_dataset(tmp_path, capsys):
+    from quadnmpc.cli import main
+
+    out = tmp_path / "d"
+    args = ["imitate", "dagger", "--task", "hover", "--expert", "pid", "--iterations", "1",
+            "--episodes", "2", "--epochs", "1", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert "round 0:" in capsys.readouterr().out and (out / "model.zip").exists()
+    assert main(["imitate", "bc"]) == 2
