@@ -394,7 +394,58 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
     im.set_defaults(func=imitate_cmd)
+    ev = sub.add_parser(
+        "eval",
+        help="leaderboard: learned policies against the NMPC and PID on the seed's scenarios",
+        description="Fly each POLICY (nmpc-paper, nmpc-tuned, pid or a saved run folder) on "
+        "the seed's scenarios from X(0) = 0 and from random starts; print the tables, "
+        "write JSON, Markdown and plots.",
+    )
+    ev.add_argument("policies", nargs="+", metavar="POLICY")
+    ev.add_argument("--starts", type=int, default=50, help="random starts per task (50)")
+    ev.add_argument("--duration", type=float, default=30.0, help="simulated time [s] (30)")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    ev.add_argument("--json", type=Path, default=None)
+    ev.add_argument("--markdown", type=Path, default=None)
+    ev.add_argument("--plots", type=Path, default=None, help="one PNG per scenario here")
+    ev.set_defaults(func=eval_cmd)
     return ap
+
+
+def eval_cmd(args: argparse.Namespace) -> int:
+    from quadnmpc.leaderboard import evaluate_policies, tables
+
+    result = evaluate_policies(
+        args.policies, starts=args.starts, duration=args.duration, seed=args.seed
+    )
+    text = tables(result)
+    print(text)
+    if args.json is not None:
+        out = {k: v for k, v in result.items() if k != "runs"}
+        out["policies"] = list(args.policies)
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_json_safe_deep(out), indent=2, allow_nan=False) + "\n")
+        print(f"wrote {args.json}")
+    if args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(text + "\n")
+        print(f"wrote {args.markdown}")
+    if args.plots is not None:
+        for s, results in result["runs"].items():
+            path = args.plots / f"{s}.png"
+            plot_scenario(s, results, path)
+            print(f"wrote {path}")
+    return 0
+
+
+def _json_safe_deep(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _json_safe_deep(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_json_safe_deep(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 def imitate_cmd(args: argparse.Namespace) -> int:

@@ -1,0 +1,72 @@
+"""``quadnmpc eval``: a learned policy is flown on the benchmark's plant with the observation its
+env would give, and the leaderboard has every row."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from quadnmpc import Plant, simulate  # noqa: E402
+from quadnmpc.cli import main  # noqa: E402
+from quadnmpc.envs import V1_KWARGS, QuadEnv  # noqa: E402
+from quadnmpc.imitate import _Normalizer, new_policy  # noqa: E402
+from quadnmpc.leaderboard import LearnedController, random_starts  # noqa: E402
+from quadnmpc.train import TrainedPolicy, save  # noqa: E402
+
+SETTINGS = {"task": "figure8", **V1_KWARGS, "action_scale": 1.0}
+
+
+@pytest.fixture(scope="module")
+def policy():
+    model = new_policy("figure8", SETTINGS, seed=2)
+    obs = np.random.default_rng(0).normal(0, 1, (100, 27))
+    return TrainedPolicy(model, _Normalizer(obs).rms, 10.0, 1e-8, SETTINGS,
+                         {"algo": "ppo", "task": "figure8"})  # fmt: skip
+
+
+def test_simulate_flies_a_learned_policy_as_its_env_does(policy):
+    # The env's plant integrates with 4 RK4 substeps: give simulate the same plant.
+    result = simulate(LearnedController(policy, "figure8"), "figure8", duration=2.0,
+                      plant=Plant(substeps=4))  # fmt: skip
+    env = QuadEnv(**{**SETTINGS, "randomize_init": False})
+    obs, info = env.reset(seed=0)
+    states = [info["state"]]
+    for _ in range(20):
+        obs, _, term, trunc, info = env.step(policy.predict(obs))
+        states.append(info["state"])
+        if term:
+            break
+    n = len(states)
+    np.testing.assert_allclose(np.asarray(result.states)[:n], np.array(states), atol=1e-9)
+
+
+def test_random_starts_lie_around_the_reference_and_repeat():
+    a, b = random_starts("spiral", 20, seed=1), random_starts("spiral", 20, seed=1)
+    np.testing.assert_array_equal(a, b)
+    ref = np.array([0.0, 1.0, 0.0, 0, 0, 0, 1.0, 0.0, 1.0, 0, 0, 0])
+    assert np.abs(a[:, :3] - ref[:3]).max() <= 0.5 and np.abs(a[:, 3:6]).max() <= 0.2
+    assert np.abs(a[:, 6:9] - ref[6:9]).max() <= 0.5
+    assert np.abs(a - ref).max() > 0.3  # random, not the reference itself
+
+
+def test_the_leaderboard_has_every_row(policy, tmp_path, capsys):
+    run = tmp_path / "learned"
+    save(policy, run)
+    out = tmp_path / "eval.json"
+    args = ["eval", str(run), "pid", "--starts", "2", "--duration", "12", "--json", str(out)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "| learned | figure8-disturbed |" in text and "| pid | spiral |" in text
+    data = json.loads(out.read_text())
+    assert {(r["controller"], r["scenario"]) for r in data["records"]} == {
+        (p, s) for p in ("learned", "pid") for s in ("spiral", "figure8", "figure8-disturbed")
+    }
+    assert {(r["policy"], r["task"]) for r in data["success"]} == {
+        (p, t) for p in ("learned", "pid") for t in ("figure8", "spiral")
+    }
+    pid = {r["policy"]: r for r in data["compute"]}["pid"]
+    assert pid["batched_us_per_action"] > 0 and pid["latency_p50_ms"] >= 0
