@@ -165,8 +165,11 @@ def tables(result: dict[str, Any]) -> str:
         out.append(f"| {r['controller']} | {r['scenario']} | {f(r['max_error_after_settling_m'])} "
                    f"| {f(r['rms_error_m'])} | {'yes' if r['settled'] else 'no'} "
                    f"| {f(r['effort_mean_norm'])} |")  # fmt: skip
-    out += ["", "| policy | task | random starts | success | median / worst max error, last 10 s [m] |",
-            "|---|---|---|---|---|"]  # fmt: skip
+    out += [
+        "",
+        "| policy | task | random starts | success | median / worst max error, last 10 s [m] |",
+        "|---|---|---|---|---|",
+    ]
     for r in result["success"]:
         out.append(f"| {r['policy']} | {r['task']} | {r['starts']} | {r['success_rate']:.0%} "
                    f"| {r['median_max_error_last_10s_m']:.3f} / "
