@@ -72,7 +72,14 @@ def test_dagger_saves_a_run_that_reloads_and_fine_tunes(tmp_path):
     out = tmp_path / "dagger"
     policy = dagger("figure8", "pid", iterations=2, episodes=4, epochs=2, out=out, max_steps=30,
                     env_kwargs={"action_scale": 1.0})  # fmt: skip
-    assert [e["iteration"] for e in policy.info["evaluations"]] == [0, 1]
+    evals = policy.info["evaluations"]
+    assert [e["iteration"] for e in evals] == [0, 1]
+    best = policy.info["best_iteration"]
+    assert evals[best]["steps"] == max(e["steps"] for e in evals)
+    # The returned learner is the best round's: it evaluates as that round did.
+    from quadnmpc.train import evaluate
+
+    assert evaluate(policy)["steps"] == evals[best]["steps"]
     assert policy.info["relabels"][0] == 4 * 30
     again = load(out)
     obs = np.random.default_rng(1).normal(0, 1, (8, again.model.observation_space.shape[0]))

@@ -172,6 +172,7 @@ def dagger(
     out: str | Path | None = None,
     log_std: float = -1.6,
     max_steps: int | None = None,
+    lr: float = 1e-3,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
 
@@ -179,7 +180,9 @@ def dagger(
     with probability ``beta ** k`` per env and step. Every visited state's expert action (one
     batched call per step) is added to the data set, then the learner is trained for ``epochs``
     passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
-    seed's start after every round; ``info["relabels"]`` counts the labels per round.
+    seed's start after every round; the returned learner is the best round's (longest flight,
+    then smallest error over the last 10 s; ``info["best_iteration"]``). ``info["relabels"]``
+    counts the labels per round.
 
     Raises:
         InvalidParameterError: bad counts, ``beta`` outside [0, 1] or an unknown expert.
@@ -195,6 +198,7 @@ def dagger(
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     rms = None
+    best: tuple[Any, int, Any, Any] | None = None
     evaluations: list[dict[str, Any]] = []
     relabels: list[int] = []
     info: dict[str, Any] = {"algo": "ppo", "task": task, "seed": seed, "method": "dagger",
@@ -212,11 +216,19 @@ def dagger(
         relabels.append(int(len(x)))
         allx, ally = np.concatenate(xs), np.concatenate(ys)
         rms = _Normalizer(allx).rms
-        fit(model, rms, allx, ally, epochs=epochs, seed=seed + k)
+        fit(model, rms, allx, ally, epochs=epochs, seed=seed + k, lr=lr)
         record = {"iteration": k, "p_expert": p_expert, "pairs": int(len(allx)),
                   "wall_s": time.perf_counter() - started,
                   **evaluate(_wrap(model, rms, settings, info))}  # fmt: skip
         evaluations.append(record)
+        # Keep the best round's learner (DAgger's guarantee is for the best of the sequence):
+        # the longest flight from the seed's start, then the smallest late error.
+        score = (record["steps"], -record["max_error_last_10s_m"])
+        if best is None or score > best[0]:
+            best = (score, k, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(rms))
+    assert best is not None
+    _, info["best_iteration"], weights, rms = best
+    model.policy.load_state_dict(weights)
     _set_std(model, log_std)
     info["wall_s"] = time.perf_counter() - started
     policy = _wrap(model, rms, settings, info)
