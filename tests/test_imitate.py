@@ -80,7 +80,7 @@ def test_dagger_saves_a_run_that_reloads_and_fine_tunes(tmp_path):
     from quadnmpc.train import evaluate
 
     assert evaluate(policy)["steps"] == evals[best]["steps"]
-    assert policy.info["relabels"][0] == 4 * 30
+    assert policy.info["relabels"][0] == 4 * 30  # 3 random starts and 1 seed's start
     again = load(out)
     obs = np.random.default_rng(1).normal(0, 1, (8, again.model.observation_space.shape[0]))
     np.testing.assert_array_equal(again.predict(obs), policy.predict(obs))
@@ -111,6 +111,8 @@ def test_bad_arguments_are_refused():
         dagger("figure8", "pid", iterations=0)
     with pytest.raises(InvalidParameterError):
         dagger("figure8", "pid", beta=1.5)
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "pid", seed_start=-0.1)
 
 
 def test_the_cli_runs_dagger_and_refuses_bc_without_a_dataset(tmp_path, capsys):

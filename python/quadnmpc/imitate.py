@@ -173,11 +173,14 @@ def dagger(
     log_std: float = -1.6,
     max_steps: int | None = None,
     lr: float = 1e-3,
+    seed_start: float = 0.25,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
 
     Round 0 flies the expert; round ``k ≥ 1`` flies the learner and executes the expert's action
-    with probability ``beta ** k`` per env and step. Every visited state's expert action (one
+    with probability ``beta ** k`` per env and step. A ``seed_start`` fraction of each round's
+    episodes starts from the seed's ``X(0) = 0`` (the evaluation start, 1 m from the reference:
+    outside the random starts), the others from random starts. Every visited state's expert action (one
     batched call per step) is added to the data set, then the learner is trained for ``epochs``
     passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
     seed's start after every round; the returned learner is the best round's (longest flight,
@@ -192,6 +195,8 @@ def dagger(
         raise InvalidParameterError("iterations, episodes and epochs must be >= 1")
     if not 0.0 <= beta <= 1.0:
         raise InvalidParameterError(f"beta must be in [0, 1], got {beta!r}")
+    if not 0.0 <= seed_start <= 1.0:
+        raise InvalidParameterError(f"seed_start must be in [0, 1], got {seed_start!r}")
     settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
@@ -203,17 +208,27 @@ def dagger(
     relabels: list[int] = []
     info: dict[str, Any] = {"algo": "ppo", "task": task, "seed": seed, "method": "dagger",
                             "expert": expert, "iterations": iterations, "episodes": episodes,
-                            "epochs": epochs, "beta": beta, "evaluations": evaluations,
+                            "epochs": epochs, "beta": beta, "seed_start": seed_start,
+                            "evaluations": evaluations,
                             "relabels": relabels}  # fmt: skip
     started = time.perf_counter()
     for k in range(iterations):
         p_expert = 1.0 if k == 0 else beta**k
         learner = None if k == 0 else _wrap(model, rms, settings, info)
         seeds = [seed + k * episodes + i for i in range(episodes)]
-        x, y, _ = rollout(settings, expert, seeds, learner, p_expert, rng, max_steps)
-        xs.append(x)
-        ys.append(y)
-        relabels.append(int(len(x)))
+        n_seed = int(round(seed_start * episodes))
+        x, y = [], []
+        for part, s in (
+            (settings, seeds[n_seed:]),
+            ({**settings, "randomize_init": False}, seeds[:n_seed]),
+        ):
+            if s:
+                px, py, _ = rollout(part, expert, s, learner, p_expert, rng, max_steps)
+                x.append(px)
+                y.append(py)
+        xs.append(np.concatenate(x))
+        ys.append(np.concatenate(y))
+        relabels.append(int(len(xs[-1])))
         allx, ally = np.concatenate(xs), np.concatenate(ys)
         rms = _Normalizer(allx).rms
         fit(model, rms, allx, ally, epochs=epochs, seed=seed + k, lr=lr)
