@@ -180,8 +180,9 @@ def dagger(
     Round 0 flies the expert; round ``k ≥ 1`` flies the learner and executes the expert's action
     with probability ``beta ** k`` per env and step. A ``seed_start`` fraction of each round's
     episodes starts from the seed's ``X(0) = 0`` (the evaluation start, 1 m from the reference:
-    outside the random starts), the others from random starts. Every visited state's expert action (one
-    batched call per step) is added to the data set, then the learner is trained for ``epochs``
+    outside the random starts), the others from random starts. Every visited state's expert
+    action (one batched call per step) is added to the data set, then the learner is trained for
+    ``epochs``
     passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
     seed's start after every round; the returned learner is the best round's (longest flight,
     then smallest error over the last 10 s; ``info["best_iteration"]``). ``info["relabels"]``
