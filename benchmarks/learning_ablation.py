@@ -23,6 +23,7 @@ from quadnmpc.train import train
 #: name -> env settings on top of the -v1 ones (quadnmpc.envs.V1_KWARGS).
 VARIANTS: dict[str, dict[str, Any]] = {
     "v1 (relative actions, scale 0.5; tracking reward; random starts)": {},
+    "v1 without VecNormalize (PPO exactly as SB3 ships it)": {"normalize": False},
     "v1, action scale 1.0": {"action_scale": 1.0},
     "v1 with the v0 action map (normalized)": {"action_mode": "normalized"},
     "v1 with the v0 reward (seed's cost, penalty 1/step)": {
@@ -63,6 +64,8 @@ def main() -> None:
         if args.only and not any(s in name for s in args.only):
             continue
         start = time.perf_counter()
+        overrides = dict(overrides)
+        normalize = overrides.pop("normalize", None)
         policy = train(
             "ppo",
             "hover",
@@ -70,12 +73,14 @@ def main() -> None:
             seed=args.seed,
             eval_every=args.eval_every,
             env_kwargs=overrides,
+            normalize=normalize,
             progress=False,
         )
         evals = policy.info["evaluations"]
         row = {
             "variant": name,
             "env_overrides": overrides,
+            "normalize": policy.info["normalize"],
             "learned_at_steps": learned_at(evals),
             "final": policy.info["final"],
             "evaluations": evals,
@@ -104,6 +109,12 @@ def main() -> None:
         "rows": rows,
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
     }
+    if args.only and args.json.exists():
+        # A partial run updates its variants in the existing results and keeps the others.
+        done = {r["variant"] for r in rows}
+        kept = [r for r in json.loads(args.json.read_text())["rows"] if r["variant"] not in done]
+        rows = sorted(kept + rows, key=lambda r: list(VARIANTS).index(r["variant"]))
+        out["rows"] = rows
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2) + "\n")
     print("\n| variant | hover learned at (steps) | final: steps flown | final error [m] |")

@@ -216,6 +216,7 @@ def train(
     tensorboard: str | Path | None = None,
     hyperparameters: Mapping[str, Any] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    normalize: bool | None = None,
     verbose: int = 0,
 ) -> TrainedPolicy:
     """Train ``algo`` (``"ppo"``, ``"sac"``) on ``task`` with its recipe.
@@ -232,7 +233,7 @@ def train(
             run); the log is in ``run.json`` and ``TrainedPolicy.info["evaluations"]``.
         progress: a progress bar (default: when ``tqdm`` and ``rich`` are installed).
         tensorboard: TensorBoard log folder (used when ``tensorboard`` is installed).
-        hyperparameters, env_kwargs: override the recipe's.
+        hyperparameters, env_kwargs, normalize: override the recipe's.
 
     Raises:
         InvalidParameterError: unknown algorithm or task, or a bad budget.
@@ -248,7 +249,7 @@ def train(
     hp = {**dict(rec.hyperparameters), **dict(hyperparameters or {})}
     settings = {**env_settings(task, rec), **dict(env_kwargs or {})}
     venv = make_vec_env(settings, n_envs, seed)
-    if rec.normalize:
+    if rec.normalize if normalize is None else normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
     start = None if init is None else load(init)
     if start is not None:
@@ -278,6 +279,7 @@ def train(
         "timesteps": timesteps,
         "n_envs": n_envs,
         "recipe": rec.to_dict(),
+        "normalize": isinstance(venv, VecNormalize),
         "hyperparameters": hp,
         "init": None if init is None else str(init),
         "evaluations": evaluations,
