@@ -22,15 +22,19 @@ from quadnmpc.train import train
 
 #: name -> env settings on top of the -v1 ones (quadnmpc.envs.V1_KWARGS).
 VARIANTS: dict[str, dict[str, Any]] = {
-    "v1 (relative actions, scale 0.5; tracking reward; random starts)": {},
+    "v1 (relative actions, scale 1.0; tracking reward; random starts)": {"action_scale": 1.0},
+    "v1 with action scale 0.5": {"action_scale": 0.5},
     "v1 without VecNormalize (PPO exactly as SB3 ships it)": {"normalize": False},
-    "v1, action scale 1.0": {"action_scale": 1.0},
     "v1 with the v0 action map (normalized)": {"action_mode": "normalized"},
-    "v1 with the v0 reward (seed's cost, penalty 1/step)": {
+    "v1 (scale 0.5) with the v0 reward (seed's cost, penalty 1/step)": {
+        "action_scale": 0.5,
         "reward": "cost",
         "termination_penalty": 1.0,
     },
-    "v1 without random starts (the seed's X(0) = 0)": {"randomize_init": False},
+    "v1 (scale 0.5) without random starts (the seed's X(0) = 0)": {
+        "action_scale": 0.5,
+        "randomize_init": False,
+    },
     "v0 (all three v0 choices)": {
         "action_mode": "normalized",
         "reward": "cost",

@@ -15,7 +15,7 @@ def test_rollouts_replay_in_a_single_env_with_the_episode_seed():
     eps = list(rollouts("figure8", "pid", 5, n_envs=3, seed=10, env_kwargs={"action_scale": 1.0}))
     assert [e.seed for e in eps] == [10, 11, 12, 13, 14]
     for e in eps:
-        env = QuadEnv(task="figure8", **V1_KWARGS, action_scale=1.0, expert_in_info=True,
+        env = QuadEnv(task="figure8", **{**V1_KWARGS, "action_scale": 1.0}, expert_in_info=True,
                       expert="pid")  # fmt: skip
         obs, info = env.reset(seed=e.seed)
         np.testing.assert_array_equal(obs, e.observations[0])

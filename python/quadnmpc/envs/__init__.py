@@ -32,10 +32,12 @@ ENV_IDS: dict[str, str] = {
 }
 
 #: What the ``-v1`` ids change against ``-v0`` (any of it can be overridden in ``gym.make``):
-#: actions ``U = U_hover·(1 + 0.5·a)``, the tracking reward (``QuadEnv``'s Rewards section) and
-#: random starts around the reference. ``-v0`` stays the seed's problem, for comparability.
+#: actions ``U = U_hover·(1 + a)``, ``a ∈ [-1, 1]`` (0 to twice the hover input, symmetric), the
+#: tracking reward (``QuadEnv``'s Rewards section) and random starts around the reference.
+#: ``-v0`` stays the seed's problem, for comparability. Why these: ``docs/learning.md``.
 V1_KWARGS: dict[str, object] = {
     "action_mode": "relative",
+    "action_scale": 1.0,
     "reward": "tracking",
     "termination_penalty": 0.0,
     "randomize_init": True,
