@@ -387,10 +387,10 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--dataset", default=None, help="bc: Minari dataset id")
     im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral"])
     im.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
-    im.add_argument("--iterations", type=int, default=8, help="dagger rounds (8)")
+    im.add_argument("--iterations", type=int, default=6, help="dagger rounds (6)")
     im.add_argument("--episodes", type=int, default=64, help="dagger episodes per round (64)")
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
-    im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 10)")
+    im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 20)")
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
     im.set_defaults(func=imitate_cmd)
@@ -464,7 +464,7 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             args.expert,
             iterations=args.iterations,
             episodes=args.episodes,
-            epochs=args.epochs or 10,
+            epochs=args.epochs or 20,
             beta=args.beta,
             seed=args.seed,
             out=out,
