@@ -341,6 +341,8 @@ def _json_default(v: Any) -> Any:
         return v.item()
     if isinstance(v, tuple):
         return list(v)
+    if isinstance(v, type):  # e.g. an activation function class in policy_kwargs
+        return f"{v.__module__}.{v.__qualname__}"
     raise TypeError(f"not JSON serialisable: {v!r}")
 
 
