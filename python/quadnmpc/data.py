@@ -29,7 +29,7 @@ from quadnmpc._core import InvalidParameterError
 from quadnmpc.envs import V1_KWARGS, rust_seed
 from quadnmpc.envs._common import check_expert, make_core
 
-__all__ = ["Episode", "collect", "dataset_id", "env_id", "rollouts"]
+__all__ = ["Episode", "collect", "dataset_id", "env_id", "rollouts", "seeded_core"]
 
 _NAMES = {"hover": "Hover", "figure8": "Figure8", "spiral": "Spiral"}
 
@@ -89,12 +89,19 @@ def rollouts(
         yield from _batch(settings, expert, seeds, noise, rng)
 
 
+def seeded_core(settings: Mapping[str, Any], seeds: list[int]) -> Any:
+    """A ``BatchEnv`` of ``len(seeds)`` envs, env ``i`` seeded as
+    ``QuadEnv.reset(seed=seeds[i])`` seeds it."""
+    core = make_core(len(seeds), **settings)
+    core.seed([rust_seed(np_random(s)[0]) for s in seeds])
+    return core
+
+
 def _batch(
     settings: dict[str, Any], expert: str, seeds: list[int], noise: float, rng: Any
 ) -> Iterator[Episode]:
     m = len(seeds)
-    core = make_core(m, **settings)
-    core.seed([rust_seed(np_random(s)[0]) for s in seeds])
+    core = seeded_core(settings, seeds)
     obs = [np.array(core.reset())]
     label = [np.array(core.expert_actions(expert))]
     states, times = [np.array(core.states())], [np.array(core.times())]

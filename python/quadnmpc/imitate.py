@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from quadnmpc._core import InvalidParameterError
-from quadnmpc.envs import V1_KWARGS, rust_seed
-from quadnmpc.envs._common import check_expert, make_core
+from quadnmpc.envs import V1_KWARGS
+from quadnmpc.envs._common import check_expert
 from quadnmpc.train import TrainedPolicy, evaluate, make_vec_env, save
 
 __all__ = ["bc", "dagger", "fit", "new_policy"]
@@ -267,10 +267,9 @@ def rollout(
     executing per env and step the expert's action with probability ``p_expert`` and the
     learner's otherwise; returns every visited observation, the expert's action there (one
     batched call per step) and the executed actions ``[steps, n, 4]``."""
-    from gymnasium.utils.seeding import np_random
+    from quadnmpc.data import seeded_core
 
-    core = make_core(len(seeds), **settings)
-    core.seed([rust_seed(np_random(s)[0]) for s in seeds])
+    core = seeded_core(settings, seeds)
     obs = np.array(core.reset())
     alive = np.ones(len(seeds), dtype=bool)
     xs, ys, executed = [], [], []

@@ -88,7 +88,7 @@ def random_starts(task: str, n: int, seed: int = 0) -> np.ndarray:
 
 def _success(result: SimResult) -> tuple[bool, float]:
     e = np.asarray(result.position_errors)
-    last = e[-int(round(10.0 / 0.1)) :]
+    last = e[-int(round(10.0 / result.dt)) :]
     ok = bool(np.all(np.isfinite(e)) and e.max() < 5.0 and last.max() <= SUCCESS_ERROR_M)
     return ok, float(last.max()) if np.all(np.isfinite(last)) else float("inf")
 
