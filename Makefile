@@ -17,9 +17,9 @@ $(VENV)/.created:
 setup: $(VENV)/.created
 	$(PIP) install --quiet -e .
 
-## setup-test: setup plus test, lint, RL and data extras
+## setup-test: setup plus test, lint, RL, data and Ray extras
 setup-test: $(VENV)/.created
-	$(PIP) install --quiet -e '.[test,rl,data]'
+	$(PIP) install --quiet -e '.[test,rl,data,ray]'
 
 ## run: the project's main job — the controller benchmark on the seed's three scenarios
 run: setup

@@ -2,6 +2,7 @@
 
 use nalgebra::Vector3;
 use pyo3::prelude::*;
+use pyo3::types::PyTuple;
 use quadnmpc_plant::{AttitudeRef, Reference};
 
 use crate::convert::{finite_scalar, shape_err, vector, ArrayIn, Times};
@@ -154,6 +155,45 @@ impl PyReference {
         Times::new(t)?.map(py, 12, |t, out| {
             out.extend_from_slice(self.inner.state(t, att, &p).as_slice())
         })
+    }
+
+    /// Pickle support (Ray, multiprocessing): rebuilt through the constructor that made it, from
+    /// the same numbers, so the copy evaluates bit for bit as the original.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>)> {
+        let py = slf.py();
+        let cls = py.get_type::<Self>();
+        match &slf.get().inner {
+            Reference::Hover { position, yaw } => Ok((
+                cls.getattr("hover")?,
+                PyTuple::new(
+                    py,
+                    [
+                        [position.x, position.y, position.z]
+                            .into_pyobject(py)?
+                            .into_any(),
+                        yaw.into_pyobject(py)?.into_any(),
+                    ],
+                )?,
+            )),
+            Reference::Samples(s) => {
+                let positions: Vec<[f64; 3]> =
+                    s.positions().iter().map(|p| [p.x, p.y, p.z]).collect();
+                Ok((
+                    cls.getattr("from_samples")?,
+                    PyTuple::new(
+                        py,
+                        [
+                            s.times().into_pyobject(py)?.into_any(),
+                            positions.into_pyobject(py)?.into_any(),
+                            s.yaws().into_pyobject(py)?.into_any(),
+                        ],
+                    )?,
+                ))
+            }
+            other => Ok((cls.getattr("by_name")?, PyTuple::new(py, [other.name()])?)),
+        }
     }
 
     fn __repr__(&self) -> String {
