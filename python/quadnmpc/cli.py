@@ -409,7 +409,53 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--markdown", type=Path, default=None)
     ev.add_argument("--plots", type=Path, default=None, help="one PNG per scenario here")
     ev.set_defaults(func=eval_cmd)
+    lb = sub.add_parser(
+        "label",
+        help="NMPC labels for a dataset of states, on a Ray cluster (ray extra)",
+        description="Add the NMPC's input u, status, fallback, cost and iterations to every row "
+        "of INPUT (Parquet with columns state (12 floats) and time, an .npz with those arrays, "
+        "or a Minari dataset id from `quadnmpc collect`); other columns pass through. Writes a "
+        "Parquet dataset (a directory of files) with Ray Data.",
+    )
+    lb.add_argument("--input", required=True, help="states: .parquet file/dir, .npz or Minari id")
+    lb.add_argument("--output", required=True, type=Path, help="Parquet directory to write")
+    lb.add_argument("--address", default=None, help="Ray cluster (default: RAY_ADDRESS or local)")
+    lb.add_argument("--task", default="figure8", help="reference: spiral, figure8 or hover")
+    lb.add_argument("--preset", default="tuned", choices=["paper", "tuned"])
+    lb.add_argument("--mode", default="full", choices=["full", "rti"])
+    lb.add_argument("--concurrency", type=int, default=2, help="labelling actors (2)")
+    lb.add_argument("--batch-size", type=int, default=512, help="rows per solve_batch call")
+    lb.add_argument("--num-cpus", type=float, default=1.0, help="CPUs per actor (1)")
+    lb.set_defaults(func=label_cmd)
     return ap
+
+
+def label_cmd(args: argparse.Namespace) -> int:
+    import time
+
+    import ray
+
+    from quadnmpc.distributed import label_dataset, states_dataset
+
+    start = time.perf_counter()
+    if not ray.is_initialized():
+        ray.init(address=args.address, log_to_driver=False)
+    labelled = label_dataset(
+        states_dataset(args.input),
+        task=args.task,
+        preset=args.preset,
+        mode=args.mode,
+        concurrency=args.concurrency,
+        batch_size=args.batch_size,
+        num_cpus=args.num_cpus,
+    )
+    labelled.write_parquet(str(args.output))
+    rows = ray.data.read_parquet(str(args.output)).count()
+    elapsed = time.perf_counter() - start
+    print(
+        f"wrote {rows} labelled rows to {args.output} in {elapsed:.1f} s ({rows / elapsed:.0f}/s)"
+    )
+    return 0
 
 
 def eval_cmd(args: argparse.Namespace) -> int:

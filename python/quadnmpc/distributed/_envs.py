@@ -59,6 +59,11 @@ class _EnvShard:
     def ping(self) -> bool:
         return True
 
+    def node_id(self) -> str:
+        import ray
+
+        return ray.get_runtime_context().get_node_id()
+
     def call(self, name: str, *args: Any, **kwargs: Any) -> Any:
         return getattr(self.core, name)(*args, **kwargs)
 
@@ -200,6 +205,11 @@ class RayBatchEnv:
 
     def input_to_action(self, u: Any) -> list[float]:
         return self._template.input_to_action(u)
+
+    def node_ids(self) -> list[str]:
+        """The Ray node each shard's actor runs on."""
+        self._check_open()
+        return self._get(a.node_id.remote() for a in self.actors)
 
     def plan(self, *, info: str | None, expert: str | None, final: bool) -> None:
         """What every step and reset sends back besides its arrays: ``info`` ``"list"``
@@ -386,6 +396,7 @@ class RayBatchEnv:
         if self._closed:
             return
         self._closed = True
+        self._cache = {}
         ray = _ray()
         for a in self.actors:
             ray.kill(a)
@@ -431,9 +442,15 @@ def _checked_actions(actions: Any, n: int) -> np.ndarray:
     return a
 
 
-def _ray_core(num_actors: int | None, num_cpus: float, actor_options: Any) -> Any:
+def _ray_core(
+    num_actors: int | None, num_cpus: float, actor_options: Any, start_timeout: float
+) -> Any:
     return partial(
-        RayBatchEnv, num_actors=num_actors, num_cpus=num_cpus, actor_options=actor_options
+        RayBatchEnv,
+        num_actors=num_actors,
+        num_cpus=num_cpus,
+        actor_options=actor_options,
+        start_timeout=start_timeout,
     )
 
 
@@ -441,7 +458,8 @@ class RayVectorEnv(QuadVectorEnv):
     """:class:`~quadnmpc.vector.QuadVectorEnv` whose sub-envs live in Ray actors.
 
     Takes every ``QuadVectorEnv`` argument plus ``num_actors`` (shards; default one per CPU of
-    the cluster), ``num_cpus`` (per actor) and ``actor_options`` (see :class:`RayBatchEnv`). The
+    the cluster), ``num_cpus`` (per actor), ``actor_options`` and ``start_timeout`` (see
+    :class:`RayBatchEnv`). The
     same seeds and actions give the same observations, rewards, flags and infos as
     ``QuadVectorEnv`` bit for bit. A dead actor is an :class:`EnvActorError`.
     """
@@ -453,9 +471,10 @@ class RayVectorEnv(QuadVectorEnv):
         num_actors: int | None = None,
         num_cpus: float = 1.0,
         actor_options: dict[str, Any] | None = None,
+        start_timeout: float = 60.0,
         **kwargs: Any,
     ) -> None:
-        self._factory = _ray_core(num_actors, num_cpus, actor_options)
+        self._factory = _ray_core(num_actors, num_cpus, actor_options, start_timeout)
         super().__init__(num_envs, **kwargs)
         self._core.plan(
             info="dict",
@@ -491,10 +510,11 @@ def _vec_env_class() -> type:
     class RayVecEnv(QuadVecEnv):
         """:class:`~quadnmpc.sb3.QuadVecEnv` (SB3) whose sub-envs live in Ray actors.
 
-        Takes every ``QuadVecEnv`` argument plus ``num_actors``, ``num_cpus`` and
-        ``actor_options`` (see :class:`RayVectorEnv`). ``step_async`` sends the step to the
-        actors and ``step_wait`` gathers it, so the learner's work overlaps the actors'. Same
-        seeds and actions give the same episodes as ``QuadVecEnv``, bit for bit.
+        Takes every ``QuadVecEnv`` argument plus ``num_actors``, ``num_cpus``,
+        ``actor_options`` and ``start_timeout`` (see :class:`RayVectorEnv`). ``step_async``
+        sends the step to the actors and ``step_wait`` gathers it, so the learner's work
+        overlaps the actors'. Same seeds and actions give the same episodes as ``QuadVecEnv``,
+        bit for bit.
         """
 
         def __init__(
@@ -504,9 +524,10 @@ def _vec_env_class() -> type:
             num_actors: int | None = None,
             num_cpus: float = 1.0,
             actor_options: dict[str, Any] | None = None,
+            start_timeout: float = 60.0,
             **kwargs: Any,
         ) -> None:
-            self._factory = _ray_core(num_actors, num_cpus, actor_options)
+            self._factory = _ray_core(num_actors, num_cpus, actor_options, start_timeout)
             super().__init__(num_envs, **kwargs)
             self._core.plan(info="list" if self.full_info else None, expert=None, final=True)
 

@@ -164,10 +164,8 @@ def label_dataset(
         batch_format="numpy",
         compute=ray.data.ActorPoolStrategy(size=concurrency),
         num_cpus=num_cpus,
-        # Ray Data retries the batches of an actor that died; the restarted actor builds a new
-        # controller (labels are cold solves, so nothing is lost with the old one).
-        max_restarts=-1,
-        max_task_retries=-1,
+        # Ray Data's actor pools restart a dead actor and retry its batches by default; the new
+        # actor builds a new controller (labels are cold solves: nothing is lost with the old).
         udf_modifying_row_count=False,
     )
 
