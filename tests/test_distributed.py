@@ -386,3 +386,49 @@ def test_a_dead_env_actor_is_a_typed_error(cluster):
 def test_too_few_cpus_is_a_clear_error_not_a_hang(cluster):
     with pytest.raises(EnvActorError, match="did not start"):
         RayVectorEnv(8, num_actors=8, num_cpus=1, start_timeout=3.0)
+
+
+# -- RLlib ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("vectorize", "env_class"),
+                         [("native", "QuadVectorEnv"), ("sync", "SyncVectorEnv")])  # fmt: skip
+def test_rllib_ppo_trains_on_the_env_by_id(cluster, vectorize, env_class):
+    pytest.importorskip("ray.rllib")
+    from quadnmpc.distributed.rllib import ppo_config
+
+    config = ppo_config(
+        "hover",
+        vectorize=vectorize,
+        num_env_runners=1,
+        num_envs_per_env_runner=4,
+        env_config={"max_episode_steps": 50},
+    )
+    config = config.training(train_batch_size_per_learner=400, minibatch_size=100, num_epochs=1)
+    algo = config.build_algo()
+    try:
+        result = algo.train()
+        classes = algo.env_runner_group.foreach_env_runner(
+            lambda r: (type(r.env.unwrapped).__name__, r.env.unwrapped.num_envs),
+            local_env_runner=False,
+        )
+        assert classes == [(env_class, 4)]
+        runners = result["env_runners"]
+        assert runners["num_env_steps_sampled_lifetime"] >= 400
+        assert 0 < runners["episode_len_mean"] <= 50
+        assert np.isfinite(result["learners"]["default_policy"]["total_loss"])
+    finally:
+        algo.stop()
+
+
+def test_rllib_config_rejects_bad_arguments():
+    pytest.importorskip("ray.rllib")
+    from quadnmpc.distributed.rllib import env_id, ppo_config
+
+    assert env_id("figure8") == "quadnmpc:quadnmpc/Figure8-v1"
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        ppo_config("circle")
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        ppo_config("hover", vectorize="threads")
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        ppo_config("hover", version="v2")

@@ -403,7 +403,12 @@ class Reference:
 
     Every evaluation method takes ``t`` as a float (returning ``(k,)`` or a float) or a 1-D array
     of times (returning ``(len(t), k)`` or ``(len(t),)``).
+
+    Pickling (``pickle``, ``copy``, Ray, multiprocessing) rebuilds it through the constructor
+    that made it, from the same numbers: the copy evaluates bit for bit as the original.
     """
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
 
     @staticmethod
     def spiral() -> Reference:
