@@ -10,7 +10,10 @@ in-process batch solve and ``QuadVecEnv``, side by side in one run on this machi
 2. env-steps/s of ``RayVecEnv`` (1 and 2 actors) against ``QuadVecEnv`` at 64, 1024 and 8192
    envs (zero actions, 300-step episodes with autoreset, ``full_info=False`` as PPO's rollout
    loop with VecNormalize reads the infos only at episode ends).
-3. an extrapolation to a cluster from the measured per-CPU label rate and the Ray overhead.
+3. RLlib sampling: env-steps/s of one ``SingleAgentEnvRunner`` (PPO's module acting, the
+   shipped ``ppo_config``, hover) with ``vectorize="native"`` (one ``QuadVectorEnv``) against
+   ``"sync"`` (Gymnasium's ``SyncVectorEnv`` over single ``QuadEnv`` s), 16 and 128 envs;
+4. an extrapolation to a cluster from the measured per-CPU label rate and the Ray overhead.
 
 Interleaved: each repeat runs every variant once in an order rotated from repeat to repeat;
 tables report medians over repeats, a ratio is the median of per-repeat ratios. Targets are
@@ -141,6 +144,33 @@ def bench_envs(counts: list[int], repeats: int, steps: int) -> list[dict[str, An
     return out
 
 
+def bench_rllib(counts: list[int], repeats: int, steps: int) -> list[dict[str, Any]]:
+    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+    from quadnmpc.distributed.rllib import ppo_config
+
+    out = []
+    for n in counts:
+        runners = {
+            v: SingleAgentEnvRunner(config=ppo_config("hover", vectorize=v, num_env_runners=0,
+                                                      num_envs_per_env_runner=n))
+            for v in ("native", "sync")
+        }  # fmt: skip
+        runs: dict[str, list[float]] = {v: [] for v in runners}
+        for r in range(repeats + 1):  # the first round warms up
+            for v in list(runners)[r % 2 :] + list(runners)[: r % 2]:
+                start = time.perf_counter()
+                runners[v].sample(num_timesteps=steps, random_actions=False)
+                if r > 0:
+                    runs[v].append(steps / (time.perf_counter() - start))
+        for v, runner in runners.items():
+            ratio = [x / b for x, b in zip(runs[v], runs["sync"], strict=True)]
+            out.append({"num_envs": n, "vectorize": v, "steps_per_s": float(np.median(runs[v])),
+                        "ratio_to_sync": float(np.median(ratio))})  # fmt: skip
+            runner.stop()
+    return out
+
+
 def extrapolate(labels: dict[str, Any]) -> dict[str, Any]:
     """What 10⁸ labels cost on 32 nodes, from the 2-actor steady per-CPU rate."""
     two = next(r for r in labels["rows"] if r["variant"] == "ray 2 actors × 1 CPU")
@@ -177,6 +207,14 @@ def markdown(result: dict[str, Any]) -> str:
     for r in result["envs"]:
         lines.append(f"| {r['num_envs']} | {r['env']} | {r['steps_per_s']:.3g} | "
                      f"{r['ratio']:.3f} |")  # fmt: skip
+    lines += [
+        "",
+        "| envs per runner | RLlib vectorize | env-steps/s (sampling) | ratio to sync |",
+        "|---|---|---|---|",
+    ]
+    for r in result["rllib"]:
+        lines.append(f"| {r['num_envs']} | {r['vectorize']} | {r['steps_per_s']:.0f} | "
+                     f"{r['ratio_to_sync']:.2f} |")  # fmt: skip
     x = result["extrapolation"]
     hours = ", ".join(f"{c} CPUs/node: {h:.2f} h" for c, h in x["hours_on_32_nodes"].items())
     lines += [
@@ -202,10 +240,13 @@ def main(argv: list[str] | None = None) -> None:
     labels = bench_labels(n, repeats, batch_size=500)
     print("env steps", flush=True)
     envs = bench_envs(counts, repeats, steps)
+    print("rllib sampling", flush=True)
+    rllib = bench_rllib([16, 128], repeats, 2048 if args.quick else 8192)
     result = {
         "machine": {"cpus": CPUS, "platform": platform.platform(), "ray": ray.__version__},
         "labels": labels,
         "envs": envs,
+        "rllib": rllib,
     }
     result["extrapolation"] = extrapolate(labels)
     ray.shutdown()
