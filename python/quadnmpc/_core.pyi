@@ -718,6 +718,39 @@ class Nmpc:
             StateError: a solve on this object is running (see the class docs).
             KeyboardInterrupt: Ctrl-C during the batch.
         """
+    def label_trajectory(
+        self,
+        states: _ArrayLike,
+        t: _ArrayLike,
+        reference: Reference | _TaskName | _ArrayLike | None = None,
+    ) -> NmpcBatchResult:
+        """Label the states ``(n, 12)`` of one trajectory at times ``t`` ``(n,)`` (a rollout, a
+        stored episode), each solve warm-started from the previous state's solution shifted in
+        time (GIL released; Ctrl-C checked every 50 ms). The labels are those of
+        :meth:`solve_batch` to the solver's tolerance, not bit for bit: the disturbance estimate
+        stays zero and the applied input is forgotten between states, as in a cold solve; only
+        the initial guess carries over (``tests/test_label_trajectory.py``: first inputs within
+        1e-4 relative at ``tol_kkt=1e-6``). A time that does not follow the previous one (back
+        in time, or a horizon or more ahead) starts cold. This object's own state is untouched.
+
+        Arguments and errors as :meth:`solve_batch`.
+        """
+    def label_trajectories(
+        self,
+        states: _ArrayLike,
+        t: _ArrayLike,
+        lengths: _ArrayLike,
+        reference: Reference | _TaskName | _ArrayLike | None = None,
+    ) -> NmpcBatchResult:
+        """:meth:`label_trajectory` for consecutive trajectories of ``lengths`` rows each (summing
+        to ``n``; zeros allowed), in parallel across trajectories on all cores. Equal, bit for
+        bit, to labelling each trajectory alone.
+
+        Raises:
+            ShapeError: wrong shapes, or ``lengths`` not summing to ``n``.
+            InvalidParameterError: a length that is not a non-negative integer.
+            (and as :meth:`solve_batch`)
+        """
     def reset(self) -> None:
         """Forget the warm start, the previous plan and the disturbance estimate."""
     def control(self, t: float, state: _ArrayLike, reference: Reference) -> _FloatArray:

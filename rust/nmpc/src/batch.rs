@@ -98,38 +98,9 @@ pub fn solve_batch_interruptible(
     out_u: &mut [f64],
     interrupt: &(dyn Fn() -> bool + Sync),
 ) -> Result<Vec<BatchItem>> {
-    settings.validate()?;
-    params.validate()?;
+    check_batch(settings, params, states, t, reference, out_u)?;
     let n_items = t.len();
     let horizon = settings.horizon;
-    let shape = |name: &'static str, expected: String, got: usize| NmpcError::Shape {
-        name,
-        expected,
-        got: format!("{got} values"),
-    };
-    if states.len() != n_items * NX {
-        return Err(shape("states", format!("[{n_items}, 12]"), states.len()));
-    }
-    if out_u.len() != n_items * NU {
-        return Err(shape("out_u", format!("[{n_items}, 4]"), out_u.len()));
-    }
-    match reference {
-        BatchReference::States(r) if r.len() != n_items * horizon * NX => {
-            return Err(shape(
-                "reference",
-                format!("[{n_items}, {horizon}, 12]"),
-                r.len(),
-            ));
-        }
-        BatchReference::Positions(r) if r.len() != n_items * horizon * 3 => {
-            return Err(shape(
-                "reference",
-                format!("[{n_items}, {horizon}, 3]"),
-                r.len(),
-            ));
-        }
-        _ => {}
-    }
     // Build once to surface setup errors, then clone per worker.
     let proto = Nmpc::new(settings.clone(), *params)?;
     drop(proto);
@@ -162,25 +133,8 @@ pub fn solve_batch_interruptible(
                 }
                 nmpc.reset();
                 let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
-                let window_states: Vec<State>;
-                let window_pos: Vec<Vector3<f64>>;
-                let window = match reference {
-                    BatchReference::Trajectory(r) => ReferenceWindow::Trajectory(r),
-                    BatchReference::States(r) => {
-                        let o = i * horizon * NX;
-                        window_states = (0..horizon)
-                            .map(|k| State::from_column_slice(&r[o + k * NX..o + (k + 1) * NX]))
-                            .collect();
-                        ReferenceWindow::States(&window_states)
-                    }
-                    BatchReference::Positions(r) => {
-                        let o = i * horizon * 3;
-                        window_pos = (0..horizon)
-                            .map(|k| Vector3::from_column_slice(&r[o + k * 3..o + (k + 1) * 3]))
-                            .collect();
-                        ReferenceWindow::Positions(&window_pos)
-                    }
-                };
+                let mut buf = WindowBuffer::default();
+                let window = buf.window(reference, i, horizon);
                 let sol = nmpc.solve_interruptible(&x, t[i], window, &mut || interrupt());
                 u_out.copy_from_slice(sol.u.as_slice());
                 *st = BatchItem {
@@ -192,4 +146,203 @@ pub fn solve_batch_interruptible(
             }
         });
     Ok(statuses)
+}
+
+/// Label states that lie along trajectories (rollouts, DAgger relabelling), each state
+/// warm-started from the previous state's solution shifted in time, in parallel across
+/// trajectories.
+///
+/// The rows of `states` `[n, 12]` / `t` `[n]` are consecutive trajectories of `lengths` rows
+/// each (summing to `n`). Every label is the one a cold [`solve_batch`] converges to, to the
+/// solver's tolerance (not bit for bit): the disturbance estimate stays zero and the applied
+/// input is forgotten between states, as in a cold solve; only the initial guess (plan and
+/// multipliers) carries over. A state whose time does not follow the previous one (a gap of a
+/// horizon or more, or backwards) starts cold, as [`Nmpc::solve`] does.
+///
+/// ```
+/// use quadnmpc_nmpc::{label_trajectories, BatchReference, NmpcSettings, SolveStatus};
+/// use quadnmpc_plant::{QuadParams, Reference};
+/// let t = [0.0, 0.1, 0.2, 0.0, 0.1];
+/// let mut u = vec![0.0; 5 * 4];
+/// let items = label_trajectories(&NmpcSettings::tuned(), &QuadParams::default(), &[0.0; 60],
+///     &t, &[3, 2], BatchReference::Trajectory(&Reference::Figure8), &mut u)?;
+/// assert!(items.iter().all(|i| !i.fallback && i.status != SolveStatus::QpFailure));
+/// assert!(u.iter().all(|v| (0.0..=100.0).contains(v)));
+/// # Ok::<(), quadnmpc_nmpc::NmpcError>(())
+/// ```
+pub fn label_trajectories(
+    settings: &NmpcSettings,
+    params: &QuadParams,
+    states: &[f64],
+    t: &[f64],
+    lengths: &[usize],
+    reference: BatchReference<'_>,
+    out_u: &mut [f64],
+) -> Result<Vec<BatchItem>> {
+    label_trajectories_interruptible(
+        settings,
+        params,
+        states,
+        t,
+        lengths,
+        reference,
+        out_u,
+        &|| false,
+    )
+}
+
+/// [`label_trajectories`], checking `interrupt` as [`solve_batch_interruptible`] does.
+#[allow(clippy::too_many_arguments)]
+pub fn label_trajectories_interruptible(
+    settings: &NmpcSettings,
+    params: &QuadParams,
+    states: &[f64],
+    t: &[f64],
+    lengths: &[usize],
+    reference: BatchReference<'_>,
+    out_u: &mut [f64],
+    interrupt: &(dyn Fn() -> bool + Sync),
+) -> Result<Vec<BatchItem>> {
+    check_batch(settings, params, states, t, reference, out_u)?;
+    let n_items = t.len();
+    if lengths.iter().sum::<usize>() != n_items {
+        return Err(NmpcError::Shape {
+            name: "lengths",
+            expected: format!("trajectory lengths summing to {n_items}"),
+            got: format!("a sum of {}", lengths.iter().sum::<usize>()),
+        });
+    }
+    // A cold solve has no disturbance estimate and no estimator memory: off, the estimate stays
+    // at zero whatever the previous state was.
+    let mut settings = settings.clone();
+    settings.estimator.enabled = false;
+    drop(Nmpc::new(settings.clone(), *params)?);
+    let hover = params.hover_input();
+    for (i, v) in out_u.iter_mut().enumerate() {
+        *v = hover.clamp(settings.u_min[i % NU], settings.u_max[i % NU]);
+    }
+    let mut statuses = vec![BatchItem::not_run(SolveStatus::NonFiniteData); n_items];
+    // Disjoint output slices, one per trajectory.
+    let mut jobs = Vec::with_capacity(lengths.len());
+    let (mut u_rest, mut st_rest, mut first) = (&mut out_u[..], &mut statuses[..], 0usize);
+    for &len in lengths {
+        let (u, ur) = u_rest.split_at_mut(len * NU);
+        let (st, sr) = st_rest.split_at_mut(len);
+        jobs.push((first, u, st));
+        (u_rest, st_rest, first) = (ur, sr, first + len);
+    }
+    let horizon = settings.horizon;
+    let block = jobs
+        .len()
+        .div_ceil(rayon::current_num_threads().max(1) * 4)
+        .max(1);
+    jobs.par_chunks_mut(block).for_each(|chunk| {
+        let Ok(mut nmpc) = Nmpc::new(settings.clone(), *params) else {
+            return;
+        };
+        for (first, u_traj, st_traj) in chunk.iter_mut() {
+            nmpc.reset();
+            let items = u_traj.chunks_exact_mut(NU).zip(st_traj.iter_mut());
+            for (j, (u_out, st)) in items.enumerate() {
+                let i = *first + j;
+                if interrupt() {
+                    *st = BatchItem::not_run(SolveStatus::Interrupted);
+                    continue;
+                }
+                nmpc.forget_applied_input();
+                let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
+                let mut buf = WindowBuffer::default();
+                let window = buf.window(reference, i, horizon);
+                let sol = nmpc.solve_interruptible(&x, t[i], window, &mut || interrupt());
+                u_out.copy_from_slice(sol.u.as_slice());
+                *st = BatchItem {
+                    status: sol.status,
+                    fallback: sol.fallback,
+                    cost: sol.cost,
+                    sqp_iterations: sol.sqp_iterations,
+                };
+            }
+        }
+    });
+    Ok(statuses)
+}
+
+/// Shapes of a batch's arrays (and the settings and parameters) checked before any solve.
+fn check_batch(
+    settings: &NmpcSettings,
+    params: &QuadParams,
+    states: &[f64],
+    t: &[f64],
+    reference: BatchReference<'_>,
+    out_u: &[f64],
+) -> Result<()> {
+    settings.validate()?;
+    params.validate()?;
+    let n_items = t.len();
+    let horizon = settings.horizon;
+    let shape = |name: &'static str, expected: String, got: usize| NmpcError::Shape {
+        name,
+        expected,
+        got: format!("{got} values"),
+    };
+    if states.len() != n_items * NX {
+        return Err(shape("states", format!("[{n_items}, 12]"), states.len()));
+    }
+    if out_u.len() != n_items * NU {
+        return Err(shape("out_u", format!("[{n_items}, 4]"), out_u.len()));
+    }
+    match reference {
+        BatchReference::States(r) if r.len() != n_items * horizon * NX => {
+            return Err(shape(
+                "reference",
+                format!("[{n_items}, {horizon}, 12]"),
+                r.len(),
+            ));
+        }
+        BatchReference::Positions(r) if r.len() != n_items * horizon * 3 => {
+            return Err(shape(
+                "reference",
+                format!("[{n_items}, {horizon}, 3]"),
+                r.len(),
+            ));
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Owned storage for one item's reference window (per-item windows are copied out of the flat
+/// batch arrays).
+#[derive(Default)]
+struct WindowBuffer {
+    states: Vec<State>,
+    positions: Vec<Vector3<f64>>,
+}
+
+impl WindowBuffer {
+    /// Item `i`'s reference window.
+    fn window<'a>(
+        &'a mut self,
+        reference: BatchReference<'a>,
+        i: usize,
+        horizon: usize,
+    ) -> ReferenceWindow<'a> {
+        match reference {
+            BatchReference::Trajectory(r) => ReferenceWindow::Trajectory(r),
+            BatchReference::States(r) => {
+                let o = i * horizon * NX;
+                self.states = (0..horizon)
+                    .map(|k| State::from_column_slice(&r[o + k * NX..o + (k + 1) * NX]))
+                    .collect();
+                ReferenceWindow::States(&self.states)
+            }
+            BatchReference::Positions(r) => {
+                let o = i * horizon * 3;
+                self.positions = (0..horizon)
+                    .map(|k| Vector3::from_column_slice(&r[o + k * 3..o + (k + 1) * 3]))
+                    .collect();
+                ReferenceWindow::Positions(&self.positions)
+            }
+        }
+    }
 }

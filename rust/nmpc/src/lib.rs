@@ -27,7 +27,10 @@ mod qp;
 pub mod settings;
 pub mod sqp;
 
-pub use batch::{solve_batch, solve_batch_interruptible, BatchItem, BatchReference};
+pub use batch::{
+    label_trajectories, label_trajectories_interruptible, solve_batch, solve_batch_interruptible,
+    BatchItem, BatchReference,
+};
 pub use error::{NmpcError, Result};
 pub use estimator::DisturbanceEstimator;
 pub use qp::QpStatus;

@@ -19,8 +19,8 @@ use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
 use quadnmpc_nmpc::{
-    solve_batch_interruptible, BatchItem, BatchReference, Nmpc, NmpcSettings, NmpcSolution,
-    NmpcState, ReferenceWindow,
+    label_trajectories_interruptible, solve_batch_interruptible, BatchItem, BatchReference, Nmpc,
+    NmpcSettings, NmpcSolution, NmpcState, ReferenceWindow,
 };
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{QuadParams, Reference, State, Wrench, NU, NX};
@@ -448,6 +448,150 @@ fn solve_checking_signals(
     (sol, pending)
 }
 
+/// The reference of a batch call, owned so the solve can run without the GIL.
+enum OwnedBatchReference {
+    Trajectory(Reference),
+    Flat(Vec<f64>, bool),
+}
+
+/// The parsed arguments of a batch call (`solve_batch`, `label_trajectory*`) and the settings
+/// copied out of the controller, which is released before the solve.
+struct BatchArgs {
+    n: usize,
+    xs: Vec<f64>,
+    times: Vec<f64>,
+    reference: OwnedBatchReference,
+    settings: NmpcSettings,
+    params: QuadParams,
+}
+
+impl BatchArgs {
+    fn new(
+        slf: &Bound<'_, PyNmpc>,
+        states: &Bound<'_, PyAny>,
+        t: &Bound<'_, PyAny>,
+        reference: Option<&Bound<'_, PyAny>>,
+        what: &str,
+    ) -> PyResult<Self> {
+        let this = read(slf)?;
+        let a = ArrayIn::new(states, "states")?;
+        let n = match a.shape() {
+            [n, NX] => *n,
+            s => return Err(shape_err("states", "(n, 12)", s)),
+        };
+        let xs = a.values().into_owned();
+        let times = match Times::new(t)? {
+            Times::Scalar(t) => vec![t; n],
+            Times::Many(v) if v.len() == n => v,
+            Times::Many(v) => {
+                return Err(shape_err("t", &format!("a float or ({n},)"), &[v.len()]))
+            }
+        };
+        let h = this.inner.horizon();
+        let owned = match reference {
+            Some(r)
+                if !r.is_none()
+                    && r.cast::<PyReference>().is_err()
+                    && r.cast::<PyString>().is_err() =>
+            {
+                let ra = ArrayIn::new(r, "reference")?;
+                let v = ra.finite_values()?.into_owned();
+                match ra.shape() {
+                    [m, hh, NX] if *m == n && *hh == h => OwnedBatchReference::Flat(v, true),
+                    [m, hh, 3] if *m == n && *hh == h => OwnedBatchReference::Flat(v, false),
+                    s => {
+                        return Err(shape_err(
+                            "reference",
+                            &format!("a Reference, a task name, ({n}, {h}, 3) or ({n}, {h}, 12)"),
+                            s,
+                        ))
+                    }
+                }
+            }
+            other => match this.resolve_reference(other)? {
+                RefArg::Trajectory(r) => OwnedBatchReference::Trajectory(r),
+                RefArg::States(_) | RefArg::Positions(_) => {
+                    return Err(Kind::InvalidReference.err(format!(
+                        "{what} takes a Reference, a task name or an (n, N, 3|12) array"
+                    )))
+                }
+            },
+        };
+        Ok(Self {
+            n,
+            xs,
+            times,
+            reference: owned,
+            settings: this.inner.settings().clone(),
+            params: *this.inner.params(),
+        })
+    }
+
+    /// Run `solve(settings, params, states, t, reference, out_u, interrupt)` with the GIL
+    /// released, Ctrl-C checked every 50 ms.
+    fn run<F>(self, py: Python<'_>, solve: F) -> PyResult<PyNmpcBatchResult>
+    where
+        F: FnOnce(
+                &NmpcSettings,
+                &QuadParams,
+                &[f64],
+                &[f64],
+                BatchReference<'_>,
+                &mut [f64],
+                &(dyn Fn() -> bool + Sync),
+            ) -> quadnmpc_nmpc::Result<Vec<BatchItem>>
+            + Send,
+    {
+        let mut u = vec![0.0; self.n * NU];
+        let (items, interrupted) = py.detach(|| {
+            let br = match &self.reference {
+                OwnedBatchReference::Trajectory(r) => BatchReference::Trajectory(r),
+                OwnedBatchReference::Flat(v, true) => BatchReference::States(v),
+                OwnedBatchReference::Flat(v, false) => BatchReference::Positions(v),
+            };
+            batch_checking_signals(|stop| {
+                solve(
+                    &self.settings,
+                    &self.params,
+                    &self.xs,
+                    &self.times,
+                    br,
+                    &mut u,
+                    stop,
+                )
+            })
+        });
+        if let Some(e) = interrupted {
+            return Err(e);
+        }
+        Ok(PyNmpcBatchResult {
+            u,
+            items: items.map_err(nmpc_err)?,
+        })
+    }
+}
+
+/// `lengths`: non-negative ints summing to `n` (the rows of each trajectory).
+fn trajectory_lengths(lengths: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<usize>> {
+    let a = ArrayIn::new(lengths, "lengths")?;
+    let [_] = a.shape() else {
+        return Err(shape_err("lengths", "(k,)", a.shape()));
+    };
+    let mut out = Vec::with_capacity(a.shape()[0]);
+    for v in a.values().iter() {
+        if !(v.is_finite() && *v >= 0.0 && v.fract() == 0.0) {
+            return Err(Kind::InvalidParameter
+                .err(format!("lengths must be non-negative integers, got {v}")));
+        }
+        out.push(*v as usize);
+    }
+    let total: usize = out.iter().sum();
+    if total != n {
+        return Err(Kind::Shape.err(format!("lengths sum to {total}, but there are {n} states")));
+    }
+    Ok(out)
+}
+
 /// Run `batch` (given the stop flag to poll) on a helper thread while this thread checks for
 /// signals every 50 ms: a raised exception (`KeyboardInterrupt`) sets the flag, and is returned
 /// next to the batch's result. (Signals are only delivered to the main thread, and rayon's
@@ -622,75 +766,40 @@ impl PyNmpc {
         t: &Bound<'_, PyAny>,
         reference: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyNmpcBatchResult> {
-        let py = slf.py();
-        let this = read(slf)?;
-        let a = ArrayIn::new(states, "states")?;
-        let n = match a.shape() {
-            [n, NX] => *n,
-            s => return Err(shape_err("states", "(n, 12)", s)),
-        };
-        let xs = a.values().into_owned();
-        let times = match Times::new(t)? {
-            Times::Scalar(t) => vec![t; n],
-            Times::Many(v) if v.len() == n => v,
-            Times::Many(v) => {
-                return Err(shape_err("t", &format!("a float or ({n},)"), &[v.len()]))
-            }
-        };
-        let h = this.inner.horizon();
-        enum Owned {
-            Trajectory(Reference),
-            Flat(Vec<f64>, bool),
-        }
-        let owned = match reference {
-            Some(r)
-                if !r.is_none()
-                    && r.cast::<PyReference>().is_err()
-                    && r.cast::<PyString>().is_err() =>
-            {
-                let ra = ArrayIn::new(r, "reference")?;
-                let v = ra.finite_values()?.into_owned();
-                match ra.shape() {
-                    [m, hh, NX] if *m == n && *hh == h => Owned::Flat(v, true),
-                    [m, hh, 3] if *m == n && *hh == h => Owned::Flat(v, false),
-                    s => {
-                        return Err(shape_err(
-                            "reference",
-                            &format!("a Reference, a task name, ({n}, {h}, 3) or ({n}, {h}, 12)"),
-                            s,
-                        ))
-                    }
-                }
-            }
-            other => match this.resolve_reference(other)? {
-                RefArg::Trajectory(r) => Owned::Trajectory(r),
-                RefArg::States(_) | RefArg::Positions(_) => {
-                    return Err(Kind::InvalidReference.err(
-                        "solve_batch takes a Reference, a task name or an (n, N, 3|12) array",
-                    ))
-                }
-            },
-        };
-        let settings = this.inner.settings().clone();
-        let params = *this.inner.params();
-        drop(this);
-        let mut u = vec![0.0; n * NU];
-        let (items, interrupted) = py.detach(|| {
-            let br = match &owned {
-                Owned::Trajectory(r) => BatchReference::Trajectory(r),
-                Owned::Flat(v, true) => BatchReference::States(v),
-                Owned::Flat(v, false) => BatchReference::Positions(v),
-            };
-            batch_checking_signals(|stop| {
-                solve_batch_interruptible(&settings, &params, &xs, &times, br, &mut u, stop)
-            })
-        });
-        if let Some(e) = interrupted {
-            return Err(e);
-        }
-        Ok(PyNmpcBatchResult {
-            u,
-            items: items.map_err(nmpc_err)?,
+        let batch = BatchArgs::new(slf, states, t, reference, "solve_batch")?;
+        batch.run(slf.py(), |settings, params, xs, times, br, u, stop| {
+            solve_batch_interruptible(settings, params, xs, times, br, u, stop)
+        })
+    }
+
+    /// Label the states of one trajectory, each warm-started from the previous one's solution.
+    #[pyo3(signature = (states, t, reference = None))]
+    fn label_trajectory(
+        slf: &Bound<'_, Self>,
+        states: &Bound<'_, PyAny>,
+        t: &Bound<'_, PyAny>,
+        reference: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyNmpcBatchResult> {
+        let batch = BatchArgs::new(slf, states, t, reference, "label_trajectory")?;
+        let lengths = vec![batch.n];
+        batch.run(slf.py(), |settings, params, xs, times, br, u, stop| {
+            label_trajectories_interruptible(settings, params, xs, times, &lengths, br, u, stop)
+        })
+    }
+
+    /// Label consecutive trajectories of `lengths` rows each, in parallel across trajectories.
+    #[pyo3(signature = (states, t, lengths, reference = None))]
+    fn label_trajectories(
+        slf: &Bound<'_, Self>,
+        states: &Bound<'_, PyAny>,
+        t: &Bound<'_, PyAny>,
+        lengths: &Bound<'_, PyAny>,
+        reference: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyNmpcBatchResult> {
+        let batch = BatchArgs::new(slf, states, t, reference, "label_trajectories")?;
+        let lengths = trajectory_lengths(lengths, batch.n)?;
+        batch.run(slf.py(), |settings, params, xs, times, br, u, stop| {
+            label_trajectories_interruptible(settings, params, xs, times, &lengths, br, u, stop)
         })
     }
 

@@ -221,6 +221,14 @@ impl Nmpc {
         self.mem.u_prev_applied = *u;
     }
 
+    /// Forget the input applied after the last solve (as [`Nmpc::reset`] does, keeping the plan
+    /// and multipliers as the next solve's warm start): the input-rate cost then starts from
+    /// hover, as in a cold solve.
+    pub fn forget_applied_input(&mut self) {
+        self.mem.last_applied = None;
+        self.mem.u_prev_applied = self.st.hover;
+    }
+
     /// The last solution, if any.
     pub fn last_solution(&self) -> Option<&NmpcSolution> {
         self.mem.last.as_ref()
