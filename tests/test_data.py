@@ -103,3 +103,36 @@ def test_the_cli_collects_a_dataset(tmp_path, monkeypatch, capsys):
     assert "wrote quadnmpc/spiral/pid-v0: 3 episodes" in capsys.readouterr().out
     back = minari.load_dataset("quadnmpc/spiral/pid-v0")
     assert back.recover_environment().unwrapped.config["randomization"]["inertia"] == (0.9, 1.1)
+
+
+def test_relabel_labels_stored_episodes_along_their_trajectories(tmp_path, monkeypatch):
+    pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    from quadnmpc.data import expert_nmpc, relabel
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    data = collect("hover", "tuned", 3, n_envs=3, seed=2, noise=0.1, progress=False,
+                   env_kwargs={"max_episode_steps": 40})  # fmt: skip
+    labels = relabel(data, "tuned")
+    episodes = list(data.iterate_episodes())
+    assert [len(x) for x in labels] == [len(e.infos["time"]) for e in episodes]
+    config = data.recover_environment().unwrapped.config
+    nmpc, core = expert_nmpc("tuned", config)
+    assert core.input_bounds == (0.0, 2 * core.hover_input)  # -v1: relative, scale 1
+    for e, y in zip(episodes, labels, strict=True):
+        assert y.dtype == np.float32 and np.all(np.abs(y) <= 1.0)
+        x, t = e.infos["state"], e.infos["time"]
+        cold = nmpc.solve_batch(x, t, "hover")
+        warm = nmpc.label_trajectory(x, t, "hover")
+        np.testing.assert_array_equal(y, [core.input_to_action(u) for u in warm.u])
+        # Where both solves converged, the labels are the cold ones (random starts far off the
+        # path may not converge within 10 SQP iterations, cold or warm).
+        both = np.array([a == b == "converged" for a, b in zip(cold.status, warm.status,
+                                                               strict=True)])  # fmt: skip
+        assert both.mean() > 0.8
+        expected = np.array([core.input_to_action(u) for u in cold.u], dtype=np.float32)
+        np.testing.assert_allclose(y[both], expected[both], atol=2e-3)
+    with pytest.raises(InvalidParameterError):
+        relabel(episodes, "tuned")
+    with pytest.raises(InvalidParameterError):
+        relabel(data, "pid")

@@ -930,6 +930,11 @@ class BatchEnv:
     def hover_input(self) -> float:
         """Nominal hover input [rad^2/s^2] (action 0 in normalized mode)."""
     @property
+    def input_bounds(self) -> tuple[float, float]:
+        """The rotor inputs ``(lo, hi)`` [rad²/s²] the action map reaches: ``[u_min, u_max]``, or
+        ``U_hover·(1 ± action_scale)`` within it in relative mode (the bounds the env's NMPC
+        experts plan within)."""
+    @property
     def closed(self) -> bool:
         """True after :meth:`close`."""
     def config(self) -> dict[str, Any]:

@@ -29,7 +29,16 @@ from quadnmpc._core import InvalidParameterError
 from quadnmpc.envs import V1_KWARGS, rust_seed
 from quadnmpc.envs._common import check_expert, make_core
 
-__all__ = ["Episode", "collect", "dataset_id", "env_id", "rollouts", "seeded_core"]
+__all__ = [
+    "Episode",
+    "collect",
+    "dataset_id",
+    "env_id",
+    "expert_nmpc",
+    "relabel",
+    "rollouts",
+    "seeded_core",
+]
 
 _NAMES = {"hover": "Hover", "figure8": "Figure8", "spiral": "Spiral"}
 
@@ -225,3 +234,54 @@ def collect(
     env.close()
     eval_env.close()
     return data
+
+
+def expert_nmpc(preset: str, env_config: Mapping[str, Any]) -> tuple[Any, Any]:
+    """``(Nmpc, BatchEnv)``: the NMPC the env's ``preset`` expert is (the env's ``dt``, nominal
+    parameters and the input bounds its action map reaches, ``BatchEnv.input_bounds``) and a
+    one-env batch of that configuration (for its action map)."""
+    from quadnmpc._core import BatchEnv, Nmpc, QuadParams
+
+    if preset not in ("paper", "tuned"):
+        raise InvalidParameterError(f"relabelling needs an NMPC preset, got {preset!r}")
+    core = BatchEnv(dict(env_config), 1)
+    lo, hi = core.input_bounds
+    cfg = core.config()
+    return Nmpc(preset, QuadParams(**cfg["params"]), dt=cfg["dt"], u_min=[lo] * 4,
+                u_max=[hi] * 4), core  # fmt: skip
+
+
+def relabel(
+    dataset: Any, expert: str = "tuned", *, env_config: Mapping[str, Any] | None = None
+) -> list[np.ndarray]:
+    """Fresh labels of expert ``expert`` (``"paper"`` / ``"tuned"`` NMPC) for every recorded
+    state of every episode: ``(T+1, 4)`` float32 actions per episode, in the env's action space.
+
+    The DAgger-style relabelling of stored rollouts: all states go to
+    :meth:`~quadnmpc.Nmpc.label_trajectories` in one call, each episode warm-started state by
+    state (the labels of cold solves to the solver's tolerance), episodes in parallel.
+
+    Arguments:
+        dataset: a Minari dataset written by :func:`collect` (its env is recovered for the
+            configuration), or a sequence of :class:`Episode` with ``env_config``.
+        env_config: the env's configuration (``QuadEnv(...).config``); default the dataset's.
+
+    Raises:
+        InvalidParameterError: not an NMPC preset, or no configuration for a list of episodes.
+    """
+    if env_config is None:
+        if not hasattr(dataset, "recover_environment"):
+            raise InvalidParameterError("relabelling a list of episodes needs env_config")
+        env = dataset.recover_environment()
+        env_config = env.unwrapped.config
+        env.close()
+    episodes = list(dataset.iterate_episodes() if hasattr(dataset, "iterate_episodes")
+                    else dataset)  # fmt: skip
+    nmpc, core = expert_nmpc(expert, env_config)
+    states = np.concatenate([np.asarray(e.infos["state"], np.float64) for e in episodes])
+    times = np.concatenate([np.asarray(e.infos["time"], np.float64) for e in episodes])
+    lengths = [len(e.infos["time"]) for e in episodes]
+    u = nmpc.label_trajectories(states.reshape(-1, 12), times, lengths,
+                                env_config["task"]).u  # fmt: skip
+    actions = np.array([core.input_to_action(row) for row in u], dtype=np.float32)
+    return np.split(actions, np.cumsum(lengths)[:-1])

@@ -190,6 +190,10 @@ class RayBatchEnv:
         return self._template.hover_input
 
     @property
+    def input_bounds(self) -> tuple[float, float]:
+        return self._template.input_bounds
+
+    @property
     def closed(self) -> bool:
         return self._closed
 

@@ -354,6 +354,13 @@ impl PyBatchEnv {
         Ok(self.lock()?.env()?.config().hover_input())
     }
 
+    /// The rotor inputs `(lo, hi)` [rad²/s²] the action map reaches (the bounds the env's NMPC
+    /// experts plan within).
+    #[getter]
+    fn input_bounds(&self) -> PyResult<(f64, f64)> {
+        Ok(self.lock()?.env()?.config().input_bounds())
+    }
+
     /// True after `close()`.
     #[getter]
     fn closed(&self) -> PyResult<bool> {
