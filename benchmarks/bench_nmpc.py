@@ -7,7 +7,14 @@ Measured side by side in one run on this machine:
 2. CasADi + IPOPT on the identical OCP (the paper preset): both solvers answer the same sequence
    of OCPs — the states of the paper preset's own figure-8 closed loop — each warm-started from its
    previous solution shifted by one step; ratio of the medians printed;
-3. batch label throughput (labels/s) of ``Nmpc.solve_batch`` on all cores.
+3. batch label throughput (labels/s) of ``Nmpc.solve_batch`` on all cores;
+4. labels along trajectories: ``Nmpc.label_trajectories`` (each state warm-started from the
+   previous one) against ``solve_batch`` (cold) on the same states — 16 closed-loop rollouts of
+   30 s on the figure-8 and the spiral (tuned NMPC, PID, and both from offset starts) — labels/s
+   interleaved best-of-repeats, mean SQP iterations, and the largest relative first-input gap
+   where both converged, at the preset tolerance and at ``tol_kkt = 1e-6``.
+
+``--labels-only`` runs 3 and 4 alone and merges them into the existing JSON.
 
 Run: ``.venv/bin/python benchmarks/bench_nmpc.py`` (writes benchmarks/results/bench_nmpc.json).
 """
@@ -157,6 +164,84 @@ def batch_throughput(n: int, repeats: int):
     return out
 
 
+def trajectory_states() -> tuple[np.ndarray, np.ndarray, list[int], list[str]]:
+    """States and times of 16 closed-loop rollouts (30 s each), their lengths and tasks."""
+    rng = np.random.default_rng(1)
+    xs, ts, lengths, tasks = [], [], [], []
+    for task in ("figure8", "spiral"):
+        for k in range(8):
+            ctrl = quadnmpc.Nmpc("tuned") if k % 2 else quadnmpc.Pid()
+            x0 = np.zeros(12)
+            if k >= 2:
+                x0[:3] = rng.uniform(-0.5, 0.5, 3)
+            r = quadnmpc.simulate(ctrl, task, duration=30.0, initial_state=x0)
+            xs.append(r.states[:-1])
+            ts.append(r.t[:-1])
+            lengths.append(len(r.t) - 1)
+            tasks.append(task)
+    return np.concatenate(xs), np.concatenate(ts), lengths, tasks
+
+
+def trajectory_throughput(repeats: int) -> list[dict]:
+    states, t, lengths, tasks = trajectory_states()
+    half = sum(lengths[:8])  # the first 8 rollouts are on the figure-8, the rest on the spiral
+    parts = [("figure8", slice(0, half), lengths[:8]), ("spiral", slice(half, None), lengths[8:])]
+    out = []
+    for preset, extra in (("tuned", {}), ("paper", {}), ("tuned", {"tol_kkt": 1e-6}),
+                          ("paper", {"tol_kkt": 1e-6})):  # fmt: skip
+        nmpc = quadnmpc.Nmpc(preset, max_sqp_iterations=20 if extra else 10, **extra)
+        best = {"cold": np.inf, "warm": np.inf}
+        results = {}
+        for r in range(repeats):
+            for kind in ("cold", "warm") if r % 2 == 0 else ("warm", "cold"):
+                start = time.perf_counter()
+                res = [nmpc.solve_batch(states[s], t[s], task) if kind == "cold"
+                       else nmpc.label_trajectories(states[s], t[s], ls, task)
+                       for task, s, ls in parts]  # fmt: skip
+                best[kind] = min(best[kind], time.perf_counter() - start)
+                results[kind] = res
+        cold_u = np.concatenate([x.u for x in results["cold"]])
+        warm_u = np.concatenate([x.u for x in results["warm"]])
+        statuses = zip(
+            [s for x in results["cold"] for s in x.status],
+            [s for x in results["warm"] for s in x.status],
+            strict=True,
+        )
+        both = np.array([a == b == "converged" for a, b in statuses])
+        gap = np.abs(warm_u - cold_u).max(axis=1) / np.abs(cold_u).max(axis=1)
+        out.append({
+            "preset": preset, "tol_kkt": extra.get("tol_kkt", nmpc.settings["tol_kkt"]),
+            "states": len(states), "trajectories": len(lengths),
+            "cold_labels_per_s": len(states) / best["cold"],
+            "warm_labels_per_s": len(states) / best["warm"],
+            "speedup": best["cold"] / best["warm"],
+            "cold_iterations": float(np.mean([x.iterations.mean() for x in results["cold"]])),
+            "warm_iterations": float(np.mean([x.iterations.mean() for x in results["warm"]])),
+            "both_converged": float(both.mean()),
+            "max_rel_gap_converged": float(gap[both].max()),
+        })  # fmt: skip
+    return out
+
+
+def trajectory_markdown(rows: list[dict]) -> str:
+    out = [
+        f"Labels along trajectories ({rows[0]['states']} states of {rows[0]['trajectories']} "
+        "rollouts), all cores, best of repeats:",
+        "",
+        "| preset | tol_kkt | cold labels/s | warm labels/s | speed-up | SQP it. cold | SQP it. "
+        "warm | both converged | max rel. gap (converged) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['preset']} | {r['tol_kkt']:g} | {r['cold_labels_per_s']:.0f} "
+            f"| {r['warm_labels_per_s']:.0f} | {r['speedup']:.2f}× | {r['cold_iterations']:.2f} "
+            f"| {r['warm_iterations']:.2f} | {r['both_converged']:.3f} "
+            f"| {r['max_rel_gap_converged']:.1e} |"
+        )
+    return "\n".join(out)
+
+
 def markdown(result) -> str:
     """The README's NMPC speed tables."""
     out = [
@@ -195,6 +280,8 @@ def markdown(result) -> str:
         + ", ".join(f"{k} {v:.0f}" for k, v in result["batch_labels_per_s"].items())
         + ".",
     ]
+    if "trajectory_labels" in result:
+        out += ["", trajectory_markdown(result["trajectory_labels"])]
     return "\n".join(out)
 
 
@@ -208,7 +295,10 @@ def main(argv=None):
         "--json", default=str(Path(__file__).parent / "results" / "bench_nmpc.json")
     )
     parser.add_argument("--markdown", default=None, help="also write the tables as Markdown")
+    parser.add_argument("--labels-only", action="store_true", help="only the label benchmarks")
     args = parser.parse_args(argv)
+    if args.labels_only:
+        return labels_only(args)
 
     rows, runs = closed_loop_rows(args.duration)
     print("\nPer-step solve time over 30 s closed loops (Rust-internal timing)")
@@ -219,9 +309,7 @@ def main(argv=None):
     for r in rows:
         extra = r.get("rms_error_minus_full_mm")
         gap = r.get("pointwise_max_error_gap_mm")
-        extra_s = (
-            f"{extra:16.2f} {gap:17.2f}" if extra is not None else f"{'':16} {'':17}"
-        )
+        extra_s = f"{extra:16.2f} {gap:17.2f}" if extra is not None else f"{'':16} {'':17}"
         print(
             f"{r['preset']:6} {r['mode']:4} {r['scenario']:18} {r['p50_ms']:8.3f}"
             f" {r['p99_ms']:8.3f} {r['max_ms']:8.3f} {r['rms_error_m']:10.4f}{extra_s}"
@@ -244,7 +332,9 @@ def main(argv=None):
         "ipopt": ip,
         "batch_labels_per_s": thr,
         "batch_size": args.batch,
+        "trajectory_labels": trajectory_throughput(args.repeats),
     }
+    print(trajectory_markdown(result["trajectory_labels"]))
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2))
@@ -252,6 +342,18 @@ def main(argv=None):
     if args.markdown:
         Path(args.markdown).write_text(markdown(result) + "\n")
         print(f"wrote {args.markdown}")
+
+
+def labels_only(args) -> None:
+    path = Path(args.json)
+    result = json.loads(path.read_text()) if path.exists() else {}
+    result["batch_labels_per_s"] = batch_throughput(args.batch, args.repeats)
+    result["batch_size"] = args.batch
+    result["trajectory_labels"] = trajectory_throughput(args.repeats)
+    print(f"Batch labels/s ({args.batch} states): {result['batch_labels_per_s']}")
+    print(trajectory_markdown(result["trajectory_labels"]))
+    path.write_text(json.dumps(result, indent=2))
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
