@@ -119,8 +119,11 @@ def test_callable_exception_propagates_unchanged():
 
 @pytest.mark.parametrize(
     "ret,err",
-    [([1.0, 2.0, 3.0], quadnmpc.ShapeError), ([1.0, np.nan, 1.0, 1.0], quadnmpc.NonFiniteError),
-     ("four", quadnmpc.ShapeError)],
+    [
+        ([1.0, 2.0, 3.0], quadnmpc.ShapeError),
+        ([1.0, np.nan, 1.0, 1.0], quadnmpc.NonFiniteError),
+        ("four", quadnmpc.ShapeError),
+    ],
 )
 def test_callable_bad_output(ret, err):
     with pytest.raises(err):
@@ -165,7 +168,47 @@ def test_pid_gains_and_errors():
 def test_custom_plant_initial_state_and_dt():
     x0 = np.zeros(12)
     x0[2] = 1.0
-    r = simulate(Pid(), "hover", duration=2.0, dt=0.05, initial_state=x0,
-                 plant=Plant(substeps=2))
+    r = simulate(Pid(), "hover", duration=2.0, dt=0.05, initial_state=x0, plant=Plant(substeps=2))
     assert len(r) == 40 and r.dt == 0.05 and r.duration == 2.0
     np.testing.assert_allclose(r.states[:, :3], np.tile([0, 0, 1.0], (41, 1)), atol=1e-9)
+
+
+def test_measurement_noise_reaches_the_controller_not_the_plant():
+    import quadnmpc as q
+
+    seen = []
+    pid = q.Pid()
+
+    def policy(t, x, reference):
+        seen.append(np.array(x))
+        return pid.control(t, x, reference)
+
+    sigma = np.array([0.01] * 3 + [0.01] * 3 + [0.02] * 3 + [0.02] * 3)
+    r = q.simulate(policy, "hover", duration=40.0, measurement_noise=sigma, noise_seed=3)
+    noise = np.array(seen) - r.states[:-1]
+    np.testing.assert_allclose(noise.std(axis=0), sigma, rtol=0.15)
+    assert np.abs(noise.mean(axis=0)).max() < 0.25 * sigma.min()
+    # Independent across components and periods.
+    assert np.abs(np.corrcoef(noise.T) - np.eye(12)).max() < 0.15
+    # Same seed, same run; another seed, another run; no noise, the exact state.
+    again = q.simulate(q.Pid(), "hover", duration=40.0, measurement_noise=sigma, noise_seed=3)
+    clean = q.simulate(q.Pid(), "hover", duration=40.0)
+    other = q.simulate(q.Pid(), "hover", duration=40.0, measurement_noise=sigma, noise_seed=4)
+    np.testing.assert_array_equal(again.states, r.states)
+    assert not np.array_equal(other.states, r.states)
+    assert not np.array_equal(clean.states, r.states)
+    np.testing.assert_array_equal(
+        q.simulate(q.Pid(), "hover", duration=40.0, measurement_noise=0.0).states, clean.states
+    )
+    # One float is σ for every component.
+    scalar = q.simulate(q.Pid(), "hover", duration=5.0, measurement_noise=0.01, noise_seed=3)
+    full = q.simulate(q.Pid(), "hover", duration=5.0, measurement_noise=[0.01] * 12, noise_seed=3)
+    np.testing.assert_array_equal(scalar.states, full.states)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), [0.01] * 11, [0.01] * 11 + [-1.0]])
+def test_bad_measurement_noise_is_a_typed_error(bad):
+    import quadnmpc as q
+
+    with pytest.raises((q.InvalidParameterError, q.ShapeError, q.NonFiniteError)):
+        q.simulate(q.Pid(), "hover", duration=1.0, measurement_noise=bad)

@@ -868,6 +868,8 @@ def simulate(
     initial_state: _ArrayLike | None = None,
     plant: Plant | None = None,
     metrics: dict[str, float | None] | None = None,
+    measurement_noise: float | _ArrayLike | None = None,
+    noise_seed: int = 0,
 ) -> SimResult:
     """Fly ``controller`` along ``task`` in closed loop (zero-order hold, GIL released for Rust
     controllers).
@@ -883,6 +885,11 @@ def simulate(
         initial_state: ``(12,)`` (default zeros, the seed's).
         plant: the simulated plant (default ``Plant()``).
         metrics: metric settings (as :meth:`SimResult.metrics`).
+        measurement_noise: σ of zero-mean Gaussian noise added at every period to the state the
+            controller measures: one float for all 12 components or 12 floats, in each
+            component's unit (m, rad, m/s, rad/s). The plant's true state (and ``states``) is
+            unaffected. Default none.
+        noise_seed: seed of the noise generator (same seed, same noise).
 
     Returns:
         the recorded :class:`SimResult`.

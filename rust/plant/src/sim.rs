@@ -4,8 +4,9 @@
 //!
 //! With `K = round(duration / dt)` control periods and `t_k = k·dt`:
 //!
-//! 1. `U_k = controller.control(t_k, X_k, reference)` (wall time measured with
-//!    [`std::time::Instant`]);
+//! 1. `U_k = controller.control(t_k, X_k + v_k, reference)` (wall time measured with
+//!    [`std::time::Instant`]), `v_k` the measurement noise (zero unless
+//!    [`SimConfig::measurement_noise`] is set);
 //! 2. the external wrench is **sampled at the start of the period**, `w_k = disturbance(t_k)`
 //!    (with a [`TIME_TOL`] look-ahead, so a step scheduled on a grid time takes effect at that
 //!    sample despite rounding of `k·dt`);
@@ -22,10 +23,13 @@
 
 use std::time::Instant;
 
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::rand_core::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use crate::disturbance::Disturbance;
-use crate::dynamics::{Input, State, Wrench, NU};
+use crate::dynamics::{Input, State, Wrench, NU, NX};
 use crate::error::{PlantError, Result};
 use crate::metrics::{position_errors, Metrics, MetricsConfig, TIME_TOL};
 use crate::plant::Plant;
@@ -77,6 +81,13 @@ pub struct SimConfig {
     /// Metrics settings. Default [`MetricsConfig::default`]; its `disturbance_onset` is taken from
     /// `disturbance` by [`SimResult::metrics`] when `None`.
     pub metrics: MetricsConfig,
+    /// Standard deviation σ of the zero-mean Gaussian noise added, independently at every
+    /// period, to each component of the state the controller measures, in that component's
+    /// unit (m, rad, m/s, rad/s); the plant's true state (and [`SimResult::states`]) is
+    /// unaffected. Default zeros: the controller measures the true state.
+    pub measurement_noise: [f64; NX],
+    /// Seed of the measurement-noise generator (xoshiro256++). Default 0.
+    pub noise_seed: u64,
 }
 
 impl Default for SimConfig {
@@ -87,13 +98,16 @@ impl Default for SimConfig {
             initial_state: State::zeros(),
             disturbance: Disturbance::none(),
             metrics: MetricsConfig::default(),
+            measurement_noise: [0.0; NX],
+            noise_seed: 0,
         }
     }
 }
 
 impl SimConfig {
     /// Check the fields: `duration`, `dt` finite and `> 0`, `1 ≤ round(duration/dt) ≤`
-    /// [`MAX_SIM_STEPS`], finite initial state, valid metrics settings.
+    /// [`MAX_SIM_STEPS`], finite initial state, finite non-negative measurement noise, valid
+    /// metrics settings.
     ///
     /// ```
     /// use quadnmpc_plant::sim::SimConfig;
@@ -120,6 +134,17 @@ impl SimConfig {
             });
         }
         crate::error::ensure_finite("initial_state", self.initial_state.as_slice())?;
+        if let Some(&value) = self
+            .measurement_noise
+            .iter()
+            .find(|s| !(s.is_finite() && **s >= 0.0))
+        {
+            return Err(PlantError::InvalidParameter {
+                name: "measurement_noise",
+                value,
+                reason: "each σ must be finite and >= 0",
+            });
+        }
         self.metrics.validate()
     }
 
@@ -276,6 +301,9 @@ pub fn simulate(
     let mut diverged = false;
 
     controller.reset();
+    let noise = &config.measurement_noise;
+    let noisy = noise.iter().any(|&s| s > 0.0);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.noise_seed);
     let mut x = config.initial_state;
     t.push(0.0);
     states.push(x);
@@ -283,8 +311,18 @@ pub fn simulate(
 
     for k in 0..k_steps {
         let tk = k as f64 * dt;
+        let measured = if noisy {
+            let mut m = x;
+            for (v, &sigma) in m.iter_mut().zip(noise) {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                *v += sigma * z;
+            }
+            m
+        } else {
+            x
+        };
         let start = Instant::now();
-        let outcome = controller.control(tk, &x, reference);
+        let outcome = controller.control(tk, &measured, reference);
         let elapsed = start.elapsed().as_secs_f64();
         let u = outcome.map_err(|e| {
             let msg = match e {

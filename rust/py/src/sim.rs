@@ -331,9 +331,17 @@ impl PySimResult {
     }
 }
 
+/// σ of the measurement noise: one float for every component, or 12 floats.
+fn noise_arg(noise: &Bound<'_, PyAny>) -> PyResult<[f64; NX]> {
+    if let Ok(sigma) = noise.extract::<f64>() {
+        return Ok([sigma; NX]);
+    }
+    vector::<NX>(noise, "measurement_noise")
+}
+
 /// Fly `controller` along `task` and record the run (see `_core.pyi`).
 #[pyfunction]
-#[pyo3(signature = (controller, task, disturbance = None, duration = 30.0, dt = 0.1, initial_state = None, plant = None, metrics = None))]
+#[pyo3(signature = (controller, task, disturbance = None, duration = 30.0, dt = 0.1, initial_state = None, plant = None, metrics = None, measurement_noise = None, noise_seed = 0))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate<'py>(
     py: Python<'py>,
@@ -345,6 +353,8 @@ pub fn simulate<'py>(
     initial_state: Option<&Bound<'py, PyAny>>,
     plant: Option<&Bound<'py, PyPlant>>,
     metrics: Option<&Bound<'py, PyDict>>,
+    measurement_noise: Option<&Bound<'py, PyAny>>,
+    noise_seed: u64,
 ) -> PyResult<PySimResult> {
     let reference: Bound<'py, PyReference> = if let Ok(r) = task.cast::<PyReference>() {
         r.clone()
@@ -367,6 +377,10 @@ pub fn simulate<'py>(
             config.initial_state = state_arg(x0)?;
         }
     }
+    if let Some(noise) = measurement_noise.filter(|n| !n.is_none()) {
+        config.measurement_noise = noise_arg(noise)?;
+    }
+    config.noise_seed = noise_seed;
     if metrics.is_some() {
         config.metrics =
             with_overrides(&config.metrics, kwargs_to_json(metrics)?, "metric setting")?;
