@@ -29,7 +29,7 @@ pub mod sqp;
 
 pub use batch::{solve_batch, solve_batch_interruptible, BatchItem, BatchReference};
 pub use error::{NmpcError, Result};
-pub use estimator::DisturbanceEstimator;
+pub use estimator::{DisturbanceEstimator, EstimatorMemory};
 pub use qp::QpStatus;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,

@@ -139,6 +139,17 @@ pub struct EstimatorSettings {
     pub max_force: f64,
     /// Saturation of each torque component of the estimate [N·m]. Default 10.
     pub max_torque: f64,
+    /// Also estimate four input-gain factors (thrust/mass, roll, pitch and yaw moment over
+    /// inertia, nominal 1) jointly with the wrench by a Kalman filter, and predict with the
+    /// parameters they imply (mass and inertias divided by the factors), so that a plant whose
+    /// mass, inertias or rotor coefficients differ from the model is not described by a wrench
+    /// that follows the input [-]. The wrench's process noise is then the one whose steady-state
+    /// Kalman gain is `gain`. Default false (see `rust/nmpc/ABLATION.md`, "Model mismatch").
+    pub estimate_input_gains: bool,
+    /// Random-walk standard deviation of each input-gain factor per update [-/step]. Default 0.01.
+    pub input_gain_step_std: f64,
+    /// The input-gain factors are kept in `[1/input_gain_max, input_gain_max]` [-]. Default 2.
+    pub input_gain_max: f64,
 }
 
 impl Default for EstimatorSettings {
@@ -149,6 +160,9 @@ impl Default for EstimatorSettings {
             gain: 0.7,
             max_force: 50.0,
             max_torque: 10.0,
+            estimate_input_gains: false,
+            input_gain_step_std: 0.01,
+            input_gain_max: 2.0,
         }
     }
 }
@@ -455,6 +469,20 @@ impl NmpcSettings {
                 "estimator.max_torque",
                 e.max_torque,
                 "must be finite and >= 0",
+            );
+        }
+        if !pos(e.input_gain_step_std) {
+            return bad(
+                "estimator.input_gain_step_std",
+                e.input_gain_step_std,
+                "must be finite and > 0",
+            );
+        }
+        if !(e.input_gain_max.is_finite() && e.input_gain_max > 1.0) {
+            return bad(
+                "estimator.input_gain_max",
+                e.input_gain_max,
+                "must be finite and > 1",
             );
         }
         let s = &self.soft;

@@ -20,8 +20,8 @@ impl Nmpc {
         let n = self.st.lay.n;
         let dt = self.settings.dt;
         let wrench = self.it.wrench;
-        let hover = Input::repeat(self.params.hover_input());
-        let still = static_feedforward(&self.params, &wrench);
+        let hover = Input::repeat(self.it.model.hover_input());
+        let still = static_feedforward(&self.it.model, &wrench);
         let mode = self.settings.input_cost_ref;
         let (xref, urefs) = (&mut self.ws.xref, &mut self.ws.urefs);
         for u in urefs.iter_mut() {
@@ -37,13 +37,13 @@ impl Nmpc {
                 for i in 0..n {
                     let ti = t + (i + 1) as f64 * dt;
                     xref[i] = if flat {
-                        flat_reference(r, ti, &self.params, &wrench).0
+                        flat_reference(r, ti, &self.it.model, &wrench).0
                     } else {
-                        r.state(ti, AttitudeRef::Zero, &self.params)
+                        r.state(ti, AttitudeRef::Zero, &self.it.model)
                     };
                     if mode == InputCostRef::Feedforward {
                         let tu = t + (i as f64 + 0.5) * dt;
-                        urefs[i] = flat_reference(r, tu, &self.params, &wrench).1;
+                        urefs[i] = flat_reference(r, tu, &self.it.model, &wrench).1;
                     }
                 }
             }

@@ -27,7 +27,7 @@ impl Nmpc {
         }
         let (_, a, b) = step_substeps_jacobians(
             self.settings.integrator,
-            &self.params,
+            &self.it.model,
             &x,
             &u,
             &self.it.wrench,

@@ -28,7 +28,7 @@ impl Nmpc {
     pub(super) fn model_step(&self, x: &State, u: &Input) -> State {
         step_substeps(
             self.settings.integrator,
-            &self.params,
+            &self.it.model,
             x,
             u,
             &self.it.wrench,
@@ -46,7 +46,7 @@ impl Nmpc {
             let u = self.uk(&self.it.z, k);
             let (f, a, b) = step_substeps_jacobians(
                 self.settings.integrator,
-                &self.params,
+                &self.it.model,
                 &x,
                 &u,
                 &self.it.wrench,

@@ -125,6 +125,9 @@ struct Iterate {
     x0: State,
     /// Wrench fed to the prediction model in this call.
     wrench: Wrench,
+    /// Parameters of the prediction model in this call: `params`, or with the estimator's
+    /// input-gain factors applied ([`DisturbanceEstimator::model_params`]).
+    model: QuadParams,
 }
 
 /// Scratch data of one solve (overwritten before being read).
@@ -195,6 +198,7 @@ impl Nmpc {
         self.mem.last = None;
         self.mem.estimator.reset();
         self.it.wrench = Wrench::ZERO;
+        self.it.model = self.params;
         self.mem.u_prev_applied = self.st.hover;
         self.it.y.iter_mut().for_each(|v| *v = 0.0);
         self.solvers.reset();
@@ -203,6 +207,13 @@ impl Nmpc {
     /// Current disturbance estimate fed to the prediction model (zero if offset-free is off).
     pub fn disturbance_estimate(&self) -> Wrench {
         self.mem.estimator.estimate()
+    }
+
+    /// The estimator's input-gain factors `[k_T, k_x, k_y, k_z]` (thrust over mass, roll, pitch
+    /// and yaw moment over inertia, relative to the model) [-]; all 1 unless
+    /// [`crate::EstimatorSettings::estimate_input_gains`].
+    pub fn input_gains(&self) -> [f64; 4] {
+        self.mem.estimator.input_gains()
     }
 
     /// Overwrite the disturbance estimate fed to the prediction model (e.g. from an external

@@ -86,6 +86,7 @@ impl Nmpc {
                 y: vec![0.0; m],
                 x0: State::zeros(),
                 wrench: Wrench::ZERO,
+                model: params,
             },
             ws: Workspace {
                 dz: vec![0.0; nz],
@@ -185,6 +186,7 @@ impl Nmpc {
         // With the estimator off this is the externally set wrench (zero unless
         // `set_disturbance_estimate` was called).
         self.it.wrench = self.mem.estimator.estimate();
+        self.it.model = self.mem.estimator.model_params(&self.params);
         if let Err(status) = self.set_reference(t, &reference) {
             let info = FallbackInfo { status, ..rejected };
             let sol = self.fallback(t, info, start);

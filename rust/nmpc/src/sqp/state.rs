@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::hessian::SolverHessian;
 use super::{Nmpc, NmpcSolution};
 use crate::error::{NmpcError, Result};
+use crate::estimator::EstimatorMemory;
 use crate::settings::NmpcSettings;
 
 /// Format version of [`NmpcState`].
@@ -52,6 +53,9 @@ pub struct NmpcState {
     last_applied: Option<(f64, State, Input)>,
     u_prev_applied: Input,
     estimate: Wrench,
+    /// The estimator's input gains and covariance (absent in states saved before they existed).
+    #[serde(default)]
+    estimator_memory: Option<EstimatorMemory>,
     last: Option<NmpcSolution>,
     wrench: Wrench,
     p_in_solver: SolverHessian,
@@ -79,6 +83,7 @@ impl Nmpc {
             last_applied: self.mem.last_applied,
             u_prev_applied: self.mem.u_prev_applied,
             estimate: self.mem.estimator.estimate(),
+            estimator_memory: Some(self.mem.estimator.memory()),
             last: self.mem.last.clone(),
             wrench: self.it.wrench,
             p_in_solver: self.p_in_solver,
@@ -137,6 +142,10 @@ impl Nmpc {
         c.mem.last_applied = s.last_applied;
         c.mem.u_prev_applied = s.u_prev_applied;
         c.mem.estimator.set_estimate(s.estimate);
+        if let Some(m) = &s.estimator_memory {
+            c.mem.estimator.set_memory(m);
+        }
+        c.it.model = c.mem.estimator.model_params(&c.params);
         c.mem.last = s.last;
         c.it.wrench = s.wrench;
         c.p_in_solver = s.p_in_solver;
