@@ -266,7 +266,11 @@ impl DisturbanceEstimator {
             if q[j] == 0.0 && self.cov[(j, j)] == 0.0 {
                 continue;
             }
-            let step = if j < 4 { 1e-6 } else { 1e-6 * (1.0 + theta[j].abs()) };
+            let step = if j < 4 {
+                1e-6
+            } else {
+                1e-6 * (1.0 + theta[j].abs())
+            };
             let mut th = theta;
             th[j] += step;
             let col = (predict(&th) - base) / step;

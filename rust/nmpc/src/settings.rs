@@ -340,7 +340,11 @@ impl NmpcSettings {
     ///   the reference and the estimated disturbance need) instead of absolute U;
     /// * (c) flat (differential-flatness) attitude references;
     /// * (d) velocity and rate weights, heavier position weights;
-    /// * (e) offset-free tracking with a force + torque disturbance observer;
+    /// * (e) offset-free tracking with a force observer that also estimates the input gains
+    ///   (thrust over mass, moments over inertia), so that a plant with other parameters than
+    ///   the model is flown with the right model instead of a wrench that follows the input; no
+    ///   torque estimate (with it the transients on mismatched plants are worse; both measured
+    ///   in `ABLATION.md`, "Model mismatch");
     /// * Gauss–Newton Hessian (the exact one is slower here: RK4 second derivatives cost more
     ///   than the iterations they save, which are ≈1.1 per step already);
     ///
@@ -360,7 +364,8 @@ impl NmpcSettings {
             hessian: HessianApprox::GaussNewton,
             estimator: EstimatorSettings {
                 enabled: true,
-                estimate_torque: true,
+                estimate_torque: false,
+                estimate_input_gains: true,
                 ..EstimatorSettings::default()
             },
             ..Self::default()
