@@ -193,8 +193,9 @@ fn main() {
         "| controller | runs not settled (of 100) | worst spiral [m] | worst figure-8 [m] | worst max err t ≥ 3 s [m] | median figure-8 [m] | step: worst peak [m] | step: worst recovery [s] | not recovered (of 50) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    let rows: [(&str, &dyn Fn() -> Box<dyn Controller>); 2] = [
+    let rows: [(&str, &dyn Fn() -> Box<dyn Controller>); 3] = [
         ("tuned", &make_tuned),
+        ("tuned + torque estimate", &make_with_torque),
         ("tuned before the fix", &make_before),
     ];
     for (label, make) in rows {
