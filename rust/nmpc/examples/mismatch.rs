@@ -17,6 +17,9 @@ use quadnmpc_nmpc::{Nmpc, NmpcSettings};
 use quadnmpc_plant::sim::{simulate, Controller, SimConfig};
 use quadnmpc_plant::{Disturbance, Pid, Plant, QuadParams, Reference};
 
+/// A constructor of fresh controllers (one per run).
+type Make<'a> = &'a dyn Fn() -> Box<dyn Controller>;
+
 /// What one controller did on one plant.
 struct Outcome {
     /// Max error after settling [m] on the spiral and the figure-8 (as the metrics define it),
@@ -60,7 +63,7 @@ fn fly(
     )
 }
 
-fn run(plant_params: &QuadParams, make: &dyn Fn() -> Box<dyn Controller>) -> Outcome {
+fn run(plant_params: &QuadParams, make: Make<'_>) -> Outcome {
     let plant = Plant::new(*plant_params, 8).expect("valid plant parameters");
     let (spiral, spiral_post, _, _) = fly(
         &plant,
@@ -193,7 +196,7 @@ fn main() {
         "| controller | runs not settled (of 100) | worst spiral [m] | worst figure-8 [m] | worst max err t ≥ 3 s [m] | median figure-8 [m] | step: worst peak [m] | step: worst recovery [s] | not recovered (of 50) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    let rows: [(&str, &dyn Fn() -> Box<dyn Controller>); 3] = [
+    let rows: [(&str, Make<'_>); 3] = [
         ("tuned", &make_tuned),
         ("tuned + torque estimate", &make_with_torque),
         ("tuned before the fix", &make_before),
@@ -229,7 +232,7 @@ fn main() {
             fmt(worst(&|o| Some(o.spiral_post.max(o.figure8_post)))),
             f8[f8.len() / 2],
             worst(&|o| Some(o.step_peak)),
-            fmt(worst(&|o| o.recovery)),
+            recovery(Some(worst(&|o| o.recovery)).filter(|v| v.is_finite())),
         );
     }
 }
