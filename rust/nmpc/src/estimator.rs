@@ -121,6 +121,24 @@ impl DisturbanceEstimator {
 
     /// The parameters the prediction model uses: `nominal` with mass and inertias divided by the
     /// input-gain factors (`nominal` itself when they are 1).
+    ///
+    /// ```
+    /// use quadnmpc_nmpc::estimator::DisturbanceEstimator;
+    /// use quadnmpc_nmpc::EstimatorSettings;
+    /// use quadnmpc_plant::{Input, Integrator, Plant, QuadParams, State, Wrench};
+    /// let model = QuadParams::default();
+    /// let mut est = DisturbanceEstimator::new(EstimatorSettings { enabled: true,
+    ///     estimate_input_gains: true, ..Default::default() });
+    /// assert_eq!(est.model_params(&model), model);
+    /// // A plant 25 % lighter than the model, climbing at twice the hover thrust.
+    /// let plant = Plant::new(QuadParams { mass: 1.5, ..model }, 8)?;
+    /// let u = Input::repeat(2.0 * model.hover_input());
+    /// let x1 = plant.step(&State::zeros(), &u, 0.1, &Wrench::ZERO);
+    /// est.update(&model, Integrator::Rk4, 1, &State::zeros(), &u, &x1, 0.1);
+    /// // After one step most of the error is in the thrust gain (k_T → 2/1.5), not in a force.
+    /// assert!((est.model_params(&model).mass - 1.5).abs() < 0.1);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
     pub fn model_params(&self, nominal: &QuadParams) -> QuadParams {
         let [kt, kx, ky, kz] = self.gains;
         QuadParams {
@@ -142,6 +160,17 @@ impl DisturbanceEstimator {
 
     /// Restore a [`Self::memory`] snapshot; invalid values (non-finite, wrong size, gains out of
     /// range) restore the initial gains and covariance instead.
+    ///
+    /// ```
+    /// use quadnmpc_nmpc::estimator::{DisturbanceEstimator, EstimatorMemory};
+    /// let mut est = DisturbanceEstimator::new(Default::default());
+    /// let mut m = est.memory();
+    /// m.gains = [1.2, 0.9, 0.9, 1.0];
+    /// est.set_memory(&m);
+    /// assert_eq!(est.input_gains(), [1.2, 0.9, 0.9, 1.0]);
+    /// est.set_memory(&EstimatorMemory { gains: [f64::NAN; 4], covariance: vec![] });
+    /// assert_eq!(est.input_gains(), [1.0; 4]);
+    /// ```
     pub fn set_memory(&mut self, m: &EstimatorMemory) {
         let kmax = self.settings.input_gain_max;
         let ok_gains = m
