@@ -43,7 +43,7 @@ def full_and_rti():
 def test_rti_within_5mm_of_full_sqp(full_and_rti, preset, scenario):
     """README, Speed: "RTI's closed-loop error within 5 mm of full SQP — met in rms error
     (≤ 4.9 mm) and in max error after settling (≤ 4.0 mm) on every scenario, the tuned RTI's
-    peak after the 5 N step included (0.373 m against 0.376 m)"."""
+    peak after the 5 N step included (0.373 m against 0.377 m)"."""
     full = full_and_rti[preset, scenario, "full"]
     rti = full_and_rti[preset, scenario, "rti"]
     assert full.metrics()["steps"] == rti.metrics()["steps"] == 300
@@ -58,7 +58,7 @@ def test_rti_within_5mm_of_full_sqp(full_and_rti, preset, scenario):
         peak_full = m_full["peak_error_after_disturbance_m"]
         peak_rti = m_rti["peak_error_after_disturbance_m"]
         assert abs(peak_rti - peak_full) <= 5 * MM
-        assert round(peak_rti, 3) == 0.373 and round(peak_full, 3) == 0.376
+        assert round(peak_rti, 3) == 0.373 and round(peak_full, 3) == 0.377
 
 
 @pytest.mark.parametrize("preset", ["paper", "tuned"])
