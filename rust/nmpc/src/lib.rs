@@ -32,7 +32,7 @@ pub use batch::{
     BatchItem, BatchReference,
 };
 pub use error::{NmpcError, Result};
-pub use estimator::DisturbanceEstimator;
+pub use estimator::{DisturbanceEstimator, EstimatorMemory};
 pub use qp::QpStatus;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
