@@ -61,7 +61,8 @@ def test_relative_action_map_is_symmetric_around_hover_and_clipped(scale):
 
 
 def test_action_to_input_inverts_the_relative_map():
-    core = QuadVectorEnv(1, action_mode="relative", action_scale=0.25).core
+    env = QuadVectorEnv(1, action_mode="relative", action_scale=0.25)  # kept: closing frees core
+    core = env.core
     for a in (-1.0, -0.4, 0.0, 0.7, 1.0):
         u = core.action_to_input(np.full(4, a, np.float32))
         np.testing.assert_allclose(u, UH * (1 + 0.25 * a), rtol=1e-6)
