@@ -183,6 +183,7 @@ def _env_accessors(env: _core.BatchEnv) -> list[Any]:
         env.num_envs,
         env.obs_dim,
         env.hover_input,
+        env.input_bounds,
         env.closed,
     ]
 
@@ -233,6 +234,8 @@ SITES: dict[str, Site] = {
             "initial_state": Z12,
             "plant": None,
             "metrics": None,
+            "measurement_noise": np.full(12, 0.01),
+            "noise_seed": 1,
         },  # fmt: skip
         garbage={"duration": [v for v in GARBAGE if not (isinstance(v, int) and v > 100)]},
     ),
@@ -329,6 +332,13 @@ SITES: dict[str, Site] = {
     "Nmpc.solve_batch.arrays": Site(
         lambda: q.Nmpc("paper", mode="rti").solve_batch,
         (np.zeros((2, 12)), np.zeros(2), np.zeros((2, N, 3))),
+    ),
+    "Nmpc.label_trajectory": Site(
+        lambda: q.Nmpc("tuned").label_trajectory, (np.zeros((3, 12)), np.arange(3) * 0.1, REF)
+    ),
+    "Nmpc.label_trajectories": Site(
+        lambda: q.Nmpc("tuned").label_trajectories,
+        (np.zeros((3, 12)), np.arange(3) * 0.1, [2, 1], REF),
     ),
     "Nmpc.control": Site(lambda: q.Nmpc("paper").control, (0.0, Z12, REF)),
     "Nmpc.call": Site(lambda: q.Nmpc("paper"), (0.0, Z12, REF)),

@@ -307,8 +307,12 @@ class RayBatchEnv:
         if key == "infos":
             return _merge_infos(parts, self.sizes)
         if key in ("info_list", "terminal_info_list"):
-            return [x for k, part in enumerate(parts)
-                    for x in (part if part is not None else [{}] * self.sizes[k])]  # fmt: skip
+            # Handed out once: the caller owns (and may edit) these dicts, as the batch's own.
+            del self._cache[key]
+            out: list[Any] = []
+            for part, n in zip(parts, self.sizes, strict=True):
+                out.extend(part if part is not None else [{} for _ in range(n)])
+            return out
         if key == "final_observations":
             return np.concatenate(
                 [
