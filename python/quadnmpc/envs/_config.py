@@ -119,6 +119,21 @@ def _disturbance_set(disturbance: None | str | Sequence[str]) -> set[str]:
     return out
 
 
+def _noise(value: Any) -> list[float]:
+    """``measurement_noise``: one σ for all 12 state components, or 12."""
+    if isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool):
+        return [_number("measurement_noise", value)] * 12
+    try:
+        sigma = [float(v) for v in value]
+    except (TypeError, ValueError):
+        raise InvalidParameterError(
+            f"measurement_noise must be a float or 12 floats, got {value!r}"
+        ) from None
+    if len(sigma) != 12:
+        raise ShapeError(f"measurement_noise must hold 12 values, got {len(sigma)}")
+    return sigma
+
+
 def build_config(
     *,
     task: str = "figure8",
@@ -150,6 +165,7 @@ def build_config(
     u_min: float | None = None,
     u_max: float | None = None,
     params: Mapping[str, float] | None = None,
+    measurement_noise: float | Sequence[float] | None = None,
     autoreset: str | None = None,
     parallel_threshold: int | None = None,
 ) -> dict[str, Any]:
@@ -185,6 +201,8 @@ def build_config(
     for key, number in (("dt", dt), ("u_min", u_min), ("u_max", u_max)):
         if number is not None:
             cfg[key] = _number(key, number)
+    if measurement_noise is not None:
+        cfg["measurement_noise"] = _noise(measurement_noise)
     if integrator is not None:
         cfg["integrator"] = str(integrator).lower()
     if autoreset is not None:

@@ -194,6 +194,7 @@ class QuadEnv(gym.Env):
     | `max_position_error`   | float                   | 5              | position error limit [m] |
     | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |
     | `params`               | dict \| QuadParams      | seed's table   | nominal parameters |
+    | `measurement_noise`    | float \| 12 floats      | 0              | σ of Gaussian noise on the state the observation is built from (m, rad, m/s, rad/s); info `state`, rewards and experts see the true state |
     | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
     | `expert`               | str                     | `"paper"`      | `"paper"` / `"tuned"` NMPC preset or `"pid"` |
 
@@ -254,6 +255,7 @@ class QuadEnv(gym.Env):
         u_min: float | None = None,
         u_max: float | None = None,
         params: Any = None,
+        measurement_noise: float | Sequence[float] | None = None,
         expert_in_info: bool = False,
         expert: str = "paper",
     ) -> None:
@@ -298,6 +300,7 @@ class QuadEnv(gym.Env):
             u_min=u_min,
             u_max=u_max,
             params=params,
+            measurement_noise=measurement_noise,
         )
         self._config: dict[str, Any] | None = None
         self.task: str = self.config["task"]

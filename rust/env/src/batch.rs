@@ -3,6 +3,7 @@
 use nalgebra::Vector3;
 use quadnmpc_plant::{step_substeps, Input, QuadParams, State, Wrench, NX};
 use rand_core::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -649,6 +650,30 @@ impl Ctx {
         f
     }
 
+    /// [`Self::write_obs`] of the measured state: `x` plus the configured measurement noise
+    /// (drawn from `rng`; no draw when every σ is zero, so noise-free episodes are unchanged).
+    #[inline]
+    fn observe(
+        &self,
+        rng: &mut Xoshiro256PlusPlus,
+        x: &[f64],
+        phase: f64,
+        t: f64,
+        obs: &mut [f32],
+        refx: &mut [f64],
+    ) -> bool {
+        let sigma = &self.cfg.measurement_noise;
+        if sigma.iter().all(|&s| s == 0.0) {
+            return self.write_obs(x, phase, t, obs, refx);
+        }
+        let mut measured = [0.0; NX];
+        for ((m, &v), &s) in measured.iter_mut().zip(x).zip(sigma) {
+            let z: f64 = StandardNormal.sample(rng);
+            *m = v + s * z;
+        }
+        self.write_obs(&measured, phase, t, obs, refx)
+    }
+
     /// Observation row (and 12-state reference row) of state `x` at episode time `t` of an env
     /// with `phase`. Returns `false` if an entry did not fit in float32 (it is then saturated
     /// at ±`f32::MAX`).
@@ -773,7 +798,7 @@ impl Ctx {
         *r.reason = DoneReason::None;
         r.costs.fill(0.0);
         r.input.fill(0.0);
-        self.write_obs(r.x, slot.phase, 0.0, r.obs, r.refx);
+        self.observe(&mut slot.rng, r.x, slot.phase, 0.0, r.obs, r.refx);
     }
 
     /// Step one env (see [`BatchEnv::step`]); `terminal` is the env's row of the terminal
@@ -828,7 +853,7 @@ impl Ctx {
         }
         let cu = rw.r_input * u.norm_squared();
         let mut costs = [cp, ca, cu];
-        let obs_fits = self.write_obs(r.x, slot.phase, *r.time, r.obs, r.refx);
+        let obs_fits = self.observe(&mut slot.rng, r.x, slot.phase, *r.time, r.obs, r.refx);
         // False for NaN too (an infinite error times a zero weight).
         let fits = |c: f64| c <= F32_CAP;
         if !obs_fits || !costs.iter().all(|&c| fits(c)) {

@@ -4,7 +4,7 @@
 //! Every default lives in the [`Default`] impls of this module (and nowhere else); the Python
 //! environment passes its constructor arguments through unchanged.
 
-use quadnmpc_plant::{Integrator, QuadParams, Reference};
+use quadnmpc_plant::{Integrator, QuadParams, Reference, NX};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{EnvError, Result};
@@ -379,6 +379,11 @@ pub struct EnvConfig {
     pub u_max: f64,
     /// Nominal physical parameters (before domain randomisation). Default the seed's table.
     pub params: QuadParams,
+    /// σ of the zero-mean Gaussian noise on the state each observation is built from, per state
+    /// component in its unit (m, rad, m/s, rad/s), drawn from the env's RNG at every reset and
+    /// step. The true state (info `state`, rewards, termination, the experts) is unaffected.
+    /// Default zeros: observations of the true state.
+    pub measurement_noise: [f64; NX],
     /// Reward weights.
     pub reward: RewardConfig,
     /// Termination limits.
@@ -410,6 +415,7 @@ impl Default for EnvConfig {
             u_min: 0.0,
             u_max: 100.0,
             params: QuadParams::default(),
+            measurement_noise: [0.0; NX],
             reward: RewardConfig::default(),
             termination: TerminationConfig::default(),
             init: InitConfig::default(),
@@ -490,6 +496,17 @@ impl EnvConfig {
                 "lookahead",
                 (self.lookahead, self.lookahead_stride),
                 "lookahead must be <= 100 and lookahead_stride >= 1",
+            ));
+        }
+        if let Some(sigma) = self
+            .measurement_noise
+            .iter()
+            .find(|s| !(s.is_finite() && **s >= 0.0))
+        {
+            return Err(bad(
+                "measurement_noise",
+                sigma,
+                "each σ must be finite and >= 0",
             ));
         }
         let hover = self.hover_input();
