@@ -17,7 +17,9 @@ _FloatArray: TypeAlias = npt.NDArray[np.float64]
 _Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
 
 _NmpcPreset: TypeAlias = Literal["paper", "tuned"]
-_ExpertName: TypeAlias = Literal["paper", "tuned", "pid"]
+_ExpertName: TypeAlias = Literal[
+    "paper", "tuned", "pid", "paper-privileged", "tuned-privileged", "pid-privileged"
+]
 _TaskName: TypeAlias = Literal["spiral", "figure8", "hover"]
 """The seed's tasks (names are also accepted case-insensitively and as ``"figure-8"``)."""
 _Integrator: TypeAlias = Literal["rk4", "euler"]
@@ -1060,6 +1062,9 @@ class BatchEnv:
     def expert_actions(self, kind: _ExpertName = "paper") -> _F32Array:
         """Actions ``(n, 4)`` of the expert ``kind`` (``"paper"`` / ``"tuned"`` NMPC or
         ``"pid"``) for every env's current state, solved in parallel with the GIL released.
+        With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
+        that env's true, domain-randomised parameters (rebuilt at every episode start) instead
+        of the nominal ones: a privileged expert for imitation under domain randomisation.
 
         Raises:
             InvalidParameterError: unknown ``kind``.

@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 #: Expert names accepted by ``expert`` / ``expert_actions``.
-EXPERTS = ("paper", "tuned", "pid")
+EXPERTS = ("paper", "tuned", "pid", "paper-privileged", "tuned-privileged", "pid-privileged")
 
 
 def check_expert(expert: Any) -> str:

@@ -4,7 +4,7 @@
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, NmpcState, ReferenceWindow, SolveStatus};
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::Controller;
-use quadnmpc_plant::{Input, State, NX};
+use quadnmpc_plant::{Input, QuadParams, State, NX};
 use rayon::prelude::*;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -12,7 +12,7 @@ use crate::batch::{BatchEnv, NA};
 use crate::error::{EnvError, Result};
 
 /// Which controller an [`Expert`] runs.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum ExpertKind {
     /// The NMPC with these settings (e.g. [`NmpcSettings::paper`] or [`NmpcSettings::tuned`]).
     Nmpc(Box<NmpcSettings>),
@@ -57,6 +57,9 @@ type WorkItem<'a> = (
 /// ```
 pub struct Expert {
     controllers: Vec<Ctrl>,
+    /// With true parameters: the kind (settings adapted to the env) each env's controller is
+    /// rebuilt from, with that env's parameters, at the start of every episode.
+    true_params: Option<ExpertKind>,
     episodes: Vec<u64>,
     inputs: Vec<f64>,
     actions: Vec<f32>,
@@ -75,6 +78,8 @@ enum CtrlState {
 #[derive(Serialize, Deserialize)]
 struct ExpertState {
     controllers: Vec<CtrlState>,
+    #[serde(default)]
+    true_params: Option<ExpertKind>,
     episodes: Vec<u64>,
     inputs: Vec<f64>,
     actions: Vec<f32>,
@@ -98,6 +103,7 @@ impl Serialize for Expert {
             .collect::<std::result::Result<Vec<_>, _>>()?;
         ExpertState {
             controllers,
+            true_params: self.true_params.clone(),
             episodes: self.episodes.clone(),
             inputs: self.inputs.clone(),
             actions: self.actions.clone(),
@@ -134,6 +140,7 @@ impl<'de> Deserialize<'de> for Expert {
             .collect::<std::result::Result<Vec<_>, _>>()?;
         Ok(Self {
             controllers,
+            true_params: st.true_params,
             episodes: st.episodes,
             inputs: st.inputs,
             actions: st.actions,
@@ -157,41 +164,71 @@ fn nmpc_err(e: quadnmpc_nmpc::NmpcError) -> EnvError {
     }
 }
 
+/// `kind` with the env's `dt` and, for the NMPC, the input bounds its actions reach
+/// ([`EnvConfig::input_bounds`](crate::EnvConfig::input_bounds)).
+fn adapted(kind: ExpertKind, env: &BatchEnv) -> ExpertKind {
+    let cfg = env.config();
+    match kind {
+        ExpertKind::Nmpc(mut settings) => {
+            settings.dt = cfg.dt;
+            let (lo, hi) = cfg.input_bounds();
+            settings.u_min = [lo; 4];
+            settings.u_max = [hi; 4];
+            ExpertKind::Nmpc(settings)
+        }
+        pid => pid,
+    }
+}
+
+/// One controller of `kind` for a vehicle with `params`.
+fn build(kind: &ExpertKind, params: QuadParams) -> Result<Ctrl> {
+    Ok(match kind {
+        ExpertKind::Nmpc(settings) => Ctrl::Nmpc(Box::new(
+            Nmpc::new((**settings).clone(), params).map_err(nmpc_err)?,
+        )),
+        ExpertKind::Pid(gains) => Ctrl::Pid(Box::new(Pid::new(params, *gains)?)),
+    })
+}
+
 impl Expert {
     /// One controller per env of `env`. NMPC settings get the env's `dt` and the input bounds its
     /// actions reach ([`EnvConfig::input_bounds`](crate::EnvConfig::input_bounds)).
     pub fn new(kind: ExpertKind, env: &BatchEnv) -> Result<Self> {
-        let cfg = env.config();
-        let n = env.num_envs();
-        let controllers = match kind {
-            ExpertKind::Nmpc(settings) => {
-                let mut settings = *settings;
-                settings.dt = cfg.dt;
-                let (lo, hi) = cfg.input_bounds();
-                settings.u_min = [lo; 4];
-                settings.u_max = [hi; 4];
-                let proto = Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?;
-                let mut v = Vec::with_capacity(n);
-                for _ in 1..n {
-                    v.push(Ctrl::Nmpc(Box::new(
-                        Nmpc::new(settings.clone(), cfg.params).map_err(nmpc_err)?,
-                    )));
-                }
-                v.push(Ctrl::Nmpc(Box::new(proto)));
-                v
-            }
-            ExpertKind::Pid(gains) => {
-                let pid = Pid::new(cfg.params, gains)?;
-                (0..n).map(|_| Ctrl::Pid(Box::new(pid.clone()))).collect()
-            }
-        };
-        Ok(Self {
+        let kind = adapted(kind, env);
+        let params = env.config().params;
+        let controllers = (0..env.num_envs())
+            .map(|_| build(&kind, params))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self::with_controllers(controllers, None))
+    }
+
+    /// An expert whose controller of each env uses that env's true parameters (after domain
+    /// randomisation) instead of the nominal ones: a privileged expert for imitation under
+    /// domain randomisation. Each controller is rebuilt with its env's parameters at the start
+    /// of every episode.
+    pub fn with_true_params(kind: ExpertKind, env: &BatchEnv) -> Result<Self> {
+        let kind = adapted(kind, env);
+        let controllers = (0..env.num_envs())
+            .map(|i| build(&kind, env.params(i)?))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self::with_controllers(controllers, Some(kind)))
+    }
+
+    fn with_controllers(controllers: Vec<Ctrl>, true_params: Option<ExpertKind>) -> Self {
+        let n = controllers.len();
+        Self {
             controllers,
+            true_params,
             episodes: vec![0; n],
             inputs: vec![0.0; n * NA],
             actions: vec![0.0; n * NA],
             statuses: vec![SolveStatus::Converged; n],
-        })
+        }
+    }
+
+    /// True if the controllers use each env's true parameters ([`Expert::with_true_params`]).
+    pub fn uses_true_params(&self) -> bool {
+        self.true_params.is_some()
     }
 
     /// Solve every env's OCP at its current state (in parallel) and return the actions `[n, 4]`
@@ -213,10 +250,18 @@ impl Expert {
         let applied = env.inputs();
         let steps = env.step_counts();
         let reference = env.reference();
+        let true_params = &self.true_params;
         let work = |(i, ((nmpc, ep), (u, st))): WorkItem<'_>| {
             let episode = env.episode(i).unwrap_or(0);
             let fresh = *ep != episode;
             *ep = episode;
+            if let (true, Some(kind)) = (fresh, true_params) {
+                // Parameters are valid (the env drew them), so the build cannot fail; if it
+                // did, the previous controller stays.
+                if let Some(c) = env.params(i).ok().and_then(|p| build(kind, p).ok()) {
+                    *nmpc = c;
+                }
+            }
             let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
             let t = env.phase(i).unwrap_or(0.0) + times[i];
             match nmpc {

@@ -46,16 +46,25 @@ fn closed_err() -> PyErr {
     Kind::State.err("the environment is closed")
 }
 
-/// The expert kinds `expert_actions` accepts, and their controllers.
-pub(crate) fn expert_kind(name: &str) -> PyResult<ExpertKind> {
-    match name {
-        "paper" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::paper()))),
-        "tuned" => Ok(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned()))),
-        "pid" => Ok(ExpertKind::Pid(PidGains::default())),
-        other => Err(Kind::InvalidParameter.err(format!(
-            "unknown expert `{other}`; expected \"paper\", \"tuned\" or \"pid\""
-        ))),
-    }
+/// The expert kinds `expert_actions` accepts, and their controllers: `"paper"`, `"tuned"`,
+/// `"pid"` (nominal parameters), each also with `-privileged` (each env's true parameters).
+pub(crate) fn expert_kind(name: &str) -> PyResult<(ExpertKind, bool)> {
+    let (base, privileged) = match name.strip_suffix("-privileged") {
+        Some(base) => (base, true),
+        None => (name, false),
+    };
+    let kind = match base {
+        "paper" => ExpertKind::Nmpc(Box::new(NmpcSettings::paper())),
+        "tuned" => ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())),
+        "pid" => ExpertKind::Pid(PidGains::default()),
+        _ => {
+            return Err(Kind::InvalidParameter.err(format!(
+                "unknown expert `{name}`; expected \"paper\", \"tuned\" or \"pid\", each \
+                 optionally with \"-privileged\" (the envs' true parameters)"
+            )))
+        }
+    };
+    Ok((kind, privileged))
 }
 
 /// The configuration from a Python mapping (missing keys take their Rust defaults).
@@ -658,8 +667,13 @@ impl PyBatchEnv {
         let inner = &mut *g;
         let env = inner.env.as_ref().ok_or_else(closed_err)?;
         if !inner.experts.contains_key(kind) {
-            let k = expert_kind(kind)?;
-            let expert = py.detach(|| Expert::new(k, env)).py()?;
+            let (k, privileged) = expert_kind(kind)?;
+            let expert = py
+                .detach(|| match privileged {
+                    true => Expert::with_true_params(k, env),
+                    false => Expert::new(k, env),
+                })
+                .py()?;
             inner.experts.insert(kind.to_string(), expert);
         }
         let expert = inner
