@@ -450,26 +450,25 @@ def _checked_actions(actions: Any, n: int) -> np.ndarray:
     return a
 
 
-def _ray_core(
-    num_actors: int | None, num_cpus: float, actor_options: Any, start_timeout: float
-) -> Any:
-    return partial(
-        RayBatchEnv,
-        num_actors=num_actors,
-        num_cpus=num_cpus,
-        actor_options=actor_options,
-        start_timeout=start_timeout,
-    )
+class _RayCore:
+    """Mixed in before an in-process env class: its batch is a :class:`RayBatchEnv`."""
+
+    _factory: Any
+
+    def _ray_from(self, **options: Any) -> None:
+        self._factory = partial(RayBatchEnv, **options)
+
+    def _new_core(self, num_envs: Any, **kwargs: Any) -> Any:
+        return make_core(num_envs, factory=self._factory, **kwargs)
 
 
-class RayVectorEnv(QuadVectorEnv):
+class RayVectorEnv(_RayCore, QuadVectorEnv):
     """:class:`~quadnmpc.vector.QuadVectorEnv` whose sub-envs live in Ray actors.
 
     Takes every ``QuadVectorEnv`` argument plus ``num_actors`` (shards; default one per CPU of
     the cluster), ``num_cpus`` (per actor), ``actor_options`` and ``start_timeout`` (see
-    :class:`RayBatchEnv`). The
-    same seeds and actions give the same observations, rewards, flags and infos as
-    ``QuadVectorEnv`` bit for bit. A dead actor is an :class:`EnvActorError`.
+    :class:`RayBatchEnv`). The same seeds and actions give the same observations, rewards,
+    flags and infos as ``QuadVectorEnv`` bit for bit. A dead actor is an :class:`EnvActorError`.
     """
 
     def __init__(
@@ -482,16 +481,14 @@ class RayVectorEnv(QuadVectorEnv):
         start_timeout: float = 60.0,
         **kwargs: Any,
     ) -> None:
-        self._factory = _ray_core(num_actors, num_cpus, actor_options, start_timeout)
+        self._ray_from(num_actors=num_actors, num_cpus=num_cpus, actor_options=actor_options,
+                       start_timeout=start_timeout)  # fmt: skip
         super().__init__(num_envs, **kwargs)
         self._core.plan(
             info="dict",
             expert=self.expert if self.expert_in_info else None,
             final=self.autoreset_mode == AutoresetMode.SAME_STEP,
         )
-
-    def _new_core(self, num_envs: Any, **kwargs: Any) -> Any:
-        return make_core(num_envs, factory=self._factory, **kwargs)
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Any]:
         self.send(actions)
@@ -515,7 +512,7 @@ class RayVectorEnv(QuadVectorEnv):
 def _vec_env_class() -> type:
     from quadnmpc.sb3 import QuadVecEnv
 
-    class RayVecEnv(QuadVecEnv):
+    class RayVecEnv(_RayCore, QuadVecEnv):
         """:class:`~quadnmpc.sb3.QuadVecEnv` (SB3) whose sub-envs live in Ray actors.
 
         Takes every ``QuadVecEnv`` argument plus ``num_actors``, ``num_cpus``,
@@ -535,12 +532,10 @@ def _vec_env_class() -> type:
             start_timeout: float = 60.0,
             **kwargs: Any,
         ) -> None:
-            self._factory = _ray_core(num_actors, num_cpus, actor_options, start_timeout)
+            self._ray_from(num_actors=num_actors, num_cpus=num_cpus, actor_options=actor_options,
+                           start_timeout=start_timeout)  # fmt: skip
             super().__init__(num_envs, **kwargs)
             self._core.plan(info="list" if self.full_info else None, expert=None, final=True)
-
-        def _new_core(self, num_envs: Any, **kwargs: Any) -> Any:
-            return make_core(num_envs, factory=self._factory, **kwargs)
 
         def step_async(self, actions: np.ndarray) -> None:
             self._core.send(actions)

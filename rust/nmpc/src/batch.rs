@@ -132,17 +132,9 @@ pub fn solve_batch_interruptible(
                     continue;
                 }
                 nmpc.reset();
-                let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
-                let mut buf = WindowBuffer::default();
-                let window = buf.window(reference, i, horizon);
-                let sol = nmpc.solve_interruptible(&x, t[i], window, &mut || interrupt());
-                u_out.copy_from_slice(sol.u.as_slice());
-                *st = BatchItem {
-                    status: sol.status,
-                    fallback: sol.fallback,
-                    cost: sol.cost,
-                    sqp_iterations: sol.sqp_iterations,
-                };
+                *st = solve_item(
+                    &mut nmpc, states, t, reference, i, horizon, u_out, interrupt,
+                );
             }
         });
     Ok(statuses)
@@ -250,21 +242,39 @@ pub fn label_trajectories_interruptible(
                     continue;
                 }
                 nmpc.forget_applied_input();
-                let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
-                let mut buf = WindowBuffer::default();
-                let window = buf.window(reference, i, horizon);
-                let sol = nmpc.solve_interruptible(&x, t[i], window, &mut || interrupt());
-                u_out.copy_from_slice(sol.u.as_slice());
-                *st = BatchItem {
-                    status: sol.status,
-                    fallback: sol.fallback,
-                    cost: sol.cost,
-                    sqp_iterations: sol.sqp_iterations,
-                };
+                *st = solve_item(
+                    &mut nmpc, states, t, reference, i, horizon, u_out, interrupt,
+                );
             }
         }
     });
     Ok(statuses)
+}
+
+/// Solve item `i` of a batch with `nmpc` (in whatever warm-start state the caller left it):
+/// its input goes to `u_out`, its flags are returned.
+#[allow(clippy::too_many_arguments)]
+fn solve_item(
+    nmpc: &mut Nmpc,
+    states: &[f64],
+    t: &[f64],
+    reference: BatchReference<'_>,
+    i: usize,
+    horizon: usize,
+    u_out: &mut [f64],
+    interrupt: &(dyn Fn() -> bool + Sync),
+) -> BatchItem {
+    let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
+    let mut buf = WindowBuffer::default();
+    let window = buf.window(reference, i, horizon);
+    let sol = nmpc.solve_interruptible(&x, t[i], window, &mut || interrupt());
+    u_out.copy_from_slice(sol.u.as_slice());
+    BatchItem {
+        status: sol.status,
+        fallback: sol.fallback,
+        cost: sol.cost,
+        sqp_iterations: sol.sqp_iterations,
+    }
 }
 
 /// Shapes of a batch's arrays (and the settings and parameters) checked before any solve.
