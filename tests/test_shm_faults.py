@@ -32,6 +32,15 @@ def iox_files() -> set[str]:
     return out
 
 
+def settled_count(window: float = 2.0) -> int:
+    """The fewest iceoryx2 files seen over `window` seconds: lazily removed ports have gone."""
+    least, deadline = len(iox_files()), time.monotonic() + window
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        least = min(least, len(iox_files()))
+    return least
+
+
 def rss_kib(pid: int) -> int:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -159,15 +168,15 @@ def test_connect_disconnect_cycles_leave_files_and_memory_flat():
 
         for _ in range(50):
             cycle()
-        files, rss = len(iox_files()), rss_kib(srv.pid)
+        files, rss = settled_count(), rss_kib(srv.pid)
         counts = []
         for k in range(1000):
             cycle()
-            if k % 100 == 99:
-                counts.append(len(iox_files()))
-        # iceoryx2 removes some port files lazily: the count wobbles but must not grow.
-        assert max(counts) <= files + 24, (files, counts)
-        assert max(counts[5:]) <= max(counts[:5]) + 8, counts
+            if k % 200 == 199:
+                counts.append(settled_count())
+        # iceoryx2 removes a closed client's port files lazily (a burst of up to ~30 lingers for a
+        # few hundred ms), so each count is the settled one: a leak of a file per 100 cycles fails.
+        assert max(counts) <= files + 4, (files, counts)
         growth = rss_kib(srv.pid) - rss
         assert growth < 8 * 1024, f"server memory grew by {growth} KiB over 1000 cycles"
         assert load(srv) == (0, 0)
