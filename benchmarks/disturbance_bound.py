@@ -46,6 +46,7 @@ FORCE = (5.0, 0.0, 0.0)
 HORIZON = 3.0
 T_GUST = 15.0
 TARGET = 0.10
+RECOVERY_BAND = 0.03
 
 
 def np_simulate(x0, u_seq, dt, p, f, h_fine=1e-3):
@@ -82,7 +83,16 @@ def initial_state(scenario: str, p: dict[str, float]) -> np.ndarray:
 class BoundOcp:
     """Epigraph OCP: min s s.t. ||p - p_ref||^2 <= s^2 at every RK4 substep."""
 
-    def __init__(self, scenario: str, dt: float, substeps: int, end: str, p: dict[str, float]):
+    def __init__(
+        self,
+        scenario: str,
+        dt: float,
+        substeps: int,
+        end: str,
+        p: dict[str, float],
+        blind: np.ndarray | None = None,
+        recover_at: float | None = None,
+    ):
         self.scenario, self.dt, self.substeps, self.end, self.p = scenario, dt, substeps, end, p
         self.n = n = round(HORIZON / dt)
         self.ns = ns = n * substeps
@@ -111,6 +121,15 @@ class BoundOcp:
         g = [xv[:, 0] - x0, ca.vec(dyn), path.T]
         lbg = [np.zeros(NX), np.zeros(NX * ns), np.full(ns, -np.inf)]
         ubg = [np.zeros(NX), np.zeros(NX * ns), np.zeros(ns)]
+        if recover_at is not None:
+            # back in the recovery band at every sample from recover_at on (the metric's
+            # definition, checked at the sampling instants only: a necessary condition)
+            first = max(1, int(np.ceil(recover_at / dt - 1e-9)))
+            cols = [k * substeps - 1 for k in range(first, n + 1)]
+            band = ca.sum1(e[:, cols] * e[:, cols])
+            g.append(band.T)
+            lbg.append(np.full(len(cols), -np.inf))
+            ubg.append(np.full(len(cols), RECOVERY_BAND**2))
         if end == "rest":
             g.append(xv[6:9, -1])
             g.append(xv[9:12, -1])
@@ -121,8 +140,13 @@ class BoundOcp:
         opts = {
             "print_time": False,
             "expand": True,
-            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 1500,
-                      "mu_strategy": "adaptive"},
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "tol": 1e-9,
+                "max_iter": 1500,
+                "mu_strategy": "adaptive",
+            },
         }
         self.solver = ca.nlpsol("bound", "ipopt", nlp, opts)
         nxw = NX * (ns + 1)
@@ -132,12 +156,19 @@ class BoundOcp:
         self.lbw[nxw : nxw + NU * n] = 0.0
         self.ubw[nxw : nxw + NU * n] = 100.0
         self.lbw[-1] = 0.0
+        if blind is not None:
+            # the first len(blind) inputs are pinned: a causal controller cannot react before it
+            # has measured the force (column-major U: interval k is entries k*NU .. k*NU+3)
+            pinned = np.asarray(blind, dtype=float).reshape(-1)
+            self.lbw[nxw : nxw + pinned.size] = pinned
+            self.ubw[nxw : nxw + pinned.size] = pinned
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.nxw = nxw
 
     def solve(self, x0: np.ndarray, u_guess: np.ndarray, x_guess: np.ndarray):
-        e = x_guess[1:, 0:3] - p_ref_np(self.scenario, np.arange(1, self.ns + 1) * self.dt
-                                        / self.substeps)
+        e = x_guess[1:, 0:3] - p_ref_np(
+            self.scenario, np.arange(1, self.ns + 1) * self.dt / self.substeps
+        )
         s0 = float(np.sqrt((e**2).sum(axis=1).max())) + 1e-3
         w0 = np.concatenate([x_guess.reshape(-1), u_guess.reshape(-1), [s0]])
         t0 = time.perf_counter()
@@ -148,9 +179,15 @@ class BoundOcp:
         g = np.asarray(sol["g"]).reshape(-1)
         viol = float(max(np.max(g - self.ubg), np.max(self.lbg - g), 0.0))
         u = w[self.nxw : self.nxw + NU * self.n].reshape(self.n, NU)
-        return {"s": float(w[-1]), "u": u, "success": bool(st.get("success", False)),
-                "status": str(st.get("return_status", "")), "viol": viol, "time": el,
-                "iters": int(st.get("iter_count", -1))}
+        return {
+            "s": float(w[-1]),
+            "u": u,
+            "success": bool(st.get("success", False)),
+            "status": str(st.get("return_status", "")),
+            "viol": viol,
+            "time": el,
+            "iters": int(st.get("iter_count", -1)),
+        }
 
 
 def guesses(scenario, dt, n, substeps, x0, p, n_random, rng):
@@ -188,23 +225,59 @@ def guesses(scenario, dt, n, substeps, x0, p, n_random, rng):
     return res
 
 
-def run_case(scenario, dt, substeps, end, n_random, p, seed=0):
+def undisturbed_input(scenario: str, p: dict[str, float]) -> np.ndarray:
+    """The input a controller applies at the onset, before it can have measured the force: the
+    hover input for A; for B the tuned NMPC's input at t = 15 s of its undisturbed figure-8."""
+    if scenario == "A":
+        return np.full(NU, p["mass"] * p["gravity"] / (4 * p["thrust_coeff"]))
+    plant = quadnmpc.Plant(quadnmpc.QuadParams(**{k: v for k, v in p.items() if k != "gravity"}))
+    run = quadnmpc.simulate(quadnmpc.Nmpc("tuned"), "figure8", plant=plant)
+    k = int(np.argmin(np.abs(np.asarray(run.t) - T_GUST)))
+    return np.asarray(run.inputs)[k]
+
+
+def run_case(scenario, dt, substeps, end, n_random, p, seed=0, blind=0, recover_at=None):
     rng = np.random.default_rng(seed)
-    ocp = BoundOcp(scenario, dt, substeps, end, p)
+    pinned = None
+    if blind:
+        pinned = np.tile(undisturbed_input(scenario, p), (blind, 1))
+    ocp = BoundOcp(scenario, dt, substeps, end, p, blind=pinned, recover_at=recover_at)
     x0 = initial_state(scenario, p)
     best, tries = None, []
     for name, u, xg in guesses(scenario, dt, ocp.n, substeps, x0, p, n_random, rng):
+        if pinned is not None:
+            u = u.copy()
+            u[: len(pinned)] = pinned
         r = ocp.solve(x0, u, xg)
         ok = r["viol"] < 1e-6
-        tries.append({"guess": name, "s": r["s"], "status": r["status"], "viol": r["viol"],
-                      "iters": r["iters"], "time_s": round(r["time"], 2)})
-        print(f"  {scenario} T={dt:g} end={end:4s} {name:11s} s={r['s']:.4f} "
-              f"viol={r['viol']:.1e} {r['status']} ({r['time']:.1f}s)", flush=True)
+        tries.append(
+            {
+                "guess": name,
+                "s": r["s"],
+                "status": r["status"],
+                "viol": r["viol"],
+                "iters": r["iters"],
+                "time_s": round(r["time"], 2),
+            }
+        )
+        print(
+            f"  {scenario} T={dt:g} end={end:4s} {name:11s} s={r['s']:.4f} "
+            f"viol={r['viol']:.1e} {r['status']} ({r['time']:.1f}s)",
+            flush=True,
+        )
         if ok and (best is None or r["s"] < best["s"]):
             best = r
     if best is None:
-        return {"scenario": scenario, "dt": dt, "substeps": substeps, "end": end,
-                "tries": tries, "best": None}
+        return {
+            "scenario": scenario,
+            "dt": dt,
+            "substeps": substeps,
+            "end": end,
+            "blind_s": blind * dt,
+            "recover_at_s": recover_at,
+            "tries": tries,
+            "best": None,
+        }
     u = np.clip(best["u"], 0.0, 100.0)
     ts, xs = np_simulate(x0, u, dt, p, np.array(FORCE), h_fine=1e-3)
     err = np.linalg.norm(xs[:, 0:3] - p_ref_np(scenario, ts), axis=1)
@@ -212,7 +285,13 @@ def run_case(scenario, dt, substeps, end, n_random, p, seed=0):
     # a minimax solution rides the bound over long arcs: also report when it first gets there
     k99 = int(np.argmax(err >= 0.99 * err[k]))
     return {
-        "scenario": scenario, "dt": dt, "substeps": substeps, "end": end,
+        "scenario": scenario,
+        "dt": dt,
+        "substeps": substeps,
+        "end": end,
+        "blind_s": blind * dt,
+        "recover_at_s": recover_at,
+        "pinned_input": None if pinned is None else pinned[0].tolist(),
         "horizon_s": HORIZON,
         "ocp_peak_m": best["s"],
         "resim_peak_m": float(err[k]),
@@ -222,9 +301,12 @@ def run_case(scenario, dt, substeps, end, n_random, p, seed=0):
         "resim_end_speed_mps": float(np.linalg.norm(xs[-1, 6:9])),
         "resim_final_pitch_deg": float(np.degrees(xs[-1, 4])),
         "max_abs_pitch_deg": float(np.degrees(np.abs(xs[:, 4]).max())),
-        "u_min_used": float(u.min()), "u_max_used": float(u.max()),
-        "thrust_range_N": [float(u.sum(axis=1).min() * p["thrust_coeff"]),
-                           float(u.sum(axis=1).max() * p["thrust_coeff"])],
+        "u_min_used": float(u.min()),
+        "u_max_used": float(u.max()),
+        "thrust_range_N": [
+            float(u.sum(axis=1).min() * p["thrust_coeff"]),
+            float(u.sum(axis=1).max() * p["thrust_coeff"]),
+        ],
         "below_target": bool(err[k] <= TARGET),
         "best_guess_status": best["status"],
         "u_opt": u.tolist(),
@@ -237,45 +319,103 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer random starts, A only")
     ap.add_argument("--random", type=int, default=4, help="random initial guesses per case")
     ap.add_argument("--only", default="", help="comma list of case labels, e.g. A0.1free")
-    ap.add_argument("--json", type=Path,
-                    default=Path(__file__).resolve().parent / "results" / "disturbance_bound.json")
+    ap.add_argument(
+        "--blind",
+        type=int,
+        default=0,
+        help="pin the first K inputs (K periods T) to the undisturbed input: the "
+        "sampling delay of a causal controller that measures the force",
+    )
+    ap.add_argument(
+        "--recover-at",
+        default="",
+        help="comma list of times [s] after the step: also require the error back "
+        f"under {RECOVERY_BAND} m at every sample from then on (infeasible = "
+        "no controller recovers that fast)",
+    )
+    ap.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="plant parameter override, e.g. mass=1.6 (the pinned input is the tuned "
+        "NMPC's on that plant)",
+    )
+    ap.add_argument(
+        "--json",
+        type=Path,
+        default=Path(__file__).resolve().parent / "results" / "disturbance_bound.json",
+    )
     args = ap.parse_args()
     p = dict(SEED_PARAMS)
+    for item in args.param:
+        name, _, value = item.partition("=")
+        if name not in p:
+            ap.error(f"--param {item}: unknown parameter {name!r} (one of {sorted(p)})")
+        p[name] = float(value)
     nr = 1 if args.quick else args.random
-    cases = [("A", 0.1, 5, "free"), ("A", 0.1, 5, "rest"), ("A", 0.02, 5, "free"),
-             ("A", 0.02, 5, "rest"), ("A", 0.01, 4, "free")]
+    cases = [
+        ("A", 0.1, 5, "free"),
+        ("A", 0.1, 5, "rest"),
+        ("A", 0.02, 5, "free"),
+        ("A", 0.02, 5, "rest"),
+        ("A", 0.01, 4, "free"),
+    ]
     if not args.quick:
         cases += [("B", 0.1, 5, "free"), ("B", 0.1, 5, "rest"), ("B", 0.02, 5, "free")]
     if args.only:
         keep = set(args.only.split(","))
         cases = [c for c in cases if f"{c[0]}{c[1]:g}{c[3]}" in keep]
     rows = []
+    recover = [float(v) for v in args.recover_at.split(",") if v] or [None]
     for sc, dt, sub, end in cases:
-        rows.append(run_case(sc, dt, sub, end, nr, p))
-    hdr = (f"{'scen':>4} {'T [s]':>6} {'end':>5} | {'OCP peak':>9} {'resim peak':>10} "
-           f"{'t_99%':>6} {'t_peak':>6} | {'U used':>13} {'thrust [N]':>13} {'max|th|':>8} | "
-           f"{'<=0.10?':>7}")
-    print("\noracle OCP: min over inputs of the peak ||p - p_ref|| after a 5 N +x step "
-          f"(horizon {HORIZON:g} s)")
+        for tr in recover:
+            rows.append(run_case(sc, dt, sub, end, nr, p, blind=args.blind, recover_at=tr))
+    hdr = (
+        f"{'scen':>4} {'T [s]':>6} {'end':>5} {'blind':>5} {'rec by':>6} | "
+        f"{'OCP peak':>9} {'resim peak':>10} "
+        f"{'t_99%':>6} {'t_peak':>6} | {'U used':>13} {'thrust [N]':>13} {'max|th|':>8} | "
+        f"{'<=0.10?':>7}"
+    )
+    print(
+        "\noracle OCP: min over inputs of the peak ||p - p_ref|| after a 5 N +x step "
+        f"(horizon {HORIZON:g} s)"
+    )
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         if r.get("best") is None and "ocp_peak_m" not in r:
-            print(f"{r['scenario']:>4} {r['dt']:>6g} {r['end']:>5} | no feasible solution")
+            print(
+                f"{r['scenario']:>4} {r['dt']:>6g} {r['end']:>5} {r['blind_s']:>5g} "
+                f"{r['recover_at_s'] or '-':>6} | no feasible solution"
+            )
             continue
-        print(f"{r['scenario']:>4} {r['dt']:>6g} {r['end']:>5} | {r['ocp_peak_m']:>9.4f} "
-              f"{r['resim_peak_m']:>10.4f} {r['resim_first_99pct_time_s']:>6.2f} "
-              f"{r['resim_peak_time_s']:>6.2f} | "
-              f"{r['u_min_used']:>5.1f}..{r['u_max_used']:>6.1f} "
-              f"{r['thrust_range_N'][0]:>5.1f}..{r['thrust_range_N'][1]:>6.1f} "
-              f"{r['max_abs_pitch_deg']:>7.1f}d | {'yes' if r['below_target'] else 'no':>7}")
+        print(
+            f"{r['scenario']:>4} {r['dt']:>6g} {r['end']:>5} {r['blind_s']:>5g} "
+            f"{r['recover_at_s'] or '-':>6} | {r['ocp_peak_m']:>9.4f} "
+            f"{r['resim_peak_m']:>10.4f} {r['resim_first_99pct_time_s']:>6.2f} "
+            f"{r['resim_peak_time_s']:>6.2f} | "
+            f"{r['u_min_used']:>5.1f}..{r['u_max_used']:>6.1f} "
+            f"{r['thrust_range_N'][0]:>5.1f}..{r['thrust_range_N'][1]:>6.1f} "
+            f"{r['max_abs_pitch_deg']:>7.1f}d | {'yes' if r['below_target'] else 'no':>7}"
+        )
     out = {
         "benchmark": "disturbance_bound",
-        "command": "python benchmarks/disturbance_bound.py" + (" --quick" if args.quick else ""),
-        "force_N": FORCE, "target_m": TARGET, "params": p,
+        "command": "python benchmarks/disturbance_bound.py"
+        + (" --quick" if args.quick else "")
+        + (f" --blind {args.blind}" if args.blind else "")
+        + (f" --recover-at {args.recover_at}" if args.recover_at else "")
+        + "".join(f" --param {item}" for item in args.param),
+        "force_N": FORCE,
+        "target_m": TARGET,
+        "params": p,
         "load_average_1m_at_end": os.getloadavg()[0],
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                    "python": platform.python_version(), "casadi": ca.__version__},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "casadi": ca.__version__,
+        },
         "rows": rows,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
