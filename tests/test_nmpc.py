@@ -213,6 +213,28 @@ def test_batch_reference_arrays_and_errors():
         Nmpc("paper").solve_batch(states, t, windows[:2])
 
 
+def test_input_gains_learn_a_lighter_plant_and_set_the_model_mass():
+    """Flying a plant 25 % lighter than its model, the tuned preset's thrust gain k_T goes to
+    m_model / m_plant = 4/3 and its prediction model's mass to the plant's; the paper preset (no
+    estimator) keeps gains 1 and the nominal model."""
+    light = quadnmpc.Plant(quadnmpc.QuadParams(mass=1.5))
+    tuned, paper = Nmpc("tuned"), Nmpc("paper")
+    np.testing.assert_array_equal(tuned.input_gains, np.ones(4))
+    quadnmpc.simulate(tuned, "figure8", plant=light, duration=10.0)
+    quadnmpc.simulate(paper, "figure8", plant=light, duration=2.0)
+    k = tuned.input_gains
+    assert k.shape == (4,)
+    assert abs(k[0] - 4 / 3) < 0.03, k
+    np.testing.assert_allclose(k[1:], 1.0, atol=1e-3)
+    assert abs(tuned.model_params.mass - 1.5) < 0.03
+    assert tuned.model_params.mass == pytest.approx(tuned.params.mass / k[0], rel=1e-12)
+    assert tuned.params.mass == 2.0
+    np.testing.assert_array_equal(paper.input_gains, np.ones(4))
+    assert paper.model_params == paper.params
+    tuned.reset()
+    np.testing.assert_array_equal(tuned.input_gains, np.ones(4))
+
+
 def test_disturbance_estimate_feeds_the_model():
     """Told a 5 N +x force, the plan leans into it: the first input pitches against +x."""
     n = Nmpc("paper")

@@ -1125,3 +1125,19 @@ CALLS = {
 def test_no_panic(name, value):
     problem = _outcome(lambda: CALLS[name](BAD[value]), ALLOWED)
     assert problem is None, problem
+
+
+def test_estimator_readouts_stay_finite_after_bad_input():
+    """``Nmpc.input_gains`` and ``Nmpc.model_params`` after non-finite states and wrenches: the
+    rejected data change neither, and both stay finite and valid."""
+    nmpc = q.Nmpc("tuned")
+    nmpc.solve(Z12, 0.0, "figure8")
+    nmpc.solve(Z12 + 0.01, 0.1, "figure8")
+    gains, mass = nmpc.input_gains.copy(), nmpc.model_params.mass
+    for bad in (np.full(12, np.nan), np.full(12, np.inf)):
+        assert nmpc.solve(bad, 0.2, "figure8").fallback
+    with pytest.raises(q.QuadnmpcError):
+        nmpc.set_disturbance_estimate([np.nan] * 5)
+    np.testing.assert_array_equal(nmpc.input_gains, gains)
+    assert nmpc.model_params.mass == mass
+    assert np.isfinite(nmpc.input_gains).all() and mass > 0

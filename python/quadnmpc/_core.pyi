@@ -779,6 +779,14 @@ class Nmpc:
     @property
     def disturbance_estimate(self) -> _FloatArray:
         """The wrench ``[F, tau]`` ``(6,)`` the prediction model uses."""
+    @property
+    def input_gains(self) -> _FloatArray:
+        """The estimator's input-gain factors ``[k_T, k_x, k_y, k_z]`` ``(4,)`` (thrust over mass,
+        moments over inertia, relative to the model; all 1 unless the estimator estimates them)."""
+    @property
+    def model_params(self) -> QuadParams:
+        """The parameters the prediction model uses now: ``params`` with mass and inertias
+        divided by the input-gain factors."""
     def set_disturbance_estimate(self, wrench: _ArrayLike) -> None:
         """Set the wrench ``(6,)`` the prediction model uses (overwritten by the estimator when
         offset-free tracking is on).

@@ -878,6 +878,24 @@ impl PyNmpc {
         Ok(array1(slf.py(), wrench_vec(&w)))
     }
 
+    /// The estimator's input-gain factors `[k_T, k_x, k_y, k_z]` (4,): thrust over mass and the
+    /// roll, pitch and yaw moments over inertia, relative to the model (all 1 unless
+    /// `estimator.estimate_input_gains`, on in the tuned preset).
+    #[getter]
+    fn input_gains<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let k = read(slf)?.inner.input_gains();
+        Ok(array1(slf.py(), k.to_vec()))
+    }
+
+    /// The parameters the prediction model uses now: `params` with mass and inertias divided by
+    /// the input-gain factors.
+    #[getter]
+    fn model_params(slf: &Bound<'_, Self>) -> PyResult<PyQuadParams> {
+        Ok(PyQuadParams {
+            inner: read(slf)?.inner.model_params(),
+        })
+    }
+
     /// Set the wrench `[F, τ]` (6,) the prediction model uses (overwritten by the estimator when
     /// offset-free tracking is on).
     fn set_disturbance_estimate(slf: &Bound<'_, Self>, wrench: &Bound<'_, PyAny>) -> PyResult<()> {

@@ -216,6 +216,12 @@ impl Nmpc {
         self.mem.estimator.input_gains()
     }
 
+    /// The parameters the prediction model uses: [`Nmpc::params`] with mass and inertias divided
+    /// by the [`Nmpc::input_gains`].
+    pub fn model_params(&self) -> QuadParams {
+        self.mem.estimator.model_params(&self.params)
+    }
+
     /// Overwrite the disturbance estimate fed to the prediction model (e.g. from an external
     /// observer). With the estimator disabled this wrench is used as given until changed or
     /// [`Nmpc::reset`]; with it enabled it is the starting point of the next update.
