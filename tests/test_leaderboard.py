@@ -35,8 +35,9 @@ def test_simulate_flies_a_learned_policy_as_its_env_does(policy):
     env = QuadEnv(**{**SETTINGS, "randomize_init": False})
     obs, info = env.reset(seed=0)
     states = [info["state"]]
+    act = policy.to_mlp()  # what the controller flies (SB3's predict to float32 rounding)
     for _ in range(20):
-        obs, _, term, trunc, info = env.step(policy.predict(obs))
+        obs, _, term, trunc, info = env.step(act(obs))
         states.append(info["state"])
         if term:
             break

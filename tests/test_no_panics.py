@@ -346,6 +346,24 @@ SITES: dict[str, Site] = {
         lambda: q.Nmpc("tuned").set_disturbance_estimate, (np.zeros(6),)
     ),
     "Nmpc.reset": Site(lambda: q.Nmpc("tuned").reset),
+    # -- the Rust forward pass of a trained MLP policy (obs_dim, action_dim read below)
+    "MlpPolicy.new": Site(
+        lambda: q.MlpPolicy,
+        ([np.ones((5, 3)), np.ones((2, 5))], [np.zeros(5), np.zeros(2)]),
+        {
+            "activation": "relu",
+            "obs_mean": np.zeros(3),
+            "obs_var": np.ones(3),
+            "epsilon": 1e-8,
+            "clip_obs": 10.0,
+            "low": -np.ones(2),
+            "high": np.ones(2),
+        },
+    ),  # fmt: skip
+    "MlpPolicy.call": Site(
+        lambda: q.MlpPolicy([np.ones((5, 3)), np.ones((2, 5))], [np.zeros(5), np.zeros(2)]),
+        (np.zeros((4, 3)),),
+    ),
     # -- results: not constructible from Python; their accessors on real and fallback results
     "NmpcResult.new": Site(lambda: _core.NmpcResult, base_raises=True),
     "NmpcResult.fields": Site(
@@ -1125,6 +1143,13 @@ CALLS = {
 def test_no_panic(name, value):
     problem = _outcome(lambda: CALLS[name](BAD[value]), ALLOWED)
     assert problem is None, problem
+
+
+def test_mlp_policy_sizes_and_non_finite_observations():
+    p = q.MlpPolicy([np.ones((5, 3)), np.ones((2, 5))], [np.zeros(5), np.zeros(2)])
+    assert (p.obs_dim, p.action_dim) == (3, 2)
+    assert np.isnan(p(np.array([np.nan, 0.0, 0.0]))).all()
+    assert p(np.full((2, 3), np.inf)).shape == (2, 2)
 
 
 def test_estimator_readouts_stay_finite_after_bad_input():

@@ -65,6 +65,7 @@ _NmpcStatus: TypeAlias = Literal[
 
 __all__ = [
     "BatchEnv",
+    "MlpPolicy",
     "QuadnmpcError",
     "InvalidParameterError",
     "ShapeError",
@@ -804,6 +805,55 @@ class Nmpc:
         Raises:
             InvalidParameterError: not a state saved by ``__reduce__``, or its settings are
                 invalid.
+        """
+
+@final
+class MlpPolicy:
+    """The deterministic forward pass of a trained MLP policy, in Rust (no torch): optional
+    ``VecNormalize`` statistics (``z = clip((o - mean) / sqrt(var + epsilon), -clip_obs,
+    clip_obs)``, in float64), hidden layers ``h = act(W h + b)``, a linear output layer, and
+    optional clipping to ``[low, high]`` — what SB3's ``predict(obs, deterministic=True)`` computes
+    for an MLP ``ActorCriticPolicy`` (see ``quadnmpc.train.mlp_from_sb3``). Non-finite
+    observations give non-finite actions.
+
+    Args:
+        weights: one ``(out, in)`` array per layer, the first taking the observation.
+        biases: one ``(out,)`` array per layer.
+        activation: ``"tanh"`` or ``"relu"`` (hidden layers only).
+        obs_mean, obs_var: ``(obs_dim,)`` statistics, both or neither.
+        epsilon, clip_obs: ``VecNormalize``'s.
+        low, high: ``(action_dim,)`` action bounds, both or neither.
+
+    Raises:
+        ShapeError: layer sizes that do not chain, statistics or bounds of the wrong length.
+        InvalidParameterError: non-finite weights, a negative variance, ``low > high``, an
+            unknown activation, or only one of a pair given.
+    """
+
+    def __new__(
+        cls,
+        weights: Sequence[_ArrayLike],
+        biases: Sequence[_ArrayLike],
+        activation: Literal["tanh", "relu"] = "tanh",
+        obs_mean: _ArrayLike | None = None,
+        obs_var: _ArrayLike | None = None,
+        epsilon: float = 1e-8,
+        clip_obs: float = 10.0,
+        low: _ArrayLike | None = None,
+        high: _ArrayLike | None = None,
+    ) -> MlpPolicy: ...
+    @property
+    def obs_dim(self) -> int:
+        """Observation size."""
+    @property
+    def action_dim(self) -> int:
+        """Action size."""
+    def __call__(self, obs: _ArrayLike) -> npt.NDArray[np.float32]:
+        """Float32 actions: ``(obs_dim,)`` → ``(action_dim,)``, ``(n, obs_dim)`` →
+        ``(n, action_dim)`` (large batches on all cores, without the GIL).
+
+        Raises:
+            ShapeError: ``obs`` is not ``(obs_dim,)`` or ``(n, obs_dim)``.
         """
 
 @final

@@ -45,6 +45,8 @@ class LearnedController:
                     "max_episode_steps": -1, "disturbance": None}  # fmt: skip
         settings.pop("domain_randomization", None)
         self.core = make_core(1, **settings)
+        # SB3's predict costs ~0.2 ms per call; the Rust forward of the same MLP ~5 µs.
+        self.act = policy.to_mlp() or policy.predict
         self.reset()
 
     def reset(self) -> None:
@@ -56,7 +58,7 @@ class LearnedController:
         return np.array(self.core.observations()[0])
 
     def __call__(self, t: float, state: np.ndarray, reference: Any) -> list[float]:
-        action = self.policy.predict(self.observation(state))
+        action = self.act(self.observation(state))
         u = self.core.action_to_input(action)
         self.core.step(action[None, :])  # advances the env's clock to the next call's time
         return u
@@ -109,9 +111,9 @@ def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) ->
     ctrl = controller(name, task)
     obs = np.stack([ctrl.observation(s) for s in states])
     obs = np.repeat(obs, max(1, 4096 // len(obs)), axis=0)
-    ctrl.policy.predict(obs)
+    ctrl.act(obs)
     start = time.perf_counter()
-    ctrl.policy.predict(obs)
+    ctrl.act(obs)
     return (time.perf_counter() - start) / len(obs)
 
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from quadnmpc._core import InvalidParameterError
+from quadnmpc._core import InvalidParameterError, MlpPolicy
 from quadnmpc.envs import V1_KWARGS
 
 __all__ = [
@@ -152,12 +152,69 @@ class TrainedPolicy:
         action, _ = self.model.predict(self.normalize(obs), deterministic=deterministic)
         return np.asarray(action, dtype=np.float32)
 
+    def to_mlp(self) -> MlpPolicy | None:
+        """A snapshot of :meth:`predict` as a :class:`quadnmpc.MlpPolicy` (the forward pass in
+        Rust: about 30× less time per single observation than SB3's ``predict``), or ``None``
+        when the model is not an MLP ``ActorCriticPolicy`` with a Gaussian head (e.g. SAC's
+        squashed actor). Later training of ``model`` does not change the snapshot."""
+        return mlp_from_sb3(self.model, self.obs_rms, self.clip_obs, self.epsilon)
+
     def make_env(self, **overrides: Any) -> Any:
         """A single :class:`quadnmpc.envs.QuadEnv` with the training settings (``overrides``
         on top, e.g. ``randomize_init=False`` for the seed's start)."""
         from quadnmpc.envs import QuadEnv
 
         return QuadEnv(**{**self.settings, **overrides})
+
+
+def mlp_from_sb3(
+    model: Any, obs_rms: Any | None = None, clip_obs: float = 10.0, epsilon: float = 1e-8
+) -> MlpPolicy | None:
+    """The deterministic action of an SB3 model with an MLP ``ActorCriticPolicy`` (PPO, A2C,
+    and the imitation learners), behind ``VecNormalize`` statistics ``obs_rms`` if given, as a
+    :class:`quadnmpc.MlpPolicy`; ``None`` for any other policy."""
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    policy = getattr(model, "policy", None)
+    if not (
+        isinstance(policy, ActorCriticPolicy)
+        and isinstance(policy.action_dist, DiagGaussianDistribution)
+        and isinstance(policy.pi_features_extractor, FlattenExtractor)
+        and isinstance(policy.action_space, spaces.Box)
+        and isinstance(policy.observation_space, spaces.Box)
+        and len(policy.observation_space.shape) == 1
+        and not policy.squash_output
+    ):
+        return None
+    layers = [*policy.mlp_extractor.policy_net, policy.action_net]
+    linear = [m for m in layers if isinstance(m, torch.nn.Linear)]
+    acts = {type(m) for m in layers if not isinstance(m, torch.nn.Linear)}
+    names = {torch.nn.Tanh: "tanh", torch.nn.ReLU: "relu"}
+    if len(acts) > 1 or not acts <= set(names):
+        return None
+    # Linear layers must alternate with the activation, the output layer last and linear.
+    expected = len(linear) * 2 - 1
+    if len(layers) != expected or any(
+        isinstance(m, torch.nn.Linear) != (k % 2 == 0) for k, m in enumerate(layers)
+    ):
+        return None
+    with torch.no_grad():
+        weights = [m.weight.detach().cpu().numpy().astype(np.float32) for m in linear]
+        biases = [m.bias.detach().cpu().numpy().astype(np.float32) for m in linear]
+    space = policy.action_space
+    stats = {}
+    if obs_rms is not None:
+        stats = {"obs_mean": np.asarray(obs_rms.mean, dtype=np.float64),
+                 "obs_var": np.asarray(obs_rms.var, dtype=np.float64),
+                 "epsilon": float(epsilon), "clip_obs": float(clip_obs)}  # fmt: skip
+    return MlpPolicy(
+        weights, biases, names[acts.pop()] if acts else "tanh", **stats,
+        low=np.asarray(space.low, dtype=np.float64), high=np.asarray(space.high, dtype=np.float64),
+    )  # fmt: skip
 
 
 def _policy_from(model: Any, vecnorm: Any | None, settings: dict[str, Any], info: dict[str, Any]):

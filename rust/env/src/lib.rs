@@ -17,6 +17,7 @@ pub mod batch;
 pub mod config;
 pub mod error;
 pub mod expert;
+pub mod policy;
 
 pub use batch::{
     BatchEnv, DoneReason, StepBuffers, StepRowsMut, StepView, MAX_ENVS, NA, NCOST, NREWARD,

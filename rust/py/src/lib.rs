@@ -15,6 +15,7 @@ pub mod json;
 pub mod nmpc;
 pub mod params;
 pub mod plant;
+pub mod policy;
 pub mod reference;
 pub mod shm;
 pub mod sim;
@@ -33,6 +34,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<nmpc::PyNmpcResult>()?;
     m.add_class::<nmpc::PyNmpcBatchResult>()?;
     m.add_class::<sim::PySimResult>()?;
+    m.add_class::<policy::PyMlpPolicy>()?;
     m.add_function(wrap_pyfunction!(sim::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(dynamics::dynamics, m)?)?;
     m.add_function(wrap_pyfunction!(dynamics::dynamics_jacobians, m)?)?;
