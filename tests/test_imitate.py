@@ -104,6 +104,37 @@ def test_bc_trains_from_a_minari_dataset(tmp_path, monkeypatch):
     assert load(tmp_path / "bc").info["method"] == "bc"
 
 
+def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(monkeypatch):
+    import quadnmpc.imitate as im
+
+    calls = []
+    real = im.rollout
+
+    def spy(settings, expert, seeds, *args, **kwargs):
+        calls.append((dict(settings), list(seeds)))
+        return real(settings, expert, seeds, *args, **kwargs)
+
+    monkeypatch.setattr(im, "rollout", spy)
+    dagger("figure8", "pid", iterations=1, episodes=8, epochs=1, max_steps=2,
+           seed_start=0.25, phase_zero=0.5, env_kwargs={"action_scale": 1.0})  # fmt: skip
+    kinds = [(c.get("randomize_init"), c.get("random_phase", True), len(s)) for c, s in calls]
+    assert kinds == [(True, True, 3), (True, False, 3), (False, True, 2)], kinds
+    assert sorted(sum((s for _, s in calls), [])) == list(range(8))  # each episode once
+    # random_phase=False starts lie around the reference's start, at t = 0
+    settings, seeds = calls[1]
+    from quadnmpc.data import seeded_core
+
+    core = seeded_core(settings, seeds)
+    core.reset()
+    ref_core = make_core(1, task="figure8")
+    ref_core.reset()
+    ref = np.array(ref_core.reference_states()[0])
+    offsets = np.array(core.states()) - ref
+    assert np.all(np.abs(offsets[:, :3]) <= 0.5 + 1e-9), offsets[:, :3]
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "pid", phase_zero=1.5)
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(InvalidParameterError):
         dagger("figure8", "lqr")

@@ -391,6 +391,18 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--episodes", type=int, default=64, help="dagger episodes per round (64)")
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
     im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 20)")
+    im.add_argument(
+        "--seed-start",
+        type=float,
+        default=0.25,
+        help="dagger: fraction of episodes from the seed's X(0) = 0 (0.25)",
+    )
+    im.add_argument(
+        "--phase-zero",
+        type=float,
+        default=0.0,
+        help="dagger: fraction of the random starts at the reference's phase 0 (0)",
+    )
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
     im.set_defaults(func=imitate_cmd)
@@ -514,6 +526,8 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             beta=args.beta,
             seed=args.seed,
             out=out,
+            seed_start=args.seed_start,
+            phase_zero=args.phase_zero,
         )
         for e in policy.info["evaluations"]:
             print(

@@ -174,13 +174,16 @@ def dagger(
     max_steps: int | None = None,
     lr: float = 5e-4,
     seed_start: float = 0.25,
+    phase_zero: float = 0.0,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
 
     Round 0 flies the expert; round ``k ≥ 1`` flies the learner and executes the expert's action
     with probability ``beta ** k`` per env and step. A ``seed_start`` fraction of each round's
     episodes starts from the seed's ``X(0) = 0`` (the evaluation start, 1 m from the reference:
-    outside the random starts), the others from random starts. Every visited state's expert
+    outside the random starts), the others from random starts — a ``phase_zero`` fraction of them
+    at the reference's phase 0 (``random_phase=False``: the start of the task, as the
+    leaderboard's random starts are), the rest at a random phase. Every visited state's expert
     action (one batched call per step) is added to the data set, then the learner is trained for
     ``epochs``
     passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
@@ -198,6 +201,8 @@ def dagger(
         raise InvalidParameterError(f"beta must be in [0, 1], got {beta!r}")
     if not 0.0 <= seed_start <= 1.0:
         raise InvalidParameterError(f"seed_start must be in [0, 1], got {seed_start!r}")
+    if not 0.0 <= phase_zero <= 1.0:
+        raise InvalidParameterError(f"phase_zero must be in [0, 1], got {phase_zero!r}")
     settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
@@ -210,6 +215,7 @@ def dagger(
     info: dict[str, Any] = {"algo": "ppo", "task": task, "seed": seed, "method": "dagger",
                             "expert": expert, "iterations": iterations, "episodes": episodes,
                             "epochs": epochs, "beta": beta, "seed_start": seed_start,
+                            "phase_zero": phase_zero,
                             "evaluations": evaluations,
                             "relabels": relabels}  # fmt: skip
     started = time.perf_counter()
@@ -218,9 +224,11 @@ def dagger(
         learner = None if k == 0 else _wrap(model, rms, settings, info)
         seeds = [seed + k * episodes + i for i in range(episodes)]
         n_seed = int(round(seed_start * episodes))
+        n_zero = n_seed + int(round(phase_zero * (episodes - n_seed)))
         x, y = [], []
         for part, s in (
-            (settings, seeds[n_seed:]),
+            (settings, seeds[n_zero:]),
+            ({**settings, "random_phase": False}, seeds[n_seed:n_zero]),
             ({**settings, "randomize_init": False}, seeds[:n_seed]),
         ):
             if s:
@@ -271,6 +279,7 @@ def rollout(
 
     core = seeded_core(settings, seeds)
     obs = np.array(core.reset())
+    act = None if learner is None else (learner.to_mlp() or learner.predict)
     alive = np.ones(len(seeds), dtype=bool)
     xs, ys, executed = [], [], []
     steps = 0
@@ -280,7 +289,7 @@ def rollout(
         ys.append(label[alive])
         action = label
         if learner is not None and p_expert < 1.0:
-            mine = learner.predict(obs)
+            mine = act(obs)
             use_expert = rng.random(len(seeds)) < p_expert
             action = np.where(use_expert[:, None], label, mine)
         action = np.clip(action, -1.0, 1.0).astype(np.float32)
