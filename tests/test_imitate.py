@@ -14,7 +14,15 @@ from quadnmpc import InvalidParameterError  # noqa: E402
 from quadnmpc.data import rollouts  # noqa: E402
 from quadnmpc.envs import V1_KWARGS, rust_seed  # noqa: E402
 from quadnmpc.envs._common import make_core  # noqa: E402
-from quadnmpc.imitate import _Normalizer, bc, dagger, fit, new_policy, rollout  # noqa: E402
+from quadnmpc.imitate import (  # noqa: E402
+    _Normalizer,
+    bc,
+    dagger,
+    fit,
+    new_policy,
+    rollout,
+    validate,
+)
 from quadnmpc.train import TrainedPolicy, load, train  # noqa: E402
 
 SETTINGS = {"task": "figure8", **V1_KWARGS, "action_scale": 1.0}
@@ -133,6 +141,50 @@ def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(m
     assert np.all(np.abs(offsets[:, :3]) <= 0.5 + 1e-9), offsets[:, :3]
     with pytest.raises(InvalidParameterError):
         dagger("figure8", "pid", phase_zero=1.5)
+
+
+class _MirroredPid:
+    """A 'policy' that flies the PID: it steps a mirror of the validated batch (same seeds, same
+    actions) and answers with the PID's action there."""
+
+    def __init__(self, task: str, seeds: list[int]) -> None:
+        from quadnmpc.data import seeded_core
+
+        self.settings = {"task": task, **V1_KWARGS, "random_phase": False}
+        self.mirror = seeded_core(self.settings, seeds)
+        self.mirror.reset()
+
+    def to_mlp(self):
+        return None
+
+    def predict(self, obs):
+        a = np.clip(np.array(self.mirror.expert_actions("pid")), -1.0, 1.0).astype(np.float32)
+        self.mirror.step(a)
+        return a
+
+
+def test_validate_counts_full_flights_that_end_close_to_the_reference():
+    seeds = [3, 4, 5, 6]
+    assert validate(_MirroredPid("figure8", seeds), seeds) == 1.0
+    assert validate(_MirroredPid("figure8", seeds), seeds, within_m=1e-6) == 0.0
+    assert validate(new_policy_wrapped(), seeds) == 0.0  # an untrained learner crashes
+
+
+def test_dagger_with_validation_returns_the_round_that_flies_most_held_out_starts():
+    policy = dagger("figure8", "pid", iterations=2, episodes=4, epochs=1, max_steps=20,
+                    validation=3, env_kwargs={"action_scale": 1.0})  # fmt: skip
+    evals = policy.info["evaluations"]
+    assert all(0.0 <= e["validation_success"] <= 1.0 for e in evals)
+    key = [(e["validation_success"], e["steps"], -e["max_error_last_10s_m"]) for e in evals]
+    assert policy.info["best_iteration"] == int(np.argmax([k == max(key) for k in key]))
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "pid", validation=-1)
+
+
+def new_policy_wrapped() -> TrainedPolicy:
+    model = new_policy("figure8", SETTINGS)
+    x0, _ = pairs(0, 1)
+    return TrainedPolicy(model, _Normalizer(x0).rms, 10.0, 1e-8, SETTINGS, {})
 
 
 def test_bad_arguments_are_refused():

@@ -528,12 +528,18 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             out=out,
             seed_start=args.seed_start,
             phase_zero=args.phase_zero,
+            validation=args.validation,
         )
         for e in policy.info["evaluations"]:
             print(
                 f"round {e['iteration']}: {e['pairs']:>8} labels, flew {e['steps']:>3} steps, "
-                f"final error {e['final_error_m']:.3f} m, rms {e['rms_error_m']:.3f} m "
-                f"({e['wall_s']:.0f} s)"
+                f"final error {e['final_error_m']:.3f} m, rms {e['rms_error_m']:.3f} m"
+                + (
+                    f", held-out starts flown {e['validation_success']:.0%}"
+                    if "validation_success" in e
+                    else ""
+                )
+                + f" ({e['wall_s']:.0f} s)"
             )
     f = policy.info["final"]
     print(

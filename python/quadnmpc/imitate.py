@@ -175,6 +175,7 @@ def dagger(
     lr: float = 5e-4,
     seed_start: float = 0.25,
     phase_zero: float = 0.0,
+    validation: int = 0,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
 
@@ -187,9 +188,11 @@ def dagger(
     action (one batched call per step) is added to the data set, then the learner is trained for
     ``epochs``
     passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
-    seed's start after every round; the returned learner is the best round's (longest flight,
-    then smallest error over the last 10 s; ``info["best_iteration"]``). ``info["relabels"]``
-    counts the labels per round.
+    seed's start after every round (and, with ``validation > 0``, its success rate over that many
+    held-out random starts at phase 0, see :func:`validate`); the returned learner is the best
+    round's (highest validation success, then longest flight from the seed's start, then smallest
+    error over its last 10 s; ``info["best_iteration"]``). ``info["relabels"]`` counts the
+    labels per round.
 
     Raises:
         InvalidParameterError: bad counts, ``beta`` outside [0, 1] or an unknown expert.
@@ -203,6 +206,8 @@ def dagger(
         raise InvalidParameterError(f"seed_start must be in [0, 1], got {seed_start!r}")
     if not 0.0 <= phase_zero <= 1.0:
         raise InvalidParameterError(f"phase_zero must be in [0, 1], got {phase_zero!r}")
+    if validation < 0:
+        raise InvalidParameterError(f"validation must be >= 0, got {validation!r}")
     settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
@@ -215,7 +220,7 @@ def dagger(
     info: dict[str, Any] = {"algo": "ppo", "task": task, "seed": seed, "method": "dagger",
                             "expert": expert, "iterations": iterations, "episodes": episodes,
                             "epochs": epochs, "beta": beta, "seed_start": seed_start,
-                            "phase_zero": phase_zero,
+                            "phase_zero": phase_zero, "validation": validation,
                             "evaluations": evaluations,
                             "relabels": relabels}  # fmt: skip
     started = time.perf_counter()
@@ -241,13 +246,19 @@ def dagger(
         allx, ally = np.concatenate(xs), np.concatenate(ys)
         rms = _Normalizer(allx).rms
         fit(model, rms, allx, ally, epochs=epochs, seed=seed + k, lr=lr)
+        current = _wrap(model, rms, settings, info)
         record = {"iteration": k, "p_expert": p_expert, "pairs": int(len(allx)),
-                  "wall_s": time.perf_counter() - started,
-                  **evaluate(_wrap(model, rms, settings, info))}  # fmt: skip
+                  "wall_s": time.perf_counter() - started, **evaluate(current)}  # fmt: skip
+        if validation:
+            # held out: seeds no training round uses
+            held_out = [seed + iterations * episodes + i for i in range(validation)]
+            record["validation_success"] = validate(current, held_out)
         evaluations.append(record)
         # Keep the best round's learner (DAgger's guarantee is for the best of the sequence):
-        # the longest flight from the seed's start, then the smallest late error.
-        score = (record["steps"], -record["max_error_last_10s_m"])
+        # the most held-out starts flown, the longest flight from the seed's start, then the
+        # smallest late error.
+        score = (record.get("validation_success", 0.0), record["steps"],
+                 -record["max_error_last_10s_m"])  # fmt: skip
         if best is None or score > best[0]:
             best = (score, k, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(rms))
     assert best is not None
@@ -260,6 +271,36 @@ def dagger(
     if out is not None:
         save(policy, out)
     return policy
+
+
+def validate(policy: TrainedPolicy, seeds: list[int], *, within_m: float = 0.1) -> float:
+    """Success rate of ``policy`` alone over one episode per seed from random starts at the
+    reference's phase 0 (the leaderboard's kind of start), flown in one batch: success is a
+    full episode (no termination) whose position error stays ≤ ``within_m`` over its last
+    10 s."""
+    from quadnmpc.data import seeded_core
+
+    settings = {**policy.settings, "random_phase": False, "randomize_init": True}
+    core = seeded_core(settings, seeds)
+    obs = np.array(core.reset())
+    act = policy.to_mlp() or policy.predict
+    n, dt = len(seeds), float(core.config()["dt"])
+    window = int(round(10.0 / dt))
+    errors: list[np.ndarray] = []
+    alive = np.ones(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    while not done.all():
+        o, _, te, tr = core.step(np.clip(act(obs), -1.0, 1.0).astype(np.float32))
+        obs = np.array(o)
+        te, tr = np.asarray(te) & ~done, np.asarray(tr) & ~done
+        info = core.infos()
+        err = np.linalg.norm(np.asarray(info["state"])[:, :3]
+                             - np.asarray(info["reference"])[:, :3], axis=1)  # fmt: skip
+        errors.append(np.where(done, 0.0, err))
+        alive &= ~te
+        done |= te | tr
+    late = np.stack(errors)[-window:].max(axis=0)
+    return float(np.mean(alive & (late <= within_m)))
 
 
 def rollout(
