@@ -403,6 +403,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="dagger: fraction of the random starts at the reference's phase 0 (0)",
     )
+    im.add_argument(
+        "--validation",
+        type=int,
+        default=0,
+        help="dagger: pick the round that flies most of N held-out random starts (0)",
+    )
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
     im.set_defaults(func=imitate_cmd)
