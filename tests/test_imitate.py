@@ -143,6 +143,39 @@ def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(m
         dagger("figure8", "pid", phase_zero=1.5)
 
 
+def test_dagger_start_scale_widens_only_the_training_random_starts(monkeypatch):
+    import quadnmpc.imitate as im
+
+    calls = []
+    real = im.rollout
+
+    def spy(settings, expert, seeds, *args, **kwargs):
+        calls.append(dict(settings))
+        return real(settings, expert, seeds, *args, **kwargs)
+
+    monkeypatch.setattr(im, "rollout", spy)
+    policy = dagger("figure8", "pid", iterations=1, episodes=8, epochs=1, max_steps=2,
+                    seed_start=0.25, phase_zero=0.5, start_scale=1.5)  # fmt: skip
+    wide = {"position": 0.75, "attitude": 0.3, "velocity": 0.75, "rates": 0.3}
+    assert [c.get("init_noise") for c in calls] == [pytest.approx(wide)] * 2 + [None]
+    assert "init_noise" not in policy.settings  # evaluation keeps the env's own starts
+    # the widened starts reach beyond the default half-width of 0.5 m
+    from quadnmpc.data import seeded_core
+
+    settings = {**calls[1]}
+    core = seeded_core(settings, list(range(64)))
+    core.reset()
+    ref_core = make_core(1, task="figure8")
+    ref_core.reset()
+    offsets = np.abs(np.array(core.states())[:, :3] - np.array(ref_core.reference_states()[0])[:3])
+    assert 0.5 < offsets.max() <= 0.75 + 1e-9
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InvalidParameterError):
+            dagger("figure8", "pid", start_scale=bad)
+    with pytest.raises(InvalidParameterError):
+        dagger("figure8", "pid", max_steps=0)
+
+
 class _MirroredPid:
     """A 'policy' that flies the PID: it steps a mirror of the validated batch (same seeds, same
     actions) and answers with the PID's action there."""

@@ -387,10 +387,10 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--dataset", default=None, help="bc: Minari dataset id")
     im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral"])
     im.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
-    im.add_argument("--iterations", type=int, default=6, help="dagger rounds (6)")
-    im.add_argument("--episodes", type=int, default=64, help="dagger episodes per round (64)")
+    im.add_argument("--iterations", type=int, default=10, help="dagger rounds (10)")
+    im.add_argument("--episodes", type=int, default=256, help="dagger episodes per round (256)")
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
-    im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 20)")
+    im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 15)")
     im.add_argument(
         "--seed-start",
         type=float,
@@ -400,14 +400,26 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument(
         "--phase-zero",
         type=float,
-        default=0.0,
-        help="dagger: fraction of the random starts at the reference's phase 0 (0)",
+        default=0.5,
+        help="dagger: fraction of the random starts at the reference's phase 0 (0.5)",
     )
     im.add_argument(
         "--validation",
         type=int,
-        default=0,
-        help="dagger: pick the round that flies most of N held-out random starts (0)",
+        default=64,
+        help="dagger: pick the round that flies most of N held-out random starts (64)",
+    )
+    im.add_argument(
+        "--max-steps",
+        type=int,
+        default=100,
+        help="dagger: cut each training episode after this many steps (100)",
+    )
+    im.add_argument(
+        "--start-scale",
+        type=float,
+        default=1.3,
+        help="dagger: widen the training random starts (init_noise times this; 1.3)",
     )
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
@@ -528,13 +540,15 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             args.expert,
             iterations=args.iterations,
             episodes=args.episodes,
-            epochs=args.epochs or 20,
+            epochs=args.epochs or 15,
             beta=args.beta,
             seed=args.seed,
             out=out,
             seed_start=args.seed_start,
             phase_zero=args.phase_zero,
             validation=args.validation,
+            max_steps=args.max_steps,
+            start_scale=args.start_scale,
         )
         for e in policy.info["evaluations"]:
             print(

@@ -27,7 +27,7 @@ import numpy as np
 
 from quadnmpc._core import InvalidParameterError
 from quadnmpc.envs import V1_KWARGS
-from quadnmpc.envs._common import check_expert
+from quadnmpc.envs._common import check_expert, make_core
 from quadnmpc.train import TrainedPolicy, evaluate, make_vec_env, save
 
 __all__ = ["bc", "dagger", "fit", "new_policy"]
@@ -163,19 +163,20 @@ def dagger(
     task: str,
     expert: str = "tuned",
     *,
-    iterations: int = 6,
-    episodes: int = 64,
-    epochs: int = 20,
+    iterations: int = 10,
+    episodes: int = 256,
+    epochs: int = 15,
     beta: float = 0.5,
     seed: int = 0,
     env_kwargs: Mapping[str, Any] | None = None,
     out: str | Path | None = None,
     log_std: float = -1.6,
-    max_steps: int | None = None,
+    max_steps: int | None = 100,
     lr: float = 5e-4,
     seed_start: float = 0.25,
-    phase_zero: float = 0.0,
-    validation: int = 0,
+    phase_zero: float = 0.5,
+    validation: int = 64,
+    start_scale: float = 1.3,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
 
@@ -185,17 +186,23 @@ def dagger(
     outside the random starts), the others from random starts — a ``phase_zero`` fraction of them
     at the reference's phase 0 (``random_phase=False``: the start of the task, as the
     leaderboard's random starts are), the rest at a random phase. Every visited state's expert
-    action (one batched call per step) is added to the data set, then the learner is trained for
-    ``epochs``
-    passes over all data so far. ``info["evaluations"]`` has the learner's evaluation from the
-    seed's start after every round (and, with ``validation > 0``, its success rate over that many
-    held-out random starts at phase 0, see :func:`validate`); the returned learner is the best
-    round's (highest validation success, then longest flight from the seed's start, then smallest
-    error over its last 10 s; ``info["best_iteration"]``). ``info["relabels"]`` counts the
-    labels per round.
+    action (one batched call per step) is added to the data set, then the learner is trained
+    for ``epochs`` passes over all data so far. ``info["evaluations"]`` has the learner's
+    evaluation from the seed's start after every round (and, with ``validation > 0``, its
+    success rate over that many held-out random starts at phase 0, see :func:`validate`); the
+    returned learner is the best round's (highest validation success, then longest flight from
+    the seed's start, then smallest error over its last 10 s; ``info["best_iteration"]``).
+    ``info["relabels"]`` counts the labels per round. ``start_scale`` widens (> 1) or narrows
+    the training random starts: the env's ``init_noise`` half-widths times ``start_scale``
+    (validation and evaluation keep the env's own); ``max_steps`` cuts every training episode
+    after that many steps (more starts, and so more recoveries from them, per label).
+
+    The defaults are the measured recipe of ``docs/learning.md`` (about 9 minutes on two
+    cores with the tuned expert).
 
     Raises:
-        InvalidParameterError: bad counts, ``beta`` outside [0, 1] or an unknown expert.
+        InvalidParameterError: bad counts, ``beta``, ``seed_start`` or ``phase_zero`` outside
+            [0, 1], ``start_scale`` not > 0, or an unknown expert.
     """
     check_expert(expert)
     if iterations < 1 or episodes < 1 or epochs < 1:
@@ -208,7 +215,17 @@ def dagger(
         raise InvalidParameterError(f"phase_zero must be in [0, 1], got {phase_zero!r}")
     if validation < 0:
         raise InvalidParameterError(f"validation must be >= 0, got {validation!r}")
+    if not (np.isfinite(start_scale) and start_scale > 0.0):
+        raise InvalidParameterError(f"start_scale must be > 0, got {start_scale!r}")
+    if max_steps is not None and max_steps < 1:
+        raise InvalidParameterError(f"max_steps must be >= 1, got {max_steps!r}")
     settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
+    train_settings = settings
+    if start_scale != 1.0:
+        widths = make_core(1, **settings).config()["init"]
+        train_settings = {**settings, "init_noise": {
+            key: widths[key] * start_scale for key in ("position", "attitude", "velocity", "rates")
+        }}  # fmt: skip
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
@@ -221,6 +238,7 @@ def dagger(
                             "expert": expert, "iterations": iterations, "episodes": episodes,
                             "epochs": epochs, "beta": beta, "seed_start": seed_start,
                             "phase_zero": phase_zero, "validation": validation,
+                            "start_scale": start_scale, "max_steps": max_steps,
                             "evaluations": evaluations,
                             "relabels": relabels}  # fmt: skip
     started = time.perf_counter()
@@ -232,8 +250,8 @@ def dagger(
         n_zero = n_seed + int(round(phase_zero * (episodes - n_seed)))
         x, y = [], []
         for part, s in (
-            (settings, seeds[n_zero:]),
-            ({**settings, "random_phase": False}, seeds[n_seed:n_zero]),
+            (train_settings, seeds[n_zero:]),
+            ({**train_settings, "random_phase": False}, seeds[n_seed:n_zero]),
             ({**settings, "randomize_init": False}, seeds[:n_seed]),
         ):
             if s:
