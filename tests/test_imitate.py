@@ -124,7 +124,8 @@ def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(m
 
     monkeypatch.setattr(im, "rollout", spy)
     dagger("figure8", "pid", iterations=1, episodes=8, epochs=1, max_steps=2,
-           seed_start=0.25, phase_zero=0.5, env_kwargs={"action_scale": 1.0})  # fmt: skip
+           seed_start=0.25, phase_zero=0.5, start_scale=1.0,
+           env_kwargs={"action_scale": 1.0})  # fmt: skip
     kinds = [(c.get("randomize_init"), c.get("random_phase", True), len(s)) for c, s in calls]
     assert kinds == [(True, True, 3), (True, False, 3), (False, True, 2)], kinds
     assert sorted(sum((s for _, s in calls), [])) == list(range(8))  # each episode once

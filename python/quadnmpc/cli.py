@@ -406,14 +406,14 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument(
         "--validation",
         type=int,
-        default=64,
-        help="dagger: pick the round that flies most of N held-out random starts (64)",
+        default=1000,
+        help="dagger: pick the round that flies most of N held-out random starts (1000)",
     )
     im.add_argument(
         "--max-steps",
         type=int,
         default=100,
-        help="dagger: cut each training episode after this many steps (100)",
+        help="dagger: cut each training episode after this many steps (100; 0: whole episodes)",
     )
     im.add_argument(
         "--start-scale",
@@ -547,7 +547,7 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             seed_start=args.seed_start,
             phase_zero=args.phase_zero,
             validation=args.validation,
-            max_steps=args.max_steps,
+            max_steps=args.max_steps or None,
             start_scale=args.start_scale,
         )
         for e in policy.info["evaluations"]:

@@ -175,7 +175,7 @@ def dagger(
     lr: float = 5e-4,
     seed_start: float = 0.25,
     phase_zero: float = 0.5,
-    validation: int = 64,
+    validation: int = 1000,
     start_scale: float = 1.3,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
