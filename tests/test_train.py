@@ -68,6 +68,38 @@ def test_init_starts_from_the_saved_weights_and_statistics(run, tmp_path):
     for name, w in start.model.policy.state_dict().items():
         np.testing.assert_array_equal(cont.model.policy.state_dict()[name].numpy(), w.numpy())
     assert cont.info["init"] == str(out)
+    assert cont.info["critic_warmup"] == 2 * 64 * 4  # two rollouts by default with `init`
+
+
+def _split(policy):
+    sd = {k: v.numpy() for k, v in policy.model.policy.state_dict().items()}
+    actor = {k: v for k, v in sd.items()
+             if k.startswith(("mlp_extractor.policy_net", "action_net", "log_std"))}  # fmt: skip
+    critic = {k: v for k, v in sd.items() if k.startswith(("mlp_extractor.value_net", "value_net"))}
+    assert actor and critic
+    return actor, critic
+
+
+def test_critic_warmup_trains_the_value_function_alone_then_both(run):
+    start, out = run
+    actor0, critic0 = _split(start)
+    kw = {"seed": 4, "n_envs": 4, "init": out, "progress": False, "hyperparameters": SMALL}
+    warm = train("ppo", "hover", timesteps=256, critic_warmup=256, **kw)  # one rollout, frozen
+    actor, critic = _split(warm)
+    for k, w in actor0.items():
+        np.testing.assert_array_equal(actor[k], w)
+    assert any(not np.array_equal(critic[k], w) for k, w in critic0.items())
+    assert all(p.requires_grad for p in warm.model.policy.parameters())  # unfrozen at the end
+    both = train("ppo", "hover", timesteps=512, critic_warmup=256, **kw)  # the second rollout
+    actor, _ = _split(both)
+    assert any(not np.array_equal(actor[k], w) for k, w in actor0.items())
+    cold = train("ppo", "hover", timesteps=256, critic_warmup=0, **kw)
+    actor, _ = _split(cold)
+    assert any(not np.array_equal(actor[k], w) for k, w in actor0.items())
+    with pytest.raises(InvalidParameterError, match="critic_warmup"):
+        train("ppo", "hover", timesteps=64, critic_warmup=-1, progress=False)
+    with pytest.raises(InvalidParameterError, match="critic_warmup"):
+        train("sac", "hover", timesteps=64, critic_warmup=64, progress=False)
 
 
 def test_unknown_algorithms_tasks_and_budgets_are_refused():

@@ -352,6 +352,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--n-envs", type=int, default=None, help="batched envs (the recipe's)")
     t.add_argument("--out", type=Path, default=None, help="folder (runs/ALGO-TASK-SEED)")
     t.add_argument("--init", type=Path, default=None, help="start from this saved run's policy")
+    t.add_argument(
+        "--critic-warmup",
+        type=int,
+        default=None,
+        help="ppo: env steps whose updates train the critic alone (two rollouts with --init)",
+    )
     t.add_argument("--eval-every", type=int, default=None, help="steps between evaluations")
     t.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -614,6 +620,7 @@ def train_cmd(args: argparse.Namespace) -> int:
         out=out,
         n_envs=args.n_envs,
         init=args.init,
+        critic_warmup=args.critic_warmup,
         eval_every=args.eval_every,
         progress=False if args.no_progress else None,
         tensorboard=args.tensorboard,

@@ -275,6 +275,7 @@ def train(
     env_kwargs: Mapping[str, Any] | None = None,
     normalize: bool | None = None,
     verbose: int = 0,
+    critic_warmup: int | None = None,
 ) -> TrainedPolicy:
     """Train ``algo`` (``"ppo"``, ``"sac"``) on ``task`` with its recipe.
 
@@ -291,17 +292,26 @@ def train(
         progress: a progress bar (default: when ``tqdm`` and ``rich`` are installed).
         tensorboard: TensorBoard log folder (used when ``tensorboard`` is installed).
         hyperparameters, env_kwargs, normalize: override the recipe's.
+        critic_warmup: PPO only: the updates of the first this many env steps train the value
+            function alone (the actor frozen), so that a policy started from ``init`` (whose
+            critic is untrained) is not shaken apart by the advantages of a random critic
+            (default: two rollouts' worth, ``2 · n_steps · n_envs``, with ``init``; 0 without).
 
     Raises:
         InvalidParameterError: unknown algorithm or task, or a bad budget.
     """
-    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.vec_env import VecNormalize
 
     rec = recipe(algo, task)
     timesteps = int(rec.timesteps if timesteps is None else timesteps)
     if timesteps < 1:
         raise InvalidParameterError(f"timesteps must be >= 1, got {timesteps}")
+    on_policy = algo == "ppo"
+    if critic_warmup is not None and (critic_warmup < 0 or (critic_warmup and not on_policy)):
+        raise InvalidParameterError(
+            f"critic_warmup must be >= 0 and is for ppo only, got {critic_warmup} for {algo}"
+        )
     n_envs = int(rec.n_envs if n_envs is None else n_envs)
     hp = {**dict(rec.hyperparameters), **dict(hyperparameters or {})}
     settings = {**env_settings(task, rec), **dict(env_kwargs or {})}
@@ -327,6 +337,8 @@ def train(
     )
     if start is not None:
         model.policy.load_state_dict(start.model.policy.state_dict())
+    if critic_warmup is None:
+        critic_warmup = 2 * model.n_steps * model.n_envs if start is not None and on_policy else 0
     every = int(eval_every) if eval_every else max(n_envs, timesteps // 10)
     evaluations: list[dict[str, Any]] = []
     info: dict[str, Any] = {
@@ -339,6 +351,7 @@ def train(
         "normalize": isinstance(venv, VecNormalize),
         "hyperparameters": hp,
         "init": None if init is None else str(init),
+        "critic_warmup": int(critic_warmup),
         "evaluations": evaluations,
     }
     started = time.perf_counter()
@@ -363,9 +376,33 @@ def train(
                     self.logger.record(f"eval/{k}", v)
             return True
 
+    class _CriticWarmup(BaseCallback):
+        """Freeze the actor (its layers, action head and ``log_std``) for the updates of the
+        rollouts that end within the first ``critic_warmup`` env steps: only the critic
+        learns."""
+
+        def _set(self, trainable: bool) -> None:
+            p = self.model.policy
+            for w in (*p.mlp_extractor.policy_net.parameters(), *p.action_net.parameters(),
+                      p.log_std):  # fmt: skip
+                w.requires_grad_(trainable)
+
+        def _on_training_start(self) -> None:
+            self._set(critic_warmup == 0)
+
+        def _on_rollout_end(self) -> None:
+            self._set(self.num_timesteps > critic_warmup)
+
+        def _on_training_end(self) -> None:
+            self._set(True)
+
+        def _on_step(self) -> bool:
+            return True
+
     if progress is None:
         progress = all(importlib.util.find_spec(m) is not None for m in ("tqdm", "rich"))
-    model.learn(timesteps, callback=_Eval(), progress_bar=bool(progress))
+    callbacks = CallbackList([_Eval(), *([_CriticWarmup()] if on_policy else [])])
+    model.learn(timesteps, callback=callbacks, progress_bar=bool(progress))
     info["wall_s"] = time.perf_counter() - started
     info["final"] = evaluate(snapshot())
     policy = snapshot()
