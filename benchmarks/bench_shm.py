@@ -445,6 +445,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--min-time", type=float, default=None,
                         help="seconds per throughput measurement (1.0)")  # fmt: skip
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
+    parser.add_argument("--spin-us", type=int, default=None,
+                        help="the server's poll after each request [µs] (its default)")  # fmt: skip
     args = parser.parse_args(argv)
     q = args.quick
     cfg = {
@@ -480,7 +482,7 @@ def main(argv: list[str] | None = None) -> None:
         wall[name] = now - clock
         clock = now
 
-    with Server() as srv:
+    with Server(spin_us=args.spin_us) as srv:
         lap("server_start")
         print(f"server {srv.name} (pid {srv.pid})")
         print(f"\n1. step round trip, 1 env ({cfg['round_trip_steps']} steps x {reps} repeats)")
@@ -519,7 +521,9 @@ def main(argv: list[str] | None = None) -> None:
     result["wall_time_s"] = wall
     info["loadavg_end"] = list(os.getloadavg())
     result["machine"] = info
-    result["command"] = "python benchmarks/bench_shm.py" + (" --quick" if q else "")
+    result["command"] = "python benchmarks/bench_shm.py" + (" --quick" if q else "") + (
+        f" --spin-us {args.spin_us}" if args.spin_us is not None else ""
+    )
     result["unix_time"] = time.time()
 
     md = markdown(result)

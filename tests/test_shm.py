@@ -212,6 +212,13 @@ def test_limits_are_typed_server_errors():
         ShmVectorEnv(9, server=s)  # the closed session's envs are free again
 
 
+def test_the_server_poll_is_passed_on_and_a_bad_one_refused():
+    assert Server("poll-test", spin_us=7).command()[-2:] == ["--spin-us", "7"]
+    assert "--spin-us" not in Server("poll-test").command()
+    with pytest.raises(q.ServerError, match="spin_us"):
+        Server(spin_us=10**6, startup_timeout=20.0).start()
+
+
 def test_no_server_is_a_server_error_at_once():
     with pytest.raises(q.ServerError, match="no quadnmpc server"):
         ShmVectorEnv(1, server="nobody-serves-this-name")

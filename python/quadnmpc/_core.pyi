@@ -1570,7 +1570,7 @@ def serve(
         max_total_envs: envs of all sessions together (default 262144).
         max_payload_bytes: largest request or response payload (default 256 MiB).
         spin_us: how long a service polls after a request before it blocks, in µs (default
-            50, at most 100000).
+            400, at most 100000).
         ready: called (with the GIL, its result and exceptions ignored) once the server serves.
 
     Raises:

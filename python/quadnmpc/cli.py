@@ -330,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-payload-bytes", type=int, default=None, help="largest payload (256 MiB)")
     s.add_argument(
         "--spin-us", type=int, default=None,
-        help="how long a service polls after a request before it blocks [µs] (50)",
+        help="how long a service polls after a request before it blocks [µs] (400)",
     )  # fmt: skip
     s.add_argument(
         "--cleanup",

@@ -93,6 +93,8 @@ class Server:
         startup_timeout: seconds to wait for the server to answer.
         max_clients, max_envs_per_session, max_total_envs, max_payload_bytes: server limits
             (``None``: the defaults, see ``quadnmpc serve --help``).
+        spin_us: how long the server polls after each request before it blocks [µs]
+            (``None``: the default of ``quadnmpc serve``, 400).
     """
 
     _count = 0
@@ -107,6 +109,7 @@ class Server:
         max_envs_per_session: int | None = None,
         max_total_envs: int | None = None,
         max_payload_bytes: int | None = None,
+        spin_us: int | None = None,
     ) -> None:
         if name is None:
             Server._count += 1
@@ -119,6 +122,7 @@ class Server:
             "max-envs-per-session": max_envs_per_session,
             "max-total-envs": max_total_envs,
             "max-payload-bytes": max_payload_bytes,
+            "spin-us": spin_us,
         }
         self.process: subprocess.Popen[bytes] | None = None
 

@@ -1,6 +1,6 @@
 //! `cargo run --release -p quadnmpc-server -- [--name NAME] [--threads K] [--spin-us US]
 //! [--cleanup]`: the server for Rust users (Python users run `quadnmpc serve`, the same
-//! library). `--spin-us` is how long a service polls after a request before it blocks (50).
+//! library). `--spin-us` is how long a service polls after a request before it blocks (400).
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;

@@ -43,7 +43,11 @@ pub struct ServerConfig {
     pub threads: usize,
     /// Limits of clients, sessions, envs and payloads.
     pub limits: Limits,
-    /// How long a service loop keeps polling after a request before it blocks.
+    /// How long a service loop keeps polling after a request before it blocks. Default 400 µs:
+    /// long enough to cover a Python client's own work between two steps of a large batch (at
+    /// 50 µs the server fell asleep between steps and `ShmVectorEnv` reached 0.71–0.72 of
+    /// in-process at 1024–4096 envs, at 400 µs 0.81–0.95); a client slower than that between
+    /// requests costs the server at most this much CPU per request.
     pub spin: Duration,
 }
 
@@ -53,7 +57,7 @@ impl Default for ServerConfig {
             name: DEFAULT_NAME.into(),
             threads: 0,
             limits: Limits::default(),
-            spin: Duration::from_micros(50),
+            spin: Duration::from_micros(400),
         }
     }
 }
