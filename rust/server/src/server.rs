@@ -46,7 +46,7 @@ pub struct ServerConfig {
     /// How long a service loop keeps polling after a request before it blocks. Default 400 µs:
     /// long enough to cover a Python client's own work between two steps of a large batch (at
     /// 50 µs the server fell asleep between steps and `ShmVectorEnv` reached 0.71–0.72 of
-    /// in-process at 1024–4096 envs, at 400 µs 0.81–0.95); a client slower than that between
+    /// in-process at 1024–4096 envs, at 400 µs 0.81–0.98); a client slower than that between
     /// requests costs the server at most this much CPU per request.
     pub spin: Duration,
 }
