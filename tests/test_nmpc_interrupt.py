@@ -15,9 +15,15 @@ import pytest
 SCRIPT = textwrap.dedent(
     """
     import json
+    import signal
     import sys
     import numpy as np
     import quadnmpc as q
+
+    # Ctrl-C as in a fresh terminal, whatever this process inherited from the test runner (an
+    # ignored or blocked SIGINT survives exec: the full suite once ran this with it ignored).
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     # Solves that cannot converge before their caps: KKT tolerance far below the accuracy of
     # Clarabel's QPs (no exact shortcut), 1000 SQP iterations on a long horizon (about 15 s per
