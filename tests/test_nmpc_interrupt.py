@@ -21,7 +21,8 @@ SCRIPT = textwrap.dedent(
     import quadnmpc as q
 
     # Ctrl-C as in a fresh terminal, whatever this process inherited from the test runner (an
-    # ignored or blocked SIGINT survives exec: the full suite once ran this with it ignored).
+    # ignored or blocked SIGINT survives exec; in one full-suite run both solves here ignored
+    # Ctrl-C, while the file alone passed).
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
