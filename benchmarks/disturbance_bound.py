@@ -267,17 +267,10 @@ def run_case(scenario, dt, substeps, end, n_random, p, seed=0, blind=0, recover_
         )
         if ok and (best is None or r["s"] < best["s"]):
             best = r
+    meta = {"scenario": scenario, "dt": dt, "substeps": substeps, "end": end,
+            "blind_s": blind * dt, "recover_at_s": recover_at}  # fmt: skip
     if best is None:
-        return {
-            "scenario": scenario,
-            "dt": dt,
-            "substeps": substeps,
-            "end": end,
-            "blind_s": blind * dt,
-            "recover_at_s": recover_at,
-            "tries": tries,
-            "best": None,
-        }
+        return {**meta, "tries": tries, "best": None}
     u = np.clip(best["u"], 0.0, 100.0)
     ts, xs = np_simulate(x0, u, dt, p, np.array(FORCE), h_fine=1e-3)
     err = np.linalg.norm(xs[:, 0:3] - p_ref_np(scenario, ts), axis=1)
@@ -285,12 +278,7 @@ def run_case(scenario, dt, substeps, end, n_random, p, seed=0, blind=0, recover_
     # a minimax solution rides the bound over long arcs: also report when it first gets there
     k99 = int(np.argmax(err >= 0.99 * err[k]))
     return {
-        "scenario": scenario,
-        "dt": dt,
-        "substeps": substeps,
-        "end": end,
-        "blind_s": blind * dt,
-        "recover_at_s": recover_at,
+        **meta,
         "pinned_input": None if pinned is None else pinned[0].tolist(),
         "horizon_s": HORIZON,
         "ocp_peak_m": best["s"],
