@@ -38,6 +38,7 @@ NON_DEFAULT = {
     "randomize_init": True,
     "init_noise": {"position": 0.1, "attitude": 0.05, "velocity": 0.2, "rates": 0.01},
     "random_phase": False,
+    "seed_start_probability": 0.5,
     "disturbance": ["wind", "gusts"],
     "step_disturbance": (2.0, (0.0, 1.5, -0.5)),
     "wind_range": (1.0, 1.5),
@@ -128,6 +129,28 @@ def test_randomize_init_init_noise_and_random_phase():
         _, d = _reset(seed, task="hover", randomize_init=True, init_noise=widths)
         assert np.all(np.abs(d["state"][3:6]) <= 0.3) and np.any(d["state"][3:6] != 0.0)
         np.testing.assert_allclose(d["state"][:3], [0, 0, 1], atol=0)
+
+
+def test_seed_start_probability_mixes_the_seeds_start_into_random_starts():
+    zero = [np.array_equal(_reset(s, randomize_init=True, seed_start_probability=0.3)[1]["state"],
+                           np.zeros(12)) for s in range(300)]  # fmt: skip
+    assert 60 <= sum(zero) <= 120  # Binomial(300, 0.3): mean 90, sd 7.9
+    env, info = _reset(next(s for s, z in enumerate(zero) if z), randomize_init=True,
+                       seed_start_probability=0.3)  # fmt: skip
+    assert env.core.phase(0) == 0.0
+    np.testing.assert_array_equal(info["reference"][:3], [0.0, 0.0, 1.0])
+    # Always the seed's start with p = 1; without randomize_init, p changes nothing.
+    for s in range(5):
+        np.testing.assert_array_equal(
+            _reset(s, randomize_init=True, seed_start_probability=1.0)[1]["state"], np.zeros(12))
+    # p = 0 draws nothing: the random starts of every seed are those without the argument.
+    for s in range(5):
+        np.testing.assert_array_equal(
+            _reset(s, randomize_init=True, seed_start_probability=0.0)[1]["state"],
+            _reset(s, randomize_init=True)[1]["state"])
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(quadnmpc.InvalidParameterError, match="seed_start_probability"):
+            QuadEnv(randomize_init=True, seed_start_probability=bad)
 
 
 def test_step_disturbance_and_its_full_direction():

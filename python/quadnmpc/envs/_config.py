@@ -144,6 +144,7 @@ def build_config(
     randomize_init: bool = False,
     init_noise: Mapping[str, float] | None = None,
     random_phase: bool | None = None,
+    seed_start_probability: float | None = None,
     disturbance: None | str | Sequence[str] = None,
     step_disturbance: tuple[float, Sequence[float]] | None = None,
     wind_range: Sequence[float] | None = None,
@@ -211,6 +212,8 @@ def build_config(
     init: dict[str, Any] = {"randomize": bool(randomize_init)}
     if random_phase is not None:
         init["random_phase"] = bool(random_phase)
+    if seed_start_probability is not None:
+        init["seed_start_probability"] = _number("seed_start_probability", seed_start_probability)
     for key, width in (init_noise or {}).items():
         if key not in _INIT_KEYS:
             raise InvalidParameterError(

@@ -137,7 +137,10 @@ class QuadEnv(gym.Env):
     phase 0 (the spiral and figure-8 references start 1 m away). ``randomize_init=True`` (for
     training): the phase is uniform in [0, 2π) s (periodic tasks, if ``random_phase``) and the
     state is the reference state at that phase plus uniform offsets of half-width ``init_noise``
-    (position 0.5 m, attitude 0.2 rad, velocity 0.5 m/s, rates 0.2 rad/s). Parameters (domain
+    (position 0.5 m, attitude 0.2 rad, velocity 0.5 m/s, rates 0.2 rad/s); with
+    ``seed_start_probability`` ``p > 0``, a reset starts from the seed's ``X(0) = 0`` at phase 0
+    instead with probability ``p`` (the evaluation start, 1 m off the reference, lies outside the
+    random starts). Parameters (domain
     randomisation), wind and the gust schedule are drawn at the same reset. All randomness comes
     from a xoshiro256++ generator in Rust seeded from ``self.np_random`` when ``reset`` is given
     a seed (and on the first reset); unseeded resets continue that generator.
@@ -174,6 +177,7 @@ class QuadEnv(gym.Env):
     | `randomize_init`       | bool                    | `False`        | seed's X(0) = 0 (False) or a random state and phase (True) |
     | `init_noise`           | dict                    | see above      | half-widths: `position`, `attitude`, `velocity`, `rates` |
     | `random_phase`         | bool                    | `True`         | with `randomize_init`, draw the trajectory phase |
+    | `seed_start_probability` | float                 | 0              | with `randomize_init`, probability that a reset starts from the seed's `X(0) = 0` at phase 0 instead |
     | `disturbance`          | str \| list[str] \| None | `None`        | any of `"step"` (the seed's), `"wind"`, `"gusts"` |
     | `step_disturbance`     | (float, 3 floats)       | `(15, (5,0,0))`| start [s] and force [N] of the step |
     | `wind_range`           | (float, float)          | `(0, 2)`       | constant wind force magnitude range [N], random horizontal direction |
@@ -234,6 +238,7 @@ class QuadEnv(gym.Env):
         randomize_init: bool = False,
         init_noise: Mapping[str, float] | None = None,
         random_phase: bool | None = None,
+        seed_start_probability: float | None = None,
         disturbance: None | str | Sequence[str] = None,
         step_disturbance: tuple[float, Sequence[float]] | None = None,
         wind_range: Sequence[float] | None = None,
@@ -279,6 +284,7 @@ class QuadEnv(gym.Env):
             randomize_init=randomize_init,
             init_noise=init_noise,
             random_phase=random_phase,
+            seed_start_probability=seed_start_probability,
             disturbance=disturbance,
             step_disturbance=step_disturbance,
             wind_range=wind_range,

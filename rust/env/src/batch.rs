@@ -739,7 +739,10 @@ impl Ctx {
         let init = &cfg.init;
         slot.phase = 0.0;
         r.x.fill(0.0);
-        if init.randomize {
+        let seed_start = init.randomize
+            && init.seed_start_probability > 0.0
+            && unit(rng) < init.seed_start_probability;
+        if init.randomize && !seed_start {
             if init.random_phase && cfg.task.is_periodic() {
                 slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
             }

@@ -248,6 +248,11 @@ pub struct InitConfig {
     /// With `randomize`, draw the trajectory phase uniformly in [0, 2π) s (periodic tasks only).
     /// Default `true`.
     pub random_phase: bool,
+    /// With `randomize`, the probability that a reset starts from the seed's `X(0) = 0` at phase
+    /// 0 instead (the evaluation start, outside the random starts: the references start 1 m
+    /// away), in `[0, 1]` [-]. Default 0 (no draw is made, so the random starts of every seed
+    /// stay those of earlier versions).
+    pub seed_start_probability: f64,
 }
 
 impl Default for InitConfig {
@@ -259,6 +264,7 @@ impl Default for InitConfig {
             velocity: 0.5,
             rates: 0.2,
             random_phase: true,
+            seed_start_probability: 0.0,
         }
     }
 }
@@ -573,6 +579,13 @@ impl EnvConfig {
             .any(|v| !v.is_finite() || *v < 0.0)
         {
             return Err(bad("init", i, "half-widths must be finite and >= 0"));
+        }
+        if !(0.0..=1.0).contains(&i.seed_start_probability) {
+            return Err(bad(
+                "init.seed_start_probability",
+                i.seed_start_probability,
+                "must be in [0, 1]",
+            ));
         }
         let d = &self.disturbance;
         if let Some((t0, f)) = d.step {

@@ -155,6 +155,20 @@ fn init_half_widths_may_be_zero_but_not_negative() {
 }
 
 #[test]
+fn seed_start_probability_is_in_zero_to_one() {
+    accepted("p = 0", |c| c.init.seed_start_probability = 0.0);
+    accepted("p = 1", |c| c.init.seed_start_probability = 1.0);
+    let name = "init.seed_start_probability";
+    refused("p just above 1", name, |c| {
+        c.init.seed_start_probability = up(1.0)
+    });
+    refused("p below 0", name, |c| {
+        c.init.seed_start_probability = -1e-300
+    });
+    refused("NaN", name, |c| c.init.seed_start_probability = f64::NAN);
+}
+
+#[test]
 fn step_disturbance_must_be_finite() {
     accepted("finite step", |c| {
         c.disturbance.step = Some((0.0, [1.0, -1.0, 0.0]))
