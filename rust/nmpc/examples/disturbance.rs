@@ -11,9 +11,9 @@
 //! effect can be measured) and one sample later (what a perfect estimator can know: the step at
 //! 15.0 s first shows in the state measured at 15.1 s), and a peak-aware variant of the tuned
 //! preset: for 2 s after its force estimate jumps by more than 1 N in one sample, the input is
-//! that of a second NMPC with transient weights (position 500, attitude 0, R = 0.01·I, terminal
-//! ×10), fed the first one's estimate; both are told the applied input. Scenarios, all on the
-//! figure-8, 30 s,
+//! that of a second NMPC with transient weights (position 400, R = 0.005·I, terminal ×10; its
+//! own observer, the same as the first one's: both are told the applied input, so both estimate
+//! the same wrench and input gains). Scenarios, all on the figure-8, 30 s,
 //! `Plant::default()`, true parameters:
 //!
 //! * step: the seed's 5 N +x step at 15 s; peak error after it and recovery (back under 0.03 m);
@@ -26,7 +26,8 @@
 //! * step + noise: both; worst peak over the same 5 seeds.
 //!
 //! A second table flies the tuned preset and its peak-aware variant against 5 N steps along other
-//! axes on the figure-8, the spiral and hover at (0, 0, 1) m. With `-- --sweep`, a third
+//! axes on the figure-8, the spiral and hover at (0, 0, 1) m, and against the seed's step on the
+//! figure-8 with the plant's mass 0.8× and 1.2× the model's. With `-- --sweep`, a third
 //! table: the tuned preset with other fixed weights (position, attitude, velocity, R,
 //! terminal scale) — those that recover from the seed's step within 1.5 s, with their nominal
 //! figure-8 and spiral errors. Prints Markdown tables; never asserts.
@@ -81,10 +82,8 @@ const HOLD: f64 = 2.0;
 impl PeakAware {
     fn new(params: QuadParams) -> Self {
         let mut s = NmpcSettings::tuned();
-        s.estimator.enabled = false;
-        s.q_diag[..3].iter_mut().for_each(|w| *w = 500.0);
-        s.q_diag[3..6].iter_mut().for_each(|w| *w = 0.0);
-        s.r_diag.iter_mut().for_each(|w| *w = 0.01);
+        s.q_diag[..3].iter_mut().for_each(|w| *w = 400.0);
+        s.r_diag.iter_mut().for_each(|w| *w = 0.005);
         s.terminal_scale = 10.0;
         Self {
             nominal: Nmpc::new(NmpcSettings::tuned(), params).expect("valid settings"),
@@ -118,7 +117,6 @@ impl Controller for PeakAware {
             self.until = t + HOLD;
         }
         self.last_force = w.force;
-        self.transient.set_disturbance_estimate(w);
         let u_transient = self.transient.control(t, state, reference)?;
         self.transient_now = t < self.until;
         let u = if self.transient_now {
@@ -300,6 +298,35 @@ fn main() {
                     m.recovery_time_s.map_or("—".into(), |r| format!("{r:.1}")),
                 );
             }
+        }
+    }
+    println!();
+    println!("| controller | plant mass / model mass | peak [m] | recovery [s] |");
+    println!("|---|---|---|---|");
+    for (label, peak_aware) in [("tuned", false), ("tuned + peak-aware", true)] {
+        for factor in [0.8, 1.2] {
+            let other = QuadParams {
+                mass: params.mass * factor,
+                ..params
+            };
+            let plant = Plant::new(other, plant.substeps()).expect("valid plant parameters");
+            let cfg = SimConfig {
+                disturbance: Disturbance::seed_step(),
+                ..SimConfig::default()
+            };
+            let mut c: Box<dyn Controller> = if peak_aware {
+                Box::new(PeakAware::new(params))
+            } else {
+                Box::new(Nmpc::new(tuned.clone(), params).expect("valid settings"))
+            };
+            let m = simulate(&plant, c.as_mut(), &Reference::Figure8, &cfg)
+                .expect("simulation")
+                .metrics();
+            println!(
+                "| {label} | {factor} | {:.3} | {} |",
+                m.peak_error_after_disturbance_m.unwrap_or(f64::NAN),
+                m.recovery_time_s.map_or("—".into(), |r| format!("{r:.1}")),
+            );
         }
     }
     if std::env::args().any(|a| a == "--sweep") {
