@@ -204,6 +204,25 @@ def test_validate_counts_full_flights_that_end_close_to_the_reference():
     assert validate(new_policy_wrapped(), seeds) == 0.0  # an untrained learner crashes
 
 
+def test_validate_flies_random_starts_even_for_a_policy_trained_with_seed_starts(monkeypatch):
+    import quadnmpc.data
+
+    seen = []
+    real = quadnmpc.data.seeded_core
+
+    def spy(settings, seeds):
+        core = real(settings, seeds)
+        seen.append(np.array(core.reset()))
+        return real(settings, seeds)
+
+    policy = new_policy_wrapped()
+    policy.settings = {**policy.settings, "seed_start_probability": 1.0}
+    monkeypatch.setattr(quadnmpc.data, "seeded_core", spy)
+    validate(policy, [3, 4, 5, 6])
+    # With seed starts every observation would be the one of X(0) = 0 at phase 0.
+    assert len({tuple(o) for o in seen[0]}) == 4
+
+
 def test_dagger_with_validation_returns_the_round_that_flies_most_held_out_starts():
     policy = dagger("figure8", "pid", iterations=2, episodes=4, epochs=1, max_steps=20,
                     validation=3, env_kwargs={"action_scale": 1.0})  # fmt: skip

@@ -104,7 +104,8 @@ def test_critic_warmup_trains_the_value_function_alone_then_both(run):
 
 def test_unknown_algorithms_tasks_and_budgets_are_refused():
     assert set(RECIPES) == {"ppo", "sac"}
-    assert recipe("ppo", "figure8").hyperparameters == {}  # SB3's defaults
+    assert recipe("ppo", "hover").hyperparameters == {}  # SB3's defaults
+    assert recipe("ppo", "figure8").hyperparameters == {"batch_size": 256, "gamma": 0.95}
     with pytest.raises(InvalidParameterError, match="algorithm"):
         recipe("dqn", "hover")
     with pytest.raises(InvalidParameterError, match="task"):

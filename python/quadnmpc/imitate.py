@@ -298,7 +298,9 @@ def validate(policy: TrainedPolicy, seeds: list[int], *, within_m: float = 0.1) 
     10 s."""
     from quadnmpc.data import seeded_core
 
-    settings = {**policy.settings, "random_phase": False, "randomize_init": True}
+    # Random starts only, whatever share of seed starts the policy was trained with.
+    settings = {**policy.settings, "random_phase": False, "randomize_init": True,
+                "seed_start_probability": 0.0}  # fmt: skip
     core = seeded_core(settings, seeds)
     obs = np.array(core.reset())
     act = policy.to_mlp() or policy.predict

@@ -74,11 +74,23 @@ class Recipe:
         }
 
 
+#: The PPO recipe of the figure-8 (``docs/learning.md``, "PPO on the figure-8"): SB3's defaults
+#: but minibatches of 256 (4× the env steps per second of training), a 2 s horizon
+#: (``gamma = 0.95``: the tracking reward needs no longer credit assignment, and the value
+#: function learns it sooner), and a quarter of the resets at the seed's ``X(0) = 0``, the
+#: evaluation start, 1 m off the reference and outside the random starts.
+PPO_FIGURE8 = Recipe(
+    timesteps=8_000_000,
+    hyperparameters={"batch_size": 256, "gamma": 0.95},
+    env_kwargs={"seed_start_probability": 0.25},
+)
+
 #: ``RECIPES[algo][task]``. PPO: SB3's default hyperparameters on 16 envs with normalised
-#: observations and rewards (what "a standard PPO" means here). SAC: SB3's defaults with a
-#: shorter warm-up; 4 envs, one gradient step per env step.
+#: observations and rewards (what "a standard PPO" means here), except on the figure-8
+#: (:data:`PPO_FIGURE8`). SAC: SB3's defaults with a shorter warm-up; 4 envs, one gradient step
+#: per env step.
 RECIPES: dict[str, dict[str, Recipe]] = {
-    "ppo": {task: Recipe() for task in TASKS},
+    "ppo": {task: PPO_FIGURE8 if task == "figure8" else Recipe() for task in TASKS},
     "sac": {
         task: Recipe(
             n_envs=4,
