@@ -75,7 +75,7 @@ class Recipe:
 
 
 #: The PPO recipe of the figure-8 (``docs/learning.md``, "PPO on the figure-8"): SB3's defaults
-#: but minibatches of 256 (4× the env steps per second of training), a 2 s horizon
+#: but minibatches of 256 (about 2.5× the env steps per second of training), a 2 s horizon
 #: (``gamma = 0.95``: the tracking reward needs no longer credit assignment, and the value
 #: function learns it sooner), and a quarter of the resets at the seed's ``X(0) = 0``, the
 #: evaluation start, 1 m off the reference and outside the random starts.
