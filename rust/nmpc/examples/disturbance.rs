@@ -30,7 +30,9 @@
 //! figure-8 with the plant's mass 0.8× and 1.2× the model's. With `-- --sweep`, a third
 //! table: the tuned preset with other fixed weights (position, attitude, velocity, R,
 //! terminal scale) — those that recover from the seed's step within 1.5 s, with their nominal
-//! figure-8 and spiral errors. Prints Markdown tables; never asserts.
+//! figure-8 and spiral errors. With `-- --sweep-transient`, a fourth: transient weight sets of the
+//! peak-aware variant (terminal ×10) on the seed's step, nominal and at 0.8× the mass. Prints
+//! Markdown tables; never asserts.
 
 use nalgebra::Vector3;
 use quadnmpc_nmpc::{Nmpc, NmpcSettings};
@@ -79,12 +81,27 @@ struct PeakAware {
 const TRIGGER: f64 = 1.0;
 const HOLD: f64 = 2.0;
 
+/// Transient weights of [`PeakAware`]: position, attitude, velocity, R, terminal scale.
+type TransientWeights = [f64; 5];
+
+/// The shipped variant's transient weights (attitude and velocity as the preset's).
+const TRANSIENT: TransientWeights = [400.0, 2.0, 25.0, 0.005, 10.0];
+
 impl PeakAware {
     fn new(params: QuadParams) -> Self {
+        Self::with_weights(params, TRANSIENT)
+    }
+
+    fn with_weights(
+        params: QuadParams,
+        [q_pos, q_att, q_vel, r, terminal]: TransientWeights,
+    ) -> Self {
         let mut s = NmpcSettings::tuned();
-        s.q_diag[..3].iter_mut().for_each(|w| *w = 400.0);
-        s.r_diag.iter_mut().for_each(|w| *w = 0.005);
-        s.terminal_scale = 10.0;
+        s.q_diag[..3].iter_mut().for_each(|w| *w = q_pos);
+        s.q_diag[3..6].iter_mut().for_each(|w| *w = q_att);
+        s.q_diag[6..9].iter_mut().for_each(|w| *w = q_vel);
+        s.r_diag.iter_mut().for_each(|w| *w = r);
+        s.terminal_scale = terminal;
         Self {
             nominal: Nmpc::new(NmpcSettings::tuned(), params).expect("valid settings"),
             transient: Nmpc::new(s, params).expect("valid settings"),
@@ -331,6 +348,52 @@ fn main() {
     }
     if std::env::args().any(|a| a == "--sweep") {
         sweep(&tuned, params, &plant);
+    }
+    if std::env::args().any(|a| a == "--sweep-transient") {
+        sweep_transient(params, &plant);
+    }
+}
+
+/// Transient weight sets of the peak-aware variant: the seed's step on the nominal plant and on
+/// one with 0.8× the model's mass.
+fn sweep_transient(params: QuadParams, plant: &Plant) {
+    println!();
+    println!("| q_pos | q_att | q_vel | R | step peak [m] | recovery [s] | mass 0.8×: peak [m] | recovery [s] |");
+    println!("|---|---|---|---|---|---|---|---|");
+    let lighter = Plant::new(
+        QuadParams {
+            mass: 0.8 * params.mass,
+            ..params
+        },
+        plant.substeps(),
+    )
+    .expect("valid plant parameters");
+    let cfg = SimConfig {
+        disturbance: Disturbance::seed_step(),
+        ..SimConfig::default()
+    };
+    let fmt = |r: Option<f64>| r.map_or("—".into(), |r| format!("{r:.1}"));
+    for q_pos in [250.0, 400.0, 800.0] {
+        for q_att in [0.0, 2.0, 10.0] {
+            for q_vel in [25.0, 50.0, 100.0] {
+                for r in [0.002, 0.01] {
+                    let fly = |plant: &Plant| {
+                        let mut c = PeakAware::with_weights(params, [q_pos, q_att, q_vel, r, 10.0]);
+                        simulate(plant, &mut c, &Reference::Figure8, &cfg)
+                            .expect("simulation")
+                            .metrics()
+                    };
+                    let (m, l) = (fly(plant), fly(&lighter));
+                    println!(
+                        "| {q_pos} | {q_att} | {q_vel} | {r} | {:.3} | {} | {:.3} | {} |",
+                        m.peak_error_after_disturbance_m.unwrap_or(f64::NAN),
+                        fmt(m.recovery_time_s),
+                        l.peak_error_after_disturbance_m.unwrap_or(f64::NAN),
+                        fmt(l.recovery_time_s),
+                    );
+                }
+            }
+        }
     }
 }
 
