@@ -139,15 +139,17 @@ def test_seed_start_probability_mixes_the_seeds_start_into_random_starts():
                        seed_start_probability=0.3)  # fmt: skip
     assert env.core.phase(0) == 0.0
     np.testing.assert_array_equal(info["reference"][:3], [0.0, 0.0, 1.0])
-    # Always the seed's start with p = 1; without randomize_init, p changes nothing.
+    # Always the seed's start with p = 1.
     for s in range(5):
         np.testing.assert_array_equal(
-            _reset(s, randomize_init=True, seed_start_probability=1.0)[1]["state"], np.zeros(12))
+            _reset(s, randomize_init=True, seed_start_probability=1.0)[1]["state"], np.zeros(12)
+        )
     # p = 0 draws nothing: the random starts of every seed are those without the argument.
     for s in range(5):
         np.testing.assert_array_equal(
             _reset(s, randomize_init=True, seed_start_probability=0.0)[1]["state"],
-            _reset(s, randomize_init=True)[1]["state"])
+            _reset(s, randomize_init=True)[1]["state"],
+        )
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(quadnmpc.InvalidParameterError, match="seed_start_probability"):
             QuadEnv(randomize_init=True, seed_start_probability=bad)
