@@ -300,11 +300,7 @@ fn main() {
                     disturbance: d,
                     ..SimConfig::default()
                 };
-                let mut c: Box<dyn Controller> = if peak_aware {
-                    Box::new(PeakAware::new(params))
-                } else {
-                    Box::new(Nmpc::new(tuned.clone(), params).expect("valid settings"))
-                };
+                let mut c = tuned_or_peak_aware(peak_aware, &tuned, params);
                 let m = simulate(&plant, c.as_mut(), &reference, &cfg)
                     .expect("simulation")
                     .metrics();
@@ -331,11 +327,7 @@ fn main() {
                 disturbance: Disturbance::seed_step(),
                 ..SimConfig::default()
             };
-            let mut c: Box<dyn Controller> = if peak_aware {
-                Box::new(PeakAware::new(params))
-            } else {
-                Box::new(Nmpc::new(tuned.clone(), params).expect("valid settings"))
-            };
+            let mut c = tuned_or_peak_aware(peak_aware, &tuned, params);
             let m = simulate(&plant, c.as_mut(), &Reference::Figure8, &cfg)
                 .expect("simulation")
                 .metrics();
@@ -394,6 +386,19 @@ fn sweep_transient(params: QuadParams, plant: &Plant) {
                 }
             }
         }
+    }
+}
+
+/// The tuned preset, or its peak-aware variant.
+fn tuned_or_peak_aware(
+    peak_aware: bool,
+    tuned: &NmpcSettings,
+    params: QuadParams,
+) -> Box<dyn Controller> {
+    if peak_aware {
+        Box::new(PeakAware::new(params))
+    } else {
+        Box::new(Nmpc::new(tuned.clone(), params).expect("valid settings"))
     }
 }
 
