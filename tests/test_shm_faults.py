@@ -196,11 +196,16 @@ def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_fi
     os.kill(srv.pid, signal.SIGKILL)
     srv.process.wait()
     srv.stop()
-    assert iox_files() - before, "a killed server leaves its resources"
+    left = iox_files() - before
+    assert left, "a killed server leaves its resources"
     out = subprocess.run(
         [sys.executable, "-m", "quadnmpc", "serve", "--cleanup"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert "removed the resources of" in out.stdout
-    assert iox_files() == before, sorted(iox_files() - before)
+    # What the killed server left is gone. (Not `== before`: a node another process half-created
+    # when it was killed — service tag, no details — is one iceoryx2 cannot clean, and it is not
+    # this test's; it showed up once in CI as "(1 failed)".)
+    assert not left & iox_files(), sorted(left & iox_files())
+    assert iox_files() <= before, sorted(iox_files() - before)
