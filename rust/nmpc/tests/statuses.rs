@@ -6,7 +6,7 @@ use quadnmpc_nmpc::{
     solve_batch, solve_batch_interruptible, BatchReference, Nmpc, NmpcSettings, QpStatus,
     ReferenceWindow, SolveStatus,
 };
-use quadnmpc_plant::{QuadParams, Reference, State};
+use quadnmpc_plant::{AttitudeRef, QuadParams, Reference, State};
 
 fn one_step(min_step: f64, line_search: bool, target_x: f64) -> quadnmpc_nmpc::NmpcSolution {
     let mut s = NmpcSettings::paper();
@@ -183,4 +183,31 @@ fn an_interrupted_batch_stops_and_an_uninterrupted_one_is_the_plain_batch() {
     assert!(u2
         .iter()
         .all(|v| v.is_finite() && (0.0..=100.0).contains(v)));
+}
+
+#[test]
+fn a_solve_whose_last_allowed_step_meets_the_tolerance_is_converged() {
+    // Uncapped, the solve converges by the KKT test at the start of iteration n (after n QPs).
+    // Capped at n iterations, the same n steps are taken and the final iterate's residual is
+    // evaluated after the loop: it meets the tolerance, so the status is Converged, not
+    // MaxIterations.
+    let r = Reference::Figure8;
+    let mut x = r.state(1.0, AttitudeRef::Zero, &QuadParams::default());
+    x[0] += 0.05;
+    let solve = |cap: u32| {
+        let mut s = NmpcSettings::tuned();
+        s.max_sqp_iterations = cap;
+        let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+        c.solve(&x, 1.0, ReferenceWindow::Trajectory(&r))
+    };
+    let free = solve(10);
+    assert_eq!(free.status, SolveStatus::Converged);
+    let n = free.sqp_iterations;
+    assert!(n >= 2 && free.kkt_residual <= NmpcSettings::tuned().tol_kkt);
+    let capped = solve(n);
+    assert_eq!(capped.status, SolveStatus::Converged);
+    assert_eq!((capped.sqp_iterations, capped.u), (n, free.u));
+    let short = solve(n - 1);
+    assert_eq!(short.status, SolveStatus::MaxIterations);
+    assert!(short.kkt_residual > NmpcSettings::tuned().tol_kkt);
 }

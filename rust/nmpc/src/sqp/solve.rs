@@ -270,9 +270,13 @@ impl Nmpc {
             }
         }
         if !linearized && schedule == Schedule::Full && status != SolveStatus::Converged {
-            // Evaluate the KKT residual of the final iterate (max-iterations case).
+            // Evaluate the KKT residual of the final iterate (max-iterations case): the last
+            // step may have reached the tolerance.
             self.linearize();
             kkt = self.kkt();
+            if status == SolveStatus::MaxIterations && kkt <= self.settings.tol_kkt {
+                status = SolveStatus::Converged;
+            }
         }
         if unverified && matches!(status, SolveStatus::Converged | SolveStatus::MaxIterations) {
             status = SolveStatus::InsufficientDecrease;
