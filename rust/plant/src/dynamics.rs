@@ -370,37 +370,112 @@ pub fn dynamics(p: &QuadParams, x: &State, u: &Input, w: &Wrench) -> State {
 /// approx::assert_abs_diff_eq!(b[(8, 0)], p.thrust_coeff / p.mass, epsilon = 1e-15);
 /// ```
 pub fn dynamics_jacobians(p: &QuadParams, x: &State, u: &Input) -> (StateJacobian, InputJacobian) {
-    let [fz, _, _, _] = thrust_and_moments(p, u);
     let t = Trig::<f64>::of(&(*x).into());
+    let (a, b) = jacobian_blocks(p, x, u, &t);
+    (a.dense(), b)
+}
+
+/// `∂f/∂X` of [`dynamics`] as the two blocks it has beyond the kinematic identities
+/// `∂(position, angles)˙/∂(velocity, rates) = I`: every other entry is zero by construction of
+/// the seed's model (no state enters the translational equations but the angles, none enters
+/// the rotational ones but the rates). [`Self::mul`] is the product with it at a ninth of the
+/// dense cost.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StateJacobianBlocks {
+    /// `∂(ẍ, ÿ, z̈)/∂(φ, θ, ψ)`.
+    pub accel_angles: nalgebra::Matrix3<f64>,
+    /// `∂(φ̈, θ̈, ψ̈)/∂(φ̇, θ̇, ψ̇)` (gyroscopic coupling).
+    pub gyro: nalgebra::Matrix3<f64>,
+}
+
+impl StateJacobianBlocks {
+    /// The dense 12 × 12 matrix.
+    #[inline]
+    pub fn dense(&self) -> StateJacobian {
+        let mut a = StateJacobian::zeros();
+        for i in 0..6 {
+            a[(i, i + 6)] = 1.0;
+        }
+        a.fixed_view_mut::<3, 3>(X_DOT, PHI)
+            .copy_from(&self.accel_angles);
+        a.fixed_view_mut::<3, 3>(PHI_DOT, PHI_DOT)
+            .copy_from(&self.gyro);
+        a
+    }
+
+    /// `self · m` for any `12 × C` matrix `m`.
+    #[inline]
+    pub fn mul<const C: usize>(&self, m: &SMatrix<f64, NX, C>) -> SMatrix<f64, NX, C> {
+        let mut out = SMatrix::<f64, NX, C>::zeros();
+        out.fixed_rows_mut::<6>(0)
+            .copy_from(&m.fixed_rows::<6>(X_DOT));
+        out.fixed_rows_mut::<3>(X_DOT)
+            .copy_from(&(self.accel_angles * m.fixed_rows::<3>(PHI)));
+        out.fixed_rows_mut::<3>(PHI_DOT)
+            .copy_from(&(self.gyro * m.fixed_rows::<3>(PHI_DOT)));
+        out
+    }
+}
+
+/// [`dynamics`] and its Jacobians at one point, sharing the sines and cosines.
+#[inline]
+pub(crate) fn dynamics_with_jacobians(
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+) -> (State, StateJacobianBlocks, InputJacobian) {
+    let c = Coeffs::new(p);
+    let held = Held::new(&c, &(*u).into(), w.force.into(), w.torque.into());
+    let xa: [f64; NX] = (*x).into();
+    let t = Trig::of(&xa);
+    let f = State::from(rhs(&c, &xa, &t, &held));
+    let (a, b) = jacobian_blocks(p, x, u, &t);
+    (f, a, b)
+}
+
+/// The Jacobians of [`dynamics`] at `(x, u)` from the sines and cosines `t` of `x`'s angles.
+#[inline(always)]
+fn jacobian_blocks(
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    t: &Trig<f64>,
+) -> (StateJacobianBlocks, InputJacobian) {
+    let [fz, _, _, _] = thrust_and_moments(p, u);
     let d = t.thrust_direction();
     let [sphi, sth, spsi] = t.sin;
     let [cphi, cth, cpsi] = t.cos;
     let inv_m = 1.0 / p.mass;
     let (pd, qd, rd) = (x[PHI_DOT], x[THETA_DOT], x[PSI_DOT]);
 
-    let mut a = StateJacobian::zeros();
-    for i in 0..6 {
-        a[(i, i + 6)] = 1.0;
-    }
     let k = fz * inv_m;
-    // ẍ row: d0 = cφ sθ cψ + sφ sψ
-    a[(X_DOT, PHI)] = k * (-sphi * sth * cpsi + cphi * spsi);
-    a[(X_DOT, THETA)] = k * (cphi * cth * cpsi);
-    a[(X_DOT, PSI)] = k * (-cphi * sth * spsi + sphi * cpsi);
-    // ÿ row: d1 = cφ sθ sψ − sφ cψ
-    a[(Y_DOT, PHI)] = k * (-sphi * sth * spsi - cphi * cpsi);
-    a[(Y_DOT, THETA)] = k * (cphi * cth * spsi);
-    a[(Y_DOT, PSI)] = k * (cphi * sth * cpsi + sphi * spsi);
-    // z̈ row: d2 = cφ cθ
-    a[(Z_DOT, PHI)] = k * (-sphi * cth);
-    a[(Z_DOT, THETA)] = k * (-cphi * sth);
-    // Euler rows (gyroscopic coupling).
-    a[(PHI_DOT, THETA_DOT)] = rd * (p.iyy - p.izz) / p.ixx;
-    a[(PHI_DOT, PSI_DOT)] = qd * (p.iyy - p.izz) / p.ixx;
-    a[(THETA_DOT, PHI_DOT)] = rd * (p.izz - p.ixx) / p.iyy;
-    a[(THETA_DOT, PSI_DOT)] = pd * (p.izz - p.ixx) / p.iyy;
-    a[(PSI_DOT, PHI_DOT)] = qd * (p.ixx - p.iyy) / p.izz;
-    a[(PSI_DOT, THETA_DOT)] = pd * (p.ixx - p.iyy) / p.izz;
+    #[rustfmt::skip]
+    let accel_angles = nalgebra::Matrix3::new(
+        // ẍ row: d0 = cφ sθ cψ + sφ sψ
+        k * (-sphi * sth * cpsi + cphi * spsi),
+        k * (cphi * cth * cpsi),
+        k * (-cphi * sth * spsi + sphi * cpsi),
+        // ÿ row: d1 = cφ sθ sψ − sφ cψ
+        k * (-sphi * sth * spsi - cphi * cpsi),
+        k * (cphi * cth * spsi),
+        k * (cphi * sth * cpsi + sphi * spsi),
+        // z̈ row: d2 = cφ cθ
+        k * (-sphi * cth),
+        k * (-cphi * sth),
+        0.0,
+    );
+    let (gx, gy, gz) = (
+        (p.iyy - p.izz) / p.ixx,
+        (p.izz - p.ixx) / p.iyy,
+        (p.ixx - p.iyy) / p.izz,
+    );
+    #[rustfmt::skip]
+    let gyro = nalgebra::Matrix3::new(
+        0.0, rd * gx, qd * gx,
+        rd * gy, 0.0, pd * gy,
+        qd * gz, pd * gz, 0.0,
+    );
 
     let mut b = InputJacobian::zeros();
     let la = p.arm_length * p.thrust_coeff;
@@ -418,7 +493,7 @@ pub fn dynamics_jacobians(p: &QuadParams, x: &State, u: &Input) -> (StateJacobia
     b[(PSI_DOT, 1)] = -bz;
     b[(PSI_DOT, 2)] = bz;
     b[(PSI_DOT, 3)] = -bz;
-    (a, b)
+    (StateJacobianBlocks { accel_angles, gyro }, b)
 }
 
 /// `∂f/∂w` for the wrench `[F_x, F_y, F_z, τ_x, τ_y, τ_z]` (constant: `1/m` and `1/I`).
@@ -439,4 +514,29 @@ pub fn wrench_jacobian(p: &QuadParams) -> WrenchJacobian {
     e[(THETA_DOT, 4)] = 1.0 / p.iyy;
     e[(PSI_DOT, 5)] = 1.0 / p.izz;
     e
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_block_product_is_the_dense_product() {
+        // Unequal inertias, so that every gyroscopic entry is nonzero.
+        let p = QuadParams {
+            ixx: 1.3,
+            iyy: 0.9,
+            izz: 2.1,
+            ..QuadParams::default()
+        };
+        let x = State::from_fn(|i, _| 0.3 + 0.17 * i as f64 - 0.05 * (i * i) as f64);
+        let u = Input::new(20.0, 31.0, 27.0, 44.0);
+        let (_, a, b) = dynamics_with_jacobians(&p, &x, &u, &Wrench::ZERO);
+        assert_eq!((a.dense(), b), dynamics_jacobians(&p, &x, &u));
+        assert!(a.gyro.iter().filter(|v| **v != 0.0).count() == 6);
+        let m = StateJacobian::from_fn(|i, j| ((3 * i + 7 * j) % 11) as f64 - 5.0);
+        assert!((a.mul(&m) - a.dense() * m).abs().max() <= 1e-12);
+        let mb = InputJacobian::from_fn(|i, j| ((5 * i + 3 * j) % 7) as f64 - 3.0);
+        assert!((a.mul(&mb) - a.dense() * mb).abs().max() <= 1e-12);
+    }
 }

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{
-    dynamics, dynamics_jacobians, Input, InputJacobian, State, StateJacobian, Wrench,
+    dynamics, dynamics_with_jacobians, Input, InputJacobian, State, StateJacobian, Wrench,
 };
 use crate::params::QuadParams;
 
@@ -117,32 +117,28 @@ pub fn step_jacobians(
     let eye = StateJacobian::identity();
     match method {
         Integrator::Euler => {
-            let f = dynamics(p, x, u, w);
-            let (a, b) = dynamics_jacobians(p, x, u);
-            (x + f * h, eye + a * h, b * h)
+            let (f, a, b) = dynamics_with_jacobians(p, x, u, w);
+            (x + f * h, eye + a.dense() * h, b * h)
         }
         Integrator::Rk4 => {
-            let k1 = dynamics(p, x, u, w);
-            let (a1, b1) = dynamics_jacobians(p, x, u);
+            let (k1, a1, b1) = dynamics_with_jacobians(p, x, u, w);
             let x2 = x + k1 * (0.5 * h);
-            let k2 = dynamics(p, &x2, u, w);
-            let (a2, b2) = dynamics_jacobians(p, &x2, u);
+            let (k2, a2, b2) = dynamics_with_jacobians(p, &x2, u, w);
             let x3 = x + k2 * (0.5 * h);
-            let k3 = dynamics(p, &x3, u, w);
-            let (a3, b3) = dynamics_jacobians(p, &x3, u);
+            let (k3, a3, b3) = dynamics_with_jacobians(p, &x3, u, w);
             let x4 = x + k3 * h;
-            let k4 = dynamics(p, &x4, u, w);
-            let (a4, b4) = dynamics_jacobians(p, &x4, u);
+            let (k4, a4, b4) = dynamics_with_jacobians(p, &x4, u, w);
 
-            // dk_i/dX and dk_i/dU by the chain rule through the stage points.
-            let dk1x = a1;
+            // dk_i/dX and dk_i/dU by the chain rule through the stage points
+            // (dk_{i+1}/dX = a_{i+1} (I + c_i dk_i/dX), with a_i's block structure).
+            let dk1x = a1.dense();
             let dk1u = b1;
-            let dk2x = a2 * (eye + dk1x * (0.5 * h));
-            let dk2u = a2 * dk1u * (0.5 * h) + b2;
-            let dk3x = a3 * (eye + dk2x * (0.5 * h));
-            let dk3u = a3 * dk2u * (0.5 * h) + b3;
-            let dk4x = a4 * (eye + dk3x * h);
-            let dk4u = a4 * dk3u * h + b4;
+            let dk2x = a2.dense() + a2.mul(&dk1x) * (0.5 * h);
+            let dk2u = a2.mul(&dk1u) * (0.5 * h) + b2;
+            let dk3x = a3.dense() + a3.mul(&dk2x) * (0.5 * h);
+            let dk3u = a3.mul(&dk2u) * (0.5 * h) + b3;
+            let dk4x = a4.dense() + a4.mul(&dk3x) * h;
+            let dk4u = a4.mul(&dk3u) * h + b4;
 
             let c = h / 6.0;
             let xn = x + (k1 + (k2 + k3) * 2.0 + k4) * c;
