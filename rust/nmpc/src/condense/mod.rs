@@ -114,7 +114,10 @@ pub(crate) struct CondensedQp {
     backend: QpBackend,
     /// Try [`Self::shortcut_optimum`] before Clarabel.
     pub shortcut: bool,
+    /// The input block of the condensed Hessian, both triangles (filled with `p`).
     hdense: nalgebra::DMatrix<f64>,
+    /// Work vector over the input columns.
+    grad: Vec<f64>,
     /// Condensed primal and dual solution.
     w: Vec<f64>,
     wy: Vec<f64>,
@@ -221,6 +224,7 @@ impl CondensedQp {
             backend: QpBackend::new(qp, 0, mineq, nw),
             shortcut: qp.unconstrained_shortcut,
             hdense: nalgebra::DMatrix::zeros(nuw, nuw),
+            grad: vec![0.0; nuw],
             w: vec![0.0; nw],
             wy: vec![0.0; mineq],
             x: vec![0.0; lay.nz],
@@ -303,25 +307,31 @@ impl CondensedQp {
             let pa = self.pmat[l + 1] * ja[l];
             self.pmat[l] = self.hq[l] + ja[l].tr_mul(&pa);
         }
-        let put = |trip: &mut [f64], i: usize, j: usize, h: &StageR| {
-            // Block (i, j), i ≥ j, is the upper-triangle block at rows 4j.., columns 4i..
+        // Block (i, j), i ≥ j, into the triplets (the upper-triangle block at rows 4j..,
+        // columns 4i..) and into both triangles of the dense copy the shortcut factors.
+        let nuw = self.nuw;
+        let put = |trip: &mut [f64], dense: &mut [f64], i: usize, j: usize, h: &StageR| {
             for a_ in 0..NU {
                 let col = NU * i + a_;
                 let rmax = if i == j { a_ + 1 } else { NU };
                 for b_ in 0..rmax {
-                    trip[col * (col + 1) / 2 + NU * j + b_] = h[(a_, b_)];
+                    let (row, v) = (NU * j + b_, h[(a_, b_)]);
+                    trip[col * (col + 1) / 2 + row] = v;
+                    dense[col * nuw + row] = v;
+                    dense[row * nuw + col] = v;
                 }
             }
         };
+        let dense = self.hdense.as_mut_slice();
         for i in 0..n {
             let bp = jb[i].tr_mul(&self.pmat[i + 1]);
             let hii = self.hr[i] + bp * jb[i];
-            put(&mut self.p.trip, i, i, &hii);
+            put(&mut self.p.trip, dense, i, i, &hii);
             if i > 0 {
                 let k = bp * ja[i] + self.hs[i];
                 for j in 0..i {
                     let hij = k * self.gamma[tri(i, j)];
-                    put(&mut self.p.trip, i, j, &hij);
+                    put(&mut self.p.trip, dense, i, j, &hij);
                 }
             }
         }

@@ -62,13 +62,6 @@ impl CondensedQp {
         if !self.q[nuw..].iter().all(|v| *v >= 0.0) {
             return false;
         }
-        for c in 0..nuw {
-            for r in 0..=c {
-                let v = self.p.trip[c * (c + 1) / 2 + r];
-                self.hdense[(r, c)] = v;
-                self.hdense[(c, r)] = v;
-            }
-        }
         let h = &self.hdense;
         // Start from the working set of the previous shortcut (the active bounds rarely change
         // between consecutive QPs); any start is valid since the result is verified.
@@ -97,12 +90,17 @@ impl CondensedQp {
                 }
             }
             self.w[nuw..].iter_mut().for_each(|v| *v = 0.0);
-            let (free, fixed_cols, w) = (&self.free, &self.fixed_cols, &self.w);
-            let mut rhs = nalgebra::DVector::from_fn(free.len(), |i, _| {
-                let c = free[i];
-                let fixed_part: f64 = fixed_cols.iter().map(|&j| h[(c, j)] * w[j]).sum();
-                -(self.q[c] + fixed_part)
-            });
+            // g + H_{·,fixed} w_fixed, column by column (H is column-major).
+            self.grad.copy_from_slice(&self.q[..nuw]);
+            for &j in &self.fixed_cols {
+                let (wj, col) = (self.w[j], &h.as_slice()[j * nuw..(j + 1) * nuw]);
+                self.grad
+                    .iter_mut()
+                    .zip(col)
+                    .for_each(|(g, hc)| *g += hc * wj);
+            }
+            let (free, grad) = (&self.free, &self.grad);
+            let mut rhs = nalgebra::DVector::from_fn(free.len(), |i, _| -grad[free[i]]);
             if let Some(f) = &chol {
                 f.solve_mut(&mut rhs);
             }
@@ -151,7 +149,14 @@ impl CondensedQp {
                 let Some((r, sign)) = self.fixed[c] else {
                     continue;
                 };
-                let grad: f64 = self.q[c] + (0..nuw).map(|j| h[(c, j)] * self.w[j]).sum::<f64>();
+                // Row c of H is its column c.
+                let col = &h.as_slice()[c * nuw..(c + 1) * nuw];
+                let grad: f64 = self.q[c]
+                    + col
+                        .iter()
+                        .zip(&self.w[..nuw])
+                        .map(|(a, b)| a * b)
+                        .sum::<f64>();
                 let mu = -grad / sign;
                 self.wy[r] = mu;
                 if mu >= -1e-9 * (1.0 + grad.abs()) {
