@@ -6,6 +6,15 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 RESULTS ?= results
 
+# CPU=native builds the Rust code for this machine's instruction set (-C target-cpu=native):
+# measured 1.3x faster cold NMPC labels here (AVX2/FMA, README), but the build then runs only
+# on CPUs that have them, so it is off by default — leave it off for a venv shared with other
+# machines (Ray workers on other hosts).
+CPU ?=
+ifneq ($(CPU),)
+export RUSTFLAGS += -C target-cpu=$(CPU)
+endif
+
 .PHONY: run test setup setup-test lint bench fmt clean mutants mutants-rust mutants-py setup-mutants
 
 $(VENV)/.created:

@@ -1,10 +1,11 @@
 //! Discretisation of the continuous dynamics: explicit Euler (the seed's) and classic RK4, with a
 //! zero-order hold on the input and the wrench over the step, and the Jacobians of both maps.
 
+use nalgebra::{SMatrix, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{
-    dynamics, dynamics_with_jacobians, Input, InputJacobian, State, StateJacobian, Wrench,
+    dynamics, dynamics_with_jacobians, Input, InputJacobian, State, StateJacobian, Wrench, NX,
 };
 use crate::params::QuadParams;
 
@@ -182,4 +183,110 @@ pub fn step_substeps_jacobians(
         s = s2;
     }
     (s, ax, bu)
+}
+
+/// Whether `a` has the structure every step Jacobian `∂X⁺/∂X` of the seed's model has, for any
+/// integrator, substeps, parameters, state, input and wrench: in 3 × 3 blocks over
+/// (position, angles, velocity, rates),
+///
+/// ```text
+/// [ I  ·  D  · ]      I: identity, D: diagonal, 0: zero,
+/// [ 0  I  0  · ]      ·: any
+/// [ 0  ·  I  · ]
+/// [ 0  0  0  · ]
+/// ```
+///
+/// (nothing depends on the position; the angles only on themselves and the rates; the velocity
+/// not on itself beyond the identity; the rates only on the rates). [`step_jacobian_mul`] and
+/// [`step_jacobian_tr_mul`] use it.
+///
+/// ```
+/// use quadnmpc_plant::{has_step_jacobian_structure, step_jacobians, Input, Integrator,
+///     QuadParams, State, StateJacobian, Wrench};
+/// let p = QuadParams::default();
+/// let x = State::from_fn(|i, _| 0.1 * i as f64);
+/// let (_, a, _) = step_jacobians(Integrator::Rk4, &p, &x, &Input::repeat(30.0), &Wrench::ZERO, 0.1);
+/// assert!(has_step_jacobian_structure(&a));
+/// assert!(!has_step_jacobian_structure(&StateJacobian::from_element(1.0)));
+/// ```
+pub fn has_step_jacobian_structure(a: &StateJacobian) -> bool {
+    let block = |i: usize, j: usize| a.fixed_view::<3, 3>(3 * i, 3 * j).into_owned();
+    let eye = nalgebra::Matrix3::<f64>::identity();
+    let zero = nalgebra::Matrix3::<f64>::zeros();
+    let d = block(0, 2);
+    block(0, 0) == eye
+        && d == nalgebra::Matrix3::from_diagonal(&d.diagonal())
+        && block(1, 1) == eye
+        && block(2, 2) == eye
+        && [(1, 0), (1, 2), (2, 0), (3, 0), (3, 1), (3, 2)]
+            .iter()
+            .all(|&(i, j)| block(i, j) == zero)
+}
+
+/// `a · m` for a step Jacobian `a` (see [`has_step_jacobian_structure`], which `a` must
+/// satisfy: the known blocks are not read), at about half the dense cost.
+///
+/// ```
+/// use nalgebra::SMatrix;
+/// use quadnmpc_plant::{step_jacobian_mul, step_jacobians, Input, Integrator, QuadParams,
+///     State, Wrench};
+/// let p = QuadParams::default();
+/// let x = State::from_fn(|i, _| 0.1 * i as f64);
+/// let (_, a, _) = step_jacobians(Integrator::Rk4, &p, &x, &Input::repeat(30.0), &Wrench::ZERO, 0.1);
+/// let m = SMatrix::<f64, 12, 4>::from_fn(|i, j| (i + 2 * j) as f64);
+/// approx::assert_relative_eq!(step_jacobian_mul(&a, &m), a * m, epsilon = 1e-12);
+/// ```
+#[inline]
+pub fn step_jacobian_mul<const C: usize>(
+    a: &StateJacobian,
+    m: &SMatrix<f64, NX, C>,
+) -> SMatrix<f64, NX, C> {
+    let b = |i: usize, j: usize| a.fixed_view::<3, 3>(3 * i, 3 * j);
+    let mr = |i: usize| m.fixed_rows::<3>(3 * i);
+    let mut out = SMatrix::<f64, NX, C>::zeros();
+    let d = Vector3::new(a[(0, 6)], a[(1, 7)], a[(2, 8)]);
+    let dm = SMatrix::<f64, 3, C>::from_fn(|r, c| d[r] * m[(6 + r, c)]);
+    out.fixed_rows_mut::<3>(0)
+        .copy_from(&(mr(0) + b(0, 1) * mr(1) + dm + b(0, 3) * mr(3)));
+    out.fixed_rows_mut::<3>(3)
+        .copy_from(&(mr(1) + b(1, 3) * mr(3)));
+    out.fixed_rows_mut::<3>(6)
+        .copy_from(&(b(2, 1) * mr(1) + mr(2) + b(2, 3) * mr(3)));
+    out.fixed_rows_mut::<3>(9).copy_from(&(b(3, 3) * mr(3)));
+    out
+}
+
+/// `aᵀ · m` for a step Jacobian `a` (see [`step_jacobian_mul`]).
+///
+/// ```
+/// use nalgebra::SMatrix;
+/// use quadnmpc_plant::{step_jacobian_tr_mul, step_jacobians, Input, Integrator, QuadParams,
+///     State, Wrench};
+/// let p = QuadParams::default();
+/// let x = State::from_fn(|i, _| 0.1 * i as f64);
+/// let (_, a, _) = step_jacobians(Integrator::Rk4, &p, &x, &Input::repeat(30.0), &Wrench::ZERO, 0.1);
+/// let m = SMatrix::<f64, 12, 12>::from_fn(|i, j| (i + 2 * j) as f64);
+/// approx::assert_relative_eq!(step_jacobian_tr_mul(&a, &m), a.transpose() * m, epsilon = 1e-12);
+/// ```
+#[inline]
+pub fn step_jacobian_tr_mul<const C: usize>(
+    a: &StateJacobian,
+    m: &SMatrix<f64, NX, C>,
+) -> SMatrix<f64, NX, C> {
+    let b = |i: usize, j: usize| a.fixed_view::<3, 3>(3 * i, 3 * j);
+    let mr = |i: usize| m.fixed_rows::<3>(3 * i);
+    let mut out = SMatrix::<f64, NX, C>::zeros();
+    let d = Vector3::new(a[(0, 6)], a[(1, 7)], a[(2, 8)]);
+    let dm = SMatrix::<f64, 3, C>::from_fn(|r, c| d[r] * m[(r, c)]);
+    out.fixed_rows_mut::<3>(0).copy_from(&mr(0));
+    out.fixed_rows_mut::<3>(3)
+        .copy_from(&(b(0, 1).tr_mul(&mr(0)) + mr(1) + b(2, 1).tr_mul(&mr(2))));
+    out.fixed_rows_mut::<3>(6).copy_from(&(dm + mr(2)));
+    out.fixed_rows_mut::<3>(9).copy_from(
+        &(b(0, 3).tr_mul(&mr(0))
+            + b(1, 3).tr_mul(&mr(1))
+            + b(2, 3).tr_mul(&mr(2))
+            + b(3, 3).tr_mul(&mr(3))),
+    );
+    out
 }

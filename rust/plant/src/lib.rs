@@ -32,7 +32,10 @@ pub use dynamics::{
     State, StateJacobian, Wrench, NU, NX,
 };
 pub use error::{PlantError, Result};
-pub use integrate::{step, step_jacobians, step_substeps, step_substeps_jacobians, Integrator};
+pub use integrate::{
+    has_step_jacobian_structure, step, step_jacobian_mul, step_jacobian_tr_mul, step_jacobians,
+    step_substeps, step_substeps_jacobians, Integrator,
+};
 pub use metrics::{Metrics, MetricsConfig};
 pub use params::QuadParams;
 pub use pid::{Pid, PidGains};

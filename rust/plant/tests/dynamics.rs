@@ -4,7 +4,8 @@
 use proptest::prelude::*;
 use quadnmpc_plant::dynamics::{PHI_DOT, PSI_DOT, THETA_DOT, X_DOT, Y_DOT, Z_DOT};
 use quadnmpc_plant::{
-    dynamics, dynamics_jacobians, step_jacobians, step_substeps, step_substeps_jacobians, Input,
+    dynamics, dynamics_jacobians, has_step_jacobian_structure, step_jacobian_mul,
+    step_jacobian_tr_mul, step_jacobians, step_substeps, step_substeps_jacobians, Input,
     Integrator, QuadParams, State, Wrench, NU, NX,
 };
 
@@ -225,5 +226,32 @@ proptest! {
         let (fa, fb) = fd_jacobians(gn, &x, &u, FD_STEP);
         assert_close("dFn/dx", &a, &fa, FD_ABS, FD_REL)?;
         assert_close("dFn/du", &b, &fb, FD_ABS, FD_REL)?;
+    }
+}
+
+proptest! {
+    /// Every step Jacobian has the block structure the structured products rely on (for any
+    /// state, input, wrench, inertia, integrator and substeps), and the products equal the
+    /// dense ones.
+    #[test]
+    fn step_jacobians_have_the_structure_the_structured_products_use(
+        x in arb_state(),
+        u in arb_input(),
+        inertia in prop::array::uniform3(0.5f64..2.0),
+        force in prop::array::uniform3(-5.0f64..5.0),
+        substeps in 1usize..4,
+        euler in any::<bool>(),
+    ) {
+        let p = QuadParams { ixx: inertia[0], iyy: inertia[1], izz: inertia[2], ..QuadParams::default() };
+        let method = if euler { Integrator::Euler } else { Integrator::Rk4 };
+        let w = Wrench::from_force(nalgebra::Vector3::from(force));
+        let (_, a, _) = step_substeps_jacobians(method, &p, &x, &u, &w, 0.1, substeps);
+        prop_assert!(has_step_jacobian_structure(&a), "{a}");
+        let m = nalgebra::SMatrix::<f64, NX, 12>::from_fn(|i, j| x[(i + j) % NX] - 0.3 * j as f64);
+        let tol = 1e-12 * (1.0 + a.abs().max() * m.abs().max());
+        prop_assert!((step_jacobian_mul(&a, &m) - a * m).abs().max() <= tol);
+        prop_assert!((step_jacobian_tr_mul(&a, &m) - a.transpose() * m).abs().max() <= tol);
+        let mb = m.fixed_columns::<NU>(0).into_owned();
+        prop_assert!((step_jacobian_mul(&a, &mb) - a * mb).abs().max() <= tol);
     }
 }

@@ -25,7 +25,10 @@
 
 use clarabel::algebra::CscMatrix;
 use nalgebra::{SMatrix, SVector};
-use quadnmpc_plant::{InputJacobian, State, StateJacobian, NU, NX};
+use quadnmpc_plant::{
+    has_step_jacobian_structure, step_jacobian_mul, step_jacobian_tr_mul, InputJacobian, State,
+    StateJacobian, NU, NX,
+};
 
 use crate::qp::{HessianValues, Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus, STAGE};
 use crate::settings::QpSettings;
@@ -281,6 +284,10 @@ impl CondensedQp {
     ) -> Option<QpOutcome> {
         let n = self.lay.n;
         let meq = self.lay.meq;
+        // (A non-finite Jacobian fails the QP whatever the products do.)
+        debug_assert!(ja
+            .iter()
+            .all(|a| has_step_jacobian_structure(a) || a.iter().any(|v| !v.is_finite())));
         self.stage_blocks(p);
         let c = |k: usize| State::from_column_slice(&b[k * NX..(k + 1) * NX]);
 
@@ -293,7 +300,7 @@ impl CondensedQp {
                 ja[k] * self.xbar[k] + c(k)
             };
             for j in 0..k {
-                self.gamma[tri(k + 1, j)] = ja[k] * self.gamma[tri(k, j)];
+                self.gamma[tri(k + 1, j)] = step_jacobian_mul(&ja[k], &self.gamma[tri(k, j)]);
             }
             self.gamma[tri(k + 1, k)] = jb[k];
         }
@@ -304,8 +311,9 @@ impl CondensedQp {
         let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
         self.pmat[n] = self.hq[n];
         for l in (1..n).rev() {
-            let pa = self.pmat[l + 1] * ja[l];
-            self.pmat[l] = self.hq[l] + ja[l].tr_mul(&pa);
+            // A_lᵀ P A_l = A_lᵀ (A_lᵀ P)ᵀ (P symmetric).
+            let ap = step_jacobian_tr_mul(&ja[l], &self.pmat[l + 1]);
+            self.pmat[l] = self.hq[l] + step_jacobian_tr_mul(&ja[l], &ap.transpose());
         }
         // Block (i, j), i ≥ j, into the triplets (the upper-triangle block at rows 4j..,
         // columns 4i..) and into both triangles of the dense copy the shortcut factors.
