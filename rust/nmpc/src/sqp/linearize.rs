@@ -38,9 +38,11 @@ impl Nmpc {
     }
 
     /// Linearise at `self.it.z`: fills the Jacobians `ja`, `jb`, the dynamic values of `A` and
-    /// `b` (defect rows; the first stage's rate rows around the input applied last).
+    /// `b` (defect rows; the first stage's rate rows around the input applied last), and the
+    /// defects' ℓ1 norm `defect_lin`.
     pub(super) fn linearize(&mut self) {
         let n = self.st.lay.n;
+        let mut defect = 0.0;
         for k in 0..n {
             let x = self.xk(&self.it.z, k);
             let u = self.uk(&self.it.z, k);
@@ -53,6 +55,7 @@ impl Nmpc {
                 self.settings.dt,
                 self.settings.substeps,
             );
+            defect += (f - self.xk(&self.it.z, k + 1)).abs().sum();
             self.ws.ja[k] = a;
             self.ws.jb[k] = b;
             let mut rhs = f - b * u;
@@ -69,6 +72,7 @@ impl Nmpc {
             }
             self.qp.b[k * NX..(k + 1) * NX].copy_from_slice(rhs.as_slice());
         }
+        self.ws.defect_lin = defect;
         self.qp.a.scatter();
         if let Some(rate) = self.settings.soft.input_rate_max {
             let r = self.st.lay.row_rate;

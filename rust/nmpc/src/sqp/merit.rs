@@ -47,9 +47,14 @@ impl Nmpc {
     }
 
     /// Backtracking on the ℓ1 merit with penalty `mu` along `ws.dz`; returns the accepted step.
+    /// Runs after [`Self::linearize`] at `it.z`, whose model steps give `‖c(z)‖₁`.
     pub(super) fn line_search(&mut self, mu: f64) -> Step {
         let nz = self.st.lay.nz;
-        let c0 = self.defect_l1(&self.it.z);
+        let c0 = self.ws.defect_lin;
+        debug_assert!(
+            (c0 - self.defect_l1(&self.it.z)).abs() <= 1e-9 * (1.0 + c0),
+            "line search away from the linearisation point"
+        );
         let phi0 = self.cost(&self.it.z) + mu * c0;
         let dir = self.merit_slope(mu, c0);
         let accepted = |alpha| Step {

@@ -144,6 +144,9 @@ struct Workspace {
     /// State and input references of the stages.
     xref: Vec<State>,
     urefs: Vec<Input>,
+    /// `‖c(z)‖₁` at the iterate of the last [`Nmpc::linearize`] (its model steps, reused by
+    /// the line search).
+    defect_lin: f64,
 }
 
 /// Memory across calls.

@@ -97,6 +97,7 @@ impl Nmpc {
                 jb: vec![InputJacobian::zeros(); n],
                 xref: vec![State::zeros(); n],
                 urefs: vec![Input::zeros(); n],
+                defect_lin: f64::NAN,
             },
             mem: Memory {
                 plan_z: vec![0.0; nz],

@@ -257,6 +257,13 @@ mod line_search {
         c
     }
 
+    /// The line search at `it.z` as a solve runs it: after the linearisation that leaves
+    /// `‖c(it.z)‖₁` in `defect_lin`.
+    fn search(c: &mut Nmpc, mu: f64) -> merit::Step {
+        c.ws.defect_lin = c.defect_l1(&c.it.z);
+        c.line_search(mu)
+    }
+
     fn merit(c: &Nmpc, mu: f64, z: &[f64]) -> f64 {
         c.cost(z) + mu * c.defect_l1(z)
     }
@@ -295,7 +302,7 @@ mod line_search {
         let p = c.st.pdiag[i];
         assert!(p > 0.0);
         c.ws.dz[i] = -4.0 * c.it.z[i]; // gradient p·zᵢ, Newton step −zᵢ
-        let step = c.line_search(0.0);
+        let step = search(&mut c, 0.0);
         assert_eq!(step.decrease, Decrease::Accepted);
         assert_eq!(step.alpha, 0.25);
         // The accepted trial point is z + αΔz, with the merit below φ(0).
@@ -321,7 +328,7 @@ mod line_search {
             let i = c.st.lay.u(0);
             let t = t_of.0 - t_of.1 * c.settings.armijo;
             c.ws.dz[i] = -t * c.it.z[i];
-            let step = c.line_search(0.0);
+            let step = search(&mut c, 0.0);
             assert_eq!(step.decrease, Decrease::Accepted);
             assert_eq!(step.alpha, want, "t = {t}");
         }
@@ -335,7 +342,7 @@ mod line_search {
         let mut c = at_cold_start();
         let o = c.st.lay.x(1);
         c.it.z[o] += 0.1;
-        let step = c.line_search(10.0);
+        let step = search(&mut c, 10.0);
         assert_eq!(step.decrease, Decrease::Insufficient);
         assert_eq!(step.alpha, c.settings.min_step);
         assert_eq!(step.alpha, 1.0 / 64.0);
@@ -347,7 +354,7 @@ mod line_search {
         let mut c = at_cold_start();
         let i = c.st.lay.u(0);
         c.ws.dz[i] = c.it.z[i];
-        let step = c.line_search(0.0);
+        let step = search(&mut c, 0.0);
         assert_eq!(step.decrease, Decrease::Accepted);
         assert_eq!(step.alpha, 1.0);
     }
