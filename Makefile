@@ -7,9 +7,9 @@ PIP    := $(PY) -m pip
 RESULTS ?= results
 
 # CPU=native builds the Rust code for this machine's instruction set (-C target-cpu=native):
-# measured 1.3x faster cold NMPC labels here (AVX2/FMA, README), but the build then runs only
-# on CPUs that have them, so it is off by default — leave it off for a venv shared with other
-# machines (Ray workers on other hosts).
+# 1.06-1.21x faster cold NMPC labels here (rust/nmpc/ABLATION.md, "Cold-start labels"), but the
+# build then runs only on CPUs that have the build host's instructions, so it is off by default:
+# leave it off for a venv shared with other machines (Ray workers on other hosts).
 CPU ?=
 ifneq ($(CPU),)
 export RUSTFLAGS += -C target-cpu=$(CPU)
