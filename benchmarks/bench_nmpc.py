@@ -143,25 +143,31 @@ def ipopt_comparison(states: np.ndarray, steps: int):
     }
 
 
-def batch_throughput(n: int, repeats: int):
+def batch_throughput(n: int, repeats: int) -> tuple[dict, dict]:
+    """Labels/s of ``solve_batch`` on ``n`` random states near the figure-8, and the fraction
+    of them that converged; per preset and mode, and for the tuned full SQP with the iteration
+    cap raised from the preset's 10 to 20 (what a labeller that wants every label converged
+    pays)."""
     rng = np.random.default_rng(0)
     ref = quadnmpc.Reference.figure8()
     t = rng.uniform(0.0, 25.0, n)
     states = np.array([ref.state(ti, attitude="zero") for ti in t])
     states[:, 0:3] += rng.uniform(-0.2, 0.2, (n, 3))
     states[:, 6:9] += rng.uniform(-0.2, 0.2, (n, 3))
-    out = {}
-    for preset in ("paper", "tuned"):
-        for mode in ("full", "rti"):
-            nmpc = quadnmpc.Nmpc(preset=preset, mode=mode, reference=ref)
-            nmpc.solve_batch(states[: min(n, 16)], t[: min(n, 16)])  # warm-up
-            best = np.inf
-            for _ in range(repeats):
-                start = time.perf_counter()
-                nmpc.solve_batch(states, t)
-                best = min(best, time.perf_counter() - start)
-            out[f"{preset}-{mode}"] = n / best
-    return out
+    configs = [(f"{p}-{m}", p, {"mode": m}) for p in ("paper", "tuned") for m in ("full", "rti")]
+    configs.append(("tuned-full-cap20", "tuned", {"mode": "full", "max_sqp_iterations": 20}))
+    rates, converged = {}, {}
+    for key, preset, extra in configs:
+        nmpc = quadnmpc.Nmpc(preset=preset, reference=ref, **extra)
+        nmpc.solve_batch(states[: min(n, 16)], t[: min(n, 16)])  # warm-up
+        best = np.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            res = nmpc.solve_batch(states, t)
+            best = min(best, time.perf_counter() - start)
+        rates[key] = n / best
+        converged[key] = float(np.mean([s == "converged" for s in res.status]))
+    return rates, converged
 
 
 def trajectory_states() -> tuple[np.ndarray, np.ndarray, list[int], list[str]]:
@@ -321,16 +327,17 @@ def main(argv=None):
     for key, value in ip.items():
         print(f"  {key:42} {value:.4g}")
 
-    thr = batch_throughput(args.batch, args.repeats)
+    thr, conv = batch_throughput(args.batch, args.repeats)
     print(f"\nBatch labels/s ({args.batch} states, {os.cpu_count()} cores)")
     for key, value in thr.items():
-        print(f"  {key:12} {value:10.0f}")
+        print(f"  {key:16} {value:10.0f}   converged {conv[key]:.3f}")
 
     result = {
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
         "closed_loop": rows,
         "ipopt": ip,
         "batch_labels_per_s": thr,
+        "batch_converged": conv,
         "batch_size": args.batch,
         "trajectory_labels": trajectory_throughput(args.repeats),
     }
@@ -347,10 +354,13 @@ def main(argv=None):
 def labels_only(args) -> None:
     path = Path(args.json)
     result = json.loads(path.read_text()) if path.exists() else {}
-    result["batch_labels_per_s"] = batch_throughput(args.batch, args.repeats)
+    rates, conv = batch_throughput(args.batch, args.repeats)
+    result["batch_labels_per_s"], result["batch_converged"] = rates, conv
     result["batch_size"] = args.batch
     result["trajectory_labels"] = trajectory_throughput(args.repeats)
-    print(f"Batch labels/s ({args.batch} states): {result['batch_labels_per_s']}")
+    print(f"Batch labels/s ({args.batch} states):")
+    for key, value in rates.items():
+        print(f"  {key:16} {value:10.0f}   converged {conv[key]:.3f}")
     print(trajectory_markdown(result["trajectory_labels"]))
     path.write_text(json.dumps(result, indent=2))
     print(f"wrote {path}")
