@@ -268,6 +268,24 @@ mod line_search {
         c.cost(z) + mu * c.defect_l1(z)
     }
 
+    /// The linearisation leaves `‖c(z)‖₁` of its iterate in `defect_lin` (the line search's
+    /// `c0`): at a point with defects at two stages, both integrators.
+    #[test]
+    fn the_linearisation_records_the_defect_norm_of_its_iterate() {
+        for settings in [NmpcSettings::tuned(), NmpcSettings::paper()] {
+            let mut c = Nmpc::new(settings, QuadParams::default()).unwrap();
+            c.it.x0 = State::zeros();
+            c.cold_start();
+            let (o1, o5) = (c.st.lay.x(1), c.st.lay.x(5));
+            c.it.z[o1] += 0.1;
+            c.it.z[o5 + 7] -= 0.3;
+            c.linearize();
+            let want = c.defect_l1(&c.it.z);
+            assert!(want > 0.4, "‖c‖₁ = {want}");
+            assert_relative_eq!(c.ws.defect_lin, want, max_relative = 1e-12);
+        }
+    }
+
     /// Along a step that closes the shooting defects, the slope the Armijo test uses is the
     /// merit's one-sided derivative `∇J·Δz − μ‖c‖₁` (central finite difference, h = 1e-7).
     #[test]
