@@ -266,6 +266,11 @@ fn main() {
         "tuned + peak-aware weights while the estimate jumps",
         &|_| Box::new(PeakAware::new(params)),
     );
+    let mut tw = tuned.clone();
+    tw.transient = Some(quadnmpc_nmpc::TransientWeights::default());
+    run("tuned + TransientWeights (one NMPC)", &|_| {
+        Box::new(Nmpc::new(tw.clone(), params).expect("valid settings"))
+    });
     for (label, lag) in [
         ("oracle: true wrench at its onset (not causal)", 0.0),
         ("oracle: true wrench one sample late", 0.1),

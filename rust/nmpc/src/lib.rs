@@ -36,7 +36,7 @@ pub use estimator::{DisturbanceEstimator, EstimatorMemory};
 pub use qp::QpStatus;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
-    SqpMode, MAX_CONDENSED_HORIZON, MAX_QP_ITERATIONS, MAX_SQP_ITERATIONS, MIN_STEP_TOLERANCE,
-    MIN_TOLERANCE,
+    SqpMode, TransientWeights, MAX_CONDENSED_HORIZON, MAX_QP_ITERATIONS, MAX_SQP_ITERATIONS,
+    MIN_STEP_TOLERANCE, MIN_TOLERANCE,
 };
 pub use sqp::{Nmpc, NmpcSolution, NmpcState, ReferenceWindow, SolveStatus};

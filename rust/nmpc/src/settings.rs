@@ -167,6 +167,59 @@ impl Default for EstimatorSettings {
     }
 }
 
+/// Peak-aware weights: for `hold` seconds after the force estimate moves by more than
+/// `trigger_force` in one update, the OCP uses these weights instead of the settings' `q_diag`,
+/// `r_diag` and `terminal_scale` (a heavier position weight and a lighter input weight bring the
+/// vehicle back faster after a disturbance step; on a steady flight the estimate moves slowly
+/// and they never switch on). Inert without [`EstimatorSettings::enabled`] (only the
+/// estimator's updates can trigger them). Measured in
+/// `rust/nmpc/ABLATION.md`, "Disturbance estimate".
+///
+/// ```
+/// use quadnmpc_nmpc::{NmpcSettings, TransientWeights};
+/// let mut s = NmpcSettings::tuned();
+/// s.transient = Some(TransientWeights { hold: 1.0, ..TransientWeights::default() });
+/// assert!(s.validate().is_ok());
+/// s.transient = Some(TransientWeights { trigger_force: 0.0, ..TransientWeights::default() });
+/// assert!(s.validate().is_err());
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TransientWeights {
+    /// Change of the force estimate between two consecutive updates (Euclidean norm) that
+    /// switches the weights on [N]. Default 1.
+    pub trigger_force: f64,
+    /// How long the weights stay on after the last trigger [s]. Default 2.
+    pub hold: f64,
+    /// Estimator updates after a reset whose jumps do not trigger [-]: the estimate starts at
+    /// zero, so its first updates are its convergence to a wrench present from the start (wind),
+    /// not a step (with gain 0.7 the k-th update moves it by 0.7·0.3^(k−1) of that wrench).
+    /// Default 3.
+    pub ignore_first_updates: u32,
+    /// State weight diagonal while on, units as [`NmpcSettings::q_diag`]. Default the tuned
+    /// preset's with position weights 400.
+    pub q_diag: [f64; NX],
+    /// Multiplier of `q_diag` at the last stage while on [-]. Default 10.
+    pub terminal_scale: f64,
+    /// Input weight diagonal while on, units as [`NmpcSettings::r_diag`]. Default `[0.005; 4]`.
+    pub r_diag: [f64; NU],
+}
+
+impl Default for TransientWeights {
+    fn default() -> Self {
+        Self {
+            trigger_force: 1.0,
+            hold: 2.0,
+            ignore_first_updates: 3,
+            q_diag: [
+                400.0, 400.0, 400.0, 2.0, 2.0, 2.0, 25.0, 25.0, 25.0, 0.5, 0.5, 0.5,
+            ],
+            terminal_scale: 10.0,
+            r_diag: [0.005; NU],
+        }
+    }
+}
+
 /// Optional soft state/input constraints, each relaxed by a non-negative slack per stage so the
 /// QP always stays feasible. A slack `s` costs `l1_weight·s + l2_weight·s²` in the objective.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -283,6 +336,8 @@ pub struct NmpcSettings {
     pub warm_start: bool,
     /// Offset-free disturbance estimation. Default off.
     pub estimator: EstimatorSettings,
+    /// Peak-aware weights while the disturbance estimate jumps. Default none.
+    pub transient: Option<TransientWeights>,
     /// Optional soft constraints. Default none.
     pub soft: SoftConstraints,
     /// Clarabel options.
@@ -319,6 +374,7 @@ impl Default for NmpcSettings {
             min_step: 1.0 / 64.0,
             warm_start: true,
             estimator: EstimatorSettings::default(),
+            transient: None,
             soft: SoftConstraints::default(),
             qp: QpSettings::default(),
         }
@@ -368,6 +424,7 @@ impl NmpcSettings {
                 estimate_input_gains: true,
                 ..EstimatorSettings::default()
             },
+            transient: Some(TransientWeights::default()),
             ..Self::default()
         }
     }
@@ -489,6 +546,31 @@ impl NmpcSettings {
                 e.input_gain_max,
                 "must be finite and > 1",
             );
+        }
+        if let Some(tw) = &self.transient {
+            if !pos(tw.trigger_force) {
+                return bad(
+                    "transient.trigger_force",
+                    tw.trigger_force,
+                    "must be finite and > 0",
+                );
+            }
+            if !nonneg(tw.hold) {
+                return bad("transient.hold", tw.hold, "must be finite and >= 0");
+            }
+            if let Some(v) = tw.q_diag.iter().find(|v| !nonneg(**v)) {
+                return bad("transient.q_diag", *v, "entries must be finite and >= 0");
+            }
+            if !nonneg(tw.terminal_scale) {
+                return bad(
+                    "transient.terminal_scale",
+                    tw.terminal_scale,
+                    "must be finite and >= 0",
+                );
+            }
+            if let Some(v) = tw.r_diag.iter().find(|v| !pos(**v)) {
+                return bad("transient.r_diag", *v, "entries must be finite and > 0");
+            }
         }
         let s = &self.soft;
         if let Some(v) = s.tilt_max {

@@ -14,6 +14,8 @@ pub(super) enum SolverHessian {
     CostOnly,
     /// The cost Hessian with exact-Hessian stage blocks.
     WithCurvature,
+    /// A cost Hessian the solvers have not seen (the weights switched since the last QP).
+    Stale,
 }
 
 impl Nmpc {

@@ -162,6 +162,20 @@ struct Memory {
     u_prev_applied: Input,
     estimator: DisturbanceEstimator,
     last: Option<NmpcSolution>,
+    transient: TransientMemory,
+}
+
+/// What [`crate::TransientWeights`] remember between calls.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub(crate) struct TransientMemory {
+    /// Force estimate of the previous call [N].
+    last_force: Option<[f64; 3]>,
+    /// Estimator updates since the reset.
+    updates: u32,
+    /// Time of the last trigger [s].
+    since: Option<f64>,
+    /// The transient weights are the ones in `pdiag` and `q`.
+    on: bool,
 }
 
 impl std::fmt::Debug for Nmpc {
@@ -205,6 +219,30 @@ impl Nmpc {
         self.mem.u_prev_applied = self.st.hover;
         self.it.y.iter_mut().for_each(|v| *v = 0.0);
         self.solvers.reset();
+        self.mem.transient = TransientMemory::default();
+        self.load_weights(false);
+    }
+
+    /// The cost weights in use (see [`structure::weights`]).
+    fn weights(&self) -> structure::Weights<'_> {
+        structure::weights(&self.settings, self.mem.transient.on)
+    }
+
+    /// Whether [`crate::TransientWeights`] are on (always false without them).
+    pub fn transient_weights_on(&self) -> bool {
+        self.mem.transient.on
+    }
+
+    /// Put the transient (`on`) or the settings' weights into the cost Hessian, if they are not
+    /// there already; the QP solvers get the new `P` with the next QP.
+    fn load_weights(&mut self, on: bool) {
+        if on == self.mem.transient.on {
+            return;
+        }
+        self.mem.transient.on = on;
+        self.st.pdiag = structure::cost_diagonal(&self.settings, &self.st.lay, self.weights());
+        self.gauss_newton_hessian();
+        self.p_in_solver = SolverHessian::Stale;
     }
 
     /// Current disturbance estimate fed to the prediction model (zero if offset-free is off).

@@ -107,6 +107,7 @@ impl Nmpc {
                 u_prev_applied: st.hover,
                 estimator: DisturbanceEstimator::new(settings.estimator.clone()),
                 last: None,
+                transient: Default::default(),
             },
             st,
             settings,
@@ -183,7 +184,8 @@ impl Nmpc {
             self.finish_rejected(&sol);
             return sol;
         }
-        self.update_estimate(state, t);
+        let updated = self.update_estimate(state, t);
+        self.update_weights(t, updated);
         // With the estimator off this is the externally set wrench (zero unless
         // `set_disturbance_estimate` was called).
         self.it.wrench = self.mem.estimator.estimate();
@@ -300,7 +302,7 @@ impl Nmpc {
         if let Some(r) = trust {
             self.qp.input_trust_region(&self.st.lay, &self.it.z, r);
         }
-        let p_changed = exact || self.p_in_solver == SolverHessian::WithCurvature;
+        let p_changed = exact || self.p_in_solver != SolverHessian::CostOnly;
         let request = QpRequest {
             linear: if exact {
                 LinearTerm::CurvatureCorrected
@@ -363,9 +365,9 @@ impl Nmpc {
     }
 
     /// Offset-free: update the disturbance estimate from the last step's prediction error.
-    fn update_estimate(&mut self, state: &State, t: f64) {
+    fn update_estimate(&mut self, state: &State, t: f64) -> bool {
         if !self.settings.estimator.enabled {
-            return;
+            return false;
         }
         if let Some((tp, xp, up)) = self.mem.last_applied {
             let h = t - tp;
@@ -382,8 +384,34 @@ impl Nmpc {
                     state,
                     h,
                 );
+                return true;
             }
         }
+        false
+    }
+
+    /// Switch [`crate::TransientWeights`] on for `hold` s after the force estimate moved by more
+    /// than `trigger_force` since the previous call (not in its first `ignore_first_updates`
+    /// moves after a reset), and off after that.
+    fn update_weights(&mut self, t: f64, updated: bool) {
+        let Some(tw) = &self.settings.transient else {
+            return;
+        };
+        let (trigger, hold, ignored) = (tw.trigger_force, tw.hold, tw.ignore_first_updates);
+        let force = self.mem.estimator.estimate().force;
+        let tr = &mut self.mem.transient;
+        if updated {
+            tr.updates = tr.updates.saturating_add(1);
+        }
+        if let Some(prev) = tr.last_force {
+            let moved = (force - nalgebra::Vector3::from(prev)).norm();
+            if moved > trigger && tr.updates > ignored {
+                tr.since = Some(t);
+            }
+        }
+        tr.last_force = Some(force.into());
+        let on = tr.since.is_some_and(|s| t >= s && t < s + hold);
+        self.load_weights(on);
     }
 
     /// The solution of the final iterate (a fallback if it is not finite), stored as the plan.

@@ -19,7 +19,7 @@ use quadnmpc_plant::{Input, QuadParams, State, Wrench};
 use serde::{Deserialize, Serialize};
 
 use super::hessian::SolverHessian;
-use super::{Nmpc, NmpcSolution};
+use super::{Nmpc, NmpcSolution, TransientMemory};
 use crate::error::{NmpcError, Result};
 use crate::estimator::EstimatorMemory;
 use crate::settings::NmpcSettings;
@@ -61,6 +61,9 @@ pub struct NmpcState {
     p_in_solver: SolverHessian,
     p_stale: bool,
     working_set: Option<Vec<Option<(usize, f64)>>>,
+    /// Memory of the transient weights (absent in states saved before they existed).
+    #[serde(default)]
+    transient: TransientMemory,
 }
 
 impl NmpcState {
@@ -93,6 +96,7 @@ impl Nmpc {
                 .condensed
                 .as_ref()
                 .map(|c| c.working_set().to_vec()),
+            transient: self.mem.transient,
         }
     }
 
@@ -148,8 +152,15 @@ impl Nmpc {
         c.it.model = c.mem.estimator.model_params(&c.params);
         c.mem.last = s.last;
         c.it.wrench = s.wrench;
+        c.mem.transient = TransientMemory {
+            on: false,
+            ..s.transient
+        };
+        let on = s.transient.on && c.settings.transient.is_some();
+        c.load_weights(on);
         c.p_in_solver = s.p_in_solver;
-        c.solvers.p_stale = s.p_stale;
+        // This Clarabel was set up with the settings' weights.
+        c.solvers.p_stale = s.p_stale || on;
         Ok(c)
     }
 }

@@ -57,6 +57,39 @@ pub(super) fn stage_index(lay: &Layout, k: usize, j: usize) -> usize {
     }
 }
 
+/// The cost weights `(Q diagonal, R diagonal, terminal scale)` of the OCP.
+pub(super) type Weights<'a> = (&'a [f64; NX], &'a [f64; NU], f64);
+
+/// The cost weights in use: the settings' `q_diag`, `r_diag`, `terminal_scale`, or those of
+/// [`crate::TransientWeights`] while they are on (`transient_on`).
+pub(super) fn weights(settings: &NmpcSettings, transient_on: bool) -> Weights<'_> {
+    match &settings.transient {
+        Some(tw) if transient_on => (&tw.q_diag, &tw.r_diag, tw.terminal_scale),
+        _ => (&settings.q_diag, &settings.r_diag, settings.terminal_scale),
+    }
+}
+
+/// Diagonal of the cost Hessian for the weights `w`: `P = 2·diag(weights)`, so that
+/// `½zᵀPz + qᵀz + const = J`.
+pub(super) fn cost_diagonal(settings: &NmpcSettings, lay: &Layout, w: Weights<'_>) -> Vec<f64> {
+    let (q_diag, r_diag, terminal_scale) = w;
+    let n = lay.n;
+    let mut pdiag = vec![0.0; lay.nz];
+    for k in 0..n {
+        for j in 0..NU {
+            pdiag[lay.u(k) + j] = 2.0 * r_diag[j];
+        }
+        let scale = if k + 1 == n { terminal_scale } else { 1.0 };
+        for i in 0..NX {
+            pdiag[lay.x(k + 1) + i] = 2.0 * q_diag[i] * scale;
+        }
+        for j in 0..lay.ns {
+            pdiag[lay.slack(k, j)] = 2.0 * settings.soft.l2_weight;
+        }
+    }
+    pdiag
+}
+
 /// The QP matrices with their fixed patterns, as built at setup.
 pub(super) struct InitialQp {
     /// Hessian (upper triangle): the cost diagonal and the stage blocks' off-diagonal slots.
@@ -76,24 +109,11 @@ impl Structure {
         let (a, trip_a, trip_b) = constraint_matrix(&lay, &pat_a, &pat_b);
         let b = inequality_rhs(settings, &lay);
 
-        // Cost: P = 2·diag(weights), so that ½zᵀPz + qᵀz + const = J.
-        let mut pdiag = vec![0.0; lay.nz];
-        for k in 0..n {
-            for j in 0..NU {
-                pdiag[lay.u(k) + j] = 2.0 * settings.r_diag[j];
-            }
-            let scale = if k + 1 == n {
-                settings.terminal_scale
-            } else {
-                1.0
-            };
-            for i in 0..NX {
-                pdiag[lay.x(k + 1) + i] = 2.0 * settings.q_diag[i] * scale;
-            }
-            for j in 0..lay.ns {
-                pdiag[lay.slack(k, j)] = 2.0 * settings.soft.l2_weight;
-            }
-        }
+        let pdiag = cost_diagonal(
+            settings,
+            &lay,
+            (&settings.q_diag, &settings.r_diag, settings.terminal_scale),
+        );
         let nl = if settings.hessian == HessianApprox::Exact {
             nonlinear_indices(settings, params)
         } else {

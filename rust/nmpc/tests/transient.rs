@@ -1,0 +1,282 @@
+//! Peak-aware weights ([`TransientWeights`]): when they switch on and off, that the OCP then has
+//! their weights, that a wrench present from the start does not trigger them, that a saved
+//! controller continues them bit for bit, and their validation.
+
+use nalgebra::Vector3;
+use quadnmpc_nmpc::{
+    Nmpc, NmpcError, NmpcSettings, ReferenceWindow, SolveStatus, TransientWeights,
+};
+use quadnmpc_plant::{Disturbance, Input, Plant, QuadParams, Reference, State, Wrench};
+
+const DT: f64 = 0.1;
+const STEP_AT: f64 = 2.0;
+
+fn hover() -> Reference {
+    Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0)
+}
+
+fn start() -> State {
+    let mut x = State::zeros();
+    x[2] = 1.0;
+    x
+}
+
+/// The tuned preset with the transient weights on or off.
+fn tuned(transient: Option<TransientWeights>) -> NmpcSettings {
+    NmpcSettings {
+        transient,
+        ..NmpcSettings::tuned()
+    }
+}
+
+/// Fly `c` at hover for `steps` samples with `disturbance`; per sample: time, whether the
+/// transient weights were on in that solve, the input, and the position error after the step.
+fn fly(c: &mut Nmpc, disturbance: &Disturbance, steps: usize) -> Vec<(f64, bool, Input, f64)> {
+    let (plant, r) = (Plant::default(), hover());
+    let mut x = start();
+    let mut out = Vec::new();
+    for k in 0..steps {
+        let t = k as f64 * DT;
+        let sol = c.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        assert!(!sol.fallback, "fallback at {t}");
+        let on = c.transient_weights_on();
+        x = plant.step(&x, &sol.u, DT, &disturbance.wrench_at(t));
+        let e = (x.fixed_rows::<3>(0) - Vector3::new(0.0, 0.0, 1.0)).norm();
+        out.push((t, on, sol.u, e));
+    }
+    out
+}
+
+fn step_at_two_seconds() -> Disturbance {
+    Disturbance::force_step(STEP_AT, Vector3::x(), 5.0).unwrap()
+}
+
+#[test]
+fn the_weights_are_on_for_hold_seconds_after_each_jump_of_the_estimate() {
+    let hold = 1.5;
+    let tw = TransientWeights {
+        hold,
+        ..TransientWeights::default()
+    };
+    let mut c = Nmpc::new(tuned(Some(tw)), QuadParams::default()).unwrap();
+    let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
+    let mut x = start();
+    let (mut prev_force, mut last_trigger) = (Vector3::zeros(), f64::NEG_INFINITY);
+    let mut triggers = Vec::new();
+    for k in 0..50 {
+        let t = k as f64 * DT;
+        let sol = c.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        let force = c.disturbance_estimate().force;
+        // The first update is at k = 1 (the first call has no previous input); the first three
+        // updates do not count.
+        if k > 3 && (force - prev_force).norm() > 1.0 {
+            last_trigger = t;
+            triggers.push(t);
+        }
+        prev_force = force;
+        let expected = t >= last_trigger && t < last_trigger + hold - 1e-9;
+        assert_eq!(
+            c.transient_weights_on(),
+            expected,
+            "t = {t}, triggers {triggers:?}"
+        );
+        x = plant.step(&x, &sol.u, DT, &d.wrench_at(t));
+    }
+    // The step at 2.0 s first shows in the state measured at 2.1 s.
+    assert!((triggers[0] - (STEP_AT + DT)).abs() < 1e-9, "{triggers:?}");
+    // Without a disturbance they never switch on.
+    let mut c = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    assert!(fly(&mut c, &Disturbance::none(), 30).iter().all(|r| !r.1));
+    // A reset switches them off.
+    let mut c = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    fly(&mut c, &step_at_two_seconds(), 25);
+    assert!(c.transient_weights_on());
+    c.reset();
+    assert!(!c.transient_weights_on());
+}
+
+#[test]
+fn they_lower_the_peak_and_the_recovery_after_the_step() {
+    let peak_and_last_above = |transient| {
+        let mut c = Nmpc::new(tuned(transient), QuadParams::default()).unwrap();
+        let run = fly(&mut c, &step_at_two_seconds(), 60);
+        let peak = run.iter().map(|r| r.3).fold(0.0, f64::max);
+        let last_above = run
+            .iter()
+            .filter(|r| r.3 > 0.03)
+            .map(|r| r.0)
+            .fold(0.0, f64::max);
+        (peak, last_above)
+    };
+    let (peak_off, recovery_off) = peak_and_last_above(None);
+    let (peak_on, recovery_on) = peak_and_last_above(Some(TransientWeights::default()));
+    assert!(peak_on < peak_off - 0.005, "{peak_on} vs {peak_off}");
+    assert!(
+        recovery_on < recovery_off,
+        "{recovery_on} vs {recovery_off}"
+    );
+}
+
+#[test]
+fn while_on_the_ocp_has_the_transient_weights_and_before_it_is_the_presets() {
+    let tw = TransientWeights::default();
+    // `b` has the transient weights as its own, `plain` the preset's; both are told the input
+    // `a` applies, so all three estimate the same wrench and input gains.
+    let mut fixed = tuned(None);
+    fixed.q_diag = tw.q_diag;
+    fixed.r_diag = tw.r_diag;
+    fixed.terminal_scale = tw.terminal_scale;
+    let p = QuadParams::default();
+    let mut a = Nmpc::new(tuned(Some(tw)), p).unwrap();
+    let mut b = Nmpc::new(fixed, p).unwrap();
+    let mut plain = Nmpc::new(tuned(None), p).unwrap();
+    let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
+    let mut x = start();
+    let mut compared = 0;
+    for k in 0..40 {
+        let t = k as f64 * DT;
+        let sa = a.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        let sb = b.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        let sp = plain.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        if !a.transient_weights_on() && t < STEP_AT {
+            assert_eq!(sa.u, sp.u, "t = {t}: off, the preset's solve bit for bit");
+        }
+        if a.transient_weights_on()
+            && sa.status == SolveStatus::Converged
+            && sb.status == SolveStatus::Converged
+        {
+            // Two converged solves of one OCP from different warm starts.
+            let du = (sa.u - sb.u).amax();
+            assert!(du <= 1e-3 * sb.u.amax().max(1.0), "t = {t}: {du}");
+            assert!((sa.u - sp.u).amax() > 10.0 * du.max(1e-6), "t = {t}");
+            compared += 1;
+        }
+        b.set_applied_input(&sa.u);
+        plain.set_applied_input(&sa.u);
+        x = plant.step(&x, &sa.u, DT, &d.wrench_at(t));
+    }
+    assert!(
+        compared >= 5,
+        "only {compared} converged solves with the weights on"
+    );
+}
+
+#[test]
+fn a_wrench_present_from_the_start_does_not_trigger_them() {
+    let wind = Disturbance::constant(Wrench::from_force(Vector3::new(6.0, -3.0, 0.0)));
+    let mut c = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    assert!(fly(&mut c, &wind, 30).iter().all(|r| !r.1));
+    // The estimate's first moves do exceed the trigger: counted, they switch the weights on.
+    let eager = TransientWeights {
+        ignore_first_updates: 0,
+        ..TransientWeights::default()
+    };
+    let mut c = Nmpc::new(tuned(Some(eager)), QuadParams::default()).unwrap();
+    assert!(fly(&mut c, &wind, 30).iter().any(|r| r.1));
+}
+
+#[test]
+fn without_the_estimator_they_are_inert() {
+    let mut s = tuned(Some(TransientWeights::default()));
+    s.estimator.enabled = false;
+    let mut c = Nmpc::new(s, QuadParams::default()).unwrap();
+    assert!(fly(&mut c, &step_at_two_seconds(), 40).iter().all(|r| !r.1));
+}
+
+#[test]
+fn a_restored_controller_continues_them_bit_for_bit() {
+    let mut a = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
+    let mut x = start();
+    let mut b = None;
+    for k in 0..45 {
+        let t = k as f64 * DT;
+        if k == 25 {
+            assert!(a.transient_weights_on());
+            let json = serde_json::to_string(&a.state()).unwrap();
+            b = Some(Nmpc::from_state(serde_json::from_str(&json).unwrap()).unwrap());
+        }
+        let sa = a.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        if let Some(b) = b.as_mut() {
+            let sb = b.solve(&x, t, ReferenceWindow::Trajectory(&r));
+            assert_eq!(sa.u, sb.u, "t = {t}");
+            assert_eq!(
+                a.transient_weights_on(),
+                b.transient_weights_on(),
+                "t = {t}"
+            );
+        }
+        x = plant.step(&x, &sa.u, DT, &d.wrench_at(t));
+    }
+    assert!(!a.transient_weights_on(), "off again after the hold");
+}
+
+#[test]
+fn invalid_transient_weights_are_rejected_by_name() {
+    let name_of = |s: NmpcSettings| match Nmpc::new(s, QuadParams::default()) {
+        Err(NmpcError::InvalidSetting { name, .. }) => name,
+        other => panic!("expected an invalid setting, got {other:?}"),
+    };
+    let with = |tw: TransientWeights| tuned(Some(tw));
+    let d = TransientWeights::default;
+    let cases = [
+        (
+            TransientWeights {
+                trigger_force: f64::NAN,
+                ..d()
+            },
+            "transient.trigger_force",
+        ),
+        (
+            TransientWeights {
+                trigger_force: 0.0,
+                ..d()
+            },
+            "transient.trigger_force",
+        ),
+        (TransientWeights { hold: -1.0, ..d() }, "transient.hold"),
+        (
+            TransientWeights {
+                hold: f64::INFINITY,
+                ..d()
+            },
+            "transient.hold",
+        ),
+        (
+            TransientWeights {
+                terminal_scale: -1.0,
+                ..d()
+            },
+            "transient.terminal_scale",
+        ),
+        (
+            TransientWeights {
+                r_diag: [0.0; 4],
+                ..d()
+            },
+            "transient.r_diag",
+        ),
+    ];
+    for (tw, name) in cases {
+        assert_eq!(name_of(with(tw)), name);
+    }
+    let mut q = d();
+    q.q_diag[7] = -1.0;
+    assert_eq!(name_of(with(q)), "transient.q_diag");
+}
