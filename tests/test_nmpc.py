@@ -67,6 +67,31 @@ def test_bad_settings_raise_typed_errors(kwargs):
         Nmpc("paper", **kwargs)
 
 
+def test_transient_weights_setting():
+    """The tuned preset's peak-aware weights: listed in its settings, off in the paper preset,
+    switched off by `transient=None`, validated by name; on the seed's step they lower the peak
+    and the recovery time (both 30 s flights, so a weight set that never switches on fails)."""
+    tw = Nmpc("tuned").settings["transient"]
+    assert tw["trigger_force"] == 1.0 and tw["hold"] == 2.0 and tw["ignore_first_updates"] == 3
+    assert tw["q_diag"][:3] == [400.0] * 3 and tw["r_diag"] == [0.005] * 4
+    assert Nmpc("paper").settings["transient"] is None
+    off = Nmpc("tuned", transient=None)
+    assert off.settings["transient"] is None and off.name == "nmpc-custom"
+    assert Nmpc("tuned", transient={"hold": 1.0}).settings["transient"]["trigger_force"] == 1.0
+    for bad in ({"hold": -1.0}, {"trigger_force": 0.0}, {"r_diag": [0.0] * 4}, {"bogus": 1}):
+        with pytest.raises(quadnmpc.InvalidParameterError, match="transient"):
+            Nmpc("tuned", transient=bad)
+
+    def step_metrics(nmpc):
+        res = quadnmpc.simulate(nmpc, "figure8", disturbance=Disturbance.seed_step(), duration=30.0)
+        return res.metrics()
+
+    on, off = step_metrics(Nmpc("tuned")), step_metrics(Nmpc("tuned", transient=None))
+    assert on["peak_error_after_disturbance_m"] < off["peak_error_after_disturbance_m"] - 0.005
+    assert on["recovery_time_s"] < off["recovery_time_s"] - 0.15
+    assert on["max_error_after_settling_m"] <= 0.03
+
+
 def test_unknown_preset():
     with pytest.raises(quadnmpc.InvalidParameterError, match="preset"):
         Nmpc("fastest")

@@ -2,7 +2,7 @@
 //!
 //! `cargo run --release -p quadnmpc-nmpc --example ablation`
 //!
-//! Rows: the paper preset (exact Hessian) and its Gauss–Newton variant, the tuned preset, the tuned preset minus each of its options (a)–(e),
+//! Rows: the paper preset (exact Hessian) and its Gauss–Newton variant, the tuned preset, the tuned preset minus each of its options (a)–(e) and (g),
 //! the tuned preset plus the soft constraints (f), both presets in RTI mode, Clarabel option
 //! variants, and an "oracle" that is told the true disturbance at the sample it starts (a lower
 //! bound for any causal disturbance estimate). Each run: 30 s, T = 0.1 s, X(0) = 0,
@@ -82,6 +82,9 @@ fn main() {
     let mut s = tuned.clone();
     s.estimator.enabled = false;
     rows.push(("tuned − e (no offset-free)".into(), s));
+    let mut s = tuned.clone();
+    s.transient = None;
+    rows.push(("tuned − g (no transient weights)".into(), s));
     let mut s = tuned.clone();
     s.soft.tilt_max = Some(0.6);
     s.soft.altitude_min = Some(-1.0);

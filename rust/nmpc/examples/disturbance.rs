@@ -4,17 +4,16 @@
 //!
 //! `cargo run --release -p quadnmpc-nmpc --example disturbance`
 //!
-//! Rows: the tuned preset (Kalman filter on wrench and input gains, wrench gain 0.7), the same
-//! filter with steady-state wrench gains 0.9 and 0.99 (faster), the additive wrench observer
-//! without input gains at gains 0.7 and 0.99, and two oracles that are told the true wrench
-//! instead of estimating it: at the sample it starts (not causal: it knows the step before its
-//! effect can be measured) and one sample later (what a perfect estimator can know: the step at
-//! 15.0 s first shows in the state measured at 15.1 s), and a peak-aware variant of the tuned
-//! preset: for 2 s after its force estimate jumps by more than 1 N in one sample, the input is
-//! that of a second NMPC with transient weights (position 400, R = 0.005·I, terminal ×10; its
-//! own observer, the same as the first one's: both are told the applied input, so both estimate
-//! the same wrench and input gains). Scenarios, all on the figure-8, 30 s,
-//! `Plant::default()`, true parameters:
+//! Rows: the tuned preset (Kalman filter on wrench and input gains, wrench gain 0.7, peak-aware
+//! [`TransientWeights`]: for 2 s after its force estimate jumps by more than 1 N in one sample,
+//! position weight 400, R = 0.005·I, terminal ×10), the same without the transient weights, and
+//! — all without them, to compare estimators alone — the filter with steady-state wrench gains
+//! 0.9 and 0.99 (faster), the additive wrench observer without input gains at gains 0.7 and
+//! 0.99, and two oracles that are told the true wrench instead of estimating it: at the sample
+//! it starts (not causal: it knows the step before its effect can be measured) and one sample
+//! later (what a perfect estimator can know: the step at 15.0 s first shows in the state
+//! measured at 15.1 s). Scenarios, all on the figure-8, 30 s, `Plant::default()`, true
+//! parameters:
 //!
 //! * step: the seed's 5 N +x step at 15 s; peak error after it and recovery (back under 0.03 m);
 //! * wind: a steady 3 N force along (1, 1, 0)/√2 from t = 0; max error after settling;
@@ -25,17 +24,18 @@
 //!   noise seeds (the error is the true state's);
 //! * step + noise: both; worst peak over the same 5 seeds.
 //!
-//! A second table flies the tuned preset and its peak-aware variant against 5 N steps along other
-//! axes on the figure-8, the spiral and hover at (0, 0, 1) m, and against the seed's step on the
-//! figure-8 with the plant's mass 0.8× and 1.2× the model's. With `-- --sweep`, a third
-//! table: the tuned preset with other fixed weights (position, attitude, velocity, R,
-//! terminal scale) — those that recover from the seed's step within 1.5 s, with their nominal
-//! figure-8 and spiral errors. With `-- --sweep-transient`, a fourth: transient weight sets of the
-//! peak-aware variant (terminal ×10) on the seed's step, nominal and at 0.8× the mass. Prints
+//! A second table flies the tuned preset with and without the transient weights against 5 N
+//! steps along other axes on the figure-8, the spiral and hover at (0, 0, 1) m, and against the
+//! seed's step on the figure-8 with the plant's mass 0.8× and 1.2× the model's. With
+//! `-- --sweep`, a third table: the tuned preset without transient weights but with other fixed
+//! weights (position, attitude, velocity, R, terminal scale) — those that recover from the
+//! seed's step within 1.5 s, with their nominal figure-8 and spiral errors. With
+//! `-- --sweep-transient`, a fourth: other transient weight sets (terminal ×10) on the seed's
+//! step, nominal and at 0.8× the mass. Prints
 //! Markdown tables; never asserts.
 
 use nalgebra::Vector3;
-use quadnmpc_nmpc::{Nmpc, NmpcSettings};
+use quadnmpc_nmpc::{Nmpc, NmpcSettings, TransientWeights};
 use quadnmpc_plant::sim::{simulate, ControlInfo, Controller, SimConfig};
 use quadnmpc_plant::{Disturbance, Input, Plant, QuadParams, Reference, State, Wrench};
 
@@ -68,89 +68,29 @@ impl Controller for Oracle {
     }
 }
 
-/// The tuned preset, switched to transient weights for `HOLD` s after its force estimate jumps
-/// by more than `TRIGGER` N in one sample.
-struct PeakAware {
-    nominal: Nmpc,
-    transient: Nmpc,
-    until: f64,
-    last_force: Vector3<f64>,
-    transient_now: bool,
-}
-
-const TRIGGER: f64 = 1.0;
-const HOLD: f64 = 2.0;
-
-/// Transient weights of [`PeakAware`]: position, attitude, velocity, R, terminal scale.
-type TransientWeights = [f64; 5];
-
-/// The shipped variant's transient weights (attitude and velocity as the preset's).
-const TRANSIENT: TransientWeights = [400.0, 2.0, 25.0, 0.005, 10.0];
-
-impl PeakAware {
-    fn new(params: QuadParams) -> Self {
-        Self::with_weights(params, TRANSIENT)
-    }
-
-    fn with_weights(
-        params: QuadParams,
-        [q_pos, q_att, q_vel, r, terminal]: TransientWeights,
-    ) -> Self {
-        let mut s = NmpcSettings::tuned();
-        s.q_diag[..3].iter_mut().for_each(|w| *w = q_pos);
-        s.q_diag[3..6].iter_mut().for_each(|w| *w = q_att);
-        s.q_diag[6..9].iter_mut().for_each(|w| *w = q_vel);
-        s.r_diag.iter_mut().for_each(|w| *w = r);
-        s.terminal_scale = terminal;
-        Self {
-            nominal: Nmpc::new(NmpcSettings::tuned(), params).expect("valid settings"),
-            transient: Nmpc::new(s, params).expect("valid settings"),
-            until: f64::NEG_INFINITY,
-            last_force: Vector3::zeros(),
-            transient_now: false,
-        }
+/// The tuned preset with other transient weights: position, attitude, velocity, R, terminal
+/// scale (the rest as the preset's).
+fn with_transient(
+    tuned: &NmpcSettings,
+    [q_pos, q_att, q_vel, r, terminal]: [f64; 5],
+) -> NmpcSettings {
+    let mut tw = TransientWeights::default();
+    tw.q_diag[..3].iter_mut().for_each(|w| *w = q_pos);
+    tw.q_diag[3..6].iter_mut().for_each(|w| *w = q_att);
+    tw.q_diag[6..9].iter_mut().for_each(|w| *w = q_vel);
+    tw.r_diag.iter_mut().for_each(|w| *w = r);
+    tw.terminal_scale = terminal;
+    NmpcSettings {
+        transient: Some(tw),
+        ..tuned.clone()
     }
 }
 
-impl Controller for PeakAware {
-    fn name(&self) -> String {
-        "nmpc-peak-aware".into()
-    }
-    fn reset(&mut self) {
-        Controller::reset(&mut self.nominal);
-        Controller::reset(&mut self.transient);
-        self.until = f64::NEG_INFINITY;
-        self.last_force = Vector3::zeros();
-    }
-    fn control(
-        &mut self,
-        t: f64,
-        state: &State,
-        reference: &Reference,
-    ) -> quadnmpc_plant::Result<Input> {
-        let u_nominal = self.nominal.control(t, state, reference)?;
-        let w = self.nominal.disturbance_estimate();
-        if (w.force - self.last_force).norm() > TRIGGER {
-            self.until = t + HOLD;
-        }
-        self.last_force = w.force;
-        let u_transient = self.transient.control(t, state, reference)?;
-        self.transient_now = t < self.until;
-        let u = if self.transient_now {
-            u_transient
-        } else {
-            u_nominal
-        };
-        self.nominal.set_applied_input(&u);
-        self.transient.set_applied_input(&u);
-        Ok(u)
-    }
-    fn last_info(&self) -> ControlInfo {
-        if self.transient_now {
-            self.transient.last_info()
-        } else {
-            self.nominal.last_info()
-        }
+/// The tuned preset without its transient weights.
+fn without_transient(tuned: &NmpcSettings) -> NmpcSettings {
+    NmpcSettings {
+        transient: None,
+        ..tuned.clone()
     }
 }
 
@@ -181,15 +121,21 @@ const NOISE_SEEDS: u64 = 5;
 
 fn main() {
     let tuned = NmpcSettings::tuned();
-    let mut rows: Vec<(String, NmpcSettings)> =
-        vec![("tuned (KF, gain 0.7)".into(), tuned.clone())];
+    let fixed = without_transient(&tuned);
+    let mut rows: Vec<(String, NmpcSettings)> = vec![
+        (
+            "tuned (KF gain 0.7, transient weights)".into(),
+            tuned.clone(),
+        ),
+        ("tuned without transient weights".into(), fixed.clone()),
+    ];
     for g in [0.9, 0.99] {
-        let mut s = tuned.clone();
+        let mut s = fixed.clone();
         s.estimator.gain = g;
         rows.push((format!("tuned, KF gain {g}"), s));
     }
     for g in [0.7, 0.99] {
-        let mut s = tuned.clone();
+        let mut s = fixed.clone();
         s.estimator.estimate_input_gains = false;
         s.estimator.gain = g;
         rows.push((format!("tuned, additive observer gain {g}"), s));
@@ -262,20 +208,11 @@ fn main() {
             Box::new(Nmpc::new(settings.clone(), params).expect("valid settings"))
         });
     }
-    run(
-        "tuned + peak-aware weights while the estimate jumps",
-        &|_| Box::new(PeakAware::new(params)),
-    );
-    let mut tw = tuned.clone();
-    tw.transient = Some(quadnmpc_nmpc::TransientWeights::default());
-    run("tuned + TransientWeights (one NMPC)", &|_| {
-        Box::new(Nmpc::new(tw.clone(), params).expect("valid settings"))
-    });
     for (label, lag) in [
         ("oracle: true wrench at its onset (not causal)", 0.0),
         ("oracle: true wrench one sample late", 0.1),
     ] {
-        let mut s = tuned.clone();
+        let mut s = fixed.clone();
         s.estimator.enabled = false;
         run(label, &|d| {
             Box::new(Oracle {
@@ -290,7 +227,10 @@ fn main() {
     println!("| controller | reference | step axis | peak [m] | recovery [s] |");
     println!("|---|---|---|---|---|");
     let hover = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
-    for (label, peak_aware) in [("tuned", false), ("tuned + peak-aware", true)] {
+    for (label, settings) in [
+        ("tuned", &tuned),
+        ("tuned without transient weights", &fixed),
+    ] {
         for reference in [Reference::Figure8, Reference::Spiral, hover.clone()] {
             for axis in [
                 [1.0, 0.0, 0.0],
@@ -305,8 +245,8 @@ fn main() {
                     disturbance: d,
                     ..SimConfig::default()
                 };
-                let mut c = tuned_or_peak_aware(peak_aware, &tuned, params);
-                let m = simulate(&plant, c.as_mut(), &reference, &cfg)
+                let mut c = Nmpc::new(settings.clone(), params).expect("valid settings");
+                let m = simulate(&plant, &mut c, &reference, &cfg)
                     .expect("simulation")
                     .metrics();
                 println!(
@@ -321,7 +261,10 @@ fn main() {
     println!();
     println!("| controller | plant mass / model mass | peak [m] | recovery [s] |");
     println!("|---|---|---|---|");
-    for (label, peak_aware) in [("tuned", false), ("tuned + peak-aware", true)] {
+    for (label, settings) in [
+        ("tuned", &tuned),
+        ("tuned without transient weights", &fixed),
+    ] {
         for factor in [0.8, 1.2] {
             let other = QuadParams {
                 mass: params.mass * factor,
@@ -332,8 +275,8 @@ fn main() {
                 disturbance: Disturbance::seed_step(),
                 ..SimConfig::default()
             };
-            let mut c = tuned_or_peak_aware(peak_aware, &tuned, params);
-            let m = simulate(&plant, c.as_mut(), &Reference::Figure8, &cfg)
+            let mut c = Nmpc::new(settings.clone(), params).expect("valid settings");
+            let m = simulate(&plant, &mut c, &Reference::Figure8, &cfg)
                 .expect("simulation")
                 .metrics();
             println!(
@@ -344,16 +287,16 @@ fn main() {
         }
     }
     if std::env::args().any(|a| a == "--sweep") {
-        sweep(&tuned, params, &plant);
+        sweep(&fixed, params, &plant);
     }
     if std::env::args().any(|a| a == "--sweep-transient") {
-        sweep_transient(params, &plant);
+        sweep_transient(&tuned, params, &plant);
     }
 }
 
-/// Transient weight sets of the peak-aware variant: the seed's step on the nominal plant and on
-/// one with 0.8× the model's mass.
-fn sweep_transient(params: QuadParams, plant: &Plant) {
+/// Transient weight sets: the seed's step on the nominal plant and on one with 0.8× the model's
+/// mass.
+fn sweep_transient(tuned: &NmpcSettings, params: QuadParams, plant: &Plant) {
     println!();
     println!("| q_pos | q_att | q_vel | R | step peak [m] | recovery [s] | mass 0.8×: peak [m] | recovery [s] |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -375,7 +318,8 @@ fn sweep_transient(params: QuadParams, plant: &Plant) {
             for q_vel in [25.0, 50.0, 100.0] {
                 for r in [0.002, 0.01] {
                     let fly = |plant: &Plant| {
-                        let mut c = PeakAware::with_weights(params, [q_pos, q_att, q_vel, r, 10.0]);
+                        let s = with_transient(tuned, [q_pos, q_att, q_vel, r, 10.0]);
+                        let mut c = Nmpc::new(s, params).expect("valid settings");
                         simulate(plant, &mut c, &Reference::Figure8, &cfg)
                             .expect("simulation")
                             .metrics()
@@ -394,20 +338,7 @@ fn sweep_transient(params: QuadParams, plant: &Plant) {
     }
 }
 
-/// The tuned preset, or its peak-aware variant.
-fn tuned_or_peak_aware(
-    peak_aware: bool,
-    tuned: &NmpcSettings,
-    params: QuadParams,
-) -> Box<dyn Controller> {
-    if peak_aware {
-        Box::new(PeakAware::new(params))
-    } else {
-        Box::new(Nmpc::new(tuned.clone(), params).expect("valid settings"))
-    }
-}
-
-/// Fixed-weight variants of the tuned preset that recover from the seed's step within 1.5 s.
+/// Fixed-weight variants of the tuned preset (without transient weights) that recover from the seed's step within 1.5 s.
 fn sweep(tuned: &NmpcSettings, params: QuadParams, plant: &Plant) {
     println!();
     println!("| q_pos | q_att | q_vel | R | terminal | step peak [m] | recovery [s] | figure-8 [m] | spiral [m] |");

@@ -123,6 +123,8 @@ fn main() {
     let mut before = tuned.clone();
     before.estimator.estimate_input_gains = false;
     before.estimator.estimate_torque = true;
+    // (the preset of that time had no transient weights either)
+    before.transient = None;
     let nmpc = |s: NmpcSettings| {
         move || -> Box<dyn Controller> {
             Box::new(Nmpc::new(s.clone(), QuadParams::default()).expect("valid settings"))

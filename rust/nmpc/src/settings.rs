@@ -401,6 +401,10 @@ impl NmpcSettings {
     ///   the model is flown with the right model instead of a wrench that follows the input; no
     ///   torque estimate (with it the transients on mismatched plants are worse; both measured
     ///   in `ABLATION.md`, "Model mismatch");
+    /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.005·I, terminal ×10 for 2 s
+    ///   after the force estimate jumps by more than 1 N): after the seed's 5 N step the error is
+    ///   back under 0.03 m in 1.5 instead of 1.7 s (peak 0.364 instead of 0.377 m); they never
+    ///   switch on without a disturbance step (`ABLATION.md`, "Disturbance estimation");
     /// * Gauss–Newton Hessian (the exact one is slower here: RK4 second derivatives cost more
     ///   than the iterations they save, which are ≈1.1 per step already);
     ///

@@ -294,11 +294,15 @@ impl Nmpc {
         if exact {
             self.exact_hessian();
         }
-        // Only around a warm start: from hover the first steps are large.
+        // Only around a warm start: from hover the first steps are large. Nor while the
+        // transient weights are on: the shifted plan is then far from their optimum, the box
+        // binds on most inputs and sends the shortcut's working set past its round limit
+        // (measured after the seed's step: 15.8 instead of 6.8 ms for the solve at 15.1 s, the
+        // same closed loop to 0.01 mm).
         let trust = self
             .settings
             .qp_input_step_max
-            .filter(|_| start == Start::Warm);
+            .filter(|_| start == Start::Warm && !self.mem.transient.on);
         if let Some(r) = trust {
             self.qp.input_trust_region(&self.st.lay, &self.it.z, r);
         }
