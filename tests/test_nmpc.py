@@ -86,6 +86,12 @@ def test_transient_weights_setting():
         res = quadnmpc.simulate(nmpc, "figure8", disturbance=Disturbance.seed_step(), duration=30.0)
         return res.metrics()
 
+    # On 0.9 s after the step (it first shows at 15.1 s), off again 15 s after it.
+    nmpc = Nmpc("tuned")
+    quadnmpc.simulate(nmpc, "figure8", disturbance=Disturbance.seed_step(), duration=16.0)
+    assert nmpc.transient_weights_on
+    quadnmpc.simulate(nmpc, "figure8", disturbance=Disturbance.seed_step(), duration=30.0)
+    assert not nmpc.transient_weights_on
     on, off = step_metrics(Nmpc("tuned")), step_metrics(Nmpc("tuned", transient=None))
     assert on["peak_error_after_disturbance_m"] < off["peak_error_after_disturbance_m"] - 0.005
     assert on["recovery_time_s"] < off["recovery_time_s"] - 0.15

@@ -785,6 +785,10 @@ class Nmpc:
         """The estimator's input-gain factors ``[k_T, k_x, k_y, k_z]`` ``(4,)`` (thrust over mass,
         moments over inertia, relative to the model; all 1 unless the estimator estimates them)."""
     @property
+    def transient_weights_on(self) -> bool:
+        """Whether the peak-aware transient weights (setting ``transient``) were on in the last
+        solve."""
+    @property
     def model_params(self) -> QuadParams:
         """The parameters the prediction model uses now: ``params`` with mass and inertias
         divided by the input-gain factors."""

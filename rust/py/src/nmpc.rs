@@ -887,6 +887,12 @@ impl PyNmpc {
         Ok(array1(slf.py(), k.to_vec()))
     }
 
+    /// Whether the peak-aware transient weights (setting `transient`) were on in the last solve.
+    #[getter]
+    fn transient_weights_on(slf: &Bound<'_, Self>) -> PyResult<bool> {
+        Ok(read(slf)?.inner.transient_weights_on())
+    }
+
     /// The parameters the prediction model uses now: `params` with mass and inertias divided by
     /// the input-gain factors.
     #[getter]
