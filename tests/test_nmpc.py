@@ -72,12 +72,12 @@ def test_transient_weights_setting():
     switched off by `transient=None`, validated by name; on the seed's step they lower the peak
     and the recovery time (both 30 s flights, so a weight set that never switches on fails)."""
     tw = Nmpc("tuned").settings["transient"]
-    assert tw["trigger_force"] == 1.0 and tw["hold"] == 2.0 and tw["ignore_first_updates"] == 3
+    assert tw["trigger_force"] == 2.5 and tw["hold"] == 2.0 and tw["ignore_first_updates"] == 3
     assert tw["q_diag"][:3] == [400.0] * 3 and tw["r_diag"] == [0.005] * 4
     assert Nmpc("paper").settings["transient"] is None
     off = Nmpc("tuned", transient=None)
     assert off.settings["transient"] is None and off.name == "nmpc-custom"
-    assert Nmpc("tuned", transient={"hold": 1.0}).settings["transient"]["trigger_force"] == 1.0
+    assert Nmpc("tuned", transient={"hold": 1.0}).settings["transient"]["trigger_force"] == 2.5
     for bad in ({"hold": -1.0}, {"trigger_force": 0.0}, {"r_diag": [0.0] * 4}, {"bogus": 1}):
         with pytest.raises(quadnmpc.InvalidParameterError, match="transient"):
             Nmpc("tuned", transient=bad)

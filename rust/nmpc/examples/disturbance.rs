@@ -5,7 +5,7 @@
 //! `cargo run --release -p quadnmpc-nmpc --example disturbance`
 //!
 //! Rows: the tuned preset (Kalman filter on wrench and input gains, wrench gain 0.7, peak-aware
-//! [`TransientWeights`]: for 2 s after its force estimate jumps by more than 1 N in one sample,
+//! [`TransientWeights`]: for 2 s after its force estimate jumps by more than 2.5 N in one sample,
 //! position weight 400, R = 0.005·I, terminal ×10), the same without the transient weights, and
 //! — all without them, to compare estimators alone — the filter with steady-state wrench gains
 //! 0.9 and 0.99 (faster), the additive wrench observer without input gains at gains 0.7 and

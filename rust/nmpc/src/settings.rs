@@ -187,7 +187,10 @@ impl Default for EstimatorSettings {
 #[serde(default, deny_unknown_fields)]
 pub struct TransientWeights {
     /// Change of the force estimate between two consecutive updates (Euclidean norm) that
-    /// switches the weights on [N]. Default 1.
+    /// switches the weights on [N]. Default 2.5: a force step F first moves the estimate by
+    /// `gain`·F (3.5 N for the seed's 5 N at gain 0.7), while state noise σ = 2 cm/s, 0.02 rad/s
+    /// moves it by ≈ 0.7 N per update (measured on the figure-8: with 1 N the weights were on in
+    /// 97 % of the samples, with 2 N in 14 %, with 2.5 N in 1.3 %).
     pub trigger_force: f64,
     /// How long the weights stay on after the last trigger [s]. Default 2.
     pub hold: f64,
@@ -208,7 +211,7 @@ pub struct TransientWeights {
 impl Default for TransientWeights {
     fn default() -> Self {
         Self {
-            trigger_force: 1.0,
+            trigger_force: 2.5,
             hold: 2.0,
             ignore_first_updates: 3,
             q_diag: [
@@ -402,7 +405,7 @@ impl NmpcSettings {
     ///   torque estimate (with it the transients on mismatched plants are worse; both measured
     ///   in `ABLATION.md`, "Model mismatch");
     /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.005·I, terminal ×10 for 2 s
-    ///   after the force estimate jumps by more than 1 N): after the seed's 5 N step the error is
+    ///   after the force estimate jumps by more than 2.5 N): after the seed's 5 N step the error is
     ///   back under 0.03 m in 1.5 instead of 1.7 s (peak 0.364 instead of 0.377 m); they never
     ///   switch on without a disturbance step (`ABLATION.md`, "Disturbance estimation");
     /// * Gauss–Newton Hessian (the exact one is slower here: RK4 second derivatives cost more

@@ -6,6 +6,7 @@ use nalgebra::Vector3;
 use quadnmpc_nmpc::{
     Nmpc, NmpcError, NmpcSettings, ReferenceWindow, SolveStatus, TransientWeights,
 };
+use quadnmpc_plant::sim::{simulate, ControlInfo, Controller, SimConfig};
 use quadnmpc_plant::{Disturbance, Input, Plant, QuadParams, Reference, State, Wrench};
 
 const DT: f64 = 0.1;
@@ -69,7 +70,7 @@ fn the_weights_are_on_for_hold_seconds_after_each_jump_of_the_estimate() {
         let force = c.disturbance_estimate().force;
         // The first update is at k = 1 (the first call has no previous input); the first three
         // updates do not count.
-        if k > 3 && (force - prev_force).norm() > 1.0 {
+        if k > 3 && (force - prev_force).norm() > TransientWeights::default().trigger_force {
             last_trigger = t;
             triggers.push(t);
         }
@@ -185,6 +186,56 @@ fn a_wrench_present_from_the_start_does_not_trigger_them() {
     };
     let mut c = Nmpc::new(tuned(Some(eager)), QuadParams::default()).unwrap();
     assert!(fly(&mut c, &wind, 30).iter().any(|r| r.1));
+}
+
+/// Counts the samples in which the transient weights are on.
+struct Counting {
+    nmpc: Nmpc,
+    on: usize,
+}
+
+impl Controller for Counting {
+    fn name(&self) -> String {
+        "counting".into()
+    }
+    fn reset(&mut self) {
+        Controller::reset(&mut self.nmpc);
+    }
+    fn control(&mut self, t: f64, x: &State, r: &Reference) -> quadnmpc_plant::Result<Input> {
+        let u = self.nmpc.control(t, x, r)?;
+        self.on += usize::from(self.nmpc.transient_weights_on());
+        Ok(u)
+    }
+    fn last_info(&self) -> ControlInfo {
+        self.nmpc.last_info()
+    }
+}
+
+#[test]
+fn state_noise_rarely_switches_them_on() {
+    // The noise: σ = 1 cm / 0.01 rad / 2 cm/s / 0.02 rad/s (measured: on in 1.3 % of the
+    // samples with the default trigger of 2.5 N, 97 % with 1 N).
+    let mut noise = [0.01; 12];
+    noise[6..].iter_mut().for_each(|v| *v = 0.02);
+    let mut on = 0;
+    for seed in 0..5 {
+        let cfg = SimConfig {
+            measurement_noise: noise,
+            noise_seed: seed,
+            ..SimConfig::default()
+        };
+        let nmpc = Nmpc::new(
+            tuned(Some(TransientWeights::default())),
+            QuadParams::default(),
+        );
+        let mut c = Counting {
+            nmpc: nmpc.unwrap(),
+            on: 0,
+        };
+        simulate(&Plant::default(), &mut c, &Reference::Figure8, &cfg).unwrap();
+        on += c.on;
+    }
+    assert!(on * 20 < 5 * 300, "on in {on} of 1500 samples");
 }
 
 #[test]
