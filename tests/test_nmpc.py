@@ -73,7 +73,7 @@ def test_transient_weights_setting():
     and the recovery time (both 30 s flights, so a weight set that never switches on fails)."""
     tw = Nmpc("tuned").settings["transient"]
     assert tw["trigger_force"] == 2.5 and tw["hold"] == 2.0 and tw["ignore_first_updates"] == 3
-    assert tw["q_diag"][:3] == [400.0] * 3 and tw["r_diag"] == [0.005] * 4
+    assert tw["q_diag"][:3] == [400.0] * 3 and tw["r_diag"] == [0.01] * 4
     assert Nmpc("paper").settings["transient"] is None
     off = Nmpc("tuned", transient=None)
     assert off.settings["transient"] is None and off.name == "nmpc-custom"

@@ -6,7 +6,7 @@
 //!
 //! Rows: the tuned preset (Kalman filter on wrench and input gains, wrench gain 0.7, peak-aware
 //! [`TransientWeights`]: for 2 s after its force estimate jumps by more than 2.5 N in one sample,
-//! position weight 400, R = 0.005·I, terminal ×10), the same without the transient weights, and
+//! position weight 400, R = 0.01·I, terminal ×10), the same without the transient weights, and
 //! — all without them, to compare estimators alone — the filter with steady-state wrench gains
 //! 0.9 and 0.99 (faster), the additive wrench observer without input gains at gains 0.7 and
 //! 0.99, and two oracles that are told the true wrench instead of estimating it: at the sample

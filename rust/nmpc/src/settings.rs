@@ -204,7 +204,9 @@ pub struct TransientWeights {
     pub q_diag: [f64; NX],
     /// Multiplier of `q_diag` at the last stage while on [-]. Default 10.
     pub terminal_scale: f64,
-    /// Input weight diagonal while on, units as [`NmpcSettings::r_diag`]. Default `[0.005; 4]`.
+    /// Input weight diagonal while on, units as [`NmpcSettings::r_diag`]. Default `[0.01; 4]`
+    /// (0.005 gave the same step peak and recovery, but with state noise a worst peak of 0.54
+    /// instead of 0.46 m: its SQP solves after the switch converged less often).
     pub r_diag: [f64; NU],
 }
 
@@ -218,7 +220,7 @@ impl Default for TransientWeights {
                 400.0, 400.0, 400.0, 2.0, 2.0, 2.0, 25.0, 25.0, 25.0, 0.5, 0.5, 0.5,
             ],
             terminal_scale: 10.0,
-            r_diag: [0.005; NU],
+            r_diag: [0.01; NU],
         }
     }
 }
@@ -404,7 +406,7 @@ impl NmpcSettings {
     ///   the model is flown with the right model instead of a wrench that follows the input; no
     ///   torque estimate (with it the transients on mismatched plants are worse; both measured
     ///   in `ABLATION.md`, "Model mismatch");
-    /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.005·I, terminal ×10 for 2 s
+    /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.01·I, terminal ×10 for 2 s
     ///   after the force estimate jumps by more than 2.5 N): after the seed's 5 N step the error is
     ///   back under 0.03 m in 1.5 instead of 1.7 s (peak 0.364 instead of 0.377 m); they never
     ///   switch on without a disturbance step (`ABLATION.md`, "Disturbance estimation");
