@@ -408,7 +408,7 @@ impl NmpcSettings {
     ///   in `ABLATION.md`, "Model mismatch");
     /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.01·I, terminal ×10 for 2 s
     ///   after the force estimate jumps by more than 2.5 N): after the seed's 5 N step the error is
-    ///   back under 0.03 m in 1.5 instead of 1.7 s (peak 0.364 instead of 0.377 m); they never
+    ///   back under 0.03 m in 1.5 instead of 1.7 s (peak 0.363 instead of 0.377 m); they never
     ///   switch on without a disturbance step (`ABLATION.md`, "Disturbance estimation");
     /// * Gauss–Newton Hessian (the exact one is slower here: RK4 second derivatives cost more
     ///   than the iterations they save, which are ≈1.1 per step already);
