@@ -172,8 +172,9 @@ impl Default for EstimatorSettings {
 /// `r_diag` and `terminal_scale` (a heavier position weight and a lighter input weight bring the
 /// vehicle back faster after a disturbance step; on a steady flight the estimate moves slowly
 /// and they never switch on). Inert without [`EstimatorSettings::enabled`] (only the
-/// estimator's updates can trigger them). Measured in
-/// `rust/nmpc/ABLATION.md`, "Disturbance estimate".
+/// estimator's updates can trigger them). While they are on, warm-started QPs have no input
+/// trust region ([`NmpcSettings::qp_input_step_max`]). Measured in `rust/nmpc/ABLATION.md`,
+/// "Disturbance estimation and the 5 N step".
 ///
 /// ```
 /// use quadnmpc_nmpc::{NmpcSettings, TransientWeights};

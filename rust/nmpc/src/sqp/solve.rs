@@ -395,8 +395,8 @@ impl Nmpc {
     }
 
     /// Switch [`crate::TransientWeights`] on for `hold` s after the force estimate moved by more
-    /// than `trigger_force` since the previous call (not in its first `ignore_first_updates`
-    /// moves after a reset), and off after that.
+    /// than `trigger_force` since the previous call (not in the estimator's first
+    /// `ignore_first_updates` updates after a reset), and off after that.
     fn update_weights(&mut self, t: f64, updated: bool) {
         let Some(tw) = &self.settings.transient else {
             return;

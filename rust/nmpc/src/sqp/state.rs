@@ -5,7 +5,7 @@
 //! What is kept is everything a later solve reads before overwriting it: the configuration,
 //! the stored plan and its multipliers, the estimator's estimate, the last applied input, the
 //! last solution, the wrench of the last call (reported by a fallback), the shortcut's working
-//! set and what the QP solvers hold of `P`. The iterate, the workspace and the QP data are
+//! set, what the QP solvers hold of `P` and the memory of the transient weights. The iterate, the workspace and the QP data are
 //! rewritten at the start of every solve and are rebuilt by [`Nmpc::new`].
 //!
 //! The Clarabel solvers are not saved: [`Nmpc::new`] sets them up on the same hover QP as the
