@@ -1153,8 +1153,9 @@ def test_mlp_policy_sizes_and_non_finite_observations():
 
 
 def test_estimator_readouts_stay_finite_after_bad_input():
-    """``Nmpc.input_gains`` and ``Nmpc.model_params`` after non-finite states and wrenches: the
-    rejected data change neither, and both stay finite and valid."""
+    """``Nmpc.input_gains``, ``Nmpc.model_params`` and ``Nmpc.transient_weights_on`` after
+    non-finite states and wrenches: the rejected data change none, and the first two stay
+    finite and valid."""
     nmpc = q.Nmpc("tuned")
     nmpc.solve(Z12, 0.0, "figure8")
     nmpc.solve(Z12 + 0.01, 0.1, "figure8")
@@ -1166,3 +1167,13 @@ def test_estimator_readouts_stay_finite_after_bad_input():
     np.testing.assert_array_equal(nmpc.input_gains, gains)
     assert nmpc.model_params.mass == mass
     assert np.isfinite(nmpc.input_gains).all() and mass > 0
+    # Nor do they switch the transient weights on; a finite but absurd velocity jump saturates
+    # the force estimate, which does (after the estimator's first updates), with a valid input.
+    assert nmpc.transient_weights_on is False
+    for k in range(3, 6):
+        nmpc.solve(Z12 + 0.01, 0.1 * k, "figure8")
+    wild = Z12.copy()
+    wild[6:9] = 1e6
+    sol = nmpc.solve(wild, 0.6, "figure8")
+    assert nmpc.transient_weights_on is True
+    assert np.isfinite(sol.u).all() and ((sol.u >= 0) & (sol.u <= 100)).all()
