@@ -179,13 +179,20 @@ fn a_wrench_present_from_the_start_does_not_trigger_them() {
     )
     .unwrap();
     assert!(fly(&mut c, &wind, 30).iter().all(|r| !r.1));
-    // The estimate's first moves do exceed the trigger: counted, they switch the weights on.
-    let eager = TransientWeights {
-        ignore_first_updates: 0,
-        ..TransientWeights::default()
-    };
-    let mut c = Nmpc::new(tuned(Some(eager)), QuadParams::default()).unwrap();
-    assert!(fly(&mut c, &wind, 30).iter().any(|r| r.1));
+    // The estimate's first move (0.7 of the 6.7 N) exceeds the trigger, the second (0.21 of it)
+    // does not: counted, the first switches the weights on; ignoring only it is enough.
+    for (ignored, expected) in [(0, true), (1, false)] {
+        let eager = TransientWeights {
+            ignore_first_updates: ignored,
+            ..TransientWeights::default()
+        };
+        let mut c = Nmpc::new(tuned(Some(eager)), QuadParams::default()).unwrap();
+        assert_eq!(
+            fly(&mut c, &wind, 30).iter().any(|r| r.1),
+            expected,
+            "{ignored}"
+        );
+    }
 }
 
 /// Counts the samples in which the transient weights are on.
@@ -248,11 +255,17 @@ fn without_the_estimator_they_are_inert() {
 
 #[test]
 fn a_restored_controller_continues_them_bit_for_bit() {
-    let mut a = Nmpc::new(
-        tuned(Some(TransientWeights::default())),
-        QuadParams::default(),
-    )
-    .unwrap();
+    // With the shortcut off every QP goes to Clarabel, whose `P` the restored controller must
+    // update although it was set up with the preset's weights.
+    for shortcut in [true, false] {
+        let mut s = tuned(Some(TransientWeights::default()));
+        s.qp.unconstrained_shortcut = shortcut;
+        restore_during_the_transient(s);
+    }
+}
+
+fn restore_during_the_transient(settings: NmpcSettings) {
+    let mut a = Nmpc::new(settings, QuadParams::default()).unwrap();
     let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
     let mut x = start();
     let mut b = None;
