@@ -322,7 +322,8 @@ pub struct NmpcSettings {
     /// (no previous plan) and a solve whose KKT residual stops contracting use Gauss–Newton.
     pub hessian: HessianApprox,
     /// Trust region on each QP's input step in solves that start from the shifted previous plan
-    /// (cold starts use the plain bounds): the QP's bounds become
+    /// (cold starts, and solves while [`TransientWeights`] are on, use the plain bounds): the
+    /// QP's bounds become
     /// `max(U_min, Ū − r) ≤ U ≤ min(U_max, Ū + r)` around the iterate `Ū`, per rotor; `None`: the
     /// plain bounds [rad²/s²]. The converged point is unchanged (the KKT test uses the true
     /// bounds), but Clarabel needs fewer interior-point iterations when no bound is far from the
