@@ -226,6 +226,32 @@ impl Default for TransientWeights {
     }
 }
 
+/// Check cost weights `(Q diagonal, R diagonal, terminal scale)`: Q and the terminal scale finite
+/// and ≥ 0, R finite and > 0; `names` are those of Q, the terminal scale and R in the errors.
+fn check_weights(
+    (q_diag, r_diag, terminal_scale): (&[f64; NX], &[f64; NU], f64),
+    [q_name, terminal_name, r_name]: [&'static str; 3],
+) -> Result<()> {
+    let bad = |name, value, reason| {
+        Err(NmpcError::InvalidSetting {
+            name,
+            value,
+            reason,
+        })
+    };
+    let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+    if let Some(v) = q_diag.iter().find(|v| !nonneg(**v)) {
+        return bad(q_name, *v, "entries must be finite and >= 0");
+    }
+    if !nonneg(terminal_scale) {
+        return bad(terminal_name, terminal_scale, "must be finite and >= 0");
+    }
+    if let Some(v) = r_diag.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+        return bad(r_name, *v, "entries must be finite and > 0");
+    }
+    Ok(())
+}
+
 /// Optional soft state/input constraints, each relaxed by a non-negative slack per stage so the
 /// QP always stays feasible. A slack `s` costs `l1_weight·s + l2_weight·s²` in the objective.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -476,19 +502,10 @@ impl NmpcSettings {
         if self.substeps == 0 || self.substeps > 1000 {
             return bad("substeps", self.substeps as f64, "must be in 1..=1000");
         }
-        if let Some(v) = self.q_diag.iter().find(|v| !nonneg(**v)) {
-            return bad("q_diag", *v, "entries must be finite and >= 0");
-        }
-        if !nonneg(self.terminal_scale) {
-            return bad(
-                "terminal_scale",
-                self.terminal_scale,
-                "must be finite and >= 0",
-            );
-        }
-        if let Some(v) = self.r_diag.iter().find(|v| !pos(**v)) {
-            return bad("r_diag", *v, "entries must be finite and > 0");
-        }
+        check_weights(
+            (&self.q_diag, &self.r_diag, self.terminal_scale),
+            ["q_diag", "terminal_scale", "r_diag"],
+        )?;
         for j in 0..NU {
             if !self.u_min[j].is_finite() || !self.u_max[j].is_finite() {
                 return bad("u_min/u_max", f64::NAN, "bounds must be finite");
@@ -569,19 +586,14 @@ impl NmpcSettings {
             if !nonneg(tw.hold) {
                 return bad("transient.hold", tw.hold, "must be finite and >= 0");
             }
-            if let Some(v) = tw.q_diag.iter().find(|v| !nonneg(**v)) {
-                return bad("transient.q_diag", *v, "entries must be finite and >= 0");
-            }
-            if !nonneg(tw.terminal_scale) {
-                return bad(
+            check_weights(
+                (&tw.q_diag, &tw.r_diag, tw.terminal_scale),
+                [
+                    "transient.q_diag",
                     "transient.terminal_scale",
-                    tw.terminal_scale,
-                    "must be finite and >= 0",
-                );
-            }
-            if let Some(v) = tw.r_diag.iter().find(|v| !pos(**v)) {
-                return bad("transient.r_diag", *v, "entries must be finite and > 0");
-            }
+                    "transient.r_diag",
+                ],
+            )?;
         }
         let s = &self.soft;
         if let Some(v) = s.tilt_max {

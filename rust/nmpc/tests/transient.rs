@@ -171,6 +171,32 @@ fn while_on_the_ocp_has_the_transient_weights_and_before_it_is_the_presets() {
 }
 
 #[test]
+fn while_on_the_shortcut_answers_without_the_input_trust_region() {
+    // Right after the seed's step the shifted plan is far from the transient weights' optimum:
+    // with the trust region the box binds on most inputs and Clarabel takes the QPs (measured:
+    // 60, 50, 35, … interior-point iterations per solve from 15.2 s); without it the shortcut
+    // answers from the second solve on.
+    let cfg = SimConfig {
+        disturbance: Disturbance::seed_step(),
+        ..SimConfig::default()
+    };
+    let mut c = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    let res = simulate(&Plant::default(), &mut c, &Reference::Figure8, &cfg).unwrap();
+    let clarabel: u32 = res
+        .t
+        .iter()
+        .zip(&res.info)
+        .filter(|(t, _)| **t > 15.15 && **t < 17.0)
+        .map(|(_, i)| i.qp_iterations)
+        .sum();
+    assert_eq!(clarabel, 0);
+}
+
+#[test]
 fn a_wrench_present_from_the_start_does_not_trigger_them() {
     let wind = Disturbance::constant(Wrench::from_force(Vector3::new(6.0, -3.0, 0.0)));
     let mut c = Nmpc::new(

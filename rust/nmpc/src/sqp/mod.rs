@@ -223,11 +223,6 @@ impl Nmpc {
         self.load_weights(false);
     }
 
-    /// The cost weights in use (see [`structure::weights`]).
-    fn weights(&self) -> structure::Weights<'_> {
-        structure::weights(&self.settings, self.mem.transient.on)
-    }
-
     /// Whether [`crate::TransientWeights`] are on (always false without them).
     pub fn transient_weights_on(&self) -> bool {
         self.mem.transient.on
@@ -240,7 +235,8 @@ impl Nmpc {
             return;
         }
         self.mem.transient.on = on;
-        self.st.pdiag = structure::cost_diagonal(&self.settings, &self.st.lay, self.weights());
+        let w = structure::weights(&self.settings, on);
+        structure::cost_diagonal(&self.settings, &self.st.lay, w, &mut self.st.pdiag);
         self.gauss_newton_hessian();
         self.p_in_solver = SolverHessian::Stale;
     }

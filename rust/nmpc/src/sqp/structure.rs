@@ -69,12 +69,16 @@ pub(super) fn weights(settings: &NmpcSettings, transient_on: bool) -> Weights<'_
     }
 }
 
-/// Diagonal of the cost Hessian for the weights `w`: `P = 2·diag(weights)`, so that
-/// `½zᵀPz + qᵀz + const = J`.
-pub(super) fn cost_diagonal(settings: &NmpcSettings, lay: &Layout, w: Weights<'_>) -> Vec<f64> {
+/// Write the diagonal of the cost Hessian for the weights `w` into `pdiag` (length `nz`):
+/// `P = 2·diag(weights)`, so that `½zᵀPz + qᵀz + const = J`.
+pub(super) fn cost_diagonal(
+    settings: &NmpcSettings,
+    lay: &Layout,
+    w: Weights<'_>,
+    pdiag: &mut [f64],
+) {
     let (q_diag, r_diag, terminal_scale) = w;
     let n = lay.n;
-    let mut pdiag = vec![0.0; lay.nz];
     for k in 0..n {
         for j in 0..NU {
             pdiag[lay.u(k) + j] = 2.0 * r_diag[j];
@@ -87,7 +91,6 @@ pub(super) fn cost_diagonal(settings: &NmpcSettings, lay: &Layout, w: Weights<'_
             pdiag[lay.slack(k, j)] = 2.0 * settings.soft.l2_weight;
         }
     }
-    pdiag
 }
 
 /// The QP matrices with their fixed patterns, as built at setup.
@@ -109,11 +112,8 @@ impl Structure {
         let (a, trip_a, trip_b) = constraint_matrix(&lay, &pat_a, &pat_b);
         let b = inequality_rhs(settings, &lay);
 
-        let pdiag = cost_diagonal(
-            settings,
-            &lay,
-            (&settings.q_diag, &settings.r_diag, settings.terminal_scale),
-        );
+        let mut pdiag = vec![0.0; lay.nz];
+        cost_diagonal(settings, &lay, weights(settings, false), &mut pdiag);
         let nl = if settings.hessian == HessianApprox::Exact {
             nonlinear_indices(settings, params)
         } else {
