@@ -347,6 +347,20 @@ pub struct NmpcSettings {
     /// `GaussNewton`, see `ABLATION.md`). `Exact` applies to warm-started solves; a cold start
     /// (no previous plan) and a solve whose KKT residual stops contracting use Gauss–Newton.
     pub hessian: HessianApprox,
+    /// Gauss–Newton iterations of a full-SQP solve that may, in a row, keep the Jacobians of
+    /// the last QP that was condensed afresh instead of the ones at the new iterate [-]. Such an
+    /// iteration solves the QP with the kept Jacobians and the adjoint correction
+    /// `q − (∂c/∂z − ∂c̃/∂z)ᵀλ` (and the defects' right-hand side at the new point), so that its
+    /// fixed point is the true KKT point (the KKT test always uses the new Jacobians). It
+    /// reuses the condensed Hessian and, with an unchanged working set, its Cholesky factor
+    /// (only the shortcut answers it). Its step is taken only if the full step passes the
+    /// Armijo test of the line search, else the iteration is redone with new Jacobians. Only in
+    /// solves from a cold start (warm-started ones take one or two iterations), and not right
+    /// after a reused iteration that contracted the KKT residual by less than half. 0: off.
+    /// Default 10 (from the 1024 random cold starts of `bench_nmpc.py`'s batch: 1.3–1.4× the
+    /// labels/s, more of them converged within the iteration cap, the same labels to 6e-8 at
+    /// `tol_kkt = 1e-9`; `rust/nmpc/ABLATION.md`).
+    pub jacobian_reuse: u32,
     /// Trust region on each QP's input step in solves that start from the shifted previous plan
     /// (cold starts, and solves while [`TransientWeights`] are on, use the plain bounds): the
     /// QP's bounds become
@@ -400,6 +414,7 @@ impl Default for NmpcSettings {
             tol_kkt: 1e-5,
             tol_step: 1e-6,
             hessian: HessianApprox::Exact,
+            jacobian_reuse: 10,
             qp_input_step_max: Some(10.0),
             line_search: true,
             armijo: 1e-4,

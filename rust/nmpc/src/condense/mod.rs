@@ -119,6 +119,13 @@ pub(crate) struct CondensedQp {
     pub shortcut: bool,
     /// The input block of the condensed Hessian, both triangles (filled with `p`).
     hdense: nalgebra::DMatrix<f64>,
+    /// The Cholesky factor of the free block the last settled shortcut ended with, and its free
+    /// columns: reused by the next shortcut on the same Hessian ([`Self::solve_same_hessian`])
+    /// if it starts from the same working set. Cleared whenever the Hessian is rebuilt.
+    factor: Option<(Vec<usize>, nalgebra::Cholesky<f64, nalgebra::Dyn>)>,
+    /// The Hessian, `Γ` and the condensed inequality coefficients are those of a completed
+    /// [`Self::solve`] (what [`Self::solve_same_hessian`] needs).
+    built: bool,
     /// Work vector over the input columns.
     grad: Vec<f64>,
     /// Condensed primal and dual solution.
@@ -227,6 +234,8 @@ impl CondensedQp {
             backend: QpBackend::new(qp, 0, mineq, nw),
             shortcut: qp.unconstrained_shortcut,
             hdense: nalgebra::DMatrix::zeros(nuw, nuw),
+            factor: None,
+            built: false,
             grad: vec![0.0; nuw],
             w: vec![0.0; nw],
             wy: vec![0.0; mineq],
@@ -282,23 +291,81 @@ impl CondensedQp {
         jb: &[InputJacobian],
         miss: OnShortcutMiss,
     ) -> Option<QpOutcome> {
-        let n = self.lay.n;
-        let meq = self.lay.meq;
         // (A non-finite Jacobian fails the QP whatever the products do.)
         debug_assert!(ja
             .iter()
             .all(|a| has_step_jacobian_structure(a) || a.iter().any(|v| !v.is_finite())));
-        self.stage_blocks(p);
-        let c = |k: usize| State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+        self.build(p, a, ja, jb);
+        self.linear_terms(q, a, b, ja);
+        if self.shortcut && self.shortcut_optimum() {
+            self.expand(q, a, b, ja, jb);
+            return Some(QpOutcome {
+                status: QpStatus::Shortcut,
+                iterations: 0,
+            });
+        }
+        if miss == OnShortcutMiss::GiveUp {
+            return None;
+        }
+        let out = self.backend.solve(
+            &self.p.csc,
+            &self.q,
+            &self.a.csc,
+            &self.b,
+            HessianValues::Changed,
+        );
+        if out.ok() {
+            self.w.copy_from_slice(&self.backend.x);
+            self.wy.copy_from_slice(&self.backend.y);
+            self.expand(q, a, b, ja, jb);
+        }
+        Some(out)
+    }
 
-        // Sensitivities Γ_{k,j} and the free trajectory x̄_k.
-        self.xbar[0] = State::zeros();
+    /// [`Self::solve`] by the shortcut alone, for a QP that differs from the last one solved
+    /// only in `q` and `b`: the same `P`, the same Jacobians `ja`, `jb` and the same inequality
+    /// coefficients (the caller guarantees it). The condensed Hessian, `Γ` and the inequality
+    /// rows are kept, and so is the last shortcut's Cholesky factor when the working set it
+    /// starts from is the one that factor was left with. `None` if nothing was built yet or the
+    /// shortcut does not settle (the caller then solves a full QP).
+    pub fn solve_same_hessian(
+        &mut self,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> Option<QpOutcome> {
+        if !(self.built && self.shortcut) {
+            return None;
+        }
+        self.linear_terms(q, a, b, ja);
+        if !self.shortcut_optimum() {
+            return None;
+        }
+        self.expand(q, a, b, ja, jb);
+        Some(QpOutcome {
+            status: QpStatus::Shortcut,
+            iterations: 0,
+        })
+    }
+
+    /// The parts of the condensed QP that depend on `P` and the Jacobians only: the stage
+    /// blocks, `Γ`, the Hessian (triplets and the dense copy) and the inequality coefficients.
+    fn build(
+        &mut self,
+        p: &CscMatrix<f64>,
+        a: &CscMatrix<f64>,
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) {
+        let n = self.lay.n;
+        let meq = self.lay.meq;
+        self.factor = None;
+        self.stage_blocks(p);
+
+        // Sensitivities Γ_{k,j}.
         for k in 0..n {
-            self.xbar[k + 1] = if k == 0 {
-                c(0)
-            } else {
-                ja[k] * self.xbar[k] + c(k)
-            };
             for j in 0..k {
                 self.gamma[tri(k + 1, j)] = step_jacobian_mul(&ja[k], &self.gamma[tri(k, j)]);
             }
@@ -307,8 +374,6 @@ impl CondensedQp {
 
         // Hessian. With P_l = Q_l + A_lᵀ P_{l+1} A_l (P_N = Q_N), Λ_{l,j} = P_l Γ_{l,j}, so
         // H_ij = K_i Γ_{i,j} (i > j) with K_i = B_iᵀ P_{i+1} A_i + S_i, H_jj = R_j + B_jᵀ P_{j+1} B_j.
-        let lay = &self.lay;
-        let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
         self.pmat[n] = self.hq[n];
         for l in (1..n).rev() {
             // A_lᵀ P A_l = A_lᵀ (A_lᵀ P)ᵀ (P symmetric).
@@ -348,30 +413,10 @@ impl CondensedQp {
         }
         self.p.scatter();
 
-        // Linear term: v_l = Q_l x̄_l + q_{X_l} + A_lᵀ v_{l+1}; g_i = q_{U_i} + S_i x̄_i + B_iᵀ v_{i+1}.
-        self.v[n + 1] = State::zeros();
-        for l in (1..=n).rev() {
-            let mut v = self.hq[l] * self.xbar[l] + xq(l);
-            if l < n {
-                v += ja[l].tr_mul(&self.v[l + 1]);
-            }
-            self.v[l] = v;
-        }
-        for i in 0..n {
-            let mut g = InputVec::from_column_slice(&q[lay.u(i)..lay.u(i) + NU])
-                + jb[i].tr_mul(&self.v[i + 1]);
-            if i > 0 {
-                g += self.hs[i] * self.xbar[i];
-            }
-            self.q[NU * i..NU * (i + 1)].copy_from_slice(g.as_slice());
-        }
-        let body = STAGE * n;
-        self.q[self.nuw..].copy_from_slice(&q[body..]);
-
-        // Inequality rows.
+        // Inequality coefficients.
         self.a.trip.iter_mut().for_each(|v| *v = 0.0);
-        self.b.copy_from_slice(&b[meq..]);
         let nw = self.nw;
+        let lay = &self.lay;
         for col in 0..a.n {
             for idx in a.colptr[col]..a.colptr[col + 1] {
                 let r = a.rowval[idx];
@@ -384,7 +429,6 @@ impl CondensedQp {
                     Var::U(k, j) => self.a.trip[look[NU * k + j] as usize] += v,
                     Var::S(s) => self.a.trip[look[self.nuw + s] as usize] += v,
                     Var::X(k, i) => {
-                        self.b[rl] -= v * self.xbar[k][i];
                         for j in 0..k {
                             let g = &self.gamma[tri(k, j)];
                             for b_ in 0..NU {
@@ -396,30 +440,60 @@ impl CondensedQp {
             }
         }
         self.a.scatter();
+        self.built = true;
+    }
 
-        if self.shortcut && self.shortcut_optimum() {
-            self.expand(q, a, b, ja, jb);
-            return Some(QpOutcome {
-                status: QpStatus::Shortcut,
-                iterations: 0,
-            });
+    /// The parts of the condensed QP that depend on `q` and `b`: the free trajectory `x̄`, the
+    /// condensed linear term and the inequality right-hand side (after [`Self::build`] with the
+    /// same Jacobians `ja`).
+    fn linear_terms(&mut self, q: &[f64], a: &CscMatrix<f64>, b: &[f64], ja: &[StateJacobian]) {
+        let n = self.lay.n;
+        let meq = self.lay.meq;
+        let c = |k: usize| State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+        // Free trajectory x̄_{k+1} = A_k x̄_k + c_k (x̄_0 = 0).
+        self.xbar[0] = State::zeros();
+        for (k, a) in ja.iter().enumerate().take(n) {
+            self.xbar[k + 1] = if k == 0 {
+                c(0)
+            } else {
+                a * self.xbar[k] + c(k)
+            };
         }
-        if miss == OnShortcutMiss::GiveUp {
-            return None;
+
+        // Linear term: v_l = Q_l x̄_l + q_{X_l} + A_lᵀ v_{l+1}; g_i = q_{U_i} + S_i x̄_i + B_iᵀ v_{i+1}.
+        let lay = &self.lay;
+        let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
+        self.v[n + 1] = State::zeros();
+        for l in (1..=n).rev() {
+            let mut v = self.hq[l] * self.xbar[l] + xq(l);
+            if l < n {
+                v += ja[l].tr_mul(&self.v[l + 1]);
+            }
+            self.v[l] = v;
         }
-        let out = self.backend.solve(
-            &self.p.csc,
-            &self.q,
-            &self.a.csc,
-            &self.b,
-            HessianValues::Changed,
-        );
-        if out.ok() {
-            self.w.copy_from_slice(&self.backend.x);
-            self.wy.copy_from_slice(&self.backend.y);
-            self.expand(q, a, b, ja, jb);
+        for i in 0..n {
+            let mut g = InputVec::from_column_slice(&q[lay.u(i)..lay.u(i) + NU])
+                + self.gamma[tri(i + 1, i)].tr_mul(&self.v[i + 1]);
+            if i > 0 {
+                g += self.hs[i] * self.xbar[i];
+            }
+            self.q[NU * i..NU * (i + 1)].copy_from_slice(g.as_slice());
         }
-        Some(out)
+        let body = STAGE * n;
+        self.q[self.nuw..].copy_from_slice(&q[body..]);
+
+        // Inequality right-hand side: the state entries' free trajectory moves to `b`.
+        self.b.copy_from_slice(&b[meq..]);
+        for col in 0..a.n {
+            if let Var::X(k, i) = classify(lay, col) {
+                for idx in a.colptr[col]..a.colptr[col + 1] {
+                    let r = a.rowval[idx];
+                    if r >= meq {
+                        self.b[r - meq] -= a.nzval[idx] * self.xbar[k][i];
+                    }
+                }
+            }
+        }
     }
 
     /// Fill `x`, `y` (the sparse QP's solution) from the condensed solution.

@@ -14,6 +14,8 @@ impl CondensedQp {
     /// bit).
     pub fn reset(&mut self) {
         self.fixed.iter_mut().for_each(|f| *f = None);
+        self.factor = None;
+        self.built = false;
     }
 
     /// The shortcut's working set: per input column of `w`, the bound row (index among the
@@ -70,7 +72,13 @@ impl CondensedQp {
             .extend((0..nuw).filter(|&c| self.fixed[c].is_none()));
         let free = &self.free;
         let nf = free.len();
-        let mut chol = if nf > 0 {
+        let kept = self
+            .factor
+            .take()
+            .and_then(|(cols, f)| (cols == *free).then_some(f));
+        let mut chol = if kept.is_some() {
+            kept
+        } else if nf > 0 {
             match nalgebra::DMatrix::from_fn(nf, nf, |i, j| h[(free[i], free[j])]).cholesky() {
                 Some(c) => Some(c),
                 None => return false,
@@ -169,6 +177,8 @@ impl CondensedQp {
                 self.free.insert(pos, c);
                 let col = nalgebra::DVector::from_fn(self.free.len(), |i, _| h[(self.free[i], c)]);
                 chol = match chol {
+                    // (`insert_column` panics on a zero pivot; NaN ones are caught below.)
+                    Some(f) if f.l_dirty().diagonal().iter().any(|d| *d == 0.0) => return false,
                     Some(f) => Some(f.insert_column(pos, col)),
                     None => nalgebra::DMatrix::from_element(1, 1, h[(c, c)]).cholesky(),
                 };
@@ -188,6 +198,7 @@ impl CondensedQp {
             for s in 0..self.nw - nuw {
                 self.wy[row0 + s] = self.q[nuw + s];
             }
+            self.factor = chol.map(|f| (self.free.clone(), f));
             return true;
         }
         false

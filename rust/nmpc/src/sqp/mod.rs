@@ -141,6 +141,12 @@ struct Workspace {
     /// Jacobians `∂f/∂X`, `∂f/∂U` of each stage at the iterate.
     ja: Vec<StateJacobian>,
     jb: Vec<InputJacobian>,
+    /// The Jacobians the condensed QP was last built with, and the linear term and right-hand
+    /// side of a QP that reuses them ([`crate::NmpcSettings::jacobian_reuse`]).
+    ja_kept: Vec<StateJacobian>,
+    jb_kept: Vec<InputJacobian>,
+    q_kept: Vec<f64>,
+    b_kept: Vec<f64>,
     /// State and input references of the stages.
     xref: Vec<State>,
     urefs: Vec<Input>,

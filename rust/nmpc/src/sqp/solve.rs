@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench};
+use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench, NU, NX};
 
 use super::hessian::SolverHessian;
 use super::merit::Decrease;
@@ -95,6 +95,10 @@ impl Nmpc {
                 work2: vec![0.0; m.max(nz)],
                 ja: vec![StateJacobian::zeros(); n],
                 jb: vec![InputJacobian::zeros(); n],
+                ja_kept: vec![StateJacobian::zeros(); n],
+                jb_kept: vec![InputJacobian::zeros(); n],
+                q_kept: vec![0.0; nz],
+                b_kept: vec![0.0; m],
                 xref: vec![State::zeros(); n],
                 urefs: vec![Input::zeros(); n],
                 defect_lin: f64::NAN,
@@ -231,6 +235,11 @@ impl Nmpc {
             self.gauss_newton_hessian();
         }
         let mut prev_kkt = f64::INFINITY;
+        // Jacobian reuse: the condensed QP holds Gauss–Newton data built from `ws.ja_kept`,
+        // `ws.jb_kept`; iterations in a row that reused them; the last iteration did.
+        let mut kept_ready = false;
+        let mut reused_in_a_row = 0u32;
+        let mut reused_last = false;
         for it in 0..max_it {
             if it > 0 && interrupt() {
                 status = SolveStatus::Interrupted;
@@ -243,12 +252,36 @@ impl Nmpc {
                 hessian = HessianApprox::GaussNewton;
                 self.gauss_newton_hessian();
             }
+            let contracting = !reused_last || kkt <= 0.5 * prev_kkt;
             prev_kkt = kkt;
             if schedule == Schedule::Full && kkt <= self.settings.tol_kkt {
                 status = SolveStatus::Converged;
                 unverified = false;
                 break;
             }
+            reused_last = false;
+            if kept_ready
+                && contracting
+                && hessian == HessianApprox::GaussNewton
+                && schedule == Schedule::Full
+                && reused_in_a_row < self.settings.jacobian_reuse
+                && start_kind == Start::Cold
+            {
+                if let Some(taken) = self.reused_jacobian_step(&mut mu) {
+                    count.sqp_iterations += 1;
+                    count.qp_status = Some(QpStatus::Shortcut);
+                    reused_in_a_row += 1;
+                    reused_last = true;
+                    unverified = false;
+                    linearized = false;
+                    if taken.length <= self.settings.tol_step {
+                        status = SolveStatus::Converged;
+                        break;
+                    }
+                    continue;
+                }
+            }
+            reused_in_a_row = 0;
             let out = self.solve_qp(it, hessian, start_kind);
             count.qp_iterations += out.iterations;
             count.qp_status = Some(out.status);
@@ -260,6 +293,11 @@ impl Nmpc {
                 break;
             }
             count.sqp_iterations += 1;
+            kept_ready = hessian == HessianApprox::GaussNewton && self.solvers.condensed_fresh;
+            if kept_ready && self.settings.jacobian_reuse > 0 {
+                self.ws.ja_kept.copy_from_slice(&self.ws.ja);
+                self.ws.jb_kept.copy_from_slice(&self.ws.jb);
+            }
             let taken = self.take_step(&mut mu, schedule);
             unverified = taken.decrease == Decrease::Insufficient;
             linearized = false;
@@ -299,10 +337,7 @@ impl Nmpc {
         // binds on most inputs and sends the shortcut's working set past its round limit
         // (measured after the seed's step: 15.8 instead of 6.8 ms for the solve at 15.1 s, the
         // same closed loop to 0.01 mm).
-        let trust = self
-            .settings
-            .qp_input_step_max
-            .filter(|_| start == Start::Warm && !self.mem.transient.on);
+        let trust = self.trust_radius(start);
         if let Some(r) = trust {
             self.qp.input_trust_region(&self.st.lay, &self.it.z, r);
         }
@@ -335,6 +370,104 @@ impl Nmpc {
             SolverHessian::CostOnly
         };
         out
+    }
+
+    /// The input trust region of this solve's QPs: only around a warm start, and not while the
+    /// transient weights are on (see [`Self::solve_qp`]).
+    fn trust_radius(&self, start: Start) -> Option<f64> {
+        self.settings
+            .qp_input_step_max
+            .filter(|_| start == Start::Warm && !self.mem.transient.on)
+    }
+
+    /// An SQP iteration on the kept Jacobians ([`NmpcSettings::jacobian_reuse`]), after
+    /// [`Self::linearize`] at the iterate: the QP with the kept Jacobians, the defects'
+    /// right-hand side `f − Ã_k X_k − B̃_k U_k` at the iterate and the linear term corrected by
+    /// `−(A − Ã)ᵀλ` on the defect rows, solved by the shortcut on the kept condensed Hessian.
+    /// Its full step is applied only if it passes the Armijo test on the ℓ1 merit (with a
+    /// descent slope); `None` (and nothing changed) otherwise.
+    fn reused_jacobian_step(&mut self, mu: &mut f64) -> Option<Taken> {
+        self.kept_jacobian_qp();
+        let out = self.solvers.solve_same_hessian(
+            &self.ws.q_kept,
+            &self.qp.a,
+            &self.ws.b_kept,
+            &self.ws.ja_kept,
+            &self.ws.jb_kept,
+        )?;
+        debug_assert!(out.ok());
+        let (qx, qy) = self.solvers.solution();
+        for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
+            *d = x - z;
+        }
+        let ymax = qy[..self.st.lay.meq]
+            .iter()
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let mu_trial = mu.max(1.1 * ymax + 1e-6);
+        let c0 = self.ws.defect_lin;
+        let slope = self.merit_slope(mu_trial, c0);
+        if slope.is_nan() || slope >= 0.0 {
+            return None;
+        }
+        for i in 0..self.st.lay.nz {
+            self.ws.ztrial[i] = self.it.z[i] + self.ws.dz[i];
+        }
+        let phi0 = self.cost(&self.it.z) + mu_trial * c0;
+        let phi = self.cost(&self.ws.ztrial) + mu_trial * self.defect_l1(&self.ws.ztrial);
+        let sufficient = phi <= phi0 + self.settings.armijo * slope;
+        if !sufficient {
+            return None;
+        }
+        *mu = mu_trial;
+        let mut length = 0.0f64;
+        for i in 0..self.st.lay.nz {
+            length = length.max(self.ws.dz[i].abs());
+        }
+        self.it.z.copy_from_slice(&self.ws.ztrial);
+        let (_, qy) = self.solvers.solution();
+        self.it.y.copy_from_slice(qy);
+        Some(Taken {
+            length,
+            decrease: Decrease::Accepted,
+        })
+    }
+
+    /// The data of the QP on the kept Jacobians `Ã`, `B̃` at the iterate (after
+    /// [`Self::linearize`]): `b_kept` = the defect rows' right-hand side `f − Ã_k X_k − B̃_k U_k`
+    /// (the kept linearisation is exact at the iterate), `q_kept` = `q − (A − Ã)ᵀλ` over the
+    /// defect rows (its Lagrangian gradient at the iterate is the true one).
+    pub(super) fn kept_jacobian_qp(&mut self) {
+        let lay = &self.st.lay;
+        let ws = &mut self.ws;
+        ws.q_kept.copy_from_slice(&self.qp.q);
+        ws.b_kept.copy_from_slice(&self.qp.b);
+        for k in 0..lay.n {
+            let yk = State::from_column_slice(&self.it.y[k * NX..(k + 1) * NX]);
+            let db = ws.jb[k] - ws.jb_kept[k];
+            let ou = lay.u(k);
+            let uk = Input::from_column_slice(&self.it.z[ou..ou + NU]);
+            let cu = db.tr_mul(&yk);
+            ws.q_kept[ou..ou + NU]
+                .iter_mut()
+                .zip(cu.iter())
+                .for_each(|(q, c)| *q -= c);
+            let mut rhs = db * uk;
+            if k >= 1 {
+                let da = ws.ja[k] - ws.ja_kept[k];
+                let ox = lay.x(k);
+                let xk = State::from_column_slice(&self.it.z[ox..ox + NX]);
+                let cx = da.tr_mul(&yk);
+                ws.q_kept[ox..ox + NX]
+                    .iter_mut()
+                    .zip(cx.iter())
+                    .for_each(|(q, c)| *q -= c);
+                rhs += da * xk;
+            }
+            ws.b_kept[k * NX..(k + 1) * NX]
+                .iter_mut()
+                .zip(rhs.iter())
+                .for_each(|(b, r)| *b += r);
+        }
     }
 
     /// Move the iterate towards the QP's solution: `Δz` from the QP, penalty `mu` raised to

@@ -105,6 +105,9 @@ pub(super) struct QpSolvers {
     pub at: SolutionAt,
     /// `P` changed since `backend` last saw it (QPs answered by `condensed` in between).
     pub p_stale: bool,
+    /// The last [`Self::solve`] condensed its QP (whether or not the shortcut settled it): the
+    /// condensed solver holds that QP's Hessian and Jacobians.
+    pub condensed_fresh: bool,
     /// Testing hook: [`crate::QpSettings::fail_at_iteration`].
     fail_at: Option<u32>,
     /// Give Clarabel the condensed QP when the shortcut misses
@@ -125,6 +128,7 @@ impl QpSolvers {
             condensed,
             at: SolutionAt::Sparse,
             p_stale: false,
+            condensed_fresh: false,
             fail_at: settings.qp.fail_at_iteration,
             on_miss: if settings.qp.condensing {
                 OnShortcutMiss::Clarabel
@@ -142,6 +146,7 @@ impl QpSolvers {
         jb: &[InputJacobian],
         req: QpRequest,
     ) -> QpOutcome {
+        self.condensed_fresh = false;
         if self.fail_at == Some(req.iteration) && req.route == Route::ShortcutFirst {
             return QpOutcome {
                 status: QpStatus::Injected,
@@ -164,6 +169,7 @@ impl QpSolvers {
             }
             let out = c.solve(&data.p.csc, q, &data.a.csc, b, ja, jb, self.on_miss);
             c.shortcut = shortcut;
+            self.condensed_fresh = true;
             if let Some(out) = out {
                 self.at = SolutionAt::Condensed;
                 // The sparse solver did not see this QP's P.
@@ -180,6 +186,25 @@ impl QpSolvers {
         self.backend.solve(&data.p.csc, q, &data.a.csc, b, hessian)
     }
 
+    /// The QP with linear term `q` and right-hand side `b` (true input bounds) on the `P`,
+    /// inequality rows and Jacobians `ja`, `jb` of the last QP the condensed solver built, by
+    /// the shortcut alone ([`CondensedQp::solve_same_hessian`]); `None` if it cannot answer.
+    pub fn solve_same_hessian(
+        &mut self,
+        q: &[f64],
+        a: &PatternMatrix,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> Option<QpOutcome> {
+        let out = self
+            .condensed
+            .as_mut()?
+            .solve_same_hessian(q, &a.csc, b, ja, jb)?;
+        self.at = SolutionAt::Condensed;
+        Some(out)
+    }
+
     /// Primal and dual solution of the last successful QP.
     pub fn solution(&self) -> (&[f64], &[f64]) {
         match (&self.condensed, self.at) {
@@ -190,6 +215,7 @@ impl QpSolvers {
 
     /// Forget the shortcut's working set.
     pub fn reset(&mut self) {
+        self.condensed_fresh = false;
         if let Some(c) = self.condensed.as_mut() {
             c.reset();
         }
