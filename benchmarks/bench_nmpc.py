@@ -145,9 +145,11 @@ def ipopt_comparison(states: np.ndarray, steps: int):
 
 def batch_throughput(n: int, repeats: int) -> tuple[dict, dict]:
     """Labels/s of ``solve_batch`` on ``n`` random states near the figure-8, and the fraction
-    of them that converged; per preset and mode, and for the tuned full SQP with the iteration
+    of them that converged; per preset and mode, for the tuned full SQP with the iteration
     cap raised from the preset's 10 to 20 (what a labeller that wants every label converged
-    pays)."""
+    pays), and for both full-SQP presets without Jacobian reuse (``jacobian_reuse=0``, the
+    ablation of that option). The repeats are interleaved across the configurations, best of
+    ``repeats`` each."""
     rng = np.random.default_rng(0)
     ref = quadnmpc.Reference.figure8()
     t = rng.uniform(0.0, 25.0, n)
@@ -156,18 +158,21 @@ def batch_throughput(n: int, repeats: int) -> tuple[dict, dict]:
     states[:, 6:9] += rng.uniform(-0.2, 0.2, (n, 3))
     configs = [(f"{p}-{m}", p, {"mode": m}) for p in ("paper", "tuned") for m in ("full", "rti")]
     configs.append(("tuned-full-cap20", "tuned", {"mode": "full", "max_sqp_iterations": 20}))
-    rates, converged = {}, {}
-    for key, preset, extra in configs:
-        nmpc = quadnmpc.Nmpc(preset=preset, reference=ref, **extra)
+    configs += [(f"{p}-full-no-reuse", p, {"mode": "full", "jacobian_reuse": 0})
+                for p in ("paper", "tuned")]  # fmt: skip
+    solvers = {key: quadnmpc.Nmpc(preset=preset, reference=ref, **extra)
+               for key, preset, extra in configs}  # fmt: skip
+    best = dict.fromkeys(solvers, np.inf)
+    converged = {}
+    for nmpc in solvers.values():
         nmpc.solve_batch(states[: min(n, 16)], t[: min(n, 16)])  # warm-up
-        best = np.inf
-        for _ in range(repeats):
+    for _ in range(repeats):
+        for key, nmpc in solvers.items():
             start = time.perf_counter()
             res = nmpc.solve_batch(states, t)
-            best = min(best, time.perf_counter() - start)
-        rates[key] = n / best
-        converged[key] = float(np.mean([s == "converged" for s in res.status]))
-    return rates, converged
+            best[key] = min(best[key], time.perf_counter() - start)
+            converged[key] = float(np.mean([s == "converged" for s in res.status]))
+    return {key: n / b for key, b in best.items()}, converged
 
 
 def trajectory_states() -> tuple[np.ndarray, np.ndarray, list[int], list[str]]:

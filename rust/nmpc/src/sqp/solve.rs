@@ -18,6 +18,13 @@ use crate::estimator::DisturbanceEstimator;
 use crate::qp::{QpOutcome, QpStatus};
 use crate::settings::{HessianApprox, NmpcSettings, SqpMode};
 
+/// A solve goes back to new Jacobians after a reused iteration that contracted the KKT residual
+/// by less than this factor ([`NmpcSettings::jacobian_reuse`]; measured on the 512 random cold
+/// starts of `examples/batch.rs`: 0.25 gives 6.62 SQP iterations per label and 491 converged
+/// within the cap, 0.5 gives 7.29 and 485; on closed-loop states 0.5 left 14 of 300 short of the
+/// tolerance at the cap, 0.25 one).
+const REUSE_CONTRACTION: f64 = 0.25;
+
 /// How many SQP iterations a solve may take.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Schedule {
@@ -252,7 +259,7 @@ impl Nmpc {
                 hessian = HessianApprox::GaussNewton;
                 self.gauss_newton_hessian();
             }
-            let contracting = !reused_last || kkt <= 0.5 * prev_kkt;
+            let contracting = !reused_last || kkt <= REUSE_CONTRACTION * prev_kkt;
             prev_kkt = kkt;
             if schedule == Schedule::Full && kkt <= self.settings.tol_kkt {
                 status = SolveStatus::Converged;
