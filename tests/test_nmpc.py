@@ -227,6 +227,36 @@ def test_batch_equals_cold_single_solves():
         np.testing.assert_array_equal(batch.u, single)
 
 
+def test_jacobian_reuse_setting():
+    """`jacobian_reuse` (on in both presets, 0 turns it off, not a negative count) changes the
+    cold iterations but not the labels: converged tightly, the first inputs with and without it
+    agree to 1e-6 relative on random states near the figure-8."""
+    for preset in ("paper", "tuned"):
+        assert Nmpc(preset).settings["jacobian_reuse"] == 10
+    assert Nmpc("tuned", jacobian_reuse=0).settings["jacobian_reuse"] == 0
+    with pytest.raises(quadnmpc.InvalidParameterError, match="jacobian_reuse|u32"):
+        Nmpc("tuned", jacobian_reuse=-1)
+    ref = Reference.figure8()
+    rng = np.random.default_rng(5)
+    t = rng.uniform(0, 25, 24)
+    states = np.array([ref.state(ti, attitude="zero") for ti in t])
+    states[:, [0, 1, 2, 6, 7, 8]] += rng.uniform(-0.2, 0.2, (24, 6))
+    tight = {"tol_kkt": 1e-8, "max_sqp_iterations": 60}
+    for preset in ("paper", "tuned"):
+        on = Nmpc(preset, **tight).solve_batch(states, t, ref)
+        off = Nmpc(preset, jacobian_reuse=0, **tight).solve_batch(states, t, ref)
+        both = (np.asarray(on.status) == "converged") & (np.asarray(off.status) == "converged")
+        assert both.sum() >= 20
+        gap = np.abs(on.u - off.u).max(axis=1) / np.abs(off.u).max(axis=1)
+        assert gap[both].max() < 1e-6
+    # Short of convergence the iterates differ: the option is taken (tuned: the second QP of
+    # most cold solves is the reused one).
+    two = {"max_sqp_iterations": 2}
+    a = Nmpc("tuned", **two).solve_batch(states, t, ref).u
+    b = Nmpc("tuned", jacobian_reuse=0, **two).solve_batch(states, t, ref).u
+    assert (np.abs(a - b).max(axis=1) > 1e-9).sum() >= 18
+
+
 def test_batch_reference_arrays_and_errors():
     ref = Reference.spiral()
     states = np.zeros((3, 12))

@@ -5,11 +5,12 @@
 //!
 //! `n` (default 1024) states near the figure-8 (positions and velocities perturbed uniformly by
 //! ±0.2), at random times in [0, 25) s, each solved from a cold start on all cores; prints the best
-//! of three runs in labels/s for each preset. Never asserts.
+//! of three runs in labels/s, the SQP iterations per label and the converged count, for each
+//! preset with and without [`NmpcSettings::jacobian_reuse`]. Never asserts.
 
 use std::time::Instant;
 
-use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcSettings};
+use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcSettings, SolveStatus};
 use quadnmpc_plant::{AttitudeRef, QuadParams, Reference, NU, NX};
 
 fn main() {
@@ -36,18 +37,48 @@ fn main() {
         }
     }
     let mut u = vec![0.0; n * NU];
-    println!("| preset | labels/s |\n|---|---|");
-    for (name, s) in [
+    let configs = [
         ("paper", NmpcSettings::paper()),
         ("tuned", NmpcSettings::tuned()),
-    ] {
-        let mut best = f64::INFINITY;
-        for _ in 0..3 {
+        (
+            "paper, jacobian_reuse 0",
+            NmpcSettings {
+                jacobian_reuse: 0,
+                ..NmpcSettings::paper()
+            },
+        ),
+        (
+            "tuned, jacobian_reuse 0",
+            NmpcSettings {
+                jacobian_reuse: 0,
+                ..NmpcSettings::tuned()
+            },
+        ),
+    ];
+    // Best of three, the repeats interleaved across the settings.
+    let mut best = [f64::INFINITY; 4];
+    let mut counts = [(0.0, 0); 4];
+    for _ in 0..3 {
+        for (i, (_, s)) in configs.iter().enumerate() {
             let start = Instant::now();
             let reference = BatchReference::Trajectory(&Reference::Figure8);
-            solve_batch(&s, &params, &states, &t, reference, &mut u).expect("valid batch");
-            best = best.min(start.elapsed().as_secs_f64());
+            let items =
+                solve_batch(s, &params, &states, &t, reference, &mut u).expect("valid batch");
+            best[i] = best[i].min(start.elapsed().as_secs_f64());
+            let iterations: u32 = items.iter().map(|i| i.sqp_iterations).sum();
+            let converged = items
+                .iter()
+                .filter(|i| i.status == SolveStatus::Converged)
+                .count();
+            counts[i] = (f64::from(iterations) / n as f64, converged);
         }
-        println!("| {name} | {:.0} |", n as f64 / best);
+    }
+    println!("| settings | labels/s | SQP iterations per label | converged |\n|---|---|---|---|");
+    for (i, (name, _)) in configs.iter().enumerate() {
+        let (iterations, converged) = counts[i];
+        println!(
+            "| {name} | {:.0} | {iterations:.2} | {converged} of {n} |",
+            n as f64 / best[i]
+        );
     }
 }
