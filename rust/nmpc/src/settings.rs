@@ -357,10 +357,10 @@ pub struct NmpcSettings {
     /// Armijo test of the line search, else the iteration is redone with new Jacobians. Only in
     /// solves from a cold start (warm-started ones take one or two iterations), and not right
     /// after a reused iteration that contracted the KKT residual by less than a factor 4. 0: off.
-    /// Default 10: on the random cold starts of `bench_nmpc.py`'s batch it labels 1.3–1.4× as
+    /// Default 10: on the random cold starts of `bench_nmpc.py`'s batch it labels 1.35–1.6× as
     /// fast with more labels converged within the iteration cap; on states of closed-loop
-    /// rollouts, where Gauss–Newton converges in 2–4 iterations, it takes more iterations and is
-    /// up to 10 % slower (`rust/nmpc/ABLATION.md`, "Jacobian reuse"). The converged labels are
+    /// rollouts, where Gauss–Newton converges in 2–4 iterations, it takes more iterations and
+    /// ran 8–13 % slower (`rust/nmpc/ABLATION.md`, "Jacobian reuse"). The converged labels are
     /// the same to the tolerance.
     pub jacobian_reuse: u32,
     /// Trust region on each QP's input step in solves that start from the shifted previous plan
