@@ -120,9 +120,11 @@ pub(crate) struct CondensedQp {
     /// The input block of the condensed Hessian, both triangles (filled with `p`).
     hdense: nalgebra::DMatrix<f64>,
     /// The Cholesky factor of the free block the last settled shortcut ended with, and its free
-    /// columns: reused by the next shortcut on the same Hessian ([`Self::solve_same_hessian`])
-    /// if it starts from the same working set. Cleared whenever the Hessian is rebuilt.
-    factor: Option<(Vec<usize>, nalgebra::Cholesky<f64, nalgebra::Dyn>)>,
+    /// columns (`factor_cols`): reused by the next shortcut on the same Hessian
+    /// ([`Self::solve_same_hessian`]) if it starts from the same working set. Cleared whenever
+    /// the Hessian is rebuilt.
+    factor: Option<nalgebra::Cholesky<f64, nalgebra::Dyn>>,
+    factor_cols: Vec<usize>,
     /// The Hessian, `Γ` and the condensed inequality coefficients are those of a completed
     /// [`Self::solve`] (what [`Self::solve_same_hessian`] needs).
     built: bool,
@@ -235,6 +237,7 @@ impl CondensedQp {
             shortcut: qp.unconstrained_shortcut,
             hdense: nalgebra::DMatrix::zeros(nuw, nuw),
             factor: None,
+            factor_cols: Vec::with_capacity(nuw),
             built: false,
             grad: vec![0.0; nuw],
             w: vec![0.0; nw],

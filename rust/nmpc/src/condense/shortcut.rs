@@ -72,10 +72,7 @@ impl CondensedQp {
             .extend((0..nuw).filter(|&c| self.fixed[c].is_none()));
         let free = &self.free;
         let nf = free.len();
-        let kept = self
-            .factor
-            .take()
-            .and_then(|(cols, f)| (cols == *free).then_some(f));
+        let kept = self.factor.take().filter(|_| self.factor_cols == *free);
         let mut chol = if kept.is_some() {
             kept
         } else if nf > 0 {
@@ -198,7 +195,8 @@ impl CondensedQp {
             for s in 0..self.nw - nuw {
                 self.wy[row0 + s] = self.q[nuw + s];
             }
-            self.factor = chol.map(|f| (self.free.clone(), f));
+            self.factor_cols.clone_from(&self.free);
+            self.factor = chol;
             return true;
         }
         false

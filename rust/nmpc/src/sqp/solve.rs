@@ -448,32 +448,25 @@ impl Nmpc {
         let ws = &mut self.ws;
         ws.q_kept.copy_from_slice(&self.qp.q);
         ws.b_kept.copy_from_slice(&self.qp.b);
+        // `dst[i] += sign · v[i]`.
+        let add = |dst: &mut [f64], v: &[f64], sign: f64| {
+            dst.iter_mut().zip(v).for_each(|(d, x)| *d += sign * x);
+        };
         for k in 0..lay.n {
             let yk = State::from_column_slice(&self.it.y[k * NX..(k + 1) * NX]);
             let db = ws.jb[k] - ws.jb_kept[k];
             let ou = lay.u(k);
             let uk = Input::from_column_slice(&self.it.z[ou..ou + NU]);
-            let cu = db.tr_mul(&yk);
-            ws.q_kept[ou..ou + NU]
-                .iter_mut()
-                .zip(cu.iter())
-                .for_each(|(q, c)| *q -= c);
+            add(&mut ws.q_kept[ou..ou + NU], db.tr_mul(&yk).as_slice(), -1.0);
             let mut rhs = db * uk;
             if k >= 1 {
                 let da = ws.ja[k] - ws.ja_kept[k];
                 let ox = lay.x(k);
                 let xk = State::from_column_slice(&self.it.z[ox..ox + NX]);
-                let cx = da.tr_mul(&yk);
-                ws.q_kept[ox..ox + NX]
-                    .iter_mut()
-                    .zip(cx.iter())
-                    .for_each(|(q, c)| *q -= c);
+                add(&mut ws.q_kept[ox..ox + NX], da.tr_mul(&yk).as_slice(), -1.0);
                 rhs += da * xk;
             }
-            ws.b_kept[k * NX..(k + 1) * NX]
-                .iter_mut()
-                .zip(rhs.iter())
-                .for_each(|(b, r)| *b += r);
+            add(&mut ws.b_kept[k * NX..(k + 1) * NX], rhs.as_slice(), 1.0);
         }
     }
 
