@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+import sys
+
 import numpy as np
 import pytest
 
@@ -14,6 +17,20 @@ from quadnmpc.vector import QuadVectorEnv
 def test_huge_batches_are_rejected(n):
     with pytest.raises(quadnmpc.InvalidParameterError, match="num_envs"):
         QuadVectorEnv(n)
+
+
+def test_a_rejected_vector_env_is_collected_without_an_error():
+    """The half-built env of a rejected constructor is closed by ``VectorEnv.__del__``; that
+    must not raise (an "Exception ignored in __del__" for every rejected config)."""
+    seen = []
+    old, sys.unraisablehook = sys.unraisablehook, seen.append
+    try:
+        with pytest.raises(quadnmpc.InvalidParameterError):
+            QuadVectorEnv(1 << 40)
+        gc.collect()
+    finally:
+        sys.unraisablehook = old
+    assert seen == []
 
 
 @pytest.mark.parametrize(

@@ -188,8 +188,11 @@ class QuadVectorEnv(VectorEnv):
         return self._core.states()
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Release the Rust batch."""
-        self._core.close()
+        """Release the Rust batch (nothing to release if the constructor raised before it
+        existed: ``VectorEnv.__del__`` still calls this)."""
+        core = getattr(self, "_core", None)
+        if core is not None:
+            core.close()
 
     def __repr__(self) -> str:
         return f"QuadVectorEnv({self.config['task']}, num_envs={self.num_envs})"
