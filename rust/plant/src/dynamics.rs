@@ -403,6 +403,19 @@ impl StateJacobianBlocks {
         a
     }
 
+    /// `selfᵀ · v` for a vector `v` (a vector–Jacobian product).
+    #[inline]
+    pub fn tr_mul_vec(&self, v: &State) -> State {
+        let mut out = State::zeros();
+        out.fixed_rows_mut::<3>(PHI)
+            .copy_from(&self.accel_angles.tr_mul(&v.fixed_rows::<3>(X_DOT)));
+        out.fixed_rows_mut::<3>(X_DOT)
+            .copy_from(&v.fixed_rows::<3>(X));
+        out.fixed_rows_mut::<3>(PHI_DOT)
+            .copy_from(&(v.fixed_rows::<3>(PHI) + self.gyro.tr_mul(&v.fixed_rows::<3>(PHI_DOT))));
+        out
+    }
+
     /// `self · m` for any `12 × C` matrix `m`.
     #[inline]
     pub fn mul<const C: usize>(&self, m: &SMatrix<f64, NX, C>) -> SMatrix<f64, NX, C> {
@@ -538,5 +551,7 @@ mod tests {
         assert!((a.mul(&m) - a.dense() * m).abs().max() <= 1e-12);
         let mb = InputJacobian::from_fn(|i, j| ((5 * i + 3 * j) % 7) as f64 - 3.0);
         assert!((a.mul(&mb) - a.dense() * mb).abs().max() <= 1e-12);
+        let v = State::from_fn(|i, _| ((7 * i) % 5) as f64 - 2.5);
+        assert!((a.tr_mul_vec(&v) - a.dense().tr_mul(&v)).abs().max() <= 1e-12);
     }
 }

@@ -185,6 +185,112 @@ pub fn step_substeps_jacobians(
     (s, ax, bu)
 }
 
+/// One step together with the vector–Jacobian products of its Jacobians with `ybar`:
+/// `(X⁺, (∂X⁺/∂X)ᵀ ȳ, (∂X⁺/∂U)ᵀ ȳ)`, by reverse accumulation through the stages — the products
+/// without the Jacobians (a fraction of [`step_jacobians`]' work: no matrix–matrix products).
+/// `X⁺` is [`step`]'s, bit for bit.
+///
+/// ```
+/// use quadnmpc_plant::{step, step_jacobians, step_vjp, Input, Integrator, QuadParams, State,
+///     Wrench};
+/// let p = QuadParams::default();
+/// let (x, u, w) = (State::from_fn(|i, _| 0.1 * i as f64), Input::repeat(30.0), Wrench::ZERO);
+/// let ybar = State::from_fn(|i, _| 1.0 - 0.2 * i as f64);
+/// let (xn, gx, gu) = step_vjp(Integrator::Rk4, &p, &x, &u, &w, 0.1, &ybar);
+/// let (_, a, b) = step_jacobians(Integrator::Rk4, &p, &x, &u, &w, 0.1);
+/// assert_eq!(xn, step(Integrator::Rk4, &p, &x, &u, &w, 0.1));
+/// approx::assert_relative_eq!(gx, a.tr_mul(&ybar), epsilon = 1e-12);
+/// approx::assert_relative_eq!(gu, b.tr_mul(&ybar), epsilon = 1e-12);
+/// ```
+pub fn step_vjp(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    h: f64,
+    ybar: &State,
+) -> (State, State, Input) {
+    match method {
+        Integrator::Euler => {
+            let (f, a, b) = dynamics_with_jacobians(p, x, u, w);
+            let xbar = ybar + a.tr_mul_vec(ybar) * h;
+            (x + f * h, xbar, b.tr_mul(ybar) * h)
+        }
+        Integrator::Rk4 => {
+            let (k1, a1, b1) = dynamics_with_jacobians(p, x, u, w);
+            let (k2, a2, b2) = dynamics_with_jacobians(p, &(x + k1 * (0.5 * h)), u, w);
+            let (k3, a3, b3) = dynamics_with_jacobians(p, &(x + k2 * (0.5 * h)), u, w);
+            let (k4, a4, b4) = dynamics_with_jacobians(p, &(x + k3 * h), u, w);
+            let c = h / 6.0;
+            let xn = x + (k1 + (k2 + k3) * 2.0 + k4) * c;
+            // Adjoints of the stage derivatives k̄_i, from the last stage back: each stage point
+            // `x + c_i k_{i−1}` passes its adjoint `a_iᵀ k̄_i` to X and, scaled by `c_i`, to
+            // `k̄_{i−1}`.
+            let kbar4 = ybar * c;
+            let s4 = a4.tr_mul_vec(&kbar4);
+            let kbar3 = ybar * (2.0 * c) + s4 * h;
+            let s3 = a3.tr_mul_vec(&kbar3);
+            let kbar2 = ybar * (2.0 * c) + s3 * (0.5 * h);
+            let s2 = a2.tr_mul_vec(&kbar2);
+            let kbar1 = ybar * c + s2 * (0.5 * h);
+            let s1 = a1.tr_mul_vec(&kbar1);
+            let xbar = ybar + s1 + s2 + s3 + s4;
+            let ubar =
+                b1.tr_mul(&kbar1) + b2.tr_mul(&kbar2) + b3.tr_mul(&kbar3) + b4.tr_mul(&kbar4);
+            (xn, xbar, ubar)
+        }
+    }
+}
+
+/// [`step_substeps`] together with the vector–Jacobian products of its Jacobians with `ybar`
+/// (see [`step_vjp`]), accumulated backwards over the substeps: `(X⁺, (∂X⁺/∂X)ᵀ ȳ,
+/// (∂X⁺/∂U)ᵀ ȳ)`. `X⁺` is [`step_substeps`]' bit for bit.
+///
+/// ```
+/// use quadnmpc_plant::{step_substeps, step_substeps_jacobians, step_substeps_vjp, Input,
+///     Integrator, QuadParams, State, Wrench};
+/// let p = QuadParams::default();
+/// let (x, u, w) = (State::from_fn(|i, _| 0.1 * i as f64), Input::repeat(30.0), Wrench::ZERO);
+/// let ybar = State::from_fn(|i, _| 1.0 - 0.2 * i as f64);
+/// let (xn, gx, gu) = step_substeps_vjp(Integrator::Rk4, &p, &x, &u, &w, 0.1, 3, &ybar);
+/// let (_, a, b) = step_substeps_jacobians(Integrator::Rk4, &p, &x, &u, &w, 0.1, 3);
+/// assert_eq!(xn, step_substeps(Integrator::Rk4, &p, &x, &u, &w, 0.1, 3));
+/// approx::assert_relative_eq!(gx, a.tr_mul(&ybar), epsilon = 1e-12);
+/// approx::assert_relative_eq!(gu, b.tr_mul(&ybar), epsilon = 1e-12);
+/// ```
+#[allow(clippy::too_many_arguments)]
+pub fn step_substeps_vjp(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    dt: f64,
+    substeps: usize,
+    ybar: &State,
+) -> (State, State, Input) {
+    let n = substeps.max(1);
+    let h = dt / n as f64;
+    if n == 1 {
+        return step_vjp(method, p, x, u, w, h, ybar);
+    }
+    // The substeps' start points forward, then the products backwards through them.
+    let mut starts = Vec::with_capacity(n);
+    let mut s = *x;
+    for _ in 0..n {
+        starts.push(s);
+        s = step(method, p, &s, u, w, h);
+    }
+    let (mut xbar, mut ubar) = (*ybar, Input::zeros());
+    for start in starts.iter().rev() {
+        let (_, gx, gu) = step_vjp(method, p, start, u, w, h, &xbar);
+        xbar = gx;
+        ubar += gu;
+    }
+    (s, xbar, ubar)
+}
+
 /// Whether `a` has the structure every step Jacobian `∂X⁺/∂X` of the seed's model has, for any
 /// integrator, substeps, parameters, state, input and wrench: in 3 × 3 blocks over
 /// (position, angles, velocity, rates),

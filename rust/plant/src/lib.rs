@@ -34,7 +34,7 @@ pub use dynamics::{
 pub use error::{PlantError, Result};
 pub use integrate::{
     has_step_jacobian_structure, step, step_jacobian_mul, step_jacobian_tr_mul, step_jacobians,
-    step_substeps, step_substeps_jacobians, Integrator,
+    step_substeps, step_substeps_jacobians, step_substeps_vjp, step_vjp, Integrator,
 };
 pub use metrics::{Metrics, MetricsConfig};
 pub use params::QuadParams;

@@ -5,8 +5,8 @@ use proptest::prelude::*;
 use quadnmpc_plant::dynamics::{PHI_DOT, PSI_DOT, THETA_DOT, X_DOT, Y_DOT, Z_DOT};
 use quadnmpc_plant::{
     dynamics, dynamics_jacobians, has_step_jacobian_structure, step_jacobian_mul,
-    step_jacobian_tr_mul, step_jacobians, step_substeps, step_substeps_jacobians, Input,
-    Integrator, QuadParams, State, Wrench, NU, NX,
+    step_jacobian_tr_mul, step_jacobians, step_substeps, step_substeps_jacobians,
+    step_substeps_vjp, Input, Integrator, QuadParams, State, Wrench, NU, NX,
 };
 
 #[test]
@@ -226,6 +226,32 @@ proptest! {
         let (fa, fb) = fd_jacobians(gn, &x, &u, FD_STEP);
         assert_close("dFn/dx", &a, &fa, FD_ABS, FD_REL)?;
         assert_close("dFn/du", &b, &fb, FD_ABS, FD_REL)?;
+    }
+}
+
+proptest! {
+    /// The vector–Jacobian products by reverse accumulation are the transposed Jacobians times
+    /// the vector, and the step they come with is the plain step, bit for bit.
+    #[test]
+    fn vector_jacobian_products_are_the_transposed_jacobians(
+        x in arb_state(),
+        u in arb_input(),
+        ybar in prop::array::uniform12(-3.0f64..3.0),
+        inertia in prop::array::uniform3(0.5f64..2.0),
+        substeps in 1usize..5,
+        euler in any::<bool>(),
+    ) {
+        let p = QuadParams { ixx: inertia[0], iyy: inertia[1], izz: inertia[2], ..QuadParams::default() };
+        let method = if euler { Integrator::Euler } else { Integrator::Rk4 };
+        let w = Wrench::from_force(nalgebra::Vector3::new(1.0, -2.0, 0.5));
+        let ybar = State::from(ybar);
+        let (xn, gx, gu) = step_substeps_vjp(method, &p, &x, &u, &w, 0.1, substeps, &ybar);
+        prop_assert_eq!(xn, step_substeps(method, &p, &x, &u, &w, 0.1, substeps));
+        let (_, a, b) = step_substeps_jacobians(method, &p, &x, &u, &w, 0.1, substeps);
+        let (ex, eu) = (a.tr_mul(&ybar), b.tr_mul(&ybar));
+        let tol = |m: f64| 1e-12 * (1.0 + m * ybar.amax());
+        prop_assert!((gx - ex).amax() <= tol(a.amax()), "{gx} vs {ex}");
+        prop_assert!((gu - eu).amax() <= tol(b.amax()), "{gu} vs {eu}");
     }
 }
 
