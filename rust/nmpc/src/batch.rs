@@ -232,6 +232,9 @@ pub fn label_trajectories_interruptible(
         let Ok(mut nmpc) = Nmpc::new(settings.clone(), *params) else {
             return;
         };
+        // Labels only: the warm-started solves reuse Jacobians as cold ones do (the warm column
+        // of `bench_nmpc.py`'s trajectory table; docs/nmpc.md).
+        nmpc.reuse_in_warm_solves = true;
         for (first, u_traj, st_traj) in chunk.iter_mut() {
             nmpc.reset();
             let items = u_traj.chunks_exact_mut(NU).zip(st_traj.iter_mut());

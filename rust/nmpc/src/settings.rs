@@ -351,17 +351,21 @@ pub struct NmpcSettings {
     /// the last QP that was condensed afresh instead of the ones at the new iterate [-]. Such an
     /// iteration solves the QP with the kept Jacobians and the adjoint correction
     /// `q − (∂c/∂z − ∂c̃/∂z)ᵀλ` (and the defects' right-hand side at the new point), so that its
-    /// fixed point is the true KKT point (the KKT test always uses the new Jacobians). It
+    /// fixed point is the true KKT point (the KKT test is always the true one: it needs only the
+    /// products of the new Jacobians with the multipliers, which such an iteration computes by
+    /// reverse accumulation through the model steps, without forming the Jacobians). It
     /// reuses the condensed Hessian and, with an unchanged working set, its Cholesky factor
     /// (only the shortcut answers it). Its step is taken only if the full step passes the
     /// Armijo test of the line search, else the iteration is redone with new Jacobians. Only in
-    /// solves from a cold start (warm-started ones take one or two iterations), and not right
+    /// solves from a cold start (warm-started ones take one or two iterations; in
+    /// [`crate::label_trajectories`], which labels and does not control, in its warm-started
+    /// solves as well), and not right
     /// after a reused iteration that contracted the KKT residual by less than a factor 4. 0: off.
-    /// Default 10: on the random cold starts of `bench_nmpc.py`'s batch it labels 1.35–1.6× as
+    /// Default 10: on the random cold starts of `bench_nmpc.py`'s batch it labels 1.56–1.65× as
     /// fast with more labels converged within the iteration cap; on states of closed-loop
     /// rollouts, where Gauss–Newton converges in 2–4 iterations, it takes more iterations and
-    /// ran 8–13 % slower (`rust/nmpc/ABLATION.md`, "Jacobian reuse"). The converged labels are
-    /// the same to the tolerance.
+    /// still runs 1.18–1.23× as fast (`rust/nmpc/ABLATION.md`, "Jacobian reuse"). The
+    /// converged labels are the same to the tolerance.
     pub jacobian_reuse: u32,
     /// Trust region on each QP's input step in solves that start from the shifted previous plan
     /// (cold starts, and solves while [`TransientWeights`] are on, use the plain bounds): the

@@ -98,7 +98,8 @@ pub(crate) struct CondensedQp {
     /// `P_l` of the Hessian recursion (l = 1..N).
     pmat: Vec<StageQ>,
     v: Vec<State>,
-    /// Condensed Hessian (dense upper triangle of the input block, then the slack diagonal).
+    /// Condensed Hessian (dense upper triangle of the input block, then the slack diagonal), for
+    /// Clarabel: filled from `hdense` only before a Clarabel solve.
     p: PatternMatrix,
     q: Vec<f64>,
     /// Condensed inequality rows and right-hand side.
@@ -117,7 +118,7 @@ pub(crate) struct CondensedQp {
     backend: QpBackend,
     /// Try [`Self::shortcut_optimum`] before Clarabel.
     pub shortcut: bool,
-    /// The input block of the condensed Hessian, both triangles (filled with `p`).
+    /// The input block of the condensed Hessian, both triangles.
     hdense: nalgebra::DMatrix<f64>,
     /// The Cholesky factor of the free block the last settled shortcut ended with, and its free
     /// columns (`factor_cols`): reused by the next shortcut on the same Hessian
@@ -310,6 +311,7 @@ impl CondensedQp {
         if miss == OnShortcutMiss::GiveUp {
             return None;
         }
+        self.hessian_triplets();
         let out = self.backend.solve(
             &self.p.csc,
             &self.q,
@@ -354,7 +356,7 @@ impl CondensedQp {
     }
 
     /// The parts of the condensed QP that depend on `P` and the Jacobians only: the stage
-    /// blocks, `Γ`, the Hessian (triplets and the dense copy) and the inequality coefficients.
+    /// blocks, `Γ`, the Hessian (the dense copy) and the inequality coefficients.
     fn build(
         &mut self,
         p: &CscMatrix<f64>,
@@ -383,16 +385,15 @@ impl CondensedQp {
             let ap = step_jacobian_tr_mul(&ja[l], &self.pmat[l + 1]);
             self.pmat[l] = self.hq[l] + step_jacobian_tr_mul(&ja[l], &ap.transpose());
         }
-        // Block (i, j), i ≥ j, into the triplets (the upper-triangle block at rows 4j..,
-        // columns 4i..) and into both triangles of the dense copy the shortcut factors.
+        // Block (i, j), i ≥ j, into both triangles of the dense copy the shortcut factors (the
+        // triplets for Clarabel follow from it only when Clarabel is called, `hessian_triplets`).
         let nuw = self.nuw;
-        let put = |trip: &mut [f64], dense: &mut [f64], i: usize, j: usize, h: &StageR| {
+        let put = |dense: &mut [f64], i: usize, j: usize, h: &StageR| {
             for a_ in 0..NU {
                 let col = NU * i + a_;
                 let rmax = if i == j { a_ + 1 } else { NU };
                 for b_ in 0..rmax {
                     let (row, v) = (NU * j + b_, h[(a_, b_)]);
-                    trip[col * (col + 1) / 2 + row] = v;
                     dense[col * nuw + row] = v;
                     dense[row * nuw + col] = v;
                 }
@@ -402,19 +403,15 @@ impl CondensedQp {
         for i in 0..n {
             let bp = jb[i].tr_mul(&self.pmat[i + 1]);
             let hii = self.hr[i] + bp * jb[i];
-            put(&mut self.p.trip, dense, i, i, &hii);
+            put(dense, i, i, &hii);
             if i > 0 {
                 let k = bp * ja[i] + self.hs[i];
                 for j in 0..i {
                     let hij = k * self.gamma[tri(i, j)];
-                    put(&mut self.p.trip, dense, i, j, &hij);
+                    put(dense, i, j, &hij);
                 }
             }
         }
-        for (s, &h) in self.hslack.iter().enumerate() {
-            self.p.trip[self.nuw * (self.nuw + 1) / 2 + s] = h;
-        }
-        self.p.scatter();
 
         // Inequality coefficients.
         self.a.trip.iter_mut().for_each(|v| *v = 0.0);
@@ -444,6 +441,22 @@ impl CondensedQp {
         }
         self.a.scatter();
         self.built = true;
+    }
+
+    /// The condensed Hessian for Clarabel, from the dense copy [`Self::build`] filled: its upper
+    /// triangle (triplet `(r, c)` of the input block at `c(c+1)/2 + r`), then the slacks'
+    /// diagonal.
+    fn hessian_triplets(&mut self) {
+        let nuw = self.nuw;
+        let dense = self.hdense.as_slice();
+        for c in 0..nuw {
+            let t0 = c * (c + 1) / 2;
+            self.p.trip[t0..=t0 + c].copy_from_slice(&dense[c * nuw..=c * nuw + c]);
+        }
+        for (s, &h) in self.hslack.iter().enumerate() {
+            self.p.trip[nuw * (nuw + 1) / 2 + s] = h;
+        }
+        self.p.scatter();
     }
 
     /// The parts of the condensed QP that depend on `q` and `b`: the free trajectory `x̄`, the

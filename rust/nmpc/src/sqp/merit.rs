@@ -1,6 +1,8 @@
 //! Globalisation and convergence tests: the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` with its
 //! backtracking (Armijo) line search, and the scaled KKT residual.
 
+use quadnmpc_plant::NX;
+
 use super::Nmpc;
 
 /// Whether the accepted step passed the Armijo test.
@@ -47,8 +49,11 @@ impl Nmpc {
     }
 
     /// Backtracking on the ℓ1 merit with penalty `mu` along `ws.dz`; returns the accepted step.
-    /// Runs after [`Self::linearize`] at `it.z`, whose model steps give `‖c(z)‖₁`.
-    pub(super) fn line_search(&mut self, mu: f64) -> Step {
+    /// Runs after [`Self::linearize`] at `it.z`, whose model steps give `‖c(z)‖₁`. With
+    /// `record`, each trial's model steps are taken with the products for the multipliers the
+    /// step would give (`y + α(y_QP − y)`, as [`Self::take_step`] forms them) into `ws.adj`,
+    /// for a [`Self::linearize_kept`] at the accepted point.
+    pub(super) fn line_search(&mut self, mu: f64, record: bool) -> Step {
         let nz = self.st.lay.nz;
         let c0 = self.ws.defect_lin;
         debug_assert!(
@@ -69,7 +74,22 @@ impl Nmpc {
             for i in 0..nz {
                 self.ws.ztrial[i] = self.it.z[i] + alpha * self.ws.dz[i];
             }
-            let phi = self.cost(&self.ws.ztrial) + mu * self.defect_l1(&self.ws.ztrial);
+            let defect = if record {
+                let qy = self.solvers.solution().1;
+                let ny = self.st.lay.n * NX;
+                let trial = self.ws.ytrial[..ny].iter_mut();
+                for ((t, y), q) in trial.zip(&self.it.y).zip(qy) {
+                    *t = y + alpha * (q - y);
+                }
+                let mut adj = std::mem::take(&mut self.ws.adj);
+                self.adjoint_steps(&self.ws.ztrial, &self.ws.ytrial, &mut adj);
+                let defect = adj.defect;
+                self.ws.adj = adj;
+                defect
+            } else {
+                self.defect_l1(&self.ws.ztrial)
+            };
+            let phi = self.cost(&self.ws.ztrial) + mu * defect;
             if phi <= phi0 + self.settings.armijo * alpha * dir {
                 return accepted(alpha);
             }
@@ -86,14 +106,31 @@ impl Nmpc {
     /// Scaled KKT residual at `it.z` with multipliers `it.y` (after [`Self::linearize`]):
     /// stationarity and complementarity over `1 + ‖q‖∞`, primal feasibility, dual sign.
     pub(super) fn kkt(&mut self) -> f64 {
+        self.kkt_of(false)
+    }
+
+    /// [`Self::kkt`] after [`Self::linearize_kept`], from the QP on the kept Jacobians (the QP's
+    /// `A` with `q_kept`, `b_kept`): the same residual, since that QP's defects and Lagrangian
+    /// gradient at the iterate are the true ones.
+    pub(super) fn kkt_kept(&mut self) -> f64 {
+        self.kkt_of(true)
+    }
+
+    /// [`Self::kkt`] (`kept` false) or [`Self::kkt_kept`].
+    fn kkt_of(&mut self, kept: bool) -> f64 {
         let nz = self.st.lay.nz;
         let m = self.st.lay.m();
         let meq = self.st.lay.meq;
         let (z, y) = (&self.it.z, &self.it.y);
+        let (q, b) = if kept {
+            (&self.ws.q_kept, &self.ws.b_kept)
+        } else {
+            (&self.qp.q, &self.qp.b)
+        };
         // Stationarity: P z + q + Aᵀ y.
         let stat = &mut self.ws.work[..nz];
         for (i, st) in stat.iter_mut().enumerate() {
-            *st = self.st.pdiag[i] * z[i] + self.qp.q[i];
+            *st = self.st.pdiag[i] * z[i] + q[i];
         }
         self.qp.a.add_at_y(y, stat);
         let stat_norm = stat.iter().fold(0.0f64, |acc, v| acc.max(v.abs()));
@@ -103,7 +140,7 @@ impl Nmpc {
         let mut comp = 0.0f64;
         let mut dual = 0.0f64;
         for (r, azr) in az.iter().enumerate() {
-            let slack = self.qp.b[r] - azr;
+            let slack = b[r] - azr;
             if r < meq {
                 prim = prim.max(slack.abs());
             } else {

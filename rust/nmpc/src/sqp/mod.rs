@@ -112,6 +112,10 @@ pub struct Nmpc {
     ws: Workspace,
     /// What carries over from one call to the next.
     mem: Memory,
+    /// Apply [`NmpcSettings::jacobian_reuse`] to warm-started solves too (set by
+    /// [`crate::label_trajectories`] for its labelling solvers; a controller's closed loop keeps
+    /// it to cold starts).
+    pub(crate) reuse_in_warm_solves: bool,
 }
 
 /// The SQP iterate and what it was computed for.
@@ -133,9 +137,10 @@ struct Iterate {
 /// Scratch data of one solve (overwritten before being read).
 #[derive(Debug, Clone)]
 struct Workspace {
-    /// QP step `Δz` and the line search's trial point.
+    /// QP step `Δz` and the line search's trial point (and its multipliers).
     dz: Vec<f64>,
     ztrial: Vec<f64>,
+    ytrial: Vec<f64>,
     work: Vec<f64>,
     work2: Vec<f64>,
     /// Jacobians `∂f/∂X`, `∂f/∂U` of each stage at the iterate.
@@ -153,6 +158,9 @@ struct Workspace {
     /// `‖c(z)‖₁` at the iterate of the last [`Nmpc::linearize`] (its model steps, reused by
     /// the line search).
     defect_lin: f64,
+    /// Model steps with the products of their Jacobians with the multipliers, at the point
+    /// they were taken at (see [`linearize::AdjointSteps`]).
+    adj: linearize::AdjointSteps,
 }
 
 /// Memory across calls.

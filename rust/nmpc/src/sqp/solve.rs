@@ -3,9 +3,10 @@
 
 use std::time::Instant;
 
-use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench, NU, NX};
+use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench};
 
 use super::hessian::SolverHessian;
+use super::linearize::AdjointSteps;
 use super::merit::Decrease;
 use super::structure::Structure;
 use super::subproblem::{
@@ -88,6 +89,7 @@ impl Nmpc {
             },
             solvers,
             p_in_solver: SolverHessian::CostOnly,
+            reuse_in_warm_solves: false,
             it: Iterate {
                 z: vec![0.0; nz],
                 y: vec![0.0; m],
@@ -98,6 +100,7 @@ impl Nmpc {
             ws: Workspace {
                 dz: vec![0.0; nz],
                 ztrial: vec![0.0; nz],
+                ytrial: vec![0.0; m],
                 work: vec![0.0; m.max(nz)],
                 work2: vec![0.0; m.max(nz)],
                 ja: vec![StateJacobian::zeros(); n],
@@ -109,6 +112,7 @@ impl Nmpc {
                 xref: vec![State::zeros(); n],
                 urefs: vec![Input::zeros(); n],
                 defect_lin: f64::NAN,
+                adj: AdjointSteps::new(n),
             },
             mem: Memory {
                 plan_z: vec![0.0; nz],
@@ -184,6 +188,8 @@ impl Nmpc {
         interrupt: &mut dyn FnMut() -> bool,
     ) -> NmpcSolution {
         let start = Instant::now();
+        // (Model steps of the previous solve are for another state, model and wrench.)
+        self.ws.adj.valid = false;
         let rejected = FallbackInfo {
             status: SolveStatus::NonFiniteData,
             qp_iterations: 0,
@@ -252,9 +258,19 @@ impl Nmpc {
                 status = SolveStatus::Interrupted;
                 break;
             }
-            self.linearize();
+            // An iteration on the kept Jacobians needs only the model steps and the products of
+            // their Jacobians with the multipliers; the Jacobians follow if it is not taken.
+            let reuse = kept_ready
+                && hessian == HessianApprox::GaussNewton
+                && reused_in_a_row < self.settings.jacobian_reuse;
+            if reuse {
+                self.linearize_kept();
+                kkt = self.kkt_kept();
+            } else {
+                self.linearize();
+                kkt = self.kkt();
+            }
             linearized = true;
-            kkt = self.kkt();
             if hessian == HessianApprox::Exact && it >= 2 && kkt > 0.5 * prev_kkt {
                 hessian = HessianApprox::GaussNewton;
                 self.gauss_newton_hessian();
@@ -267,26 +283,23 @@ impl Nmpc {
                 break;
             }
             reused_last = false;
-            if kept_ready
-                && contracting
-                && hessian == HessianApprox::GaussNewton
-                && schedule == Schedule::Full
-                && reused_in_a_row < self.settings.jacobian_reuse
-                && start_kind == Start::Cold
-            {
-                if let Some(taken) = self.reused_jacobian_step(&mut mu) {
-                    count.sqp_iterations += 1;
-                    count.qp_status = Some(QpStatus::Shortcut);
-                    reused_in_a_row += 1;
-                    reused_last = true;
-                    unverified = false;
-                    linearized = false;
-                    if taken.length <= self.settings.tol_step {
-                        status = SolveStatus::Converged;
-                        break;
+            if reuse {
+                if contracting {
+                    if let Some(taken) = self.reused_jacobian_step(&mut mu) {
+                        count.sqp_iterations += 1;
+                        count.qp_status = Some(QpStatus::Shortcut);
+                        reused_in_a_row += 1;
+                        reused_last = true;
+                        unverified = false;
+                        linearized = false;
+                        if taken.length <= self.settings.tol_step {
+                            status = SolveStatus::Converged;
+                            break;
+                        }
+                        continue;
                     }
-                    continue;
                 }
+                self.linearize();
             }
             reused_in_a_row = 0;
             let out = self.solve_qp(it, hessian, start_kind);
@@ -300,12 +313,18 @@ impl Nmpc {
                 break;
             }
             count.sqp_iterations += 1;
-            kept_ready = hessian == HessianApprox::GaussNewton && self.solvers.condensed_fresh;
-            if kept_ready && self.settings.jacobian_reuse > 0 {
-                self.ws.ja_kept.copy_from_slice(&self.ws.ja);
-                self.ws.jb_kept.copy_from_slice(&self.ws.jb);
+            kept_ready = hessian == HessianApprox::GaussNewton
+                && self.solvers.condensed_fresh
+                && self.settings.jacobian_reuse > 0
+                && schedule == Schedule::Full
+                && (start_kind == Start::Cold || self.reuse_in_warm_solves);
+            if kept_ready {
+                // (A swap: `ja`, `jb` are written afresh by the next `linearize` before they
+                // are read.)
+                std::mem::swap(&mut self.ws.ja_kept, &mut self.ws.ja);
+                std::mem::swap(&mut self.ws.jb_kept, &mut self.ws.jb);
             }
-            let taken = self.take_step(&mut mu, schedule);
+            let taken = self.take_step(&mut mu, schedule, kept_ready);
             unverified = taken.decrease == Decrease::Insufficient;
             linearized = false;
             if schedule == Schedule::Rti {
@@ -388,13 +407,12 @@ impl Nmpc {
     }
 
     /// An SQP iteration on the kept Jacobians ([`NmpcSettings::jacobian_reuse`]), after
-    /// [`Self::linearize`] at the iterate: the QP with the kept Jacobians, the defects'
+    /// [`Self::linearize_kept`] at the iterate: the QP with the kept Jacobians, the defects'
     /// right-hand side `f − Ã_k X_k − B̃_k U_k` at the iterate and the linear term corrected by
     /// `−(A − Ã)ᵀλ` on the defect rows, solved by the shortcut on the kept condensed Hessian.
     /// Its full step is applied only if it passes the Armijo test on the ℓ1 merit (with a
-    /// descent slope); `None` (and nothing changed) otherwise.
+    /// descent slope); `None` (and the iterate unchanged) otherwise.
     fn reused_jacobian_step(&mut self, mu: &mut f64) -> Option<Taken> {
-        self.kept_jacobian_qp();
         let out = self.solvers.solve_same_hessian(
             &self.ws.q_kept,
             &self.qp.a,
@@ -420,7 +438,13 @@ impl Nmpc {
             self.ws.ztrial[i] = self.it.z[i] + self.ws.dz[i];
         }
         let phi0 = self.cost(&self.it.z) + mu_trial * c0;
-        let phi = self.cost(&self.ws.ztrial) + mu_trial * self.defect_l1(&self.ws.ztrial);
+        // The trial point's model steps, with the products for the QP's multipliers: if the
+        // step is taken, they are the next iteration's `linearize_kept` data.
+        let mut adj = std::mem::take(&mut self.ws.adj);
+        self.adjoint_steps(&self.ws.ztrial, self.solvers.solution().1, &mut adj);
+        let defect = adj.defect;
+        self.ws.adj = adj;
+        let phi = self.cost(&self.ws.ztrial) + mu_trial * defect;
         let sufficient = phi <= phi0 + self.settings.armijo * slope;
         if !sufficient {
             return None;
@@ -439,41 +463,11 @@ impl Nmpc {
         })
     }
 
-    /// The data of the QP on the kept Jacobians `Ã`, `B̃` at the iterate (after
-    /// [`Self::linearize`]): `b_kept` = the defect rows' right-hand side `f − Ã_k X_k − B̃_k U_k`
-    /// (the kept linearisation is exact at the iterate), `q_kept` = `q − (A − Ã)ᵀλ` over the
-    /// defect rows (its Lagrangian gradient at the iterate is the true one).
-    pub(super) fn kept_jacobian_qp(&mut self) {
-        let lay = &self.st.lay;
-        let ws = &mut self.ws;
-        ws.q_kept.copy_from_slice(&self.qp.q);
-        ws.b_kept.copy_from_slice(&self.qp.b);
-        // `dst[i] += sign · v[i]`.
-        let add = |dst: &mut [f64], v: &[f64], sign: f64| {
-            dst.iter_mut().zip(v).for_each(|(d, x)| *d += sign * x);
-        };
-        for k in 0..lay.n {
-            let yk = State::from_column_slice(&self.it.y[k * NX..(k + 1) * NX]);
-            let db = ws.jb[k] - ws.jb_kept[k];
-            let ou = lay.u(k);
-            let uk = Input::from_column_slice(&self.it.z[ou..ou + NU]);
-            add(&mut ws.q_kept[ou..ou + NU], db.tr_mul(&yk).as_slice(), -1.0);
-            let mut rhs = db * uk;
-            if k >= 1 {
-                let da = ws.ja[k] - ws.ja_kept[k];
-                let ox = lay.x(k);
-                let xk = State::from_column_slice(&self.it.z[ox..ox + NX]);
-                add(&mut ws.q_kept[ox..ox + NX], da.tr_mul(&yk).as_slice(), -1.0);
-                rhs += da * xk;
-            }
-            add(&mut ws.b_kept[k * NX..(k + 1) * NX], rhs.as_slice(), 1.0);
-        }
-    }
-
     /// Move the iterate towards the QP's solution: `Δz` from the QP, penalty `mu` raised to
     /// `1.1‖λ‖∞`, step length from the line search (full step in RTI mode or without line
-    /// search), primal and dual update.
-    fn take_step(&mut self, mu: &mut f64, schedule: Schedule) -> Taken {
+    /// search), primal and dual update. With `record`, the line search records the model steps
+    /// at the point it accepts for a [`Self::linearize_kept`] there.
+    fn take_step(&mut self, mu: &mut f64, schedule: Schedule, record: bool) -> Taken {
         let (qx, qy) = self.solvers.solution();
         for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
             *d = x - z;
@@ -485,7 +479,7 @@ impl Nmpc {
         let (alpha, decrease) = if schedule == Schedule::Rti || !self.settings.line_search {
             (1.0, Decrease::Accepted)
         } else {
-            let s = self.line_search(*mu);
+            let s = self.line_search(*mu, record);
             (s.alpha, s.decrease)
         };
         let mut length = 0.0f64;

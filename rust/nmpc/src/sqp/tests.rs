@@ -261,7 +261,7 @@ mod line_search {
     /// `‖c(it.z)‖₁` in `defect_lin`.
     fn search(c: &mut Nmpc, mu: f64) -> merit::Step {
         c.ws.defect_lin = c.defect_l1(&c.it.z);
-        c.line_search(mu)
+        c.line_search(mu, false)
     }
 
     fn merit(c: &Nmpc, mu: f64, z: &[f64]) -> f64 {
@@ -750,7 +750,9 @@ mod jacobian_reuse {
             c.ws.ja_kept[k] = c.ws.ja[k].map(|v| v * 1.01 + 1e-3 * (k as f64).sin());
             c.ws.jb_kept[k] = c.ws.jb[k].map(|v| v * 0.98 - 1e-3);
         }
-        c.kept_jacobian_qp();
+        let defect = c.ws.defect_lin;
+        c.linearize_kept();
+        assert!((c.ws.defect_lin - defect).abs() <= 1e-12 * (1.0 + defect));
         let (lay, z, y) = (&c.st.lay, &c.it.z, &c.it.y);
         for k in 0..lay.n {
             let ou = lay.u(k);
@@ -783,6 +785,80 @@ mod jacobian_reuse {
                 (gu - gu_kept).amax() <= 1e-9 * (1.0 + gu.amax()),
                 "stage {k}"
             );
+        }
+    }
+
+    /// On the QP of the kept Jacobians, away from the point they were taken at, the KKT
+    /// residual and the Lagrangian gradient are those of the true linearisation at the iterate.
+    #[test]
+    fn the_kkt_residual_on_kept_jacobians_is_the_true_one() {
+        let mut x0 = State::zeros();
+        x0[1] = -0.2;
+        x0[2] = 1.0;
+        x0[6] = 0.5;
+        let mut c = after_one_step(NmpcSettings::tuned(), &x0, &Reference::Figure8);
+        c.ws.ja_kept.copy_from_slice(&c.ws.ja);
+        c.ws.jb_kept.copy_from_slice(&c.ws.jb);
+        // Another iterate: the angles and inputs move, so the Jacobians do.
+        let nz = c.st.lay.nz;
+        for i in 0..nz {
+            c.it.z[i] += 0.05 * ((i as f64) * 0.37).sin();
+        }
+        for (i, y) in c.it.y.iter_mut().enumerate() {
+            *y *= 1.0 + 0.1 * ((i as f64) * 0.91).cos();
+        }
+        c.linearize_kept();
+        let kept = c.kkt_kept();
+        // (`kkt` leaves the Lagrangian gradient in `ws.work`.)
+        let gradient_kept = c.ws.work[..nz].to_vec();
+        c.linearize();
+        let moved = (0..c.st.lay.n).fold(0.0f64, |m, k| {
+            m.max((c.ws.ja[k] - c.ws.ja_kept[k]).amax())
+                .max((c.ws.jb[k] - c.ws.jb_kept[k]).amax())
+        });
+        assert!(moved > 1e-3, "the Jacobians moved by {moved:e}");
+        let exact = c.kkt();
+        let (e, scale) = max_diff(&c.ws.work[..nz], &gradient_kept);
+        assert!(
+            e <= 1e-10 * scale,
+            "Lagrangian gradient {e:e} (scale {scale})"
+        );
+        assert!(exact > 1e-3, "{exact}");
+        assert!((kept - exact).abs() <= 1e-10 * exact, "{kept} vs {exact}");
+    }
+
+    /// `linearize_kept` takes recorded model steps only where they were taken: at the iterate
+    /// they give the numbers computed afresh, bit for bit; at another plan or other
+    /// multipliers they are not used.
+    #[test]
+    fn recorded_model_steps_are_used_only_at_their_own_point() {
+        let mut x0 = State::zeros();
+        x0[0] = -0.2;
+        x0[2] = 1.0;
+        x0[8] = 0.6;
+        let mut c = after_one_step(NmpcSettings::tuned(), &x0, &Reference::Figure8);
+        c.ws.ja_kept.copy_from_slice(&c.ws.ja);
+        c.ws.jb_kept.copy_from_slice(&c.ws.jb);
+        c.ws.adj.valid = false;
+        c.linearize_kept();
+        let fresh = (c.ws.q_kept.clone(), c.ws.b_kept.clone(), c.ws.defect_lin);
+        let record = |c: &mut Nmpc, z: &[f64], y: &[f64]| {
+            let mut adj = std::mem::take(&mut c.ws.adj);
+            c.adjoint_steps(z, y, &mut adj);
+            c.ws.adj = adj;
+        };
+        let (z, y) = (c.it.z.clone(), c.it.y.clone());
+        let mut z2 = z.clone();
+        z2[7] += 0.05;
+        let mut y2 = y.clone();
+        y2[3] *= 1.5;
+        for (case, (zr, yr)) in [(&z, &y), (&z2, &y), (&z, &y2)].into_iter().enumerate() {
+            record(&mut c, zr, yr);
+            assert!(c.ws.adj.valid);
+            c.ws.q_kept.iter_mut().for_each(|v| *v = f64::NAN);
+            c.linearize_kept();
+            let now = (c.ws.q_kept.clone(), c.ws.b_kept.clone(), c.ws.defect_lin);
+            assert_eq!(now, fresh, "case {case}");
         }
     }
 
