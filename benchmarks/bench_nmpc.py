@@ -12,7 +12,8 @@ Measured side by side in one run on this machine:
    previous one) against ``solve_batch`` (cold) on the same states — 16 closed-loop rollouts of
    30 s on the figure-8 and the spiral (tuned NMPC, PID, and both from offset starts) — labels/s
    interleaved best-of-repeats, mean SQP iterations, and the largest relative first-input gap
-   where both converged, at the preset tolerance and at ``tol_kkt = 1e-6``.
+   where both converged, at the preset tolerance and at ``tol_kkt = 1e-6``; and the cold solves
+   with ``jacobian_reuse=0`` (an ablation column, interleaved with the others).
 
 ``--labels-only`` runs 3 and 4 alone and merges them into the existing JSON.
 
@@ -200,13 +201,18 @@ def trajectory_throughput(repeats: int) -> list[dict]:
     out = []
     for preset, extra in (("tuned", {}), ("paper", {}), ("tuned", {"tol_kkt": 1e-6}),
                           ("paper", {"tol_kkt": 1e-6})):  # fmt: skip
-        nmpc = quadnmpc.Nmpc(preset, max_sqp_iterations=20 if extra else 10, **extra)
-        best = {"cold": np.inf, "warm": np.inf}
+        cap = 20 if extra else 10
+        nmpc = quadnmpc.Nmpc(preset, max_sqp_iterations=cap, **extra)
+        # The cold solves without Jacobian reuse, for the ablation column.
+        plain = quadnmpc.Nmpc(preset, max_sqp_iterations=cap, jacobian_reuse=0, **extra)
+        kinds = ("cold", "warm", "cold-no-reuse")
+        best = dict.fromkeys(kinds, np.inf)
         results = {}
         for r in range(repeats):
-            for kind in ("cold", "warm") if r % 2 == 0 else ("warm", "cold"):
+            for kind in kinds if r % 2 == 0 else kinds[::-1]:
                 start = time.perf_counter()
                 res = [nmpc.solve_batch(states[s], t[s], task) if kind == "cold"
+                       else plain.solve_batch(states[s], t[s], task) if kind == "cold-no-reuse"
                        else nmpc.label_trajectories(states[s], t[s], ls, task)
                        for task, s, ls in parts]  # fmt: skip
                 best[kind] = min(best[kind], time.perf_counter() - start)
@@ -225,6 +231,10 @@ def trajectory_throughput(repeats: int) -> list[dict]:
             "states": len(states), "trajectories": len(lengths),
             "cold_labels_per_s": len(states) / best["cold"],
             "warm_labels_per_s": len(states) / best["warm"],
+            "cold_no_reuse_labels_per_s": len(states) / best["cold-no-reuse"],
+            "cold_no_reuse_iterations": float(
+                np.mean([x.iterations.mean() for x in results["cold-no-reuse"]])
+            ),
             "speedup": best["cold"] / best["warm"],
             "cold_iterations": float(np.mean([x.iterations.mean() for x in results["cold"]])),
             "warm_iterations": float(np.mean([x.iterations.mean() for x in results["warm"]])),
@@ -240,15 +250,16 @@ def trajectory_markdown(rows: list[dict]) -> str:
         "rollouts), all cores, best of repeats:",
         "",
         "| preset | tol_kkt | cold labels/s | warm labels/s | speed-up | SQP it. cold | SQP it. "
-        "warm | both converged | max rel. gap (converged) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "warm | both converged | max rel. gap (converged) | cold, no reuse: labels/s | SQP it. |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         out.append(
             f"| {r['preset']} | {r['tol_kkt']:g} | {r['cold_labels_per_s']:.0f} "
             f"| {r['warm_labels_per_s']:.0f} | {r['speedup']:.2f}× | {r['cold_iterations']:.2f} "
             f"| {r['warm_iterations']:.2f} | {r['both_converged']:.3f} "
-            f"| {r['max_rel_gap_converged']:.1e} |"
+            f"| {r['max_rel_gap_converged']:.1e} | {r['cold_no_reuse_labels_per_s']:.0f} "
+            f"| {r['cold_no_reuse_iterations']:.2f} |"
         )
     return "\n".join(out)
 
