@@ -72,13 +72,15 @@ def test_transient_weights_setting():
     switched off by `transient=None`, validated by name; on the seed's step they lower the peak
     and the recovery time (both 30 s flights, so a weight set that never switches on fails)."""
     tw = Nmpc("tuned").settings["transient"]
-    assert tw["trigger_force"] == 2.5 and tw["hold"] == 2.0 and tw["ignore_first_updates"] == 3
+    assert tw["trigger_force"] == 2.5 and tw["hold"] == 2.5 and tw["ignore_first_updates"] == 3
     assert tw["q_diag"][:3] == [400.0] * 3 and tw["r_diag"] == [0.01] * 4
+    assert tw["deadline"] == 1.4 and tw["deadline_q_diag"][:3] == [32000.0] * 3
     assert Nmpc("paper").settings["transient"] is None
     off = Nmpc("tuned", transient=None)
     assert off.settings["transient"] is None and off.name == "nmpc-custom"
     assert Nmpc("tuned", transient={"hold": 1.0}).settings["transient"]["trigger_force"] == 2.5
-    for bad in ({"hold": -1.0}, {"trigger_force": 0.0}, {"r_diag": [0.0] * 4}, {"bogus": 1}):
+    bads = ({"hold": -1.0}, {"trigger_force": 0.0}, {"r_diag": [0.0] * 4}, {"deadline": 0.0})
+    for bad in (*bads, {"deadline_q_diag": [-1.0] * 12}, {"bogus": 1}):
         with pytest.raises(quadnmpc.InvalidParameterError, match="transient"):
             Nmpc("tuned", transient=bad)
 
@@ -92,10 +94,25 @@ def test_transient_weights_setting():
     assert nmpc.transient_weights_on
     quadnmpc.simulate(nmpc, "figure8", disturbance=Disturbance.seed_step(), duration=30.0)
     assert not nmpc.transient_weights_on
+    assert nmpc.transient_deadline_stage is None
+    # Without their recovery deadline they lower the peak; with it (the default) the recovery
+    # even on a plant 0.8x the model's mass (the lighter vehicle's larger excursion).
     on, off = step_metrics(Nmpc("tuned")), step_metrics(Nmpc("tuned", transient=None))
-    assert on["peak_error_after_disturbance_m"] < off["peak_error_after_disturbance_m"] - 0.005
+    peak_only = step_metrics(Nmpc("tuned", transient={"deadline": None}))
+    peak = "peak_error_after_disturbance_m"
+    assert peak_only[peak] < off[peak] - 0.005
     assert on["recovery_time_s"] < off["recovery_time_s"] - 0.15
     assert on["max_error_after_settling_m"] <= 0.03
+    light = quadnmpc.Plant(quadnmpc.QuadParams(mass=1.6))
+
+    def light_recovery(nmpc):
+        res = quadnmpc.simulate(
+            nmpc, "figure8", plant=light, disturbance=Disturbance.seed_step(), duration=30.0
+        )
+        return res.metrics()["recovery_time_s"]
+
+    no_deadline = Nmpc("tuned", transient={"deadline": None})
+    assert light_recovery(Nmpc("tuned")) < light_recovery(no_deadline) - 0.3
 
 
 def test_unknown_preset():

@@ -1176,4 +1176,5 @@ def test_estimator_readouts_stay_finite_after_bad_input():
     wild[6:9] = 1e6
     sol = nmpc.solve(wild, 0.6, "figure8")
     assert nmpc.transient_weights_on is True
+    assert nmpc.transient_deadline_stage is None  # a trigger is confirmed one update later
     assert np.isfinite(sol.u).all() and ((sol.u >= 0) & (sol.u <= 100)).all()

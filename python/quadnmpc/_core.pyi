@@ -789,6 +789,11 @@ class Nmpc:
         """Whether the peak-aware transient weights (setting ``transient``) were on in the last
         solve."""
     @property
+    def transient_deadline_stage(self) -> int | None:
+        """First stage of the last solve's OCP weighed with the transient deadline's weights
+        (``transient.deadline_q_diag``), or None: set for ``transient.hold`` s after a confirmed
+        jump of the force estimate, while the deadline is inside the horizon."""
+    @property
     def model_params(self) -> QuadParams:
         """The parameters the prediction model uses now: ``params`` with mass and inertias
         divided by the input-gain factors."""

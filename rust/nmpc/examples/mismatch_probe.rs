@@ -45,6 +45,13 @@ impl Controller for Rec {
         let u = self.inner.control(t, x, r)?;
         self.est.push(self.inner.disturbance_estimate());
         self.gains.push(self.inner.input_gains());
+        if std::env::var("SHOWON").is_ok() {
+            eprintln!(
+                "t {t:.1} on {} deadline stage {:?}",
+                self.inner.transient_weights_on(),
+                self.inner.transient_deadline_stage()
+            );
+        }
         Ok(u)
     }
     fn last_info(&self) -> ControlInfo {
@@ -92,6 +99,26 @@ fn main() {
             "fmax" => s.estimator.max_force = f,
             "rate" => s.soft.input_rate_max = Some(f),
             "tilt" => s.soft.tilt_max = Some(f),
+            "sqpit" => s.max_sqp_iterations = f as u32,
+            "tqpos" | "tqang" | "tqyaw" | "tqvel" | "tqrate" | "tqyawrate" | "tr_r" | "tterm"
+            | "thold" | "ttrig" | "deadline" | "dpos" | "dyaw" => {
+                let t = s.transient.get_or_insert_with(Default::default);
+                match k {
+                    "tqpos" => t.q_diag[0..3].iter_mut().for_each(|w| *w = f),
+                    "tqang" => t.q_diag[3..5].iter_mut().for_each(|w| *w = f),
+                    "tqyaw" => t.q_diag[5] = f,
+                    "tqvel" => t.q_diag[6..9].iter_mut().for_each(|w| *w = f),
+                    "tqrate" => t.q_diag[9..11].iter_mut().for_each(|w| *w = f),
+                    "tqyawrate" => t.q_diag[11] = f,
+                    "tr_r" => t.r_diag = [f; 4],
+                    "tterm" => t.terminal_scale = f,
+                    "thold" => t.hold = f,
+                    "deadline" => t.deadline = Some(f).filter(|d| *d > 0.0),
+                    "dpos" => t.deadline_q_diag[0..3].iter_mut().for_each(|w| *w = f),
+                    "dyaw" => t.deadline_q_diag[5] = f,
+                    _ => t.trigger_force = f,
+                }
+            }
             _ => {
                 eprintln!("unknown edit {k:?} (see the header of mismatch_probe.rs)");
                 std::process::exit(2);
@@ -127,8 +154,17 @@ fn main() {
             est: vec![],
             gains: vec![],
         };
+        let noise_seed: Option<u64> = std::env::var("NOISE").ok().and_then(|v| v.parse().ok());
         let cfg = SimConfig {
             disturbance: d.clone(),
+            measurement_noise: if noise_seed.is_some() {
+                [
+                    0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02,
+                ]
+            } else {
+                [0.0; 12]
+            },
+            noise_seed: noise_seed.unwrap_or(0),
             ..SimConfig::default()
         };
         let res = simulate(&plant, &mut c, r, &cfg).expect("sim");

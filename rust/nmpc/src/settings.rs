@@ -193,7 +193,9 @@ pub struct TransientWeights {
     /// moves it by ≈ 0.7 N per update (measured on the figure-8: with 1 N the weights were on in
     /// 97 % of the samples, with 2 N in 14 %, with 2.5 N in 1.3 %).
     pub trigger_force: f64,
-    /// How long the weights stay on after the last trigger [s]. Default 2.
+    /// How long the weights stay on after the last trigger [s]. Default 2.5 (with 2 s the
+    /// switch back to the preset's weights fell inside the deadline's recovery on some
+    /// mismatched plants and left an overshoot above 0.03 m).
     pub hold: f64,
     /// Estimator updates after a reset whose jumps do not trigger [-]: the estimate starts at
     /// zero, so its first updates are its convergence to a wrench present from the start (wind),
@@ -209,19 +211,39 @@ pub struct TransientWeights {
     /// (0.005 gave the same step peak and recovery, but with state noise a worst peak of 0.54
     /// instead of 0.46 m: its SQP solves after the switch converged less often).
     pub r_diag: [f64; NU],
+    /// Recovery deadline after a confirmed trigger [s], or None (off). A trigger is confirmed
+    /// when, at the next estimator update, the force estimate is still more than
+    /// `trigger_force` away from its value before the jump (a step stays, a noise spike comes
+    /// back). From then until `hold` s after that trigger, the predicted states at or after
+    /// `deadline` s from it are weighed with `deadline_q_diag`: a soft "be back by then", the
+    /// quadratic stand-in of the recovery constraint of `benchmarks/disturbance_bound.md`.
+    /// Default 1.4: with the trigger one sample after a step, the deadline is 1.5 s after it
+    /// (1.2–1.3 s asks too much of a lighter vehicle and it overshoots: measured in
+    /// `rust/nmpc/ABLATION.md`, "Disturbance estimation and the 5 N step").
+    pub deadline: Option<f64>,
+    /// State weight diagonal of the predicted states at or after the deadline, units as
+    /// [`NmpcSettings::q_diag`] (the last stage is scaled by `terminal_scale` as well). Default
+    /// `q_diag` with the position weights ×80 (32000) and the yaw weight ×5 (10): the yaw
+    /// stays free while the vehicle leans into the force and is brought back with the
+    /// position.
+    pub deadline_q_diag: [f64; NX],
 }
 
 impl Default for TransientWeights {
     fn default() -> Self {
         Self {
             trigger_force: 2.5,
-            hold: 2.0,
+            hold: 2.5,
             ignore_first_updates: 3,
             q_diag: [
                 400.0, 400.0, 400.0, 2.0, 2.0, 2.0, 25.0, 25.0, 25.0, 0.5, 0.5, 0.5,
             ],
             terminal_scale: 10.0,
             r_diag: [0.01; NU],
+            deadline: Some(1.4),
+            deadline_q_diag: [
+                32000.0, 32000.0, 32000.0, 2.0, 2.0, 10.0, 25.0, 25.0, 25.0, 0.5, 0.5, 0.5,
+            ],
         }
     }
 }
@@ -615,6 +637,18 @@ impl NmpcSettings {
                     "transient.r_diag",
                 ],
             )?;
+            if let Some(d) = tw.deadline {
+                if !pos(d) {
+                    return bad("transient.deadline", d, "must be finite and > 0");
+                }
+            }
+            if let Some(v) = tw.deadline_q_diag.iter().find(|v| !nonneg(**v)) {
+                return bad(
+                    "transient.deadline_q_diag",
+                    *v,
+                    "entries must be finite and >= 0",
+                );
+            }
         }
         let s = &self.soft;
         if let Some(v) = s.tilt_max {

@@ -105,7 +105,100 @@ fn the_weights_are_on_for_hold_seconds_after_each_jump_of_the_estimate() {
 }
 
 #[test]
-fn they_lower_the_peak_and_the_recovery_after_the_step() {
+fn the_deadline_weighs_the_stages_from_it_after_a_confirmed_trigger() {
+    let tw = TransientWeights::default();
+    let (deadline, hold) = (tw.deadline.unwrap(), tw.hold);
+    let mut c = Nmpc::new(tuned(Some(tw)), QuadParams::default()).unwrap();
+    let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
+    let n = NmpcSettings::tuned().horizon as f64;
+    // The step at 2.0 s triggers at 2.1 s and is confirmed at the update after it (2.2 s).
+    let trigger = STEP_AT + DT;
+    let mut x = start();
+    let mut seen = 0;
+    for k in 0..60 {
+        let t = k as f64 * DT;
+        let sol = c.solve(&x, t, ReferenceWindow::Trajectory(&r));
+        // X_{k+1} is predicted at t + (k+1)·T.
+        let expected = if t > trigger + 1e-9 && t < trigger + hold - 1e-9 {
+            let k = ((trigger + deadline - t) / DT).round() - 1.0;
+            Some(k.max(0.0)).filter(|k| *k < n).map(|k| k as usize)
+        } else {
+            None
+        };
+        assert_eq!(c.transient_deadline_stage(), expected, "t = {t}");
+        seen += usize::from(expected.is_some());
+        x = plant.step(&x, &sol.u, DT, &d.wrench_at(t));
+    }
+    assert!(seen >= 20, "{seen}");
+}
+
+#[test]
+fn a_noise_spike_switches_them_on_but_never_the_deadline() {
+    // One measurement with a velocity spike (the estimate jumps by ≈ 4 N), then true states
+    // again: the estimate comes back, so the trigger is not confirmed.
+    let mut c = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    let (plant, r) = (Plant::default(), hover());
+    let mut x = start();
+    let mut on = 0;
+    for k in 0..40 {
+        let t = k as f64 * DT;
+        let mut measured = x;
+        if k == 20 {
+            measured[6] += 0.3;
+        }
+        let sol = c.solve(&measured, t, ReferenceWindow::Trajectory(&r));
+        on += usize::from(c.transient_weights_on());
+        assert_eq!(c.transient_deadline_stage(), None, "t = {t}");
+        x = plant.step(&x, &sol.u, DT, &Wrench::ZERO);
+    }
+    assert!(on > 0, "the spike did not trigger");
+    // The same spike held for good (a step in the measurement) is confirmed.
+    let mut c = Nmpc::new(
+        tuned(Some(TransientWeights::default())),
+        QuadParams::default(),
+    )
+    .unwrap();
+    let d = step_at_two_seconds();
+    let run = fly(&mut c, &d, 23);
+    assert!(run.last().unwrap().1);
+    assert!(c.transient_deadline_stage().is_some());
+}
+
+#[test]
+fn with_the_deadline_a_lighter_plant_recovers_sooner() {
+    // The 5 N step at hover on a plant 0.8× the model's mass; last sample above 0.03 m.
+    let last_above = |deadline| {
+        let tw = TransientWeights {
+            deadline,
+            ..TransientWeights::default()
+        };
+        let mut c = Nmpc::new(tuned(Some(tw)), QuadParams::default()).unwrap();
+        let mut p = QuadParams::default();
+        p.mass *= 0.8;
+        let plant = Plant::new(p, 8).unwrap();
+        let (r, d) = (hover(), step_at_two_seconds());
+        let mut x = start();
+        let mut last = 0.0;
+        for k in 0..60 {
+            let t = k as f64 * DT;
+            let sol = c.solve(&x, t, ReferenceWindow::Trajectory(&r));
+            x = plant.step(&x, &sol.u, DT, &d.wrench_at(t));
+            if (x.fixed_rows::<3>(0) - Vector3::new(0.0, 0.0, 1.0)).norm() > 0.03 {
+                last = t + DT;
+            }
+        }
+        last - STEP_AT
+    };
+    let (with, without) = (last_above(Some(1.4)), last_above(None));
+    assert!(with < without - 0.15, "{with} vs {without}");
+}
+
+#[test]
+fn they_lower_the_peak_or_with_the_deadline_the_recovery_after_the_step() {
     let peak_and_last_above = |transient| {
         let mut c = Nmpc::new(tuned(transient), QuadParams::default()).unwrap();
         let run = fly(&mut c, &step_at_two_seconds(), 60);
@@ -118,7 +211,12 @@ fn they_lower_the_peak_and_the_recovery_after_the_step() {
         (peak, last_above)
     };
     let (peak_off, recovery_off) = peak_and_last_above(None);
-    let (peak_on, recovery_on) = peak_and_last_above(Some(TransientWeights::default()));
+    let (peak_on, _) = peak_and_last_above(Some(TransientWeights {
+        deadline: None,
+        ..TransientWeights::default()
+    }));
+    // The deadline gives the peak's gain back for the recovery: about as high as without them.
+    let (_, recovery_on) = peak_and_last_above(Some(TransientWeights::default()));
     assert!(peak_on < peak_off - 0.005, "{peak_on} vs {peak_off}");
     assert!(
         recovery_on < recovery_off,
@@ -128,7 +226,12 @@ fn they_lower_the_peak_and_the_recovery_after_the_step() {
 
 #[test]
 fn while_on_the_ocp_has_the_transient_weights_and_before_it_is_the_presets() {
-    let tw = TransientWeights::default();
+    // Without the deadline, whose stage weights no fixed weight set has (they are checked
+    // against the cost Hessian in `src/sqp/tests.rs`).
+    let tw = TransientWeights {
+        deadline: None,
+        ..TransientWeights::default()
+    };
     // `b` has the transient weights as its own, `plain` the preset's; both are told the input
     // `a` applies, so all three estimate the same wrench and input gains.
     let mut fixed = tuned(None);
@@ -180,20 +283,22 @@ fn while_on_the_shortcut_answers_without_the_input_trust_region() {
         disturbance: Disturbance::seed_step(),
         ..SimConfig::default()
     };
-    let mut c = Nmpc::new(
-        tuned(Some(TransientWeights::default())),
-        QuadParams::default(),
-    )
-    .unwrap();
+    // Without the deadline: its heavier late stages send one QP (15.3 s) to Clarabel when
+    // the shortcut's working set does not verify, which is not the trust region's doing.
+    let tw = TransientWeights {
+        deadline: None,
+        ..TransientWeights::default()
+    };
+    let mut c = Nmpc::new(tuned(Some(tw)), QuadParams::default()).unwrap();
     let res = simulate(&Plant::default(), &mut c, &Reference::Figure8, &cfg).unwrap();
-    let clarabel: u32 = res
+    let clarabel: Vec<(f64, u32)> = res
         .t
         .iter()
         .zip(&res.info)
-        .filter(|(t, _)| **t > 15.15 && **t < 17.0)
-        .map(|(_, i)| i.qp_iterations)
-        .sum();
-    assert_eq!(clarabel, 0);
+        .filter(|(t, i)| **t > 15.15 && **t < 17.0 && i.qp_iterations > 0)
+        .map(|(t, i)| (*t, i.qp_iterations))
+        .collect();
+    assert_eq!(clarabel, vec![]);
 }
 
 #[test]
@@ -225,6 +330,7 @@ fn a_wrench_present_from_the_start_does_not_trigger_them() {
 struct Counting {
     nmpc: Nmpc,
     on: usize,
+    deadline: usize,
 }
 
 impl Controller for Counting {
@@ -237,6 +343,7 @@ impl Controller for Counting {
     fn control(&mut self, t: f64, x: &State, r: &Reference) -> quadnmpc_plant::Result<Input> {
         let u = self.nmpc.control(t, x, r)?;
         self.on += usize::from(self.nmpc.transient_weights_on());
+        self.deadline += usize::from(self.nmpc.transient_deadline_stage().is_some());
         Ok(u)
     }
     fn last_info(&self) -> ControlInfo {
@@ -250,7 +357,7 @@ fn state_noise_rarely_switches_them_on() {
     // samples with the default trigger of 2.5 N, 97 % with 1 N).
     let mut noise = [0.01; 12];
     noise[6..].iter_mut().for_each(|v| *v = 0.02);
-    let mut on = 0;
+    let (mut on, mut deadline) = (0, 0);
     for seed in 0..5 {
         let cfg = SimConfig {
             measurement_noise: noise,
@@ -264,11 +371,15 @@ fn state_noise_rarely_switches_them_on() {
         let mut c = Counting {
             nmpc: nmpc.unwrap(),
             on: 0,
+            deadline: 0,
         };
         simulate(&Plant::default(), &mut c, &Reference::Figure8, &cfg).unwrap();
         on += c.on;
+        deadline += c.deadline;
     }
     assert!(on * 20 < 5 * 300, "on in {on} of 1500 samples");
+    // A noise spike comes back at the next update: it is never confirmed as a step.
+    assert_eq!(deadline, 0, "on in {on} samples");
 }
 
 #[test]
@@ -295,7 +406,7 @@ fn restore_during_the_transient(settings: NmpcSettings) {
     let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
     let mut x = start();
     let mut b = None;
-    for k in 0..45 {
+    for k in 0..50 {
         let t = k as f64 * DT;
         if k == 25 {
             assert!(a.transient_weights_on());
@@ -369,4 +480,14 @@ fn invalid_transient_weights_are_rejected_by_name() {
     let mut q = d();
     q.q_diag[7] = -1.0;
     assert_eq!(name_of(with(q)), "transient.q_diag");
+    for v in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let tw = TransientWeights {
+            deadline: Some(v),
+            ..d()
+        };
+        assert_eq!(name_of(with(tw)), "transient.deadline");
+    }
+    let mut q = d();
+    q.deadline_q_diag[0] = f64::NAN;
+    assert_eq!(name_of(with(q)), "transient.deadline_q_diag");
 }

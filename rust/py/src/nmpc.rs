@@ -893,6 +893,14 @@ impl PyNmpc {
         Ok(read(slf)?.inner.transient_weights_on())
     }
 
+    /// First stage of the last solve's OCP weighed with the transient deadline's weights
+    /// (`transient.deadline_q_diag`), or None: set for `transient.hold` s after a confirmed
+    /// jump of the force estimate, while the deadline is inside the horizon.
+    #[getter]
+    fn transient_deadline_stage(slf: &Bound<'_, Self>) -> PyResult<Option<usize>> {
+        Ok(read(slf)?.inner.transient_deadline_stage())
+    }
+
     /// The parameters the prediction model uses now: `params` with mass and inertias divided by
     /// the input-gain factors.
     #[getter]

@@ -88,15 +88,16 @@ impl Nmpc {
     pub(super) fn set_linear_cost(&mut self) {
         let lay = &self.st.lay;
         let s = &self.settings;
-        let (q_diag, r_diag, terminal_scale) = super::structure::weights(s, self.mem.transient.on);
+        let tr = &self.mem.transient;
+        let w = super::structure::weights(s, tr.on, tr.late_from);
         let q = &mut self.qp.q;
         let mut c0 = 0.0;
         for k in 0..lay.n {
-            let scale = if k + 1 == lay.n { terminal_scale } else { 1.0 };
+            let (q_diag, scale) = w.stage(k, lay.n);
             let ur = &self.ws.urefs[k];
             for j in 0..NU {
-                q[lay.u(k) + j] = -2.0 * r_diag[j] * ur[j];
-                c0 += r_diag[j] * ur[j] * ur[j];
+                q[lay.u(k) + j] = -2.0 * w.r[j] * ur[j];
+                c0 += w.r[j] * ur[j] * ur[j];
             }
             let xr = &self.ws.xref[k];
             for i in 0..NX {

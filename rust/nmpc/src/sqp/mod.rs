@@ -190,6 +190,16 @@ pub(crate) struct TransientMemory {
     since: Option<f64>,
     /// The transient weights are the ones in `pdiag` and `q`.
     on: bool,
+    /// A trigger awaiting confirmation: its time [s], the force estimate before it and its
+    /// jump (unit vector) [N, -].
+    #[serde(default)]
+    pending: Option<(f64, [f64; 3], [f64; 3])>,
+    /// Time of the last confirmed trigger, which the deadline counts from [s].
+    #[serde(default)]
+    confirmed: Option<f64>,
+    /// First stage that has the deadline weights in `pdiag` and `q` (None: no stage).
+    #[serde(default)]
+    late_from: Option<usize>,
 }
 
 impl std::fmt::Debug for Nmpc {
@@ -234,7 +244,7 @@ impl Nmpc {
         self.it.y.iter_mut().for_each(|v| *v = 0.0);
         self.solvers.reset();
         self.mem.transient = TransientMemory::default();
-        self.load_weights(false);
+        self.load_weights(false, None);
     }
 
     /// Whether [`crate::TransientWeights`] are on (always false without them).
@@ -242,14 +252,23 @@ impl Nmpc {
         self.mem.transient.on
     }
 
-    /// Put the transient (`on`) or the settings' weights into the cost Hessian, if they are not
-    /// there already; the QP solvers get the new `P` with the next QP.
-    fn load_weights(&mut self, on: bool) {
-        if on == self.mem.transient.on {
+    /// First stage of the OCP that has the transient deadline's weights (None: none, or the
+    /// transient weights are off or have no deadline).
+    pub fn transient_deadline_stage(&self) -> Option<usize> {
+        self.mem.transient.late_from
+    }
+
+    /// Put the transient (`on`, with the deadline weights from stage `late_from` on) or the
+    /// settings' weights into the cost Hessian, if they are not there already; the QP solvers
+    /// get the new `P` with the next QP.
+    fn load_weights(&mut self, on: bool, late_from: Option<usize>) {
+        let tr = &mut self.mem.transient;
+        let late_from = late_from.filter(|_| on);
+        if on == tr.on && late_from == tr.late_from {
             return;
         }
-        self.mem.transient.on = on;
-        let w = structure::weights(&self.settings, on);
+        (tr.on, tr.late_from) = (on, late_from);
+        let w = structure::weights(&self.settings, on, late_from);
         structure::cost_diagonal(&self.settings, &self.st.lay, w, &mut self.st.pdiag);
         self.gauss_newton_hessian();
         self.p_in_solver = SolverHessian::Stale;

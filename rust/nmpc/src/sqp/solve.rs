@@ -3,6 +3,8 @@
 
 use std::time::Instant;
 
+use nalgebra::Vector3;
+
 use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench};
 
 use super::hessian::SolverHessian;
@@ -523,7 +525,10 @@ impl Nmpc {
 
     /// Switch [`crate::TransientWeights`] on for `hold` s after the force estimate moved by more
     /// than `trigger_force` since the previous call (not in the estimator's first
-    /// `ignore_first_updates` updates after a reset), and off after that.
+    /// `ignore_first_updates` updates after a reset), and off after that. A trigger is confirmed
+    /// when, at the next update, the estimate is still more than `trigger_force` past its value
+    /// before the jump, along the jump; for `hold` s after a confirmed trigger, the stages
+    /// predicted at or after its `deadline` get the deadline weights.
     fn update_weights(&mut self, t: f64, updated: bool) {
         let Some(tw) = &self.settings.transient else {
             return;
@@ -535,14 +540,33 @@ impl Nmpc {
             tr.updates = tr.updates.saturating_add(1);
         }
         if let Some(prev) = tr.last_force {
-            let moved = (force - nalgebra::Vector3::from(prev)).norm();
-            if moved > trigger && tr.updates > ignored {
+            let jump = force - Vector3::from(prev);
+            if jump.norm() > trigger && tr.updates > ignored {
                 tr.since = Some(t);
+                tr.pending.get_or_insert((t, prev, jump.normalize().into()));
+            } else if let Some((at, before, dir)) = tr.pending.filter(|_| updated) {
+                // Along the jump: a spike in the measurement swings the estimate back past
+                // where it was, a step keeps it there.
+                let along = (force - Vector3::from(before)).dot(&Vector3::from(dir));
+                if along > trigger {
+                    tr.confirmed = Some(at);
+                }
+                tr.pending = None;
             }
         }
         tr.last_force = Some(force.into());
         let on = tr.since.is_some_and(|s| t >= s && t < s + hold);
-        self.load_weights(on);
+        let n = self.st.lay.n;
+        let late_from = match (tw.deadline, tr.confirmed) {
+            (Some(deadline), Some(at)) if t < at + hold => {
+                // X_{k+1} is predicted at t + (k+1)·T; the tolerance keeps a deadline on the
+                // sampling grid on it.
+                let k = ((at + deadline - t) / self.settings.dt - 1e-9).ceil() - 1.0;
+                Some(k.max(0.0) as usize).filter(|k| *k < n)
+            }
+            _ => None,
+        };
+        self.load_weights(on, late_from);
     }
 
     /// The solution of the final iterate (a fallback if it is not finite), stored as the plan.

@@ -154,10 +154,11 @@ impl Nmpc {
         c.it.wrench = s.wrench;
         c.mem.transient = TransientMemory {
             on: false,
+            late_from: None,
             ..s.transient
         };
         let on = s.transient.on && c.settings.transient.is_some();
-        c.load_weights(on);
+        c.load_weights(on, s.transient.late_from);
         c.p_in_solver = s.p_in_solver;
         // This Clarabel was set up with the settings' weights.
         c.solvers.p_stale = s.p_stale || on;

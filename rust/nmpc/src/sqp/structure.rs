@@ -57,15 +57,48 @@ pub(super) fn stage_index(lay: &Layout, k: usize, j: usize) -> usize {
     }
 }
 
-/// The cost weights `(Q diagonal, R diagonal, terminal scale)` of the OCP.
-pub(super) type Weights<'a> = (&'a [f64; NX], &'a [f64; NU], f64);
+/// The cost weights of the OCP: Q and R diagonals, the terminal scale, and the Q diagonal of
+/// the stages from `late.0` on (those predicted at or after the transient deadline).
+#[derive(Clone, Copy)]
+pub(super) struct Weights<'a> {
+    pub q: &'a [f64; NX],
+    pub r: &'a [f64; NU],
+    pub terminal_scale: f64,
+    pub late: Option<(usize, &'a [f64; NX])>,
+}
+
+impl<'a> Weights<'a> {
+    /// The Q diagonal and its scale on `X_{k+1}` (k = 0..N−1; the last stage is terminal).
+    pub fn stage(&self, k: usize, n: usize) -> (&'a [f64; NX], f64) {
+        let q = match self.late {
+            Some((from, late)) if k >= from => late,
+            _ => self.q,
+        };
+        (q, if k + 1 == n { self.terminal_scale } else { 1.0 })
+    }
+}
 
 /// The cost weights in use: the settings' `q_diag`, `r_diag`, `terminal_scale`, or those of
-/// [`crate::TransientWeights`] while they are on (`transient_on`).
-pub(super) fn weights(settings: &NmpcSettings, transient_on: bool) -> Weights<'_> {
+/// [`crate::TransientWeights`] while they are on (`transient_on`), with their deadline weights
+/// from stage `late_from` on.
+pub(super) fn weights(
+    settings: &NmpcSettings,
+    transient_on: bool,
+    late_from: Option<usize>,
+) -> Weights<'_> {
     match &settings.transient {
-        Some(tw) if transient_on => (&tw.q_diag, &tw.r_diag, tw.terminal_scale),
-        _ => (&settings.q_diag, &settings.r_diag, settings.terminal_scale),
+        Some(tw) if transient_on => Weights {
+            q: &tw.q_diag,
+            r: &tw.r_diag,
+            terminal_scale: tw.terminal_scale,
+            late: late_from.map(|k| (k, &tw.deadline_q_diag)),
+        },
+        _ => Weights {
+            q: &settings.q_diag,
+            r: &settings.r_diag,
+            terminal_scale: settings.terminal_scale,
+            late: None,
+        },
     }
 }
 
@@ -77,13 +110,12 @@ pub(super) fn cost_diagonal(
     w: Weights<'_>,
     pdiag: &mut [f64],
 ) {
-    let (q_diag, r_diag, terminal_scale) = w;
     let n = lay.n;
     for k in 0..n {
         for j in 0..NU {
-            pdiag[lay.u(k) + j] = 2.0 * r_diag[j];
+            pdiag[lay.u(k) + j] = 2.0 * w.r[j];
         }
-        let scale = if k + 1 == n { terminal_scale } else { 1.0 };
+        let (q_diag, scale) = w.stage(k, n);
         for i in 0..NX {
             pdiag[lay.x(k + 1) + i] = 2.0 * q_diag[i] * scale;
         }
@@ -113,7 +145,7 @@ impl Structure {
         let b = inequality_rhs(settings, &lay);
 
         let mut pdiag = vec![0.0; lay.nz];
-        cost_diagonal(settings, &lay, weights(settings, false), &mut pdiag);
+        cost_diagonal(settings, &lay, weights(settings, false, None), &mut pdiag);
         let nl = if settings.hessian == HessianApprox::Exact {
             nonlinear_indices(settings, params)
         } else {
