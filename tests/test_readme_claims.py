@@ -43,7 +43,7 @@ def full_and_rti():
 def test_rti_within_5mm_of_full_sqp(full_and_rti, preset, scenario):
     """README, Speed: "RTI's closed-loop error within 5 mm of full SQP — met in rms error
     (≤ 4.9 mm) and in max error after settling (≤ 4.0 mm) on every scenario, the tuned RTI's
-    peak after the 5 N step 5.2 mm lower (0.358 m against 0.363 m)"."""
+    peak after the 5 N step 8.9 mm lower (0.366 m against 0.375 m)"."""
     full = full_and_rti[preset, scenario, "full"]
     rti = full_and_rti[preset, scenario, "rti"]
     assert full.metrics()["steps"] == rti.metrics()["steps"] == 300
@@ -57,15 +57,15 @@ def test_rti_within_5mm_of_full_sqp(full_and_rti, preset, scenario):
         # (The paper preset's peaks, 2.445 and 2.432 m, are 13.3 mm apart: not claimed.)
         peak_full = m_full["peak_error_after_disturbance_m"]
         peak_rti = m_rti["peak_error_after_disturbance_m"]
-        assert 0.0 < peak_full - peak_rti <= 5.5 * MM
-        assert round(peak_rti, 3) == 0.358 and round(peak_full, 3) == 0.363
+        assert 0.0 < peak_full - peak_rti <= 9.0 * MM
+        assert round(peak_rti, 3) == 0.366 and round(peak_full, 3) == 0.375
 
 
 @pytest.mark.parametrize("preset", ["paper", "tuned"])
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
 def test_rti_error_curve_sample_by_sample(full_and_rti, preset, scenario):
     """docs/nmpc.md, RTI: "sample by sample the two error curves stay within 6.4 mm (13.3 mm on
-    the paper preset after the step, where both errors exceed 2 m, and 10.1 mm on the tuned one,
+    the paper preset after the step, where both errors exceed 2 m, and 10.0 mm on the tuned one,
     where the RTI's peak is the lower)". The bounds checked after the step are 13.5 and 10.5 mm
     (the text rounds)."""
     full = full_and_rti[preset, scenario, "full"]

@@ -86,6 +86,11 @@ fn main() {
     s.transient = None;
     rows.push(("tuned − g (no transient weights)".into(), s));
     let mut s = tuned.clone();
+    if let Some(tw) = s.transient.as_mut() {
+        (tw.deadline, tw.hold) = (None, 2.0);
+    }
+    rows.push(("tuned, g without its deadline (hold 2 s)".into(), s));
+    let mut s = tuned.clone();
     s.soft.tilt_max = Some(0.6);
     s.soft.altitude_min = Some(-1.0);
     s.soft.input_rate_max = Some(500.0);

@@ -69,12 +69,16 @@ impl Controller for Oracle {
 }
 
 /// The tuned preset with other transient weights: position, attitude, velocity, R, terminal
-/// scale (the rest as the preset's).
+/// scale (the rest as the preset's before the recovery deadline: no deadline, hold 2 s).
 fn with_transient(
     tuned: &NmpcSettings,
     [q_pos, q_att, q_vel, r, terminal]: [f64; 5],
 ) -> NmpcSettings {
-    let mut tw = TransientWeights::default();
+    let mut tw = TransientWeights {
+        deadline: None,
+        hold: 2.0,
+        ..TransientWeights::default()
+    };
     tw.q_diag[..3].iter_mut().for_each(|w| *w = q_pos);
     tw.q_diag[3..6].iter_mut().for_each(|w| *w = q_att);
     tw.q_diag[6..9].iter_mut().for_each(|w| *w = q_vel);
@@ -122,10 +126,19 @@ const NOISE_SEEDS: u64 = 5;
 fn main() {
     let tuned = NmpcSettings::tuned();
     let fixed = without_transient(&tuned);
+    // The transient weights as they were before their recovery deadline (hold 2 s).
+    let mut no_deadline = tuned.clone();
+    if let Some(tw) = no_deadline.transient.as_mut() {
+        (tw.deadline, tw.hold) = (None, 2.0);
+    }
     let mut rows: Vec<(String, NmpcSettings)> = vec![
         (
             "tuned (KF gain 0.7, transient weights)".into(),
             tuned.clone(),
+        ),
+        (
+            "tuned, transient weights without the deadline".into(),
+            no_deadline.clone(),
         ),
         ("tuned without transient weights".into(), fixed.clone()),
     ];
@@ -229,6 +242,7 @@ fn main() {
     let hover = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
     for (label, settings) in [
         ("tuned", &tuned),
+        ("tuned without the deadline", &no_deadline),
         ("tuned without transient weights", &fixed),
     ] {
         for reference in [Reference::Figure8, Reference::Spiral, hover.clone()] {
@@ -263,6 +277,7 @@ fn main() {
     println!("|---|---|---|---|");
     for (label, settings) in [
         ("tuned", &tuned),
+        ("tuned without the deadline", &no_deadline),
         ("tuned without transient weights", &fixed),
     ] {
         for factor in [0.8, 1.2] {

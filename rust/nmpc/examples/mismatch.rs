@@ -130,6 +130,12 @@ fn main() {
             Box::new(Nmpc::new(s.clone(), QuadParams::default()).expect("valid settings"))
         }
     };
+    // The transient weights as they were before their recovery deadline (hold 2 s).
+    let mut no_deadline = tuned.clone();
+    if let Some(tw) = no_deadline.transient.as_mut() {
+        (tw.deadline, tw.hold) = (None, 2.0);
+    }
+    let make_no_deadline = nmpc(no_deadline);
     let make_tuned = nmpc(tuned);
     let make_before = nmpc(before);
     let mut with_torque = NmpcSettings::tuned();
@@ -158,22 +164,25 @@ fn main() {
 
     println!("### One parameter at a time\n");
     println!(
-        "| plant | tuned: spiral [m] | tuned: figure-8 [m] | tuned: max err t ≥ 3 s, spiral / figure-8 [m] | tuned: step peak [m] | tuned: recovery [s] | before the fix: spiral / figure-8 [m] | before the fix: recovery [s] | paper: figure-8 [m] | PID: figure-8 [m] |"
+        "| plant | tuned: spiral [m] | tuned: figure-8 [m] | tuned: max err t ≥ 3 s, spiral / figure-8 [m] | tuned: step peak [m] | tuned: recovery [s] | without the deadline: step peak [m] / recovery [s] | before the fix: spiral / figure-8 [m] | before the fix: recovery [s] | paper: figure-8 [m] | PID: figure-8 [m] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, p) in &plants {
         let a = run(p, &make_tuned);
+        let e = run(p, &make_no_deadline);
         let b = run(p, &make_before);
         let c = run(p, &make_paper);
         let d = run(p, &make_pid);
         println!(
-            "| {name} | {} | {} | {:.4} / {:.4} | {:.3} | {} | {} / {} | {} | {} | {} |",
+            "| {name} | {} | {} | {:.4} / {:.4} | {:.3} | {} | {:.3} / {} | {} / {} | {} | {} | {} |",
             settled(a.spiral, a.spiral_post),
             settled(a.figure8, a.figure8_post),
             a.spiral_post,
             a.figure8_post,
             a.step_peak,
             recovery(a.recovery),
+            e.step_peak,
+            recovery(e.recovery),
             settled(b.spiral, b.spiral_post),
             settled(b.figure8, b.figure8_post),
             recovery(b.recovery),
@@ -198,8 +207,9 @@ fn main() {
         "| controller | runs not settled (of 100) | worst spiral [m] | worst figure-8 [m] | worst max err t ≥ 3 s [m] | median figure-8 [m] | step: worst peak [m] | step: worst recovery [s] | not recovered (of 50) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    let rows: [(&str, Make<'_>); 3] = [
+    let rows: [(&str, Make<'_>); 4] = [
         ("tuned", &make_tuned),
+        ("tuned, transient weights without the deadline", &make_no_deadline),
         ("tuned + torque estimate", &make_with_torque),
         ("tuned before the fix", &make_before),
     ];

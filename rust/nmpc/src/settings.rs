@@ -477,9 +477,11 @@ impl NmpcSettings {
     ///   the model is flown with the right model instead of a wrench that follows the input; no
     ///   torque estimate (with it the transients on mismatched plants are worse; both measured
     ///   in `ABLATION.md`, "Model mismatch");
-    /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.01·I, terminal ×10 for 2 s
-    ///   after the force estimate jumps by more than 2.5 N): after the seed's 5 N step the error is
-    ///   back under 0.03 m in 1.5 instead of 1.7 s (peak 0.363 instead of 0.377 m); they never
+    /// * (g) peak-aware [`TransientWeights`] (position 400, R = 0.01·I, terminal ×10 for 2.5 s
+    ///   after the force estimate jumps by more than 2.5 N, and a recovery deadline 1.4 s after
+    ///   a confirmed jump): after the seed's 5 N step the error is back under 0.03 m in 1.5
+    ///   instead of 1.7 s, and on a plant with 20 % less mass than the model in 1.6 instead of
+    ///   2.4 s (peak 0.375 m; 0.377 m without them, 0.363 m without the deadline); they never
     ///   switch on without a disturbance step (`ABLATION.md`, "Disturbance estimation");
     /// * Gauss–Newton Hessian (the exact one is slower here: RK4 second derivatives cost more
     ///   than the iterations they save, which are ≈1.1 per step already);
