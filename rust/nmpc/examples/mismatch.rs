@@ -209,7 +209,10 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|");
     let rows: [(&str, Make<'_>); 4] = [
         ("tuned", &make_tuned),
-        ("tuned, transient weights without the deadline", &make_no_deadline),
+        (
+            "tuned, transient weights without the deadline",
+            &make_no_deadline,
+        ),
         ("tuned + torque estimate", &make_with_torque),
         ("tuned before the fix", &make_before),
     ];

@@ -8,7 +8,10 @@
 //!   `tmax`, `fmax`, `r` (all of R), `qpos`, `qang`, `qvel`, `qrate`, `qz`, `qyaw`, `qyawrate`,
 //!   `term` (terminal scale), `n` (horizon), `sub` (substeps), `euler=1`, `ff=hover|zero`,
 //!   `att=0` (zero attitude reference), `tr=R` (input trust region, 0: none), `rti=1`,
-//!   `rate=V`, `tilt=V` (soft constraints). Empty string: the tuned preset.
+//!   `rate=V`, `tilt=V` (soft constraints), `sqpit` (SQP iteration cap); of the transient
+//!   weights: `tqpos`, `tqang`, `tqyaw`, `tqvel`, `tqrate`, `tqyawrate`, `tr_r`, `tterm`,
+//!   `thold`, `ttrig`, `deadline` (0: none), `dpos`, `dyaw` (deadline weights). Empty string:
+//!   the tuned preset.
 //! * `PLANT`: comma-separated multipliers of the nominal parameters, e.g. `ixx=1.3,iyy=1.3`,
 //!   `mass=0.7`; or `sweep` for the single-parameter sweep (one line per plant:
 //!   `spiral, figure-8` as `max err after settling/max err t ≥ 3 s@settling time`, then the step's
@@ -16,7 +19,10 @@
 //!   `examples/mismatch.rs` instead.
 //! * `TRACE`: `spiral`, `figure8` or `fig8+step`: print the state, the estimate, the input gains,
 //!   the moments and the inputs every `STRIDE` (env, default 5) samples, up to sample `KMAX`.
-//! * env `MATCH=1`: the controller is given the plant's parameters (a perfect model).
+//! * env `MATCH=1`: the controller is given the plant's parameters (a perfect model); env
+//!   `NOISE=seed`: the measurement noise (σ = 1 cm / 0.01 rad / 2 cm/s / 0.02 rad/s)
+//!   with that seed; env `SHOWON=1`: print, per solve, whether the transient weights are on
+//!   and their deadline stage (stderr).
 //!
 //! Prints plain text; never asserts.
 
