@@ -169,6 +169,39 @@ fn a_noise_spike_switches_them_on_but_never_the_deadline() {
 }
 
 #[test]
+fn the_deadline_ends_hold_seconds_after_its_trigger_though_a_spike_keeps_the_weights_on() {
+    // The step at 2.0 s is confirmed; a measurement spike at 3.5 s triggers again (weights on
+    // until 6.0 s) but is not confirmed, so the deadline still ends at 2.1 + hold = 4.6 s.
+    let tw = TransientWeights::default();
+    let hold = tw.hold;
+    let mut c = Nmpc::new(tuned(Some(tw)), QuadParams::default()).unwrap();
+    let (plant, r, d) = (Plant::default(), hover(), step_at_two_seconds());
+    let mut x = start();
+    let (mut late_on, mut deadline_seen) = (0, 0);
+    for k in 0..62 {
+        let t = k as f64 * DT;
+        let mut measured = x;
+        if k == 35 {
+            measured[6] += 0.3;
+        }
+        let sol = c.solve(&measured, t, ReferenceWindow::Trajectory(&r));
+        let stage = c.transient_deadline_stage();
+        if t > STEP_AT + DT + hold - 1e-9 {
+            assert_eq!(stage, None, "t = {t}");
+            late_on += usize::from(c.transient_weights_on());
+        } else {
+            deadline_seen += usize::from(stage.is_some());
+        }
+        x = plant.step(&x, &sol.u, DT, &d.wrench_at(t));
+    }
+    assert!(
+        late_on >= 10,
+        "the spike did not keep the weights on: {late_on}"
+    );
+    assert!(deadline_seen >= 20, "{deadline_seen}");
+}
+
+#[test]
 fn with_the_deadline_a_lighter_plant_recovers_sooner() {
     // The 5 N step at hover on a plant 0.8× the model's mass; last sample above 0.03 m.
     let last_above = |deadline| {
