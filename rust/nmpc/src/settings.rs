@@ -213,8 +213,9 @@ pub struct TransientWeights {
     pub r_diag: [f64; NU],
     /// Recovery deadline after a confirmed trigger [s], or None (off). A trigger is confirmed
     /// when, at the next estimator update, the force estimate is still more than
-    /// `trigger_force` away from its value before the jump (a step stays, a noise spike comes
-    /// back). From then until `hold` s after that trigger, the predicted states at or after
+    /// `trigger_force` past its value before the jump, measured along the jump (a step stays
+    /// there; a spike in the measurement swings the estimate back past where it was). From
+    /// then until `hold` s after that trigger, the predicted states at or after
     /// `deadline` s from it are weighed with `deadline_q_diag`: a soft "be back by then", the
     /// quadratic stand-in of the recovery constraint of `benchmarks/disturbance_bound.md`.
     /// Default 1.4: with the trigger one sample after a step, the deadline is 1.5 s after it
