@@ -65,17 +65,24 @@ fn tuned_figure8_survives_heavier_roll_pitch_inertia_and_lighter_mass() {
     }
 }
 
-/// After the 5 N step the heavier vehicle is back under 0.03 m within 2 s.
+/// After the 5 N step a vehicle 20 % heavier or lighter than the model is back under 0.03 m
+/// within 2 s (the lighter one thanks to the transient weights' recovery deadline: 2.3 s
+/// without it, `ABLATION.md`).
 #[test]
-fn tuned_recovers_from_the_step_with_a_heavier_vehicle() {
-    let p = QuadParams {
-        mass: 1.2 * QuadParams::default().mass,
-        ..QuadParams::default()
-    };
-    let res = fly(p, &Reference::Figure8, Disturbance::seed_step());
-    let m = res.metrics();
-    eprintln!("{}", describe("mass × 1.2, step", &m));
-    assert!(m.recovery_time_s.is_some_and(|t| t <= 2.0), "{m:?}");
+fn tuned_recovers_from_the_step_with_a_heavier_or_lighter_vehicle() {
+    for factor in [1.2, 0.8] {
+        let p = QuadParams {
+            mass: factor * QuadParams::default().mass,
+            ..QuadParams::default()
+        };
+        let res = fly(p, &Reference::Figure8, Disturbance::seed_step());
+        let m = res.metrics();
+        eprintln!("{}", describe(&format!("mass × {factor}, step"), &m));
+        assert!(
+            m.recovery_time_s.is_some_and(|t| t <= 2.0),
+            "{factor}: {m:?}"
+        );
+    }
 }
 
 /// The observer's input-gain factors converge to the ratios of the plant to the model.
