@@ -10,6 +10,9 @@
 //! `quadnmpc_plant::metrics`; solve times are wall-clock `control` times on this machine
 //! (p50/p99 over the 300 steps). Prints a Markdown table; never asserts.
 
+mod common;
+
+use common::without_deadline;
 use quadnmpc_nmpc::{HessianApprox, InputCostRef, Nmpc, NmpcSettings};
 use quadnmpc_plant::sim::{simulate, ControlInfo, Controller, SimConfig};
 use quadnmpc_plant::{
@@ -86,9 +89,7 @@ fn main() {
     s.transient = None;
     rows.push(("tuned − g (no transient weights)".into(), s));
     let mut s = tuned.clone();
-    if let Some(tw) = s.transient.as_mut() {
-        (tw.deadline, tw.hold) = (None, 2.0);
-    }
+    s.transient = s.transient.map(without_deadline);
     rows.push(("tuned, g without its deadline (hold 2 s)".into(), s));
     let mut s = tuned.clone();
     s.soft.tilt_max = Some(0.6);

@@ -5,8 +5,9 @@
 //! `cargo run --release -p quadnmpc-nmpc --example disturbance`
 //!
 //! Rows: the tuned preset (Kalman filter on wrench and input gains, wrench gain 0.7, peak-aware
-//! [`TransientWeights`]: for 2 s after its force estimate jumps by more than 2.5 N in one sample,
-//! position weight 400, R = 0.01·I, terminal ×10), the same without the transient weights, and
+//! [`TransientWeights`]: for 2.5 s after its force estimate jumps by more than 2.5 N in one
+//! sample, position weight 400, R = 0.01·I, terminal ×10, and from 1.4 s after a confirmed jump
+//! the recovery deadline), the same without the deadline and without the transient weights, and
 //! — all without them, to compare estimators alone — the filter with steady-state wrench gains
 //! 0.9 and 0.99 (faster), the additive wrench observer without input gains at gains 0.7 and
 //! 0.99, and two oracles that are told the true wrench instead of estimating it: at the sample
@@ -34,6 +35,9 @@
 //! step, nominal and at 0.8× the mass. Prints
 //! Markdown tables; never asserts.
 
+mod common;
+
+use common::without_deadline;
 use nalgebra::Vector3;
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, TransientWeights};
 use quadnmpc_plant::sim::{simulate, ControlInfo, Controller, SimConfig};
@@ -74,11 +78,7 @@ fn with_transient(
     tuned: &NmpcSettings,
     [q_pos, q_att, q_vel, r, terminal]: [f64; 5],
 ) -> NmpcSettings {
-    let mut tw = TransientWeights {
-        deadline: None,
-        hold: 2.0,
-        ..TransientWeights::default()
-    };
+    let mut tw = without_deadline(TransientWeights::default());
     tw.q_diag[..3].iter_mut().for_each(|w| *w = q_pos);
     tw.q_diag[3..6].iter_mut().for_each(|w| *w = q_att);
     tw.q_diag[6..9].iter_mut().for_each(|w| *w = q_vel);
@@ -126,11 +126,8 @@ const NOISE_SEEDS: u64 = 5;
 fn main() {
     let tuned = NmpcSettings::tuned();
     let fixed = without_transient(&tuned);
-    // The transient weights as they were before their recovery deadline (hold 2 s).
     let mut no_deadline = tuned.clone();
-    if let Some(tw) = no_deadline.transient.as_mut() {
-        (tw.deadline, tw.hold) = (None, 2.0);
-    }
+    no_deadline.transient = no_deadline.transient.map(without_deadline);
     let mut rows: Vec<(String, NmpcSettings)> = vec![
         (
             "tuned (KF gain 0.7, transient weights)".into(),

@@ -13,6 +13,9 @@
 //! combinations also the tuned preset with the (additive) torque estimate switched back on.
 //! Prints Markdown tables; never asserts.
 
+mod common;
+
+use common::without_deadline;
 use quadnmpc_nmpc::{Nmpc, NmpcSettings};
 use quadnmpc_plant::sim::{simulate, Controller, SimConfig};
 use quadnmpc_plant::{Disturbance, Pid, Plant, QuadParams, Reference};
@@ -130,11 +133,8 @@ fn main() {
             Box::new(Nmpc::new(s.clone(), QuadParams::default()).expect("valid settings"))
         }
     };
-    // The transient weights as they were before their recovery deadline (hold 2 s).
     let mut no_deadline = tuned.clone();
-    if let Some(tw) = no_deadline.transient.as_mut() {
-        (tw.deadline, tw.hold) = (None, 2.0);
-    }
+    no_deadline.transient = no_deadline.transient.map(without_deadline);
     let make_no_deadline = nmpc(no_deadline);
     let make_tuned = nmpc(tuned);
     let make_before = nmpc(before);
