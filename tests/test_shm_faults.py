@@ -23,11 +23,14 @@ ROOTS = (Path("/dev/shm"), Path("/tmp/iceoryx2"))
 
 
 def iox_files() -> set[str]:
+    # os.walk skips a folder removed while it is read (iceoryx2 removes the folders of closed
+    # nodes at any time); Path.rglob raises FileNotFoundError there.
     out = set()
     for root in ROOTS:
-        if root.exists():
-            for p in root.rglob("*"):
-                if p.is_file() and ("iox2" in p.name or root.name == "iceoryx2"):
+        for folder, _, names in os.walk(root):
+            for name in names:
+                p = Path(folder, name)
+                if p.is_file() and ("iox2" in name or root.name == "iceoryx2"):
                     out.add(str(p))
     return out
 
@@ -118,11 +121,13 @@ def test_killed_clients_never_disturb_another_and_their_sessions_are_reclaimed()
                 time.sleep(rng.uniform(0, 0.01))  # mid-episode
                 os.kill(pid, signal.SIGKILL)
             before = steps[0]
-            deadline = time.monotonic() + 1.0
+            # The server looks for dead clients every 0.1 s, also while another client steps
+            # without pause (which once kept it from its tick until that client paused).
+            deadline = time.monotonic() + 0.5
             while load(srv) != (1, 8) and time.monotonic() < deadline:
                 time.sleep(0.02)
-            reclaimed_in = 1.0 - (deadline - time.monotonic())
-            assert load(srv) == (1, 8), f"dead sessions left after 1 s: {load(srv)}"
+            reclaimed_in = 0.5 - (deadline - time.monotonic())
+            assert load(srv) == (1, 8), f"dead sessions left after 0.5 s: {load(srv)}"
         finally:
             stop.set()
             stepper.join()

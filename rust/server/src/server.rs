@@ -233,10 +233,20 @@ impl Endpoint {
     }
 
     /// Serve every waiting request with `handler`; then poll for `spin` before returning.
+    ///
+    /// Returns after at most [`TICK`] of serving, even while requests keep coming: a client that
+    /// steps without pause would otherwise keep the wait set from ever reaching its tick, and
+    /// dead clients' sessions (and the stop flag) would wait for that client to pause. Requests
+    /// still queued then arrived after the `try_wait` below, so their notifications are pending
+    /// and the wait set comes straight back here.
     fn drain(&mut self, listener: &Listener, handler: &mut dyn Handler) {
         let _ = listener.try_wait(|_| {});
-        let mut idle_since = Instant::now();
+        let started = Instant::now();
+        let mut idle_since = started;
         loop {
+            if started.elapsed() >= TICK {
+                return;
+            }
             match self.server.receive() {
                 Ok(Some(req)) => {
                     let payload = req.payload();
