@@ -234,19 +234,17 @@ impl Endpoint {
 
     /// Serve every waiting request with `handler`; then poll for `spin` before returning.
     ///
-    /// Returns after at most [`TICK`] of serving, even while requests keep coming: a client that
-    /// steps without pause would otherwise keep the wait set from ever reaching its tick, and
-    /// dead clients' sessions (and the stop flag) would wait for that client to pause. Requests
-    /// still queued then arrived after the `try_wait` below, so their notifications are pending
-    /// and the wait set comes straight back here.
+    /// Also returns, once it has served for [`TICK`], at the first moment the queue is empty,
+    /// even if requests keep coming: a client that steps without pause would otherwise keep the
+    /// wait set from its tick, and dead clients' sessions (and the stop flag) would wait for that
+    /// client to pause. Only an empty queue makes this safe: the requests whose notifications the
+    /// `try_wait` below consumed have all been served by then, and any later request has its
+    /// notification pending, so the wait set comes straight back here.
     fn drain(&mut self, listener: &Listener, handler: &mut dyn Handler) {
         let _ = listener.try_wait(|_| {});
         let started = Instant::now();
         let mut idle_since = started;
         loop {
-            if started.elapsed() >= TICK {
-                return;
-            }
             match self.server.receive() {
                 Ok(Some(req)) => {
                     let payload = req.payload();
@@ -278,7 +276,7 @@ impl Endpoint {
                     idle_since = Instant::now();
                 }
                 Ok(None) => {
-                    if idle_since.elapsed() >= self.spin {
+                    if idle_since.elapsed() >= self.spin || started.elapsed() >= TICK {
                         return;
                     }
                     std::hint::spin_loop();
