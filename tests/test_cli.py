@@ -67,12 +67,10 @@ def test_registries_are_extensible():
 
 
 def test_unknown_scenario_exits_with_message(capsys):
-    try:
-        cli.main(["bench", "--scenarios", "loop"])
-    except SystemExit as e:
-        assert "unknown scenario" in str(e)
-    else:
-        raise AssertionError("expected SystemExit")
+    assert cli.main(["bench", "--scenarios", "loop"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("quadnmpc bench: error: unknown scenario 'loop'"), err
+    assert err.count("\n") == 1, err
 
 
 # -- the figures say what they show ----------------------------------------------------------

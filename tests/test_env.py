@@ -10,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 import quadnmpc
 from quadnmpc._numpy_model import spiral
 from quadnmpc.envs import ENV_IDS, QuadEnv, observation_names
+from quadnmpc.envs._common import make_core
 from quadnmpc.policies import PidPolicy
 
 IDS = list(ENV_IDS)
@@ -144,7 +145,11 @@ def test_bad_actions_raise_value_errors_naming_the_problem():
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros((1, 4), np.float32))
     with pytest.raises(ValueError, match="dtype"):
-        env.step(np.zeros(4, np.int64))
+        env.step(np.zeros(4, np.complex128))
+    with pytest.raises(ValueError, match="dtype"):
+        env.step(np.array(["a", "b", "c", "d"]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(5, np.int64))
     with pytest.raises(ValueError, match="dtype"):
         env.step("abcd")
     with pytest.raises(ValueError, match="non-finite"):
@@ -156,6 +161,26 @@ def test_bad_actions_raise_value_errors_naming_the_problem():
     np.testing.assert_array_equal(env.state, before)
     assert env.time == 0.0
     env.step([0.0, 0.0, 0.0, 0.0])  # a list of floats is accepted
+
+
+@pytest.mark.parametrize("dtype", [np.int8, np.int64, np.uint16, np.bool_, np.float16])
+def test_integer_bool_and_half_arrays_step_as_the_list_of_their_values(dtype):
+    """One rule for arrays and lists: an integer, boolean or float16 action array steps exactly
+    as the list of the same numbers (converted to float64), in a single env and a batch."""
+    values = [1, 0, -1, 0] if np.issubdtype(dtype, np.signedinteger) else [1, 0, 0, 1]
+    a, b = QuadEnv(), QuadEnv()
+    a.reset(seed=3)
+    b.reset(seed=3)
+    oa, ra, *_ = a.step(np.array(values, dtype=dtype))
+    ob, rb, *_ = b.step([float(v) for v in values])
+    np.testing.assert_array_equal(oa, ob)
+    assert ra == rb
+    core, other = make_core(2, task="figure8"), make_core(2, task="figure8")
+    for c in (core, other):
+        c.seed([5, 6])
+        c.reset()
+    batch = np.array([values, values[::-1]], dtype=dtype)
+    np.testing.assert_array_equal(core.step(batch)[0], other.step(batch.astype(float).tolist())[0])
 
 
 def test_out_of_range_actions_are_clipped():

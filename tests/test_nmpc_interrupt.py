@@ -93,3 +93,59 @@ def test_sigint_interrupts_a_long_solve(call):
         at = words.index("interrupted")
         status, iterations = words[at + 1 : at + 3]
         assert status == "interrupted" and int(iterations) < 1000, out
+
+
+SIMULATE = textwrap.dedent(
+    """
+    import signal
+    import sys
+    import time
+    import quadnmpc as q
+
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # A closed loop far longer than the test: 300 000 control periods (minutes).
+    ctrl = q.Nmpc(sys.argv[1])
+    print("flying", flush=True)
+    try:
+        q.simulate(ctrl, "figure8", duration=30000.0)
+    except KeyboardInterrupt:
+        # The controller is usable again at once.
+        r = q.simulate(ctrl, "figure8", duration=1.0)
+        print("interrupted", len(r.t), flush=True)
+        sys.exit(3)
+    print("finished", flush=True)
+    """
+)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("controller", ["paper", "tuned"])
+def test_sigint_interrupts_a_long_closed_loop(controller):
+    """``simulate`` of a Rust controller (GIL released) looks for Ctrl-C between control
+    periods: it raises ``KeyboardInterrupt`` long before the run would end."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SIMULATE, controller],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.strip() == "flying", line + (proc.stderr.read() if proc.stderr else "")
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGINT)
+        sent = time.monotonic()
+        # A hang guard: uninterrupted, the NMPC's run takes minutes.
+        out, err = proc.communicate(timeout=120)
+        waited = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert "finished" not in out, out
+    assert proc.returncode == 3, (proc.returncode, out, err)
+    assert "interrupted 11" in out, out
+    # Far below the run's own length (minutes); generous for a loaded machine.
+    assert waited < 10.0, waited

@@ -255,8 +255,12 @@ def test_labels_with_reference_windows_rti_and_settings(srv):
     got = ex.label(states, 0.0, reference=windows, preset="tuned", mode="rti")
     want = q.Nmpc("tuned", mode="rti").solve_batch(states, 0.0, windows)
     np.testing.assert_array_equal(got.u, want.u)
+    # The default preset is the tuned one (as for every expert the API implies).
     got = ex.label(states, 0.0, task="spiral", max_sqp_iterations=2)
-    want = q.Nmpc("paper", max_sqp_iterations=2).solve_batch(states, 0.0, "spiral")
+    want = q.Nmpc("tuned", max_sqp_iterations=2).solve_batch(states, 0.0, "spiral")
+    assert not np.array_equal(
+        want.u, q.Nmpc("paper", max_sqp_iterations=2).solve_batch(states, 0.0, "spiral").u
+    )
     np.testing.assert_array_equal(got.u, want.u)
     with pytest.raises(q.InvalidReferenceError):
         ex.label(states, 0.0, task="loop")

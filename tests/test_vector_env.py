@@ -156,7 +156,7 @@ def test_bad_action_for_one_sub_env_changes_no_sub_env():
     with pytest.raises(ValueError, match="shape"):
         vec.step(np.zeros((3, 4), np.float32))
     with pytest.raises(ValueError, match="dtype"):
-        vec.step(np.zeros((4, 4), np.int32))
+        vec.step(np.zeros((4, 4), np.complex64))
     np.testing.assert_array_equal(vec.states, before)
     np.testing.assert_array_equal(vec.core.step_counts(), [1, 1, 1, 1])
 

@@ -412,7 +412,6 @@ class Reference:
     """
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
-
     @staticmethod
     def spiral() -> Reference:
         """The seed's spiral ``x = sin t, y = cos t, z = t`` (climbs at 1 m/s; z up)."""
@@ -1034,8 +1033,9 @@ class BatchEnv:
         """Step every env (GIL released from 8 envs; parallel from ``parallel_threshold``).
 
         Arguments:
-            actions: ``(n, 4)`` float32 or float64, any memory layout, strides or byte order
-                (read by index); a nested list of numbers.
+            actions: ``(n, 4)`` float32 or float64 (integer and bool arrays are converted to
+                float64, as lists are), any memory layout, strides or byte order (read by
+                index); a nested list of numbers.
 
         Returns:
             ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``.
@@ -1126,7 +1126,7 @@ class BatchEnv:
         """Rotor inputs [rad^2/s^2] of one action (clipped as in :meth:`step`)."""
     def input_to_action(self, u: _ArrayLike) -> list[float]:
         """The action that maps onto rotor inputs ``u`` (clipped to the bounds)."""
-    def expert_actions(self, kind: _ExpertName = "paper") -> _F32Array:
+    def expert_actions(self, kind: _ExpertName = "tuned") -> _F32Array:
         """Actions ``(n, 4)`` of the expert ``kind`` (``"paper"`` / ``"tuned"`` NMPC or
         ``"pid"``) for every env's current state, solved in parallel with the GIL released.
         With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
@@ -1137,7 +1137,7 @@ class BatchEnv:
             InvalidParameterError: unknown ``kind``.
             StateError: before the first reset.
         """
-    def expert_inputs(self, kind: _ExpertName = "paper") -> _FloatArray:
+    def expert_inputs(self, kind: _ExpertName = "tuned") -> _FloatArray:
         """Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind``.
 
         Raises:
@@ -1277,8 +1277,9 @@ class ShmBatchEnv:
         """Step every env: :meth:`send` then :meth:`recv`.
 
         Arguments:
-            actions: ``(n, 4)`` float32 or float64, any memory layout, strides or byte order; a
-                nested list of numbers (checked here, before anything is sent).
+            actions: ``(n, 4)`` float32 or float64 (integer and bool arrays are converted to
+                float64, as lists are), any memory layout, strides or byte order; a nested list
+                of numbers (checked here, before anything is sent).
 
         Returns:
             ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``:
@@ -1385,7 +1386,7 @@ class ShmBatchEnv:
         """Rotor inputs [rad^2/s^2] of one action (as :meth:`BatchEnv.action_to_input`)."""
     def input_to_action(self, u: _ArrayLike) -> list[float]:
         """The action that maps onto rotor inputs ``u`` (as :meth:`BatchEnv.input_to_action`)."""
-    def expert_actions(self, kind: _ExpertName = "paper") -> _F32Array:
+    def expert_actions(self, kind: _ExpertName = "tuned") -> _F32Array:
         """Actions ``(n, 4)`` of the expert ``kind`` for every env's current state, solved on
         the server; taken from the latest response without a round trip if its step was sent
         with ``expert=kind`` (see :meth:`send`).
@@ -1394,7 +1395,7 @@ class ShmBatchEnv:
             InvalidParameterError: unknown ``kind``.
             StateError: before the first reset.
         """
-    def expert_inputs(self, kind: _ExpertName = "paper") -> _FloatArray:
+    def expert_inputs(self, kind: _ExpertName = "tuned") -> _FloatArray:
         """Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind`` (or of the
         last step sent with ``expert=kind``), as :meth:`BatchEnv.expert_inputs`: read from the
         server's expert without a new solve (one round trip).
@@ -1504,7 +1505,7 @@ class ShmStream:
         config: Mapping[str, Any] | None = None,
         num_envs: int = 1,
         *,
-        expert: _ExpertName = "paper",
+        expert: _ExpertName = "tuned",
         chunk_steps: int = 64,
         noise: float = 0.0,
         seed: int = 0,

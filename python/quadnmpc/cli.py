@@ -19,11 +19,12 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
-from quadnmpc._core import Disturbance, Nmpc, Pid, Plant, SimResult, simulate
+from quadnmpc._core import Disturbance, Nmpc, Pid, Plant, QuadnmpcError, SimResult, simulate
+from quadnmpc._progress import Progress
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -258,34 +259,35 @@ def bench(args: argparse.Namespace) -> int:
     scenarios = args.scenarios or list(SCENARIOS)
     for c in controllers:
         if c not in CONTROLLERS:
-            raise SystemExit(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}")
+            raise UsageError(f"unknown controller {c!r}; known: {', '.join(CONTROLLERS)}")
     for s in scenarios:
         if s not in SCENARIOS:
-            raise SystemExit(f"unknown scenario {s!r}; known: {', '.join(SCENARIOS)}")
+            raise UsageError(f"unknown scenario {s!r}; known: {', '.join(SCENARIOS)}")
 
     records = []
     by_scenario: dict[str, dict[str, SimResult]] = {s: {} for s in scenarios}
-    for s in scenarios:
-        for c in controllers:
-            result = run_one(c, s, args.duration, args.dt)
-            by_scenario[s][c] = result
-            records.append(record(c, s, result))
+    runs = Progress(len(scenarios) * len(controllers), "quadnmpc bench", "run",
+                    enabled=False if args.no_progress else None)  # fmt: skip
+    try:
+        for s in scenarios:
+            for c in controllers:
+                result = run_one(c, s, args.duration, args.dt)
+                by_scenario[s][c] = result
+                records.append(record(c, s, result))
+                runs.update(1, f"{c} on {s}")
+    except KeyboardInterrupt:
+        # Keep what was finished: the JSON of the runs flown so far, marked interrupted.
+        if args.json is not None and records:
+            _write_bench_json(args, controllers, scenarios, records, interrupted=True)
+        raise
+    finally:
+        runs.close()
 
     print(f"quadnmpc bench: duration {args.duration:g} s, dt {args.dt:g} s")
     print(table(records))
 
     if args.json is not None:
-        out = {
-            "benchmark": "controllers",
-            "duration_s": args.duration,
-            "dt_s": args.dt,
-            "controllers": controllers,
-            "scenarios": {s: SCENARIOS[s].label for s in scenarios},
-            "records": records,
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
-        print(f"wrote {args.json}")
+        _write_bench_json(args, controllers, scenarios, records, interrupted=False)
     if args.markdown is not None:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(markdown_table(records) + "\n")
@@ -298,8 +300,56 @@ def bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_bench_json(
+    args: argparse.Namespace,
+    controllers: list[str],
+    scenarios: list[str],
+    records: list[dict[str, Any]],
+    *,
+    interrupted: bool,
+) -> None:
+    out: dict[str, Any] = {
+        "benchmark": "controllers",
+        "duration_s": args.duration,
+        "dt_s": args.dt,
+        "controllers": controllers,
+        "scenarios": {s: SCENARIOS[s].label for s in scenarios},
+        "records": records,
+    }
+    if interrupted:
+        out["interrupted"] = True
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
+    note = " (interrupted: the runs finished so far)" if interrupted else ""
+    print(f"wrote {args.json}{note}")
+
+
+class UsageError(Exception):
+    """A mistake the user can fix (a missing file, an existing output, an unknown name, a bad
+    value): :func:`main` prints its message on one line and exits with status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (status 2), naming where the help is."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _version() -> str:
+    from quadnmpc._core import __version__
+
+    return f"quadnmpc {__version__}"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="quadnmpc", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="quadnmpc", description=__doc__.splitlines()[0])
+    ap.add_argument("--version", action="version", version=_version())
+    ap.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of an error (also QUADNMPC_DEBUG=1)",
+    )
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("bench", help="controllers on the seed's scenarios: table, JSON, plots")
     b.add_argument("--json", type=Path, default=None, help="write the records to this JSON file")
@@ -313,6 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--scenarios", nargs="+", default=None, help=f"subset of: {', '.join(SCENARIOS)}"
     )
+    b.add_argument("--no-progress", action="store_true", help="no progress output")
     b.set_defaults(func=bench)
     s = sub.add_parser(
         "serve",
@@ -361,6 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-every", type=int, default=None, help="steps between evaluations")
     t.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
     t.set_defaults(func=train_cmd)
     c = sub.add_parser(
         "collect",
@@ -429,6 +481,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
+    im.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
+    im.add_argument("--no-progress", action="store_true", help="no progress output")
     im.set_defaults(func=imitate_cmd)
     ev = sub.add_parser(
         "eval",
@@ -444,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", type=Path, default=None)
     ev.add_argument("--markdown", type=Path, default=None)
     ev.add_argument("--plots", type=Path, default=None, help="one PNG per scenario here")
+    ev.add_argument("--no-progress", action="store_true", help="no progress output")
     ev.set_defaults(func=eval_cmd)
     lb = sub.add_parser(
         "label",
@@ -462,7 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--concurrency", type=int, default=2, help="labelling actors (2)")
     lb.add_argument("--batch-size", type=int, default=512, help="rows per solve_batch call")
     lb.add_argument("--num-cpus", type=float, default=1.0, help="CPUs per actor (1)")
+    lb.add_argument("--overwrite", action="store_true", help="replace an existing --output")
     lb.set_defaults(func=label_cmd)
+    for p in sub.choices.values():  # `quadnmpc CMD ... --debug` as well as `quadnmpc --debug CMD`
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the traceback of an error")  # fmt: skip
     return ap
 
 
@@ -473,6 +532,7 @@ def label_cmd(args: argparse.Namespace) -> int:
 
     from quadnmpc.distributed import label_dataset, states_dataset
 
+    _check_label_args(args)
     start = time.perf_counter()
     if not ray.is_initialized():
         ray.init(address=args.address, log_to_driver=False)
@@ -494,11 +554,54 @@ def label_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_label_args(args: argparse.Namespace) -> None:
+    """What ``label`` can check before Ray starts (which takes seconds): the input exists,
+    the output does not (unless ``--overwrite``), the task, preset and sizes are valid."""
+    import shutil
+
+    from quadnmpc._core import Reference
+
+    source = str(args.input)
+    if not Path(source).exists():
+        if source.endswith((".parquet", ".npz")) or "/" not in source:
+            raise UsageError(f"no input {source!r}: give a .parquet file or folder, an .npz file "
+                             "or a Minari dataset id")  # fmt: skip
+        _check_dataset(source)  # not a path: a Minari dataset id
+    Reference.by_name(args.task)
+    Nmpc(args.preset, mode=args.mode)
+    for flag, value in (("--concurrency", args.concurrency), ("--batch-size", args.batch_size)):
+        if value < 1:
+            raise UsageError(f"{flag} must be >= 1, got {value}")
+    if not args.num_cpus > 0:
+        raise UsageError(f"--num-cpus must be > 0, got {args.num_cpus}")
+    out = Path(args.output)
+    if out.exists() and (out.is_file() or any(out.iterdir())):
+        if not args.overwrite:
+            raise UsageError(f"output {str(out)!r} exists: pass --overwrite to replace it, or "
+                             "another --output")  # fmt: skip
+        if out.is_dir():
+            shutil.rmtree(out)
+        else:
+            out.unlink()
+
+
 def eval_cmd(args: argparse.Namespace) -> int:
     from quadnmpc.leaderboard import evaluate_policies, tables
 
+    for name in args.policies:
+        if name not in CONTROLLERS and not (Path(name) / "run.json").is_file():
+            raise UsageError(
+                f"no policy {name!r}: give {', '.join(CONTROLLERS)} or a run folder written "
+                "by `quadnmpc train` / `quadnmpc imitate` (with run.json)"
+            )
+    if args.starts < 0:
+        raise UsageError(f"--starts must be >= 0, got {args.starts}")
     result = evaluate_policies(
-        args.policies, starts=args.starts, duration=args.duration, seed=args.seed
+        args.policies,
+        starts=args.starts,
+        duration=args.duration,
+        seed=args.seed,
+        progress=False if args.no_progress else None,
     )
     text = tables(result)
     print(text)
@@ -537,10 +640,13 @@ def imitate_cmd(args: argparse.Namespace) -> int:
         if not args.dataset:
             print("quadnmpc imitate bc: --dataset is required", file=sys.stderr)
             return 2
+        _check_dataset(args.dataset)
         out = args.out or Path("runs") / f"bc-{args.dataset.replace('/', '-')}-{args.seed}"
+        _check_run_folder(out, args.overwrite)
         policy = bc(args.dataset, epochs=args.epochs or 30, seed=args.seed, out=out)
     else:
         out = args.out or Path("runs") / f"dagger-{args.task}-{args.expert}-{args.seed}"
+        _check_run_folder(out, args.overwrite)
         policy = dagger(
             args.task,
             args.expert,
@@ -555,6 +661,7 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             validation=args.validation,
             max_steps=args.max_steps or None,
             start_scale=args.start_scale,
+            progress=False if args.no_progress else None,
         )
         for e in policy.info["evaluations"]:
             print(
@@ -603,7 +710,7 @@ def collect_cmd(args: argparse.Namespace) -> int:
     )
     print(
         f"wrote {data.spec.dataset_id}: {data.total_episodes} episodes, {data.total_steps} "
-        f"steps in {time.perf_counter() - start:.1f} s"
+        f"steps in {time.perf_counter() - start:.1f} s, to {data.spec.data_path}"
     )
     return 0
 
@@ -612,6 +719,9 @@ def train_cmd(args: argparse.Namespace) -> int:
     from quadnmpc.train import train
 
     out = args.out or Path("runs") / f"{args.algo}-{args.task}-{args.seed}"
+    _check_run_folder(out, args.overwrite)
+    if args.init is not None and not (args.init / "run.json").is_file():
+        raise UsageError(f"--init {str(args.init)!r} is not a run folder (no run.json)")
     policy = train(
         args.algo,
         args.task,
@@ -639,6 +749,26 @@ def train_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_run_folder(out: Path, overwrite: bool) -> None:
+    """Refuse to write a run over an existing one unless ``overwrite``."""
+    if (out / "run.json").exists() and not overwrite:
+        raise UsageError(
+            f"{str(out)!r} holds a run already: pass --overwrite to replace it, or --out "
+            "another folder"
+        )
+
+
+def _check_dataset(name: str) -> None:
+    """A Minari dataset id that exists locally (the ``data`` extra)."""
+    import minari
+
+    if name not in minari.list_local_datasets():
+        raise UsageError(
+            f"no local Minari dataset {name!r}: `quadnmpc collect` writes one "
+            "(`minari list local` lists them)"
+        )
+
+
 def serve(args: argparse.Namespace) -> int:
     from quadnmpc import _core
 
@@ -663,10 +793,75 @@ def serve(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Errors a user can cause and fix: one line (``--debug``: the traceback), exit status 2.
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    UsageError,
+    QuadnmpcError,
+    FileNotFoundError,
+    FileExistsError,
+    IsADirectoryError,
+    NotADirectoryError,
+    PermissionError,
+)
+
+#: The extra that provides a module the CLI imports lazily.
+EXTRAS = {
+    "stable_baselines3": "rl",
+    "torch": "rl",
+    "minari": "data",
+    "ray": "ray",
+    "pyarrow": "ray",
+    "matplotlib": "the default install",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one subcommand; returns the exit status: 0 done, 2 a mistake the user can fix (one
+    line on standard error), 130 interrupted (Ctrl-C)."""
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    debug = args.debug or os.environ.get("QUADNMPC_DEBUG", "") not in ("", "0")
+    prog = f"quadnmpc {args.command}"
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"{prog}: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except USER_ERRORS as e:
+        if debug:
+            raise
+        print(f"{prog}: error: {_one_line(e)}", file=sys.stderr, flush=True)
+        return 2
+    except ModuleNotFoundError as e:
+        extra = EXTRAS.get((e.name or "").split(".")[0])
+        if debug or extra is None:
+            raise
+        hint = f"pip install 'quadnmpc[{extra}]'" if extra != "the default install" else ""
+        print(f"{prog}: error: {e.name} is not installed: {hint or 'reinstall quadnmpc'}",
+              file=sys.stderr, flush=True)  # fmt: skip
+        return 2
+
+
+def run() -> NoReturn:
+    """The ``quadnmpc`` console script: :func:`main`, then exit with its status. An interrupted
+    job (Ctrl-C, status 130) exits at once, without waiting for the interpreter's teardown
+    (torch's and Ray's take a second or more; Ray's local processes end with this one)."""
+    code = main()
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(code)
+
+
+def _one_line(e: BaseException) -> str:
+    """The message of ``e`` on one line (an ``OSError`` as "what: path")."""
+    if isinstance(e, OSError) and e.filename is not None and e.strerror:
+        return f"{e.strerror}: {e.filename}"
+    text = str(e) or type(e).__name__
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -16,7 +16,6 @@ start. Needs the ``data`` extra (``minari[hdf5]``).
 
 from __future__ import annotations
 
-import importlib.util
 import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ import numpy as np
 from gymnasium.utils.seeding import np_random
 
 from quadnmpc._core import InvalidParameterError
+from quadnmpc._progress import Progress
 from quadnmpc.envs import V1_KWARGS, rust_seed
 from quadnmpc.envs._common import check_expert, make_core
 
@@ -184,34 +184,36 @@ def collect(
     name = dataset or dataset_id(task, expert)
     if name in minari.list_local_datasets():
         if not overwrite:
+            from minari.storage import get_dataset_path
+
             raise InvalidParameterError(
-                f"dataset {name!r} exists; pass overwrite=True (--overwrite) to replace it"
+                f"dataset {name!r} exists (in {get_dataset_path(name)}): pass overwrite=True "
+                "(--overwrite) to replace it, or another dataset id (--dataset)"
             )
         minari.delete_dataset(name)
     kwargs = dict(env_kwargs or {})
     env = gym.make(env_id(task), **kwargs)
     eval_env = gym.make(env_id(task), **{**kwargs, "randomize_init": False})
-    if progress is None:
-        progress = importlib.util.find_spec("tqdm") is not None
     items = rollouts(task, expert, episodes, noise=noise, n_envs=n_envs, seed=seed,
                      env_kwargs=kwargs)  # fmt: skip
-    if progress:
-        from tqdm import tqdm
-
-        items = tqdm(items, total=episodes, desc=f"{expert} on {task}", unit="episode")
-    buffers = [
-        EpisodeBuffer(
-            id=k,
-            seed=e.seed,
-            observations=e.observations,
-            actions=e.actions,
-            rewards=e.rewards,
-            terminations=e.terminations,
-            truncations=e.truncations,
-            infos=e.infos,
-        )
-        for k, e in enumerate(items)
-    ]
+    buffers = []
+    with Progress(
+        episodes, f"quadnmpc collect {expert} on {task}", "episode", enabled=progress
+    ) as bar:
+        for k, e in enumerate(items):
+            buffers.append(
+                EpisodeBuffer(
+                    id=k,
+                    seed=e.seed,
+                    observations=e.observations,
+                    actions=e.actions,
+                    rewards=e.rewards,
+                    terminations=e.terminations,
+                    truncations=e.truncations,
+                    infos=e.infos,
+                )
+            )
+            bar.update(1)
     algorithm = f"{expert} expert" + (f", DART noise σ={noise}" if noise else "")
     description = (
         f"{episodes} episodes of the {expert} expert on {env_id(task)} (random starts"

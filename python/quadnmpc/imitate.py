@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from quadnmpc._core import InvalidParameterError
+from quadnmpc._progress import Progress
 from quadnmpc.envs import V1_KWARGS
 from quadnmpc.envs._common import check_expert, make_core
 from quadnmpc.train import TrainedPolicy, evaluate, make_vec_env, save
@@ -177,6 +178,7 @@ def dagger(
     phase_zero: float = 0.5,
     validation: int = 1000,
     start_scale: float = 1.3,
+    progress: bool | None = None,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
 
@@ -199,6 +201,11 @@ def dagger(
 
     The defaults are the measured recipe of ``docs/learning.md`` (about 9 minutes on two
     cores with the tuned expert).
+
+    With ``out``, every round that is the best so far is saved there as it ends (``run.json``
+    has ``"complete": false`` until the run finishes), so an interrupted run keeps its best
+    round. ``progress``: a bar in a terminal, a plain line every 10 s in a log (``None``: on,
+    see :mod:`quadnmpc._progress`; ``False``: off).
 
     Raises:
         InvalidParameterError: bad counts, ``beta``, ``seed_start`` or ``phase_zero`` outside
@@ -242,6 +249,7 @@ def dagger(
                             "evaluations": evaluations,
                             "relabels": relabels}  # fmt: skip
     started = time.perf_counter()
+    rounds = Progress(iterations, f"quadnmpc dagger {task}", "round", enabled=progress)
     for k in range(iterations):
         p_expert = 1.0 if k == 0 else beta**k
         learner = None if k == 0 else _wrap(model, rms, settings, info)
@@ -279,6 +287,19 @@ def dagger(
                  -record["max_error_last_10s_m"])  # fmt: skip
         if best is None or score > best[0]:
             best = (score, k, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(rms))
+            if out is not None:
+                _checkpoint(model, rms, settings, info, record, log_std, out)
+        rounds.update(
+            1,
+            f"round {k}: flew {record['steps']} steps, final error "
+            f"{record['final_error_m']:.3f} m"
+            + (
+                f", held-out starts flown {record['validation_success']:.0%}"
+                if "validation_success" in record
+                else ""
+            ),
+        )
+    rounds.close()
     assert best is not None
     _, info["best_iteration"], weights, rms = best
     model.policy.load_state_dict(weights)
@@ -286,9 +307,34 @@ def dagger(
     info["wall_s"] = time.perf_counter() - started
     policy = _wrap(model, rms, settings, info)
     info["final"] = evaluate(policy)
+    info["complete"] = True
     if out is not None:
         save(policy, out)
     return policy
+
+
+def _checkpoint(
+    model: Any,
+    rms: Any,
+    settings: dict[str, Any],
+    info: dict[str, Any],
+    record: dict[str, Any],
+    log_std: float,
+    out: str | Path,
+) -> None:
+    """Save the round just trained (the best so far) to ``out`` as the finished run would be
+    saved (the final action noise; ``final``: the round's evaluation from the seed's start),
+    with ``"complete": false``: a killed run keeps its best round."""
+    import torch
+
+    kept = model.policy.log_std.detach().clone()
+    _set_std(model, log_std)
+    try:
+        snapshot = {**info, "best_iteration": record["iteration"]}
+        save(_wrap(model, rms, settings, snapshot), out, final=record, complete=False)
+    finally:
+        with torch.no_grad():
+            model.policy.log_std.copy_(kept)
 
 
 def validate(policy: TrainedPolicy, seeds: list[int], *, within_m: float = 0.1) -> float:

@@ -5,8 +5,10 @@ policy with :func:`quadnmpc.simulate` on the plant the benchmark uses — the se
 figure-8 and figure-8 with the 5 N step, from ``X(0) = 0`` — and reports the same metrics as
 ``quadnmpc bench``, then over ``starts`` random initial states (the same ones for every policy)
 the success rate, and the compute per action: the single-sample latency (p50 of the per-step
-control time in the figure-8 run) and the batched cost (one batched call over many states,
-divided by their number). Every row is measured in the same run.
+control time in the figure-8 run), the batched cost (one batched call over many states, divided
+by their number; for the NMPC cold solves) and, for the NMPC, the warm cost along a trajectory
+(:meth:`~quadnmpc.Nmpc.label_trajectory` over the run's consecutive states). Every row is
+measured in the same run.
 
 A policy is ``nmpc-paper``, ``nmpc-tuned``, ``pid`` or a folder saved by ``quadnmpc train`` /
 ``quadnmpc imitate``. A learned policy sees the observation its env would give for the plant's
@@ -24,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from quadnmpc._core import Nmpc, Plant, SimResult, simulate
+from quadnmpc._progress import Progress
 from quadnmpc.cli import CONTROLLERS, SCENARIOS, record
 from quadnmpc.envs._common import make_core
 
@@ -96,7 +99,10 @@ def _success(result: SimResult) -> tuple[bool, float]:
 
 
 def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float:
-    """Seconds per action of one batched call over ``states``."""
+    """Seconds per action of one batched call over ``states``: for the NMPC a cold
+    :meth:`~quadnmpc.Nmpc.solve_batch` (every state solved from scratch, in parallel on all
+    cores), for the PID 4096 envs' ``expert_actions("pid")``, for a learned policy one forward
+    pass over the states' observations (repeated to 4096 rows)."""
     if name.startswith("nmpc-"):
         nmpc = Nmpc(name.removeprefix("nmpc-"))
         start = time.perf_counter()
@@ -117,15 +123,37 @@ def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) ->
     return (time.perf_counter() - start) / len(obs)
 
 
+def trajectory_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float | None:
+    """Seconds per action of the NMPC labelling the consecutive ``states`` of one flight,
+    each solve warm-started from the previous one (:meth:`~quadnmpc.Nmpc.label_trajectory`,
+    the path DAgger's relabelling takes); ``None`` for a policy that is not an NMPC (its
+    batched cost does not depend on the order of the states)."""
+    if not name.startswith("nmpc-"):
+        return None
+    nmpc = Nmpc(name.removeprefix("nmpc-"))
+    start = time.perf_counter()
+    nmpc.label_trajectory(states, times, task)
+    return (time.perf_counter() - start) / len(states)
+
+
 def evaluate_policies(
-    names: Sequence[str], *, starts: int = 50, duration: float = 30.0, seed: int = 0
+    names: Sequence[str],
+    *,
+    starts: int = 50,
+    duration: float = 30.0,
+    seed: int = 0,
+    progress: bool | None = None,
 ) -> dict[str, Any]:
-    """Every row of the leaderboard (see the module docstring)."""
+    """Every row of the leaderboard (see the module docstring). ``progress``: closed loops
+    flown so far, as a bar or plain lines (see :mod:`quadnmpc._progress`; ``False``: none)."""
     records, runs = [], {}
+    total = len(names) * (len(SCENARIOS) + 2 * starts)
+    bar = Progress(total, "quadnmpc eval", "flight", enabled=progress)
     for s, sc in SCENARIOS.items():
         for name in names:
             result = simulate(controller(name, sc.task), sc.task, disturbance=sc.disturbance(),
                               duration=duration, plant=Plant())  # fmt: skip
+            bar.update(1, f"{label(name)} on {s}")
             runs.setdefault(s, {})[label(name)] = result
             rec = record(label(name), s, result)
             rec.pop("solve_times_ms")
@@ -134,8 +162,12 @@ def evaluate_policies(
     for task in ("figure8", "spiral"):
         x0 = random_starts(task, starts, seed)
         for name in names:
-            outcomes = [_success(simulate(controller(name, task), task, duration=duration,
-                                          initial_state=x, plant=Plant())) for x in x0]  # fmt: skip
+            outcomes = []
+            for x in x0:
+                outcomes.append(_success(simulate(controller(name, task), task,
+                                                  duration=duration, initial_state=x,
+                                                  plant=Plant())))  # fmt: skip
+                bar.update(1, f"{label(name)} from random starts on {task}")
             ok = [o for o, _ in outcomes]
             errs = np.array([e for _, e in outcomes])
             success.append({
@@ -144,16 +176,19 @@ def evaluate_policies(
                 "median_max_error_last_10s_m": float(np.median(errs)),
                 "worst_max_error_last_10s_m": float(errs.max()),
             })  # fmt: skip
+    bar.close()
     compute = []
     f8 = runs["figure8"]
     for name in names:
         r = f8[label(name)]
         states, t = np.asarray(r.states)[:-1], np.asarray(r.t)[:-1]
         idx = np.linspace(0, len(states) - 1, 256).astype(int)
+        warm = trajectory_cost(name, states, t, "figure8")
         compute.append({
             "policy": label(name),
             "latency_p50_ms": float(np.percentile(np.asarray(r.control_time) * 1e3, 50)),
             "batched_us_per_action": batched_cost(name, states[idx], t[idx], "figure8") * 1e6,
+            "trajectory_us_per_action": None if warm is None else warm * 1e6,
         })  # fmt: skip
     return {"records": records, "success": success, "compute": compute, "runs": runs}
 
@@ -176,8 +211,19 @@ def tables(result: dict[str, Any]) -> str:
         out.append(f"| {r['policy']} | {r['task']} | {r['starts']} | {r['success_rate']:.0%} "
                    f"| {r['median_max_error_last_10s_m']:.3f} / "
                    f"{r['worst_max_error_last_10s_m']:.3f} |")  # fmt: skip
-    out += ["", "| policy | latency p50 [ms] | batched [µs/action] |", "|---|---|---|"]
+    out += ["", "| policy | latency p50 [ms] | batched, cold [µs/action] "
+            "| along a trajectory, warm [µs/action] |", "|---|---|---|---|"]  # fmt: skip
     for r in result["compute"]:
+        warm = r.get("trajectory_us_per_action")
         out.append(f"| {r['policy']} | {r['latency_p50_ms']:.3f} "
-                   f"| {r['batched_us_per_action']:.1f} |")  # fmt: skip
+                   f"| {r['batched_us_per_action']:.1f} "
+                   f"| {'-' if warm is None else f'{warm:.1f}'} |")  # fmt: skip
+    out += [
+        "",
+        "latency: p50 of the per-step control time in the figure-8 run (one call per "
+        "step, warm-started). batched, cold: one call over 256 states of that run, each "
+        "solved from scratch (NMPC `solve_batch`; PID: 4096 envs; learned: one forward "
+        "pass). along a trajectory, warm: the NMPC labelling the run's consecutive states "
+        "with `label_trajectory` (each solve warm-started from the previous one).",
+    ]
     return "\n".join(out)

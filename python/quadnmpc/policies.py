@@ -3,7 +3,7 @@
 Both are usable wherever an SB3 model is (``evaluate_policy``, rollout loops, DAgger): ::
 
     env = gym.make("quadnmpc/Figure8-v0")
-    policy = NmpcPolicy(env)  # or NmpcPolicy(env, preset="tuned"), PidPolicy(env)
+    policy = NmpcPolicy(env)  # the tuned preset; or NmpcPolicy(env, preset="paper"), PidPolicy(env)
     obs, _ = env.reset(seed=0)
     action, _ = policy.predict(obs)
 
@@ -130,9 +130,10 @@ class ExpertPolicy:
 
 
 class NmpcPolicy(ExpertPolicy):
-    """The project's NMPC (``preset="paper"``: the seed's OCP; ``"tuned"``: the tuned preset)."""
+    """The project's NMPC (``preset="tuned"``, the default: the tuned preset; ``"paper"``: the
+    seed's OCP)."""
 
-    def __init__(self, env: Any, preset: str = "paper") -> None:
+    def __init__(self, env: Any, preset: str = "tuned") -> None:
         if preset not in ("paper", "tuned"):
             raise InvalidParameterError(f"preset must be 'paper' or 'tuned', got {preset!r}")
         super().__init__(env, preset)

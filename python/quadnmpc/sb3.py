@@ -151,7 +151,7 @@ class QuadVecEnv(VecEnv):
         self,
         num_envs: int = 1,
         *,
-        expert: str = "paper",
+        expert: str = "tuned",
         render_mode: str | None = None,
         full_info: bool = True,
         **kwargs: Any,
@@ -271,8 +271,9 @@ class QuadVecEnv(VecEnv):
     # -- Extras ---------------------------------------------------------------------------------
 
     def expert_actions(self, kind: str | None = None) -> np.ndarray:
-        """Actions ``(num_envs, 4)`` of the expert ``kind`` (``"paper"``, ``"tuned"`` or ``"pid"``)
-        for every sub-env's current state, solved in parallel in Rust."""
+        """Actions ``(num_envs, 4)`` of the expert ``kind`` (``"tuned"``, ``"paper"`` or ``"pid"``;
+        default: the ``expert`` argument, ``"tuned"`` unless given) for every sub-env's current
+        state, solved in parallel in Rust."""
         return self._core.expert_actions(kind or self.expert)
 
     @property

@@ -20,6 +20,8 @@ from __future__ import annotations
 import copy
 import importlib.util
 import json
+import os
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -29,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from quadnmpc._core import InvalidParameterError, MlpPolicy
+from quadnmpc._progress import Progress
 from quadnmpc.envs import V1_KWARGS
 
 __all__ = [
@@ -301,7 +304,10 @@ def train(
             policy weights (and normalisation statistics) to start from.
         eval_every: evaluate on the seed's start every this many steps (default: 10 times per
             run); the log is in ``run.json`` and ``TrainedPolicy.info["evaluations"]``.
-        progress: a progress bar (default: when ``tqdm`` and ``rich`` are installed).
+        progress: progress output (``None``: SB3's bar in a terminal when ``tqdm`` and
+            ``rich`` are installed, else a plain line every 10 s on standard error, see
+            :mod:`quadnmpc._progress`; ``False``: none). With ``out``, each evaluation also
+            saves a checkpoint there (``run.json`` has ``"complete": false`` until the end).
         tensorboard: TensorBoard log folder (used when ``tensorboard`` is installed).
         hyperparameters, env_kwargs, normalize: override the recipe's.
         critic_warmup: PPO only: the updates of the first this many env steps train the value
@@ -386,6 +392,15 @@ def train(
                 evaluations.append(record)
                 for k, v in record.items():
                     self.logger.record(f"eval/{k}", v)
+                if out is not None:
+                    # A checkpoint as the finished run is saved: an interrupted run keeps it.
+                    save(snapshot(), out, final=record, complete=False)
+                if lines is not None:
+                    lines.note = (
+                        f"flew {record['steps']} steps, final error {record['final_error_m']:.3f} m"
+                    )
+            if lines is not None:
+                lines.update(int(self.num_timesteps) - lines.done)
             return True
 
     class _CriticWarmup(BaseCallback):
@@ -411,12 +426,21 @@ def train(
         def _on_step(self) -> bool:
             return True
 
-    if progress is None:
-        progress = all(importlib.util.find_spec(m) is not None for m in ("tqdm", "rich"))
+    # SB3's bar in a terminal (with tqdm and rich); plain progress lines in a log.
+    bar = progress is not False and sys.stderr.isatty()
+    bar = bar and all(importlib.util.find_spec(m) is not None for m in ("tqdm", "rich"))
+    lines = None
+    if progress is not False and not bar:
+        lines = Progress(timesteps, f"quadnmpc train {algo} {task}", "step", enabled=progress)
     callbacks = CallbackList([_Eval(), *([_CriticWarmup()] if on_policy else [])])
-    model.learn(timesteps, callback=callbacks, progress_bar=bool(progress))
+    try:
+        model.learn(timesteps, callback=callbacks, progress_bar=bar)
+    finally:
+        if lines is not None:
+            lines.close()
     info["wall_s"] = time.perf_counter() - started
     info["final"] = evaluate(snapshot())
+    info["complete"] = True
     policy = snapshot()
     if out is not None:
         save(policy, out)
@@ -424,21 +448,39 @@ def train(
     return policy
 
 
-def save(policy: TrainedPolicy, out: str | Path) -> Path:
-    """Write ``model.zip``, ``vecnormalize.pkl`` (if any) and ``run.json`` into ``out``."""
+def save(
+    policy: TrainedPolicy,
+    out: str | Path,
+    *,
+    final: Mapping[str, Any] | None = None,
+    complete: bool | None = None,
+) -> Path:
+    """Write ``model.zip``, ``vecnormalize.pkl`` (if any) and ``run.json`` into ``out``;
+    ``final`` and ``complete`` replace those entries of ``run.json`` (a checkpoint written
+    during a run: ``complete=False`` and the evaluation so far as ``final``)."""
     import pickle
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    policy.model.save(folder / "model.zip")
+    # Each file is written beside its place and moved there (an interrupted save leaves the
+    # previous checkpoint's file whole).
+    policy.model.save(folder / "model.zip.tmp")
+    os.replace(folder / "model.zip.tmp", folder / "model.zip")
     if policy.obs_rms is not None:
-        with open(folder / "vecnormalize.pkl", "wb") as f:
+        with open(folder / "vecnormalize.pkl.tmp", "wb") as f:
             pickle.dump(
                 {"obs_rms": policy.obs_rms, "clip_obs": policy.clip_obs, "epsilon": policy.epsilon},
                 f,
             )
+        os.replace(folder / "vecnormalize.pkl.tmp", folder / "vecnormalize.pkl")
     run = {**policy.info, "settings": policy.settings}
-    (folder / "run.json").write_text(json.dumps(run, indent=2, default=_json_default) + "\n")
+    if final is not None:
+        run["final"] = dict(final)
+    if complete is not None:
+        run["complete"] = complete
+    text = json.dumps(run, indent=2, default=_json_default) + "\n"
+    (folder / "run.json.tmp").write_text(text)
+    os.replace(folder / "run.json.tmp", folder / "run.json")
     return folder
 
 

@@ -70,7 +70,7 @@ class QuadVectorEnv(VectorEnv):
         *,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         expert_in_info: bool = False,
-        expert: str = "paper",
+        expert: str = "tuned",
         render_mode: str | None = None,
         **kwargs: Any,
     ) -> None:
@@ -173,8 +173,9 @@ class QuadVectorEnv(VectorEnv):
         return info
 
     def expert_actions(self, kind: str | None = None) -> np.ndarray:
-        """Actions ``(num_envs, 4)`` of the expert ``kind`` (``"paper"``, ``"tuned"`` NMPC or
-        ``"pid"``) for every sub-env's current state, in one parallel Rust call."""
+        """Actions ``(num_envs, 4)`` of the expert ``kind`` (``"tuned"``, ``"paper"`` NMPC or
+        ``"pid"``; default: the ``expert`` argument, ``"tuned"`` unless given) for every
+        sub-env's current state, in one parallel Rust call."""
         return self._core.expert_actions(kind or self.expert)
 
     @property

@@ -433,8 +433,14 @@ def _merge_infos(parts: list[dict[str, Any] | None], sizes: list[int]) -> dict[s
 def _checked_actions(actions: Any, n: int) -> np.ndarray:
     """The actions as the Rust batch checks them (so a bad one changes no shard)."""
     if isinstance(actions, np.ndarray):
+        # One rule for arrays and lists: integer, boolean and float16 arrays become float64.
+        if actions.dtype.kind in "iub" or actions.dtype == np.float16:
+            actions = actions.astype(np.float64)
         if actions.dtype not in (np.float32, np.float64):
-            raise ShapeError(f"`action` dtype must be float32 or float64, got {actions.dtype}")
+            raise ShapeError(
+                "`action` dtype must be a real number type (float, integer or bool), "
+                f"got {actions.dtype}"
+            )
         a = actions
     else:
         try:

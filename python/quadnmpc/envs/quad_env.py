@@ -200,7 +200,7 @@ class QuadEnv(gym.Env):
     | `params`               | dict \| QuadParams      | seed's table   | nominal parameters |
     | `measurement_noise`    | float \| 12 floats      | 0              | σ of Gaussian noise on the state the observation is built from (m, rad, m/s, rad/s); info `state`, rewards and experts see the true state |
     | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
-    | `expert`               | str                     | `"paper"`      | `"paper"` / `"tuned"` NMPC preset or `"pid"` |
+    | `expert`               | str                     | `"tuned"`      | `"tuned"` / `"paper"` NMPC preset or `"pid"` (`"paper"` until 0.1: see CHANGELOG.md) |
 
     ## Info
 
@@ -262,7 +262,7 @@ class QuadEnv(gym.Env):
         params: Any = None,
         measurement_noise: float | Sequence[float] | None = None,
         expert_in_info: bool = False,
-        expert: str = "paper",
+        expert: str = "tuned",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise InvalidParameterError(
@@ -454,8 +454,9 @@ class QuadEnv(gym.Env):
         return self._core
 
     def expert_action(self, kind: str | None = None) -> np.ndarray:
-        """The action (in this env's action space) that the expert ``kind`` (``"paper"``,
-        ``"tuned"`` or ``"pid"``; default: the ``expert`` argument) applies in the current state.
+        """The action (in this env's action space) that the expert ``kind`` (``"tuned"``,
+        ``"paper"`` or ``"pid"``; default: the ``expert`` argument, ``"tuned"`` unless given)
+        applies in the current state.
         The expert keeps its warm start within an episode."""
         return self._core.expert_actions(kind or self.expert)[0]
 

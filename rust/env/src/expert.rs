@@ -1,6 +1,8 @@
 //! Experts: the action the project's NMPC (or its PID baseline) would apply in every env's
 //! current state.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, NmpcState, ReferenceWindow, SolveStatus};
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::Controller;
@@ -234,6 +236,25 @@ impl Expert {
     /// Solve every env's OCP at its current state (in parallel) and return the actions `[n, 4]`
     /// in the env's action space. The rotor inputs are in [`Expert::inputs`].
     pub fn actions(&mut self, env: &BatchEnv) -> Result<&[f32]> {
+        self.solve_until(env, &|| false)?;
+        Ok(&self.actions)
+    }
+
+    /// [`Expert::actions`], polling `stop` before each env's solve: once it returns `true`, the
+    /// envs not solved yet are skipped and the call returns `Ok(None)`. The controllers of the
+    /// envs already solved have moved on (warm starts, estimators) while the others have not:
+    /// drop a stopped expert rather than query it again.
+    pub fn actions_until(
+        &mut self,
+        env: &BatchEnv,
+        stop: &(dyn Fn() -> bool + Sync),
+    ) -> Result<Option<&[f32]>> {
+        let finished = self.solve_until(env, stop)?;
+        Ok(finished.then_some(&self.actions))
+    }
+
+    /// The solves of [`Expert::actions_until`]; `false` if stopped.
+    fn solve_until(&mut self, env: &BatchEnv, stop: &(dyn Fn() -> bool + Sync)) -> Result<bool> {
         let n = env.num_envs();
         if n != self.controllers.len() {
             return Err(EnvError::Shape {
@@ -251,7 +272,12 @@ impl Expert {
         let steps = env.step_counts();
         let reference = env.reference();
         let true_params = &self.true_params;
+        let stopped = AtomicBool::new(false);
         let work = |(i, ((nmpc, ep), (u, st))): WorkItem<'_>| {
+            if stopped.load(Ordering::Relaxed) || stop() {
+                stopped.store(true, Ordering::Relaxed);
+                return;
+            }
             let episode = env.episode(i).unwrap_or(0);
             let fresh = *ep != episode;
             *ep = episode;
@@ -312,10 +338,13 @@ impl Expert {
                 .enumerate()
                 .for_each(work);
         }
+        if stopped.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
         for (a, u) in self.actions.chunks_mut(NA).zip(self.inputs.chunks(NA)) {
             a.copy_from_slice(&env.input_to_action(&[u[0], u[1], u[2], u[3]]));
         }
-        Ok(&self.actions)
+        Ok(true)
     }
 
     /// Number of envs (controllers).

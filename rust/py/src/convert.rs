@@ -245,10 +245,10 @@ pub fn fresh_vec<'py, T: numpy::Element + Copy>(
     Ok(fresh_rows(py, v, 1)?.reshape([v.len()])?.into_any())
 }
 
-/// Read a float array (float32 or float64, any memory layout, strides or byte order) of exactly
-/// `expected` shape into `out` as float32 values in logical (row-major index) order. Lists and
-/// other sequences go through `numpy.asarray(obj, dtype=float64)`; ragged or non-numeric input
-/// is a `ShapeError`. Finite float64 values beyond the float32 range saturate at ±`f32::MAX`.
+/// Read a real array (float32 or float64, any memory layout, strides or byte order; integer,
+/// boolean and float16 arrays are converted to float64 first) of exactly `expected` shape into
+/// `out` as float32 values in logical (row-major index) order. Lists and other sequences go
+/// through `numpy.asarray(obj, dtype=float64)`; ragged or non-numeric input is a `ShapeError`. Finite float64 values beyond the float32 range saturate at ±`f32::MAX`.
 pub fn read_f32_into(
     obj: &Bound<'_, PyAny>,
     name: &str,
@@ -300,9 +300,23 @@ pub fn read_f32_into(
         }
     };
     let descr = arr.dtype();
+    if arr.shape() != expected && matches!(descr.kind(), b'f' | b'i' | b'u' | b'b') {
+        return Err(shape_msg(arr.shape()));
+    }
+    // One rule for arrays and lists: integer, boolean and float16 arrays are converted to
+    // float64, as `numpy.asarray(list, dtype=float64)` converts a list of such numbers.
+    let arr = if matches!(descr.kind(), b'i' | b'u' | b'b')
+        || (descr.kind() == b'f' && descr.itemsize() == 2)
+    {
+        arr.call_method1(pyo3::intern!(py, "astype"), (pyo3::intern!(py, "float64"),))?
+            .cast_into::<PyUntypedArray>()?
+    } else {
+        arr
+    };
+    let descr = arr.dtype();
     if descr.kind() != b'f' || !matches!(descr.itemsize(), 4 | 8) {
         return Err(Kind::Shape.err(format!(
-            "`{name}` dtype must be float32 or float64, got {}",
+            "`{name}` dtype must be a real number type (float, integer or bool), got {}",
             descr.str()?
         )));
     }

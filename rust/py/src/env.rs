@@ -46,6 +46,10 @@ fn closed_err() -> PyErr {
     Kind::State.err("the environment is closed")
 }
 
+/// From this many envs, `expert_actions` solves on a helper thread while the calling thread
+/// checks for Ctrl-C (a small batch returns sooner than a check would matter).
+const INTERRUPTIBLE_EXPERT_ENVS: usize = 32;
+
 /// The expert kinds `expert_actions` accepts, and their controllers: `"paper"`, `"tuned"`,
 /// `"pid"` (nominal parameters), each also with `-privileged` (each env's true parameters).
 pub(crate) fn expert_kind(name: &str) -> PyResult<(ExpertKind, bool)> {
@@ -661,7 +665,7 @@ impl PyBatchEnv {
     /// Actions `[n, 4]` of the expert `kind` (`"paper"`, `"tuned"` NMPC or `"pid"`) for every
     /// env's current state, solved in parallel with the GIL released. Each kind keeps one
     /// controller per env (warm starts persist within an episode).
-    #[pyo3(signature = (kind = "paper"))]
+    #[pyo3(signature = (kind = "tuned"))]
     fn expert_actions<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let mut g = self.lock()?;
         let inner = &mut *g;
@@ -680,12 +684,31 @@ impl PyBatchEnv {
             .experts
             .get_mut(kind)
             .ok_or_else(|| Kind::Base.err("internal: expert cache"))?;
-        let a = py.detach(|| expert.actions(env).map(|a| a.to_vec())).py()?;
-        Ok(fresh_rows(py, &a, NA)?.into_any())
+        // A large batch checks for Ctrl-C every 50 ms while it solves (on a helper thread): an
+        // interrupted call raises `KeyboardInterrupt` and drops this kind's controllers.
+        if env.num_envs() < INTERRUPTIBLE_EXPERT_ENVS {
+            let a = py.detach(|| expert.actions(env).map(|a| a.to_vec())).py()?;
+            return Ok(fresh_rows(py, &a, NA)?.into_any());
+        }
+        let (a, interrupted) = py.detach(|| {
+            crate::nmpc::batch_checking_signals(|stop| {
+                expert
+                    .actions_until(env, stop)
+                    .map(|a| a.map(<[f32]>::to_vec))
+            })
+        });
+        match (a.py()?, interrupted) {
+            (Some(a), None) => Ok(fresh_rows(py, &a, NA)?.into_any()),
+            (_, Some(e)) => {
+                inner.experts.remove(kind);
+                Err(e)
+            }
+            (None, None) => Err(Kind::Base.err("internal: expert stopped without a signal")),
+        }
     }
 
     /// Rotor inputs `[n, 4]` [rad²/s²] of the last `expert_actions(kind)` call.
-    #[pyo3(signature = (kind = "paper"))]
+    #[pyo3(signature = (kind = "tuned"))]
     fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         expert_kind(kind)?;
         let g = self.lock()?;

@@ -596,7 +596,7 @@ fn trajectory_lengths(lengths: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<usiz
 /// signals every 50 ms: a raised exception (`KeyboardInterrupt`) sets the flag, and is returned
 /// next to the batch's result. (Signals are only delivered to the main thread, and rayon's
 /// workers never run on it, so the check cannot happen inside the solves.)
-fn batch_checking_signals<R: Send>(
+pub(crate) fn batch_checking_signals<R: Send>(
     batch: impl FnOnce(&(dyn Fn() -> bool + Sync)) -> R + Send,
 ) -> (R, Option<PyErr>) {
     let stop = AtomicBool::new(false);

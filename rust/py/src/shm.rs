@@ -765,7 +765,7 @@ impl PyShmBatchEnv {
 
     /// The expert's actions `[n, 4]` float32 for the current states. If the last step was sent
     /// with this `expert`, its actions come with that response.
-    #[pyo3(signature = (kind = "paper"))]
+    #[pyo3(signature = (kind = "tuned"))]
     fn expert_actions<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let code = expert_code(kind)?;
         let mut g = self.lock()?;
@@ -786,7 +786,7 @@ impl PyShmBatchEnv {
     }
 
     /// Rotor inputs `[n, 4]` of the last `expert_actions(kind)` call (no new solve).
-    #[pyo3(signature = (kind = "paper"))]
+    #[pyo3(signature = (kind = "tuned"))]
     fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let code = expert_code(kind)?;
         let mut g = self.lock()?;
@@ -988,7 +988,7 @@ impl PyShmStream {
 #[pymethods]
 impl PyShmStream {
     #[new]
-    #[pyo3(signature = (config = None, num_envs = 1, *, expert = "paper", chunk_steps = 64, noise = 0.0, seed = 0, max_chunks = None, server = "default", timeout = 30.0, copy = false))]
+    #[pyo3(signature = (config = None, num_envs = 1, *, expert = "tuned", chunk_steps = 64, noise = 0.0, seed = 0, max_chunks = None, server = "default", timeout = 30.0, copy = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,

@@ -1,5 +1,7 @@
 //! Closed-loop simulation: `Pid`, Python callables as controllers, `simulate` and `SimResult`.
 
+use std::time::{Duration, Instant};
+
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
@@ -331,6 +333,59 @@ impl PySimResult {
     }
 }
 
+/// How often a closed loop run with the GIL released looks for signals (Ctrl-C).
+const SIGNAL_CHECK_PERIOD: Duration = Duration::from_millis(50);
+
+/// A Rust controller that checks for signals before a control period when
+/// [`SIGNAL_CHECK_PERIOD`] has passed since the last check: the GIL is taken back briefly for
+/// `check_signals`, and a raised exception (`KeyboardInterrupt`) ends the run as a controller
+/// error, the exception kept in `pending` for the caller to raise instead.
+struct CheckingSignals<'a> {
+    inner: &'a mut (dyn Controller + Send),
+    last_check: Instant,
+    pending: Option<PyErr>,
+}
+
+impl<'a> CheckingSignals<'a> {
+    fn new(inner: &'a mut (dyn Controller + Send)) -> Self {
+        Self {
+            inner,
+            last_check: Instant::now(),
+            pending: None,
+        }
+    }
+}
+
+impl Controller for CheckingSignals<'_> {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn control(
+        &mut self,
+        t: f64,
+        state: &State,
+        reference: &Reference,
+    ) -> quadnmpc_plant::Result<Input> {
+        if self.last_check.elapsed() >= SIGNAL_CHECK_PERIOD {
+            self.last_check = Instant::now();
+            if let Err(e) = Python::attach(|py| py.check_signals()) {
+                self.pending = Some(e);
+                return Err(PlantError::Controller("interrupted".into()));
+            }
+        }
+        self.inner.control(t, state, reference)
+    }
+
+    fn last_info(&self) -> ControlInfo {
+        self.inner.last_info()
+    }
+}
+
 /// σ of the measurement noise: one float for every component, or 12 floats.
 fn noise_arg(noise: &Bound<'_, PyAny>) -> PyResult<[f64; NX]> {
     if let Ok(sigma) = noise.extract::<f64>() {
@@ -389,12 +444,16 @@ pub fn simulate<'py>(
     let plant: Plant = plant.map(|p| p.get().inner.clone()).unwrap_or_default();
     let r_inner = reference.get().inner.clone();
 
-    // Rust controllers run with the GIL released.
+    // Rust controllers run with the GIL released, checking for Ctrl-C between control periods.
     let native = |ctrl: &mut (dyn Controller + Send)| -> PyResult<PySimResult> {
-        let result = py
-            .detach(|| plant_simulate(&plant, ctrl, &r_inner, &config))
-            .py()?;
-        Ok(PySimResult { inner: result })
+        let mut checked = CheckingSignals::new(ctrl);
+        let outcome = py.detach(|| plant_simulate(&plant, &mut checked, &r_inner, &config));
+        if let Some(e) = checked.pending.take() {
+            return Err(e);
+        }
+        Ok(PySimResult {
+            inner: outcome.py()?,
+        })
     };
     if let Ok(pid) = controller.cast::<PyPid>() {
         return native(
