@@ -1,4 +1,7 @@
-"""Type stubs of the native module ``quadnmpc._core`` (hand-written; checked by mypy.stubtest).
+# Type stubs of the native module, hand-written: mypy.stubtest checks them against the module, and
+# their docstrings are the module's own (tools/sync_docs.py copies them into the Rust bindings'
+# `///` comments, which pyo3 turns into `__doc__`; tests/test_runtime_docs.py checks both).
+"""The native module of quadnmpc: the Rust simulator, controllers and environments, via pyo3.
 
 Conventions: state ``X = [x, y, z, phi, theta, psi, x_dot, y_dot, z_dot, phi_dot, theta_dot,
 psi_dot]`` (inertial frame, z up, Z-Y-X Euler angles, SI units); input ``U = [w1^2, w2^2, w3^2,

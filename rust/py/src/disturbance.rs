@@ -8,8 +8,7 @@ use crate::convert::{array1, finite_scalar, vector, Times};
 use crate::dynamics::wrench_arg;
 use crate::errors::{IntoPyResult, Kind};
 
-/// An external wrench over time: zero before the first segment, each segment's force [N]
-/// (inertial frame) and torque [N·m] (body axes) from its start time until the next one.
+/// A piecewise-constant external wrench: force [N] (inertial frame) and torque [N m] (body).
 #[pyclass(name = "Disturbance", module = "quadnmpc._core", frozen)]
 #[derive(Debug, Clone)]
 pub struct PyDisturbance {
@@ -30,7 +29,12 @@ impl PyDisturbance {
         }
     }
 
-    /// A force step of `amplitude` [N] along `axis` from `t_start` [s] (the seed's: 5 N, +x, 15 s).
+    /// A force step of ``amplitude`` [N] along the unit ``axis`` (default +x) from
+    /// ``t_start`` [s]: the seed's "step of amplitude 5 at 15 s".
+    ///
+    /// Raises:
+    ///     InvalidParameterError: zero or non-finite axis, non-finite amplitude.
+    ///     NonFiniteError: non-finite ``t_start``.
     #[staticmethod]
     #[pyo3(signature = (axis = None, amplitude = 5.0, t_start = 15.0))]
     fn seed_step(axis: Option<&Bound<'_, PyAny>>, amplitude: f64, t_start: f64) -> PyResult<Self> {
@@ -44,7 +48,11 @@ impl PyDisturbance {
         })
     }
 
-    /// A constant force `(3,)` [N] and optional torque `(3,)` [N·m] for all time.
+    /// A constant force ``(3,)`` [N] and optional torque ``(3,)`` [N m] for all time.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shape.
+    ///     NonFiniteError: NaN or infinity.
     #[staticmethod]
     #[pyo3(signature = (force, torque = None))]
     fn constant(force: &Bound<'_, PyAny>, torque: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
@@ -61,7 +69,12 @@ impl PyDisturbance {
         })
     }
 
-    /// A schedule from `[(t_start, force (3,) or wrench (6,)), ...]` with increasing times.
+    /// From ``[(t_start, force (3,) or wrench (6,)), ...]``; each applies until the next start.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: empty list or non-increasing times.
+    ///     ShapeError: wrong shape.
+    ///     NonFiniteError: NaN or infinity.
     #[staticmethod]
     fn piecewise(segments: Vec<(f64, Bound<'_, PyAny>)>) -> PyResult<Self> {
         let mut out = Vec::with_capacity(segments.len());
@@ -78,7 +91,7 @@ impl PyDisturbance {
         })
     }
 
-    /// The wrench `[Fx, Fy, Fz, τx, τy, τz]` at `t` [s]: `(6,)` or `(len(t), 6)`.
+    /// ``[Fx, Fy, Fz, tau_x, tau_y, tau_z]`` at ``t``: ``(6,)`` or ``(len(t), 6)``.
     fn wrench_at<'py>(
         &self,
         py: Python<'py>,
@@ -89,14 +102,14 @@ impl PyDisturbance {
         })
     }
 
-    /// The force [N] at `t` [s]: `(3,)` or `(len(t), 3)`.
+    /// Force [N] at ``t``: ``(3,)`` or ``(len(t), 3)``.
     fn force_at<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
         Times::new(t)?.map(py, 3, |t, out| {
             out.extend_from_slice(self.inner.wrench_at(t).force.as_slice())
         })
     }
 
-    /// First time [s] at which the wrench becomes non-zero, or `None`.
+    /// First time [s] at which the wrench becomes non-zero.
     #[getter]
     fn onset(&self) -> Option<f64> {
         self.inner.onset()
@@ -107,7 +120,7 @@ impl PyDisturbance {
         self.inner.is_none()
     }
 
-    /// The segments as `[(t_start, wrench (6,)), ...]`.
+    /// ``[(t_start, wrench (6,)), ...]``.
     #[getter]
     fn segments<'py>(&self, py: Python<'py>) -> Vec<(f64, Bound<'py, PyAny>)> {
         self.inner

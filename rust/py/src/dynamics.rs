@@ -50,7 +50,21 @@ pub fn input_arg(obj: &Bound<'_, PyAny>) -> PyResult<Input> {
     Ok(Input::from(vector::<4>(obj, "u")?))
 }
 
-/// `Ẋ = f(X, U, w)` of the seed's model.
+/// Continuous dynamics of the seed's model, ``X_dot = f(X, U, w)``.
+///
+/// Arguments:
+///     state: ``(12,)`` state.
+///     u: ``(4,)`` input.
+///     params: vehicle parameters (default: the seed's).
+///     force: external force ``(3,)`` [N] in the inertial frame, or wrench ``(6,)``
+///         ``[Fx, Fy, Fz, tau_x, tau_y, tau_z]`` (torque [N m] about the body axes); None = 0.
+///
+/// Returns:
+///     ``(12,)`` state derivative.
+///
+/// Raises:
+///     ShapeError: an argument has the wrong shape or is not numeric.
+///     NonFiniteError: an argument contains NaN or infinity.
 #[pyfunction]
 #[pyo3(signature = (state, u, params = None, force = None))]
 pub fn dynamics<'py>(
@@ -70,7 +84,19 @@ pub fn dynamics<'py>(
     ))
 }
 
-/// `(∂f/∂X [12, 12], ∂f/∂U [12, 4])`.
+/// Analytic Jacobians of :func:`dynamics` (independent of the external wrench).
+///
+/// Arguments:
+///     state: ``(12,)`` state.
+///     u: ``(4,)`` input.
+///     params: vehicle parameters (default: the seed's).
+///
+/// Returns:
+///     ``(A, B)``: ``A = df/dX`` ``(12, 12)`` and ``B = df/dU`` ``(12, 4)``.
+///
+/// Raises:
+///     ShapeError: wrong shape.
+///     NonFiniteError: NaN or infinity.
 #[pyfunction]
 #[pyo3(signature = (state, u, params = None))]
 pub fn dynamics_jacobians<'py>(
@@ -118,7 +144,24 @@ pub fn substeps_arg(substeps: i64) -> PyResult<usize> {
     }
 }
 
-/// One discrete step with its Jacobians: `(X⁺ (12,), ∂X⁺/∂X [12, 12], ∂X⁺/∂U [12, 4])`.
+/// One discrete step (zero-order hold on ``u`` and ``force``) with its Jacobians.
+///
+/// Arguments:
+///     state: ``(12,)`` state.
+///     u: ``(4,)`` input.
+///     dt: step length [s], > 0.
+///     params: vehicle parameters (default: the seed's).
+///     method: ``"rk4"`` or ``"euler"`` (the seed's discretisation).
+///     force: ``(3,)`` force [N] or ``(6,)`` wrench, held over the step; None = 0.
+///     substeps: equal substeps of ``dt / substeps``, in 1..=10000.
+///
+/// Returns:
+///     ``(X_next (12,), dX_next/dX (12, 12), dX_next/dU (12, 4))``.
+///
+/// Raises:
+///     ShapeError: wrong shape.
+///     NonFiniteError: NaN or infinity.
+///     InvalidParameterError: ``dt <= 0``, unknown ``method``, ``substeps`` out of range.
 #[pyfunction]
 #[pyo3(signature = (state, u, dt, params = None, method = "rk4", force = None, substeps = 1))]
 #[allow(clippy::too_many_arguments)]

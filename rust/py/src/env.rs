@@ -114,7 +114,24 @@ struct Snapshot {
     experts: BTreeMap<String, Expert>,
 }
 
-/// `n` quadcopter environments stepped together in Rust (see `_core.pyi`).
+/// ``num_envs`` quadcopter tracking environments stepped together in Rust (the core of
+/// ``quadnmpc.envs.QuadEnv``, ``quadnmpc.vector.QuadVectorEnv`` and ``quadnmpc.sb3.QuadVecEnv``;
+/// see ``QuadEnv``'s docstring for the observation, action, reward and termination).
+///
+/// Arguments:
+///     config: an ``EnvConfig`` as a mapping (missing keys take their defaults, see
+///         :data:`ENV_DEFAULTS`; ``quadnmpc.envs._config.build_config`` builds it from the env
+///         arguments). Crosses into Rust through serde.
+///     num_envs: number of environments, ``1 ..= MAX_ENVS``.
+///
+/// Raises:
+///     InvalidParameterError: an invalid or unknown setting.
+///     OutOfMemoryError: the machine cannot hold the batch's buffers.
+///
+/// Every returned array is fresh. Methods raise :class:`StateError` after :meth:`close`, and
+/// when another thread is inside a call on the same batch (a ``BatchEnv`` is not shared between
+/// threads: give each thread its own). ``pickle`` / ``copy.deepcopy`` copy the complete state
+/// (see :meth:`to_bytes`).
 #[pyclass(name = "BatchEnv", module = "quadnmpc._core", frozen)]
 pub struct PyBatchEnv {
     inner: Mutex<Inner>,
@@ -351,49 +368,54 @@ impl PyBatchEnv {
         Ok(self.lock()?.env()?.num_envs())
     }
 
-    /// Length of one observation row.
+    /// Length of one observation row, ``12 + 3 * lookahead``.
     #[getter]
     fn obs_dim(&self) -> PyResult<usize> {
         Ok(self.lock()?.env()?.obs_dim())
     }
 
-    /// Nominal hover input [rad²/s²] (action 0 in normalized and relative mode).
+    /// Nominal hover input [rad^2/s^2] (action 0 in normalized mode).
     #[getter]
     fn hover_input(&self) -> PyResult<f64> {
         Ok(self.lock()?.env()?.config().hover_input())
     }
 
-    /// The rotor inputs `(lo, hi)` [rad²/s²] the action map reaches (the bounds the env's NMPC
+    /// The rotor inputs ``(lo, hi)`` [rad²/s²] the action map reaches: ``[u_min, u_max]``, or
+    /// ``U_hover·(1 ± action_scale)`` within it in relative mode (the bounds the env's NMPC
     /// experts plan within).
     #[getter]
     fn input_bounds(&self) -> PyResult<(f64, f64)> {
         Ok(self.lock()?.env()?.config().input_bounds())
     }
 
-    /// True after `close()`.
+    /// True after :meth:`close`.
     #[getter]
     fn closed(&self) -> PyResult<bool> {
         Ok(self.lock()?.env.is_none())
     }
 
-    /// The full configuration as a dict (defaults filled in).
+    /// The configuration in force as a dict (defaults filled in).
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         pythonize::pythonize(py, g.env()?.config())
             .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
     }
 
-    /// Seed every env's generator (`len(seeds) == num_envs`); used by the next reset.
+    /// Seed every env's generator (one ``u64`` per env); used by the next reset.
     fn seed(&self, seeds: Vec<u64>) -> PyResult<()> {
         self.lock()?.env_mut()?.seed(&seeds).py()
     }
 
-    /// Seed env `i`'s generator; used by its next reset.
+    /// Seed env ``i``'s generator; used by its next reset.
     fn seed_env(&self, i: usize, seed: u64) -> PyResult<()> {
         self.lock()?.env_mut()?.seed_env(i, seed).py()
     }
 
-    /// Reset the envs where `mask` is true (all if `None`); returns all observations.
+    /// Reset the envs where ``mask`` (bools, ``(n,)``) is true (all if None), continuing
+    /// their generators.
+    ///
+    /// Returns:
+    ///     all observations ``(n, obs_dim)`` float32.
     #[pyo3(signature = (mask = None))]
     fn reset<'py>(
         &self,
@@ -410,7 +432,7 @@ impl PyBatchEnv {
         Ok(fresh_rows(py, env.observations(), env.obs_dim())?.into_any())
     }
 
-    /// Reset a batch of one; returns `(obs, info)`.
+    /// Reset a batch of one; returns ``(obs (obs_dim,), info)``.
     fn reset1<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
         let mut g = self.lock()?;
         let env = g.env_mut()?;
@@ -420,7 +442,19 @@ impl PyBatchEnv {
         PyTuple::new(py, [obs.into_any(), info.into_any()])
     }
 
-    /// Step every env with `actions` `[n, 4]`; returns `(obs, rewards, terminated, truncated)`.
+    /// Step every env (GIL released from 8 envs; parallel from ``parallel_threshold``).
+    ///
+    /// Arguments:
+    ///     actions: ``(n, 4)`` float32 or float64, any memory layout, strides or byte order
+    ///         (read by index); a nested list of numbers.
+    ///
+    /// Returns:
+    ///     ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shape, a ragged list or a non-float dtype.
+    ///     NonFiniteError: NaN or infinity. On any error no env changes.
+    ///     StateError: before the first reset.
     fn step<'py>(
         &self,
         py: Python<'py>,
@@ -448,8 +482,11 @@ impl PyBatchEnv {
         )
     }
 
-    /// Step a batch of one with `action` `(4,)`; returns Gymnasium's
-    /// `(obs, reward: float, terminated: bool, truncated: bool, info: dict)`.
+    /// Step a batch of one with ``action`` ``(4,)``: Gymnasium's 5-tuple with Python
+    /// ``float``/``bool`` and the info dict of :meth:`info`.
+    ///
+    /// Raises:
+    ///     ShapeError, NonFiniteError, StateError: as :meth:`step`.
     fn step1<'py>(
         &self,
         py: Python<'py>,
@@ -471,7 +508,15 @@ impl PyBatchEnv {
         PyTuple::new(py, [obs.into_any(), reward, term, trunc, info.into_any()])
     }
 
-    /// Info dict of env `i` (`terminal=True`: its terminal info of the last SAME_STEP step).
+    /// The info dict of env ``i``: ``time``, ``step``, ``state``, ``reference``, ``u``,
+    /// ``cost_position``, ``cost_attitude``, ``cost_input``, ``reward_position``,
+    /// ``reward_attitude``, ``reward_input``, ``reward_termination`` (summing, in this order, to
+    /// the reward) and ``done_reason``. ``terminal=True``: the env's terminal info of the last
+    /// same-step autoreset.
+    ///
+    /// Raises:
+    ///     IndexOutOfRangeError: ``i >= num_envs``.
+    ///     StateError: ``terminal=True`` outside the same-step mode.
     #[pyo3(signature = (i, terminal = false))]
     fn info<'py>(&self, py: Python<'py>, i: usize, terminal: bool) -> PyResult<Bound<'py, PyDict>> {
         let g = self.lock()?;
@@ -482,8 +527,10 @@ impl PyBatchEnv {
         info_row(py, &g.buffers(terminal)?.view(), i)
     }
 
-    /// Infos of every env as batched arrays with `_key` masks (see `_core.pyi`); `terminal=True`:
-    /// the terminal infos of the envs in `mask` (the last SAME_STEP step's).
+    /// The infos of every env as batched arrays with Gymnasium's ``_key`` masks, exactly as
+    /// ``SyncVectorEnv`` assembles the single envs' infos (``time`` float64, ``step`` int64,
+    /// ``done_reason`` object, ...). ``terminal=True``: the terminal infos; rows outside
+    /// ``mask`` are zero (``None``) and masked out.
     #[pyo3(signature = (terminal = false, mask = None))]
     fn infos<'py>(
         &self,
@@ -500,85 +547,88 @@ impl PyBatchEnv {
         info_batch(py, &g.buffers(terminal)?.view(), m.as_deref())
     }
 
-    /// Infos of every env as a list of per-env dicts (the single env's info), e.g. for SB3;
-    /// `terminal=True`: the terminal infos of the last SAME_STEP step.
+    /// The infos of every env as a list of per-env dicts (as :meth:`info`).
     #[pyo3(signature = (terminal = false))]
     fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
         let g = self.lock()?;
         info_rows(py, &g.buffers(terminal)?.view())
     }
 
-    /// Observations `[n, obs_dim]` float32.
+    /// Observations ``(n, obs_dim)``.
     fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let env = g.env()?;
         Ok(fresh_rows(py, env.observations(), env.obs_dim())?.into_any())
     }
 
-    /// Terminal observations `[n, obs_dim]` of the last SAME_STEP step (stale rows elsewhere).
+    /// Terminal observations ``(n, obs_dim)`` of the last same-step autoreset (stale rows
+    /// for envs that did not end).
+    ///
+    /// Raises:
+    ///     StateError: outside the same-step mode.
     fn final_observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let d = g.env()?.obs_dim();
         Ok(fresh_rows(py, g.buffers(true)?.observations(), d)?.into_any())
     }
 
-    /// Terminal states `[n, 12]` of the last SAME_STEP step (stale rows elsewhere).
+    /// Terminal states ``(n, 12)`` of the last same-step autoreset.
     fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         Ok(fresh_rows(py, g.buffers(true)?.states(), NX)?.into_any())
     }
 
-    /// States `[n, 12]` float64.
+    /// States ``(n, 12)``.
     fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(fresh_rows(py, self.lock()?.env()?.states(), NX)?.into_any())
     }
 
-    /// Rewards `[n]` of the last step.
+    /// Rewards ``(n,)`` of the last step.
     fn rewards<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         fresh_vec(py, self.lock()?.env()?.rewards())
     }
 
-    /// Signed, scaled reward terms `[n, 4]` (position, attitude, input, termination).
+    /// Signed, scaled reward terms ``(n, 4)``: position, attitude, input, termination.
     fn reward_terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(fresh_rows(py, self.lock()?.env()?.reward_terms(), NREWARD)?.into_any())
     }
 
-    /// Terminated flags `[n]` of the last step.
+    /// Terminated flags ``(n,)`` of the last step.
     fn terminated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         fresh_vec(py, self.lock()?.env()?.terminated())
     }
 
-    /// Truncated flags `[n]` of the last step.
+    /// Truncated flags ``(n,)`` of the last step.
     fn truncated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         fresh_vec(py, self.lock()?.env()?.truncated())
     }
 
-    /// Episode times `[n]` [s].
+    /// Episode times ``(n,)`` [s].
     fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         fresh_vec(py, self.lock()?.env()?.times())
     }
 
-    /// Steps in the current episode `[n]`.
+    /// Steps in the current episode ``(n,)``.
     fn step_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         fresh_vec(py, self.lock()?.env()?.step_counts())
     }
 
-    /// Unscaled cost terms `[n, 3]` (position, attitude, input) of the last step.
+    /// Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step.
     fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(fresh_rows(py, self.lock()?.env()?.costs(), NCOST)?.into_any())
     }
 
-    /// Applied rotor inputs `[n, 4]` [rad²/s²] of the last step.
+    /// Applied rotor inputs ``(n, 4)`` [rad^2/s^2] of the last step.
     fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(fresh_rows(py, self.lock()?.env()?.inputs(), NA)?.into_any())
     }
 
-    /// 12-state references `[n, 12]` at each env's current time.
+    /// 12-state references ``(n, 12)`` at each env's current time.
     fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(fresh_rows(py, self.lock()?.env()?.reference_states(), NX)?.into_any())
     }
 
-    /// Reference positions `[m, 3]` of env `i` at episode times `times` [s].
+    /// Reference positions ``(m, 3)`` of env ``i`` at episode times ``times`` [s].
     fn reference_positions<'py>(
         &self,
         py: Python<'py>,
@@ -594,7 +644,7 @@ impl PyBatchEnv {
         Ok(fresh_rows(py, &v, 3)?.into_any())
     }
 
-    /// Why each env's episode ended in its last step (see `_core.pyi`).
+    /// Why each env's episode ended in its last step (``"none"`` while it goes on).
     fn done_reasons(&self) -> PyResult<Vec<&'static str>> {
         let g = self.lock()?;
         Ok(g.env()?
@@ -605,19 +655,19 @@ impl PyBatchEnv {
             .collect())
     }
 
-    /// Parameters of env `i`'s current episode as a dict.
+    /// Parameters of env ``i``'s episode (after domain randomisation) as a dict.
     fn params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyAny>> {
         let p = self.lock()?.env()?.params(i).py()?;
         pythonize::pythonize(py, &p)
             .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
     }
 
-    /// Trajectory phase of env `i` [s].
+    /// Trajectory phase of env ``i`` [s].
     fn phase(&self, i: usize) -> PyResult<f64> {
         self.lock()?.env()?.phase(i).py()
     }
 
-    /// External forces `[n, 3]` [N] acting during each env's next step.
+    /// External forces ``(n, 3)`` [N] acting during each env's next step.
     fn disturbance_forces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let env = g.env()?;
@@ -628,39 +678,50 @@ impl PyBatchEnv {
         Ok(fresh_rows(py, &v, 3)?.into_any())
     }
 
-    /// Overwrite env `i`'s state (12 finite floats) and recompute its observation.
+    /// Overwrite env ``i``'s state (12 finite floats) and recompute its observation.
+    ///
+    /// Raises:
+    ///     ShapeError, NonFiniteError: a bad state.
+    ///     InvalidParameterError: a state whose observation does not fit in float32.
     fn set_state(&self, i: usize, state: &Bound<'_, PyAny>) -> PyResult<()> {
         let x = crate::convert::vector::<NX>(state, "state")?;
         self.lock()?.env_mut()?.set_state(i, &x).py()
     }
 
-    /// Set the autoreset mode: `"disabled"`, `"next_step"` or `"same_step"`.
+    /// Change the autoreset mode (pending next-step resets are dropped).
     fn set_autoreset(&self, mode: &str) -> PyResult<()> {
         let m = AutoresetMode::parse(mode).py()?;
         self.lock()?.env_mut()?.set_autoreset(m).py()
     }
 
-    /// Set the episode length (`None`: never truncate); applies to the running episodes.
+    /// Change the episode length (``None``: no limit); applies to the running episodes.
     #[pyo3(signature = (steps))]
     fn set_max_episode_steps(&self, steps: Option<u32>) -> PyResult<()> {
         self.lock()?.env_mut()?.set_max_episode_steps(steps).py()
     }
 
-    /// Rotor inputs [rad²/s²] of one action `(4,)` (clipped as in `step`).
+    /// Rotor inputs [rad^2/s^2] of one action (clipped as in :meth:`step`).
     fn action_to_input(&self, action: &Bound<'_, PyAny>) -> PyResult<[f64; 4]> {
         let a = one_action(action)?;
         Ok(self.lock()?.env()?.action_to_input(&a))
     }
 
-    /// The action `(4,)` that maps onto rotor inputs `u` [rad²/s²] (clipped to the bounds).
+    /// The action that maps onto rotor inputs ``u`` (clipped to the bounds).
     fn input_to_action(&self, u: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
         let u = crate::convert::vector::<NA>(u, "u")?;
         Ok(self.lock()?.env()?.input_to_action(&u))
     }
 
-    /// Actions `[n, 4]` of the expert `kind` (`"paper"`, `"tuned"` NMPC or `"pid"`) for every
-    /// env's current state, solved in parallel with the GIL released. Each kind keeps one
-    /// controller per env (warm starts persist within an episode).
+    /// Actions ``(n, 4)`` of the expert ``kind`` (``"paper"`` / ``"tuned"`` NMPC or
+    /// ``"pid"``) for every env's current state, solved in parallel with the GIL released.
+    /// With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
+    /// that env's true, domain-randomised parameters (rebuilt at every episode start) instead
+    /// of the nominal ones: a privileged expert for imitation under domain randomisation.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: unknown ``kind``.
+    ///     StateError: before the first reset.
+    // Each kind keeps one controller per env, so warm starts persist within an episode.
     #[pyo3(signature = (kind = "paper"))]
     fn expert_actions<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let mut g = self.lock()?;
@@ -684,7 +745,10 @@ impl PyBatchEnv {
         Ok(fresh_rows(py, &a, NA)?.into_any())
     }
 
-    /// Rotor inputs `[n, 4]` [rad²/s²] of the last `expert_actions(kind)` call.
+    /// Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind``.
+    ///
+    /// Raises:
+    ///     StateError: ``kind`` has not been queried yet.
     #[pyo3(signature = (kind = "paper"))]
     fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         expert_kind(kind)?;
@@ -697,7 +761,7 @@ impl PyBatchEnv {
         }
     }
 
-    /// Release the batch; later calls raise `StateError`.
+    /// Release the batch.
     fn close(&self) -> PyResult<()> {
         let mut g = self.lock()?;
         g.env = None;
@@ -706,8 +770,7 @@ impl PyBatchEnv {
     }
 
     /// The complete state (configuration, buffers, generators, schedules, experts with their
-    /// warm starts) as bytes: `BatchEnv.from_bytes` rebuilds a batch that steps exactly as this
-    /// one would.
+    /// warm starts): :meth:`from_bytes` rebuilds a batch that steps exactly as this one.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let g = self.lock()?;
         let snap = SnapshotRef {
@@ -719,7 +782,10 @@ impl PyBatchEnv {
         Ok(PyBytes::new(py, &bytes))
     }
 
-    /// Rebuild a batch from `to_bytes()`.
+    /// Rebuild a batch from :meth:`to_bytes`.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: bytes that are not a consistent snapshot of this version.
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
         let snap: Snapshot = postcard::from_bytes(data).map_err(|e| {

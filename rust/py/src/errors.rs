@@ -107,17 +107,17 @@ impl Kind {
             }
             Kind::Controller => "A controller failed to produce an input.",
             Kind::State => {
-                "A call out of order: before reset(), after close(), or while another thread \
-                 uses the same object (quadnmpc objects are not shared between threads)."
+                "A call out of order: before reset(), after close(), or while another thread uses the\n\
+                 same object (quadnmpc objects are not shared between threads)."
             }
             Kind::Index => "An index (e.g. a sub-environment's) is out of range.",
             Kind::Memory => "An allocation the machine cannot satisfy (e.g. a huge batch).",
             Kind::Server => {
-                "The shared-memory server is not running, did not answer within the timeout, \
-                 died, or refused a malformed request."
+                "The shared-memory server is not running, did not answer within the timeout, died, or\n\
+                 refused a malformed request."
             }
             Kind::ServerLimit => {
-                "A limit of the shared-memory server (clients, sessions, envs, payload size, live \
+                "A limit of the shared-memory server (clients, sessions, envs, payload size, live\n\
                  responses) would be exceeded."
             }
         }

@@ -2,7 +2,13 @@
 //!
 //! This crate only converts and delegates: arrays are read and checked in [`convert`], errors are
 //! mapped in [`errors`], and every computation is a call into `quadnmpc_plant` (and later
-//! `quadnmpc_nmpc`). See `python/quadnmpc/_core.pyi` for the Python-facing documentation.
+//! `quadnmpc_nmpc`).
+//!
+//! The `///` docs of the Python-facing items (`#[pyclass]` structs, `#[pymethods]` methods and
+//! getters, `#[pyfunction]`s, the `#[pymodule]`, and `Kind::doc` of the exceptions) are the
+//! docstrings of `python/quadnmpc/_core.pyi`, copied by `tools/sync_docs.py`: pyo3 makes them
+//! the `__doc__` that `help()` shows. Edit the stub, then run the script; notes for Rust readers
+//! only go in `//` comments. `tests/test_runtime_docs.py` checks that both agree.
 
 use pyo3::prelude::*;
 
@@ -20,6 +26,12 @@ pub mod reference;
 pub mod shm;
 pub mod sim;
 
+/// The native module of quadnmpc: the Rust simulator, controllers and environments, via pyo3.
+///
+/// Conventions: state ``X = [x, y, z, phi, theta, psi, x_dot, y_dot, z_dot, phi_dot, theta_dot,
+/// psi_dot]`` (inertial frame, z up, Z-Y-X Euler angles, SI units); input ``U = [w1^2, w2^2, w3^2,
+/// w4^2]`` [rad^2/s^2]. Array arguments accept any array-like of floats (NumPy float64 arrays are read
+/// without a copy); returned arrays are fresh float64 arrays owned by the caller.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;

@@ -247,7 +247,7 @@ fn reference_arg(obj: &Bound<'_, PyAny>, horizon: usize) -> PyResult<RefArg> {
     }
 }
 
-/// One NMPC solve (see `_core.pyi`).
+/// One NMPC solve. Whatever the status, ``u`` is finite and within ``[u_min, u_max]``.
 #[pyclass(name = "NmpcResult", module = "quadnmpc._core", frozen)]
 pub struct PyNmpcResult {
     inner: NmpcSolution,
@@ -263,39 +263,38 @@ fn rows<'py, const C: usize>(
 
 #[pymethods]
 impl PyNmpcResult {
-    /// The input to apply now, `(4,)`: always finite and within the bounds.
+    /// The input to apply now, ``(4,)``.
     #[getter]
     fn u<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         array1(py, self.inner.u.as_slice().to_vec())
     }
 
-    /// One of `SolveStatus::name`: `"converged"`, `"rti_step"`, `"max_iterations"`,
-    /// `"insufficient_decrease"`, `"qp_failure"`, `"non_finite_data"`, `"interrupted"`.
+    /// How the solve ended (see ``_NmpcStatus``).
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status.name()
     }
 
-    /// OCP cost `J` of the returned plan.
+    /// OCP cost ``J`` of the returned plan (NaN for a fallback).
     #[getter]
     fn cost(&self) -> f64 {
         self.inner.cost
     }
 
-    /// SQP iterations (QPs solved).
+    /// SQP iterations (QPs solved) in this call.
     #[getter]
     fn iterations(&self) -> u32 {
         self.inner.sqp_iterations
     }
 
     /// Clarabel interior-point iterations, summed over the QPs (0 for a QP solved by the
-    /// condensed shortcut, see `qp.unconstrained_shortcut`).
+    /// condensed shortcut, see ``qp.unconstrained_shortcut``).
     #[getter]
     fn qp_iterations(&self) -> u32 {
         self.inner.qp_iterations
     }
 
-    /// Wall time of the solve [s] (measured in Rust).
+    /// Wall time of the solve [s], measured in Rust.
     #[getter]
     fn solve_time(&self) -> f64 {
         self.inner.solve_time_s
@@ -307,25 +306,25 @@ impl PyNmpcResult {
         self.inner.kkt_residual
     }
 
-    /// True if `u` is a fallback (shifted previous plan, else hover thrust).
+    /// True if ``u`` is a fallback (the shifted previous plan, else hover thrust).
     #[getter]
     fn fallback(&self) -> bool {
         self.inner.fallback
     }
 
-    /// Predicted states `X(k) … X(k+N)`, `(N + 1, 12)`.
+    /// Predicted states ``X(k) .. X(k+N)``, ``(N + 1, 12)``.
     #[getter]
     fn x_pred<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         rows(py, &self.inner.x_pred)
     }
 
-    /// Planned inputs `U(k) … U(k+N−1)`, `(N, 4)`.
+    /// Planned inputs ``U(k) .. U(k+N-1)``, ``(N, 4)``.
     #[getter]
     fn u_pred<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         rows(py, &self.inner.u_pred)
     }
 
-    /// Wrench `[F, τ]` fed to the prediction model (the disturbance estimate), `(6,)`.
+    /// Wrench ``[F, tau]`` fed to the prediction model (the disturbance estimate), ``(6,)``.
     #[getter]
     fn disturbance<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         array1(py, wrench_vec(&self.inner.disturbance))
@@ -348,7 +347,7 @@ fn wrench_vec(w: &Wrench) -> Vec<f64> {
     w.force.iter().chain(w.torque.iter()).copied().collect()
 }
 
-/// A batch solve (see `_core.pyi`).
+/// A batch solve of ``n`` independent OCPs.
 #[pyclass(name = "NmpcBatchResult", module = "quadnmpc._core", frozen)]
 pub struct PyNmpcBatchResult {
     u: Vec<f64>,
@@ -357,34 +356,36 @@ pub struct PyNmpcBatchResult {
 
 #[pymethods]
 impl PyNmpcBatchResult {
-    /// Inputs `(n, 4)`: finite and within the bounds.
+    /// Inputs ``(n, 4)``, finite and within the bounds.
     #[getter]
     fn u<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(array2(py, self.items.len(), NU, self.u.clone())?.into_any())
     }
 
-    /// Status of each item.
+    /// Status of each item (as :attr:`NmpcResult.status`).
     #[getter]
     fn status(&self) -> Vec<&'static str> {
         self.items.iter().map(|i| i.status.name()).collect()
     }
 
-    /// `(n,)` bool: the item's input is a fallback (the solver's own flag, see
-    /// `NmpcSolution::fallback`).
+    /// ``(n,)``: the item's input is a fallback — the solver's own flag, as
+    /// :attr:`NmpcResult.fallback` of the same solve (a QP failure after the first SQP iteration
+    /// keeps the iterate: status ``"qp_failure"``, no fallback).
+    // The flag is `NmpcSolution::fallback` of each item.
     #[getter]
     fn fallback<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let v: Vec<bool> = self.items.iter().map(|i| i.fallback).collect();
         Ok(numpy::PyArray1::from_vec(py, v).into_any())
     }
 
-    /// `(n,)` float64: each item's OCP cost `J` (`NaN` for a fallback).
+    /// ``(n,)`` float64: each item's OCP cost ``J`` (``NaN`` for a fallback).
     #[getter]
     fn cost<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let v: Vec<f64> = self.items.iter().map(|i| i.cost).collect();
         Ok(numpy::PyArray1::from_vec(py, v).into_any())
     }
 
-    /// `(n,)` int64: each item's SQP iterations.
+    /// ``(n,)`` int64: each item's SQP iterations.
     #[getter]
     fn iterations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let v: Vec<i64> = self
@@ -400,7 +401,40 @@ impl PyNmpcBatchResult {
     }
 }
 
-/// The NMPC expert (see `_core.pyi`).
+/// The NMPC expert: SQP (exact or Gauss-Newton Hessian, multiple shooting) whose QPs are
+/// solved by condensing with a verified bound working set, else by Clarabel.
+///
+/// Arguments:
+///     preset: ``"paper"`` (the seed's OCP exactly: N = 18, T = 0.1 s, Euler model,
+///         Q = diag(5,5,5,1,1,1,0..), R = 0.1 I on absolute U, 0 <= U <= 100, zero attitude
+///         reference) or ``"tuned"`` (see ``rust/nmpc/ABLATION.md``).
+///     params: the vehicle model the controller assumes (default: the seed's table).
+///     reference: default reference (a :class:`Reference` or task name) for :meth:`solve`
+///         calls without one.
+///     **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.
+///         ``mode="rti"``, ``horizon=20``, ``q_diag=[...]``; nested settings as dicts, merged
+///         into the preset's: ``qp={"max_iter": 30}``, ``estimator={"enabled": True}``.
+///         NumPy scalars and 0-d arrays are read as the Python values they hold.
+///         ``mode="rti"`` (see ``_NmpcMode``) starts from the preset's real-time-iteration
+///         variant (``NmpcSettings::rti``: Gauss-Newton Hessian, no input trust region, QP
+///         tolerances 1e-5); the other overrides apply on top of it. Solves are bounded:
+///         ``max_sqp_iterations`` and ``qp.max_iter`` at most 1000, tolerances at least 1e-12
+///         (``tol_step`` 1e-14). ``qp={"fail_at_iteration": k}`` is a testing hook: the QP of SQP
+///         iteration ``k`` (0-based) of every solve fails as a Clarabel failure would.
+///
+/// Thread safety: an ``Nmpc`` is one control loop's state (warm start, plan, disturbance
+/// estimate). It must not be shared between threads: any call made while :meth:`solve` or
+/// :meth:`control` runs on the same object (with the GIL released) raises
+/// :class:`StateError`, as does a solve started while another call holds the object.
+/// Give each thread its own copy (``copy.deepcopy``). :meth:`solve_batch` reads only the
+/// settings and holds the object just long enough to copy them.
+///
+/// Pickling: ``pickle`` and ``copy.deepcopy`` keep the configuration and the full state (plan,
+/// multipliers, estimator, working set, Hessian memory, last solution), so a copy solves bit for
+/// bit as the original would on the same calls.
+///
+/// Raises:
+///     InvalidParameterError: unknown preset or setting, or a value out of its domain.
 #[pyclass(name = "Nmpc", module = "quadnmpc._core")]
 pub struct PyNmpc {
     pub(crate) inner: Nmpc,
@@ -733,8 +767,24 @@ impl PyNmpc {
         })
     }
 
-    /// Solve the OCP from `state` at time `t` [s] (GIL released; Ctrl-C checked between SQP
-    /// iterations).
+    /// Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
+    /// from the previous solve. Ctrl-C is checked between SQP iterations.
+    ///
+    /// Arguments:
+    ///     state: the measured state. NaN or infinity is not an error: the result is a flagged
+    ///         fallback (status ``"non_finite_data"``).
+    ///     t: current time [s].
+    ///     reference: a :class:`Reference` or task name (sampled at ``t + T .. t + N T``), an
+    ///         ``(N, 3)`` array of positions or an ``(N, 12)`` array of states; default the
+    ///         constructor's ``reference``.
+    ///
+    /// Raises:
+    ///     ShapeError: a state or reference array of the wrong shape.
+    ///     NonFiniteError: a reference array with NaN or infinity.
+    ///     InvalidReferenceError: no reference given and none set at construction.
+    ///     StateError: another call on this object is running (see the class docs).
+    ///     KeyboardInterrupt: Ctrl-C during the solve (the controller keeps the last iterate
+    ///         as its plan and stays usable).
     #[pyo3(signature = (state, t, reference = None))]
     fn solve(
         slf: &Bound<'_, Self>,
@@ -758,7 +808,20 @@ impl PyNmpc {
         }
     }
 
-    /// Solve `n` independent OCPs in parallel on all cores (cold starts; GIL released).
+    /// Solve ``n`` independent OCPs in parallel on all cores (GIL released; Ctrl-C checked
+    /// every 50 ms, raising ``KeyboardInterrupt``). Each item starts cold (no warm start, no
+    /// disturbance estimate); this object's own state is untouched.
+    ///
+    /// Arguments:
+    ///     states: ``(n, 12)``.
+    ///     t: one time for all, or ``(n,)``.
+    ///     reference: a :class:`Reference` or task name, or ``(n, N, 3)`` / ``(n, N, 12)``.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shapes.
+    ///     NonFiniteError: NaN or infinity in ``t`` or a reference array.
+    ///     StateError: a solve on this object is running (see the class docs).
+    ///     KeyboardInterrupt: Ctrl-C during the batch.
     #[pyo3(signature = (states, t, reference = None))]
     fn solve_batch(
         slf: &Bound<'_, Self>,
@@ -772,7 +835,16 @@ impl PyNmpc {
         })
     }
 
-    /// Label the states of one trajectory, each warm-started from the previous one's solution.
+    /// Label the states ``(n, 12)`` of one trajectory at times ``t`` ``(n,)`` (a rollout, a
+    /// stored episode), each solve warm-started from the previous state's solution shifted in
+    /// time (GIL released; Ctrl-C checked every 50 ms). The labels are those of
+    /// :meth:`solve_batch` to the solver's tolerance, not bit for bit: the disturbance estimate
+    /// stays zero and the applied input is forgotten between states, as in a cold solve; only
+    /// the initial guess carries over (``tests/test_label_trajectory.py``: first inputs within
+    /// 1e-4 relative at ``tol_kkt=1e-6``). A time that does not follow the previous one (back
+    /// in time, or a horizon or more ahead) starts cold. This object's own state is untouched.
+    ///
+    /// Arguments and errors as :meth:`solve_batch`.
     #[pyo3(signature = (states, t, reference = None))]
     fn label_trajectory(
         slf: &Bound<'_, Self>,
@@ -787,7 +859,14 @@ impl PyNmpc {
         })
     }
 
-    /// Label consecutive trajectories of `lengths` rows each, in parallel across trajectories.
+    /// :meth:`label_trajectory` for consecutive trajectories of ``lengths`` rows each (summing
+    /// to ``n``; zeros allowed), in parallel across trajectories on all cores. Equal, bit for
+    /// bit, to labelling each trajectory alone.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shapes, or ``lengths`` not summing to ``n``.
+    ///     InvalidParameterError: a length that is not a non-negative integer.
+    ///     (and as :meth:`solve_batch`)
     #[pyo3(signature = (states, t, lengths, reference = None))]
     fn label_trajectories(
         slf: &Bound<'_, Self>,
@@ -809,7 +888,8 @@ impl PyNmpc {
         Ok(())
     }
 
-    /// One control call `(t, state, reference) -> u` (the `simulate` policy interface).
+    /// The input ``(4,)`` for ``state`` at ``t`` (the policy interface of :func:`simulate`;
+    /// Ctrl-C checked between SQP iterations, as :meth:`solve`).
     fn control<'py>(
         slf: &Bound<'py, Self>,
         t: f64,
@@ -829,7 +909,7 @@ impl PyNmpc {
         }
     }
 
-    /// Same as `control`.
+    /// Same as :meth:`control`.
     fn __call__<'py>(
         slf: &Bound<'py, Self>,
         t: f64,
@@ -839,7 +919,8 @@ impl PyNmpc {
         Self::control(slf, t, state, reference)
     }
 
-    /// Controller name: `nmpc-paper`, `nmpc-tuned`, `…-rti` or `nmpc-custom`.
+    /// ``"nmpc-paper"``, ``"nmpc-tuned"``, ``"nmpc-paper-rti"``, ``"nmpc-tuned-rti"`` or
+    /// ``"nmpc-custom"``.
     #[getter]
     fn name(slf: &Bound<'_, Self>) -> PyResult<String> {
         Ok(Controller::name(&read(slf)?.inner))
@@ -857,7 +938,7 @@ impl PyNmpc {
         Ok(read(slf)?.inner.settings().dt)
     }
 
-    /// Every setting, as a dict (the preset plus the overrides).
+    /// Every setting (the preset with the overrides applied).
     #[getter]
     fn settings<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
         serialize(slf.py(), read(slf)?.inner.settings())
@@ -871,38 +952,39 @@ impl PyNmpc {
         })
     }
 
-    /// The disturbance estimate `[F, τ]` fed to the prediction model, `(6,)`.
+    /// The wrench ``[F, tau]`` ``(6,)`` the prediction model uses.
     #[getter]
     fn disturbance_estimate<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let w = read(slf)?.inner.disturbance_estimate();
         Ok(array1(slf.py(), wrench_vec(&w)))
     }
 
-    /// The estimator's input-gain factors `[k_T, k_x, k_y, k_z]` (4,): thrust over mass and the
-    /// roll, pitch and yaw moments over inertia, relative to the model (all 1 unless
-    /// `estimator.estimate_input_gains`, on in the tuned preset).
+    /// The estimator's input-gain factors ``[k_T, k_x, k_y, k_z]`` ``(4,)`` (thrust over mass,
+    /// moments over inertia, relative to the model; all 1 unless the estimator estimates them).
+    // Estimated only with `estimator.estimate_input_gains` (on in the tuned preset).
     #[getter]
     fn input_gains<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let k = read(slf)?.inner.input_gains();
         Ok(array1(slf.py(), k.to_vec()))
     }
 
-    /// Whether the peak-aware transient weights (setting `transient`) were on in the last solve.
+    /// Whether the peak-aware transient weights (setting ``transient``) were on in the last
+    /// solve.
     #[getter]
     fn transient_weights_on(slf: &Bound<'_, Self>) -> PyResult<bool> {
         Ok(read(slf)?.inner.transient_weights_on())
     }
 
     /// First stage of the last solve's OCP weighed with the transient deadline's weights
-    /// (`transient.deadline_q_diag`), or None: set for `transient.hold` s after a confirmed
+    /// (``transient.deadline_q_diag``), or None: set for ``transient.hold`` s after a confirmed
     /// jump of the force estimate, while the deadline is inside the horizon.
     #[getter]
     fn transient_deadline_stage(slf: &Bound<'_, Self>) -> PyResult<Option<usize>> {
         Ok(read(slf)?.inner.transient_deadline_stage())
     }
 
-    /// The parameters the prediction model uses now: `params` with mass and inertias divided by
-    /// the input-gain factors.
+    /// The parameters the prediction model uses now: ``params`` with mass and inertias
+    /// divided by the input-gain factors.
     #[getter]
     fn model_params(slf: &Bound<'_, Self>) -> PyResult<PyQuadParams> {
         Ok(PyQuadParams {
@@ -910,8 +992,12 @@ impl PyNmpc {
         })
     }
 
-    /// Set the wrench `[F, τ]` (6,) the prediction model uses (overwritten by the estimator when
+    /// Set the wrench ``(6,)`` the prediction model uses (overwritten by the estimator when
     /// offset-free tracking is on).
+    ///
+    /// Raises:
+    ///     ShapeError: not ``(6,)``.
+    ///     NonFiniteError: NaN or infinity.
     fn set_disturbance_estimate(slf: &Bound<'_, Self>, wrench: &Bound<'_, PyAny>) -> PyResult<()> {
         let w = crate::convert::vector::<6>(wrench, "wrench")?;
         lock(slf)?.inner.set_disturbance_estimate(Wrench {
@@ -921,8 +1007,8 @@ impl PyNmpc {
         Ok(())
     }
 
-    /// Pickle support: `(Nmpc, (), state)` with the configuration and the full state as bytes;
-    /// `copy.deepcopy` goes through it too.
+    /// Pickle support: ``(Nmpc, (), state)``, the state being the configuration and the full
+    /// solver state as bytes (used by ``copy.deepcopy`` too).
     fn __reduce__<'py>(
         slf: &Bound<'py, Self>,
     ) -> PyResult<(Bound<'py, PyType>, Bound<'py, PyTuple>, Bound<'py, PyBytes>)> {
@@ -937,7 +1023,11 @@ impl PyNmpc {
         Ok((slf.get_type(), PyTuple::empty(py), PyBytes::new(py, &bytes)))
     }
 
-    /// Restore the state saved by `__reduce__`.
+    /// Restore a state from :meth:`__reduce__`.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: not a state saved by ``__reduce__``, or its settings are
+    ///         invalid.
     fn __setstate__(slf: &Bound<'_, Self>, state: &Bound<'_, PyAny>) -> PyResult<()> {
         let bytes = state
             .cast::<PyBytes>()

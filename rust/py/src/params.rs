@@ -6,7 +6,17 @@ use quadnmpc_plant::QuadParams;
 
 use crate::errors::{IntoPyResult, Kind};
 
-/// Physical parameters of the quadcopter (the seed's table by default), immutable.
+/// Physical parameters of the quadcopter, immutable; defaults are the seed's table.
+///
+/// Arguments:
+///     **overrides: any of ``mass`` [kg] (2.0), ``gravity`` [m/s^2] (9.81), ``ixx``, ``iyy``,
+///         ``izz`` [kg m^2] (1.2, 1.2, 2.3), ``arm_length`` [m] (0.25), ``thrust_coeff``
+///         [N s^2] (1.0), ``drag_coeff`` [N m s^2] (0.2).
+///
+/// Raises:
+///     InvalidParameterError: unknown keyword, non-float value, or a value out of its domain
+///         (mass, inertias, arm length, thrust coefficient must be finite and > 0; gravity and
+///         drag coefficient finite and >= 0).
 #[pyclass(name = "QuadParams", module = "quadnmpc._core", frozen, eq)]
 #[derive(Debug, Clone, PartialEq)]
 pub struct PyQuadParams {
@@ -52,7 +62,10 @@ impl PyQuadParams {
         })
     }
 
-    /// A copy with some fields replaced.
+    /// A copy with some fields replaced (validated as in the constructor).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: as for the constructor.
     #[pyo3(signature = (**overrides))]
     fn replace(&self, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         Ok(Self {
@@ -65,22 +78,22 @@ impl PyQuadParams {
     fn mass(&self) -> f64 {
         self.inner.mass
     }
-    /// Gravitational acceleration g [m/s²].
+    /// Gravitational acceleration g [m/s^2] (acts along -z).
     #[getter]
     fn gravity(&self) -> f64 {
         self.inner.gravity
     }
-    /// Moment of inertia about body x [kg·m²].
+    /// Moment of inertia about body x [kg m^2].
     #[getter]
     fn ixx(&self) -> f64 {
         self.inner.ixx
     }
-    /// Moment of inertia about body y [kg·m²].
+    /// Moment of inertia about body y [kg m^2].
     #[getter]
     fn iyy(&self) -> f64 {
         self.inner.iyy
     }
-    /// Moment of inertia about body z [kg·m²].
+    /// Moment of inertia about body z [kg m^2].
     #[getter]
     fn izz(&self) -> f64 {
         self.inner.izz
@@ -90,17 +103,17 @@ impl PyQuadParams {
     fn arm_length(&self) -> f64 {
         self.inner.arm_length
     }
-    /// Thrust coefficient α [N·s²].
+    /// Thrust coefficient alpha [N s^2].
     #[getter]
     fn thrust_coeff(&self) -> f64 {
         self.inner.thrust_coeff
     }
-    /// Drag coefficient β [N·m·s²].
+    /// Drag coefficient beta [N m s^2].
     #[getter]
     fn drag_coeff(&self) -> f64 {
         self.inner.drag_coeff
     }
-    /// Per-rotor input holding hover, m·g/(4α) [rad²/s²].
+    /// Per-rotor input that holds hover, m g / (4 alpha) [rad^2/s^2].
     #[getter]
     fn hover_input(&self) -> f64 {
         self.inner.hover_input()
@@ -112,7 +125,8 @@ impl PyQuadParams {
         QuadParams::FIELDS.to_vec()
     }
 
-    /// All fields as a dict.
+    /// Returns:
+    /// every field by name, in ``QuadParams.fields`` order.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
         for name in QuadParams::FIELDS {
@@ -145,7 +159,7 @@ impl PyQuadParams {
     }
 }
 
-/// Rebuild `QuadParams` from `to_dict()` output (pickle support).
+/// Rebuild ``QuadParams`` from ``to_dict()`` (pickle support).
 #[pyfunction]
 pub fn _params_from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyQuadParams> {
     Ok(PyQuadParams {

@@ -13,7 +13,17 @@ use crate::dynamics::{dt_arg, integrator_arg, substeps_arg};
 use crate::errors::{IntoPyResult, Kind};
 use crate::params::{params_or_default, PyQuadParams};
 
-/// The simulated plant: RK4 substeps under a zero-order hold.
+/// The simulated quadcopter: RK4 substeps per step under a zero-order hold.
+///
+/// Arguments:
+///     params: vehicle parameters (default: the seed's).
+///     substeps: integration substeps per step, 1..=10000 (default ``DEFAULT_SUBSTEPS``).
+///     integrator: ``"rk4"`` (default) or ``"euler"`` per substep.
+///     parallel_threshold: batches of at least this many plants are stepped on all cores
+///         (default ``DEFAULT_PARALLEL_THRESHOLD``).
+///
+/// Raises:
+///     InvalidParameterError: bad ``substeps``, ``integrator`` or ``parallel_threshold``.
 #[pyclass(name = "Plant", module = "quadnmpc._core", frozen)]
 #[derive(Debug, Clone)]
 pub struct PyPlant {
@@ -85,7 +95,7 @@ impl PyPlant {
         Ok(Self { inner: plant })
     }
 
-    /// The physical parameters.
+    /// The vehicle parameters.
     #[getter]
     fn params(&self) -> PyQuadParams {
         PyQuadParams {
@@ -93,19 +103,36 @@ impl PyPlant {
         }
     }
 
-    /// RK4 substeps per step.
+    /// Integration substeps per step.
     #[getter]
     fn substeps(&self) -> usize {
         self.inner.substeps()
     }
 
-    /// Integration method of each substep (`"rk4"` or `"euler"`).
+    /// ``"rk4"`` or ``"euler"``.
     #[getter]
     fn integrator(&self) -> &'static str {
         self.inner.integrator().name()
     }
 
-    /// Advance by `dt` [s]; 1-D `(12,)` or batched `(n, 12)`; returns a fresh array.
+    /// Advance by ``dt`` with ``u`` and ``force`` held; returns a fresh array.
+    ///
+    /// Arguments:
+    ///     state: ``(12,)`` for one plant or ``(n, 12)`` for a batch (not modified).
+    ///     u: ``(4,)`` or ``(n, 4)``.
+    ///     dt: step length [s], > 0.
+    ///     force: None, or ``(3,)`` / ``(n, 3)`` inertial force [N].
+    ///
+    /// Returns:
+    ///     the next state(s), same shape as ``state``. Batched and single calls give identical
+    ///     results bit for bit. The GIL is released during batched steps of at least 8
+    ///     plants.
+    ///
+    /// Raises:
+    ///     ShapeError: shapes disagree.
+    ///     NonFiniteError: NaN or infinity in any argument (``dt`` included).
+    ///     InvalidParameterError: ``dt <= 0``.
+    ///     OutOfMemoryError: the output batch cannot be allocated.
     #[pyo3(signature = (state, u, dt, force = None))]
     fn step<'py>(
         &self,
@@ -150,7 +177,19 @@ impl PyPlant {
         array_nd(py, &shape, out)
     }
 
-    /// Advance `states` (a writeable C-contiguous float64 `(n, 12)` or `(12,)` array) in place.
+    /// Advance ``states`` in place (no copy); the GIL is released for batches of at least 8.
+    ///
+    /// Arguments:
+    ///     states: writeable, C-contiguous ``numpy.float64`` array, ``(n, 12)`` or ``(12,)``.
+    ///     u: ``(n, 4)`` (or ``(4,)``).
+    ///     dt: step length [s], > 0.
+    ///     force: None, or ``(n, 3)`` (or ``(3,)``) inertial force [N].
+    ///
+    /// Raises:
+    ///     ShapeError: ``states`` not a float64 ndarray, not C-contiguous, read-only, or shapes
+    ///         disagree.
+    ///     NonFiniteError: NaN or infinity in any argument (``dt`` included).
+    ///     InvalidParameterError: ``dt <= 0``. On any error ``states`` is left unchanged.
     #[pyo3(signature = (states, u, dt, force = None))]
     fn step_inplace<'py>(
         &self,
@@ -208,11 +247,24 @@ impl PyPlant {
     }
 }
 
-/// Time `iters` calls of the pure Rust `Plant::step_batch` on `n` plants (no Python per
-/// iteration); returns the elapsed wall time [s]. For `benchmarks/bench_plant.py`.
+/// Time ``iters`` calls of the Rust ``Plant::step_batch`` on ``n`` plants inside Rust (no
+/// Python per iteration, GIL released); for ``benchmarks/bench_plant.py``.
 ///
-/// `states` `(n, 12)` and `u` `(n, 4)` give the workload (copied once; default: zero states and
-/// hover inputs); `plant` the plant (default `Plant()`).
+/// Arguments:
+///     n: number of plants.
+///     iters: number of batch steps.
+///     states: ``(n, 12)`` initial states (copied; default zeros).
+///     u: ``(n, 4)`` inputs (default hover).
+///     dt: step length [s].
+///     plant: the plant (default ``Plant()``).
+///
+/// Returns:
+///     elapsed wall time [s].
+///
+/// Raises:
+///     ShapeError: wrong shapes.
+///     NonFiniteError: NaN or infinity.
+///     InvalidParameterError: bad ``dt``.
 #[pyfunction]
 #[pyo3(signature = (n, iters, states = None, u = None, dt = 0.01, plant = None))]
 pub fn _bench_step_batch(

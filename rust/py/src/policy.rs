@@ -10,8 +10,25 @@ use quadnmpc_env::policy::{Activation, MlpPolicy, Normalizer};
 use crate::convert::{fmt_shape, shape_err, ArrayIn};
 use crate::errors::{IntoPyResult, Kind};
 
-/// A deterministic MLP policy: optional `VecNormalize` front end, hidden layers with `tanh` or
-/// `relu`, a linear output, optional clipping to the action bounds (see `_core.pyi`).
+/// The deterministic forward pass of a trained MLP policy, in Rust (no torch): optional
+/// ``VecNormalize`` statistics (``z = clip((o - mean) / sqrt(var + epsilon), -clip_obs,
+/// clip_obs)``, in float64), hidden layers ``h = act(W h + b)``, a linear output layer, and
+/// optional clipping to ``[low, high]`` — what SB3's ``predict(obs, deterministic=True)`` computes
+/// for an MLP ``ActorCriticPolicy`` (see ``quadnmpc.train.mlp_from_sb3``). Non-finite
+/// observations give non-finite actions.
+///
+/// Args:
+///     weights: one ``(out, in)`` array per layer, the first taking the observation.
+///     biases: one ``(out,)`` array per layer.
+///     activation: ``"tanh"`` or ``"relu"`` (hidden layers only).
+///     obs_mean, obs_var: ``(obs_dim,)`` statistics, both or neither.
+///     epsilon, clip_obs: ``VecNormalize``'s.
+///     low, high: ``(action_dim,)`` action bounds, both or neither.
+///
+/// Raises:
+///     ShapeError: layer sizes that do not chain, statistics or bounds of the wrong length.
+///     InvalidParameterError: non-finite weights, a negative variance, ``low > high``, an
+///         unknown activation, or only one of a pair given.
 #[pyclass(module = "quadnmpc._core", name = "MlpPolicy", frozen)]
 pub struct PyMlpPolicy {
     inner: MlpPolicy,
@@ -109,8 +126,11 @@ impl PyMlpPolicy {
         self.inner.action_dim()
     }
 
-    /// Actions (float32) for one observation `(obs_dim,)` → `(action_dim,)` or a batch
-    /// `(n, obs_dim)` → `(n, action_dim)`; the GIL is released during the forward pass.
+    /// Float32 actions: ``(obs_dim,)`` → ``(action_dim,)``, ``(n, obs_dim)`` →
+    /// ``(n, action_dim)`` (large batches on all cores, without the GIL).
+    ///
+    /// Raises:
+    ///     ShapeError: ``obs`` is not ``(obs_dim,)`` or ``(n, obs_dim)``.
     fn __call__<'py>(
         &self,
         py: Python<'py>,

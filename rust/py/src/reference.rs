@@ -9,7 +9,13 @@ use crate::convert::{finite_scalar, shape_err, vector, ArrayIn, Times};
 use crate::errors::{IntoPyResult, Kind};
 use crate::params::{params_or_default, PyQuadParams};
 
-/// A reference trajectory; evaluate it at a time `t` [s] or an array of times.
+/// A reference trajectory; build it with one of the static constructors.
+///
+/// Every evaluation method takes ``t`` as a float (returning ``(k,)`` or a float) or a 1-D array
+/// of times (returning ``(len(t), k)`` or ``(len(t),)``).
+///
+/// Pickling (``pickle``, ``copy``, Ray, multiprocessing) rebuilds it through the constructor
+/// that made it, from the same numbers: the copy evaluates bit for bit as the original.
 #[pyclass(name = "Reference", module = "quadnmpc._core", frozen)]
 #[derive(Debug, Clone)]
 pub struct PyReference {
@@ -34,7 +40,7 @@ impl PyReference {
 
 #[pymethods]
 impl PyReference {
-    /// The seed's spiral `x = sin t, y = cos t, z = t`.
+    /// The seed's spiral ``x = sin t, y = cos t, z = t`` (climbs at 1 m/s; z up).
     #[staticmethod]
     fn spiral() -> Self {
         Self {
@@ -42,7 +48,7 @@ impl PyReference {
         }
     }
 
-    /// The seed's figure-8 `x = sin t, y = sin t cos t, z = 1`.
+    /// The seed's figure-8 ``x = sin t, y = sin t cos t, z = 1``.
     #[staticmethod]
     fn figure8() -> Self {
         Self {
@@ -50,7 +56,11 @@ impl PyReference {
         }
     }
 
-    /// Hold `position` [m] at `yaw` [rad].
+    /// Hold ``position`` ``(3,)`` [m] (default ``(0, 0, 1)``) with ``yaw`` [rad].
+    ///
+    /// Raises:
+    ///     ShapeError: ``position`` is not ``(3,)``.
+    ///     NonFiniteError: NaN or infinity.
     #[staticmethod]
     #[pyo3(signature = (position = None, yaw = 0.0))]
     fn hover(position: Option<&Bound<'_, PyAny>>, yaw: f64) -> PyResult<Self> {
@@ -64,7 +74,16 @@ impl PyReference {
         })
     }
 
-    /// A natural cubic spline through `positions` `(n, 3)` [m] at `times` `(n,)` [s].
+    /// A natural cubic spline through samples (held constant outside their span).
+    ///
+    /// Arguments:
+    ///     times: ``(n,)`` strictly increasing times [s], n >= 2.
+    ///     positions: ``(n, 3)`` positions [m].
+    ///     yaw: optional ``(n,)`` yaw [rad], linearly interpolated (default 0).
+    ///
+    /// Raises:
+    ///     ShapeError: shapes disagree.
+    ///     InvalidReferenceError: fewer than 2 samples, non-increasing times, non-finite values.
     #[staticmethod]
     #[pyo3(signature = (times, positions, yaw = None))]
     fn from_samples(
@@ -97,7 +116,10 @@ impl PyReference {
         })
     }
 
-    /// A built-in task by name: `"spiral"`, `"figure8"` or `"hover"`.
+    /// ``"spiral"``, ``"figure8"`` or ``"hover"`` (at (0, 0, 1)).
+    ///
+    /// Raises:
+    ///     InvalidReferenceError: unknown name.
     #[staticmethod]
     fn by_name(name: &str) -> PyResult<Self> {
         Ok(Self {
@@ -105,27 +127,31 @@ impl PyReference {
         })
     }
 
-    /// Short name: `spiral`, `figure8`, `hover` or `samples`.
+    /// ``"spiral"``, ``"figure8"``, ``"hover"`` or ``"samples"``.
     #[getter]
     fn name(&self) -> &'static str {
         self.inner.name()
     }
 
-    /// Position [m] at `t`: `(3,)` or `(len(t), 3)`.
+    /// Position [m]: ``(3,)`` or ``(len(t), 3)``.
+    ///
+    /// Raises:
+    ///     ShapeError: ``t`` is not a float or 1-D.
+    ///     NonFiniteError: ``t`` is not finite.
     fn position<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
         Times::new(t)?.map(py, 3, |t, out| {
             out.extend_from_slice(self.inner.sample(t).position.as_slice())
         })
     }
 
-    /// Velocity [m/s] at `t`: `(3,)` or `(len(t), 3)`.
+    /// Velocity [m/s]: ``(3,)`` or ``(len(t), 3)``.
     fn velocity<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
         Times::new(t)?.map(py, 3, |t, out| {
             out.extend_from_slice(self.inner.sample(t).velocity.as_slice())
         })
     }
 
-    /// Acceleration [m/s²] at `t`: `(3,)` or `(len(t), 3)`.
+    /// Acceleration [m/s^2]: ``(3,)`` or ``(len(t), 3)``.
     fn acceleration<'py>(
         &self,
         py: Python<'py>,
@@ -136,12 +162,21 @@ impl PyReference {
         })
     }
 
-    /// Yaw [rad] at `t`: a float or `(len(t),)`.
+    /// Yaw [rad]: a float, or ``(len(t),)`` for an array of times.
     fn yaw<'py>(&self, py: Python<'py>, t: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
         Times::new(t)?.map(py, 0, |t, out| out.push(self.inner.sample(t).yaw))
     }
 
-    /// Full 12-state reference at `t`: `(12,)` or `(len(t), 12)`.
+    /// Full 12-state reference: ``(12,)`` or ``(len(t), 12)``.
+    ///
+    /// Arguments:
+    ///     t: time(s) [s].
+    ///     attitude: ``"zero"`` (the seed's: roll = pitch = 0, rates 0) or ``"flat"`` (roll and
+    ///         pitch whose thrust direction produces the reference acceleration).
+    ///     params: vehicle parameters for ``"flat"`` (gravity); default the seed's.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: unknown ``attitude``.
     #[pyo3(signature = (t, attitude = "zero", params = None))]
     fn state<'py>(
         &self,

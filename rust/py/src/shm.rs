@@ -50,7 +50,10 @@ fn timeout_of(seconds: f64) -> PyResult<Duration> {
     }
 }
 
-/// A response held in shared memory; the base object of the views into it.
+/// A response of the server held in shared memory: the ``.base`` of the read-only views
+/// that :class:`ShmBatchEnv` returns. It keeps its sample mapped and unchanged for as long as
+/// it lives, and counts against the client's :data:`SHM_MAX_LIVE` responses. Not constructible
+/// from Python.
 #[pyclass(name = "ShmReply", module = "quadnmpc._core", frozen)]
 pub struct PyReply {
     /// Holds the sample (in a `Mutex` only to make the class `Sync`; never locked).
@@ -292,7 +295,47 @@ impl Drop for ShmInner {
     }
 }
 
-/// `num_envs` envs in a server process (see `_core.pyi`).
+/// ``num_envs`` environments stepped by a :func:`serve` process (``quadnmpc serve``), with
+/// the methods of :class:`BatchEnv` (the core of ``quadnmpc.shm.ShmVectorEnv`` and
+/// ``ShmVecEnv``). Same configuration, seeds and actions give the same observations, rewards,
+/// flags and infos as :class:`BatchEnv`, bit for bit.
+///
+/// Arguments:
+///     config: an ``EnvConfig`` as a mapping (as for :class:`BatchEnv`); validated here, then
+///         sent to the server.
+///     num_envs: number of environments, ``1 ..= MAX_ENVS`` (and within the server's
+///         ``max_envs_per_session``).
+///     server: name of the server to connect to (``"default"``: a plain ``quadnmpc serve``).
+///     timeout: seconds to wait for each response, in ``(0, 86400]``.
+///     copy: return private arrays instead of shared-memory views (see below).
+///
+/// Raises:
+///     InvalidParameterError: an invalid or unknown setting, ``num_envs`` or ``timeout`` out of
+///         range.
+///     ServerError: no server of that name runs for this user, or it did not answer in time.
+///     ServerLimitError: the server's limits of clients, sessions or envs would be exceeded.
+///
+/// **Zero copy.** The arrays that :meth:`reset`, :meth:`step`, :meth:`recv` and
+/// :meth:`observations` return are read-only NumPy views of the response in shared memory
+/// (``flags.writeable`` and ``flags.owndata`` false; ``.base`` is the :class:`ShmReply`). A view
+/// keeps its response alive for as long as it exists, so reading the previous step's arrays
+/// after the next step is safe; but a client holds at most :data:`SHM_MAX_LIVE` responses at
+/// once, and beyond that a request raises :class:`ServerLimitError`. Copy what you store
+/// (``np.array(obs)``), or pass ``copy=True``: then every array is a private copy. Every other
+/// returned array is fresh.
+///
+/// **Round trips.** :meth:`reset`, :meth:`step` (:meth:`send` + :meth:`recv`), :meth:`params`,
+/// :meth:`phase`, :meth:`disturbance_forces`, the setters, :meth:`expert_actions`,
+/// :meth:`expert_inputs` and :meth:`close` ask the server; the other accessors read the latest
+/// response, and :meth:`config`, :meth:`action_to_input`, :meth:`input_to_action` and
+/// :attr:`hover_input` are answered locally. A request may raise :class:`ServerError` (timeout,
+/// the server died) besides the errors of the matching :class:`BatchEnv` method.
+///
+/// Methods that reach the envs raise :class:`StateError` after :meth:`close`; requests raise
+/// it between :meth:`send` and :meth:`recv`; every method raises it when another thread is
+/// inside a call on the same object (an ``ShmBatchEnv`` is not shared between threads).
+/// Dropping the object closes its session; the server also frees the sessions of a client
+/// process that dies. Not picklable.
 #[pyclass(name = "ShmBatchEnv", module = "quadnmpc._core", frozen)]
 pub struct PyShmBatchEnv {
     inner: Mutex<ShmInner>,
@@ -372,27 +415,31 @@ impl PyShmBatchEnv {
         })
     }
 
+    /// Number of environments.
     #[getter]
     fn num_envs(&self) -> PyResult<usize> {
         Ok(self.lock()?.n)
     }
 
+    /// Length of one observation row, ``12 + 3 * lookahead``.
     #[getter]
     fn obs_dim(&self) -> PyResult<usize> {
         Ok(self.lock()?.d)
     }
 
+    /// Nominal hover input [rad^2/s^2] (action 0 in normalized mode).
     #[getter]
     fn hover_input(&self) -> PyResult<f64> {
         Ok(self.lock()?.local.action_to_input(&[0.0; 4])[0])
     }
 
+    /// True after :meth:`close`.
     #[getter]
     fn closed(&self) -> PyResult<bool> {
         Ok(self.lock()?.closed)
     }
 
-    /// The session id on the server.
+    /// The id of this batch's session on the server.
     #[getter]
     fn session(&self) -> PyResult<u64> {
         Ok(self.lock()?.session)
@@ -404,7 +451,8 @@ impl PyShmBatchEnv {
         Ok(self.lock()?.client.name().to_string())
     }
 
-    /// Seconds to wait for each response.
+    /// Seconds to wait for each response; settable, in ``(0, 86400]``
+    /// (:class:`InvalidParameterError` otherwise).
     #[getter]
     fn timeout(&self) -> PyResult<f64> {
         Ok(self.lock()?.client.timeout().as_secs_f64())
@@ -417,20 +465,24 @@ impl PyShmBatchEnv {
         Ok(())
     }
 
-    /// Whether returned arrays are copies (`True`) or views of shared memory.
+    /// True if returned arrays are private copies, False if they are read-only views of
+    /// shared memory.
     #[getter]
     fn copy(&self) -> PyResult<bool> {
         Ok(self.lock()?.copy)
     }
 
-    /// The configuration as a dict.
+    /// The configuration in force as a dict (defaults filled in).
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         pythonize::pythonize(py, g.local.config())
             .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
     }
 
-    /// Seed every env (one seed each) at the next `reset`.
+    /// Seed every env's generator (one ``u64`` per env); sent with the next :meth:`reset`.
+    ///
+    /// Raises:
+    ///     ShapeError: not one seed per env.
     fn seed(&self, seeds: Vec<u64>) -> PyResult<()> {
         let mut g = self.lock()?;
         g.check_open()?;
@@ -445,7 +497,10 @@ impl PyShmBatchEnv {
         Ok(())
     }
 
-    /// Seed env `i` at the next `reset` (sent with it: no round trip).
+    /// Seed env ``i``'s generator; sent with its next :meth:`reset` (no round trip).
+    ///
+    /// Raises:
+    ///     IndexOutOfRangeError: ``i >= num_envs``.
     fn seed_env(&self, i: usize, seed: u64) -> PyResult<()> {
         let mut g = self.lock()?;
         g.check_open()?;
@@ -456,7 +511,11 @@ impl PyShmBatchEnv {
         Ok(())
     }
 
-    /// Reset every env (or those of `mask`); returns the observations.
+    /// Reset the envs where ``mask`` (bools, ``(n,)``) is true (all if None), continuing
+    /// their generators (as :meth:`BatchEnv.reset`).
+    ///
+    /// Returns:
+    ///     all observations ``(n, obs_dim)`` float32: a read-only view unless ``copy=True``.
     #[pyo3(signature = (mask = None))]
     fn reset<'py>(
         &self,
@@ -489,7 +548,22 @@ impl PyShmBatchEnv {
         array(py, &r, v.obs, Some(g.d), g.copy)
     }
 
-    /// Step every env with `actions` `[n, 4]`; returns `(obs, rewards, terminated, truncated)`.
+    /// Step every env: :meth:`send` then :meth:`recv`.
+    ///
+    /// Arguments:
+    ///     actions: ``(n, 4)`` float32 or float64, any memory layout, strides or byte order; a
+    ///         nested list of numbers (checked here, before anything is sent).
+    ///
+    /// Returns:
+    ///     ``(obs (n, obs_dim) float32, rewards (n,) float64, terminated (n,), truncated (n,))``:
+    ///     read-only views unless ``copy=True``.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shape, a ragged list or a non-float dtype.
+    ///     NonFiniteError: NaN or infinity. On any error no env changes.
+    ///     StateError: before the first reset, or a step sent and not received.
+    ///     ServerLimitError: :data:`SHM_MAX_LIVE` responses are still alive.
+    ///     ServerError: no answer within :attr:`timeout`, or the server is gone.
     fn step<'py>(
         &self,
         py: Python<'py>,
@@ -499,9 +573,21 @@ impl PyShmBatchEnv {
         self.recv(py)
     }
 
-    /// Send a step without waiting for it (`recv()` returns its result); with `expert`, the
-    /// response also carries that expert's actions for the new states (`expert_actions()` then
-    /// answers without a round trip).
+    /// Send a step with ``actions`` and return at once; :meth:`recv` waits for its result
+    /// (so the caller can work while the server steps).
+    ///
+    /// Arguments:
+    ///     actions: as for :meth:`step` (checked here, before anything is sent).
+    ///     expert: ``"paper"``, ``"tuned"`` or ``"pid"``: the response also carries that
+    ///         expert's actions for the new states, and :meth:`expert_actions` of the same
+    ///         ``kind`` then answers without a round trip.
+    ///
+    /// Raises:
+    ///     ShapeError, NonFiniteError: a bad action (nothing is sent).
+    ///     InvalidParameterError: unknown ``expert``.
+    ///     StateError: before the first reset, or a step already sent and not received.
+    ///     ServerLimitError: :data:`SHM_MAX_LIVE` responses are still alive.
+    ///     ServerError: the server is gone.
     #[pyo3(signature = (actions, expert = None))]
     fn send(
         &self,
@@ -540,7 +626,15 @@ impl PyShmBatchEnv {
         Ok(())
     }
 
-    /// Wait for the step sent by `send()`; returns `(obs, rewards, terminated, truncated)`.
+    /// Wait for the step sent by :meth:`send`.
+    ///
+    /// Returns:
+    ///     what :meth:`step` returns.
+    ///
+    /// Raises:
+    ///     StateError: no step was sent.
+    ///     ServerError: no answer within :attr:`timeout`, or the server is gone.
+    ///     ControllerError: the expert requested by :meth:`send` failed.
     fn recv<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
         let mut g = self.lock()?;
         g.check_open()?;
@@ -554,7 +648,11 @@ impl PyShmBatchEnv {
         g.step_tuple(py, &r)
     }
 
-    /// Info of env `i` as a dict (the single env's info).
+    /// The info dict of env ``i`` (as :meth:`BatchEnv.info`), from the latest response.
+    ///
+    /// Raises:
+    ///     IndexOutOfRangeError: ``i >= num_envs``.
+    ///     StateError: ``terminal=True`` outside the same-step mode.
     #[pyo3(signature = (i, terminal = false))]
     fn info<'py>(&self, py: Python<'py>, i: usize, terminal: bool) -> PyResult<Bound<'py, PyDict>> {
         let g = self.lock()?;
@@ -566,7 +664,8 @@ impl PyShmBatchEnv {
         info_row(py, &v, i)
     }
 
-    /// Batched info arrays with Gymnasium's `_key` masks (as `BatchEnv.infos`).
+    /// The infos of every env as batched arrays with Gymnasium's ``_key`` masks (as
+    /// :meth:`BatchEnv.infos`).
     #[pyo3(signature = (terminal = false, mask = None))]
     fn infos<'py>(
         &self,
@@ -584,7 +683,7 @@ impl PyShmBatchEnv {
         info_batch(py, &v, m.as_deref())
     }
 
-    /// Infos of every env as a list of per-env dicts.
+    /// The infos of every env as a list of per-env dicts (as :meth:`info`).
     #[pyo3(signature = (terminal = false))]
     fn info_list<'py>(&self, py: Python<'py>, terminal: bool) -> PyResult<Bound<'py, PyList>> {
         let g = self.lock()?;
@@ -592,7 +691,7 @@ impl PyShmBatchEnv {
         info_rows(py, &r.get().rows(usize::from(terminal))?)
     }
 
-    /// Observations `[n, obs_dim]` float32 (a view, or a copy with `copy=True`).
+    /// Observations ``(n, obs_dim)``: a read-only view unless ``copy=True``.
     fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
@@ -600,98 +699,102 @@ impl PyShmBatchEnv {
         array(py, &r, v.obs, Some(g.d), g.copy)
     }
 
-    /// Terminal observations of the last SAME_STEP step (a fresh array).
+    /// Terminal observations ``(n, obs_dim)`` of the last same-step autoreset (stale rows
+    /// for envs that did not end).
+    ///
+    /// Raises:
+    ///     StateError: outside the same-step mode.
     fn final_observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, true)?;
         Ok(fresh_rows(py, r.get().rows(1)?.obs, g.d)?.into_any())
     }
 
-    /// Terminal states of the last SAME_STEP step (a fresh array).
+    /// Terminal states ``(n, 12)`` of the last same-step autoreset.
     fn final_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, true)?;
         Ok(fresh_rows(py, r.get().rows(1)?.states, NX)?.into_any())
     }
 
-    /// True states `[n, 12]` (a fresh array).
+    /// States ``(n, 12)``.
     fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         Ok(fresh_rows(py, r.get().rows(0)?.states, NX)?.into_any())
     }
 
-    /// Rewards `[n]` (fresh).
+    /// Rewards ``(n,)`` of the last step.
     fn rewards<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         fresh_vec(py, r.get().rows(0)?.rewards)
     }
 
-    /// Reward terms `[n, 4]` (fresh).
+    /// Signed, scaled reward terms ``(n, 4)``: position, attitude, input, termination.
     fn reward_terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         Ok(fresh_rows(py, r.get().rows(0)?.reward_terms, quadnmpc_env::NREWARD)?.into_any())
     }
 
-    /// Termination flags `[n]` (fresh).
+    /// Terminated flags ``(n,)`` of the last step.
     fn terminated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         fresh_vec(py, r.get().rows(0)?.terminated)
     }
 
-    /// Truncation flags `[n]` (fresh).
+    /// Truncated flags ``(n,)`` of the last step.
     fn truncated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         fresh_vec(py, r.get().rows(0)?.truncated)
     }
 
-    /// Episode times `[n]` [s] (fresh).
+    /// Episode times ``(n,)`` [s].
     fn times<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         fresh_vec(py, r.get().rows(0)?.times)
     }
 
-    /// Step counts `[n]` (fresh).
+    /// Steps in the current episode ``(n,)``.
     fn step_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         fresh_vec(py, r.get().rows(0)?.steps)
     }
 
-    /// Cost terms `[n, 3]` (fresh).
+    /// Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step.
     fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         Ok(fresh_rows(py, r.get().rows(0)?.costs, quadnmpc_env::NCOST)?.into_any())
     }
 
-    /// Applied inputs `[n, 4]` (fresh).
+    /// Applied rotor inputs ``(n, 4)`` [rad^2/s^2] of the last step.
     fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         Ok(fresh_rows(py, r.get().rows(0)?.inputs, NA)?.into_any())
     }
 
-    /// 12-state references `[n, 12]` (fresh).
+    /// 12-state references ``(n, 12)`` at each env's current time.
     fn reference_states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         Ok(fresh_rows(py, r.get().rows(0)?.refs, NX)?.into_any())
     }
 
-    /// Why each env's episode ended in its last step.
+    /// Why each env's episode ended in its last step (``"none"`` while it goes on).
     fn done_reasons(&self, py: Python<'_>) -> PyResult<Vec<&'static str>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
         Ok(r.get().rows(0)?.reasons.iter().map(|d| d.name()).collect())
     }
 
-    /// Parameters of env `i`'s current episode as a dict.
+    /// Parameters of env ``i``'s episode (after domain randomisation) as a dict.
     fn params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyAny>> {
         let v = self
             .lock()?
@@ -699,7 +802,7 @@ impl PyShmBatchEnv {
         pythonize::pythonize(py, &v).map_err(|e| Kind::Base.err(format!("internal error: {e}")))
     }
 
-    /// Trajectory phase of env `i` [s].
+    /// Trajectory phase of env ``i`` [s].
     fn phase(&self, py: Python<'_>, i: usize) -> PyResult<f64> {
         let v = self
             .lock()?
@@ -708,7 +811,7 @@ impl PyShmBatchEnv {
             .ok_or_else(|| Kind::Server.err("bad phase reply"))
     }
 
-    /// External forces `[n, 3]` [N] acting during each env's next step.
+    /// External forces ``(n, 3)`` [N] acting during each env's next step.
     fn disturbance_forces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let v = self
             .lock()?
@@ -719,7 +822,11 @@ impl PyShmBatchEnv {
         Ok(fresh_rows(py, &flat, 3)?.into_any())
     }
 
-    /// Overwrite env `i`'s state (12 finite floats).
+    /// Overwrite env ``i``'s state (12 finite floats) and recompute its observation.
+    ///
+    /// Raises:
+    ///     ShapeError, NonFiniteError: a bad state.
+    ///     InvalidParameterError: a state whose observation does not fit in float32.
     fn set_state(&self, py: Python<'_>, i: usize, state: &Bound<'_, PyAny>) -> PyResult<()> {
         let x = crate::convert::vector::<NX>(state, "state")?;
         self.lock()?.call(
@@ -730,7 +837,7 @@ impl PyShmBatchEnv {
         Ok(())
     }
 
-    /// Set the autoreset mode.
+    /// Change the autoreset mode (pending next-step resets are dropped).
     fn set_autoreset(&self, py: Python<'_>, mode: &str) -> PyResult<()> {
         let mut g = self.lock()?;
         let m = quadnmpc_env::AutoresetMode::parse(mode).py()?;
@@ -738,7 +845,7 @@ impl PyShmBatchEnv {
         g.local.set_autoreset(m).py()
     }
 
-    /// Set the episode length (`None`: never truncate).
+    /// Change the episode length (``None``: no limit); applies to the running episodes.
     #[pyo3(signature = (steps))]
     fn set_max_episode_steps(&self, py: Python<'_>, steps: Option<u32>) -> PyResult<()> {
         let mut g = self.lock()?;
@@ -751,20 +858,25 @@ impl PyShmBatchEnv {
         Ok(())
     }
 
-    /// Rotor inputs of one action (as `BatchEnv.action_to_input`).
+    /// Rotor inputs [rad^2/s^2] of one action (as :meth:`BatchEnv.action_to_input`).
     fn action_to_input(&self, action: &Bound<'_, PyAny>) -> PyResult<[f64; 4]> {
         let a = crate::env::one_action(action)?;
         Ok(self.lock()?.local.action_to_input(&a))
     }
 
-    /// The action of rotor inputs (as `BatchEnv.input_to_action`).
+    /// The action that maps onto rotor inputs ``u`` (as :meth:`BatchEnv.input_to_action`).
     fn input_to_action(&self, u: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
         let u = crate::convert::vector::<4>(u, "u")?;
         Ok(self.lock()?.local.input_to_action(&u))
     }
 
-    /// The expert's actions `[n, 4]` float32 for the current states. If the last step was sent
-    /// with this `expert`, its actions come with that response.
+    /// Actions ``(n, 4)`` of the expert ``kind`` for every env's current state, solved on
+    /// the server; taken from the latest response without a round trip if its step was sent
+    /// with ``expert=kind`` (see :meth:`send`).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: unknown ``kind``.
+    ///     StateError: before the first reset.
     #[pyo3(signature = (kind = "paper"))]
     fn expert_actions<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let code = expert_code(kind)?;
@@ -785,7 +897,13 @@ impl PyShmBatchEnv {
         Ok(fresh_rows(py, e, NA)?.into_any())
     }
 
-    /// Rotor inputs `[n, 4]` of the last `expert_actions(kind)` call (no new solve).
+    /// Rotor inputs ``(n, 4)`` of the last :meth:`expert_actions` call of ``kind`` (or of the
+    /// last step sent with ``expert=kind``), as :meth:`BatchEnv.expert_inputs`: read from the
+    /// server's expert without a new solve (one round trip).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: unknown ``kind``.
+    ///     StateError: ``kind`` has not been queried yet.
     #[pyo3(signature = (kind = "paper"))]
     fn expert_inputs<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
         let code = expert_code(kind)?;
@@ -800,7 +918,8 @@ impl PyShmBatchEnv {
         Ok(fresh_rows(py, u, NA)?.into_any())
     }
 
-    /// Close the session on the server (idempotent).
+    /// Close the session on the server (idempotent; a server that is gone is not an
+    /// error).
     fn close(&self, py: Python<'_>) -> PyResult<()> {
         let mut g = self.lock()?;
         if g.closed {
@@ -828,7 +947,19 @@ impl PyShmBatchEnv {
     }
 }
 
-/// NMPC labels from a server (see `_core.pyi`).
+/// NMPC labels solved on the cores of a :func:`serve` process (the core of
+/// ``quadnmpc.shm.ExpertClient``).
+///
+/// Arguments:
+///     server: name of the server to connect to (``"default"``: a plain ``quadnmpc serve``).
+///     timeout: seconds to wait for each response, in ``(0, 86400]``.
+///
+/// Raises:
+///     InvalidParameterError: ``timeout`` out of range.
+///     ServerError: no server of that name runs for this user, or it did not answer in time.
+///     ServerLimitError: the server's limit of clients would be exceeded.
+///
+/// Methods raise :class:`StateError` when another thread is inside a call on the same object.
 #[pyclass(name = "ShmExpert", module = "quadnmpc._core", frozen)]
 pub struct PyShmExpert {
     client: Mutex<Client>,
@@ -849,8 +980,9 @@ impl PyShmExpert {
         })
     }
 
-    /// The server's version, limits, pid and current load (open sessions and envs), as a dict
-    /// (a fresh ping of the step service).
+    /// A fresh ping of the server's step service: ``protocol``, ``version``, ``name``,
+    /// ``limits``, ``node``, ``pid``, ``max_active_requests`` and its current load,
+    /// ``sessions`` (open sessions and streams) and ``envs`` (their envs).
     fn server_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let c = self.client.try_lock().map_err(|_| busy_err("ShmExpert"))?;
         let reply = py
@@ -861,9 +993,26 @@ impl PyShmExpert {
         pythonize::pythonize(py, &v).map_err(|e| Kind::Base.err(e.to_string()))
     }
 
-    /// Label `states` `(n, 12)` at `times` `(n,)` with the settings and model of `nmpc` (cold
-    /// starts, as `nmpc.solve_batch`): returns `(u (n, 4), status list, fallback (n,), cost
-    /// (n,), iterations (n,))`. `reference`: a task name, or windows `(n, N, 12|3)`.
+    /// Solve ``n`` independent OCPs on the server with the settings and model of ``nmpc``,
+    /// each from a cold start: bit for bit what ``nmpc.solve_batch(states, times, reference)``
+    /// returns (``nmpc``'s own state is neither used nor changed).
+    ///
+    /// Arguments:
+    ///     states: ``(n, 12)``.
+    ///     times: ``(n,)`` [s].
+    ///     reference: a task name (``None``: ``"figure8"``, not ``nmpc``'s default reference),
+    ///         or windows ``(n, N, 3)`` of positions / ``(n, N, 12)`` of states.
+    ///
+    /// Returns:
+    ///     ``(u (n, 4), status (list of n), fallback (n,) bool, cost (n,) float64,
+    ///     iterations (n,) int64)``, as the fields of :class:`NmpcBatchResult`.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shapes.
+    ///     NonFiniteError: NaN or infinity in an array.
+    ///     InvalidReferenceError: unknown task name (as ``solve_batch``).
+    ///     ServerLimitError: more items (``max_label_items``) or bytes than the server takes.
+    ///     ServerError: no answer within the timeout, or the server is gone.
     #[pyo3(signature = (states, times, nmpc, reference = None))]
     fn label<'py>(
         &self,
@@ -969,7 +1118,37 @@ struct StreamInner {
     copy: bool,
 }
 
-/// A rollout stream of the server (see `_core.pyi`).
+/// A rollout stream of a :func:`serve` process (the core of
+/// ``quadnmpc.shm.RolloutStream``): the server flies ``num_envs`` envs closed loop with the
+/// expert ``expert`` and publishes ``chunk_steps`` steps of every env at a time; :meth:`next`
+/// reads them chunk by chunk.
+///
+/// Arguments:
+///     config: an ``EnvConfig`` as a mapping (as for :class:`BatchEnv`; the autoreset mode is
+///         forced to ``"same_step"``); validated here, then sent to the server.
+///     num_envs: number of environments, >= 1 (and within the server's limits).
+///     expert: ``"paper"``, ``"tuned"`` or ``"pid"``.
+///     chunk_steps: steps per chunk, ``1 ..= 65536``.
+///     noise: std of the Gaussian noise added to the expert's action (action units, clipped
+///         to the action space; DART-style), finite and >= 0.
+///     seed: env ``i`` is seeded with ``seed + i``; the noise generator with ``seed``.
+///     max_chunks: the stream stops after this many chunks (``None``: when closed).
+///     server: name of the server to connect to (``"default"``: a plain ``quadnmpc serve``).
+///     timeout: seconds to wait for each response and chunk, in ``(0, 86400]``.
+///     copy: return private arrays instead of shared-memory views.
+///
+/// Raises:
+///     InvalidParameterError: an invalid or unknown setting, ``expert``, ``num_envs``,
+///         ``chunk_steps``, ``noise`` or ``timeout``.
+///     ServerError: no server of that name runs for this user, or it did not answer in time.
+///     ServerLimitError: the server's limits of clients, sessions, envs or payload bytes (a
+///         chunk) would be exceeded.
+///
+/// The arrays of a chunk are read-only views of shared memory (their ``.base`` is a
+/// :class:`ShmReply`) unless ``copy=True``; a reader holds at most 4 chunks at once. Dropping
+/// the object stops a stream it opened (the server frees the streams of a client that is
+/// gone). Methods raise :class:`StateError` when another thread is inside a call on the same
+/// object. Not picklable.
 #[pyclass(name = "ShmStream", module = "quadnmpc._core", frozen)]
 pub struct PyShmStream {
     inner: Mutex<StreamInner>,
@@ -1052,7 +1231,14 @@ impl PyShmStream {
         })
     }
 
-    /// Subscribe to stream `stream` that another client opened (its chunks from now on).
+    /// Subscribe to the stream of id ``stream`` that another client opened (its chunks from
+    /// now on); :meth:`close` then only unsubscribes.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: ``timeout`` out of range.
+    ///     ServerError: no server of that name, or no stream of that id on it.
+    ///     ServerLimitError: the stream has its maximum of subscribers (8), or the server its
+    ///         maximum of clients.
     #[staticmethod]
     #[pyo3(signature = (stream, *, server = "default", timeout = 30.0, copy = false))]
     fn attach(
@@ -1084,7 +1270,10 @@ impl PyShmStream {
         })
     }
 
-    /// The stream id.
+    /// The stream's id on the server (what :meth:`attach` takes).
+    ///
+    /// Raises:
+    ///     StateError: after :meth:`close`.
     #[getter]
     fn stream(&self) -> PyResult<u64> {
         let g = self.lock()?;
@@ -1094,14 +1283,28 @@ impl PyShmStream {
             .ok_or_else(|| Kind::State.err("the stream is closed"))
     }
 
-    /// True once the last chunk was read (or the stream was closed).
+    /// True once the last chunk (of ``max_chunks``) was read, or after :meth:`close`.
     #[getter]
     fn finished(&self) -> PyResult<bool> {
         let g = self.lock()?;
         Ok(g.sub.as_ref().is_none_or(Subscription::finished))
     }
 
-    /// The next chunk as a dict of `[T, n, …]` arrays, or `None` after the last one.
+    /// The next chunk (waiting at most the timeout), or ``None`` after the last one.
+    ///
+    /// Returns:
+    ///     a dict of ``[T, n, ...]`` arrays (``T = chunk_steps``): ``obs`` (float32, before
+    ///     the action), ``next_obs`` (float32, after it; the terminal observation where an
+    ///     episode ended), ``action`` (float32, applied), ``expert_action`` (float32),
+    ///     ``reward`` (float64), ``terminated``, ``truncated`` (bool), ``state`` (float64
+    ///     ``[T, n, 12]``) and ``time`` (float64 [s]; true state and episode time before the
+    ///     action), ``episode`` (uint32, per-env episode index), and ``chunk``: the chunk's
+    ///     index from 0 (a gap means a chunk this reader missed).
+    ///
+    /// Raises:
+    ///     StateError: after :meth:`close`.
+    ///     ServerLimitError: 4 chunks of this reader are still alive.
+    ///     ServerError: no chunk within the timeout, or the server is gone.
     fn next<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let mut g = self.lock()?;
         let inner = &mut *g;
@@ -1224,8 +1427,25 @@ fn f64_rows(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<(Vec<f64>, V
     Ok((v, shape))
 }
 
-/// Run a server until SIGINT/SIGTERM (the GIL released). `ready` is called (with the GIL) when it
-/// serves.
+/// Run a shared-memory server of envs and NMPC labels (what ``quadnmpc serve`` runs) until
+/// the process gets SIGINT or SIGTERM, with the GIL released; then return after a clean
+/// shutdown that removes its shared memory.
+///
+/// Arguments:
+///     name: server name, 1-64 of letters, digits, ``-``, ``_``, ``.`` (unique per user).
+///     threads: label threads (0: every core).
+///     max_clients: client processes at once (default 16), >= 1.
+///     max_envs_per_session: envs of one :class:`ShmBatchEnv` (default 65536).
+///     max_total_envs: envs of all sessions together (default 262144).
+///     max_payload_bytes: largest request or response payload (default 256 MiB).
+///     spin_us: how long a service polls after a request before it blocks, in µs (default
+///         400, at most 100000).
+///     ready: called (with the GIL, its result and exceptions ignored) once the server serves.
+///
+/// Raises:
+///     InvalidParameterError: a bad name or setting.
+///     ServerError: a server of that name is already running for this user, or iceoryx2
+///         failed.
 #[pyfunction]
 #[pyo3(signature = (name = "default", threads = 0, *, max_clients = None, max_envs_per_session = None, max_total_envs = None, max_payload_bytes = None, spin_us = None, ready = None))]
 #[allow(clippy::too_many_arguments)]
@@ -1275,8 +1495,22 @@ pub fn serve(
     })
 }
 
-/// Send raw bytes to a server (tests of malformed requests): returns `(status, body)` of the
-/// response, `status` 0 for success.
+/// Send ``payload`` to the server ``server`` exactly as given (no request header is filled
+/// in) and wait for its response: for tests of malformed requests.
+///
+/// Arguments:
+///     label: send to the label service (:class:`ShmExpert`'s) instead of the step service.
+///     timeout: seconds to wait for the response, in ``(0, 86400]``.
+///
+/// Returns:
+///     ``(status, body)``: ``0`` and the response body, or the protocol's status code of a
+///     refused request (``1`` bad request, ``2`` unknown session, ``3`` invalid parameter,
+///     ...) and the server's message.
+///
+/// Raises:
+///     InvalidParameterError: ``timeout`` out of range.
+///     ServerError: no server of that name, no answer within the timeout, or a response
+///         that is not valid.
 #[pyfunction]
 #[pyo3(signature = (server, payload, label = false, timeout = 5.0))]
 pub fn _shm_request(
@@ -1301,8 +1535,11 @@ pub fn _shm_request(
     }
 }
 
-/// Remove what killed iceoryx2 processes of this user left behind; returns
-/// `(cleaned, failed)` node counts.
+/// Remove the shared memory and service files that killed iceoryx2 processes (servers and
+/// clients) of this user left behind (``quadnmpc serve --cleanup``).
+///
+/// Returns:
+///     ``(cleaned, failed)`` node counts.
 #[pyfunction]
 pub fn cleanup(py: Python<'_>) -> (u64, u64) {
     py.detach(quadnmpc_server::cleanup)

@@ -19,7 +19,17 @@ use crate::params::{params_or_default, PyQuadParams};
 use crate::plant::PyPlant;
 use crate::reference::PyReference;
 
-/// The seed-tuned cascaded PID baseline (`quadnmpc_plant::pid`).
+/// The cascaded PID baseline (position PID -> flat attitude -> attitude PD -> mixer).
+///
+/// Arguments:
+///     params: the vehicle model the controller assumes (default: the seed's).
+///     **gains: overrides of the default gains (``kp_xy``, ``ki_xy``, ``kd_xy``, ``kp_z``,
+///         ``ki_z``, ``kd_z``, ``integral_limit``, ``max_tilt``, ``kp_att``, ``kd_att``,
+///         ``kp_yaw``, ``kd_yaw``, ``lead_s``, ``attitude_feedforward``, ``u_min``, ``u_max``);
+///         see ``Pid().gains``.
+///
+/// Raises:
+///     InvalidParameterError: unknown gain or value out of its domain.
 #[pyclass(name = "Pid", module = "quadnmpc._core")]
 #[derive(Debug, Clone)]
 pub struct PyPid {
@@ -41,13 +51,13 @@ impl PyPid {
         })
     }
 
-    /// Controller name (`"pid"`).
+    /// ``"pid"``.
     #[getter]
     fn name(&self) -> String {
         self.inner.name()
     }
 
-    /// The gains as a dict.
+    /// Every gain by name.
     #[getter]
     fn gains<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         serialize(py, self.inner.gains())
@@ -66,7 +76,11 @@ impl PyPid {
         self.inner.reset();
     }
 
-    /// One control call: the input `(4,)` for `state` at time `t` [s] along `reference`.
+    /// The input ``(4,)`` for ``state`` ``(12,)`` at ``t`` [s] along ``reference``.
+    ///
+    /// Raises:
+    ///     ShapeError: wrong shape.
+    ///     NonFiniteError: NaN or infinity.
     fn control<'py>(
         &mut self,
         py: Python<'py>,
@@ -79,7 +93,7 @@ impl PyPid {
         Ok(array1(py, u.as_slice().to_vec()))
     }
 
-    /// Same as [`control`]: a `Pid` is a policy `(t, state, reference) -> u`.
+    /// Same as :meth:`control`.
     fn __call__<'py>(
         &mut self,
         py: Python<'py>,
@@ -168,7 +182,7 @@ fn policy_name(policy: &Bound<'_, PyAny>) -> String {
     "python".to_string()
 }
 
-/// The recorded run of [`simulate`]: arrays are fresh copies on every access.
+/// The recorded run of :func:`simulate` (``K`` control periods). Arrays are fresh copies.
 #[pyclass(name = "SimResult", module = "quadnmpc._core", frozen)]
 pub struct PySimResult {
     inner: SimResult,
@@ -181,19 +195,19 @@ fn states_array<'py>(py: Python<'py>, s: &[State]) -> PyResult<Bound<'py, PyAny>
 
 #[pymethods]
 impl PySimResult {
-    /// Sample times `t_k = k·dt` [s], `(K + 1,)`.
+    /// Sample times ``k dt`` [s], ``(K + 1,)``.
     #[getter]
     fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         array1(py, self.inner.t.clone())
     }
 
-    /// States at `t_k`, `(K + 1, 12)`.
+    /// States at the samples, ``(K + 1, 12)``.
     #[getter]
     fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         states_array(py, &self.inner.states)
     }
 
-    /// Inputs held over `[t_k, t_{k+1})`, `(K, 4)`.
+    /// Inputs held over each period, ``(K, 4)``.
     #[getter]
     fn inputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let v: Vec<f64> = self
@@ -205,13 +219,13 @@ impl PySimResult {
         Ok(array2(py, self.inner.inputs.len(), NU, v)?.into_any())
     }
 
-    /// 12-state reference at `t_k` (zero attitude, the seed's form), `(K + 1, 12)`.
+    /// 12-state reference at the samples (zero attitude), ``(K + 1, 12)``.
     #[getter]
     fn reference<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         states_array(py, &self.inner.reference)
     }
 
-    /// External wrench `[F, τ]` held over each period, `(K, 6)`.
+    /// External wrench held over each period, ``(K, 6)``.
     #[getter]
     fn wrench<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let v: Vec<f64> = self
@@ -229,20 +243,20 @@ impl PySimResult {
         Ok(array2(py, self.inner.wrench.len(), 6, v)?.into_any())
     }
 
-    /// Wall time of each control call [s], `(K,)`.
+    /// Wall time of each control call [s], ``(K,)``.
     #[getter]
     fn control_time<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         array1(py, self.inner.control_time_s.clone())
     }
 
-    /// Position error `‖p_k − p_ref,k‖` [m] at each sample, `(K + 1,)`.
+    /// Position error [m] at each sample, ``(K + 1,)``.
     #[getter]
     fn position_errors<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         array1(py, self.inner.position_errors())
     }
 
-    /// Per-call controller diagnostics: dict of arrays `iterations`, `qp_iterations`, `fallback`,
-    /// `converged`, each `(K,)`.
+    /// Controller diagnostics per call: ``iterations``, ``qp_iterations``, ``fallback``,
+    /// ``converged``, each ``(K,)``.
     #[getter]
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
@@ -277,7 +291,7 @@ impl PySimResult {
         &self.inner.reference_name
     }
 
-    /// True if the run stopped early on a non-finite state.
+    /// True if the run stopped early because the state became non-finite.
     #[getter]
     fn diverged(&self) -> bool {
         self.inner.diverged
@@ -295,9 +309,21 @@ impl PySimResult {
         self.inner.config.duration
     }
 
-    /// The metrics (`quadnmpc_plant::metrics`) as a dict; keyword arguments override the metric
-    /// settings (`threshold`, `recovery_threshold`, `transient_s`, `u_lo`, `u_hi`,
-    /// `disturbance_onset`).
+    /// The run's metrics (definitions in ``quadnmpc_plant::metrics``).
+    ///
+    /// Arguments:
+    ///     **settings: overrides of ``threshold`` (0.05 m), ``recovery_threshold`` (0.03 m),
+    ///         ``transient_s`` (3.0 s), ``u_lo`` (0), ``u_hi`` (100), ``disturbance_onset``.
+    ///
+    /// Returns:
+    ///     ``max_error_after_settling_m``, ``settled``, ``settling_time_s``, ``rms_error_m``,
+    ///     ``max_error_m``, ``final_error_m``, ``peak_error_after_disturbance_m``,
+    ///     ``recovery_time_s``, ``effort_mean_norm``, ``effort_frobenius``, ``effort_integral``,
+    ///     ``u_min``, ``u_max``, ``bound_violations``, ``steps``, ``diverged`` (absent values are
+    ///     None).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: unknown or invalid setting.
     #[pyo3(signature = (**settings))]
     fn metrics<'py>(
         &self,
@@ -339,7 +365,35 @@ fn noise_arg(noise: &Bound<'_, PyAny>) -> PyResult<[f64; NX]> {
     vector::<NX>(noise, "measurement_noise")
 }
 
-/// Fly `controller` along `task` and record the run (see `_core.pyi`).
+/// Fly ``controller`` along ``task`` in closed loop (zero-order hold, GIL released for Rust
+/// controllers).
+///
+/// Arguments:
+///     controller: a :class:`Pid`, an :class:`Nmpc`, or any callable
+///         ``policy(t, state (12,), reference) -> u (4,)`` (called with the GIL held; a
+///         ``reset()`` method, if present, is called first).
+///     task: ``"spiral"``, ``"figure8"``, ``"hover"`` or a :class:`Reference`.
+///     disturbance: external wrench schedule (default none).
+///     duration: simulated time [s] (default 30, the seed's).
+///     dt: control period [s] (default 0.1, the seed's).
+///     initial_state: ``(12,)`` (default zeros, the seed's).
+///     plant: the simulated plant (default ``Plant()``).
+///     metrics: metric settings (as :meth:`SimResult.metrics`).
+///     measurement_noise: σ of zero-mean Gaussian noise added at every period to the state the
+///         controller measures: one float for all 12 components or 12 floats, in each
+///         component's unit (m, rad, m/s, rad/s). The plant's true state (and ``states``) is
+///         unaffected. Default none.
+///     noise_seed: seed of the noise generator (same seed, same noise).
+///
+/// Returns:
+///     the recorded :class:`SimResult`.
+///
+/// Raises:
+///     InvalidReferenceError: unknown task name.
+///     InvalidParameterError: bad duration, dt or metric setting.
+///     ControllerError: the controller failed or is not a controller.
+///     NonFiniteError: the controller returned NaN or infinity.
+///     Exception: whatever a Python policy raised, unchanged.
 #[pyfunction]
 #[pyo3(signature = (controller, task, disturbance = None, duration = 30.0, dt = 0.1, initial_state = None, plant = None, metrics = None, measurement_noise = None, noise_seed = 0))]
 #[allow(clippy::too_many_arguments)]
