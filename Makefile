@@ -15,7 +15,7 @@ ifneq ($(CPU),)
 export RUSTFLAGS += -C target-cpu=$(CPU)
 endif
 
-.PHONY: run test setup setup-test lint bench fmt clean mutants mutants-rust mutants-py setup-mutants
+.PHONY: run test setup setup-test lint bench fmt sync-docs clean mutants mutants-rust mutants-py setup-mutants
 
 $(VENV)/.created:
 	python3 -m venv $(VENV)
@@ -39,13 +39,13 @@ test: setup-test
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	cargo test --workspace --release
-	$(VENV)/bin/ruff check python tests benchmarks
+	$(VENV)/bin/ruff check python tests benchmarks tools
 	QUADNMPC_NO_SKIP=1 $(VENV)/bin/pytest -q -rs tests
 
 lint: setup-test
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benchmarks
+	$(VENV)/bin/ruff check python tests benchmarks tools
 
 ## bench: the speed benchmarks (tables printed, JSON under benchmarks/results/)
 bench: setup-test
@@ -87,9 +87,14 @@ mutants-py: setup-mutants
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 1 $(MUTMUT_NAMES)
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
+## sync-docs: copy the docstrings of python/quadnmpc/_core.pyi into the Rust bindings' /// docs
+## (the run-time __doc__); rebuild (make setup) to see them in help()
+sync-docs:
+	python3 tools/sync_docs.py
+
 fmt:
 	cargo fmt --all
-	$(VENV)/bin/ruff format python tests benchmarks
+	$(VENV)/bin/ruff format python tests benchmarks tools
 
 clean:
 	rm -rf $(VENV) target
