@@ -152,12 +152,16 @@ class RustFile:
     path: Path
     lines: list[str]
     edits: dict[int, tuple[int, list[str]]] = field(default_factory=dict)
+    stale: list[str] = field(default_factory=list)  # the items whose doc changes, "file:line name"
 
-    def set_doc(self, item: Item, doc: str) -> None:
+    def set_doc(self, item: Item, doc: str, label: str) -> None:
         """Replace the `///` lines of `item`'s attribute group by `doc` (at the group's top)."""
         block = [f"{item.indent}///" + (f" {ln}" if ln else "") for ln in doc.split("\n")]
         kept = [ln for ln in self.lines[item.start : item.line] if not _is_doc(ln)]
-        self.edits[item.start] = (item.line, block + kept)
+        new = block + kept
+        if new != self.lines[item.start : item.line]:
+            self.stale.append(f"{self.path.relative_to(ROOT)}:{item.line + 1}: {label}")
+        self.edits[item.start] = (item.line, new)
 
     def replace(self, start: int, end: int, new: list[str]) -> None:
         self.edits[start] = (end, new)
@@ -324,13 +328,13 @@ def sync(stub: StubDocs, b: Bindings) -> list[str]:
         if b.module is None:
             problems.append("module docstring: no #[pymodule] function")
         else:
-            b.files[b.module.path].set_doc(b.module, stub.module)
+            b.files[b.module.path].set_doc(b.module, stub.module, "the module")
     for name, doc in stub.functions.items():
         if name not in b.functions:
             problems.append(f"function {name}: no #[pyfunction]")
         else:
             item = b.functions[name]
-            b.files[item.path].set_doc(item, doc)
+            b.files[item.path].set_doc(item, doc, name)
     exceptions = set(sync_exceptions(b.files[ERRORS_RS], stub))
     for cls, doc in stub.classes.items():
         if cls in exceptions:
@@ -339,14 +343,14 @@ def sync(stub: StubDocs, b: Bindings) -> list[str]:
             problems.append(f"class {cls}: no #[pyclass(name = {cls!r})]")
             continue
         item = b.classes[cls]
-        b.files[item.path].set_doc(item, doc)
+        b.files[item.path].set_doc(item, doc, cls)
     for cls, members in stub.members.items():
         for name, doc in members.items():
             item = b.members.get(cls, {}).get(name)
             if item is None:
                 problems.append(f"{cls}.{name}: no method or getter in a #[pymethods] impl")
             else:
-                b.files[item.path].set_doc(item, doc)
+                b.files[item.path].set_doc(item, doc, f"{cls}.{name}")
     return problems
 
 
@@ -364,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
         new = rf.rendered()
         if new != rf.path.read_text(encoding="utf-8"):
             stale.append(rf.path.relative_to(ROOT))
+            for s in rf.stale:
+                print(f"sync_docs: {s}", file=sys.stderr)
             if not args.check:
                 rf.path.write_text(new, encoding="utf-8")
     verb = "out of date" if args.check else "rewritten"
