@@ -1,4 +1,7 @@
-"""Type stubs of the native module ``quadnmpc._core`` (hand-written; checked by mypy.stubtest).
+# Type stubs of the native module, hand-written: mypy.stubtest checks them against the module, and
+# their docstrings are the module's own (tools/sync_docs.py copies them into the Rust bindings'
+# `///` comments, which pyo3 turns into `__doc__`; tests/test_runtime_docs.py checks both).
+"""The native module of quadnmpc: the Rust simulator, controllers and environments, via pyo3.
 
 Conventions: state ``X = [x, y, z, phi, theta, psi, x_dot, y_dot, z_dot, phi_dot, theta_dot,
 psi_dot]`` (inertial frame, z up, Z-Y-X Euler angles, SI units); input ``U = [w1^2, w2^2, w3^2,
@@ -1127,8 +1130,10 @@ class BatchEnv:
     def input_to_action(self, u: _ArrayLike) -> list[float]:
         """The action that maps onto rotor inputs ``u`` (clipped to the bounds)."""
     def expert_actions(self, kind: _ExpertName = "tuned") -> _F32Array:
-        """Actions ``(n, 4)`` of the expert ``kind`` (``"paper"`` / ``"tuned"`` NMPC or
-        ``"pid"``) for every env's current state, solved in parallel with the GIL released.
+        """Actions ``(n, 4)`` of the expert ``kind`` (``"tuned"``, the default, / ``"paper"``
+        NMPC or ``"pid"``) for every env's current state, solved in parallel with the GIL
+        released; from 32 envs Ctrl-C is checked every 50 ms (``KeyboardInterrupt``; the
+        interrupted kind's controllers start afresh at the next call).
         With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
         that env's true, domain-randomised parameters (rebuilt at every episode start) instead
         of the nominal ones: a privileged expert for imitation under domain randomisation.
@@ -1387,8 +1392,8 @@ class ShmBatchEnv:
     def input_to_action(self, u: _ArrayLike) -> list[float]:
         """The action that maps onto rotor inputs ``u`` (as :meth:`BatchEnv.input_to_action`)."""
     def expert_actions(self, kind: _ExpertName = "tuned") -> _F32Array:
-        """Actions ``(n, 4)`` of the expert ``kind`` for every env's current state, solved on
-        the server; taken from the latest response without a round trip if its step was sent
+        """Actions ``(n, 4)`` of the expert ``kind`` (default ``"tuned"``) for every env's
+        current state, solved on the server; taken from the latest response without a round trip if its step was sent
         with ``expert=kind`` (see :meth:`send`).
 
         Raises:
