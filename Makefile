@@ -26,9 +26,9 @@ $(VENV)/.created:
 setup: $(VENV)/.created
 	$(PIP) install --quiet -e .
 
-## setup-test: setup plus test, lint, RL, data and Ray extras
+## setup-test: setup plus test, lint, RL, data, Ray and video extras
 setup-test: $(VENV)/.created
-	$(PIP) install --quiet -e '.[test,rl,data,ray]'
+	$(PIP) install --quiet -e '.[test,rl,data,ray,video]'
 
 ## run: the project's main job — the controller benchmark on the seed's three scenarios
 run: setup

@@ -125,3 +125,31 @@ def test_path_outside_the_view_is_not_drawn_over_the_labels():
     outside = ~in_legend & ((cols < left) | (cols > right) | (rows < top) | (rows > bottom))
     assert rows.size > 300  # the visible part of the path is drawn
     assert outside.sum() == 0, (outside.sum(), (left, right, top, bottom))
+
+
+def test_record_video_writes_an_mp4_of_the_episode(tmp_path):
+    """The `video` extra (moviepy) makes gymnasium's RecordVideo work on the rgb_array env."""
+    pytest.importorskip("moviepy")
+    env = gym.wrappers.RecordVideo(
+        make_env(max_episode_steps=12), str(tmp_path), episode_trigger=lambda k: k == 0,
+        disable_logger=True,
+    )  # fmt: skip
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(env.unwrapped.expert_action())
+        done = terminated or truncated
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert len(videos) == 1, list(tmp_path.iterdir())
+    assert videos[0].stat().st_size > 1000
+
+
+def test_human_mode_without_a_display_warns_instead_of_drawing_nowhere(monkeypatch):
+    import matplotlib
+
+    monkeypatch.setattr(matplotlib, "get_backend", lambda: "agg")
+    env = gym.make("quadnmpc/Figure8-v0", render_mode="human")
+    with pytest.warns(UserWarning, match="draws nowhere"):
+        env.reset(seed=0)
+    env.close()

@@ -818,7 +818,10 @@ EXTRAS = {
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; returns the exit status: 0 done, 2 a mistake the user can fix (one
     line on standard error), 130 interrupted (Ctrl-C)."""
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help, --version (0) or a usage error (2, already printed)
+        return e.code if isinstance(e.code, int) else 2
     debug = args.debug or os.environ.get("QUADNMPC_DEBUG", "") not in ("", "0")
     prog = f"quadnmpc {args.command}"
     try:

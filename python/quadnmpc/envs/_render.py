@@ -21,6 +21,10 @@ def _rotation(phi: float, theta: float, psi: float) -> np.ndarray:
     )
 
 
+#: matplotlib backends that show no window (``render_mode="human"`` warns with them).
+NON_INTERACTIVE_BACKENDS = frozenset({"agg", "cairo", "pdf", "pgf", "ps", "svg", "template"})
+
+
 class Renderer:
     """A 3-D view; ``draw`` returns an RGB array (``human=False``) or updates a window."""
 
@@ -29,8 +33,18 @@ class Renderer:
         dpi = 80
         figsize = (size[0] / dpi, size[1] / dpi)
         if human:
+            import matplotlib
             import matplotlib.pyplot as plt
 
+            backend = matplotlib.get_backend().lower()
+            if backend in NON_INTERACTIVE_BACKENDS or backend.startswith("module://"):
+                import gymnasium as gym
+
+                gym.logger.warn(
+                    f"render_mode='human' draws nowhere: matplotlib's backend is {backend!r} "
+                    "(no display). Use render_mode='rgb_array' (e.g. gymnasium's RecordVideo "
+                    "with pip install 'quadnmpc[video]') or set MPLBACKEND to a GUI backend."
+                )
             plt.ion()
             self.fig = plt.figure(figsize=figsize, dpi=dpi)
         else:
