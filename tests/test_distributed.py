@@ -356,7 +356,7 @@ def test_a_bad_action_changes_no_shard(cluster):
         bad[3, 2] = np.nan  # only the second shard's rows are bad
         with pytest.raises(quadnmpc.NonFiniteError, match="env 3"):
             env.step(bad)
-        for b in (np.zeros((4, 4), np.int64), np.zeros((3, 4)), None, [[0.0] * 4] * 5):
+        for b in (np.zeros((4, 4), np.complex64), np.zeros((3, 4)), None, [[0.0] * 4] * 5):
             with pytest.raises(quadnmpc.ShapeError):
                 env.step(b)
         np.testing.assert_array_equal(env.states, before)
@@ -384,8 +384,15 @@ def test_a_dead_env_actor_is_a_typed_error(cluster):
 
 
 def test_too_few_cpus_is_a_clear_error_not_a_hang(cluster):
+    cpus = ray.cluster_resources()["CPU"]
+    started = time.monotonic()
+    with pytest.raises(EnvActorError, match="would never start.*num_actors <= "):
+        RayVectorEnv(8, num_actors=8, num_cpus=1)
+    assert time.monotonic() - started < 5.0  # at once: no start_timeout waited
+    assert cpus < 8
+    # Waiting for an autoscaler instead: the timeout's error.
     with pytest.raises(EnvActorError, match="did not start"):
-        RayVectorEnv(8, num_actors=8, num_cpus=1, start_timeout=3.0)
+        RayVectorEnv(8, num_actors=8, num_cpus=1, start_timeout=3.0, wait_for_cpus=True)
 
 
 # -- RLlib ----------------------------------------------------------------------------------

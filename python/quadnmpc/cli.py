@@ -514,9 +514,19 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--task", default="figure8", help="reference: spiral, figure8 or hover")
     lb.add_argument("--preset", default="tuned", choices=["paper", "tuned"])
     lb.add_argument("--mode", default="full", choices=["full", "rti"])
-    lb.add_argument("--concurrency", type=int, default=2, help="labelling actors (2)")
+    lb.add_argument(
+        "--concurrency", type=int, default=None,
+        help="labelling actors (default: as many as fit, leaving 1 CPU for Ray Data's tasks)",
+    )  # fmt: skip
     lb.add_argument("--batch-size", type=int, default=512, help="rows per solve_batch call")
-    lb.add_argument("--num-cpus", type=float, default=1.0, help="CPUs per actor (1)")
+    lb.add_argument(
+        "--num-cpus", type=float, default=1.0,
+        help="CPUs each actor reserves (1; on a 2-CPU machine 0.5 gives 2 actors)",
+    )  # fmt: skip
+    lb.add_argument(
+        "--stall-timeout", type=float, default=600.0,
+        help="fail if the job makes no progress for this long [s] (600)",
+    )  # fmt: skip
     lb.add_argument("--overwrite", action="store_true", help="replace an existing --output")
     lb.set_defaults(func=label_cmd)
     for p in sub.choices.values():  # `quadnmpc CMD ... --debug` as well as `quadnmpc --debug CMD`
@@ -530,7 +540,7 @@ def label_cmd(args: argparse.Namespace) -> int:
 
     import ray
 
-    from quadnmpc.distributed import label_dataset, states_dataset
+    from quadnmpc.distributed import label_dataset, states_dataset, write_labels
 
     _check_label_args(args)
     start = time.perf_counter()
@@ -545,7 +555,7 @@ def label_cmd(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         num_cpus=args.num_cpus,
     )
-    labelled.write_parquet(str(args.output))
+    write_labels(labelled, args.output, stall_timeout=args.stall_timeout)
     rows = ray.data.read_parquet(str(args.output)).count()
     elapsed = time.perf_counter() - start
     print(
@@ -570,10 +580,12 @@ def _check_label_args(args: argparse.Namespace) -> None:
     Reference.by_name(args.task)
     Nmpc(args.preset, mode=args.mode)
     for flag, value in (("--concurrency", args.concurrency), ("--batch-size", args.batch_size)):
-        if value < 1:
+        if value is not None and value < 1:
             raise UsageError(f"{flag} must be >= 1, got {value}")
     if not args.num_cpus > 0:
         raise UsageError(f"--num-cpus must be > 0, got {args.num_cpus}")
+    if not args.stall_timeout > 0:
+        raise UsageError(f"--stall-timeout must be > 0, got {args.stall_timeout}")
     out = Path(args.output)
     if out.exists() and (out.is_file() or any(out.iterdir())):
         if not args.overwrite:

@@ -131,7 +131,10 @@ class RayBatchEnv:
         actor_options: more ``.options(...)`` for the actors (``resources``,
             ``scheduling_strategy``, ``runtime_env`` …).
         start_timeout: seconds to wait for the actors to start (then :class:`EnvActorError`,
-            e.g. when the cluster has too few CPUs for ``num_actors × num_cpus``).
+            e.g. when other work holds the CPUs they need).
+        wait_for_cpus: a cluster with fewer CPUs in all than ``num_actors × num_cpus`` is an
+            :class:`EnvActorError` at once (the actors could never start), unless this is
+            ``True`` (an autoscaler may add nodes within ``start_timeout``).
     """
 
     def __init__(
@@ -143,6 +146,7 @@ class RayBatchEnv:
         num_cpus: float = 1.0,
         actor_options: dict[str, Any] | None = None,
         start_timeout: float = 60.0,
+        wait_for_cpus: bool = False,
     ) -> None:
         ray = _ray()
         if not ray.is_initialized():
@@ -157,6 +161,15 @@ class RayBatchEnv:
             )
         if not (isinstance(num_cpus, int | float) and num_cpus >= 0):
             raise InvalidParameterError(f"num_cpus must be >= 0, got {num_cpus!r}")
+        cpus = float(ray.cluster_resources().get("CPU", 0.0))
+        if not wait_for_cpus and num_actors * num_cpus > cpus + 1e-9:
+            fit = int(cpus // num_cpus) if num_cpus > 0 else num_actors
+            raise EnvActorError(
+                f"{num_actors} env actors of num_cpus={num_cpus} need {num_actors * num_cpus:g} "
+                f"CPUs and the cluster has {cpus:g}: they would never start. Pass "
+                f"num_actors <= {max(fit, 1)} or num_cpus <= {cpus / num_actors:.3g} "
+                "(wait_for_cpus=True waits start_timeout s for an autoscaler)"
+            )
         self.num_envs = num_envs
         self.sizes = shard_sizes(num_envs, num_actors)
         self.offsets = np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)
@@ -472,8 +485,8 @@ class RayVectorEnv(_RayCore, QuadVectorEnv):
     """:class:`~quadnmpc.vector.QuadVectorEnv` whose sub-envs live in Ray actors.
 
     Takes every ``QuadVectorEnv`` argument plus ``num_actors`` (shards; default one per CPU of
-    the cluster), ``num_cpus`` (per actor), ``actor_options`` and ``start_timeout`` (see
-    :class:`RayBatchEnv`). The same seeds and actions give the same observations, rewards,
+    the cluster), ``num_cpus`` (per actor), ``actor_options``, ``start_timeout`` and
+    ``wait_for_cpus`` (see :class:`RayBatchEnv`). The same seeds and actions give the same observations, rewards,
     flags and infos as ``QuadVectorEnv`` bit for bit. A dead actor is an :class:`EnvActorError`.
     """
 
@@ -485,10 +498,11 @@ class RayVectorEnv(_RayCore, QuadVectorEnv):
         num_cpus: float = 1.0,
         actor_options: dict[str, Any] | None = None,
         start_timeout: float = 60.0,
+        wait_for_cpus: bool = False,
         **kwargs: Any,
     ) -> None:
         self._ray_from(num_actors=num_actors, num_cpus=num_cpus, actor_options=actor_options,
-                       start_timeout=start_timeout)  # fmt: skip
+                       start_timeout=start_timeout, wait_for_cpus=wait_for_cpus)  # fmt: skip
         super().__init__(num_envs, **kwargs)
         self._core.plan(
             info="dict",
@@ -522,7 +536,7 @@ def _vec_env_class() -> type:
         """:class:`~quadnmpc.sb3.QuadVecEnv` (SB3) whose sub-envs live in Ray actors.
 
         Takes every ``QuadVecEnv`` argument plus ``num_actors``, ``num_cpus``,
-        ``actor_options`` and ``start_timeout`` (see :class:`RayVectorEnv`). ``step_async``
+        ``actor_options``, ``start_timeout`` and ``wait_for_cpus`` (see :class:`RayVectorEnv`). ``step_async``
         sends the step to the actors and ``step_wait`` gathers it, so the learner's work
         overlaps the actors'. Same seeds and actions give the same episodes as ``QuadVecEnv``,
         bit for bit.
@@ -536,10 +550,11 @@ def _vec_env_class() -> type:
             num_cpus: float = 1.0,
             actor_options: dict[str, Any] | None = None,
             start_timeout: float = 60.0,
+            wait_for_cpus: bool = False,
             **kwargs: Any,
         ) -> None:
             self._ray_from(num_actors=num_actors, num_cpus=num_cpus, actor_options=actor_options,
-                           start_timeout=start_timeout)  # fmt: skip
+                           start_timeout=start_timeout, wait_for_cpus=wait_for_cpus)  # fmt: skip
             super().__init__(num_envs, **kwargs)
             self._core.plan(info="list" if self.full_info else None, expert=None, final=True)
 

@@ -2,17 +2,40 @@
 
 from __future__ import annotations
 
+import math
 import os
-from collections.abc import Mapping
+import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from quadnmpc._core import InvalidParameterError, Nmpc, QuadParams, Reference, ShapeError
+from quadnmpc._core import (
+    InvalidParameterError,
+    Nmpc,
+    QuadnmpcError,
+    QuadParams,
+    Reference,
+    ShapeError,
+)
 
 #: Columns :func:`label_dataset` adds to every row.
 LABEL_COLUMNS = ("u", "status", "fallback", "cost", "iterations")
+
+#: CPUs the labelling actors leave free on some node while the input is still to be read: Ray
+#: Data's own tasks (file listing, reads, writes) ask for 1 CPU each by default, and actors
+#: holding every CPU would leave them pending forever (ray-project/ray#44687).
+TASK_CPUS = 1.0
+
+#: How the pool-size fixes are spelled in a message (the library's and the CLI's arguments).
+_FIX = "concurrency=/num_cpus= (CLI: --concurrency/--num-cpus)"
+
+
+class LabelResourceError(QuadnmpcError, RuntimeError):
+    """The cluster cannot run a labelling job as asked: no node can hold one labelling actor, one
+    actor would leave no CPU for Ray Data's read tasks, or a running job made no progress for
+    ``stall_timeout`` seconds (:func:`write_labels`)."""
 
 
 def _ray() -> Any:
@@ -115,7 +138,7 @@ def label_dataset(
     mode: str = "full",
     params: QuadParams | None = None,
     settings: Mapping[str, Any] | None = None,
-    concurrency: int = 2,
+    concurrency: int | None = None,
     batch_size: int = 512,
     num_cpus: float = 1.0,
     state_column: str = "state",
@@ -135,19 +158,41 @@ def label_dataset(
     A failed or killed actor is restarted and its batches retried by Ray Data, so no row is lost
     or labelled twice (``tests/test_distributed.py``).
 
+    The pool is sized to the cluster as it is now (Ray is started here if it is not, at
+    ``RAY_ADDRESS`` or locally): Ray Data starts the actors before any other task, so actors
+    holding every CPU would leave the tasks reading the input pending forever. Unless
+    ``dataset`` is materialized (``ray.data.MaterializedDataset``: ``from_arrow``, ``.npz``,
+    arrays, Minari, ``ds.materialize()``), the pool is at most as large as leaves
+    :data:`TASK_CPUS` free on some node however Ray places the actors (:func:`pool_size`).
+    ``concurrency=None`` takes that many (for a materialized dataset, at most one per block); a
+    larger ``concurrency`` is lowered to it with a warning. On a 2-CPU machine with the default
+    ``num_cpus=1`` that is one actor for a Parquet input and up to two for arrays.
+
+    Run the job with :func:`write_labels` to have it fail with :class:`LabelResourceError`,
+    rather than wait, if it still stalls (other jobs holding the CPUs, a cluster that shrank);
+    other consumers (``to_pandas``, ``iter_batches`` …) have Ray Data's own no-progress guard
+    (``DataContext.execution_no_progress_timeout_s``, where the Ray version has it).
+
     Raises:
         InvalidParameterError: a bad preset, mode, setting, task or pool size (checked here,
             before any actor starts).
+        LabelResourceError: no node of the cluster has ``num_cpus`` CPUs, or one actor of
+            ``num_cpus`` would leave no CPU for the tasks reading a dataset that is not
+            materialized (checked here, before any actor starts).
     """
     ray = _ray()
     overrides = {**dict(settings or {}), "mode": mode}
     # Build the controller once here: a bad preset, setting or task raises now, in the caller.
     Nmpc(preset, params, **overrides)
     _reference(task)
-    concurrency = _positive_int("concurrency", concurrency)
+    if concurrency is not None:
+        concurrency = _positive_int("concurrency", concurrency)
     batch_size = _positive_int("batch_size", batch_size)
     if not (isinstance(num_cpus, int | float) and num_cpus > 0):
         raise InvalidParameterError(f"num_cpus must be > 0, got {num_cpus!r}")
+    if not ray.is_initialized():
+        ray.init()  # RAY_ADDRESS if set, else a local instance (as ray.data would)
+    concurrency = _fit_pool(ray, dataset, concurrency, float(num_cpus))
     threads = max(1, int(num_cpus))
     return dataset.map_batches(
         NmpcLabeller,
@@ -168,6 +213,135 @@ def label_dataset(
         # actor builds a new controller (labels are cold solves: nothing is lost with the old).
         udf_modifying_row_count=False,
     )
+
+
+def pool_size(node_cpus: Sequence[float], num_cpus: float, reserve: float = TASK_CPUS) -> int:
+    """The most actors of ``num_cpus`` CPUs that nodes of ``node_cpus`` CPUs can hold while,
+    however Ray places them, some node keeps ``reserve`` CPUs free (0: the nodes cannot).
+
+    A node of ``c`` CPUs is left with less than ``reserve`` by ``floor((c - reserve) /
+    num_cpus) + 1`` actors (by none if ``c < reserve``); when it cannot hold that many it is
+    never full. If every node can be filled, one actor fewer than the sum of those counts keeps
+    one node free; otherwise every actor that fits is safe. ``reserve=0``: every actor that fits.
+    """
+    eps = 1e-9  # Ray rounds resources to 1e-4: a float quotient just under an integer is it
+    fits = [math.floor(c / num_cpus + eps) for c in node_cpus]
+    if reserve <= 0:
+        return sum(fits)
+    fill = []
+    for c, k in zip(node_cpus, fits, strict=True):
+        if c < reserve - eps:
+            fill.append(0)
+            continue
+        m = math.floor((c - reserve) / num_cpus + eps) + 1
+        if m > k:
+            return sum(fits)  # this node always keeps `reserve` free
+        fill.append(m)
+    return max(0, sum(fill) - 1)
+
+
+def _node_cpus(ray: Any) -> list[float]:
+    return [float(n["Resources"].get("CPU", 0.0)) for n in ray.nodes() if n.get("Alive")]
+
+
+def _fit_pool(ray: Any, dataset: Any, concurrency: int | None, num_cpus: float) -> int:
+    """The actor pool for :func:`label_dataset` on this cluster (see there)."""
+    nodes = _node_cpus(ray)
+    total, largest = sum(nodes), max(nodes, default=0.0)
+    where = f"the cluster has {total:g} CPUs ({len(nodes)} node(s), the largest {largest:g})"
+    if pool_size(nodes, num_cpus, reserve=0) == 0:
+        raise LabelResourceError(
+            f"no labelling actor of num_cpus={num_cpus:g} can start: {where}; pass a smaller "
+            f"num_cpus (CLI: --num-cpus) or add CPUs"
+        )
+    from ray.data.dataset import MaterializedDataset
+
+    materialized = isinstance(dataset, MaterializedDataset)
+    reserve = 0.0 if materialized else TASK_CPUS
+    fit = pool_size(nodes, num_cpus, reserve)
+    if fit == 0:
+        raise LabelResourceError(
+            f"one labelling actor of num_cpus={num_cpus:g} would leave no node {reserve:g} CPU "
+            f"for Ray Data's tasks reading the input, and the job would hang: {where}. Pass a "
+            f"smaller num_cpus (CLI: --num-cpus), materialize the dataset first "
+            f"(ds.materialize()), or start Ray with more CPUs (ray.init(num_cpus=...))"
+        )
+    if concurrency is None:
+        return max(1, min(fit, dataset.num_blocks())) if materialized else fit
+    if concurrency > fit:
+        room = f" with {reserve:g} CPU left for Ray Data's read tasks" if reserve else ""
+        warnings.warn(
+            f"concurrency={concurrency} labelling actors of num_cpus={num_cpus:g} do not fit: "
+            f"{where}{room}: using {fit} actor(s) (pass concurrency<={fit}, or a smaller "
+            f"num_cpus for more actors; CLI: --concurrency/--num-cpus)",
+            UserWarning,
+            stacklevel=3,
+        )
+        return fit
+    return concurrency
+
+
+def write_labels(
+    labelled: Any, path: str | Path, *, stall_timeout: float | None = 600.0, **write_args: Any
+) -> None:
+    """Run a labelling job: ``labelled.write_parquet(path, **write_args)`` (a directory of
+    Parquet files), failing instead of waiting forever when the job stops making progress.
+
+    Arguments:
+        labelled: what :func:`label_dataset` returns (or any ``ray.data.Dataset``).
+        path: the Parquet directory to write.
+        stall_timeout: seconds the job may go without any of its operators taking in or
+            handing on a block (Ray Data's no-progress guard, ``DataContext.
+            execution_no_progress_timeout_s``, set for this write only) before it fails; more
+            than one batch takes to label. ``None``: wait for ever. Ignored, with a warning, by
+            a Ray Data without that guard.
+
+    Raises:
+        InvalidParameterError: a ``stall_timeout`` that is not ``None`` or > 0.
+        LabelResourceError: the job made no progress for ``stall_timeout`` seconds (the cluster
+            cannot run the actors and Ray Data's tasks at once, say because other jobs hold
+            the CPUs); Ray Data's ``ExecutionTimeoutError`` is its cause.
+    """
+    _ray()
+    from ray.data.context import DataContext
+
+    if stall_timeout is not None and (
+        isinstance(stall_timeout, bool)
+        or not isinstance(stall_timeout, int | float)
+        or not stall_timeout > 0
+    ):
+        raise InvalidParameterError(f"stall_timeout must be > 0 or None, got {stall_timeout!r}")
+    context = getattr(labelled, "context", None)
+    key = "execution_no_progress_timeout_s"
+    if not isinstance(context, DataContext) or not hasattr(context, key):
+        if stall_timeout is not None:
+            warnings.warn(
+                "this Ray Data has no no-progress guard (DataContext."
+                "execution_no_progress_timeout_s): stall_timeout is ignored",
+                UserWarning,
+                stacklevel=2,
+            )
+        labelled.write_parquet(str(path), **write_args)
+        return
+    from ray.data.exceptions import ExecutionTimeoutError
+
+    before = getattr(context, key)
+    setattr(context, key, -1 if stall_timeout is None else float(stall_timeout))
+    try:
+        labelled.write_parquet(str(path), **write_args)
+    except ExecutionTimeoutError as e:
+        ray = _ray()
+        cpus = ray.cluster_resources().get("CPU", 0.0)
+        free = ray.available_resources().get("CPU", 0.0)
+        raise LabelResourceError(
+            f"the labelling job made no progress for {getattr(context, key):g} s and was "
+            f"stopped: the cluster has {cpus:g} CPUs, {free:g} free now. A job that stalls "
+            f"usually cannot run its labelling actors next to Ray Data's read and write tasks, "
+            f"or other work holds the CPUs: set {_FIX} lower, free the CPUs, or raise "
+            f"stall_timeout if one batch takes longer to label"
+        ) from e
+    finally:
+        setattr(context, key, before)
 
 
 def _positive_int(name: str, value: Any) -> int:
