@@ -1393,8 +1393,8 @@ class ShmBatchEnv:
         """The action that maps onto rotor inputs ``u`` (as :meth:`BatchEnv.input_to_action`)."""
     def expert_actions(self, kind: _ExpertName = "tuned") -> _F32Array:
         """Actions ``(n, 4)`` of the expert ``kind`` (default ``"tuned"``) for every env's
-        current state, solved on the server; taken from the latest response without a round trip if its step was sent
-        with ``expert=kind`` (see :meth:`send`).
+        current state, solved on the server; taken from the latest response without a round
+        trip if its step was sent with ``expert=kind`` (see :meth:`send`).
 
         Raises:
             InvalidParameterError: unknown ``kind``.

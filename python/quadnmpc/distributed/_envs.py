@@ -486,8 +486,9 @@ class RayVectorEnv(_RayCore, QuadVectorEnv):
 
     Takes every ``QuadVectorEnv`` argument plus ``num_actors`` (shards; default one per CPU of
     the cluster), ``num_cpus`` (per actor), ``actor_options``, ``start_timeout`` and
-    ``wait_for_cpus`` (see :class:`RayBatchEnv`). The same seeds and actions give the same observations, rewards,
-    flags and infos as ``QuadVectorEnv`` bit for bit. A dead actor is an :class:`EnvActorError`.
+    ``wait_for_cpus`` (see :class:`RayBatchEnv`). The same seeds and actions give the same
+    observations, rewards, flags and infos as ``QuadVectorEnv`` bit for bit. A dead actor is an
+    :class:`EnvActorError`.
     """
 
     def __init__(
@@ -536,10 +537,10 @@ def _vec_env_class() -> type:
         """:class:`~quadnmpc.sb3.QuadVecEnv` (SB3) whose sub-envs live in Ray actors.
 
         Takes every ``QuadVecEnv`` argument plus ``num_actors``, ``num_cpus``,
-        ``actor_options``, ``start_timeout`` and ``wait_for_cpus`` (see :class:`RayVectorEnv`). ``step_async``
-        sends the step to the actors and ``step_wait`` gathers it, so the learner's work
-        overlaps the actors'. Same seeds and actions give the same episodes as ``QuadVecEnv``,
-        bit for bit.
+        ``actor_options``, ``start_timeout`` and ``wait_for_cpus`` (see :class:`RayVectorEnv`).
+        ``step_async`` sends the step to the actors and ``step_wait`` gathers it, so the
+        learner's work overlaps the actors'. Same seeds and actions give the same episodes
+        as ``QuadVecEnv``, bit for bit.
         """
 
         def __init__(

@@ -872,8 +872,8 @@ impl PyShmBatchEnv {
     }
 
     /// Actions ``(n, 4)`` of the expert ``kind`` (default ``"tuned"``) for every env's
-    /// current state, solved on the server; taken from the latest response without a round trip if its step was sent
-    /// with ``expert=kind`` (see :meth:`send`).
+    /// current state, solved on the server; taken from the latest response without a round
+    /// trip if its step was sent with ``expert=kind`` (see :meth:`send`).
     ///
     /// Raises:
     ///     InvalidParameterError: unknown ``kind``.
