@@ -94,6 +94,14 @@ def test_collect_into_an_existing_dataset_names_it_and_its_folder(capsys, tmp_pa
     assert "--overwrite" in line
 
 
+def test_a_second_server_of_the_same_name_is_one_line(capsys):
+    from quadnmpc.shm import Server
+
+    with Server() as srv:
+        line = _mistake(capsys, ["serve", "--name", srv.name])
+    assert f"named `{srv.name}` is already running" in line, line
+
+
 def test_debug_shows_the_traceback(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(cli.UsageError, match="no policy 'foo'"):
@@ -133,6 +141,8 @@ LONG_JOBS = {
     "collect": (["collect", "--task", "figure8", "--episodes", "100000"], 5.0),
     "imitate": (["imitate", "dagger", "--task", "figure8", "--episodes", "4096", "--out", "d"],
                 6.0),
+    # Ray's start-up takes seconds; 200 000 states then take minutes to label.
+    "label": (["label", "--input", "states.npz", "--output", "labels"], 15.0),
 }  # fmt: skip
 
 
@@ -140,7 +150,13 @@ LONG_JOBS = {
 @pytest.mark.parametrize("job", sorted(LONG_JOBS))
 def test_sigint_ends_a_long_job_with_status_130_and_no_traceback(job, tmp_path):
     argv, delay = LONG_JOBS[job]
+    if job == "label":
+        pytest.importorskip("ray")
+        rng = np.random.default_rng(0)
+        np.savez(tmp_path / "states.npz", state=rng.normal(0.0, 0.3, (200_000, 12)),
+                 time=rng.uniform(0.0, 30.0, 200_000))  # fmt: skip
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari")}
+    env.pop("RAY_ADDRESS", None)
     proc = subprocess.Popen(
         [sys.executable, "-c", LAUNCH, *argv],
         cwd=tmp_path,

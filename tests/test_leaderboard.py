@@ -71,3 +71,19 @@ def test_the_leaderboard_has_every_row(policy, tmp_path, capsys):
     }
     pid = {r["policy"]: r for r in data["compute"]}["pid"]
     assert pid["batched_us_per_action"] > 0 and pid["latency_p50_ms"] >= 0
+    assert pid["trajectory_us_per_action"] is None
+
+
+def test_the_compute_table_measures_the_nmpc_cold_and_warm_and_says_which(tmp_path, capsys):
+    """Without random starts (``--starts 0``) the leaderboard still has its flights and its
+    compute rows: the NMPC's batched cost (cold ``solve_batch``) and, beside it, its cost along
+    the figure-8 flight (warm ``label_trajectory``), each row saying what it measures."""
+    from quadnmpc.leaderboard import evaluate_policies, tables
+
+    result = evaluate_policies(["nmpc-tuned"], starts=0, duration=6.0, progress=False)
+    assert result["success"] == []
+    (row,) = result["compute"]
+    assert row["batched_us_per_action"] > 0 and row["trajectory_us_per_action"] > 0
+    text = tables(result)
+    assert "batched, cold [µs/action]" in text and "along a trajectory, warm" in text
+    assert "label_trajectory" in text and "solve_batch" in text

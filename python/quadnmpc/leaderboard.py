@@ -159,7 +159,7 @@ def evaluate_policies(
             rec.pop("solve_times_ms")
             records.append(rec)
     success = []
-    for task in ("figure8", "spiral"):
+    for task in ("figure8", "spiral") if starts > 0 else ():
         x0 = random_starts(task, starts, seed)
         for name in names:
             outcomes = []
