@@ -220,10 +220,11 @@ def tables(result: dict[str, Any]) -> str:
                    f"| {'-' if warm is None else f'{warm:.1f}'} |")  # fmt: skip
     out += [
         "",
-        "latency: p50 of the per-step control time in the figure-8 run (one call per "
-        "step, warm-started). batched, cold: one call over 256 states of that run, each "
-        "solved from scratch (NMPC `solve_batch`; PID: 4096 envs; learned: one forward "
-        "pass). along a trajectory, warm: the NMPC labelling the run's consecutive states "
-        "with `label_trajectory` (each solve warm-started from the previous one).",
+        "latency: p50 of the per-step control time in the figure-8 run (one call per step, "
+        "warm-started, with the closed loop's estimator). batched, cold: one call over 256 "
+        "states of that run, each solved from scratch, in parallel on every core (NMPC "
+        "`solve_batch`; PID: 4096 envs; learned: one forward pass). along a trajectory, warm: "
+        "the NMPC labelling the run's consecutive states with `label_trajectory`, each solve "
+        "warm-started from the previous one (one trajectory: one core).",
     ]
     return "\n".join(out)
