@@ -27,7 +27,7 @@ import numpy as np
 
 from quadnmpc._core import Nmpc, Plant, SimResult, simulate
 from quadnmpc._progress import Progress
-from quadnmpc.cli import CONTROLLERS, SCENARIOS, record
+from quadnmpc.benchmark import CONTROLLERS, SCENARIOS, record
 from quadnmpc.envs._common import make_core
 
 __all__ = ["LearnedController", "controller", "evaluate_policies", "random_starts"]
