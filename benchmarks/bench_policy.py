@@ -6,7 +6,7 @@ SB3's ``predict`` against the Rust forward pass of the same policy (``TrainedPol
 call over ``--batch`` observations, with the largest difference between the two actions.
 
 The policy is a saved run (``--run DIR``, e.g. a ``quadnmpc imitate dagger`` folder) or, by
-default, a fresh figure-8 learner of ``quadnmpc.imitate`` (256-256 tanh MLP, the shape every
+default, a fresh figure-8 learner of ``quadnmpc.learn.imitate`` (256-256 tanh MLP, the shape every
 imitation run has) behind observation statistics of random observations: the timings do not
 depend on the weights.
 
@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from quadnmpc.envs import V1_KWARGS
-from quadnmpc.imitate import _Normalizer, new_policy
-from quadnmpc.train import TrainedPolicy, load
+from quadnmpc.learn.imitate import _Normalizer, new_policy
+from quadnmpc.learn.train import TrainedPolicy, load
 
 
 def policy_under_test(run: str | None) -> tuple[TrainedPolicy, str]:

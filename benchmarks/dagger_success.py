@@ -3,7 +3,7 @@ prints, it asserts nothing).
 
 Each run (a folder written by ``quadnmpc imitate`` or ``quadnmpc train``) is flown alone on its
 own task from ``--starts`` random starts at the reference's phase 0 — the leaderboard's kind of
-start, with the env's own start noise — in one batch (:func:`quadnmpc.imitate.validate`: a
+start, with the env's own start noise — in one batch (:func:`quadnmpc.learn.imitate.validate`: a
 success is a full episode that ends its last 10 s within ``--within`` of the reference). The
 seeds start at ``--seed-base`` (10000 by default: no training round or held-out validation of
 ``quadnmpc imitate dagger`` with fewer than 10000 episodes uses them). Fifty starts cannot tell
@@ -19,8 +19,8 @@ import json
 import time
 from pathlib import Path
 
-from quadnmpc.imitate import validate
-from quadnmpc.train import load
+from quadnmpc.learn.imitate import validate
+from quadnmpc.learn.train import load
 
 #: What each row records of how the run was trained (``None`` where a run predates a setting).
 TRAINING_KEYS = ("method", "iterations", "episodes", "epochs", "phase_zero", "start_scale",

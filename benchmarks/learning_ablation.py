@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from quadnmpc.train import train
+from quadnmpc.learn.train import train
 
 #: name -> env settings on top of the -v1 ones (quadnmpc.envs.V1_KWARGS).
 VARIANTS: dict[str, dict[str, Any]] = {

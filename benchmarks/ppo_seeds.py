@@ -3,7 +3,7 @@ nothing).
 
 Each run (a folder written by ``quadnmpc train``) is flown deterministically from the seed's
 ``X(0) = 0`` for 30 s on the benchmark's plant (``quadnmpc.Plant()``: RK4, 8 substeps; the env
-has 4) through :class:`quadnmpc.leaderboard.LearnedController`, as ``quadnmpc eval`` flies it.
+has 4) through :class:`quadnmpc.learn.leaderboard.LearnedController`, as ``quadnmpc eval`` flies it.
 Reported: steps flown (of 300), the largest position error from 3 s on (after the seed's 3 s
 transient; the strict reading of "max error after settling" for a policy that never stays in
 the 0.05 m band), the simulator's ``max_error_after_settling_m`` (which, for a policy that only
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from quadnmpc import Plant, simulate
-from quadnmpc.leaderboard import LearnedController
-from quadnmpc.train import load
+from quadnmpc.learn.leaderboard import LearnedController
+from quadnmpc.learn.train import load
 
 #: The seed's transient [s]: errors before it are not counted.
 TRANSIENT_S = 3.0

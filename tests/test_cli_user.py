@@ -218,12 +218,12 @@ def test_progress_lines_are_throttled(tmp_path):
 
 def test_dagger_leaves_a_checkpoint_of_its_best_round_as_it_goes(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
-    from quadnmpc.imitate import dagger
-    from quadnmpc.train import load
+    from quadnmpc.learn.imitate import dagger
+    from quadnmpc.learn.train import load
 
     out = tmp_path / "run"
     seen = []
-    import quadnmpc.imitate as imitate
+    import quadnmpc.learn.imitate as imitate
 
     real = imitate._checkpoint
 

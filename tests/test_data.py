@@ -1,4 +1,5 @@
-"""``quadnmpc.data``: expert rollouts on the batched envs and the Minari datasets made of them."""
+"""``quadnmpc.learn.data``: expert rollouts on the batched envs and the Minari datasets made of
+them."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import numpy as np
 import pytest
 
 from quadnmpc import InvalidParameterError
-from quadnmpc.data import collect, dataset_id, env_id, rollouts
 from quadnmpc.envs import V1_KWARGS, QuadEnv
+from quadnmpc.learn.data import collect, dataset_id, env_id, rollouts
 
 
 def test_rollouts_replay_in_a_single_env_with_the_episode_seed():
@@ -108,7 +109,7 @@ def test_the_cli_collects_a_dataset(tmp_path, monkeypatch, capsys):
 def test_relabel_labels_stored_episodes_along_their_trajectories(tmp_path, monkeypatch):
     pytest.importorskip("minari")
     pytest.importorskip("h5py")
-    from quadnmpc.data import expert_nmpc, relabel
+    from quadnmpc.learn.data import expert_nmpc, relabel
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     data = collect("hover", "tuned", 3, n_envs=3, seed=2, noise=0.1, progress=False,

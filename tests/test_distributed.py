@@ -225,7 +225,7 @@ def test_the_cli_labels_parquet_on_the_cluster(cluster, tmp_path):
 
 def test_a_minari_dataset_is_labelled_per_recorded_state(cluster, tmp_path, monkeypatch):
     pytest.importorskip("minari")
-    from quadnmpc.data import collect
+    from quadnmpc.learn.data import collect
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     data = collect("hover", "pid", 3, n_envs=3, seed=4, progress=False,

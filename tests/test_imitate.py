@@ -1,5 +1,5 @@
-"""``quadnmpc.imitate``: BC lowers the action error on held-out expert data, DAgger labels every
-visited state with the expert, and both save runs that reload and fine-tune."""
+"""``quadnmpc.learn.imitate``: BC lowers the action error on held-out expert data, DAgger labels
+every visited state with the expert, and both save runs that reload and fine-tune."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ pytest.importorskip("stable_baselines3")
 from gymnasium.utils.seeding import np_random  # noqa: E402
 
 from quadnmpc import InvalidParameterError  # noqa: E402
-from quadnmpc.data import rollouts  # noqa: E402
 from quadnmpc.envs import V1_KWARGS, rust_seed  # noqa: E402
 from quadnmpc.envs._common import make_core  # noqa: E402
-from quadnmpc.imitate import (  # noqa: E402
+from quadnmpc.learn.data import rollouts  # noqa: E402
+from quadnmpc.learn.imitate import (  # noqa: E402
     _Normalizer,
     bc,
     dagger,
@@ -23,7 +23,7 @@ from quadnmpc.imitate import (  # noqa: E402
     rollout,
     validate,
 )
-from quadnmpc.train import TrainedPolicy, load, train  # noqa: E402
+from quadnmpc.learn.train import TrainedPolicy, load, train  # noqa: E402
 
 SETTINGS = {"task": "figure8", **V1_KWARGS, "action_scale": 1.0}
 
@@ -85,7 +85,7 @@ def test_dagger_saves_a_run_that_reloads_and_fine_tunes(tmp_path):
     best = policy.info["best_iteration"]
     assert evals[best]["steps"] == max(e["steps"] for e in evals)
     # The returned learner is the best round's: it evaluates as that round did.
-    from quadnmpc.train import evaluate
+    from quadnmpc.learn.train import evaluate
 
     assert evaluate(policy)["steps"] == evals[best]["steps"]
     assert policy.info["relabels"][0] == 4 * 30  # 3 random starts and 1 seed's start
@@ -101,7 +101,7 @@ def test_dagger_saves_a_run_that_reloads_and_fine_tunes(tmp_path):
 def test_bc_trains_from_a_minari_dataset(tmp_path, monkeypatch):
     pytest.importorskip("minari")
     pytest.importorskip("h5py")
-    from quadnmpc.data import collect
+    from quadnmpc.learn.data import collect
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     data = collect("hover", "pid", 4, progress=False, env_kwargs={"action_scale": 1.0})
@@ -113,7 +113,7 @@ def test_bc_trains_from_a_minari_dataset(tmp_path, monkeypatch):
 
 
 def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(monkeypatch):
-    import quadnmpc.imitate as im
+    import quadnmpc.learn.imitate as im
 
     calls = []
     real = im.rollout
@@ -131,7 +131,7 @@ def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(m
     assert sorted(sum((s for _, s in calls), [])) == list(range(8))  # each episode once
     # random_phase=False starts lie around the reference's start, at t = 0
     settings, seeds = calls[1]
-    from quadnmpc.data import seeded_core
+    from quadnmpc.learn.data import seeded_core
 
     core = seeded_core(settings, seeds)
     core.reset()
@@ -145,7 +145,7 @@ def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(m
 
 
 def test_dagger_start_scale_widens_only_the_training_random_starts(monkeypatch):
-    import quadnmpc.imitate as im
+    import quadnmpc.learn.imitate as im
 
     calls = []
     real = im.rollout
@@ -161,7 +161,7 @@ def test_dagger_start_scale_widens_only_the_training_random_starts(monkeypatch):
     assert [c.get("init_noise") for c in calls] == [pytest.approx(wide)] * 2 + [None]
     assert "init_noise" not in policy.settings  # evaluation keeps the env's own starts
     # the widened starts reach beyond the default half-width of 0.5 m
-    from quadnmpc.data import seeded_core
+    from quadnmpc.learn.data import seeded_core
 
     settings = {**calls[1]}
     core = seeded_core(settings, list(range(64)))
@@ -182,7 +182,7 @@ class _MirroredPid:
     actions) and answers with the PID's action there."""
 
     def __init__(self, task: str, seeds: list[int]) -> None:
-        from quadnmpc.data import seeded_core
+        from quadnmpc.learn.data import seeded_core
 
         self.settings = {"task": task, **V1_KWARGS, "random_phase": False}
         self.mirror = seeded_core(self.settings, seeds)
@@ -205,10 +205,10 @@ def test_validate_counts_full_flights_that_end_close_to_the_reference():
 
 
 def test_validate_flies_random_starts_even_for_a_policy_trained_with_seed_starts(monkeypatch):
-    import quadnmpc.data
+    import quadnmpc.learn.data
 
     seen = []
-    real = quadnmpc.data.seeded_core
+    real = quadnmpc.learn.data.seeded_core
 
     def spy(settings, seeds):
         core = real(settings, seeds)
@@ -217,7 +217,7 @@ def test_validate_flies_random_starts_even_for_a_policy_trained_with_seed_starts
 
     policy = new_policy_wrapped()
     policy.settings = {**policy.settings, "seed_start_probability": 1.0}
-    monkeypatch.setattr(quadnmpc.data, "seeded_core", spy)
+    monkeypatch.setattr(quadnmpc.learn.data, "seeded_core", spy)
     validate(policy, [3, 4, 5, 6])
     # With seed starts every observation would be the one of X(0) = 0 at phase 0.
     assert len({tuple(o) for o in seen[0]}) == 4

@@ -13,9 +13,9 @@ pytest.importorskip("stable_baselines3")
 from quadnmpc import Plant, simulate  # noqa: E402
 from quadnmpc.cli import main  # noqa: E402
 from quadnmpc.envs import V1_KWARGS, QuadEnv  # noqa: E402
-from quadnmpc.imitate import _Normalizer, new_policy  # noqa: E402
-from quadnmpc.leaderboard import LearnedController, random_starts  # noqa: E402
-from quadnmpc.train import TrainedPolicy, save  # noqa: E402
+from quadnmpc.learn.imitate import _Normalizer, new_policy  # noqa: E402
+from quadnmpc.learn.leaderboard import LearnedController, random_starts  # noqa: E402
+from quadnmpc.learn.train import TrainedPolicy, save  # noqa: E402
 
 SETTINGS = {"task": "figure8", **V1_KWARGS, "action_scale": 1.0}
 
@@ -78,7 +78,7 @@ def test_the_compute_table_measures_the_nmpc_cold_and_warm_and_says_which(tmp_pa
     """Without random starts (``--starts 0``) the leaderboard still has its flights and its
     compute rows: the NMPC's batched cost (cold ``solve_batch``) and, beside it, its cost along
     the figure-8 flight (warm ``label_trajectory``), each row saying what it measures."""
-    from quadnmpc.leaderboard import evaluate_policies, tables
+    from quadnmpc.learn.leaderboard import evaluate_policies, tables
 
     result = evaluate_policies(["nmpc-tuned"], starts=0, duration=6.0, progress=False)
     assert result["success"] == []

@@ -14,9 +14,9 @@ from stable_baselines3 import PPO, SAC  # noqa: E402
 
 from quadnmpc import InvalidParameterError, MlpPolicy, ShapeError  # noqa: E402
 from quadnmpc.envs import V1_KWARGS  # noqa: E402
-from quadnmpc.imitate import _Normalizer, fit  # noqa: E402
-from quadnmpc.leaderboard import LearnedController  # noqa: E402
-from quadnmpc.train import TrainedPolicy, make_vec_env, mlp_from_sb3  # noqa: E402
+from quadnmpc.learn.imitate import _Normalizer, fit  # noqa: E402
+from quadnmpc.learn.leaderboard import LearnedController  # noqa: E402
+from quadnmpc.learn.train import TrainedPolicy, make_vec_env, mlp_from_sb3  # noqa: E402
 
 SETTINGS = {"task": "figure8", **V1_KWARGS}
 

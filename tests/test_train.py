@@ -1,4 +1,5 @@
-"""``quadnmpc.train``: recipes, saving, reloading exactly, starting from a saved run, the CLI."""
+"""``quadnmpc.learn.train``: recipes, saving, reloading exactly, starting from a saved run, the
+CLI."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ pytest.importorskip("stable_baselines3")
 from quadnmpc import InvalidParameterError  # noqa: E402
 from quadnmpc.cli import main  # noqa: E402
 from quadnmpc.envs import V1_KWARGS  # noqa: E402
-from quadnmpc.train import RECIPES, evaluate, load, recipe, train  # noqa: E402
+from quadnmpc.learn.train import RECIPES, evaluate, load, recipe, train  # noqa: E402
 
 SMALL = {"n_steps": 64, "batch_size": 64, "n_epochs": 2}
 

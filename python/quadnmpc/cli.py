@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser(
         "train",
         help="train an SB3 agent on a -v1 env with the shipped recipe (needs the rl extra)",
-        description="Train ALGO on TASK with the recipe in quadnmpc.train.RECIPES; writes "
+        description="Train ALGO on TASK with the recipe in quadnmpc.learn.train.RECIPES; writes "
         "model.zip, vecnormalize.pkl and run.json (env settings, recipe, evaluations) to --out.",
     )
     t.add_argument("algo", choices=["ppo", "sac"])
@@ -379,7 +379,7 @@ def _check_label_args(args: argparse.Namespace) -> None:
 
 
 def eval_cmd(args: argparse.Namespace) -> int:
-    from quadnmpc.leaderboard import evaluate_policies, tables
+    from quadnmpc.learn.leaderboard import evaluate_policies, tables
 
     for name in args.policies:
         if name not in CONTROLLERS and not (Path(name) / "run.json").is_file():
@@ -427,7 +427,7 @@ def _json_safe_deep(v: Any) -> Any:
 
 
 def imitate_cmd(args: argparse.Namespace) -> int:
-    from quadnmpc.imitate import bc, dagger
+    from quadnmpc.learn.imitate import bc, dagger
 
     if args.method == "bc":
         if not args.dataset:
@@ -478,7 +478,7 @@ def imitate_cmd(args: argparse.Namespace) -> int:
 def collect_cmd(args: argparse.Namespace) -> int:
     import time
 
-    from quadnmpc.data import collect
+    from quadnmpc.learn.data import collect
 
     env_kwargs: dict[str, Any] = {}
     if args.domain_randomization:
@@ -509,7 +509,7 @@ def collect_cmd(args: argparse.Namespace) -> int:
 
 
 def train_cmd(args: argparse.Namespace) -> int:
-    from quadnmpc.train import train
+    from quadnmpc.learn.train import train
 
     out = args.out or Path("runs") / f"{args.algo}-{args.task}-{args.seed}"
     _check_run_folder(out, args.overwrite)

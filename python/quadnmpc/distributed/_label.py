@@ -357,7 +357,8 @@ def states_dataset(source: Any, *, block_rows: int = 4096) -> Any:
     * a path to Parquet (a file or a directory; read with ``ray.data.read_parquet``);
     * a path to ``.npz``, or a mapping of arrays: columns ``state`` ``(n, 12)``, ``time``
       ``(n,)`` and any others of length ``n`` (kept), split into blocks of ``block_rows`` rows;
-    * a Minari dataset (a ``MinariDataset`` or its id) written by :func:`quadnmpc.data.collect`:
+    * a Minari dataset (a ``MinariDataset`` or its id) written by
+      :func:`quadnmpc.learn.data.collect`:
       one row per recorded state, with columns ``episode_id``, ``step``, ``state``, ``time``.
 
     Raises:
@@ -391,7 +392,7 @@ def _is_minari(source: Any) -> bool:
 
 def minari_states(dataset: Any) -> dict[str, np.ndarray]:
     """Columns ``episode_id``, ``step``, ``state`` ``(n, 12)`` and ``time`` of every recorded
-    state of a Minari dataset from :func:`quadnmpc.data.collect` (its ``infos`` hold ``state``
+    state of a Minari dataset from :func:`quadnmpc.learn.data.collect` (its ``infos`` hold ``state``
     and ``time``).
 
     Raises:

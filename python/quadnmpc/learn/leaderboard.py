@@ -1,0 +1,230 @@
+"""Learned policies against the NMPC expert on the seed's scenarios: ``quadnmpc eval``.
+
+``quadnmpc eval runs/dagger-figure8-tuned-0 nmpc-tuned pid --json results/eval.json`` flies every
+policy with :func:`quadnmpc.simulate` on the plant the benchmark uses — the seed's spiral,
+figure-8 and figure-8 with the 5 N step, from ``X(0) = 0`` — and reports the same metrics as
+``quadnmpc bench``, then over ``starts`` random initial states (the same ones for every policy)
+the success rate, and the compute per action: the single-sample latency (p50 of the per-step
+control time in the figure-8 run), the batched cost (one batched call over many states, divided
+by their number; for the NMPC cold solves) and, for the NMPC, the warm cost along a trajectory
+(:meth:`~quadnmpc.Nmpc.label_trajectory` over the run's consecutive states). Every row is
+measured in the same run.
+
+A policy is ``nmpc-paper``, ``nmpc-tuned``, ``pid`` or a folder saved by ``quadnmpc train`` /
+``quadnmpc imitate``. A learned policy sees the observation its env would give for the plant's
+state and time (a one-env ``BatchEnv`` with the policy's settings computes it), and its action
+goes through that env's action map.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadnmpc._core import Nmpc, Plant, SimResult, simulate
+from quadnmpc._progress import Progress
+from quadnmpc.benchmark import CONTROLLERS, SCENARIOS, record
+from quadnmpc.envs._common import make_core
+
+__all__ = ["LearnedController", "controller", "evaluate_policies", "random_starts"]
+
+#: The env's default start noise (``init_noise``): half-widths per block of the state.
+START_NOISE = {"position": 0.5, "attitude": 0.2, "velocity": 0.5, "rates": 0.2}
+#: A random start succeeds if the run stays within 5 m of the reference (the env's limit) and
+#: its position error over the last 10 s stays below this [m].
+SUCCESS_ERROR_M = 0.1
+
+
+class LearnedController:
+    """A saved policy as a :func:`quadnmpc.simulate` controller ``(t, state, reference) -> U``."""
+
+    def __init__(self, policy: Any, task: str) -> None:
+        self.policy = policy
+        settings = {**policy.settings, "task": task, "randomize_init": False,
+                    "max_episode_steps": -1, "disturbance": None}  # fmt: skip
+        settings.pop("domain_randomization", None)
+        self.core = make_core(1, **settings)
+        # SB3's predict costs ~0.2 ms per call; the Rust forward of the same MLP ~5 µs.
+        self.act = policy.to_mlp() or policy.predict
+        self.reset()
+
+    def reset(self) -> None:
+        self.core.reset()
+
+    def observation(self, state: np.ndarray) -> np.ndarray:
+        """The env's observation of ``state`` at the env's current time."""
+        self.core.set_state(0, state)
+        return np.array(self.core.observations()[0])
+
+    def __call__(self, t: float, state: np.ndarray, reference: Any) -> list[float]:
+        action = self.act(self.observation(state))
+        u = self.core.action_to_input(action)
+        self.core.step(action[None, :])  # advances the env's clock to the next call's time
+        return u
+
+
+def controller(name: str, task: str) -> Any:
+    """A fresh controller for ``name`` flying ``task``."""
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]()
+    from quadnmpc.learn.train import load
+
+    return LearnedController(load(name), task)
+
+
+def label(name: str) -> str:
+    return name if name in CONTROLLERS else Path(name).name
+
+
+def random_starts(task: str, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` initial states: the reference state at t = 0 plus uniform offsets of the env's
+    default start noise (the same for every policy)."""
+    core = make_core(1, task=task)
+    core.reset()
+    ref = np.array(core.reference_states()[0])
+    rng = np.random.default_rng(seed)
+    half = np.repeat([START_NOISE[k] for k in ("position", "attitude", "velocity", "rates")], 3)
+    return ref + rng.uniform(-1.0, 1.0, (n, 12)) * half
+
+
+def _success(result: SimResult) -> tuple[bool, float]:
+    e = np.asarray(result.position_errors)
+    last = e[-int(round(10.0 / result.dt)) :]
+    ok = bool(np.all(np.isfinite(e)) and e.max() < 5.0 and last.max() <= SUCCESS_ERROR_M)
+    return ok, float(last.max()) if np.all(np.isfinite(last)) else float("inf")
+
+
+def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float:
+    """Seconds per action of one batched call over ``states``: for the NMPC a cold
+    :meth:`~quadnmpc.Nmpc.solve_batch` (every state solved from scratch, in parallel on all
+    cores), for the PID 4096 envs' ``expert_actions("pid")``, for a learned policy one forward
+    pass over the states' observations (repeated to 4096 rows)."""
+    if name.startswith("nmpc-"):
+        nmpc = Nmpc(name.removeprefix("nmpc-"))
+        start = time.perf_counter()
+        nmpc.solve_batch(states, times, task)
+        return (time.perf_counter() - start) / len(states)
+    if name == "pid":
+        core = make_core(4096, task=task)
+        core.reset()
+        start = time.perf_counter()
+        core.expert_actions("pid")
+        return (time.perf_counter() - start) / 4096
+    ctrl = controller(name, task)
+    obs = np.stack([ctrl.observation(s) for s in states])
+    obs = np.repeat(obs, max(1, 4096 // len(obs)), axis=0)
+    ctrl.act(obs)
+    start = time.perf_counter()
+    ctrl.act(obs)
+    return (time.perf_counter() - start) / len(obs)
+
+
+def trajectory_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float | None:
+    """Seconds per action of the NMPC labelling the consecutive ``states`` of one flight,
+    each solve warm-started from the previous one (:meth:`~quadnmpc.Nmpc.label_trajectory`,
+    the path DAgger's relabelling takes); ``None`` for a policy that is not an NMPC (its
+    batched cost does not depend on the order of the states)."""
+    if not name.startswith("nmpc-"):
+        return None
+    nmpc = Nmpc(name.removeprefix("nmpc-"))
+    start = time.perf_counter()
+    nmpc.label_trajectory(states, times, task)
+    return (time.perf_counter() - start) / len(states)
+
+
+def evaluate_policies(
+    names: Sequence[str],
+    *,
+    starts: int = 50,
+    duration: float = 30.0,
+    seed: int = 0,
+    progress: bool | None = None,
+) -> dict[str, Any]:
+    """Every row of the leaderboard (see the module docstring). ``progress``: closed loops
+    flown so far, as a bar or plain lines (see :mod:`quadnmpc._progress`; ``False``: none)."""
+    records, runs = [], {}
+    total = len(names) * (len(SCENARIOS) + 2 * starts)
+    bar = Progress(total, "quadnmpc eval", "flight", enabled=progress)
+    for s, sc in SCENARIOS.items():
+        for name in names:
+            result = simulate(controller(name, sc.task), sc.task, disturbance=sc.disturbance(),
+                              duration=duration, plant=Plant())  # fmt: skip
+            bar.update(1, f"{label(name)} on {s}")
+            runs.setdefault(s, {})[label(name)] = result
+            rec = record(label(name), s, result)
+            rec.pop("solve_times_ms")
+            records.append(rec)
+    success = []
+    for task in ("figure8", "spiral") if starts > 0 else ():
+        x0 = random_starts(task, starts, seed)
+        for name in names:
+            outcomes = []
+            for x in x0:
+                outcomes.append(_success(simulate(controller(name, task), task,
+                                                  duration=duration, initial_state=x,
+                                                  plant=Plant())))  # fmt: skip
+                bar.update(1, f"{label(name)} from random starts on {task}")
+            ok = [o for o, _ in outcomes]
+            errs = np.array([e for _, e in outcomes])
+            success.append({
+                "policy": label(name), "task": task, "starts": starts,
+                "success_rate": float(np.mean(ok)),
+                "median_max_error_last_10s_m": float(np.median(errs)),
+                "worst_max_error_last_10s_m": float(errs.max()),
+            })  # fmt: skip
+    bar.close()
+    compute = []
+    f8 = runs["figure8"]
+    for name in names:
+        r = f8[label(name)]
+        states, t = np.asarray(r.states)[:-1], np.asarray(r.t)[:-1]
+        idx = np.linspace(0, len(states) - 1, 256).astype(int)
+        warm = trajectory_cost(name, states, t, "figure8")
+        compute.append({
+            "policy": label(name),
+            "latency_p50_ms": float(np.percentile(np.asarray(r.control_time) * 1e3, 50)),
+            "batched_us_per_action": batched_cost(name, states[idx], t[idx], "figure8") * 1e6,
+            "trajectory_us_per_action": None if warm is None else warm * 1e6,
+        })  # fmt: skip
+    return {"records": records, "success": success, "compute": compute, "runs": runs}
+
+
+def tables(result: dict[str, Any]) -> str:
+    """The leaderboard as Markdown."""
+    out = ["| policy | scenario | max err after settling [m] | rms [m] | settled | effort |",
+           "|---|---|---|---|---|---|"]  # fmt: skip
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    for r in result["records"]:
+        out.append(f"| {r['controller']} | {r['scenario']} | {f(r['max_error_after_settling_m'])} "
+                   f"| {f(r['rms_error_m'])} | {'yes' if r['settled'] else 'no'} "
+                   f"| {f(r['effort_mean_norm'])} |")  # fmt: skip
+    out += [
+        "",
+        "| policy | task | random starts | success | median / worst max error, last 10 s [m] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in result["success"]:
+        out.append(f"| {r['policy']} | {r['task']} | {r['starts']} | {r['success_rate']:.0%} "
+                   f"| {r['median_max_error_last_10s_m']:.3f} / "
+                   f"{r['worst_max_error_last_10s_m']:.3f} |")  # fmt: skip
+    out += ["", "| policy | latency p50 [ms] | batched, cold [µs/action] "
+            "| along a trajectory, warm [µs/action] |", "|---|---|---|---|"]  # fmt: skip
+    for r in result["compute"]:
+        warm = r.get("trajectory_us_per_action")
+        out.append(f"| {r['policy']} | {r['latency_p50_ms']:.3f} "
+                   f"| {r['batched_us_per_action']:.1f} "
+                   f"| {'-' if warm is None else f'{warm:.1f}'} |")  # fmt: skip
+    out += [
+        "",
+        "latency: p50 of the per-step control time in the figure-8 run (one call per step, "
+        "warm-started, with the closed loop's estimator). batched, cold: one call over 256 "
+        "states of that run, each solved from scratch, in parallel on every core (NMPC "
+        "`solve_batch`; PID: 4096 envs; learned: one forward pass). along a trajectory, warm: "
+        "the NMPC labelling the run's consecutive states with `label_trajectory`, each solve "
+        "warm-started from the previous one (one trajectory: one core).",
+    ]
+    return "\n".join(out)
