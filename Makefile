@@ -39,13 +39,13 @@ test: setup-test
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	cargo test --workspace --release
-	$(VENV)/bin/ruff check python tests benchmarks tools
+	$(VENV)/bin/ruff check python tests benchmarks tools oracles
 	QUADNMPC_NO_SKIP=1 $(VENV)/bin/pytest -q -rs tests
 
 lint: setup-test
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benchmarks tools
+	$(VENV)/bin/ruff check python tests benchmarks tools oracles
 
 ## bench: the speed benchmarks (tables printed, JSON under benchmarks/results/)
 bench: setup-test
@@ -83,7 +83,7 @@ MUTMUT_NAMES := 'quadnmpc.envs._common.*' 'quadnmpc.envs._config.x_[!b]*'
 mutants-py: setup-mutants
 	rm -rf $(MUTMUT_DIR) && mkdir -p $(MUTMUT_DIR)
 	cp -r python $(MUTMUT_DIR)/src
-	cp -r tests pyproject.toml $(MUTMUT_DIR)/
+	cp -r tests oracles pyproject.toml $(MUTMUT_DIR)/
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 1 $(MUTMUT_NAMES)
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
@@ -94,7 +94,7 @@ sync-docs:
 
 fmt:
 	cargo fmt --all
-	$(VENV)/bin/ruff format python tests benchmarks tools
+	$(VENV)/bin/ruff format python tests benchmarks tools oracles
 
 clean:
 	rm -rf $(VENV) target

@@ -5,8 +5,8 @@ hover actions, autoreset at 300 steps):
 
 * ``QuadEnv`` (single env, Python loop), raw and under ``gym.make``'s wrappers;
 * ``QuadVectorEnv`` (Rust batch) at 1, 16, 256, 4096 envs, and the bare ``_core.BatchEnv.step``;
-* Gymnasium ``SyncVectorEnv`` over :class:`quadnmpc._numpy_env.NumpyQuadEnv` (a pure-NumPy
-  transcription of the same environment, on :mod:`quadnmpc._numpy_model`) at 1, 16, 256 envs;
+* Gymnasium ``SyncVectorEnv`` over :class:`oracles.numpy_env.NumpyQuadEnv` (a pure-NumPy
+  transcription of the same environment, on :mod:`oracles.numpy_model`) at 1, 16, 256 envs;
 * SB3 ``DummyVecEnv`` / ``SubprocVecEnv`` over ``QuadEnv`` and our ``QuadVecEnv`` at 16 envs;
 * SB3 PPO training fps on ``QuadVecEnv`` vs ``DummyVecEnv`` (16 envs).
 
@@ -25,12 +25,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import _repo_path  # noqa: F401  (the repository root, for oracles/)
 import gymnasium as gym
 import numpy as np
 
 import quadnmpc
+from oracles.numpy_env import NumpyQuadEnv
 from quadnmpc._core import BatchEnv
-from quadnmpc._numpy_env import NumpyQuadEnv
 from quadnmpc.envs import QuadEnv
 from quadnmpc.vector import QuadVectorEnv
 

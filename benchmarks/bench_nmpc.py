@@ -29,6 +29,7 @@ import platform
 import time
 from pathlib import Path
 
+import _repo_path  # noqa: F401  (the repository root, for oracles/)
 import numpy as np
 
 import quadnmpc
@@ -102,7 +103,7 @@ def window(ref, t):
 
 def ipopt_comparison(states: np.ndarray, steps: int):
     """Both solvers on the same OCP sequence, each warm-started from its own previous solution."""
-    from quadnmpc.casadi_ocp import CasadiOcp
+    from oracles.casadi_ocp import CasadiOcp
 
     ref = quadnmpc.Reference.figure8()
     ocp = CasadiOcp(tol=1e-8)

@@ -10,7 +10,7 @@ default ``DEFAULT_SUBSTEPS`` per 0.01 s step):
 * ``step``          -- ``Plant.step(states, u, dt)`` returning a fresh array (1-D call at n = 1);
 * ``step_inplace``  -- ``Plant.step_inplace(states, u, dt)`` writing into the caller's array;
 * ``numpy``         -- the seed's equations transcribed with NumPy, vectorised over plants
-  (:func:`quadnmpc._numpy_model.rk4`, the tests' transcription);
+  (:func:`oracles.numpy_model.rk4`, the tests' transcription);
 * ``rust_kernel``   -- ``quadnmpc._core._bench_step_batch``: the Rust ``Plant::step_batch`` loop
   timed inside Rust (no Python per iteration).
 """
@@ -25,11 +25,12 @@ import platform
 import time
 from pathlib import Path
 
+import _repo_path  # noqa: F401  (the repository root, for oracles/)
 import numpy as np
 
 import quadnmpc
+from oracles.numpy_model import rk4
 from quadnmpc import _core
-from quadnmpc._numpy_model import rk4
 
 SIZES = (1, 64, 1024, 16384)
 DT = 0.01

@@ -15,7 +15,7 @@ position error that *any* input sequence can achieve, with the seed's model and 
           zero at the end: an achievable recovery, not a bound).
 
 It is multiple shooting with one state node per RK4 substep, built on
-:func:`quadnmpc.casadi_ocp.seed_dynamics`, solved by IPOPT from several initial guesses; the best
+:func:`oracles.casadi_ocp.seed_dynamics`, solved by IPOPT from several initial guesses; the best
 solution is re-simulated with an independent NumPy RK4 at a 1 ms step and its peak measured on that
 fine grid. Scenario A: hover at rest at the origin. Scenario B: the seed's figure-8 at t = 15 s,
 from the reference state with the flatness attitude.
@@ -35,12 +35,13 @@ import platform
 import time
 from pathlib import Path
 
+import _repo_path  # noqa: F401  (the repository root, for oracles/)
 import casadi as ca
 import numpy as np
 
 import quadnmpc
-from quadnmpc._numpy_model import figure8, rk4
-from quadnmpc.casadi_ocp import NU, NX, SEED_PARAMS, seed_dynamics
+from oracles.casadi_ocp import NU, NX, SEED_PARAMS, seed_dynamics
+from oracles.numpy_model import figure8, rk4
 
 FORCE = (5.0, 0.0, 0.0)
 HORIZON = 3.0

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 import quadnmpc as q
+from oracles.numpy_model import figure8, spiral
 from quadnmpc import cli
-from quadnmpc._numpy_model import figure8, spiral
 
 DURATION = 16.0  # long enough to include the 5 N step at 15 s
 DT = 0.1

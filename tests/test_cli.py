@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from test_sim import METRIC_NAMES
 
+from oracles.numpy_model import figure8, spiral
 from quadnmpc import cli
-from quadnmpc._numpy_model import figure8, spiral
 
 
 def test_bench_writes_json_and_plots(tmp_path):

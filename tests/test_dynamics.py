@@ -1,6 +1,6 @@
 """The bindings against the independent NumPy transcription of the seed's equations.
 
-The transcription, :mod:`quadnmpc._numpy_model`, is written from the paper
+The transcription, :mod:`oracles.numpy_model`, is written from the paper
 (shared/seed/nmpc-quadcopter-paper.md), not from the Rust code: thrust and moments, the six
 second-order equations (z up, gravity along -z), plus the external wrench added to the right-hand
 side; RK4 and Euler with substeps under a zero-order hold.
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import quadnmpc
+from oracles.numpy_model import SEED_PARAMS, euler, rhs, rk4
 from quadnmpc import QuadParams
-from quadnmpc._numpy_model import SEED_PARAMS, euler, rhs, rk4
 
 
 def random_case(rng):

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import quadnmpc
-from quadnmpc._numpy_model import spiral
+from oracles.numpy_model import spiral
 from quadnmpc.envs import ENV_IDS, QuadEnv, observation_names
 from quadnmpc.envs._common import make_core
 from quadnmpc.policies import PidPolicy

@@ -1,10 +1,10 @@
 """QuadEnv against an independent NumPy transcription of the same environment
-(:class:`quadnmpc._numpy_env.NumpyQuadEnv`, built on :mod:`quadnmpc._numpy_model`; also the speed
+(:class:`oracles.numpy_env.NumpyQuadEnv`, built on :mod:`oracles.numpy_model`; also the speed
 peer of ``benchmarks/bench_env.py``)."""
 
 import numpy as np
 
-from quadnmpc._numpy_env import NumpyQuadEnv
+from oracles.numpy_env import NumpyQuadEnv
 from quadnmpc.envs import QuadEnv
 
 

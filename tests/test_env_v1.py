@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import quadnmpc  # noqa: F401  (registers the ids)
+from oracles.numpy_model import hover_input
 from quadnmpc import InvalidParameterError
-from quadnmpc._numpy_model import hover_input
 from quadnmpc.envs import V1_KWARGS, QuadEnv
 from quadnmpc.vector import QuadVectorEnv
 

@@ -11,7 +11,7 @@ import pytest
 
 import quadnmpc
 
-casadi_ocp = pytest.importorskip("quadnmpc.casadi_ocp")
+casadi_ocp = pytest.importorskip("oracles.casadi_ocp")
 pytest.importorskip("casadi")
 
 N = 18

@@ -97,3 +97,14 @@ def test_an_old_import_path_warns_and_is_the_moved_module(name):
     assert old is moved
     assert any(issubclass(w.category, DeprecationWarning) and "quadnmpc.learn" in str(w.message)
                for w in caught)  # fmt: skip
+
+
+def test_the_test_oracles_live_outside_the_shipped_package():
+    import oracles.casadi_ocp  # noqa: F401  (imports without CasADi's solvers being run)
+    import oracles.numpy_env
+    import oracles.numpy_model
+
+    for module in (oracles.numpy_model, oracles.numpy_env):
+        assert PACKAGE not in Path(module.__file__).resolve().parents
+    shipped = {p.stem for p in PACKAGE.rglob("*.py")}
+    assert not shipped & {"_numpy_model", "_numpy_env", "casadi_ocp"}

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import quadnmpc
+from oracles.numpy_model import euler, rk4
 from quadnmpc import Plant, QuadParams
-from quadnmpc._numpy_model import euler, rk4
 
 
 def batch(n, seed=0):

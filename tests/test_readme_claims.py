@@ -134,7 +134,7 @@ def test_converged_sqp_matches_ipopt_to_1e8_in_the_first_input():
     """README, Results: "our converged SQP matches CasADi + IPOPT on it to ≈ 1e-8 relative in the
     first input: ``tests/test_nmpc_casadi.py``" — that test asserts 1e-3; this one asserts the
     stated figure, on the same seven OCPs with the same solver settings."""
-    casadi_ocp = pytest.importorskip("quadnmpc.casadi_ocp")
+    casadi_ocp = pytest.importorskip("oracles.casadi_ocp")
     from test_nmpc_casadi import cases, converged_paper_nmpc, reference_window
 
     ipopt = casadi_ocp.CasadiOcp(tol=1e-12)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import quadnmpc
+from oracles.numpy_model import figure8, spiral, thrust_direction
 from quadnmpc import Reference
-from quadnmpc._numpy_model import figure8, spiral, thrust_direction
 
 T = np.linspace(-3.0, 40.0, 97)
 

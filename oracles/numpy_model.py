@@ -3,7 +3,7 @@
 Written from the paper (``shared/seed/nmpc-quadcopter-paper.md``), not from the Rust code, and
 importing nothing from ``quadnmpc._core``: it is the yardstick the Rust plant is checked against
 (``tests/test_dynamics.py``, ``tests/test_plant.py``) and the NumPy peer the benchmarks time
-(``benchmarks/bench_plant.py``, and through :mod:`quadnmpc._numpy_env` ``benchmarks/bench_env.py``).
+(``benchmarks/bench_plant.py``, and through :mod:`oracles.numpy_env` ``benchmarks/bench_env.py``).
 Keep it that way: a second copy of these formulas in a test or a benchmark is a bug.
 
 The model (the seed's equations; z up, as they are written, so gravity acts along -z)::

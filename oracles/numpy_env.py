@@ -1,7 +1,7 @@
 """``quadnmpc/Figure8-v0`` transcribed to pure NumPy: the cross-check of the Rust environment
 (``tests/test_env_numpy.py``) and its speed peer (``benchmarks/bench_env.py``).
 
-Built on :mod:`quadnmpc._numpy_model` (the one NumPy transcription of the seed's model); imports
+Built on :mod:`oracles.numpy_model` (the one NumPy transcription of the seed's model); imports
 nothing from ``quadnmpc._core``.
 """
 
@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from quadnmpc._numpy_model import figure8, hover_input, rk4
+from oracles.numpy_model import figure8, hover_input, rk4
 
 __all__ = ["NumpyQuadEnv"]
 
