@@ -287,6 +287,25 @@ class QuadVecEnv(VecEnv):
         return self._core.states()
 
 
+class SentStepVecEnv(QuadVecEnv):
+    """A :class:`QuadVecEnv` whose batch steps in other processes (a shared-memory server, Ray
+    actors): ``step_async`` sends the step (a bad action raises there) and ``step_wait``
+    receives it, so the caller's own work overlaps the stepping. The batch has ``send(actions)``
+    and ``recv() -> (obs, rewards, terminated, truncated)``."""
+
+    _sent = False
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._core.send(actions)
+        self._sent = True
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if not self._sent:
+            raise StateError("step_wait() called without step_async()")
+        self._sent = False
+        return self._step_result(*self._core.recv())
+
+
 def _bad(i: int, env: QuadVecEnv) -> int:
     raise IndexOutOfRangeError(f"env index {i} out of range for {env.num_envs} envs")
 

@@ -268,9 +268,9 @@ class ShmVectorEnv(_ServerCore, QuadVectorEnv):
 
 
 def _vec_env_class() -> type:
-    from quadnmpc.sb3 import QuadVecEnv
+    from quadnmpc.sb3 import SentStepVecEnv
 
-    class ShmVecEnv(_ServerCore, QuadVecEnv):
+    class ShmVecEnv(_ServerCore, SentStepVecEnv):
         """:class:`~quadnmpc.sb3.QuadVecEnv` whose envs live in a server process.
 
         Takes every ``QuadVecEnv`` argument plus ``server``, ``timeout`` and ``copy`` (see
@@ -288,7 +288,6 @@ def _vec_env_class() -> type:
             **kwargs: Any,
         ) -> None:
             self._serve_from(server, timeout, copy)
-            self._sent = False
             super().__init__(num_envs, **kwargs)
             if not copy:
                 # SB3 turns observations into tensors with `torch.as_tensor`, which warns that a
@@ -297,18 +296,6 @@ def _vec_env_class() -> type:
                 warnings.filterwarnings(
                     "ignore", message="The given NumPy array is not writable", category=UserWarning
                 )
-
-        def step_async(self, actions: np.ndarray) -> None:
-            self._core.send(actions)
-            self._sent = True
-
-        def step_wait(self) -> Any:
-            from quadnmpc._core import StateError
-
-            if not self._sent:
-                raise StateError("step_wait() called without step_async()")
-            self._sent = False
-            return self._step_result(*self._core.recv())
 
         def __repr__(self) -> str:
             return f"ShmVecEnv(num_envs={self.num_envs}, server={self._core.server!r})"

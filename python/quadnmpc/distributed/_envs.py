@@ -531,9 +531,9 @@ class RayVectorEnv(_RayCore, QuadVectorEnv):
 
 
 def _vec_env_class() -> type:
-    from quadnmpc.sb3 import QuadVecEnv
+    from quadnmpc.sb3 import SentStepVecEnv
 
-    class RayVecEnv(_RayCore, QuadVecEnv):
+    class RayVecEnv(_RayCore, SentStepVecEnv):
         """:class:`~quadnmpc.sb3.QuadVecEnv` (SB3) whose sub-envs live in Ray actors.
 
         Takes every ``QuadVecEnv`` argument plus ``num_actors``, ``num_cpus``,
@@ -558,12 +558,6 @@ def _vec_env_class() -> type:
                            start_timeout=start_timeout, wait_for_cpus=wait_for_cpus)  # fmt: skip
             super().__init__(num_envs, **kwargs)
             self._core.plan(info="list" if self.full_info else None, expert=None, final=True)
-
-        def step_async(self, actions: np.ndarray) -> None:
-            self._core.send(actions)
-
-        def step_wait(self) -> Any:
-            return self._step_result(*self._core.recv())
 
         def __repr__(self) -> str:
             return f"RayVecEnv(num_envs={self.num_envs}, shards={self._core.sizes})"
