@@ -3,7 +3,7 @@ extra) a skipped test or a skipped module is a failure, so a missing optional de
 (``pytest.importorskip``, ``skipif``, ``pytest.skip``) cannot pass unnoticed. ``xfail`` is not a
 skip and is left alone.
 
-Kept free of project imports: ``tests/test_conftest.py`` runs it on a throw-away test file.
+Kept free of project imports: ``tests/test_no_skip.py`` runs it on a throw-away test file.
 """
 
 from __future__ import annotations

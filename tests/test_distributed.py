@@ -22,6 +22,7 @@ pytest.importorskip("ray.data")
 psutil = pytest.importorskip("psutil")
 
 from ray.cluster_utils import Cluster  # noqa: E402
+from support import assert_same  # noqa: E402
 
 import quadnmpc  # noqa: E402
 from quadnmpc import Nmpc  # noqa: E402
@@ -241,27 +242,6 @@ def test_a_minari_dataset_is_labelled_per_recorded_state(cluster, tmp_path, monk
 
 
 # -- envs in actors -------------------------------------------------------------------------
-
-
-def assert_same(a, b, path="") -> None:
-    """Equal values of the same types, recursively, NaN == NaN, bit for bit for arrays."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), (path, a.keys(), b.keys())
-        for k in a:
-            assert_same(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, list | tuple):
-        assert type(a) is type(b) and len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same(x, y, f"{path}[{i}]")
-    elif isinstance(a, np.ndarray):
-        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, path
-        if a.dtype == object:
-            for i, (x, y) in enumerate(zip(a, b, strict=True)):
-                assert_same(x, y, f"{path}[{i}]")
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=path)
-    else:
-        assert type(a) is type(b) and (a == b or (a != a and b != b)), (path, a, b)
 
 
 SPREAD = {"scheduling_strategy": "SPREAD"}

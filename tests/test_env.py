@@ -16,15 +16,6 @@ from quadnmpc.policies import PidPolicy
 IDS = list(ENV_IDS)
 
 
-@pytest.fixture(autouse=True)
-def _quiet_infinite_bounds():
-    # The observation Box is unbounded by design (documented); the checker warns about it.
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Box observation space (min|max)imum value.*")
-        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
-        yield
-
-
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_check_env_passes(env_id):
     env = gym.make(env_id)

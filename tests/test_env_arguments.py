@@ -1,7 +1,6 @@
 """One test per env argument that checks its effect, every wrapper forwarding every argument, and
 the env's experts equal to the controllers they name."""
 
-import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -13,13 +12,6 @@ from quadnmpc.vector import QuadVectorEnv
 
 ZERO = np.zeros(4, np.float32)
 HOVER = quadnmpc.QuadParams().hover_input
-
-
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Box observation space.*")
-        yield
 
 
 def _reset(seed: int = 0, **kw) -> tuple[QuadEnv, dict]:

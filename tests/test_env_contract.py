@@ -27,9 +27,8 @@ INFO_KEYS = {"time", "step", "state", "reference", "u", "cost_position", "cost_a
 
 @pytest.fixture(autouse=True)
 def _quiet():
+    # (The unbounded observation Box's warnings are filtered in pyproject.toml.)
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Box observation space.*")
-        warnings.filterwarnings("ignore", message=".*different from the unwrapped.*")
         warnings.filterwarnings("ignore", message=".*env.reset.*")
         yield
 

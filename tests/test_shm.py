@@ -8,6 +8,7 @@ import gc
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from support import assert_same
 
 import quadnmpc as q
 from quadnmpc import _core
@@ -36,29 +37,6 @@ RICH = dict(
     disturbance=["wind", "gusts"],
     domain_randomization={"mass": [1.6, 2.4]},
 )
-
-
-def assert_same(a, b, path="") -> None:
-    """Equal values of the same types, recursively, NaN == NaN, bit for bit for arrays."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), (path, a.keys(), b.keys())
-        for k in a:
-            assert_same(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, np.ndarray):
-        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, path
-        if a.dtype == object:
-            for x, y in zip(a, b, strict=True):
-                assert_same(x, y, path + "[]")
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=path, strict=True)
-    elif isinstance(a, list | tuple):
-        assert type(a) is type(b) and len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same(x, y, f"{path}[{i}]")
-    elif isinstance(a, float) and np.isnan(a):
-        assert isinstance(b, float) and np.isnan(b), path
-    else:
-        assert type(a) is type(b) and a == b, (path, a, b)
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])

@@ -1,8 +1,8 @@
 //! The extension module `quadnmpc._core`: Python bindings of the pure Rust crates.
 //!
-//! This crate only converts and delegates: arrays are read and checked in [`convert`], errors are
-//! mapped in [`errors`], and every computation is a call into `quadnmpc_plant` (and later
-//! `quadnmpc_nmpc`).
+//! This crate converts and delegates: arrays are read and checked in [`convert`], errors are
+//! mapped in [`errors`], and every computation is a call into `quadnmpc_plant`,
+//! `quadnmpc_nmpc`, `quadnmpc_env` or, for the shared-memory clients, `quadnmpc_server`.
 //!
 //! The `///` docs of the Python-facing items (`#[pyclass]` structs, `#[pymethods]` methods and
 //! getters, `#[pyfunction]`s, the `#[pymodule]`, and `Kind::doc` of the exceptions) are the
