@@ -4,7 +4,7 @@
 //! object) with a client port on the step and label services and its own response event. A
 //! [`Reply`] holds the response sample itself: its payload is read in place (zero copy) for as
 //! long as the `Reply` lives, and it occupies one of the client's
-//! [`crate::server::MAX_ACTIVE_REQUESTS`] request slots until dropped.
+//! [`crate::names::MAX_ACTIVE_REQUESTS`] request slots until dropped.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -18,8 +18,8 @@ use iceoryx2::prelude::*;
 use iceoryx2::response::Response;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 
+use crate::names::{check_name, quiet_log, rr_builder, Names, MAX_ACTIVE_REQUESTS};
 use crate::protocol::{self, RequestHeader, ResponseHeader, Status, REQUEST_HEADER_LEN};
-use crate::server::{rr_builder, Names};
 
 type Svc = ipc_threadsafe::Service;
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
@@ -224,8 +224,8 @@ fn port(node: &Node<Svc>, rr: &str, ready: &str, name: &str) -> Result<Port> {
 impl Client {
     /// Connect to the server `name`, waiting at most `timeout` for each response.
     pub fn connect(name: &str, timeout: Duration) -> Result<Self> {
-        crate::server::quiet_log();
-        crate::server::check_name(name).map_err(|e| ClientError::InvalidName(e.to_string()))?;
+        quiet_log();
+        check_name(name).map_err(ClientError::InvalidName)?;
         let names = Names::new(name);
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -311,7 +311,7 @@ impl Client {
             .loan_slice(REQUEST_HEADER_LEN + body_len)
             .map_err(|e| match e {
                 iceoryx2::port::LoanError::ExceedsMaxLoans => {
-                    ClientError::TooManyLive(crate::server::MAX_ACTIVE_REQUESTS)
+                    ClientError::TooManyLive(MAX_ACTIVE_REQUESTS)
                 }
                 e => ClientError::Ipc(format!("loan: {e:?}")),
             })?;
@@ -324,7 +324,7 @@ impl Client {
         }
         let pending = req.send().map_err(|e| match e {
             iceoryx2::port::client::RequestSendError::ExceedsMaxActiveRequests => {
-                ClientError::TooManyLive(crate::server::MAX_ACTIVE_REQUESTS)
+                ClientError::TooManyLive(MAX_ACTIVE_REQUESTS)
             }
             e => ClientError::Ipc(format!("send: {e:?}")),
         })?;

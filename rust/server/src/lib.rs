@@ -10,10 +10,12 @@
 //! * the **rollout stream** (publish–subscribe): envs flown closed loop by an expert, published
 //!   as fixed-size chunks of transitions.
 //!
-//! [`protocol`] is the wire format, [`sessions`] what the server does with a request (no
-//! transport), [`server`] the iceoryx2 side and [`client`] the client the Python bindings use.
+//! [`protocol`] is the wire format, [`names`] the service names, limits and tick both sides
+//! share, [`sessions`] what the server does with a request (no transport), [`server`] the
+//! iceoryx2 side and [`client`] the client the Python bindings use.
 
 pub mod client;
+pub mod names;
 pub mod protocol;
 pub mod rollout;
 pub mod server;

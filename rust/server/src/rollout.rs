@@ -312,7 +312,7 @@ pub(crate) fn run(server: &str, commands: Receiver<Command>, stop: Arc<AtomicBoo
         let first = if busy {
             commands.try_recv().ok()
         } else {
-            match commands.recv_timeout(crate::server::TICK) {
+            match commands.recv_timeout(crate::names::TICK) {
                 Ok(c) => Some(c),
                 Err(RecvTimeoutError::Timeout) => None,
                 Err(RecvTimeoutError::Disconnected) => return,

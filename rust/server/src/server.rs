@@ -27,12 +27,8 @@ type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 use crate::protocol::{Status, PROTOCOL_VERSION};
 use crate::sessions::{Limits, Plan, Sessions};
 
-/// Name a plain `quadnmpc serve` uses.
-pub const DEFAULT_NAME: &str = "default";
-/// How often the server looks for dead clients and the stop flag.
-pub const TICK: Duration = Duration::from_millis(100);
-/// Requests a client may have in flight or held (live zero-copy responses) at once.
-pub const MAX_ACTIVE_REQUESTS: usize = 8;
+pub use crate::names::{check_name, Names, DEFAULT_NAME, MAX_ACTIVE_REQUESTS, TICK};
+use crate::names::{quiet_log, rr_builder};
 
 /// What the server is asked to do.
 #[derive(Debug, Clone)]
@@ -80,87 +76,8 @@ fn ipc<E: core::fmt::Debug>(what: &str) -> impl FnOnce(E) -> ServeError + '_ {
     move |e| ServeError::Ipc(format!("{what}: {e:?}"))
 }
 
-/// Quiet iceoryx2's own log (e.g. "no config file was loaded") unless `IOX2_LOG_LEVEL` asks
-/// for more.
-pub(crate) fn quiet_log() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
-}
-
-/// Check a server name: 1–64 of `[A-Za-z0-9_.-]`.
-pub fn check_name(name: &str) -> Result<(), ServeError> {
-    let ok = !name.is_empty()
-        && name.len() <= 64
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
-    if ok {
-        Ok(())
-    } else {
-        Err(ServeError::Invalid(format!(
-            "server name `{name}` must be 1-64 letters, digits, '-', '_' or '.'"
-        )))
-    }
-}
-
-/// Service names of server `name`.
-pub struct Names {
-    /// Step request–response service.
-    pub step: String,
-    /// Its request event.
-    pub step_ready: String,
-    /// Label request–response service.
-    pub label: String,
-    /// Its request event.
-    pub label_ready: String,
-    /// Prefix of the per-client response events.
-    pub client_prefix: String,
-}
-
-impl Names {
-    /// The names of server `name`.
-    pub fn new(name: &str) -> Self {
-        Self {
-            step: format!("quadnmpc/{name}/step"),
-            step_ready: format!("quadnmpc/{name}/step/ready"),
-            label: format!("quadnmpc/{name}/label"),
-            label_ready: format!("quadnmpc/{name}/label/ready"),
-            client_prefix: format!("quadnmpc/{name}/client/"),
-        }
-    }
-
-    /// The response event of client `id`.
-    pub fn client(&self, id: u128) -> String {
-        format!("{}{id:032x}", self.client_prefix)
-    }
-}
-
 fn service_name(s: &str) -> Result<ServiceName, ServeError> {
     ServiceName::new(s).map_err(ipc("service name"))
-}
-
-/// The request–response service `name` with the server's fixed limits.
-pub(crate) fn rr_builder<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &ServiceName,
-    max_clients: usize,
-) -> iceoryx2::service::builder::request_response::Builder<[u8], (), [u8], (), S> {
-    let align = Alignment::new(protocol_align()).expect("8 is a power of two");
-    node.service_builder(name)
-        .request_response::<[u8], [u8]>()
-        .request_payload_alignment(align)
-        .response_payload_alignment(align)
-        .max_servers(1)
-        .max_clients(max_clients)
-        .max_nodes(max_clients + 2)
-        .max_active_requests_per_client(MAX_ACTIVE_REQUESTS)
-        .max_loaned_requests(2)
-        .max_response_buffer_size(1)
-        .max_borrowed_responses_per_pending_response(1)
-}
-
-const fn protocol_align() -> usize {
-    crate::protocol::ALIGN
 }
 
 /// One request–response service served by one thread.
@@ -390,7 +307,7 @@ pub fn serve(
     ready: impl FnOnce(),
 ) -> Result<(), ServeError> {
     quiet_log();
-    check_name(&cfg.name)?;
+    check_name(&cfg.name).map_err(ServeError::Invalid)?;
     if cfg.limits.max_clients == 0 {
         return Err(ServeError::Invalid("max_clients must be at least 1".into()));
     }
