@@ -25,8 +25,6 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 from quadnmpc import Plant, simulate
 from quadnmpc.learn.leaderboard import LearnedController
 from quadnmpc.learn.train import load
@@ -40,8 +38,6 @@ def fly(run: Path) -> dict:
     task = policy.settings["task"]
     result = simulate(LearnedController(policy, task), task, plant=Plant())
     m = result.metrics()
-    e, t = np.asarray(result.position_errors), np.asarray(result.t)
-    after = e[t >= TRANSIENT_S - 1e-9]
     return {
         "run": str(run),
         "task": task,
@@ -49,7 +45,7 @@ def fly(run: Path) -> dict:
         "timesteps": policy.info.get("timesteps"),
         "wall_s": policy.info.get("wall_s"),
         "steps": int(m["steps"]),
-        "max_error_after_3s_m": float(after.max()),
+        "max_error_after_3s_m": result.max_error_from(TRANSIENT_S),
         "max_error_after_settling_m": float(m["max_error_after_settling_m"]),
         "settling_time_s": m["settling_time_s"],
         "rms_error_m": float(m["rms_error_m"]),

@@ -5,6 +5,7 @@ another steps, the server SIGKILLed and restarted, connect/disconnect cycles, cl
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -162,6 +163,14 @@ def test_a_killed_server_is_a_server_error_and_a_restart_serves_again():
 
 
 def test_connect_disconnect_cycles_leave_files_and_memory_flat():
+    """A leak of one iceoryx2 file per 100 connect/disconnect cycles fails; the lazily removed
+    files of closed clients, and other processes' files coming and going, do not.
+
+    Each sample is a settled count (the fewest files over 2 s), taken every 100 cycles; the
+    floor of the last three samples is compared with the floor of the first three, so a
+    transient burst (ours or another process's: the counts are of the whole machine) in any one
+    sample cannot fail the test, and a steady leak (+7 over the 700 cycles between the two
+    floors) does."""
     with Server(max_clients=4) as srv:
         a = np.zeros((2, 4), np.float32)
 
@@ -173,21 +182,22 @@ def test_connect_disconnect_cycles_leave_files_and_memory_flat():
 
         for _ in range(50):
             cycle()
-        files, rss = settled_count(), rss_kib(srv.pid)
+        rss = rss_kib(srv.pid)
         counts = []
         for k in range(1000):
             cycle()
-            if k % 200 == 199:
+            if k % 100 == 99:
                 counts.append(settled_count())
-        # iceoryx2 removes a closed client's port files lazily (a burst of up to ~30 lingers for a
-        # few hundred ms), so each count is the settled one: a leak of a file per 100 cycles fails.
-        assert max(counts) <= files + 4, (files, counts)
+        first, last = min(counts[:3]), min(counts[-3:])
+        assert last <= first + 4, counts
         growth = rss_kib(srv.pid) - rss
         assert growth < 8 * 1024, f"server memory grew by {growth} KiB over 1000 cycles"
         assert load(srv) == (0, 0)
 
 
 def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_files():
+    # Dead nodes already on this machine that iceoryx2 cannot clean (see the end).
+    _, unremovable_before = q._core.cleanup()
     before = iox_files()
     with Server() as srv:
         env = ShmVectorEnv(2, server=srv)
@@ -207,8 +217,13 @@ def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_fi
         [sys.executable, "-m", "quadnmpc", "serve", "--cleanup"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    assert "removed the resources of" in out.stdout
+    assert "removed the resources of" in out.stdout, (out.stdout, out.stderr)
+    # Status 1 reports nodes iceoryx2 could not clean; those may only be nodes this test did
+    # not make (a half-created node of another process, killed between its service tag and its
+    # details: iceoryx2 cannot remove it, and it outlives every run on this machine).
+    failed = int(re.search(r"\((\d+) failed\)", out.stdout).group(1))
+    assert out.returncode == (0 if failed == 0 else 1), (out.returncode, out.stdout)
+    assert failed <= unremovable_before, (failed, unremovable_before, out.stdout)
     # What the killed server left is gone. (Not `== before`: a node another process half-created
     # when it was killed — service tag, no details — is one iceoryx2 cannot clean, and it is not
     # this test's; it showed up once in CI as "(1 failed)".)

@@ -212,3 +212,15 @@ def test_bad_measurement_noise_is_a_typed_error(bad):
 
     with pytest.raises((q.InvalidParameterError, q.ShapeError, q.NonFiniteError)):
         q.simulate(q.Pid(), "hover", duration=1.0, measurement_noise=bad)
+
+
+def test_max_error_from_is_the_largest_error_from_t0_on():
+    """One definition of "max error from t0 on" (metrics.rs), checked against NumPy."""
+    import quadnmpc as q
+
+    r = q.simulate(q.Pid(), "figure8", duration=6.0)
+    e, t = np.asarray(r.position_errors), np.asarray(r.t)
+    for t0 in (0.0, 0.05, 3.0, 5.9, 6.0):
+        assert r.max_error_from(t0) == e[t >= t0 - 1e-9].max()
+    assert r.max_error_from(3.0) < r.max_error_from(0.0)  # the start's 1 m error is excluded
+    assert np.isnan(r.max_error_from(6.5))

@@ -892,6 +892,11 @@ class SimResult:
     @property
     def position_errors(self) -> _FloatArray:
         """Position error [m] at each sample, ``(K + 1,)``."""
+    def max_error_from(self, t0: float) -> float:
+        """The largest position error [m] at the samples from ``t0`` [s] on (a grid time within
+        1e-9 s counts): the one definition of "max error from t₀ on" (``metrics.rs``) that the
+        leaderboard and the benchmarks use. NaN if the run ended before ``t0`` or one of those
+        errors is NaN."""
     @property
     def info(self) -> dict[str, _FloatArray]:
         """Controller diagnostics per call: ``iterations``, ``qp_iterations``, ``fallback``,

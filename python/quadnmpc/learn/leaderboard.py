@@ -93,9 +93,12 @@ def random_starts(task: str, n: int, seed: int = 0) -> np.ndarray:
 
 def _success(result: SimResult) -> tuple[bool, float]:
     e = np.asarray(result.position_errors)
-    last = e[-int(round(10.0 / result.dt)) :]
-    ok = bool(np.all(np.isfinite(e)) and e.max() < 5.0 and last.max() <= SUCCESS_ERROR_M)
-    return ok, float(last.max()) if np.all(np.isfinite(last)) else float("inf")
+    t = np.asarray(result.t)
+    # The last 10 s: the samples of its last int(10 / dt) control periods.
+    last = result.max_error_from(float(t[-min(len(t), int(round(10.0 / result.dt)))]))
+    last = last if np.isfinite(last) else float("inf")
+    ok = bool(np.all(np.isfinite(e)) and e.max() < 5.0 and last <= SUCCESS_ERROR_M)
+    return ok, last
 
 
 def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float:

@@ -213,6 +213,30 @@ pub fn position_errors(states: &[State], reference: &[State]) -> Vec<f64> {
         .collect()
 }
 
+/// The largest of `errors` at the samples whose time in `t` is `t0` [s] or later (with
+/// [`TIME_TOL`], so a grid time given as `k·dt` counts); NaN if no sample is that late or one
+/// of them is NaN (a non-finite error is never hidden). `t` and `errors` have the same length.
+///
+/// ```
+/// use quadnmpc_plant::metrics::max_error_from;
+/// let t = [0.0, 0.1, 0.2, 0.30000000000000004];
+/// assert_eq!(max_error_from(&t, &[9.0, 0.5, 0.2, 0.1], 0.2), 0.2);
+/// assert_eq!(max_error_from(&t, &[9.0, 0.5, 0.2, 0.1], 0.3), 0.1);
+/// assert!(max_error_from(&t, &[9.0, 0.5, 0.2, 0.1], 0.5).is_nan());
+/// ```
+pub fn max_error_from(t: &[f64], errors: &[f64], t0: f64) -> f64 {
+    let mut worst = f64::NAN;
+    for (&ti, &e) in t.iter().zip(errors) {
+        if ti >= t0 - TIME_TOL {
+            if e.is_nan() {
+                return f64::NAN;
+            }
+            worst = if worst.is_nan() { e } else { worst.max(e) };
+        }
+    }
+    worst
+}
+
 impl Metrics {
     /// Metrics of a run from its sample times `t` [s], position errors `errors` [m] (same length,
     /// at least 1, finite, `t` non-decreasing), the inputs `inputs` and the control period `dt`

@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use crate::disturbance::Disturbance;
 use crate::dynamics::{Input, State, Wrench, NU, NX};
 use crate::error::{PlantError, Result};
-use crate::metrics::{position_errors, Metrics, MetricsConfig, TIME_TOL};
+use crate::metrics::{max_error_from, position_errors, Metrics, MetricsConfig, TIME_TOL};
 use crate::plant::Plant;
 use crate::reference::{AttitudeRef, Reference};
 
@@ -206,6 +206,12 @@ impl SimResult {
     /// ```
     pub fn position_errors(&self) -> Vec<f64> {
         position_errors(&self.states, &self.reference)
+    }
+
+    /// The largest position error [m] from time `t0` [s] on (see
+    /// [`crate::metrics::max_error_from`]): NaN if the run ended before `t0`.
+    pub fn max_error_from(&self, t0: f64) -> f64 {
+        max_error_from(&self.t, &self.position_errors(), t0)
     }
 
     /// The metrics of this run (see [`crate::metrics`]), with the disturbance onset of

@@ -257,6 +257,14 @@ impl PySimResult {
         array1(py, self.inner.position_errors())
     }
 
+    /// The largest position error [m] at the samples from ``t0`` [s] on (a grid time within
+    /// 1e-9 s counts): the one definition of "max error from t₀ on" (``metrics.rs``) that the
+    /// leaderboard and the benchmarks use. NaN if the run ended before ``t0`` or one of those
+    /// errors is NaN.
+    fn max_error_from(&self, t0: f64) -> f64 {
+        self.inner.max_error_from(t0)
+    }
+
     /// Controller diagnostics per call: ``iterations``, ``qp_iterations``, ``fallback``,
     /// ``converged``, each ``(K,)``.
     #[getter]
