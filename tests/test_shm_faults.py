@@ -23,7 +23,20 @@ from quadnmpc.shm import ExpertClient, Server, ShmVectorEnv
 ROOTS = (Path("/dev/shm"), Path("/tmp/iceoryx2"))
 
 
-def iox_files() -> set[str]:
+#: iceoryx2 names nodes, ports and their shared memory by 128-bit unique ids whose bits
+#: 64-95 are the creating process's pid: a file is attributed to the processes whose ids its
+#: path holds. Service-level files (named by a hash of the service name) carry no pid.
+_ID = re.compile(r"\d{20,}")
+
+
+def file_pids(path: str) -> set[int]:
+    return {(int(m) >> 64) & 0xFFFFFFFF for m in _ID.findall(path)}
+
+
+def iox_files(pids: set[int] | None = None) -> set[str]:
+    """iceoryx2's files on this machine; with ``pids``, only those of these processes (the
+    counts of the whole machine move with every other process using iceoryx2, e.g. a second
+    test run beside this one)."""
     # os.walk skips a folder removed while it is read (iceoryx2 removes the folders of closed
     # nodes at any time); Path.rglob raises FileNotFoundError there.
     out = set()
@@ -32,16 +45,18 @@ def iox_files() -> set[str]:
             for name in names:
                 p = Path(folder, name)
                 if p.is_file() and ("iox2" in name or root.name == "iceoryx2"):
-                    out.add(str(p))
+                    if pids is None or file_pids(str(p)) & pids:
+                        out.add(str(p))
     return out
 
 
-def settled_count(window: float = 2.0) -> int:
-    """The fewest iceoryx2 files seen over `window` seconds: lazily removed ports have gone."""
-    least, deadline = len(iox_files()), time.monotonic() + window
+def settled_count(pids: set[int], window: float = 2.0) -> int:
+    """The fewest iceoryx2 files of ``pids`` seen over `window` seconds: lazily removed ports
+    have gone."""
+    least, deadline = len(iox_files(pids)), time.monotonic() + window
     while time.monotonic() < deadline:
         time.sleep(0.05)
-        least = min(least, len(iox_files()))
+        least = min(least, len(iox_files(pids)))
     return least
 
 
@@ -182,12 +197,13 @@ def test_connect_disconnect_cycles_leave_files_and_memory_flat():
 
         for _ in range(50):
             cycle()
+        ours = {os.getpid(), srv.pid}  # the clients' nodes are this process's
         rss = rss_kib(srv.pid)
         counts = []
         for k in range(1000):
             cycle()
             if k % 100 == 99:
-                counts.append(settled_count())
+                counts.append(settled_count(ours))
         first, last = min(counts[:3]), min(counts[-3:])
         assert last <= first + 4, counts
         growth = rss_kib(srv.pid) - rss
@@ -196,36 +212,35 @@ def test_connect_disconnect_cycles_leave_files_and_memory_flat():
 
 
 def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_files():
-    # Dead nodes already on this machine that iceoryx2 cannot clean (see the end).
-    _, unremovable_before = q._core.cleanup()
-    before = iox_files()
     with Server() as srv:
+        ours = {os.getpid(), srv.pid}
+        before = iox_files(ours)
         env = ShmVectorEnv(2, server=srv)
         env.reset(seed=0)
-        assert iox_files() - before, "a running server has resources"
+        assert iox_files(ours) - before, "a running server has resources"
         env.close()
         del env
-    assert iox_files() == before, sorted(iox_files() - before)
+    assert not iox_files({srv.pid}), sorted(iox_files({srv.pid}))
+    assert iox_files(ours) <= before, sorted(iox_files(ours) - before)
 
     srv = Server().start()
     os.kill(srv.pid, signal.SIGKILL)
     srv.process.wait()
     srv.stop()
-    left = iox_files() - before
+    left = iox_files({srv.pid})
     assert left, "a killed server leaves its resources"
     out = subprocess.run(
         [sys.executable, "-m", "quadnmpc", "serve", "--cleanup"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert "removed the resources of" in out.stdout, (out.stdout, out.stderr)
-    # Status 1 reports nodes iceoryx2 could not clean; those may only be nodes this test did
-    # not make (a half-created node of another process, killed between its service tag and its
-    # details: iceoryx2 cannot remove it, and it outlives every run on this machine).
+    # Status 1 reports nodes iceoryx2 could not clean. Those are not this test's: a
+    # half-created node of a process killed between its service tag and its details (iceoryx2
+    # cannot remove it, and it outlives every run on this machine), or, with another test run
+    # beside this one, its nodes caught mid-creation; and that run's servers may clean the
+    # killed server first (iceoryx2 cleans dead nodes when a node is created), so the count of
+    # removed nodes is not this test's either. What the killed server left is gone, whoever
+    # removed it.
     failed = int(re.search(r"\((\d+) failed\)", out.stdout).group(1))
     assert out.returncode == (0 if failed == 0 else 1), (out.returncode, out.stdout)
-    assert failed <= unremovable_before, (failed, unremovable_before, out.stdout)
-    # What the killed server left is gone. (Not `== before`: a node another process half-created
-    # when it was killed — service tag, no details — is one iceoryx2 cannot clean, and it is not
-    # this test's; it showed up once in CI as "(1 failed)".)
-    assert not left & iox_files(), sorted(left & iox_files())
-    assert iox_files() <= before, sorted(iox_files() - before)
+    assert not iox_files({srv.pid}), sorted(iox_files({srv.pid}))
