@@ -229,11 +229,18 @@ def markdown(result: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, one repeat")
+    parser.add_argument(
+        "--smoke", action="store_true",
+        help="tiny sizes: does it run and write its JSON (the tests; figures meaningless)",
+    )  # fmt: skip
     parser.add_argument("--json", default=str(Path(__file__).parent / "results" / "ray.json"))
     parser.add_argument("--markdown", default=None)
     args = parser.parse_args(argv)
     n, repeats, counts, steps = (3000, 1, [64, 1024], 50) if args.quick else (
         16000, 3, [64, 1024, 8192], 200)  # fmt: skip
+    rllib_counts, rllib_steps = [16, 128], 2048 if args.quick else 8192
+    if args.smoke:
+        n, repeats, counts, steps, rllib_counts, rllib_steps = 1000, 1, [16], 5, [16], 64
     ray.init(num_cpus=CPUS, include_dashboard=False, log_to_driver=False)
     ray.data.DataContext.get_current().enable_progress_bars = False
     print(f"labels ({n} states, {repeats} repeats)", flush=True)
@@ -241,7 +248,7 @@ def main(argv: list[str] | None = None) -> None:
     print("env steps", flush=True)
     envs = bench_envs(counts, repeats, steps)
     print("rllib sampling", flush=True)
-    rllib = bench_rllib([16, 128], repeats, 2048 if args.quick else 8192)
+    rllib = bench_rllib(rllib_counts, repeats, rllib_steps)
     result = {
         "machine": {"cpus": CPUS, "platform": platform.platform(), "ray": ray.__version__},
         "labels": labels,

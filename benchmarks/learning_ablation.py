@@ -53,12 +53,21 @@ def learned_at(evaluations: list[dict[str, Any]]) -> int | None:
     return None
 
 
+#: ``--smoke``: the train() arguments of a run that only shows the harness works.
+SMOKE: dict[str, Any] = {"n_envs": 2,
+                         "hyperparameters": {"n_steps": 32, "batch_size": 32, "n_epochs": 1}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--timesteps", type=int, default=600_000)
     ap.add_argument("--eval-every", type=int, default=50_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", default=None, help="variant names (substrings)")
+    ap.add_argument(
+        "--smoke", action="store_true",
+        help="2 envs and tiny PPO rollouts: does it run and write its JSON (the tests)",
+    )  # fmt: skip
     ap.add_argument(
         "--json", type=Path, default=Path(__file__).parent / "results" / "learning_ablation.json"
     )
@@ -79,6 +88,7 @@ def main() -> None:
             env_kwargs=overrides,
             normalize=normalize,
             progress=False,
+            **(SMOKE if args.smoke else {}),
         )
         evals = policy.info["evaluations"]
         row = {

@@ -1,0 +1,66 @@
+"""Every benchmark harness in ``benchmarks/`` runs, in a quick mode with tiny budgets, and
+writes its JSON: so none of them rots unseen. (What they measure is not checked here: speed is
+measured by the benchmarks themselves, never by tests.)"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+#: harness -> (arguments before --json, the JSON's top-level keys that must be there).
+QUICK = {
+    "bench_plant.py": (["--sizes", "1", "64", "--min-time", "0.01", "--rounds", "1"], None),
+    "bench_env.py": (["--quick", "--no-sb3"], None),
+    "bench_nmpc.py": (["--duration", "1", "--ipopt-steps", "3", "--batch", "16", "--repeats",
+                       "1"], None),  # fmt: skip
+    "bench_shm.py": (["--quick"], None),
+    "bench_policy.py": (["--calls", "20", "--batch", "64", "--repeats", "1"], None),
+    "bench_ray.py": (["--smoke"], None),
+    "disturbance_bound.py": (["--quick", "--only", "A0.1free"], {"benchmark"}),
+    "learning_ablation.py": (["--smoke", "--timesteps", "64", "--eval-every", "64", "--only",
+                              "without VecNormalize"], {"rows"}),  # fmt: skip
+    "dagger_success.py": (["RUN", "--starts", "2"], {"runs"}),
+    "ppo_seeds.py": (["RUN"], {"runs"}),
+}
+
+
+def test_every_harness_has_a_quick_run_here():
+    harnesses = {p.name for p in BENCH.glob("*.py") if not p.name.startswith("_")}
+    assert harnesses == set(QUICK), harnesses ^ set(QUICK)
+
+
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory):
+    """A tiny saved run (the format of `quadnmpc train`), for the harnesses that read runs."""
+    pytest.importorskip("stable_baselines3")
+    from quadnmpc.learn.train import train
+
+    out = tmp_path_factory.mktemp("run") / "ppo-figure8-0"
+    train("ppo", "figure8", timesteps=64, n_envs=2, out=out, progress=False,
+          hyperparameters={"n_steps": 32, "batch_size": 32, "n_epochs": 1})  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize("harness", sorted(QUICK))
+def test_the_harness_runs_quickly_and_writes_its_json(harness, tmp_path, request):
+    args, keys = QUICK[harness]
+    if "bench_ray" in harness or "RUN" in args or harness in ("bench_policy.py",
+                                                                "learning_ablation.py"):
+        pytest.importorskip("stable_baselines3" if "ray" not in harness else "ray")
+    if "RUN" in args:
+        run = request.getfixturevalue("run_folder")
+        args = [str(run) if a == "RUN" else a for a in args]
+    out = tmp_path / "out.json"
+    cmd = [sys.executable, str(BENCH / harness), *args, "--json", str(out)]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"{harness}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    data = json.loads(out.read_text())
+    assert data, harness
+    if keys:
+        assert keys <= set(data), (harness, sorted(data))
