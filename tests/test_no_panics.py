@@ -936,6 +936,7 @@ def _generated_sites() -> dict[str, Site]:
             (0.05,),
             base_raises=name == "unknown",
         )
+    sites["SimResult.max_error_from"] = Site(lambda: result.max_error_from, (0.5,))
     config = _core.BatchEnv({}, 1).config()
     for path in _leaves(config):
         default = config

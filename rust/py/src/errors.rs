@@ -181,65 +181,47 @@ impl Kind {
     }
 }
 
+/// The Python class of a status: the one mapping from statuses to classes, for the errors
+/// raised in process ([`plant_err`], [`env_err`], [`nmpc_err`]) as for those a shared-memory
+/// server answers with ([`client_err`]), so both raise the same class by construction.
+pub fn status_kind(status: quadnmpc_server::protocol::Status) -> Kind {
+    use quadnmpc_server::protocol::Status;
+    match status {
+        Status::InvalidParameter => Kind::InvalidParameter,
+        Status::Shape => Kind::Shape,
+        Status::NonFinite => Kind::NonFinite,
+        Status::State => Kind::State,
+        Status::IndexOutOfRange => Kind::Index,
+        Status::OutOfMemory => Kind::Memory,
+        Status::InvalidReference => Kind::InvalidReference,
+        Status::Controller => Kind::Controller,
+        Status::Limit => Kind::ServerLimit,
+        Status::Ok | Status::BadRequest | Status::UnknownSession | Status::Internal => Kind::Server,
+    }
+}
+
 /// Convert a plant error into its typed Python exception.
 pub fn plant_err(e: PlantError) -> PyErr {
-    let kind = match &e {
-        PlantError::InvalidParameter { .. } => Kind::InvalidParameter,
-        PlantError::Shape { .. } => Kind::Shape,
-        PlantError::NonFinite { .. } => Kind::NonFinite,
-        PlantError::InvalidReference(_) => Kind::InvalidReference,
-        PlantError::Controller(_) => Kind::Controller,
-    };
-    kind.err(e.to_string())
+    status_kind(quadnmpc_server::protocol::Status::of_plant(&e)).err(e.to_string())
 }
 
 /// Convert an env error into its typed Python exception.
 pub fn env_err(e: EnvError) -> PyErr {
-    let kind = match &e {
-        EnvError::InvalidConfig { .. } => Kind::InvalidParameter,
-        EnvError::Shape { .. } => Kind::Shape,
-        EnvError::NonFiniteAction { .. } => Kind::NonFinite,
-        EnvError::Index { .. } => Kind::Index,
-        EnvError::State(_) => Kind::State,
-        EnvError::Expert { .. } => Kind::Controller,
-        EnvError::OutOfMemory { .. } => Kind::Memory,
-        EnvError::Plant(p) => return plant_err(p.clone()),
-    };
-    kind.err(e.to_string())
+    status_kind(quadnmpc_server::protocol::Status::of_env(&e)).err(e.to_string())
 }
 
 /// Convert an NMPC error into its typed Python exception.
 pub fn nmpc_err(e: NmpcError) -> PyErr {
-    let kind = match &e {
-        NmpcError::InvalidSetting { .. } => Kind::InvalidParameter,
-        NmpcError::Shape { .. } => Kind::Shape,
-        NmpcError::QpSetup(_) => Kind::Controller,
-        NmpcError::Plant(p) => return plant_err(p.clone()),
-    };
-    kind.err(e.to_string())
+    status_kind(quadnmpc_server::protocol::Status::of_nmpc(&e)).err(e.to_string())
 }
 
 /// Convert a shared-memory client error into its typed Python exception: a request the server
 /// refused gets the class of its reason (a bad action is a `ShapeError` or `NonFiniteError`, as
 /// in process); the transport's failures are `ServerError`.
 pub fn client_err(e: quadnmpc_server::ClientError) -> PyErr {
-    use quadnmpc_server::protocol::Status;
     use quadnmpc_server::ClientError as E;
     let kind = match &e {
-        E::Refused { status, .. } => match status {
-            Status::InvalidParameter => Kind::InvalidParameter,
-            Status::Shape => Kind::Shape,
-            Status::NonFinite => Kind::NonFinite,
-            Status::State => Kind::State,
-            Status::IndexOutOfRange => Kind::Index,
-            Status::OutOfMemory => Kind::Memory,
-            Status::InvalidReference => Kind::InvalidReference,
-            Status::Controller => Kind::Controller,
-            Status::Limit => Kind::ServerLimit,
-            Status::Ok | Status::BadRequest | Status::UnknownSession | Status::Internal => {
-                Kind::Server
-            }
-        },
+        E::Refused { status, .. } => status_kind(*status),
         E::TooManyLive(_) => Kind::ServerLimit,
         E::InvalidName(_) => Kind::InvalidParameter,
         _ => Kind::Server,

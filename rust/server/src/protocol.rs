@@ -8,6 +8,9 @@
 //! against the payload's length and the expected element count before it reads it.
 
 use bytemuck::{Pod, Zeroable};
+use quadnmpc_env::EnvError;
+use quadnmpc_nmpc::NmpcError;
+use quadnmpc_plant::PlantError;
 
 /// `"QNMP"`: the first four bytes of every payload.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"QNMP");
@@ -134,6 +137,43 @@ impl Status {
             11 => Self::InvalidReference,
             12 => Self::Controller,
             _ => Self::Internal,
+        }
+    }
+
+    /// The status of a plant error: the one mapping from the crates' errors to statuses, which
+    /// the server answers with and the Python bindings raise by (in process as over shared
+    /// memory, so both raise the same class).
+    pub fn of_plant(e: &PlantError) -> Self {
+        match e {
+            PlantError::InvalidParameter { .. } => Self::InvalidParameter,
+            PlantError::Shape { .. } => Self::Shape,
+            PlantError::NonFinite { .. } => Self::NonFinite,
+            PlantError::InvalidReference(_) => Self::InvalidReference,
+            PlantError::Controller(_) => Self::Controller,
+        }
+    }
+
+    /// The status of an env error (see [`Status::of_plant`]).
+    pub fn of_env(e: &EnvError) -> Self {
+        match e {
+            EnvError::InvalidConfig { .. } => Self::InvalidParameter,
+            EnvError::Shape { .. } => Self::Shape,
+            EnvError::NonFiniteAction { .. } => Self::NonFinite,
+            EnvError::Index { .. } => Self::IndexOutOfRange,
+            EnvError::State(_) => Self::State,
+            EnvError::Expert { .. } => Self::Controller,
+            EnvError::OutOfMemory { .. } => Self::OutOfMemory,
+            EnvError::Plant(p) => Self::of_plant(p),
+        }
+    }
+
+    /// The status of an NMPC error (see [`Status::of_plant`]).
+    pub fn of_nmpc(e: &NmpcError) -> Self {
+        match e {
+            NmpcError::InvalidSetting { .. } => Self::InvalidParameter,
+            NmpcError::Shape { .. } => Self::Shape,
+            NmpcError::QpSetup(_) => Self::Controller,
+            NmpcError::Plant(p) => Self::of_plant(p),
         }
     }
 }
@@ -582,6 +622,59 @@ pub fn step_rows_mut<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_plant_error_has_its_own_status_through_every_crate() {
+        let plant = [
+            (
+                PlantError::InvalidParameter {
+                    name: "mass",
+                    value: -1.0,
+                    reason: "must be > 0",
+                },
+                Status::InvalidParameter,
+            ),
+            (
+                PlantError::Shape {
+                    name: "x",
+                    expected: "[12]".into(),
+                    got: "[3]".into(),
+                },
+                Status::Shape,
+            ),
+            (
+                PlantError::NonFinite {
+                    name: "u",
+                    index: 2,
+                },
+                Status::NonFinite,
+            ),
+            // Both were an invalid-parameter status over shared memory, unlike in process.
+            (
+                PlantError::InvalidReference("unknown task `loop`".into()),
+                Status::InvalidReference,
+            ),
+            (
+                PlantError::Controller("nmpc at t = 0 s: failed".into()),
+                Status::Controller,
+            ),
+        ];
+        for (e, status) in plant {
+            assert_eq!(Status::of_plant(&e), status, "{e}");
+            assert_eq!(Status::of_env(&EnvError::Plant(e.clone())), status, "{e}");
+            assert_eq!(Status::of_nmpc(&NmpcError::Plant(e.clone())), status, "{e}");
+            // The status survives the wire.
+            assert_eq!(Status::from_code(status as u16), status);
+        }
+        assert_eq!(
+            Status::of_env(&EnvError::State("before reset()")),
+            Status::State
+        );
+        assert_eq!(
+            Status::of_nmpc(&NmpcError::QpSetup("x".into())),
+            Status::Controller
+        );
+    }
 
     #[test]
     fn headers_have_no_padding_and_keep_sections_aligned() {

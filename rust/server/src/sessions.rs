@@ -86,37 +86,13 @@ fn bad(message: impl Into<String>) -> Failure {
 
 impl From<EnvError> for Failure {
     fn from(e: EnvError) -> Self {
-        let status = match &e {
-            EnvError::InvalidConfig { .. } => Status::InvalidParameter,
-            EnvError::Shape { .. } => Status::Shape,
-            EnvError::NonFiniteAction { .. } => Status::NonFinite,
-            EnvError::Index { .. } => Status::IndexOutOfRange,
-            EnvError::State(_) => Status::State,
-            EnvError::Expert { .. } => Status::Controller,
-            EnvError::OutOfMemory { .. } => Status::OutOfMemory,
-            EnvError::Plant(p) => plant_status(p),
-        };
-        Self::new(status, e.to_string())
+        Self::new(Status::of_env(&e), e.to_string())
     }
 }
 
 impl From<NmpcError> for Failure {
     fn from(e: NmpcError) -> Self {
-        let status = match &e {
-            NmpcError::InvalidSetting { .. } => Status::InvalidParameter,
-            NmpcError::Shape { .. } => Status::Shape,
-            NmpcError::QpSetup(_) => Status::Controller,
-            NmpcError::Plant(p) => plant_status(p),
-        };
-        Self::new(status, e.to_string())
-    }
-}
-
-fn plant_status(e: &quadnmpc_plant::PlantError) -> Status {
-    match e {
-        quadnmpc_plant::PlantError::NonFinite { .. } => Status::NonFinite,
-        quadnmpc_plant::PlantError::Shape { .. } => Status::Shape,
-        _ => Status::InvalidParameter,
+        Self::new(Status::of_nmpc(&e), e.to_string())
     }
 }
 
