@@ -30,3 +30,39 @@ def assert_same(a: Any, b: Any, path: str = "") -> None:
         assert isinstance(b, float) and np.isnan(b), (path, a, b)
     else:
         assert type(a) is type(b) and a == b, (path, a, b)
+
+
+def interrupt(
+    argv: list[str],
+    *,
+    delay: float,
+    ready: str | None = None,
+    timeout: float = 120.0,
+    **popen: Any,
+) -> tuple[int, str, str, float]:
+    """Start ``argv``, wait for its first stdout line to be ``ready`` (if given), then ``delay``
+    seconds, send SIGINT and wait at most ``timeout`` s (a hang guard). Returns the exit status,
+    stdout, stderr and the seconds from the signal to the exit; the process is killed if it is
+    still running when this returns or raises."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            **popen)  # fmt: skip
+    try:
+        if ready is not None:
+            assert proc.stdout is not None
+            line = proc.stdout.readline()
+            assert line.strip() == ready, line + (proc.stderr.read() if proc.stderr else "")
+        time.sleep(delay)
+        assert proc.poll() is None, proc.communicate()
+        os.kill(proc.pid, signal.SIGINT)
+        sent = time.monotonic()
+        out, err = proc.communicate(timeout=timeout)
+        return proc.returncode, out, err, time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
 import sys
 import textwrap
 import time
@@ -16,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import interrupt
 
 import quadnmpc
 from quadnmpc import cli
@@ -157,26 +156,9 @@ def test_sigint_ends_a_long_job_with_status_130_and_no_traceback(job, tmp_path):
                  time=rng.uniform(0.0, 30.0, 200_000))  # fmt: skip
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari")}
     env.pop("RAY_ADDRESS", None)
-    proc = subprocess.Popen(
-        [sys.executable, "-c", LAUNCH, *argv],
-        cwd=tmp_path,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        time.sleep(delay)
-        assert proc.poll() is None, proc.communicate()
-        os.kill(proc.pid, signal.SIGINT)
-        sent = time.monotonic()
-        out, err = proc.communicate(timeout=60)
-        waited = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 130, (proc.returncode, out, err)
+    code, out, err, waited = interrupt([sys.executable, "-c", LAUNCH, *argv], delay=delay,
+                                       timeout=60, cwd=tmp_path, env=env)  # fmt: skip
+    assert code == 130, (code, out, err)
     assert "Traceback" not in err, err
     assert err.rstrip().endswith(f"quadnmpc {job}: interrupted"), err
     # The target is 1 s; the bound is loose for a loaded machine, and far below the job's length.

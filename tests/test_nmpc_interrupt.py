@@ -3,14 +3,11 @@ GIL is released, and the solve raises ``KeyboardInterrupt``."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
+from support import interrupt
 
 SCRIPT = textwrap.dedent(
     """
@@ -64,27 +61,12 @@ SCRIPT = textwrap.dedent(
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("call", ["solve", "solve_batch"])
 def test_sigint_interrupts_a_long_solve(call):
-    proc = subprocess.Popen(
-        [sys.executable, "-c", SCRIPT, call],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line.strip() == "solving", line + (proc.stderr.read() if proc.stderr else "")
-        # Let the solve get into its SQP loop (with the GIL released), then Ctrl-C.
-        time.sleep(1.0)
-        os.kill(proc.pid, signal.SIGINT)
-        # (A hang guard only: without the interrupt the batch would run for minutes.)
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    # Ctrl-C once the solve is in its SQP loop (with the GIL released); uninterrupted, the batch
+    # would run for minutes.
+    code, out, err, _ = interrupt([sys.executable, "-c", SCRIPT, call], ready="solving",
+                                  delay=1.0)  # fmt: skip
     assert "finished" not in out, out
-    assert proc.returncode == 3, (proc.returncode, out, err)
+    assert code == 3, (code, out, err)
     assert "usable 200" in out
     if call == "solve":
         # The SQP loop itself stopped (a KeyboardInterrupt raised only after the whole solve
@@ -124,28 +106,11 @@ SIMULATE = textwrap.dedent(
 def test_sigint_interrupts_a_long_closed_loop(controller):
     """``simulate`` of a Rust controller (GIL released) looks for Ctrl-C between control
     periods: it raises ``KeyboardInterrupt`` long before the run would end."""
-    proc = subprocess.Popen(
-        [sys.executable, "-c", SIMULATE, controller],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line.strip() == "flying", line + (proc.stderr.read() if proc.stderr else "")
-        time.sleep(1.0)
-        os.kill(proc.pid, signal.SIGINT)
-        sent = time.monotonic()
-        # A hang guard: uninterrupted, the NMPC's run takes minutes.
-        out, err = proc.communicate(timeout=120)
-        waited = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    # A hang guard: uninterrupted, the NMPC's run takes minutes.
+    code, out, err, waited = interrupt([sys.executable, "-c", SIMULATE, controller],
+                                       ready="flying", delay=1.0)  # fmt: skip
     assert "finished" not in out, out
-    assert proc.returncode == 3, (proc.returncode, out, err)
+    assert code == 3, (code, out, err)
     assert "interrupted 11" in out, out
     # Far below the run's own length (minutes); generous for a loaded machine.
     assert waited < 10.0, waited
