@@ -194,7 +194,7 @@ class Bindings:
 def scan(src: Path = SRC) -> Bindings:
     files = {
         p: RustFile(p, p.read_text(encoding="utf-8").split("\n")[:-1])
-        for p in sorted(src.glob("*.rs"))
+        for p in sorted(src.rglob("*.rs"))
     }
     b = Bindings(files)
     struct_to_class: dict[str, str] = {}

@@ -3,8 +3,7 @@
 use std::time::{Duration, Instant};
 
 use quadnmpc_env::{BatchEnv, EnvConfig};
-use quadnmpc_server::client::Target;
-use quadnmpc_server::protocol::{Op, RequestHeader};
+use quadnmpc_server::remote::Session;
 
 fn main() {
     let server = std::env::args().nth(1).expect("server name");
@@ -12,20 +11,9 @@ fn main() {
         .nth(2)
         .map_or(1024, |v| v.parse().expect("n"));
     let c = quadnmpc_server::Client::connect(&server, Duration::from_secs(5)).expect("connect");
-    let mut h = RequestHeader::new(Op::Open);
-    h.count = n as u32;
-    let cfg = serde_json::to_vec(&EnvConfig::default()).expect("config");
-    let session = c
-        .request(Target::Step, h, &[&cfg])
-        .expect("open")
-        .header()
-        .session;
-    let mut reset = RequestHeader::new(Op::Reset);
-    reset.session = session;
-    c.request(Target::Step, reset, &[]).expect("reset");
+    let session = Session::open(c, &EnvConfig::default(), n).expect("open");
+    session.reset(None, &[]).expect("reset");
     let actions = vec![0f32; n * 4];
-    let mut step = RequestHeader::new(Op::Step);
-    step.session = session;
     let mut local = BatchEnv::new(EnvConfig::default(), n).expect("env");
     local.reset(None).expect("reset");
     let slice = Duration::from_millis(200);
@@ -34,8 +22,7 @@ fn main() {
         let t = Instant::now();
         let mut k = 0;
         while t.elapsed() < slice {
-            c.request(Target::Step, step, &[bytemuck::cast_slice(&actions)])
-                .expect("step");
+            session.step(&actions, None).expect("step");
             k += 1;
         }
         let shm = t.elapsed() / k;

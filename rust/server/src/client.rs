@@ -19,7 +19,7 @@ use iceoryx2::response::Response;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 
 use crate::names::{check_name, quiet_log, rr_builder, Names, MAX_ACTIVE_REQUESTS};
-use crate::protocol::{self, RequestHeader, ResponseHeader, Status, REQUEST_HEADER_LEN};
+use crate::protocol::{self, Request, RequestHeader, ResponseHeader, Status, REQUEST_HEADER_LEN};
 
 type Svc = ipc_threadsafe::Service;
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
@@ -179,8 +179,7 @@ impl Reply {
 
     /// The body section as UTF-8 (empty if absent or invalid).
     pub fn body(&self) -> &[u8] {
-        let [o, l] = self.header.sections[protocol::Section::BODY];
-        &self.payload()[o as usize..(o + l) as usize]
+        protocol::body(self.payload(), &self.header)
     }
 }
 
@@ -255,7 +254,7 @@ impl Client {
             seq: AtomicU64::new(1),
             info: serde_json::Value::Null,
         };
-        let reply = c.request(Target::Step, RequestHeader::new(protocol::Op::Ping), &[])?;
+        let reply = c.request(&Request::Ping)?;
         let info: serde_json::Value = serde_json::from_slice(reply.body())
             .map_err(|e| ClientError::Protocol(format!("ping reply: {e}")))?;
         c.server_node = info["node"]
@@ -291,9 +290,36 @@ impl Client {
         self.timeout = timeout;
     }
 
-    /// Send a request: `header` (its magic, version, seq, client and body length are filled in)
-    /// followed by the concatenated `body` parts.
-    pub fn send(&self, target: Target, mut header: RequestHeader, body: &[&[u8]]) -> Result<Sent> {
+    /// Send a typed request (see [`crate::remote`] for sessions, labels and streams built on
+    /// it).
+    pub fn send(&self, request: &Request<'_>) -> Result<Sent> {
+        let e = request
+            .encode()
+            .map_err(|e| ClientError::Protocol(e.to_string()))?;
+        let parts: Vec<&[u8]> = e.body.iter().map(|b| &**b).collect();
+        let target = if request.for_label_service() {
+            Target::Label
+        } else {
+            Target::Step
+        };
+        self.send_parts(target, e.header, &parts)
+    }
+
+    /// [`Client::send`] then [`Client::wait`].
+    pub fn request(&self, request: &Request<'_>) -> Result<Reply> {
+        let sent = self.send(request)?;
+        self.wait(sent)
+    }
+
+    /// Send a request built by hand: `header` (its magic, version, seq, client and body
+    /// length are filled in) followed by the concatenated `body` parts. For tests of
+    /// malformed requests; [`Client::send`] encodes a typed one.
+    pub fn send_parts(
+        &self,
+        target: Target,
+        mut header: RequestHeader,
+        body: &[&[u8]],
+    ) -> Result<Sent> {
         let label;
         let port: &Port = match target {
             Target::Step => &self.step,
@@ -533,9 +559,14 @@ impl Client {
         Ok(Some(Chunk { sample, header }))
     }
 
-    /// [`Client::send`] then [`Client::wait`].
-    pub fn request(&self, target: Target, header: RequestHeader, body: &[&[u8]]) -> Result<Reply> {
-        let sent = self.send(target, header, body)?;
+    /// [`Client::send_parts`] then [`Client::wait`].
+    pub fn request_parts(
+        &self,
+        target: Target,
+        header: RequestHeader,
+        body: &[&[u8]],
+    ) -> Result<Reply> {
+        let sent = self.send_parts(target, header, body)?;
         self.wait(sent)
     }
 }

@@ -15,8 +15,10 @@
 //! iceoryx2 side and [`client`] the client the Python bindings use.
 
 pub mod client;
+pub mod label;
 pub mod names;
 pub mod protocol;
+pub mod remote;
 pub mod rollout;
 pub mod server;
 pub mod sessions;

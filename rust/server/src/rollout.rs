@@ -19,7 +19,7 @@ use std::time::Duration;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use quadnmpc_env::{ActionMode, BatchEnv, EnvConfig, Expert, NA};
+use quadnmpc_env::{ActionMode, BatchEnv, Expert, NA};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -57,25 +57,64 @@ pub mod chunk {
     pub const EPISODE: usize = 9;
 }
 
-/// What a stream flies.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StreamSpec {
-    /// The env configuration (autoreset is forced to same-step).
-    #[serde(default)]
-    pub config: EnvConfig,
-    /// Steps per chunk.
-    pub chunk_steps: usize,
-    /// Standard deviation of the Gaussian noise added to the expert's action (in action units;
-    /// DART-style), 0 for none.
-    #[serde(default)]
-    pub noise: f64,
-    /// Seed of env `i` is `seed + i`; the noise generator is seeded with `seed`.
-    #[serde(default)]
-    pub seed: u64,
-    /// Stop after this many chunks (`None`: until closed).
-    #[serde(default)]
-    pub max_chunks: Option<u64>,
+pub use crate::protocol::StreamSpec;
+
+/// The sections of one chunk of `T` steps of `n` envs, all `[T, n, …]` row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct ChunkView<'a> {
+    /// Steps `T`.
+    pub steps: usize,
+    /// Envs `n`.
+    pub num_envs: usize,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// See [`chunk::OBS`].
+    pub obs: &'a [f32],
+    /// See [`chunk::NEXT_OBS`].
+    pub next_obs: &'a [f32],
+    /// See [`chunk::ACTION`].
+    pub action: &'a [f32],
+    /// See [`chunk::EXPERT`].
+    pub expert_action: &'a [f32],
+    /// See [`chunk::REWARD`].
+    pub reward: &'a [f64],
+    /// See [`chunk::TERMINATED`].
+    pub terminated: &'a [bool],
+    /// See [`chunk::TRUNCATED`].
+    pub truncated: &'a [bool],
+    /// See [`chunk::STATE`].
+    pub state: &'a [f64],
+    /// See [`chunk::TIME`].
+    pub time: &'a [f64],
+    /// See [`chunk::EPISODE`].
+    pub episode: &'a [u32],
+}
+
+/// The sections of a chunk whose header `h` was checked by [`protocol::response_header`].
+pub fn chunk_view<'a>(
+    payload: &'a [u8],
+    h: &ResponseHeader,
+) -> Result<ChunkView<'a>, protocol::DecodeError> {
+    let (n, d, t) = (h.count as usize, h.obs_dim as usize, h.steps as usize);
+    let rows = n * t;
+    let f32s = |k: usize, w: usize| protocol::section::<f32>(payload, h, k, rows * w);
+    let f64s = |k: usize, w: usize| protocol::section::<f64>(payload, h, k, rows * w);
+    let bools = |k: usize| protocol::checked_section::<bool>(payload, h, k, rows);
+    Ok(ChunkView {
+        steps: t,
+        num_envs: n,
+        obs_dim: d,
+        obs: f32s(chunk::OBS, d)?,
+        next_obs: f32s(chunk::NEXT_OBS, d)?,
+        action: f32s(chunk::ACTION, NA)?,
+        expert_action: f32s(chunk::EXPERT, NA)?,
+        reward: f64s(chunk::REWARD, 1)?,
+        terminated: bools(chunk::TERMINATED)?,
+        truncated: bools(chunk::TRUNCATED)?,
+        state: f64s(chunk::STATE, 12)?,
+        time: f64s(chunk::TIME, 1)?,
+        episode: protocol::section::<u32>(payload, h, chunk::EPISODE, rows)?,
+    })
 }
 
 /// The layout of a chunk of `t` steps of `n` envs.

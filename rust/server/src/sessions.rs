@@ -9,14 +9,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use quadnmpc_env::{BatchEnv, EnvConfig, EnvError, Expert, ExpertKind, NA};
-use quadnmpc_nmpc::{solve_batch, BatchReference, NmpcError, NmpcSettings, SolveStatus};
+use quadnmpc_nmpc::{NmpcError, NmpcSettings};
 use quadnmpc_plant::pid::PidGains;
-use quadnmpc_plant::{QuadParams, NX};
 use serde_json::{json, Value};
 
 use crate::protocol::{
-    self, flags, label as lsec, response_flags, Layout, Op, RequestHeader, ResponseHeader, Section,
-    Status, REQUEST_HEADER_LEN, RESPONSE_HEADER_LEN,
+    self, flags, response_flags, Call, ExpertId, Layout, Op, RequestHeader, ResponseHeader,
+    Section, SessionInfo, Status, StreamInfo, REQUEST_HEADER_LEN, RESPONSE_HEADER_LEN,
 };
 use crate::rollout::{Command, StreamSpec};
 
@@ -50,15 +49,18 @@ impl Default for Limits {
     }
 }
 
-/// Expert codes of [`RequestHeader::arg`] for [`Op::Step`] and [`Op::Expert`].
-pub const EXPERTS: [&str; 3] = ["paper", "tuned", "pid"];
-
-fn expert_kind(code: u64) -> Option<ExpertKind> {
-    Some(match code {
-        0 => ExpertKind::Nmpc(Box::new(NmpcSettings::paper())),
-        1 => ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())),
-        2 => ExpertKind::Pid(PidGains::default()),
-        _ => return None,
+/// The expert of a wire code, built.
+fn expert_kind(code: u64) -> Result<ExpertKind> {
+    Ok(match ExpertId::from_code(code) {
+        Some(ExpertId::Paper) => ExpertKind::Nmpc(Box::new(NmpcSettings::paper())),
+        Some(ExpertId::Tuned) => ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())),
+        Some(ExpertId::Pid) => ExpertKind::Pid(PidGains::default()),
+        None => {
+            return Err(Failure::new(
+                Status::InvalidParameter,
+                format!("unknown expert code {code}"),
+            ))
+        }
     })
 }
 
@@ -72,7 +74,7 @@ pub struct Failure {
 }
 
 impl Failure {
-    fn new(status: Status, message: impl Into<String>) -> Self {
+    pub(crate) fn new(status: Status, message: impl Into<String>) -> Self {
         Self {
             status,
             message: message.into(),
@@ -80,7 +82,7 @@ impl Failure {
     }
 }
 
-fn bad(message: impl Into<String>) -> Failure {
+pub(crate) fn bad(message: impl Into<String>) -> Failure {
     Failure::new(Status::BadRequest, message)
 }
 
@@ -96,7 +98,7 @@ impl From<NmpcError> for Failure {
     }
 }
 
-type Result<T> = std::result::Result<T, Failure>;
+pub(crate) type Result<T> = std::result::Result<T, Failure>;
 
 /// What the response of a processed request holds.
 #[derive(Debug, Clone)]
@@ -118,7 +120,7 @@ pub enum Content {
         body: Vec<u8>,
     },
     /// Label results (computed already).
-    Label(LabelResult),
+    Label(crate::label::LabelResult),
 }
 
 /// A processed request: the header and layout of its response and what to write.
@@ -145,7 +147,7 @@ impl Plan {
         Self::with(req, layout, Content::Body(body))
     }
 
-    fn with(req: Option<&RequestHeader>, layout: Layout, content: Content) -> Self {
+    pub(crate) fn with(req: Option<&RequestHeader>, layout: Layout, content: Content) -> Self {
         let mut header: ResponseHeader = bytemuck::Zeroable::zeroed();
         header.magic = protocol::MAGIC;
         header.version = protocol::PROTOCOL_VERSION;
@@ -190,13 +192,7 @@ struct Session {
 impl Session {
     fn expert(&mut self, code: u64) -> Result<&[f32]> {
         if !self.experts.contains_key(&code) {
-            let kind = expert_kind(code).ok_or_else(|| {
-                Failure::new(
-                    Status::InvalidParameter,
-                    format!("unknown expert code {code}"),
-                )
-            })?;
-            let e = Expert::new(kind, &self.env)?;
+            let e = Expert::new(expert_kind(code)?, &self.env)?;
             self.experts.insert(code, e);
         }
         let e = self.experts.get_mut(&code).expect("inserted above");
@@ -388,7 +384,7 @@ impl Sessions {
             Op::Expert => self.expert(h),
             Op::Call => self.call(h, body),
             Op::Label => {
-                let r = label(h, body, &self.limits)?;
+                let r = crate::label::label(h, body, &self.limits)?;
                 Ok(r.plan(h))
             }
             Op::StreamOpen => self.open_stream(h, body),
@@ -457,13 +453,7 @@ impl Sessions {
             env.seed_env(i, spec.seed.wrapping_add(i as u64))?;
         }
         env.reset(None)?;
-        let kind = expert_kind(h.arg).ok_or_else(|| {
-            Failure::new(
-                Status::InvalidParameter,
-                format!("unknown expert code {}", h.arg),
-            )
-        })?;
-        let expert = Expert::new(kind, &env)?;
+        let expert = Expert::new(expert_kind(h.arg)?, &env)?;
         let id = self.next_id;
         self.next_id += 1;
         let (reply_tx, reply_rx) = std::sync::mpsc::channel();
@@ -492,16 +482,16 @@ impl Sessions {
         self.stream_owners.insert(id, (h.client_id(), n, closing));
         self.total_envs += n;
         let (service, event) = crate::rollout::stream_names(&self.server_name, id);
-        let reply = json!({
-            "stream": id,
-            "service": service,
-            "event": event,
-            "num_envs": n,
-            "obs_dim": obs_dim,
-            "chunk_steps": steps,
-            "chunk_bytes": layout.len,
-        });
-        let mut p = Plan::body(Some(h), reply.to_string().into_bytes());
+        let reply = StreamInfo {
+            stream: id,
+            service,
+            event,
+            num_envs: n,
+            obs_dim,
+            chunk_steps: steps,
+            chunk_bytes: layout.len,
+        };
+        let mut p = Plan::body(Some(h), json!(reply).to_string().into_bytes());
         p.header.count = n as u32;
         p.header.obs_dim = obs_dim as u32;
         Ok(p)
@@ -573,10 +563,10 @@ impl Sessions {
             Failure::new(Status::InvalidParameter, format!("invalid env config: {e}"))
         })?;
         let env = BatchEnv::new(cfg, n)?;
-        let reply = json!({
-            "config": env.config(),
-            "hover_input": env.action_to_input(&[0.0; 4]),
-            "obs_dim": env.obs_dim(),
+        let reply = json!(SessionInfo {
+            config: env.config().clone(),
+            hover_input: env.action_to_input(&[0.0; 4]),
+            obs_dim: env.obs_dim(),
         });
         let id = self.next_id;
         self.next_id += 1;
@@ -701,12 +691,7 @@ impl Sessions {
             ));
         }
         if let Some(code) = expert {
-            expert_kind(code).ok_or_else(|| {
-                Failure::new(
-                    Status::InvalidParameter,
-                    format!("unknown expert code {code}"),
-                )
-            })?;
+            expert_kind(code)?;
         }
         let actions: Vec<f32> = bytemuck::pod_collect_to_vec(body);
         if let Some(code) = expert {
@@ -723,7 +708,7 @@ impl Sessions {
         if h.flags & flags::LAST == 0 {
             s.expert(h.arg)?;
         } else if !s.experts.contains_key(&h.arg) {
-            let name = EXPERTS.get(h.arg as usize).copied().unwrap_or("?");
+            let name = ExpertId::from_code(h.arg).map_or("?", ExpertId::name);
             return Err(Failure::new(
                 Status::State,
                 format!("expert `{name}` has not been queried yet: call expert_actions(\"{name}\") first"),
@@ -753,65 +738,33 @@ impl Sessions {
     }
 
     fn call(&mut self, h: &RequestHeader, body: &[u8]) -> Result<Plan> {
-        let v: Value = serde_json::from_slice(body)
-            .map_err(|e| bad(format!("a call must be JSON {{\"method\", \"args\"}}: {e}")))?;
-        let method = v["method"].as_str().unwrap_or_default().to_string();
-        let args = &v["args"];
+        let call: Call = serde_json::from_slice(body).map_err(|e| {
+            Failure::new(
+                Status::InvalidParameter,
+                format!("a call must be JSON {{\"method\", \"args\"}} of a known method: {e}"),
+            )
+        })?;
         let s = self.session(h)?;
-        let index = || -> Result<usize> {
-            args["i"].as_u64().map(|i| i as usize).ok_or_else(|| {
-                Failure::new(
-                    Status::InvalidParameter,
-                    format!("{method}: `i` must be an env index"),
-                )
-            })
-        };
-        let out = match method.as_str() {
-            "params" => serde_json::to_value(s.env.params(index()?)?).unwrap_or(Value::Null),
-            "phase" => json!(s.env.phase(index()?)?),
-            "disturbance_forces" => {
+        let out = match call {
+            Call::Params { i } => json!(s.env.params(i)?),
+            Call::Phase { i } => json!(s.env.phase(i)?),
+            Call::DisturbanceForces => {
                 let f: std::result::Result<Vec<[f64; 3]>, EnvError> = (0..s.env.num_envs())
                     .map(|i| s.env.disturbance_force(i))
                     .collect();
                 json!(f?)
             }
-            "set_state" => {
-                let x: Vec<f64> = serde_json::from_value(args["state"].clone()).map_err(|e| {
-                    Failure::new(
-                        Status::Shape,
-                        format!("set_state: `state` must be 12 floats: {e}"),
-                    )
-                })?;
-                s.env.set_state(index()?, &x)?;
+            Call::SetState { i, state } => {
+                s.env.set_state(i, &state)?;
                 Value::Null
             }
-            "set_autoreset" => {
-                let mode = args["mode"].as_str().unwrap_or_default();
-                s.env
-                    .set_autoreset(quadnmpc_env::AutoresetMode::parse(mode)?)?;
+            Call::SetAutoreset { mode } => {
+                s.env.set_autoreset(mode)?;
                 Value::Null
             }
-            "set_max_episode_steps" => {
-                let steps =
-                    match &args["steps"] {
-                        Value::Null => None,
-                        x => Some(x.as_u64().and_then(|v| u32::try_from(v).ok()).ok_or_else(
-                            || {
-                                Failure::new(
-                                    Status::InvalidParameter,
-                                    "steps must be a u32 or null",
-                                )
-                            },
-                        )?),
-                    };
+            Call::SetMaxEpisodeSteps { steps } => {
                 s.env.set_max_episode_steps(steps)?;
                 Value::Null
-            }
-            other => {
-                return Err(Failure::new(
-                    Status::InvalidParameter,
-                    format!("unknown method `{other}`"),
-                ))
             }
         };
         let body = out.to_string().into_bytes();
@@ -893,145 +846,4 @@ fn step_in_place(
     let mut rows = rows.into_iter();
     rows.next()
         .is_some_and(|cur| env.step_into(actions, cur, rows.next()).is_ok())
-}
-
-/// The outputs of a label request.
-#[derive(Debug, Clone, Default)]
-pub struct LabelResult {
-    u: Vec<f64>,
-    status: Vec<u8>,
-    fallback: Vec<bool>,
-    cost: Vec<f64>,
-    iterations: Vec<u32>,
-}
-
-impl LabelResult {
-    fn plan(self, h: &RequestHeader) -> Plan {
-        let n = self.cost.len();
-        let mut layout = Layout::default();
-        layout.add(lsec::U, n * NA * 8);
-        layout.add(lsec::STATUS, n);
-        layout.add(lsec::FALLBACK, n);
-        layout.add(lsec::COST, n * 8);
-        layout.add(lsec::ITERATIONS, n * 4);
-        let mut p = Plan::with(Some(h), layout, Content::Label(self));
-        p.header.count = n as u32;
-        p
-    }
-
-    fn write(&self, out: &mut [u8], l: &Layout) {
-        out[l.range(lsec::U)].copy_from_slice(bytemuck::cast_slice(&self.u));
-        out[l.range(lsec::STATUS)].copy_from_slice(&self.status);
-        out[l.range(lsec::FALLBACK)].copy_from_slice(bytemuck::cast_slice(&self.fallback));
-        out[l.range(lsec::COST)].copy_from_slice(bytemuck::cast_slice(&self.cost));
-        out[l.range(lsec::ITERATIONS)].copy_from_slice(bytemuck::cast_slice(&self.iterations));
-    }
-}
-
-/// The JSON header of a label request.
-#[derive(Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct LabelSpec {
-    /// The controller's settings, complete (e.g. `NmpcSettings::tuned()` serialized).
-    settings: NmpcSettings,
-    /// The model the controller assumes (default: the seed's table).
-    #[serde(default)]
-    params: Option<QuadParams>,
-    /// Task whose reference the items track (with `reference: "task"`).
-    #[serde(default)]
-    task: Option<String>,
-    /// `"task"`, `"states"` or `"positions"` (windows in the body).
-    #[serde(default = "default_reference")]
-    reference: String,
-}
-
-fn default_reference() -> String {
-    "task".into()
-}
-
-/// Perform a label request (see [`protocol::label`]) on the current rayon pool.
-pub fn label(h: &RequestHeader, body: &[u8], limits: &Limits) -> Result<LabelResult> {
-    let n = h.count as usize;
-    if n > limits.max_label_items {
-        return Err(Failure::new(
-            Status::Limit,
-            format!(
-                "{n} items are above the server's max_label_items {}",
-                limits.max_label_items
-            ),
-        ));
-    }
-    let json_len = h.arg as usize;
-    let spec_bytes = body.get(..json_len).ok_or_else(|| {
-        bad(format!(
-            "label JSON of {json_len} bytes does not fit the body"
-        ))
-    })?;
-    let spec: LabelSpec = serde_json::from_slice(spec_bytes).map_err(|e| {
-        Failure::new(
-            Status::InvalidParameter,
-            format!("invalid label request: {e}"),
-        )
-    })?;
-    let settings = spec.settings;
-    let params = spec.params.unwrap_or_default();
-    let rest = &body[protocol::aligned(json_len).min(body.len())..];
-    let horizon = settings.horizon;
-    let width = match spec.reference.as_str() {
-        "task" => 0,
-        "states" => NX,
-        "positions" => 3,
-        other => {
-            return Err(Failure::new(
-                Status::InvalidParameter,
-                format!("unknown reference kind `{other}`; expected task, states or positions"),
-            ))
-        }
-    };
-    let floats = n * NX + n + n * horizon * width;
-    if rest.len() != floats * 8 {
-        return Err(Failure::new(
-            Status::Shape,
-            format!(
-                "{n} items need {} bytes of states, times and references, got {}",
-                floats * 8,
-                rest.len()
-            ),
-        ));
-    }
-    let values: Vec<f64> = bytemuck::pod_collect_to_vec(rest);
-    let (states, tail) = values.split_at(n * NX);
-    let (times, windows) = tail.split_at(n);
-    if let Some(k) = states
-        .iter()
-        .chain(times)
-        .chain(windows)
-        .position(|v| !v.is_finite())
-    {
-        return Err(Failure::new(
-            Status::NonFinite,
-            format!("value {k} of the label request is not finite"),
-        ));
-    }
-    let reference;
-    let br = match width {
-        0 => {
-            let task = quadnmpc_env::Task::parse(spec.task.as_deref().unwrap_or("figure8"))
-                .map_err(|e| Failure::new(Status::InvalidReference, e.to_string()))?;
-            reference = task.reference();
-            BatchReference::Trajectory(&reference)
-        }
-        NX => BatchReference::States(windows),
-        _ => BatchReference::Positions(windows),
-    };
-    let mut u = vec![0.0; n * NA];
-    let items = solve_batch(&settings, &params, states, times, br, &mut u)?;
-    let code = |s: SolveStatus| SolveStatus::ALL.iter().position(|&x| x == s).unwrap_or(0) as u8;
-    Ok(LabelResult {
-        u,
-        status: items.iter().map(|i| code(i.status)).collect(),
-        fallback: items.iter().map(|i| i.fallback).collect(),
-        cost: items.iter().map(|i| i.cost).collect(),
-        iterations: items.iter().map(|i| i.sqp_iterations).collect(),
-    })
 }

@@ -2,8 +2,10 @@
 //! with a response that parses, and a malformed request leaves an open session as it was.
 
 use proptest::prelude::*;
-use quadnmpc_env::EnvConfig;
-use quadnmpc_server::protocol::{self, Op, RequestHeader, Status, REQUEST_HEADER_LEN};
+use quadnmpc_env::{AutoresetMode, EnvConfig};
+use quadnmpc_server::protocol::{
+    self, Call, ExpertId, Op, Request, RequestHeader, Status, REQUEST_HEADER_LEN,
+};
 use quadnmpc_server::sessions::Sessions;
 use quadnmpc_server::Limits;
 use serde_json::Value;
@@ -30,22 +32,40 @@ fn answer(s: &mut Sessions, payload: &[u8]) -> Vec<u8> {
 /// A handler with one open, reset session of 2 envs; returns it and the session id.
 fn with_session() -> (Sessions, u64) {
     let mut s = Sessions::new(Limits::default());
-    let mut h = RequestHeader::new(Op::Open);
-    h.count = 2;
-    let cfg = serde_json::to_vec(&EnvConfig::default()).unwrap();
-    let r = answer(&mut s, &request(h, &cfg));
+    let config = EnvConfig::default();
+    let r = answer(
+        &mut s,
+        &typed(&Request::Open {
+            config: &config,
+            num_envs: 2,
+        }),
+    );
     let id = protocol::response_header(&r).unwrap().session;
-    let mut reset = RequestHeader::new(Op::Reset);
-    reset.session = id;
-    answer(&mut s, &request(reset, &[]));
+    answer(
+        &mut s,
+        &typed(&Request::Reset {
+            session: id,
+            mask: None,
+            seeds: &[],
+        }),
+    );
     (s, id)
 }
 
+/// A typed request as this client would send it.
+fn typed(r: &Request<'_>) -> Vec<u8> {
+    r.to_payload(CLIENT).unwrap()
+}
+
 fn observations(s: &mut Sessions, id: u64) -> Vec<f32> {
-    let mut h = RequestHeader::new(Op::Call);
-    h.session = id;
-    let body = br#"{"method": "phase", "args": {"i": 0}}"#;
-    let r = answer(s, &request(h, body));
+    let call = Call::Phase { i: 0 };
+    let r = answer(
+        s,
+        &typed(&Request::Call {
+            session: id,
+            call: &call,
+        }),
+    );
     let hdr = protocol::response_header(&r).unwrap();
     protocol::step_view(&r, &hdr, 0).unwrap().obs.to_vec()
 }
@@ -97,6 +117,49 @@ proptest! {
             prop_assert!(status != Status::Internal, "internal error for op {}", op);
         }
     }
+
+    #[test]
+    fn random_typed_requests_never_panic_and_failures_change_nothing(
+        which in 0usize..9,
+        i in prop_oneof![0usize..3, Just(usize::MAX)],
+        session_offset in prop_oneof![Just(0u64), 1u64..3],
+        mask in proptest::collection::vec(any::<bool>(), 0..4),
+        seed_env in 0u64..4,
+        action in prop_oneof![-2f32..2.0, Just(f32::NAN), Just(f32::INFINITY)],
+        actions_len in prop_oneof![Just(8usize), 0usize..12],
+        state_len in prop_oneof![Just(12usize), 0usize..14],
+        steps in prop_oneof![Just(None), (0u32..5).prop_map(Some)],
+        expert in 0u64..3,
+    ) {
+        let (mut s, id) = with_session();
+        let before = observations(&mut s, id);
+        let session = id + session_offset;
+        let expert = ExpertId::from_code(expert).unwrap();
+        let actions = vec![action; actions_len];
+        let seeds = [[seed_env, 7]];
+        let call = match which % 5 {
+            0 => Call::Params { i },
+            1 => Call::Phase { i },
+            2 => Call::SetState { i, state: vec![0.5; state_len] },
+            3 => Call::SetAutoreset { mode: AutoresetMode::SameStep },
+            _ => Call::SetMaxEpisodeSteps { steps },
+        };
+        let request = match which {
+            0 => Request::Reset { session, mask: Some(&mask), seeds: &seeds },
+            1 => Request::Step { session, actions: &actions, expert: None },
+            2 => Request::Step { session, actions: &actions, expert: Some(expert) },
+            3 => Request::Expert { session, expert, last: i == 0 },
+            4..=7 => Request::Call { session, call: &call },
+            _ => Request::Close { session: session + 1 },
+        };
+        let r = answer(&mut s, &typed(&request));
+        let hdr = protocol::response_header(&r).unwrap();
+        let status = Status::from_code(hdr.status);
+        prop_assert!(status != Status::Internal && status != Status::BadRequest, "{:?}", request);
+        if status != Status::Ok {
+            prop_assert_eq!(observations(&mut s, id), before);
+        }
+    }
 }
 
 #[test]
@@ -108,11 +171,15 @@ fn limits_are_refused_with_limit_and_nothing_is_allocated() {
         ..Limits::default()
     };
     let mut s = Sessions::new(limits);
-    let cfg = serde_json::to_vec(&EnvConfig::default()).unwrap();
-    let open = |s: &mut Sessions, n: u32| {
-        let mut h = RequestHeader::new(Op::Open);
-        h.count = n;
-        let r = answer(s, &request(h, &cfg));
+    let config = EnvConfig::default();
+    let open = |s: &mut Sessions, num_envs: usize| {
+        let r = answer(
+            s,
+            &typed(&Request::Open {
+                config: &config,
+                num_envs,
+            }),
+        );
         Status::from_code(protocol::response_header(&r).unwrap().status)
     };
     assert_eq!(open(&mut s, 9), Status::Limit);

@@ -6,7 +6,8 @@ use std::time::Duration;
 
 use quadnmpc_env::{AutoresetMode, BatchEnv, EnvConfig};
 use quadnmpc_server::client::Target;
-use quadnmpc_server::protocol::{self, flags, Op, RequestHeader, Status};
+use quadnmpc_server::protocol::{self, ExpertId, Op, RequestHeader, Status};
+use quadnmpc_server::remote::Session;
 use quadnmpc_server::{Client, ClientError, ServerConfig};
 
 struct Running {
@@ -42,16 +43,6 @@ fn start(name: &str) -> Running {
     }
 }
 
-fn open(c: &Client, cfg: &EnvConfig, n: u32) -> u64 {
-    let mut h = RequestHeader::new(Op::Open);
-    h.count = n;
-    let body = serde_json::to_vec(cfg).unwrap();
-    c.request(Target::Step, h, &[&body])
-        .unwrap()
-        .header()
-        .session
-}
-
 #[test]
 fn a_session_steps_as_the_in_process_batch_bit_for_bit() {
     let _server = start(&format!("test-rt-{}", std::process::id()));
@@ -67,15 +58,11 @@ fn a_session_steps_as_the_in_process_batch_bit_for_bit() {
     };
     cfg.init.randomize = true;
     let n = 5;
-    let session = open(&c, &cfg, n as u32);
+    let session = Session::open(c, &cfg, n).unwrap();
+    assert_eq!(session.info().config, cfg);
     let mut local = BatchEnv::new(cfg, n).unwrap();
-    let mut h = RequestHeader::new(Op::Reset);
-    h.session = session;
-    h.arg = n as u64;
-    let seeds: Vec<u64> = (0..n as u64).flat_map(|i| [i, 100 + i]).collect();
-    let r = c
-        .request(Target::Step, h, &[bytemuck::cast_slice(&seeds)])
-        .unwrap();
+    let seeds: Vec<[u64; 2]> = (0..n as u64).map(|i| [i, 100 + i]).collect();
+    let r = session.reset(None, &seeds).unwrap();
     for i in 0..n {
         local.seed_env(i, 100 + i as u64).unwrap();
     }
@@ -88,13 +75,8 @@ fn a_session_steps_as_the_in_process_batch_bit_for_bit() {
         let actions: Vec<f32> = (0..n * 4)
             .map(|j| ((k * 7 + j) % 5) as f32 * 0.05 - 0.1)
             .collect();
-        let mut h = RequestHeader::new(Op::Step);
-        h.session = session;
-        h.flags = flags::EXPERT;
-        h.arg = 2;
-        let r = c
-            .request(Target::Step, h, &[bytemuck::cast_slice(&actions)])
-            .unwrap();
+        let r = session.step(&actions, Some(ExpertId::Pid)).unwrap();
+        assert_eq!(r.header().expert_id(), Some(ExpertId::Pid));
         local.step(&actions).unwrap();
         let v = protocol::step_view(r.payload(), r.header(), 0).unwrap();
         let l = local.current().view();
@@ -122,27 +104,30 @@ fn a_session_steps_as_the_in_process_batch_bit_for_bit() {
 fn bad_requests_are_refused_and_the_session_keeps_working() {
     let name = format!("test-bad-{}", std::process::id());
     let _server = start(&name);
-    let c = Client::connect(&name, Duration::from_secs(5)).unwrap();
-    let session = open(&c, &EnvConfig::default(), 2);
-    let refused = |h: RequestHeader, body: &[u8]| match c.request(Target::Step, h, &[body]) {
+    let session = Session::open(
+        Client::connect(&name, Duration::from_secs(5)).unwrap(),
+        &EnvConfig::default(),
+        2,
+    )
+    .unwrap();
+    let c = session.client();
+    let refused = |h: RequestHeader, body: &[u8]| match c.request_parts(Target::Step, h, &[body]) {
         Err(ClientError::Refused { status, message }) => (status, message),
         Ok(_) => panic!("accepted"),
         Err(e) => panic!("{e}"),
     };
     let mut h = RequestHeader::new(Op::Step);
-    h.session = session;
+    h.session = session.id();
     assert_eq!(refused(h, &[0; 8]).0, Status::Shape);
     assert_eq!(
         refused(h, bytemuck::cast_slice(&[0f32; 8])).0,
         Status::State
     );
-    let mut r = RequestHeader::new(Op::Reset);
-    r.session = session;
-    c.request(Target::Step, r, &[]).unwrap();
+    session.reset(None, &[]).unwrap();
     let nan = [f32::NAN; 8];
     assert_eq!(refused(h, bytemuck::cast_slice(&nan)).0, Status::NonFinite);
     let mut other = h;
-    other.session = session + 99;
+    other.session = session.id() + 99;
     assert_eq!(
         refused(other, bytemuck::cast_slice(&[0f32; 8])).0,
         Status::UnknownSession
@@ -155,6 +140,18 @@ fn bad_requests_are_refused_and_the_session_keeps_working() {
     let (status, message) = refused(o, b"{}");
     assert_eq!(status, Status::Limit, "{message}");
     // Still serving.
-    c.request(Target::Step, h, &[bytemuck::cast_slice(&[0f32; 8])])
-        .unwrap();
+    session.step(&[0f32; 8], None).unwrap();
+    let mut local = BatchEnv::new(EnvConfig::default(), 2).unwrap();
+    local.reset(None).unwrap();
+    local.step(&[0f32; 8]).unwrap();
+    let (reply, phase) = session.phase(1).unwrap();
+    assert_eq!(phase, local.phase(1).unwrap());
+    let v = protocol::step_view(reply.payload(), reply.header(), 0).unwrap();
+    assert_eq!(
+        v.obs,
+        local.observations(),
+        "a call carries the current rows"
+    );
+    drop(reply);
+    session.close().unwrap();
 }

@@ -12,6 +12,12 @@ use quadnmpc_env::EnvError;
 use quadnmpc_nmpc::NmpcError;
 use quadnmpc_plant::PlantError;
 
+mod messages;
+pub use messages::{
+    Call, EncodeError, Encoded, ExpertId, LabelSpec, ReferenceKind, Request, SessionInfo,
+    StreamInfo, StreamSpec,
+};
+
 /// `"QNMP"`: the first four bytes of every payload.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"QNMP");
 /// Version of this wire format; a request of another version is refused with
@@ -526,6 +532,86 @@ pub fn checked_section<'a, T: bytemuck::CheckedBitPattern>(
     }
     let bytes = &payload[offset as usize..(offset + len) as usize];
     bytemuck::checked::try_cast_slice(bytes).map_err(|_| DecodeError::Content(index))
+}
+
+/// The free-form body ([`Section::BODY`]) of a checked payload: JSON or an error message.
+pub fn body<'a>(payload: &'a [u8], h: &ResponseHeader) -> &'a [u8] {
+    let [o, l] = h.sections[Section::BODY];
+    payload
+        .get(o as usize..o.saturating_add(l) as usize)
+        .unwrap_or_default()
+}
+
+impl ResponseHeader {
+    /// True if the step payload holds the rows of `block` (0: current, 1: the terminal rows
+    /// of a same-step autoreset).
+    pub fn has_rows(&self, block: usize) -> bool {
+        let bit = if block == 0 {
+            response_flags::CURRENT
+        } else {
+            response_flags::TERMINAL
+        };
+        self.flags & bit != 0
+    }
+
+    /// The expert whose actions [`Section::EXPERT`] holds, if any.
+    pub fn expert_id(&self) -> Option<ExpertId> {
+        if self.flags & response_flags::EXPERT == 0 {
+            return None;
+        }
+        self.expert
+            .checked_sub(1)
+            .and_then(|c| ExpertId::from_code(u64::from(c)))
+    }
+}
+
+/// The expert's actions `[n, 4]` f32 of a checked payload ([`Op::Step`] with an expert, or
+/// [`Op::Expert`]).
+pub fn expert_actions<'a>(
+    payload: &'a [u8],
+    h: &ResponseHeader,
+    n: usize,
+) -> Result<&'a [f32], DecodeError> {
+    section(payload, h, Section::EXPERT, n * quadnmpc_env::NA)
+}
+
+/// The expert's rotor inputs `[n, 4]` f64 of a checked [`Op::Expert`] payload.
+pub fn expert_inputs<'a>(
+    payload: &'a [u8],
+    h: &ResponseHeader,
+    n: usize,
+) -> Result<&'a [f64], DecodeError> {
+    section(payload, h, Section::BODY, n * quadnmpc_env::NA)
+}
+
+/// The sections of a checked [`Op::Label`] payload of `n` items.
+#[derive(Debug, Clone, Copy)]
+pub struct LabelView<'a> {
+    /// Inputs `[n, 4]`.
+    pub u: &'a [f64],
+    /// Solve status codes (index into `SolveStatus::ALL`).
+    pub status: &'a [u8],
+    /// Fallback flags.
+    pub fallback: &'a [bool],
+    /// OCP costs.
+    pub cost: &'a [f64],
+    /// SQP iterations.
+    pub iterations: &'a [u32],
+}
+
+/// The label sections of a checked payload of `n` items.
+pub fn label_view<'a>(
+    payload: &'a [u8],
+    h: &ResponseHeader,
+    n: usize,
+) -> Result<LabelView<'a>, DecodeError> {
+    Ok(LabelView {
+        u: section(payload, h, label::U, n * quadnmpc_env::NA)?,
+        status: section(payload, h, label::STATUS, n)?,
+        fallback: checked_section(payload, h, label::FALLBACK, n)?,
+        cost: section(payload, h, label::COST, n)?,
+        iterations: section(payload, h, label::ITERATIONS, n)?,
+    })
 }
 
 /// The step rows of block `block` (0: current, 1: terminal) of a checked payload.
