@@ -73,12 +73,7 @@ pub(crate) fn expert_kind(name: &str) -> PyResult<(ExpertKind, bool)> {
 
 /// The configuration from a Python mapping (missing keys take their Rust defaults).
 pub(crate) fn config_from(obj: Option<&Bound<'_, PyAny>>) -> PyResult<EnvConfig> {
-    match obj {
-        None => Ok(EnvConfig::default()),
-        Some(o) if o.is_none() => Ok(EnvConfig::default()),
-        Some(o) => pythonize::depythonize::<EnvConfig>(o)
-            .map_err(|e| Kind::InvalidParameter.err(format!("invalid env config: {e}"))),
-    }
+    crate::json::from_mapping(obj, "env config")
 }
 
 /// The state behind the lock.

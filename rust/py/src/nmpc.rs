@@ -15,9 +15,8 @@ use std::time::Duration;
 
 use nalgebra::Vector3;
 use numpy::PyArray1;
-use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple, PyType};
+use pyo3::types::{PyBytes, PyDict, PyString, PyTuple, PyType};
 use quadnmpc_nmpc::{
     label_trajectories_interruptible, solve_batch_interruptible, BatchItem, BatchReference, Nmpc,
     NmpcSettings, NmpcSolution, NmpcState, ReferenceWindow,
@@ -25,141 +24,13 @@ use quadnmpc_nmpc::{
 use quadnmpc_plant::sim::Controller;
 use quadnmpc_plant::{QuadParams, Reference, State, Wrench, NU, NX};
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 
 use crate::convert::{array1, array2, shape_err, ArrayIn, Times};
 use crate::dynamics::state_arg;
 use crate::errors::{nmpc_err, plant_err, Kind};
-use crate::json::serialize;
+use crate::json::{numpy_item, serialize, typed, with_overrides};
 use crate::params::{params_or_default, PyQuadParams};
 use crate::reference::PyReference;
-
-/// `e` as a quadnmpc error: kept if it already is one (or is not an `Exception`, e.g.
-/// `KeyboardInterrupt`), else re-raised as `kind` with the original as `__cause__`.
-fn typed(e: PyErr, kind: Kind, context: &str) -> PyErr {
-    Python::attach(|py| {
-        let keep = !e.is_instance_of::<PyException>(py)
-            || Kind::Base
-                .class(py)
-                .is_ok_and(|base| e.is_instance(py, base.as_any()));
-        if keep {
-            return e;
-        }
-        let new = kind.err(format!("{context}: {}", e.value(py)));
-        new.set_cause(py, Some(e));
-        new
-    })
-}
-
-/// `value.item()` for a NumPy scalar (`np.int64`, `np.bool_`, `np.float32`, …) or 0-d array,
-/// so that it is read as the Python value it holds; `None` for anything else.
-fn numpy_item<'py>(v: &Bound<'py, PyAny>) -> Option<Bound<'py, PyAny>> {
-    let zero_d = v
-        .cast::<numpy::PyUntypedArray>()
-        .is_ok_and(|a| numpy::PyUntypedArrayMethods::ndim(a) == 0);
-    let scalar = v
-        .get_type()
-        .module()
-        .is_ok_and(|m| m.to_str().is_ok_and(|m| m == "numpy"))
-        && v.cast::<numpy::PyUntypedArray>().is_err();
-    if zero_d || scalar {
-        v.call_method0("item").ok()
-    } else {
-        None
-    }
-}
-
-/// A Python value (scalars, str, None, dicts, lists/tuples/arrays) as JSON.
-fn to_json(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Value> {
-    let bad = |e: PyErr| {
-        typed(
-            e,
-            Kind::InvalidParameter,
-            &format!("invalid value for `{key}`"),
-        )
-    };
-    if v.is_none() {
-        return Ok(Value::Null);
-    }
-    if let Some(item) = numpy_item(v) {
-        return to_json(key, &item);
-    }
-    if let Ok(b) = v.cast::<PyBool>() {
-        return Ok(Value::Bool(b.is_true()));
-    }
-    if v.cast::<PyInt>().is_ok() {
-        let i: i64 = v
-            .extract()
-            .map_err(|_| Kind::InvalidParameter.err(format!("`{key}` is out of range")))?;
-        return Ok(Value::Number(i.into()));
-    }
-    if let Ok(s) = v.cast::<PyString>() {
-        return Ok(Value::String(s.to_str().map_err(bad)?.to_string()));
-    }
-    if let Ok(d) = v.cast::<PyDict>() {
-        let mut m = serde_json::Map::new();
-        for (k, x) in d.iter() {
-            let k: String = k.extract().map_err(bad)?;
-            let path = format!("{key}.{k}");
-            m.insert(k, to_json(&path, &x)?);
-        }
-        return Ok(Value::Object(m));
-    }
-    if v.cast::<PyList>().is_ok()
-        || v.cast::<PyTuple>().is_ok()
-        || v.cast::<numpy::PyUntypedArray>().is_ok()
-    {
-        let items: Vec<Bound<'_, PyAny>> = v
-            .try_iter()
-            .and_then(|it| it.collect::<PyResult<_>>())
-            .map_err(bad)?;
-        return items
-            .iter()
-            .map(|x| to_json(key, x))
-            .collect::<PyResult<Vec<_>>>()
-            .map(Value::Array);
-    }
-    if v.cast::<PyFloat>().is_ok() || v.extract::<f64>().is_ok() {
-        let f: f64 = v.extract().map_err(bad)?;
-        return serde_json::Number::from_f64(f)
-            .map(Value::Number)
-            .ok_or_else(|| Kind::NonFinite.err(format!("non-finite value in `{key}`")));
-    }
-    Err(Kind::InvalidParameter.err(format!(
-        "`{key}` must be a number, bool, string, None, list or dict"
-    )))
-}
-
-/// Merge `over` into `base` recursively; unknown keys raise `InvalidParameterError`.
-fn merge(base: &mut Value, over: Value, path: &str) -> PyResult<()> {
-    match (base, over) {
-        (Value::Object(b), Value::Object(o)) => {
-            for (k, v) in o {
-                let sub = if path.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{path}.{k}")
-                };
-                match b.get_mut(&k) {
-                    Some(slot) => merge(slot, v, &sub)?,
-                    None => {
-                        let mut known: Vec<&str> = b.keys().map(String::as_str).collect();
-                        known.sort_unstable();
-                        return Err(Kind::InvalidParameter.err(format!(
-                            "unknown NMPC setting `{sub}`; expected one of {}",
-                            known.join(", ")
-                        )));
-                    }
-                }
-            }
-            Ok(())
-        }
-        (slot, v) => {
-            *slot = v;
-            Ok(())
-        }
-    }
-}
 
 /// The settings of `preset` with `overrides` applied, validated.
 fn settings_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<NmpcSettings> {
@@ -183,19 +54,7 @@ fn settings_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResul
             }
         }
     }
-    let mut v = serde_json::to_value(&base)
-        .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
-    if let Some(d) = overrides {
-        for (k, x) in d.iter() {
-            let k: String = k.extract().map_err(bad)?;
-            let value = to_json(&k, &x)?;
-            let mut one = serde_json::Map::new();
-            one.insert(k, value);
-            merge(&mut v, Value::Object(one), "")?;
-        }
-    }
-    let s: NmpcSettings = serde_json::from_value(v)
-        .map_err(|e| Kind::InvalidParameter.err(format!("invalid NMPC setting: {e}")))?;
+    let s = with_overrides(&base, overrides, "NMPC setting", Kind::NonFinite)?;
     s.validate().map_err(nmpc_err)?;
     Ok(s)
 }

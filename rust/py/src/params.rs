@@ -1,7 +1,7 @@
 //! `QuadParams`: the physical parameters, validated on construction.
 
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyString};
+use pyo3::types::PyDict;
 use quadnmpc_plant::QuadParams;
 
 use crate::errors::{IntoPyResult, Kind};
@@ -28,21 +28,7 @@ pub fn with_overrides(
     base: QuadParams,
     kwargs: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<QuadParams> {
-    let mut p = base;
-    if let Some(kwargs) = kwargs {
-        for (key, value) in kwargs.iter() {
-            let key = key.cast::<PyString>()?.to_cow()?.into_owned();
-            let v: f64 = value.extract().map_err(|_| {
-                Kind::InvalidParameter.err(format!("parameter `{key}` must be a float"))
-            })?;
-            if !p.set(&key, v) {
-                return Err(Kind::InvalidParameter.err(format!(
-                    "unknown parameter `{key}`; expected one of {}",
-                    QuadParams::FIELDS.join(", ")
-                )));
-            }
-        }
-    }
+    let p = crate::json::with_overrides(&base, kwargs, "parameter", Kind::InvalidParameter)?;
     p.validate().py()?;
     Ok(p)
 }

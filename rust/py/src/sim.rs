@@ -15,7 +15,7 @@ use crate::convert::{array1, array2, vector};
 use crate::disturbance::PyDisturbance;
 use crate::dynamics::state_arg;
 use crate::errors::{IntoPyResult, Kind};
-use crate::json::{kwargs_to_json, serialize, with_overrides};
+use crate::json::{serialize, with_overrides};
 use crate::nmpc::PyNmpc;
 use crate::params::{params_or_default, PyQuadParams};
 use crate::plant::PyPlant;
@@ -47,7 +47,7 @@ impl PyPid {
         gains: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         let gains: PidGains =
-            with_overrides(&PidGains::default(), kwargs_to_json(gains)?, "PID gain")?;
+            with_overrides(&PidGains::default(), gains, "PID gain", Kind::NonFinite)?;
         Ok(Self {
             inner: Pid::new(params_or_default(params), gains).py()?,
         })
@@ -340,12 +340,15 @@ impl PySimResult {
         py: Python<'py>,
         settings: Option<&Bound<'py, PyDict>>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let overrides = kwargs_to_json(settings)?;
-        if overrides.is_empty() {
+        if settings.is_none_or(|d| d.is_empty()) {
             return serialize(py, &self.inner.metrics());
         }
-        let cfg: MetricsConfig =
-            with_overrides(&self.inner.config.metrics, overrides, "metric setting")?;
+        let cfg: MetricsConfig = with_overrides(
+            &self.inner.config.metrics,
+            settings,
+            "metric setting",
+            Kind::NonFinite,
+        )?;
         cfg.validate().py()?;
         let mut r = self.inner.clone();
         r.config.metrics = cfg;
@@ -500,7 +503,7 @@ pub fn simulate<'py>(
     config.noise_seed = noise_seed;
     if metrics.is_some() {
         config.metrics =
-            with_overrides(&config.metrics, kwargs_to_json(metrics)?, "metric setting")?;
+            with_overrides(&config.metrics, metrics, "metric setting", Kind::NonFinite)?;
     }
     config.validate().py()?;
     let plant: Plant = plant.map(|p| p.get().inner.clone()).unwrap_or_default();
