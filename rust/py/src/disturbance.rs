@@ -15,7 +15,8 @@ pub struct PyDisturbance {
     pub(crate) inner: Disturbance,
 }
 
-fn wrench_vec(w: &Wrench) -> Vec<f64> {
+/// A wrench as `[fx, fy, fz, tx, ty, tz]`.
+pub(crate) fn wrench_vec(w: &Wrench) -> Vec<f64> {
     w.force.iter().chain(w.torque.iter()).copied().collect()
 }
 

@@ -5,43 +5,9 @@ use quadnmpc_env::NA;
 use quadnmpc_nmpc::{solve_batch, BatchReference, SolveStatus};
 use quadnmpc_plant::NX;
 
-use crate::protocol::{
-    self, label as lsec, LabelSpec, Layout, ReferenceKind, RequestHeader, Status,
-};
-use crate::sessions::{bad, Content, Failure, Limits, Plan, Result};
-
-/// The outputs of a label request.
-#[derive(Debug, Clone, Default)]
-pub struct LabelResult {
-    u: Vec<f64>,
-    status: Vec<u8>,
-    fallback: Vec<bool>,
-    cost: Vec<f64>,
-    iterations: Vec<u32>,
-}
-
-impl LabelResult {
-    pub(crate) fn plan(self, h: &RequestHeader) -> Plan {
-        let n = self.cost.len();
-        let mut layout = Layout::default();
-        layout.add(lsec::U, n * NA * 8);
-        layout.add(lsec::STATUS, n);
-        layout.add(lsec::FALLBACK, n);
-        layout.add(lsec::COST, n * 8);
-        layout.add(lsec::ITERATIONS, n * 4);
-        let mut p = Plan::with(Some(h), layout, Content::Label(self));
-        p.header.count = n as u32;
-        p
-    }
-
-    pub(crate) fn write(&self, out: &mut [u8], l: &Layout) {
-        out[l.range(lsec::U)].copy_from_slice(bytemuck::cast_slice(&self.u));
-        out[l.range(lsec::STATUS)].copy_from_slice(&self.status);
-        out[l.range(lsec::FALLBACK)].copy_from_slice(bytemuck::cast_slice(&self.fallback));
-        out[l.range(lsec::COST)].copy_from_slice(bytemuck::cast_slice(&self.cost));
-        out[l.range(lsec::ITERATIONS)].copy_from_slice(bytemuck::cast_slice(&self.iterations));
-    }
-}
+use crate::names::Limits;
+use crate::plan::{bad, Failure, LabelResult, Result};
+use crate::protocol::{self, LabelSpec, ReferenceKind, RequestHeader, Status};
 
 /// Perform a label request (see [`protocol::label`]) on the current rayon pool.
 pub fn label(h: &RequestHeader, body: &[u8], limits: &Limits) -> Result<LabelResult> {

@@ -17,6 +17,7 @@
 pub mod client;
 pub mod label;
 pub mod names;
+pub mod plan;
 pub mod protocol;
 pub mod remote;
 pub mod rollout;
@@ -24,5 +25,5 @@ pub mod server;
 pub mod sessions;
 
 pub use client::{Client, ClientError, Reply};
+pub use names::Limits;
 pub use server::{cleanup, serve, ServerConfig};
-pub use sessions::Limits;

@@ -90,3 +90,33 @@ pub(crate) fn rr_builder<S: iceoryx2::service::Service>(
 const fn protocol_align() -> usize {
     crate::protocol::ALIGN
 }
+
+/// The server's limits; a request that would exceed one gets [`Status::Limit`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Limits {
+    /// Client processes connected at once (fixed in the iceoryx2 services when they are created).
+    pub max_clients: usize,
+    /// Open sessions per client.
+    pub max_sessions_per_client: usize,
+    /// Envs of one session.
+    pub max_envs_per_session: usize,
+    /// Envs of all sessions together.
+    pub max_total_envs: usize,
+    /// Largest request or response payload [bytes].
+    pub max_payload_bytes: usize,
+    /// Items of one label request.
+    pub max_label_items: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_clients: 16,
+            max_sessions_per_client: 16,
+            max_envs_per_session: 1 << 16,
+            max_total_envs: 1 << 18,
+            max_payload_bytes: 1 << 28,
+            max_label_items: 1 << 16,
+        }
+    }
+}

@@ -24,8 +24,10 @@ use serde_json::{json, Value};
 
 type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 
+use crate::names::Limits;
+use crate::plan::Plan;
 use crate::protocol::{Status, PROTOCOL_VERSION};
-use crate::sessions::{Limits, Plan, Sessions};
+use crate::sessions::Sessions;
 
 pub use crate::names::{check_name, Names, DEFAULT_NAME, MAX_ACTIVE_REQUESTS, TICK};
 use crate::names::{quiet_log, rr_builder};

@@ -9,45 +9,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use quadnmpc_env::{BatchEnv, EnvConfig, EnvError, Expert, ExpertKind, NA};
-use quadnmpc_nmpc::{NmpcError, NmpcSettings};
+use quadnmpc_nmpc::NmpcSettings;
 use quadnmpc_plant::pid::PidGains;
 use serde_json::{json, Value};
 
+use crate::plan::{bad, Content, Failure, Plan, Result};
 use crate::protocol::{
-    self, flags, response_flags, Call, ExpertId, Layout, Op, RequestHeader, ResponseHeader,
-    Section, SessionInfo, Status, StreamInfo, REQUEST_HEADER_LEN, RESPONSE_HEADER_LEN,
+    self, flags, response_flags, Call, ExpertId, Layout, Op, RequestHeader, Section, SessionInfo,
+    Status, StreamInfo, REQUEST_HEADER_LEN, RESPONSE_HEADER_LEN,
 };
 use crate::rollout::{Command, StreamSpec};
 
-/// The server's limits; a request that would exceed one gets [`Status::Limit`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Limits {
-    /// Client processes connected at once (fixed in the iceoryx2 services when they are created).
-    pub max_clients: usize,
-    /// Open sessions per client.
-    pub max_sessions_per_client: usize,
-    /// Envs of one session.
-    pub max_envs_per_session: usize,
-    /// Envs of all sessions together.
-    pub max_total_envs: usize,
-    /// Largest request or response payload [bytes].
-    pub max_payload_bytes: usize,
-    /// Items of one label request.
-    pub max_label_items: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            max_clients: 16,
-            max_sessions_per_client: 16,
-            max_envs_per_session: 1 << 16,
-            max_total_envs: 1 << 18,
-            max_payload_bytes: 1 << 28,
-            max_label_items: 1 << 16,
-        }
-    }
-}
+pub use crate::names::Limits;
 
 /// The expert of a wire code, built.
 fn expert_kind(code: u64) -> Result<ExpertKind> {
@@ -62,122 +35,6 @@ fn expert_kind(code: u64) -> Result<ExpertKind> {
             ))
         }
     })
-}
-
-/// A failed request: its status and message.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Failure {
-    /// Why.
-    pub status: Status,
-    /// What, for a person.
-    pub message: String,
-}
-
-impl Failure {
-    pub(crate) fn new(status: Status, message: impl Into<String>) -> Self {
-        Self {
-            status,
-            message: message.into(),
-        }
-    }
-}
-
-pub(crate) fn bad(message: impl Into<String>) -> Failure {
-    Failure::new(Status::BadRequest, message)
-}
-
-impl From<EnvError> for Failure {
-    fn from(e: EnvError) -> Self {
-        Self::new(Status::of_env(&e), e.to_string())
-    }
-}
-
-impl From<NmpcError> for Failure {
-    fn from(e: NmpcError) -> Self {
-        Self::new(Status::of_nmpc(&e), e.to_string())
-    }
-}
-
-pub(crate) type Result<T> = std::result::Result<T, Failure>;
-
-/// What the response of a processed request holds.
-#[derive(Debug, Clone)]
-pub enum Content {
-    /// Only the body bytes.
-    Body(Vec<u8>),
-    /// The step payload of a session (and a body).
-    Step {
-        /// Session id.
-        session: u64,
-        /// Include the terminal rows.
-        terminal: bool,
-        /// Expert code whose last actions to include.
-        expert: Option<u64>,
-        /// Checked actions of a step still to take: [`Sessions::write`] steps the envs straight
-        /// into the response (`BatchEnv::step_into`), so the rows are written once, in parallel.
-        pending: Option<Vec<f32>>,
-        /// Body bytes.
-        body: Vec<u8>,
-    },
-    /// Label results (computed already).
-    Label(crate::label::LabelResult),
-}
-
-/// A processed request: the header and layout of its response and what to write.
-#[derive(Debug, Clone)]
-pub struct Plan {
-    /// The response header (sections filled in).
-    pub header: ResponseHeader,
-    /// Section layout; `layout.len` is the payload size.
-    pub layout: Layout,
-    /// What goes in the sections.
-    pub content: Content,
-}
-
-impl Plan {
-    fn error(req: Option<&RequestHeader>, f: Failure) -> Self {
-        let mut p = Self::body(req, f.message.into_bytes());
-        p.header.status = f.status as u16;
-        p
-    }
-
-    fn body(req: Option<&RequestHeader>, body: Vec<u8>) -> Self {
-        let mut layout = Layout::default();
-        layout.add(Section::BODY, body.len());
-        Self::with(req, layout, Content::Body(body))
-    }
-
-    pub(crate) fn with(req: Option<&RequestHeader>, layout: Layout, content: Content) -> Self {
-        let mut header: ResponseHeader = bytemuck::Zeroable::zeroed();
-        header.magic = protocol::MAGIC;
-        header.version = protocol::PROTOCOL_VERSION;
-        if let Some(r) = req {
-            header.op = r.op;
-            header.seq = r.seq;
-            header.session = r.session;
-        }
-        header.sections = layout.sections;
-        Self {
-            header,
-            layout,
-            content,
-        }
-    }
-
-    /// Payload size [bytes].
-    pub fn len(&self) -> usize {
-        self.layout.len
-    }
-
-    /// True for a header-only payload (never: every response has a header).
-    pub fn is_empty(&self) -> bool {
-        self.layout.len == 0
-    }
-
-    /// The status of the plan.
-    pub fn status(&self) -> Status {
-        Status::from_code(self.header.status)
-    }
 }
 
 /// One open session: a batch of envs, owned by one client, with its experts.

@@ -1,0 +1,416 @@
+//! The constants derived from a configuration ([`Ctx`]) and what one env does in a step:
+//! physics, observation, reward and termination.
+
+use nalgebra::Vector3;
+use quadnmpc_plant::{step_substeps, Input, State, Wrench, NX};
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+use super::*;
+use crate::config::{ActionMode, AutoresetMode, EnvConfig, RewardKind};
+
+/// Constants derived once from the configuration.
+#[derive(Debug, Clone)]
+pub(super) struct Ctx {
+    pub(super) cfg: EnvConfig,
+    pub(super) reference: quadnmpc_plant::Reference,
+    pub(super) hover: f64,
+    pub(super) cos_max_tilt: f64,
+    pub(super) max_err2: f64,
+    /// Time between look-ahead points [s] and its sine/cosine.
+    pub(super) look_dt: f64,
+    pub(super) look_sc: (f64, f64),
+    pub(super) obs_dim: usize,
+    /// Yaw of the task's reference [rad] (constant for every task).
+    pub(super) ref_yaw: f64,
+    /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
+    pub(super) gust_cap: usize,
+}
+
+impl Ctx {
+    /// Reference position [m] at reference time `t`, given `(sin t, cos t)` (the plant crate's
+    /// formula: [`quadnmpc_plant::Reference::position_sc`]).
+    #[inline]
+    pub(super) fn ref_pos(&self, s: f64, c: f64, t: f64) -> [f64; 3] {
+        self.reference.position_sc(s, c, t).into()
+    }
+
+    /// Reference velocity [m/s] at reference time `t`, given `(sin t, cos t)`.
+    #[inline]
+    pub(super) fn ref_vel(&self, s: f64, c: f64, t: f64) -> [f64; 3] {
+        self.reference.velocity_sc(s, c, t).into()
+    }
+
+    pub(super) fn new(cfg: EnvConfig) -> Self {
+        let look_dt = cfg.dt * cfg.lookahead_stride as f64;
+        let reference = cfg.task.reference();
+        Self {
+            ref_yaw: reference.sample(0.0).yaw,
+            reference,
+            hover: cfg.hover_input(),
+            cos_max_tilt: cfg.termination.max_tilt.cos(),
+            max_err2: cfg.termination.max_position_error.powi(2),
+            look_dt,
+            look_sc: look_dt.sin_cos(),
+            obs_dim: cfg.obs_dim(),
+            gust_cap: cfg.gust_capacity(),
+            cfg,
+        }
+    }
+
+    /// Rotor input of one (finite) action row.
+    #[inline]
+    pub(super) fn input_of(&self, a: &[f32]) -> Input {
+        let (lo, hi, h) = (self.cfg.u_min, self.cfg.u_max, self.hover);
+        Input::from_fn(|i, _| match self.cfg.action_mode {
+            ActionMode::Normalized => {
+                let v = (a[i] as f64).clamp(-1.0, 1.0);
+                if v >= 0.0 {
+                    h + v * (hi - h)
+                } else {
+                    h + v * (h - lo)
+                }
+            }
+            ActionMode::Raw => (a[i] as f64).clamp(lo, hi),
+            ActionMode::Relative => {
+                (h * (1.0 + self.cfg.action_scale * (a[i] as f64).clamp(-1.0, 1.0))).clamp(lo, hi)
+            }
+        })
+    }
+
+    /// Inverse of [`Ctx::input_of`] (after clipping `u` to the bounds).
+    #[inline]
+    pub(super) fn action_of(&self, u: f64) -> f32 {
+        let (lo, hi, h) = (self.cfg.u_min, self.cfg.u_max, self.hover);
+        let u = u.clamp(lo, hi);
+        match self.cfg.action_mode {
+            ActionMode::Normalized => {
+                if u >= h {
+                    ((u - h) / (hi - h)) as f32
+                } else {
+                    ((u - h) / (h - lo)) as f32
+                }
+            }
+            ActionMode::Raw => u as f32,
+            // Inputs beyond the relative range map onto its ends.
+            ActionMode::Relative => ((u / h - 1.0) / self.cfg.action_scale).clamp(-1.0, 1.0) as f32,
+        }
+    }
+
+    /// External force [N] on env `slot` at episode time `t` (advances the gust cursor).
+    #[inline]
+    pub(super) fn force_at(&self, slot: &mut Slot, t: f64) -> Vector3<f64> {
+        let mut f = Vector3::from(slot.wind);
+        if let Some((t0, fs)) = self.cfg.disturbance.step {
+            if t + TIME_EPS >= t0 {
+                f += Vector3::from(fs);
+            }
+        }
+        if !slot.gusts.is_empty() {
+            while slot.gust_cursor + 1 < slot.gusts.len()
+                && slot.gusts[slot.gust_cursor + 1].t_start <= t + TIME_EPS
+            {
+                slot.gust_cursor += 1;
+            }
+            let g = slot.gusts[slot.gust_cursor];
+            if g.t_start <= t + TIME_EPS {
+                f += Vector3::from(g.force);
+            }
+        }
+        f
+    }
+
+    /// [`Self::write_obs`] of the measured state: `x` plus the configured measurement noise
+    /// (drawn from `rng`; no draw when every σ is zero, so noise-free episodes are unchanged).
+    #[inline]
+    pub(super) fn observe(
+        &self,
+        rng: &mut Xoshiro256PlusPlus,
+        x: &[f64],
+        phase: f64,
+        t: f64,
+        obs: &mut [f32],
+        refx: &mut [f64],
+    ) -> bool {
+        let sigma = &self.cfg.measurement_noise;
+        if sigma.iter().all(|&s| s == 0.0) {
+            return self.write_obs(x, phase, t, obs, refx);
+        }
+        let mut measured = [0.0; NX];
+        for ((m, &v), &s) in measured.iter_mut().zip(x).zip(sigma) {
+            let z: f64 = StandardNormal.sample(rng);
+            *m = v + s * z;
+        }
+        self.write_obs(&measured, phase, t, obs, refx)
+    }
+
+    /// Observation row (and 12-state reference row) of state `x` at episode time `t` of an env
+    /// with `phase`. Returns `false` if an entry did not fit in float32 (it is then saturated
+    /// at ±`f32::MAX`).
+    #[inline]
+    pub(super) fn write_obs(
+        &self,
+        x: &[f64],
+        phase: f64,
+        t: f64,
+        obs: &mut [f32],
+        refx: &mut [f64],
+    ) -> bool {
+        let tr = phase + t;
+        let (mut s, mut c) = tr.sin_cos();
+        let p = self.ref_pos(s, c, tr);
+        let v = self.ref_vel(s, c, tr);
+        refx.fill(0.0);
+        refx[..3].copy_from_slice(&p);
+        refx[5] = self.ref_yaw;
+        refx[6..9].copy_from_slice(&v);
+        for k in 0..3 {
+            obs[k] = (x[k] - p[k]) as f32;
+            obs[3 + k] = x[3 + k] as f32;
+            obs[6 + k] = (x[6 + k] - v[k]) as f32;
+            obs[9 + k] = x[9 + k] as f32;
+        }
+        let (sh, ch) = self.look_sc;
+        for j in 0..self.cfg.lookahead {
+            // Rotate (sin, cos) by the look-ahead spacing: sin(a + h), cos(a + h).
+            let s2 = s * ch + c * sh;
+            c = c * ch - s * sh;
+            s = s2;
+            let tk = tr + (j + 1) as f64 * self.look_dt;
+            let pk = self.ref_pos(s, c, tk);
+            for k in 0..3 {
+                obs[12 + 3 * j + k] = (pk[k] - x[k]) as f32;
+            }
+        }
+        if obs.iter().all(|o| o.is_finite()) {
+            return true;
+        }
+        for o in obs.iter_mut().filter(|o| !o.is_finite()) {
+            // A finite f64 beyond the f32 range becomes ±inf; NaN cannot arise from finite data.
+            *o = if o.is_nan() {
+                0.0
+            } else {
+                f32::MAX.copysign(*o)
+            };
+        }
+        false
+    }
+
+    /// Reset one env: draw its episode from its RNG and write its row.
+    pub(super) fn reset_one(&self, slot: &mut Slot, r: &mut Row<'_>) {
+        let cfg = &self.cfg;
+        let rng = &mut slot.rng;
+        // 1. Parameters (domain randomisation).
+        let mut p = cfg.params;
+        let dr = &cfg.randomization;
+        if !dr.is_off() {
+            p.mass *= uniform(rng, dr.mass.0, dr.mass.1);
+            p.ixx *= uniform(rng, dr.inertia.0, dr.inertia.1);
+            p.iyy *= uniform(rng, dr.inertia.0, dr.inertia.1);
+            p.izz *= uniform(rng, dr.inertia.0, dr.inertia.1);
+            p.thrust_coeff *= uniform(rng, dr.thrust_coeff.0, dr.thrust_coeff.1);
+            p.drag_coeff *= uniform(rng, dr.drag_coeff.0, dr.drag_coeff.1);
+        }
+        slot.params = p;
+        // 2. Phase and initial state.
+        let init = &cfg.init;
+        slot.phase = 0.0;
+        r.x.fill(0.0);
+        let seed_start = init.randomize
+            && init.seed_start_probability > 0.0
+            && unit(rng) < init.seed_start_probability;
+        if init.randomize && !seed_start {
+            if init.random_phase && cfg.task.is_periodic() {
+                slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
+            }
+            let (s, c) = slot.phase.sin_cos();
+            let pr = self.ref_pos(s, c, slot.phase);
+            let vr = self.ref_vel(s, c, slot.phase);
+            let widths = [init.position, init.attitude, init.velocity, init.rates];
+            for (i, xi) in r.x.iter_mut().enumerate() {
+                let base = match i {
+                    0..=2 => pr[i],
+                    6..=8 => vr[i - 6],
+                    _ => 0.0,
+                };
+                let w = widths[i / 3];
+                *xi = base + uniform(rng, -w, w);
+            }
+        }
+        // 3. Disturbances.
+        let d = &cfg.disturbance;
+        slot.wind = [0.0; 3];
+        if let Some((lo, hi)) = d.wind {
+            let mag = uniform(rng, lo, hi);
+            let (s, c) = uniform(rng, 0.0, std::f64::consts::TAU).sin_cos();
+            slot.wind = [mag * c, mag * s, 0.0];
+        }
+        slot.gusts.clear();
+        slot.gust_cursor = 0;
+        if let Some(g) = d.gusts {
+            let horizon = cfg.gust_horizon();
+            let mut t = 0.0;
+            while t < horizon && slot.gusts.len() < self.gust_cap {
+                let dur = uniform(rng, g.min_duration, g.max_duration);
+                let calm = unit(rng) < g.calm_probability;
+                let mag = uniform(rng, 0.0, g.max_force);
+                let z = uniform(rng, -1.0, 1.0);
+                let (s, c) = uniform(rng, 0.0, std::f64::consts::TAU).sin_cos();
+                let r = (1.0 - z * z).max(0.0).sqrt();
+                let force = if calm {
+                    [0.0; 3]
+                } else {
+                    [mag * r * c, mag * r * s, mag * z]
+                };
+                slot.gusts.push(Gust { t_start: t, force });
+                t += dur;
+            }
+        }
+        slot.needs_reset = false;
+        slot.ready = true;
+        slot.episode += 1;
+        *r.time = 0.0;
+        *r.steps = 0;
+        *r.reward = 0.0;
+        r.terms.fill(0.0);
+        *r.term = false;
+        *r.trunc = false;
+        *r.reason = DoneReason::None;
+        r.costs.fill(0.0);
+        r.input.fill(0.0);
+        self.observe(&mut slot.rng, r.x, slot.phase, 0.0, r.obs, r.refx);
+    }
+
+    /// Step one env (see [`BatchEnv::step`]); `terminal` is the env's row of the terminal
+    /// buffers (SAME_STEP autoreset only).
+    #[inline]
+    pub(super) fn step_one(
+        &self,
+        slot: &mut Slot,
+        action: &[f32],
+        r: &mut Row<'_>,
+        terminal: Option<&mut Row<'_>>,
+    ) {
+        let cfg = &self.cfg;
+        if cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset {
+            self.reset_one(slot, r);
+            return;
+        }
+        let u = self.input_of(action);
+        let w = Wrench::from_force(self.force_at(slot, *r.time));
+        let s0 = State::from_column_slice(r.x);
+        let s1 = step_substeps(
+            cfg.integrator,
+            &slot.params,
+            &s0,
+            &u,
+            &w,
+            cfg.dt,
+            cfg.substeps,
+        );
+        *r.steps = r.steps.saturating_add(1);
+        *r.time = *r.steps as f64 * cfg.dt;
+        let mut reason = DoneReason::None;
+        if s1.iter().all(|v| v.is_finite()) {
+            r.x.copy_from_slice(s1.as_slice());
+        } else {
+            reason = DoneReason::NonFinite;
+        }
+        r.input.copy_from_slice(u.as_slice());
+        // Stage cost of the new state against the reference at the new time.
+        let tr = slot.phase + *r.time;
+        let (s, c) = tr.sin_cos();
+        let p = self.ref_pos(s, c, tr);
+        let rw = &cfg.reward;
+        let mut cp = 0.0;
+        let mut err2 = 0.0;
+        let mut ca = 0.0;
+        for (k, pk) in p.iter().enumerate() {
+            let e = r.x[k] - pk;
+            err2 += e * e;
+            cp += rw.q_position[k] * e * e;
+            ca += rw.q_attitude[k] * r.x[3 + k] * r.x[3 + k];
+        }
+        let cu = rw.r_input * u.norm_squared();
+        let mut costs = [cp, ca, cu];
+        let obs_fits = self.observe(&mut slot.rng, r.x, slot.phase, *r.time, r.obs, r.refx);
+        // False for NaN too (an infinite error times a zero weight).
+        let fits = |c: f64| c <= F32_CAP;
+        if !obs_fits || !costs.iter().all(|&c| fits(c)) {
+            costs
+                .iter_mut()
+                .for_each(|c| *c = if fits(*c) { *c } else { F32_CAP });
+            if reason == DoneReason::None {
+                reason = DoneReason::Overflow;
+            }
+        }
+        r.costs.copy_from_slice(&costs);
+        if reason == DoneReason::None {
+            if r.x[3].cos() * r.x[4].cos() < self.cos_max_tilt {
+                reason = DoneReason::Tilt;
+            } else if err2 > self.max_err2 {
+                reason = DoneReason::PositionError;
+            }
+        }
+        *r.term = reason.terminates();
+        *r.trunc = cfg.max_episode_steps.is_some_and(|limit| *r.steps >= limit);
+        if reason == DoneReason::None && *r.trunc {
+            reason = DoneReason::TimeLimit;
+        }
+        *r.reason = reason;
+        let penalty = if *r.term {
+            -rw.termination_penalty * cfg.remaining_steps(*r.steps) as f64
+        } else {
+            0.0
+        };
+        let terms = match rw.kind {
+            RewardKind::Cost => [
+                -rw.scale * costs[0],
+                -rw.scale * costs[1],
+                -rw.scale * costs[2],
+                penalty,
+                0.0,
+                0.0,
+            ],
+            RewardKind::Tracking => {
+                // |e| / (1 + |e|): linear near 0, bounded by 1, so every step flown pays
+                // `alive − Σ w > 0` at least with the default weights.
+                let sat = |n2: f64| n2.sqrt() / (1.0 + n2.sqrt());
+                let norm = |v: [f64; 3]| sat(v.iter().map(|e| e * e).sum::<f64>());
+                let e_v = [0, 1, 2].map(|k| r.x[6 + k] - r.refx[6 + k]);
+                let e_a = [r.x[3], r.x[4], r.x[5] - self.ref_yaw];
+                let du = u
+                    .iter()
+                    .map(|ui| (ui / self.hover - 1.0).powi(2))
+                    .sum::<f64>()
+                    / 4.0;
+                [
+                    -rw.w_position * sat(err2),
+                    -rw.w_attitude * norm(e_a),
+                    -rw.w_input * du,
+                    penalty,
+                    -rw.w_velocity * norm(e_v),
+                    rw.alive,
+                ]
+            }
+        };
+        r.terms.copy_from_slice(&terms);
+        *r.reward = ((((terms[0] + terms[1]) + terms[2]) + terms[3]) + terms[4]) + terms[5];
+        if *r.term || *r.trunc {
+            match cfg.autoreset {
+                AutoresetMode::Disabled => {}
+                AutoresetMode::NextStep => slot.needs_reset = true,
+                AutoresetMode::SameStep => {
+                    if let Some(t) = terminal {
+                        t.copy_from(r);
+                    }
+                    let (reward, term, trunc) = (*r.reward, *r.term, *r.trunc);
+                    self.reset_one(slot, r);
+                    // Gymnasium's SAME_STEP: the step returns the terminal reward and flags
+                    // with the reset observation; the info (and these rows) are the reset's.
+                    (*r.reward, *r.term, *r.trunc) = (reward, term, trunc);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,728 @@
+//! [`BatchEnv`]: `n` independent quadcopter environments stepped together on contiguous buffers.
+
+use quadnmpc_plant::{QuadParams, State, NX};
+use rand_core::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{AutoresetMode, EnvConfig};
+use crate::error::{EnvError, Result};
+
+/// Number of action components (one per rotor).
+pub const NA: usize = 4;
+/// Number of per-step cost terms in [`BatchEnv::costs`]: position, attitude, input.
+pub const NCOST: usize = 3;
+/// Number of signed, scaled reward terms in [`BatchEnv::reward_terms`]: position, attitude,
+/// input, termination, velocity, alive (the last two are zero with `RewardKind::Cost`). They
+/// sum to the reward exactly, added in this order.
+pub const NREWARD: usize = 6;
+/// Largest magnitude of an observation entry [f32] and of a cost term: a finite state beyond it
+/// ends the episode with [`DoneReason::Overflow`].
+const F32_CAP: f64 = f32::MAX as f64;
+/// Time tolerance [s] when comparing the episode time with disturbance switching times.
+const TIME_EPS: f64 = 1e-9;
+
+/// Why a sub-environment's episode ended in its last step (or [`DoneReason::None`]).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    bytemuck::NoUninit,
+    bytemuck::CheckedBitPattern,
+)]
+#[repr(u8)]
+pub enum DoneReason {
+    /// The episode goes on.
+    #[default]
+    None = 0,
+    /// Terminated: the integrated state was NaN or infinite (the state is left at its last
+    /// finite value).
+    NonFinite = 1,
+    /// Terminated: tilt `acos(cos φ cos θ)` above [`crate::TerminationConfig::max_tilt`].
+    Tilt = 2,
+    /// Terminated: distance to the reference above
+    /// [`crate::TerminationConfig::max_position_error`].
+    PositionError = 3,
+    /// Terminated: the state is finite but its observation or a cost term does not fit in
+    /// float32 (e.g. after an oversized `dt`); the observation is saturated at ±`f32::MAX` and
+    /// the cost terms at `f32::MAX`, so observation and reward stay finite.
+    Overflow = 4,
+    /// Truncated: the episode reached [`crate::EnvConfig::max_episode_steps`].
+    TimeLimit = 5,
+}
+
+impl DoneReason {
+    /// Every reason, in discriminant order.
+    pub const ALL: [DoneReason; 6] = [
+        Self::None,
+        Self::NonFinite,
+        Self::Tilt,
+        Self::PositionError,
+        Self::Overflow,
+        Self::TimeLimit,
+    ];
+
+    /// Short name (`"none"`, `"non_finite"`, `"tilt"`, `"position_error"`, `"overflow"`,
+    /// `"time_limit"`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::NonFinite => "non_finite",
+            Self::Tilt => "tilt",
+            Self::PositionError => "position_error",
+            Self::Overflow => "overflow",
+            Self::TimeLimit => "time_limit",
+        }
+    }
+
+    /// True for the reasons that terminate an episode (not `None`, not `TimeLimit`).
+    pub fn terminates(&self) -> bool {
+        !matches!(self, Self::None | Self::TimeLimit)
+    }
+}
+
+/// One segment of a gust schedule: from `t_start` [s] the force [N] applies.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+struct Gust {
+    t_start: f64,
+    force: [f64; 3],
+}
+
+/// Per-env data that is not part of the exchanged buffers.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Slot {
+    rng: Xoshiro256PlusPlus,
+    params: QuadParams,
+    /// Reference time at episode time 0 [s].
+    phase: f64,
+    wind: [f64; 3],
+    gusts: Vec<Gust>,
+    gust_cursor: usize,
+    /// NEXT_STEP: the next step resets this env.
+    needs_reset: bool,
+    /// Has been reset at least once.
+    ready: bool,
+    /// Number of resets so far (tells the expert when to forget its warm start).
+    episode: u64,
+}
+
+/// Uniform draw in `[0, 1)` with 53 random bits.
+#[inline]
+fn unit(rng: &mut Xoshiro256PlusPlus) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Uniform draw in `[lo, hi)`.
+#[inline]
+fn uniform(rng: &mut Xoshiro256PlusPlus, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * unit(rng)
+}
+
+/// A zero-filled buffer of `len` values, or [`EnvError::OutOfMemory`] if the allocator refuses.
+fn try_filled<T: Clone>(what: &'static str, len: usize, value: T) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len)
+        .map_err(|_| EnvError::OutOfMemory {
+            what,
+            bytes: len.saturating_mul(std::mem::size_of::<T>()),
+        })?;
+    v.resize(len, value);
+    Ok(v)
+}
+
+/// `gusts` with room for `cap` segments in all (reserved fallibly: reset never allocates).
+fn reserve_gusts(mut gusts: Vec<Gust>, cap: usize) -> Result<Vec<Gust>> {
+    let more = cap.saturating_sub(gusts.len());
+    gusts
+        .try_reserve_exact(more)
+        .map_err(|_| EnvError::OutOfMemory {
+            what: "gust schedules",
+            bytes: more.saturating_mul(std::mem::size_of::<Gust>()),
+        })?;
+    Ok(gusts)
+}
+
+mod buffers;
+mod ctx;
+
+use buffers::{par_optional_rows, Row};
+pub use buffers::{StepBuffers, StepRowsMut, StepView};
+use ctx::Ctx;
+
+/// `n` quadcopter environments on contiguous row-major buffers ([`StepBuffers`]).
+///
+/// [`BatchEnv::step`] writes the buffers in place and allocates nothing; every buffer is
+/// reserved fallibly at construction, so an oversized batch is [`EnvError::OutOfMemory`], never
+/// an abort.
+///
+/// Randomness: each env owns a xoshiro256++ generator, seeded by [`BatchEnv::seed`]; every reset
+/// draws, in order, the parameter factors (if domain randomisation is on), the phase and the
+/// initial-state offsets (if `init.randomize`), the wind and the gust schedule. So env `i` of a
+/// batch and a single env seeded alike produce identical episodes.
+///
+/// The whole batch (configuration, buffers, generators, schedules) is `Serialize` /
+/// `Deserialize`: a deserialized copy steps exactly as the original would.
+///
+/// ```
+/// use quadnmpc_env::{BatchEnv, EnvConfig};
+/// let mut env = BatchEnv::new(EnvConfig::default(), 3).unwrap();
+/// env.seed(&[1, 2, 3]).unwrap();
+/// env.reset(None).unwrap();
+/// env.step(&[0.0; 12]).unwrap(); // action 0 = hover input on every rotor
+/// // From X(0) = 0 the hover input keeps the vehicle at rest.
+/// approx::assert_abs_diff_eq!(env.states()[2], 0.0, epsilon = 1e-12);
+/// assert!(env.terminated().iter().all(|t| !t));
+/// ```
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(try_from = "Snapshot", into = "Snapshot")]
+pub struct BatchEnv {
+    ctx: Ctx,
+    n: usize,
+    slots: Vec<Slot>,
+    cur: StepBuffers,
+    /// Terminal rows of the last SAME_STEP step (empty in the other autoreset modes).
+    fin: StepBuffers,
+}
+
+/// The serialized form of a [`BatchEnv`] (its derived constants are rebuilt on load).
+#[derive(Serialize, Deserialize)]
+struct Snapshot {
+    cfg: EnvConfig,
+    n: usize,
+    slots: Vec<Slot>,
+    cur: StepBuffers,
+    fin: StepBuffers,
+}
+
+impl From<BatchEnv> for Snapshot {
+    fn from(e: BatchEnv) -> Self {
+        Self {
+            cfg: e.ctx.cfg,
+            n: e.n,
+            slots: e.slots,
+            cur: e.cur,
+            fin: e.fin,
+        }
+    }
+}
+
+impl TryFrom<Snapshot> for BatchEnv {
+    type Error = EnvError;
+
+    /// Check that a deserialized batch is consistent (so that no later call can index out of
+    /// bounds), then rebuild its derived constants.
+    fn try_from(s: Snapshot) -> Result<Self> {
+        s.cfg.validate()?;
+        let d = s.cfg.obs_dim();
+        let consistent = (1..=MAX_ENVS).contains(&s.n)
+            && s.slots.len() == s.n
+            && s.cur.has_rows(s.n, d)
+            && (s.fin.has_rows(s.n, d) || s.fin.has_rows(0, d))
+            && s.slots
+                .iter()
+                .all(|sl| sl.gusts.is_empty() || sl.gust_cursor < sl.gusts.len());
+        if !consistent {
+            return Err(EnvError::InvalidConfig {
+                name: "snapshot",
+                value: format!("{} envs", s.n),
+                reason: "buffers, slots and configuration do not agree",
+            });
+        }
+        let ctx = Ctx::new(s.cfg);
+        let mut slots = s.slots;
+        for slot in &mut slots {
+            let gusts = std::mem::take(&mut slot.gusts);
+            slot.gusts = reserve_gusts(gusts, ctx.gust_cap)?;
+        }
+        Ok(Self {
+            ctx,
+            n: s.n,
+            slots,
+            cur: s.cur,
+            fin: s.fin,
+        })
+    }
+}
+
+/// Largest batch [`BatchEnv::new`] accepts (2²⁴ envs, ≈ 3 GiB of state and observation buffers).
+pub const MAX_ENVS: usize = 1 << 24;
+
+impl BatchEnv {
+    /// A batch of `n ≥ 1` environments with a validated configuration. Every env's RNG starts
+    /// from seed `i`; call [`BatchEnv::seed`] and then [`BatchEnv::reset`] before stepping.
+    ///
+    /// # Errors
+    /// [`EnvError::InvalidConfig`] for a bad setting or `n` outside `1..=`[`MAX_ENVS`],
+    /// [`EnvError::OutOfMemory`] if the buffers cannot be allocated.
+    pub fn new(cfg: EnvConfig, n: usize) -> Result<Self> {
+        cfg.validate()?;
+        if n == 0 || n > MAX_ENVS {
+            return Err(EnvError::InvalidConfig {
+                name: "num_envs",
+                value: n.to_string(),
+                reason: "must be in 1..=16777216",
+            });
+        }
+        let ctx = Ctx::new(cfg);
+        let d = ctx.obs_dim;
+        let cap = ctx.gust_cap;
+        let mut slots = Vec::new();
+        slots
+            .try_reserve_exact(n)
+            .map_err(|_| EnvError::OutOfMemory {
+                what: "env slots",
+                bytes: n.saturating_mul(std::mem::size_of::<Slot>()),
+            })?;
+        for i in 0..n {
+            slots.push(Slot {
+                rng: Xoshiro256PlusPlus::seed_from_u64(i as u64),
+                params: ctx.cfg.params,
+                phase: 0.0,
+                wind: [0.0; 3],
+                gusts: reserve_gusts(Vec::new(), cap)?,
+                gust_cursor: 0,
+                needs_reset: false,
+                ready: false,
+                episode: 0,
+            });
+        }
+        let cur = StepBuffers::new(n, d)?;
+        let fin = if ctx.cfg.autoreset == AutoresetMode::SameStep {
+            StepBuffers::new(n, d)?
+        } else {
+            StepBuffers::default()
+        };
+        Ok(Self {
+            n,
+            slots,
+            cur,
+            fin,
+            ctx,
+        })
+    }
+
+    /// Number of environments.
+    pub fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    /// Length of one observation row (`12 + 3K`).
+    pub fn obs_dim(&self) -> usize {
+        self.ctx.obs_dim
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.ctx.cfg
+    }
+
+    /// Change the autoreset mode (pending NEXT_STEP resets are dropped).
+    ///
+    /// # Errors
+    /// [`EnvError::OutOfMemory`] if SAME_STEP's terminal buffers cannot be allocated (nothing
+    /// changes then).
+    pub fn set_autoreset(&mut self, mode: AutoresetMode) -> Result<()> {
+        if mode == AutoresetMode::SameStep && !self.fin.has_rows(self.n, self.ctx.obs_dim) {
+            self.fin = StepBuffers::new(self.n, self.ctx.obs_dim)?;
+        } else if mode != AutoresetMode::SameStep {
+            self.fin = StepBuffers::default();
+        }
+        self.ctx.cfg.autoreset = mode;
+        self.slots.iter_mut().for_each(|s| s.needs_reset = false);
+        Ok(())
+    }
+
+    /// Change the episode length (`None`: never truncate). It applies to the running episodes
+    /// (truncation and termination penalty) and to the gust schedules drawn from the next reset.
+    ///
+    /// # Errors
+    /// [`EnvError::InvalidConfig`] as [`EnvConfig::validate`], [`EnvError::OutOfMemory`] if the
+    /// longer gust schedules cannot be reserved; nothing changes then.
+    pub fn set_max_episode_steps(&mut self, limit: Option<u32>) -> Result<()> {
+        let mut cfg = self.ctx.cfg.clone();
+        cfg.max_episode_steps = limit;
+        cfg.validate()?;
+        let cap = cfg.gust_capacity();
+        for slot in &mut self.slots {
+            let gusts = std::mem::take(&mut slot.gusts);
+            slot.gusts = reserve_gusts(gusts, cap)?;
+        }
+        self.ctx = Ctx::new(cfg);
+        Ok(())
+    }
+
+    /// Seed every env's generator: `seeds` has length `n`. Takes effect at the next reset.
+    pub fn seed(&mut self, seeds: &[u64]) -> Result<()> {
+        if seeds.len() != self.n {
+            return Err(shape("seeds", format!("[{}]", self.n), seeds.len()));
+        }
+        for (slot, &s) in self.slots.iter_mut().zip(seeds) {
+            slot.rng = Xoshiro256PlusPlus::seed_from_u64(s);
+        }
+        Ok(())
+    }
+
+    /// Seed env `i`'s generator.
+    pub fn seed_env(&mut self, i: usize, seed: u64) -> Result<()> {
+        self.check_index(i)?;
+        self.slots[i].rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        Ok(())
+    }
+
+    /// Reset the envs where `mask` is true (all if `None`), continuing each one's RNG stream.
+    pub fn reset(&mut self, mask: Option<&[bool]>) -> Result<()> {
+        if let Some(m) = mask {
+            if m.len() != self.n {
+                return Err(shape("reset_mask", format!("[{}]", self.n), m.len()));
+            }
+        }
+        let d = self.ctx.obs_dim;
+        for i in 0..self.n {
+            if mask.is_some_and(|m| !m[i]) {
+                continue;
+            }
+            let mut row = self.cur.rows_mut().into_row(i, d);
+            self.ctx.reset_one(&mut self.slots[i], &mut row);
+        }
+        Ok(())
+    }
+
+    /// Step every env with `actions` (`[n, 4]`, row-major).
+    ///
+    /// Actions are checked first (length, finiteness); on error nothing changes. In
+    /// [`ActionMode::Normalized`] each component is clipped to [−1, 1] and mapped per rotor,
+    /// piecewise linearly, onto `[u_min, hover, u_max]`; in [`ActionMode::Raw`] it is clipped to
+    /// `[u_min, u_max]`. The plant advances by `dt` with the input and the disturbance force held,
+    /// then the observation, reward terms, termination, truncation and, per the autoreset mode, a
+    /// reset are computed. Batches of at least `parallel_threshold` envs run on rayon's threads.
+    pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        self.check_step(actions)?;
+        self.step_rows(actions, None, None);
+        Ok(())
+    }
+
+    /// [`BatchEnv::step`], then each env's new rows are also copied into `out` and, with
+    /// [`AutoresetMode::SameStep`], its terminal rows (stale for envs that did not end, as in
+    /// [`BatchEnv::terminal`]) into `terminal_out`, row by row on the thread that stepped it.
+    ///
+    /// Afterwards `out` holds what `current().view()` holds (and `terminal_out` what
+    /// `terminal().view()` holds), without a second pass over the buffers. The shapes of `out` and
+    /// `terminal_out` are checked with the actions; on error nothing changes.
+    pub fn step_into(
+        &mut self,
+        actions: &[f32],
+        out: StepRowsMut<'_>,
+        terminal_out: Option<StepRowsMut<'_>>,
+    ) -> Result<()> {
+        self.check_step(actions)?;
+        let (n, d) = (self.n, self.ctx.obs_dim);
+        if !out.view().has_rows(n, d) {
+            return Err(shape("out", format!("{n} rows"), out.view().len()));
+        }
+        match (&terminal_out, self.terminal().is_some()) {
+            (Some(t), true) if !t.view().has_rows(n, d) => {
+                return Err(shape("terminal_out", format!("{n} rows"), t.view().len()));
+            }
+            (Some(_), false) => {
+                return Err(EnvError::State(
+                    "terminal_out is only written with autoreset_mode SAME_STEP",
+                ));
+            }
+            _ => {}
+        }
+        self.step_rows(actions, Some(out), terminal_out);
+        Ok(())
+    }
+
+    /// Check `actions` and the batch as [`BatchEnv::step`] does, changing nothing.
+    pub fn check_step(&self, actions: &[f32]) -> Result<()> {
+        if actions.len() != self.n * NA {
+            return Err(shape("action", format!("[{}, 4]", self.n), actions.len()));
+        }
+        if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction {
+                env: k / NA,
+                component: k % NA,
+                value: actions[k],
+            });
+        }
+        if self.slots.iter().any(|s| !s.ready) {
+            return Err(EnvError::State("step() called before reset()"));
+        }
+        Ok(())
+    }
+
+    /// Step every env (checked inputs), copying rows into the mirrors that are given.
+    fn step_rows(
+        &mut self,
+        actions: &[f32],
+        mut out: Option<StepRowsMut<'_>>,
+        mut terminal_out: Option<StepRowsMut<'_>>,
+    ) {
+        let ctx = &self.ctx;
+        let (n, d) = (self.n, ctx.obs_dim);
+        let same_step = self.fin.has_rows(n, d);
+        let fin = same_step.then(|| self.fin.rows_mut());
+        let terminal_out = terminal_out.take().filter(|_| same_step);
+        let step = |slot: &mut Slot,
+                    a: &[f32],
+                    mut row: Row<'_>,
+                    mut fin: Option<Row<'_>>,
+                    out: Option<Row<'_>>,
+                    tout: Option<Row<'_>>| {
+            ctx.step_one(slot, a, &mut row, fin.as_mut());
+            if let Some(mut o) = out {
+                o.copy_from(&row);
+            }
+            if let (Some(mut t), Some(f)) = (tout, fin) {
+                t.copy_from(&f);
+            }
+        };
+        if n >= ctx.cfg.parallel_threshold {
+            (
+                (
+                    self.slots.par_iter_mut(),
+                    actions.par_chunks(NA),
+                    self.cur.rows_mut().into_par_rows(d),
+                ),
+                (
+                    par_optional_rows(fin, n, d),
+                    par_optional_rows(out.take(), n, d),
+                    par_optional_rows(terminal_out, n, d),
+                ),
+            )
+                .into_par_iter()
+                .with_min_len(64)
+                .for_each(|((slot, a, row), (fin, out, tout))| step(slot, a, row, fin, out, tout));
+        } else {
+            let mut fin = fin;
+            let mut terminal_out = terminal_out;
+            for i in 0..n {
+                step(
+                    &mut self.slots[i],
+                    &actions[i * NA..(i + 1) * NA],
+                    self.cur.rows_mut().into_row(i, d),
+                    fin.as_mut().map(|f| f.reborrow().into_row(i, d)),
+                    out.as_mut().map(|o| o.reborrow().into_row(i, d)),
+                    terminal_out.as_mut().map(|t| t.reborrow().into_row(i, d)),
+                );
+            }
+        }
+    }
+
+    /// The last step's rows of every env (after a SAME_STEP autoreset: the reset rows).
+    pub fn current(&self) -> &StepBuffers {
+        &self.cur
+    }
+
+    /// With [`AutoresetMode::SameStep`], the terminal rows of the envs that ended in the last
+    /// step (rows of other envs are stale); `None` in the other modes.
+    pub fn terminal(&self) -> Option<&StepBuffers> {
+        self.fin
+            .has_rows(self.n, self.ctx.obs_dim)
+            .then_some(&self.fin)
+    }
+
+    /// States `[n, 12]` (see [`StepBuffers::states`]).
+    pub fn states(&self) -> &[f64] {
+        &self.cur.states
+    }
+
+    /// Observations `[n, obs_dim]` (after a SAME_STEP autoreset: the reset observation).
+    pub fn observations(&self) -> &[f32] {
+        &self.cur.obs
+    }
+
+    /// Terminal observations `[n, obs_dim]` of the envs that ended in the last SAME_STEP step
+    /// (rows of other envs are stale; empty in the other autoreset modes).
+    pub fn final_observations(&self) -> &[f32] {
+        &self.fin.obs
+    }
+
+    /// Terminal states `[n, 12]` of the envs that ended in the last SAME_STEP step (rows of other
+    /// envs are stale; empty in the other autoreset modes).
+    pub fn final_states(&self) -> &[f64] {
+        &self.fin.states
+    }
+
+    /// Rewards `[n]` of the last step.
+    pub fn rewards(&self) -> &[f64] {
+        &self.cur.rewards
+    }
+
+    /// Signed, scaled reward terms `[n, 4]` of the last step (see [`StepBuffers::reward_terms`]).
+    pub fn reward_terms(&self) -> &[f64] {
+        &self.cur.reward_terms
+    }
+
+    /// Termination flags `[n]` of the last step.
+    pub fn terminated(&self) -> &[bool] {
+        &self.cur.terminated
+    }
+
+    /// Truncation flags `[n]` of the last step.
+    pub fn truncated(&self) -> &[bool] {
+        &self.cur.truncated
+    }
+
+    /// Episode time `[n]` [s] (after a SAME_STEP autoreset: 0).
+    pub fn times(&self) -> &[f64] {
+        &self.cur.times
+    }
+
+    /// Steps taken in the current episode `[n]`.
+    pub fn step_counts(&self) -> &[u32] {
+        &self.cur.steps
+    }
+
+    /// Unscaled cost terms `[n, 3]` of the last step: `e_pᵀQ_p e_p`, `e_aᵀQ_a e_a`, `r·UᵀU`.
+    pub fn costs(&self) -> &[f64] {
+        &self.cur.costs
+    }
+
+    /// Rotor inputs `[n, 4]` [rad²/s²] applied in the last step (after clipping).
+    pub fn inputs(&self) -> &[f64] {
+        &self.cur.inputs
+    }
+
+    /// Why env `i`'s episode ended in its last step.
+    pub fn done_reason(&self, i: usize) -> Result<DoneReason> {
+        self.check_index(i)?;
+        Ok(self.cur.reasons[i])
+    }
+
+    /// Whether env `i` will be reset by the next step (NEXT_STEP mode).
+    pub fn pending_reset(&self, i: usize) -> Result<bool> {
+        self.check_index(i)?;
+        Ok(self.slots[i].needs_reset)
+    }
+
+    /// Number of resets of env `i` so far (0 before the first).
+    pub fn episode(&self, i: usize) -> Result<u64> {
+        self.check_index(i)?;
+        Ok(self.slots[i].episode)
+    }
+
+    /// True once every env has been reset at least once.
+    pub fn is_ready(&self) -> bool {
+        self.slots.iter().all(|s| s.ready)
+    }
+
+    /// The task's reference trajectory (in reference time `phase + t`).
+    pub fn reference(&self) -> &quadnmpc_plant::Reference {
+        &self.ctx.reference
+    }
+
+    /// Parameters of env `i`'s current episode (after domain randomisation).
+    pub fn params(&self, i: usize) -> Result<QuadParams> {
+        self.check_index(i)?;
+        Ok(self.slots[i].params)
+    }
+
+    /// Trajectory phase of env `i` [s]: the reference time at episode time 0.
+    pub fn phase(&self, i: usize) -> Result<f64> {
+        self.check_index(i)?;
+        Ok(self.slots[i].phase)
+    }
+
+    /// The 12-state reference of env `i` at episode time `t` [s] (the seed's attitude reference:
+    /// zero roll, pitch and rates, yaw of the task).
+    pub fn reference_state_at(&self, i: usize, t: f64) -> Result<State> {
+        self.check_index(i)?;
+        Ok(self.ctx.reference.state(
+            self.slots[i].phase + t,
+            quadnmpc_plant::AttitudeRef::Zero,
+            &self.ctx.cfg.params,
+        ))
+    }
+
+    /// The reference of env `i` at its current time.
+    pub fn reference_state(&self, i: usize) -> Result<State> {
+        self.check_index(i)?;
+        self.reference_state_at(i, self.cur.times[i])
+    }
+
+    /// 12-state references `[n, 12]` of every env at its current time (see
+    /// [`StepBuffers::reference_states`]).
+    pub fn reference_states(&self) -> &[f64] {
+        &self.cur.refs
+    }
+
+    /// External force [N] (inertial frame) acting on env `i` during its next step.
+    pub fn disturbance_force(&self, i: usize) -> Result<[f64; 3]> {
+        self.check_index(i)?;
+        let mut slot = self.slots[i].clone();
+        let f = self.ctx.force_at(&mut slot, self.cur.times[i]);
+        Ok([f.x, f.y, f.z])
+    }
+
+    /// Overwrite env `i`'s state (12 finite values) and recompute its observation.
+    ///
+    /// # Errors
+    /// [`EnvError::Shape`] / [`EnvError::Plant`] (non-finite) for a bad state, and
+    /// [`EnvError::InvalidConfig`] for a state whose observation does not fit in float32; the
+    /// env is unchanged then.
+    pub fn set_state(&mut self, i: usize, x: &[f64]) -> Result<()> {
+        self.check_index(i)?;
+        if x.len() != NX {
+            return Err(shape("state", "[12]".into(), x.len()));
+        }
+        quadnmpc_plant::error::ensure_finite("state", x)?;
+        let d = self.ctx.obs_dim;
+        let mut obs = vec![0.0f32; d];
+        let mut refx = [0.0; NX];
+        let phase = self.slots[i].phase;
+        if !self
+            .ctx
+            .write_obs(x, phase, self.cur.times[i], &mut obs, &mut refx)
+        {
+            return Err(EnvError::InvalidConfig {
+                name: "state",
+                value: format!("{x:?}"),
+                reason: "its observation does not fit in float32 (|entries| < 3.4e38)",
+            });
+        }
+        let row = self.cur.rows_mut().into_row(i, d);
+        row.x.copy_from_slice(x);
+        row.obs.copy_from_slice(&obs);
+        row.refx.copy_from_slice(&refx);
+        Ok(())
+    }
+
+    /// Map one action row (4 values) onto rotor inputs [rad²/s²], as [`BatchEnv::step`] does.
+    pub fn action_to_input(&self, action: &[f32; 4]) -> [f64; 4] {
+        let u = self.ctx.input_of(action);
+        [u[0], u[1], u[2], u[3]]
+    }
+
+    /// Map rotor inputs [rad²/s²] onto the action space (the inverse of
+    /// [`BatchEnv::action_to_input`] on `[u_min, u_max]`; inputs outside are clipped first).
+    pub fn input_to_action(&self, input: &[f64; 4]) -> [f32; 4] {
+        input.map(|u| self.ctx.action_of(u))
+    }
+
+    fn check_index(&self, i: usize) -> Result<()> {
+        if i >= self.n {
+            Err(EnvError::Index {
+                index: i,
+                n: self.n,
+            })
+        } else {
+            Ok(())
+        }
+    }
+}
+
+fn shape(name: &'static str, expected: String, got: usize) -> EnvError {
+    EnvError::Shape {
+        name,
+        expected,
+        got: format!("{got} values"),
+    }
+}
