@@ -79,7 +79,9 @@ setup-mutants: $(VENV)/.created
 # python/ as src/; its configuration is [tool.mutmut] in pyproject.toml. `build_config` (274
 # mutants, each running every selected test) is left out to keep the run within the hour.
 MUTMUT_DIR := target/mutmut
-MUTMUT_NAMES := 'quadnmpc.envs._common.*' 'quadnmpc.envs._config.x_[!b]*'
+MUTMUT_NAMES := 'quadnmpc.envs._common.*' 'quadnmpc.envs._config.x_[!b]*' \
+                'quadnmpc.envs.quad_env.*' 'quadnmpc.vector.*' 'quadnmpc.sb3.*' \
+                'quadnmpc.policies.*' 'quadnmpc.cli.*'
 mutants-py: setup-mutants
 	rm -rf $(MUTMUT_DIR) && mkdir -p $(MUTMUT_DIR)
 	cp -r python $(MUTMUT_DIR)/src

@@ -66,9 +66,10 @@ pub fn label(h: &RequestHeader, body: &[u8], limits: &Limits) -> Result<LabelRes
     let reference;
     let br = match spec.reference {
         ReferenceKind::Task => {
-            let task = quadnmpc_env::Task::parse(spec.task.as_deref().unwrap_or("figure8"))
-                .map_err(|e| Failure::new(Status::InvalidReference, e.to_string()))?;
-            reference = task.reference();
+            // The lookup `Nmpc.solve_batch` makes of a task name, so its errors are the same.
+            reference =
+                quadnmpc_plant::Reference::by_name(spec.task.as_deref().unwrap_or("figure8"))
+                    .map_err(|e| Failure::new(Status::of_plant(&e), e.to_string()))?;
             BatchReference::Trajectory(&reference)
         }
         ReferenceKind::States => BatchReference::States(windows),

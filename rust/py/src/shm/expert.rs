@@ -10,7 +10,7 @@ use quadnmpc_server::protocol::{self, LabelSpec, ReferenceKind};
 use quadnmpc_server::{remote, Client};
 
 use super::{f64_rows, protocol_err, timeout_of};
-use crate::convert::{fresh_rows, fresh_vec};
+use crate::convert::{fresh_rows, fresh_vec, shape_err};
 use crate::errors::{busy_err, client_err, Kind};
 
 /// NMPC labels solved on the cores of a :func:`serve` process (the core of
@@ -109,10 +109,13 @@ impl PyShmExpert {
                         [m, hh, NX] if *m == n && *hh == horizon => ReferenceKind::States,
                         [m, hh, 3] if *m == n && *hh == horizon => ReferenceKind::Positions,
                         s => {
-                            return Err(Kind::Shape.err(format!(
-                                "reference must be a task name, ({n}, {horizon}, 3) or \
-                                 ({n}, {horizon}, 12), got {s:?}"
-                            )))
+                            return Err(shape_err(
+                                "reference",
+                                &format!(
+                                    "a task name, ({n}, {horizon}, 3) or ({n}, {horizon}, 12)"
+                                ),
+                                s,
+                            ))
                         }
                     };
                     (None, kind, v)
