@@ -87,3 +87,40 @@ def test_the_compute_table_measures_the_nmpc_cold_and_warm_and_says_which(tmp_pa
     text = tables(result)
     assert "batched, cold [µs/action]" in text and "along a trajectory, warm" in text
     assert "label_trajectory" in text and "solve_batch" in text
+
+
+class _LeavesAfterTheStep:
+    """A planted policy: the PID, until its error passes 0.2 m after 10 s (which only the 5 N
+    step does), then zero thrust: it settles, then falls out of the box after the step."""
+
+    def __init__(self):
+        from quadnmpc import Pid
+
+        self.pid, self.gone = Pid(), False
+
+    def __call__(self, t, x, ref):
+        u = self.pid(t, x, ref)
+        e = np.linalg.norm(np.asarray(x)[:3] - np.asarray(ref.position(t)))
+        self.gone = self.gone or (t > 10.0 and e > 0.2)
+        return [0.0] * 4 if self.gone else u
+
+
+def test_a_policy_that_leaves_after_the_step_fails_the_disturbed_row(monkeypatch):
+    from quadnmpc.benchmark import CONTROLLERS
+    from quadnmpc.learn.leaderboard import evaluate_policies, tables
+
+    monkeypatch.setitem(CONTROLLERS, "planted", _LeavesAfterTheStep)
+    result = evaluate_policies(["planted", "pid"], starts=0, duration=25.0, progress=False)
+    rows = {(r["controller"], r["scenario"]): r for r in result["records"]}
+    gone = rows["planted", "figure8-disturbed"]
+    # The seed's window (before the step) says settled; the whole flight says otherwise.
+    assert gone["settled"] and gone["max_error_after_settling_m"] < 0.05
+    assert not gone["passed"] and not gone["settled_at_end"]
+    assert gone["left_box_time_s"] > 15.0 and "left the 5 m box" in gone["why"]
+    assert gone["max_error_after_final_settling_m"] > 5.0
+    assert rows["planted", "figure8"]["passed"], rows["planted", "figure8"]["why"]
+    assert rows["pid", "figure8-disturbed"]["passed"]
+    assert rows["pid", "figure8-disturbed"]["recovery_time_s"] is not None
+    md = tables(result)
+    line = next(x for x in md.splitlines() if x.startswith("| planted | figure8-disturbed"))
+    assert "**no** (left the 5 m box at" in line and "| no |" in line

@@ -11,6 +11,10 @@ METRIC_NAMES = {
     "rms_error_m",
     "max_error_m",
     "final_error_m",
+    "final_settling_time_s",
+    "settled_at_end",
+    "max_error_after_final_settling_m",
+    "left_box_time_s",
     "peak_error_after_disturbance_m",
     "recovery_time_s",
     "effort_mean_norm",
@@ -224,3 +228,58 @@ def test_max_error_from_is_the_largest_error_from_t0_on():
         assert r.max_error_from(t0) == e[t >= t0 - 1e-9].max()
     assert r.max_error_from(3.0) < r.max_error_from(0.0)  # the start's 1 m error is excluded
     assert np.isnan(r.max_error_from(6.5))
+
+
+def _whole_flight(t, e, threshold=0.05, transient=3.0, box=5.0):
+    """A NumPy transcription of the whole-flight metrics' definitions (quadnmpc_plant::metrics)."""
+    bad = np.flatnonzero(e >= threshold)
+    if len(bad) == 0:
+        settle = 0
+    elif bad[-1] + 1 < len(e):
+        settle = bad[-1] + 1
+    else:
+        settle = None
+    if settle is None:
+        late = t >= transient
+        worst = e[late].max() if late.any() else e.max()
+    else:
+        worst = e[settle:].max()
+    out = np.flatnonzero(e >= box)
+    return {
+        "final_settling_time_s": None if settle is None else float(t[settle]),
+        "settled_at_end": settle is not None,
+        "max_error_after_final_settling_m": float(worst),
+        "left_box_time_s": float(t[out[0]]) if len(out) else None,
+    }
+
+
+class _GiveUp:
+    """The PID until the error passes 0.2 m after 10 s, then zero thrust: it falls after the
+    5 N step (which lifts the PID's error to about 0.3 m) and flies the nominal figure-8."""
+
+    def __init__(self):
+        self.pid, self.gone = Pid(), False
+
+    def __call__(self, t, x, ref):
+        u = self.pid(t, x, ref)
+        e = np.linalg.norm(np.asarray(x)[:3] - np.asarray(ref.position(t)))
+        self.gone = self.gone or (t > 10.0 and e > 0.2)
+        return [0.0] * 4 if self.gone else u
+
+
+@pytest.mark.parametrize(
+    "make,disturbance",
+    [(Pid, Disturbance.seed_step), (Pid, Disturbance.none), (_GiveUp, Disturbance.seed_step)],
+    ids=["pid-step", "pid", "gives-up"],
+)
+def test_whole_flight_metrics_match_their_numpy_transcription(make, disturbance):
+    r = simulate(make(), "figure8", disturbance=disturbance(), duration=25.0)
+    m = r.metrics()
+    expect = _whole_flight(np.asarray(r.t), np.asarray(r.position_errors))
+    for key, value in expect.items():
+        assert m[key] == pytest.approx(value, abs=1e-12) if value is not None else m[key] is None
+    if make is _GiveUp:
+        # Settled before the step (the window the seed's metric sees), gone after it.
+        assert m["settled"] and m["max_error_after_settling_m"] < 0.05
+        assert not m["settled_at_end"] and m["left_box_time_s"] > 15.0
+        assert m["recovery_time_s"] is None

@@ -921,11 +921,16 @@ class SimResult:
 
         Arguments:
             **settings: overrides of ``threshold`` (0.05 m), ``recovery_threshold`` (0.03 m),
-                ``transient_s`` (3.0 s), ``u_lo`` (0), ``u_hi`` (100), ``disturbance_onset``.
+                ``transient_s`` (3.0 s), ``u_lo`` (0), ``u_hi`` (100), ``box_m`` (5.0 m),
+                ``disturbance_onset``.
 
         Returns:
-            ``max_error_after_settling_m``, ``settled``, ``settling_time_s``, ``rms_error_m``,
-            ``max_error_m``, ``final_error_m``, ``peak_error_after_disturbance_m``,
+            ``max_error_after_settling_m``, ``settled``, ``settling_time_s`` (before the
+            disturbance), ``rms_error_m``, ``max_error_m``, ``final_error_m``,
+            ``final_settling_time_s``, ``settled_at_end``, ``max_error_after_final_settling_m``
+            (the whole flight: settled from its last entry into the band on, or not at all),
+            ``left_box_time_s`` (the first time the error reached ``box_m``, or the last sample
+            of a diverged run), ``peak_error_after_disturbance_m``,
             ``recovery_time_s``, ``effort_mean_norm``, ``effort_frobenius``, ``effort_integral``,
             ``u_min``, ``u_max``, ``bound_violations``, ``steps``, ``diverged`` (absent values are
             None).

@@ -3,7 +3,9 @@
 ``quadnmpc eval runs/dagger-figure8-tuned-0 nmpc-tuned pid --json results/eval.json`` flies every
 policy with :func:`quadnmpc.simulate` on the plant the benchmark uses — the seed's spiral,
 figure-8 and figure-8 with the 5 N step, from ``X(0) = 0`` — and reports the same metrics as
-``quadnmpc bench``, then over ``starts`` random initial states (the same ones for every policy)
+``quadnmpc bench`` with a verdict per row (:func:`verdict`: over the *whole* flight, so a policy
+that leaves after the step can never show as settled), then over ``starts`` random initial
+states (the same ones for every policy)
 the success rate, and the compute per action: the single-sample latency (p50 of the per-step
 control time in the figure-8 run), the batched cost (one batched call over many states, divided
 by their number; for the NMPC cold solves) and, for the NMPC, the warm cost along a trajectory
@@ -30,13 +32,29 @@ from quadnmpc._progress import Progress
 from quadnmpc.benchmark import CONTROLLERS, SCENARIOS, record
 from quadnmpc.envs._common import make_core
 
-__all__ = ["LearnedController", "controller", "evaluate_policies", "random_starts"]
+__all__ = ["LearnedController", "controller", "evaluate_policies", "random_starts", "verdict"]
 
 #: The env's default start noise (``init_noise``): half-widths per block of the state.
 START_NOISE = {"position": 0.5, "attitude": 0.2, "velocity": 0.5, "rates": 0.2}
 #: A random start succeeds if the run stays within 5 m of the reference (the env's limit) and
 #: its position error over the last 10 s stays below this [m].
 SUCCESS_ERROR_M = 0.1
+
+
+def verdict(rec: dict[str, Any]) -> dict[str, Any]:
+    """Whether a run's record passes its scenario, and why not: it must stay in the 5 m box
+    (``left_box_time_s`` none, not ``diverged``), end settled within the settling band
+    (``settled_at_end``: from some time on below 0.05 m until the end) and, after a disturbance,
+    recover (``recovery_time_s`` not none). Returns ``{"passed": bool, "why": str}``."""
+    why = []
+    if rec.get("left_box_time_s") is not None or rec.get("diverged"):
+        t = rec.get("left_box_time_s")
+        why.append("left the 5 m box" + ("" if t is None else f" at {t:.1f} s"))
+    elif not rec.get("settled_at_end"):
+        why.append("not settled at the end")
+    if rec.get("peak_error_after_disturbance_m") is not None and rec.get("recovery_time_s") is None:
+        why.append("did not recover from the disturbance")
+    return {"passed": not why, "why": "; ".join(why)}
 
 
 class LearnedController:
@@ -101,11 +119,12 @@ def _success(result: SimResult) -> tuple[bool, float]:
     return ok, last
 
 
-def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float:
+def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) -> float | None:
     """Seconds per action of one batched call over ``states``: for the NMPC a cold
     :meth:`~quadnmpc.Nmpc.solve_batch` (every state solved from scratch, in parallel on all
     cores), for the PID 4096 envs' ``expert_actions("pid")``, for a learned policy one forward
-    pass over the states' observations (repeated to 4096 rows)."""
+    pass over the states' observations (repeated to 4096 rows); ``None`` for another registered
+    controller (a plain callable has no batched form)."""
     if name.startswith("nmpc-"):
         nmpc = Nmpc(name.removeprefix("nmpc-"))
         start = time.perf_counter()
@@ -117,6 +136,8 @@ def batched_cost(name: str, states: np.ndarray, times: np.ndarray, task: str) ->
         start = time.perf_counter()
         core.expert_actions("pid")
         return (time.perf_counter() - start) / 4096
+    if name in CONTROLLERS:
+        return None
     ctrl = controller(name, task)
     obs = np.stack([ctrl.observation(s) for s in states])
     obs = np.repeat(obs, max(1, 4096 // len(obs)), axis=0)
@@ -160,6 +181,7 @@ def evaluate_policies(
             runs.setdefault(s, {})[label(name)] = result
             rec = record(label(name), s, result)
             rec.pop("solve_times_ms")
+            rec.update(verdict(rec))
             records.append(rec)
     success = []
     for task in ("figure8", "spiral") if starts > 0 else ():
@@ -187,10 +209,11 @@ def evaluate_policies(
         states, t = np.asarray(r.states)[:-1], np.asarray(r.t)[:-1]
         idx = np.linspace(0, len(states) - 1, 256).astype(int)
         warm = trajectory_cost(name, states, t, "figure8")
+        batched = batched_cost(name, states[idx], t[idx], "figure8")
         compute.append({
             "policy": label(name),
             "latency_p50_ms": float(np.percentile(np.asarray(r.control_time) * 1e3, 50)),
-            "batched_us_per_action": batched_cost(name, states[idx], t[idx], "figure8") * 1e6,
+            "batched_us_per_action": None if batched is None else batched * 1e6,
             "trajectory_us_per_action": None if warm is None else warm * 1e6,
         })  # fmt: skip
     return {"records": records, "success": success, "compute": compute, "runs": runs}
@@ -198,13 +221,26 @@ def evaluate_policies(
 
 def tables(result: dict[str, Any]) -> str:
     """The leaderboard as Markdown."""
-    out = ["| policy | scenario | max err after settling [m] | rms [m] | settled | effort |",
-           "|---|---|---|---|---|---|"]  # fmt: skip
-    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    out = ["| policy | scenario | pass | max err after settling [m] | settled at the end "
+           "| peak after the step [m] | recovery [s] | rms [m] | left the 5 m box at [s] |",
+           "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    f = lambda v, d=3: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
     for r in result["records"]:
-        out.append(f"| {r['controller']} | {r['scenario']} | {f(r['max_error_after_settling_m'])} "
-                   f"| {f(r['rms_error_m'])} | {'yes' if r['settled'] else 'no'} "
-                   f"| {f(r['effort_mean_norm'])} |")  # fmt: skip
+        v = r.get("passed")
+        ok = "-" if v is None else ("yes" if v else f"**no** ({r['why']})")
+        out.append(f"| {r['controller']} | {r['scenario']} | {ok} "
+                   f"| {f(r['max_error_after_final_settling_m'])} "
+                   f"| {'yes' if r['settled_at_end'] else 'no'} "
+                   f"| {f(r['peak_error_after_disturbance_m'])} | {f(r['recovery_time_s'], 2)} "
+                   f"| {f(r['rms_error_m'])} | {f(r['left_box_time_s'], 1)} |")  # fmt: skip
+    out += [
+        "",
+        "Over the whole flight: \"max err after settling\" is the largest error from the "
+        "flight's last entry into the 0.05 m band on (a flight that leaves after the step and "
+        "returns is measured after it returns), or, for one not settled at the end, from 3 s on. "
+        "pass: in the 5 m box throughout, settled at the end and, after a step, recovered "
+        "(below 0.03 m until the end).",
+    ]
     out += [
         "",
         "| policy | task | random starts | success | median / worst max error, last 10 s [m] |",
@@ -217,9 +253,9 @@ def tables(result: dict[str, Any]) -> str:
     out += ["", "| policy | latency p50 [ms] | batched, cold [µs/action] "
             "| along a trajectory, warm [µs/action] |", "|---|---|---|---|"]  # fmt: skip
     for r in result["compute"]:
-        warm = r.get("trajectory_us_per_action")
+        warm, batched = r.get("trajectory_us_per_action"), r["batched_us_per_action"]
         out.append(f"| {r['policy']} | {r['latency_p50_ms']:.3f} "
-                   f"| {r['batched_us_per_action']:.1f} "
+                   f"| {'-' if batched is None else f'{batched:.1f}'} "
                    f"| {'-' if warm is None else f'{warm:.1f}'} |")  # fmt: skip
     out += [
         "",

@@ -28,6 +28,22 @@
 //!   initial transient and the disturbed part).
 //! * `max_error_m` [m]: `max_k e_k` over all samples; `final_error_m` [m]: `e_K`.
 //!
+//! # The whole flight
+//!
+//! The window above stops at the disturbance, so it cannot see a flight that leaves after it.
+//! These look at every sample:
+//!
+//! * `final_settling_time_s` [s]: the first `t_k` such that `e_j < threshold` for every later
+//!   sample of the run (the last entry into the band); `None` if the last sample is not below
+//!   it. `settled_at_end` is `true` iff it exists. A flight that settles, leaves and returns is
+//!   settled from its return on; one that never returns is not settled.
+//! * `max_error_after_final_settling_m` [m]: `max e_j` over `t_j ≥ final_settling_time_s`; for a
+//!   flight not settled at the end, `max e_j` over `t_j ≥ transient_s` (or every sample if none
+//!   is that late), which is `≥ threshold`.
+//! * `left_box_time_s` [s]: the first `t_k` with `e_k ≥ box_m` (the envs' 5 m limit), `None` if
+//!   none; a simulation stopped on a non-finite state (`diverged`) left at its last sample if not
+//!   before ([`crate::sim::SimResult::metrics`] fills that in).
+//!
 //! # Disturbance rejection
 //!
 //! Both are `None` when there is no disturbance onset, or no sample at or after it.
@@ -89,6 +105,9 @@ pub struct MetricsConfig {
     pub u_lo: f64,
     /// Upper input bound for `bound_violations` [rad²/s²]. Default 100.0 (the seed's `U_max`).
     pub u_hi: f64,
+    /// Position error that counts as leaving the flight box [m], `> 0`. Default 5.0 (the envs'
+    /// `max_position_error`).
+    pub box_m: f64,
     /// Time at which a disturbance starts [s], `> 0`; `None` for a nominal run. Default `None`
     /// ([`crate::sim::SimResult::metrics`] fills it from the simulated disturbance when `None`).
     pub disturbance_onset: Option<f64>,
@@ -102,6 +121,7 @@ impl Default for MetricsConfig {
             transient_s: 3.0,
             u_lo: 0.0,
             u_hi: 100.0,
+            box_m: 5.0,
             disturbance_onset: None,
         }
     }
@@ -127,6 +147,7 @@ impl MetricsConfig {
         for (name, value) in [
             ("metrics.threshold", self.threshold),
             ("metrics.recovery_threshold", self.recovery_threshold),
+            ("metrics.box_m", self.box_m),
         ] {
             if !value.is_finite() || value <= 0.0 {
                 return bad(name, value, "must be finite and > 0");
@@ -170,6 +191,15 @@ pub struct Metrics {
     pub max_error_m: f64,
     /// Position error at the last sample [m].
     pub final_error_m: f64,
+    /// First time after which the error stays below `threshold` until the end [s].
+    pub final_settling_time_s: Option<f64>,
+    /// Whether the error is below `threshold` from some time on until the end.
+    pub settled_at_end: bool,
+    /// Max position error after the final settling (or after `transient_s` if not settled at
+    /// the end) [m].
+    pub max_error_after_final_settling_m: f64,
+    /// First time the error reached `box_m` [s].
+    pub left_box_time_s: Option<f64>,
     /// Max position error from the disturbance onset on [m].
     pub peak_error_after_disturbance_m: Option<f64>,
     /// Time from the onset until the error stays below `recovery_threshold` [s].
@@ -345,6 +375,18 @@ impl Metrics {
             _ => (None, None),
         };
 
+        // The whole flight.
+        let (final_settling, max_after_final) =
+            match errors.iter().rposition(|&e| e >= config.threshold) {
+                None => (Some(0), max_of(0..n)),
+                Some(j) if j + 1 < n => (Some(j + 1), max_of(j + 1..n)),
+                Some(_) => {
+                    let from = t.partition_point(|&tk| tk < config.transient_s);
+                    (None, max_of(if from < n { from } else { 0 }..n))
+                }
+            };
+        let left_box = errors.iter().position(|&e| e >= config.box_m).map(|k| t[k]);
+
         let sum_sq: f64 = errors.iter().map(|e| e * e).sum();
         let k = inputs.len();
         let norms = inputs.iter().map(|u| u.norm());
@@ -370,6 +412,10 @@ impl Metrics {
             rms_error_m: (sum_sq / n as f64).sqrt(),
             max_error_m: max_of(0..n),
             final_error_m: errors[n - 1],
+            final_settling_time_s: final_settling.map(|i| t[i]),
+            settled_at_end: final_settling.is_some(),
+            max_error_after_final_settling_m: max_after_final,
+            left_box_time_s: left_box,
             peak_error_after_disturbance_m: peak,
             recovery_time_s: recovery,
             effort_mean_norm: if k == 0 { 0.0 } else { norm_sum / k as f64 },
@@ -381,5 +427,52 @@ impl Metrics {
             steps: k,
             diverged: false,
         })
+    }
+}
+
+#[cfg(test)]
+mod whole_flight {
+    use super::*;
+
+    fn metrics(e: &[f64], onset: Option<f64>) -> Metrics {
+        let t: Vec<f64> = (0..e.len()).map(|k| k as f64).collect();
+        let cfg = MetricsConfig {
+            transient_s: 1.0,
+            disturbance_onset: onset,
+            ..MetricsConfig::default()
+        };
+        Metrics::evaluate(&t, e, &[], 1.0, &cfg).unwrap()
+    }
+
+    #[test]
+    fn a_flight_that_leaves_after_the_step_and_never_returns_is_not_settled() {
+        // Settled before the onset at t = 3, then gone.
+        let m = metrics(&[1.0, 0.01, 0.02, 0.5, 2.0, 6.0, 9.0], Some(3.0));
+        assert!(m.settled, "the pre-disturbance window settled");
+        assert_eq!(m.max_error_after_settling_m, 0.02);
+        assert!(!m.settled_at_end);
+        assert_eq!(m.final_settling_time_s, None);
+        assert_eq!(m.max_error_after_final_settling_m, 9.0);
+        assert_eq!(m.left_box_time_s, Some(5.0));
+        assert_eq!(m.recovery_time_s, None);
+    }
+
+    #[test]
+    fn a_flight_that_leaves_and_returns_is_measured_after_it_returns() {
+        let m = metrics(&[1.0, 0.01, 0.3, 0.04, 0.02, 0.03], None);
+        assert!(m.settled_at_end);
+        assert_eq!(m.final_settling_time_s, Some(3.0));
+        assert_eq!(m.max_error_after_final_settling_m, 0.04);
+        assert_eq!(m.left_box_time_s, None);
+        // The nominal window is the whole run here: the same settling.
+        assert_eq!(m.settling_time_s, m.final_settling_time_s);
+    }
+
+    #[test]
+    fn the_box_is_reached_at_its_bound() {
+        let m = metrics(&[0.0, 5.0], None);
+        assert_eq!(m.left_box_time_s, Some(1.0));
+        let m = metrics(&[0.0, 4.999], None);
+        assert_eq!(m.left_box_time_s, None);
     }
 }

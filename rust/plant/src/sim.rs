@@ -238,6 +238,9 @@ impl SimResult {
         let mut m = Metrics::evaluate(&self.t, &errors, &self.inputs, self.config.dt, &config)
             .unwrap_or_else(|_| nan_metrics());
         m.diverged = self.diverged;
+        if self.diverged && m.left_box_time_s.is_none() {
+            m.left_box_time_s = self.t.last().copied();
+        }
         m
     }
 
@@ -255,6 +258,10 @@ fn nan_metrics() -> Metrics {
         rms_error_m: f64::NAN,
         max_error_m: f64::NAN,
         final_error_m: f64::NAN,
+        final_settling_time_s: None,
+        settled_at_end: false,
+        max_error_after_final_settling_m: f64::NAN,
+        left_box_time_s: None,
         peak_error_after_disturbance_m: None,
         recovery_time_s: None,
         effort_mean_norm: f64::NAN,
