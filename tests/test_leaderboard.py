@@ -124,3 +124,45 @@ def test_a_policy_that_leaves_after_the_step_fails_the_disturbed_row(monkeypatch
     md = tables(result)
     line = next(x for x in md.splitlines() if x.startswith("| planted | figure8-disturbed"))
     assert "**no** (left the 5 m box at" in line and "| no |" in line
+
+
+def test_the_suite_references_are_smooth_flyable_and_reproducible():
+    from quadnmpc.learn.suite import SUITES, helix, random_reference
+
+    t = np.linspace(0.0, 30.0, 601)
+    a, b = random_reference(7), random_reference(7)
+    np.testing.assert_array_equal(a.position(t), b.position(t))
+    assert not np.allclose(a.position(t), random_reference(8).position(t))
+    for ref in (a, helix()):
+        v = np.gradient(ref.position(t), t, axis=0)
+        assert np.linalg.norm(v, axis=1).max() <= 1.25  # the stated 1.2 m/s (+ differencing)
+    np.testing.assert_allclose(a.position(0.0), [0.0, 0.0, 1.0], atol=1e-12)
+    full = SUITES["full"]
+    assert set(SUITES["seed"]) <= set(full) and len(full) >= 20
+    mass = full["figure8-massx1.2"].plant().params.mass
+    assert mass == pytest.approx(1.2 * 2.0)
+    steps = [c.disturbance().segments for n, c in full.items() if "step" in n]
+    forces = {tuple(np.sign(f).astype(int)) for seg in steps for _, f in seg if np.any(f)}
+    assert len(forces) == 6  # +-x, +-y, +-z
+    assert {t for seg in steps for t, f in seg if np.any(f)} == {10.0, 20.0}
+
+
+def test_the_full_suite_has_a_row_per_scenario_a_summary_and_a_heatmap(policy, tmp_path):
+    from quadnmpc.learn.leaderboard import evaluate_policies, heatmap, tables
+    from quadnmpc.learn.suite import SUITES
+
+    run = tmp_path / "learned"
+    save(policy, run)
+    result = evaluate_policies([str(run), "pid"], starts=0, duration=4.0, suite="full",
+                               progress=False)  # fmt: skip
+    rows = {(r["controller"], r["scenario"]): r for r in result["records"]}
+    assert len(rows) == 2 * len(SUITES["full"])
+    held_out = [s for s, c in SUITES["full"].items() if c.reference is not None]
+    assert held_out and all(rows["learned", s]["passed"] is None for s in held_out)
+    assert all(rows["pid", s]["passed"] is not None for s in held_out)
+    summary = {r["policy"]: r for r in result["summary"]}
+    assert summary["learned"]["flown"] == len(SUITES["full"]) - len(held_out)
+    assert summary["pid"]["median_rms_vs_tuned_nmpc"] is None  # no nmpc-tuned in this run
+    assert "| pid |" in tables(result)
+    heatmap(result, tmp_path / "hm.png")
+    assert (tmp_path / "hm.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -87,14 +87,17 @@ def run_one(controller: str, scenario: str, duration: float, dt: float) -> SimRe
     )
 
 
-def record(controller: str, scenario: str, result: SimResult) -> dict[str, Any]:
-    """The JSON record of a run: names, the task flown, every metric, the control-time
-    percentiles and the per-step control times they come from [ms]."""
+def record(
+    controller: str, scenario: str, result: SimResult, task: str | None = None
+) -> dict[str, Any]:
+    """The JSON record of a run: names, the task flown (``task``, default the scenario's),
+    every metric, the control-time percentiles and the per-step control times they come from
+    [ms]."""
     ct_ms = result.control_time * 1e3
     rec: dict[str, Any] = {
         "controller": controller,
         "scenario": scenario,
-        "task": SCENARIOS[scenario].task,
+        "task": SCENARIOS[scenario].task if task is None else task,
     }
     rec.update(result.metrics())
     if len(ct_ms):

@@ -278,7 +278,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="seed of the random starts")
     ev.add_argument("--json", type=Path, default=None)
     ev.add_argument("--markdown", type=Path, default=None)
-    ev.add_argument("--plots", type=Path, default=None, help="one PNG per scenario here")
+    ev.add_argument("--suite", choices=["seed", "full"], default="seed",
+                    help="scenarios: the seed's three (default) or the full suite (hover, steps "
+                    "along every axis, plants 20%% off, noise, held-out references)")
+    ev.add_argument("--heatmap", type=Path, default=None,
+                    help="PNG of pass/fail and error, policy x scenario")
+    ev.add_argument("--plots", type=Path, default=None,
+                    help="one PNG per seed scenario here")
     ev.add_argument("--no-progress", action="store_true", help="no progress output")
     ev.set_defaults(func=eval_cmd)
     lb = sub.add_parser(
@@ -394,6 +400,7 @@ def eval_cmd(args: argparse.Namespace) -> int:
         starts=args.starts,
         duration=args.duration,
         seed=args.seed,
+        suite=args.suite,
         progress=False if args.no_progress else None,
     )
     text = tables(result)
@@ -408,8 +415,15 @@ def eval_cmd(args: argparse.Namespace) -> int:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text + "\n")
         print(f"wrote {args.markdown}")
+    if args.heatmap is not None:
+        from quadnmpc.learn.leaderboard import heatmap
+
+        heatmap(result, args.heatmap)
+        print(f"wrote {args.heatmap}")
     if args.plots is not None:
         for s, results in result["runs"].items():
+            if s not in SCENARIOS:
+                continue
             path = args.plots / f"{s}.png"
             plot_scenario(s, results, path)
             print(f"wrote {path}")

@@ -29,10 +29,19 @@ import numpy as np
 
 from quadnmpc._core import Nmpc, Plant, SimResult, simulate
 from quadnmpc._progress import Progress
-from quadnmpc.benchmark import CONTROLLERS, SCENARIOS, record
+from quadnmpc.benchmark import CONTROLLERS, record
 from quadnmpc.envs._common import make_core
+from quadnmpc.learn.suite import SUITES, Case
 
-__all__ = ["LearnedController", "controller", "evaluate_policies", "random_starts", "verdict"]
+__all__ = [
+    "LearnedController",
+    "controller",
+    "evaluate_policies",
+    "heatmap",
+    "random_starts",
+    "summary",
+    "verdict",
+]
 
 #: The env's default start noise (``init_noise``): half-widths per block of the state.
 START_NOISE = {"position": 0.5, "attitude": 0.2, "velocity": 0.5, "rates": 0.2}
@@ -43,18 +52,18 @@ SUCCESS_ERROR_M = 0.1
 
 def verdict(rec: dict[str, Any]) -> dict[str, Any]:
     """Whether a run's record passes its scenario, and why not: it must stay in the 5 m box
-    (``left_box_time_s`` none, not ``diverged``), end settled within the settling band
-    (``settled_at_end``: from some time on below 0.05 m until the end) and, after a disturbance,
-    recover (``recovery_time_s`` not none). Returns ``{"passed": bool, "why": str}``."""
-    why = []
+    (``left_box_time_s`` none, not ``diverged``) and end settled (``settled_at_end``: below the
+    0.05 m band from some time on until the end, so after a disturbance it must have come back
+    into the band and stayed). Returns ``{"passed": bool, "why": str}``."""
     if rec.get("left_box_time_s") is not None or rec.get("diverged"):
         t = rec.get("left_box_time_s")
-        why.append("left the 5 m box" + ("" if t is None else f" at {t:.1f} s"))
+        why = "left the 5 m box" + ("" if t is None else f" at {t:.1f} s")
     elif not rec.get("settled_at_end"):
-        why.append("not settled at the end")
-    if rec.get("peak_error_after_disturbance_m") is not None and rec.get("recovery_time_s") is None:
-        why.append("did not recover from the disturbance")
-    return {"passed": not why, "why": "; ".join(why)}
+        after = rec.get("peak_error_after_disturbance_m") is not None
+        why = "not back in the 0.05 m band at the end" if after else "not settled at the end"
+    else:
+        why = ""
+    return {"passed": not why, "why": why}
 
 
 class LearnedController:
@@ -160,26 +169,41 @@ def trajectory_cost(name: str, states: np.ndarray, times: np.ndarray, task: str)
     return (time.perf_counter() - start) / len(states)
 
 
+def _flies(name: str, case: Case) -> bool:
+    """Whether policy ``name`` can fly ``case``: a learned policy knows only its task's
+    reference (its observation is its env's), so not a held-out one."""
+    return case.reference is None or name in CONTROLLERS
+
+
 def evaluate_policies(
     names: Sequence[str],
     *,
     starts: int = 50,
     duration: float = 30.0,
     seed: int = 0,
+    suite: str = "seed",
     progress: bool | None = None,
 ) -> dict[str, Any]:
-    """Every row of the leaderboard (see the module docstring). ``progress``: closed loops
-    flown so far, as a bar or plain lines (see :mod:`quadnmpc._progress`; ``False``: none)."""
+    """Every row of the leaderboard (see the module docstring) over the scenarios of ``suite``
+    (:data:`quadnmpc.learn.suite.SUITES`: ``"seed"`` or ``"full"``). ``progress``: closed
+    loops flown so far, as a bar or plain lines (see :mod:`quadnmpc._progress`; ``False``:
+    none)."""
+    cases = SUITES[suite]
     records, runs = [], {}
-    total = len(names) * (len(SCENARIOS) + 2 * starts)
+    total = len(names) * (len(cases) + 2 * starts)
     bar = Progress(total, "quadnmpc eval", "flight", enabled=progress)
-    for s, sc in SCENARIOS.items():
+    for s, case in cases.items():
         for name in names:
-            result = simulate(controller(name, sc.task), sc.task, disturbance=sc.disturbance(),
-                              duration=duration, plant=Plant())  # fmt: skip
             bar.update(1, f"{label(name)} on {s}")
+            if not _flies(name, case):
+                records.append({"controller": label(name), "scenario": s, "task": case.task,
+                                "passed": None, "why": "not flown: a learned policy flies only "
+                                "its task's reference"})  # fmt: skip
+                continue
+            result = simulate(controller(name, case.task), case.flown(), duration=duration,
+                              **case.simulate_kwargs())  # fmt: skip
             runs.setdefault(s, {})[label(name)] = result
-            rec = record(label(name), s, result)
+            rec = record(label(name), s, result, task=case.task)
             rec.pop("solve_times_ms")
             rec.update(verdict(rec))
             records.append(rec)
@@ -216,7 +240,71 @@ def evaluate_policies(
             "batched_us_per_action": None if batched is None else batched * 1e6,
             "trajectory_us_per_action": None if warm is None else warm * 1e6,
         })  # fmt: skip
-    return {"records": records, "success": success, "compute": compute, "runs": runs}
+    out = {"suite": suite, "records": records, "success": success, "compute": compute,
+           "runs": runs}  # fmt: skip
+    out["summary"] = summary(out)
+    return out
+
+
+def summary(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per policy: the share of the suite's scenarios passed (of those it flew), the
+    median over scenarios of its rms error relative to the tuned NMPC's on the same scenario
+    (``None`` without ``nmpc-tuned`` in the run) and its compute per action."""
+    by = {(r["controller"], r["scenario"]): r for r in result["records"]}
+    compute = {c["policy"]: c for c in result["compute"]}
+    out = []
+    for policy in dict.fromkeys(r["controller"] for r in result["records"]):
+        rows = [r for (p, _), r in by.items() if p == policy and r.get("passed") is not None]
+        ratios = [r["rms_error_m"] / t["rms_error_m"] for r in rows
+                  if (t := by.get(("nmpc-tuned", r["scenario"]))) and t.get("rms_error_m")
+                  and r.get("rms_error_m") is not None]  # fmt: skip
+        c = compute.get(policy, {})
+        out.append({
+            "policy": policy,
+            "passed": sum(bool(r["passed"]) for r in rows),
+            "flown": len(rows),
+            "share_passed": sum(bool(r["passed"]) for r in rows) / len(rows) if rows else None,
+            "median_rms_vs_tuned_nmpc": float(np.median(ratios)) if ratios else None,
+            "latency_p50_ms": c.get("latency_p50_ms"),
+            "batched_us_per_action": c.get("batched_us_per_action"),
+        })  # fmt: skip
+    return out
+
+
+def heatmap(result: dict[str, Any], path: Path) -> None:
+    """Save the policy × scenario picture: colour the whole-flight max error after settling (log
+    scale, capped at 5 m), a cross on every failed row, grey where a policy was not flown."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
+
+    policies = list(dict.fromkeys(r["controller"] for r in result["records"]))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in result["records"]))
+    err = np.full((len(policies), len(scenarios)), np.nan)
+    by = {(r["controller"], r["scenario"]): r for r in result["records"]}
+    fig = Figure(figsize=(1.0 + 0.55 * len(scenarios), 1.6 + 0.45 * len(policies)))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for i, p in enumerate(policies):
+        for j, s in enumerate(scenarios):
+            r = by.get((p, s), {})
+            v = r.get("max_error_after_final_settling_m")
+            if r.get("passed") is not None:
+                err[i, j] = 5.0 if v is None else min(max(v, 1e-3), 5.0)
+    im = ax.imshow(err, cmap="viridis", norm=LogNorm(1e-2, 5.0), aspect="auto")
+    for i, p in enumerate(policies):
+        for j, s in enumerate(scenarios):
+            passed = by.get((p, s), {}).get("passed")
+            mark = "n/a" if passed is None else ("" if passed else "x")
+            ax.text(j, i, mark, ha="center", va="center", color="red" if mark == "x" else "k",
+                    fontsize=10 if mark == "x" else 7, fontweight="bold")  # fmt: skip
+    ax.set_xticks(range(len(scenarios)), scenarios, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(range(len(policies)), policies, fontsize=9)
+    fig.colorbar(im, ax=ax, label="max err after settling [m]")
+    ax.set_title(f"quadnmpc eval, suite {result.get('suite', 'seed')}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
 
 
 def tables(result: dict[str, Any]) -> str:
@@ -227,7 +315,11 @@ def tables(result: dict[str, Any]) -> str:
     f = lambda v, d=3: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
     for r in result["records"]:
         v = r.get("passed")
-        ok = "-" if v is None else ("yes" if v else f"**no** ({r['why']})")
+        if v is None:
+            out.append(f"| {r['controller']} | {r['scenario']} | - ({r['why']}) "
+                       "| - | - | - | - | - | - |")  # fmt: skip
+            continue
+        ok = "yes" if v else f"**no** ({r['why']})"
         out.append(f"| {r['controller']} | {r['scenario']} | {ok} "
                    f"| {f(r['max_error_after_final_settling_m'])} "
                    f"| {'yes' if r['settled_at_end'] else 'no'} "
@@ -238,9 +330,17 @@ def tables(result: dict[str, Any]) -> str:
         "Over the whole flight: \"max err after settling\" is the largest error from the "
         "flight's last entry into the 0.05 m band on (a flight that leaves after the step and "
         "returns is measured after it returns), or, for one not settled at the end, from 3 s on. "
-        "pass: in the 5 m box throughout, settled at the end and, after a step, recovered "
-        "(below 0.03 m until the end).",
+        "pass: in the 5 m box throughout and settled at the end (after a step: back in the band "
+        "and staying there). recovery: from the step until the error stays below 0.03 m.",
     ]
+    out += ["", "| policy | scenarios passed | median rms / tuned NMPC's | latency p50 [ms] |",
+            "|---|---|---|---|"]  # fmt: skip
+    for r in result.get("summary", []):
+        ratio = r["median_rms_vs_tuned_nmpc"]
+        lat = r["latency_p50_ms"]
+        out.append(f"| {r['policy']} | {r['passed']} of {r['flown']} "
+                   f"| {'-' if ratio is None else f'{ratio:.2f}'} "
+                   f"| {'-' if lat is None else f'{lat:.3f}'} |")  # fmt: skip
     out += [
         "",
         "| policy | task | random starts | success | median / worst max error, last 10 s [m] |",
