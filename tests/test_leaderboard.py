@@ -45,6 +45,29 @@ def test_simulate_flies_a_learned_policy_as_its_env_does(policy):
     np.testing.assert_allclose(np.asarray(result.states)[:n], np.array(states), atol=1e-9)
 
 
+def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
+    from quadnmpc.learn.suite import helix
+
+    ref = helix()
+    # Built for the figure-8, flown on the helix: it sees the helix, as its env would.
+    result = simulate(LearnedController(policy, "figure8"), ref, duration=2.0,
+                      plant=Plant(substeps=4))  # fmt: skip
+    env = QuadEnv(**{**SETTINGS, "task": ref, "randomize_init": False})
+    obs, info = env.reset(seed=0)
+    states = [info["state"]]
+    act = policy.to_mlp()
+    for _ in range(20):
+        obs, _, term, trunc, info = env.step(act(obs))
+        states.append(info["state"])
+        if term:
+            break
+    n = len(states)
+    np.testing.assert_allclose(np.asarray(result.states)[:n], np.array(states), atol=1e-9)
+    on_f8 = simulate(LearnedController(policy, "figure8"), "figure8", duration=2.0,
+                     plant=Plant(substeps=4))  # fmt: skip
+    assert not np.allclose(np.asarray(on_f8.states)[:n], np.array(states))
+
+
 def test_random_starts_lie_around_the_reference_and_repeat():
     a, b = random_starts("spiral", 20, seed=1), random_starts("spiral", 20, seed=1)
     np.testing.assert_array_equal(a, b)
@@ -158,10 +181,10 @@ def test_the_full_suite_has_a_row_per_scenario_a_summary_and_a_heatmap(policy, t
     rows = {(r["controller"], r["scenario"]): r for r in result["records"]}
     assert len(rows) == 2 * len(SUITES["full"])
     held_out = [s for s, c in SUITES["full"].items() if c.reference is not None]
-    assert held_out and all(rows["learned", s]["passed"] is None for s in held_out)
-    assert all(rows["pid", s]["passed"] is not None for s in held_out)
+    # Every policy flies every scenario, the held-out references too.
+    assert held_out and all(r["passed"] is not None for r in rows.values())
     summary = {r["policy"]: r for r in result["summary"]}
-    assert summary["learned"]["flown"] == len(SUITES["full"]) - len(held_out)
+    assert summary["learned"]["flown"] == len(SUITES["full"])
     assert summary["pid"]["median_rms_vs_tuned_nmpc"] is None  # no nmpc-tuned in this run
     assert "| pid |" in tables(result)
     heatmap(result, tmp_path / "hm.png")

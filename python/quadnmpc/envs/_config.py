@@ -18,6 +18,7 @@ from quadnmpc._core import (
     MAX_EPISODE_STEPS_LIMIT,
     SEED_STEP,
     InvalidParameterError,
+    Reference,
     ShapeError,
 )
 
@@ -136,7 +137,7 @@ def _noise(value: Any) -> list[float]:
 
 def build_config(
     *,
-    task: str = "figure8",
+    task: str | Reference = "figure8",
     lookahead: int | None = None,
     lookahead_stride: int | None = None,
     action_mode: str = "normalized",
@@ -179,9 +180,14 @@ def build_config(
         InvalidParameterError, ShapeError: for an argument of the wrong form (the Rust side
             validates the values).
     """
-    if not isinstance(task, str):
-        raise InvalidParameterError(f"`task` must be a string, got {task!r}")
-    cfg: dict[str, Any] = {"task": task.lower().replace("-", "").replace("_", "")}
+    if isinstance(task, Reference):
+        cfg: dict[str, Any] = {"task": task}  # the Rust side reads it as its task
+    elif isinstance(task, str):
+        cfg = {"task": task.lower().replace("-", "").replace("_", "")}
+    else:
+        raise InvalidParameterError(
+            f"`task` must be a task name or a Reference, got {task!r}"
+        )
     if action_mode not in ("normalized", "normalised", "raw", "relative"):
         raise InvalidParameterError(
             f"action_mode must be 'normalized', 'raw' or 'relative', got {action_mode!r}"

@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from quadnmpc._core import BatchEnv, InvalidParameterError
+from quadnmpc._core import BatchEnv, InvalidParameterError, Reference
 from quadnmpc.envs._common import (
     action_space,
     check_expert,
@@ -168,7 +168,7 @@ class QuadEnv(gym.Env):
 
     | Parameter              | Type                    | Default        | Description |
     |------------------------|-------------------------|----------------|-------------|
-    | `task`                 | str                     | `"figure8"`    | `"spiral"`, `"figure8"` or `"hover"` |
+    | `task`                 | str or Reference        | `"figure8"`    | `"spiral"`, `"figure8"`, `"hover"` or a `Reference` (e.g. `Reference.from_samples`) |
     | `render_mode`          | str \| None             | `None`         | `"rgb_array"` (image of vehicle, path, reference) or `"human"` |
     | `lookahead`            | int                     | 5              | number K of future reference points in the observation |
     | `lookahead_stride`     | int                     | 1              | spacing of those points in control periods |
@@ -229,7 +229,7 @@ class QuadEnv(gym.Env):
     def __init__(
         self,
         *,
-        task: str = "figure8",
+        task: str | Reference = "figure8",
         render_mode: str | None = None,
         lookahead: int | None = None,
         lookahead_stride: int | None = None,
@@ -309,7 +309,9 @@ class QuadEnv(gym.Env):
             measurement_noise=measurement_noise,
         )
         self._config: dict[str, Any] | None = None
-        self.task: str = self.config["task"]
+        task_cfg = self.config["task"]
+        #: The task's name (``"samples"`` for a reference given by its samples).
+        self.task: str = task_cfg if isinstance(task_cfg, str) else next(iter(task_cfg))
         self.render_mode = render_mode
         self.expert_in_info = bool(expert_in_info)
         self.observation_space = observation_space(self._core)

@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from quadnmpc._core import Nmpc, Plant, SimResult, simulate
+from quadnmpc._core import Nmpc, Plant, Reference, SimResult, simulate
 from quadnmpc._progress import Progress
 from quadnmpc.benchmark import CONTROLLERS, record
 from quadnmpc.envs._common import make_core
-from quadnmpc.learn.suite import SUITES, Case
+from quadnmpc.learn.suite import SUITES
 
 __all__ = [
     "LearnedController",
@@ -67,17 +67,25 @@ def verdict(rec: dict[str, Any]) -> dict[str, Any]:
 
 
 class LearnedController:
-    """A saved policy as a :func:`quadnmpc.simulate` controller ``(t, state, reference) -> U``."""
+    """A saved policy as a :func:`quadnmpc.simulate` controller ``(t, state, reference) -> U``.
 
-    def __init__(self, policy: Any, task: str) -> None:
+    It flies the reference it is given: ``task`` (a name or a :class:`~quadnmpc.Reference`)
+    until the first call, then the reference ``simulate`` passes (its env's observation is
+    rebuilt for it), so a policy can be flown on a reference it never trained on."""
+
+    def __init__(self, policy: Any, task: str | Reference) -> None:
         self.policy = policy
-        settings = {**policy.settings, "task": task, "randomize_init": False,
-                    "max_episode_steps": -1, "disturbance": None}  # fmt: skip
-        settings.pop("domain_randomization", None)
-        self.core = make_core(1, **settings)
+        self.settings = {**policy.settings, "randomize_init": False, "max_episode_steps": -1,
+                         "disturbance": None}  # fmt: skip
+        self.settings.pop("domain_randomization", None)
+        self._flying: Any = None
+        self._build(task)
         # SB3's predict costs ~0.2 ms per call; the Rust forward of the same MLP ~5 µs.
         self.act = policy.to_mlp() or policy.predict
-        self.reset()
+
+    def _build(self, task: str | Reference) -> None:
+        self.core = make_core(1, **{**self.settings, "task": task})
+        self.core.reset()
 
     def reset(self) -> None:
         self.core.reset()
@@ -88,13 +96,16 @@ class LearnedController:
         return np.array(self.core.observations()[0])
 
     def __call__(self, t: float, state: np.ndarray, reference: Any) -> list[float]:
+        if reference is not self._flying:  # a new run (simulate passes one object per run)
+            self._flying = reference
+            self._build(reference)
         action = self.act(self.observation(state))
         u = self.core.action_to_input(action)
         self.core.step(action[None, :])  # advances the env's clock to the next call's time
         return u
 
 
-def controller(name: str, task: str) -> Any:
+def controller(name: str, task: str | Reference) -> Any:
     """A fresh controller for ``name`` flying ``task``."""
     if name in CONTROLLERS:
         return CONTROLLERS[name]()
@@ -169,12 +180,6 @@ def trajectory_cost(name: str, states: np.ndarray, times: np.ndarray, task: str)
     return (time.perf_counter() - start) / len(states)
 
 
-def _flies(name: str, case: Case) -> bool:
-    """Whether policy ``name`` can fly ``case``: a learned policy knows only its task's
-    reference (its observation is its env's), so not a held-out one."""
-    return case.reference is None or name in CONTROLLERS
-
-
 def evaluate_policies(
     names: Sequence[str],
     *,
@@ -195,12 +200,8 @@ def evaluate_policies(
     for s, case in cases.items():
         for name in names:
             bar.update(1, f"{label(name)} on {s}")
-            if not _flies(name, case):
-                records.append({"controller": label(name), "scenario": s, "task": case.task,
-                                "passed": None, "why": "not flown: a learned policy flies only "
-                                "its task's reference"})  # fmt: skip
-                continue
-            result = simulate(controller(name, case.task), case.flown(), duration=duration,
+            flown = case.flown()
+            result = simulate(controller(name, flown), flown, duration=duration,
                               **case.simulate_kwargs())  # fmt: skip
             runs.setdefault(s, {})[label(name)] = result
             rec = record(label(name), s, result, task=case.task)

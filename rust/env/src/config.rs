@@ -23,8 +23,8 @@ pub const MAX_EPISODE_STEPS_LIMIT: u32 = 100_000_000;
 /// (`benchmarks/integrator_accuracy.md`).
 pub const DEFAULT_ENV_SUBSTEPS: usize = 4;
 
-/// The reference trajectory of a task.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+/// The reference trajectory of a task: one of the seed's, or a user's own samples.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Task {
     /// The seed's climbing spiral `x = sin t, y = cos t, z = t`.
@@ -34,6 +34,9 @@ pub enum Task {
     Figure8,
     /// Hover at `(0, 0, 1)` m with zero yaw.
     Hover,
+    /// A natural cubic spline through a user's samples (`Reference.from_samples`), held
+    /// constant outside their span; serialized as `{"samples": {"times", "positions", "yaw"}}`.
+    Samples(quadnmpc_plant::reference::SampledReference),
 }
 
 impl Task {
@@ -57,6 +60,7 @@ impl Task {
             Self::Spiral => "spiral",
             Self::Figure8 => "figure8",
             Self::Hover => "hover",
+            Self::Samples(_) => "samples",
         }
     }
 
@@ -66,12 +70,25 @@ impl Task {
             Self::Spiral => Reference::Spiral,
             Self::Figure8 => Reference::Figure8,
             Self::Hover => Reference::hover(nalgebra::Vector3::new(0.0, 0.0, 1.0), 0.0),
+            Self::Samples(s) => Reference::Samples(s.clone()),
+        }
+    }
+
+    /// The task of a reference: the seed's by name, a hover at (0, 0, 1) with zero yaw as
+    /// `Hover`, a sampled one as `Samples`; `None` for a hover elsewhere (no task names it).
+    pub fn of_reference(r: &Reference) -> Option<Self> {
+        match r {
+            Reference::Spiral => Some(Self::Spiral),
+            Reference::Figure8 => Some(Self::Figure8),
+            Reference::Samples(s) => Some(Self::Samples(s.clone())),
+            hover if *hover == Self::Hover.reference() => Some(Self::Hover),
+            Reference::Hover { .. } => None,
         }
     }
 
     /// True if the reference is 2π-periodic in the horizontal plane (a phase means something).
     pub fn is_periodic(&self) -> bool {
-        !matches!(self, Self::Hover)
+        matches!(self, Self::Spiral | Self::Figure8)
     }
 }
 

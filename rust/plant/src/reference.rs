@@ -271,13 +271,46 @@ pub fn flat_roll_pitch(acc: &Vector3<f64>, yaw: f64, gravity: f64) -> (f64, f64)
 }
 
 /// A natural cubic spline through sampled positions, with linearly interpolated yaw.
-#[derive(Debug, Clone, PartialEq)]
+///
+/// Serializes as its samples, `{"times": [...], "positions": [[x, y, z], ...], "yaw": [...]}`;
+/// deserializing builds the spline again ([`SampledReference::new`], with its checks).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "Samples", into = "Samples")]
 pub struct SampledReference {
     times: Vec<f64>,
     positions: Vec<Vector3<f64>>,
     /// Second derivatives at the knots (natural spline: zero at both ends).
     second: Vec<Vector3<f64>>,
     yaw: Vec<f64>,
+}
+
+/// The serialized form of a [`SampledReference`].
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Samples {
+    times: Vec<f64>,
+    positions: Vec<[f64; 3]>,
+    #[serde(default)]
+    yaw: Option<Vec<f64>>,
+}
+
+impl From<SampledReference> for Samples {
+    fn from(s: SampledReference) -> Self {
+        Self {
+            times: s.times,
+            positions: s.positions.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            yaw: Some(s.yaw),
+        }
+    }
+}
+
+impl TryFrom<Samples> for SampledReference {
+    type Error = PlantError;
+
+    fn try_from(s: Samples) -> Result<Self> {
+        let positions = s.positions.iter().map(|p| Vector3::from(*p)).collect();
+        Self::new(s.times, positions, s.yaw)
+    }
 }
 
 impl SampledReference {
@@ -397,4 +430,25 @@ fn natural_spline_second_derivatives(t: &[f64], p: &[Vector3<f64>]) -> Vec<Vecto
         m[i] = d_prime[i] - m[i + 1] * c_prime[i];
     }
     m
+}
+
+#[cfg(test)]
+mod serde_samples {
+    use super::*;
+
+    #[test]
+    fn samples_round_trip_through_serde_and_are_checked_on_the_way_in() {
+        let p = vec![
+            Vector3::new(0.0, 0.0, 1.0),
+            Vector3::new(1.0, 0.5, 1.0),
+            Vector3::new(2.0, 0.0, 1.5),
+        ];
+        let s = SampledReference::new(vec![0.0, 1.0, 2.0], p, Some(vec![0.0, 0.1, 0.2])).unwrap();
+        let json = serde_json::to_string(&s).unwrap();
+        let back: SampledReference = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, s);
+        let bad = r#"{"times": [0.0, 0.0], "positions": [[0,0,0],[1,1,1]]}"#;
+        let e = serde_json::from_str::<SampledReference>(bad).unwrap_err();
+        assert!(e.to_string().contains("strictly increasing"), "{e}");
+    }
 }

@@ -113,6 +113,17 @@ fn plain<'py>(
     if v.is_none() || v.cast::<PyBool>().is_ok() || v.cast::<PyString>().is_ok() {
         return Ok(v.clone());
     }
+    if let Ok(r) = v.cast::<crate::reference::PyReference>() {
+        // A `Reference` where a task goes: the seed's by name, a user's samples whole.
+        let task = quadnmpc_env::Task::of_reference(&r.get().inner).ok_or_else(|| {
+            Kind::InvalidParameter.err(format!(
+                "`{key}`: a hover other than at (0, 0, 1) with zero yaw is not a task; give \
+                 Reference.from_samples of its point"
+            ))
+        })?;
+        return pythonize::pythonize(py, &task)
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")));
+    }
     if let Some(item) = numpy_item(v) {
         return plain(key, &item, non_finite);
     }

@@ -21,8 +21,10 @@ pub(super) struct Ctx {
     pub(super) look_dt: f64,
     pub(super) look_sc: (f64, f64),
     pub(super) obs_dim: usize,
-    /// Yaw of the task's reference [rad] (constant for every task).
+    /// Yaw of the task's reference [rad] (constant for the seed's tasks).
     pub(super) ref_yaw: f64,
+    /// The reference's yaw changes with time (a sampled reference): read it per sample.
+    pub(super) yaw_varies: bool,
     /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
     pub(super) gust_cap: usize,
 }
@@ -46,6 +48,7 @@ impl Ctx {
         let reference = cfg.task.reference();
         Self {
             ref_yaw: reference.sample(0.0).yaw,
+            yaw_varies: matches!(reference, quadnmpc_plant::Reference::Samples(_)),
             reference,
             hover: cfg.hover_input(),
             cos_max_tilt: cfg.termination.max_tilt.cos(),
@@ -162,7 +165,11 @@ impl Ctx {
         let v = self.ref_vel(s, c, tr);
         refx.fill(0.0);
         refx[..3].copy_from_slice(&p);
-        refx[5] = self.ref_yaw;
+        refx[5] = if self.yaw_varies {
+            self.reference.sample(tr).yaw
+        } else {
+            self.ref_yaw
+        };
         refx[6..9].copy_from_slice(&v);
         for k in 0..3 {
             obs[k] = (x[k] - p[k]) as f32;
@@ -378,7 +385,7 @@ impl Ctx {
                 let sat = |n2: f64| n2.sqrt() / (1.0 + n2.sqrt());
                 let norm = |v: [f64; 3]| sat(v.iter().map(|e| e * e).sum::<f64>());
                 let e_v = [0, 1, 2].map(|k| r.x[6 + k] - r.refx[6 + k]);
-                let e_a = [r.x[3], r.x[4], r.x[5] - self.ref_yaw];
+                let e_a = [r.x[3], r.x[4], r.x[5] - r.refx[5]];
                 let du = u
                     .iter()
                     .map(|ui| (ui / self.hover - 1.0).powi(2))
