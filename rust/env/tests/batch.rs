@@ -58,7 +58,7 @@ fn hover_action_keeps_the_seed_start_at_rest() {
 #[test]
 fn observation_matches_the_plant_reference() {
     for task in [Task::Spiral, Task::Figure8, Task::Hover] {
-        let cfg = random_cfg(task);
+        let cfg = random_cfg(task.clone());
         let reference: Reference = task.reference();
         let mut env = BatchEnv::new(cfg.clone(), 1).unwrap();
         env.seed(&[7]).unwrap();
