@@ -156,9 +156,8 @@ def test_the_suite_references_are_smooth_flyable_and_reproducible():
     a, b = random_reference(7), random_reference(7)
     np.testing.assert_array_equal(a.position(t), b.position(t))
     assert not np.allclose(a.position(t), random_reference(8).position(t))
-    for ref in (a, helix()):
-        v = np.gradient(ref.position(t), t, axis=0)
-        assert np.linalg.norm(v, axis=1).max() <= 1.25  # the stated 1.2 m/s (+ differencing)
+    for ref, vmax in ((a, 1.5), (helix(), 0.8)):
+        assert np.linalg.norm(ref.velocity(t), axis=1).max() <= vmax * 1.01
     np.testing.assert_allclose(a.position(0.0), [0.0, 0.0, 1.0], atol=1e-12)
     full = SUITES["full"]
     assert set(SUITES["seed"]) <= set(full) and len(full) >= 20

@@ -148,6 +148,11 @@ SITES: dict[str, Site] = {
         {"yaw": np.zeros(3)},
     ),
     "Reference.by_name": Site(lambda: q.Reference.by_name, ("spiral",)),
+    "Reference.random": Site(
+        lambda: q.Reference.random,
+        (3,),
+        {"duration": 5.0, "max_speed": 1.0, "start": [0.0, 0.0, 1.0]},
+    ),
     "Reference.spiral": Site(lambda: q.Reference.spiral),
     "Reference.figure8": Site(lambda: q.Reference.figure8),
     "Reference.position": Site(lambda: REF.position, (1.0,)),

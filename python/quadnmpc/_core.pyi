@@ -430,6 +430,23 @@ class Reference:
             NonFiniteError: NaN or infinity.
         """
     @staticmethod
+    def random(seed: int, **limits: float | Sequence[float]) -> Reference:
+        """A smooth random reference from ``seed`` (same seed, same reference): from ``start``,
+        on each axis a sum of three sinusoids with random frequencies (0.2-1.0 rad/s), phases
+        and amplitudes, scaled so that its speed, acceleration and jerk stay within the limits;
+        sampled every 0.02 s from -2 s to ``duration`` + 2 s (a :meth:`from_samples` spline,
+        held outside that).
+
+        Arguments:
+            seed: the generator's seed.
+            **limits: ``duration`` (40 s), ``max_speed`` (1.5 m/s), ``max_accel`` (2.5 m/s^2),
+                ``max_jerk`` (5 m/s^3), ``start`` ((0, 0, 1) m), ``vertical_scale`` (0.4, the
+                z amplitudes' factor). The defaults cover the seed's spiral and figure-8.
+
+        Raises:
+            InvalidParameterError: an unknown or invalid limit.
+        """
+    @staticmethod
     def from_samples(
         times: _ArrayLike, positions: _ArrayLike, yaw: _ArrayLike | None = None
     ) -> Reference:

@@ -4,7 +4,8 @@
 ±x, ±y and ±z at 10 s and 20 s; plants with mass, inertia and thrust coefficient 20 % off the
 model; the measurement noise σ of the NMPC issue (1 cm, 0.01 rad, 2 cm/s, 0.02 rad/s); and
 references none of the policies trains on (a climbing helix, a larger and slower lemniscate, a
-faster one, and a smooth random reference from a fixed evaluation seed).
+faster one, and a smooth random reference from a fixed evaluation seed,
+:meth:`quadnmpc.Reference.random`).
 
 A scenario with a ``reference`` is flown on that reference; a policy that only knows its own
 task's reference (a learned policy, until the envs take any reference) is not flown there and
@@ -90,22 +91,10 @@ def lemniscate(size: float, rate: float) -> Callable[[], Reference]:
     )
 
 
-def random_reference(seed: int = EVAL_SEED, duration: float = 40.0) -> Reference:
-    """A smooth random reference: from (0, 0, 1), three sinusoids per axis with random
-    frequencies (0.1–0.6 rad/s) and phases, amplitudes scaled so that the speed stays below
-    1.2 m/s (the seed's references peak near 1.4 m/s)."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(0.0, duration + 1e-9, 0.05)
-    w = rng.uniform(0.1, 0.6, (3, 3))
-    ph = rng.uniform(0, 2 * np.pi, (3, 3))
-    a = rng.uniform(0.3, 1.0, (3, 3)) * np.array([[1.0], [1.0], [0.4]])
-    pos = np.stack([(a[i] * (np.sin(w[i] * t[:, None] + ph[i]) - np.sin(ph[i]))).sum(1)
-                    for i in range(3)], axis=1)  # fmt: skip
-    vel = np.stack([(a[i] * w[i] * np.cos(w[i] * t[:, None] + ph[i])).sum(1) for i in range(3)],
-                   axis=1)  # fmt: skip
-    pos *= min(1.0, 1.2 / np.linalg.norm(vel, axis=1).max())
-    pos[:, 2] += 1.0
-    return Reference.from_samples(t, pos)
+def random_reference(seed: int = EVAL_SEED) -> Reference:
+    """The suite's smooth random reference: :meth:`quadnmpc.Reference.random` of ``seed``
+    (speed ≤ 1.5 m/s, acceleration ≤ 2.5 m/s², jerk ≤ 5 m/s³, from (0, 0, 1))."""
+    return Reference.random(seed)
 
 
 def _full() -> dict[str, Case]:

@@ -113,6 +113,83 @@ impl Reference {
         SampledReference::new(times, positions, yaw).map(Self::Samples)
     }
 
+    /// A smooth random reference from `seed` (the same seed gives the same reference, on every
+    /// platform): from `limits.start`, on each axis a sum of three sinusoids
+    /// `Σ a (sin(ω t + φ) − sin φ)` with `ω ∈ [0.2, 1.0)` rad/s, `φ ∈ [0, 2π)` and
+    /// `a ∈ [0.3, 1.0)` m (× `vertical_scale` on z), all amplitudes scaled by one factor so that
+    /// the worst case of each derivative's norm, `‖Σ a ω^k‖`, meets the tightest of
+    /// `max_speed` (k = 1), `max_accel` (k = 2) and `max_jerk` (k = 3). The actual peaks are at
+    /// most those limits. Sampled every 0.02 s from −2 s to `limits.duration` + 2 s into a
+    /// spline ([`Reference::from_samples`]; held at its ends outside that).
+    ///
+    /// ```
+    /// use quadnmpc_plant::reference::{RandomLimits, Reference};
+    /// let a = Reference::random(7, &RandomLimits::default())?;
+    /// assert_eq!(a, Reference::random(7, &RandomLimits::default())?);
+    /// assert_ne!(a, Reference::random(8, &RandomLimits::default())?);
+    /// approx::assert_abs_diff_eq!(a.sample(0.0).position.z, 1.0, epsilon = 1e-12);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
+    pub fn random(seed: u64, limits: &RandomLimits) -> Result<Self> {
+        use rand_xoshiro::rand_core::{Rng, SeedableRng};
+        limits.validate()?;
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mut unit = || (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+        // [axis][component] = (amplitude, ω, φ)
+        let mut waves = [[(0.0, 0.0, 0.0); 3]; 3];
+        for (axis, row) in waves.iter_mut().enumerate() {
+            for w in row.iter_mut() {
+                let scale = if axis == 2 {
+                    limits.vertical_scale
+                } else {
+                    1.0
+                };
+                *w = (
+                    (0.3 + 0.7 * unit()) * scale,
+                    0.2 + 0.8 * unit(),
+                    std::f64::consts::TAU * unit(),
+                );
+            }
+        }
+        let bound = |k: i32| {
+            waves
+                .iter()
+                .map(|row| {
+                    row.iter()
+                        .map(|(a, w, _)| a * w.powi(k))
+                        .sum::<f64>()
+                        .powi(2)
+                })
+                .sum::<f64>()
+                .sqrt()
+        };
+        let gain = (limits.max_speed / bound(1))
+            .min(limits.max_accel / bound(2))
+            .min(limits.max_jerk / bound(3));
+        // Knots from 2 s before 0 to 2 s after the end, so that the natural spline's end
+        // conditions (zero acceleration) fall outside [0, duration].
+        let lead = (RANDOM_LEAD_S / RANDOM_SAMPLE_DT).round() as i64;
+        let n = (limits.duration / RANDOM_SAMPLE_DT).ceil() as i64 + 1 + 2 * lead;
+        let times: Vec<f64> = (0..n)
+            .map(|k| (k - lead) as f64 * RANDOM_SAMPLE_DT)
+            .collect();
+        let positions = times
+            .iter()
+            .map(|&t| {
+                let mut p = Vector3::from(limits.start);
+                for (axis, row) in waves.iter().enumerate() {
+                    p[axis] += gain
+                        * row
+                            .iter()
+                            .map(|(a, w, ph)| a * ((w * t + ph).sin() - ph.sin()))
+                            .sum::<f64>();
+                }
+                p
+            })
+            .collect();
+        Self::from_samples(times, positions, None)
+    }
+
     /// Short name: `spiral`, `figure8`, `hover` or `samples`.
     pub fn name(&self) -> &'static str {
         match self {
@@ -268,6 +345,89 @@ pub fn flat_roll_pitch(acc: &Vector3<f64>, yaw: f64, gravity: f64) -> (f64, f64)
     let theta = tx.atan2(t.z);
     let phi = (-ty).atan2((tx * tx + t.z * t.z).sqrt());
     (phi, theta)
+}
+
+/// Sample spacing of [`Reference::random`] [s].
+pub const RANDOM_SAMPLE_DT: f64 = 0.02;
+/// Time [`Reference::random`] samples before 0 and after its duration [s].
+pub const RANDOM_LEAD_S: f64 = 2.0;
+
+/// The limits of [`Reference::random`]. The defaults cover the seed's references (the spiral
+/// and the figure-8 peak near 1.4 m/s, 2.2 m/s² and 4.1 m/s³).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RandomLimits {
+    /// Length of the reference [s] (it holds its last position after). Default 40.
+    pub duration: f64,
+    /// Largest speed [m/s]. Default 1.5.
+    pub max_speed: f64,
+    /// Largest acceleration [m/s²]. Default 2.5.
+    pub max_accel: f64,
+    /// Largest jerk [m/s³]. Default 5.
+    pub max_jerk: f64,
+    /// Where it starts [m]. Default (0, 0, 1).
+    pub start: [f64; 3],
+    /// Amplitude factor of the vertical sinusoids. Default 0.4.
+    pub vertical_scale: f64,
+}
+
+impl Default for RandomLimits {
+    fn default() -> Self {
+        Self {
+            duration: 40.0,
+            max_speed: 1.5,
+            max_accel: 2.5,
+            max_jerk: 5.0,
+            start: [0.0, 0.0, 1.0],
+            vertical_scale: 0.4,
+        }
+    }
+}
+
+impl RandomLimits {
+    /// Every limit finite and `> 0` (`vertical_scale` `>= 0`), the duration at most a day, the
+    /// start finite.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |name, value| {
+            Err(PlantError::InvalidParameter {
+                name,
+                value,
+                reason: "must be finite and > 0",
+            })
+        };
+        for (name, v) in [
+            ("duration", self.duration),
+            ("max_speed", self.max_speed),
+            ("max_accel", self.max_accel),
+            ("max_jerk", self.max_jerk),
+        ] {
+            if !v.is_finite() || v <= 0.0 {
+                return bad(name, v);
+            }
+        }
+        if self.duration > 86_400.0 {
+            return Err(PlantError::InvalidParameter {
+                name: "duration",
+                value: self.duration,
+                reason: "must be at most 86400 s",
+            });
+        }
+        if !self.vertical_scale.is_finite() || self.vertical_scale < 0.0 {
+            return Err(PlantError::InvalidParameter {
+                name: "vertical_scale",
+                value: self.vertical_scale,
+                reason: "must be finite and >= 0",
+            });
+        }
+        if let Some(v) = self.start.iter().find(|v| !v.is_finite()) {
+            return Err(PlantError::InvalidParameter {
+                name: "start",
+                value: *v,
+                reason: "must be finite",
+            });
+        }
+        Ok(())
+    }
 }
 
 /// A natural cubic spline through sampled positions, with linearly interpolated yaw.
@@ -450,5 +610,70 @@ mod serde_samples {
         let bad = r#"{"times": [0.0, 0.0], "positions": [[0,0,0],[1,1,1]]}"#;
         let e = serde_json::from_str::<SampledReference>(bad).unwrap_err();
         assert!(e.to_string().contains("strictly increasing"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod random {
+    use super::*;
+
+    #[test]
+    fn random_references_keep_their_limits_and_start_where_asked() {
+        let limits = RandomLimits {
+            start: [1.0, -2.0, 1.5],
+            ..RandomLimits::default()
+        };
+        for seed in 0..20 {
+            let r = Reference::random(seed, &limits).unwrap();
+            let s0 = r.sample(0.0);
+            assert!((s0.position - Vector3::new(1.0, -2.0, 1.5)).norm() < 1e-12);
+            let (mut v, mut a, mut j) = (0.0f64, 0.0f64, 0.0f64);
+            let dt = 0.01;
+            let mut prev = r.sample(0.0).acceleration;
+            for k in 1..=4000 {
+                let s = r.sample(k as f64 * dt);
+                v = v.max(s.velocity.norm());
+                a = a.max(s.acceleration.norm());
+                j = j.max(((s.acceleration - prev) / dt).norm());
+                prev = s.acceleration;
+            }
+            // The spline through 0.02 s samples differs from the sinusoids by far below 1 %.
+            assert!(v <= limits.max_speed * 1.01, "seed {seed}: speed {v}");
+            assert!(a <= limits.max_accel * 1.01, "seed {seed}: accel {a}");
+            assert!(j <= limits.max_jerk * 1.05, "seed {seed}: jerk {j}");
+            // Scaled to the tightest limit: one of them is reached to within the worst case.
+            assert!(
+                v > 0.3 || a > 0.5,
+                "seed {seed}: a reference that barely moves"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_limits_are_refused() {
+        for l in [
+            RandomLimits {
+                max_speed: 0.0,
+                ..Default::default()
+            },
+            RandomLimits {
+                duration: f64::NAN,
+                ..Default::default()
+            },
+            RandomLimits {
+                vertical_scale: -1.0,
+                ..Default::default()
+            },
+            RandomLimits {
+                start: [0.0, f64::INFINITY, 0.0],
+                ..Default::default()
+            },
+            RandomLimits {
+                duration: 1e9,
+                ..Default::default()
+            },
+        ] {
+            assert!(Reference::random(0, &l).is_err(), "{l:?}");
+        }
     }
 }

@@ -2,7 +2,8 @@
 
 use nalgebra::Vector3;
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
+use pyo3::types::{PyDict, PyTuple};
+use quadnmpc_plant::reference::RandomLimits;
 use quadnmpc_plant::{AttitudeRef, Reference};
 
 use crate::convert::{finite_scalar, shape_err, vector, ArrayIn, Times};
@@ -71,6 +72,34 @@ impl PyReference {
         let yaw = finite_scalar(yaw, "yaw")?;
         Ok(Self {
             inner: Reference::hover(Vector3::from(p), yaw),
+        })
+    }
+
+    /// A smooth random reference from ``seed`` (same seed, same reference): from ``start``,
+    /// on each axis a sum of three sinusoids with random frequencies (0.2-1.0 rad/s), phases
+    /// and amplitudes, scaled so that its speed, acceleration and jerk stay within the limits;
+    /// sampled every 0.02 s from -2 s to ``duration`` + 2 s (a :meth:`from_samples` spline,
+    /// held outside that).
+    ///
+    /// Arguments:
+    ///     seed: the generator's seed.
+    ///     **limits: ``duration`` (40 s), ``max_speed`` (1.5 m/s), ``max_accel`` (2.5 m/s^2),
+    ///         ``max_jerk`` (5 m/s^3), ``start`` ((0, 0, 1) m), ``vertical_scale`` (0.4, the
+    ///         z amplitudes' factor). The defaults cover the seed's spiral and figure-8.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: an unknown or invalid limit.
+    #[staticmethod]
+    #[pyo3(signature = (seed, **limits))]
+    fn random(seed: u64, limits: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let l = crate::json::with_overrides(
+            &RandomLimits::default(),
+            limits,
+            "random-reference limit",
+            Kind::InvalidParameter,
+        )?;
+        Ok(Self {
+            inner: Reference::random(seed, &l).py()?,
         })
     }
 
