@@ -65,3 +65,11 @@ def test_infinity_is_a_value_where_it_means_no_limit_and_an_error_where_it_is_no
         quadnmpc.Nmpc("paper", dt=float("nan"))
     with pytest.raises(quadnmpc.InvalidParameterError, match="ixx"):
         quadnmpc.QuadParams(ixx=float("inf"))
+
+
+def test_any_mapping_is_a_config():
+    import types
+
+    cfg = types.MappingProxyType({"task": "spiral", "termination": {"max_tilt": 1.0}})
+    env = _core.BatchEnv(cfg, 1)
+    assert env.config()["task"] == "spiral" and env.config()["termination"]["max_tilt"] == 1.0

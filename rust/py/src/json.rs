@@ -12,7 +12,7 @@
 
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyMapping, PyString, PyTuple};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use serde_json::Value;
@@ -130,7 +130,15 @@ fn plain<'py>(
     if v.cast::<PyInt>().is_ok() {
         return Ok(v.clone());
     }
-    if let Ok(d) = v.cast::<PyDict>() {
+    let dict = match v.cast::<PyDict>() {
+        Ok(d) => Some(d.clone()),
+        // Any other mapping (e.g. `types.MappingProxyType`), as a dict.
+        Err(_) if v.cast::<PyMapping>().is_ok() => {
+            Some(PyDict::from_sequence(&v.call_method0("items")?).map_err(bad)?)
+        }
+        Err(_) => None,
+    };
+    if let Some(d) = dict {
         let out = PyDict::new(py);
         for (k, x) in d.iter() {
             let k: String = k.extract().map_err(bad)?;
