@@ -92,3 +92,14 @@ def test_over_shared_memory_the_reference_travels_with_the_config():
         for _ in range(10):
             np.testing.assert_array_equal(remote.step(a)[0], local.step(a)[0])
         remote.close()
+
+
+def test_a_turning_reference_is_observed_as_a_yaw_error():
+    ref = _wavy()
+    core = _core.BatchEnv({"task": ref}, 1)
+    core.reset()
+    for _ in range(30):
+        core.step(np.zeros((1, 4)))
+    x, r = np.asarray(core.states())[0], np.asarray(core.reference_states())[0]
+    assert abs(r[5]) > 0.05  # the reference has turned
+    assert np.asarray(core.observations())[0][5] == np.float32(x[5] - r[5])

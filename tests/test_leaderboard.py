@@ -66,6 +66,11 @@ def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
     on_f8 = simulate(LearnedController(policy, "figure8"), "figure8", duration=2.0,
                      plant=Plant(substeps=4))  # fmt: skip
     assert not np.allclose(np.asarray(on_f8.states)[:n], np.array(states))
+    # One controller flown twice on the same Reference object: the second run starts afresh.
+    ctrl = LearnedController(policy, "figure8")
+    first = simulate(ctrl, ref, duration=2.0, plant=Plant(substeps=4))
+    again = simulate(ctrl, ref, duration=2.0, plant=Plant(substeps=4))
+    np.testing.assert_array_equal(np.asarray(first.states), np.asarray(again.states))
 
 
 def test_random_starts_lie_around_the_reference_and_repeat():

@@ -73,3 +73,13 @@ def test_any_mapping_is_a_config():
     cfg = types.MappingProxyType({"task": "spiral", "termination": {"max_tilt": 1.0}})
     env = _core.BatchEnv(cfg, 1)
     assert env.config()["task"] == "spiral" and env.config()["termination"]["max_tilt"] == 1.0
+
+
+def test_long_doubles_and_self_containing_mappings_are_read_or_refused_not_crashed():
+    assert quadnmpc.QuadParams(mass=np.longdouble(0.5)).mass == 0.5
+    assert _core.Pid(kp_z=np.longdouble(2.0)).gains["kp_z"] == 2.0
+    assert _core.BatchEnv({"dt": np.array(np.longdouble(0.05))}, 1).config()["dt"] == 0.05
+    loop: dict = {"task": "figure8"}
+    loop["reward"] = loop
+    with pytest.raises(quadnmpc.InvalidParameterError, match="nested"):
+        _core.BatchEnv(loop, 1)

@@ -75,7 +75,9 @@ class _SubEnv:
 
     @property
     def task(self) -> str:
-        return self._owner.config["task"]
+        """The task's name (``"samples"`` for a reference given by its samples)."""
+        task = self._owner.config["task"]
+        return task if isinstance(task, str) else next(iter(task))
 
     @property
     def state(self) -> np.ndarray:

@@ -79,6 +79,7 @@ class LearnedController:
                          "disturbance": None}  # fmt: skip
         self.settings.pop("domain_randomization", None)
         self._flying: Any = None
+        self._last_t = float("inf")
         self._build(task)
         # SB3's predict costs ~0.2 ms per call; the Rust forward of the same MLP ~5 µs.
         self.act = policy.to_mlp() or policy.predict
@@ -96,9 +97,11 @@ class LearnedController:
         return np.array(self.core.observations()[0])
 
     def __call__(self, t: float, state: np.ndarray, reference: Any) -> list[float]:
-        if reference is not self._flying:  # a new run (simulate passes one object per run)
+        # A new run: another reference, or the clock went back (the same Reference flown again).
+        if reference is not self._flying or t <= self._last_t:
             self._flying = reference
             self._build(reference)
+        self._last_t = t
         action = self.act(self.observation(state))
         u = self.core.action_to_input(action)
         self.core.step(action[None, :])  # advances the env's clock to the next call's time
@@ -204,7 +207,8 @@ def evaluate_policies(
             result = simulate(controller(name, flown), flown, duration=duration,
                               **case.simulate_kwargs())  # fmt: skip
             runs.setdefault(s, {})[label(name)] = result
-            rec = record(label(name), s, result, task=case.task)
+            rec = record(label(name), s, result,
+                         task=case.task if case.reference is None else "samples")  # fmt: skip
             rec.pop("solve_times_ms")
             rec.update(verdict(rec))
             records.append(rec)

@@ -7,9 +7,9 @@ references none of the policies trains on (a climbing helix, a larger and slower
 faster one, and a smooth random reference from a fixed evaluation seed,
 :meth:`quadnmpc.Reference.random`).
 
-A scenario with a ``reference`` is flown on that reference; a policy that only knows its own
-task's reference (a learned policy, until the envs take any reference) is not flown there and
-its row says so.
+A scenario with a ``reference`` is flown on that reference by every policy: a learned one sees it
+as its env would (``QuadEnv(task=reference)``); its ``task`` is the task a learned policy was
+trained on that is nearest to it (its env's other settings).
 """
 
 from __future__ import annotations

@@ -36,6 +36,8 @@ pub enum Task {
     Hover,
     /// A natural cubic spline through a user's samples (`Reference.from_samples`), held
     /// constant outside their span; serialized as `{"samples": {"times", "positions", "yaw"}}`.
+    /// Its yaw may change with time: the observation's yaw entry is then the yaw error (for the
+    /// seed's tasks, whose yaw is 0, the two are the same).
     Samples(quadnmpc_plant::reference::SampledReference),
 }
 

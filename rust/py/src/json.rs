@@ -102,7 +102,24 @@ fn plain<'py>(
     v: &Bound<'py, PyAny>,
     non_finite: Option<Kind>,
 ) -> PyResult<Bound<'py, PyAny>> {
+    plain_at(key, v, non_finite, 0)
+}
+
+/// Nesting beyond which a setting is refused (a mapping that contains itself, for one).
+const MAX_DEPTH: usize = 32;
+
+fn plain_at<'py>(
+    key: &str,
+    v: &Bound<'py, PyAny>,
+    non_finite: Option<Kind>,
+    depth: usize,
+) -> PyResult<Bound<'py, PyAny>> {
     let py = v.py();
+    if depth > MAX_DEPTH {
+        return Err(Kind::InvalidParameter.err(format!(
+            "`{key}` is nested more than {MAX_DEPTH} levels deep"
+        )));
+    }
     let bad = |e: PyErr| {
         typed(
             e,
@@ -124,9 +141,18 @@ fn plain<'py>(
         return pythonize::pythonize(py, &task)
             .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")));
     }
-    if let Some(item) = numpy_item(v) {
-        return plain(key, &item, non_finite);
-    }
+    let long;
+    let v = match numpy_item(v) {
+        Some(item) if numpy_item(&item).is_none() => {
+            return plain_at(key, &item, non_finite, depth + 1)
+        }
+        // `.item()` of a long double is a long double again: read it as a float below.
+        Some(item) => {
+            long = item;
+            &long
+        }
+        None => v,
+    };
     if v.cast::<PyInt>().is_ok() {
         return Ok(v.clone());
     }
@@ -147,7 +173,7 @@ fn plain<'py>(
             } else {
                 format!("{key}.{k}")
             };
-            out.set_item(&k, plain(&path, &x, non_finite)?)?;
+            out.set_item(&k, plain_at(&path, &x, non_finite, depth + 1)?)?;
         }
         return Ok(out.into_any());
     }
@@ -160,7 +186,7 @@ fn plain<'py>(
             .and_then(|it| it.collect::<PyResult<Vec<_>>>())
             .map_err(bad)?
             .iter()
-            .map(|x| plain(key, x, non_finite))
+            .map(|x| plain_at(key, x, non_finite, depth + 1))
             .collect::<PyResult<Vec<_>>>()?;
         return Ok(PyList::new(py, items)?.into_any());
     }

@@ -101,6 +101,12 @@ impl Session {
     /// Reset the envs where `mask` is true (every env if `None`), after seeding the
     /// `(env, seed)` pairs of `seeds`. The reply holds the step rows.
     pub fn reset(&self, mask: Option<&[bool]>, seeds: &[[u64; 2]]) -> Result<Reply> {
+        if let Some(m) = mask.filter(|m| m.len() != self.num_envs) {
+            return Err(ClientError::Refused {
+                status: crate::protocol::Status::Shape,
+                message: format!("mask must have {} values, got {}", self.num_envs, m.len()),
+            });
+        }
         self.client.request(&Request::Reset {
             session: self.id,
             mask,
@@ -196,6 +202,20 @@ pub fn label(
     times: &[f64],
     windows: &[f64],
 ) -> Result<Reply> {
+    let n = times.len();
+    let width = spec.reference.width() * spec.settings.horizon;
+    if states.len() != n * quadnmpc_plant::NX || windows.len() != n * width {
+        return Err(ClientError::Refused {
+            status: crate::protocol::Status::Shape,
+            message: format!(
+                "{n} items need {} state and {} window values, got {} and {}",
+                n * quadnmpc_plant::NX,
+                n * width,
+                states.len(),
+                windows.len()
+            ),
+        });
+    }
     client.request(&Request::Label {
         spec,
         states,

@@ -124,6 +124,10 @@ fn bad_requests_are_refused_and_the_session_keeps_working() {
         Status::State
     );
     session.reset(None, &[]).unwrap();
+    match session.reset(Some(&[true]), &[]) {
+        Err(ClientError::Refused { status, .. }) => assert_eq!(status, Status::Shape),
+        _ => panic!("a mask of 1 value for 2 envs must be refused"),
+    }
     let nan = [f32::NAN; 8];
     assert_eq!(refused(h, bytemuck::cast_slice(&nan)).0, Status::NonFinite);
     let mut other = h;

@@ -177,6 +177,10 @@ impl Ctx {
             obs[6 + k] = (x[6 + k] - v[k]) as f32;
             obs[9 + k] = x[9 + k] as f32;
         }
+        if self.yaw_varies {
+            // A sampled reference turns: the policy sees its yaw error, as it is rewarded.
+            obs[5] = (x[5] - refx[5]) as f32;
+        }
         let (sh, ch) = self.look_sc;
         for j in 0..self.cfg.lookahead {
             // Rotate (sin, cos) by the look-ahead spacing: sin(a + h), cos(a + h).
