@@ -193,3 +193,21 @@ def test_the_full_suite_has_a_row_per_scenario_a_summary_and_a_heatmap(policy, t
     assert "| pid |" in tables(result)
     heatmap(result, tmp_path / "hm.png")
     assert (tmp_path / "hm.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "rec,passed,why",
+    [
+        ({"settled_at_end": True, "left_box_time_s": None}, True, ""),
+        ({"settled_at_end": False, "left_box_time_s": None}, False, "not settled at the end"),
+        ({"settled_at_end": False, "left_box_time_s": None, "peak_error_after_disturbance_m": 0.4},
+         False, "not back in the 0.05 m band at the end"),
+        ({"settled_at_end": True, "left_box_time_s": 16.25}, False, "left the 5 m box at 16.2 s"),
+        ({"settled_at_end": True, "left_box_time_s": None, "diverged": True}, False,
+         "left the 5 m box"),
+    ],
+)  # fmt: skip
+def test_the_verdict_of_a_row(rec, passed, why):
+    from quadnmpc.learn.leaderboard import verdict
+
+    assert verdict(rec) == {"passed": passed, "why": why}
