@@ -241,7 +241,8 @@ def main(argv: list[str] | None = None) -> None:
     rllib_counts, rllib_steps = [16, 128], 2048 if args.quick else 8192
     if args.smoke:
         n, repeats, counts, steps, rllib_counts, rllib_steps = 1000, 1, [16], 5, [16], 64
-    ray.init(num_cpus=CPUS, include_dashboard=False, log_to_driver=False)
+    # address="local": a fresh instance of its own, whatever cluster a stale session file names.
+    ray.init(address="local", num_cpus=CPUS, include_dashboard=False, log_to_driver=False)
     ray.data.DataContext.get_current().enable_progress_bars = False
     print(f"labels ({n} states, {repeats} repeats)", flush=True)
     labels = bench_labels(n, repeats, batch_size=500)

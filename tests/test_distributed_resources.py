@@ -51,7 +51,7 @@ def two_cpus():
     context = DataContext.get_current()
     before = context.execution_no_progress_timeout_s
     context.execution_no_progress_timeout_s = 40
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
     context.execution_no_progress_timeout_s = before
