@@ -147,14 +147,23 @@ def nmpc_result() -> _core.NmpcResult:
     return q.Nmpc("paper").solve(np.zeros(12), 0.0, "figure8")
 
 
-def _env_accessors(env: _core.BatchEnv) -> list[Any]:
-    """Every argument-free accessor of a ``BatchEnv``."""
-    names = ("config", "observations", "states", "rewards", "reward_terms", "terminated",
+#: The argument-free methods ``BatchEnv`` and ``ShmBatchEnv`` share.
+ACCESSORS = ("config", "observations", "states", "rewards", "reward_terms", "terminated",
              "truncated", "times", "step_counts", "costs", "inputs", "reference_states",
              "done_reasons", "disturbance_forces", "info_list", "infos")  # fmt: skip
+
+
+def accessor_values(env: Any) -> list[Any]:
+    """What every shared accessor of ``env`` returns (the terminal rows in same-step mode)."""
+    names = ACCESSORS
     if env.config()["autoreset"] == "same_step":
         names += ("final_observations", "final_states")
-    return [getattr(env, name)() for name in names] + [
+    return [getattr(env, name)() for name in names]
+
+
+def _env_accessors(env: _core.BatchEnv) -> list[Any]:
+    """Every argument-free accessor of a ``BatchEnv``."""
+    return accessor_values(env) + [
         env.num_envs,
         env.obs_dim,
         env.hover_input,

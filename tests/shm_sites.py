@@ -19,6 +19,7 @@ from fuzzing import (
     GARBAGE_CONFIG,
     N,
     Site,
+    accessor_values,
 )
 
 import quadnmpc as q
@@ -86,12 +87,7 @@ def _received(env: _core.ShmBatchEnv) -> _core.ShmBatchEnv:
 
 def _shm_accessors(env: _core.ShmBatchEnv) -> list[Any]:
     """Every argument-free accessor of a ``ShmBatchEnv``."""
-    names = ("config", "observations", "states", "rewards", "reward_terms", "terminated",
-             "truncated", "times", "step_counts", "costs", "inputs", "reference_states",
-             "done_reasons", "disturbance_forces", "info_list", "infos")  # fmt: skip
-    if env.config()["autoreset"] == "same_step":
-        names += ("final_observations", "final_states")
-    return [getattr(env, name)() for name in names] + [
+    return accessor_values(env) + [
         env.num_envs,
         env.obs_dim,
         env.hover_input,

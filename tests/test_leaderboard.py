@@ -28,21 +28,28 @@ def policy():
                          {"algo": "ppo", "task": "figure8"})  # fmt: skip
 
 
+def _env_states(policy, env, steps=20):
+    """The true states of up to ``steps`` steps of ``env`` flown by ``policy`` (the Rust
+    forward the controller flies: SB3's predict to float32 rounding)."""
+    obs, info = env.reset(seed=0)
+    states = [info["state"]]
+    act = policy.to_mlp()
+    for _ in range(steps):
+        obs, _, term, _, info = env.step(act(obs))
+        states.append(info["state"])
+        if term:
+            break
+    return np.array(states)
+
+
 def test_simulate_flies_a_learned_policy_as_its_env_does(policy):
     # The env's plant integrates with 4 RK4 substeps: give simulate the same plant.
     result = simulate(LearnedController(policy, "figure8"), "figure8", duration=2.0,
                       plant=Plant(substeps=4))  # fmt: skip
     env = QuadEnv(**{**SETTINGS, "randomize_init": False})
-    obs, info = env.reset(seed=0)
-    states = [info["state"]]
-    act = policy.to_mlp()  # what the controller flies (SB3's predict to float32 rounding)
-    for _ in range(20):
-        obs, _, term, trunc, info = env.step(act(obs))
-        states.append(info["state"])
-        if term:
-            break
+    states = _env_states(policy, env)
     n = len(states)
-    np.testing.assert_allclose(np.asarray(result.states)[:n], np.array(states), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(result.states)[:n], states, atol=1e-9)
 
 
 def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
@@ -53,19 +60,12 @@ def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
     result = simulate(LearnedController(policy, "figure8"), ref, duration=2.0,
                       plant=Plant(substeps=4))  # fmt: skip
     env = QuadEnv(**{**SETTINGS, "task": ref, "randomize_init": False})
-    obs, info = env.reset(seed=0)
-    states = [info["state"]]
-    act = policy.to_mlp()
-    for _ in range(20):
-        obs, _, term, trunc, info = env.step(act(obs))
-        states.append(info["state"])
-        if term:
-            break
+    states = _env_states(policy, env)
     n = len(states)
-    np.testing.assert_allclose(np.asarray(result.states)[:n], np.array(states), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(result.states)[:n], states, atol=1e-9)
     on_f8 = simulate(LearnedController(policy, "figure8"), "figure8", duration=2.0,
                      plant=Plant(substeps=4))  # fmt: skip
-    assert not np.allclose(np.asarray(on_f8.states)[:n], np.array(states))
+    assert not np.allclose(np.asarray(on_f8.states)[:n], states)
     # One controller flown twice on the same Reference object: the second run starts afresh.
     ctrl = LearnedController(policy, "figure8")
     first = simulate(ctrl, ref, duration=2.0, plant=Plant(substeps=4))
