@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -66,3 +67,34 @@ def interrupt(
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+M64 = (1 << 64) - 1
+
+
+def xoshiro256pp(seed: int) -> Callable[[], int]:
+    """xoshiro256++ seeded as rand_xoshiro's ``seed_from_u64`` (SplitMix64), in plain Python."""
+    sm = seed & M64
+    state = []
+    for _ in range(4):
+        sm = (sm + 0x9E3779B97F4A7C15) & M64
+        z = sm
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & M64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
+        state.append(z ^ (z >> 31))
+    rotl = lambda x, k: ((x << k) | (x >> (64 - k))) & M64  # noqa: E731
+
+    def next_u64() -> int:
+        s0, s1, s2, s3 = state
+        out = (rotl((s0 + s3) & M64, 23) + s0) & M64
+        t = (s1 << 17) & M64
+        s2 ^= s0
+        s3 ^= s1
+        s1 ^= s2
+        s0 ^= s3
+        s2 ^= t
+        s3 = rotl(s3, 45)
+        state[:] = [s0, s1, s2, s3]
+        return out
+
+    return next_u64

@@ -71,6 +71,7 @@ def _release_shm():
 
 Z12, Z4, Z3 = np.zeros(12), np.full(4, 4.905), np.zeros(3)
 REF = q.Reference.figure8()
+SCENE = q.Scene([{"kind": "box", "min": [1.0, 1.0, 0.0], "max": [2.0, 2.0, 1.0]}], ground=0.0)
 
 SITES: dict[str, Site] = {
     # -- module functions
@@ -163,6 +164,32 @@ SITES: dict[str, Site] = {
     "Reference.samples.position": Site(
         lambda: q.Reference.from_samples([0.0, 1.0], np.zeros((2, 3))).position, (0.5,)
     ),
+    "Reference.line": Site(lambda: q.Reference.line, (Z3, [1.0, 0.0, 0.0], 5.0)),
+    # -- Scene
+    "Scene": Site(
+        lambda: q.Scene,
+        ([{"kind": "sphere", "center": [1.0, 0.0, 1.0], "radius": 0.2}],),
+        {"ground": 0.0, "vehicle_radius": 0.3},
+    ),
+    "Scene.obstacle": Site(
+        lambda: lambda c, r: q.Scene([{"kind": "cylinder", "center": c, "radius": r}]),
+        ([0.0, 0.0], 0.2),
+    ),
+    "Scene.from_dict": Site(lambda: q.Scene.from_dict, ({"obstacles": [], "ground": 0.0},)),
+    "Scene.forest": Site(lambda: q.Scene.forest, (REF, 3), {"count": 4, "gap": 0.5}),
+    "Scene.pillars_on": Site(
+        lambda: q.Scene.pillars_on, (REF, [1.0, 2.0]), {"radius": 0.1, "ground": 0.0}
+    ),
+    "Scene.random_pillars_on": Site(
+        lambda: q.Scene.random_pillars_on, (REF, 3), {"count": 2, "span": (0.5, 6.0)}
+    ),
+    "Scene.gates": Site(lambda: q.Scene.gates, (REF, [1.0]), {"width": 1.0, "frame": 0.1}),
+    "Scene.clearance": Site(lambda: SCENE.clearance, (np.zeros((2, 3)),)),
+    "Scene.gradient": Site(lambda: SCENE.gradient, (Z3,)),
+    "Scene.nearest": Site(lambda: SCENE.nearest, (Z3,), {"k": 2, "reach": 1.0}),
+    "Scene.check_free": Site(lambda: SCENE.check_free, ([0.0, 0.0, 1.0],)),
+    "Scene.merged": Site(lambda: SCENE.merged, (SCENE,)),
+    "Scene.to_dict": Site(lambda: SCENE.to_dict),
     # -- Disturbance
     "Disturbance.none": Site(lambda: q.Disturbance.none),
     "Disturbance.seed_step": Site(

@@ -7,42 +7,13 @@ import math
 
 import numpy as np
 import pytest
+from support import xoshiro256pp
 
 import quadnmpc as q
 
-M64 = (1 << 64) - 1
-
-
-def _xoshiro(seed: int):
-    """xoshiro256++ seeded as rand_xoshiro's ``seed_from_u64`` (SplitMix64), in plain Python."""
-    sm = seed & M64
-    state = []
-    for _ in range(4):
-        sm = (sm + 0x9E3779B97F4A7C15) & M64
-        z = sm
-        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & M64
-        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
-        state.append(z ^ (z >> 31))
-    rotl = lambda x, k: ((x << k) | (x >> (64 - k))) & M64  # noqa: E731
-
-    def next_u64() -> int:
-        s0, s1, s2, s3 = state
-        out = (rotl((s0 + s3) & M64, 23) + s0) & M64
-        t = (s1 << 17) & M64
-        s2 ^= s0
-        s3 ^= s1
-        s1 ^= s2
-        s0 ^= s3
-        s2 ^= t
-        s3 = rotl(s3, 45)
-        state[:] = [s0, s1, s2, s3]
-        return out
-
-    return next_u64
-
 
 def _transcribed(seed, t, max_speed=1.5, max_accel=2.5, max_jerk=5.0, start=(0, 0, 1), vs=0.4):
-    nxt = _xoshiro(seed)
+    nxt = xoshiro256pp(seed)
     unit = lambda: (nxt() >> 11) * (1.0 / (1 << 53))  # noqa: E731
     waves = [[((0.3 + 0.7 * unit()) * (vs if axis == 2 else 1.0), 0.2 + 0.8 * unit(),
                2 * math.pi * unit()) for _ in range(3)] for axis in range(3)]  # fmt: skip

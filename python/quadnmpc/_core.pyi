@@ -78,6 +78,7 @@ __all__ = [
     "QuadParams",
     "Plant",
     "Reference",
+    "Scene",
     "Disturbance",
     "Pid",
     "Nmpc",
@@ -447,6 +448,17 @@ class Reference:
             InvalidParameterError: an unknown or invalid limit.
         """
     @staticmethod
+    def line(start: _ArrayLike, velocity: _ArrayLike, duration: float) -> Reference:
+        """A straight line from ``start`` ``(3,)`` [m] at constant ``velocity`` ``(3,)`` [m/s] for
+        ``duration`` [s] (zero yaw), held at its end afterwards: a sampled reference (one sample
+        per second), so it pickles and flies as :meth:`from_samples` does.
+
+        Raises:
+            ShapeError: ``start`` or ``velocity`` is not ``(3,)``.
+            NonFiniteError: NaN or infinity.
+            InvalidParameterError: ``duration`` not in (0, 86400] s.
+        """
+    @staticmethod
     def from_samples(
         times: _ArrayLike, positions: _ArrayLike, yaw: _ArrayLike | None = None
     ) -> Reference:
@@ -500,6 +512,169 @@ class Reference:
 
         Raises:
             InvalidParameterError: unknown ``attitude``.
+        """
+
+@final
+class Scene:
+    """Obstacles (spheres, vertical cylinders, axis-aligned boxes), an optional ground plane and the
+    vehicle's radius; build one from obstacle mappings or with a generator.
+
+    An obstacle is a mapping with a ``kind``: ``{"kind": "sphere", "center": (x, y, z),
+    "radius": r}``, ``{"kind": "cylinder", "center": (x, y), "radius": r, "height": (z_min,
+    z_max) or None}`` (a vertical pillar; None: unbounded) or ``{"kind": "box", "min": (x, y,
+    z), "max": (x, y, z), "rounding": 0.0}`` [m]. The vehicle is a sphere of ``vehicle_radius``
+    around its centre of mass; its **clearance** to a surface is the signed distance minus that
+    radius (negative: collision).
+
+    Scenes are immutable, compare by value, and pickle (the copy is equal to the original).
+
+    Arguments:
+        obstacles: a sequence of obstacle mappings.
+        ground: height of the ground plane [m] (None: no ground).
+        vehicle_radius: the vehicle's radius [m] (default 0.3: the seed's 0.25 m arm plus
+            0.05 m of rotor tip).
+
+    Raises:
+        InvalidParameterError: an unknown kind or key, a non-positive radius or side, a box
+            rounding out of range (the message names the field, e.g. ``obstacles[2].radius``).
+        NonFiniteError: a NaN or infinite field.
+    """
+
+    def __new__(
+        cls,
+        obstacles: Sequence[Mapping[str, Any]] | None = None,
+        ground: float | None = None,
+        vehicle_radius: float = 0.3,
+    ) -> Scene: ...
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+    def __len__(self) -> int: ...
+    @staticmethod
+    def from_dict(mapping: Mapping[str, Any]) -> Scene:
+        """A scene from its mapping form (:meth:`to_dict`): ``obstacles``, ``ground`` and
+        ``vehicle_radius``, each optional.
+
+        Raises:
+            InvalidParameterError: an unknown key or an invalid field.
+            NonFiniteError: a NaN or infinite field.
+        """
+    @staticmethod
+    def forest(reference: Reference, seed: int, **spec: Any) -> Scene:
+        """A pillar forest across the path of ``reference``: unbounded vertical cylinders at random
+        times of its ``span``, offset across the path by up to ``band``, at least ``gap`` apart
+        and ``keep_out`` from the start and end positions. Same seed, same forest.
+
+        Arguments:
+            reference: the task whose path the forest crosses.
+            seed: the generator's seed.
+            **spec: ``count`` (20), ``span`` ((2, 20) s), ``band`` (1.5 m), ``radius`` ((0.15,
+                0.35) m), ``gap`` (1.0 m), ``keep_out`` (1.0 m), ``ground`` (0.0 m; None: no
+                ground), ``vehicle_radius`` (0.3 m).
+
+        Raises:
+            InvalidParameterError: an unknown or invalid setting.
+            NonFiniteError: a NaN or infinite setting.
+        """
+    @staticmethod
+    def pillars_on(
+        reference: Reference,
+        times: Sequence[float],
+        radius: float = 0.1,
+        ground: float | None = 0.0,
+        vehicle_radius: float = 0.3,
+    ) -> Scene:
+        """Unbounded pillars of ``radius`` [m] standing on the path of ``reference`` at ``times``
+        [s]: the reference passes through them.
+
+        Raises:
+            InvalidParameterError: a non-positive radius.
+            NonFiniteError: a NaN or infinite time or size.
+        """
+    @staticmethod
+    def random_pillars_on(
+        reference: Reference,
+        seed: int,
+        count: int = 2,
+        span: tuple[float, float] | None = None,
+        radius: float = 0.1,
+        gap: float = 0.5,
+        keep_out: float = 0.5,
+        ground: float | None = 0.0,
+        vehicle_radius: float = 0.3,
+    ) -> Scene:
+        """``count`` pillars of ``radius`` on the path of ``reference`` at random times of ``span``
+        [s] (default (0.5, 6.0)), at least ``gap`` apart and ``keep_out`` from the start position [m] (fewer if they
+        do not fit). Same seed, same pillars.
+
+        Raises:
+            InvalidParameterError: an invalid setting.
+            NonFiniteError: a NaN or infinite setting.
+        """
+    @staticmethod
+    def gates(reference: Reference, times: Sequence[float], **spec: Any) -> Scene:
+        """A gate at each of ``times`` [s] on the path of ``reference``: a frame of four boxes
+        centred on the reference, facing the horizontal axis nearest its direction of travel.
+
+        Arguments:
+            reference: the task the gates stand on.
+            times: when the reference passes each gate [s].
+            **spec: ``width`` (1.0 m), ``height`` (1.0 m) of the opening, ``frame`` (0.1 m) bar
+                thickness, ``depth`` (0.1 m), ``ground`` (0.0 m; the posts stand on it; None: no
+                ground), ``vehicle_radius`` (0.3 m).
+
+        Raises:
+            InvalidParameterError: an unknown or invalid setting.
+            NonFiniteError: a NaN or infinite setting or time.
+        """
+    @property
+    def obstacles(self) -> list[dict[str, Any]]:
+        """The obstacles, as mappings (the constructor's form)."""
+    @property
+    def ground(self) -> float | None:
+        """Height of the ground plane [m], or None."""
+    @property
+    def vehicle_radius(self) -> float:
+        """Vehicle radius [m]."""
+    def to_dict(self) -> dict[str, Any]:
+        """The scene as a mapping (``obstacles``, ``ground``, ``vehicle_radius``) that
+        :meth:`from_dict` reads back, e.g. for an env config or JSON.
+        """
+    def merged(self, other: Scene) -> Scene:
+        """This scene with ``other``'s obstacles added (``other``'s ground if this one has none;
+        this scene's vehicle radius).
+        """
+    def clearance(self, position: _ArrayLike) -> Any:
+        """Vehicle clearance [m] at ``position`` ``(3,)`` (a float) or ``(n, 3)`` (``(n,)``): the
+        signed distance to the nearest surface minus the vehicle radius (+inf for an empty
+        scene).
+
+        Raises:
+            ShapeError: not ``(3,)`` or ``(n, 3)``.
+            NonFiniteError: NaN or infinity.
+        """
+    def gradient(self, position: _ArrayLike) -> _FloatArray:
+        """Gradient of :meth:`clearance` with respect to the position: a unit vector ``(3,)`` or
+        ``(n, 3)`` (zeros for an empty scene).
+
+        Raises:
+            ShapeError: not ``(3,)`` or ``(n, 3)``.
+            NonFiniteError: NaN or infinity.
+        """
+    def nearest(
+        self, position: _ArrayLike, k: int = 8, reach: float = ...
+    ) -> tuple[npt.NDArray[np.int64], _FloatArray, _FloatArray]:
+        """The at most ``k`` surfaces nearest to ``position`` ``(3,)`` with clearance below
+        ``reach`` [m], nearest first: a tuple ``(index, clearance, gradient)`` of arrays
+        ``(m,)`` int64, ``(m,)`` and ``(m, 3)``. Index ``len(scene)`` is the ground plane.
+
+        Raises:
+            ShapeError: ``position`` is not ``(3,)``.
+            NonFiniteError: NaN or infinity in ``position``.
+            InvalidParameterError: ``reach`` is NaN.
+        """
+    def check_free(self, position: _ArrayLike) -> None:
+        """Raise ``InvalidParameterError`` if ``position`` ``(3,)`` is inside an obstacle
+        (negative clearance).
         """
 
 @final

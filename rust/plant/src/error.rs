@@ -36,6 +36,17 @@ pub enum PlantError {
         /// Flat index of the first non-finite entry.
         index: usize,
     },
+    /// A scene or scene-generator field is out of its domain (`value` non-finite: a NaN or
+    /// infinity where a finite number is needed).
+    #[error("invalid scene field `{field}` = {value}: {reason}")]
+    Obstacle {
+        /// Field path, e.g. `obstacles[2].radius`.
+        field: String,
+        /// The offending value.
+        value: f64,
+        /// What the value must satisfy.
+        reason: &'static str,
+    },
     /// A reference trajectory could not be built from the given samples.
     #[error("invalid reference: {0}")]
     InvalidReference(String),

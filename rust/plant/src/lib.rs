@@ -8,6 +8,8 @@
 //! * [`plant`] — the simulated plant (RK4 substeps, zero-order hold), single and batched;
 //! * [`disturbance`] — time-scheduled external wrenches, including the seed's 5 N step;
 //! * [`reference`] — spiral, figure-8, hover and sampled references with attitude references;
+//! * [`scene`] — obstacles (spheres, pillars, boxes, ground), clearance and its gradient,
+//!   seeded forests, pillars on a path and gates;
 //! * [`metrics`] — **the** definitions of the tracking and effort metrics;
 //! * [`sim`] — the closed loop ([`Controller`] trait, [`simulate`], [`SimResult`]);
 //! * [`pid`] — the cascaded PID baseline ([`Pid`], [`PidGains`]).
@@ -23,6 +25,7 @@ pub mod params;
 pub mod pid;
 pub mod plant;
 pub mod reference;
+pub mod scene;
 pub mod sim;
 pub mod simd;
 
@@ -41,4 +44,5 @@ pub use params::QuadParams;
 pub use pid::{Pid, PidGains};
 pub use plant::Plant;
 pub use reference::{AttitudeRef, RefSample, Reference};
+pub use scene::{Obstacle, Scene};
 pub use sim::{simulate, ControlInfo, Controller, SimConfig, SimResult};

@@ -87,6 +87,34 @@ impl Reference {
         }
     }
 
+    /// A straight line from `start` [m] at constant `velocity` [m/s] for `duration` [s] (zero
+    /// yaw), held at its end afterwards: a sampled reference, so it pickles and flies as any.
+    ///
+    /// ```
+    /// use quadnmpc_plant::Reference;
+    /// let line = Reference::line([0.0, 0.0, 1.0], [1.0, 0.5, 0.0], 10.0)?;
+    /// let s = line.sample(4.0);
+    /// approx::assert_abs_diff_eq!(s.position.y, 2.0, epsilon = 1e-12);
+    /// approx::assert_abs_diff_eq!(s.velocity.x, 1.0, epsilon = 1e-12);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
+    pub fn line(start: [f64; 3], velocity: [f64; 3], duration: f64) -> Result<Self> {
+        if !(duration.is_finite() && duration > 0.0 && duration <= 86_400.0) {
+            return Err(PlantError::InvalidParameter {
+                name: "duration",
+                value: duration,
+                reason: "must be finite, > 0 and at most 86400 s",
+            });
+        }
+        crate::error::ensure_finite("start", &start)?;
+        crate::error::ensure_finite("velocity", &velocity)?;
+        let n = (duration.ceil() as usize).max(1);
+        let times: Vec<f64> = (0..=n).map(|i| duration * i as f64 / n as f64).collect();
+        let (p0, v) = (Vector3::from(start), Vector3::from(velocity));
+        let positions = times.iter().map(|&t| p0 + v * t).collect();
+        Self::from_samples(times, positions, None)
+    }
+
     /// Hover at `position` [m] with `yaw` [rad].
     pub fn hover(position: Vector3<f64>, yaw: f64) -> Self {
         Self::Hover { position, yaw }

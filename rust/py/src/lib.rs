@@ -23,6 +23,7 @@ pub mod params;
 pub mod plant;
 pub mod policy;
 pub mod reference;
+pub mod scene;
 pub mod shm;
 pub mod sim;
 
@@ -40,6 +41,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<params::PyQuadParams>()?;
     m.add_class::<plant::PyPlant>()?;
     m.add_class::<reference::PyReference>()?;
+    m.add_class::<scene::PyScene>()?;
     m.add_class::<disturbance::PyDisturbance>()?;
     m.add_class::<sim::PyPid>()?;
     m.add_class::<nmpc::PyNmpc>()?;

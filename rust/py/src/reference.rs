@@ -103,6 +103,27 @@ impl PyReference {
         })
     }
 
+    /// A straight line from ``start`` ``(3,)`` [m] at constant ``velocity`` ``(3,)`` [m/s] for
+    /// ``duration`` [s] (zero yaw), held at its end afterwards: a sampled reference (one sample
+    /// per second), so it pickles and flies as :meth:`from_samples` does.
+    ///
+    /// Raises:
+    ///     ShapeError: ``start`` or ``velocity`` is not ``(3,)``.
+    ///     NonFiniteError: NaN or infinity.
+    ///     InvalidParameterError: ``duration`` not in (0, 86400] s.
+    #[staticmethod]
+    fn line(
+        start: &Bound<'_, PyAny>,
+        velocity: &Bound<'_, PyAny>,
+        duration: f64,
+    ) -> PyResult<Self> {
+        let start = vector::<3>(start, "start")?;
+        let velocity = vector::<3>(velocity, "velocity")?;
+        Ok(Self {
+            inner: Reference::line(start, velocity, duration).py()?,
+        })
+    }
+
     /// A natural cubic spline through samples (held constant outside their span).
     ///
     /// Arguments:

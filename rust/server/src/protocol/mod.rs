@@ -154,6 +154,8 @@ impl Status {
             PlantError::InvalidParameter { .. } => Self::InvalidParameter,
             PlantError::Shape { .. } => Self::Shape,
             PlantError::NonFinite { .. } => Self::NonFinite,
+            PlantError::Obstacle { value, .. } if !value.is_finite() => Self::NonFinite,
+            PlantError::Obstacle { .. } => Self::InvalidParameter,
             PlantError::InvalidReference(_) => Self::InvalidReference,
             PlantError::Controller(_) => Self::Controller,
         }
@@ -732,6 +734,22 @@ mod tests {
                 PlantError::NonFinite {
                     name: "u",
                     index: 2,
+                },
+                Status::NonFinite,
+            ),
+            (
+                PlantError::Obstacle {
+                    field: "obstacles[0].radius".into(),
+                    value: -1.0,
+                    reason: "must be finite and > 0",
+                },
+                Status::InvalidParameter,
+            ),
+            (
+                PlantError::Obstacle {
+                    field: "obstacles[0].center".into(),
+                    value: f64::NAN,
+                    reason: "must be finite",
                 },
                 Status::NonFinite,
             ),

@@ -1,0 +1,643 @@
+//! Obstacle scenes: spheres, vertical cylinders (pillars), axis-aligned boxes and a ground
+//! plane, with the vehicle's signed clearance to them and its gradient.
+//!
+//! The vehicle is a sphere of radius [`Scene::vehicle_radius`] around its centre of mass
+//! (default [`DEFAULT_VEHICLE_RADIUS`]: the seed's arm length 0.25 m plus 0.05 m for the rotor
+//! tips). Its **clearance** to a surface is the Euclidean signed distance from the centre of
+//! mass to the surface minus that radius: positive when free, zero at contact, negative in
+//! collision.
+//!
+//! Every obstacle is convex, so the exact Euclidean distance is continuously differentiable
+//! outside it (its gradient is the unit vector from the nearest surface point), which is what
+//! the NMPC linearises. Boxes may be rounded (`rounding` > 0) to make their curvature bounded as
+//! well; inside an obstacle the distance is the (negative) distance to the nearest face.
+//!
+//! Generators ([`Scene::forest`], [`Scene::pillars_on`], [`Scene::gates`]) live in
+//! [`generate`]; every scene is checked on construction and on deserialisation, so a `Scene`
+//! value is always valid.
+
+pub mod generate;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{PlantError, Result};
+
+pub use generate::{ForestSpec, GateSpec};
+
+/// Default vehicle radius [m]: the seed's arm length (0.25 m) plus 0.05 m of rotor tip.
+pub const DEFAULT_VEHICLE_RADIUS: f64 = 0.3;
+
+/// One obstacle, in the inertial frame (z up) [m].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Obstacle {
+    /// A ball.
+    Sphere {
+        /// Centre [m].
+        center: [f64; 3],
+        /// Radius [m], > 0.
+        radius: f64,
+    },
+    /// A vertical cylinder (a pillar) with axis through `center` = (x, y).
+    Cylinder {
+        /// Axis position (x, y) [m].
+        center: [f64; 2],
+        /// Radius [m], > 0.
+        radius: f64,
+        /// Height range `[z_min, z_max]` [m] (None: unbounded both ways).
+        #[serde(default)]
+        height: Option<[f64; 2]>,
+    },
+    /// An axis-aligned box `min ≤ p ≤ max`, its edges rounded by `rounding`.
+    Box {
+        /// Lower corner [m].
+        min: [f64; 3],
+        /// Upper corner [m], > `min` on every axis.
+        max: [f64; 3],
+        /// Radius of the rounded edges and corners [m], in `[0, half the smallest side]`.
+        /// Default 0 (sharp box; its distance is still C¹ outside).
+        #[serde(default)]
+        rounding: f64,
+    },
+}
+
+/// Signed distance [m] from `p` to the surface of `o` and its gradient (a unit vector).
+fn obstacle_distance(o: &Obstacle, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+    match *o {
+        Obstacle::Sphere { center, radius } => {
+            let v = p - Vector3::from(center);
+            let n = v.norm();
+            let g = if n > 0.0 { v / n } else { Vector3::z() };
+            (n - radius, g)
+        }
+        Obstacle::Cylinder {
+            center,
+            radius,
+            height,
+        } => {
+            let (vx, vy) = (p.x - center[0], p.y - center[1]);
+            let rho = vx.hypot(vy);
+            let radial = if rho > 0.0 {
+                Vector3::new(vx / rho, vy / rho, 0.0)
+            } else {
+                Vector3::x()
+            };
+            let q = rho - radius;
+            let Some([z0, z1]) = height else {
+                return (q, radial);
+            };
+            // Axial distance outside the slab (negative inside), and its direction.
+            let (h, axial) = if z0 - p.z > p.z - z1 {
+                (z0 - p.z, -Vector3::z())
+            } else {
+                (p.z - z1, Vector3::z())
+            };
+            if q > 0.0 && h > 0.0 {
+                let d = q.hypot(h);
+                (d, (radial * q + axial * h) / d)
+            } else if q >= h {
+                (q, radial)
+            } else {
+                (h, axial)
+            }
+        }
+        Obstacle::Box { min, max, rounding } => {
+            let mut out = Vector3::zeros();
+            let (mut inside, mut inside_axis, mut inside_sign) = (f64::NEG_INFINITY, 2, 1.0);
+            for i in 0..3 {
+                let c = 0.5 * (min[i] + max[i]);
+                let e = 0.5 * (max[i] - min[i]) - rounding;
+                let v = p[i] - c;
+                let sign = if v < 0.0 { -1.0 } else { 1.0 };
+                let q = v.abs() - e;
+                if q > 0.0 {
+                    out[i] = sign * q;
+                }
+                if q > inside {
+                    (inside, inside_axis, inside_sign) = (q, i, sign);
+                }
+            }
+            let n = out.norm();
+            if n > 0.0 {
+                (n - rounding, out / n)
+            } else {
+                let mut g = Vector3::zeros();
+                g[inside_axis] = inside_sign;
+                (inside - rounding, g)
+            }
+        }
+    }
+}
+
+impl Obstacle {
+    /// Signed distance [m] from `p` to the obstacle's surface (negative inside) and its gradient
+    /// with respect to `p` (a unit vector; at a point where the distance is not differentiable,
+    /// one of its one-sided gradients).
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::scene::Obstacle;
+    /// let pillar = Obstacle::Cylinder { center: [1.0, 0.0], radius: 0.2, height: None };
+    /// let (d, g) = pillar.distance(&Vector3::new(0.0, 0.0, 5.0));
+    /// approx::assert_abs_diff_eq!(d, 0.8, epsilon = 1e-12);
+    /// approx::assert_abs_diff_eq!(g, -Vector3::x(), epsilon = 1e-12);
+    /// ```
+    pub fn distance(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        obstacle_distance(self, p)
+    }
+
+    /// Check every field; `at` names the obstacle in errors (`obstacles[3]`).
+    fn validate(&self, at: &str) -> Result<()> {
+        let field = |name: &str| format!("{at}.{name}");
+        let finite = |name: &str, values: &[f64]| match values.iter().find(|v| !v.is_finite()) {
+            Some(&v) => Err(PlantError::Obstacle {
+                field: field(name),
+                value: v,
+                reason: "must be finite",
+            }),
+            None => Ok(()),
+        };
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(PlantError::Obstacle {
+                    field: field(name),
+                    value: v,
+                    reason: "must be finite and > 0",
+                })
+            }
+        };
+        match *self {
+            Self::Sphere { center, radius } => {
+                finite("center", &center)?;
+                positive("radius", radius)
+            }
+            Self::Cylinder {
+                center,
+                radius,
+                height,
+            } => {
+                finite("center", &center)?;
+                positive("radius", radius)?;
+                if let Some(h) = height {
+                    finite("height", &h)?;
+                    if h[1] <= h[0] {
+                        return Err(PlantError::Obstacle {
+                            field: field("height"),
+                            value: h[1],
+                            reason: "must be [z_min, z_max] with z_max > z_min",
+                        });
+                    }
+                }
+                Ok(())
+            }
+            Self::Box { min, max, rounding } => {
+                finite("min", &min)?;
+                finite("max", &max)?;
+                if let Some(i) = (0..3).find(|&i| max[i] <= min[i]) {
+                    return Err(PlantError::Obstacle {
+                        field: field("max"),
+                        value: max[i],
+                        reason: "must exceed `min` on every axis",
+                    });
+                }
+                let half = (0..3)
+                    .map(|i| 0.5 * (max[i] - min[i]))
+                    .fold(f64::INFINITY, f64::min);
+                if !(rounding.is_finite() && (0.0..=half).contains(&rounding)) {
+                    return Err(PlantError::Obstacle {
+                        field: field("rounding"),
+                        value: rounding,
+                        reason: "must be in [0, half the box's smallest side]",
+                    });
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// A point on or inside the obstacle closest to the origin of its shape (for printing and
+    /// culling): its centre, or its axis at `z`.
+    fn center_at(&self, z: f64) -> Vector3<f64> {
+        match *self {
+            Self::Sphere { center, .. } => Vector3::from(center),
+            Self::Cylinder { center, height, .. } => {
+                let z = height.map_or(z, |[a, b]| z.clamp(a, b));
+                Vector3::new(center[0], center[1], z)
+            }
+            Self::Box { min, max, .. } => 0.5 * (Vector3::from(min) + Vector3::from(max)),
+        }
+    }
+}
+
+/// One surface of a scene, as the NMPC's constraints and the envs' observations see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Surface {
+    /// Index into [`Scene::obstacles`], or `obstacles().len()` for the ground plane.
+    pub index: usize,
+    /// Vehicle clearance [m] (signed distance minus the vehicle radius).
+    pub clearance: f64,
+    /// Gradient of the clearance with respect to the position (a unit vector).
+    pub gradient: Vector3<f64>,
+}
+
+/// A set of obstacles, an optional ground plane and the vehicle's radius. Always valid.
+///
+/// ```
+/// use nalgebra::Vector3;
+/// use quadnmpc_plant::scene::{Obstacle, Scene};
+/// let scene = Scene::new(
+///     vec![Obstacle::Sphere { center: [2.0, 0.0, 1.0], radius: 0.5 }],
+///     Some(0.0),
+///     0.3,
+/// )?;
+/// let near = scene.nearest(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
+/// approx::assert_abs_diff_eq!(near.clearance, 0.7, epsilon = 1e-12); // ground: 1 − 0.3
+/// assert_eq!(near.index, 1); // the ground plane
+/// # Ok::<(), quadnmpc_plant::PlantError>(())
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "SceneData", into = "SceneData")]
+pub struct Scene {
+    obstacles: Vec<Obstacle>,
+    ground: Option<f64>,
+    vehicle_radius: f64,
+}
+
+/// The serde form of a [`Scene`] (checked into one by `TryFrom`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SceneData {
+    /// The obstacles. Default none.
+    pub obstacles: Vec<Obstacle>,
+    /// Height of the ground plane [m] (None: no ground). Default None.
+    pub ground: Option<f64>,
+    /// Vehicle radius [m]. Default [`DEFAULT_VEHICLE_RADIUS`].
+    pub vehicle_radius: f64,
+}
+
+impl Default for SceneData {
+    fn default() -> Self {
+        Self {
+            obstacles: Vec::new(),
+            ground: None,
+            vehicle_radius: DEFAULT_VEHICLE_RADIUS,
+        }
+    }
+}
+
+impl TryFrom<SceneData> for Scene {
+    type Error = PlantError;
+    fn try_from(d: SceneData) -> Result<Self> {
+        Scene::new(d.obstacles, d.ground, d.vehicle_radius)
+    }
+}
+
+impl From<Scene> for SceneData {
+    fn from(s: Scene) -> Self {
+        Self {
+            obstacles: s.obstacles,
+            ground: s.ground,
+            vehicle_radius: s.vehicle_radius,
+        }
+    }
+}
+
+impl Default for Scene {
+    /// No obstacle, no ground, the default vehicle radius.
+    fn default() -> Self {
+        Self {
+            obstacles: Vec::new(),
+            ground: None,
+            vehicle_radius: DEFAULT_VEHICLE_RADIUS,
+        }
+    }
+}
+
+impl std::fmt::Display for Scene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let count = |k: fn(&Obstacle) -> bool| self.obstacles.iter().filter(|o| k(o)).count();
+        write!(
+            f,
+            "Scene({} spheres, {} cylinders, {} boxes, ground {}, vehicle radius {} m)",
+            count(|o| matches!(o, Obstacle::Sphere { .. })),
+            count(|o| matches!(o, Obstacle::Cylinder { .. })),
+            count(|o| matches!(o, Obstacle::Box { .. })),
+            self.ground
+                .map_or_else(|| "none".to_string(), |g| format!("z = {g} m")),
+            self.vehicle_radius
+        )
+    }
+}
+
+impl Scene {
+    /// A checked scene: every obstacle's fields finite, radii and sides positive, box roundings
+    /// in range, the ground height finite and the vehicle radius finite and `>= 0`. Errors name
+    /// the field (`obstacles[2].radius`).
+    pub fn new(obstacles: Vec<Obstacle>, ground: Option<f64>, vehicle_radius: f64) -> Result<Self> {
+        for (i, o) in obstacles.iter().enumerate() {
+            o.validate(&format!("obstacles[{i}]"))?;
+        }
+        if let Some(g) = ground.filter(|g| !g.is_finite()) {
+            return Err(PlantError::Obstacle {
+                field: "ground".into(),
+                value: g,
+                reason: "must be finite",
+            });
+        }
+        if !(vehicle_radius.is_finite() && vehicle_radius >= 0.0) {
+            return Err(PlantError::Obstacle {
+                field: "vehicle_radius".into(),
+                value: vehicle_radius,
+                reason: "must be finite and >= 0",
+            });
+        }
+        Ok(Self {
+            obstacles,
+            ground,
+            vehicle_radius,
+        })
+    }
+
+    /// The obstacles.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// Height of the ground plane [m], if any.
+    pub fn ground(&self) -> Option<f64> {
+        self.ground
+    }
+
+    /// Vehicle radius [m].
+    pub fn vehicle_radius(&self) -> f64 {
+        self.vehicle_radius
+    }
+
+    /// Number of surfaces: the obstacles, plus one for the ground plane.
+    pub fn surface_count(&self) -> usize {
+        self.obstacles.len() + usize::from(self.ground.is_some())
+    }
+
+    /// No obstacle and no ground.
+    pub fn is_empty(&self) -> bool {
+        self.surface_count() == 0
+    }
+
+    /// The same scene with `other`'s obstacles added (its ground if this one has none; this
+    /// scene's vehicle radius).
+    pub fn merged(&self, other: &Scene) -> Scene {
+        let mut obstacles = self.obstacles.clone();
+        obstacles.extend_from_slice(&other.obstacles);
+        Scene {
+            obstacles,
+            ground: self.ground.or(other.ground),
+            vehicle_radius: self.vehicle_radius,
+        }
+    }
+
+    /// Surface `index` ([`Surface::index`]) seen from position `p` [m].
+    ///
+    /// # Panics
+    /// If `index >= self.surface_count()`.
+    pub fn surface(&self, index: usize, p: &Vector3<f64>) -> Surface {
+        let (d, gradient) = match self.obstacles.get(index) {
+            Some(o) => obstacle_distance(o, p),
+            None => {
+                let g = self.ground.expect("surface index in range");
+                (p.z - g, Vector3::z())
+            }
+        };
+        Surface {
+            index,
+            clearance: d - self.vehicle_radius,
+            gradient,
+        }
+    }
+
+    /// Every surface seen from `p`, in index order.
+    pub fn surfaces<'a>(&'a self, p: &'a Vector3<f64>) -> impl Iterator<Item = Surface> + 'a {
+        (0..self.surface_count()).map(move |i| self.surface(i, p))
+    }
+
+    /// The surface with the smallest clearance from `p` (None for an empty scene).
+    pub fn nearest(&self, p: &Vector3<f64>) -> Option<Surface> {
+        self.surfaces(p)
+            .min_by(|a, b| a.clearance.total_cmp(&b.clearance))
+    }
+
+    /// Clearance [m] from `p` to the nearest surface (+∞ for an empty scene).
+    pub fn clearance(&self, p: &Vector3<f64>) -> f64 {
+        self.nearest(p).map_or(f64::INFINITY, |s| s.clearance)
+    }
+
+    /// The at most `k` surfaces nearest to `p` whose clearance is below `reach` [m], nearest
+    /// first (ties by index), written into `out` (cleared first; no allocation once `out` has
+    /// room for the scene's surfaces).
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::scene::{Obstacle, Scene};
+    /// let ball = |x: f64| Obstacle::Sphere { center: [x, 0.0, 0.0], radius: 0.1 };
+    /// let scene = Scene::new(vec![ball(3.0), ball(1.0), ball(2.0)], None, 0.0)?;
+    /// let mut near = Vec::new();
+    /// scene.near(&Vector3::zeros(), 2, 2.5, &mut near);
+    /// assert_eq!(near.iter().map(|s| s.index).collect::<Vec<_>>(), [1, 2]);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
+    pub fn near(&self, p: &Vector3<f64>, k: usize, reach: f64, out: &mut Vec<Surface>) {
+        out.clear();
+        out.extend(self.surfaces(p).filter(|s| s.clearance < reach));
+        out.sort_unstable_by(|a, b| {
+            a.clearance
+                .total_cmp(&b.clearance)
+                .then(a.index.cmp(&b.index))
+        });
+        out.truncate(k);
+    }
+
+    /// Refuse a start position in collision: `Err` naming `what` if the clearance from `p` is
+    /// negative.
+    pub fn check_free(&self, p: &Vector3<f64>, what: &'static str) -> Result<()> {
+        match self.nearest(p).filter(|s| s.clearance < 0.0) {
+            Some(s) => Err(PlantError::InvalidParameter {
+                name: what,
+                value: s.clearance,
+                reason: "is inside an obstacle (negative clearance)",
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// The representative point of obstacle `i` at height `z` (its centre, or its axis at `z`).
+    pub fn obstacle_point(&self, i: usize, z: f64) -> Option<Vector3<f64>> {
+        self.obstacles.get(i).map(|o| o.center_at(z))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_abs_diff_eq;
+    use proptest::prelude::*;
+
+    fn shapes() -> Vec<Obstacle> {
+        vec![
+            Obstacle::Sphere {
+                center: [1.0, -0.5, 1.2],
+                radius: 0.4,
+            },
+            Obstacle::Cylinder {
+                center: [-1.0, 0.5],
+                radius: 0.3,
+                height: None,
+            },
+            Obstacle::Cylinder {
+                center: [0.5, 1.5],
+                radius: 0.25,
+                height: Some([0.0, 2.0]),
+            },
+            Obstacle::Box {
+                min: [2.0, 1.0, 0.0],
+                max: [3.0, 1.5, 2.5],
+                rounding: 0.0,
+            },
+            Obstacle::Box {
+                min: [-3.0, -2.0, 0.5],
+                max: [-2.0, -1.0, 1.5],
+                rounding: 0.2,
+            },
+        ]
+    }
+
+    proptest! {
+        /// Away from non-smooth points, the gradient is the central difference of the distance
+        /// and has unit length.
+        #[test]
+        fn gradient_is_the_derivative(x in -4.0..4.0f64, y in -3.0..3.0f64, z in -1.0..3.5f64) {
+            let p = Vector3::new(x, y, z);
+            for o in shapes() {
+                let (d, g) = o.distance(&p);
+                assert_abs_diff_eq!(g.norm(), 1.0, epsilon = 1e-12);
+                if d < 0.02 {
+                    continue; // inside: the medial axis is not smooth
+                }
+                let h = 1e-6;
+                for i in 0..3 {
+                    let mut e = Vector3::zeros();
+                    e[i] = h;
+                    let fd = (o.distance(&(p + e)).0 - o.distance(&(p - e)).0) / (2.0 * h);
+                    prop_assert!((fd - g[i]).abs() < 1e-5, "{o:?} at {p:?}: {fd} vs {}", g[i]);
+                }
+            }
+        }
+
+        /// The distance is 1-Lipschitz and exact: moving along −gradient by d reaches the surface.
+        #[test]
+        fn stepping_down_the_gradient_reaches_the_surface(
+            x in -4.0..4.0f64, y in -3.0..3.0f64, z in -1.0..3.5f64,
+        ) {
+            let p = Vector3::new(x, y, z);
+            for o in shapes() {
+                let (d, g) = o.distance(&p);
+                if d > 0.0 {
+                    let (on, _) = o.distance(&(p - g * d));
+                    prop_assert!(on.abs() < 1e-9, "{o:?} from {p:?}: {on}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn known_distances() {
+        let s = shapes();
+        // Sphere: from its centre + 1 m on x.
+        assert_abs_diff_eq!(s[0].distance(&Vector3::new(2.0, -0.5, 1.2)).0, 0.6);
+        // Capped cylinder: above the top edge diagonally (0.3, 0.4) outside.
+        let p = Vector3::new(0.5 + 0.25 + 0.3, 1.5, 2.4);
+        assert_abs_diff_eq!(s[2].distance(&p).0, 0.5, epsilon = 1e-12);
+        // Inside the capped cylinder, nearer the top than the side.
+        let (d, g) = s[2].distance(&Vector3::new(0.5, 1.5, 1.9));
+        assert_abs_diff_eq!(d, -0.1, epsilon = 1e-12);
+        assert_abs_diff_eq!(g, Vector3::z(), epsilon = 1e-12);
+        // Box: from the corner (3, 1.5, 2.5) out by (1, 2, 2) → 3.
+        assert_abs_diff_eq!(s[3].distance(&Vector3::new(4.0, 3.5, 4.5)).0, 3.0);
+        // Inside the box, 0.1 below the top face.
+        let (d, g) = s[3].distance(&Vector3::new(2.5, 1.25, 2.4));
+        assert_abs_diff_eq!(d, -0.1, epsilon = 1e-12);
+        assert_abs_diff_eq!(g, Vector3::z(), epsilon = 1e-12);
+        // Rounded box: facing a face the rounding does not change the distance...
+        assert_abs_diff_eq!(
+            s[4].distance(&Vector3::new(-1.0, -1.5, 1.0)).0,
+            1.0,
+            epsilon = 1e-12
+        );
+        // ...at a corner it cuts it to |(1,1,1)·(d + ρ)| − ρ.
+        let c = Vector3::new(-2.0 + 1.0, -1.0 + 1.0, 1.5 + 1.0);
+        let want = (3.0f64 * 1.2 * 1.2).sqrt() - 0.2;
+        assert_abs_diff_eq!(s[4].distance(&c).0, want, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let bad = |o: Obstacle| Scene::new(vec![shapes()[0], o], None, 0.3).unwrap_err();
+        let e = bad(Obstacle::Sphere {
+            center: [0.0, f64::NAN, 0.0],
+            radius: 1.0,
+        });
+        assert!(e.to_string().contains("obstacles[1].center"), "{e}");
+        let e = bad(Obstacle::Cylinder {
+            center: [0.0; 2],
+            radius: -0.1,
+            height: None,
+        });
+        assert!(e.to_string().contains("obstacles[1].radius"), "{e}");
+        let e = bad(Obstacle::Box {
+            min: [0.0; 3],
+            max: [1.0, 0.0, 1.0],
+            rounding: 0.0,
+        });
+        assert!(e.to_string().contains("obstacles[1].max"), "{e}");
+        let e = bad(Obstacle::Box {
+            min: [0.0; 3],
+            max: [1.0; 3],
+            rounding: 0.6,
+        });
+        assert!(e.to_string().contains("obstacles[1].rounding"), "{e}");
+        let e = Scene::new(vec![], Some(f64::INFINITY), 0.3).unwrap_err();
+        assert!(e.to_string().contains("ground"), "{e}");
+        let e = Scene::new(vec![], None, -1.0).unwrap_err();
+        assert!(e.to_string().contains("vehicle_radius"), "{e}");
+    }
+
+    #[test]
+    fn deserialising_checks_the_scene() {
+        let good = Scene::new(shapes(), Some(0.0), 0.3).unwrap();
+        let json = serde_json::to_string(&good).unwrap();
+        assert_eq!(serde_json::from_str::<Scene>(&json).unwrap(), good);
+        let bad = json.replace("0.4", "-0.4");
+        let e = serde_json::from_str::<Scene>(&bad).unwrap_err();
+        assert!(e.to_string().contains("obstacles[0].radius"), "{e}");
+    }
+
+    #[test]
+    fn near_culls_and_orders() {
+        let scene = Scene::new(shapes(), Some(0.0), 0.3).unwrap();
+        let p = Vector3::new(0.0, 0.0, 1.0);
+        let all: Vec<Surface> = scene.surfaces(&p).collect();
+        let mut near = Vec::new();
+        scene.near(&p, 3, 1.0, &mut near);
+        let mut want: Vec<Surface> = all.iter().copied().filter(|s| s.clearance < 1.0).collect();
+        want.sort_by(|a, b| a.clearance.total_cmp(&b.clearance));
+        want.truncate(3);
+        assert_eq!(near, want);
+        assert!(!near.is_empty());
+        assert_eq!(scene.nearest(&p), Some(near[0]));
+        assert!(scene.check_free(&p, "start").is_ok());
+        assert!(scene
+            .check_free(&Vector3::new(1.0, -0.5, 1.2), "start")
+            .is_err());
+    }
+}
