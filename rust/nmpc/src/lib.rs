@@ -35,8 +35,8 @@ pub use error::{NmpcError, Result};
 pub use estimator::{DisturbanceEstimator, EstimatorMemory};
 pub use qp::QpStatus;
 pub use settings::{
-    EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, QpSettings, SoftConstraints,
-    SqpMode, TransientWeights, MAX_CONDENSED_HORIZON, MAX_QP_ITERATIONS, MAX_SQP_ITERATIONS,
-    MIN_STEP_TOLERANCE, MIN_TOLERANCE,
+    EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, ObstacleConstraints, QpSettings,
+    SoftConstraints, SqpMode, TransientWeights, MAX_CONDENSED_HORIZON, MAX_QP_ITERATIONS,
+    MAX_SQP_ITERATIONS, MIN_STEP_TOLERANCE, MIN_TOLERANCE,
 };
 pub use sqp::{Nmpc, NmpcSolution, NmpcState, ReferenceWindow, SolveStatus};

@@ -29,21 +29,27 @@ pub(crate) struct Layout {
     pub s_tilt: Option<usize>,
     pub s_alt: Option<usize>,
     pub s_rate: Option<usize>,
+    /// Obstacle slack index, with `obs_slots` rows per stage (None: no scene).
+    pub s_obs: Option<usize>,
+    pub obs_slots: usize,
     /// Number of variables.
     pub nz: usize,
     /// Number of equality rows (12N).
     pub meq: usize,
     /// Number of inequality rows.
     pub mineq: usize,
-    /// First row of the tilt rows (4 per stage), altitude rows (1), rate rows (8), slack rows.
+    /// First row of the tilt rows (4 per stage), altitude rows (1), rate rows (8), obstacle
+    /// rows (`obs_slots`), slack rows.
     pub row_tilt: usize,
     pub row_alt: usize,
     pub row_rate: usize,
+    pub row_obs: usize,
     pub row_slack: usize,
 }
 
 impl Layout {
-    pub fn new(s: &NmpcSettings) -> Self {
+    /// The layout of `s`'s OCP, with obstacle rows iff `obstacles` (the controller has a scene).
+    pub fn new(s: &NmpcSettings, obstacles: bool) -> Self {
         let n = s.horizon;
         let mut ns = 0;
         let mut next = || {
@@ -53,11 +59,14 @@ impl Layout {
         let s_tilt = s.soft.tilt_max.and_then(|_| next());
         let s_alt = s.soft.altitude_min.and_then(|_| next());
         let s_rate = s.soft.input_rate_max.and_then(|_| next());
+        let s_obs = obstacles.then(&mut next).flatten();
+        let obs_slots = if obstacles { s.soft.obstacles.slots } else { 0 };
         let meq = NX * n;
         let row_tilt = meq + 2 * NU * n;
         let row_alt = row_tilt + if s_tilt.is_some() { 4 * n } else { 0 };
         let row_rate = row_alt + if s_alt.is_some() { n } else { 0 };
-        let row_slack = row_rate + if s_rate.is_some() { 2 * NU * n } else { 0 };
+        let row_obs = row_rate + if s_rate.is_some() { 2 * NU * n } else { 0 };
+        let row_slack = row_obs + obs_slots * n;
         let m = row_slack + ns * n;
         Self {
             n,
@@ -65,12 +74,15 @@ impl Layout {
             s_tilt,
             s_alt,
             s_rate,
+            s_obs,
+            obs_slots,
             nz: STAGE * n + ns * n,
             meq,
             mineq: m - meq,
             row_tilt,
             row_alt,
             row_rate,
+            row_obs,
             row_slack,
         }
     }

@@ -291,6 +291,46 @@ pub struct SoftConstraints {
     pub l1_weight: f64,
     /// Quadratic slack weight [cost units per slack unit²]. Default 1e2.
     pub l2_weight: f64,
+    /// How obstacles are kept out of the plan when the controller has a scene
+    /// ([`crate::Nmpc::with_scene`]; without one there are no obstacle rows at all).
+    pub obstacles: ObstacleConstraints,
+}
+
+/// Obstacle constraints `clearance(p_k) ≥ margin` on every predicted position `p_k`
+/// (k = 1..N), each stage's nearest surfaces linearised at every SQP iteration and relaxed by
+/// one slack per stage (exact ℓ1 plus quadratic penalty, so the QP is always feasible).
+/// Only surfaces whose clearance at the stage's predicted position is below `reach` get a row,
+/// at most `slots` of them per stage: the QP grows with the obstacles in reach, not with the
+/// scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObstacleConstraints {
+    /// Rows per stage: the most surfaces constrained at one predicted position [-], in 1..=32.
+    /// Default 4.
+    pub slots: usize,
+    /// Clearance the plan keeps from every surface, on top of the vehicle radius [m], >= 0.
+    /// Default 0.1.
+    pub margin: f64,
+    /// Surfaces with a clearance below this at a stage's predicted position are constrained
+    /// there [m], > `margin`. Default 1.5.
+    pub reach: f64,
+    /// Linear (exact-penalty) weight of the obstacle slack [cost units per m]. Default 1e4
+    /// (safe-control-gym's acados MPC uses 1e4).
+    pub l1_weight: f64,
+    /// Quadratic weight of the obstacle slack [cost units per m²]. Default 1e4.
+    pub l2_weight: f64,
+}
+
+impl Default for ObstacleConstraints {
+    fn default() -> Self {
+        Self {
+            slots: 4,
+            margin: 0.1,
+            reach: 1.5,
+            l1_weight: 1e4,
+            l2_weight: 1e4,
+        }
+    }
 }
 
 impl Default for SoftConstraints {
@@ -301,6 +341,7 @@ impl Default for SoftConstraints {
             input_rate_max: None,
             l1_weight: 1e3,
             l2_weight: 1e2,
+            obstacles: ObstacleConstraints::default(),
         }
     }
 }
@@ -674,6 +715,34 @@ impl NmpcSettings {
         }
         if !pos(s.l2_weight) {
             return bad("soft.l2_weight", s.l2_weight, "must be finite and > 0");
+        }
+        let o = &s.obstacles;
+        if !(1..=32).contains(&o.slots) {
+            return bad("soft.obstacles.slots", o.slots as f64, "must be in 1..=32");
+        }
+        if !nonneg(o.margin) {
+            return bad("soft.obstacles.margin", o.margin, "must be finite and >= 0");
+        }
+        if !(o.reach.is_finite() && o.reach > o.margin) {
+            return bad(
+                "soft.obstacles.reach",
+                o.reach,
+                "must be finite and > margin",
+            );
+        }
+        if !nonneg(o.l1_weight) {
+            return bad(
+                "soft.obstacles.l1_weight",
+                o.l1_weight,
+                "must be finite and >= 0",
+            );
+        }
+        if !pos(o.l2_weight) {
+            return bad(
+                "soft.obstacles.l2_weight",
+                o.l2_weight,
+                "must be finite and > 0",
+            );
         }
         let q = &self.qp;
         if q.condensing && self.horizon > MAX_CONDENSED_HORIZON {

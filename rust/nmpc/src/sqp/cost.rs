@@ -106,7 +106,7 @@ impl Nmpc {
                 c0 += w * xr[i] * xr[i];
             }
             for j in 0..lay.ns {
-                q[lay.slack(k, j)] = s.soft.l1_weight;
+                q[lay.slack(k, j)] = super::structure::slack_weights(s, lay, j).0;
             }
         }
         self.qp.cost_const = c0;

@@ -131,7 +131,7 @@ impl Nmpc {
             }
             self.qp.b[k * NX..(k + 1) * NX].copy_from_slice(rhs.as_slice());
         }
-        self.ws.defect_lin = defect;
+        self.ws.defect_lin = defect + self.linearize_obstacles();
         self.qp.a.scatter();
         if let Some(rate) = self.settings.soft.input_rate_max {
             let r = self.st.lay.row_rate;

@@ -26,9 +26,10 @@ pub(super) struct Step {
 }
 
 impl Nmpc {
-    /// `‖c(z)‖₁` of the shooting defects `f(X_k, U_k) − X_{k+1}` (forward simulation).
+    /// `‖c(z)‖₁` of the shooting defects `f(X_k, U_k) − X_{k+1}` (forward simulation), plus
+    /// the obstacle violation [`Self::obstacle_violation`].
     pub(super) fn defect_l1(&self, z: &[f64]) -> f64 {
-        let mut sum = 0.0;
+        let mut sum = self.obstacle_violation(z);
         for k in 0..self.st.lay.n {
             let f = self.model_step(&self.xk(z, k), &self.uk(z, k));
             let xn = self.xk(z, k + 1);

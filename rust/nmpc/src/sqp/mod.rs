@@ -42,6 +42,7 @@
 //! | `hessian` | Gauss–Newton and exact (convexified) Hessians |
 //! | `cost` | reference window, linear cost, `J` |
 //! | `merit` | ℓ1 merit, line search, KKT residual |
+//! | `obstacles` | the obstacle rows at the iterate and their violation |
 //! | `warm` | cold / warm start, fallback |
 //! | `state` | the controller's state across calls, as a serde value ([`NmpcState`]) |
 //! | `solve` | construction and the outer SQP loop |
@@ -50,6 +51,7 @@ mod cost;
 mod hessian;
 mod linearize;
 mod merit;
+mod obstacles;
 pub mod solution;
 mod solve;
 mod state;
@@ -59,6 +61,7 @@ mod subproblem;
 mod tests;
 mod warm;
 
+use quadnmpc_plant::scene::{Scene, Surface};
 use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench, NU, NX};
 
 pub use solution::{NmpcSolution, ReferenceWindow, SolveStatus};
@@ -104,6 +107,8 @@ pub struct Nmpc {
     qp: QpData,
     /// The QP solvers and their memory between QPs.
     solvers: QpSolvers,
+    /// The obstacles the plans keep out of (with obstacle rows in the QP iff Some).
+    scene: Option<Scene>,
     /// What the `P` last given to a QP solver holds.
     p_in_solver: SolverHessian,
     /// The SQP iterate of the current solve.
@@ -161,6 +166,8 @@ struct Workspace {
     /// Model steps with the products of their Jacobians with the multipliers, at the point
     /// they were taken at (see [`linearize::AdjointSteps`]).
     adj: linearize::AdjointSteps,
+    /// The surfaces in reach of one stage's predicted position.
+    near: Vec<Surface>,
 }
 
 /// Memory across calls.
@@ -225,6 +232,30 @@ impl Nmpc {
     /// Horizon N.
     pub fn horizon(&self) -> usize {
         self.st.lay.n
+    }
+
+    /// The scene the plans keep out of (None: built without one, [`Nmpc::new`]).
+    pub fn scene(&self) -> Option<&Scene> {
+        self.scene.as_ref()
+    }
+
+    /// Replace the scene of a controller built with one ([`Nmpc::with_scene`]); the warm start
+    /// is kept (the next solve re-linearises every obstacle row).
+    ///
+    /// Errors: [`crate::NmpcError::InvalidSetting`] if the controller was built without a
+    /// scene (it has no obstacle rows).
+    pub fn set_scene(&mut self, scene: Scene) -> crate::Result<()> {
+        match self.scene.as_mut() {
+            Some(s) => {
+                *s = scene;
+                Ok(())
+            }
+            None => Err(crate::NmpcError::InvalidSetting {
+                name: "scene",
+                value: f64::NAN,
+                reason: "needs a controller built with a scene (Nmpc::with_scene)",
+            }),
+        }
     }
 
     /// Number of QP variables and constraint rows `(n, m)`.

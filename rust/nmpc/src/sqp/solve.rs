@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
+use quadnmpc_plant::scene::Scene;
 use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench};
 
 use super::hessian::SolverHessian;
@@ -72,9 +73,44 @@ impl Nmpc {
     /// (structural nonzeros of the integrator's Jacobians, probed at random points) and sets up
     /// the Clarabel solver.
     pub fn new(settings: NmpcSettings, params: QuadParams) -> Result<Self> {
+        Self::build(settings, params, None)
+    }
+
+    /// [`Nmpc::new`] for a controller that keeps its plans out of the obstacles of `scene`
+    /// (see [`crate::ObstacleConstraints`]): the OCP gets `settings.soft.obstacles.slots`
+    /// obstacle rows per stage and one obstacle slack per stage. The scene can be replaced
+    /// later with [`Nmpc::set_scene`].
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_nmpc::{Nmpc, NmpcSettings, ReferenceWindow};
+    /// use quadnmpc_plant::scene::{Obstacle, Scene};
+    /// use quadnmpc_plant::{Plant, QuadParams, Reference, State, Wrench};
+    /// // A pillar on the straight line the reference flies.
+    /// let pillar = Obstacle::Cylinder { center: [2.0, 0.0], radius: 0.2, height: None };
+    /// let scene = Scene::new(vec![pillar], None, 0.3)?;
+    /// let line = Reference::line([0.0, 0.0, 1.0], [0.5, 0.0, 0.0], 8.0)?;
+    /// let mut nmpc = Nmpc::with_scene(NmpcSettings::tuned(), QuadParams::default(), scene.clone())?;
+    /// let (plant, mut x) = (Plant::default(), State::zeros());
+    /// x[2] = 1.0;
+    /// let mut closest = f64::INFINITY;
+    /// for k in 0..100 {
+    ///     let sol = nmpc.solve(&x, k as f64 * 0.1, ReferenceWindow::Trajectory(&line));
+    ///     x = plant.step(&x, &sol.u, 0.1, &Wrench::ZERO);
+    ///     closest = closest.min(scene.clearance(&Vector3::new(x[0], x[1], x[2])));
+    /// }
+    /// assert!(closest > 0.0, "clearance {closest}"); // it went round
+    /// assert!(x[0] > 3.5); // and went on
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn with_scene(settings: NmpcSettings, params: QuadParams, scene: Scene) -> Result<Self> {
+        Self::build(settings, params, Some(scene))
+    }
+
+    fn build(settings: NmpcSettings, params: QuadParams, scene: Option<Scene>) -> Result<Self> {
         settings.validate()?;
         params.validate()?;
-        let (st, init) = Structure::new(&settings, &params);
+        let (st, init) = Structure::new(&settings, &params, scene.is_some());
         let lay = &st.lay;
         let (n, nz, m) = (lay.n, lay.nz, lay.m());
         let solvers = QpSolvers::new(&settings, lay, &init.a);
@@ -90,6 +126,7 @@ impl Nmpc {
                 q_norm: 0.0,
             },
             solvers,
+            scene,
             p_in_solver: SolverHessian::CostOnly,
             reuse_in_warm_solves: false,
             it: Iterate {
@@ -115,6 +152,7 @@ impl Nmpc {
                 urefs: vec![Input::zeros(); n],
                 defect_lin: f64::NAN,
                 adj: AdjointSteps::new(n),
+                near: Vec::new(),
             },
             mem: Memory {
                 plan_z: vec![0.0; nz],
@@ -318,6 +356,7 @@ impl Nmpc {
             kept_ready = hessian == HessianApprox::GaussNewton
                 && self.solvers.condensed_fresh
                 && self.settings.jacobian_reuse > 0
+                && self.st.lay.s_obs.is_none()
                 && schedule == Schedule::Full
                 && (start_kind == Start::Cold || self.reuse_in_warm_solves);
             if kept_ready {
@@ -427,8 +466,11 @@ impl Nmpc {
         for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
             *d = x - z;
         }
-        let ymax = qy[..self.st.lay.meq]
+        let lay = &self.st.lay;
+        let obstacle_rows = lay.row_obs..lay.row_obs + lay.obs_slots * lay.n;
+        let ymax = qy[..lay.meq]
             .iter()
+            .chain(&qy[obstacle_rows])
             .fold(0.0f64, |a, v| a.max(v.abs()));
         let mu_trial = mu.max(1.1 * ymax + 1e-6);
         let c0 = self.ws.defect_lin;
@@ -474,8 +516,11 @@ impl Nmpc {
         for ((d, x), z) in self.ws.dz.iter_mut().zip(qx).zip(&self.it.z) {
             *d = x - z;
         }
-        let ymax = qy[..self.st.lay.meq]
+        let lay = &self.st.lay;
+        let obstacle_rows = lay.row_obs..lay.row_obs + lay.obs_slots * lay.n;
+        let ymax = qy[..lay.meq]
             .iter()
+            .chain(&qy[obstacle_rows])
             .fold(0.0f64, |a, v| a.max(v.abs()));
         *mu = mu.max(1.1 * ymax + 1e-6);
         let (alpha, decrease) = if schedule == Schedule::Rti || !self.settings.line_search {

@@ -25,6 +25,9 @@ pub(super) struct Structure {
     /// Triplet index in `A` of the first `A_k` entry of stage k (k ≥ 1) and of its `B_k` entries.
     pub trip_a: Vec<usize>,
     pub trip_b: Vec<usize>,
+    /// Triplet index in `A` of stage k's obstacle rows: slot j's `(∂/∂x, ∂/∂y, ∂/∂z)` entries
+    /// on `X_{k+1}` are at `trip_obs[k] + 3j + (0, 1, 2)` (empty without a scene).
+    pub trip_obs: Vec<usize>,
     /// Exact Hessian: indices (into `[X_k, U_k]`) on which the dynamics are nonlinear, the first
     /// of them that is an input index, and the first off-diagonal `P` triplet of each stage.
     pub nl: Vec<usize>,
@@ -120,8 +123,19 @@ pub(super) fn cost_diagonal(
             pdiag[lay.x(k + 1) + i] = 2.0 * q_diag[i] * scale;
         }
         for j in 0..lay.ns {
-            pdiag[lay.slack(k, j)] = 2.0 * settings.soft.l2_weight;
+            pdiag[lay.slack(k, j)] = 2.0 * slack_weights(settings, lay, j).1;
         }
+    }
+}
+
+/// The `(linear, quadratic)` penalty weights of slack `j` of a stage: the obstacle slack's own,
+/// else the soft constraints' shared ones.
+pub(super) fn slack_weights(settings: &NmpcSettings, lay: &Layout, j: usize) -> (f64, f64) {
+    let soft = &settings.soft;
+    if lay.s_obs == Some(j) {
+        (soft.obstacles.l1_weight, soft.obstacles.l2_weight)
+    } else {
+        (soft.l1_weight, soft.l2_weight)
     }
 }
 
@@ -136,12 +150,13 @@ pub(super) struct InitialQp {
 }
 
 impl Structure {
-    /// Probe the model's sparsity and lay out the QP (see the module docs).
-    pub fn new(settings: &NmpcSettings, params: &QuadParams) -> (Self, InitialQp) {
-        let lay = Layout::new(settings);
+    /// Probe the model's sparsity and lay out the QP (see the module docs), with obstacle rows
+    /// iff `obstacles`.
+    pub fn new(settings: &NmpcSettings, params: &QuadParams, obstacles: bool) -> (Self, InitialQp) {
+        let lay = Layout::new(settings, obstacles);
         let n = lay.n;
         let (pat_a, pat_b) = jacobian_patterns(settings, params);
-        let (a, trip_a, trip_b) = constraint_matrix(&lay, &pat_a, &pat_b);
+        let (a, trip_a, trip_b, trip_obs) = constraint_matrix(&lay, &pat_a, &pat_b);
         let b = inequality_rhs(settings, &lay);
 
         let mut pdiag = vec![0.0; lay.nz];
@@ -176,6 +191,7 @@ impl Structure {
             pat_b,
             trip_a,
             trip_b,
+            trip_obs,
             nl,
             nl_u,
             trip_p,
@@ -266,13 +282,14 @@ fn nonlinear_indices(settings: &NmpcSettings, params: &QuadParams) -> Vec<usize>
 }
 
 /// The constraint matrix's triplets: defect rows `X_{k+1} − A_k X_k − B_k U_k` (values of
-/// `A_k`, `B_k` zero until linearised), bound rows, soft-constraint rows, slack sign rows.
-/// Returns the matrix and the triplet offsets of each stage's `A_k` and `B_k`.
+/// `A_k`, `B_k` zero until linearised), bound rows, soft-constraint rows, obstacle rows (their
+/// position entries zero until linearised), slack sign rows. Returns the matrix and the triplet
+/// offsets of each stage's `A_k`, `B_k` and obstacle rows.
 fn constraint_matrix(
     lay: &Layout,
     pat_a: &[(usize, usize)],
     pat_b: &[(usize, usize)],
-) -> (PatternMatrix, Vec<usize>, Vec<usize>) {
+) -> (PatternMatrix, Vec<usize>, Vec<usize>, Vec<usize>) {
     let n = lay.n;
     let mut rows = Vec::new();
     let mut cols = Vec::new();
@@ -343,8 +360,30 @@ fn constraint_matrix(
             push(lay.row_slack + k * lay.ns + j, lay.slack(k, j), -1.0);
         }
     }
+    // Obstacle rows `−g·p_{k+1} − s_k ≤ b`: the position entries of every slot first (so that
+    // slot j of stage k is at `trip_obs[k] + 3j`), then their slack entries.
+    let mut trip_obs = vec![0; if lay.s_obs.is_some() { n } else { 0 }];
+    if let Some(sj) = lay.s_obs {
+        for (k, t) in trip_obs.iter_mut().enumerate() {
+            *t = rows.len();
+            for j in 0..lay.obs_slots {
+                for i in 0..3 {
+                    rows.push(lay.row_obs + lay.obs_slots * k + j);
+                    cols.push(lay.x(k + 1) + i);
+                    vals.push(0.0);
+                }
+            }
+        }
+        for k in 0..n {
+            for j in 0..lay.obs_slots {
+                rows.push(lay.row_obs + lay.obs_slots * k + j);
+                cols.push(lay.slack(k, sj));
+                vals.push(-1.0);
+            }
+        }
+    }
     let a = PatternMatrix::new(lay.m(), lay.nz, &rows, &cols, &vals);
-    (a, trip_a, trip_b)
+    (a, trip_a, trip_b, trip_obs)
 }
 
 /// Constant right-hand sides of the inequality rows (the defect rows and the first stage's rate
@@ -370,6 +409,14 @@ fn inequality_rhs(settings: &NmpcSettings, lay: &Layout) -> Vec<f64> {
                 b[lay.row_rate + 2 * NU * k + o] = rate * settings.dt;
             }
         }
+        // An obstacle row without a surface: `0 ≤ 1`.
+        for j in 0..lay.obs_slots {
+            b[lay.row_obs + lay.obs_slots * k + j] = UNUSED_OBSTACLE_ROW;
+        }
     }
     b
 }
+
+/// Right-hand side of an obstacle row that holds no surface (its coefficients are zero, so it
+/// reads `−s ≤ 1`: never active).
+pub(super) const UNUSED_OBSTACLE_ROW: f64 = 1.0;

@@ -90,12 +90,13 @@ impl Nmpc {
         }
         // Multipliers: shift each per-stage row block.
         let lay = &self.st.lay;
-        let blocks: [(usize, usize, bool); 6] = [
+        let blocks: [(usize, usize, bool); 7] = [
             (0, NX, true),
             (lay.meq, 2 * NU, true),
             (lay.row_tilt, 4, lay.s_tilt.is_some()),
             (lay.row_alt, 1, lay.s_alt.is_some()),
             (lay.row_rate, 2 * NU, lay.s_rate.is_some()),
+            (lay.row_obs, lay.obs_slots, lay.s_obs.is_some()),
             (lay.row_slack, lay.ns, lay.ns > 0),
         ];
         for (start, w, on) in blocks {

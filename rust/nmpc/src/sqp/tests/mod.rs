@@ -190,7 +190,7 @@ fn paths_agree_with_upper_and_lower_bounds_active() {
     s.u_max = [7.0; NU];
     let sparse = one_qp(s.clone(), false, false, &x0, &r);
     let (u, meq) = (&sparse.z, s_meq(&sparse));
-    let lay = Layout::new(&s);
+    let lay = Layout::new(&s, false);
     let at = |v: f64| (0..18).any(|k| (0..NU).any(|j| (u[lay.u(k) + j] - v).abs() < 1e-6));
     assert!(at(3.0) && at(7.0), "both bounds active");
     assert!(sparse.y[meq..].iter().any(|v| *v > 1e-3));

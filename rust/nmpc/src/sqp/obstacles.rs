@@ -1,0 +1,77 @@
+//! The obstacle rows of the QP (see [`crate::ObstacleConstraints`]): at each linearisation, the
+//! surfaces in reach of each stage's predicted position `p̄ = p(X_{k+1})`, nearest first, fill
+//! the stage's slots (ordered by surface index, so that a set that does not change keeps its
+//! rows and multipliers), each as the linearised constraint
+//! `c(p̄) + g·(p − p̄) + s_k ≥ margin`, i.e. the row `−g·p − s_k ≤ c(p̄) − g·p̄ − margin`, with
+//! `c` the clearance and `g` its gradient. A slot without a surface is `−s_k ≤ 1` (never
+//! active). The ℓ1 merit counts `Σ_k max(0, margin − c_min(p_k) − s_k)`, `c_min` the clearance
+//! to the nearest surface.
+
+use nalgebra::Vector3;
+use quadnmpc_plant::dynamics::{X, Y, Z};
+
+use super::structure::UNUSED_OBSTACLE_ROW;
+use super::Nmpc;
+
+impl Nmpc {
+    /// Predicted position of stage k (k = 1..N) in `z`.
+    fn position(&self, z: &[f64], k: usize) -> Vector3<f64> {
+        let o = self.st.lay.x(k);
+        Vector3::new(z[o + X], z[o + Y], z[o + Z])
+    }
+
+    /// Write the obstacle rows linearised at `it.z` into `A`'s triplets and `b` (before
+    /// `A` is scattered); returns [`Self::obstacle_violation`] at `it.z`. Nothing without a
+    /// scene.
+    pub(super) fn linearize_obstacles(&mut self) -> f64 {
+        let (Some(scene), Some(sj)) = (self.scene.as_ref(), self.st.lay.s_obs) else {
+            return 0.0;
+        };
+        let lay = &self.st.lay;
+        let o = &self.settings.soft.obstacles;
+        let mut violation = 0.0;
+        for k in 0..lay.n {
+            let p = self.position(&self.it.z, k + 1);
+            let near = &mut self.ws.near;
+            scene.near(&p, o.slots, o.reach, near);
+            if let Some(s) = near.first() {
+                let slack = self.it.z[lay.slack(k, sj)];
+                violation += (o.margin - s.clearance - slack).max(0.0);
+            }
+            near.sort_unstable_by_key(|s| s.index);
+            let t0 = self.st.trip_obs[k];
+            for j in 0..lay.obs_slots {
+                let row = lay.row_obs + lay.obs_slots * k + j;
+                let t = &mut self.qp.a.trip[t0 + 3 * j..t0 + 3 * j + 3];
+                match near.get(j) {
+                    Some(s) => {
+                        let g = s.gradient;
+                        t.copy_from_slice(&[-g.x, -g.y, -g.z]);
+                        self.qp.b[row] = s.clearance - g.dot(&p) - o.margin;
+                    }
+                    None => {
+                        t.fill(0.0);
+                        self.qp.b[row] = UNUSED_OBSTACLE_ROW;
+                    }
+                }
+            }
+        }
+        violation
+    }
+
+    /// `Σ_k max(0, margin − c_min(p_k) − s_k)` at `z` (0 without a scene): how far the plan's
+    /// positions are inside the margin beyond what their slacks pay for.
+    pub(super) fn obstacle_violation(&self, z: &[f64]) -> f64 {
+        let (Some(scene), Some(sj)) = (self.scene.as_ref(), self.st.lay.s_obs) else {
+            return 0.0;
+        };
+        let lay = &self.st.lay;
+        let o = &self.settings.soft.obstacles;
+        (0..lay.n)
+            .map(|k| {
+                let c = scene.clearance(&self.position(z, k + 1));
+                (o.margin - c - z[lay.slack(k, sj)]).max(0.0)
+            })
+            .sum()
+    }
+}
