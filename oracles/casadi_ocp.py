@@ -97,6 +97,11 @@ class CasadiOcp:
         integrator: ``"euler"`` (the seed's) or ``"rk4"``.
         params: overrides of the seed's parameter table.
         tol: IPOPT's convergence tolerance.
+        obstacles: spheres and unbounded vertical cylinders (``Scene.obstacles`` mappings) the
+            predicted positions ``p_1..p_N`` keep a clearance of at least ``margin`` from, as
+            hard constraints ``|p - c|^2 >= (radius + vehicle_radius + margin)^2`` (the
+            horizontal distance for a cylinder): the feasible set of ``clearance >= margin``.
+        vehicle_radius, margin: of those constraints [m].
     """
 
     def __init__(
@@ -111,6 +116,9 @@ class CasadiOcp:
         integrator: str = "euler",
         params: dict[str, float] | None = None,
         tol: float = 1e-10,
+        obstacles: Sequence[dict] = (),
+        vehicle_radius: float = 0.3,
+        margin: float = 0.1,
     ) -> None:
         import casadi as ca
 
@@ -150,6 +158,21 @@ class CasadiOcp:
             du = uv[:, k] - u_ref
             cost += ca.mtimes([e.T, qm, e]) + ca.mtimes([du.T, rm, du])
             g.append(xv[:, k + 1] - step(xv[:, k], uv[:, k]))
+        # Obstacle rows after the defects: g_obs >= 0.
+        g_obs = []
+        for k in range(1, n + 1):
+            p = xv[0:3, k]
+            for o in obstacles:
+                reach = (o["radius"] + vehicle_radius + margin) ** 2
+                if o["kind"] == "sphere":
+                    d = p - ca.DM(list(o["center"]))
+                    g_obs.append(ca.dot(d, d) - reach)
+                elif o["kind"] == "cylinder" and o.get("height") is None:
+                    d = p[0:2] - ca.DM(list(o["center"]))
+                    g_obs.append(ca.dot(d, d) - reach)
+                else:
+                    raise InvalidParameterError(f"the oracle has no {o['kind']} constraint")
+        g.extend(g_obs)
         w = ca.vertcat(ca.vec(xv), ca.vec(uv))
         p = ca.vertcat(x0, ca.vec(xr))
         nlp = {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p}
@@ -164,6 +187,7 @@ class CasadiOcp:
         self._lbw[NX * (n + 1) :] = self.u_min
         self._ubw[NX * (n + 1) :] = self.u_max
         self._ng = NX * (n + 1)
+        self._nobs = len(g_obs)
         self._hover = pars["mass"] * pars["gravity"] / (4 * pars["thrust_coeff"])
 
     def solve(
@@ -188,9 +212,9 @@ class CasadiOcp:
         w0 = np.concatenate([np.asarray(x_guess).reshape(-1), np.asarray(u_guess).reshape(-1)])
         p = np.concatenate([x0, x_ref.reshape(-1)])
         start = time.perf_counter()
-        sol = self._solver(
-            x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=np.zeros(self._ng), ubg=np.zeros(self._ng)
-        )
+        lbg = np.zeros(self._ng + self._nobs)
+        ubg = np.concatenate([np.zeros(self._ng), np.full(self._nobs, np.inf)])
+        sol = self._solver(x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - start
         stats = self._solver.stats()
         w = np.asarray(sol["x"]).reshape(-1)

@@ -223,6 +223,11 @@ SITES: dict[str, Site] = {
             1: [v for v in GARBAGE if not (isinstance(v, int) and 100 < v < 2**64)],
         },
     ),
+    "Nmpc.scene": Site(lambda: lambda s: q.Nmpc("tuned", scene=s), (SCENE,)),
+    "Nmpc.set_scene": Site(lambda: q.Nmpc("tuned", scene=SCENE).set_scene, (SCENE,)),
+    "Nmpc.solve.scene": Site(
+        lambda: q.Nmpc("tuned", scene=SCENE).solve, (np.r_[0.0, 0.0, 1.0, np.zeros(9)], 0.0, REF)
+    ),
     "Nmpc.solve": Site(lambda: q.Nmpc("tuned").solve, (Z12, 0.0, "figure8")),
     "Nmpc.solve.no_reference": Site(lambda: q.Nmpc("paper").solve, (Z12, 0.0), base_raises=True),
     "Nmpc.solve_batch": Site(lambda: q.Nmpc("paper").solve_batch, (np.zeros((2, 12)), 0.0, REF)),

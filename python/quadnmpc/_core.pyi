@@ -836,6 +836,13 @@ class Nmpc:
         params: the vehicle model the controller assumes (default: the seed's table).
         reference: default reference (a :class:`Reference` or task name) for :meth:`solve`
             calls without one.
+        scene: obstacles the plans keep out of (a :class:`Scene`): every predicted position
+            keeps a clearance of ``soft.obstacles.margin`` (0.1 m) from the surfaces in reach
+            (``soft.obstacles.reach``, 1.5 m; at most ``soft.obstacles.slots``, 4, per stage),
+            as soft constraints linearised at each SQP iteration (one slack per stage, weights
+            ``soft.obstacles.l1_weight`` and ``l2_weight``, 1e4 each). The reference may run
+            through the obstacles: the controller leaves it and comes back. Default None (no
+            obstacle rows at all).
         **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.
             ``mode="rti"``, ``horizon=20``, ``q_diag=[...]``; nested settings as dicts, merged
             into the preset's: ``qp={"max_iter": 30}``, ``estimator={"enabled": True}``.
@@ -867,8 +874,20 @@ class Nmpc:
         preset: _NmpcPreset = "paper",
         params: QuadParams | None = None,
         reference: Reference | _TaskName | None = None,
+        scene: Scene | None = None,
         **overrides: Any,
     ) -> Nmpc: ...
+    @property
+    def scene(self) -> Scene | None:
+        """The scene the plans keep out of (None: built without one)."""
+    def set_scene(self, scene: Scene) -> None:
+        """Replace the scene (e.g. for a new episode); the warm start is kept.
+
+        Raises:
+            InvalidParameterError: the controller was built without a scene (it has no
+                obstacle rows; build it with ``scene=``).
+            StateError: another call holds the object.
+        """
     def solve(
         self,
         state: _ArrayLike,

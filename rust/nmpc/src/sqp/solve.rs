@@ -107,7 +107,11 @@ impl Nmpc {
         Self::build(settings, params, Some(scene))
     }
 
-    fn build(settings: NmpcSettings, params: QuadParams, scene: Option<Scene>) -> Result<Self> {
+    pub(super) fn build(
+        settings: NmpcSettings,
+        params: QuadParams,
+        scene: Option<Scene>,
+    ) -> Result<Self> {
         settings.validate()?;
         params.validate()?;
         let (st, init) = Structure::new(&settings, &params, scene.is_some());

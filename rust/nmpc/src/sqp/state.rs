@@ -15,6 +15,7 @@
 //! solver's `q`, `A`, `b`, and `P` whenever `P` differs from what the solver holds — which is
 //! what `p_in_solver` and `p_stale` record.
 
+use quadnmpc_plant::scene::Scene;
 use quadnmpc_plant::{Input, QuadParams, State, Wrench};
 use serde::{Deserialize, Serialize};
 
@@ -64,6 +65,9 @@ pub struct NmpcState {
     /// Memory of the transient weights (absent in states saved before they existed).
     #[serde(default)]
     transient: TransientMemory,
+    /// The scene of a controller built with one ([`Nmpc::with_scene`]).
+    #[serde(default)]
+    scene: Option<Scene>,
 }
 
 impl NmpcState {
@@ -97,6 +101,7 @@ impl Nmpc {
                 .as_ref()
                 .map(|c| c.working_set().to_vec()),
             transient: self.mem.transient,
+            scene: self.scene.clone(),
         }
     }
 
@@ -117,7 +122,7 @@ impl Nmpc {
                 reason: "unsupported state version (expected 1)",
             });
         }
-        let mut c = Self::new(s.settings, s.params)?;
+        let mut c = Self::build(s.settings, s.params, s.scene)?;
         let (nz, m, n) = (c.st.lay.nz, c.st.lay.m(), c.st.lay.n);
         if s.plan_z.len() != nz {
             return Err(shape("state.plan_z", nz, s.plan_z.len()));

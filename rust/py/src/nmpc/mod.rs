@@ -121,6 +121,13 @@ pub use result::{PyNmpcBatchResult, PyNmpcResult};
 ///     params: the vehicle model the controller assumes (default: the seed's table).
 ///     reference: default reference (a :class:`Reference` or task name) for :meth:`solve`
 ///         calls without one.
+///     scene: obstacles the plans keep out of (a :class:`Scene`): every predicted position
+///         keeps a clearance of ``soft.obstacles.margin`` (0.1 m) from the surfaces in reach
+///         (``soft.obstacles.reach``, 1.5 m; at most ``soft.obstacles.slots``, 4, per stage),
+///         as soft constraints linearised at each SQP iteration (one slack per stage, weights
+///         ``soft.obstacles.l1_weight`` and ``l2_weight``, 1e4 each). The reference may run
+///         through the obstacles: the controller leaves it and comes back. Default None (no
+///         obstacle rows at all).
 ///     **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.
 ///         ``mode="rti"``, ``horizon=20``, ``q_diag=[...]``; nested settings as dicts, merged
 ///         into the preset's: ``qp={"max_iter": 30}``, ``estimator={"enabled": True}``.
@@ -452,11 +459,12 @@ struct Pickled {
 #[pymethods]
 impl PyNmpc {
     #[new]
-    #[pyo3(signature = (preset = "paper", params = None, reference = None, **overrides))]
+    #[pyo3(signature = (preset = "paper", params = None, reference = None, scene = None, **overrides))]
     fn new(
         preset: &str,
         params: Option<&Bound<'_, PyQuadParams>>,
         reference: Option<&Bound<'_, PyAny>>,
+        scene: Option<&crate::scene::PyScene>,
         overrides: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         let settings = settings_from(preset, overrides)?;
@@ -471,10 +479,38 @@ impl PyNmpc {
             },
             _ => None,
         };
+        let inner = match scene {
+            Some(s) => Nmpc::with_scene(settings, params, s.inner.clone()),
+            None => Nmpc::new(settings, params),
+        };
         Ok(Self {
-            inner: Nmpc::new(settings, params).map_err(nmpc_err)?,
+            inner: inner.map_err(nmpc_err)?,
             default_reference,
         })
+    }
+
+    /// The scene the plans keep out of (None: built without one).
+    #[getter]
+    fn scene(slf: &Bound<'_, Self>) -> PyResult<Option<crate::scene::PyScene>> {
+        let this = read(slf)?;
+        Ok(this
+            .inner
+            .scene()
+            .cloned()
+            .map(crate::scene::PyScene::from_inner))
+    }
+
+    /// Replace the scene (e.g. for a new episode); the warm start is kept.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: the controller was built without a scene (it has no
+    ///         obstacle rows; build it with ``scene=``).
+    ///     StateError: another call holds the object.
+    fn set_scene(slf: &Bound<'_, Self>, scene: &crate::scene::PyScene) -> PyResult<()> {
+        lock(slf)?
+            .inner
+            .set_scene(scene.inner.clone())
+            .map_err(nmpc_err)
     }
 
     /// Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
