@@ -37,7 +37,8 @@ def _cases(count: int = 20):
         start = np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.3, 0.3, 3)
         ahead = start + d * rng.uniform(1.0, 1.8) + rng.uniform(-0.15, 0.15, 3) * [1, 1, 0]
         if i % 2 == 0:
-            obstacle = {"kind": "cylinder", "center": tuple(ahead[:2]), "radius": rng.uniform(0.1, 0.3)}
+            radius = rng.uniform(0.1, 0.3)
+            obstacle = {"kind": "cylinder", "center": tuple(ahead[:2]), "radius": radius}
         else:
             obstacle = {"kind": "sphere", "center": tuple(ahead), "radius": rng.uniform(0.2, 0.4)}
         line = q.Reference.line(start, speed * d, 10.0)

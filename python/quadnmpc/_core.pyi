@@ -603,8 +603,8 @@ class Scene:
         vehicle_radius: float = 0.3,
     ) -> Scene:
         """``count`` pillars of ``radius`` on the path of ``reference`` at random times of ``span``
-        [s] (default (0.5, 6.0)), at least ``gap`` apart and ``keep_out`` from the start position [m] (fewer if they
-        do not fit). Same seed, same pillars.
+        [s] (default (0.5, 6.0)), at least ``gap`` apart and ``keep_out`` from the start position
+        [m] (fewer if they do not fit). Same seed, same pillars.
 
         Raises:
             InvalidParameterError: an invalid setting.
