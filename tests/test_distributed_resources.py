@@ -39,8 +39,9 @@ from quadnmpc.distributed import (  # noqa: E402
     write_labels,
 )
 
-#: Seconds a 64-row job may take on 2 CPUs (one takes ~6 s here, most of it starting the actor).
-DEADLINE = 60.0
+#: Seconds a 64-row job may take on 2 CPUs (one takes ~6 s here, most of it starting the actor;
+#: with two other CPU-bound jobs on the machine, starting the actor has taken over 40 s).
+DEADLINE = 180.0
 N = 64
 
 
@@ -50,7 +51,7 @@ def two_cpus():
     than DEADLINE so that a hung job ends itself and frees the CPUs for the next test."""
     context = DataContext.get_current()
     before = context.execution_no_progress_timeout_s
-    context.execution_no_progress_timeout_s = 40
+    context.execution_no_progress_timeout_s = 150
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
