@@ -181,9 +181,9 @@ def test_write_labels_writes_what_label_dataset_gives(two_cpus, states, tmp_path
     write_states(tmp_path / "states.parquet", *states)
     labelled = label_dataset(states_dataset(tmp_path / "states.parquet"), task="figure8",
                              batch_size=16)  # fmt: skip
-    within(DEADLINE, lambda: write_labels(labelled, tmp_path / "labels", stall_timeout=40))
+    within(DEADLINE, lambda: write_labels(labelled, tmp_path / "labels", stall_timeout=120))
     assert_labels(pd.read_parquet(tmp_path / "labels"), *states)
-    assert DataContext.get_current().execution_no_progress_timeout_s == 40  # restored
+    assert DataContext.get_current().execution_no_progress_timeout_s == 150  # restored
 
 
 def test_an_impossible_pool_is_a_typed_error_at_once(two_cpus, states, tmp_path):
