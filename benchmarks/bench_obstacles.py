@@ -15,10 +15,12 @@ Scenarios (every scene from its seed; the reference is obstacle-blind, the NMPC 
 
 The clearance is measured on a dense path: each control period is re-simulated in 10 plant
 steps of 0.01 s under the applied input (so a collision between control steps is seen).
-A flight **collides** if the dense clearance goes below 0; it **succeeds** if it does not collide
-and ends within 0.05 m (plus the preset's own end error without obstacles) of the reference's
-end. ``>= margin`` is the share of flights whose dense clearance stays >= the NMPC's margin
-(0.1 m) minus 1 mm.
+A flight **collides** if the dense clearance goes below 0; it **succeeds** if it does not collide,
+its tracking error stays below 1.5 m from 3 s on (it detours, it does not leave), and it ends
+within 0.05 m (plus the preset's own end error without obstacles) of the reference's end unless
+that end point is within 0.5 m of an obstacle's margin (there the NMPC rightly holds off).
+``>= margin`` is the share of flights whose dense clearance stays >= the NMPC's margin (0.1 m)
+minus 1 mm.
 
 Timing (``--timing``, on by default): the states of a tuned flight through a dense forest
 (pillars within 1 m of the line, 40 wanted, gaps >= 0.7 m) are solved in sequence by the tuned
@@ -68,6 +70,8 @@ def fly(preset: str, scene: q.Scene | None, reference: q.Reference, duration: fl
         "states": states,
         "inputs": inputs,
         "end_error_m": float(err[-1]),
+        "max_error_after_3s_m": float(err[t >= 3.0].max()),
+        "end_position": reference.position(t[-1]),
         "rms_error_m": float(np.sqrt(np.mean(err**2))),
         "solve_time_s": np.asarray(r.control_time),
     }
@@ -94,6 +98,8 @@ def scenario(name: str, preset: str, seeds: range) -> dict:
         f = fly(preset, scene, reference, duration)
         c = scene.clearance(dense_path(f["states"], f["inputs"]))
         collided = bool(c.min() < 0.0)
+        end_blocked = scene.clearance(f["end_position"]) < MARGIN + 0.5
+        reached = end_blocked or f["end_error_m"] < blind["end_error_m"] + 0.05
         flights.append(
             {
                 "seed": seed,
@@ -101,7 +107,7 @@ def scenario(name: str, preset: str, seeds: range) -> dict:
                 "min_clearance_m": float(c.min()),
                 "collision": collided,
                 "violation_depth_m": float(max(0.0, -c.min())),
-                "success": (not collided) and f["end_error_m"] < blind["end_error_m"] + 0.05,
+                "success": (not collided) and f["max_error_after_3s_m"] < 1.5 and reached,
                 "rms_error_m": f["rms_error_m"],
                 "end_error_m": f["end_error_m"],
                 "p50_solve_ms": float(np.median(f["solve_time_s"]) * 1e3),
@@ -184,7 +190,8 @@ def main() -> None:
     if not args.no_timing:
         timed = timing(args.repeats)
         print(f"\ntiming on {timed['scene']}: pillars in reach of the path p50 "
-              f"{timed['pillars_in_reach_p50']:.0f}, max {timed['pillars_in_reach_max']}")  # fmt: skip
+              f"{timed['pillars_in_reach_p50']:.0f}, "
+              f"max {timed['pillars_in_reach_max']}")  # fmt: skip
         print(f"{'rows':<9} {'p50 with ms':>11} {'p50 without ms':>14} {'ratio':>6}")
         for label, row in timed["rows"].items():
             print(f"{label:<9} {row['p50_with_scene_ms']:>11.2f} {row['p50_without_ms']:>14.2f} "

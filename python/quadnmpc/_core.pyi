@@ -31,7 +31,7 @@ _AttitudeRef: TypeAlias = Literal["zero", "flat"]
 _AutoresetName: TypeAlias = Literal["disabled", "next_step", "same_step"]
 """Autoreset modes of a ``BatchEnv``."""
 _DoneReason: TypeAlias = Literal[
-    "none", "non_finite", "tilt", "position_error", "overflow", "time_limit"
+    "none", "non_finite", "tilt", "position_error", "overflow", "time_limit", "collision"
 ]
 """Why an episode ended (``"none"``: it goes on)."""
 """Presets of :class:`Nmpc`."""
@@ -1320,13 +1320,21 @@ class BatchEnv:
     def step_counts(self) -> npt.NDArray[np.uint32]:
         """Steps in the current episode ``(n,)``."""
     def costs(self) -> _FloatArray:
-        """Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step."""
+        """Cost columns ``(n, 5)`` of the last step: the unscaled position, attitude and input
+        costs, the safety cost (1 if the step ended in collision, else 0) and the clearance to
+        the nearest obstacle surface [m] (+inf without obstacles)."""
     def inputs(self) -> _FloatArray:
         """Applied rotor inputs ``(n, 4)`` [rad^2/s^2] of the last step."""
     def reference_states(self) -> _FloatArray:
         """12-state references ``(n, 12)`` at each env's current time."""
     def reference_positions(self, i: int, times: Sequence[float]) -> _FloatArray:
         """Reference positions ``(m, 3)`` of env ``i`` at episode times ``times`` [s]."""
+    def scene(self, i: int) -> Scene | None:
+        """The obstacles of env ``i``'s episode (None without ``obstacles``).
+
+        Raises:
+            IndexOutOfRangeError: ``i >= num_envs``.
+        """
     def done_reasons(self) -> list[_DoneReason]:
         """Why each env's episode ended in its last step (``"none"`` while it goes on)."""
     def params(self, i: int) -> dict[str, float]:
@@ -1584,7 +1592,9 @@ class ShmBatchEnv:
     def step_counts(self) -> npt.NDArray[np.uint32]:
         """Steps in the current episode ``(n,)``."""
     def costs(self) -> _FloatArray:
-        """Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step."""
+        """Cost columns ``(n, 5)`` of the last step: the unscaled position, attitude and input
+        costs, the safety cost (1 if the step ended in collision, else 0) and the clearance to
+        the nearest obstacle surface [m] (+inf without obstacles)."""
     def inputs(self) -> _FloatArray:
         """Applied rotor inputs ``(n, 4)`` [rad^2/s^2] of the last step."""
     def reference_states(self) -> _FloatArray:

@@ -13,6 +13,7 @@ from quadnmpc.envs.quad_env import QuadEnv, observation_names, rust_seed
 
 __all__ = [
     "ENV_IDS",
+    "OBSTACLE_KWARGS",
     "SEED_STEP",
     "V1_KWARGS",
     "QuadEnv",
@@ -29,6 +30,18 @@ ENV_IDS: dict[str, str] = {
     "quadnmpc/Spiral-v1": "spiral",
     "quadnmpc/Figure8-v1": "figure8",
     "quadnmpc/Hover-v1": "hover",
+    "quadnmpc/Forest-v1": "line",
+    "quadnmpc/Figure8Pillars-v1": "figure8",
+    "quadnmpc/Gates-v1": "line",
+}
+
+#: The obstacle ids' own arguments (on top of ``V1_KWARGS``): the task ``"line"`` is a straight
+#: line along x at 1 m/s and z = 1 for 20 s (``Reference.line``); each episode draws a new scene.
+#: The figure-8 starts at its own start (no random phase), which the pillars keep clear of.
+OBSTACLE_KWARGS: dict[str, dict[str, object]] = {
+    "quadnmpc/Forest-v1": {"obstacles": "forest"},
+    "quadnmpc/Figure8Pillars-v1": {"obstacles": "pillars", "random_phase": False},
+    "quadnmpc/Gates-v1": {"obstacles": "gates"},
 }
 
 #: What the ``-v1`` ids change against ``-v0`` (any of it can be overridden in ``gym.make``):
@@ -51,13 +64,20 @@ MAX_EPISODE_STEPS: int = ENV_DEFAULTS["max_episode_steps"]
 def register_envs() -> None:
     """Register every id with Gymnasium (idempotent). ``gym.make(id)`` builds a
     :class:`QuadEnv`; ``gym.make_vec(id, num_envs=n)`` a :class:`quadnmpc.vector.QuadVectorEnv`."""
+    from quadnmpc._core import Reference
+
     for env_id, task in ENV_IDS.items():
         if env_id in gym.registry:
             continue
+        kwargs: dict[str, object] = {
+            "task": Reference.line([0, 0, 1], [1, 0, 0], 20.0) if task == "line" else task,
+            **(V1_KWARGS if env_id.endswith("-v1") else {}),
+            **OBSTACLE_KWARGS.get(env_id, {}),
+        }
         gym.register(
             id=env_id,
             entry_point="quadnmpc.envs.quad_env:QuadEnv",
             vector_entry_point="quadnmpc.vector:QuadVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
-            kwargs={"task": task, **(V1_KWARGS if env_id.endswith("-v1") else {})},
+            kwargs=kwargs,
         )

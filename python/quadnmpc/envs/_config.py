@@ -22,7 +22,15 @@ from quadnmpc._core import (
     ShapeError,
 )
 
-__all__ = ["DEFAULT_WIND_RANGE", "SEED_STEP", "build_config", "count", "episode_limit"]
+__all__ = [
+    "DEFAULT_WIND_RANGE",
+    "OBSTACLE_SOURCES",
+    "SEED_STEP",
+    "build_config",
+    "count",
+    "episode_limit",
+    "obstacle_config",
+]
 
 _DISTURBANCES = ("step", "wind", "gusts")
 _DR_KEYS = ("mass", "inertia", "thrust_coeff", "drag_coeff")
@@ -135,6 +143,52 @@ def _noise(value: Any) -> list[float]:
     return sigma
 
 
+#: ``obstacles=`` names -> the Rust ``SceneSource`` of each episode's scene.
+OBSTACLE_SOURCES: dict[str, dict[str, Any]] = {
+    "forest": {"forest": {}},
+    "pillars": {"pillars_on_path": {}},
+    "gates": {"gates": {}},
+}
+
+
+def obstacle_config(obstacles: Any) -> dict[str, Any]:
+    """``obstacles=`` -> the Rust ``ObstacleConfig`` mapping: a source name (``"forest"``,
+    ``"pillars"``, ``"gates"``: a new random scene per episode), a :class:`Scene` (the same in
+    every episode), or the mapping itself (``{"scene": …, "observe": 4, "range": 3.0,
+    "terminate_on_collision": True}``, a ``"scene"`` given by name or as a ``Scene`` too).
+
+    Raises:
+        InvalidParameterError: an unknown name or a value of another type.
+    """
+    from quadnmpc._core import Scene
+
+    def source(value: Any) -> Any:
+        if isinstance(value, Scene):
+            return {"fixed": {"scene": value}}
+        if isinstance(value, str):
+            key = value.lower().replace("-", "_")
+            if key in OBSTACLE_SOURCES:
+                return OBSTACLE_SOURCES[key]
+            if key == "none":
+                return "none"
+            raise InvalidParameterError(
+                f"unknown obstacles {value!r}; expected one of "
+                f"{', '.join(OBSTACLE_SOURCES)}, a Scene or a mapping"
+            )
+        return value
+
+    if isinstance(obstacles, Mapping):
+        out = dict(obstacles)
+        if "scene" in out:
+            out["scene"] = source(out["scene"])
+        return out
+    if isinstance(obstacles, str | Scene):
+        return {"scene": source(obstacles)}
+    raise InvalidParameterError(
+        f"`obstacles` must be a name, a Scene or a mapping, got {obstacles!r}"
+    )
+
+
 def build_config(
     *,
     task: str | Reference = "figure8",
@@ -170,6 +224,7 @@ def build_config(
     measurement_noise: float | Sequence[float] | None = None,
     autoreset: str | None = None,
     parallel_threshold: int | None = None,
+    obstacles: Any = None,
 ) -> dict[str, Any]:
     """Translate the environment arguments into the Rust ``EnvConfig`` mapping.
 
@@ -210,6 +265,8 @@ def build_config(
             cfg[key] = _number(key, number)
     if measurement_noise is not None:
         cfg["measurement_noise"] = _noise(measurement_noise)
+    if obstacles is not None:
+        cfg["obstacles"] = obstacle_config(obstacles)
     if integrator is not None:
         cfg["integrator"] = str(integrator).lower()
     if autoreset is not None:

@@ -100,6 +100,16 @@ class QuadEnv(gym.Env):
 
     ``observation_names(K)`` lists the names. The full 12-state is in ``info["state"]``.
 
+    With obstacles (``obstacles=``; ids ``quadnmpc/Forest-v1``, ``quadnmpc/Figure8Pillars-v1``,
+    ``quadnmpc/Gates-v1``) the observation ends with ``4·M`` more entries (``M`` =
+    ``observe``, default 4): for each of the ``M`` surfaces nearest to the vehicle within
+    ``range`` (3 m), nearest first, the vector from the vehicle to the surface's nearest point
+    ``obs{i}_dx, obs{i}_dy, obs{i}_dz`` [m] and the clearance ``obs{i}_clearance`` [m] (signed
+    distance minus the vehicle radius 0.3 m); absent surfaces read ``(0, 0, 0, range)``. The
+    ground plane (z = 0) is a surface. Every step's ``info`` has ``cost`` (1 on a step that ends
+    in collision, else 0: Safety-Gymnasium's convention) and ``clearance`` (to the nearest
+    surface, +inf without obstacles).
+
     ## Rewards
 
     The negative NMPC stage cost of the seed (``Q = diag(5,5,5,1,1,1)`` on position and attitude
@@ -151,7 +161,8 @@ class QuadEnv(gym.Env):
     ``"non_finite"``), a finite state whose observation or cost does not fit in float32
     (``"overflow"``; observation and reward stay finite), tilt ``acos(cos φ cos θ)`` above
     ``max_tilt`` (default 1.4 rad ≈ 80°; ``"tilt"``) or position error above
-    ``max_position_error`` (default 5 m; ``"position_error"``).
+    ``max_position_error`` (default 5 m; ``"position_error"``), or a collision with an obstacle
+    (clearance < 0, ``"collision"``; unless ``terminate_on_collision`` is False).
     Truncation: after the episode length (``"time_limit"``). ``info["done_reason"]`` names the
     reason (``"none"`` while the episode goes on).
 
@@ -199,6 +210,7 @@ class QuadEnv(gym.Env):
     | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |
     | `params`               | dict \| QuadParams      | seed's table   | nominal parameters |
     | `measurement_noise`    | float \| 12 floats      | 0              | σ of Gaussian noise on the state the observation is built from (m, rad, m/s, rad/s); info `state`, rewards and experts see the true state |
+    | `obstacles`            | str, Scene or mapping   | None           | `"forest"`, `"pillars"`, `"gates"` (a new scene per episode from the env's RNG), a `Scene` (every episode), or the `ObstacleConfig` mapping (`scene`, `observe` = 4 nearest surfaces in the observation, `range` = 3 m, `terminate_on_collision` = True); see Obstacles below |
     | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
     | `expert`               | str                     | `"tuned"`      | `"tuned"` / `"paper"` NMPC preset or `"pid"` (`"paper"` until 0.1: see CHANGELOG.md) |
 
@@ -222,6 +234,9 @@ class QuadEnv(gym.Env):
 
     * v0: initial version (the reward terms, the ``"time_limit"`` / ``"overflow"`` reasons and the
       episode length read from ``TimeLimit`` were added without changing any episode).
+    * v1: learning settings (see ``V1_KWARGS``); the obstacle ids are v1 from the start.
+      ``info["cost"]`` and ``info["clearance"]`` were added to every id without changing any
+      episode.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -261,6 +276,7 @@ class QuadEnv(gym.Env):
         u_max: float | None = None,
         params: Any = None,
         measurement_noise: float | Sequence[float] | None = None,
+        obstacles: Any = None,
         expert_in_info: bool = False,
         expert: str = "tuned",
     ) -> None:
@@ -307,6 +323,7 @@ class QuadEnv(gym.Env):
             u_max=u_max,
             params=params,
             measurement_noise=measurement_noise,
+            obstacles=obstacles,
         )
         self._config: dict[str, Any] | None = None
         task_cfg = self.config["task"]

@@ -4,6 +4,7 @@
 //! Every default lives in the [`Default`] impls of this module (and nowhere else); the Python
 //! environment passes its constructor arguments through unchanged.
 
+use quadnmpc_plant::scene::{ForestSpec, GateSpec, Scene};
 use quadnmpc_plant::{Integrator, QuadParams, Reference, NX};
 use serde::{Deserialize, Serialize};
 
@@ -371,6 +372,175 @@ impl DomainRandomization {
     }
 }
 
+/// Where each episode's obstacles come from ([`ObstacleConfig::scene`]). The random sources draw
+/// their generator's seed from the env's RNG at every reset (after the disturbances), so the
+/// same env seed gives the same scenes. Serialised externally tagged (`"none"`,
+/// `{"forest": {"spec": {…}}}`), as [`Task`], for the env snapshots' binary format.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum SceneSource {
+    /// No obstacles (and no obstacle observation).
+    #[default]
+    None,
+    /// The same scene in every episode.
+    Fixed {
+        /// The scene.
+        scene: Scene,
+    },
+    /// A new [`Scene::forest`] across the task's path per episode.
+    Forest {
+        /// The forest's settings.
+        #[serde(default)]
+        spec: ForestSpec,
+    },
+    /// New [`Scene::random_pillars_on`] the task's path per episode.
+    PillarsOnPath {
+        /// Pillars wanted. Default 2.
+        #[serde(default = "default_pillars")]
+        count: usize,
+        /// Reference times the pillars stand at `[t_first, t_last]` [s]. Default [0.5, 6].
+        #[serde(default = "default_pillar_span")]
+        span: [f64; 2],
+        /// Pillar radius [m]. Default 0.1.
+        #[serde(default = "default_pillar_radius")]
+        radius: f64,
+        /// Smallest gap between pillars [m]. Default 0.5.
+        #[serde(default = "default_pillar_gap")]
+        gap: f64,
+        /// Free distance around the start [m]. Default 0.5.
+        #[serde(default = "default_pillar_gap")]
+        keep_out: f64,
+    },
+    /// A gate at each of `count` evenly spaced times of `span` on the task's path per episode
+    /// ([`Scene::gates`]), each gate shifted along the path by up to `jitter` s.
+    Gates {
+        /// Gates. Default 3.
+        #[serde(default = "default_gates")]
+        count: usize,
+        /// Reference times of the first and last gate [s]. Default [2, 8].
+        #[serde(default = "default_gate_span")]
+        span: [f64; 2],
+        /// Largest random shift of each gate's time [s]. Default 0.5.
+        #[serde(default = "default_gate_jitter")]
+        jitter: f64,
+        /// The frames.
+        #[serde(default)]
+        spec: GateSpec,
+    },
+}
+
+fn default_pillars() -> usize {
+    2
+}
+fn default_pillar_span() -> [f64; 2] {
+    [0.5, 6.0]
+}
+fn default_pillar_radius() -> f64 {
+    0.1
+}
+fn default_pillar_gap() -> f64 {
+    0.5
+}
+fn default_gates() -> usize {
+    3
+}
+fn default_gate_span() -> [f64; 2] {
+    [2.0, 8.0]
+}
+fn default_gate_jitter() -> f64 {
+    0.5
+}
+
+impl SceneSource {
+    /// The scene of one episode: `seed` feeds the random sources.
+    pub fn scene(&self, reference: &quadnmpc_plant::Reference, seed: u64) -> Result<Option<Scene>> {
+        let scene = match self {
+            Self::None => return Ok(None),
+            Self::Fixed { scene } => scene.clone(),
+            Self::Forest { spec } => Scene::forest(reference, spec, seed)?,
+            Self::PillarsOnPath {
+                count,
+                span,
+                radius,
+                gap,
+                keep_out,
+            } => Scene::random_pillars_on(
+                reference,
+                *count,
+                *span,
+                *radius,
+                *gap,
+                *keep_out,
+                Some(0.0),
+                quadnmpc_plant::scene::DEFAULT_VEHICLE_RADIUS,
+                seed,
+            )?,
+            Self::Gates {
+                count,
+                span,
+                jitter,
+                spec,
+            } => {
+                use rand_core::{Rng, SeedableRng};
+                let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+                let times: Vec<f64> = (0..*count)
+                    .map(|i| {
+                        let f = if *count > 1 {
+                            i as f64 / (*count - 1) as f64
+                        } else {
+                            0.5
+                        };
+                        let u = (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+                        span[0] + f * (span[1] - span[0]) + jitter * (2.0 * u - 1.0)
+                    })
+                    .collect();
+                Scene::gates(reference, &times, spec)?
+            }
+        };
+        Ok(Some(scene))
+    }
+}
+
+/// Obstacles in the env: where they come from, what the policy sees of them, and what touching
+/// one does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObstacleConfig {
+    /// Where each episode's scene comes from. Default [`SceneSource::None`].
+    pub scene: SceneSource,
+    /// Surfaces in the observation: the `observe` nearest, each as the vector from the vehicle
+    /// to its nearest point [m] and the clearance [m] (4 entries), nearest first; absent ones
+    /// read `(0, 0, 0, range)`. Only with a scene. Default 4.
+    pub observe: usize,
+    /// Surfaces whose clearance is at least this are not observed [m]. Default 3.
+    pub range: f64,
+    /// A step that ends in collision (clearance < 0) terminates the episode
+    /// ([`crate::DoneReason::Collision`]). Default true.
+    pub terminate_on_collision: bool,
+}
+
+impl Default for ObstacleConfig {
+    fn default() -> Self {
+        Self {
+            scene: SceneSource::None,
+            observe: 4,
+            range: 3.0,
+            terminate_on_collision: true,
+        }
+    }
+}
+
+impl ObstacleConfig {
+    /// Observation entries of the obstacles (0 without a scene).
+    pub fn obs_dim(&self) -> usize {
+        if self.scene == SceneSource::None {
+            0
+        } else {
+            4 * self.observe
+        }
+    }
+}
+
 /// All settings of a [`crate::BatchEnv`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -423,6 +593,8 @@ pub struct EnvConfig {
     pub autoreset: AutoresetMode,
     /// Batches of at least this many envs are stepped in parallel with rayon. Default 256.
     pub parallel_threshold: usize,
+    /// Obstacles. Default none.
+    pub obstacles: ObstacleConfig,
 }
 
 impl Default for EnvConfig {
@@ -448,6 +620,7 @@ impl Default for EnvConfig {
             randomization: DomainRandomization::default(),
             autoreset: AutoresetMode::default(),
             parallel_threshold: 256,
+            obstacles: ObstacleConfig::default(),
         }
     }
 }
@@ -474,7 +647,7 @@ fn check_range(name: &'static str, (lo, hi): (f64, f64), min: f64) -> Result<()>
 impl EnvConfig {
     /// Length of one observation row: `12 + 3·lookahead`.
     pub fn obs_dim(&self) -> usize {
-        12 + 3 * self.lookahead
+        12 + 3 * self.lookahead + self.obstacles.obs_dim()
     }
 
     /// Nominal hover input `m·g/(4α)` [rad²/s²] that action 0 maps onto.
@@ -515,6 +688,19 @@ impl EnvConfig {
         }
         if self.substeps == 0 || self.substeps > 10_000 {
             return Err(bad("substeps", self.substeps, "must be in 1..=10000"));
+        }
+        let o = &self.obstacles;
+        if o.observe > 64 {
+            return Err(bad("obstacles.observe", o.observe, "must be <= 64"));
+        }
+        if !(o.range.is_finite() && o.range > 0.0) {
+            return Err(bad("obstacles.range", o.range, "must be finite and > 0"));
+        }
+        // Every source must build (a bad spec is an error here, not at a reset), and the
+        // nominal start must be free.
+        if let Some(scene) = o.scene.scene(&self.task.reference(), 0)? {
+            let start = self.task.reference().sample(0.0).position;
+            scene.check_free(&start, "task start")?;
         }
         if self.lookahead > 100 || self.lookahead_stride == 0 {
             return Err(bad(

@@ -20,12 +20,13 @@ pub mod expert;
 pub mod policy;
 
 pub use batch::{
-    BatchEnv, DoneReason, StepBuffers, StepRowsMut, StepView, MAX_ENVS, NA, NCOST, NREWARD,
+    BatchEnv, DoneReason, StepBuffers, StepRowsMut, StepView, COST_CLEARANCE, COST_SAFETY,
+    MAX_ENVS, NA, NCOST, NREWARD,
 };
 pub use config::{
     ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
-    InitConfig, RewardConfig, RewardKind, Task, TerminationConfig, DEFAULT_ENV_SUBSTEPS,
-    DEFAULT_MAX_EPISODE_STEPS, MAX_EPISODE_STEPS_LIMIT,
+    InitConfig, ObstacleConfig, RewardConfig, RewardKind, SceneSource, Task, TerminationConfig,
+    DEFAULT_ENV_SUBSTEPS, DEFAULT_MAX_EPISODE_STEPS, MAX_EPISODE_STEPS_LIMIT,
 };
 pub use error::{EnvError, Result};
 pub use expert::{Expert, ExpertKind};

@@ -3,7 +3,8 @@
 
 use approx::assert_abs_diff_eq;
 use quadnmpc_env::{
-    AutoresetMode, BatchEnv, DoneReason, EnvConfig, EnvError, GustConfig, RewardKind, Task, NREWARD,
+    AutoresetMode, BatchEnv, DoneReason, EnvConfig, EnvError, GustConfig, RewardKind, Task, NCOST,
+    NREWARD,
 };
 use quadnmpc_plant::QuadParams;
 
@@ -126,8 +127,8 @@ fn reward_terms_sum_to_the_reward_bit_for_bit() {
                 };
                 match kind {
                     RewardKind::Cost => {
-                        assert_eq!(r[0], -0.01 * c[i * 3]);
-                        assert_eq!(r[2], -0.01 * c[i * 3 + 2]);
+                        assert_eq!(r[0], -0.01 * c[i * NCOST]);
+                        assert_eq!(r[2], -0.01 * c[i * NCOST + 2]);
                         assert_eq!((r[4], r[5]), (0.0, 0.0));
                     }
                     RewardKind::Tracking => {
@@ -197,7 +198,11 @@ fn same_step_keeps_the_terminal_rows_and_reports_the_reset_rows() {
     assert_eq!(cur.step_counts(), &[0, 0]);
     assert_eq!(cur.times(), &[0.0, 0.0]);
     assert!(cur.inputs().iter().all(|&u| u == 0.0));
-    assert!(cur.costs().iter().all(|&c| c == 0.0));
+    // Zero costs; no obstacles: an infinite clearance.
+    assert!(cur
+        .costs()
+        .chunks(NCOST)
+        .all(|c| c[..4].iter().all(|&v| v == 0.0) && c[4] == f64::INFINITY));
     assert!(cur.reward_terms().iter().all(|&c| c == 0.0));
     assert_eq!(cur.done_reasons(), &[DoneReason::None; 2]);
     // Other modes keep no terminal rows.
@@ -224,7 +229,10 @@ fn a_finite_state_beyond_float32_terminates_with_finite_outputs() {
         reason = env.done_reason(0).unwrap();
         assert!(env.observations().iter().all(|o| o.is_finite()));
         assert!(env.rewards()[0].is_finite());
-        assert!(env.costs().iter().all(|c| c.is_finite()));
+        assert!(env
+            .costs()
+            .chunks(NCOST)
+            .all(|c| c[..4].iter().all(|v| v.is_finite())));
         if env.terminated()[0] {
             break;
         }

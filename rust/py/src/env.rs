@@ -31,7 +31,13 @@ use crate::errors::{busy_err, env_err, IntoPyResult, Kind};
 const DETACH_THRESHOLD: usize = 8;
 
 /// Names of the unscaled cost terms, in [`StepBuffers::costs`] column order.
-const COST_KEYS: [&str; NCOST] = ["cost_position", "cost_attitude", "cost_input"];
+const COST_KEYS: [&str; NCOST] = [
+    "cost_position",
+    "cost_attitude",
+    "cost_input",
+    "cost",
+    "clearance",
+];
 /// Names of the signed, scaled reward terms, in [`StepBuffers::reward_terms`] column order.
 const REWARD_KEYS: [&str; NREWARD] = [
     "reward_position",
@@ -613,7 +619,9 @@ impl PyBatchEnv {
         fresh_vec(py, self.lock()?.env()?.step_counts())
     }
 
-    /// Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step.
+    /// Cost columns ``(n, 5)`` of the last step: the unscaled position, attitude and input
+    /// costs, the safety cost (1 if the step ended in collision, else 0) and the clearance to
+    /// the nearest obstacle surface [m] (+inf without obstacles).
     fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         Ok(fresh_rows(py, self.lock()?.env()?.costs(), NCOST)?.into_any())
     }
@@ -642,6 +650,16 @@ impl PyBatchEnv {
             v.extend_from_slice(&env.reference_state_at(i, t).py()?.as_slice()[..3]);
         }
         Ok(fresh_rows(py, &v, 3)?.into_any())
+    }
+
+    /// The obstacles of env ``i``'s episode (None without ``obstacles``).
+    ///
+    /// Raises:
+    ///     IndexOutOfRangeError: ``i >= num_envs``.
+    fn scene(&self, i: usize) -> PyResult<Option<crate::scene::PyScene>> {
+        let g = self.lock()?;
+        let scene = g.env()?.scene(i).map_err(env_err)?;
+        Ok(scene.cloned().map(crate::scene::PyScene::from_inner))
     }
 
     /// Why each env's episode ended in its last step (``"none"`` while it goes on).

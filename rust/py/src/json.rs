@@ -141,6 +141,11 @@ fn plain_at<'py>(
         return pythonize::pythonize(py, &task)
             .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")));
     }
+    if let Ok(s) = v.cast::<crate::scene::PyScene>() {
+        // A `Scene` where a scene goes (an env's `obstacles.scene = {"fixed": {"scene": …}}`).
+        return pythonize::pythonize(py, &s.get().inner)
+            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")));
+    }
     let long;
     let v = match numpy_item(v) {
         Some(item) if numpy_item(&item).is_none() => {

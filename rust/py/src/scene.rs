@@ -44,6 +44,63 @@ impl PyScene {
     }
 }
 
+/// The obstacle mappings of the Python API (`{"kind": "sphere", "center": …}`) in the Rust
+/// crates' serde form (`{"sphere": {"center": …}}`); a mapping without `kind` is passed on as
+/// it is (it may already be in that form).
+fn tagged_to_serde<'py>(obstacles: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let py = obstacles.py();
+    if obstacles.cast::<pyo3::types::PyString>().is_ok() {
+        return Ok(obstacles.clone()); // refused, with its type, by the conversion
+    }
+    let Ok(iter) = obstacles.try_iter() else {
+        return Ok(obstacles.clone());
+    };
+    let out = pyo3::types::PyList::empty(py);
+    for item in iter {
+        let item = item?;
+        let converted = match item.cast::<pyo3::types::PyMapping>() {
+            Ok(m) if m.contains("kind")? => {
+                let rest = PyDict::new(py);
+                let mut kind = None;
+                for pair in m.items()?.iter() {
+                    let (k, v): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
+                    if k.extract::<&str>().ok() == Some("kind") {
+                        kind = Some(v);
+                    } else {
+                        rest.set_item(k, v)?;
+                    }
+                }
+                let outer = PyDict::new(py);
+                outer.set_item(kind.expect("checked above"), rest)?;
+                outer.into_any()
+            }
+            _ => item,
+        };
+        out.append(converted)?;
+    }
+    Ok(out.into_any())
+}
+
+/// The serde form of obstacles (`[{"sphere": {…}}, …]`, from [`crate::json::serialize`]) as
+/// the Python API shows them (`[{"kind": "sphere", …}, …]`).
+fn serde_to_tagged<'py>(obstacles: Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let py = obstacles.py();
+    let out = pyo3::types::PyList::empty(py);
+    for item in obstacles.try_iter()? {
+        let item = item?;
+        let outer = item.cast::<PyDict>()?;
+        let (kind, fields) = outer
+            .iter()
+            .next()
+            .ok_or_else(|| Kind::Base.err("internal error: an empty obstacle"))?;
+        let d = PyDict::new(py);
+        d.set_item("kind", kind)?;
+        d.update(fields.cast::<pyo3::types::PyMapping>()?)?;
+        out.append(d)?;
+    }
+    Ok(out.into_any())
+}
+
 /// Positions `(3,)` → one point, `(n, 3)` → n points; the flag tells which.
 fn points(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<(Vec<Vector3<f64>>, bool)> {
     let a = ArrayIn::new(obj, name)?;
@@ -73,7 +130,8 @@ impl PyScene {
         ground: Option<f64>,
         vehicle_radius: f64,
     ) -> PyResult<Self> {
-        let obstacles: Vec<Obstacle> = crate::json::from_mapping(obstacles, "obstacle")?;
+        let converted = obstacles.map(tagged_to_serde).transpose()?;
+        let obstacles: Vec<Obstacle> = crate::json::from_mapping(converted.as_ref(), "obstacle")?;
         Ok(Self {
             inner: Scene::new(obstacles, ground, vehicle_radius).py()?,
         })
@@ -87,7 +145,21 @@ impl PyScene {
     ///     NonFiniteError: a NaN or infinite field.
     #[staticmethod]
     fn from_dict(mapping: &Bound<'_, PyAny>) -> PyResult<Self> {
-        let data: SceneData = crate::json::from_mapping(Some(mapping), "scene")?;
+        let py = mapping.py();
+        let m = mapping.cast::<pyo3::types::PyMapping>().map_err(|_| {
+            Kind::InvalidParameter.err("Scene.from_dict takes a mapping (see Scene.to_dict)")
+        })?;
+        let copy = PyDict::new(py);
+        for pair in m.items()?.iter() {
+            let (k, v): (Bound<'_, PyAny>, Bound<'_, PyAny>) = pair.extract()?;
+            let v = if k.extract::<&str>().ok() == Some("obstacles") {
+                tagged_to_serde(&v)?
+            } else {
+                v
+            };
+            copy.set_item(k, v)?;
+        }
+        let data: SceneData = crate::json::from_mapping(Some(copy.as_any()), "scene")?;
         Ok(Self {
             inner: Scene::try_from(data).py()?,
         })
@@ -227,7 +299,7 @@ impl PyScene {
     /// The obstacles, as mappings (the constructor's form).
     #[getter]
     fn obstacles<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        crate::json::serialize(py, &self.inner.obstacles())
+        serde_to_tagged(crate::json::serialize(py, &self.inner.obstacles())?)
     }
 
     /// Height of the ground plane [m], or None.
@@ -245,7 +317,11 @@ impl PyScene {
     /// The scene as a mapping (``obstacles``, ``ground``, ``vehicle_radius``) that
     /// :meth:`from_dict` reads back, e.g. for an env config or JSON.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        crate::json::serialize(py, &self.inner)
+        let d = PyDict::new(py);
+        d.set_item("obstacles", self.obstacles(py)?)?;
+        d.set_item("ground", self.inner.ground())?;
+        d.set_item("vehicle_radius", self.inner.vehicle_radius())?;
+        Ok(d.into_any())
     }
 
     /// This scene with ``other``'s obstacles added (``other``'s ground if this one has none;

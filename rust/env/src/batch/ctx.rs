@@ -7,7 +7,11 @@ use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 use super::*;
-use crate::config::{ActionMode, AutoresetMode, EnvConfig, RewardKind};
+use crate::config::{ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource};
+use quadnmpc_plant::Scene;
+
+/// Most surfaces an observation can hold ([`crate::ObstacleConfig::observe`]).
+pub(super) const MAX_OBSERVED: usize = 64;
 
 /// Constants derived once from the configuration.
 #[derive(Debug, Clone)]
@@ -277,6 +281,20 @@ impl Ctx {
                 t += dur;
             }
         }
+        // 4. Obstacles (a random source draws its generator's seed; a fixed one draws nothing).
+        match &cfg.obstacles.scene {
+            SceneSource::None => slot.scene = None,
+            SceneSource::Fixed { scene } => {
+                if slot.scene.as_ref() != Some(scene) {
+                    slot.scene = Some(scene.clone());
+                }
+            }
+            source => {
+                let seed = slot.rng.next_u64();
+                // (The source was built at validation; a seed cannot make it fail.)
+                slot.scene = source.scene(&self.reference, seed).ok().flatten();
+            }
+        }
         slot.needs_reset = false;
         slot.ready = true;
         slot.episode += 1;
@@ -290,6 +308,49 @@ impl Ctx {
         r.costs.fill(0.0);
         r.input.fill(0.0);
         self.observe(&mut slot.rng, r.x, slot.phase, 0.0, r.obs, r.refx);
+        r.costs[COST_CLEARANCE] = self.sense(slot.scene.as_ref(), r.x, r.obs);
+    }
+
+    /// The obstacle part of the observation (its last [`crate::ObstacleConfig::obs_dim`]
+    /// entries of `obs`) at the true position of `x`; returns the clearance to the nearest
+    /// surface [m] (+∞ without a scene). Allocates nothing.
+    #[inline]
+    pub(super) fn sense(&self, scene: Option<&Scene>, x: &[f64], obs: &mut [f32]) -> f64 {
+        let Some(scene) = scene else {
+            return f64::INFINITY;
+        };
+        let o = &self.cfg.obstacles;
+        let p = Vector3::new(x[0], x[1], x[2]);
+        // The `observe` nearest surfaces within range, nearest first (insertion into a small
+        // sorted array; ties keep the lower index).
+        let mut near = [(f64::INFINITY, Vector3::zeros()); MAX_OBSERVED];
+        let (k, mut count) = (o.observe.min(MAX_OBSERVED), 0usize);
+        let mut nearest = f64::INFINITY;
+        for s in scene.surfaces(&p) {
+            nearest = nearest.min(s.clearance);
+            if k == 0 || s.clearance >= o.range {
+                continue;
+            }
+            let at = near[..count].partition_point(|(c, _)| *c <= s.clearance);
+            if at < k {
+                let end = count.min(k - 1);
+                near.copy_within(at..end, at + 1);
+                near[at] = (s.clearance, s.gradient);
+                count = (count + 1).min(k);
+            }
+        }
+        let tail = obs.len() - 4 * o.observe;
+        for (j, cell) in obs[tail..].chunks_exact_mut(4).enumerate() {
+            if j < count {
+                let (c, g) = near[j];
+                // From the vehicle's centre to the surface's nearest point.
+                let to = -g * (c + scene.vehicle_radius());
+                cell.copy_from_slice(&[to.x as f32, to.y as f32, to.z as f32, c as f32]);
+            } else {
+                cell.copy_from_slice(&[0.0, 0.0, 0.0, o.range as f32]);
+            }
+        }
+        nearest
     }
 
     /// Step one env (see [`BatchEnv::step`]); `terminal` is the env's row of the terminal
@@ -345,6 +406,7 @@ impl Ctx {
         let cu = rw.r_input * u.norm_squared();
         let mut costs = [cp, ca, cu];
         let obs_fits = self.observe(&mut slot.rng, r.x, slot.phase, *r.time, r.obs, r.refx);
+        let clearance = self.sense(slot.scene.as_ref(), r.x, r.obs);
         // False for NaN too (an infinite error times a zero weight).
         let fits = |c: f64| c <= F32_CAP;
         if !obs_fits || !costs.iter().all(|&c| fits(c)) {
@@ -355,9 +417,14 @@ impl Ctx {
                 reason = DoneReason::Overflow;
             }
         }
-        r.costs.copy_from_slice(&costs);
+        r.costs[..3].copy_from_slice(&costs);
+        let collided = clearance < 0.0;
+        r.costs[COST_SAFETY] = if collided { 1.0 } else { 0.0 };
+        r.costs[COST_CLEARANCE] = clearance;
         if reason == DoneReason::None {
-            if r.x[3].cos() * r.x[4].cos() < self.cos_max_tilt {
+            if collided && cfg.obstacles.terminate_on_collision {
+                reason = DoneReason::Collision;
+            } else if r.x[3].cos() * r.x[4].cos() < self.cos_max_tilt {
                 reason = DoneReason::Tilt;
             } else if err2 > self.max_err2 {
                 reason = DoneReason::PositionError;

@@ -11,8 +11,15 @@ use crate::error::{EnvError, Result};
 
 /// Number of action components (one per rotor).
 pub const NA: usize = 4;
-/// Number of per-step cost terms in [`BatchEnv::costs`]: position, attitude, input.
-pub const NCOST: usize = 3;
+/// Number of per-step cost terms in [`BatchEnv::costs`]: position, attitude, input (unscaled
+/// reward costs), then the safety cost (1 on a step that ends in collision, else 0: the
+/// Safety-Gymnasium `cost` convention) and the clearance to the nearest obstacle surface [m]
+/// (+∞ without obstacles).
+pub const NCOST: usize = 5;
+/// Index of the safety cost in a row of [`BatchEnv::costs`].
+pub const COST_SAFETY: usize = 3;
+/// Index of the clearance in a row of [`BatchEnv::costs`].
+pub const COST_CLEARANCE: usize = 4;
 /// Number of signed, scaled reward terms in [`BatchEnv::reward_terms`]: position, attitude,
 /// input, termination, velocity, alive (the last two are zero with `RewardKind::Cost`). They
 /// sum to the reward exactly, added in this order.
@@ -55,21 +62,25 @@ pub enum DoneReason {
     Overflow = 4,
     /// Truncated: the episode reached [`crate::EnvConfig::max_episode_steps`].
     TimeLimit = 5,
+    /// Terminated: the vehicle touched an obstacle (clearance < 0), with
+    /// [`crate::ObstacleConfig::terminate_on_collision`].
+    Collision = 6,
 }
 
 impl DoneReason {
     /// Every reason, in discriminant order.
-    pub const ALL: [DoneReason; 6] = [
+    pub const ALL: [DoneReason; 7] = [
         Self::None,
         Self::NonFinite,
         Self::Tilt,
         Self::PositionError,
         Self::Overflow,
         Self::TimeLimit,
+        Self::Collision,
     ];
 
     /// Short name (`"none"`, `"non_finite"`, `"tilt"`, `"position_error"`, `"overflow"`,
-    /// `"time_limit"`).
+    /// `"time_limit"`, `"collision"`).
     pub fn name(&self) -> &'static str {
         match self {
             Self::None => "none",
@@ -78,6 +89,7 @@ impl DoneReason {
             Self::PositionError => "position_error",
             Self::Overflow => "overflow",
             Self::TimeLimit => "time_limit",
+            Self::Collision => "collision",
         }
     }
 
@@ -110,6 +122,9 @@ struct Slot {
     ready: bool,
     /// Number of resets so far (tells the expert when to forget its warm start).
     episode: u64,
+    /// This episode's obstacles (None without [`crate::ObstacleConfig::scene`]).
+    #[serde(default)]
+    scene: Option<quadnmpc_plant::Scene>,
 }
 
 /// Uniform draw in `[0, 1)` with 53 random bits.
@@ -290,6 +305,7 @@ impl BatchEnv {
                 needs_reset: false,
                 ready: false,
                 episode: 0,
+                scene: None,
             });
         }
         let cur = StepBuffers::new(n, d)?;
@@ -589,6 +605,20 @@ impl BatchEnv {
     /// Rotor inputs `[n, 4]` [rad²/s²] applied in the last step (after clipping).
     pub fn inputs(&self) -> &[f64] {
         &self.cur.inputs
+    }
+
+    /// The obstacles of env `i`'s episode (None without [`crate::ObstacleConfig::scene`]).
+    ///
+    /// # Errors
+    /// [`EnvError::Index`] for `i >= num_envs`.
+    pub fn scene(&self, i: usize) -> Result<Option<&quadnmpc_plant::Scene>> {
+        self.slots
+            .get(i)
+            .map(|s| s.scene.as_ref())
+            .ok_or(EnvError::Index {
+                index: i,
+                n: self.n,
+            })
     }
 
     /// Why env `i`'s episode ended in its last step.

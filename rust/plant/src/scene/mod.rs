@@ -28,9 +28,12 @@ pub use generate::{ForestSpec, GateSpec};
 /// Default vehicle radius [m]: the seed's arm length (0.25 m) plus 0.05 m of rotor tip.
 pub const DEFAULT_VEHICLE_RADIUS: f64 = 0.3;
 
-/// One obstacle, in the inertial frame (z up) [m].
+/// One obstacle, in the inertial frame (z up) [m]. Serialised externally tagged
+/// (`{"sphere": {"center": …, "radius": …}}`), so that binary formats without self-description
+/// (postcard, in env snapshots) read it back; the Python bindings show it as a mapping with a
+/// `kind` key.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Obstacle {
     /// A ball.
     Sphere {

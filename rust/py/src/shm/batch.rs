@@ -567,7 +567,9 @@ impl PyShmBatchEnv {
         fresh_vec(py, r.get().rows(0)?.steps)
     }
 
-    /// Unscaled cost terms ``(n, 3)``: position, attitude, input of the last step.
+    /// Cost columns ``(n, 5)`` of the last step: the unscaled position, attitude and input
+    /// costs, the safety cost (1 if the step ended in collision, else 0) and the clearance to
+    /// the nearest obstacle surface [m] (+inf without obstacles).
     fn costs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let g = self.lock()?;
         let r = g.rows(py, false)?;
