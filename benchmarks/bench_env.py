@@ -81,6 +81,28 @@ def bench_gym_vector(env, n: int, min_time: float, chunk: int) -> float:
     return rate
 
 
+def bench_interleaved(n: int, min_time: float, chunk: int) -> tuple[float, float]:
+    """Env-steps/s of ``QuadVectorEnv`` on a straight line without and with a forest per env,
+    the two stepped in alternating chunks until each has run ``min_time``."""
+    line = quadnmpc.Reference.line([0, 0, 1], [1, 0, 0], 20.0)
+    envs = [QuadVectorEnv(n, task=line), QuadVectorEnv(n, task=line, obstacles="forest")]
+    a = np.zeros((n, 4), np.float32)
+    spent = [0.0, 0.0]
+    steps = [0, 0]
+    for env in envs:
+        env.reset(seed=0)
+    while min(spent) < min_time:
+        for i, env in enumerate(envs):
+            start = time.perf_counter()
+            for _ in range(chunk):
+                env.step(a)
+            spent[i] += time.perf_counter() - start
+            steps[i] += chunk * n
+    for env in envs:
+        env.close()
+    return steps[0] / spent[0], steps[1] / spent[1]
+
+
 def bench_core(n: int, min_time: float, chunk: int) -> float:
     core = BatchEnv({"autoreset": "next_step"}, n)
     core.reset()
@@ -157,6 +179,13 @@ def main() -> None:
         add("QuadVectorEnv (Rust batch)", n, bench_gym_vector(QuadVectorEnv(n), n, t, chunk))
     for n in (256, 4096):
         add("_core.BatchEnv.step (no info dict)", n, bench_core(n, t, max(1, 20_000 // n)))
+    # Obstacles: the forest task (20 pillars and the ground per env) against the same line task
+    # without them, interleaved chunk by chunk (the machine's load changes within seconds).
+    for n in (256, 4096):
+        free, forest = bench_interleaved(n, t, max(1, 20_000 // n))
+        add("QuadVectorEnv line task, no obstacles", n, free, "interleaved with the next row")
+        add("QuadVectorEnv line task, forest of 20", n, forest,
+            "obstacle observation, clearance, collision check")  # fmt: skip
     for n in (1, 16, 256):
         envs = gym.vector.SyncVectorEnv([NumpyQuadEnv for _ in range(n)])
         add("SyncVectorEnv(NumpyQuadEnv)", n, bench_gym_vector(envs, n, t, max(1, 2000 // n)))
@@ -195,8 +224,11 @@ def main() -> None:
         "single_env_steps_per_s": rate("QuadEnv.step (raw env)", 1),
         "vector_4096_env_steps_per_s": rate("QuadVectorEnv (Rust batch)", 4096),
         "vector_16_vs_numpy_sync_16": ratio16,
+        "forest_4096_vs_no_obstacles": rate("QuadVectorEnv line task, forest of 20", 4096)
+        / rate("QuadVectorEnv line task, no obstacles", 4096),
     }
-    print("\nsummary (targets: single >= 150k/s, 4096 envs >= 2M/s, 16 envs >= 10x NumPy peer)")
+    print("\nsummary (targets: single >= 150k/s, 4096 envs >= 2M/s, 16 envs >= 10x NumPy peer, "
+          "forest >= 0.5x without obstacles)")  # fmt: skip
     for key, value in summary.items():
         print(f"  {key:<34} {value:,.1f}")
     out = {

@@ -100,3 +100,19 @@ def test_bad_obstacles_are_typed_errors() -> None:
         QuadEnv(obstacles={"scene": "forest", "range": -1.0})
     with pytest.raises(q.InvalidParameterError, match="radius"):
         QuadEnv(obstacles={"scene": {"forest": {"spec": {"radius": [-1.0, 0.2]}}}})
+
+
+@pytest.mark.parametrize("env_id", ["quadnmpc/Forest-v1", "quadnmpc/Figure8Pillars-v1"])
+def test_the_envs_nmpc_expert_avoids_the_episodes_obstacles(env_id) -> None:
+    """The expert is built with each episode's scene: flying its actions never collides."""
+    env = gym.make(env_id, max_episode_steps=150)
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        clearances = []
+        while True:
+            _, _, term, trunc, info = env.step(env.unwrapped.expert_action())
+            clearances.append(info["clearance"])
+            assert info["done_reason"] != "collision"
+            if term or trunc:
+                break
+        assert trunc and min(clearances) > 0.0

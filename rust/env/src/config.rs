@@ -516,6 +516,9 @@ pub struct ObstacleConfig {
     pub range: f64,
     /// A step that ends in collision (clearance < 0) terminates the episode
     /// ([`crate::DoneReason::Collision`]). Default true.
+    ///
+    /// With a scene, an episode without `init.randomize` starts at the reference's start at
+    /// rest (not at the origin, which is on the ground plane).
     pub terminate_on_collision: bool,
 }
 

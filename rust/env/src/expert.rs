@@ -6,11 +6,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, NmpcState, ReferenceWindow, SolveStatus};
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::Controller;
-use quadnmpc_plant::{Input, QuadParams, State, NX};
+use quadnmpc_plant::{Input, QuadParams, Scene, State, NX};
 use rayon::prelude::*;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::batch::{BatchEnv, NA};
+use crate::config::SceneSource;
 use crate::error::{EnvError, Result};
 
 /// Which controller an [`Expert`] runs.
@@ -39,6 +40,9 @@ type WorkItem<'a> = (
 
 /// One controller per env of a [`BatchEnv`] (NMPC or PID, see [`ExpertKind`]), solved in
 /// parallel.
+///
+/// With obstacles ([`crate::ObstacleConfig::scene`]) each NMPC keeps its plans out of its env's
+/// scene of the episode ([`quadnmpc_nmpc::Nmpc::with_scene`]).
 ///
 /// Each controller uses the env's nominal parameters (not the domain-randomised ones: the expert
 /// sees the true state but not the true model), the env's `dt` and input bounds, and the task's
@@ -182,14 +186,28 @@ fn adapted(kind: ExpertKind, env: &BatchEnv) -> ExpertKind {
     }
 }
 
-/// One controller of `kind` for a vehicle with `params`.
-fn build(kind: &ExpertKind, params: QuadParams) -> Result<Ctrl> {
+/// One controller of `kind` for a vehicle with `params`; an NMPC keeps its plans out of
+/// `scene` (with obstacle rows iff `scene` is Some).
+fn build(kind: &ExpertKind, params: QuadParams, scene: Option<Scene>) -> Result<Ctrl> {
     Ok(match kind {
         ExpertKind::Nmpc(settings) => Ctrl::Nmpc(Box::new(
-            Nmpc::new((**settings).clone(), params).map_err(nmpc_err)?,
+            match scene {
+                Some(s) => Nmpc::with_scene((**settings).clone(), params, s),
+                None => Nmpc::new((**settings).clone(), params),
+            }
+            .map_err(nmpc_err)?,
         )),
         ExpertKind::Pid(gains) => Ctrl::Pid(Box::new(Pid::new(params, *gains)?)),
     })
+}
+
+/// The scene env `i`'s NMPC is built with: None for an env without obstacles, else the env's
+/// scene (an empty one before its first reset).
+fn scene_of(env: &BatchEnv, i: usize) -> Option<Scene> {
+    if env.config().obstacles.scene == SceneSource::None {
+        return None;
+    }
+    Some(env.scene(i).ok().flatten().cloned().unwrap_or_default())
 }
 
 impl Expert {
@@ -199,7 +217,7 @@ impl Expert {
         let kind = adapted(kind, env);
         let params = env.config().params;
         let controllers = (0..env.num_envs())
-            .map(|_| build(&kind, params))
+            .map(|i| build(&kind, params, scene_of(env, i)))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self::with_controllers(controllers, None))
     }
@@ -211,7 +229,7 @@ impl Expert {
     pub fn with_true_params(kind: ExpertKind, env: &BatchEnv) -> Result<Self> {
         let kind = adapted(kind, env);
         let controllers = (0..env.num_envs())
-            .map(|i| build(&kind, env.params(i)?))
+            .map(|i| build(&kind, env.params(i)?, scene_of(env, i)))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self::with_controllers(controllers, Some(kind)))
     }
@@ -284,7 +302,11 @@ impl Expert {
             if let (true, Some(kind)) = (fresh, true_params) {
                 // Parameters are valid (the env drew them), so the build cannot fail; if it
                 // did, the previous controller stays.
-                if let Some(c) = env.params(i).ok().and_then(|p| build(kind, p).ok()) {
+                if let Some(c) = env
+                    .params(i)
+                    .ok()
+                    .and_then(|p| build(kind, p, scene_of(env, i)).ok())
+                {
                     *nmpc = c;
                 }
             }
@@ -294,6 +316,13 @@ impl Expert {
                 Ctrl::Nmpc(nmpc) => {
                     if fresh {
                         nmpc.reset();
+                        // A new episode may have a new scene (a controller built with one
+                        // takes it; one without has no obstacle rows and no scene to set).
+                        if let (Some(scene), true) = (scene_of(env, i), nmpc.scene().is_some()) {
+                            if nmpc.scene() != Some(&scene) {
+                                let _ = nmpc.set_scene(scene);
+                            }
+                        }
                     } else if steps[i] > 0 {
                         let ua = Input::from_column_slice(&applied[i * NA..(i + 1) * NA]);
                         nmpc.set_applied_input(&ua);

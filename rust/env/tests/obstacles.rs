@@ -175,3 +175,45 @@ fn a_snapshot_with_obstacles_steps_exactly_as_the_original() {
         }
     }
 }
+
+#[test]
+fn with_obstacles_a_fixed_start_is_the_references_start() {
+    let mut env = BatchEnv::new(forest_config(), 1).unwrap();
+    env.seed(&[0]).unwrap();
+    env.reset(None).unwrap();
+    // Not the origin (on the ground plane): the line's start, at rest.
+    assert_eq!(&env.states()[..3], &[0.0, 0.0, 1.0]);
+    assert!(env.states()[3..].iter().all(|v| *v == 0.0));
+    for _ in 0..10 {
+        env.step(&[0.0; 4]).unwrap(); // hover
+        assert_eq!(env.done_reason(0).unwrap(), DoneReason::None);
+    }
+}
+
+#[test]
+fn the_nmpc_expert_flies_each_episodes_forest_without_contact() {
+    use quadnmpc_env::{Expert, ExpertKind};
+    use quadnmpc_nmpc::NmpcSettings;
+    let mut cfg = forest_config();
+    cfg.max_episode_steps = Some(200);
+    let mut env = BatchEnv::new(cfg, 3).unwrap();
+    env.seed(&[1, 2, 3]).unwrap();
+    env.reset(None).unwrap();
+    let mut expert = Expert::new(ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())), &env).unwrap();
+    let mut worst = f64::INFINITY;
+    for _ in 0..200 {
+        let a = expert.actions(&env).unwrap().to_vec();
+        env.step(&a).unwrap();
+        for i in 0..3 {
+            assert_ne!(env.done_reason(i).unwrap(), DoneReason::Collision);
+            worst = worst.min(env.costs()[i * NCOST + COST_CLEARANCE]);
+        }
+    }
+    // 20 s along the line through 20 pillars each: the expert kept clear.
+    assert!(worst > 0.0, "{worst}");
+    assert!(
+        env.states()[0] > 15.0,
+        "it went on along the line: x = {}",
+        env.states()[0]
+    );
+}

@@ -234,6 +234,12 @@ impl Ctx {
         let seed_start = init.randomize
             && init.seed_start_probability > 0.0
             && unit(rng) < init.seed_start_probability;
+        if (!init.randomize || seed_start) && cfg.obstacles.scene != SceneSource::None {
+            // With obstacles a deterministic start is the reference's start at rest (the
+            // origin, the seed's X(0), is on the ground plane).
+            let (s, c) = slot.phase.sin_cos();
+            r.x[..3].copy_from_slice(&self.ref_pos(s, c, slot.phase));
+        }
         if init.randomize && !seed_start {
             if init.random_phase && cfg.task.is_periodic() {
                 slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
