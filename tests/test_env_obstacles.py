@@ -116,3 +116,25 @@ def test_the_envs_nmpc_expert_avoids_the_episodes_obstacles(env_id) -> None:
             if term or trunc:
                 break
         assert trunc and min(clearances) > 0.0
+
+
+def test_the_shared_memory_env_carries_the_obstacles_bit_for_bit() -> None:
+    from support import assert_same
+
+    from quadnmpc.shm import Server, ShmVectorEnv
+    from quadnmpc.vector import QuadVectorEnv
+
+    kw = dict(task=q.Reference.line([0, 0, 1], [1, 0, 0], 20.0), obstacles="forest",
+              randomize_init=True, max_episode_steps=80, expert_in_info=True)  # fmt: skip
+    with Server() as srv:
+        shm = ShmVectorEnv(3, server=srv, **kw)
+        ref = QuadVectorEnv(3, **kw)
+        assert_same(shm.reset(seed=4), ref.reset(seed=4))
+        rng = np.random.default_rng(1)
+        for k in range(120):
+            a = rng.uniform(-0.5, 0.5, (3, 4)).astype(np.float32)
+            got, want = shm.step(a), ref.step(a)
+            assert_same(got, want, f"step {k}")
+        assert np.isfinite(want[4]["clearance"]).all()
+        shm.close()
+        ref.close()
