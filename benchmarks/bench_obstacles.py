@@ -96,17 +96,19 @@ def scenario(name: str, preset: str, seeds: range) -> dict:
     for seed in seeds:
         scene = make(seed)
         f = fly(preset, scene, reference, duration)
-        c = scene.clearance(dense_path(f["states"], f["inputs"]))
-        collided = bool(c.min() < 0.0)
+        safety = scene.safety(dense_path(f["states"], f["inputs"]), margin=MARGIN)
+        collided = safety["collided"]
         end_blocked = scene.clearance(f["end_position"]) < MARGIN + 0.5
         reached = end_blocked or f["end_error_m"] < blind["end_error_m"] + 0.05
         flights.append(
             {
                 "seed": seed,
                 "obstacles": len(scene),
-                "min_clearance_m": float(c.min()),
+                "min_clearance_m": safety["min_clearance_m"],
                 "collision": collided,
-                "violation_depth_m": float(max(0.0, -c.min())),
+                "collision_samples": safety["collision_samples"],
+                "margin_violation_samples": safety["violation_samples"],
+                "margin_violation_depth_m": safety["max_violation_depth_m"],
                 "success": (not collided) and f["max_error_after_3s_m"] < 1.5 and reached,
                 "rms_error_m": f["rms_error_m"],
                 "end_error_m": f["end_error_m"],

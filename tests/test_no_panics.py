@@ -187,6 +187,7 @@ SITES: dict[str, Site] = {
     "Scene.clearance": Site(lambda: SCENE.clearance, (np.zeros((2, 3)),)),
     "Scene.gradient": Site(lambda: SCENE.gradient, (Z3,)),
     "Scene.nearest": Site(lambda: SCENE.nearest, (Z3,), {"k": 2, "reach": 1.0}),
+    "Scene.safety": Site(lambda: SCENE.safety, (np.zeros((3, 3)),), {"margin": 0.1}),
     "Scene.check_free": Site(lambda: SCENE.check_free, ([0.0, 0.0, 1.0],)),
     "Scene.merged": Site(lambda: SCENE.merged, (SCENE,)),
     "Scene.to_dict": Site(lambda: SCENE.to_dict),

@@ -242,3 +242,20 @@ def test_advertised_defaults_are_the_real_ones() -> None:
     rnd = q.Scene.random_pillars_on(fig8, 1)
     assert rnd.ground == sig.parameters["ground"].default
     assert rnd.vehicle_radius == sig.parameters["vehicle_radius"].default
+
+
+def test_safety_metrics_count_collisions_and_margin_violations() -> None:
+    wall = q.Scene([{"kind": "box", "min": (1.05, -5, 0), "max": (2, 5, 5)}])
+    path = np.c_[np.linspace(0.0, 0.8, 9), np.zeros(9), np.ones(9)]
+    m = wall.safety(path, margin=0.1)
+    c = wall.clearance(path)
+    assert m["samples"] == 9
+    assert m["collision_samples"] == int((c < 0).sum()) == 1 and m["collided"]
+    assert m["violation_samples"] == int((c < 0.1).sum()) == 2
+    assert m["max_violation_depth_m"] == pytest.approx(0.1 - c.min(), abs=1e-12)
+    assert m["min_clearance_m"] == pytest.approx(c.min(), abs=1e-12)
+    free = wall.safety(path[:6], margin=0.1)
+    assert not free["collided"] and free["violation_samples"] == 0
+    assert free["max_violation_depth_m"] == 0.0
+    with pytest.raises(q.InvalidParameterError, match="margin"):
+        wall.safety(path, margin=-1.0)

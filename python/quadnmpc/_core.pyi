@@ -672,6 +672,17 @@ class Scene:
             NonFiniteError: NaN or infinity in ``position``.
             InvalidParameterError: ``reach`` is NaN.
         """
+    def safety(self, positions: _ArrayLike, margin: float = 0.0) -> dict[str, Any]:
+        """Safety metrics of a flight's positions ``(n, 3)`` (or one ``(3,)``) [m]: ``samples``,
+        ``collision_samples`` (clearance < 0), ``collided``, ``violation_samples`` (clearance <
+        ``margin``), ``max_violation_depth_m`` (``max(0, margin - clearance)``) and
+        ``min_clearance_m`` (+inf for an empty scene).
+
+        Raises:
+            ShapeError: not ``(3,)`` or ``(n, 3)``.
+            NonFiniteError: NaN or infinity in ``positions``.
+            InvalidParameterError: ``margin`` negative or not finite.
+        """
     def check_free(self, position: _ArrayLike) -> None:
         """Raise ``InvalidParameterError`` if ``position`` ``(3,)`` is inside an obstacle
         (negative clearance).

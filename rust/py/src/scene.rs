@@ -421,6 +421,38 @@ impl PyScene {
         )
     }
 
+    /// Safety metrics of a flight's positions ``(n, 3)`` (or one ``(3,)``) [m]: ``samples``,
+    /// ``collision_samples`` (clearance < 0), ``collided``, ``violation_samples`` (clearance <
+    /// ``margin``), ``max_violation_depth_m`` (``max(0, margin - clearance)``) and
+    /// ``min_clearance_m`` (+inf for an empty scene).
+    ///
+    /// Raises:
+    ///     ShapeError: not ``(3,)`` or ``(n, 3)``.
+    ///     NonFiniteError: NaN or infinity in ``positions``.
+    ///     InvalidParameterError: ``margin`` negative or not finite.
+    #[pyo3(signature = (positions, margin = 0.0))]
+    fn safety<'py>(
+        &self,
+        py: Python<'py>,
+        positions: &Bound<'py, PyAny>,
+        margin: f64,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (p, _) = points(positions, "positions")?;
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(Kind::InvalidParameter
+                .err(format!("`margin` must be finite and >= 0, got {margin}")));
+        }
+        let m = self.inner.safety(&p, margin);
+        let d = PyDict::new(py);
+        d.set_item("samples", m.samples)?;
+        d.set_item("collision_samples", m.collision_samples)?;
+        d.set_item("collided", m.collided)?;
+        d.set_item("violation_samples", m.violation_samples)?;
+        d.set_item("max_violation_depth_m", m.max_violation_depth_m)?;
+        d.set_item("min_clearance_m", m.min_clearance_m)?;
+        Ok(d.into_any())
+    }
+
     /// Raise ``InvalidParameterError`` if ``position`` ``(3,)`` is inside an obstacle
     /// (negative clearance).
     fn check_free(&self, position: &Bound<'_, PyAny>) -> PyResult<()> {

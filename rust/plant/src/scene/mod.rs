@@ -480,6 +480,69 @@ impl Scene {
     }
 }
 
+/// Safety metrics of a flight among obstacles: how often and how deep it went inside a surface
+/// or its margin. Defined once here; the benchmarks and the envs read them from here.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SafetyMetrics {
+    /// Samples of the flight [-].
+    pub samples: usize,
+    /// Samples in collision (clearance < 0) [-].
+    pub collision_samples: usize,
+    /// Any sample in collision.
+    pub collided: bool,
+    /// Samples inside the margin (clearance < margin) [-].
+    pub violation_samples: usize,
+    /// Deepest intrusion into the margin, `max(0, margin − clearance)` over the samples [m].
+    pub max_violation_depth_m: f64,
+    /// Smallest clearance over the samples [m] (+∞ for an empty scene).
+    pub min_clearance_m: f64,
+}
+
+impl Scene {
+    /// [`SafetyMetrics`] of the positions `positions` [m] (one per sample, e.g. every control
+    /// step or a finer re-simulation) against the margin `margin` [m].
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::scene::{Obstacle, Scene};
+    /// let wall = Obstacle::Box { min: [1.05, -5.0, 0.0], max: [2.0, 5.0, 5.0], rounding: 0.0 };
+    /// let scene = Scene::new(vec![wall], None, 0.3)?;
+    /// // Towards the wall's face at x = 1.05, up to x = 0.5, then up to x = 0.8.
+    /// let path = |n: u32| (0..=n).map(|i| Vector3::new(0.1 * i as f64, 0.0, 1.0)).collect::<Vec<_>>();
+    /// let near = scene.safety(&path(5), 0.1);
+    /// assert!(!near.collided && near.violation_samples == 0);
+    /// approx::assert_abs_diff_eq!(near.min_clearance_m, 0.25, epsilon = 1e-12);
+    /// let into = scene.safety(&path(8), 0.1);
+    /// // Clearance 0.05 m at x = 0.7 (inside the margin), −0.05 m at x = 0.8 (collision).
+    /// assert_eq!((into.collision_samples, into.violation_samples), (1, 2));
+    /// approx::assert_abs_diff_eq!(into.max_violation_depth_m, 0.15, epsilon = 1e-12);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
+    pub fn safety(&self, positions: &[Vector3<f64>], margin: f64) -> SafetyMetrics {
+        let mut m = SafetyMetrics {
+            samples: positions.len(),
+            collision_samples: 0,
+            collided: false,
+            violation_samples: 0,
+            max_violation_depth_m: 0.0,
+            min_clearance_m: f64::INFINITY,
+        };
+        for p in positions {
+            let c = self.clearance(p);
+            m.min_clearance_m = m.min_clearance_m.min(c);
+            if c < 0.0 {
+                m.collision_samples += 1;
+            }
+            if c < margin {
+                m.violation_samples += 1;
+                m.max_violation_depth_m = m.max_violation_depth_m.max(margin - c);
+            }
+        }
+        m.collided = m.collision_samples > 0;
+        m
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
