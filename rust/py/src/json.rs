@@ -105,6 +105,26 @@ fn plain<'py>(
     plain_at(key, v, non_finite, 0)
 }
 
+/// The serde value of an instance of one of the module's classes where a setting reads it
+/// (`None` if `v` is not one): a `Reference` where a task goes, a `Scene` where a scene goes.
+/// `key` names the setting in errors.
+pub type Special = for<'py> fn(&str, &Bound<'py, PyAny>) -> Option<PyResult<Bound<'py, PyAny>>>;
+
+/// The [`Special`] conversions, registered once by the module's init (so that this module
+/// names none of the classes it converts).
+static SPECIALS: std::sync::OnceLock<Vec<Special>> = std::sync::OnceLock::new();
+
+/// Register the [`Special`] conversions (the first call wins).
+pub fn register_specials(specials: Vec<Special>) {
+    let _ = SPECIALS.set(specials);
+}
+
+/// `value` through pythonize, as a [`Special`] returns it.
+pub fn special_value<'py, T: Serialize>(py: Python<'py>, value: &T) -> PyResult<Bound<'py, PyAny>> {
+    pythonize::pythonize(py, value)
+        .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))
+}
+
 /// Nesting beyond which a setting is refused (a mapping that contains itself, for one).
 const MAX_DEPTH: usize = 32;
 
@@ -130,21 +150,10 @@ fn plain_at<'py>(
     if v.is_none() || v.cast::<PyBool>().is_ok() || v.cast::<PyString>().is_ok() {
         return Ok(v.clone());
     }
-    if let Ok(r) = v.cast::<crate::reference::PyReference>() {
-        // A `Reference` where a task goes: the seed's by name, a user's samples whole.
-        let task = quadnmpc_env::Task::of_reference(&r.get().inner).ok_or_else(|| {
-            Kind::InvalidParameter.err(format!(
-                "`{key}`: a hover other than at (0, 0, 1) with zero yaw is not a task; give \
-                 Reference.from_samples of its point"
-            ))
-        })?;
-        return pythonize::pythonize(py, &task)
-            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")));
-    }
-    if let Ok(s) = v.cast::<crate::scene::PyScene>() {
-        // A `Scene` where a scene goes (an env's `obstacles.scene = {"fixed": {"scene": …}}`).
-        return pythonize::pythonize(py, &s.get().inner)
-            .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")));
+    for special in SPECIALS.get().into_iter().flatten() {
+        if let Some(value) = special(key, v) {
+            return value;
+        }
     }
     let long;
     let v = match numpy_item(v) {

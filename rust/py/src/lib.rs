@@ -35,6 +35,7 @@ pub mod sim;
 /// without a copy); returned arrays are fresh float64 arrays owned by the caller.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    json::register_specials(vec![reference::as_task, scene::as_scene]);
     errors::register(m)?;
     env::register(m)?;
     shm::register(m)?;

@@ -32,6 +32,22 @@ pub fn attitude_arg(name: &str) -> PyResult<AttitudeRef> {
     })
 }
 
+/// A `Reference` where a task goes (a [`crate::json::Special`]): the seed's by name, a user's
+/// samples whole.
+pub fn as_task<'py>(key: &str, v: &Bound<'py, PyAny>) -> Option<PyResult<Bound<'py, PyAny>>> {
+    let r = v.cast::<PyReference>().ok()?;
+    Some(
+        quadnmpc_env::Task::of_reference(&r.get().inner)
+            .ok_or_else(|| {
+                Kind::InvalidParameter.err(format!(
+                    "`{key}`: a hover other than at (0, 0, 1) with zero yaw is not a task; give \
+                     Reference.from_samples of its point"
+                ))
+            })
+            .and_then(|task| crate::json::special_value(v.py(), &task)),
+    )
+}
+
 impl PyReference {
     /// Wrap a core reference.
     pub fn from_inner(inner: Reference) -> Self {

@@ -37,6 +37,13 @@ pub struct PyScene {
     pub(crate) inner: Scene,
 }
 
+/// A `Scene` where a scene goes (a [`crate::json::Special`]: an env's
+/// `obstacles.scene = {"fixed": {"scene": …}}`).
+pub fn as_scene<'py>(_key: &str, v: &Bound<'py, PyAny>) -> Option<PyResult<Bound<'py, PyAny>>> {
+    let s = v.cast::<PyScene>().ok()?;
+    Some(crate::json::special_value(v.py(), &s.get().inner))
+}
+
 impl PyScene {
     /// Wrap a core scene.
     pub fn from_inner(inner: Scene) -> Self {
