@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import quadnmpc as q
 from quadnmpc.envs import OBSTACLE_KWARGS
-from quadnmpc.envs.quad_env import QuadEnv
+from quadnmpc.envs.quad_env import QuadEnv, observation_names
 
 IDS = list(OBSTACLE_KWARGS)
 
@@ -22,6 +22,8 @@ def test_obstacle_ids_pass_gymnasiums_checker_and_observe_the_surfaces(env_id) -
     check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert obs.shape == (12 + 3 * 5 + 4 * 4,)
+    names = observation_names(5, obstacles=4)
+    assert len(names) == obs.size and names[-1] == "obs4_clearance" and names[27] == "obs1_dx"
     core = env.unwrapped._core
     scene = core.scene(0)
     assert isinstance(scene, q.Scene) and len(scene) > 0

@@ -27,14 +27,17 @@ from quadnmpc.envs._config import episode_limit
 __all__ = ["QuadEnv", "observation_names", "rust_seed"]
 
 
-def observation_names(lookahead: int) -> list[str]:
-    """Names of the observation entries, in order (see the observation table of :class:`QuadEnv`)."""
+def observation_names(lookahead: int, obstacles: int = 0) -> list[str]:
+    """Names of the observation entries, in order (see the observation table of :class:`QuadEnv`),
+    with ``obstacles`` observed surfaces at the end (``obstacles.observe`` of an obstacle env)."""
     names = [
         "x_err", "y_err", "z_err", "roll", "pitch", "yaw",
         "vx_err", "vy_err", "vz_err", "roll_rate", "pitch_rate", "yaw_rate",
     ]  # fmt: skip
     for j in range(1, lookahead + 1):
         names += [f"ref{j}_dx", f"ref{j}_dy", f"ref{j}_dz"]
+    for i in range(1, obstacles + 1):
+        names += [f"obs{i}_dx", f"obs{i}_dy", f"obs{i}_dz", f"obs{i}_clearance"]
     return names
 
 

@@ -502,7 +502,8 @@ impl SceneSource {
 }
 
 /// Obstacles in the env: where they come from, what the policy sees of them, and what touching
-/// one does.
+/// one does. With a scene, an episode without `init.randomize` (or a seed start) begins at the
+/// reference's start at rest, not at the origin (which is on the ground plane).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObstacleConfig {
@@ -516,9 +517,6 @@ pub struct ObstacleConfig {
     pub range: f64,
     /// A step that ends in collision (clearance < 0) terminates the episode
     /// ([`crate::DoneReason::Collision`]). Default true.
-    ///
-    /// With a scene, an episode without `init.randomize` starts at the reference's start at
-    /// rest (not at the origin, which is on the ground plane).
     pub terminate_on_collision: bool,
 }
 
