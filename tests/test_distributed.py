@@ -307,6 +307,25 @@ def test_ray_vector_env_flies_the_episodes_of_quad_vector_env(cluster, mode):
         b.close()
 
 
+def test_ray_vector_env_carries_the_obstacles(cluster):
+    """A forest per episode, its observation, cost and clearance, and the scene-aware expert."""
+    line = quadnmpc.Reference.line([0, 0, 1], [1, 0, 0], 20.0)
+    kw = dict(task=line, obstacles="forest", randomize_init=True, max_episode_steps=40,
+              expert_in_info=True)  # fmt: skip
+    a = QuadVectorEnv(4, **kw)
+    b = RayVectorEnv(4, num_actors=2, num_cpus=0.5, actor_options=SPREAD, **kw)
+    try:
+        assert_same(a.reset(seed=3), b.reset(seed=3))
+        rng = np.random.default_rng(2)
+        for _ in range(60):
+            act = rng.uniform(-0.5, 0.5, (4, 4)).astype(np.float32)
+            got = b.step(act)
+            assert_same(a.step(act), got)
+        assert np.isfinite(got[4]["clearance"]).all()
+    finally:
+        b.close()
+
+
 def test_ppo_fills_the_same_rollout_buffer(cluster):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
