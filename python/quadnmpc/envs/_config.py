@@ -167,8 +167,8 @@ def obstacle_config(obstacles: Any) -> dict[str, Any]:
             return {"fixed": {"scene": value}}
         if isinstance(value, str):
             key = value.lower().replace("-", "_")
-            if key in OBSTACLE_SOURCES:
-                return OBSTACLE_SOURCES[key]
+            if key in OBSTACLE_SOURCES:  # (a copy: the table stays as it is)
+                return {k: dict(v) for k, v in OBSTACLE_SOURCES[key].items()}
             if key == "none":
                 return "none"
             raise InvalidParameterError(
