@@ -347,6 +347,12 @@ SITES: dict[str, Site] = {
     ),
     "BatchEnv.params": Site(lambda: fresh_env().params, (0,), allowed=BATCH_ENV_ALLOWED),
     "BatchEnv.phase": Site(lambda: fresh_env().phase, (0,), allowed=BATCH_ENV_ALLOWED),
+    "BatchEnv.episode_reference": Site(
+        lambda: fresh_env().episode_reference, (0,), allowed=BATCH_ENV_ALLOWED
+    ),
+    "BatchEnv.track": Site(
+        lambda: lambda spec: _core.BatchEnv({"task": {"track": spec}}, 1), ({"seed_tasks": 0.5},)
+    ),
     "BatchEnv.set_state": Site(
         lambda: fresh_env().set_state, (0, [0.0] * 12), allowed=BATCH_ENV_ALLOWED
     ),

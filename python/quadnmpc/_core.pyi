@@ -413,9 +413,12 @@ class Reference:
 
     Pickling (``pickle``, ``copy``, Ray, multiprocessing) rebuilds it through the constructor
     that made it, from the same numbers: the copy evaluates bit for bit as the original.
+    Two references compare equal when they are the same trajectory (the same kind and the same
+    numbers).
     """
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
+    def __eq__(self, value: object, /) -> bool: ...
     @staticmethod
     def spiral() -> Reference:
         """The seed's spiral ``x = sin t, y = cos t, z = t`` (climbs at 1 m/s; z up)."""
@@ -1342,6 +1345,13 @@ class BatchEnv:
         """Reference positions ``(m, 3)`` of env ``i`` at episode times ``times`` [s]."""
     def scene(self, i: int) -> Scene | None:
         """The obstacles of env ``i``'s episode (None without ``obstacles``).
+
+        Raises:
+            IndexOutOfRangeError: ``i >= num_envs``.
+        """
+    def episode_reference(self, i: int) -> Reference:
+        """The reference env ``i``'s episode flies (in reference time ``phase(i) + t``): the task's,
+        or the one a ``"track"`` task drew at the env's last reset.
 
         Raises:
             IndexOutOfRangeError: ``i >= num_envs``.

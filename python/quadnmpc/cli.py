@@ -178,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
         "model.zip, vecnormalize.pkl and run.json (env settings, recipe, evaluations) to --out.",
     )
     t.add_argument("algo", choices=["ppo", "sac"])
-    t.add_argument("--task", default="hover", choices=["hover", "figure8", "spiral"])
+    t.add_argument("--task", default="hover", choices=["hover", "figure8", "spiral", "track"])
     t.add_argument("--timesteps", type=int, default=None, help="env steps (the recipe's)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--n-envs", type=int, default=None, help="batched envs (the recipe's)")
@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly EXPERT on TASK (random starts, optional DART action noise) and write "
         "the Minari dataset quadnmpc/TASK/EXPERT-v0 (infos: expert action, state, time).",
     )
-    c.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral"])
+    c.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral", "track"])
     c.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
     c.add_argument("--episodes", type=int, default=1000)
     c.add_argument("--noise", type=float, default=0.0, help="σ of the action noise (0)")
@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     im.add_argument("method", choices=["bc", "dagger"])
     im.add_argument("--dataset", default=None, help="bc: Minari dataset id")
-    im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral"])
+    im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral", "track"])
     im.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
     im.add_argument("--iterations", type=int, default=10, help="dagger rounds (10)")
     im.add_argument("--episodes", type=int, default=256, help="dagger episodes per round (256)")

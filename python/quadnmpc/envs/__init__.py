@@ -33,6 +33,7 @@ ENV_IDS: dict[str, str] = {
     "quadnmpc/Forest-v1": "line",
     "quadnmpc/Figure8Pillars-v1": "figure8",
     "quadnmpc/Gates-v1": "line",
+    "quadnmpc/Track-v1": "track",
 }
 
 #: The obstacle ids' own arguments (on top of ``V1_KWARGS``): the task ``"line"`` is a straight

@@ -30,12 +30,14 @@ __all__ = [
     "count",
     "episode_limit",
     "obstacle_config",
+    "track_spec",
 ]
 
 _DISTURBANCES = ("step", "wind", "gusts")
 _DR_KEYS = ("mass", "inertia", "thrust_coeff", "drag_coeff")
 _INIT_KEYS = ("position", "attitude", "velocity", "rates")
 _REWARD_KINDS = ("cost", "tracking")
+_TRACK_LIMITS = ("duration", "max_speed", "max_accel", "max_jerk", "vertical_scale")
 #: ``tracking_weights`` keys -> the Rust ``RewardConfig`` fields of the tracking reward.
 _TRACKING_KEYS = {
     "alive": "alive",
@@ -151,6 +153,42 @@ OBSTACLE_SOURCES: dict[str, dict[str, Any]] = {
 }
 
 
+def track_spec(spec: Any) -> dict[str, Any]:
+    """The Rust ``TrackSpec`` of a track task's options: ``seed_tasks`` (the share of episodes
+    flying the spiral, the figure-8 or hover) and the :meth:`quadnmpc.Reference.random` limits
+    (``duration``, ``max_speed``, ``max_accel``, ``max_jerk``, ``start``, ``vertical_scale``),
+    flat or under ``limits`` (as ``QuadEnv.config`` reports them).
+
+    Raises:
+        InvalidParameterError: for an unknown key or a value of the wrong form (the Rust side
+            checks the values).
+    """
+    if spec is None:
+        return {}
+    if not isinstance(spec, Mapping):
+        raise InvalidParameterError(f"track options must be a mapping, got {spec!r}")
+    out: dict[str, Any] = {}
+    limits: dict[str, Any] = {}
+    for key, value in spec.items():
+        if key == "seed_tasks":
+            out[key] = _number("track seed_tasks", value)
+        elif key == "limits":
+            for k, v in track_spec(value).get("limits", {}).items():
+                limits[k] = v
+        elif key == "start":
+            limits[key] = _triple("track start", value)
+        elif key in _TRACK_LIMITS:
+            limits[key] = _number(f"track {key}", value)
+        else:
+            raise InvalidParameterError(
+                f"unknown track option {key!r}; expected seed_tasks, start, "
+                + ", ".join(_TRACK_LIMITS)
+            )
+    if limits:
+        out["limits"] = limits
+    return out
+
+
 def obstacle_config(obstacles: Any) -> dict[str, Any]:
     """``obstacles=`` -> the Rust ``ObstacleConfig`` mapping: a source name (``"forest"``,
     ``"pillars"``, ``"gates"``: a new random scene per episode), a :class:`Scene` (the same in
@@ -191,7 +229,7 @@ def obstacle_config(obstacles: Any) -> dict[str, Any]:
 
 def build_config(
     *,
-    task: str | Reference = "figure8",
+    task: str | Reference | Mapping[str, Any] = "figure8",
     lookahead: int | None = None,
     lookahead_stride: int | None = None,
     action_mode: str = "normalized",
@@ -238,10 +276,13 @@ def build_config(
     if isinstance(task, Reference):
         cfg: dict[str, Any] = {"task": task}  # the Rust side reads it as its task
     elif isinstance(task, str):
-        cfg = {"task": task.lower().replace("-", "").replace("_", "")}
+        name = task.lower().replace("-", "").replace("_", "")
+        cfg = {"task": {"track": {}} if name == "track" else name}
+    elif isinstance(task, Mapping) and list(task) == ["track"]:
+        cfg = {"task": {"track": track_spec(task["track"])}}
     else:
         raise InvalidParameterError(
-            f"`task` must be a task name or a Reference, got {task!r}"
+            "`task` must be a task name, a Reference or {'track': {...}}, got " f"{task!r}"
         )
     if action_mode not in ("normalized", "normalised", "raw", "relative"):
         raise InvalidParameterError(

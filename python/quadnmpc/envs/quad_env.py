@@ -144,6 +144,18 @@ class QuadEnv(gym.Env):
     it to 0). The
     seed's cost terms stay in ``info`` under either reward, so ``J`` is always reported.
 
+    ## A new reference every episode: ``task="track"``
+
+    ``task="track"`` (the ``quadnmpc/Track-v1`` id) draws each episode's reference at its reset,
+    first of all from the env's generator: with probability ``seed_tasks`` (default 0.25) the
+    spiral, the figure-8 or hover at (0, 0, 1), equally likely; otherwise
+    ``Reference.random(s)`` of a drawn seed ``s`` (a smooth sum of sinusoids from (0, 0, 1)
+    within 1.5 m/s, 2.5 m/s² and 5 m/s³). ``task={"track": {"seed_tasks": 0.5, "max_speed":
+    1.0}}`` changes the share and the ``Reference.random`` limits. The observation is the same
+    as for any task (the errors and the look-ahead against the episode's reference), so one
+    policy can learn to fly any reference; ``BatchEnv.episode_reference(i)`` returns the
+    episode's reference.
+
     ## Starting State
 
     ``randomize_init=False`` (default, for evaluation): the seed's ``X(0) = 0`` at trajectory
@@ -182,7 +194,7 @@ class QuadEnv(gym.Env):
 
     | Parameter              | Type                    | Default        | Description |
     |------------------------|-------------------------|----------------|-------------|
-    | `task`                 | str or Reference        | `"figure8"`    | `"spiral"`, `"figure8"`, `"hover"` or a `Reference` (e.g. `Reference.from_samples`) |
+    | `task`                 | str, Reference or dict  | `"figure8"`    | `"spiral"`, `"figure8"`, `"hover"`, a `Reference` (e.g. `Reference.from_samples`), or `"track"` / `{"track": {...}}`: a new reference every episode (see below) |
     | `render_mode`          | str \| None             | `None`         | `"rgb_array"` (image of vehicle, path, reference) or `"human"` |
     | `lookahead`            | int                     | 5              | number K of future reference points in the observation |
     | `lookahead_stride`     | int                     | 1              | spacing of those points in control periods |
@@ -247,7 +259,7 @@ class QuadEnv(gym.Env):
     def __init__(
         self,
         *,
-        task: str | Reference = "figure8",
+        task: str | Reference | Mapping[str, Any] = "figure8",
         render_mode: str | None = None,
         lookahead: int | None = None,
         lookahead_stride: int | None = None,

@@ -4,6 +4,7 @@
 //! Every default lives in the [`Default`] impls of this module (and nowhere else); the Python
 //! environment passes its constructor arguments through unchanged.
 
+use quadnmpc_plant::reference::RandomLimits;
 use quadnmpc_plant::scene::{ForestSpec, GateSpec, Scene};
 use quadnmpc_plant::{Integrator, QuadParams, Reference, NX};
 use serde::{Deserialize, Serialize};
@@ -40,19 +41,67 @@ pub enum Task {
     /// Its yaw may change with time: the observation's yaw entry is then the yaw error (for the
     /// seed's tasks, whose yaw is 0, the two are the same).
     Samples(quadnmpc_plant::reference::SampledReference),
+    /// A new reference every episode ([`TrackSpec`]): a smooth random one
+    /// ([`Reference::random`]) or one of the seed's tasks and hover. Serialized as
+    /// `{"track": {...}}`.
+    Track(TrackSpec),
+}
+
+/// The distribution of [`Task::Track`]'s references.
+///
+/// Each reset draws (from the env's generator, before anything else): with probability
+/// `seed_tasks` one of the spiral, the figure-8 and hover at (0, 0, 1) (equally likely; the
+/// spiral and the figure-8 at a random phase if [`InitConfig::random_phase`]), otherwise
+/// [`Reference::random`] of a drawn seed with `limits`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackSpec {
+    /// Limits of the random references (the defaults cover the seed's spiral and figure-8).
+    pub limits: RandomLimits,
+    /// Share of episodes that fly one of the seed's tasks or hover. Default 0.25.
+    pub seed_tasks: f64,
+}
+
+impl Default for TrackSpec {
+    fn default() -> Self {
+        Self {
+            limits: RandomLimits::default(),
+            seed_tasks: 0.25,
+        }
+    }
+}
+
+impl TrackSpec {
+    /// The seed's tasks a track episode may fly, in the order of the draw.
+    pub const SEED_TASKS: [Task; 3] = [Task::Spiral, Task::Figure8, Task::Hover];
+
+    /// Check the limits and the share.
+    pub fn validate(&self) -> Result<()> {
+        self.limits.validate()?;
+        if !(0.0..=1.0).contains(&self.seed_tasks) {
+            return Err(bad(
+                "track.seed_tasks",
+                self.seed_tasks,
+                "must be in [0, 1]",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Task {
-    /// Parse `"spiral"`, `"figure8"` (also `"figure-8"`, `"figure_8"`) or `"hover"`.
+    /// Parse `"spiral"`, `"figure8"` (also `"figure-8"`, `"figure_8"`), `"hover"` or `"track"`
+    /// (with the default [`TrackSpec`]).
     pub fn parse(name: &str) -> Result<Self> {
         match name.to_ascii_lowercase().as_str() {
             "spiral" => Ok(Self::Spiral),
             "figure8" | "figure-8" | "figure_8" => Ok(Self::Figure8),
             "hover" => Ok(Self::Hover),
+            "track" => Ok(Self::Track(TrackSpec::default())),
             _ => Err(EnvError::InvalidConfig {
                 name: "task",
                 value: name.to_string(),
-                reason: "expected spiral, figure8 or hover",
+                reason: "expected spiral, figure8, hover or track",
             }),
         }
     }
@@ -64,14 +113,16 @@ impl Task {
             Self::Figure8 => "figure8",
             Self::Hover => "hover",
             Self::Samples(_) => "samples",
+            Self::Track(_) => "track",
         }
     }
 
-    /// The plant crate's reference of this task.
+    /// The plant crate's reference of this task; for [`Task::Track`] the figure-8 (a member
+    /// of its distribution: the reference of an env before its first reset).
     pub fn reference(&self) -> Reference {
         match self {
             Self::Spiral => Reference::Spiral,
-            Self::Figure8 => Reference::Figure8,
+            Self::Figure8 | Self::Track(_) => Reference::Figure8,
             Self::Hover => Reference::hover(nalgebra::Vector3::new(0.0, 0.0, 1.0), 0.0),
             Self::Samples(s) => Reference::Samples(s.clone()),
         }
@@ -675,6 +726,9 @@ impl EnvConfig {
     /// Check every setting; returns the first problem found.
     pub fn validate(&self) -> Result<()> {
         self.params.validate()?;
+        if let Task::Track(spec) = &self.task {
+            spec.validate()?;
+        }
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 10.0) {
             return Err(bad("dt", self.dt, "must be in (0, 10] s"));
         }

@@ -288,7 +288,6 @@ impl Expert {
         let times = env.times();
         let applied = env.inputs();
         let steps = env.step_counts();
-        let reference = env.reference();
         let true_params = &self.true_params;
         let stopped = AtomicBool::new(false);
         let work = |(i, ((nmpc, ep), (u, st))): WorkItem<'_>| {
@@ -312,6 +311,8 @@ impl Expert {
             }
             let x = State::from_column_slice(&states[i * NX..(i + 1) * NX]);
             let t = env.phase(i).unwrap_or(0.0) + times[i];
+            // (`i` is in range: the envs are counted above.)
+            let reference = env.episode_reference(i).unwrap_or(env.reference());
             match nmpc {
                 Ctrl::Nmpc(nmpc) => {
                     if fresh {

@@ -26,7 +26,7 @@ pub use batch::{
 pub use config::{
     ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
     InitConfig, ObstacleConfig, RewardConfig, RewardKind, SceneSource, Task, TerminationConfig,
-    DEFAULT_ENV_SUBSTEPS, DEFAULT_MAX_EPISODE_STEPS, MAX_EPISODE_STEPS_LIMIT,
+    TrackSpec, DEFAULT_ENV_SUBSTEPS, DEFAULT_MAX_EPISODE_STEPS, MAX_EPISODE_STEPS_LIMIT,
 };
 pub use error::{EnvError, Result};
 pub use expert::{Expert, ExpertKind};

@@ -662,6 +662,17 @@ impl PyBatchEnv {
         Ok(scene.cloned().map(crate::scene::PyScene::from_inner))
     }
 
+    /// The reference env ``i``'s episode flies (in reference time ``phase(i) + t``): the task's,
+    /// or the one a ``"track"`` task drew at the env's last reset.
+    ///
+    /// Raises:
+    ///     IndexOutOfRangeError: ``i >= num_envs``.
+    fn episode_reference(&self, i: usize) -> PyResult<crate::reference::PyReference> {
+        let g = self.lock()?;
+        let r = g.env()?.episode_reference(i).map_err(env_err)?;
+        Ok(crate::reference::PyReference { inner: r.clone() })
+    }
+
     /// Why each env's episode ended in its last step (``"none"`` while it goes on).
     fn done_reasons(&self) -> PyResult<Vec<&'static str>> {
         let g = self.lock()?;

@@ -17,8 +17,10 @@ use crate::params::{params_or_default, PyQuadParams};
 ///
 /// Pickling (``pickle``, ``copy``, Ray, multiprocessing) rebuilds it through the constructor
 /// that made it, from the same numbers: the copy evaluates bit for bit as the original.
-#[pyclass(name = "Reference", module = "quadnmpc._core", frozen)]
-#[derive(Debug, Clone)]
+/// Two references compare equal when they are the same trajectory (the same kind and the same
+/// numbers).
+#[pyclass(name = "Reference", module = "quadnmpc._core", frozen, eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PyReference {
     pub(crate) inner: Reference,
 }

@@ -7,8 +7,10 @@ use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 use super::*;
-use crate::config::{ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource};
-use quadnmpc_plant::Scene;
+use crate::config::{
+    ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource, Task, TrackSpec,
+};
+use quadnmpc_plant::{Reference, Scene};
 
 /// Most surfaces an observation can hold ([`crate::ObstacleConfig::observe`]).
 pub(super) const MAX_OBSERVED: usize = 64;
@@ -25,34 +27,45 @@ pub(super) struct Ctx {
     pub(super) look_dt: f64,
     pub(super) look_sc: (f64, f64),
     pub(super) obs_dim: usize,
-    /// Yaw of the task's reference [rad] (constant for the seed's tasks).
-    pub(super) ref_yaw: f64,
-    /// The reference's yaw changes with time (a sampled reference): read it per sample.
-    pub(super) yaw_varies: bool,
     /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
     pub(super) gust_cap: usize,
 }
 
+/// Reference position [m] at reference time `t`, given `(sin t, cos t)` (the plant crate's
+/// formula: [`Reference::position_sc`]).
+#[inline]
+fn ref_pos(r: &Reference, s: f64, c: f64, t: f64) -> [f64; 3] {
+    r.position_sc(s, c, t).into()
+}
+
+/// Reference velocity [m/s] at reference time `t`, given `(sin t, cos t)`.
+#[inline]
+fn ref_vel(r: &Reference, s: f64, c: f64, t: f64) -> [f64; 3] {
+    r.velocity_sc(s, c, t).into()
+}
+
+/// Reference yaw [rad] at reference time `t`, and whether it changes with time (a sampled
+/// reference: the observation then holds the yaw error).
+#[inline]
+fn ref_yaw(r: &Reference, t: f64) -> (f64, bool) {
+    match r {
+        Reference::Samples(_) => (r.sample(t).yaw, true),
+        Reference::Hover { yaw, .. } => (*yaw, false),
+        Reference::Spiral | Reference::Figure8 => (0.0, false),
+    }
+}
+
+/// The reference of the episode in `slot`: its own (a [`Task::Track`] episode) or the task's.
+#[inline]
+pub(super) fn episode_reference<'a>(ctx: &'a Ctx, slot: &'a Option<Reference>) -> &'a Reference {
+    slot.as_ref().unwrap_or(&ctx.reference)
+}
+
 impl Ctx {
-    /// Reference position [m] at reference time `t`, given `(sin t, cos t)` (the plant crate's
-    /// formula: [`quadnmpc_plant::Reference::position_sc`]).
-    #[inline]
-    pub(super) fn ref_pos(&self, s: f64, c: f64, t: f64) -> [f64; 3] {
-        self.reference.position_sc(s, c, t).into()
-    }
-
-    /// Reference velocity [m/s] at reference time `t`, given `(sin t, cos t)`.
-    #[inline]
-    pub(super) fn ref_vel(&self, s: f64, c: f64, t: f64) -> [f64; 3] {
-        self.reference.velocity_sc(s, c, t).into()
-    }
-
     pub(super) fn new(cfg: EnvConfig) -> Self {
         let look_dt = cfg.dt * cfg.lookahead_stride as f64;
         let reference = cfg.task.reference();
         Self {
-            ref_yaw: reference.sample(0.0).yaw,
-            yaw_varies: matches!(reference, quadnmpc_plant::Reference::Samples(_)),
             reference,
             hover: cfg.hover_input(),
             cos_max_tilt: cfg.termination.max_tilt.cos(),
@@ -130,8 +143,10 @@ impl Ctx {
     /// [`Self::write_obs`] of the measured state: `x` plus the configured measurement noise
     /// (drawn from `rng`; no draw when every σ is zero, so noise-free episodes are unchanged).
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn observe(
         &self,
+        reference: &Reference,
         rng: &mut Xoshiro256PlusPlus,
         x: &[f64],
         phase: f64,
@@ -141,14 +156,14 @@ impl Ctx {
     ) -> bool {
         let sigma = &self.cfg.measurement_noise;
         if sigma.iter().all(|&s| s == 0.0) {
-            return self.write_obs(x, phase, t, obs, refx);
+            return self.write_obs(reference, x, phase, t, obs, refx);
         }
         let mut measured = [0.0; NX];
         for ((m, &v), &s) in measured.iter_mut().zip(x).zip(sigma) {
             let z: f64 = StandardNormal.sample(rng);
             *m = v + s * z;
         }
-        self.write_obs(&measured, phase, t, obs, refx)
+        self.write_obs(reference, &measured, phase, t, obs, refx)
     }
 
     /// Observation row (and 12-state reference row) of state `x` at episode time `t` of an env
@@ -157,6 +172,7 @@ impl Ctx {
     #[inline]
     pub(super) fn write_obs(
         &self,
+        reference: &Reference,
         x: &[f64],
         phase: f64,
         t: f64,
@@ -165,15 +181,12 @@ impl Ctx {
     ) -> bool {
         let tr = phase + t;
         let (mut s, mut c) = tr.sin_cos();
-        let p = self.ref_pos(s, c, tr);
-        let v = self.ref_vel(s, c, tr);
+        let p = ref_pos(reference, s, c, tr);
+        let v = ref_vel(reference, s, c, tr);
+        let (yaw, yaw_varies) = ref_yaw(reference, tr);
         refx.fill(0.0);
         refx[..3].copy_from_slice(&p);
-        refx[5] = if self.yaw_varies {
-            self.reference.sample(tr).yaw
-        } else {
-            self.ref_yaw
-        };
+        refx[5] = yaw;
         refx[6..9].copy_from_slice(&v);
         for k in 0..3 {
             obs[k] = (x[k] - p[k]) as f32;
@@ -181,7 +194,7 @@ impl Ctx {
             obs[6 + k] = (x[6 + k] - v[k]) as f32;
             obs[9 + k] = x[9 + k] as f32;
         }
-        if self.yaw_varies {
+        if yaw_varies {
             // A sampled reference turns: the policy sees its yaw error, as it is rewarded.
             obs[5] = (x[5] - refx[5]) as f32;
         }
@@ -192,7 +205,7 @@ impl Ctx {
             c = c * ch - s * sh;
             s = s2;
             let tk = tr + (j + 1) as f64 * self.look_dt;
-            let pk = self.ref_pos(s, c, tk);
+            let pk = ref_pos(reference, s, c, tk);
             for k in 0..3 {
                 obs[12 + 3 * j + k] = (pk[k] - x[k]) as f32;
             }
@@ -214,6 +227,11 @@ impl Ctx {
     /// Reset one env: draw its episode from its RNG and write its row.
     pub(super) fn reset_one(&self, slot: &mut Slot, r: &mut Row<'_>) {
         let cfg = &self.cfg;
+        // 0. The episode's reference (a track task draws one; the others draw nothing).
+        if let Task::Track(spec) = &cfg.task {
+            slot.reference = Some(draw_reference(spec, &mut slot.rng));
+        }
+        let reference = episode_reference(self, &slot.reference);
         let rng = &mut slot.rng;
         // 1. Parameters (domain randomisation).
         let mut p = cfg.params;
@@ -238,15 +256,15 @@ impl Ctx {
             // With obstacles a deterministic start is the reference's start at rest (the
             // origin, the seed's X(0), is on the ground plane).
             let (s, c) = slot.phase.sin_cos();
-            r.x[..3].copy_from_slice(&self.ref_pos(s, c, slot.phase));
+            r.x[..3].copy_from_slice(&ref_pos(reference, s, c, slot.phase));
         }
         if init.randomize && !seed_start {
-            if init.random_phase && cfg.task.is_periodic() {
+            if init.random_phase && matches!(reference, Reference::Spiral | Reference::Figure8) {
                 slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
             }
             let (s, c) = slot.phase.sin_cos();
-            let pr = self.ref_pos(s, c, slot.phase);
-            let vr = self.ref_vel(s, c, slot.phase);
+            let pr = ref_pos(reference, s, c, slot.phase);
+            let vr = ref_vel(reference, s, c, slot.phase);
             let widths = [init.position, init.attitude, init.velocity, init.rates];
             for (i, xi) in r.x.iter_mut().enumerate() {
                 let base = match i {
@@ -298,7 +316,7 @@ impl Ctx {
             source => {
                 let seed = slot.rng.next_u64();
                 // (The source was built at validation; a seed cannot make it fail.)
-                slot.scene = source.scene(&self.reference, seed).ok().flatten();
+                slot.scene = source.scene(reference, seed).ok().flatten();
             }
         }
         slot.needs_reset = false;
@@ -313,7 +331,15 @@ impl Ctx {
         *r.reason = DoneReason::None;
         r.costs.fill(0.0);
         r.input.fill(0.0);
-        self.observe(&mut slot.rng, r.x, slot.phase, 0.0, r.obs, r.refx);
+        self.observe(
+            reference,
+            &mut slot.rng,
+            r.x,
+            slot.phase,
+            0.0,
+            r.obs,
+            r.refx,
+        );
         r.costs[COST_CLEARANCE] = self.sense(slot.scene.as_ref(), r.x, r.obs);
     }
 
@@ -398,7 +424,8 @@ impl Ctx {
         // Stage cost of the new state against the reference at the new time.
         let tr = slot.phase + *r.time;
         let (s, c) = tr.sin_cos();
-        let p = self.ref_pos(s, c, tr);
+        let reference = episode_reference(self, &slot.reference);
+        let p = ref_pos(reference, s, c, tr);
         let rw = &cfg.reward;
         let mut cp = 0.0;
         let mut err2 = 0.0;
@@ -411,7 +438,15 @@ impl Ctx {
         }
         let cu = rw.r_input * u.norm_squared();
         let mut costs = [cp, ca, cu];
-        let obs_fits = self.observe(&mut slot.rng, r.x, slot.phase, *r.time, r.obs, r.refx);
+        let obs_fits = self.observe(
+            reference,
+            &mut slot.rng,
+            r.x,
+            slot.phase,
+            *r.time,
+            r.obs,
+            r.refx,
+        );
         let clearance = self.sense(slot.scene.as_ref(), r.x, r.obs);
         // False for NaN too (an infinite error times a zero weight).
         let fits = |c: f64| c <= F32_CAP;
@@ -497,4 +532,14 @@ impl Ctx {
             }
         }
     }
+}
+
+/// One draw of [`TrackSpec`]'s distribution from `rng` (see its documentation).
+fn draw_reference(spec: &TrackSpec, rng: &mut Xoshiro256PlusPlus) -> Reference {
+    if unit(rng) < spec.seed_tasks {
+        let k = (unit(rng) * TrackSpec::SEED_TASKS.len() as f64) as usize;
+        return TrackSpec::SEED_TASKS[k.min(TrackSpec::SEED_TASKS.len() - 1)].reference();
+    }
+    // (The limits were validated with the config: a seed cannot make the draw fail.)
+    Reference::random(rng.next_u64(), &spec.limits).unwrap_or(Reference::Figure8)
 }

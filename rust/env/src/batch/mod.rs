@@ -125,6 +125,32 @@ struct Slot {
     /// This episode's obstacles (None without [`crate::ObstacleConfig::scene`]).
     #[serde(default)]
     scene: Option<quadnmpc_plant::Scene>,
+    /// This episode's reference (None: the task's; [`crate::Task::Track`] draws one per
+    /// episode).
+    #[serde(default, with = "episode_reference_serde")]
+    reference: Option<quadnmpc_plant::Reference>,
+}
+
+/// A slot's own reference serialized as its [`crate::Task`] (every reference a track task
+/// draws is one).
+mod episode_reference_serde {
+    use crate::config::Task;
+    use quadnmpc_plant::Reference;
+    use serde::{de::Error, Deserialize, Deserializer, Serialize, Serializer};
+
+    pub(super) fn serialize<S: Serializer>(r: &Option<Reference>, s: S) -> Result<S::Ok, S::Error> {
+        r.as_ref().map(Task::of_reference).serialize(s)
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<Option<Reference>, D::Error> {
+        match Option::<Option<Task>>::deserialize(d)? {
+            None => Ok(None),
+            Some(None) => Err(D::Error::custom("an episode reference no task names")),
+            Some(Some(task)) => Ok(Some(task.reference())),
+        }
+    }
 }
 
 /// Uniform draw in `[0, 1)` with 53 random bits.
@@ -306,6 +332,7 @@ impl BatchEnv {
                 ready: false,
                 episode: 0,
                 scene: None,
+                reference: None,
             });
         }
         let cur = StepBuffers::new(n, d)?;
@@ -644,9 +671,18 @@ impl BatchEnv {
         self.slots.iter().all(|s| s.ready)
     }
 
-    /// The task's reference trajectory (in reference time `phase + t`).
+    /// The task's reference trajectory (in reference time `phase + t`); for
+    /// [`crate::Task::Track`] the reference before any reset (each episode's own is
+    /// [`BatchEnv::episode_reference`]).
     pub fn reference(&self) -> &quadnmpc_plant::Reference {
         &self.ctx.reference
+    }
+
+    /// The reference env `i`'s current episode flies (in reference time `phase + t`): the
+    /// task's, or the one a [`crate::Task::Track`] task drew at its last reset.
+    pub fn episode_reference(&self, i: usize) -> Result<&quadnmpc_plant::Reference> {
+        self.check_index(i)?;
+        Ok(ctx::episode_reference(&self.ctx, &self.slots[i].reference))
     }
 
     /// Parameters of env `i`'s current episode (after domain randomisation).
@@ -664,8 +700,7 @@ impl BatchEnv {
     /// The 12-state reference of env `i` at episode time `t` [s] (the seed's attitude reference:
     /// zero roll, pitch and rates, yaw of the task).
     pub fn reference_state_at(&self, i: usize, t: f64) -> Result<State> {
-        self.check_index(i)?;
-        Ok(self.ctx.reference.state(
+        Ok(self.episode_reference(i)?.state(
             self.slots[i].phase + t,
             quadnmpc_plant::AttitudeRef::Zero,
             &self.ctx.cfg.params,
@@ -708,9 +743,10 @@ impl BatchEnv {
         let mut obs = vec![0.0f32; d];
         let mut refx = [0.0; NX];
         let phase = self.slots[i].phase;
+        let reference = ctx::episode_reference(&self.ctx, &self.slots[i].reference);
         if !self
             .ctx
-            .write_obs(x, phase, self.cur.times[i], &mut obs, &mut refx)
+            .write_obs(reference, x, phase, self.cur.times[i], &mut obs, &mut refx)
         {
             return Err(EnvError::InvalidConfig {
                 name: "state",
