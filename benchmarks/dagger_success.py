@@ -34,26 +34,42 @@ def main() -> None:
     ap.add_argument("--seed-base", type=int, default=10_000)
     ap.add_argument("--within", type=float, default=0.1, help="success radius [m] (0.1)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--task",
+        action="append",
+        default=None,
+        help="fly on this task instead of the run's own (repeatable): a name, or JSON such as "
+        '\'{"track": {"seed_tasks": 0}}\' (a new random reference per start)',
+    )
     args = ap.parse_args()
+    tasks = [None] if not args.task else [_task(t) for t in args.task]
 
     seeds = list(range(args.seed_base, args.seed_base + args.starts))
     rows = []
     print("| run | task | starts | success | wall [s] |\n|---|---|---|---|---|")
     for run in args.runs:
         policy = load(run)
-        started = time.perf_counter()
-        rate = validate(policy, seeds, within_m=args.within)
-        wall = time.perf_counter() - started
-        task = policy.settings["task"]
-        training = {k: policy.info.get(k) for k in TRAINING_KEYS}
-        rows.append({"run": str(run), "task": task, "starts": args.starts,
-                     "seed_base": args.seed_base, "within_m": args.within,
-                     "success_rate": rate, "training": training})  # fmt: skip
-        print(f"| {run.name} | {task} | {args.starts} | {rate:.1%} | {wall:.1f} |")
+        for flown in tasks:
+            started = time.perf_counter()
+            rate = validate(policy, seeds, within_m=args.within, task=flown)
+            wall = time.perf_counter() - started
+            task = policy.settings["task"] if flown is None else flown
+            training = {k: policy.info.get(k) for k in TRAINING_KEYS}
+            rows.append({"run": str(run), "task": task, "trained_on": policy.settings["task"],
+                         "starts": args.starts, "seed_base": args.seed_base,
+                         "within_m": args.within, "success_rate": rate,
+                         "training": training})  # fmt: skip
+            name = task if isinstance(task, str) else json.dumps(task)
+            print(f"| {run.name} | {name} | {args.starts} | {rate:.1%} | {wall:.1f} |")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"runs": rows}, indent=2))
         print(f"wrote {args.json}")
+
+
+def _task(text: str) -> str | dict:
+    """A task name, or a JSON mapping (``{"track": {...}}``)."""
+    return json.loads(text) if text.lstrip().startswith("{") else text
 
 
 if __name__ == "__main__":

@@ -326,6 +326,22 @@ def test_ray_vector_env_carries_the_obstacles(cluster):
         b.close()
 
 
+def test_ray_vector_env_flies_a_new_reference_per_episode(cluster):
+    """``task="track"``: each sub-env's references, drawn on the actors, are the in-process
+    ones (observation, reward, reference, the expert's action), across autoresets."""
+    kw = dict(task="track", randomize_init=True, max_episode_steps=30, expert_in_info=True)
+    a = QuadVectorEnv(4, **kw)
+    b = RayVectorEnv(4, num_actors=2, num_cpus=0.5, actor_options=SPREAD, **kw)
+    try:
+        assert_same(a.reset(seed=8), b.reset(seed=8))
+        rng = np.random.default_rng(3)
+        for _ in range(70):
+            act = rng.uniform(-0.3, 0.3, (4, 4)).astype(np.float32)
+            assert_same(a.step(act), b.step(act))
+    finally:
+        b.close()
+
+
 def test_ppo_fills_the_same_rollout_buffer(cluster):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO

@@ -76,7 +76,7 @@ def test_every_env_class_takes_a_reference_and_pickles_with_it():
 def test_a_reference_that_is_no_task_is_refused():
     with pytest.raises(q.InvalidParameterError, match="hover"):
         QuadEnv(task=q.Reference.hover([1.0, 2.0, 3.0]))
-    with pytest.raises(q.InvalidParameterError, match="task name or a Reference"):
+    with pytest.raises(q.InvalidParameterError, match="task name, a Reference"):
         QuadEnv(task=3)
 
 

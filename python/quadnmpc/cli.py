@@ -33,6 +33,7 @@ from quadnmpc.benchmark import (  # noqa: F401 - re-exported: the CLI's public n
     scenario_figure,
     table,
 )
+from quadnmpc.envs._common import EXPERTS
 
 
 def bench(args: argparse.Namespace) -> int:
@@ -225,7 +226,16 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("method", choices=["bc", "dagger"])
     im.add_argument("--dataset", default=None, help="bc: Minari dataset id")
     im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral", "track"])
-    im.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
+    im.add_argument("--expert", default="tuned", choices=list(EXPERTS))
+    im.add_argument(
+        "--robust",
+        action="store_true",
+        help="dagger: train under random gusts, ±20%% mass/inertia/thrust and measurement noise, "
+        "with the last 3 steps in the observation (quadnmpc.learn.imitate.ROBUST_KWARGS)",
+    )
+    im.add_argument(
+        "--history", type=int, default=None, help="dagger: past steps in the observation"
+    )
     im.add_argument("--iterations", type=int, default=10, help="dagger rounds (10)")
     im.add_argument("--episodes", type=int, default=256, help="dagger episodes per round (256)")
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
@@ -452,11 +462,18 @@ def imitate_cmd(args: argparse.Namespace) -> int:
         _check_run_folder(out, args.overwrite)
         policy = bc(args.dataset, epochs=args.epochs or 30, seed=args.seed, out=out)
     else:
-        out = args.out or Path("runs") / f"dagger-{args.task}-{args.expert}-{args.seed}"
+        from quadnmpc.learn.imitate import ROBUST_KWARGS
+
+        robust = "-robust" if args.robust else ""
+        out = args.out or Path("runs") / f"dagger-{args.task}{robust}-{args.expert}-{args.seed}"
         _check_run_folder(out, args.overwrite)
+        env_kwargs = dict(ROBUST_KWARGS) if args.robust else {}
+        if args.history is not None:
+            env_kwargs["history"] = args.history
         policy = dagger(
             args.task,
             args.expert,
+            env_kwargs=env_kwargs,
             iterations=args.iterations,
             episodes=args.episodes,
             epochs=args.epochs or 15,

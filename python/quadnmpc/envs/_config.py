@@ -263,6 +263,7 @@ def build_config(
     autoreset: str | None = None,
     parallel_threshold: int | None = None,
     obstacles: Any = None,
+    history: int | None = None,
 ) -> dict[str, Any]:
     """Translate the environment arguments into the Rust ``EnvConfig`` mapping.
 
@@ -296,6 +297,7 @@ def build_config(
         ("lookahead_stride", lookahead_stride),
         ("substeps", substeps),
         ("parallel_threshold", parallel_threshold),
+        ("history", history),
     ):
         if value is not None:
             cfg[key] = count(key, value, maximum=2**32)

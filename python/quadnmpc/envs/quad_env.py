@@ -27,9 +27,10 @@ from quadnmpc.envs._config import episode_limit
 __all__ = ["QuadEnv", "observation_names", "rust_seed"]
 
 
-def observation_names(lookahead: int, obstacles: int = 0) -> list[str]:
+def observation_names(lookahead: int, obstacles: int = 0, history: int = 0) -> list[str]:
     """Names of the observation entries, in order (see the observation table of :class:`QuadEnv`),
-    with ``obstacles`` observed surfaces at the end (``obstacles.observe`` of an obstacle env)."""
+    with ``obstacles`` observed surfaces (``obstacles.observe`` of an obstacle env), then
+    ``history`` past steps (``h{j}_a1 … h{j}_a4``, ``h{j}_d_x_err …``, newest first)."""
     names = [
         "x_err", "y_err", "z_err", "roll", "pitch", "yaw",
         "vx_err", "vy_err", "vz_err", "roll_rate", "pitch_rate", "yaw_rate",
@@ -38,6 +39,8 @@ def observation_names(lookahead: int, obstacles: int = 0) -> list[str]:
         names += [f"ref{j}_dx", f"ref{j}_dy", f"ref{j}_dz"]
     for i in range(1, obstacles + 1):
         names += [f"obs{i}_dx", f"obs{i}_dy", f"obs{i}_dz", f"obs{i}_clearance"]
+    for j in range(1, history + 1):
+        names += [f"h{j}_a{r}" for r in range(1, 5)] + [f"h{j}_d_{n}" for n in names[:12]]
     return names
 
 
@@ -112,6 +115,13 @@ class QuadEnv(gym.Env):
     ground plane (z = 0) is a surface. Every step's ``info`` has ``cost`` (1 on a step that ends
     in collision, else 0: Safety-Gymnasium's convention) and ``clearance`` (to the nearest
     surface, +inf without obstacles).
+
+    With ``history=k`` the observation ends with ``16·k`` more entries: for each of the last
+    ``k`` steps, newest first, the action executed in it (after the map's clipping, in action
+    units: ``h{j}_a1 … h{j}_a4``) and the change it made to entries 0–11 (``h{j}_d_x_err …
+    h{j}_d_yaw_rate``); zeros before an episode's first steps. A policy sees from them what the
+    state alone does not show: a push (the velocity changes more than the thrust explains), a
+    heavier vehicle, a weaker rotor. ``observation_names(K, obstacles=M, history=k)`` names them.
 
     ## Rewards
 
@@ -225,6 +235,7 @@ class QuadEnv(gym.Env):
     | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |
     | `params`               | dict \| QuadParams      | seed's table   | nominal parameters |
     | `measurement_noise`    | float \| 12 floats      | 0              | σ of Gaussian noise on the state the observation is built from (m, rad, m/s, rad/s); info `state`, rewards and experts see the true state |
+    | `history`              | int                     | 0              | `k` past steps at the end of the observation: each the action executed (clipped, in action units) and the change it made to entries 0–11, newest first (see History below) |
     | `obstacles`            | str, Scene or mapping   | None           | `"forest"`, `"pillars"`, `"gates"` (a new scene per episode from the env's RNG), a `Scene` (every episode), or the `ObstacleConfig` mapping (`scene`, `observe` = 4 nearest surfaces in the observation, `range` = 3 m, `terminate_on_collision` = True); see Obstacles below |
     | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
     | `expert`               | str                     | `"tuned"`      | `"tuned"` / `"paper"` NMPC preset or `"pid"` (`"paper"` until 0.1: see CHANGELOG.md) |
@@ -292,6 +303,7 @@ class QuadEnv(gym.Env):
         params: Any = None,
         measurement_noise: float | Sequence[float] | None = None,
         obstacles: Any = None,
+        history: int | None = None,
         expert_in_info: bool = False,
         expert: str = "tuned",
     ) -> None:
@@ -339,6 +351,7 @@ class QuadEnv(gym.Env):
             params=params,
             measurement_noise=measurement_noise,
             obstacles=obstacles,
+            history=history,
         )
         self._config: dict[str, Any] | None = None
         task_cfg = self.config["task"]

@@ -38,6 +38,22 @@ __all__ = ["bc", "dagger", "fit", "new_policy"]
 NET_ARCH = {"pi": [256, 256], "vf": [256, 256]}
 
 
+#: What ``quadnmpc imitate dagger --robust`` trains under (on top of the task's ``-v1``
+#: settings): random gusts (piecewise-constant forces up to 6 N in any direction, each held
+#: 2–8 s, calm with probability 0.4 — steps at any time along any axis), mass, inertia and
+#: thrust coefficient drawn in ±20 % every episode, the measurement noise of the NMPC's
+#: robustness study (1 cm, 0.01 rad, 2 cm/s, 0.02 rad/s) and the last 3 steps in the observation
+#: (``history=3``), from which the policy can infer the force and the plant it cannot see.
+ROBUST_KWARGS: dict[str, Any] = {
+    "gusts": {"max_force": 6.0, "min_duration": 2.0, "max_duration": 8.0,
+              "calm_probability": 0.4},
+    "domain_randomization": {"mass": (0.8, 1.2), "inertia": (0.8, 1.2),
+                             "thrust_coeff": (0.8, 1.2)},
+    "measurement_noise": [0.01] * 3 + [0.01] * 3 + [0.02] * 3 + [0.02] * 3,
+    "history": 3,
+}  # fmt: skip
+
+
 def new_policy(task: str, settings: Mapping[str, Any], seed: int = 0) -> Any:
     """An untrained SB3 ``PPO`` model for ``task`` with :data:`NET_ARCH` (its policy is the
     learner)."""
@@ -339,16 +355,25 @@ def _checkpoint(
             model.policy.log_std.copy_(kept)
 
 
-def validate(policy: TrainedPolicy, seeds: list[int], *, within_m: float = 0.1) -> float:
+def validate(
+    policy: TrainedPolicy,
+    seeds: list[int],
+    *,
+    within_m: float = 0.1,
+    task: str | Mapping[str, Any] | None = None,
+) -> float:
     """Success rate of ``policy`` alone over one episode per seed from random starts at the
     reference's phase 0 (the leaderboard's kind of start), flown in one batch: success is a
     full episode (no termination) whose position error stays ≤ ``within_m`` over its last
-    10 s."""
+    10 s. ``task`` flies it on another task than its own (e.g. ``{"track": {"seed_tasks":
+    0.0}}``: a new random reference per seed)."""
     from quadnmpc.learn.data import seeded_core
 
     # Random starts only, whatever share of seed starts the policy was trained with.
     settings = {**policy.settings, "random_phase": False, "randomize_init": True,
                 "seed_start_probability": 0.0}  # fmt: skip
+    if task is not None:
+        settings["task"] = task
     core = seeded_core(settings, seeds)
     obs = np.array(core.reset())
     act = policy.to_mlp() or policy.predict

@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 ALGOS = ("ppo", "sac")
-TASKS = ("hover", "figure8", "spiral")
+TASKS = ("hover", "figure8", "spiral", "track")
 
 
 @dataclass(frozen=True)
@@ -89,11 +89,11 @@ PPO_FIGURE8 = Recipe(
 )
 
 #: ``RECIPES[algo][task]``. PPO: SB3's default hyperparameters on 16 envs with normalised
-#: observations and rewards (what "a standard PPO" means here), except on the figure-8
-#: (:data:`PPO_FIGURE8`). SAC: SB3's defaults with a shorter warm-up; 4 envs, one gradient step
-#: per env step.
+#: observations and rewards (what "a standard PPO" means here), except on the figure-8 and
+#: the track env (:data:`PPO_FIGURE8`). SAC: SB3's defaults with a shorter warm-up; 4 envs, one
+#: gradient step per env step.
 RECIPES: dict[str, dict[str, Recipe]] = {
-    "ppo": {task: PPO_FIGURE8 if task == "figure8" else Recipe() for task in TASKS},
+    "ppo": {task: PPO_FIGURE8 if task in ("figure8", "track") else Recipe() for task in TASKS},
     "sac": {
         task: Recipe(
             n_envs=4,

@@ -11,6 +11,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EnvError, Result};
 
+/// Observation entries per past step of [`EnvConfig::history`]: the 4 action components, then
+/// the change of the 12 state-error entries.
+pub const HISTORY_BLOCK: usize = 16;
+/// Longest [`EnvConfig::history`].
+pub const MAX_HISTORY: usize = 64;
 /// Most gust segments one env's schedule may hold (see [`EnvConfig::gust_capacity`]).
 pub const MAX_GUST_SEGMENTS: usize = 1_000_000;
 /// Default episode length: 300 control periods, 30 s at the seed's T = 0.1 s (the seed's
@@ -614,6 +619,12 @@ pub struct EnvConfig {
     pub lookahead: usize,
     /// Spacing of the look-ahead points in control periods. Default 1.
     pub lookahead_stride: usize,
+    /// Number `k` of past steps in the observation (the last block of each row, newest
+    /// first; [`HISTORY_BLOCK`] entries per step): the action executed in that step (after the
+    /// action map's clipping, in action units) and the change it made to the first 12
+    /// observation entries (errors, attitude, rates), so that a policy can infer what it cannot
+    /// see (a force, a mismatched mass). Zeros before an episode's first steps. Default 0.
+    pub history: usize,
     /// Action map. Default [`ActionMode::Normalized`].
     pub action_mode: ActionMode,
     /// Relative change of a rotor's input per unit of action with [`ActionMode::Relative`]
@@ -659,6 +670,7 @@ impl Default for EnvConfig {
             max_episode_steps: Some(DEFAULT_MAX_EPISODE_STEPS),
             lookahead: 5,
             lookahead_stride: 1,
+            history: 0,
             action_mode: ActionMode::default(),
             action_scale: 0.5,
             u_min: 0.0,
@@ -697,8 +709,14 @@ fn check_range(name: &'static str, (lo, hi): (f64, f64), min: f64) -> Result<()>
 }
 
 impl EnvConfig {
-    /// Length of one observation row: `12 + 3·lookahead`.
+    /// Length of one observation row: `12 + 3·lookahead`, then the obstacles'
+    /// ([`ObstacleConfig::obs_dim`]), then `HISTORY_BLOCK · history`.
     pub fn obs_dim(&self) -> usize {
+        12 + 3 * self.lookahead + self.obstacles.obs_dim() + HISTORY_BLOCK * self.history
+    }
+
+    /// Offset of the history block in an observation row.
+    pub fn history_offset(&self) -> usize {
         12 + 3 * self.lookahead + self.obstacles.obs_dim()
     }
 
@@ -756,6 +774,9 @@ impl EnvConfig {
         if let Some(scene) = o.scene.scene(&self.task.reference(), 0)? {
             let start = self.task.reference().sample(0.0).position;
             scene.check_free(&start, "task start")?;
+        }
+        if self.history > MAX_HISTORY {
+            return Err(bad("history", self.history, "must be <= 64"));
         }
         if self.lookahead > 100 || self.lookahead_stride == 0 {
             return Err(bad(

@@ -8,7 +8,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 use super::*;
 use crate::config::{
-    ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource, Task, TrackSpec,
+    ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource, Task, TrackSpec, HISTORY_BLOCK,
 };
 use quadnmpc_plant::{Reference, Scene};
 
@@ -27,6 +27,10 @@ pub(super) struct Ctx {
     pub(super) look_dt: f64,
     pub(super) look_sc: (f64, f64),
     pub(super) obs_dim: usize,
+    /// Offset of the obstacle entries in an observation row.
+    pub(super) obstacles_at: usize,
+    /// Offset of the history entries in an observation row.
+    pub(super) history_at: usize,
     /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
     pub(super) gust_cap: usize,
 }
@@ -73,6 +77,8 @@ impl Ctx {
             look_dt,
             look_sc: look_dt.sin_cos(),
             obs_dim: cfg.obs_dim(),
+            obstacles_at: 12 + 3 * cfg.lookahead,
+            history_at: cfg.history_offset(),
             gust_cap: cfg.gust_capacity(),
             cfg,
         }
@@ -331,6 +337,7 @@ impl Ctx {
         *r.reason = DoneReason::None;
         r.costs.fill(0.0);
         r.input.fill(0.0);
+        r.obs[self.history_at..].fill(0.0);
         self.observe(
             reference,
             &mut slot.rng,
@@ -371,8 +378,8 @@ impl Ctx {
                 count = (count + 1).min(k);
             }
         }
-        let tail = obs.len() - 4 * o.observe;
-        for (j, cell) in obs[tail..].chunks_exact_mut(4).enumerate() {
+        let cells = &mut obs[self.obstacles_at..self.obstacles_at + 4 * o.observe];
+        for (j, cell) in cells.chunks_exact_mut(4).enumerate() {
             if j < count {
                 let (c, g) = near[j];
                 // From the vehicle's centre to the surface's nearest point.
@@ -383,6 +390,26 @@ impl Ctx {
             }
         }
         nearest
+    }
+
+    /// Push the step just taken onto the history entries of `obs` (the oldest block drops
+    /// out): the action of input `u` and the change of the first 12 entries from `before`.
+    #[inline]
+    pub(super) fn record(&self, u: &Input, before: &[f32; 12], obs: &mut [f32]) {
+        let at = self.history_at;
+        let end = obs.len();
+        obs.copy_within(at..end - HISTORY_BLOCK, at + HISTORY_BLOCK);
+        let (head, block) = obs.split_at_mut(at);
+        for (k, b) in block[..4].iter_mut().enumerate() {
+            *b = self.action_of(u[k]);
+        }
+        for ((b, &now), &was) in block[4..HISTORY_BLOCK]
+            .iter_mut()
+            .zip(&head[..12])
+            .zip(before)
+        {
+            *b = delta(now, was);
+        }
     }
 
     /// Step one env (see [`BatchEnv::step`]); `terminal` is the env's row of the terminal
@@ -438,6 +465,8 @@ impl Ctx {
         }
         let cu = rw.r_input * u.norm_squared();
         let mut costs = [cp, ca, cu];
+        let mut before = [0.0f32; 12];
+        before.copy_from_slice(&r.obs[..12]);
         let obs_fits = self.observe(
             reference,
             &mut slot.rng,
@@ -448,6 +477,9 @@ impl Ctx {
             r.refx,
         );
         let clearance = self.sense(slot.scene.as_ref(), r.x, r.obs);
+        if cfg.history > 0 {
+            self.record(&u, &before, r.obs);
+        }
         // False for NaN too (an infinite error times a zero weight).
         let fits = |c: f64| c <= F32_CAP;
         if !obs_fits || !costs.iter().all(|&c| fits(c)) {
@@ -542,4 +574,10 @@ fn draw_reference(spec: &TrackSpec, rng: &mut Xoshiro256PlusPlus) -> Reference {
     }
     // (The limits were validated with the config: a seed cannot make the draw fail.)
     Reference::random(rng.next_u64(), &spec.limits).unwrap_or(Reference::Figure8)
+}
+
+/// `now − was` in float32, saturated at ±`f32::MAX` (two saturated entries of opposite sign).
+#[inline]
+pub(super) fn delta(now: f32, was: f32) -> f32 {
+    (now as f64 - was as f64).clamp(-F32_CAP, F32_CAP) as f32
 }

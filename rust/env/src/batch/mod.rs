@@ -740,7 +740,8 @@ impl BatchEnv {
         }
         quadnmpc_plant::error::ensure_finite("state", x)?;
         let d = self.ctx.obs_dim;
-        let mut obs = vec![0.0f32; d];
+        // The row's own obstacle and history entries are kept, then updated below.
+        let mut obs = self.cur.obs[i * d..(i + 1) * d].to_vec();
         let mut refx = [0.0; NX];
         let phase = self.slots[i].phase;
         let reference = ctx::episode_reference(&self.ctx, &self.slots[i].reference);
@@ -754,10 +755,22 @@ impl BatchEnv {
                 reason: "its observation does not fit in float32 (|entries| < 3.4e38)",
             });
         }
+        let clearance = self.ctx.sense(self.slots[i].scene.as_ref(), x, &mut obs);
+        let at = self.ctx.history_at;
+        if self.ctx.cfg.history > 0 && self.cur.steps[i] > 0 {
+            // The newest step's change is re-taken against the state given: the change from
+            // the observation before that step to this one.
+            let old = &self.cur.obs[i * d..i * d + 12];
+            for k in 0..12 {
+                let moved = ctx::delta(obs[k], old[k]);
+                obs[at + 4 + k] = ctx::delta(obs[at + 4 + k] + moved, 0.0);
+            }
+        }
         let row = self.cur.rows_mut().into_row(i, d);
         row.x.copy_from_slice(x);
         row.obs.copy_from_slice(&obs);
         row.refx.copy_from_slice(&refx);
+        row.costs[COST_CLEARANCE] = clearance;
         Ok(())
     }
 
