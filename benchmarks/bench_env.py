@@ -5,6 +5,8 @@ hover actions, autoreset at 300 steps):
 
 * ``QuadEnv`` (single env, Python loop), raw and under ``gym.make``'s wrappers;
 * ``QuadVectorEnv`` (Rust batch) at 1, 16, 256, 4096 envs, and the bare ``_core.BatchEnv.step``;
+* ``gym.make_vec("quadnmpc/Figure8-v1")`` with the full info and with ``info_keys=()``
+  (interleaved) at 16, 1024, 4096 envs;
 * Gymnasium ``SyncVectorEnv`` over :class:`oracles.numpy_env.NumpyQuadEnv` (a pure-NumPy
   transcription of the same environment, on :mod:`oracles.numpy_model`) at 1, 16, 256 envs;
 * SB3 ``DummyVecEnv`` / ``SubprocVecEnv`` over ``QuadEnv`` and our ``QuadVecEnv`` at 16 envs;
@@ -85,10 +87,20 @@ def bench_interleaved(n: int, min_time: float, chunk: int) -> tuple[float, float
     """Env-steps/s of ``QuadVectorEnv`` on a straight line without and with a forest per env,
     the two stepped in alternating chunks until each has run ``min_time``."""
     line = quadnmpc.Reference.line([0, 0, 1], [1, 0, 0], 20.0)
-    envs = [QuadVectorEnv(n, task=line), QuadVectorEnv(n, task=line, obstacles="forest")]
+    return interleaved(
+        [QuadVectorEnv(n, task=line), QuadVectorEnv(n, task=line, obstacles="forest")],
+        n,
+        min_time,
+        chunk,
+    )
+
+
+def interleaved(envs: list, n: int, min_time: float, chunk: int) -> tuple[float, ...]:
+    """Env-steps/s of each of ``envs`` (``n`` sub-envs each, zero actions), stepped in
+    alternating chunks of ``chunk`` steps until each has run ``min_time``."""
     a = np.zeros((n, 4), np.float32)
-    spent = [0.0, 0.0]
-    steps = [0, 0]
+    spent = [0.0] * len(envs)
+    steps = [0] * len(envs)
     for env in envs:
         env.reset(seed=0)
     while min(spent) < min_time:
@@ -100,7 +112,7 @@ def bench_interleaved(n: int, min_time: float, chunk: int) -> tuple[float, float
             steps[i] += chunk * n
     for env in envs:
         env.close()
-    return steps[0] / spent[0], steps[1] / spent[1]
+    return tuple(k / s for k, s in zip(steps, spent, strict=True))
 
 
 def bench_core(n: int, min_time: float, chunk: int) -> float:
@@ -179,6 +191,15 @@ def main() -> None:
         add("QuadVectorEnv (Rust batch)", n, bench_gym_vector(QuadVectorEnv(n), n, t, chunk))
     for n in (256, 4096):
         add("_core.BatchEnv.step (no info dict)", n, bench_core(n, t, max(1, 20_000 // n)))
+    # The info a user did not ask for: the full info (default) against `info_keys=()` and the
+    # bare core, interleaved chunk by chunk.
+    for n in (16, 1024, 4096):
+        full, none = interleaved(
+            [gym.make_vec("quadnmpc/Figure8-v1", num_envs=n),
+             gym.make_vec("quadnmpc/Figure8-v1", num_envs=n, info_keys=())],
+            n, t, max(1, 20_000 // n))  # fmt: skip
+        add("gym.make_vec Figure8-v1, full info", n, full, "interleaved with the next row")
+        add("gym.make_vec Figure8-v1, info_keys=()", n, none, "no info built")
     # Obstacles: the forest task (20 pillars and the ground per env) against the same line task
     # without them, interleaved chunk by chunk (the machine's load changes within seconds).
     for n in (256, 4096):
@@ -226,6 +247,8 @@ def main() -> None:
         "vector_16_vs_numpy_sync_16": ratio16,
         "forest_4096_vs_no_obstacles": rate("QuadVectorEnv line task, forest of 20", 4096)
         / rate("QuadVectorEnv line task, no obstacles", 4096),
+        "make_vec_4096_no_info_vs_full_info": rate("gym.make_vec Figure8-v1, info_keys=()", 4096)
+        / rate("gym.make_vec Figure8-v1, full info", 4096),
     }
     print("\nsummary (targets: single >= 150k/s, 4096 envs >= 2M/s, 16 envs >= 10x NumPy peer, "
           "forest >= 0.5x without obstacles)")  # fmt: skip

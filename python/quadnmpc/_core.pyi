@@ -95,6 +95,7 @@ __all__ = [
     "DEFAULT_SUBSTEPS",
     "DEFAULT_PARALLEL_THRESHOLD",
     "ENV_DEFAULTS",
+    "INFO_KEYS",
     "SEED_STEP",
     "DEFAULT_WIND_RANGE",
     "DONE_REASONS",
@@ -123,6 +124,8 @@ DEFAULT_PARALLEL_THRESHOLD: int
 """Batch size from which a default ``Plant`` steps on all cores."""
 ENV_DEFAULTS: dict[str, Any]
 """The env's default configuration (``EnvConfig::default()`` in Rust), as a dict."""
+INFO_KEYS: tuple[str, ...]
+"""Every key of a batched env info (without the ``_key`` masks), in the order built."""
 SEED_STEP: tuple[float, tuple[float, float, float]]
 """The seed's disturbance: start [s] and force [N] of the step, ``(15, (5, 0, 0))``."""
 DEFAULT_WIND_RANGE: tuple[float, float]
@@ -1301,11 +1304,21 @@ class BatchEnv:
             IndexOutOfRangeError: ``i >= num_envs``.
             StateError: ``terminal=True`` outside the same-step mode.
         """
-    def infos(self, terminal: bool = False, mask: _ArrayLike | None = None) -> dict[str, Any]:
+    def infos(
+        self,
+        terminal: bool = False,
+        mask: _ArrayLike | None = None,
+        keys: Sequence[str] | None = None,
+    ) -> dict[str, Any]:
         """The infos of every env as batched arrays with Gymnasium's ``_key`` masks, exactly as
         ``SyncVectorEnv`` assembles the single envs' infos (``time`` float64, ``step`` int64,
         ``done_reason`` object, ...). ``terminal=True``: the terminal infos; rows outside
-        ``mask`` are zero (``None``) and masked out."""
+        ``mask`` are zero (``None``) and masked out. ``keys``: build only these keys (and their
+        masks; see ``INFO_KEYS``); ``None``: all.
+
+        Raises:
+            InvalidParameterError: an unknown key.
+        """
     def info_list(self, terminal: bool = False) -> list[dict[str, Any]]:
         """The infos of every env as a list of per-env dicts (as :meth:`info`)."""
     def observations(self) -> _F32Array:
@@ -1582,9 +1595,18 @@ class ShmBatchEnv:
             IndexOutOfRangeError: ``i >= num_envs``.
             StateError: ``terminal=True`` outside the same-step mode.
         """
-    def infos(self, terminal: bool = False, mask: _ArrayLike | None = None) -> dict[str, Any]:
+    def infos(
+        self,
+        terminal: bool = False,
+        mask: _ArrayLike | None = None,
+        keys: Sequence[str] | None = None,
+    ) -> dict[str, Any]:
         """The infos of every env as batched arrays with Gymnasium's ``_key`` masks (as
-        :meth:`BatchEnv.infos`)."""
+        :meth:`BatchEnv.infos`, ``keys`` too).
+
+        Raises:
+            InvalidParameterError: an unknown key.
+        """
     def info_list(self, terminal: bool = False) -> list[dict[str, Any]]:
         """The infos of every env as a list of per-env dicts (as :meth:`info`)."""
     def observations(self) -> _F32Array:

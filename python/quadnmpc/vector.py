@@ -10,7 +10,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from quadnmpc._core import BatchEnv, InvalidParameterError, ShapeError
+from quadnmpc._core import INFO_KEYS, BatchEnv, InvalidParameterError, ShapeError
 from quadnmpc.envs._common import (
     action_space,
     check_expert,
@@ -28,6 +28,25 @@ _MODES = {
     AutoresetMode.SAME_STEP: "same_step",
     AutoresetMode.DISABLED: "disabled",
 }
+
+
+def _info_keys(keys: Sequence[str] | None) -> list[str] | None:
+    """``info_keys`` checked against ``INFO_KEYS``.
+
+    Raises:
+        InvalidParameterError: a string (not a sequence of keys) or an unknown key.
+    """
+    if keys is None:
+        return None
+    if isinstance(keys, str):
+        raise InvalidParameterError(f"info_keys must be a sequence of keys, got {keys!r}")
+    out = [str(k) for k in keys]
+    unknown = [k for k in out if k not in INFO_KEYS]
+    if unknown:
+        raise InvalidParameterError(
+            f"unknown info key {unknown[0]!r}; expected some of {', '.join(INFO_KEYS)}"
+        )
+    return out
 
 
 class QuadVectorEnv(VectorEnv):
@@ -60,6 +79,8 @@ class QuadVectorEnv(VectorEnv):
     and reward terms (n,) float64, ``done_reason`` (n,) object, and ``expert_action`` (n, 4)
     float32 with ``expert_in_info=True``. A sub-env reset in the step (either autoreset mode)
     reports its reset info; with SAME_STEP, ``final_info`` holds the terminal infos.
+    ``info_keys``: build only these keys (e.g. ``()`` for none, ``("done_reason",)``) — the
+    info is a sizeable part of a step at thousands of envs; the full info stays the default.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -72,6 +93,7 @@ class QuadVectorEnv(VectorEnv):
         expert_in_info: bool = False,
         expert: str = "tuned",
         render_mode: str | None = None,
+        info_keys: Sequence[str] | None = None,
         **kwargs: Any,
     ) -> None:
         if render_mode is not None:
@@ -86,6 +108,8 @@ class QuadVectorEnv(VectorEnv):
                 f"{[m.value for m in _MODES]}"
             ) from None
         self.expert = check_expert(expert)
+        #: The info keys each step builds (``None``: every one of ``quadnmpc._core.INFO_KEYS``).
+        self.info_keys: list[str] | None = _info_keys(info_keys)
         self._core = self._new_core(num_envs, autoreset=_MODES[autoreset_mode], **kwargs)
         self.num_envs = self._core.num_envs
         self.autoreset_mode = autoreset_mode
@@ -157,7 +181,8 @@ class QuadVectorEnv(VectorEnv):
 
     def _info(self, done: np.ndarray | None) -> dict[str, Any]:
         core = self._core
-        info = core.infos()
+        keys = self.info_keys
+        info = core.infos() if keys is None else core.infos(keys=keys)
         if self.expert_in_info:
             info["expert_action"] = core.expert_actions(self.expert)
             info["_expert_action"] = np.ones(self.num_envs, dtype=bool)
@@ -168,7 +193,11 @@ class QuadVectorEnv(VectorEnv):
                 final_obs[i] = final_obs_rows[i]
             info["final_obs"] = final_obs
             info["_final_obs"] = done.copy()
-            info["final_info"] = core.infos(terminal=True, mask=done)
+            info["final_info"] = (
+                core.infos(terminal=True, mask=done)
+                if keys is None
+                else core.infos(terminal=True, mask=done, keys=keys)
+            )
             info["_final_info"] = done.copy()
         return info
 

@@ -335,7 +335,11 @@ class RayBatchEnv:
             )
         return np.concatenate(parts)
 
-    def infos(self, terminal: bool = False, mask: Any = None) -> dict[str, Any]:
+    def infos(self, terminal: bool = False, mask: Any = None, keys: Any = None) -> dict[str, Any]:
+        if keys is not None:
+            wanted = {str(k) for k in keys}
+            return {k: v for k, v in self.infos(terminal, mask).items()
+                    if k in wanted or (k[:1] == "_" and k[1:] in wanted)}  # fmt: skip
         if not terminal and mask is None and "infos" in self._cache:
             return self._cached("infos")
         if terminal and "terminal_infos" in self._cache and mask is not None:

@@ -291,46 +291,83 @@ pub(crate) fn info_batch<'py>(
     py: Python<'py>,
     b: &StepView<'_>,
     mask: Option<&[bool]>,
+    keys: Option<&[bool]>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let n = b.times.len();
     let keep: Vec<bool> = mask.map_or_else(|| vec![true; n], <[bool]>::to_vec);
-    let steps: Vec<i64> = masked(b.steps, 1, mask)
-        .into_iter()
-        .map(i64::from)
-        .collect();
     let k = names(py);
-    let reasons: Vec<Py<PyAny>> = b
-        .reasons
-        .iter()
-        .zip(&keep)
-        .map(|(r, &kept)| {
-            if kept {
-                k.reasons[*r as usize].clone_ref(py).into_any()
-            } else {
-                py.None()
-            }
-        })
-        .collect();
-    let mut values = vec![
-        fresh_vec(py, &masked(b.times, 1, mask))?,
-        fresh_vec(py, &steps)?,
-        fresh_rows(py, &masked(b.states, NX, mask), NX)?.into_any(),
-        fresh_rows(py, &masked(b.refs, NX, mask), NX)?.into_any(),
-        fresh_rows(py, &masked(b.inputs, NA, mask), NA)?.into_any(),
-    ];
-    for j in 0..NCOST {
-        values.push(fresh_vec(py, &column(b.costs, NCOST, j, mask))?);
-    }
-    for j in 0..NREWARD {
-        values.push(fresh_vec(py, &column(b.reward_terms, NREWARD, j, mask))?);
-    }
-    values.push(PyArray1::from_vec(py, reasons).into_any());
     let d = PyDict::new(py);
-    for ((key, mask_key), value) in k.batched.iter().zip(values) {
+    for (j, (key, mask_key)) in k.batched.iter().enumerate() {
+        if keys.is_some_and(|wanted| !wanted[j]) {
+            continue;
+        }
+        let value = match j {
+            0 => fresh_vec(py, &masked(b.times, 1, mask))?,
+            1 => {
+                let steps: Vec<i64> = masked(b.steps, 1, mask)
+                    .into_iter()
+                    .map(i64::from)
+                    .collect();
+                fresh_vec(py, &steps)?
+            }
+            2 => fresh_rows(py, &masked(b.states, NX, mask), NX)?.into_any(),
+            3 => fresh_rows(py, &masked(b.refs, NX, mask), NX)?.into_any(),
+            4 => fresh_rows(py, &masked(b.inputs, NA, mask), NA)?.into_any(),
+            j if j < 5 + NCOST => fresh_vec(py, &column(b.costs, NCOST, j - 5, mask))?,
+            j if j < 5 + NCOST + NREWARD => {
+                fresh_vec(py, &column(b.reward_terms, NREWARD, j - 5 - NCOST, mask))?
+            }
+            _ => {
+                let reasons: Vec<Py<PyAny>> = b
+                    .reasons
+                    .iter()
+                    .zip(&keep)
+                    .map(|(r, &kept)| {
+                        if kept {
+                            k.reasons[*r as usize].clone_ref(py).into_any()
+                        } else {
+                            py.None()
+                        }
+                    })
+                    .collect();
+                PyArray1::from_vec(py, reasons).into_any()
+            }
+        };
         d.set_item(key.bind(py), value)?;
         d.set_item(mask_key.bind(py), PyArray1::from_slice(py, &keep))?;
     }
     Ok(d)
+}
+
+/// Every key [`info_batch`] can build, in its order.
+pub(crate) fn info_keys() -> Vec<&'static str> {
+    ["time", "step", "state", "reference", "u"]
+        .into_iter()
+        .chain(COST_KEYS)
+        .chain(REWARD_KEYS)
+        .chain(["done_reason"])
+        .collect()
+}
+
+/// The selection over [`info_keys`] of a ``keys`` argument (``None``: every key).
+pub(crate) fn key_selection(keys: Option<Vec<String>>) -> PyResult<Option<Vec<bool>>> {
+    let Some(keys) = keys else {
+        return Ok(None);
+    };
+    let all = info_keys();
+    let mut wanted = vec![false; all.len()];
+    for key in &keys {
+        match all.iter().position(|k| k == key) {
+            Some(j) => wanted[j] = true,
+            None => {
+                return Err(Kind::InvalidParameter.err(format!(
+                    "unknown info key `{key}`; expected some of {}",
+                    all.join(", ")
+                )))
+            }
+        }
+    }
+    Ok(Some(wanted))
 }
 
 /// A boolean mask of length `n` from any array-like of bools.
@@ -536,21 +573,32 @@ impl PyBatchEnv {
     /// The infos of every env as batched arrays with Gymnasium's ``_key`` masks, exactly as
     /// ``SyncVectorEnv`` assembles the single envs' infos (``time`` float64, ``step`` int64,
     /// ``done_reason`` object, ...). ``terminal=True``: the terminal infos; rows outside
-    /// ``mask`` are zero (``None``) and masked out.
-    #[pyo3(signature = (terminal = false, mask = None))]
+    /// ``mask`` are zero (``None``) and masked out. ``keys``: build only these keys (and their
+    /// masks; see ``INFO_KEYS``); ``None``: all.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: an unknown key.
+    #[pyo3(signature = (terminal = false, mask = None, keys = None))]
     fn infos<'py>(
         &self,
         py: Python<'py>,
         terminal: bool,
         mask: Option<&Bound<'py, PyAny>>,
+        keys: Option<Vec<String>>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        let wanted = key_selection(keys)?;
         let g = self.lock()?;
         let n = g.env()?.num_envs();
         let m = match mask {
             Some(m) if !m.is_none() => Some(bool_mask(m, n, "mask")?),
             _ => None,
         };
-        info_batch(py, &g.buffers(terminal)?.view(), m.as_deref())
+        info_batch(
+            py,
+            &g.buffers(terminal)?.view(),
+            m.as_deref(),
+            wanted.as_deref(),
+        )
     }
 
     /// The infos of every env as a list of per-env dicts (as :meth:`info`).
@@ -889,6 +937,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let defaults = pythonize::pythonize(py, &EnvConfig::default())
         .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
     m.add("ENV_DEFAULTS", defaults)?;
+    m.add("INFO_KEYS", PyTuple::new(m.py(), info_keys())?)?;
     let (t0, f) = quadnmpc_env::DisturbanceConfig::SEED_STEP;
     m.add("SEED_STEP", (t0, (f[0], f[1], f[2])))?;
     m.add(

@@ -13,7 +13,7 @@ use quadnmpc_server::{Client, ClientError, Reply};
 
 use super::{array, expert_id, protocol_err, retry_after_gc, timeout_of, PyReply};
 use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
-use crate::env::{bool_mask, config_from, info_batch, info_row, info_rows};
+use crate::env::{bool_mask, config_from, info_batch, info_row, info_rows, key_selection};
 use crate::errors::{busy_err, client_err, IntoPyResult, Kind};
 
 struct ShmInner {
@@ -466,14 +466,19 @@ impl PyShmBatchEnv {
     }
 
     /// The infos of every env as batched arrays with Gymnasium's ``_key`` masks (as
-    /// :meth:`BatchEnv.infos`).
-    #[pyo3(signature = (terminal = false, mask = None))]
+    /// :meth:`BatchEnv.infos`, ``keys`` too).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: an unknown key.
+    #[pyo3(signature = (terminal = false, mask = None, keys = None))]
     fn infos<'py>(
         &self,
         py: Python<'py>,
         terminal: bool,
         mask: Option<&Bound<'py, PyAny>>,
+        keys: Option<Vec<String>>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        let wanted = key_selection(keys)?;
         let g = self.lock()?;
         let m = match mask.filter(|m| !m.is_none()) {
             Some(m) => Some(bool_mask(m, g.n, "mask")?),
@@ -481,7 +486,7 @@ impl PyShmBatchEnv {
         };
         let r = g.rows(py, terminal)?;
         let v = r.get().rows(usize::from(terminal))?;
-        info_batch(py, &v, m.as_deref())
+        info_batch(py, &v, m.as_deref(), wanted.as_deref())
     }
 
     /// The infos of every env as a list of per-env dicts (as :meth:`info`).
