@@ -153,3 +153,39 @@ def test_human_mode_without_a_display_warns_instead_of_drawing_nowhere(monkeypat
     with pytest.warns(UserWarning, match="draws nowhere"):
         env.reset(seed=0)
     env.close()
+
+
+def _brown(image: np.ndarray) -> np.ndarray:
+    """Pixels near the obstacles' colour, ``tab:brown`` (140, 86, 75), blended with white."""
+    px = image.astype(int)
+    r, g, b = px[..., 0], px[..., 1], px[..., 2]
+    return (r - g > 25) & (r - b > 30) & (r < 235)
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        {"kind": "sphere", "center": (0.9, 0.0, 1.0), "radius": 0.3},
+        {"kind": "cylinder", "center": (0.9, 0.0), "radius": 0.2, "height": None},
+        {"kind": "box", "min": (0.7, -0.2, 0.5), "max": (1.1, 0.2, 1.5)},
+    ],
+)
+def test_the_episodes_obstacles_in_view_are_drawn(obstacle):
+    def image(obstacles):
+        env = gym.make("quadnmpc/Hover-v0", obstacles=quadnmpc.Scene(obstacles),
+                       render_mode="rgb_array")  # fmt: skip
+        env.reset(seed=0)
+        out = env.render()
+        env.close()
+        return out
+
+    empty = _brown(image([]))  # the same start and view, no obstacle
+    drawn = _brown(image([obstacle])) & ~empty
+    assert drawn.sum() > 150, drawn.sum()  # measured: sphere 499, cylinder 910, box 314
+    # Out of view (50 m away), nothing is drawn.
+    far = {**obstacle}
+    if "max" in far:
+        far["min"], far["max"] = (50.0, 50.0, 50.0), (51.0, 51.0, 51.0)
+    else:
+        far["center"] = (50.0, 50.0, 50.0)[: len(far["center"])]
+    assert not (_brown(image([far])) & ~empty).any()

@@ -65,6 +65,7 @@ class Renderer:
         time: float,
         title: str,
         arm: float = 0.25,
+        obstacles: list[dict[str, Any]] | None = None,
     ) -> np.ndarray:
         ax = self.ax
         ax.cla()
@@ -81,6 +82,8 @@ class Renderer:
         shown = np.where(inside[:, None], path, np.nan)
         ax.plot(shown[:, 0], shown[:, 1], shown[:, 2], color="tab:blue", lw=1.5, label="path")
         ax.scatter(*ref_now, color="tab:red", s=15)
+        for o in obstacles or []:
+            _draw_obstacle(ax, o, centre, half)
         rot = _rotation(*state[3:6])
         scale = 2.0 * arm  # drawn larger than life so the attitude is visible
         for axis, colour in ((np.array([1.0, 0, 0]), "k"), (np.array([0, 1.0, 0]), "0.3")):
@@ -109,3 +112,44 @@ class Renderer:
             import matplotlib.pyplot as plt
 
             plt.close(self.fig)
+
+
+def _draw_obstacle(ax: Any, o: dict[str, Any], centre: np.ndarray, half: np.ndarray) -> None:
+    """A wireframe of obstacle ``o`` (a ``Scene.obstacles`` mapping) clipped to the view box
+    ``centre ± half``; nothing if it lies outside."""
+    lo, hi = centre - half, centre + half
+    kw = {"color": "tab:brown", "lw": 0.7, "alpha": 0.8}
+    u = np.linspace(0.0, 2.0 * np.pi, 25)
+    if o["kind"] == "sphere":
+        c, r = np.asarray(o["center"], float), float(o["radius"])
+        if np.any(c + r < lo) or np.any(c - r > hi):
+            return
+        v = np.linspace(0.0, np.pi, 13)
+        x = c[0] + r * np.outer(np.cos(u), np.sin(v))
+        y = c[1] + r * np.outer(np.sin(u), np.sin(v))
+        z = c[2] + r * np.outer(np.ones_like(u), np.cos(v))
+        ax.plot_wireframe(x, y, z, rstride=4, cstride=3, **kw)
+    elif o["kind"] == "cylinder":
+        (cx, cy), r = o["center"], float(o["radius"])
+        if cx + r < lo[0] or cx - r > hi[0] or cy + r < lo[1] or cy - r > hi[1]:
+            return
+        z0, z1 = o["height"] if o.get("height") is not None else (lo[2], hi[2])
+        z0, z1 = max(z0, lo[2]), min(z1, hi[2])
+        if z0 >= z1:
+            return
+        for z in (z0, z1):
+            ax.plot(cx + r * np.cos(u), cy + r * np.sin(u), np.full_like(u, z), **kw)
+        for a in u[:-1:3]:
+            ax.plot([cx + r * np.cos(a)] * 2, [cy + r * np.sin(a)] * 2, [z0, z1], **kw)
+    elif o["kind"] == "box":
+        bmin = np.maximum(np.asarray(o["min"], float), lo)
+        bmax = np.minimum(np.asarray(o["max"], float), hi)
+        if np.any(bmin > bmax):
+            return
+        corners = np.array([[bmin[0] if i & 1 == 0 else bmax[0],
+                             bmin[1] if i & 2 == 0 else bmax[1],
+                             bmin[2] if i & 4 == 0 else bmax[2]] for i in range(8)])  # fmt: skip
+        for i in range(8):
+            for bit in (1, 2, 4):
+                if not i & bit:
+                    ax.plot(*corners[[i, i | bit]].T, **kw)

@@ -450,8 +450,8 @@ class QuadEnv(gym.Env):
         return out
 
     def render(self) -> np.ndarray | None:
-        """``rgb_array``: an (H, W, 3) uint8 image of the vehicle, its path and the reference;
-        ``human``: draws it in a matplotlib window. ``None`` without a render mode."""
+        """``rgb_array``: an (H, W, 3) uint8 image of the vehicle, its path, the reference and
+        the episode's obstacles in view (wireframes); ``human``: draws it in a matplotlib window. ``None`` without a render mode."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode=...")
             return None
@@ -468,6 +468,7 @@ class QuadEnv(gym.Env):
         image = self._renderer.draw(
             state=info["state"], path=path, reference=ref, ref_now=info["reference"][:3],
             time=info["time"], title=self.task,
+            obstacles=None if (scene := self._core.scene(0)) is None else scene.obstacles,
         )  # fmt: skip
         return image if self.render_mode == "rgb_array" else None
 
