@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, NmpcState, ReferenceWindow, SolveStatus};
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::Controller;
-use quadnmpc_plant::{Input, QuadParams, Scene, State, NX};
+use quadnmpc_plant::{Input, QuadParams, Scene, State, Wrench, NX};
 use rayon::prelude::*;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -223,9 +223,11 @@ impl Expert {
     }
 
     /// An expert whose controller of each env uses that env's true parameters (after domain
-    /// randomisation) instead of the nominal ones: a privileged expert for imitation under
-    /// domain randomisation. Each controller is rebuilt with its env's parameters at the start
-    /// of every episode.
+    /// randomisation) instead of the nominal ones, and an NMPC also the true external force
+    /// of the coming step (the step disturbance, wind and gusts: [`BatchEnv::disturbance_force`])
+    /// instead of its estimate: a privileged expert for imitation under domain randomisation
+    /// and disturbances. Each controller is rebuilt with its env's parameters at the start of
+    /// every episode.
     pub fn with_true_params(kind: ExpertKind, env: &BatchEnv) -> Result<Self> {
         let kind = adapted(kind, env);
         let controllers = (0..env.num_envs())
@@ -327,6 +329,11 @@ impl Expert {
                     } else if steps[i] > 0 {
                         let ua = Input::from_column_slice(&applied[i * NA..(i + 1) * NA]);
                         nmpc.set_applied_input(&ua);
+                    }
+                    if true_params.is_some() {
+                        // Privileged: the force of the coming step, not an estimate of it.
+                        let f = env.disturbance_force(i).unwrap_or([0.0; 3]);
+                        nmpc.set_known_disturbance(Some(Wrench::from_force(f.into())));
                     }
                     let sol = nmpc.solve(&x, t, ReferenceWindow::Trajectory(reference));
                     u.copy_from_slice(sol.u.as_slice());

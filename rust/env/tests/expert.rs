@@ -92,3 +92,51 @@ fn nmpc_expert_plans_within_the_relative_action_range() {
     let o = env.observations();
     assert!(o[..3].iter().all(|e| e.abs() < 0.1), "{:?}", &o[..3]);
 }
+
+/// The privileged NMPC expert knows the force of the coming step: after the 5 N step its plan
+/// holds the force from the first step on, where the estimating expert learns it over a few
+/// steps (measured: peak 0.51 m against 0.72 m; the nominal parameters are the true ones, so
+/// the force is the only difference).
+#[test]
+fn the_privileged_nmpc_knows_the_force() {
+    use quadnmpc_env::DisturbanceConfig;
+    let cfg = EnvConfig {
+        task: Task::Hover,
+        action_mode: quadnmpc_env::ActionMode::Relative,
+        action_scale: 1.0,
+        disturbance: DisturbanceConfig {
+            step: Some((8.0, [5.0, 0.0, 0.0])),
+            ..DisturbanceConfig::default()
+        },
+        ..EnvConfig::default()
+    };
+    let peak = |privileged: bool| {
+        let mut env = BatchEnv::new(cfg.clone(), 1).unwrap();
+        env.reset(None).unwrap();
+        let kind = ExpertKind::Nmpc(Box::new(NmpcSettings::tuned()));
+        let mut expert = if privileged {
+            Expert::with_true_params(kind, &env).unwrap()
+        } else {
+            Expert::new(kind, &env).unwrap()
+        };
+        let mut worst = 0.0f32;
+        for k in 0..130 {
+            let a = expert.actions(&env).unwrap().to_vec();
+            env.step(&a).unwrap();
+            if k >= 80 {
+                let e = &env.observations()[..3];
+                worst = worst.max((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+            }
+        }
+        worst
+    };
+    let (estimating, knowing) = (peak(false), peak(true));
+    assert!(
+        estimating > 0.05,
+        "the estimating expert's peak {estimating} m"
+    );
+    assert!(
+        knowing < 0.85 * estimating,
+        "privileged {knowing} m vs {estimating} m"
+    );
+}

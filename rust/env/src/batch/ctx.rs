@@ -126,6 +126,14 @@ impl Ctx {
     /// External force [N] on env `slot` at episode time `t` (advances the gust cursor).
     #[inline]
     pub(super) fn force_at(&self, slot: &mut Slot, t: f64) -> Vector3<f64> {
+        slot.gust_cursor = gust_index(&slot.gusts, slot.gust_cursor, t);
+        self.force_of(slot, t)
+    }
+
+    /// External force [N] on env `slot` at episode time `t` (at or after its gust cursor's
+    /// time; changes nothing).
+    #[inline]
+    pub(super) fn force_of(&self, slot: &Slot, t: f64) -> Vector3<f64> {
         let mut f = Vector3::from(slot.wind);
         if let Some((t0, fs)) = self.cfg.disturbance.step {
             if t + TIME_EPS >= t0 {
@@ -133,12 +141,7 @@ impl Ctx {
             }
         }
         if !slot.gusts.is_empty() {
-            while slot.gust_cursor + 1 < slot.gusts.len()
-                && slot.gusts[slot.gust_cursor + 1].t_start <= t + TIME_EPS
-            {
-                slot.gust_cursor += 1;
-            }
-            let g = slot.gusts[slot.gust_cursor];
+            let g = slot.gusts[gust_index(&slot.gusts, slot.gust_cursor, t)];
             if g.t_start <= t + TIME_EPS {
                 f += Vector3::from(g.force);
             }
@@ -580,4 +583,13 @@ fn draw_reference(spec: &TrackSpec, rng: &mut Xoshiro256PlusPlus) -> Reference {
 #[inline]
 pub(super) fn delta(now: f32, was: f32) -> f32 {
     (now as f64 - was as f64).clamp(-F32_CAP, F32_CAP) as f32
+}
+
+/// The gust segment in force at `t`, searching on from `cursor` (schedules only move forward).
+#[inline]
+fn gust_index(gusts: &[Gust], mut cursor: usize, t: f64) -> usize {
+    while cursor + 1 < gusts.len() && gusts[cursor + 1].t_start <= t + TIME_EPS {
+        cursor += 1;
+    }
+    cursor
 }

@@ -722,8 +722,7 @@ impl BatchEnv {
     /// External force [N] (inertial frame) acting on env `i` during its next step.
     pub fn disturbance_force(&self, i: usize) -> Result<[f64; 3]> {
         self.check_index(i)?;
-        let mut slot = self.slots[i].clone();
-        let f = self.ctx.force_at(&mut slot, self.cur.times[i]);
+        let f = self.ctx.force_of(&self.slots[i], self.cur.times[i]);
         Ok([f.x, f.y, f.z])
     }
 

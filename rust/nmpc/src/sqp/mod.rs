@@ -182,6 +182,9 @@ struct Memory {
     /// Input applied last (`U(−1)` of the rate limit).
     u_prev_applied: Input,
     estimator: DisturbanceEstimator,
+    /// The true disturbance, when known ([`Nmpc::set_known_disturbance`]): it replaces the
+    /// estimator's update.
+    known: Option<Wrench>,
     last: Option<NmpcSolution>,
     transient: TransientMemory,
 }
@@ -328,6 +331,18 @@ impl Nmpc {
     /// [`Nmpc::reset`]; with it enabled it is the starting point of the next update.
     pub fn set_disturbance_estimate(&mut self, w: Wrench) {
         self.mem.estimator.set_estimate(w);
+    }
+
+    /// Give the true disturbance acting during the coming step (a privileged controller, e.g.
+    /// the env's `tuned-privileged` expert): with the estimator enabled, every later update
+    /// sets the estimate to it instead of observing (the transient weights still react to its
+    /// changes); `None` returns to observing. Non-finite values count as zero. Kept across
+    /// [`Nmpc::reset`] (not saved in [`crate::NmpcState`]).
+    pub fn set_known_disturbance(&mut self, w: Option<Wrench>) {
+        self.mem.known = w.map(|w| if w.is_finite() { w } else { Wrench::ZERO });
+        if let Some(w) = self.mem.known {
+            self.mem.estimator.set_estimate(w);
+        }
     }
 
     /// Declare the input that was actually applied after the last solve (if it differs from the

@@ -165,6 +165,7 @@ impl Nmpc {
                 last_applied: None,
                 u_prev_applied: st.hover,
                 estimator: DisturbanceEstimator::new(settings.estimator.clone()),
+                known: None,
                 last: None,
                 transient: Default::default(),
             },
@@ -553,6 +554,10 @@ impl Nmpc {
         }
         if let Some((tp, xp, up)) = self.mem.last_applied {
             let h = t - tp;
+            if let (Some(w), true) = (self.mem.known, h > 0.0) {
+                self.mem.estimator.set_estimate(w);
+                return true;
+            }
             if h > 0.0 && h <= 5.0 * self.settings.dt {
                 let sub = ((self.settings.substeps as f64) * h / self.settings.dt)
                     .ceil()
