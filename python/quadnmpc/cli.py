@@ -230,8 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument(
         "--robust",
         action="store_true",
-        help="dagger: train under random gusts, ±20%% mass/inertia/thrust and measurement noise, "
-        "with the last 3 steps in the observation (quadnmpc.learn.imitate.ROBUST_KWARGS)",
+        help="dagger: train under random force steps, ±20%% mass/inertia/thrust and measurement "
+        "noise, with the last 3 steps in the observation (quadnmpc.learn.imitate.ROBUST_KWARGS)",
     )
     im.add_argument(
         "--history", type=int, default=None, help="dagger: past steps in the observation"

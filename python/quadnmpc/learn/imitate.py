@@ -39,14 +39,15 @@ NET_ARCH = {"pi": [256, 256], "vf": [256, 256]}
 
 
 #: What ``quadnmpc imitate dagger --robust`` trains under (on top of the task's ``-v1``
-#: settings): random gusts (piecewise-constant forces up to 6 N in any direction, each held
-#: 2–8 s, calm with probability 0.4 — steps at any time along any axis), mass, inertia and
-#: thrust coefficient drawn in ±20 % every episode, the measurement noise of the NMPC's
-#: robustness study (1 cm, 0.01 rad, 2 cm/s, 0.02 rad/s) and the last 3 steps in the observation
-#: (``history=3``), from which the policy can infer the force and the plant it cannot see.
+#: settings): random force steps (piecewise-constant forces up to 5.5 N in any direction, each
+#: held 4–15 s, calm with probability 0.5: a few steps per episode, at any time along any axis),
+#: mass, inertia and thrust coefficient drawn in ±20 % every episode, the measurement noise of
+#: the NMPC's robustness study (1 cm, 0.01 rad, 2 cm/s, 0.02 rad/s) and the last 3 steps in the
+#: observation (``history=3``), from which the policy can infer the force and the plant it
+#: cannot see.
 ROBUST_KWARGS: dict[str, Any] = {
-    "gusts": {"max_force": 6.0, "min_duration": 2.0, "max_duration": 8.0,
-              "calm_probability": 0.4},
+    "gusts": {"max_force": 5.5, "min_duration": 4.0, "max_duration": 15.0,
+              "calm_probability": 0.5},
     "domain_randomization": {"mass": (0.8, 1.2), "inertia": (0.8, 1.2),
                              "thrust_coeff": (0.8, 1.2)},
     "measurement_noise": [0.01] * 3 + [0.01] * 3 + [0.02] * 3 + [0.02] * 3,
