@@ -52,6 +52,24 @@ def test_simulate_flies_a_learned_policy_as_its_env_does(policy):
     np.testing.assert_allclose(np.asarray(result.states)[:n], states, atol=1e-9)
 
 
+def test_a_robust_policy_is_flown_with_its_history_and_without_its_training_noise():
+    """A policy trained with ``history``, noise, gusts and randomised plants: ``simulate`` flies
+    it as its env without those would (the scenario's plant, forces and noise are
+    ``simulate``'s), with the history of the states ``simulate`` gives it."""
+    settings = {**SETTINGS, "history": 2, "measurement_noise": 0.05,
+                "gusts": {"max_force": 3.0}, "domain_randomization": {"mass": (0.8, 1.2)}}
+    model = new_policy("figure8", settings, seed=4)
+    obs = np.random.default_rng(1).normal(0, 1, (100, 27 + 32))
+    robust = TrainedPolicy(model, _Normalizer(obs).rms, 10.0, 1e-8, settings,
+                           {"algo": "ppo", "task": "figure8"})  # fmt: skip
+    result = simulate(LearnedController(robust, "figure8"), "figure8", duration=2.0,
+                      plant=Plant(substeps=4))  # fmt: skip
+    env = QuadEnv(**{**SETTINGS, "history": 2, "randomize_init": False})
+    states = _env_states(robust, env)
+    n = len(states)
+    np.testing.assert_allclose(np.asarray(result.states)[:n], states, atol=1e-9)
+
+
 def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
     from quadnmpc.learn.suite import helix
 

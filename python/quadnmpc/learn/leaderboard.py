@@ -77,7 +77,11 @@ class LearnedController:
         self.policy = policy
         self.settings = {**policy.settings, "randomize_init": False, "max_episode_steps": -1,
                          "disturbance": None}  # fmt: skip
-        self.settings.pop("domain_randomization", None)
+        # What the policy trained under stays out of its observation model: the scenario's
+        # plant, forces and measurement noise are `simulate`'s.
+        for key in ("domain_randomization", "gusts", "wind_range", "step_disturbance",
+                    "measurement_noise"):  # fmt: skip
+            self.settings.pop(key, None)
         self._flying: Any = None
         self._last_t = float("inf")
         self._build(task)
