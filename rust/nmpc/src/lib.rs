@@ -24,8 +24,10 @@ pub mod error;
 pub mod estimator;
 pub mod flat;
 mod qp;
+mod riccati;
 pub mod settings;
 pub mod sqp;
+mod stages;
 
 pub use batch::{
     label_trajectories, label_trajectories_interruptible, solve_batch, solve_batch_interruptible,
@@ -36,7 +38,7 @@ pub use estimator::{DisturbanceEstimator, EstimatorMemory};
 pub use qp::QpStatus;
 pub use settings::{
     EstimatorSettings, HessianApprox, InputCostRef, NmpcSettings, ObstacleConstraints, QpSettings,
-    SoftConstraints, SqpMode, TransientWeights, MAX_CONDENSED_HORIZON, MAX_QP_ITERATIONS,
-    MAX_SQP_ITERATIONS, MIN_STEP_TOLERANCE, MIN_TOLERANCE,
+    ShortcutSolver, SoftConstraints, SqpMode, TransientWeights, MAX_CONDENSED_HORIZON,
+    MAX_QP_ITERATIONS, MAX_SQP_ITERATIONS, MIN_STEP_TOLERANCE, MIN_TOLERANCE, RICCATI_MIN_HORIZON,
 };
 pub use sqp::{Nmpc, NmpcSolution, NmpcState, ReferenceWindow, SolveStatus};

@@ -55,6 +55,36 @@ pub enum HessianApprox {
 /// blocks and a dense `4N × 4N` Hessian.
 pub const MAX_CONDENSED_HORIZON: usize = 100;
 
+/// The linear algebra of the shortcut ([`QpSettings::unconstrained_shortcut`]): both give the
+/// same QP solution (to rounding) from the same working-set rounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShortcutSolver {
+    /// The Riccati recursion from [`RICCATI_MIN_HORIZON`] stages on, the condensed Hessian
+    /// below (measured in `rust/nmpc/ABLATION.md`).
+    #[default]
+    Auto,
+    /// Dense Cholesky solves of the condensed Hessian ([`crate::condense`]); no shortcut above
+    /// [`MAX_CONDENSED_HORIZON`] stages.
+    Condensed,
+    /// A Riccati recursion on the multiple-shooting stages, `O(N)` per working-set round.
+    Riccati,
+}
+
+impl ShortcutSolver {
+    /// Whether the shortcut of a controller with horizon `n` runs the Riccati recursion.
+    pub fn riccati(self, n: usize) -> bool {
+        match self {
+            Self::Auto => n >= RICCATI_MIN_HORIZON,
+            Self::Condensed => false,
+            Self::Riccati => true,
+        }
+    }
+}
+
+/// Shortest horizon at which [`ShortcutSolver::Auto`] takes the Riccati recursion.
+pub const RICCATI_MIN_HORIZON: usize = 1;
+
 /// Largest [`NmpcSettings::max_sqp_iterations`] accepted by [`NmpcSettings::validate`].
 pub const MAX_SQP_ITERATIONS: u32 = 1000;
 
@@ -98,8 +128,12 @@ pub struct QpSettings {
     /// reach a point that satisfies every row with non-negative multipliers — such a point is
     /// the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
     /// `rust/nmpc/ABLATION.md`: 3–13× faster per step; on the seed's tasks almost no QP has an
-    /// active bound). Skipped for horizons above [`MAX_CONDENSED_HORIZON`].
+    /// active bound). Its linear algebra is [`Self::shortcut_solver`].
     pub unconstrained_shortcut: bool,
+    /// How the shortcut solves its equality-constrained QPs [-]: on the condensed `4N × 4N`
+    /// Hessian (`O(N³)`, at most [`MAX_CONDENSED_HORIZON`] stages) or by a Riccati recursion on
+    /// the stage structure (`O(N)`). Default [`ShortcutSolver::Auto`].
+    pub shortcut_solver: ShortcutSolver,
     /// Testing hook: the QP of this SQP iteration (0-based, counted in every solve) fails
     /// without being solved, as a Clarabel failure would (status
     /// [`crate::QpStatus::Injected`]) [-]. Default None (off).
@@ -118,6 +152,7 @@ impl Default for QpSettings {
             reuse_solver: true,
             condensing: false,
             unconstrained_shortcut: true,
+            shortcut_solver: ShortcutSolver::Auto,
             fail_at_iteration: None,
         }
     }

@@ -24,7 +24,6 @@
 //! [`QpBackend`] on the uncondensed problem.
 
 use clarabel::algebra::CscMatrix;
-use nalgebra::{SMatrix, SVector};
 use quadnmpc_plant::{
     has_step_jacobian_structure, step_jacobian_mul, step_jacobian_tr_mul, InputJacobian, State,
     StateJacobian, NU, NX,
@@ -32,37 +31,9 @@ use quadnmpc_plant::{
 
 use crate::qp::{HessianValues, Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus, STAGE};
 use crate::settings::QpSettings;
+use crate::stages::{bound_rows, classify, expand, InputVec, StageBlocks, StageQ, StageR, Var};
 
 mod shortcut;
-
-type StageQ = SMatrix<f64, NX, NX>;
-type StageS = SMatrix<f64, NU, NX>;
-type StageR = SMatrix<f64, NU, NU>;
-type InputVec = SVector<f64, NU>;
-
-/// What an index of the sparse `z` refers to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Var {
-    /// Entry `j` of `U_k`.
-    U(usize, usize),
-    /// Entry `i` of `X_k` (k ≥ 1).
-    X(usize, usize),
-    /// Slack number `s` (column `4N + s` of `w`).
-    S(usize),
-}
-
-fn classify(lay: &Layout, i: usize) -> Var {
-    let body = STAGE * lay.n;
-    if i >= body {
-        return Var::S(i - body);
-    }
-    let (k, r) = (i / STAGE, i % STAGE);
-    if r < NU {
-        Var::U(k, r)
-    } else {
-        Var::X(k + 1, r - NU)
-    }
-}
 
 /// Index of `Γ_{k,j}` (k = 1..N, j < k) in the packed lower-triangular block list.
 #[inline]
@@ -87,12 +58,8 @@ pub(crate) struct CondensedQp {
     lay: Layout,
     /// Input columns of `w` (4N).
     nuw: usize,
-    /// Stage blocks of the sparse QP Hessian: `Q_k` (k = 1..N), `S_k`, `R_k` (k = 0..N−1;
-    /// `S_0` unused), diagonal of the slacks.
-    hq: Vec<StageQ>,
-    hs: Vec<StageS>,
-    hr: Vec<StageR>,
-    hslack: Vec<f64>,
+    /// Stage blocks of the sparse QP Hessian.
+    blocks: StageBlocks,
     gamma: Vec<InputJacobian>,
     xbar: Vec<State>,
     /// `P_l` of the Hessian recursion (l = 1..N).
@@ -176,26 +143,7 @@ impl CondensedQp {
         let vals = vec![0.0; rows.len()];
         let a = PatternMatrix::new(mineq, nw, &rows, &cols, &vals);
 
-        // Bound rows `±U_j ≤ b`: a single ±1 entry on an input column (constant coefficients).
-        let mut entries: Vec<Vec<(usize, f64)>> = vec![Vec::new(); mineq];
-        for c in 0..a_sparse.n {
-            for p in a_sparse.colptr[c]..a_sparse.colptr[c + 1] {
-                let r = a_sparse.rowval[p];
-                if r >= meq {
-                    entries[r - meq].push((c, a_sparse.nzval[p]));
-                }
-            }
-        }
-        let bound_row = entries
-            .iter()
-            .map(|e| match e.as_slice() {
-                [(c, v)] if v.abs() == 1.0 => match classify(lay, *c) {
-                    Var::U(k, j) => Some((NU * k + j, *v)),
-                    _ => None,
-                },
-                _ => None,
-            })
-            .collect();
+        let bound_row = bound_rows(lay, a_sparse);
 
         // Hessian pattern: dense upper triangle of the inputs, diagonal of the slacks; triplet
         // (r, c) of the input block is at c(c+1)/2 + r, the order PatternMatrix sorts into.
@@ -216,10 +164,7 @@ impl CondensedQp {
         Self {
             lay: lay.clone(),
             nuw,
-            hq: vec![StageQ::zeros(); n + 1],
-            hs: vec![StageS::zeros(); n],
-            hr: vec![StageR::zeros(); n],
-            hslack: vec![0.0; lay.ns * n],
+            blocks: StageBlocks::new(lay),
             gamma: vec![InputJacobian::zeros(); n * (n + 1) / 2],
             xbar: vec![State::zeros(); n + 1],
             pmat: vec![StageQ::zeros(); n + 1],
@@ -246,35 +191,6 @@ impl CondensedQp {
             x: vec![0.0; lay.nz],
             y: vec![0.0; lay.m()],
             work: vec![0.0; lay.nz],
-        }
-    }
-
-    /// Copy the stage blocks out of the sparse QP Hessian (upper triangle, stage-block-diagonal
-    /// by construction of [`crate::Nmpc`]).
-    fn stage_blocks(&mut self, p: &CscMatrix<f64>) {
-        self.hq.iter_mut().for_each(|m| m.fill(0.0));
-        self.hs.iter_mut().for_each(|m| m.fill(0.0));
-        self.hr.iter_mut().for_each(|m| m.fill(0.0));
-        self.hslack.iter_mut().for_each(|v| *v = 0.0);
-        for c in 0..p.n {
-            for idx in p.colptr[c]..p.colptr[c + 1] {
-                let v = p.nzval[idx];
-                match (classify(&self.lay, p.rowval[idx]), classify(&self.lay, c)) {
-                    (Var::X(k, a), Var::X(l, b)) if k == l => {
-                        self.hq[k][(a, b)] = v;
-                        self.hq[k][(b, a)] = v;
-                    }
-                    (Var::X(k, a), Var::U(l, b)) if k == l => self.hs[k][(b, a)] = v,
-                    (Var::U(k, a), Var::X(l, b)) if k == l => self.hs[k][(a, b)] = v,
-                    (Var::U(k, a), Var::U(l, b)) if k == l => {
-                        self.hr[k][(a, b)] = v;
-                        self.hr[k][(b, a)] = v;
-                    }
-                    (Var::S(s), Var::S(t)) if s == t => self.hslack[s] = v,
-                    // Nmpc never couples stages or slacks in P; an entry here is a bug there.
-                    _ => debug_assert!(v == 0.0, "P entry outside the stage blocks"),
-                }
-            }
         }
     }
 
@@ -367,7 +283,7 @@ impl CondensedQp {
         let n = self.lay.n;
         let meq = self.lay.meq;
         self.factor = None;
-        self.stage_blocks(p);
+        self.blocks.extract(&self.lay, p);
 
         // Sensitivities Γ_{k,j}.
         for k in 0..n {
@@ -379,11 +295,11 @@ impl CondensedQp {
 
         // Hessian. With P_l = Q_l + A_lᵀ P_{l+1} A_l (P_N = Q_N), Λ_{l,j} = P_l Γ_{l,j}, so
         // H_ij = K_i Γ_{i,j} (i > j) with K_i = B_iᵀ P_{i+1} A_i + S_i, H_jj = R_j + B_jᵀ P_{j+1} B_j.
-        self.pmat[n] = self.hq[n];
+        self.pmat[n] = self.blocks.hq[n];
         for l in (1..n).rev() {
             // A_lᵀ P A_l = A_lᵀ (A_lᵀ P)ᵀ (P symmetric).
             let ap = step_jacobian_tr_mul(&ja[l], &self.pmat[l + 1]);
-            self.pmat[l] = self.hq[l] + step_jacobian_tr_mul(&ja[l], &ap.transpose());
+            self.pmat[l] = self.blocks.hq[l] + step_jacobian_tr_mul(&ja[l], &ap.transpose());
         }
         // Block (i, j), i ≥ j, into both triangles of the dense copy the shortcut factors (the
         // triplets for Clarabel follow from it only when Clarabel is called, `hessian_triplets`).
@@ -402,10 +318,10 @@ impl CondensedQp {
         let dense = self.hdense.as_mut_slice();
         for i in 0..n {
             let bp = jb[i].tr_mul(&self.pmat[i + 1]);
-            let hii = self.hr[i] + bp * jb[i];
+            let hii = self.blocks.hr[i] + bp * jb[i];
             put(dense, i, i, &hii);
             if i > 0 {
-                let k = bp * ja[i] + self.hs[i];
+                let k = bp * ja[i] + self.blocks.hs[i];
                 for j in 0..i {
                     let hij = k * self.gamma[tri(i, j)];
                     put(dense, i, j, &hij);
@@ -453,7 +369,7 @@ impl CondensedQp {
             let t0 = c * (c + 1) / 2;
             self.p.trip[t0..=t0 + c].copy_from_slice(&dense[c * nuw..=c * nuw + c]);
         }
-        for (s, &h) in self.hslack.iter().enumerate() {
+        for (s, &h) in self.blocks.hslack.iter().enumerate() {
             self.p.trip[nuw * (nuw + 1) / 2 + s] = h;
         }
         self.p.scatter();
@@ -481,7 +397,7 @@ impl CondensedQp {
         let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
         self.v[n + 1] = State::zeros();
         for l in (1..=n).rev() {
-            let mut v = self.hq[l] * self.xbar[l] + xq(l);
+            let mut v = self.blocks.hq[l] * self.xbar[l] + xq(l);
             if l < n {
                 v += ja[l].tr_mul(&self.v[l + 1]);
             }
@@ -491,7 +407,7 @@ impl CondensedQp {
             let mut g = InputVec::from_column_slice(&q[lay.u(i)..lay.u(i) + NU])
                 + self.gamma[tri(i + 1, i)].tr_mul(&self.v[i + 1]);
             if i > 0 {
-                g += self.hs[i] * self.xbar[i];
+                g += self.blocks.hs[i] * self.xbar[i];
             }
             self.q[NU * i..NU * (i + 1)].copy_from_slice(g.as_slice());
         }
@@ -521,52 +437,19 @@ impl CondensedQp {
         ja: &[StateJacobian],
         jb: &[InputJacobian],
     ) {
-        let lay = &self.lay;
-        let (n, meq) = (lay.n, lay.meq);
-        let w = &self.w;
-        let u = |k: usize| InputVec::from_column_slice(&w[NU * k..NU * (k + 1)]);
-        let body = STAGE * n;
-        self.x[body..].copy_from_slice(&w[self.nuw..]);
-        let mut xk = State::zeros();
-        for k in 0..n {
-            let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
-            let uk = u(k);
-            xk = if k == 0 {
-                jb[0] * uk + c
-            } else {
-                ja[k] * xk + jb[k] * uk + c
-            };
-            self.x[lay.u(k)..lay.u(k) + NU].copy_from_slice(uk.as_slice());
-            self.x[lay.x(k + 1)..lay.x(k + 1) + NX].copy_from_slice(xk.as_slice());
-        }
-
-        // Inequality multipliers as solved; defect multipliers from stationarity in X_k.
-        self.y[..meq].iter_mut().for_each(|v| *v = 0.0);
-        self.y[meq..].copy_from_slice(&self.wy);
-        self.work.iter_mut().for_each(|v| *v = 0.0);
-        let c = a;
-        for (j, o) in self.work.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for idx in c.colptr[j]..c.colptr[j + 1] {
-                acc += c.nzval[idx] * self.y[c.rowval[idx]];
-            }
-            *o = acc;
-        }
-        let mut lam = State::zeros();
-        for k in (1..=n).rev() {
-            let ox = lay.x(k);
-            let xk = State::from_column_slice(&self.x[ox..ox + NX]);
-            let mut g = self.hq[k] * xk
-                + State::from_column_slice(&q[ox..ox + NX])
-                + State::from_column_slice(&self.work[ox..ox + NX]);
-            if k < n {
-                let ou = lay.u(k);
-                g += self.hs[k].tr_mul(&InputVec::from_column_slice(&self.x[ou..ou + NU]));
-                lam = ja[k].tr_mul(&lam) - g;
-            } else {
-                lam = -g;
-            }
-            self.y[(k - 1) * NX..k * NX].copy_from_slice(lam.as_slice());
-        }
+        expand(
+            &self.lay,
+            &self.blocks,
+            q,
+            a,
+            b,
+            ja,
+            jb,
+            &self.w,
+            &self.wy,
+            &mut self.x,
+            &mut self.y,
+            &mut self.work,
+        );
     }
 }

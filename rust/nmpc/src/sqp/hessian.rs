@@ -87,11 +87,24 @@ impl Nmpc {
             for (r, &i) in idx.iter().enumerate() {
                 h[(r, r)] += self.st.pdiag[i];
             }
-            let mut eig = h.clone().symmetric_eigen();
-            if eig.eigenvalues.iter().any(|v| *v < 0.0) {
-                eig.eigenvalues.iter_mut().for_each(|v| *v = v.max(0.0));
-                h = eig.recompose();
+            // Convexified block by block of the curvature's structure (the eigendecompositions
+            // are most of this function's time; entries between blocks are rounding only).
+            let mut clipped = nalgebra::DMatrix::<f64>::zeros(m, m);
+            for blk in self.st.curvature_blocks(k) {
+                let mut sub =
+                    nalgebra::DMatrix::from_fn(blk.len(), blk.len(), |r, c| h[(blk[r], blk[c])]);
+                let mut eig = sub.clone().symmetric_eigen();
+                if eig.eigenvalues.iter().any(|v| *v < 0.0) {
+                    eig.eigenvalues.iter_mut().for_each(|v| *v = v.max(0.0));
+                    sub = eig.recompose();
+                }
+                for (r, &i) in blk.iter().enumerate() {
+                    for (c, &j) in blk.iter().enumerate() {
+                        clipped[(i, j)] = sub[(r, c)];
+                    }
+                }
             }
+            h = clipped;
             let mut t = t0;
             for a in 0..m {
                 self.qp.p.trip[idx[a]] = h[(a, a)];

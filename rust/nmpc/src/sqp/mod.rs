@@ -18,14 +18,16 @@
 //!    the constant cost Hessian (only `A`, `b` and — once per solve — `q` change); with
 //!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (forward
 //!    differences of the analytic Jacobians, on the entries where the model is nonlinear),
-//!    convexified by clipping negative eigenvalues, and `q` the matching correction;
+//!    convexified by clipping negative eigenvalues (block by block of its structural
+//!    nonzeros), and `q` the matching correction;
 //!    With [`NmpcSettings::qp_input_step_max`] the QP's input bounds are intersected with a box
 //!    `|U − Ū| ≤ r` around the iterate when the solve starts from the shifted previous plan
 //!    (Clarabel's iteration count grows with the distance to far-away bounds); the KKT test uses
 //!    the true bounds. The QP is first tried by the shortcut of
-//!    [`crate::QpSettings::unconstrained_shortcut`] (condensed, Cholesky solves with a verified
-//!    working set of input bounds — the exact optimum whenever it settles), else solved by
-//!    Clarabel;
+//!    [`crate::QpSettings::unconstrained_shortcut`] (a verified working set of input bounds with
+//!    the slacks at zero — the exact optimum whenever it settles — solved by a Riccati recursion
+//!    in `O(N)`, or by Cholesky solves of the condensed Hessian, see
+//!    [`crate::QpSettings::shortcut_solver`]), else solved by Clarabel;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
 //!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
 //!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;

@@ -359,7 +359,7 @@ impl Nmpc {
             }
             count.sqp_iterations += 1;
             kept_ready = hessian == HessianApprox::GaussNewton
-                && self.solvers.condensed_fresh
+                && self.solvers.shortcut_fresh
                 && self.settings.jacobian_reuse > 0
                 && self.st.lay.s_obs.is_none()
                 && schedule == Schedule::Full

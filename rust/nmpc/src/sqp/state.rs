@@ -95,11 +95,7 @@ impl Nmpc {
             wrench: self.it.wrench,
             p_in_solver: self.p_in_solver,
             p_stale: self.solvers.p_stale,
-            working_set: self
-                .solvers
-                .condensed
-                .as_ref()
-                .map(|c| c.working_set().to_vec()),
+            working_set: self.solvers.working_set().map(<[_]>::to_vec),
             transient: self.mem.transient,
             scene: self.scene.clone(),
         }
@@ -135,15 +131,16 @@ impl Nmpc {
                 return Err(shape("state.last.u_pred", n, last.u_pred.len()));
             }
         }
-        match (c.solvers.condensed.as_mut(), &s.working_set) {
-            (Some(cq), Some(ws)) => {
-                if !cq.set_working_set(ws) {
-                    return Err(shape("state.working_set", cq.working_set().len(), ws.len()));
+        let expected = c.solvers.working_set().map_or(0, <[_]>::len);
+        match (s.working_set.as_deref(), c.solvers.working_set().is_some()) {
+            (Some(ws), true) => {
+                if c.solvers.set_working_set(ws) != Some(true) {
+                    return Err(shape("state.working_set", expected, ws.len()));
                 }
             }
-            (None, None) => {}
-            (Some(cq), None) => return Err(shape("state.working_set", cq.working_set().len(), 0)),
-            (None, Some(ws)) => return Err(shape("state.working_set", 0, ws.len())),
+            (None, false) => {}
+            (None, true) => return Err(shape("state.working_set", expected, 0)),
+            (Some(ws), false) => return Err(shape("state.working_set", 0, ws.len())),
         }
         c.mem.plan_z = s.plan_z;
         c.mem.plan_y = s.plan_y;

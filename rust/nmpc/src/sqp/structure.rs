@@ -32,6 +32,10 @@ pub(super) struct Structure {
     /// of them that is an input index, and the first off-diagonal `P` triplet of each stage.
     pub nl: Vec<usize>,
     pub nl_u: usize,
+    /// The blocks of `∇²(λᵀf)` on `nl` (positions into it; see [`nonlinear_indices`]), and those
+    /// of stage 0 (positions into its inputs `nl[nl_u..]`).
+    pub blocks: Vec<Vec<usize>>,
+    pub blocks0: Vec<Vec<usize>>,
     pub trip_p: Vec<usize>,
     /// Hover thrust clamped into the bounds [rad²/s²].
     pub hover: Input,
@@ -161,12 +165,23 @@ impl Structure {
 
         let mut pdiag = vec![0.0; lay.nz];
         cost_diagonal(settings, &lay, weights(settings, false, None), &mut pdiag);
-        let nl = if settings.hessian == HessianApprox::Exact {
+        let (nl, blocks) = if settings.hessian == HessianApprox::Exact {
             nonlinear_indices(settings, params)
         } else {
-            Vec::new()
+            (Vec::new(), Vec::new())
         };
         let nl_u = nl.iter().position(|&j| j >= NX).unwrap_or(nl.len());
+        // Stage 0 has no state block: its blocks are those on the inputs, shifted by `nl_u`.
+        let blocks0 = blocks
+            .iter()
+            .map(|b| {
+                b.iter()
+                    .filter(|&&p| p >= nl_u)
+                    .map(|&p| p - nl_u)
+                    .collect::<Vec<_>>()
+            })
+            .filter(|b| !b.is_empty())
+            .collect();
         let mut prow: Vec<usize> = (0..lay.nz).collect();
         let mut pcol = prow.clone();
         let mut pval = pdiag.clone();
@@ -194,9 +209,20 @@ impl Structure {
             trip_obs,
             nl,
             nl_u,
+            blocks,
+            blocks0,
             trip_p,
         };
         (structure, InitialQp { p, a, b })
+    }
+
+    /// The blocks of stage k's curvature, as positions into [`Self::active`].
+    pub fn curvature_blocks(&self, k: usize) -> &[Vec<usize>] {
+        if k == 0 {
+            &self.blocks0
+        } else {
+            &self.blocks
+        }
     }
 
     /// The nonlinear indices active in stage k's block (k = 0 has no state block).
@@ -247,9 +273,16 @@ fn jacobian_patterns(settings: &NmpcSettings, params: &QuadParams) -> (Pattern, 
 }
 
 /// Indices of `[X, U]` on which the Jacobians of the model depend (structural, probed at
-/// random points), i.e. the rows/columns where `∇²(λᵀf)` can be nonzero.
-fn nonlinear_indices(settings: &NmpcSettings, params: &QuadParams) -> Vec<usize> {
-    let mut used = [false; W];
+/// random points), i.e. the rows/columns where `∇²(λᵀf)` can be nonzero; and the blocks of
+/// `∇²(λᵀf)` on them: the connected components of its structural nonzeros (entry `(i, j)` is one
+/// iff column `i` of `[∂f/∂X, ∂f/∂U]` depends on entry `j`, or column `j` on entry `i`), as
+/// positions into the indices. Entries between two blocks are zero for every `λ` and point.
+fn nonlinear_indices(
+    settings: &NmpcSettings,
+    params: &QuadParams,
+) -> (Vec<usize>, Vec<Vec<usize>>) {
+    // coupled[j][i]: column i of [A B] changes with entry j.
+    let mut coupled = [[false; W]; W];
     let mut seed = 0x0e55_u64;
     for _ in 0..4 {
         let x = State::from_fn(|_, _| lcg(&mut seed));
@@ -267,7 +300,7 @@ fn nonlinear_indices(settings: &NmpcSettings, params: &QuadParams) -> Vec<usize>
             (a, b)
         };
         let (a0, b0) = jac(&x, &u);
-        for (j, flag) in used.iter_mut().enumerate() {
+        for (j, row) in coupled.iter_mut().enumerate() {
             let (mut x1, mut u1) = (x, u);
             if j < NX {
                 x1[j] += 1e-3;
@@ -275,10 +308,42 @@ fn nonlinear_indices(settings: &NmpcSettings, params: &QuadParams) -> Vec<usize>
                 u1[j - NX] += 1e-3;
             }
             let (a1, b1) = jac(&x1, &u1);
-            *flag |= a1 != a0 || b1 != b0;
+            for (i, flag) in row.iter_mut().enumerate() {
+                *flag |= if i < NX {
+                    a1.column(i) != a0.column(i)
+                } else {
+                    b1.column(i - NX) != b0.column(i - NX)
+                };
+            }
         }
     }
-    (0..W).filter(|&j| used[j]).collect()
+    let linked = |i: usize, j: usize| coupled[j][i] || coupled[i][j];
+    let nl: Vec<usize> = (0..W).filter(|&j| (0..W).any(|i| linked(i, j))).collect();
+    // Connected components by a flood fill over positions into `nl`.
+    let mut block_of = vec![usize::MAX; nl.len()];
+    let mut blocks: Vec<Vec<usize>> = Vec::new();
+    for start in 0..nl.len() {
+        if block_of[start] != usize::MAX {
+            continue;
+        }
+        let id = blocks.len();
+        let mut members = vec![start];
+        block_of[start] = id;
+        let mut next = 0;
+        while next < members.len() {
+            let a = members[next];
+            next += 1;
+            for b in 0..nl.len() {
+                if block_of[b] == usize::MAX && linked(nl[a], nl[b]) {
+                    block_of[b] = id;
+                    members.push(b);
+                }
+            }
+        }
+        members.sort_unstable();
+        blocks.push(members);
+    }
+    (nl, blocks)
 }
 
 /// The constraint matrix's triplets: defect rows `X_{k+1} − A_k X_k − B_k U_k` (values of

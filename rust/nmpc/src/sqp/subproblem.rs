@@ -7,6 +7,7 @@ use quadnmpc_plant::{InputJacobian, StateJacobian, NU};
 use crate::condense::{CondensedQp, OnShortcutMiss};
 pub(super) use crate::qp::HessianValues;
 use crate::qp::{Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus};
+use crate::riccati::RiccatiQp;
 use crate::settings::NmpcSettings;
 
 /// The QP's data: `min ½zᵀPz + q_·ᵀz s.t. Az + s = b_·` (see [`crate::qp`]).
@@ -92,6 +93,7 @@ pub(super) struct QpRequest {
 pub(super) enum SolutionAt {
     Sparse,
     Condensed,
+    Riccati,
 }
 
 /// The QP solvers and what they remember between QPs.
@@ -99,15 +101,18 @@ pub(super) struct QpSolvers {
     /// Clarabel on the sparse multiple-shooting QP.
     pub backend: QpBackend,
     /// The condensed QP, for [`crate::QpSettings::condensing`] and
-    /// [`crate::QpSettings::unconstrained_shortcut`].
+    /// [`crate::QpSettings::unconstrained_shortcut`] on [`crate::ShortcutSolver::Condensed`].
     pub condensed: Option<CondensedQp>,
+    /// The shortcut by the Riccati recursion ([`crate::ShortcutSolver::Riccati`]).
+    pub riccati: Option<RiccatiQp>,
     /// Where the last QP's solution is.
     pub at: SolutionAt,
     /// `P` changed since `backend` last saw it (QPs answered by `condensed` in between).
     pub p_stale: bool,
-    /// The last [`Self::solve`] condensed its QP (whether or not the shortcut settled it): the
-    /// condensed solver holds that QP's Hessian and Jacobians.
-    pub condensed_fresh: bool,
+    /// The last [`Self::solve`] went through the shortcut's solver (whether or not the shortcut
+    /// settled it): that solver holds that QP's Hessian (and, condensed, its Jacobians), so
+    /// [`Self::solve_same_hessian`] may follow.
+    pub shortcut_fresh: bool,
     /// Testing hook: [`crate::QpSettings::fail_at_iteration`].
     fail_at: Option<u32>,
     /// Give Clarabel the condensed QP when the shortcut misses
@@ -117,20 +122,28 @@ pub(super) struct QpSolvers {
 
 impl QpSolvers {
     pub fn new(settings: &NmpcSettings, lay: &Layout, a: &PatternMatrix) -> Self {
+        let qp = &settings.qp;
+        let riccati = qp.unconstrained_shortcut && qp.shortcut_solver.riccati(settings.horizon);
         // (Condensing stores O(N²) sensitivity blocks and a dense 4N × 4N Hessian: long
         // horizons keep the sparse QP only.)
-        let condensed = (settings.qp.condensing
-            || (settings.qp.unconstrained_shortcut
+        let condensed = (qp.condensing
+            || (qp.unconstrained_shortcut
+                && !riccati
                 && settings.horizon <= crate::MAX_CONDENSED_HORIZON))
-            .then(|| CondensedQp::new(&settings.qp, lay, &a.csc));
+            .then(|| {
+                let mut c = CondensedQp::new(qp, lay, &a.csc);
+                c.shortcut &= !riccati;
+                c
+            });
         Self {
-            backend: QpBackend::new(&settings.qp, lay.meq, lay.mineq, lay.nz),
+            backend: QpBackend::new(qp, lay.meq, lay.mineq, lay.nz),
             condensed,
+            riccati: riccati.then(|| RiccatiQp::new(lay, &a.csc)),
             at: SolutionAt::Sparse,
             p_stale: false,
-            condensed_fresh: false,
-            fail_at: settings.qp.fail_at_iteration,
-            on_miss: if settings.qp.condensing {
+            shortcut_fresh: false,
+            fail_at: qp.fail_at_iteration,
+            on_miss: if qp.condensing {
                 OnShortcutMiss::Clarabel
             } else {
                 OnShortcutMiss::GiveUp
@@ -146,7 +159,7 @@ impl QpSolvers {
         jb: &[InputJacobian],
         req: QpRequest,
     ) -> QpOutcome {
-        self.condensed_fresh = false;
+        self.shortcut_fresh = false;
         if self.fail_at == Some(req.iteration) && req.route == Route::ShortcutFirst {
             return QpOutcome {
                 status: QpStatus::Injected,
@@ -162,6 +175,15 @@ impl QpSolvers {
             InputBounds::TrustRegion => &data.b_qp,
         };
         let p_changed = req.hessian == HessianValues::Changed;
+        if let (Some(r), Route::ShortcutFirst) = (self.riccati.as_mut(), req.route) {
+            let out = r.solve(&data.p.csc, q, &data.a.csc, b, ja, jb);
+            self.shortcut_fresh = true;
+            if let Some(out) = out {
+                self.at = SolutionAt::Riccati;
+                self.p_stale |= p_changed;
+                return out;
+            }
+        }
         if let Some(c) = self.condensed.as_mut() {
             let shortcut = c.shortcut;
             if req.route == Route::ClarabelOnly {
@@ -169,7 +191,7 @@ impl QpSolvers {
             }
             let out = c.solve(&data.p.csc, q, &data.a.csc, b, ja, jb, self.on_miss);
             c.shortcut = shortcut;
-            self.condensed_fresh = true;
+            self.shortcut_fresh = true;
             if let Some(out) = out {
                 self.at = SolutionAt::Condensed;
                 // The sparse solver did not see this QP's P.
@@ -188,7 +210,8 @@ impl QpSolvers {
 
     /// The QP with linear term `q` and right-hand side `b` (true input bounds) on the `P`,
     /// inequality rows and Jacobians `ja`, `jb` of the last QP the condensed solver built, by
-    /// the shortcut alone ([`CondensedQp::solve_same_hessian`]); `None` if it cannot answer.
+    /// the shortcut alone ([`CondensedQp::solve_same_hessian`], [`RiccatiQp::solve_same_hessian`]);
+    /// `None` if it cannot answer.
     pub fn solve_same_hessian(
         &mut self,
         q: &[f64],
@@ -197,6 +220,11 @@ impl QpSolvers {
         ja: &[StateJacobian],
         jb: &[InputJacobian],
     ) -> Option<QpOutcome> {
+        if let Some(r) = self.riccati.as_mut() {
+            let out = r.solve_same_hessian(q, &a.csc, b, ja, jb)?;
+            self.at = SolutionAt::Riccati;
+            return Some(out);
+        }
         let out = self
             .condensed
             .as_mut()?
@@ -207,17 +235,41 @@ impl QpSolvers {
 
     /// Primal and dual solution of the last successful QP.
     pub fn solution(&self) -> (&[f64], &[f64]) {
-        match (&self.condensed, self.at) {
-            (Some(c), SolutionAt::Condensed) => (&c.x, &c.y),
+        match (&self.condensed, &self.riccati, self.at) {
+            (Some(c), _, SolutionAt::Condensed) => (&c.x, &c.y),
+            (_, Some(r), SolutionAt::Riccati) => (&r.x, &r.y),
             _ => (&self.backend.x, &self.backend.y),
+        }
+    }
+
+    /// The shortcut's working set (the Riccati one's, else the condensed one's), if there is a
+    /// shortcut solver.
+    pub fn working_set(&self) -> Option<&[Option<(usize, f64)>]> {
+        match (&self.riccati, &self.condensed) {
+            (Some(r), _) => Some(r.working_set()),
+            (None, Some(c)) => Some(c.working_set()),
+            (None, None) => None,
+        }
+    }
+
+    /// Restore the working set [`Self::working_set`] gave: `None` if there is no shortcut
+    /// solver, else whether it fits (nothing changed if not).
+    pub fn set_working_set(&mut self, ws: &[Option<(usize, f64)>]) -> Option<bool> {
+        match (&mut self.riccati, &mut self.condensed) {
+            (Some(r), _) => Some(r.set_working_set(ws)),
+            (None, Some(c)) => Some(c.set_working_set(ws)),
+            (None, None) => None,
         }
     }
 
     /// Forget the shortcut's working set.
     pub fn reset(&mut self) {
-        self.condensed_fresh = false;
+        self.shortcut_fresh = false;
         if let Some(c) = self.condensed.as_mut() {
             c.reset();
+        }
+        if let Some(r) = self.riccati.as_mut() {
+            r.reset();
         }
     }
 }

@@ -33,6 +33,16 @@ fn request() -> QpRequest {
 /// factor's.
 #[test]
 fn a_qp_on_the_kept_hessian_is_the_same_qp_condensed_afresh() {
+    kept_hessian_qps(crate::ShortcutSolver::Condensed);
+}
+
+/// The same on the Riccati shortcut (which keeps the stage blocks of `P` and refactors).
+#[test]
+fn a_qp_on_the_kept_hessian_is_the_same_qp_by_riccati_afresh() {
+    kept_hessian_qps(crate::ShortcutSolver::Riccati);
+}
+
+fn kept_hessian_qps(solver: crate::ShortcutSolver) {
     let hover = Reference::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
     let mut free = State::zeros();
     free[0] = 0.1;
@@ -63,12 +73,13 @@ fn a_qp_on_the_kept_hessian_is_the_same_qp_condensed_afresh() {
         (tight, rolling, hover, 1e-3, true),
     ];
     let mut moved = vec![];
-    for (case, (s, x0, r, size, clear)) in cases.into_iter().enumerate() {
+    for (case, (mut s, x0, r, size, clear)) in cases.into_iter().enumerate() {
+        s.qp.shortcut_solver = solver;
         let mut c = after_one_step(s, &x0, &r);
         let out = c.solvers.solve(&c.qp, &c.ws.ja, &c.ws.jb, request());
         assert_eq!(out.status, QpStatus::Shortcut, "case {case}");
-        assert!(c.solvers.condensed_fresh);
-        let held = c.solvers.condensed.as_ref().unwrap().working_set().to_vec();
+        assert!(c.solvers.shortcut_fresh);
+        let held = c.solvers.working_set().unwrap().to_vec();
         // New data: a smooth perturbation of the linear term and the defects.
         let (nz, meq) = (c.st.lay.nz, c.st.lay.meq);
         let qscale = c.qp.q_norm.max(1.0);
@@ -82,8 +93,10 @@ fn a_qp_on_the_kept_hessian_is_the_same_qp_condensed_afresh() {
         let (ja, jb) = (c.ws.ja.clone(), c.ws.jb.clone());
         if clear {
             // A working set other than the kept factor's: the factor must not be used.
-            let cq = c.solvers.condensed.as_mut().unwrap();
-            assert!(cq.set_working_set(&vec![None; held.len()]));
+            assert_eq!(
+                c.solvers.set_working_set(&vec![None; held.len()]),
+                Some(true)
+            );
         }
         let kept = c
             .solvers
@@ -102,7 +115,7 @@ fn a_qp_on_the_kept_hessian_is_the_same_qp_condensed_afresh() {
         let (ey, sy) = max_diff(yf, &yk);
         assert!(ex <= 1e-9 * sx, "case {case} primal {ex:e} (scale {sx})");
         assert!(ey <= 1e-9 * sy, "case {case} dual {ey:e} (scale {sy})");
-        let now = c.solvers.condensed.as_ref().unwrap().working_set();
+        let now = c.solvers.working_set().unwrap();
         if case >= 1 {
             assert!(
                 held.iter().any(|f| f.is_some()),
@@ -251,7 +264,7 @@ fn no_kept_hessian_before_a_build_or_after_a_reset() {
     let (q, b) = (c.qp.q.clone(), c.qp.b.clone());
     let (ja, jb) = (c.ws.ja.clone(), c.ws.jb.clone());
     c.reset();
-    assert!(!c.solvers.condensed_fresh);
+    assert!(!c.solvers.shortcut_fresh);
     assert!(c
         .solvers
         .solve_same_hessian(&q, &c.qp.a, &b, &ja, &jb)

@@ -1,7 +1,8 @@
-//! The three QP paths (sparse Clarabel, condensed Clarabel, condensed with the
-//! shortcut) solve the same QP: one SQP step from the same iterate gives the
+//! The QP paths (sparse Clarabel, condensed Clarabel, the shortcut on the condensed Hessian and
+//! by the Riccati recursion) solve the same QP: one SQP step from the same iterate gives the
 //! same QP cost, primal and dual solution (to Clarabel's accuracy on this ill-conditioned
-//! QP: the rates carry no weight, so the cost is flat to 1e-9 along some input directions).
+//! QP: the rates carry no weight, so the cost is flat to 1e-9 along some input directions; the
+//! two shortcuts agree to rounding).
 
 use nalgebra::Vector3;
 use quadnmpc_plant::{QuadParams, Reference, State, NU, NX};
@@ -9,7 +10,7 @@ use quadnmpc_plant::{QuadParams, Reference, State, NU, NX};
 use super::*;
 use crate::error::NmpcError;
 use crate::qp::Layout;
-use crate::settings::{HessianApprox, NmpcSettings, SqpMode};
+use crate::settings::{HessianApprox, NmpcSettings, ShortcutSolver, SqpMode};
 
 struct QpRun {
     z: Vec<f64>,
@@ -54,8 +55,15 @@ fn one_qp(
 
 /// The exact-Hessian QP (nonzero multipliers, stage blocks coupling X_k and U_k): a full
 /// solve at `x0`, then one RTI step from that plan for a perturbed state.
-fn exact_hessian_qp(condensing: bool, shortcut: bool, x0: &State, x1: &State) -> QpRun {
+fn exact_hessian_qp(
+    condensing: bool,
+    shortcut: bool,
+    solver: ShortcutSolver,
+    x0: &State,
+    x1: &State,
+) -> QpRun {
     let mut s = NmpcSettings::paper();
+    s.qp.shortcut_solver = solver;
     s.qp.condensing = condensing;
     s.qp.unconstrained_shortcut = shortcut;
     s.qp.tol_gap_abs = 1e-11;
@@ -106,15 +114,40 @@ fn s_meq(_run: &QpRun) -> usize {
     NX * 18
 }
 
+/// `s` with the shortcut's linear algebra `solver`.
+fn with_solver(s: &NmpcSettings, solver: ShortcutSolver) -> NmpcSettings {
+    let mut s = s.clone();
+    s.qp.shortcut_solver = solver;
+    s
+}
+
 fn check_paths(s: NmpcSettings, x0: State, r: &Reference, expect_shortcut: bool) {
     let sparse = one_qp(s.clone(), false, false, &x0, r);
     let condensed = one_qp(s.clone(), true, false, &x0, r);
-    let shortcut = one_qp(s.clone(), true, true, &x0, r);
+    let shortcut = one_qp(
+        with_solver(&s, ShortcutSolver::Condensed),
+        true,
+        true,
+        &x0,
+        r,
+    );
+    let riccati = one_qp(
+        with_solver(&s, ShortcutSolver::Riccati),
+        false,
+        true,
+        &x0,
+        r,
+    );
     // The default: the shortcut, else Clarabel on the sparse QP.
     let default = one_qp(s, false, true, &x0, r);
     assert!(sparse.ipm_iterations > 0 && condensed.ipm_iterations > 0);
     assert_eq!(shortcut.ipm_iterations == 0, expect_shortcut);
+    assert_eq!(riccati.ipm_iterations == 0, expect_shortcut);
     assert_eq!(default.ipm_iterations == 0, expect_shortcut);
+    if expect_shortcut {
+        // Both shortcuts solve the same equality-constrained QPs exactly.
+        assert_same(&shortcut, &riccati, 1e-9, "riccati vs condensed shortcut");
+    }
     assert_same(&sparse, &condensed, 3e-5, "condensed");
     // The shortcut's Cholesky solve is exact: without active bounds it matches the sparse IPM
     // more closely.
@@ -125,6 +158,7 @@ fn check_paths(s: NmpcSettings, x0: State, r: &Reference, expect_shortcut: bool)
         3e-5
     };
     assert_same(&sparse, &shortcut, tol, "shortcut");
+    assert_same(&sparse, &riccati, tol, "riccati");
     if !expect_shortcut {
         assert_eq!(default.ipm_iterations, sparse.ipm_iterations);
         assert_same(&sparse, &default, 1e-12, "default");
@@ -138,13 +172,19 @@ fn paths_agree_on_the_exact_hessian_qp() {
     let mut x1 = x0;
     x1[0] = 0.05;
     x1[7] = 0.3;
-    let sparse = exact_hessian_qp(false, false, &x0, &x1);
-    let condensed = exact_hessian_qp(true, false, &x0, &x1);
-    let shortcut = exact_hessian_qp(true, true, &x0, &x1);
-    let default = exact_hessian_qp(false, true, &x0, &x1);
+    let auto = ShortcutSolver::Auto;
+    let sparse = exact_hessian_qp(false, false, auto, &x0, &x1);
+    let condensed = exact_hessian_qp(true, false, auto, &x0, &x1);
+    let shortcut = exact_hessian_qp(true, true, ShortcutSolver::Condensed, &x0, &x1);
+    let riccati = exact_hessian_qp(false, true, ShortcutSolver::Riccati, &x0, &x1);
+    let default = exact_hessian_qp(false, true, auto, &x0, &x1);
     assert_eq!(shortcut.ipm_iterations, 0);
+    assert_eq!(riccati.ipm_iterations, 0);
     assert_eq!(default.ipm_iterations, 0);
-    assert_same(&shortcut, &default, 1e-9, "default");
+    // (Rounding on this ill-conditioned QP differs between the dense Cholesky solve and the
+    // recursion: 1.6e-9 relative measured.)
+    assert_same(&riccati, &default, 1e-12, "default");
+    assert_same(&shortcut, &riccati, 1e-8, "riccati");
     // (A 1 % error in the condensed cross terms S_k Γ shows as 1e-2 here.)
     assert_same(&sparse, &condensed, 3e-5, "condensed");
     assert_same(&sparse, &shortcut, 3e-5, "shortcut");
@@ -208,15 +248,25 @@ fn paths_agree_with_active_soft_constraints() {
 }
 
 #[test]
-fn long_horizons_skip_the_shortcut_and_reject_condensing() {
+fn long_horizons_skip_the_condensed_shortcut_and_reject_condensing() {
     let mut s = NmpcSettings::paper();
     s.horizon = crate::MAX_CONDENSED_HORIZON + 1;
-    let mut c = Nmpc::new(s.clone(), QuadParams::default()).unwrap();
-    assert!(c.solvers.condensed.is_none());
     let mut x0 = State::zeros();
     x0[2] = 1.0;
-    let sol = c.solve(&x0, 0.0, ReferenceWindow::Trajectory(&Reference::Figure8));
+    let r = Reference::Figure8;
+    let mut c = Nmpc::new(
+        with_solver(&s, ShortcutSolver::Condensed),
+        QuadParams::default(),
+    )
+    .unwrap();
+    assert!(c.solvers.condensed.is_none() && c.solvers.riccati.is_none());
+    let sol = c.solve(&x0, 0.0, ReferenceWindow::Trajectory(&r));
     assert!(!sol.fallback && sol.qp_iterations > 0, "{:?}", sol.status);
+    // The default takes the Riccati shortcut, at any horizon.
+    let mut c = Nmpc::new(s.clone(), QuadParams::default()).unwrap();
+    assert!(c.solvers.condensed.is_none() && c.solvers.riccati.is_some());
+    let sol = c.solve(&x0, 0.0, ReferenceWindow::Trajectory(&r));
+    assert!(!sol.fallback && sol.qp_iterations == 0, "{:?}", sol.status);
     s.qp.condensing = true;
     assert!(matches!(
         Nmpc::new(s, QuadParams::default()),
@@ -620,3 +670,66 @@ mod residual {
 mod jacobian_reuse;
 
 mod deadline;
+
+/// The exact Hessian convexified block by block of its structure is the one convexified
+/// whole: on both presets' models (Euler and RK4 with substeps), at a random iterate with
+/// random multipliers.
+mod curvature_blocks {
+    use super::*;
+
+    fn exact_p(s: &NmpcSettings, one_block: bool) -> (Vec<f64>, Vec<f64>, usize) {
+        let mut c = Nmpc::new(s.clone(), QuadParams::default()).unwrap();
+        if one_block {
+            let (m, m0) = (c.st.nl.len(), c.st.nl.len() - c.st.nl_u);
+            c.st.blocks = vec![(0..m).collect()];
+            c.st.blocks0 = vec![(0..m0).collect()];
+        }
+        let mut seed = 0xb10c_u64;
+        for v in c.it.z.iter_mut() {
+            *v = structure::lcg(&mut seed);
+        }
+        for k in 0..c.st.lay.n {
+            // Inputs near hover, so that the thrust terms dominate as in flight.
+            for j in 0..NU {
+                c.it.z[c.st.lay.u(k) + j] = 20.0 + 5.0 * structure::lcg(&mut seed);
+            }
+        }
+        for v in c.it.y.iter_mut() {
+            *v = 3.0 * structure::lcg(&mut seed);
+        }
+        c.linearize();
+        c.exact_hessian();
+        (c.qp.p.trip.clone(), c.qp.q_qp.clone(), c.st.blocks.len())
+    }
+
+    #[test]
+    fn blockwise_convexification_is_the_whole_one() {
+        for (name, s) in [
+            ("paper", NmpcSettings::paper()),
+            (
+                "tuned",
+                NmpcSettings {
+                    hessian: HessianApprox::Exact,
+                    ..NmpcSettings::tuned()
+                },
+            ),
+        ] {
+            let (p_blocks, q_blocks, nblocks) = exact_p(&s, false);
+            let (p_whole, q_whole, _) = exact_p(&s, true);
+            let (ep, sp) = max_diff(&p_whole, &p_blocks);
+            let (eq, sq) = max_diff(&q_whole, &q_blocks);
+            assert!(ep <= 1e-9 * sp, "{name}: P {ep:e} (scale {sp})");
+            assert!(eq <= 1e-9 * sq, "{name}: q {eq:e} (scale {sq})");
+            // The curvature has off-diagonal structure (not a trivially blockwise test).
+            assert!(p_whole[c_nz(&s)..].iter().any(|v| v.abs() > 1e-6), "{name}");
+            if name == "paper" {
+                // Euler: attitude and inputs apart from the rates.
+                assert!(nblocks >= 2, "{name}: {nblocks} blocks");
+            }
+        }
+    }
+
+    fn c_nz(s: &NmpcSettings) -> usize {
+        Layout::new(s, false).nz
+    }
+}

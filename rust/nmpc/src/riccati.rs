@@ -1,0 +1,405 @@
+//! The shortcut by a Riccati recursion: the multiple-shooting QP of [`crate::qp`] with the
+//! slacks at zero and a working set of input bounds held as equalities, solved in `O(N)` on its
+//! stage structure — the same answer as the condensed shortcut ([`crate::condense`]), whose
+//! dense `4N × 4N` factorisation grows as `N³`.
+//!
+//! With `X_0 = 0` (its value is in `c_0`), the defect rows `X_{k+1} = A_k X_k + B_k U_k + c_k` and
+//! the stage cost `½[X;U]ᵀ[Q_k S_kᵀ; S_k R_k][X;U] + q_Xᵀ X + q_Uᵀ U`, the cost to go from stage
+//! `k` is `½XᵀP_k X + p_kᵀX + const` under the affine policy `U_k = K_k X_k + κ_k`. Backwards from
+//! `P_N = Q_N`, `p_N = q_{X_N}`, with `M = R_k + B_kᵀP_{k+1}B_k`, `G = S_k + B_kᵀP_{k+1}A_k`,
+//! `h = P_{k+1}c_k + p_{k+1}`, `g = q_{U_k} + B_kᵀh`:
+//!
+//! - the inputs fixed by the working set (set `C`) take their bound values `u_C`; the free ones
+//!   (`F`) solve `M_FF U_F = −(G_F X + g_F + M_FC u_C)`: with `M'` = `M` with the rows and
+//!   columns of `C` replaced by the identity and `G'`, `g'` the right-hand sides (`G'_C = 0`,
+//!   `g'_C = −u_C`), `K = −M'⁻¹G'`, `κ = −M'⁻¹g'` by a 4 × 4 Cholesky factorisation;
+//! - `P_k = Q_k + A_kᵀP_{k+1}A_k − G'ᵀM'⁻¹G'`, `p_k = q_{X_k} + A_kᵀh + Gᵀκ` (the free part of
+//!   `Mκ + g` vanishes and `K_C = 0`).
+//!
+//! A forward pass gives `U_k`, `X_{k+1}` and the cost-to-go gradients `λ_{k+1} = P_{k+1}X_{k+1} +
+//! p_{k+1}`, from which a fixed input's multiplier follows by stationarity,
+//! `(M U + G X + g)_c + sign·μ = 0`. The working set changes as the condensed shortcut's does
+//! (violated bound rows join, negative multipliers leave, at most [`MAX_ACTIVE_SET_ROUNDS`]
+//! rounds); a point that satisfies every row of the QP with non-negative multipliers is its
+//! exact optimum. The defect multipliers follow from [`crate::stages::expand`], as on the
+//! condensed path, so both paths hand the SQP the same primal–dual solution.
+
+use clarabel::algebra::CscMatrix;
+use nalgebra::SMatrix;
+use quadnmpc_plant::{
+    has_step_jacobian_structure, step_jacobian_mul, step_jacobian_tr_mul, InputJacobian, State,
+    StateJacobian, NU, NX,
+};
+
+use crate::qp::{Layout, QpOutcome, QpStatus};
+use crate::stages::{bound_rows, expand, InputVec, StageBlocks, StageQ, StageR, StageS};
+
+/// Rounds of working-set changes before leaving the QP to Clarabel (as the condensed shortcut).
+const MAX_ACTIVE_SET_ROUNDS: usize = 16;
+
+type Gain = SMatrix<f64, NU, NX>;
+
+/// The Riccati shortcut's data and work space.
+pub(crate) struct RiccatiQp {
+    lay: Layout,
+    blocks: StageBlocks,
+    /// Per inequality row: `Some((4k + j, ±1))` for a bound row `±U_{k,j} ≤ b`.
+    bound_row: Vec<Option<(usize, f64)>>,
+    /// Per input column `4k + j`: the bound row (index among the inequality rows) and sign it
+    /// is fixed by.
+    fixed: Vec<Option<(usize, f64)>>,
+    /// Per stage: `M`, `G`, `g` (unmodified, for the multipliers), the gains, and `P_k`, `p_k`
+    /// (k = 1..N; index 0 unused).
+    m: Vec<StageR>,
+    g_mat: Vec<StageS>,
+    g_vec: Vec<InputVec>,
+    gain: Vec<Gain>,
+    kff: Vec<InputVec>,
+    pmat: Vec<StageQ>,
+    pvec: Vec<State>,
+    /// Inputs and slacks (`[U₀ … U_{N−1}, slacks]`, slacks zero) and the inequality multipliers.
+    w: Vec<f64>,
+    wy: Vec<f64>,
+    /// The states of the last forward pass (`X_0 = 0` at index 0).
+    xs: Vec<State>,
+    /// `A z` over all rows.
+    az: Vec<f64>,
+    /// The stage blocks are those of the last [`Self::solve`]'s `P`.
+    built: bool,
+    /// Full primal–dual solution of the sparse QP (valid after a successful solve).
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    work: Vec<f64>,
+}
+
+impl RiccatiQp {
+    /// Set up for the sparse QP with layout `lay` and constraint matrix `a`.
+    pub fn new(lay: &Layout, a: &CscMatrix<f64>) -> Self {
+        let n = lay.n;
+        Self {
+            lay: lay.clone(),
+            blocks: StageBlocks::new(lay),
+            bound_row: bound_rows(lay, a),
+            fixed: vec![None; NU * n],
+            m: vec![StageR::zeros(); n],
+            g_mat: vec![StageS::zeros(); n],
+            g_vec: vec![InputVec::zeros(); n],
+            gain: vec![Gain::zeros(); n],
+            kff: vec![InputVec::zeros(); n],
+            pmat: vec![StageQ::zeros(); n + 1],
+            pvec: vec![State::zeros(); n + 1],
+            w: vec![0.0; NU * n + lay.ns * n],
+            wy: vec![0.0; lay.mineq],
+            xs: vec![State::zeros(); n + 1],
+            az: vec![0.0; lay.m()],
+            built: false,
+            x: vec![0.0; lay.nz],
+            y: vec![0.0; lay.m()],
+            work: vec![0.0; lay.nz],
+        }
+    }
+
+    /// Forget the working set and the stage blocks (see [`crate::condense::CondensedQp::reset`]).
+    pub fn reset(&mut self) {
+        self.fixed.iter_mut().for_each(|f| *f = None);
+        self.built = false;
+    }
+
+    /// The working set: per input column, the bound row and sign it is fixed by (the same
+    /// format as the condensed shortcut's).
+    pub fn working_set(&self) -> &[Option<(usize, f64)>] {
+        &self.fixed
+    }
+
+    /// Restore a working set; false (and nothing changed) if it does not fit this QP.
+    pub fn set_working_set(&mut self, ws: &[Option<(usize, f64)>]) -> bool {
+        let fits = ws.len() == self.fixed.len()
+            && ws.iter().enumerate().all(|(c, f)| match f {
+                None => true,
+                Some((r, sign)) => self.bound_row.get(*r) == Some(&Some((c, *sign))),
+            });
+        if fits {
+            self.fixed.copy_from_slice(ws);
+        }
+        fits
+    }
+
+    /// Solve the sparse QP `min ½zᵀPz + qᵀz s.t. Az + s = b` (defect rows
+    /// `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by the shortcut; `None` if it does not
+    /// settle (a row other than an input bound binds, a slack's weight is negative, the rounds
+    /// run out, or a factorisation fails). On success the full solution is in `self.x`, `self.y`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve(
+        &mut self,
+        p: &CscMatrix<f64>,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> Option<QpOutcome> {
+        self.blocks.extract(&self.lay, p);
+        self.built = true;
+        self.solve_same_hessian(q, a, b, ja, jb)
+    }
+
+    /// [`Self::solve`] on the `P` of the last [`Self::solve`] (the caller guarantees it is
+    /// unchanged); `None` also if nothing was built yet.
+    pub fn solve_same_hessian(
+        &mut self,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> Option<QpOutcome> {
+        if !self.built {
+            return None;
+        }
+        let ok = self.working_set_solve(q, a, b, ja, jb);
+        if !ok {
+            self.fixed.iter_mut().for_each(|f| *f = None);
+            return None;
+        }
+        expand(
+            &self.lay,
+            &self.blocks,
+            q,
+            a,
+            b,
+            ja,
+            jb,
+            &self.w,
+            &self.wy,
+            &mut self.x,
+            &mut self.y,
+            &mut self.work,
+        );
+        Some(QpOutcome {
+            status: QpStatus::Shortcut,
+            iterations: 0,
+        })
+    }
+
+    /// The rounds of the shortcut; true when settled (`w`, `wy` hold the answer).
+    fn working_set_solve(
+        &mut self,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> bool {
+        let (n, meq) = (self.lay.n, self.lay.meq);
+        let body = crate::qp::STAGE * n;
+        if !q[body..].iter().all(|v| *v >= 0.0) {
+            return false;
+        }
+        // A non-finite Jacobian fails the QP (the structured products below would skip entries
+        // outside the step Jacobian's structure).
+        if !(ja.iter().all(|m| m.iter().all(|v| v.is_finite()))
+            && jb.iter().all(|m| m.iter().all(|v| v.is_finite())))
+        {
+            return false;
+        }
+        debug_assert!(ja.iter().all(has_step_jacobian_structure));
+        let tol = |b: f64| 1e-9 * (1.0 + b.abs());
+        for _round in 0..MAX_ACTIVE_SET_ROUNDS {
+            if !self.backward(q, b, ja, jb) {
+                return false;
+            }
+            self.forward(b, ja, jb);
+            if !self.x.iter().all(|v| v.is_finite()) {
+                return false;
+            }
+
+            // Primal feasibility: every violated bound row joins the working set.
+            mul(a, &self.x, &mut self.az);
+            let mut added = false;
+            for r in 0..self.lay.mineq {
+                let (v, br) = (self.az[meq + r], b[meq + r]);
+                if v <= br + tol(br) {
+                    continue;
+                }
+                match self.bound_row[r] {
+                    Some((c, sign)) if self.fixed[c].is_none() => {
+                        self.fixed[c] = Some((r, sign));
+                        added = true;
+                    }
+                    _ => return false,
+                }
+            }
+            if added {
+                continue;
+            }
+
+            // Dual feasibility: a fixed input whose multiplier is negative leaves the working
+            // set; the multipliers are written to `wy` (zero elsewhere).
+            self.wy.iter_mut().for_each(|v| *v = 0.0);
+            let mut released = false;
+            for k in 0..n {
+                let uk = InputVec::from_column_slice(&self.w[NU * k..NU * (k + 1)]);
+                let mut grad = self.m[k] * uk + self.g_vec[k];
+                if k > 0 {
+                    grad += self.g_mat[k] * self.xs[k];
+                }
+                for j in 0..NU {
+                    let c = NU * k + j;
+                    let Some((r, sign)) = self.fixed[c] else {
+                        continue;
+                    };
+                    let mu = -grad[j] / sign;
+                    self.wy[r] = mu;
+                    if mu < -1e-9 * (1.0 + grad[j].abs()) {
+                        self.fixed[c] = None;
+                        released = true;
+                    }
+                }
+            }
+            if released {
+                continue;
+            }
+
+            // Optimal: the slacks' sign rows carry the slacks' linear weights.
+            let (row0, ns) = (self.lay.row_slack - meq, self.lay.ns * n);
+            self.wy[row0..row0 + ns].copy_from_slice(&q[body..body + ns]);
+            return true;
+        }
+        false
+    }
+
+    /// The backward recursion with the current working set; false if a factorisation fails
+    /// or a value is not finite.
+    fn backward(
+        &mut self,
+        q: &[f64],
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> bool {
+        let lay = &self.lay;
+        let (n, meq) = (lay.n, lay.meq);
+        let bl = &self.blocks;
+        self.pmat[n] = bl.hq[n];
+        self.pvec[n] = State::from_column_slice(&q[lay.x(n)..lay.x(n) + NX]);
+        for k in (0..n).rev() {
+            let (pn, pv) = (self.pmat[k + 1], self.pvec[k + 1]);
+            let bk = &jb[k];
+            let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+            let pb = pn * bk;
+            let h = pn * c + pv;
+            let m = bl.hr[k] + bk.tr_mul(&pb);
+            let g = InputVec::from_column_slice(&q[lay.u(k)..lay.u(k) + NU]) + bk.tr_mul(&h);
+            let gm = if k > 0 {
+                // Gᵀ = A_kᵀ P B + S_kᵀ.
+                bl.hs[k] + step_jacobian_tr_mul(&ja[k], &pb).transpose()
+            } else {
+                StageS::zeros()
+            };
+
+            // The working set's rows and columns become the identity.
+            let mut mm = m;
+            let mut gp = gm;
+            let mut gv = g;
+            let mut ufix = InputVec::zeros();
+            let mut any_fixed = false;
+            for j in 0..NU {
+                if let Some((r, sign)) = self.fixed[NU * k + j] {
+                    ufix[j] = b[meq + r] / sign;
+                    any_fixed = true;
+                }
+            }
+            if any_fixed {
+                for j in 0..NU {
+                    if self.fixed[NU * k + j].is_some() {
+                        continue;
+                    }
+                    for i in 0..NU {
+                        if self.fixed[NU * k + i].is_some() {
+                            gv[j] += m[(j, i)] * ufix[i];
+                        }
+                    }
+                }
+                for j in 0..NU {
+                    if self.fixed[NU * k + j].is_some() {
+                        mm.row_mut(j).fill(0.0);
+                        mm.column_mut(j).fill(0.0);
+                        mm[(j, j)] = 1.0;
+                        gp.row_mut(j).fill(0.0);
+                        gv[j] = -ufix[j];
+                    }
+                }
+            }
+            let Some(chol) = mm.cholesky() else {
+                return false;
+            };
+            let kff = -chol.solve(&gv);
+            self.m[k] = m;
+            self.g_mat[k] = gm;
+            self.g_vec[k] = g;
+            self.kff[k] = kff;
+            if k > 0 {
+                // −G'ᵀM'⁻¹G' = −WᵀW with W = L⁻¹G'.
+                let wl = chol.l().solve_lower_triangular(&gp);
+                let Some(wl) = wl else {
+                    return false;
+                };
+                self.gain[k] = -chol.solve(&gp);
+                let atp = step_jacobian_tr_mul(&ja[k], &pn);
+                let atpa = step_jacobian_tr_mul(&ja[k], &atp.transpose());
+                let mut pk = bl.hq[k] + atpa - wl.tr_mul(&wl);
+                // (Symmetric in exact arithmetic; kept so in floating point.)
+                pk = (pk + pk.transpose()) * 0.5;
+                let ath = step_jacobian_tr_mul(&ja[k], &h);
+                let pk_vec =
+                    State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]) + ath + gm.tr_mul(&kff);
+                if !(pk.iter().all(|v| v.is_finite()) && pk_vec.iter().all(|v| v.is_finite())) {
+                    return false;
+                }
+                self.pmat[k] = pk;
+                self.pvec[k] = pk_vec;
+            } else {
+                self.gain[k] = Gain::zeros();
+            }
+        }
+        true
+    }
+
+    /// The forward pass: inputs and states into `w`, `xs` and the sparse `x` (slacks zero).
+    fn forward(&mut self, b: &[f64], ja: &[StateJacobian], jb: &[InputJacobian]) {
+        let lay = &self.lay;
+        let n = lay.n;
+        self.xs[0] = State::zeros();
+        for k in 0..n {
+            let xk = self.xs[k];
+            let u = if k == 0 {
+                self.kff[0]
+            } else {
+                self.gain[k] * xk + self.kff[k]
+            };
+            let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+            let next = if k == 0 {
+                jb[0] * u + c
+            } else {
+                step_jacobian_mul(&ja[k], &xk) + jb[k] * u + c
+            };
+            self.xs[k + 1] = next;
+            self.w[NU * k..NU * (k + 1)].copy_from_slice(u.as_slice());
+            self.x[lay.u(k)..lay.u(k) + NU].copy_from_slice(u.as_slice());
+            self.x[lay.x(k + 1)..lay.x(k + 1) + NX].copy_from_slice(next.as_slice());
+        }
+        self.w[NU * n..].iter_mut().for_each(|v| *v = 0.0);
+        let body = crate::qp::STAGE * n;
+        self.x[body..].iter_mut().for_each(|v| *v = 0.0);
+    }
+}
+
+/// `out = A z` (all rows).
+fn mul(a: &CscMatrix<f64>, z: &[f64], out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for (j, zj) in z.iter().enumerate().take(a.n) {
+        for p in a.colptr[j]..a.colptr[j + 1] {
+            out[a.rowval[p]] += a.nzval[p] * zj;
+        }
+    }
+}

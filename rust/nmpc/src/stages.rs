@@ -1,0 +1,179 @@
+//! What the two shortcut solvers ([`crate::condense`], [`crate::riccati`]) share: the stage
+//! blocks of the sparse QP Hessian, the input bound rows, and the expansion of an input
+//! solution into the full primal–dual solution of the sparse QP.
+
+use clarabel::algebra::CscMatrix;
+use nalgebra::{SMatrix, SVector};
+use quadnmpc_plant::{InputJacobian, State, StateJacobian, NU, NX};
+
+use crate::qp::{Layout, STAGE};
+
+pub(crate) type StageQ = SMatrix<f64, NX, NX>;
+pub(crate) type StageS = SMatrix<f64, NU, NX>;
+pub(crate) type StageR = SMatrix<f64, NU, NU>;
+pub(crate) type InputVec = SVector<f64, NU>;
+
+/// What an index of the sparse `z` refers to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Var {
+    /// Entry `j` of `U_k`.
+    U(usize, usize),
+    /// Entry `i` of `X_k` (k ≥ 1).
+    X(usize, usize),
+    /// Slack number `s` (over all stages, `k·ns + j`).
+    S(usize),
+}
+
+pub(crate) fn classify(lay: &Layout, i: usize) -> Var {
+    let body = STAGE * lay.n;
+    if i >= body {
+        return Var::S(i - body);
+    }
+    let (k, r) = (i / STAGE, i % STAGE);
+    if r < NU {
+        Var::U(k, r)
+    } else {
+        Var::X(k + 1, r - NU)
+    }
+}
+
+/// The stage blocks of the sparse QP Hessian: `Q_k` (k = 1..N, index 0 unused), `S_k`, `R_k`
+/// (k = 0..N−1; `S_0` unused since `X_0` is fixed), and the slacks' diagonal.
+pub(crate) struct StageBlocks {
+    pub hq: Vec<StageQ>,
+    pub hs: Vec<StageS>,
+    pub hr: Vec<StageR>,
+    pub hslack: Vec<f64>,
+}
+
+impl StageBlocks {
+    pub fn new(lay: &Layout) -> Self {
+        let n = lay.n;
+        Self {
+            hq: vec![StageQ::zeros(); n + 1],
+            hs: vec![StageS::zeros(); n],
+            hr: vec![StageR::zeros(); n],
+            hslack: vec![0.0; lay.ns * n],
+        }
+    }
+
+    /// Copy the stage blocks out of the sparse QP Hessian `p` (upper triangle,
+    /// stage-block-diagonal by construction of [`crate::Nmpc`]).
+    pub fn extract(&mut self, lay: &Layout, p: &CscMatrix<f64>) {
+        self.hq.iter_mut().for_each(|m| m.fill(0.0));
+        self.hs.iter_mut().for_each(|m| m.fill(0.0));
+        self.hr.iter_mut().for_each(|m| m.fill(0.0));
+        self.hslack.iter_mut().for_each(|v| *v = 0.0);
+        for c in 0..p.n {
+            for idx in p.colptr[c]..p.colptr[c + 1] {
+                let v = p.nzval[idx];
+                match (classify(lay, p.rowval[idx]), classify(lay, c)) {
+                    (Var::X(k, a), Var::X(l, b)) if k == l => {
+                        self.hq[k][(a, b)] = v;
+                        self.hq[k][(b, a)] = v;
+                    }
+                    (Var::X(k, a), Var::U(l, b)) if k == l => self.hs[k][(b, a)] = v,
+                    (Var::U(k, a), Var::X(l, b)) if k == l => self.hs[k][(a, b)] = v,
+                    (Var::U(k, a), Var::U(l, b)) if k == l => {
+                        self.hr[k][(a, b)] = v;
+                        self.hr[k][(b, a)] = v;
+                    }
+                    (Var::S(s), Var::S(t)) if s == t => self.hslack[s] = v,
+                    // Nmpc never couples stages or slacks in P; an entry here is a bug there.
+                    _ => debug_assert!(v == 0.0, "P entry outside the stage blocks"),
+                }
+            }
+        }
+    }
+}
+
+/// Per inequality row of the sparse QP (rows `lay.meq..` of `a`): `Some((4k + j, ±1))` if it is
+/// a bound row `±U_{k,j} ≤ b` (a single ±1 entry on an input column), else `None`.
+pub(crate) fn bound_rows(lay: &Layout, a: &CscMatrix<f64>) -> Vec<Option<(usize, f64)>> {
+    let mut entries: Vec<Vec<(usize, f64)>> = vec![Vec::new(); lay.mineq];
+    for c in 0..a.n {
+        for p in a.colptr[c]..a.colptr[c + 1] {
+            let r = a.rowval[p];
+            if r >= lay.meq {
+                entries[r - lay.meq].push((c, a.nzval[p]));
+            }
+        }
+    }
+    entries
+        .iter()
+        .map(|e| match e.as_slice() {
+            [(c, v)] if v.abs() == 1.0 => match classify(lay, *c) {
+                Var::U(k, j) => Some((NU * k + j, *v)),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
+
+/// The sparse QP's full primal–dual solution `(x, y)` from its inputs and slacks `w`
+/// (`[U₀ … U_{N−1}, slacks]`) and inequality multipliers `wy`: the states by forward simulation
+/// of the linear model (defect rows `X_{k+1} − A_k X_k − B_k U_k = c_k`, `c_k = b[12k..]`), the
+/// defect multipliers by the backward recursion of stationarity in `X_k`,
+/// `λ_{k−1} = A_kᵀ λ_k − (Q_k X_k + S_kᵀ U_k + q_{X_k} + (A_ineqᵀ μ)_{X_k})`. `work` has `lay.nz`
+/// entries.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn expand(
+    lay: &Layout,
+    blocks: &StageBlocks,
+    q: &[f64],
+    a: &CscMatrix<f64>,
+    b: &[f64],
+    ja: &[StateJacobian],
+    jb: &[InputJacobian],
+    w: &[f64],
+    wy: &[f64],
+    x: &mut [f64],
+    y: &mut [f64],
+    work: &mut [f64],
+) {
+    let (n, meq) = (lay.n, lay.meq);
+    let nuw = NU * n;
+    let u = |k: usize| InputVec::from_column_slice(&w[NU * k..NU * (k + 1)]);
+    let body = STAGE * n;
+    x[body..].copy_from_slice(&w[nuw..]);
+    let mut xk = State::zeros();
+    for k in 0..n {
+        let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+        let uk = u(k);
+        xk = if k == 0 {
+            jb[0] * uk + c
+        } else {
+            ja[k] * xk + jb[k] * uk + c
+        };
+        x[lay.u(k)..lay.u(k) + NU].copy_from_slice(uk.as_slice());
+        x[lay.x(k + 1)..lay.x(k + 1) + NX].copy_from_slice(xk.as_slice());
+    }
+
+    // Inequality multipliers as solved; defect multipliers from stationarity in X_k.
+    y[..meq].iter_mut().for_each(|v| *v = 0.0);
+    y[meq..].copy_from_slice(wy);
+    for (j, o) in work.iter_mut().enumerate() {
+        let mut acc = 0.0;
+        for idx in a.colptr[j]..a.colptr[j + 1] {
+            acc += a.nzval[idx] * y[a.rowval[idx]];
+        }
+        *o = acc;
+    }
+    let mut lam = State::zeros();
+    for k in (1..=n).rev() {
+        let ox = lay.x(k);
+        let xk = State::from_column_slice(&x[ox..ox + NX]);
+        let mut g = blocks.hq[k] * xk
+            + State::from_column_slice(&q[ox..ox + NX])
+            + State::from_column_slice(&work[ox..ox + NX]);
+        if k < n {
+            let ou = lay.u(k);
+            g += blocks.hs[k].tr_mul(&InputVec::from_column_slice(&x[ou..ou + NU]));
+            lam = ja[k].tr_mul(&lam) - g;
+        } else {
+            lam = -g;
+        }
+        y[(k - 1) * NX..k * NX].copy_from_slice(lam.as_slice());
+    }
+}
