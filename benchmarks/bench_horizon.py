@@ -72,7 +72,9 @@ def measure(horizons, paths, repeats: int, duration: float):
                 "sqp_iterations": float(np.mean(res.info["iterations"])),
                 "shortcut_share": float(np.mean(np.asarray(res.info["qp_iterations"]) == 0)),
                 "max_input_gap": gap,
-                "gap_to": None if gap is None else ("condensed" if n <= CONDENSED_MAX else "clarabel"),
+                "gap_to": None
+                if gap is None
+                else ("condensed" if n <= CONDENSED_MAX else "clarabel"),
                 "rms_error_m": res.metrics()["rms_error_m"],
             }
         )
@@ -100,8 +102,7 @@ def markdown(rows, growth) -> str:
     if growth:
         out.append("")
         out.append(
-            "p50 growth N = 36 → 150: "
-            + ", ".join(f"{k} N^{v:.2f}" for k, v in growth.items())
+            "p50 growth N = 36 → 150: " + ", ".join(f"{k} N^{v:.2f}" for k, v in growth.items())
         )
     return "\n".join(out)
 
