@@ -42,10 +42,10 @@ pub enum HessianApprox {
     /// Gauss–Newton: the (constant, diagonal) cost Hessian only; constraint curvature ignored.
     GaussNewton,
     /// Exact Lagrangian Hessian: the cost Hessian plus `−Σ λ_kᵀ ∇²f(X_k, U_k)` of the dynamics
-    /// (forward differences of the analytic Jacobians, multipliers from the previous QP), each
-    /// stage block convexified by eigenvalue clipping so that the QP stays convex. A solve falls
-    /// back to Gauss–Newton once the KKT residual contracts by less than 1/2 per iteration (from
-    /// the third iteration on).
+    /// (forward differences of the analytic vector–Jacobian products, multipliers from the
+    /// previous QP), each stage block convexified by eigenvalue clipping so that the QP stays
+    /// convex. A solve falls back to Gauss–Newton once the KKT residual contracts by less than
+    /// 1/2 per iteration (from the third iteration on).
     #[default]
     Exact,
 }

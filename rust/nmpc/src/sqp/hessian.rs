@@ -1,7 +1,7 @@
 //! The QP Hessian: Gauss–Newton (the constant cost Hessian) or exact (the cost Hessian minus the
 //! constraint curvature `Σ_k ∇²(λ_kᵀ f_k)`, each stage block convexified).
 
-use quadnmpc_plant::{step_substeps_jacobians, Input, State, NX};
+use quadnmpc_plant::{step_substeps_vjp, Input, State, NX};
 
 use super::structure::stage_index;
 use super::{Nmpc, W};
@@ -19,15 +19,22 @@ pub(super) enum SolverHessian {
 }
 
 impl Nmpc {
-    /// `[∂fᵀλ/∂X; ∂fᵀλ/∂U]` at `(x, u)` with entry `j` of `[x, u]` moved by `h`.
-    fn lagrangian_gradient(&self, x: &State, u: &Input, j: usize, h: f64, lam: &State) -> [f64; W] {
+    /// `[∂fᵀλ/∂X; ∂fᵀλ/∂U]` at `(x, u)` with entry `j` of `[x, u]` moved by `h` (none if
+    /// `j` is `None`), by the vector–Jacobian product of the step (no Jacobian matrices).
+    fn lagrangian_gradient(
+        &self,
+        x: &State,
+        u: &Input,
+        moved: Option<(usize, f64)>,
+        lam: &State,
+    ) -> [f64; W] {
         let (mut x, mut u) = (*x, *u);
-        if j < NX {
-            x[j] += h;
-        } else {
-            u[j - NX] += h;
+        match moved {
+            Some((j, h)) if j < NX => x[j] += h,
+            Some((j, h)) => u[j - NX] += h,
+            None => {}
         }
-        let (_, a, b) = step_substeps_jacobians(
+        let (_, ga, gb) = step_substeps_vjp(
             self.settings.integrator,
             &self.it.model,
             &x,
@@ -35,9 +42,8 @@ impl Nmpc {
             &self.it.wrench,
             self.settings.dt,
             self.settings.substeps,
+            lam,
         );
-        let ga = a.tr_mul(lam);
-        let gb = b.tr_mul(lam);
         let mut g = [0.0; W];
         g[..NX].copy_from_slice(ga.as_slice());
         g[NX..].copy_from_slice(gb.as_slice());
@@ -48,8 +54,8 @@ impl Nmpc {
     /// clipping negative eigenvalues to 0) and `q_qp = q − (P − diag(cost)) z` so that the QP in
     /// the absolute variables has the SQP step's model. `λ_k` = current multipliers of stage k's
     /// defect rows (`X_{k+1} − f(X_k, U_k) = 0`); second derivatives by forward differences of
-    /// the analytic Jacobians (step √ε·(1 + |w_j|); the Hessian only shapes the step, the
-    /// converged point is fixed by the exact gradients).
+    /// the analytic vector–Jacobian products `[∂f/∂X, ∂f/∂U]ᵀλ` (step √ε·(1 + |w_j|); the
+    /// Hessian only shapes the step, the converged point is fixed by the exact gradients).
     pub(super) fn exact_hessian(&mut self) {
         let nz = self.st.lay.nz;
         self.qp.q_qp.copy_from_slice(&self.qp.q);
@@ -66,14 +72,12 @@ impl Nmpc {
             let u = self.uk(&self.it.z, k);
             let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
             if lam.iter().any(|v| *v != 0.0) {
-                // Forward differences from the Jacobians of `linearize` at this iterate.
-                let mut g0 = [0.0; W];
-                g0[..NX].copy_from_slice(self.ws.ja[k].tr_mul(&lam).as_slice());
-                g0[NX..].copy_from_slice(self.ws.jb[k].tr_mul(&lam).as_slice());
+                // Forward differences of the vector–Jacobian products (both ends computed alike).
+                let g0 = self.lagrangian_gradient(&x, &u, None, &lam);
                 for (c, &j) in act.iter().enumerate() {
                     let wj = if j < NX { x[j] } else { u[j - NX] };
                     let step = 1.5e-8 * (1.0 + wj.abs());
-                    let gp = self.lagrangian_gradient(&x, &u, j, step, &lam);
+                    let gp = self.lagrangian_gradient(&x, &u, Some((j, step)), &lam);
                     for (r, &i) in act.iter().enumerate() {
                         h[(r, c)] = -(gp[i] - g0[i]) / step;
                     }

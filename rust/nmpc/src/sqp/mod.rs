@@ -17,7 +17,8 @@
 //! 3. solve the QP in the absolute variables. With [`HessianApprox::GaussNewton`] its Hessian is
 //!    the constant cost Hessian (only `A`, `b` and — once per solve — `q` change); with
 //!    [`HessianApprox::Exact`] each stage block `[X_k, U_k]` also gets `−∇²(λ_kᵀ f)` (forward
-//!    differences of the analytic Jacobians, on the entries where the model is nonlinear),
+//!    differences of the analytic vector–Jacobian products, on the entries where the model is
+//!    nonlinear),
 //!    convexified by clipping negative eigenvalues (block by block of its structural
 //!    nonzeros), and `q` the matching correction;
 //!    With [`NmpcSettings::qp_input_step_max`] the QP's input bounds are intersected with a box
