@@ -48,15 +48,21 @@ pub(crate) struct RiccatiQp {
     /// Per input column `4k + j`: the bound row (index among the inequality rows) and sign it
     /// is fixed by.
     fixed: Vec<Option<(usize, f64)>>,
-    /// Per stage: `M`, `G`, `g` (unmodified, for the multipliers), the gains, and `P_k`, `p_k`
-    /// (k = 1..N; index 0 unused).
+    /// The factor part, per stage: `M`, `G` (unmodified, for the multipliers), the Cholesky
+    /// factor of `M'`, the gain `K`, and `P_k` (k = 1..N; index 0 unused).
     m: Vec<StageR>,
     g_mat: Vec<StageS>,
-    g_vec: Vec<InputVec>,
+    chol: Vec<Option<nalgebra::Cholesky<f64, nalgebra::Const<NU>>>>,
     gain: Vec<Gain>,
-    kff: Vec<InputVec>,
     pmat: Vec<StageQ>,
+    /// The vector part, per stage: `g` (unmodified), `κ_k`, `p_k`.
+    g_vec: Vec<InputVec>,
+    kff: Vec<InputVec>,
     pvec: Vec<State>,
+    /// Stages `0..factored_below` of the factor part are stale (a working-set change there, or
+    /// new data: `n` means all); the factor part depends on `P`, the Jacobians and the working
+    /// set only.
+    factored_below: usize,
     /// Inputs and slacks (`[U₀ … U_{N−1}, slacks]`, slacks zero) and the inequality multipliers.
     w: Vec<f64>,
     wy: Vec<f64>,
@@ -83,11 +89,13 @@ impl RiccatiQp {
             fixed: vec![None; NU * n],
             m: vec![StageR::zeros(); n],
             g_mat: vec![StageS::zeros(); n],
-            g_vec: vec![InputVec::zeros(); n],
+            chol: vec![None; n],
             gain: vec![Gain::zeros(); n],
-            kff: vec![InputVec::zeros(); n],
             pmat: vec![StageQ::zeros(); n + 1],
+            g_vec: vec![InputVec::zeros(); n],
+            kff: vec![InputVec::zeros(); n],
             pvec: vec![State::zeros(); n + 1],
+            factored_below: n,
             w: vec![0.0; NU * n + lay.ns * n],
             wy: vec![0.0; lay.mineq],
             xs: vec![State::zeros(); n + 1],
@@ -103,6 +111,7 @@ impl RiccatiQp {
     pub fn reset(&mut self) {
         self.fixed.iter_mut().for_each(|f| *f = None);
         self.built = false;
+        self.factored_below = self.lay.n;
     }
 
     /// The working set: per input column, the bound row and sign it is fixed by (the same
@@ -120,6 +129,7 @@ impl RiccatiQp {
             });
         if fits {
             self.fixed.copy_from_slice(ws);
+            self.factored_below = self.lay.n;
         }
         fits
     }
@@ -140,11 +150,13 @@ impl RiccatiQp {
     ) -> Option<QpOutcome> {
         self.blocks.extract(&self.lay, p);
         self.built = true;
+        self.factored_below = self.lay.n;
         self.solve_same_hessian(q, a, b, ja, jb)
     }
 
-    /// [`Self::solve`] on the `P` of the last [`Self::solve`] (the caller guarantees it is
-    /// unchanged); `None` also if nothing was built yet.
+    /// [`Self::solve`] on the `P` and the Jacobians `ja`, `jb` of the last [`Self::solve`] (the
+    /// caller guarantees they are unchanged): the factor part of the recursion is kept where
+    /// the working set did not change; `None` also if nothing was built yet.
     pub fn solve_same_hessian(
         &mut self,
         q: &[f64],
@@ -159,6 +171,7 @@ impl RiccatiQp {
         let ok = self.working_set_solve(q, a, b, ja, jb);
         if !ok {
             self.fixed.iter_mut().for_each(|f| *f = None);
+            self.factored_below = self.lay.n;
             return None;
         }
         expand(
@@ -205,7 +218,7 @@ impl RiccatiQp {
         debug_assert!(ja.iter().all(has_step_jacobian_structure));
         let tol = |b: f64| 1e-9 * (1.0 + b.abs());
         for _round in 0..MAX_ACTIVE_SET_ROUNDS {
-            if !self.backward(q, b, ja, jb) {
+            if !(self.factor(ja, jb) && self.vector_pass(q, b, ja, jb)) {
                 return false;
             }
             self.forward(b, ja, jb);
@@ -224,6 +237,7 @@ impl RiccatiQp {
                 match self.bound_row[r] {
                     Some((c, sign)) if self.fixed[c].is_none() => {
                         self.fixed[c] = Some((r, sign));
+                        self.factored_below = self.factored_below.max(c / NU + 1);
                         added = true;
                     }
                     _ => return false,
@@ -252,6 +266,7 @@ impl RiccatiQp {
                     self.wy[r] = mu;
                     if mu < -1e-9 * (1.0 + grad[j].abs()) {
                         self.fixed[c] = None;
+                        self.factored_below = self.factored_below.max(k + 1);
                         released = true;
                     }
                 }
@@ -268,9 +283,84 @@ impl RiccatiQp {
         false
     }
 
-    /// The backward recursion with the current working set; false if a factorisation fails
-    /// or a value is not finite.
-    fn backward(
+    /// The working set's inputs of stage k and their bound values.
+    fn fixed_inputs(&self, k: usize, b: &[f64]) -> ([bool; NU], InputVec) {
+        let mut is_fixed = [false; NU];
+        let mut ufix = InputVec::zeros();
+        for j in 0..NU {
+            if let Some((r, sign)) = self.fixed[NU * k + j] {
+                is_fixed[j] = true;
+                ufix[j] = b[self.lay.meq + r] / sign;
+            }
+        }
+        (is_fixed, ufix)
+    }
+
+    /// The factor part of the backward recursion for the stale stages `0..factored_below`
+    /// (those above keep theirs: `P_{k+1}` of the first stale stage is current); false if a
+    /// factorisation fails or a value is not finite.
+    fn factor(&mut self, ja: &[StateJacobian], jb: &[InputJacobian]) -> bool {
+        let n = self.lay.n;
+        let top = std::mem::replace(&mut self.factored_below, 0).min(n);
+        if top == n {
+            self.pmat[n] = self.blocks.hq[n];
+        }
+        for k in (0..top).rev() {
+            let bl = &self.blocks;
+            let pn = self.pmat[k + 1];
+            let bk = &jb[k];
+            let pb = pn * bk;
+            let m = bl.hr[k] + bk.tr_mul(&pb);
+            // Gᵀ = A_kᵀ P B + S_kᵀ (no state at stage 0).
+            let gm = if k > 0 {
+                bl.hs[k] + step_jacobian_tr_mul(&ja[k], &pb).transpose()
+            } else {
+                StageS::zeros()
+            };
+            // The working set's rows and columns become the identity.
+            let (mut mm, mut gp) = (m, gm);
+            for j in 0..NU {
+                if self.fixed[NU * k + j].is_some() {
+                    mm.row_mut(j).fill(0.0);
+                    mm.column_mut(j).fill(0.0);
+                    mm[(j, j)] = 1.0;
+                    gp.row_mut(j).fill(0.0);
+                }
+            }
+            let Some(chol) = mm.cholesky() else {
+                self.factored_below = n;
+                return false;
+            };
+            self.m[k] = m;
+            self.g_mat[k] = gm;
+            if k > 0 {
+                // −G'ᵀM'⁻¹G' = −WᵀW with W = L⁻¹G'.
+                let Some(wl) = chol.l().solve_lower_triangular(&gp) else {
+                    self.factored_below = n;
+                    return false;
+                };
+                self.gain[k] = -chol.solve(&gp);
+                let atp = step_jacobian_tr_mul(&ja[k], &pn);
+                let atpa = step_jacobian_tr_mul(&ja[k], &atp.transpose());
+                let pk = bl.hq[k] + atpa - wl.tr_mul(&wl);
+                // (Symmetric in exact arithmetic; kept so in floating point.)
+                let pk = (pk + pk.transpose()) * 0.5;
+                if !pk.iter().all(|v| v.is_finite()) {
+                    self.factored_below = n;
+                    return false;
+                }
+                self.pmat[k] = pk;
+            } else {
+                self.gain[k] = Gain::zeros();
+            }
+            self.chol[k] = Some(chol);
+        }
+        true
+    }
+
+    /// The vector part of the backward recursion (every stage, on the current factor part);
+    /// false if a value is not finite.
+    fn vector_pass(
         &mut self,
         q: &[f64],
         b: &[f64],
@@ -278,88 +368,42 @@ impl RiccatiQp {
         jb: &[InputJacobian],
     ) -> bool {
         let lay = &self.lay;
-        let (n, meq) = (lay.n, lay.meq);
-        let bl = &self.blocks;
-        self.pmat[n] = bl.hq[n];
+        let n = lay.n;
         self.pvec[n] = State::from_column_slice(&q[lay.x(n)..lay.x(n) + NX]);
         for k in (0..n).rev() {
-            let (pn, pv) = (self.pmat[k + 1], self.pvec[k + 1]);
-            let bk = &jb[k];
+            let lay = &self.lay;
             let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
-            let pb = pn * bk;
-            let h = pn * c + pv;
-            let m = bl.hr[k] + bk.tr_mul(&pb);
-            let g = InputVec::from_column_slice(&q[lay.u(k)..lay.u(k) + NU]) + bk.tr_mul(&h);
-            let gm = if k > 0 {
-                // Gᵀ = A_kᵀ P B + S_kᵀ.
-                bl.hs[k] + step_jacobian_tr_mul(&ja[k], &pb).transpose()
-            } else {
-                StageS::zeros()
-            };
-
-            // The working set's rows and columns become the identity.
-            let mut mm = m;
-            let mut gp = gm;
+            let h = self.pmat[k + 1] * c + self.pvec[k + 1];
+            let g = InputVec::from_column_slice(&q[lay.u(k)..lay.u(k) + NU]) + jb[k].tr_mul(&h);
+            let (is_fixed, ufix) = self.fixed_inputs(k, b);
             let mut gv = g;
-            let mut ufix = InputVec::zeros();
-            let mut any_fixed = false;
-            for j in 0..NU {
-                if let Some((r, sign)) = self.fixed[NU * k + j] {
-                    ufix[j] = b[meq + r] / sign;
-                    any_fixed = true;
-                }
-            }
-            if any_fixed {
+            if is_fixed.iter().any(|f| *f) {
+                let m = &self.m[k];
                 for j in 0..NU {
-                    if self.fixed[NU * k + j].is_some() {
-                        continue;
-                    }
-                    for i in 0..NU {
-                        if self.fixed[NU * k + i].is_some() {
-                            gv[j] += m[(j, i)] * ufix[i];
-                        }
-                    }
-                }
-                for j in 0..NU {
-                    if self.fixed[NU * k + j].is_some() {
-                        mm.row_mut(j).fill(0.0);
-                        mm.column_mut(j).fill(0.0);
-                        mm[(j, j)] = 1.0;
-                        gp.row_mut(j).fill(0.0);
+                    if is_fixed[j] {
                         gv[j] = -ufix[j];
+                    } else {
+                        gv[j] += (0..NU)
+                            .filter(|&i| is_fixed[i])
+                            .map(|i| m[(j, i)] * ufix[i])
+                            .sum::<f64>();
                     }
                 }
             }
-            let Some(chol) = mm.cholesky() else {
+            let Some(chol) = &self.chol[k] else {
                 return false;
             };
             let kff = -chol.solve(&gv);
-            self.m[k] = m;
-            self.g_mat[k] = gm;
             self.g_vec[k] = g;
             self.kff[k] = kff;
             if k > 0 {
-                // −G'ᵀM'⁻¹G' = −WᵀW with W = L⁻¹G'.
-                let wl = chol.l().solve_lower_triangular(&gp);
-                let Some(wl) = wl else {
-                    return false;
-                };
-                self.gain[k] = -chol.solve(&gp);
-                let atp = step_jacobian_tr_mul(&ja[k], &pn);
-                let atpa = step_jacobian_tr_mul(&ja[k], &atp.transpose());
-                let mut pk = bl.hq[k] + atpa - wl.tr_mul(&wl);
-                // (Symmetric in exact arithmetic; kept so in floating point.)
-                pk = (pk + pk.transpose()) * 0.5;
-                let ath = step_jacobian_tr_mul(&ja[k], &h);
-                let pk_vec =
-                    State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]) + ath + gm.tr_mul(&kff);
-                if !(pk.iter().all(|v| v.is_finite()) && pk_vec.iter().all(|v| v.is_finite())) {
+                let pk = State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX])
+                    + step_jacobian_tr_mul(&ja[k], &h)
+                    + self.g_mat[k].tr_mul(&kff);
+                if !pk.iter().all(|v| v.is_finite()) {
                     return false;
                 }
-                self.pmat[k] = pk;
-                self.pvec[k] = pk_vec;
-            } else {
-                self.gain[k] = Gain::zeros();
+                self.pvec[k] = pk;
             }
         }
         true
