@@ -197,3 +197,22 @@ def test_spiral_and_figure8_references_differ():
     spiral = cli.run_one("pid", "spiral", DURATION, DT).reference[:, :3]
     figure8 = cli.run_one("pid", "figure8", DURATION, DT).reference[:, :3]
     assert np.abs(spiral - figure8).max() > 10.0  # z = t against z = 1 at t = 16 s
+
+
+def test_bench_flies_the_nmpc_at_the_control_period():
+    """``--dt`` rebuilds the NMPC rows for the period over the same prediction time: at 50 Hz
+    the tuned row is ``Nmpc("tuned", dt=0.02, horizon=90)`` step for step (a controller left at
+    its 0.1 s model would plan for inputs held five times longer than the plant holds them)."""
+    from quadnmpc.benchmark import at_period
+
+    fast = at_period(q.Nmpc("tuned"), 0.02)
+    assert fast.settings == q.Nmpc("tuned", dt=0.02, horizon=90).settings
+    pid = q.Pid()
+    assert at_period(pid, 0.02) is pid
+    same = q.Nmpc("paper")
+    assert at_period(same, 0.1) is same
+    result = cli.run_one("nmpc-tuned", "figure8", 2.0, 0.02)
+    own = q.simulate(
+        q.Nmpc("tuned", dt=0.02, horizon=90), "figure8", duration=2.0, dt=0.02
+    )
+    np.testing.assert_array_equal(result.inputs, own.inputs)

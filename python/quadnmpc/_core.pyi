@@ -798,7 +798,7 @@ class NmpcResult:
     @property
     def qp_iterations(self) -> int:
         """Clarabel interior-point iterations, summed over the QPs (0 for a QP solved by the
-        condensed shortcut, see ``qp.unconstrained_shortcut``)."""
+        shortcut, see ``qp.unconstrained_shortcut``)."""
     @property
     def solve_time(self) -> float:
         """Wall time of the solve [s], measured in Rust."""
@@ -844,7 +844,8 @@ class NmpcBatchResult:
 @final
 class Nmpc:
     """The NMPC expert: SQP (exact or Gauss-Newton Hessian, multiple shooting) whose QPs are
-    solved by condensing with a verified bound working set, else by Clarabel.
+    solved with a verified bound working set (a Riccati recursion, ``qp.shortcut_solver``), else
+    by Clarabel.
 
     Arguments:
         preset: ``"paper"`` (the seed's OCP exactly: N = 18, T = 0.1 s, Euler model,

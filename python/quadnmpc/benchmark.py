@@ -26,6 +26,7 @@ __all__ = [
     "SEED_TABLE",
     "U_BOUNDS",
     "Scenario",
+    "at_period",
     "markdown_table",
     "plot_scenario",
     "record",
@@ -74,11 +75,25 @@ SEED_TABLE: dict[str, tuple[float, float, float]] = {
 U_BOUNDS = (0.0, 100.0)
 
 
+def at_period(controller: Any, dt: float) -> Any:
+    """``controller`` for the control period ``dt``: an :class:`Nmpc` built for another period
+    is rebuilt with the same settings at ``dt`` over the same prediction time (``horizon``
+    scaled by its ``dt / dt``, rounded); anything else is returned as it is."""
+    if not isinstance(controller, Nmpc):
+        return controller
+    s = controller.settings
+    if math.isclose(s["dt"], dt, rel_tol=1e-12):
+        return controller
+    horizon = max(1, round(s["horizon"] * s["dt"] / dt))
+    return Nmpc("paper", **dict(s, dt=dt, horizon=horizon))
+
+
 def run_one(controller: str, scenario: str, duration: float, dt: float) -> SimResult:
-    """Simulate one (controller, scenario) pair on the default plant."""
+    """Simulate one (controller, scenario) pair on the default plant, at the control period
+    ``dt`` (see :func:`at_period`)."""
     sc = SCENARIOS[scenario]
     return simulate(
-        CONTROLLERS[controller](),
+        at_period(CONTROLLERS[controller](), dt),
         sc.task,
         disturbance=sc.disturbance(),
         duration=duration,

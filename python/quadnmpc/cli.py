@@ -138,7 +138,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--plots", type=Path, default=None, help="write one PNG per scenario here")
     b.add_argument("--markdown", type=Path, default=None, help="write the table as Markdown here")
     b.add_argument("--duration", type=float, default=30.0, help="simulated time [s] (30)")
-    b.add_argument("--dt", type=float, default=0.1, help="control period [s] (0.1)")
+    b.add_argument(
+        "--dt",
+        type=float,
+        default=0.1,
+        help="control period [s] (0.1); the NMPC rows are rebuilt for it over the same "
+        "prediction time (e.g. N = 90 at 0.02 s)",
+    )
     b.add_argument(
         "--controllers", nargs="+", default=None, help=f"subset of: {', '.join(CONTROLLERS)}"
     )

@@ -112,7 +112,8 @@ mod result;
 pub use result::{PyNmpcBatchResult, PyNmpcResult};
 
 /// The NMPC expert: SQP (exact or Gauss-Newton Hessian, multiple shooting) whose QPs are
-/// solved by condensing with a verified bound working set, else by Clarabel.
+/// solved with a verified bound working set (a Riccati recursion, ``qp.shortcut_solver``), else
+/// by Clarabel.
 ///
 /// Arguments:
 ///     preset: ``"paper"`` (the seed's OCP exactly: N = 18, T = 0.1 s, Euler model,

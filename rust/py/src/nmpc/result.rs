@@ -50,7 +50,7 @@ impl PyNmpcResult {
     }
 
     /// Clarabel interior-point iterations, summed over the QPs (0 for a QP solved by the
-    /// condensed shortcut, see ``qp.unconstrained_shortcut``).
+    /// shortcut, see ``qp.unconstrained_shortcut``).
     #[getter]
     fn qp_iterations(&self) -> u32 {
         self.inner.qp_iterations
