@@ -20,6 +20,10 @@ QUICK = {
     "bench_nmpc.py": (["--duration", "1", "--ipopt-steps", "3", "--batch", "16", "--repeats",
                        "1"], None),  # fmt: skip
     "bench_shm.py": (["--quick"], None),
+    "bench_peers.py": (
+        ["--no-peers", "--sizes", "16", "--min-time", "0.2", "--min-chunks", "1"],
+        {"rows"},
+    ),
     "bench_horizon.py": (["--horizons", "18", "--duration", "1", "--repeats", "1"], {"rows"}),
     "bench_ocp_peers.py": (["--horizons", "18", "--states", "2", "--repeats", "1"], {"rows"}),
     "bench_obstacles.py": (["--quick", "--forests", "1", "--pillar-seeds", "1", "--presets",
