@@ -111,6 +111,20 @@ pub(crate) fn bound_rows(lay: &Layout, a: &CscMatrix<f64>) -> Vec<Option<(usize,
         .collect()
 }
 
+/// Whether a shortcut's working set `ws` (per input column, the bound row and sign it is fixed
+/// by) fits a QP whose bound rows are `bound_row` and which has `columns` input columns.
+pub(crate) fn working_set_fits(
+    bound_row: &[Option<(usize, f64)>],
+    columns: usize,
+    ws: &[Option<(usize, f64)>],
+) -> bool {
+    ws.len() == columns
+        && ws.iter().enumerate().all(|(c, f)| match f {
+            None => true,
+            Some((r, sign)) => bound_row.get(*r) == Some(&Some((c, *sign))),
+        })
+}
+
 /// The sparse QP's full primal–dual solution `(x, y)` from its inputs and slacks `w`
 /// (`[U₀ … U_{N−1}, slacks]`) and inequality multipliers `wy`: the states by forward simulation
 /// of the linear model (defect rows `X_{k+1} − A_k X_k − B_k U_k = c_k`, `c_k = b[12k..]`), the

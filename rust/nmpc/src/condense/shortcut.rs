@@ -27,11 +27,7 @@ impl CondensedQp {
     /// Restore a working set from [`Self::working_set`]; false (and nothing changed) if it does
     /// not fit this QP (wrong length, or an entry that is not the bound row of its column).
     pub fn set_working_set(&mut self, ws: &[Option<(usize, f64)>]) -> bool {
-        let fits = ws.len() == self.fixed.len()
-            && ws.iter().enumerate().all(|(c, f)| match f {
-                None => true,
-                Some((r, sign)) => self.bound_row.get(*r) == Some(&Some((c, *sign))),
-            });
+        let fits = crate::stages::working_set_fits(&self.bound_row, self.fixed.len(), ws);
         if fits {
             self.fixed.copy_from_slice(ws);
         }
