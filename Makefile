@@ -26,9 +26,9 @@ $(VENV)/.created:
 setup: $(VENV)/.created
 	$(PIP) install --quiet -e .
 
-## setup-test: setup plus test, lint, RL, data, Ray and video extras
+## setup-test: setup plus test, lint, RL, data, Ray, video and multi-agent extras
 setup-test: $(VENV)/.created
-	$(PIP) install --quiet -e '.[test,rl,data,ray,video]'
+	$(PIP) install --quiet -e '.[test,rl,data,ray,video,multi]'
 
 ## run: the project's main job — the controller benchmark on the seed's three scenarios
 run: setup

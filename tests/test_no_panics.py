@@ -154,6 +154,7 @@ SITES: dict[str, Site] = {
         (3,),
         {"duration": 5.0, "max_speed": 1.0, "start": [0.0, 0.0, 1.0]},
     ),
+    "Reference.shifted": Site(lambda: REF.shifted, ([0.0, 0.5, 0.2],)),
     "Reference.spiral": Site(lambda: q.Reference.spiral),
     "Reference.figure8": Site(lambda: q.Reference.figure8),
     "Reference.position": Site(lambda: REF.position, (1.0,)),

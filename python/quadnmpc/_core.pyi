@@ -31,7 +31,8 @@ _AttitudeRef: TypeAlias = Literal["zero", "flat"]
 _AutoresetName: TypeAlias = Literal["disabled", "next_step", "same_step"]
 """Autoreset modes of a ``BatchEnv``."""
 _DoneReason: TypeAlias = Literal[
-    "none", "non_finite", "tilt", "position_error", "overflow", "time_limit", "collision"
+    "none", "non_finite", "tilt", "position_error", "overflow", "time_limit", "collision",
+    "partner"
 ]
 """Why an episode ended (``"none"``: it goes on)."""
 """Presets of :class:`Nmpc`."""
@@ -488,7 +489,16 @@ class Reference:
         """
     @property
     def name(self) -> str:
-        """``"spiral"``, ``"figure8"``, ``"hover"`` or ``"samples"``."""
+        """``"spiral"``, ``"figure8"``, ``"hover"``, ``"samples"`` or ``"offset"``."""
+    def shifted(self, offset: _ArrayLike) -> Reference:
+        """This reference translated by ``offset`` [m] (same velocity, acceleration and yaw): one
+        vehicle's place in a formation. A hover moves its target; a zero offset returns an equal
+        reference.
+
+        Raises:
+            ShapeError: ``offset`` is not ``(3,)``.
+            NonFiniteError: NaN or infinity.
+        """
     def position(self, t: float | _ArrayLike) -> _FloatArray:
         """Position [m]: ``(3,)`` or ``(len(t), 3)``.
 

@@ -30,6 +30,7 @@ __all__ = [
     "count",
     "episode_limit",
     "obstacle_config",
+    "swarm_config",
     "track_spec",
 ]
 
@@ -227,6 +228,60 @@ def obstacle_config(obstacles: Any) -> dict[str, Any]:
     )
 
 
+_SWARM_KEYS = ("vehicles", "layout", "radius", "terminate_on_collision", "end", "neighbours")
+_LAYOUTS = ("formation", "swap")
+
+
+def swarm_config(swarm: Any) -> dict[str, Any]:
+    """``swarm=`` -> the Rust ``SwarmConfig`` mapping: ``vehicles`` per world, ``layout``
+    (``"formation"``, ``"swap"``, or ``{"formation": {"offsets": [...], "delays": [...]}}`` /
+    ``{"swap": {"radius", "height", "duration"}}``), ``radius``, ``terminate_on_collision``,
+    ``end`` (``"world"`` or ``"vehicle"``) and ``neighbours``.
+
+    Raises:
+        InvalidParameterError: for an unknown key or layout, or a non-mapping.
+    """
+    if not isinstance(swarm, Mapping):
+        raise InvalidParameterError(f"`swarm` must be a mapping, got {swarm!r}")
+    out: dict[str, Any] = {}
+    for key, value in swarm.items():
+        if key not in _SWARM_KEYS:
+            raise InvalidParameterError(
+                f"unknown swarm key {key!r}; expected {', '.join(_SWARM_KEYS)}"
+            )
+        if key in ("vehicles", "neighbours"):
+            value = count(f"swarm[{key!r}]", value, maximum=2**32)
+        elif key == "radius":
+            value = _number("swarm['radius']", value)
+        elif key == "terminate_on_collision":
+            value = bool(value)
+        elif key == "layout":
+            if isinstance(value, str):
+                if value not in _LAYOUTS:
+                    raise InvalidParameterError(
+                        f"unknown swarm layout {value!r}; expected {' or '.join(_LAYOUTS)}"
+                    )
+                value = {value: {}}
+            elif not (
+                isinstance(value, Mapping) and len(value) == 1 and next(iter(value)) in _LAYOUTS
+            ):
+                raise InvalidParameterError(
+                    f"`swarm['layout']` must be {' or '.join(_LAYOUTS)} or a one-key mapping of "
+                    f"one, got {value!r}"
+                )
+            else:
+                (name, spec), = value.items()
+                try:
+                    spec = {str(k): np.asarray(v, dtype=float).tolist() for k, v in spec.items()}
+                except (AttributeError, TypeError, ValueError):
+                    raise InvalidParameterError(
+                        f"`swarm['layout'][{name!r}]` must map names to numbers, got {spec!r}"
+                    ) from None
+                value = {name: spec}
+        out[key] = value
+    return out
+
+
 def build_config(
     *,
     task: str | Reference | Mapping[str, Any] = "figure8",
@@ -264,6 +319,7 @@ def build_config(
     parallel_threshold: int | None = None,
     obstacles: Any = None,
     history: int | None = None,
+    swarm: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Translate the environment arguments into the Rust ``EnvConfig`` mapping.
 
@@ -310,6 +366,8 @@ def build_config(
         cfg["measurement_noise"] = _noise(measurement_noise)
     if obstacles is not None:
         cfg["obstacles"] = obstacle_config(obstacles)
+    if swarm is not None:
+        cfg["swarm"] = swarm_config(swarm)
     if integrator is not None:
         cfg["integrator"] = str(integrator).lower()
     if autoreset is not None:

@@ -27,10 +27,14 @@ from quadnmpc.envs._config import episode_limit
 __all__ = ["QuadEnv", "observation_names", "rust_seed"]
 
 
-def observation_names(lookahead: int, obstacles: int = 0, history: int = 0) -> list[str]:
+def observation_names(
+    lookahead: int, obstacles: int = 0, history: int = 0, neighbours: int = 0
+) -> list[str]:
     """Names of the observation entries, in order (see the observation table of :class:`QuadEnv`),
     with ``obstacles`` observed surfaces (``obstacles.observe`` of an obstacle env), then
-    ``history`` past steps (``h{j}_a1 … h{j}_a4``, ``h{j}_d_x_err …``, newest first)."""
+    ``neighbours`` nearest other vehicles of the world (``nb{i}_dx … nb{i}_dvz``, ``nb{i}_present``;
+    ``swarm.neighbours`` of a multi-vehicle env), then ``history`` past steps (``h{j}_a1 …
+    h{j}_a4``, ``h{j}_d_x_err …``, newest first)."""
     names = [
         "x_err", "y_err", "z_err", "roll", "pitch", "yaw",
         "vx_err", "vy_err", "vz_err", "roll_rate", "pitch_rate", "yaw_rate",
@@ -39,6 +43,8 @@ def observation_names(lookahead: int, obstacles: int = 0, history: int = 0) -> l
         names += [f"ref{j}_dx", f"ref{j}_dy", f"ref{j}_dz"]
     for i in range(1, obstacles + 1):
         names += [f"obs{i}_dx", f"obs{i}_dy", f"obs{i}_dz", f"obs{i}_clearance"]
+    for i in range(1, neighbours + 1):
+        names += [f"nb{i}_{e}" for e in ("dx", "dy", "dz", "dvx", "dvy", "dvz", "present")]
     for j in range(1, history + 1):
         names += [f"h{j}_a{r}" for r in range(1, 5)] + [f"h{j}_d_{n}" for n in names[:12]]
     return names

@@ -141,7 +141,7 @@ impl Task {
             Reference::Figure8 => Some(Self::Figure8),
             Reference::Samples(s) => Some(Self::Samples(s.clone())),
             hover if *hover == Self::Hover.reference() => Some(Self::Hover),
-            Reference::Hover { .. } => None,
+            Reference::Hover { .. } | Reference::Offset { .. } => None,
         }
     }
 
@@ -658,6 +658,9 @@ pub struct EnvConfig {
     pub parallel_threshold: usize,
     /// Obstacles. Default none.
     pub obstacles: ObstacleConfig,
+    /// Vehicles per world, their layout, separation and neighbour observations. Default one
+    /// vehicle per world.
+    pub swarm: crate::swarm::SwarmConfig,
 }
 
 impl Default for EnvConfig {
@@ -685,6 +688,7 @@ impl Default for EnvConfig {
             autoreset: AutoresetMode::default(),
             parallel_threshold: 256,
             obstacles: ObstacleConfig::default(),
+            swarm: crate::swarm::SwarmConfig::default(),
         }
     }
 }
@@ -710,14 +714,21 @@ fn check_range(name: &'static str, (lo, hi): (f64, f64), min: f64) -> Result<()>
 
 impl EnvConfig {
     /// Length of one observation row: `12 + 3·lookahead`, then the obstacles'
-    /// ([`ObstacleConfig::obs_dim`]), then `HISTORY_BLOCK · history`.
+    /// ([`ObstacleConfig::obs_dim`]), the neighbours' ([`crate::swarm::SwarmConfig::obs_dim`]),
+    /// then `HISTORY_BLOCK · history`.
     pub fn obs_dim(&self) -> usize {
-        12 + 3 * self.lookahead + self.obstacles.obs_dim() + HISTORY_BLOCK * self.history
+        self.history_offset() + HISTORY_BLOCK * self.history
+    }
+
+    /// Offset of the neighbour block ([`crate::swarm::SwarmConfig::neighbours`]) in an
+    /// observation row.
+    pub fn neighbours_offset(&self) -> usize {
+        12 + 3 * self.lookahead + self.obstacles.obs_dim()
     }
 
     /// Offset of the history block in an observation row.
     pub fn history_offset(&self) -> usize {
-        12 + 3 * self.lookahead + self.obstacles.obs_dim()
+        self.neighbours_offset() + self.swarm.obs_dim()
     }
 
     /// Nominal hover input `m·g/(4α)` [rad²/s²] that action 0 maps onto.
@@ -910,6 +921,7 @@ impl EnvConfig {
         if self.parallel_threshold == 0 {
             return Err(bad("parallel_threshold", 0, "must be >= 1"));
         }
+        self.swarm.validate(&self.task)?;
         // Checked last: the capacity is only meaningful once the gust settings are valid.
         if self.gust_capacity() > MAX_GUST_SEGMENTS {
             return Err(bad(

@@ -18,6 +18,7 @@ pub mod config;
 pub mod error;
 pub mod expert;
 pub mod policy;
+pub mod swarm;
 
 pub use batch::{
     BatchEnv, DoneReason, StepBuffers, StepRowsMut, StepView, COST_CLEARANCE, COST_SAFETY,
@@ -31,3 +32,4 @@ pub use config::{
 };
 pub use error::{EnvError, Result};
 pub use expert::{Expert, ExpertKind};
+pub use swarm::{EndScope, Layout, SwarmConfig, MAX_VEHICLES, NEIGHBOUR_BLOCK};

@@ -71,6 +71,14 @@ pub enum Reference {
     },
     /// A natural cubic spline through user samples (held constant outside the sampled span).
     Samples(SampledReference),
+    /// Another reference translated by a constant `offset` [m] (same velocity, acceleration and
+    /// yaw): one vehicle's place in a formation ([`Reference::offset`]).
+    Offset {
+        /// The reference translated.
+        base: Box<Reference>,
+        /// Translation [m].
+        offset: Vector3<f64>,
+    },
 }
 
 impl Reference {
@@ -113,6 +121,40 @@ impl Reference {
         let (p0, v) = (Vector3::from(start), Vector3::from(velocity));
         let positions = times.iter().map(|&t| p0 + v * t).collect();
         Self::from_samples(times, positions, None)
+    }
+
+    /// This reference translated by `offset` [m]: a hover moves its target, any other is wrapped
+    /// in [`Reference::Offset`] (a zero offset returns the reference unchanged, so that a
+    /// formation of one flies exactly its task).
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::Reference;
+    /// let r = Reference::Figure8.offset(Vector3::new(0.0, 0.5, 0.2));
+    /// let (a, b) = (r.sample(0.3), Reference::Figure8.sample(0.3));
+    /// approx::assert_abs_diff_eq!(a.position - b.position, Vector3::new(0.0, 0.5, 0.2),
+    ///     epsilon = 1e-15);
+    /// assert_eq!(a.velocity, b.velocity);
+    /// assert_eq!(Reference::Spiral.offset(Vector3::zeros()), Reference::Spiral);
+    /// ```
+    pub fn offset(self, offset: Vector3<f64>) -> Self {
+        if offset == Vector3::zeros() {
+            return self;
+        }
+        match self {
+            Self::Hover { position, yaw } => Self::Hover {
+                position: position + offset,
+                yaw,
+            },
+            Self::Offset { base, offset: o } => Self::Offset {
+                base,
+                offset: o + offset,
+            },
+            base => Self::Offset {
+                base: Box::new(base),
+                offset,
+            },
+        }
     }
 
     /// Hover at `position` [m] with `yaw` [rad].
@@ -218,13 +260,24 @@ impl Reference {
         Self::from_samples(times, positions, None)
     }
 
-    /// Short name: `spiral`, `figure8`, `hover` or `samples`.
+    /// Short name: `spiral`, `figure8`, `hover`, `samples` or `offset`.
     pub fn name(&self) -> &'static str {
         match self {
             Self::Spiral => "spiral",
             Self::Figure8 => "figure8",
             Self::Hover { .. } => "hover",
             Self::Samples(_) => "samples",
+            Self::Offset { .. } => "offset",
+        }
+    }
+
+    /// True if the reference is 2π-periodic in the horizontal plane (the seed's curves and their
+    /// translations: a phase means something).
+    pub fn is_periodic(&self) -> bool {
+        match self {
+            Self::Spiral | Self::Figure8 => true,
+            Self::Offset { base, .. } => base.is_periodic(),
+            Self::Hover { .. } | Self::Samples(_) => false,
         }
     }
 
@@ -257,6 +310,11 @@ impl Reference {
                 ..RefSample::default()
             },
             Self::Samples(s) => s.sample(t),
+            Self::Offset { base, offset } => {
+                let mut s = base.sample(t);
+                s.position += offset;
+                s
+            }
         }
     }
 
@@ -286,6 +344,7 @@ impl Reference {
             Self::Figure8 => Vector3::new(s, s * c, 1.0),
             Self::Hover { position, .. } => *position,
             Self::Samples(r) => r.sample(t).position,
+            Self::Offset { base, offset } => base.position_sc(s, c, t) + offset,
         }
     }
 
@@ -308,6 +367,7 @@ impl Reference {
             Self::Figure8 => Vector3::new(c, c * c - s * s, 0.0),
             Self::Hover { .. } => Vector3::zeros(),
             Self::Samples(r) => r.sample(t).velocity,
+            Self::Offset { base, .. } => base.velocity_sc(s, c, t),
         }
     }
 

@@ -195,10 +195,24 @@ impl PyReference {
         })
     }
 
-    /// ``"spiral"``, ``"figure8"``, ``"hover"`` or ``"samples"``.
+    /// ``"spiral"``, ``"figure8"``, ``"hover"``, ``"samples"`` or ``"offset"``.
     #[getter]
     fn name(&self) -> &'static str {
         self.inner.name()
+    }
+
+    /// This reference translated by ``offset`` [m] (same velocity, acceleration and yaw): one
+    /// vehicle's place in a formation. A hover moves its target; a zero offset returns an equal
+    /// reference.
+    ///
+    /// Raises:
+    ///     ShapeError: ``offset`` is not ``(3,)``.
+    ///     NonFiniteError: NaN or infinity.
+    fn shifted(&self, offset: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let offset = vector::<3>(offset, "offset")?;
+        Ok(Self {
+            inner: self.inner.clone().offset(Vector3::from(offset)),
+        })
     }
 
     /// Position [m]: ``(3,)`` or ``(len(t), 3)``.
@@ -295,6 +309,13 @@ impl PyReference {
                     )?,
                 ))
             }
+            Reference::Offset { base, offset } => {
+                let base = Bound::new(py, Self::from_inner((**base).clone()))?;
+                Ok((
+                    base.getattr("shifted")?,
+                    PyTuple::new(py, [[offset.x, offset.y, offset.z]])?,
+                ))
+            }
             other => Ok((cls.getattr("by_name")?, PyTuple::new(py, [other.name()])?)),
         }
     }
@@ -308,6 +329,13 @@ impl PyReference {
             Reference::Samples(s) => {
                 format!("Reference.from_samples(<{} samples>)", s.times().len())
             }
+            Reference::Offset { base, offset } => format!(
+                "{}.shifted(({}, {}, {}))",
+                Self::from_inner((**base).clone()).__repr__(),
+                offset.x,
+                offset.y,
+                offset.z
+            ),
             other => format!("Reference.{}()", other.name()),
         }
     }

@@ -33,6 +33,10 @@ pub(super) struct Ctx {
     pub(super) history_at: usize,
     /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
     pub(super) gust_cap: usize,
+    /// Offset of the neighbour entries in an observation row.
+    pub(super) neighbours_at: usize,
+    /// Each vehicle's reference in its world ([`crate::SwarmConfig::references`]).
+    pub(super) vehicle_refs: Vec<Reference>,
 }
 
 /// Reference position [m] at reference time `t`, given `(sin t, cos t)` (the plant crate's
@@ -56,13 +60,36 @@ fn ref_yaw(r: &Reference, t: f64) -> (f64, bool) {
         Reference::Samples(_) => (r.sample(t).yaw, true),
         Reference::Hover { yaw, .. } => (*yaw, false),
         Reference::Spiral | Reference::Figure8 => (0.0, false),
+        Reference::Offset { base, .. } => ref_yaw(base, t),
     }
 }
 
-/// The reference of the episode in `slot`: its own (a [`Task::Track`] episode) or the task's.
+/// The reference of the episode in `slot`: its own (a [`Task::Track`] episode), its
+/// vehicle's place in the world's layout, or the task's.
 #[inline]
-pub(super) fn episode_reference<'a>(ctx: &'a Ctx, slot: &'a Option<Reference>) -> &'a Reference {
-    slot.as_ref().unwrap_or(&ctx.reference)
+pub(super) fn episode_reference<'a>(
+    ctx: &'a Ctx,
+    own: &'a Option<Reference>,
+    vehicle: u32,
+) -> &'a Reference {
+    match own {
+        Some(r) => r,
+        None => ctx
+            .vehicle_refs
+            .get(vehicle as usize)
+            .unwrap_or(&ctx.reference),
+    }
+}
+
+/// What the later vehicles of a world take from its first one at a reset.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct WorldStart<'a> {
+    /// The world's phase [s] (each vehicle adds its delay).
+    pub(super) phase: f64,
+    /// The first vehicle drew the seed's start.
+    pub(super) seed_start: bool,
+    /// The world's scene.
+    pub(super) scene: Option<&'a Scene>,
 }
 
 impl Ctx {
@@ -70,7 +97,6 @@ impl Ctx {
         let look_dt = cfg.dt * cfg.lookahead_stride as f64;
         let reference = cfg.task.reference();
         Self {
-            reference,
             hover: cfg.hover_input(),
             cos_max_tilt: cfg.termination.max_tilt.cos(),
             max_err2: cfg.termination.max_position_error.powi(2),
@@ -80,6 +106,10 @@ impl Ctx {
             obstacles_at: 12 + 3 * cfg.lookahead,
             history_at: cfg.history_offset(),
             gust_cap: cfg.gust_capacity(),
+            neighbours_at: cfg.neighbours_offset(),
+            // (Validated with the configuration: building them cannot fail.)
+            vehicle_refs: cfg.swarm.references(&reference).unwrap_or_default(),
+            reference,
             cfg,
         }
     }
@@ -233,19 +263,25 @@ impl Ctx {
         false
     }
 
-    /// Reset one env: draw its episode from its RNG and write its row.
-    pub(super) fn reset_one(&self, slot: &mut Slot, r: &mut Row<'_>) {
+    /// Reset one env: draw its episode from its RNG and write its row. A later vehicle of a
+    /// world takes the world's phase, start kind and scene from `world` instead of drawing them.
+    /// Returns whether the seed's start was drawn.
+    pub(super) fn reset_one(
+        &self,
+        slot: &mut Slot,
+        r: &mut Row<'_>,
+        world: Option<&WorldStart<'_>>,
+    ) -> bool {
         let cfg = &self.cfg;
         // 0. The episode's reference (a track task draws one; the others draw nothing).
         if let Task::Track(spec) = &cfg.task {
             slot.reference = Some(draw_reference(spec, &mut slot.rng));
         }
-        let reference = episode_reference(self, &slot.reference);
-        let rng = &mut slot.rng;
         // 1. Parameters (domain randomisation).
         let mut p = cfg.params;
         let dr = &cfg.randomization;
         if !dr.is_off() {
+            let rng = &mut slot.rng;
             p.mass *= uniform(rng, dr.mass.0, dr.mass.1);
             p.ixx *= uniform(rng, dr.inertia.0, dr.inertia.1);
             p.iyy *= uniform(rng, dr.inertia.0, dr.inertia.1);
@@ -256,36 +292,40 @@ impl Ctx {
         slot.params = p;
         // 2. Phase and initial state.
         let init = &cfg.init;
-        slot.phase = 0.0;
+        slot.phase = world.map_or(0.0, |w| w.phase);
         r.x.fill(0.0);
-        let seed_start = init.randomize
-            && init.seed_start_probability > 0.0
-            && unit(rng) < init.seed_start_probability;
-        if (!init.randomize || seed_start) && cfg.obstacles.scene != SceneSource::None {
-            // With obstacles a deterministic start is the reference's start at rest (the
-            // origin, the seed's X(0), is on the ground plane).
+        let seed_start = match world {
+            Some(w) => w.seed_start,
+            None => {
+                init.randomize
+                    && init.seed_start_probability > 0.0
+                    && unit(&mut slot.rng) < init.seed_start_probability
+            }
+        };
+        let delay = cfg.swarm.delay(slot.vehicle as usize);
+        if delay != 0.0 {
+            slot.phase += delay;
+        }
+        let reference = episode_reference(self, &slot.reference, slot.vehicle);
+        if (!init.randomize || seed_start)
+            && (cfg.obstacles.scene != SceneSource::None || cfg.swarm.is_multi())
+        {
+            // With obstacles or other vehicles a deterministic start is the reference's start
+            // at rest (the origin, the seed's X(0), is on the ground plane, and shared).
             let (s, c) = slot.phase.sin_cos();
             r.x[..3].copy_from_slice(&ref_pos(reference, s, c, slot.phase));
         }
         if init.randomize && !seed_start {
-            if init.random_phase && matches!(reference, Reference::Spiral | Reference::Figure8) {
-                slot.phase = uniform(rng, 0.0, std::f64::consts::TAU);
+            if init.random_phase && reference.is_periodic() && world.is_none() {
+                slot.phase = uniform(&mut slot.rng, 0.0, std::f64::consts::TAU);
+                if delay != 0.0 {
+                    slot.phase += delay;
+                }
             }
-            let (s, c) = slot.phase.sin_cos();
-            let pr = ref_pos(reference, s, c, slot.phase);
-            let vr = ref_vel(reference, s, c, slot.phase);
-            let widths = [init.position, init.attitude, init.velocity, init.rates];
-            for (i, xi) in r.x.iter_mut().enumerate() {
-                let base = match i {
-                    0..=2 => pr[i],
-                    6..=8 => vr[i - 6],
-                    _ => 0.0,
-                };
-                let w = widths[i / 3];
-                *xi = base + uniform(rng, -w, w);
-            }
+            self.draw_start(reference, &mut slot.rng, slot.phase, r.x);
         }
         // 3. Disturbances.
+        let rng = &mut slot.rng;
         let d = &cfg.disturbance;
         slot.wind = [0.0; 3];
         if let Some((lo, hi)) = d.wind {
@@ -314,9 +354,11 @@ impl Ctx {
                 t += dur;
             }
         }
-        // 4. Obstacles (a random source draws its generator's seed; a fixed one draws nothing).
+        // 4. Obstacles (a random source draws its generator's seed; a fixed one draws nothing;
+        // a later vehicle of a world takes the world's).
         match &cfg.obstacles.scene {
             SceneSource::None => slot.scene = None,
+            _ if world.is_some() => slot.scene = world.and_then(|w| w.scene).cloned(),
             SceneSource::Fixed { scene } => {
                 if slot.scene.as_ref() != Some(scene) {
                     slot.scene = Some(scene.clone());
@@ -325,10 +367,12 @@ impl Ctx {
             source => {
                 let seed = slot.rng.next_u64();
                 // (The source was built at validation; a seed cannot make it fail.)
+                let reference = episode_reference(self, &slot.reference, slot.vehicle);
                 slot.scene = source.scene(reference, seed).ok().flatten();
             }
         }
         slot.needs_reset = false;
+        slot.departed = false;
         slot.ready = true;
         slot.episode += 1;
         *r.time = 0.0;
@@ -340,7 +384,14 @@ impl Ctx {
         *r.reason = DoneReason::None;
         r.costs.fill(0.0);
         r.input.fill(0.0);
-        r.obs[self.history_at..].fill(0.0);
+        r.obs[self.neighbours_at..].fill(0.0);
+        self.observe_start(slot, r);
+        seed_start
+    }
+
+    /// Observation, reference and clearance of a start state (episode time 0).
+    pub(super) fn observe_start(&self, slot: &mut Slot, r: &mut Row<'_>) {
+        let reference = episode_reference(self, &slot.reference, slot.vehicle);
         self.observe(
             reference,
             &mut slot.rng,
@@ -351,6 +402,30 @@ impl Ctx {
             r.refx,
         );
         r.costs[COST_CLEARANCE] = self.sense(slot.scene.as_ref(), r.x, r.obs);
+    }
+
+    /// Draw a random start around `reference`'s state at `phase` into `x`.
+    pub(super) fn draw_start(
+        &self,
+        reference: &Reference,
+        rng: &mut Xoshiro256PlusPlus,
+        phase: f64,
+        x: &mut [f64],
+    ) {
+        let init = &self.cfg.init;
+        let (s, c) = phase.sin_cos();
+        let pr = ref_pos(reference, s, c, phase);
+        let vr = ref_vel(reference, s, c, phase);
+        let widths = [init.position, init.attitude, init.velocity, init.rates];
+        for (i, xi) in x.iter_mut().enumerate() {
+            let base = match i {
+                0..=2 => pr[i],
+                6..=8 => vr[i - 6],
+                _ => 0.0,
+            };
+            let w = widths[i / 3];
+            *xi = base + uniform(rng, -w, w);
+        }
     }
 
     /// The obstacle part of the observation (its last [`crate::ObstacleConfig::obs_dim`]
@@ -427,9 +502,32 @@ impl Ctx {
     ) {
         let cfg = &self.cfg;
         if cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset {
-            self.reset_one(slot, r);
+            self.reset_one(slot, r, None);
             return;
         }
+        self.advance(slot, action, r);
+        if *r.term || *r.trunc {
+            match cfg.autoreset {
+                AutoresetMode::Disabled => {}
+                AutoresetMode::NextStep => slot.needs_reset = true,
+                AutoresetMode::SameStep => {
+                    if let Some(t) = terminal {
+                        t.copy_from(r);
+                    }
+                    let (reward, term, trunc) = (*r.reward, *r.term, *r.trunc);
+                    self.reset_one(slot, r, None);
+                    // Gymnasium's SAME_STEP: the step returns the terminal reward and flags
+                    // with the reset observation; the info (and these rows) are the reset's.
+                    (*r.reward, *r.term, *r.trunc) = (reward, term, trunc);
+                }
+            }
+        }
+    }
+
+    /// One step of one env without its autoreset: physics, observation, reward, flags.
+    #[inline]
+    pub(super) fn advance(&self, slot: &mut Slot, action: &[f32], r: &mut Row<'_>) {
+        let cfg = &self.cfg;
         let u = self.input_of(action);
         let w = Wrench::from_force(self.force_at(slot, *r.time));
         let s0 = State::from_column_slice(r.x);
@@ -454,7 +552,7 @@ impl Ctx {
         // Stage cost of the new state against the reference at the new time.
         let tr = slot.phase + *r.time;
         let (s, c) = tr.sin_cos();
-        let reference = episode_reference(self, &slot.reference);
+        let reference = episode_reference(self, &slot.reference, slot.vehicle);
         let p = ref_pos(reference, s, c, tr);
         let rw = &cfg.reward;
         let mut cp = 0.0;
@@ -549,23 +647,17 @@ impl Ctx {
             }
         };
         r.terms.copy_from_slice(&terms);
-        *r.reward = ((((terms[0] + terms[1]) + terms[2]) + terms[3]) + terms[4]) + terms[5];
-        if *r.term || *r.trunc {
-            match cfg.autoreset {
-                AutoresetMode::Disabled => {}
-                AutoresetMode::NextStep => slot.needs_reset = true,
-                AutoresetMode::SameStep => {
-                    if let Some(t) = terminal {
-                        t.copy_from(r);
-                    }
-                    let (reward, term, trunc) = (*r.reward, *r.term, *r.trunc);
-                    self.reset_one(slot, r);
-                    // Gymnasium's SAME_STEP: the step returns the terminal reward and flags
-                    // with the reset observation; the info (and these rows) are the reset's.
-                    (*r.reward, *r.term, *r.trunc) = (reward, term, trunc);
-                }
-            }
-        }
+        *r.reward = sum_terms(r.terms);
+    }
+
+    /// Terminate a row's episode for `reason` after its step (a vehicle–vehicle collision):
+    /// the flag, the reason and the termination penalty in its reward.
+    pub(super) fn terminate(&self, reason: DoneReason, r: &mut Row<'_>) {
+        *r.reason = reason;
+        *r.term = true;
+        r.terms[3] =
+            -self.cfg.reward.termination_penalty * self.cfg.remaining_steps(*r.steps) as f64;
+        *r.reward = sum_terms(r.terms);
     }
 }
 
@@ -577,6 +669,12 @@ fn draw_reference(spec: &TrackSpec, rng: &mut Xoshiro256PlusPlus) -> Reference {
     }
     // (The limits were validated with the config: a seed cannot make the draw fail.)
     Reference::random(rng.next_u64(), &spec.limits).unwrap_or(Reference::Figure8)
+}
+
+/// The reward: the terms added in their order.
+#[inline]
+fn sum_terms(t: &[f64]) -> f64 {
+    ((((t[0] + t[1]) + t[2]) + t[3]) + t[4]) + t[5]
 }
 
 /// `now − was` in float32, saturated at ±`f32::MAX` (two saturated entries of opposite sign).

@@ -63,13 +63,17 @@ pub enum DoneReason {
     /// Truncated: the episode reached [`crate::EnvConfig::max_episode_steps`].
     TimeLimit = 5,
     /// Terminated: the vehicle touched an obstacle (clearance < 0), with
-    /// [`crate::ObstacleConfig::terminate_on_collision`].
+    /// [`crate::ObstacleConfig::terminate_on_collision`], or another vehicle of its world, with
+    /// [`crate::SwarmConfig::terminate_on_collision`].
     Collision = 6,
+    /// Truncated: another vehicle of the world was terminated in this step and
+    /// [`crate::SwarmConfig::end`] is [`crate::EndScope::World`]: the world's episode ends.
+    Partner = 7,
 }
 
 impl DoneReason {
     /// Every reason, in discriminant order.
-    pub const ALL: [DoneReason; 7] = [
+    pub const ALL: [DoneReason; 8] = [
         Self::None,
         Self::NonFinite,
         Self::Tilt,
@@ -77,10 +81,11 @@ impl DoneReason {
         Self::Overflow,
         Self::TimeLimit,
         Self::Collision,
+        Self::Partner,
     ];
 
     /// Short name (`"none"`, `"non_finite"`, `"tilt"`, `"position_error"`, `"overflow"`,
-    /// `"time_limit"`, `"collision"`).
+    /// `"time_limit"`, `"collision"`, `"partner"`).
     pub fn name(&self) -> &'static str {
         match self {
             Self::None => "none",
@@ -90,12 +95,13 @@ impl DoneReason {
             Self::Overflow => "overflow",
             Self::TimeLimit => "time_limit",
             Self::Collision => "collision",
+            Self::Partner => "partner",
         }
     }
 
-    /// True for the reasons that terminate an episode (not `None`, not `TimeLimit`).
+    /// True for the reasons that terminate an episode (not `None`, `TimeLimit` or `Partner`).
     pub fn terminates(&self) -> bool {
-        !matches!(self, Self::None | Self::TimeLimit)
+        !matches!(self, Self::None | Self::TimeLimit | Self::Partner)
     }
 }
 
@@ -129,6 +135,13 @@ struct Slot {
     /// episode).
     #[serde(default, with = "episode_reference_serde")]
     reference: Option<quadnmpc_plant::Reference>,
+    /// Index of the vehicle in its world ([`crate::SwarmConfig::vehicles`]).
+    #[serde(default)]
+    vehicle: u32,
+    /// The vehicle left its world's episode ([`crate::EndScope::Vehicle`]): it is no longer
+    /// stepped until the world resets.
+    #[serde(default)]
+    departed: bool,
 }
 
 /// A slot's own reference serialized as its [`crate::Task`] (every reference a track task
@@ -191,6 +204,7 @@ fn reserve_gusts(mut gusts: Vec<Gust>, cap: usize) -> Result<Vec<Gust>> {
 
 mod buffers;
 mod ctx;
+mod world;
 
 use buffers::{par_optional_rows, Row};
 pub use buffers::{StepBuffers, StepRowsMut, StepView};
@@ -261,8 +275,14 @@ impl TryFrom<Snapshot> for BatchEnv {
     fn try_from(s: Snapshot) -> Result<Self> {
         s.cfg.validate()?;
         let d = s.cfg.obs_dim();
+        let m = s.cfg.swarm.vehicles;
         let consistent = (1..=MAX_ENVS).contains(&s.n)
+            && s.n.is_multiple_of(m)
             && s.slots.len() == s.n
+            && s.slots
+                .iter()
+                .enumerate()
+                .all(|(i, sl)| sl.vehicle as usize == i % m)
             && s.cur.has_rows(s.n, d)
             && (s.fin.has_rows(s.n, d) || s.fin.has_rows(0, d))
             && s.slots
@@ -310,6 +330,13 @@ impl BatchEnv {
                 reason: "must be in 1..=16777216",
             });
         }
+        if !n.is_multiple_of(cfg.swarm.vehicles) {
+            return Err(EnvError::InvalidConfig {
+                name: "num_envs",
+                value: n.to_string(),
+                reason: "must be a multiple of swarm.vehicles (one row per vehicle)",
+            });
+        }
         let ctx = Ctx::new(cfg);
         let d = ctx.obs_dim;
         let cap = ctx.gust_cap;
@@ -333,6 +360,8 @@ impl BatchEnv {
                 episode: 0,
                 scene: None,
                 reference: None,
+                vehicle: (i % ctx.cfg.swarm.vehicles) as u32,
+                departed: false,
             });
         }
         let cur = StepBuffers::new(n, d)?;
@@ -426,12 +455,31 @@ impl BatchEnv {
             }
         }
         let d = self.ctx.obs_dim;
+        let m = self.ctx.cfg.swarm.vehicles;
+        if m > 1 {
+            if let Some(w) = mask.and_then(|k| k.chunks(m).position(|w| w.contains(&!w[0]))) {
+                return Err(EnvError::InvalidConfig {
+                    name: "reset_mask",
+                    value: format!("world {w}"),
+                    reason: "a world resets as a whole: its vehicles' entries must agree",
+                });
+            }
+            for w in 0..self.n / m {
+                if mask.is_some_and(|k| !k[w * m]) {
+                    continue;
+                }
+                let mut rows = self.cur.rows_mut().into_range(w * m, m, d);
+                let slots = &mut self.slots[w * m..(w + 1) * m];
+                self.ctx.reset_world(slots, &mut rows);
+            }
+            return Ok(());
+        }
         for i in 0..self.n {
             if mask.is_some_and(|m| !m[i]) {
                 continue;
             }
             let mut row = self.cur.rows_mut().into_row(i, d);
-            self.ctx.reset_one(&mut self.slots[i], &mut row);
+            self.ctx.reset_one(&mut self.slots[i], &mut row, None);
         }
         Ok(())
     }
@@ -527,6 +575,12 @@ impl BatchEnv {
                 t.copy_from(&f);
             }
         };
+        let m = ctx.cfg.swarm.vehicles;
+        if m > 1 {
+            let rows = self.cur.rows_mut();
+            step_worlds(ctx, &mut self.slots, actions, rows, fin, out, terminal_out);
+            return;
+        }
         if n >= ctx.cfg.parallel_threshold {
             (
                 (
@@ -682,7 +736,11 @@ impl BatchEnv {
     /// task's, or the one a [`crate::Task::Track`] task drew at its last reset.
     pub fn episode_reference(&self, i: usize) -> Result<&quadnmpc_plant::Reference> {
         self.check_index(i)?;
-        Ok(ctx::episode_reference(&self.ctx, &self.slots[i].reference))
+        Ok(ctx::episode_reference(
+            &self.ctx,
+            &self.slots[i].reference,
+            self.slots[i].vehicle,
+        ))
     }
 
     /// Parameters of env `i`'s current episode (after domain randomisation).
@@ -743,7 +801,8 @@ impl BatchEnv {
         let mut obs = self.cur.obs[i * d..(i + 1) * d].to_vec();
         let mut refx = [0.0; NX];
         let phase = self.slots[i].phase;
-        let reference = ctx::episode_reference(&self.ctx, &self.slots[i].reference);
+        let reference =
+            ctx::episode_reference(&self.ctx, &self.slots[i].reference, self.slots[i].vehicle);
         if !self
             .ctx
             .write_obs(reference, x, phase, self.cur.times[i], &mut obs, &mut refx)
@@ -770,6 +829,18 @@ impl BatchEnv {
         row.obs.copy_from_slice(&obs);
         row.refx.copy_from_slice(&refx);
         row.costs[COST_CLEARANCE] = clearance;
+        let m = self.ctx.cfg.swarm.vehicles;
+        if m > 1 {
+            // The world's clearances and neighbour entries at the new state.
+            let w = i / m;
+            let mut rows = self.cur.rows_mut().into_range(w * m, m, d);
+            let slots = &self.slots[w * m..(w + 1) * m];
+            for (j, slot) in slots.iter().enumerate() {
+                let row = rows.reborrow().into_row(j, d);
+                row.costs[COST_CLEARANCE] = self.ctx.sense(slot.scene.as_ref(), row.x, row.obs);
+            }
+            self.ctx.couple(slots, &mut rows);
+        }
         Ok(())
     }
 
@@ -794,6 +865,82 @@ impl BatchEnv {
         } else {
             Ok(())
         }
+    }
+}
+
+/// [`BatchEnv::step_rows`] of worlds of several vehicles: each world on one thread.
+fn step_worlds(
+    ctx: &Ctx,
+    slots: &mut [Slot],
+    actions: &[f32],
+    cur: StepRowsMut<'_>,
+    fin: Option<StepRowsMut<'_>>,
+    out: Option<StepRowsMut<'_>>,
+    terminal_out: Option<StepRowsMut<'_>>,
+) {
+    let (n, d, m) = (slots.len(), ctx.obs_dim, ctx.cfg.swarm.vehicles);
+    let world = |slots: &mut [Slot],
+                 a: &[f32],
+                 mut rows: StepRowsMut<'_>,
+                 mut fin: Option<StepRowsMut<'_>>,
+                 out: Option<StepRowsMut<'_>>,
+                 tout: Option<StepRowsMut<'_>>| {
+        ctx.step_world(
+            slots,
+            a,
+            rows.reborrow(),
+            fin.as_mut().map(|f| f.reborrow()),
+        );
+        for (mirror, src) in [(out, Some(rows)), (tout, fin)] {
+            if let (Some(mut dst), Some(mut src)) = (mirror, src) {
+                for j in 0..m {
+                    let s = src.reborrow().into_row(j, d);
+                    dst.reborrow().into_row(j, d).copy_from(&s);
+                }
+            }
+        }
+    };
+    if n >= ctx.cfg.parallel_threshold {
+        (
+            (
+                slots.par_chunks_mut(m),
+                actions.par_chunks(m * NA),
+                cur.into_par_blocks(m, d),
+            ),
+            (
+                par_optional_blocks(fin, n, m, d),
+                par_optional_blocks(out, n, m, d),
+                par_optional_blocks(terminal_out, n, m, d),
+            ),
+        )
+            .into_par_iter()
+            .with_min_len((64 / m).max(1))
+            .for_each(|((slots, a, rows), (fin, out, tout))| world(slots, a, rows, fin, out, tout));
+    } else {
+        let (mut cur, mut fin, mut out, mut tout) = (cur, fin, out, terminal_out);
+        for w in 0..n / m {
+            world(
+                &mut slots[w * m..(w + 1) * m],
+                &actions[w * m * NA..(w + 1) * m * NA],
+                cur.reborrow().into_range(w * m, m, d),
+                fin.as_mut().map(|r| r.reborrow().into_range(w * m, m, d)),
+                out.as_mut().map(|r| r.reborrow().into_range(w * m, m, d)),
+                tout.as_mut().map(|r| r.reborrow().into_range(w * m, m, d)),
+            );
+        }
+    }
+}
+
+/// [`par_optional_rows`] in blocks of `m` rows.
+fn par_optional_blocks(
+    rows: Option<StepRowsMut<'_>>,
+    n: usize,
+    m: usize,
+    d: usize,
+) -> impl IndexedParallelIterator<Item = Option<StepRowsMut<'_>>> {
+    match rows {
+        Some(r) => rayon::iter::Either::Left(r.into_par_blocks(m, d).map(Some)),
+        None => rayon::iter::Either::Right(rayon::iter::repeat_n((), n / m).map(|()| None)),
     }
 }
 

@@ -412,6 +412,10 @@ enum SavedReference {
         positions: Vec<[f64; 3]>,
         yaw: Vec<f64>,
     },
+    Offset {
+        base: Box<SavedReference>,
+        offset: [f64; 3],
+    },
 }
 
 impl SavedReference {
@@ -427,6 +431,10 @@ impl SavedReference {
                 times: s.times().to_vec(),
                 positions: s.positions().iter().map(|p| (*p).into()).collect(),
                 yaw: s.yaws().to_vec(),
+            },
+            Reference::Offset { base, offset } => Self::Offset {
+                base: Box::new(Self::save(base)),
+                offset: (*offset).into(),
             },
         }
     }
@@ -446,6 +454,7 @@ impl SavedReference {
                 Some(yaw),
             )
             .map_err(plant_err)?,
+            Self::Offset { base, offset } => base.load()?.offset(offset.into()),
         })
     }
 }
