@@ -24,6 +24,9 @@ QUICK = {
         ["--no-peers", "--sizes", "16", "--min-time", "0.2", "--min-chunks", "1"],
         {"rows"},
     ),
+    "bench_multi.py": (["--vehicles", "64", "--world", "8", "--min-time", "0.05",
+                        "--chunk-time", "0.01"], {"rows"}),  # fmt: skip
+    "multi_expert.py": (["--starts", "1", "--scenarios", "formation4"], {"rows"}),
     "bench_horizon.py": (["--horizons", "18", "--duration", "1", "--repeats", "1"], {"rows"}),
     "bench_ocp_peers.py": (["--horizons", "18", "--states", "2", "--repeats", "1"], {"rows"}),
     "bench_obstacles.py": (["--quick", "--forests", "1", "--pillar-seeds", "1", "--presets",

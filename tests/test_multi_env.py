@@ -194,3 +194,24 @@ def test_shifted_references_translate_and_pickle():
 def test_bad_layout_values_are_typed_errors(layout):
     with pytest.raises(InvalidParameterError):
         MultiQuadEnv(2, layout=layout)
+
+
+def test_the_nmpc_expert_swaps_four_vehicles_without_contact():
+    env = MultiQuadEnv(4, layout={"swap": {"duration": 6.0}}, task="hover")
+    env.reset(seed=0)
+    core = env._core
+    closest = np.inf
+    for _ in range(110):
+        actions = core.expert_actions("tuned")
+        _, _, term, trunc, infos = env.step(dict(zip(env.agents, actions, strict=True)))
+        assert not any(term.values()) and all(i["cost"] == 0.0 for i in infos.values())
+        x = core.states()[:, :3]
+        d = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.eye(4) * 1e9
+        closest = min(closest, d.min())
+    assert closest >= 0.6
+    err = np.linalg.norm(core.states()[:, :3] - core.reference_states()[:, :3], axis=1)
+    assert err.max() < 0.05
+    times = core.expert_solve_times("tuned")
+    assert times.shape == (4,) and np.all(np.isfinite(times)) and np.all(times > 0)
+    core.expert_actions("pid")
+    assert np.all(np.isnan(core.expert_solve_times("pid")))

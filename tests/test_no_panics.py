@@ -365,6 +365,10 @@ SITES: dict[str, Site] = {
         lambda: (lambda e: (e.expert_actions("pid"), e.expert_inputs)[1])(fresh_env()),
         ("pid",),
     ),  # fmt: skip
+    "BatchEnv.expert_solve_times": Site(
+        lambda: (lambda e: (e.expert_actions("pid"), e.expert_solve_times)[1])(fresh_env()),
+        ("pid",),
+    ),  # fmt: skip
     "BatchEnv.accessors": Site(lambda: lambda: _env_accessors(fresh_env())),
     "BatchEnv.accessors.same_step": Site(
         lambda: lambda: _env_accessors(fresh_env(autoreset="same_step"))

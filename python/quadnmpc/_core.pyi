@@ -1422,6 +1422,13 @@ class BatchEnv:
         Raises:
             StateError: ``kind`` has not been queried yet.
         """
+    def expert_solve_times(self, kind: _ExpertName = "tuned") -> _FloatArray:
+        """Wall time [s] of each env's NMPC solve in the last :meth:`expert_actions` call of
+        ``kind`` ``(n,)`` (NaN for the PID).
+
+        Raises:
+            StateError: ``kind`` has not been queried yet.
+        """
     def close(self) -> None:
         """Release the batch."""
     def to_bytes(self) -> bytes:

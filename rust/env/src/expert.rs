@@ -3,6 +3,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use nalgebra::Vector3;
 use quadnmpc_nmpc::{Nmpc, NmpcSettings, NmpcState, ReferenceWindow, SolveStatus};
 use quadnmpc_plant::pid::{Pid, PidGains};
 use quadnmpc_plant::sim::Controller;
@@ -27,6 +28,16 @@ pub enum ExpertKind {
 enum Ctrl {
     Nmpc(Box<Nmpc>),
     Pid(Box<Pid>),
+}
+
+impl Ctrl {
+    /// The NMPC's last solution (None for a PID).
+    fn last(&self) -> Option<&quadnmpc_nmpc::NmpcSolution> {
+        match self {
+            Ctrl::Nmpc(n) => n.last_solution(),
+            Ctrl::Pid(_) => None,
+        }
+    }
 }
 
 /// One env's controller, episode counter, output input row and status.
@@ -63,6 +74,8 @@ type WorkItem<'a> = (
 /// ```
 pub struct Expert {
     controllers: Vec<Ctrl>,
+    /// Several vehicles per world: each NMPC's last plan, for its neighbours' separation.
+    plans: Plans,
     /// With true parameters: the kind (settings adapted to the env) each env's controller is
     /// rebuilt from, with that env's parameters, at the start of every episode.
     true_params: Option<ExpertKind>,
@@ -70,6 +83,129 @@ pub struct Expert {
     inputs: Vec<f64>,
     actions: Vec<f32>,
     statuses: Vec<SolveStatus>,
+}
+
+/// The last predicted positions and velocities of every env's NMPC (`N + 1` each, from the
+/// state it was solved at), the episode time they start at and the episode they belong to.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct Plans {
+    horizon: usize,
+    pos: Vec<[f64; 3]>,
+    vel: Vec<[f64; 3]>,
+    time: Vec<f64>,
+    episode: Vec<Option<u64>>,
+}
+
+impl Plans {
+    fn new(n: usize, horizon: usize) -> Self {
+        Self {
+            horizon,
+            pos: vec![[0.0; 3]; n * (horizon + 1)],
+            vel: vec![[0.0; 3]; n * (horizon + 1)],
+            time: vec![0.0; n],
+            episode: vec![None; n],
+        }
+    }
+
+    /// True if the buffers fit `n` envs.
+    fn fits(&self, n: usize) -> bool {
+        let rows = n * (self.horizon + 1);
+        self.pos.len() == rows
+            && self.vel.len() == rows
+            && self.time.len() == n
+            && self.episode.len() == n
+    }
+
+    /// Keep env `j`'s plan of `sol` (solved at episode time `t` of `episode`).
+    fn keep(&mut self, j: usize, sol: &quadnmpc_nmpc::NmpcSolution, t: f64, episode: u64) {
+        let n = self.horizon;
+        if sol.x_pred.len() != n + 1 {
+            self.episode[j] = None;
+            return;
+        }
+        for (k, x) in sol.x_pred.iter().enumerate() {
+            self.pos[j * (n + 1) + k] = [x[0], x[1], x[2]];
+            self.vel[j * (n + 1) + k] = [x[6], x[7], x[8]];
+        }
+        self.time[j] = t;
+        self.episode[j] = Some(episode);
+    }
+
+    /// Env `j`'s predicted positions at the stages `1..=N` of a solve at episode time `t`
+    /// (appended to `out`): its last plan shifted to `t`, extended at constant velocity past
+    /// its end; without a plan of this episode, its state at constant velocity.
+    fn predict(&self, env: &BatchEnv, j: usize, t: f64, out: &mut Vec<Vector3<f64>>) {
+        let (n, dt) = (self.horizon, env.config().dt);
+        let fresh = self.episode[j].is_some() && self.episode[j] == env.episode(j).ok();
+        if !fresh {
+            let x = &env.states()[j * NX..(j + 1) * NX];
+            let (p, v) = (
+                Vector3::new(x[0], x[1], x[2]),
+                Vector3::new(x[6], x[7], x[8]),
+            );
+            out.extend((1..=n).map(|k| p + v * (k as f64 * dt)));
+            return;
+        }
+        let shift = ((t - self.time[j]) / dt).round().max(0.0) as usize;
+        let o = j * (n + 1);
+        let (end, v) = (
+            Vector3::from(self.pos[o + n]),
+            Vector3::from(self.vel[o + n]),
+        );
+        out.extend((1..=n).map(|k| {
+            let q = k + shift;
+            if q <= n {
+                Vector3::from(self.pos[o + q])
+            } else {
+                end + v * ((q - n) as f64 * dt)
+            }
+        }));
+    }
+}
+
+/// Turn of the separating planes about z [rad] (see [`separate`]).
+const RIGHT_HAND_TURN: f64 = 0.25;
+
+/// Give vehicle `i`'s NMPC (of a world of `m`) the separating planes of its present neighbours
+/// at every stage: halfway between the two vehicles' last plans (each shifted to now), moved by
+/// `radius` towards `i` (buffered Voronoi cells), turned about z by [`RIGHT_HAND_TURN`]. Where the
+/// two plans meet, the plane's normal is the direction between the current positions (or +z).
+fn separate(nmpc: &mut Nmpc, env: &BatchEnv, plans: &Plans, i: usize, m: usize, radius: f64) {
+    let n = plans.horizon;
+    let t = env.times()[i];
+    let mut own = Vec::with_capacity(n);
+    plans.predict(env, i, t, &mut own);
+    let (mut points, mut normals) = (Vec::with_capacity(m * n), Vec::with_capacity(m * n));
+    let mut other = Vec::with_capacity(n);
+    let x = env.states();
+    let at = |j: usize| Vector3::new(x[j * NX], x[j * NX + 1], x[j * NX + 2]);
+    let w = i / m;
+    for j in (w * m..(w + 1) * m).filter(|&j| j != i) {
+        if env.departed(j).unwrap_or(true) {
+            continue;
+        }
+        other.clear();
+        plans.predict(env, j, t, &mut other);
+        let now = at(i) - at(j);
+        for (a, b) in own.iter().zip(&other) {
+            let d = a - b;
+            let g = if d.norm() > 1e-9 {
+                d.normalize()
+            } else if now.norm() > 1e-9 {
+                now.normalize()
+            } else {
+                Vector3::z()
+            };
+            // The right-hand rule: the plane turned about z by the same angle for both vehicles
+            // of the pair (the two planes stay parallel, two radii apart), so that vehicles
+            // meeting head-on both pass on their right instead of stopping face to face.
+            let (s, c) = RIGHT_HAND_TURN.sin_cos();
+            let g = Vector3::new(c * g.x + s * g.y, -s * g.x + c * g.y, g.z);
+            normals.push(g);
+            points.push((a + b) * 0.5 + g * radius);
+        }
+    }
+    let _ = nmpc.set_moving_planes(&points, &normals);
 }
 
 /// The serialized form of one controller: the NMPC as its [`NmpcState`] in JSON (the state's
@@ -84,6 +220,8 @@ enum CtrlState {
 #[derive(Serialize, Deserialize)]
 struct ExpertState {
     controllers: Vec<CtrlState>,
+    #[serde(default)]
+    plans: Plans,
     #[serde(default)]
     true_params: Option<ExpertKind>,
     episodes: Vec<u64>,
@@ -109,6 +247,7 @@ impl Serialize for Expert {
             .collect::<std::result::Result<Vec<_>, _>>()?;
         ExpertState {
             controllers,
+            plans: self.plans.clone(),
             true_params: self.true_params.clone(),
             episodes: self.episodes.clone(),
             inputs: self.inputs.clone(),
@@ -144,7 +283,13 @@ impl<'de> Deserialize<'de> for Expert {
                 CtrlState::Pid(p) => Ok(Ctrl::Pid(p)),
             })
             .collect::<std::result::Result<Vec<_>, _>>()?;
+        let plans = if st.plans.fits(n) {
+            st.plans
+        } else {
+            Plans::new(n, horizon_of(&controllers))
+        };
         Ok(Self {
+            plans,
             controllers,
             true_params: st.true_params,
             episodes: st.episodes,
@@ -163,6 +308,17 @@ impl std::fmt::Debug for Expert {
     }
 }
 
+/// The NMPC horizon of `controllers` (0 for PIDs).
+fn horizon_of(controllers: &[Ctrl]) -> usize {
+    controllers
+        .iter()
+        .find_map(|c| match c {
+            Ctrl::Nmpc(m) => Some(m.horizon()),
+            Ctrl::Pid(_) => None,
+        })
+        .unwrap_or(0)
+}
+
 fn nmpc_err(e: quadnmpc_nmpc::NmpcError) -> EnvError {
     EnvError::Expert {
         env: 0,
@@ -170,8 +326,12 @@ fn nmpc_err(e: quadnmpc_nmpc::NmpcError) -> EnvError {
     }
 }
 
+/// Most obstacle slots per stage an expert's NMPC gets for its neighbours.
+const MAX_SEPARATION_SLOTS: usize = 8;
+
 /// `kind` with the env's `dt` and, for the NMPC, the input bounds its actions reach
-/// ([`EnvConfig::input_bounds`](crate::EnvConfig::input_bounds)).
+/// ([`EnvConfig::input_bounds`](crate::EnvConfig::input_bounds)) and, with several vehicles per
+/// world, an obstacle slot per neighbour (up to 8).
 fn adapted(kind: ExpertKind, env: &BatchEnv) -> ExpertKind {
     let cfg = env.config();
     match kind {
@@ -180,6 +340,13 @@ fn adapted(kind: ExpertKind, env: &BatchEnv) -> ExpertKind {
             let (lo, hi) = cfg.input_bounds();
             settings.u_min = [lo; 4];
             settings.u_max = [hi; 4];
+            if cfg.swarm.is_multi() {
+                // Room for the nearest neighbours at every stage.
+                let o = &mut settings.soft.obstacles;
+                o.slots = o
+                    .slots
+                    .max((cfg.swarm.vehicles - 1).min(MAX_SEPARATION_SLOTS));
+            }
             ExpertKind::Nmpc(settings)
         }
         pid => pid,
@@ -201,11 +368,12 @@ fn build(kind: &ExpertKind, params: QuadParams, scene: Option<Scene>) -> Result<
     })
 }
 
-/// The scene env `i`'s NMPC is built with: None for an env without obstacles, else the env's
-/// scene (an empty one before its first reset).
+/// The scene env `i`'s NMPC is built with: None for an env without obstacles (an empty one with
+/// several vehicles per world), else the env's scene (an empty one before its first reset).
 fn scene_of(env: &BatchEnv, i: usize) -> Option<Scene> {
     if env.config().obstacles.scene == SceneSource::None {
-        return None;
+        // Several vehicles per world: obstacle rows for the neighbours' spheres.
+        return env.config().swarm.is_multi().then(Scene::default);
     }
     Some(env.scene(i).ok().flatten().cloned().unwrap_or_default())
 }
@@ -239,6 +407,7 @@ impl Expert {
     fn with_controllers(controllers: Vec<Ctrl>, true_params: Option<ExpertKind>) -> Self {
         let n = controllers.len();
         Self {
+            plans: Plans::new(n, horizon_of(&controllers)),
             controllers,
             true_params,
             episodes: vec![0; n],
@@ -291,6 +460,9 @@ impl Expert {
         let applied = env.inputs();
         let steps = env.step_counts();
         let true_params = &self.true_params;
+        let plans = &self.plans;
+        let swarm = &env.config().swarm;
+        let (m, radius) = (swarm.vehicles, swarm.radius);
         let stopped = AtomicBool::new(false);
         let work = |(i, ((nmpc, ep), (u, st))): WorkItem<'_>| {
             if stopped.load(Ordering::Relaxed) || stop() {
@@ -329,6 +501,9 @@ impl Expert {
                     } else if steps[i] > 0 {
                         let ua = Input::from_column_slice(&applied[i * NA..(i + 1) * NA]);
                         nmpc.set_applied_input(&ua);
+                    }
+                    if m > 1 && nmpc.scene().is_some() {
+                        separate(nmpc, env, plans, i, m, radius);
                     }
                     if true_params.is_some() {
                         // Privileged: the force of the coming step, not an estimate of it.
@@ -378,6 +553,14 @@ impl Expert {
         if stopped.load(Ordering::Relaxed) {
             return Ok(false);
         }
+        if env.config().swarm.is_multi() && self.plans.fits(n) {
+            for (j, c) in self.controllers.iter().enumerate() {
+                if let Some(sol) = c.last() {
+                    self.plans
+                        .keep(j, sol, times[j], env.episode(j).unwrap_or(0));
+                }
+            }
+        }
         for (a, u) in self.actions.chunks_mut(NA).zip(self.inputs.chunks(NA)) {
             a.copy_from_slice(&env.input_to_action(&[u[0], u[1], u[2], u[3]]));
         }
@@ -397,6 +580,15 @@ impl Expert {
     /// Rotor inputs `[n, 4]` [rad²/s²] of the last [`Expert::actions`] call.
     pub fn inputs(&self) -> &[f64] {
         &self.inputs
+    }
+
+    /// Wall time [s] of each env's NMPC solve in the last [`Expert::actions`] call (`NaN` for
+    /// a PID or before the first call).
+    pub fn solve_times(&self) -> Vec<f64> {
+        self.controllers
+            .iter()
+            .map(|c| c.last().map_or(f64::NAN, |s| s.solve_time_s))
+            .collect()
     }
 
     /// Solver status per env of the last [`Expert::actions`] call (a PID reports `Converged`, or

@@ -859,6 +859,23 @@ impl PyBatchEnv {
         }
     }
 
+    /// Wall time [s] of each env's NMPC solve in the last :meth:`expert_actions` call of
+    /// ``kind`` ``(n,)`` (NaN for the PID).
+    ///
+    /// Raises:
+    ///     StateError: ``kind`` has not been queried yet.
+    #[pyo3(signature = (kind = "tuned"))]
+    fn expert_solve_times<'py>(&self, py: Python<'py>, kind: &str) -> PyResult<Bound<'py, PyAny>> {
+        expert_kind(kind)?;
+        let g = self.lock()?;
+        match g.experts.get(kind) {
+            Some(e) => Ok(PyArray1::from_vec(py, e.solve_times()).into_any()),
+            None => Err(Kind::State.err(format!(
+                "expert `{kind}` has not been queried yet: call expert_actions(\"{kind}\") first"
+            ))),
+        }
+    }
+
     /// Release the batch.
     fn close(&self) -> PyResult<()> {
         let mut g = self.lock()?;

@@ -708,6 +708,13 @@ impl BatchEnv {
         Ok(self.cur.reasons[i])
     }
 
+    /// Whether vehicle `i` has left its world's episode ([`crate::EndScope::Vehicle`]; always
+    /// false with one vehicle per world).
+    pub fn departed(&self, i: usize) -> Result<bool> {
+        self.check_index(i)?;
+        Ok(self.slots[i].departed)
+    }
+
     /// Whether env `i` will be reset by the next step (NEXT_STEP mode).
     pub fn pending_reset(&self, i: usize) -> Result<bool> {
         self.check_index(i)?;

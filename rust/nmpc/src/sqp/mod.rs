@@ -64,6 +64,7 @@ mod subproblem;
 mod tests;
 mod warm;
 
+use nalgebra::Vector3;
 use quadnmpc_plant::scene::{Scene, Surface};
 use quadnmpc_plant::{Input, InputJacobian, QuadParams, State, StateJacobian, Wrench, NU, NX};
 
@@ -112,6 +113,9 @@ pub struct Nmpc {
     solvers: QpSolvers,
     /// The obstacles the plans keep out of (with obstacle rows in the QP iff Some).
     scene: Option<Scene>,
+    /// Moving planes the plans keep to one side of, one per stage each (vehicle–vehicle
+    /// separation: [`Nmpc::set_moving_planes`]).
+    planes: MovingPlanes,
     /// What the `P` last given to a QP solver holds.
     p_in_solver: SolverHessian,
     /// The SQP iterate of the current solve.
@@ -124,6 +128,15 @@ pub struct Nmpc {
     /// [`crate::label_trajectories`] for its labelling solvers; a controller's closed loop keeps
     /// it to cold starts).
     pub(crate) reuse_in_warm_solves: bool,
+}
+
+/// Planes that move with the stages: plane `j` at stage `k` passes through
+/// `points[j·N + k − 1]` with the unit normal `normals[j·N + k − 1]`; clearance `n̂·(p − a)`.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct MovingPlanes {
+    pub(crate) points: Vec<Vector3<f64>>,
+    pub(crate) normals: Vec<Vector3<f64>>,
+    pub(crate) count: usize,
 }
 
 /// The SQP iterate and what it was computed for.
@@ -262,6 +275,75 @@ impl Nmpc {
                 reason: "needs a controller built with a scene (Nmpc::with_scene)",
             }),
         }
+    }
+
+    /// Keep the plans on one side of moving planes as well as out of the scene (a controller
+    /// built with one, [`Nmpc::with_scene`]; an empty scene will do): `points` and `normals`
+    /// hold `count × N` entries each, plane `j` at stage `k = 1..N` through
+    /// `points[j·N + k − 1]` with that normal, and a stage's position `p` has the clearance
+    /// `n̂·(p − a)` from it (`n̂` the normalised normal), constrained like a surface's (softly,
+    /// with the obstacles' margin, slots, reach and weights: [`crate::ObstacleConstraints`]).
+    ///
+    /// For vehicle–vehicle separation (buffered Voronoi cells along the horizon): at each stage
+    /// the plane halfway between this vehicle's and a neighbour's previous plans, shifted by the
+    /// vehicle's radius towards this one; the neighbour keeps to the other side of the same
+    /// plane, so two plans that both keep their constraints are two radii apart at every stage.
+    /// The planes apply to every later solve until replaced (empty slices remove them); they are
+    /// not part of [`Nmpc::state`].
+    ///
+    /// Errors: [`crate::NmpcError::InvalidSetting`] without obstacle rows, for lengths that
+    /// differ or are not a multiple of N, a non-finite entry or a zero normal; nothing changes
+    /// then.
+    pub fn set_moving_planes(
+        &mut self,
+        points: &[Vector3<f64>],
+        normals: &[Vector3<f64>],
+    ) -> crate::Result<()> {
+        let n = self.st.lay.n;
+        let bad = |name, value, reason| {
+            Err(crate::NmpcError::InvalidSetting {
+                name,
+                value,
+                reason,
+            })
+        };
+        if self.scene.is_none() {
+            return bad(
+                "moving_planes",
+                f64::NAN,
+                "needs a controller built with a scene (Nmpc::with_scene)",
+            );
+        }
+        if points.len() != normals.len() || !points.len().is_multiple_of(n) {
+            return bad(
+                "moving_planes",
+                points.len() as f64,
+                "needs a point and a normal per stage of each plane (a multiple of N)",
+            );
+        }
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if let Some(v) = points.iter().chain(normals).find(|v| !finite(v)) {
+            return bad(
+                "moving_planes",
+                v.norm(),
+                "points and normals must be finite",
+            );
+        }
+        if let Some(v) = normals.iter().find(|v| v.norm() <= 1e-12) {
+            return bad("moving_planes.normals", v.norm(), "must not be zero");
+        }
+        let mp = &mut self.planes;
+        mp.points.clear();
+        mp.points.extend_from_slice(points);
+        mp.normals.clear();
+        mp.normals.extend(normals.iter().map(|v| v.normalize()));
+        mp.count = points.len() / n;
+        Ok(())
+    }
+
+    /// Number of moving planes in force ([`Nmpc::set_moving_planes`]).
+    pub fn moving_planes(&self) -> usize {
+        self.planes.count
     }
 
     /// Number of QP variables and constraint rows `(n, m)`.

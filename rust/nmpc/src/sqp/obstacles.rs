@@ -5,13 +5,36 @@
 //! `c(p̄) + g·(p − p̄) + s_k ≥ margin`, i.e. the row `−g·p − s_k ≤ c(p̄) − g·p̄ − margin`, with
 //! `c` the clearance and `g` its gradient. A slot without a surface is `−s_k ≤ 1` (never
 //! active). The ℓ1 merit counts `Σ_k max(0, margin − c_min(p_k) − s_k)`, `c_min` the clearance
-//! to the nearest surface.
+//! to the nearest surface. Moving planes ([`Nmpc::set_moving_planes`]) are surfaces of their
+//! stage (indexed after the scene's surfaces, so that a plane keeps its slot).
 
 use nalgebra::Vector3;
 use quadnmpc_plant::dynamics::{X, Y, Z};
+use quadnmpc_plant::scene::Surface;
 
 use super::structure::UNUSED_OBSTACLE_ROW;
-use super::Nmpc;
+use super::{MovingPlanes, Nmpc};
+
+impl MovingPlanes {
+    /// Plane `j` at stage `k` (1..=N) as a surface seen from `p`, indexed `base + j`.
+    #[inline]
+    fn surface(&self, n: usize, j: usize, k: usize, p: &Vector3<f64>, base: usize) -> Surface {
+        let i = j * n + k - 1;
+        let g = self.normals[i];
+        Surface {
+            index: base + j,
+            clearance: g.dot(&(p - self.points[i])),
+            gradient: g,
+        }
+    }
+
+    /// The clearance from the nearest plane at stage `k` (+∞ without planes).
+    fn clearance(&self, n: usize, k: usize, p: &Vector3<f64>) -> f64 {
+        (0..self.count)
+            .map(|j| self.surface(n, j, k, p, 0).clearance)
+            .fold(f64::INFINITY, f64::min)
+    }
+}
 
 impl Nmpc {
     /// Predicted position of stage k (k = 1..N) in `z`.
@@ -29,11 +52,26 @@ impl Nmpc {
         };
         let lay = &self.st.lay;
         let o = &self.settings.soft.obstacles;
+        let sp = &self.planes;
+        let base = scene.obstacles().len() + 1;
         let mut violation = 0.0;
         for k in 0..lay.n {
             let p = self.position(&self.it.z, k + 1);
             let near = &mut self.ws.near;
             scene.near(&p, o.slots, o.reach, near);
+            if sp.count > 0 {
+                near.extend(
+                    (0..sp.count)
+                        .map(|j| sp.surface(lay.n, j, k + 1, &p, base))
+                        .filter(|s| s.clearance < o.reach),
+                );
+                near.sort_unstable_by(|a, b| {
+                    a.clearance
+                        .total_cmp(&b.clearance)
+                        .then(a.index.cmp(&b.index))
+                });
+                near.truncate(o.slots);
+            }
             if let Some(s) = near.first() {
                 let slack = self.it.z[lay.slack(k, sj)];
                 violation += (o.margin - s.clearance - slack).max(0.0);
@@ -69,7 +107,10 @@ impl Nmpc {
         let o = &self.settings.soft.obstacles;
         (0..lay.n)
             .map(|k| {
-                let c = scene.clearance(&self.position(z, k + 1));
+                let p = self.position(z, k + 1);
+                let c = scene
+                    .clearance(&p)
+                    .min(self.planes.clearance(lay.n, k + 1, &p));
                 (o.margin - c - z[lay.slack(k, sj)]).max(0.0)
             })
             .sum()

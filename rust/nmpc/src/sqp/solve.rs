@@ -131,6 +131,7 @@ impl Nmpc {
             },
             solvers,
             scene,
+            planes: Default::default(),
             p_in_solver: SolverHessian::CostOnly,
             reuse_in_warm_solves: false,
             it: Iterate {
