@@ -229,3 +229,125 @@ class CasadiOcp:
             success=bool(stats.get("success", False)),
             status=str(stats.get("return_status", "")),
         )
+
+
+class CasadiSwarmOcp:
+    """The centralised reference of the multi-vehicle NMPC: ``m`` vehicles' seed OCPs (each as
+    :class:`CasadiOcp`'s, on its own reference) in one NLP, coupled by hard separation
+    constraints ``|p_i,k − p_j,k|² ≥ separation²`` at every predicted stage ``k = 1..N`` of every
+    pair, solved by IPOPT (built once, warm-started by the caller's guess).
+
+    Arguments:
+        m: vehicles.
+        separation: smallest centre distance of two predicted positions [m] (two vehicle
+            radii plus the margin: 0.3 + 0.3 + 0.1 for the swarm expert's defaults).
+        Every other argument as :class:`CasadiOcp`'s.
+    """
+
+    def __init__(
+        self,
+        m: int,
+        horizon: int = 18,
+        dt: float = 0.1,
+        q: Sequence[float] = (5, 5, 5, 1, 1, 1, 0, 0, 0, 0, 0, 0),
+        r: Sequence[float] = (0.1, 0.1, 0.1, 0.1),
+        u_min: float = 0.0,
+        u_max: float = 100.0,
+        u_ref: float = 0.0,
+        integrator: str = "euler",
+        params: dict[str, float] | None = None,
+        tol: float = 1e-8,
+        separation: float = 0.7,
+    ) -> None:
+        import casadi as ca
+
+        self.m, self.horizon = int(m), int(horizon)
+        n = self.horizon
+        self.dt = float(dt)
+        pars = dict(SEED_PARAMS, **(params or {}))
+        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        f = ca.Function("f", [xs, us], [seed_dynamics(xs, us, pars)])
+        h = self.dt
+        if integrator == "euler":
+            x_next = xs + h * f(xs, us)
+        elif integrator == "rk4":
+            k1 = f(xs, us)
+            k2 = f(xs + h / 2 * k1, us)
+            k3 = f(xs + h / 2 * k2, us)
+            k4 = f(xs + h * k3, us)
+            x_next = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        else:
+            raise InvalidParameterError(f"integrator must be 'euler' or 'rk4', got {integrator!r}")
+        step = ca.Function("F", [xs, us], [x_next])
+        qm, rm = ca.diag(ca.DM(list(q))), ca.diag(ca.DM(list(r)))
+        xv = [ca.SX.sym(f"X{i}", NX, n + 1) for i in range(m)]
+        uv = [ca.SX.sym(f"U{i}", NU, n) for i in range(m)]
+        x0 = ca.SX.sym("x0", NX, m)
+        xr = [ca.SX.sym(f"Xr{i}", NX, n) for i in range(m)]
+        cost, g = 0, []
+        for i in range(m):
+            g.append(xv[i][:, 0] - x0[:, i])
+            for k in range(n):
+                e = xv[i][:, k + 1] - xr[i][:, k]
+                du = uv[i][:, k] - u_ref
+                cost += ca.mtimes([e.T, qm, e]) + ca.mtimes([du.T, rm, du])
+                g.append(xv[i][:, k + 1] - step(xv[i][:, k], uv[i][:, k]))
+        g_sep = []
+        for k in range(1, n + 1):
+            for i in range(m):
+                for j in range(i + 1, m):
+                    d = xv[i][0:3, k] - xv[j][0:3, k]
+                    g_sep.append(ca.dot(d, d) - separation**2)
+        w = ca.vertcat(*[ca.vec(x) for x in xv], *[ca.vec(u) for u in uv])
+        p = ca.vertcat(ca.vec(x0), *[ca.vec(x) for x in xr])
+        nlp = {"x": w, "f": cost, "g": ca.vertcat(*g, *g_sep), "p": p}
+        opts = {
+            "print_time": False,
+            "ipopt": {"print_level": 0, "tol": tol, "acceptable_tol": tol, "sb": "yes"},
+        }
+        self._solver = ca.nlpsol("swarm_ocp", "ipopt", nlp, opts)
+        nxw, nuw = m * NX * (n + 1), m * NU * n
+        self._lbw = np.concatenate([np.full(nxw, -np.inf), np.full(nuw, float(u_min))])
+        self._ubw = np.concatenate([np.full(nxw, np.inf), np.full(nuw, float(u_max))])
+        self._ng, self._nsep = m * NX * (n + 1), len(g_sep)
+        self._hover = pars["mass"] * pars["gravity"] / (4 * pars["thrust_coeff"])
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        x_ref: np.ndarray,
+        x_guess: np.ndarray | None = None,
+        u_guess: np.ndarray | None = None,
+    ) -> CasadiSolution:
+        """Solve from ``x0`` (m, 12) tracking ``x_ref`` (m, N, 12). Returns a
+        :class:`CasadiSolution` whose arrays have a leading vehicle axis: ``u`` (m, 4),
+        ``x_pred`` (m, N+1, 12), ``u_pred`` (m, N, 4). Without a guess each vehicle starts
+        from X_k = x0 and the hover input."""
+        m, n = self.m, self.horizon
+        x0 = np.asarray(x0, dtype=float).reshape(m, NX)
+        x_ref = np.asarray(x_ref, dtype=float).reshape(m, n, NX)
+        if x_guess is None:
+            x_guess = np.repeat(x0[:, None], n + 1, axis=1)
+        if u_guess is None:
+            u_guess = np.full((m, n, NU), self._hover)
+        w0 = np.concatenate([np.asarray(x_guess).reshape(-1), np.asarray(u_guess).reshape(-1)])
+        p = np.concatenate([x0.reshape(-1), x_ref.reshape(-1)])
+        lbg = np.zeros(self._ng + self._nsep)
+        ubg = np.concatenate([np.zeros(self._ng), np.full(self._nsep, np.inf)])
+        start = time.perf_counter()
+        sol = self._solver(x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=lbg, ubg=ubg)
+        elapsed = time.perf_counter() - start
+        stats = self._solver.stats()
+        w = np.asarray(sol["x"]).reshape(-1)
+        nxw = m * NX * (n + 1)
+        x_pred = w[:nxw].reshape(m, n + 1, NX)
+        u_pred = w[nxw:].reshape(m, n, NU)
+        return CasadiSolution(
+            u=u_pred[:, 0].copy(),
+            cost=float(sol["f"]),
+            x_pred=x_pred,
+            u_pred=u_pred,
+            solve_time=elapsed,
+            success=bool(stats.get("success", False)),
+            status=str(stats.get("return_status", "")),
+        )

@@ -26,6 +26,7 @@ QUICK = {
     ),
     "bench_multi.py": (["--vehicles", "64", "--world", "8", "--min-time", "0.05",
                         "--chunk-time", "0.01"], {"rows"}),  # fmt: skip
+    "multi_central.py": (["--vehicles", "2", "--starts", "1", "--seconds", "1"], {"rows"}),
     "multi_expert.py": (["--starts", "1", "--scenarios", "formation4"], {"rows"}),
     "bench_horizon.py": (["--horizons", "18", "--duration", "1", "--repeats", "1"], {"rows"}),
     "bench_ocp_peers.py": (["--horizons", "18", "--states", "2", "--repeats", "1"], {"rows"}),
