@@ -57,10 +57,11 @@ ROBUST_KWARGS: dict[str, Any] = {
 
 def new_policy(task: str, settings: Mapping[str, Any], seed: int = 0) -> Any:
     """An untrained SB3 ``PPO`` model for ``task`` with :data:`NET_ARCH` (its policy is the
-    learner)."""
+    learner; one world of a multi-vehicle ``swarm`` setting: its vehicles share it)."""
     from stable_baselines3 import PPO
 
-    venv = make_vec_env(settings, 1, seed)
+    vehicles = int(dict(settings.get("swarm") or {}).get("vehicles", 1))
+    venv = make_vec_env(settings, vehicles, seed)
     return PPO("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs={"net_arch": NET_ARCH})
 
 

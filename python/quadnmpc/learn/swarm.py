@@ -1,0 +1,210 @@
+"""Imitation with parameter sharing on several vehicles per world (``swarm=``): one policy that
+every vehicle runs on its own observation (its reference errors, look-ahead and nearest
+neighbours), trained by DAgger on the multi-vehicle NMPC expert's labels.
+
+- :func:`dagger` — rounds of batched worlds: the first flies the expert, later ones the learner
+  with the expert's action executed with probability ``beta ** k`` per vehicle and step; every
+  visited vehicle state is labelled by the expert (which keeps the vehicles apart) in one Rust
+  call per step; the learner is refitted on all labels so far and validated on held-out worlds.
+- :func:`evaluate` — fly a policy (or the expert) alone over held-out worlds: the share that
+  finishes without a contact or any termination, the tracking rms and the closest approach.
+
+The learner, its normalisation and the run format are :mod:`quadnmpc.learn.imitate`'s; the
+saved ``run.json`` settings hold the ``swarm`` setting, so the policy is flown by
+:class:`quadnmpc.envs.multi.MultiQuadEnv` or the vector envs with those settings.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadnmpc._core import InvalidParameterError
+from quadnmpc._progress import Progress
+from quadnmpc.envs import V1_KWARGS
+from quadnmpc.envs._common import check_expert
+from quadnmpc.learn.data import seeded_core
+from quadnmpc.learn.imitate import _Normalizer, _set_std, _wrap, fit, new_policy, rollout
+from quadnmpc.learn.train import TrainedPolicy, save
+
+__all__ = ["dagger", "evaluate", "swarm_settings"]
+
+
+def swarm_settings(
+    task: str = "figure8",
+    vehicles: int = 4,
+    layout: str | Mapping[str, Any] = "formation",
+    neighbours: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The env settings of a swarm task: ``task``'s ``-v1`` settings (relative actions, tracking
+    reward, random starts) and ``swarm = {vehicles, layout, neighbours}`` (default
+    ``min(3, vehicles − 1)`` neighbours), ``env_kwargs`` on top."""
+    k = min(3, vehicles - 1) if neighbours is None else neighbours
+    swarm = {"vehicles": vehicles, "layout": layout, "neighbours": k}
+    return {"task": task, **V1_KWARGS, "swarm": swarm, **dict(env_kwargs or {})}
+
+
+def _vehicles(settings: Mapping[str, Any]) -> int:
+    return int(dict(settings.get("swarm") or {}).get("vehicles", 1))
+
+
+def _row_seeds(base: int, worlds: int, m: int) -> list[int]:
+    return [base + i for i in range(worlds * m)]
+
+
+def evaluate(
+    policy: TrainedPolicy | None,
+    settings: Mapping[str, Any],
+    worlds: int,
+    *,
+    seed: int = 10_000,
+    expert: str = "tuned",
+) -> dict[str, Any]:
+    """Fly ``policy`` alone (``None``: the ``expert``) over ``worlds`` held-out worlds of
+    ``settings`` (random starts, one whole episode each, in one batch; world ``w``'s vehicle
+    ``i`` seeded as ``QuadEnv`` seed ``seed + w·M + i``). Returns ``success`` (the share of
+    worlds that finish without a contact or any termination), ``rms_m`` (tracking rms over
+    every vehicle and step of the worlds, mean), ``closest_m`` (smallest centre distance) and
+    the per-world flags."""
+    m = _vehicles(settings)
+    settings = {**settings, "randomize_init": True, "seed_start_probability": 0.0}
+    core = seeded_core(settings, _row_seeds(seed, worlds, m))
+    obs = np.array(core.reset())
+    act = None if policy is None else (policy.to_mlp() or policy.predict)
+    alive = np.ones(worlds, dtype=bool)
+    clean = np.ones(worlds, dtype=bool)
+    sq, count = np.zeros(worlds), np.zeros(worlds)
+    closest = np.full(worlds, np.inf)
+    while alive.any():
+        a = core.expert_actions(expert) if act is None else act(obs)
+        o, _, te, tr = core.step(np.clip(a, -1.0, 1.0).astype(np.float32))
+        obs = np.array(o)
+        x = np.asarray(core.states())[:, :3]
+        err = np.linalg.norm(x - np.asarray(core.reference_states())[:, :3], axis=1)
+        sq += np.where(alive, (err**2).reshape(worlds, m).sum(1), 0.0)
+        count += np.where(alive, m, 0)
+        if m > 1:
+            xw = x.reshape(worlds, m, 3)
+            d = np.linalg.norm(xw[:, :, None] - xw[:, None], axis=-1) + np.eye(m) * 1e9
+            closest = np.where(alive, np.minimum(closest, d.min(axis=(1, 2))), closest)
+        contact = np.asarray(core.costs())[:, 3].reshape(worlds, m).max(1) > 0
+        term = np.asarray(te).reshape(worlds, m).any(1)
+        clean &= ~(alive & (contact | term))
+        alive &= ~(term | np.asarray(tr).reshape(worlds, m).any(1))
+    rms = np.sqrt(sq / np.maximum(count, 1))
+    return {
+        "worlds": worlds,
+        "success": float(clean.mean()),
+        "rms_m": float(rms.mean()),
+        "closest_m": float(closest.min()) if m > 1 else None,
+        "clean": clean.tolist(),
+    }
+
+
+def dagger(
+    task: str = "figure8",
+    vehicles: int = 4,
+    layout: str | Mapping[str, Any] = "formation",
+    expert: str = "tuned",
+    *,
+    iterations: int = 8,
+    worlds: int = 64,
+    epochs: int = 15,
+    beta: float = 0.5,
+    seed: int = 0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    out: str | Path | None = None,
+    log_std: float = -1.6,
+    max_steps: int | None = 100,
+    lr: float = 5e-4,
+    phase_zero: float = 0.5,
+    validation: int = 50,
+    progress: bool | None = None,
+) -> TrainedPolicy:
+    """DAgger with parameter sharing: ``iterations`` rounds of ``worlds`` worlds of ``vehicles``
+    (random starts; a ``phase_zero`` share of the worlds at the reference's phase 0, the rest
+    at a random phase; every episode cut after ``max_steps``). Round 0 flies the expert, round
+    ``k ≥ 1`` the learner with the expert's action executed with probability ``beta ** k`` per
+    vehicle and step; every visited vehicle state's expert action is added to the data, and the
+    learner is trained for ``epochs`` passes over all of it. After each round the learner is
+    flown alone over ``validation`` held-out worlds (:func:`evaluate`); the returned learner is
+    the best round's (highest success, then lowest rms; ``info["best_iteration"]``,
+    ``info["evaluations"]``).
+
+    Raises:
+        InvalidParameterError: bad counts, ``beta`` or ``phase_zero`` outside [0, 1], or an
+            unknown expert.
+    """
+    check_expert(expert)
+    if min(iterations, worlds, epochs, vehicles) < 1 or validation < 0:
+        raise InvalidParameterError("iterations, worlds, epochs and vehicles must be >= 1")
+    if not (0.0 <= beta <= 1.0 and 0.0 <= phase_zero <= 1.0):
+        raise InvalidParameterError(
+            f"beta and phase_zero must be in [0, 1], got {beta!r}, {phase_zero!r}"
+        )
+    settings = swarm_settings(task, vehicles, layout, None, env_kwargs)
+    m = vehicles
+    model = new_policy(task, settings, seed)
+    rng = np.random.default_rng(seed)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    rms = None
+    best: tuple[Any, int, Any, Any] | None = None
+    evaluations: list[dict[str, Any]] = []
+    info: dict[str, Any] = {"algo": "ppo", "task": task, "seed": seed, "method": "dagger-swarm",
+                            "expert": expert, "vehicles": m, "iterations": iterations,
+                            "worlds": worlds, "epochs": epochs, "beta": beta,
+                            "phase_zero": phase_zero, "validation": validation,
+                            "max_steps": max_steps, "evaluations": evaluations}  # fmt: skip
+    started = time.perf_counter()
+    rounds = Progress(iterations, f"quadnmpc dagger-swarm {task}", "round", enabled=progress)
+    n_zero = int(round(phase_zero * worlds))
+    for k in range(iterations):
+        p_expert = 1.0 if k == 0 else beta**k
+        learner = None if k == 0 else _wrap(model, rms, settings, info)
+        base = seed + k * worlds * m
+        x, y = [], []
+        for part, count, offset in (
+            ({**settings, "random_phase": False}, n_zero, 0),
+            (settings, worlds - n_zero, n_zero),
+        ):
+            if count:
+                seeds = _row_seeds(base + offset * m, count, m)
+                px, py, _ = rollout(part, expert, seeds, learner, p_expert, rng, max_steps)
+                x.append(px)
+                y.append(py)
+        xs.append(np.concatenate(x))
+        ys.append(np.concatenate(y))
+        allx, ally = np.concatenate(xs), np.concatenate(ys)
+        rms = _Normalizer(allx).rms
+        fit(model, rms, allx, ally, epochs=epochs, seed=seed + k, lr=lr)
+        record: dict[str, Any] = {"iteration": k, "p_expert": p_expert, "pairs": int(len(allx)),
+                                  "wall_s": time.perf_counter() - started}  # fmt: skip
+        if validation:
+            held = seed + iterations * worlds * m + 1_000_000
+            ev = evaluate(_wrap(model, rms, settings, info), settings, validation, seed=held,
+                          expert=expert)  # fmt: skip
+            record.update({"validation_success": ev["success"], "validation_rms_m": ev["rms_m"]})
+        evaluations.append(record)
+        score = (record.get("validation_success", 0.0), -record.get("validation_rms_m", 0.0))
+        if best is None or score > best[0]:
+            best = (score, k, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(rms))
+        rounds.update(1, f"round {k}: held-out worlds flown cleanly "
+                         f"{record.get('validation_success', float('nan')):.0%}")  # fmt: skip
+    rounds.close()
+    assert best is not None
+    _, info["best_iteration"], weights, rms = best
+    model.policy.load_state_dict(weights)
+    _set_std(model, log_std)
+    info["wall_s"] = time.perf_counter() - started
+    info["complete"] = True
+    policy = _wrap(model, rms, settings, info)
+    if out is not None:
+        save(policy, out)
+    return policy
