@@ -351,3 +351,24 @@ def test_a_second_reader_attaches_to_a_running_stream(srv):
     owner.close()
     with pytest.raises(q.ServerError):
         RolloutStream.attach(987654, server=srv)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_the_server_carries_multi_vehicle_worlds(srv, mode):
+    # Two worlds of four vehicles with neighbour observations: the same episodes (contacts,
+    # world autoresets) and the same separating expert over shared memory as in process.
+    kw = dict(RICH, autoreset_mode=mode, swarm={"vehicles": 4, "neighbours": 3})
+    shm, ref = ShmVectorEnv(8, server=srv, **kw), QuadVectorEnv(8, **kw)
+    assert shm.single_observation_space == ref.single_observation_space
+    assert_same(shm.reset(seed=5), ref.reset(seed=5))
+    rng = np.random.default_rng(2)
+    ends = 0
+    for k in range(300):
+        a = rng.uniform(-0.4, 0.4, (8, 4)).astype(np.float32)
+        got, want = shm.step(a), ref.step(a)
+        assert_same(got, want, f"step {k}")
+        ends += int((want[2] | want[3]).sum())
+    assert ends >= 8, "the run should cross world autoresets"
+    assert_same(shm.expert_actions("tuned"), ref.expert_actions("tuned"))
+    shm.close()
+    ref.close()

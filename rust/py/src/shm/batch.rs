@@ -20,7 +20,7 @@ struct ShmInner {
     session: Session,
     n: usize,
     d: usize,
-    /// A one-env batch of the same config: validates locally and answers the pure functions
+    /// A one-world batch of the same config: validates locally and answers the pure functions
     /// (`action_to_input`, `input_to_action`, `config`).
     local: RustBatchEnv,
     latest: Option<Py<PyReply>>,
@@ -197,7 +197,8 @@ impl PyShmBatchEnv {
         copy: bool,
     ) -> PyResult<Self> {
         let cfg: EnvConfig = config_from(config)?;
-        let local = RustBatchEnv::new(cfg.clone(), 1).py()?;
+        // (One world: a batch of several vehicles per world holds whole worlds.)
+        let local = RustBatchEnv::new(cfg.clone(), cfg.swarm.vehicles).py()?;
         if num_envs == 0 || num_envs > quadnmpc_env::MAX_ENVS {
             return Err(Kind::InvalidParameter.err(format!(
                 "num_envs must be in 1..={}, got {num_envs}",

@@ -90,7 +90,7 @@ impl PyShmStream {
         copy: bool,
     ) -> PyResult<Self> {
         let cfg: EnvConfig = config_from(config)?;
-        RustBatchEnv::new(cfg.clone(), 1).py()?;
+        RustBatchEnv::new(cfg.clone(), cfg.swarm.vehicles).py()?;
         let expert = expert_id(expert)?;
         let timeout = timeout_of(timeout)?;
         if num_envs == 0 || num_envs > u32::MAX as usize {
