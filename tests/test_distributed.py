@@ -326,6 +326,28 @@ def test_ray_vector_env_carries_the_obstacles(cluster):
         b.close()
 
 
+def test_ray_vector_env_carries_multi_vehicle_worlds(cluster):
+    """Worlds of three vehicles (neighbours, contacts, world autoresets and the separating
+    expert in the info) sharded by whole worlds over two actors on two nodes."""
+    kw = dict(task="figure8", randomize_init=True, max_episode_steps=40, expert_in_info=True,
+              swarm={"vehicles": 3, "neighbours": 2})  # fmt: skip
+    a = QuadVectorEnv(6, **kw)
+    b = RayVectorEnv(6, num_actors=2, num_cpus=0.5, actor_options=SPREAD, **kw)
+    try:
+        assert b._core.sizes == [3, 3]
+        assert_same(a.reset(seed=4), b.reset(seed=4))
+        rng = np.random.default_rng(3)
+        for _ in range(60):
+            act = rng.uniform(-0.5, 0.5, (6, 4)).astype(np.float32)
+            assert_same(a.step(act), b.step(act))
+    finally:
+        b.close()
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        RayVectorEnv(6, num_actors=3, **kw)
+    with pytest.raises(quadnmpc.InvalidParameterError):
+        RayVectorEnv(5, num_actors=1, **kw)
+
+
 def test_ray_vector_env_flies_a_new_reference_per_episode(cluster):
     """``task="track"``: each sub-env's references, drawn on the actors, are the in-process
     ones (observation, reward, reference, the expert's action), across autoresets."""

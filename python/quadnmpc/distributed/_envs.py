@@ -151,13 +151,21 @@ class RayBatchEnv:
         ray = _ray()
         if not ray.is_initialized():
             ray.init()
-        self._template = BatchEnv(config, 1)
+        # One world (a multi-vehicle config's shards hold whole worlds).
+        m = int(dict(config.get("swarm") or {}).get("vehicles", 1))
+        self._template = BatchEnv(config, m)
+        if num_envs % m:
+            raise InvalidParameterError(
+                f"num_envs ({num_envs}) must be a multiple of swarm.vehicles ({m})"
+            )
+        worlds = num_envs // m
         if num_actors is None:
-            num_actors = max(1, min(num_envs, int(ray.cluster_resources().get("CPU", 1))))
+            num_actors = max(1, min(worlds, int(ray.cluster_resources().get("CPU", 1))))
         num_actors = _positive_int("num_actors", num_actors)
-        if num_actors > num_envs:
+        if num_actors > worlds:
             raise InvalidParameterError(
                 f"num_actors ({num_actors}) must not exceed num_envs ({num_envs})"
+                + ("" if m == 1 else f" / swarm.vehicles ({m}): a shard holds whole worlds")
             )
         if not (isinstance(num_cpus, int | float) and num_cpus >= 0):
             raise InvalidParameterError(f"num_cpus must be >= 0, got {num_cpus!r}")
@@ -171,7 +179,7 @@ class RayBatchEnv:
                 "(wait_for_cpus=True waits start_timeout s for an autoscaler)"
             )
         self.num_envs = num_envs
-        self.sizes = shard_sizes(num_envs, num_actors)
+        self.sizes = [m * k for k in shard_sizes(worlds, num_actors)]
         self.offsets = np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)
         actor = ray.remote(_EnvShard).options(num_cpus=num_cpus, **dict(actor_options or {}))
         threads = max(1, int(num_cpus))
