@@ -38,6 +38,7 @@ QUICK = {
     "learning_ablation.py": (["--smoke", "--timesteps", "64", "--eval-every", "64", "--only",
                               "without VecNormalize"], {"rows"}),  # fmt: skip
     "dagger_success.py": (["RUN", "--starts", "2"], {"runs"}),
+    "dagger_swarm.py": (["SWARMRUN", "--worlds", "1"], {"policy", "expert"}),
     "ppo_seeds.py": (["RUN"], {"runs"}),
 }
 
@@ -59,6 +60,18 @@ def run_folder(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def swarm_run_folder(tmp_path_factory):
+    """A tiny saved parameter-shared DAgger run on the 4-vehicle formation."""
+    pytest.importorskip("stable_baselines3")
+    from quadnmpc.learn import swarm
+
+    out = tmp_path_factory.mktemp("run") / "dagger-swarm"
+    swarm.dagger(iterations=1, worlds=1, epochs=1, validation=0, max_steps=5, out=out,
+                 progress=False)  # fmt: skip
+    return out
+
+
 @pytest.mark.parametrize("harness", sorted(QUICK))
 def test_the_harness_runs_quickly_and_writes_its_json(harness, tmp_path, request):
     args, keys = QUICK[harness]
@@ -68,6 +81,10 @@ def test_the_harness_runs_quickly_and_writes_its_json(harness, tmp_path, request
     if "RUN" in args:
         run = request.getfixturevalue("run_folder")
         args = [str(run) if a == "RUN" else a for a in args]
+    if "SWARMRUN" in args:
+        pytest.importorskip("stable_baselines3")
+        run = request.getfixturevalue("swarm_run_folder")
+        args = [str(run) if a == "SWARMRUN" else a for a in args]
     out = tmp_path / "out.json"
     cmd = [sys.executable, str(BENCH / harness), *args, "--json", str(out)]
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=900)

@@ -215,3 +215,30 @@ def test_the_nmpc_expert_swaps_four_vehicles_without_contact():
     assert times.shape == (4,) and np.all(np.isfinite(times)) and np.all(times > 0)
     core.expert_actions("pid")
     assert np.all(np.isnan(core.expert_solve_times("pid")))
+
+
+def test_nmpc_moving_planes_hold_the_plan_on_their_side():
+    import quadnmpc as q
+    from quadnmpc._core import ShapeError
+
+    nmpc = q.Nmpc("tuned", scene=q.Scene())
+    n = nmpc.horizon
+    points = np.tile([0.5, 0.0, 1.0], (1, n, 1))
+    normals = np.tile([-1.0, 0.0, 0.0], (1, n, 1))
+    x0 = np.r_[0.0, 0.0, 1.0, np.zeros(9)]
+    target = q.Reference.hover([2.0, 0.0, 1.0])
+    free = nmpc.solve(x0, 0.0, target)
+    assert free.x_pred[-1][0] > 0.5
+    nmpc.reset()
+    nmpc.set_moving_planes(points, normals)
+    held = nmpc.solve(x0, 0.0, target)
+    assert np.max(held.x_pred[1:, 0]) < 0.5 - 0.1 + 1e-3
+    with pytest.raises(ShapeError):
+        nmpc.set_moving_planes(points[:, :5], normals[:, :5])
+    with pytest.raises(InvalidParameterError):
+        nmpc.set_moving_planes(points, np.zeros_like(normals))
+    with pytest.raises(InvalidParameterError):
+        q.Nmpc("tuned").set_moving_planes(points, normals)
+    nmpc.set_moving_planes(np.zeros((0, 3)), np.zeros((0, 3)))
+    nmpc.reset()
+    assert nmpc.solve(x0, 0.0, target).x_pred[-1][0] > 0.5

@@ -227,6 +227,10 @@ SITES: dict[str, Site] = {
     ),
     "Nmpc.scene": Site(lambda: lambda s: q.Nmpc("tuned", scene=s), (SCENE,)),
     "Nmpc.set_scene": Site(lambda: q.Nmpc("tuned", scene=SCENE).set_scene, (SCENE,)),
+    "Nmpc.set_moving_planes": Site(
+        lambda: q.Nmpc("tuned", scene=SCENE).set_moving_planes,
+        (np.zeros((1, 18, 3)), np.tile([1.0, 0.0, 0.0], (1, 18, 1))),
+    ),
     "Nmpc.solve.scene": Site(
         lambda: q.Nmpc("tuned", scene=SCENE).solve, (np.r_[0.0, 0.0, 1.0, np.zeros(9)], 0.0, REF)
     ),

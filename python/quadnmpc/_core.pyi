@@ -916,6 +916,22 @@ class Nmpc:
                 obstacle rows; build it with ``scene=``).
             StateError: another call holds the object.
         """
+    def set_moving_planes(self, points: _ArrayLike, normals: _ArrayLike) -> None:
+        """Keep the plans on one side of moving planes too (vehicle–vehicle separation: the planes
+        between this vehicle's and its neighbours' plans): ``points`` and ``normals``
+        ``(K, N, 3)`` (or ``(K·N, 3)``), plane ``j`` at stage ``k = 1..N`` through
+        ``points[j, k − 1]`` with that normal; a predicted position ``p`` has the clearance
+        ``n̂·(p − a)`` from it, constrained softly like an obstacle surface's (margin, slots,
+        reach and weights of ``soft.obstacles``). They apply to every later solve until replaced;
+        ``K = 0`` (empty arrays) removes them. They are not pickled.
+
+        Raises:
+            InvalidParameterError: the controller was built without a scene (build it with
+                ``scene=Scene()`` for planes only), or a zero normal.
+            ShapeError: arrays of other shapes.
+            NonFiniteError: NaN or infinity.
+            StateError: another call holds the object.
+        """
     def solve(
         self,
         state: _ArrayLike,

@@ -523,6 +523,52 @@ impl PyNmpc {
             .map_err(nmpc_err)
     }
 
+    /// Keep the plans on one side of moving planes too (vehicle–vehicle separation: the planes
+    /// between this vehicle's and its neighbours' plans): ``points`` and ``normals``
+    /// ``(K, N, 3)`` (or ``(K·N, 3)``), plane ``j`` at stage ``k = 1..N`` through
+    /// ``points[j, k − 1]`` with that normal; a predicted position ``p`` has the clearance
+    /// ``n̂·(p − a)`` from it, constrained softly like an obstacle surface's (margin, slots,
+    /// reach and weights of ``soft.obstacles``). They apply to every later solve until replaced;
+    /// ``K = 0`` (empty arrays) removes them. They are not pickled.
+    ///
+    /// Raises:
+    ///     InvalidParameterError: the controller was built without a scene (build it with
+    ///         ``scene=Scene()`` for planes only), or a zero normal.
+    ///     ShapeError: arrays of other shapes.
+    ///     NonFiniteError: NaN or infinity.
+    ///     StateError: another call holds the object.
+    fn set_moving_planes(
+        slf: &Bound<'_, Self>,
+        points: &Bound<'_, PyAny>,
+        normals: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let mut this = lock(slf)?;
+        let n = this.inner.horizon();
+        let read = |obj: &Bound<'_, PyAny>, name: &'static str| -> PyResult<Vec<Vector3<f64>>> {
+            let a = crate::convert::ArrayIn::new(obj, name)?;
+            let ok = match a.shape() {
+                [k, m, 3] => *m == n || *k == 0,
+                [r, 3] => r % n == 0,
+                [0] => true,
+                _ => false,
+            };
+            if !ok {
+                return Err(crate::convert::shape_err(name, &format!("(K, {n}, 3)"), a.shape()));
+            }
+            let v = a.finite_values()?;
+            Ok(v.chunks_exact(3).map(Vector3::from_column_slice).collect())
+        };
+        let (p, g) = (read(points, "points")?, read(normals, "normals")?);
+        if p.len() != g.len() {
+            return Err(Kind::Shape.err(format!(
+                "points and normals must have the same shape ({} and {} rows)",
+                p.len(),
+                g.len()
+            )));
+        }
+        this.inner.set_moving_planes(&p, &g).map_err(nmpc_err)
+    }
+
     /// Solve the OCP from ``state`` ``(12,)`` at time ``t`` [s] (GIL released), warm-started
     /// from the previous solve. Ctrl-C is checked between SQP iterations.
     ///
