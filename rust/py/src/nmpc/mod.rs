@@ -553,7 +553,11 @@ impl PyNmpc {
                 _ => false,
             };
             if !ok {
-                return Err(crate::convert::shape_err(name, &format!("(K, {n}, 3)"), a.shape()));
+                return Err(crate::convert::shape_err(
+                    name,
+                    &format!("(K, {n}, 3)"),
+                    a.shape(),
+                ));
             }
             let v = a.finite_values()?;
             Ok(v.chunks_exact(3).map(Vector3::from_column_slice).collect())
