@@ -242,3 +242,12 @@ def test_nmpc_moving_planes_hold_the_plan_on_their_side():
     nmpc.set_moving_planes(np.zeros((0, 3)), np.zeros((0, 3)))
     nmpc.reset()
     assert nmpc.solve(x0, 0.0, target).x_pred[-1][0] > 0.5
+
+
+def test_the_module_convention_and_the_aec_form_pass_pettingzoo_api_test():
+    from pettingzoo.test import api_test
+
+    from quadnmpc.envs import multi
+
+    assert isinstance(multi.parallel_env(vehicles=2), MultiQuadEnv)
+    api_test(multi.env(vehicles=3, task="hover"), num_cycles=200)

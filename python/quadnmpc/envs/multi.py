@@ -27,7 +27,7 @@ except ImportError as err:  # pragma: no cover - the extra is part of the test i
         "quadnmpc.envs.multi needs PettingZoo: pip install 'quadnmpc[multi]'"
     ) from err
 
-__all__ = ["MultiQuadEnv"]
+__all__ = ["MultiQuadEnv", "env", "parallel_env"]
 
 
 class MultiQuadEnv(ParallelEnv):
@@ -177,3 +177,16 @@ class MultiQuadEnv(ParallelEnv):
 
     def close(self) -> None:
         """Release nothing (the Rust batch is freed with the env)."""
+
+
+def parallel_env(**kwargs: Any) -> MultiQuadEnv:
+    """PettingZoo's module convention: the parallel env (:class:`MultiQuadEnv` of ``kwargs``)."""
+    return MultiQuadEnv(**kwargs)
+
+
+def env(**kwargs: Any) -> Any:
+    """PettingZoo's module convention: the AEC form of :func:`parallel_env` (agents act in turn;
+    the world steps once all present agents have acted), by PettingZoo's ``parallel_to_aec``."""
+    from pettingzoo.utils import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(**kwargs))
