@@ -58,3 +58,22 @@ def test_bad_arguments_are_typed_errors():
         swarm.dagger(beta=2.0)
     with pytest.raises(InvalidParameterError):
         swarm.dagger(expert="oracle")
+
+
+def test_the_swarm_leaderboard_shows_where_the_pid_collides(tmp_path, capsys):
+    from quadnmpc.cli import main
+
+    rows = swarm.leaderboard(["nmpc-tuned", "pid"], "swap8", worlds=2)
+    nmpc, pid = rows
+    assert nmpc["success"] == 1.0 and nmpc["worlds_with_contact"] == 0
+    # The PID flies the references, which all cross the centre at once.
+    assert pid["worlds_with_contact"] == 2 and pid["success"] == 0.0
+    assert "| nmpc-tuned | swap8 | 2 | 100% |" in swarm.leaderboard_table(rows)
+    with pytest.raises(InvalidParameterError):
+        swarm.leaderboard(["nmpc-tuned"], "swap3")
+    with pytest.raises(InvalidParameterError):
+        swarm.leaderboard(["nobody"], "swap8", worlds=1)
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--swarm", "formation4", "--starts", "1", "nmpc-paper",
+                 "--json", str(out)]) == 0  # fmt: skip
+    assert "nmpc-paper" in capsys.readouterr().out and out.exists()

@@ -302,6 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plots", type=Path, default=None,
                     help="one PNG per seed scenario here")
     ev.add_argument("--no-progress", action="store_true", help="no progress output")
+    ev.add_argument("--swarm", choices=["formation4", "swap8"], default=None,
+                    help="instead: the multi-vehicle leaderboard on this scenario (worlds flown "
+                    "cleanly, contacts, early ends, rms, closest approach over --starts worlds)")
     ev.set_defaults(func=eval_cmd)
     lb = sub.add_parser(
         "label",
@@ -400,9 +403,31 @@ def _check_label_args(args: argparse.Namespace) -> None:
             out.unlink()
 
 
+def swarm_eval(args: argparse.Namespace) -> int:
+    """``quadnmpc eval --swarm SCENARIO POLICY ...``: the multi-vehicle leaderboard."""
+    from quadnmpc.learn.swarm import leaderboard, leaderboard_table
+
+    if args.starts < 1:
+        raise UsageError(f"--starts must be >= 1 with --swarm, got {args.starts}")
+    rows = leaderboard(list(args.policies), args.swarm, args.starts, seed=50_000_000 + args.seed)
+    text = leaderboard_table(rows)
+    print(text)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_json_safe_deep({"swarm": rows}), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(text + "\n")
+        print(f"wrote {args.markdown}")
+    return 0
+
+
 def eval_cmd(args: argparse.Namespace) -> int:
     from quadnmpc.learn.leaderboard import evaluate_policies, tables
 
+    if args.swarm is not None:
+        return swarm_eval(args)
     for name in args.policies:
         if name not in CONTROLLERS and not (Path(name) / "run.json").is_file():
             raise UsageError(

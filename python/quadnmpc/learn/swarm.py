@@ -32,7 +32,22 @@ from quadnmpc.learn.data import seeded_core
 from quadnmpc.learn.imitate import _Normalizer, _set_std, _wrap, fit, new_policy, rollout
 from quadnmpc.learn.train import TrainedPolicy, save
 
-__all__ = ["dagger", "evaluate", "swarm_settings"]
+__all__ = [
+    "SCENARIOS",
+    "dagger",
+    "evaluate",
+    "leaderboard",
+    "leaderboard_table",
+    "swarm_settings",
+]
+
+#: The swarm leaderboard's scenarios: ``swarm_settings`` arguments.
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "formation4": {"task": "figure8", "vehicles": 4, "layout": "formation"},
+    "swap8": {"task": "hover", "vehicles": 8, "layout": "swap"},
+}
+#: Experts by leaderboard name.
+_EXPERTS = {"nmpc-tuned": "tuned", "nmpc-paper": "paper", "pid": "pid"}
 
 
 def swarm_settings(
@@ -79,6 +94,8 @@ def evaluate(
     act = None if policy is None else (policy.to_mlp() or policy.predict)
     alive = np.ones(worlds, dtype=bool)
     clean = np.ones(worlds, dtype=bool)
+    touched = np.zeros(worlds, dtype=bool)
+    ended = np.zeros(worlds, dtype=bool)
     sq, count = np.zeros(worlds), np.zeros(worlds)
     closest = np.full(worlds, np.inf)
     while alive.any():
@@ -96,6 +113,8 @@ def evaluate(
         contact = np.asarray(core.costs())[:, 3].reshape(worlds, m).max(1) > 0
         term = np.asarray(te).reshape(worlds, m).any(1)
         clean &= ~(alive & (contact | term))
+        touched |= alive & contact
+        ended |= alive & term
         alive &= ~(term | np.asarray(tr).reshape(worlds, m).any(1))
     rms = np.sqrt(sq / np.maximum(count, 1))
     return {
@@ -103,8 +122,73 @@ def evaluate(
         "success": float(clean.mean()),
         "rms_m": float(rms.mean()),
         "closest_m": float(closest.min()) if m > 1 else None,
+        "worlds_with_contact": int(touched.sum()),
+        "worlds_ended_early": int(ended.sum()),
         "clean": clean.tolist(),
     }
+
+
+def leaderboard(
+    policies: list[str], scenario: str = "formation4", worlds: int = 100, seed: int = 50_000_000
+) -> list[dict[str, Any]]:
+    """Fly each policy (``nmpc-tuned``, ``nmpc-paper``, ``pid`` — the env's expert, the PID
+    without any separation — or a run folder of :func:`dagger`) over the same ``worlds``
+    held-out worlds of ``scenario`` (:data:`SCENARIOS`); one :func:`evaluate` row each, with
+    the policy's name. A run flies with its own settings on the scenario's task and layout
+    (its vehicle count must match).
+
+    Raises:
+        InvalidParameterError: an unknown scenario or policy, or a run for another vehicle
+            count.
+    """
+    from quadnmpc.learn.train import load
+
+    if scenario not in SCENARIOS:
+        raise InvalidParameterError(
+            f"unknown swarm scenario {scenario!r}; expected {list(SCENARIOS)}"
+        )
+    spec = SCENARIOS[scenario]
+    base = swarm_settings(**spec)
+    rows = []
+    for name in policies:
+        if name in _EXPERTS:
+            row = evaluate(None, base, worlds, seed=seed, expert=_EXPERTS[name])
+        elif (Path(name) / "run.json").is_file():
+            policy = load(name)
+            own = dict(policy.settings)
+            if _vehicles(own) != spec["vehicles"]:
+                raise InvalidParameterError(
+                    f"{name} was trained for {_vehicles(own)} vehicles, {scenario} has "
+                    f"{spec['vehicles']}"
+                )
+            own["task"] = spec["task"]
+            own["swarm"] = {**own["swarm"], "layout": spec["layout"]}
+            row = evaluate(policy, own, worlds, seed=seed)
+        else:
+            raise InvalidParameterError(
+                f"no policy {name!r}: give {', '.join(_EXPERTS)} or a run folder of "
+                "quadnmpc.learn.swarm.dagger"
+            )
+        rows.append({"policy": name, "scenario": scenario,
+                     **{k: v for k, v in row.items() if k != "clean"}})  # fmt: skip
+    return rows
+
+
+def leaderboard_table(rows: list[dict[str, Any]]) -> str:
+    """The rows of :func:`leaderboard` as a Markdown table."""
+    lines = [
+        "| policy | scenario | worlds | flown cleanly | with contact | ended early | rms [m] "
+        "| closest [m] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        closest = "—" if r["closest_m"] is None else f"{r['closest_m']:.3f}"
+        lines.append(
+            f"| {r['policy']} | {r['scenario']} | {r['worlds']} | {r['success']:.0%} "
+            f"| {r['worlds_with_contact']} | {r['worlds_ended_early']} | {r['rms_m']:.4f} "
+            f"| {closest} |"
+        )
+    return "\n".join(lines)
 
 
 def dagger(
