@@ -921,7 +921,7 @@ impl EnvConfig {
         if self.parallel_threshold == 0 {
             return Err(bad("parallel_threshold", 0, "must be >= 1"));
         }
-        self.swarm.validate(&self.task)?;
+        self.swarm.validate(matches!(self.task, Task::Track(_)))?;
         // Checked last: the capacity is only meaningful once the gust settings are valid.
         if self.gust_capacity() > MAX_GUST_SEGMENTS {
             return Err(bad(

@@ -11,7 +11,6 @@ use nalgebra::Vector3;
 use quadnmpc_plant::{scene::DEFAULT_VEHICLE_RADIUS, Reference};
 use serde::{Deserialize, Serialize};
 
-use crate::config::Task;
 use crate::error::{EnvError, Result};
 
 /// Most vehicles per world.
@@ -159,8 +158,9 @@ impl SwarmConfig {
         self.vehicles > 1
     }
 
-    /// Check the settings against the task they apply to.
-    pub fn validate(&self, task: &Task) -> Result<()> {
+    /// Check the settings; `drawn_references`: the task draws a reference per episode (a
+    /// track task), which several vehicles cannot share as a layout.
+    pub fn validate(&self, drawn_references: bool) -> Result<()> {
         let m = self.vehicles;
         if !(1..=MAX_VEHICLES).contains(&m) {
             return Err(bad("swarm.vehicles", m, "must be in 1..=64"));
@@ -175,7 +175,7 @@ impl SwarmConfig {
         if !(self.radius.is_finite() && self.radius >= 0.0 && self.radius <= 100.0) {
             return Err(bad("swarm.radius", self.radius, "must be in [0, 100] m"));
         }
-        if m > 1 && matches!(task, Task::Track(_)) {
+        if m > 1 && drawn_references {
             return Err(bad(
                 "swarm.vehicles",
                 m,
