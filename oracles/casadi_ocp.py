@@ -64,6 +64,24 @@ def seed_dynamics(x, u, params: dict[str, float], force=None):
     return ca.vertcat(x[6], x[7], x[8], p, q, r, ax, ay, az, pdd, qdd, rdd)
 
 
+def discrete_step(pars: dict[str, float], h: float, integrator: str):
+    """One step of length ``h`` of :func:`seed_dynamics` as a CasADi function ``F(x, u)``:
+    explicit Euler (``"euler"``, the seed's) or classic RK4 (``"rk4"``)."""
+    import casadi as ca
+
+    xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    f = ca.Function("f", [xs, us], [seed_dynamics(xs, us, pars)])
+    if integrator == "euler":
+        x_next = xs + h * f(xs, us)
+    else:
+        k1 = f(xs, us)
+        k2 = f(xs + h / 2 * k1, us)
+        k3 = f(xs + h / 2 * k2, us)
+        k4 = f(xs + h * k3, us)
+        x_next = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("F", [xs, us], [x_next])
+
+
 @dataclass
 class CasadiSolution:
     """One IPOPT solve."""
@@ -131,19 +149,7 @@ class CasadiOcp:
         self.u_min, self.u_max = float(u_min), float(u_max)
         pars = dict(SEED_PARAMS, **(params or {}))
 
-        xs = ca.SX.sym("x", NX)
-        us = ca.SX.sym("u", NU)
-        f = ca.Function("f", [xs, us], [seed_dynamics(xs, us, pars)])
-        h = self.dt
-        if integrator == "euler":
-            x_next = xs + h * f(xs, us)
-        else:
-            k1 = f(xs, us)
-            k2 = f(xs + h / 2 * k1, us)
-            k3 = f(xs + h / 2 * k2, us)
-            k4 = f(xs + h * k3, us)
-            x_next = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        step = ca.Function("F", [xs, us], [x_next])
+        step = discrete_step(pars, self.dt, integrator)
 
         xv = ca.SX.sym("X", NX, n + 1)
         uv = ca.SX.sym("U", NU, n)
@@ -265,20 +271,9 @@ class CasadiSwarmOcp:
         n = self.horizon
         self.dt = float(dt)
         pars = dict(SEED_PARAMS, **(params or {}))
-        xs, us = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-        f = ca.Function("f", [xs, us], [seed_dynamics(xs, us, pars)])
-        h = self.dt
-        if integrator == "euler":
-            x_next = xs + h * f(xs, us)
-        elif integrator == "rk4":
-            k1 = f(xs, us)
-            k2 = f(xs + h / 2 * k1, us)
-            k3 = f(xs + h / 2 * k2, us)
-            k4 = f(xs + h * k3, us)
-            x_next = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        else:
+        if integrator not in ("euler", "rk4"):
             raise InvalidParameterError(f"integrator must be 'euler' or 'rk4', got {integrator!r}")
-        step = ca.Function("F", [xs, us], [x_next])
+        step = discrete_step(pars, self.dt, integrator)
         qm, rm = ca.diag(ca.DM(list(q))), ca.diag(ca.DM(list(r)))
         xv = [ca.SX.sym(f"X{i}", NX, n + 1) for i in range(m)]
         uv = [ca.SX.sym(f"U{i}", NU, n) for i in range(m)]
