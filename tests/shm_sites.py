@@ -286,6 +286,9 @@ SHM_SITES: dict[str, Site] = dict(
             lambda: held_shm("infos.terminal").infos, (True,), base_raises=True
         ),
         "ShmBatchEnv.info_list": Site(lambda: held_shm("info_list").info_list, (False,)),
+        "ShmBatchEnv.info_snapshot": Site(
+            lambda: held_shm("info_snapshot").info_snapshot, (False, np.array([True, False]))
+        ),
         "ShmBatchEnv.params": Site(lambda: held_shm("params").params, (0,)),
         "ShmBatchEnv.phase": Site(lambda: held_shm("phase").phase, (0,)),
         "ShmBatchEnv.set_state": Site(lambda: held_shm("set_state").set_state, (0, [0.0] * 12)),

@@ -389,6 +389,13 @@ SITES: dict[str, Site] = {
     "BatchEnv.infos": Site(lambda: fresh_env().infos, (False, np.array([True, False]))),
     "BatchEnv.infos.terminal": Site(lambda: fresh_env().infos, (True,), base_raises=True),
     "BatchEnv.info_list": Site(lambda: fresh_env().info_list, (False,)),
+    "BatchEnv.info_snapshot": Site(
+        lambda: fresh_env().info_snapshot, (False, np.array([True, False]), ["state"])
+    ),
+    "InfoSnapshot.value": Site(lambda: fresh_env().info_snapshot().value, ("done_reason",)),
+    "InfoSnapshot.mask": Site(lambda: fresh_env().info_snapshot(mask=[True, False]).mask),
+    "InfoSnapshot.keys": Site(lambda: lambda: (lambda s: (s.keys, s.num_envs))(
+        fresh_env().info_snapshot(keys=["u"]))),  # fmt: skip
     "BatchEnv.set_max_episode_steps": Site(lambda: fresh_env().set_max_episode_steps, (50,)),
     "BatchEnv.from_bytes": Site(lambda: _core.BatchEnv.from_bytes, (fresh_env().to_bytes(),)),
     "BatchEnv.to_bytes": Site(lambda: fresh_env().to_bytes),
@@ -500,6 +507,7 @@ PICKLED = {
     "NmpcBatchResult": lambda: q.Nmpc().solve_batch(np.zeros((1, 12)), 0.0, REF),
     "SimResult": lambda: q.simulate(q.Pid(), "hover", duration=0.3),
     "BatchEnv": fresh_env,
+    "InfoSnapshot": lambda: fresh_env().info_snapshot(),
     "ShmBatchEnv": fresh_shm,
     "ShmReply": lambda: held_shm("pickle").reset().base,
     "ShmExpert": lambda: held_expert("pickle"),

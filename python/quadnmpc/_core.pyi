@@ -71,6 +71,7 @@ __all__ = [
     "BatchEnv",
     "MlpPolicy",
     "QuadnmpcError",
+    "InfoSnapshot",
     "InvalidParameterError",
     "ShapeError",
     "NonFiniteError",
@@ -1346,6 +1347,18 @@ class BatchEnv:
         Raises:
             InvalidParameterError: an unknown key.
         """
+    def info_snapshot(
+        self,
+        terminal: bool = False,
+        mask: _ArrayLike | None = None,
+        keys: Sequence[str] | None = None,
+    ) -> InfoSnapshot:
+        """The infos of every env copied for building later, key by key (an ``InfoSnapshot``;
+        arguments as :meth:`infos`).
+
+        Raises:
+            InvalidParameterError: an unknown key.
+        """
     def info_list(self, terminal: bool = False) -> list[dict[str, Any]]:
         """The infos of every env as a list of per-env dicts (as :meth:`info`)."""
     def observations(self) -> _F32Array:
@@ -1460,6 +1473,28 @@ class BatchEnv:
     def __reduce__(self) -> tuple[Any, tuple[bytes]]: ...
 
 _ShmStep: TypeAlias = tuple[_F32Array, _FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]
+
+@final
+class InfoSnapshot:
+    """One step's info, copied out of a batch's buffers: each key's batched array (and its
+    ``_key`` mask) is built from the copy when asked for, equal to what ``BatchEnv.infos``
+    builds at once. What ``quadnmpc.vector``'s lazy info dicts read; a copy costs a few percent
+    of building every key."""
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The keys it holds, in ``BatchEnv.infos``' order (without their ``_key`` masks)."""
+    @property
+    def num_envs(self) -> int:
+        """Number of rows (envs)."""
+    def value(self, key: str) -> Any:
+        """The batched array of ``key`` (fresh on every call).
+
+        Raises:
+            InvalidParameterError: an unknown key, or one it does not hold.
+        """
+    def mask(self) -> npt.NDArray[np.bool_]:
+        """The ``_key`` mask: the rows it covers (a fresh bool array)."""
 
 @final
 class ShmReply:
@@ -1637,6 +1672,18 @@ class ShmBatchEnv:
     ) -> dict[str, Any]:
         """The infos of every env as batched arrays with Gymnasium's ``_key`` masks (as
         :meth:`BatchEnv.infos`, ``keys`` too).
+
+        Raises:
+            InvalidParameterError: an unknown key.
+        """
+    def info_snapshot(
+        self,
+        terminal: bool = False,
+        mask: _ArrayLike | None = None,
+        keys: Sequence[str] | None = None,
+    ) -> InfoSnapshot:
+        """The infos of every env copied for building later, key by key (as
+        :meth:`BatchEnv.info_snapshot`).
 
         Raises:
             InvalidParameterError: an unknown key.

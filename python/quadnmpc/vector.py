@@ -20,8 +20,9 @@ from quadnmpc.envs._common import (
     seed_core,
     seeds_for,
 )
+from quadnmpc.envs._info import LazyInfo
 
-__all__ = ["QuadVectorEnv", "seeds_for"]
+__all__ = ["LazyInfo", "QuadVectorEnv", "seeds_for"]
 
 _MODES = {
     AutoresetMode.NEXT_STEP: "next_step",
@@ -79,8 +80,13 @@ class QuadVectorEnv(VectorEnv):
     and reward terms (n,) float64, ``done_reason`` (n,) object, and ``expert_action`` (n, 4)
     float32 with ``expert_in_info=True``. A sub-env reset in the step (either autoreset mode)
     reports its reset info; with SAME_STEP, ``final_info`` holds the terminal infos.
-    ``info_keys``: build only these keys (e.g. ``()`` for none, ``("done_reason",)``) — the
-    info is a sizeable part of a step at thousands of envs; the full info stays the default.
+    ``info_keys``: hold only these keys (e.g. ``()`` for none, ``("done_reason",)``).
+
+    The info is built lazily (``lazy_info=True``, default): the step copies its fields out of
+    the Rust buffers and a :class:`~quadnmpc.envs._info.LazyInfo` (a ``dict``) builds each
+    key's array the first time it is read — building all of them would be a third of a step at
+    thousands of envs. The values are the same as ``lazy_info=False`` (a plain dict built in
+    the step) and stay those of their own step when read later.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -94,6 +100,7 @@ class QuadVectorEnv(VectorEnv):
         expert: str = "tuned",
         render_mode: str | None = None,
         info_keys: Sequence[str] | None = None,
+        lazy_info: bool = True,
         **kwargs: Any,
     ) -> None:
         if render_mode is not None:
@@ -110,6 +117,8 @@ class QuadVectorEnv(VectorEnv):
         self.expert = check_expert(expert)
         #: The info keys each step builds (``None``: every one of ``quadnmpc._core.INFO_KEYS``).
         self.info_keys: list[str] | None = _info_keys(info_keys)
+        #: Whether infos are :class:`~quadnmpc.envs._info.LazyInfo` (built on first access).
+        self.lazy_info = bool(lazy_info)
         self._core = self._new_core(num_envs, autoreset=_MODES[autoreset_mode], **kwargs)
         self.num_envs = self._core.num_envs
         self.autoreset_mode = autoreset_mode
@@ -181,8 +190,7 @@ class QuadVectorEnv(VectorEnv):
 
     def _info(self, done: np.ndarray | None) -> dict[str, Any]:
         core = self._core
-        keys = self.info_keys
-        info = core.infos() if keys is None else core.infos(keys=keys)
+        info = self._batched_info()
         if self.expert_in_info:
             info["expert_action"] = core.expert_actions(self.expert)
             info["_expert_action"] = np.ones(self.num_envs, dtype=bool)
@@ -193,13 +201,16 @@ class QuadVectorEnv(VectorEnv):
                 final_obs[i] = final_obs_rows[i]
             info["final_obs"] = final_obs
             info["_final_obs"] = done.copy()
-            info["final_info"] = (
-                core.infos(terminal=True, mask=done)
-                if keys is None
-                else core.infos(terminal=True, mask=done, keys=keys)
-            )
+            info["final_info"] = self._batched_info(terminal=True, mask=done)
             info["_final_info"] = done.copy()
         return info
+
+    def _batched_info(self, terminal: bool = False, mask: np.ndarray | None = None) -> dict:
+        """The (terminal) info of the rows in ``mask`` (all without one): lazy or built now."""
+        # A core without snapshots (Ray's shards ship their infos built) builds them at once.
+        if self.lazy_info and hasattr(self._core, "info_snapshot"):
+            return LazyInfo(self._core.info_snapshot(terminal, mask, self.info_keys))
+        return self._core.infos(terminal, mask, self.info_keys)
 
     def expert_actions(self, kind: str | None = None) -> np.ndarray:
         """Actions ``(num_envs, 4)`` of the expert ``kind`` (``"tuned"``, ``"paper"`` NMPC or

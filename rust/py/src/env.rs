@@ -12,12 +12,11 @@ use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::sync::PyOnceLock;
-use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
+use pyo3::types::{PyBytes, PyDict, PyList, PyTuple};
 use pyo3::{intern, IntoPyObjectExt};
 use quadnmpc_env::{
     AutoresetMode, BatchEnv as RustBatchEnv, DoneReason, EnvConfig, EnvError, Expert, ExpertKind,
-    StepBuffers, StepView, NA, NCOST, NREWARD,
+    StepBuffers, NA, NCOST, NREWARD,
 };
 use quadnmpc_nmpc::NmpcSettings;
 use quadnmpc_plant::pid::PidGains;
@@ -26,27 +25,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
 use crate::errors::{busy_err, env_err, IntoPyResult, Kind};
+use crate::info::{
+    info_batch, info_keys, info_row, info_rows, key_selection, InfoPool, PyInfoSnapshot,
+};
 
 /// Batch size from which `step` releases the GIL (below it the release costs more than it frees).
 const DETACH_THRESHOLD: usize = 8;
-
-/// Names of the unscaled cost terms, in [`StepBuffers::costs`] column order.
-const COST_KEYS: [&str; NCOST] = [
-    "cost_position",
-    "cost_attitude",
-    "cost_input",
-    "cost",
-    "clearance",
-];
-/// Names of the signed, scaled reward terms, in [`StepBuffers::reward_terms`] column order.
-const REWARD_KEYS: [&str; NREWARD] = [
-    "reward_position",
-    "reward_attitude",
-    "reward_input",
-    "reward_termination",
-    "reward_velocity",
-    "reward_alive",
-];
 
 fn closed_err() -> PyErr {
     Kind::State.err("the environment is closed")
@@ -88,6 +72,8 @@ struct Inner {
     /// One expert per kind, created on first use (sorted, so snapshots are deterministic).
     experts: BTreeMap<String, Expert>,
     scratch: Vec<f32>,
+    /// Copies for the info snapshots.
+    info_pool: InfoPool,
 }
 
 impl Inner {
@@ -150,6 +136,7 @@ impl PyBatchEnv {
                 env: Some(env),
                 experts,
                 scratch: Vec::with_capacity(n * NA),
+                info_pool: InfoPool::default(),
             }),
         }
     }
@@ -165,90 +152,6 @@ impl PyBatchEnv {
     }
 }
 
-/// The info keys and done-reason names as Python strings, made once per interpreter (an info
-/// dict is built on every step: no key is re-created or re-hashed).
-struct Names {
-    time: Py<PyString>,
-    step: Py<PyString>,
-    state: Py<PyString>,
-    reference: Py<PyString>,
-    u: Py<PyString>,
-    costs: [Py<PyString>; NCOST],
-    rewards: [Py<PyString>; NREWARD],
-    done_reason: Py<PyString>,
-    reasons: Vec<Py<PyString>>,
-    /// Every key and its Gymnasium mask key (`_key`), in [`info_batch`]'s order.
-    batched: Vec<(Py<PyString>, Py<PyString>)>,
-}
-
-fn names(py: Python<'_>) -> &'static Names {
-    static NAMES: PyOnceLock<Names> = PyOnceLock::new();
-    NAMES.get_or_init(py, || {
-        let s = |k: &str| PyString::intern(py, k).unbind();
-        Names {
-            time: s("time"),
-            step: s("step"),
-            state: s("state"),
-            reference: s("reference"),
-            u: s("u"),
-            costs: COST_KEYS.map(s),
-            rewards: REWARD_KEYS.map(s),
-            done_reason: s("done_reason"),
-            reasons: DoneReason::ALL.iter().map(|r| s(r.name())).collect(),
-            batched: ["time", "step", "state", "reference", "u"]
-                .iter()
-                .chain(COST_KEYS.iter())
-                .chain(REWARD_KEYS.iter())
-                .chain(["done_reason"].iter())
-                .map(|k| (s(k), s(&format!("_{k}"))))
-                .collect(),
-        }
-    })
-}
-
-/// Per-env info values of row `i` (Python scalars and fresh arrays).
-pub(crate) fn info_row<'py>(
-    py: Python<'py>,
-    b: &StepView<'_>,
-    i: usize,
-) -> PyResult<Bound<'py, PyDict>> {
-    let k = names(py);
-    let d = PyDict::new(py);
-    d.set_item(k.time.bind(py), b.times[i])?;
-    d.set_item(k.step.bind(py), b.steps[i])?;
-    d.set_item(
-        k.state.bind(py),
-        PyArray1::from_slice(py, &b.states[i * NX..(i + 1) * NX]),
-    )?;
-    d.set_item(
-        k.reference.bind(py),
-        PyArray1::from_slice(py, &b.refs[i * NX..(i + 1) * NX]),
-    )?;
-    d.set_item(
-        k.u.bind(py),
-        PyArray1::from_slice(py, &b.inputs[i * NA..(i + 1) * NA]),
-    )?;
-    for (j, key) in k.costs.iter().enumerate() {
-        d.set_item(key.bind(py), b.costs[i * NCOST + j])?;
-    }
-    for (j, key) in k.rewards.iter().enumerate() {
-        d.set_item(key.bind(py), b.reward_terms[i * NREWARD + j])?;
-    }
-    d.set_item(
-        k.done_reason.bind(py),
-        k.reasons[b.reasons[i] as usize].bind(py),
-    )?;
-    Ok(d)
-}
-
-/// Every row's info dict, as a list (the single env's infos, e.g. for SB3).
-pub(crate) fn info_rows<'py>(py: Python<'py>, b: &StepView<'_>) -> PyResult<Bound<'py, PyList>> {
-    let rows = (0..b.len())
-        .map(|i| info_row(py, b, i))
-        .collect::<PyResult<Vec<_>>>()?;
-    PyList::new(py, rows)
-}
-
 /// One finite action `(4,)` (any float array-like), for `action_to_input`.
 pub(crate) fn one_action(action: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
     let mut a = Vec::with_capacity(NA);
@@ -257,117 +160,6 @@ pub(crate) fn one_action(action: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
         return Err(Kind::NonFinite.err("action_to_input: non-finite action"));
     }
     Ok([a[0], a[1], a[2], a[3]])
-}
-
-/// Column `k` of a `[n, width]` buffer, with the rows outside `mask` zeroed.
-fn column(v: &[f64], width: usize, k: usize, mask: Option<&[bool]>) -> Vec<f64> {
-    v.chunks_exact(width)
-        .enumerate()
-        .map(|(i, row)| match mask {
-            Some(m) if !m[i] => 0.0,
-            _ => row[k],
-        })
-        .collect()
-}
-
-/// `v` with the rows outside `mask` zeroed (a copy).
-fn masked<T: Copy + Default>(v: &[T], width: usize, mask: Option<&[bool]>) -> Vec<T> {
-    let mut out = v.to_vec();
-    if let Some(m) = mask {
-        for (row, keep) in out.chunks_exact_mut(width).zip(m) {
-            if !keep {
-                row.fill(T::default());
-            }
-        }
-    }
-    out
-}
-
-/// Batched info arrays with Gymnasium's `_key` masks, as `SyncVectorEnv` assembles them from the
-/// single envs' infos: `time` (n,) float64, `step` (n,) int64, `state` / `reference` (n, 12),
-/// `u` (n, 4), the cost and reward terms (n,) float64 and `done_reason` (n,) object. Rows outside
-/// `mask` are zero (`None` for `done_reason`) and masked out.
-pub(crate) fn info_batch<'py>(
-    py: Python<'py>,
-    b: &StepView<'_>,
-    mask: Option<&[bool]>,
-    keys: Option<&[bool]>,
-) -> PyResult<Bound<'py, PyDict>> {
-    let n = b.times.len();
-    let keep: Vec<bool> = mask.map_or_else(|| vec![true; n], <[bool]>::to_vec);
-    let k = names(py);
-    let d = PyDict::new(py);
-    for (j, (key, mask_key)) in k.batched.iter().enumerate() {
-        if keys.is_some_and(|wanted| !wanted[j]) {
-            continue;
-        }
-        let value = match j {
-            0 => fresh_vec(py, &masked(b.times, 1, mask))?,
-            1 => {
-                let steps: Vec<i64> = masked(b.steps, 1, mask)
-                    .into_iter()
-                    .map(i64::from)
-                    .collect();
-                fresh_vec(py, &steps)?
-            }
-            2 => fresh_rows(py, &masked(b.states, NX, mask), NX)?.into_any(),
-            3 => fresh_rows(py, &masked(b.refs, NX, mask), NX)?.into_any(),
-            4 => fresh_rows(py, &masked(b.inputs, NA, mask), NA)?.into_any(),
-            j if j < 5 + NCOST => fresh_vec(py, &column(b.costs, NCOST, j - 5, mask))?,
-            j if j < 5 + NCOST + NREWARD => {
-                fresh_vec(py, &column(b.reward_terms, NREWARD, j - 5 - NCOST, mask))?
-            }
-            _ => {
-                let reasons: Vec<Py<PyAny>> = b
-                    .reasons
-                    .iter()
-                    .zip(&keep)
-                    .map(|(r, &kept)| {
-                        if kept {
-                            k.reasons[*r as usize].clone_ref(py).into_any()
-                        } else {
-                            py.None()
-                        }
-                    })
-                    .collect();
-                PyArray1::from_vec(py, reasons).into_any()
-            }
-        };
-        d.set_item(key.bind(py), value)?;
-        d.set_item(mask_key.bind(py), PyArray1::from_slice(py, &keep))?;
-    }
-    Ok(d)
-}
-
-/// Every key [`info_batch`] can build, in its order.
-pub(crate) fn info_keys() -> Vec<&'static str> {
-    ["time", "step", "state", "reference", "u"]
-        .into_iter()
-        .chain(COST_KEYS)
-        .chain(REWARD_KEYS)
-        .chain(["done_reason"])
-        .collect()
-}
-
-/// The selection over [`info_keys`] of a ``keys`` argument (``None``: every key).
-pub(crate) fn key_selection(keys: Option<Vec<String>>) -> PyResult<Option<Vec<bool>>> {
-    let Some(keys) = keys else {
-        return Ok(None);
-    };
-    let all = info_keys();
-    let mut wanted = vec![false; all.len()];
-    for key in &keys {
-        match all.iter().position(|k| k == key) {
-            Some(j) => wanted[j] = true,
-            None => {
-                return Err(Kind::InvalidParameter.err(format!(
-                    "unknown info key `{key}`; expected some of {}",
-                    all.join(", ")
-                )))
-            }
-        }
-    }
-    Ok(Some(wanted))
 }
 
 /// A boolean mask of length `n` from any array-like of bools.
@@ -599,6 +391,29 @@ impl PyBatchEnv {
             m.as_deref(),
             wanted.as_deref(),
         )
+    }
+
+    /// The infos of every env copied for building later, key by key (an ``InfoSnapshot``;
+    /// arguments as :meth:`infos`).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: an unknown key.
+    #[pyo3(signature = (terminal = false, mask = None, keys = None))]
+    fn info_snapshot(
+        &self,
+        terminal: bool,
+        mask: Option<&Bound<'_, PyAny>>,
+        keys: Option<Vec<String>>,
+    ) -> PyResult<PyInfoSnapshot> {
+        let wanted = key_selection(keys)?;
+        let g = self.lock()?;
+        let n = g.env()?.num_envs();
+        let m = match mask {
+            Some(m) if !m.is_none() => Some(bool_mask(m, n, "mask")?),
+            _ => None,
+        };
+        Ok(g.info_pool
+            .snapshot(&g.buffers(terminal)?.view(), m, wanted))
     }
 
     /// The infos of every env as a list of per-env dicts (as :meth:`info`).
@@ -951,6 +766,7 @@ struct SnapshotRef<'a> {
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<PyBatchEnv>()?;
+    m.add_class::<PyInfoSnapshot>()?;
     let defaults = pythonize::pythonize(py, &EnvConfig::default())
         .map_err(|e| Kind::Base.err(format!("internal serialization error: {e}")))?;
     m.add("ENV_DEFAULTS", defaults)?;

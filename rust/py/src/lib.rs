@@ -17,6 +17,7 @@ pub mod disturbance;
 pub mod dynamics;
 pub mod env;
 pub mod errors;
+pub mod info;
 pub mod json;
 pub mod nmpc;
 pub mod params;

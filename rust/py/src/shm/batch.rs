@@ -13,8 +13,9 @@ use quadnmpc_server::{Client, ClientError, Reply};
 
 use super::{array, expert_id, protocol_err, retry_after_gc, timeout_of, PyReply};
 use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
-use crate::env::{bool_mask, config_from, info_batch, info_row, info_rows, key_selection};
+use crate::env::{bool_mask, config_from};
 use crate::errors::{busy_err, client_err, IntoPyResult, Kind};
+use crate::info::{info_batch, info_row, info_rows, key_selection, InfoPool, PyInfoSnapshot};
 
 struct ShmInner {
     session: Session,
@@ -30,6 +31,8 @@ struct ShmInner {
     scratch: Vec<f32>,
     copy: bool,
     closed: bool,
+    /// Copies for the info snapshots.
+    info_pool: InfoPool,
 }
 
 impl ShmInner {
@@ -222,6 +225,7 @@ impl PyShmBatchEnv {
                 scratch: Vec::with_capacity(num_envs * NA),
                 copy,
                 closed: false,
+                info_pool: InfoPool::default(),
             }),
         })
     }
@@ -488,6 +492,30 @@ impl PyShmBatchEnv {
         let r = g.rows(py, terminal)?;
         let v = r.get().rows(usize::from(terminal))?;
         info_batch(py, &v, m.as_deref(), wanted.as_deref())
+    }
+
+    /// The infos of every env copied for building later, key by key (as
+    /// :meth:`BatchEnv.info_snapshot`).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: an unknown key.
+    #[pyo3(signature = (terminal = false, mask = None, keys = None))]
+    fn info_snapshot(
+        &self,
+        py: Python<'_>,
+        terminal: bool,
+        mask: Option<&Bound<'_, PyAny>>,
+        keys: Option<Vec<String>>,
+    ) -> PyResult<PyInfoSnapshot> {
+        let wanted = key_selection(keys)?;
+        let g = self.lock()?;
+        let m = match mask.filter(|m| !m.is_none()) {
+            Some(m) => Some(bool_mask(m, g.n, "mask")?),
+            None => None,
+        };
+        let r = g.rows(py, terminal)?;
+        let v = r.get().rows(usize::from(terminal))?;
+        Ok(g.info_pool.snapshot(&v, m, wanted))
     }
 
     /// The infos of every env as a list of per-env dicts (as :meth:`info`).
