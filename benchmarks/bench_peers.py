@@ -68,7 +68,10 @@ QUAD_VARIANTS = {
     "make_vec_noinfo": "quadnmpc gym.make_vec(..., info_keys=())",
     "core_figure8": "quadnmpc _core.BatchEnv(Figure8-v1 config).step",
     "core_default": 'quadnmpc _core.BatchEnv({"autoreset": "next_step"}).step',
+    "kernel": "quadnmpc lane kernel alone: Plant(substeps=4).step_inplace (the bound)",
 }
+#: Right-hand-side evaluations per RK4 substep.
+RK4_STAGES = 4
 CF_VARIANT = "crazyflow"
 ENV_VARS = ("JAX_PLATFORMS", "XLA_FLAGS", "OMP_NUM_THREADS", "RAYON_NUM_THREADS",
             "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "SCIPY_ARRAY_API")  # fmt: skip
@@ -132,10 +135,12 @@ class QuadWorker:
                 env = gym.make_vec("quadnmpc/Figure8-v1", num_envs=n, info_keys=())
             elif name == "core_figure8":
                 env = self.BatchEnv(dict(self.envs["make_vec"].config), n)
+            elif name == "kernel":
+                env = _Kernel(self.quadnmpc, n, dict(self.envs["make_vec"].config))
             else:
                 env = self.BatchEnv({"autoreset": "next_step"}, n)
             t1 = time.perf_counter()
-            if name.startswith("core"):
+            if name.startswith("core") or name == "kernel":
                 env.reset()
                 config = env.config()
             else:
@@ -172,6 +177,40 @@ class QuadWorker:
             out = step(a)
             ends += int(np.count_nonzero(np.logical_or(out[2], out[3])))
         return {"episode_ends": ends}
+
+
+class _Kernel:
+    """The env's physics alone — ``n`` hover states stepped in place by the plant's lane kernel
+    with the env's period and substeps — in the env variants' interface (``step`` returns no
+    episode ends): the rate the bare core's physics could reach without anything else of a
+    step, reported as right-hand-side evaluations per second per core."""
+
+    def __init__(self, quadnmpc: Any, n: int, config: dict) -> None:
+        import numpy as np
+
+        self.cfg = {k: config[k] for k in ("dt", "substeps", "integrator")}
+        self.plant = quadnmpc.Plant(substeps=config["substeps"], integrator=config["integrator"])
+        self.states = np.zeros((n, 12))
+        self.states[:, 2] = 1.0
+        self.u = np.full((n, 4), self.plant.params.hover_input)
+        self.flags = np.zeros(n, dtype=bool)
+
+    def reset(self) -> None:
+        self.states[:, :] = 0.0
+        self.states[:, 2] = 1.0
+
+    def config(self) -> dict:
+        return {**self.cfg, "task": "hover (plant only)", "max_episode_steps": None,
+                "action_mode": None, "action_scale": None, "autoreset": None,
+                "parallel_threshold": None, "init": {"randomize": False},
+                "reward": {"kind": None}}  # fmt: skip
+
+    def step(self, _a: Any) -> tuple:
+        self.plant.step_inplace(self.states, self.u, self.cfg["dt"])
+        return None, None, self.flags, self.flags
+
+    def close(self) -> None:
+        pass
 
 
 class CrazyflowWorker:
@@ -493,6 +532,19 @@ def measure_n(n: int, workers: dict[str, Worker], args) -> tuple[list[dict], dic
             **{k: v for k, v in info.items() if k not in ("chunk_steps", "sim_seconds_per_step")},
         }  # fmt: skip
         rows.append(row)
+    for row in rows:
+        sem = row.get("step_semantics") or {}
+        if row["side"] == "quadnmpc" and sem.get("integrator") == "rk4":
+            per_step = RK4_STAGES * sem["substeps"]
+            row["rhs_per_env_step"] = per_step
+            row["median_rhs_per_s_per_core"] = (
+                row["median_env_steps_per_s"] * per_step / (os.cpu_count() or 1))  # fmt: skip
+    kernel = next((r for r in rows if r["variant"] == "kernel"), None)
+    if kernel is not None:
+        for row in rows:
+            if "median_rhs_per_s_per_core" in row:
+                bound = kernel["median_rhs_per_s_per_core"]
+                row["median_rhs_rate_over_kernel"] = row["median_rhs_per_s_per_core"] / bound
     cf = next((r for r in rows if r["variant"] == CF_VARIANT), None)
     for row in rows:
         for stat in ("best", "median"):
@@ -516,17 +568,19 @@ def fmt_ratio(row: dict, key: str) -> str:
 def table(rows: list[dict]) -> str:
     head = ("| n | side / variant | env-steps/s best | env-steps/s median | × crazyflow (median) "
             "| sim s per step | sim-s/s (median) | × crazyflow per sim-s | episode ends / 1k steps "
-            "| chunks × steps | compile s (crazyflow) |")  # fmt: skip
-    lines = [head, "|" + "---:|---|" + "---:|" * 9]
+            "| chunks × steps | compile s (crazyflow) | RHS evals/s per core (median) "
+            "| × kernel's |")  # fmt: skip
+    lines = [head, "|" + "---:|---|" + "---:|" * 11]
     for r in rows:
         compile_s = f"{r['compile_s']:.2f}" if "compile_s" in r else ""
+        rhs = f"{r['median_rhs_per_s_per_core']:.3g}" if "median_rhs_per_s_per_core" in r else ""
         lines.append(
             f"| {r['n']} | {r['label']} | {r['best_env_steps_per_s']:,.0f} "
             f"| {r['median_env_steps_per_s']:,.0f} | {fmt_ratio(r, 'median_ratio_to_crazyflow')} "
             f"| {r['sim_seconds_per_step']:g} | {r['median_sim_s_per_s']:,.0f} "
             f"| {fmt_ratio(r, 'median_ratio_to_crazyflow_per_sim_s')} "
             f"| {r['episode_ends_per_1000_env_steps']:.2f} | {r['chunks']} × {r['chunk_steps']} "
-            f"| {compile_s} |"
+            f"| {compile_s} | {rhs} | {fmt_ratio(r, 'median_rhs_rate_over_kernel')} |"
         )
     return "\n".join(lines)
 

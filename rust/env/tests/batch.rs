@@ -5,7 +5,7 @@ use quadnmpc_env::{
     ActionMode, AutoresetMode, BatchEnv, DomainRandomization, DoneReason, EnvConfig, EnvError,
     GustConfig, StepRowsMut, StepView, Task, NA, NCOST, NREWARD,
 };
-use quadnmpc_plant::{AttitudeRef, QuadParams, Reference};
+use quadnmpc_plant::{simd, AttitudeRef, Input, QuadParams, Reference, State, Wrench};
 
 /// A configuration that draws every random quantity.
 fn random_cfg(task: Task) -> EnvConfig {
@@ -81,6 +81,59 @@ fn observation_matches_the_plant_reference() {
             let pj = reference.sample(t + (j + 1) as f64 * cfg.dt).position;
             for k in 0..3 {
                 assert_abs_diff_eq!(o[12 + 3 * j + k] as f64, pj[k] - x[k], epsilon = 1e-5);
+            }
+        }
+    }
+}
+
+/// The physics pass steps envs four at a time on the lane kernel: each env with its own
+/// parameters, input and force, so every row is bit for bit `simd::step_one` of that env alone —
+/// whole groups, a partial last group, a single env, and the parallel path; with randomized
+/// parameters, wind, gusts and the step force switching on mid-run.
+#[test]
+fn each_env_steps_with_its_own_parameters_input_and_force() {
+    for (n, threshold) in [(1, 256), (3, 256), (4, 256), (7, 256), (7, 1), (301, 256)] {
+        let mut cfg = random_cfg(Task::Figure8);
+        cfg.autoreset = AutoresetMode::Disabled;
+        cfg.parallel_threshold = threshold;
+        let mut env = BatchEnv::new(cfg, n).unwrap();
+        env.seed(&(0..n as u64).map(|i| 7 + 31 * i).collect::<Vec<_>>())
+            .unwrap();
+        env.reset(None).unwrap();
+        let masses: Vec<f64> = (0..n).map(|i| env.params(i).unwrap().mass).collect();
+        assert!(
+            n < 3 || masses.windows(2).any(|w| w[0] != w[1]),
+            "params not randomized"
+        );
+        for k in 0..20 {
+            let a = actions(n, k);
+            let want: Vec<State> = (0..n)
+                .map(|i| {
+                    let x = State::from_column_slice(&env.states()[i * 12..(i + 1) * 12]);
+                    let ai: [f32; 4] = a[i * 4..i * 4 + 4].try_into().unwrap();
+                    let u = Input::from(env.action_to_input(&ai));
+                    let w = Wrench::from_force(env.disturbance_force(i).unwrap().into());
+                    let c = env.config();
+                    simd::step_one(
+                        c.integrator,
+                        &env.params(i).unwrap(),
+                        &x,
+                        &u,
+                        &w,
+                        c.dt,
+                        c.substeps,
+                    ) // fmt
+                })
+                .collect();
+            env.step(&a).unwrap();
+            for (i, w) in want.iter().enumerate() {
+                if env.done_reason(i).unwrap() != DoneReason::NonFinite {
+                    assert_eq!(
+                        &env.states()[i * 12..(i + 1) * 12],
+                        w.as_slice(),
+                        "n {n} env {i} step {k}"
+                    );
+                }
             }
         }
     }

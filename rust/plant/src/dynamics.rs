@@ -248,6 +248,29 @@ impl<T: Real> Coeffs<T> {
         }
     }
 
+    /// The constants of `p`, computed as [`Coeffs::new`] does for each lane's parameters.
+    #[inline(always)]
+    pub fn from_lanes<const N: usize>(p: [&QuadParams; N]) -> Self
+    where
+        T: From<[f64; N]>,
+    {
+        let each = p.map(Coeffs::<f64>::new);
+        let lane = |f: fn(&Coeffs<f64>) -> f64| T::from(each.each_ref().map(f));
+        Self {
+            thrust: lane(|c| c.thrust),
+            arm_thrust: lane(|c| c.arm_thrust),
+            drag: lane(|c| c.drag),
+            inv_m: lane(|c| c.inv_m),
+            gravity: lane(|c| c.gravity),
+            ixx: lane(|c| c.ixx),
+            iyy: lane(|c| c.iyy),
+            izz: lane(|c| c.izz),
+            iyy_izz: lane(|c| c.iyy_izz),
+            izz_ixx: lane(|c| c.izz_ixx),
+            ixx_iyy: lane(|c| c.ixx_iyy),
+        }
+    }
+
     /// The seed's `[F_z, M_x, M_y, M_z]` [N, N·m] of the input `u` [rad²/s²].
     #[inline(always)]
     pub fn thrust_and_moments(&self, u: &[T; NU]) -> [T; 4] {

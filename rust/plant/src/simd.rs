@@ -58,7 +58,7 @@ use std::ops::BitOr;
 
 use wide::{f64x2, f64x4};
 
-use crate::dynamics::{rhs, Coeffs, Held, Real, Trig, Wrench, NU, NX, PHI};
+use crate::dynamics::{rhs, Coeffs, Held, Input, Real, State, Trig, Wrench, NU, NX, PHI};
 use crate::integrate::Integrator;
 use crate::params::QuadParams;
 
@@ -221,7 +221,29 @@ impl Block {
     /// ```
     pub fn step(&mut self, method: Integrator, p: &QuadParams, dt: f64, substeps: usize) {
         let w = (self.force, self.torque);
-        integrate(method, p, dt, substeps, &mut self.x, &self.u, &w);
+        integrate(
+            method,
+            &Coeffs::new(p),
+            dt,
+            substeps,
+            &mut self.x,
+            &self.u,
+            &w,
+        );
+    }
+
+    /// [`Block::step`] with each lane's own parameters (lane `j` of the result equals a
+    /// [`Block::step`] with `params[j]` in every lane, bit for bit).
+    pub fn step_each(
+        &mut self,
+        method: Integrator,
+        params: [&QuadParams; LANES],
+        dt: f64,
+        substeps: usize,
+    ) {
+        let w = (self.force, self.torque);
+        let c = Coeffs::from_lanes(params);
+        integrate(method, &c, dt, substeps, &mut self.x, &self.u, &w);
     }
 }
 
@@ -231,16 +253,15 @@ impl Block {
 #[inline(always)]
 fn integrate<L: Lane>(
     method: Integrator,
-    p: &QuadParams,
+    c: &Coeffs<L>,
     dt: f64,
     substeps: usize,
     x: &mut [L; NX],
     u: &[L; NU],
     w: &([L; 3], [L; 3]),
 ) {
-    let c = Coeffs::new(p);
     // Thrust and moments once per call (they do not change within the step).
-    let held = Held::new(&c, u, w.0, w.1);
+    let held = Held::new(c, u, w.0, w.1);
     let n = substeps.max(1);
     let h = dt / n as f64;
     let hv = L::splat(h);
@@ -251,15 +272,15 @@ fn integrate<L: Lane>(
     for sub in 0..n {
         let s = &*x;
         let next = match method {
-            Integrator::Euler => axpy(s, &rhs(&c, s, &t, &held), hv),
+            Integrator::Euler => axpy(s, &rhs(c, s, &t, &held), hv),
             Integrator::Rk4 => {
-                let k1 = rhs(&c, s, &t, &held);
+                let k1 = rhs(c, s, &t, &held);
                 let x2 = axpy(s, &k1, half);
-                let k2 = rhs(&c, &x2, &t.advance(s, &x2), &held);
+                let k2 = rhs(c, &x2, &t.advance(s, &x2), &held);
                 let x3 = axpy(s, &k2, half);
-                let k3 = rhs(&c, &x3, &t.advance(s, &x3), &held);
+                let k3 = rhs(c, &x3, &t.advance(s, &x3), &held);
                 let x4 = axpy(s, &k3, hv);
-                let k4 = rhs(&c, &x4, &t.advance(s, &x4), &held);
+                let k4 = rhs(c, &x4, &t.advance(s, &x4), &held);
                 std::array::from_fn(|i| s[i] + (k1[i] + (k2[i] + k3[i]) * two + k4[i]) * sixth)
             }
         };
@@ -331,7 +352,7 @@ impl Stepper<'_> {
         let w = (force, [f64x2::ZERO; 3]);
         integrate(
             self.method,
-            self.params,
+            &Coeffs::new(self.params),
             self.dt,
             self.substeps,
             &mut x,
@@ -370,7 +391,7 @@ impl Stepper<'_> {
         );
         integrate(
             self.method,
-            self.params,
+            &Coeffs::new(self.params),
             self.dt,
             self.substeps,
             &mut xl,
@@ -381,6 +402,105 @@ impl Stepper<'_> {
             *v = l.to_array()[0];
         }
     }
+}
+
+/// Advance `m ≤` [`LANES`] plants stored as rows in one group of lanes, each with its own
+/// parameters: `states` `[m, 12]`, `inputs` `[m, 4]` [rad²/s²], `forces` `[m, 3]` inertial force
+/// [N] (no torque), `params` `m` entries; `substeps = 0` is treated as 1. Each row ends bit for
+/// bit as [`step_one`] with its own parameters would leave it (lanes do not interact).
+///
+/// ```
+/// use quadnmpc_plant::{simd, Input, Integrator, QuadParams, State, Wrench};
+/// let (a, b) = (QuadParams::default(), QuadParams { mass: 0.6, ..QuadParams::default() });
+/// let mut rows = vec![0.0; 2 * 12];
+/// let inputs = vec![a.hover_input() + 1.0; 2 * 4];
+/// simd::step_rows_each(Integrator::Rk4, &[&a, &b], &mut rows, &inputs, &[0.0; 6], 0.1, 4);
+/// let u = Input::repeat(a.hover_input() + 1.0);
+/// let one = simd::step_one(Integrator::Rk4, &b, &State::zeros(), &u, &Wrench::ZERO, 0.1, 4);
+/// assert_eq!(&rows[12..], one.as_slice());
+/// ```
+///
+/// # Panics
+///
+/// If `m` is 0 or above [`LANES`], or a buffer's length is not `m` rows.
+pub fn step_rows_each(
+    method: Integrator,
+    params: &[&QuadParams],
+    states: &mut [f64],
+    inputs: &[f64],
+    forces: &[f64],
+    dt: f64,
+    substeps: usize,
+) {
+    let m = params.len();
+    assert!(
+        (1..=LANES).contains(&m)
+            && states.len() == m * NX
+            && inputs.len() == m * NU
+            && forces.len() == m * 3,
+        "step_rows_each: {m} plants with {} / {} / {} entries",
+        states.len(),
+        inputs.len(),
+        forces.len()
+    );
+    // Unused lanes repeat the last plant (finite, and discarded).
+    let gather = |src: &[f64], width: usize, i: usize| {
+        f64x4::new(std::array::from_fn(|j| src[j.min(m - 1) * width + i]))
+    };
+    let mut b = Block {
+        x: std::array::from_fn(|i| gather(states, NX, i)),
+        u: std::array::from_fn(|i| gather(inputs, NU, i)),
+        force: std::array::from_fn(|i| gather(forces, 3, i)),
+        torque: [f64x4::ZERO; 3],
+    };
+    b.step_each(
+        method,
+        std::array::from_fn(|j| params[j.min(m - 1)]),
+        dt,
+        substeps,
+    );
+    for (i, v) in b.x.iter().enumerate() {
+        let a = v.to_array();
+        for (j, row) in states.chunks_exact_mut(NX).enumerate() {
+            row[i] = a[j];
+        }
+    }
+}
+
+/// Advance one state `x` by `dt` [s] in `substeps` steps of `method` (0 is treated as 1), input
+/// `u` and wrench `w` held, on the lane kernel with one used lane: bit for bit
+/// [`Plant::step`](crate::Plant::step) with the same settings, without a [`Plant`](crate::Plant)
+/// (per-call parameters, e.g. each env's randomized ones).
+///
+/// ```
+/// use quadnmpc_plant::{simd, Input, Integrator, Plant, QuadParams, State, Wrench};
+/// let p = QuadParams { mass: 0.6, ..QuadParams::default() };
+/// let u = Input::repeat(p.hover_input() + 2.0);
+/// let x = simd::step_one(Integrator::Rk4, &p, &State::zeros(), &u, &Wrench::ZERO, 0.1, 4);
+/// let plant = Plant::new(p, 4)?.with_integrator(Integrator::Rk4);
+/// assert_eq!(x, plant.step(&State::zeros(), &u, 0.1, &Wrench::ZERO));
+/// # Ok::<(), quadnmpc_plant::PlantError>(())
+/// ```
+#[inline]
+pub fn step_one(
+    method: Integrator,
+    p: &QuadParams,
+    x: &State,
+    u: &Input,
+    w: &Wrench,
+    dt: f64,
+    substeps: usize,
+) -> State {
+    let mut s: [f64; NX] = (*x).into();
+    let u: [f64; NU] = (*u).into();
+    Stepper {
+        method,
+        params: p,
+        substeps,
+        dt,
+    }
+    .one(&mut s, &u, w);
+    State::from(s)
 }
 
 #[cfg(test)]

@@ -142,3 +142,56 @@ proptest! {
         }
     }
 }
+
+/// `simd::step_rows_each`: each row of a group (1 to `LANES` plants, each with its own
+/// parameters, input and force, large angles and rates included) ends bit for bit as
+/// `simd::step_one` with its parameters leaves it, and within `TOL` of the scalar kernel.
+#[test]
+fn per_lane_parameters_give_each_plant_its_own_step() {
+    use quadnmpc_plant::simd::{step_one, step_rows_each};
+    let mut rnd = xorshift(0x9e37_79b9_7f4a_7c15);
+    for trial in 0..200 {
+        let m = 1 + trial % LANES;
+        let method = if trial % 3 == 0 {
+            Integrator::Euler
+        } else {
+            Integrator::Rk4
+        };
+        let params: Vec<QuadParams> = (0..m)
+            .map(|_| QuadParams {
+                mass: 0.468 * (1.0 + 0.3 * rnd()),
+                ixx: 4.856e-3 * (1.0 + 0.3 * rnd()),
+                iyy: 4.856e-3 * (1.0 + 0.3 * rnd()),
+                izz: 8.801e-3 * (1.0 + 0.3 * rnd()),
+                thrust_coeff: 2.98e-6 * (1.0 + 0.1 * rnd()),
+                drag_coeff: 1.14e-7 * (1.0 + 0.1 * rnd()),
+                ..QuadParams::default()
+            })
+            .collect();
+        let xs: Vec<State> = (0..m)
+            .map(|_| random_state_rates(&mut rnd, 3.0, 20.0))
+            .collect();
+        let us: Vec<Input> = (0..m)
+            .map(|_| Input::from_fn(|_, _| 300.0 + 100.0 * rnd()))
+            .collect();
+        let fs: Vec<[f64; 3]> = (0..m)
+            .map(|_| [rnd(), rnd(), rnd()].map(|v| 3.0 * v))
+            .collect();
+        let mut rows: Vec<f64> = xs.iter().flat_map(|x| x.iter().copied()).collect();
+        let inputs: Vec<f64> = us.iter().flat_map(|u| u.iter().copied()).collect();
+        let forces: Vec<f64> = fs.iter().flatten().copied().collect();
+        let refs: Vec<&QuadParams> = params.iter().collect();
+        step_rows_each(method, &refs, &mut rows, &inputs, &forces, 0.1, 4);
+        for j in 0..m {
+            let w = Wrench::from_force(Vector3::from(fs[j]));
+            let one = step_one(method, &params[j], &xs[j], &us[j], &w, 0.1, 4);
+            assert_eq!(
+                &rows[j * NX..(j + 1) * NX],
+                one.as_slice(),
+                "trial {trial} lane {j}"
+            );
+            let scalar = step_substeps(method, &params[j], &xs[j], &us[j], &w, 0.1, 4);
+            assert!(deviation(&one, &scalar) <= TOL, "trial {trial} lane {j}");
+        }
+    }
+}

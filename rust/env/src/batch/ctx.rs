@@ -2,7 +2,7 @@
 //! physics, observation, reward and termination.
 
 use nalgebra::Vector3;
-use quadnmpc_plant::{step_substeps, Input, State, Wrench, NX};
+use quadnmpc_plant::{simd, Input, State, Wrench, NX};
 use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -499,13 +499,14 @@ impl Ctx {
         action: &[f32],
         r: &mut Row<'_>,
         terminal: Option<&mut Row<'_>>,
+        next: Option<&[f64]>,
     ) {
         let cfg = &self.cfg;
-        if cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset {
+        if self.resets_instead(slot) {
             self.reset_one(slot, r, None);
             return;
         }
-        self.advance(slot, action, r);
+        self.advance_to(slot, action, r, next);
         if *r.term || *r.trunc {
             match cfg.autoreset {
                 AutoresetMode::Disabled => {}
@@ -524,22 +525,80 @@ impl Ctx {
         }
     }
 
+    /// Whether the next step of `slot` is its NEXT_STEP autoreset (no physics).
+    #[inline]
+    pub(super) fn resets_instead(&self, slot: &Slot) -> bool {
+        self.cfg.autoreset == AutoresetMode::NextStep && slot.needs_reset
+    }
+
+    /// The physics of the next step of up to [`simd::LANES`] envs in one group of lanes:
+    /// `next` `[m, 12]` receives the states after `actions` `[m, 4]` from `states` `[m, 12]` at
+    /// episode times `times` `[m]` (each env's own parameters and force; the force's gust cursor
+    /// moves as in [`Self::advance`]). Envs about to autoreset are left out (their rows of
+    /// `next` are meaningless). Each row is bit for bit what [`Self::advance`] computes.
+    pub(super) fn physics_group(
+        &self,
+        slots: &mut [Slot],
+        actions: &[f32],
+        times: &[f64],
+        states: &[f64],
+        next: &mut [f64],
+    ) {
+        let m = slots.len();
+        let mut inputs = [0.0; simd::LANES * NA];
+        let mut forces = [0.0; simd::LANES * 3];
+        next.copy_from_slice(states);
+        for (j, slot) in slots.iter_mut().enumerate() {
+            let u = if self.resets_instead(slot) {
+                Input::repeat(self.hover)
+            } else {
+                let f = self.force_at(slot, times[j]);
+                forces[3 * j..3 * j + 3].copy_from_slice(f.as_slice());
+                self.input_of(&actions[j * NA..(j + 1) * NA])
+            };
+            inputs[j * NA..(j + 1) * NA].copy_from_slice(u.as_slice());
+        }
+        let params: [&QuadParams; simd::LANES] =
+            std::array::from_fn(|j| &slots[j.min(m - 1)].params);
+        simd::step_rows_each(
+            self.cfg.integrator,
+            &params[..m],
+            next,
+            &inputs[..m * NA],
+            &forces[..m * 3],
+            self.cfg.dt,
+            self.cfg.substeps,
+        );
+    }
+
     /// One step of one env without its autoreset: physics, observation, reward, flags.
     #[inline]
     pub(super) fn advance(&self, slot: &mut Slot, action: &[f32], r: &mut Row<'_>) {
+        self.advance_to(slot, action, r, None);
+    }
+
+    /// [`Self::advance`] to the state `next` [12] if given (its physics done already, by
+    /// [`Self::physics_group`]).
+    #[inline]
+    fn advance_to(&self, slot: &mut Slot, action: &[f32], r: &mut Row<'_>, next: Option<&[f64]>) {
         let cfg = &self.cfg;
         let u = self.input_of(action);
-        let w = Wrench::from_force(self.force_at(slot, *r.time));
-        let s0 = State::from_column_slice(r.x);
-        let s1 = step_substeps(
-            cfg.integrator,
-            &slot.params,
-            &s0,
-            &u,
-            &w,
-            cfg.dt,
-            cfg.substeps,
-        );
+        let s1 = match next {
+            Some(x) => State::from_column_slice(x),
+            None => {
+                let w = Wrench::from_force(self.force_at(slot, *r.time));
+                let s0 = State::from_column_slice(r.x);
+                simd::step_one(
+                    cfg.integrator,
+                    &slot.params,
+                    &s0,
+                    &u,
+                    &w,
+                    cfg.dt,
+                    cfg.substeps,
+                )
+            }
+        };
         *r.steps = r.steps.saturating_add(1);
         *r.time = *r.steps as f64 * cfg.dt;
         let mut reason = DoneReason::None;
@@ -598,7 +657,7 @@ impl Ctx {
         if reason == DoneReason::None {
             if collided && cfg.obstacles.terminate_on_collision {
                 reason = DoneReason::Collision;
-            } else if r.x[3].cos() * r.x[4].cos() < self.cos_max_tilt {
+            } else if tilted(r.x[3], r.x[4], self.cos_max_tilt) {
                 reason = DoneReason::Tilt;
             } else if err2 > self.max_err2 {
                 reason = DoneReason::PositionError;
@@ -690,4 +749,38 @@ fn gust_index(gusts: &[Gust], mut cursor: usize, t: f64) -> usize {
         cursor += 1;
     }
     cursor
+}
+
+/// Whether roll `phi` and pitch `theta` [rad] tilt the body z axis past the tilt limit,
+/// `cos φ · cos θ < cos_max`. Small angles skip the cosines: `cos φ cos θ ≥ 1 − (φ² + θ²)/2`
+/// (`cos x ≥ 1 − x²/2`, and `(1 − a)(1 − b) ≥ 1 − a − b` for `a, b ≤ 1`), so when that bound
+/// is already at or above `cos_max` the answer is no, as the cosines would give.
+#[inline]
+fn tilted(phi: f64, theta: f64, cos_max: f64) -> bool {
+    let a2 = phi * phi + theta * theta;
+    if a2 <= 2.0 && 1.0 - 0.5 * a2 >= cos_max {
+        return false;
+    }
+    phi.cos() * theta.cos() < cos_max
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tilted;
+
+    /// The small-angle shortcut answers as the cosines do, on a grid through the limits.
+    #[test]
+    fn tilt_shortcut_agrees_with_the_cosines() {
+        for max_tilt in [0.05f64, 0.5, 1.0, 1.4, 3.0] {
+            let c = max_tilt.cos();
+            for i in -400..=400 {
+                for j in -40..=40 {
+                    let (phi, theta) = (i as f64 * 0.01, j as f64 * 0.037);
+                    let want = phi.cos() * theta.cos() < c;
+                    assert_eq!(tilted(phi, theta, c), want, "{phi} {theta} {max_tilt}");
+                }
+            }
+        }
+        assert!(!tilted(f64::NAN, 0.0, 0.5) && !tilted(0.0, f64::NAN, 0.5));
+    }
 }

@@ -1,6 +1,6 @@
 //! [`BatchEnv`]: `n` independent quadcopter environments stepped together on contiguous buffers.
 
-use quadnmpc_plant::{QuadParams, State, NX};
+use quadnmpc_plant::{simd, QuadParams, State, NX};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
@@ -207,6 +207,12 @@ mod ctx;
 mod world;
 
 use buffers::{par_optional_rows, Row};
+
+/// One group of envs of the physics pass: slots, actions, times, states, next states.
+type PhysicsGroup<'a> = (
+    (&'a mut [Slot], &'a [f32]),
+    (&'a [f64], (&'a [f64], &'a mut [f64])),
+);
 pub use buffers::{StepBuffers, StepRowsMut, StepView};
 use ctx::Ctx;
 
@@ -243,6 +249,8 @@ pub struct BatchEnv {
     cur: StepBuffers,
     /// Terminal rows of the last SAME_STEP step (empty in the other autoreset modes).
     fin: StepBuffers,
+    /// The states after the physics pass of a step (scratch, `[n, 12]`; not serialized).
+    next: Vec<f64>,
 }
 
 /// The serialized form of a [`BatchEnv`] (its derived constants are rebuilt on load).
@@ -307,6 +315,7 @@ impl TryFrom<Snapshot> for BatchEnv {
             slots,
             cur: s.cur,
             fin: s.fin,
+            next: Vec::new(),
         })
     }
 }
@@ -376,6 +385,7 @@ impl BatchEnv {
             cur,
             fin,
             ctx,
+            next: Vec::new(),
         })
     }
 
@@ -563,11 +573,12 @@ impl BatchEnv {
         let terminal_out = terminal_out.take().filter(|_| same_step);
         let step = |slot: &mut Slot,
                     a: &[f32],
+                    next: &[f64],
                     mut row: Row<'_>,
                     mut fin: Option<Row<'_>>,
                     out: Option<Row<'_>>,
                     tout: Option<Row<'_>>| {
-            ctx.step_one(slot, a, &mut row, fin.as_mut());
+            ctx.step_one(slot, a, &mut row, fin.as_mut(), Some(next));
             if let Some(mut o) = out {
                 o.copy_from(&row);
             }
@@ -581,11 +592,51 @@ impl BatchEnv {
             step_worlds(ctx, &mut self.slots, actions, rows, fin, out, terminal_out);
             return;
         }
+        // The physics first, `LANES` envs at a time on the lane kernel; then each env's step
+        // from its next state.
+        let next = &mut self.next;
+        next.resize(n * NX, 0.0);
+        let lanes = simd::LANES;
+        let (states, times) = (&self.cur.states, &self.cur.times);
+        let physics = |((slots, a), (t, (x, nx))): PhysicsGroup<'_>| {
+            ctx.physics_group(slots, a, t, x, nx);
+        };
+        let groups = (self.slots.chunks_mut(lanes), actions.chunks(lanes * NA));
+        if n >= ctx.cfg.parallel_threshold {
+            (
+                (
+                    self.slots.par_chunks_mut(lanes),
+                    actions.par_chunks(lanes * NA),
+                ),
+                (
+                    times.par_chunks(lanes),
+                    (
+                        states.par_chunks(lanes * NX),
+                        next.par_chunks_mut(lanes * NX),
+                    ),
+                ),
+            )
+                .into_par_iter()
+                .with_min_len(16)
+                .for_each(physics);
+        } else {
+            groups
+                .0
+                .zip(groups.1)
+                .zip(
+                    times
+                        .chunks(lanes)
+                        .zip(states.chunks(lanes * NX).zip(next.chunks_mut(lanes * NX))),
+                )
+                .for_each(physics);
+        }
+        let next = &self.next;
         if n >= ctx.cfg.parallel_threshold {
             (
                 (
                     self.slots.par_iter_mut(),
                     actions.par_chunks(NA),
+                    next.par_chunks(NX),
                     self.cur.rows_mut().into_par_rows(d),
                 ),
                 (
@@ -596,7 +647,9 @@ impl BatchEnv {
             )
                 .into_par_iter()
                 .with_min_len(64)
-                .for_each(|((slot, a, row), (fin, out, tout))| step(slot, a, row, fin, out, tout));
+                .for_each(|((slot, a, next, row), (fin, out, tout))| {
+                    step(slot, a, next, row, fin, out, tout)
+                });
         } else {
             let mut fin = fin;
             let mut terminal_out = terminal_out;
@@ -604,6 +657,7 @@ impl BatchEnv {
                 step(
                     &mut self.slots[i],
                     &actions[i * NA..(i + 1) * NA],
+                    &next[i * NX..(i + 1) * NX],
                     self.cur.rows_mut().into_row(i, d),
                     fin.as_mut().map(|f| f.reborrow().into_row(i, d)),
                     out.as_mut().map(|o| o.reborrow().into_row(i, d)),
