@@ -1,6 +1,6 @@
-//! Lane-parallel integrator behind [`Plant::step`](crate::Plant::step) and
-//! [`Plant::step_batch`](crate::Plant::step_batch): [`LANES`] = 4 plants stepped at once with
-//! `wide::f64x4`.
+//! Lane-parallel integrator behind [`Plant::step`](crate::Plant::step),
+//! [`Plant::step_batch`](crate::Plant::step_batch) and the envs' physics ([`step_rows_each`]:
+//! each lane with its own parameters): [`LANES`] = 4 plants stepped at once with `wide::f64x4`.
 //!
 //! # How lanes work
 //!

@@ -207,14 +207,14 @@ mod ctx;
 mod world;
 
 use buffers::{par_optional_rows, Row};
+pub use buffers::{StepBuffers, StepRowsMut, StepView};
+use ctx::Ctx;
 
 /// One group of envs of the physics pass: slots, actions, times, states, next states.
 type PhysicsGroup<'a> = (
     (&'a mut [Slot], &'a [f32]),
     (&'a [f64], (&'a [f64], &'a mut [f64])),
 );
-pub use buffers::{StepBuffers, StepRowsMut, StepView};
-use ctx::Ctx;
 
 /// `n` quadcopter environments on contiguous row-major buffers ([`StepBuffers`]).
 ///
@@ -601,7 +601,6 @@ impl BatchEnv {
         let physics = |((slots, a), (t, (x, nx))): PhysicsGroup<'_>| {
             ctx.physics_group(slots, a, t, x, nx);
         };
-        let groups = (self.slots.chunks_mut(lanes), actions.chunks(lanes * NA));
         if n >= ctx.cfg.parallel_threshold {
             (
                 (
@@ -620,9 +619,9 @@ impl BatchEnv {
                 .with_min_len(16)
                 .for_each(physics);
         } else {
-            groups
-                .0
-                .zip(groups.1)
+            self.slots
+                .chunks_mut(lanes)
+                .zip(actions.chunks(lanes * NA))
                 .zip(
                     times
                         .chunks(lanes)
