@@ -40,9 +40,10 @@ import numpy as np
 import quadnmpc
 from quadnmpc._core import BatchEnv
 from quadnmpc.envs._config import build_config
+from quadnmpc.learn import swarm
 
 HERE = Path(__file__).resolve().parent
-NOISE = {"position": 0.2, "attitude": 0.1, "velocity": 0.2, "rates": 0.1}
+NOISE = swarm.SWARM_INIT_NOISE
 SCENARIOS: dict[str, dict[str, Any]] = {
     "swap8": {"task": "hover", "vehicles": 8, "layout": "swap", "seconds": 20.0, "settle": 14.0},
     "formation4": {"task": "figure8", "vehicles": 4, "layout": "formation", "seconds": 30.0,

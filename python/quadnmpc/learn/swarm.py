@@ -34,6 +34,7 @@ from quadnmpc.learn.train import TrainedPolicy, save
 
 __all__ = [
     "SCENARIOS",
+    "SWARM_INIT_NOISE",
     "dagger",
     "evaluate",
     "leaderboard",
@@ -46,6 +47,13 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "formation4": {"task": "figure8", "vehicles": 4, "layout": "formation"},
     "swap8": {"task": "hover", "vehicles": 8, "layout": "swap"},
 }
+#: The random starts of the swarm tasks (``init_noise`` half-widths per axis: m, rad, m/s,
+#: rad/s), narrower than a single vehicle's ``-v1`` starts (0.5 m): the default ring's
+#: neighbours are 1 m apart and touch at 0.6 m, so 0.5 m starts put vehicles in contact
+#: before any control acts (the separating expert flew 37 of 40 held-out formation worlds
+#: cleanly with them, 40 of 40 with these; docs/multi.md).
+SWARM_INIT_NOISE: dict[str, float] = {"position": 0.2, "attitude": 0.1, "velocity": 0.2,
+                                      "rates": 0.1}  # fmt: skip
 #: Experts by leaderboard name.
 _EXPERTS = {"nmpc-tuned": "tuned", "nmpc-paper": "paper", "pid": "pid"}
 
@@ -58,11 +66,12 @@ def swarm_settings(
     env_kwargs: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The env settings of a swarm task: ``task``'s ``-v1`` settings (relative actions, tracking
-    reward, random starts) and ``swarm = {vehicles, layout, neighbours}`` (default
-    ``min(3, vehicles − 1)`` neighbours), ``env_kwargs`` on top."""
+    reward, random starts of :data:`SWARM_INIT_NOISE`) and ``swarm = {vehicles, layout,
+    neighbours}`` (default ``min(3, vehicles − 1)`` neighbours), ``env_kwargs`` on top."""
     k = min(3, vehicles - 1) if neighbours is None else neighbours
     swarm = {"vehicles": vehicles, "layout": layout, "neighbours": k}
-    return {"task": task, **V1_KWARGS, "swarm": swarm, **dict(env_kwargs or {})}
+    return {"task": task, **V1_KWARGS, "init_noise": dict(SWARM_INIT_NOISE), "swarm": swarm,
+            **dict(env_kwargs or {})}  # fmt: skip
 
 
 def _vehicles(settings: Mapping[str, Any]) -> int:
