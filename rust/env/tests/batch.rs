@@ -2,8 +2,8 @@
 
 use approx::assert_abs_diff_eq;
 use quadnmpc_env::{
-    ActionMode, AutoresetMode, BatchEnv, DomainRandomization, DoneReason, EnvConfig, EnvError,
-    GustConfig, StepRowsMut, StepView, Task, NA, NCOST, NREWARD,
+    ActionMode, AutoresetMode, BatchEnv, DomainRandomization, DoneReason, EndScope, EnvConfig,
+    EnvError, GustConfig, StepRowsMut, StepView, Task, NA, NCOST, NREWARD,
 };
 use quadnmpc_plant::{simd, AttitudeRef, Input, QuadParams, Reference, State, Wrench};
 
@@ -92,10 +92,22 @@ fn observation_matches_the_plant_reference() {
 /// parameters, wind, gusts and the step force switching on mid-run.
 #[test]
 fn each_env_steps_with_its_own_parameters_input_and_force() {
-    for (n, threshold) in [(1, 256), (3, 256), (4, 256), (7, 256), (7, 1), (301, 256)] {
+    let cases = [
+        (1, 256, 1),
+        (3, 256, 1),
+        (4, 256, 1),
+        (7, 256, 1),
+        (7, 1, 1),
+        (301, 256, 1),
+    ];
+    // and worlds of five vehicles (groups of four and one per world), one of them departing
+    for (n, threshold, m) in cases.into_iter().chain([(10, 256, 5), (10, 1, 5)]) {
         let mut cfg = random_cfg(Task::Figure8);
         cfg.autoreset = AutoresetMode::Disabled;
         cfg.parallel_threshold = threshold;
+        cfg.swarm.vehicles = m;
+        cfg.swarm.end = EndScope::Vehicle;
+        cfg.swarm.radius = 0.0;
         let mut env = BatchEnv::new(cfg, n).unwrap();
         env.seed(&(0..n as u64).map(|i| 7 + 31 * i).collect::<Vec<_>>())
             .unwrap();
@@ -105,6 +117,12 @@ fn each_env_steps_with_its_own_parameters_input_and_force() {
             n < 3 || masses.windows(2).any(|w| w[0] != w[1]),
             "params not randomized"
         );
+        if m > 1 {
+            // vehicle 2 far off its reference: it ends in the first step and departs
+            let mut x = env.states()[24..36].to_vec();
+            x[0] += 50.0;
+            env.set_state(2, &x).unwrap();
+        }
         for k in 0..20 {
             let a = actions(n, k);
             let want: Vec<State> = (0..n)
@@ -125,9 +143,11 @@ fn each_env_steps_with_its_own_parameters_input_and_force() {
                     ) // fmt
                 })
                 .collect();
+            let held: Vec<bool> = (0..n).map(|i| env.departed(i).unwrap()).collect();
+            assert!(m == 1 || held[2] == (k > 0), "n {n} step {k}");
             env.step(&a).unwrap();
             for (i, w) in want.iter().enumerate() {
-                if env.done_reason(i).unwrap() != DoneReason::NonFinite {
+                if !held[i] && env.done_reason(i).unwrap() != DoneReason::NonFinite {
                     assert_eq!(
                         &env.states()[i * 12..(i + 1) * 12],
                         w.as_slice(),

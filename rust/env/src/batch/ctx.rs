@@ -506,7 +506,7 @@ impl Ctx {
             self.reset_one(slot, r, None);
             return;
         }
-        self.advance_to(slot, action, r, next);
+        self.advance(slot, action, r, next);
         if *r.term || *r.trunc {
             match cfg.autoreset {
                 AutoresetMode::Disabled => {}
@@ -534,8 +534,9 @@ impl Ctx {
     /// The physics of the next step of up to [`simd::LANES`] envs in one group of lanes:
     /// `next` `[m, 12]` receives the states after `actions` `[m, 4]` from `states` `[m, 12]` at
     /// episode times `times` `[m]` (each env's own parameters and force; the force's gust cursor
-    /// moves as in [`Self::advance`]). Envs about to autoreset are left out (their rows of
-    /// `next` are meaningless). Each row is bit for bit what [`Self::advance`] computes.
+    /// moves as in [`Self::advance`]). Envs about to autoreset and departed vehicles are left
+    /// out (their rows of `next` are meaningless). Each row is bit for bit what
+    /// [`Self::advance`] computes.
     pub(super) fn physics_group(
         &self,
         slots: &mut [Slot],
@@ -549,7 +550,7 @@ impl Ctx {
         let mut forces = [0.0; simd::LANES * 3];
         next.copy_from_slice(states);
         for (j, slot) in slots.iter_mut().enumerate() {
-            let u = if self.resets_instead(slot) {
+            let u = if self.resets_instead(slot) || slot.departed {
                 Input::repeat(self.hover)
             } else {
                 let f = self.force_at(slot, times[j]);
@@ -571,16 +572,16 @@ impl Ctx {
         );
     }
 
-    /// One step of one env without its autoreset: physics, observation, reward, flags.
+    /// One step of one env without its autoreset: physics (unless given: `next` [12], the
+    /// state [`Self::physics_group`] computed), observation, reward, flags.
     #[inline]
-    pub(super) fn advance(&self, slot: &mut Slot, action: &[f32], r: &mut Row<'_>) {
-        self.advance_to(slot, action, r, None);
-    }
-
-    /// [`Self::advance`] to the state `next` [12] if given (its physics done already, by
-    /// [`Self::physics_group`]).
-    #[inline]
-    fn advance_to(&self, slot: &mut Slot, action: &[f32], r: &mut Row<'_>, next: Option<&[f64]>) {
+    pub(super) fn advance(
+        &self,
+        slot: &mut Slot,
+        action: &[f32],
+        r: &mut Row<'_>,
+        next: Option<&[f64]>,
+    ) {
         let cfg = &self.cfg;
         let u = self.input_of(action);
         let s1 = match next {

@@ -198,6 +198,21 @@ impl Ctx {
             self.reset_world(slots, &mut rows);
             return;
         }
+        // The vehicles' physics in groups of lanes, then each vehicle's step from it.
+        let mut next = [0.0; MAX_VEHICLES * NX];
+        let next = &mut next[..m * NX];
+        let lanes = simd::LANES;
+        for ((group, a), (t, (x, nx))) in
+            slots.chunks_mut(lanes).zip(actions.chunks(lanes * NA)).zip(
+                rows.times.chunks(lanes).zip(
+                    rows.states
+                        .chunks(lanes * NX)
+                        .zip(next.chunks_mut(lanes * NX)),
+                ),
+            )
+        {
+            self.physics_group(group, a, t, x, nx);
+        }
         for (j, slot) in slots.iter_mut().enumerate() {
             let mut row = rows.reborrow().into_row(j, d);
             if slot.departed {
@@ -208,7 +223,8 @@ impl Ctx {
                 row.costs[..=COST_SAFETY].fill(0.0);
                 continue;
             }
-            self.advance(slot, &actions[j * NA..(j + 1) * NA], &mut row);
+            let a = &actions[j * NA..(j + 1) * NA];
+            self.advance(slot, a, &mut row, Some(&next[j * NX..(j + 1) * NX]));
         }
         let touching = self.couple(slots, &mut rows);
         if cfg.swarm.terminate_on_collision && touching != 0 {
