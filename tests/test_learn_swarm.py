@@ -4,6 +4,8 @@ the evaluation counts contacts and early ends per world."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -16,7 +18,7 @@ from quadnmpc.learn import swarm  # noqa: E402
 from quadnmpc.learn.train import load  # noqa: E402
 
 
-def test_dagger_runs_saves_and_flies_the_pettingzoo_env(tmp_path):
+def test_dagger_runs_saves_and_flies_the_pettingzoo_env(tmp_path, monkeypatch):
     policy = swarm.dagger(iterations=2, worlds=2, epochs=1, validation=2, max_steps=20,
                           out=tmp_path / "run", progress=False)  # fmt: skip
     evals = policy.info["evaluations"]
@@ -32,6 +34,19 @@ def test_dagger_runs_saves_and_flies_the_pettingzoo_env(tmp_path):
     batch = np.stack([obs[a] for a in env.agents])
     np.testing.assert_allclose(loaded.predict(batch), policy.predict(batch), atol=1e-6)
     env.step(dict(zip(env.agents, loaded.predict(batch), strict=True)))
+    # The swarm tasks' narrow starts are in the run; the leaderboard flies every row from the
+    # scenario's starts, a run saved without them too.
+    assert loaded.settings["init_noise"] == swarm.SWARM_INIT_NOISE
+    run = tmp_path / "run" / "run.json"
+    meta = json.loads(run.read_text())
+    del meta["settings"]["init_noise"]
+    run.write_text(json.dumps(meta))
+    seen, real = [], swarm.evaluate
+    monkeypatch.setattr(
+        swarm, "evaluate", lambda p, s, *a, **k: seen.append(s) or real(p, s, *a, **k)
+    )
+    swarm.leaderboard(["nmpc-tuned", str(tmp_path / "run")], "formation4", worlds=1)
+    assert [s["init_noise"] for s in seen] == [swarm.SWARM_INIT_NOISE] * 2
 
 
 def test_the_expert_flies_held_out_formations_cleanly_and_a_bad_policy_does_not():

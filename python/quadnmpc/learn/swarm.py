@@ -143,8 +143,8 @@ def leaderboard(
     """Fly each policy (``nmpc-tuned``, ``nmpc-paper``, ``pid`` — the env's expert, the PID
     without any separation — or a run folder of :func:`dagger`) over the same ``worlds``
     held-out worlds of ``scenario`` (:data:`SCENARIOS`); one :func:`evaluate` row each, with
-    the policy's name. A run flies with its own settings on the scenario's task and layout
-    (its vehicle count must match).
+    the policy's name. A run flies with its own settings on the scenario's task, layout and
+    starts (its vehicle count must match).
 
     Raises:
         InvalidParameterError: an unknown scenario or policy, or a run for another vehicle
@@ -172,6 +172,8 @@ def leaderboard(
                 )
             own["task"] = spec["task"]
             own["swarm"] = {**own["swarm"], "layout": spec["layout"]}
+            # the scenario's starts for every row (a run saved before SWARM_INIT_NOISE has none)
+            own["init_noise"] = base["init_noise"]
             row = evaluate(policy, own, worlds, seed=seed)
         else:
             raise InvalidParameterError(
