@@ -162,6 +162,17 @@ pub(crate) fn one_action(action: &Bound<'_, PyAny>) -> PyResult<[f32; 4]> {
     Ok([a[0], a[1], a[2], a[3]])
 }
 
+/// An optional `mask` argument (absent or `None`: no mask) as `n` bools (see [`bool_mask`]).
+pub(crate) fn optional_mask(
+    obj: Option<&Bound<'_, PyAny>>,
+    n: usize,
+) -> PyResult<Option<Vec<bool>>> {
+    match obj {
+        Some(m) if !m.is_none() => Ok(Some(bool_mask(m, n, "mask")?)),
+        _ => Ok(None),
+    }
+}
+
 /// A boolean mask of length `n` from any array-like of bools.
 pub(crate) fn bool_mask(obj: &Bound<'_, PyAny>, n: usize, name: &str) -> PyResult<Vec<bool>> {
     let py = obj.py();
@@ -258,10 +269,7 @@ impl PyBatchEnv {
     ) -> PyResult<Bound<'py, PyAny>> {
         let mut g = self.lock()?;
         let env = g.env_mut()?;
-        let m = match mask {
-            Some(m) if !m.is_none() => Some(bool_mask(m, env.num_envs(), "mask")?),
-            _ => None,
-        };
+        let m = optional_mask(mask, env.num_envs())?;
         env.reset(m.as_deref()).py()?;
         Ok(fresh_rows(py, env.observations(), env.obs_dim())?.into_any())
     }
@@ -381,10 +389,7 @@ impl PyBatchEnv {
         let wanted = key_selection(keys)?;
         let g = self.lock()?;
         let n = g.env()?.num_envs();
-        let m = match mask {
-            Some(m) if !m.is_none() => Some(bool_mask(m, n, "mask")?),
-            _ => None,
-        };
+        let m = optional_mask(mask, n)?;
         info_batch(
             py,
             &g.buffers(terminal)?.view(),
@@ -408,10 +413,7 @@ impl PyBatchEnv {
         let wanted = key_selection(keys)?;
         let g = self.lock()?;
         let n = g.env()?.num_envs();
-        let m = match mask {
-            Some(m) if !m.is_none() => Some(bool_mask(m, n, "mask")?),
-            _ => None,
-        };
+        let m = optional_mask(mask, n)?;
         Ok(g.info_pool
             .snapshot(&g.buffers(terminal)?.view(), m, wanted))
     }

@@ -13,7 +13,7 @@ use quadnmpc_server::{Client, ClientError, Reply};
 
 use super::{array, expert_id, protocol_err, retry_after_gc, timeout_of, PyReply};
 use crate::convert::{fresh_rows, fresh_vec, read_f32_into};
-use crate::env::{bool_mask, config_from};
+use crate::env::{config_from, optional_mask};
 use crate::errors::{busy_err, client_err, IntoPyResult, Kind};
 use crate::info::{info_batch, info_row, info_rows, key_selection, InfoPool, PyInfoSnapshot};
 
@@ -339,10 +339,7 @@ impl PyShmBatchEnv {
     ) -> PyResult<Bound<'py, PyAny>> {
         let mut g = self.lock()?;
         g.check_open()?;
-        let mask = match mask.filter(|m| !m.is_none()) {
-            Some(m) => Some(bool_mask(m, g.n, "mask")?),
-            None => None,
-        };
+        let mask = optional_mask(mask, g.n)?;
         let seeds = std::mem::take(&mut g.seeds);
         let reply = g.ask(py, |s| s.reset(mask.as_deref(), &seeds));
         let reply = match reply {
@@ -485,10 +482,7 @@ impl PyShmBatchEnv {
     ) -> PyResult<Bound<'py, PyDict>> {
         let wanted = key_selection(keys)?;
         let g = self.lock()?;
-        let m = match mask.filter(|m| !m.is_none()) {
-            Some(m) => Some(bool_mask(m, g.n, "mask")?),
-            None => None,
-        };
+        let m = optional_mask(mask, g.n)?;
         let r = g.rows(py, terminal)?;
         let v = r.get().rows(usize::from(terminal))?;
         info_batch(py, &v, m.as_deref(), wanted.as_deref())
@@ -509,10 +503,7 @@ impl PyShmBatchEnv {
     ) -> PyResult<PyInfoSnapshot> {
         let wanted = key_selection(keys)?;
         let g = self.lock()?;
-        let m = match mask.filter(|m| !m.is_none()) {
-            Some(m) => Some(bool_mask(m, g.n, "mask")?),
-            None => None,
-        };
+        let m = optional_mask(mask, g.n)?;
         let r = g.rows(py, terminal)?;
         let v = r.get().rows(usize::from(terminal))?;
         Ok(g.info_pool.snapshot(&v, m, wanted))
