@@ -272,8 +272,8 @@ impl OwnedStep {
 }
 
 /// The copies that dropped snapshots leave for the next ones of the same batch: a step's copy
-/// then lands in memory already mapped (fresh large allocations each step would page-fault;
-/// measured: 0.04–1.0 ms for the same copy at 4096 envs, depending on the heap's history).
+/// then lands in memory already mapped (fresh large allocations each step page-fault, by an
+/// amount that depended on the heap's history in the loops we timed).
 #[derive(Clone, Default)]
 pub(crate) struct InfoPool(Arc<Mutex<Vec<OwnedStep>>>);
 
