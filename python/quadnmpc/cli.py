@@ -33,10 +33,13 @@ from quadnmpc.benchmark import (  # noqa: F401 - re-exported: the CLI's public n
     scenario_figure,
     table,
 )
+from quadnmpc.envs import OBSTACLE_TASKS
 from quadnmpc.envs._common import EXPERTS
 
 
 def bench(args: argparse.Namespace) -> int:
+    if args.obstacles is not None:
+        return obstacle_bench(args)
     controllers = args.controllers or list(CONTROLLERS)
     scenarios = args.scenarios or list(SCENARIOS)
     for c in controllers:
@@ -152,6 +155,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenarios", nargs="+", default=None, help=f"subset of: {', '.join(SCENARIOS)}"
     )
     b.add_argument("--no-progress", action="store_true", help="no progress output")
+    b.add_argument("--obstacles", nargs="+", default=None, choices=list(OBSTACLE_TASKS),
+                   metavar="SCENARIO",
+                   help="instead: the safety table (collisions, clearance, margin violations, "
+                   f"success) of the controllers on obstacle scenes: {', '.join(OBSTACLE_TASKS)}")
+    b.add_argument("--scenes", type=int, default=20, help="with --obstacles: scenes each (20)")
     b.set_defaults(func=bench)
     s = sub.add_parser(
         "serve",
@@ -231,7 +239,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     im.add_argument("method", choices=["bc", "dagger"])
     im.add_argument("--dataset", default=None, help="bc: Minari dataset id")
-    im.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral", "track"])
+    im.add_argument("--task", default="figure8",
+                    choices=["hover", "figure8", "spiral", "track", "line", *OBSTACLE_TASKS],
+                    help="a task, or an obstacle task (its -v1 id's scenes: forest, "
+                    "figure8-pillars, gates)")  # fmt: skip
     im.add_argument("--expert", default="tuned", choices=list(EXPERTS))
     im.add_argument(
         "--robust",
@@ -302,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plots", type=Path, default=None,
                     help="one PNG per seed scenario here")
     ev.add_argument("--no-progress", action="store_true", help="no progress output")
+    ev.add_argument("--obstacles", choices=list(OBSTACLE_TASKS), default=None,
+                    help="instead: the safety leaderboard on this obstacle scenario (success, "
+                    "collisions, margin violations, clearance, cost over --starts scenes)")
     ev.add_argument("--swarm", choices=["formation4", "swap8"], default=None,
                     help="instead: the multi-vehicle leaderboard on this scenario (worlds flown "
                     "cleanly, contacts, early ends, rms, closest approach over --starts worlds)")
@@ -423,11 +437,47 @@ def swarm_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _obstacle_table(
+    args: argparse.Namespace, policies: list[str], scenarios: list[str], scenes: int, seed: int
+) -> int:
+    """Print (and write as asked) the obstacle leaderboard of ``policies`` on ``scenarios``."""
+    from quadnmpc.learn.obstacles import leaderboard, leaderboard_table
+
+    if scenes < 1:
+        raise UsageError(f"the number of scenes must be >= 1, got {scenes}")
+    rows = [r for s in scenarios for r in leaderboard(policies, s, scenes, seed=seed)]
+    text = leaderboard_table(rows)
+    print(text)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_json_safe_deep({"obstacles": rows}), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(text + "\n")
+        print(f"wrote {args.markdown}")
+    return 0
+
+
+def obstacle_bench(args: argparse.Namespace) -> int:
+    """``quadnmpc bench --obstacles SCENARIO ...``: the controllers' safety table."""
+    from quadnmpc.learn.obstacles import EXPERTS as KNOWN
+
+    controllers = args.controllers or list(KNOWN)
+    for c in controllers:
+        if c not in KNOWN:
+            raise UsageError(f"no obstacle form of controller {c!r}; known: {', '.join(KNOWN)}")
+    return _obstacle_table(args, controllers, list(args.obstacles), args.scenes, 30_000_000)
+
+
 def eval_cmd(args: argparse.Namespace) -> int:
     from quadnmpc.learn.leaderboard import evaluate_policies, tables
 
     if args.swarm is not None:
         return swarm_eval(args)
+    if args.obstacles is not None:
+        return _obstacle_table(args, list(args.policies), [args.obstacles], args.starts,
+                               30_000_000 + args.seed)  # fmt: skip
     for name in args.policies:
         if name not in CONTROLLERS and not (Path(name) / "run.json").is_file():
             raise UsageError(

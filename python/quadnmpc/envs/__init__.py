@@ -14,11 +14,13 @@ from quadnmpc.envs.quad_env import QuadEnv, observation_names, rust_seed
 __all__ = [
     "ENV_IDS",
     "OBSTACLE_KWARGS",
+    "OBSTACLE_TASKS",
     "SEED_STEP",
     "V1_KWARGS",
     "QuadEnv",
     "observation_names",
     "register_envs",
+    "task_settings",
     "rust_seed",
 ]
 
@@ -45,6 +47,13 @@ OBSTACLE_KWARGS: dict[str, dict[str, object]] = {
     "quadnmpc/Gates-v1": {"obstacles": "gates"},
 }
 
+#: The obstacle tasks by name (``quadnmpc imitate dagger --task forest``): their ids.
+OBSTACLE_TASKS: dict[str, str] = {
+    "forest": "quadnmpc/Forest-v1",
+    "figure8-pillars": "quadnmpc/Figure8Pillars-v1",
+    "gates": "quadnmpc/Gates-v1",
+}
+
 #: What the ``-v1`` ids change against ``-v0`` (any of it can be overridden in ``gym.make``):
 #: actions ``U = U_hover·(1 + a)``, ``a ∈ [-1, 1]`` (0 to twice the hover input, symmetric), the
 #: tracking reward (``QuadEnv``'s Rewards section) and random starts around the reference.
@@ -65,13 +74,11 @@ MAX_EPISODE_STEPS: int = ENV_DEFAULTS["max_episode_steps"]
 def register_envs() -> None:
     """Register every id with Gymnasium (idempotent). ``gym.make(id)`` builds a
     :class:`QuadEnv`; ``gym.make_vec(id, num_envs=n)`` a :class:`quadnmpc.vector.QuadVectorEnv`."""
-    from quadnmpc._core import Reference
-
     for env_id, task in ENV_IDS.items():
         if env_id in gym.registry:
             continue
         kwargs: dict[str, object] = {
-            "task": Reference.line([0, 0, 1], [1, 0, 0], 20.0) if task == "line" else task,
+            "task": task,
             **(V1_KWARGS if env_id.endswith("-v1") else {}),
             **OBSTACLE_KWARGS.get(env_id, {}),
         }
@@ -82,3 +89,17 @@ def register_envs() -> None:
             max_episode_steps=MAX_EPISODE_STEPS,
             kwargs=kwargs,
         )
+
+
+def task_settings(task: str) -> dict[str, object]:
+    """The ``-v1`` env settings of a learning task: for a task name (``"figure8"``, ``"line"``,
+    ...) ``{"task": task, **V1_KWARGS}``; for an obstacle task of :data:`OBSTACLE_TASKS` or a
+    registered ``-v1`` id, that id's arguments (its task, ``V1_KWARGS`` and its obstacles)."""
+    env_id = OBSTACLE_TASKS.get(task, task)
+    if env_id in ENV_IDS:
+        if not env_id.endswith("-v1"):
+            from quadnmpc._core import InvalidParameterError
+
+            raise InvalidParameterError(f"{env_id!r} is not a -v1 id (learning uses -v1)")
+        return {"task": ENV_IDS[env_id], **V1_KWARGS, **OBSTACLE_KWARGS.get(env_id, {})}
+    return {"task": task, **V1_KWARGS}

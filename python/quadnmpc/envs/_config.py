@@ -29,6 +29,7 @@ __all__ = [
     "build_config",
     "count",
     "episode_limit",
+    "line_reference",
     "obstacle_config",
     "swarm_config",
     "track_spec",
@@ -144,6 +145,17 @@ def _noise(value: Any) -> list[float]:
     if len(sigma) != 12:
         raise ShapeError(f"measurement_noise must hold 12 values, got {len(sigma)}")
     return sigma
+
+
+#: The task names ``task=`` takes (besides a ``Reference`` and ``{"track": {...}}``), spelled
+#: without ``-`` and ``_``.
+TASK_NAMES = ("spiral", "figure8", "hover", "track", "line")
+
+
+def line_reference() -> Reference:
+    """The task ``"line"`` (the obstacle tasks' reference): a straight line from (0, 0, 1) along
+    x at 1 m/s for 20 s, held at its end afterwards (``Reference.line``)."""
+    return Reference.line([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 20.0)
 
 
 #: ``obstacles=`` names -> the Rust ``SceneSource`` of each episode's scene.
@@ -334,7 +346,15 @@ def build_config(
         cfg: dict[str, Any] = {"task": task}  # the Rust side reads it as its task
     elif isinstance(task, str):
         name = task.lower().replace("-", "").replace("_", "")
-        cfg = {"task": {"track": {}} if name == "track" else name}
+        if name not in TASK_NAMES:
+            raise InvalidParameterError(
+                f"unknown task {task!r}; expected one of {', '.join(TASK_NAMES)}, a Reference "
+                "or {'track': {...}}"
+            )
+        if name == "line":
+            cfg = {"task": line_reference()}
+        else:
+            cfg = {"task": {"track": {}} if name == "track" else name}
     elif isinstance(task, Mapping) and list(task) == ["track"]:
         cfg = {"task": {"track": track_spec(task["track"])}}
     else:

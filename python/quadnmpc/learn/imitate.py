@@ -28,7 +28,7 @@ import numpy as np
 
 from quadnmpc._core import InvalidParameterError
 from quadnmpc._progress import Progress
-from quadnmpc.envs import V1_KWARGS
+from quadnmpc.envs import task_settings
 from quadnmpc.envs._common import check_expert, make_core
 from quadnmpc.learn.train import TrainedPolicy, evaluate, make_vec_env, save
 
@@ -200,7 +200,10 @@ def dagger(
     start_scale: float = 1.3,
     progress: bool | None = None,
 ) -> TrainedPolicy:
-    """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts).
+    """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts) on
+    ``task`` (a task name, an obstacle task such as ``"forest"`` or a ``-v1`` id:
+    :func:`quadnmpc.envs.task_settings`; with obstacles the expert avoids each episode's scene
+    and a collision ends the episode, so it fails validation).
 
     Round 0 flies the expert; round ``k ≥ 1`` flies the learner and executes the expert's action
     with probability ``beta ** k`` per env and step. A ``seed_start`` fraction of each round's
@@ -246,7 +249,7 @@ def dagger(
         raise InvalidParameterError(f"start_scale must be > 0, got {start_scale!r}")
     if max_steps is not None and max_steps < 1:
         raise InvalidParameterError(f"max_steps must be >= 1, got {max_steps!r}")
-    settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
+    settings = {**task_settings(task), **dict(env_kwargs or {})}
     train_settings = settings
     if start_scale != 1.0:
         widths = make_core(1, **settings).config()["init"]
