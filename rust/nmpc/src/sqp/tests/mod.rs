@@ -416,6 +416,76 @@ mod line_search {
         assert_eq!(step.alpha, 1.0 / 64.0);
     }
 
+    /// A controller at the cold start from hover at the origin with a ball 0.5 m away along x
+    /// (radius 0.3; the vehicle's 0.3: clearance −0.1 at every predicted position, 0.2 inside
+    /// the 0.1 m margin).
+    fn inside_the_margin() -> (Nmpc, quadnmpc_plant::scene::Scene) {
+        use quadnmpc_plant::scene::{Obstacle, Scene};
+        let ball = Obstacle::Sphere {
+            center: [0.5, 0.0, 0.0],
+            radius: 0.3,
+        };
+        let scene = Scene::new(vec![ball], None, 0.3).unwrap();
+        let mut c =
+            Nmpc::with_scene(NmpcSettings::tuned(), QuadParams::default(), scene.clone()).unwrap();
+        c.it.x0 = State::zeros();
+        c.cold_start();
+        c.ws.dz.iter_mut().for_each(|v| *v = 0.0);
+        (c, scene)
+    }
+
+    /// The ℓ1 merit's constraint term counts how far each predicted position is inside the
+    /// margin beyond its stage's slack, `Σ_k max(0, margin − c(p_k) − s_k)`: at the cold start
+    /// (no shooting defects) it is that sum from the scene's clearance, and a slack pays for
+    /// its stage's share (up to all of it, not beyond).
+    #[test]
+    fn the_merit_counts_the_plan_inside_the_obstacle_margin() {
+        let (mut c, scene) = inside_the_margin();
+        let lay = &c.st.lay;
+        let (n, sj) = (lay.n, lay.s_obs.expect("obstacle slacks"));
+        let margin = c.settings.soft.obstacles.margin;
+        let inside = |c: &Nmpc, k: usize| {
+            let o = c.st.lay.x(k + 1);
+            let p = nalgebra::Vector3::new(c.it.z[o], c.it.z[o + 1], c.it.z[o + 2]);
+            margin - scene.clearance(&p)
+        };
+        let want: f64 = (0..n).map(|k| inside(&c, k)).sum();
+        assert!((want - 0.2 * n as f64).abs() < 1e-3, "Σ inside = {want}");
+        assert_relative_eq!(c.defect_l1(&c.it.z), want, max_relative = 1e-12);
+        let (s3, s5) = (lay.slack(3, sj), lay.slack(5, sj));
+        c.it.z[s3] = 0.05;
+        c.it.z[s5] = 1.0; // more than stage 5 needs: its term is 0, not negative
+        let paid = want - 0.05 - inside(&c, 5);
+        assert_relative_eq!(c.defect_l1(&c.it.z), paid, max_relative = 1e-12);
+    }
+
+    /// A step that drops the slacks paying for a plan inside the margin lowers the cost (the
+    /// slacks' penalty) but not the merit: the line search backtracks to `min_step` and reports
+    /// insufficient decrease (a merit blind to the obstacle rows would take the full step).
+    #[test]
+    fn the_line_search_rejects_dropping_the_slacks_inside_the_margin() {
+        let (mut c, scene) = inside_the_margin();
+        let lay = &c.st.lay;
+        let sj = lay.s_obs.expect("obstacle slacks");
+        let margin = c.settings.soft.obstacles.margin;
+        for k in 0..lay.n {
+            let (o, i) = (lay.x(k + 1), lay.slack(k, sj));
+            let p = nalgebra::Vector3::new(c.it.z[o], c.it.z[o + 1], c.it.z[o + 2]);
+            // exactly what the stage is inside the margin: no violation, and any shorter slack
+            // is one
+            c.it.z[i] = margin - scene.clearance(&p);
+            c.ws.dz[i] = -c.it.z[i];
+        }
+        assert!(c.defect_l1(&c.it.z) < 1e-12);
+        let full: Vec<f64> = c.it.z.iter().zip(&c.ws.dz).map(|(z, d)| z + d).collect();
+        assert!(c.cost(&full) < c.cost(&c.it.z), "the step lowers the cost");
+        let mu = 1e6;
+        assert!(merit(&c, mu, &full) > merit(&c, mu, &c.it.z));
+        let step = search(&mut c, mu);
+        assert_eq!(step.decrease, Decrease::Insufficient);
+        assert_eq!(step.alpha, c.settings.min_step);
+    }
+
     /// An ascent direction of the merit (positive model slope) is taken whole, unexamined.
     #[test]
     fn an_ascent_direction_is_taken_whole() {
