@@ -173,7 +173,8 @@ def leaderboard(
     """Fly each policy (``nmpc-tuned``, ``nmpc-paper`` — the env's NMPC with each episode's
     scene —, ``pid`` — blind to obstacles —, or a run folder of ``quadnmpc train`` /
     ``quadnmpc imitate``) over the same ``scenes`` held-out scenes of ``scenario``
-    (:data:`SCENARIOS`); one :func:`evaluate` row each, with the policy's name.
+    (:data:`SCENARIOS`); one :func:`evaluate` row each, with the policy's name (a run's
+    folder name).
 
     Raises:
         InvalidParameterError: an unknown scenario or policy, or a multi-vehicle run.
@@ -199,7 +200,8 @@ def leaderboard(
                 f"no policy {name!r}: give {', '.join(EXPERTS)} or a run folder written by "
                 "`quadnmpc train` / `quadnmpc imitate` (with run.json)"
             )
-        rows.append({"policy": name, "scenario": scenario,
+        label = name if name in EXPERTS else Path(name).name
+        rows.append({"policy": label, "scenario": scenario,
                      **{k: v for k, v in row.items() if k != "successes"}})  # fmt: skip
     return rows
 
@@ -216,7 +218,7 @@ def leaderboard_table(rows: list[dict[str, Any]]) -> str:
             f"| {r['policy']} | {r['scenario']} | {r['scenes']} | {r['success']:.1%} "
             f"| {r['collision_rate']:.1%} | {r['ended_early']} | {r['violation_steps']:.2f} "
             f"| {r['violation_depth_m']:.3f} | {r['min_clearance_m']:.3f} "
-            f"| {r['at_margin']:.0%} | {r['cost']:.2f} | {r['rms_m']:.3f} "
+            f"| {r['at_margin']:.1%} | {r['cost']:.2f} | {r['rms_m']:.3f} "
             f"| {r['us_per_action']:.1f} |"
         )
     lines.append(

@@ -574,6 +574,10 @@ pub struct ObstacleConfig {
     /// A step that ends in collision (clearance < 0) terminates the episode
     /// ([`crate::DoneReason::Collision`]). Default true.
     pub terminate_on_collision: bool,
+    /// A random start is redrawn (up to 100 times) while its clearance to an obstacle (the
+    /// ground plane aside) is below this [m], so that no episode starts in, or right at, an
+    /// obstacle. Default 0.3.
+    pub start_clearance: f64,
 }
 
 impl Default for ObstacleConfig {
@@ -583,6 +587,7 @@ impl Default for ObstacleConfig {
             observe: 4,
             range: 3.0,
             terminate_on_collision: true,
+            start_clearance: 0.3,
         }
     }
 }
@@ -779,6 +784,13 @@ impl EnvConfig {
         }
         if !(o.range.is_finite() && o.range > 0.0) {
             return Err(bad("obstacles.range", o.range, "must be finite and > 0"));
+        }
+        if !(o.start_clearance.is_finite() && o.start_clearance >= 0.0) {
+            return Err(bad(
+                "obstacles.start_clearance",
+                o.start_clearance,
+                "must be finite and >= 0",
+            ));
         }
         // Every source must build (a bad spec is an error here, not at a reset), and the
         // nominal start must be free.

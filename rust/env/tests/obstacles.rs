@@ -217,3 +217,76 @@ fn the_nmpc_expert_flies_each_episodes_forest_without_contact() {
         env.states()[0]
     );
 }
+
+/// The pillars-on-the-figure-8 task with random starts at phase 0 (0.5 m of position noise
+/// against a 0.5 m keep-out: some draws land in or next to a pillar).
+fn pillar_starts(start_clearance: f64, n: usize) -> BatchEnv {
+    let cfg = EnvConfig {
+        task: Task::Figure8,
+        obstacles: ObstacleConfig {
+            scene: serde_json::from_str(r#"{"pillars_on_path": {}}"#).unwrap(),
+            start_clearance,
+            ..ObstacleConfig::default()
+        },
+        init: quadnmpc_env::InitConfig {
+            randomize: true,
+            random_phase: false,
+            ..Default::default()
+        },
+        ..EnvConfig::default()
+    };
+    let mut env = BatchEnv::new(cfg, n).unwrap();
+    let seeds: Vec<u64> = (0..n as u64).map(|i| 1000 + i).collect();
+    env.seed(&seeds).unwrap();
+    env.reset(None).unwrap();
+    env
+}
+
+fn start_clearances(env: &BatchEnv) -> Vec<f64> {
+    let x = env.states();
+    (0..env.num_envs())
+        .map(|i| {
+            let p = Vector3::new(x[12 * i], x[12 * i + 1], x[12 * i + 2]);
+            env.scene(i).unwrap().unwrap().obstacle_clearance(&p)
+        })
+        .collect()
+}
+
+/// A random start is redrawn until it is `start_clearance` clear of the episode's obstacles
+/// (0: until it is outside them); a start that was clear is the one drawn without the rule
+/// (same state, same scene).
+#[test]
+fn random_starts_keep_clear_of_the_scene() {
+    let n = 400;
+    let free = pillar_starts(0.0, n);
+    let ruled = pillar_starts(0.3, n);
+    let (before, after) = (start_clearances(&free), start_clearances(&ruled));
+    let blocked = before.iter().filter(|&&c| c < 0.3).count();
+    assert!(
+        blocked >= 10,
+        "only {blocked} of {n} draws were within 0.3 m of a pillar"
+    );
+    assert!(
+        before.iter().all(|&c| c >= 0.0),
+        "a start inside a pillar: {before:?}"
+    );
+    assert!(after.iter().all(|&c| c >= 0.3), "{after:?}");
+    for i in 0..n {
+        assert_eq!(free.scene(i).unwrap(), ruled.scene(i).unwrap());
+        if before[i] >= 0.3 {
+            assert_eq!(
+                free.states()[12 * i..12 * i + 12],
+                ruled.states()[12 * i..12 * i + 12]
+            );
+        }
+    }
+    let bad = EnvConfig {
+        obstacles: ObstacleConfig {
+            start_clearance: f64::NAN,
+            ..forest_config().obstacles
+        },
+        ..forest_config()
+    };
+    let err = BatchEnv::new(bad, 1).unwrap_err().to_string();
+    assert!(err.contains("obstacles.start_clearance"), "{err}");
+}

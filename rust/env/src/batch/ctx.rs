@@ -12,6 +12,9 @@ use crate::config::{
 };
 use quadnmpc_plant::{Reference, Scene};
 
+/// Most redraws of a random start (clear of the scene, or of a world's earlier vehicles).
+pub(super) const START_REDRAWS: usize = 100;
+
 /// Most surfaces an observation can hold ([`crate::ObstacleConfig::observe`]).
 pub(super) const MAX_OBSERVED: usize = 64;
 
@@ -369,6 +372,20 @@ impl Ctx {
                 // (The source was built at validation; a seed cannot make it fail.)
                 let reference = episode_reference(self, &slot.reference, slot.vehicle);
                 slot.scene = source.scene(reference, seed).ok().flatten();
+            }
+        }
+        // A random start clear of the scene's surfaces by `start_clearance` (redrawn after the
+        // scene, so a start that is clear is the one drawn without the rule).
+        if init.randomize && !seed_start {
+            if let Some(scene) = slot.scene.as_ref() {
+                let reference = episode_reference(self, &slot.reference, slot.vehicle);
+                for _ in 0..START_REDRAWS {
+                    let p = Vector3::new(r.x[0], r.x[1], r.x[2]);
+                    if scene.obstacle_clearance(&p) >= cfg.obstacles.start_clearance {
+                        break;
+                    }
+                    self.draw_start(reference, &mut slot.rng, slot.phase, r.x);
+                }
             }
         }
         slot.needs_reset = false;

@@ -1,12 +1,9 @@
 //! Worlds of several vehicles ([`crate::SwarmConfig`]): a world's reset, the coupling of its
 //! vehicles after each step (separation, contact, neighbour observations) and its end.
 
-use super::ctx::{Ctx, WorldStart};
+use super::ctx::{Ctx, WorldStart, START_REDRAWS};
 use super::*;
 use crate::swarm::{EndScope, MAX_VEHICLES, NEIGHBOUR_BLOCK};
-
-/// Redraws of a vehicle's random start that overlaps an earlier vehicle's, before it is kept.
-const START_REDRAWS: usize = 100;
 
 impl<'a> StepRowsMut<'a> {
     /// Rows `start..start + count` (each `d` observation entries wide).
@@ -94,7 +91,8 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 impl Ctx {
     /// Reset one world (`slots` and `rows` of its `M` vehicles): vehicle 0 draws the world's
     /// phase, start kind and scene, the others take them and draw their own start (redrawn,
-    /// up to [`START_REDRAWS`] times, while it overlaps an earlier vehicle's sphere).
+    /// up to [`START_REDRAWS`] times, while it overlaps an earlier vehicle's sphere or is
+    /// closer to the scene than [`crate::ObstacleConfig::start_clearance`]).
     pub(super) fn reset_world(&self, slots: &mut [Slot], rows: &mut StepRowsMut<'_>) {
         let d = self.obs_dim;
         let (first, rest) = slots.split_first_mut().expect("a world has a vehicle");
@@ -112,7 +110,11 @@ impl Ctx {
             for _ in 0..START_REDRAWS {
                 let p = vec3(rows.states, m, 0);
                 let overlaps = (0..m).any(|j| dist(p, vec3(rows.states, j, 0)) < contact);
-                if !(random && overlaps) {
+                let blocked = slot.scene.as_ref().is_some_and(|s| {
+                    s.obstacle_clearance(&nalgebra::Vector3::from(p))
+                        < self.cfg.obstacles.start_clearance
+                });
+                if !(random && (overlaps || blocked)) {
                     break;
                 }
                 let mut row = rows.reborrow().into_row(m, d);

@@ -436,6 +436,26 @@ impl Scene {
         self.nearest(p).map_or(f64::INFINITY, |s| s.clearance)
     }
 
+    /// Clearance [m] from `p` to the nearest obstacle, the ground plane left out (+∞ without
+    /// obstacles).
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::scene::{Obstacle, Scene};
+    /// let ball = Obstacle::Sphere { center: [2.0, 0.0, 1.0], radius: 0.5 };
+    /// let scene = Scene::new(vec![ball], Some(0.0), 0.3)?;
+    /// let p = Vector3::new(0.0, 0.0, 0.4);
+    /// approx::assert_abs_diff_eq!(scene.clearance(&p), 0.1, epsilon = 1e-12); // the ground
+    /// let to_ball = (4.0f64 + 0.36).sqrt() - 0.5 - 0.3;
+    /// approx::assert_abs_diff_eq!(scene.obstacle_clearance(&p), to_ball, epsilon = 1e-12);
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
+    pub fn obstacle_clearance(&self, p: &Vector3<f64>) -> f64 {
+        (0..self.obstacles.len())
+            .map(|i| self.surface(i, p).clearance)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The at most `k` surfaces nearest to `p` whose clearance is below `reach` [m], nearest
     /// first (ties by index), written into `out` (cleared first; no allocation once `out` has
     /// room for the scene's surfaces).
