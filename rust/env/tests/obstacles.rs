@@ -271,13 +271,11 @@ fn random_starts_keep_clear_of_the_scene() {
         "a start inside a pillar: {before:?}"
     );
     assert!(after.iter().all(|&c| c >= 0.3), "{after:?}");
-    for i in 0..n {
+    for (i, &c) in before.iter().enumerate() {
         assert_eq!(free.scene(i).unwrap(), ruled.scene(i).unwrap());
-        if before[i] >= 0.3 {
-            assert_eq!(
-                free.states()[12 * i..12 * i + 12],
-                ruled.states()[12 * i..12 * i + 12]
-            );
+        if c >= 0.3 {
+            let row = 12 * i..12 * i + 12;
+            assert_eq!(free.states()[row.clone()], ruled.states()[row]);
         }
     }
     let bad = EnvConfig {
