@@ -27,7 +27,7 @@ def _transcribed(env_id: str, expert: str, seeds: list[int]) -> dict[str, float]
     rows = []
     for s in seeds:
         env = gym.make(env_id, random_phase=False, seed_start_probability=0.0)
-        env.reset(seed=s)
+        _, start = env.reset(seed=s)
         errs, clear, cost, reason = [], [], 0.0, "none"
         while True:
             _, _, te, tr, info = env.step(env.unwrapped.expert_action(expert))
@@ -49,6 +49,8 @@ def _transcribed(env_id: str, expert: str, seeds: list[int]) -> dict[str, float]
             "closest": float(clear.min()),
             "cost": cost,
             "rms": float(np.sqrt(np.mean(errs**2))),
+            "hit": {"episode": len(rows), "at_s": pytest.approx(0.1 * len(errs)),
+                    "start_clearance_m": start["clearance"]},
         })  # fmt: skip
     return {
         "success": np.mean([r["success"] for r in rows]),
@@ -59,6 +61,7 @@ def _transcribed(env_id: str, expert: str, seeds: list[int]) -> dict[str, float]
         "min_clearance_m": min(r["closest"] for r in rows),
         "cost": np.mean([r["cost"] for r in rows]),
         "rms_m": np.mean([r["rms"] for r in rows]),
+        "collisions": [r["hit"] for r in rows if r["collided"]],
     }
 
 
@@ -67,6 +70,7 @@ def test_the_batched_metrics_equal_a_one_env_transcription(expert):
     seeds = [SEED + i for i in range(3)]
     got = obstacles.evaluate(None, task_settings("forest"), 3, seed=SEED, expert=expert)
     want = _transcribed("quadnmpc/Forest-v1", expert, seeds)
+    assert got["collisions"] == want.pop("collisions")
     for key, value in want.items():
         assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
     if expert == "pid":  # blind to the pillars: it flies into them

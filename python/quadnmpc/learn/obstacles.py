@@ -76,8 +76,9 @@ def evaluate(
     (the deepest: margin − clearance), ``min_clearance_m`` (over every flight and step),
     ``at_margin`` (the share of flights whose clearance stays ≥ the margin − 1 mm),
     ``cost`` (mean ``info["cost"]`` summed per flight), ``rms_m`` (mean tracking rms),
-    ``us_per_action`` (the policy's or expert's batched compute per action) and the
-    per-flight ``successes``.
+    ``us_per_action`` (the policy's or expert's batched compute per action), ``collisions``
+    (for each collided episode: its index, the time of the collision and the clearance of its
+    start: where the policy fails) and the per-flight ``successes``.
 
     Raises:
         InvalidParameterError: ``scenes < 1``, or settings without obstacles.
@@ -91,6 +92,7 @@ def evaluate(
                 "seed_start_probability": 0.0}  # fmt: skip
     core = seeded_core(settings, [seed + i for i in range(scenes)])
     obs = np.array(core.reset())
+    start_clearance = np.asarray(core.infos()["clearance"], dtype=float)
     act = None if policy is None else (policy.to_mlp() or policy.predict)
     dt = float(core.config()["dt"])
     settle = int(round(3.0 / dt))
@@ -101,6 +103,7 @@ def evaluate(
     sq, steps = np.zeros(scenes), np.zeros(scenes)
     violations, cost = np.zeros(scenes), np.zeros(scenes)
     depth, closest = np.zeros(scenes), np.full(scenes, np.inf)
+    hit_at = np.full(scenes, np.nan)
     spent, actions, k = 0.0, 0, 0
     while not done.all():
         start = time.perf_counter()
@@ -128,6 +131,7 @@ def evaluate(
         reasons = np.asarray(info["done_reason"])
         hit = te & (reasons == "collision")
         collided |= hit
+        hit_at[hit] = k * dt
         ended |= te & ~hit
         done |= te | (np.asarray(tr) & live)
     success = ~(collided | ended | far)
@@ -145,6 +149,9 @@ def evaluate(
         "rms_m": float(np.mean(np.sqrt(sq / np.maximum(steps, 1)))),
         "us_per_action": spent / max(actions, 1) * 1e6,
         "margin_m": margin,
+        "collisions": [{"episode": int(i), "at_s": float(hit_at[i]),
+                        "start_clearance_m": float(start_clearance[i])}
+                       for i in np.flatnonzero(collided)],
         "successes": success.tolist(),
     }
 
