@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from quadnmpc._core import ENV_DEFAULTS
+from quadnmpc._core import ENV_DEFAULTS, InvalidParameterError
 from quadnmpc.envs._config import SEED_STEP
 from quadnmpc.envs.quad_env import QuadEnv, observation_names, rust_seed
 
@@ -20,8 +20,8 @@ __all__ = [
     "QuadEnv",
     "observation_names",
     "register_envs",
-    "task_settings",
     "rust_seed",
+    "task_settings",
 ]
 
 #: Registered ids and their task.
@@ -94,12 +94,13 @@ def register_envs() -> None:
 def task_settings(task: str) -> dict[str, object]:
     """The ``-v1`` env settings of a learning task: for a task name (``"figure8"``, ``"line"``,
     ...) ``{"task": task, **V1_KWARGS}``; for an obstacle task of :data:`OBSTACLE_TASKS` or a
-    registered ``-v1`` id, that id's arguments (its task, ``V1_KWARGS`` and its obstacles)."""
+    registered ``-v1`` id, that id's arguments (its task, ``V1_KWARGS`` and its obstacles).
+
+    Raises:
+        InvalidParameterError: a registered id that is not a ``-v1`` one."""
     env_id = OBSTACLE_TASKS.get(task, task)
     if env_id in ENV_IDS:
         if not env_id.endswith("-v1"):
-            from quadnmpc._core import InvalidParameterError
-
             raise InvalidParameterError(f"{env_id!r} is not a -v1 id (learning uses -v1)")
         return {"task": ENV_IDS[env_id], **V1_KWARGS, **OBSTACLE_KWARGS.get(env_id, {})}
     return {"task": task, **V1_KWARGS}

@@ -210,7 +210,7 @@ class QuadEnv(gym.Env):
 
     | Parameter              | Type                    | Default        | Description |
     |------------------------|-------------------------|----------------|-------------|
-    | `task`                 | str, Reference or dict  | `"figure8"`    | `"spiral"`, `"figure8"`, `"hover"`, a `Reference` (e.g. `Reference.from_samples`), or `"track"` / `{"track": {...}}`: a new reference every episode (see below) |
+    | `task`                 | str, Reference or dict  | `"figure8"`    | `"spiral"`, `"figure8"`, `"hover"`, `"line"` (the obstacle tasks' 20 s line along x at 1 m/s), a `Reference` (e.g. `Reference.from_samples`), or `"track"` / `{"track": {...}}`: a new reference every episode (see below) |
     | `render_mode`          | str \| None             | `None`         | `"rgb_array"` (image of vehicle, path, reference) or `"human"` |
     | `lookahead`            | int                     | 5              | number K of future reference points in the observation |
     | `lookahead_stride`     | int                     | 1              | spacing of those points in control periods |
