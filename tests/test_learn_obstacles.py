@@ -82,6 +82,17 @@ def test_the_batched_metrics_equal_a_one_env_transcription(expert):
         assert got["at_margin"] == 1.0 and got["cost"] == 0.0
 
 
+def test_a_contact_that_does_not_end_the_flight_is_still_a_collision():
+    ended = obstacles.evaluate(None, task_settings("forest"), 3, seed=SEED, expert="pid")
+    on = {**task_settings("forest"), "obstacles": {"scene": "forest",
+                                                   "terminate_on_collision": False}}  # fmt: skip
+    going = obstacles.evaluate(None, on, 3, seed=SEED, expert="pid")
+    # The same flights up to their first contact: the same collisions at the same times.
+    assert going["collisions"] == ended["collisions"] and going["collision_rate"] == 1.0
+    assert going["success"] == 0.0 and going["ended_early"] <= 3
+    assert going["min_clearance_m"] <= ended["min_clearance_m"]
+
+
 def test_the_nmpc_flies_every_scenario_without_collision_where_the_pid_does_not():
     rows = [r for s in obstacles.SCENARIOS
             for r in obstacles.leaderboard(["nmpc-tuned", "pid"], s, scenes=2)]  # fmt: skip

@@ -369,9 +369,9 @@ def validate(
 ) -> float:
     """Success rate of ``policy`` alone over one episode per seed from random starts at the
     reference's phase 0 (the leaderboard's kind of start), flown in one batch: success is a
-    full episode (no termination) whose position error stays ≤ ``within_m`` over its last
-    10 s. ``task`` flies it on another task than its own (e.g. ``{"track": {"seed_tasks":
-    0.0}}``: a new random reference per seed)."""
+    full episode (no termination, no step in collision) whose position error stays ≤
+    ``within_m`` over its last 10 s. ``task`` flies it on another task than its own (e.g.
+    ``{"track": {"seed_tasks": 0.0}}``: a new random reference per seed)."""
     from quadnmpc.learn.data import seeded_core
 
     # Random starts only, whatever share of seed starts the policy was trained with.
@@ -395,7 +395,9 @@ def validate(
         err = np.linalg.norm(np.asarray(info["state"])[:, :3]
                              - np.asarray(info["reference"])[:, :3], axis=1)  # fmt: skip
         errors.append(np.where(done, 0.0, err))
-        alive &= ~te
+        # A contact fails the flight also where it does not end the episode
+        # (``terminate_on_collision=False``): ``cost`` is 1 on a step in collision.
+        alive &= ~(te | ((np.asarray(info["cost"]) > 0) & ~done))
         done |= te | tr
     late = np.stack(errors)[-window:].max(axis=0)
     return float(np.mean(alive & (late <= within_m)))

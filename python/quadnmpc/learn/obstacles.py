@@ -67,7 +67,9 @@ def evaluate(
     ``settings`` (an obstacle task's env settings), episode ``i`` seeded as ``QuadEnv`` seed
     ``seed + i`` (its scene and random start at the reference's phase 0), all in one batch.
 
-    A flight **collides** if it ends in collision; it **succeeds** if it flies the whole
+    A flight **collides** if it has a step in collision (``info["cost"]`` 1: it ends the
+    episode unless the settings say ``terminate_on_collision=False``); it **succeeds** if it
+    flies the whole
     episode (no collision or other termination) and its position error stays below
     :data:`DETOUR_M` from 3 s on. Returns ``success``, ``collision_rate``, ``failure_rate``
     (``1 − success``), ``ended_early`` (terminated for another reason), ``violation_steps``
@@ -129,10 +131,12 @@ def evaluate(
         cost += np.where(live, np.asarray(info["cost"], dtype=float), 0.0)
         te = np.asarray(te) & live
         reasons = np.asarray(info["done_reason"])
-        hit = te & (reasons == "collision")
+        # A step in collision (``cost`` 1), whether or not it ends the episode
+        # (``terminate_on_collision``); the first one's time is kept.
+        hit = live & (np.asarray(info["cost"]) > 0)
+        hit_at[hit & ~collided] = k * dt
         collided |= hit
-        hit_at[hit] = k * dt
-        ended |= te & ~hit
+        ended |= te & (reasons != "collision")
         done |= te | (np.asarray(tr) & live)
     success = ~(collided | ended | far)
     return {
