@@ -168,3 +168,20 @@ def test_learned_policies_fly_the_scenes_blind_or_seeing(tmp_path):
                                  "figure8-pillars", scenes=2)  # fmt: skip
     assert [r["scenes"] for r in rows] == [2, 2]
     assert all(0.0 <= r["success"] <= 1.0 and r["us_per_action"] > 0 for r in rows)
+
+
+def test_a_run_flies_the_scenario_with_its_observation_and_the_scenarios_rules():
+    class Run:
+        settings = {**task_settings("figure8"), "random_phase": True, "obstacles": {
+            "scene": "gates", "observe": 2, "range": 2.0, "terminate_on_collision": False,
+            "start_clearance": 0.0}}  # fmt: skip
+
+    flown = obstacles._flown_settings(Run(), task_settings("forest"))
+    assert flown["task"] == "line" and "random_phase" not in flown
+    assert flown["obstacles"] == {"scene": "forest", "observe": 2, "range": 2.0}
+
+    class Blind:
+        settings = task_settings("figure8")
+
+    assert obstacles._flown_settings(Blind(), task_settings("gates"))["obstacles"] == {
+        "scene": "gates", "observe": 0}  # fmt: skip

@@ -69,14 +69,13 @@ def evaluate(
 
     A flight **collides** if it has a step in collision (``info["cost"]`` 1: it ends the
     episode unless the settings say ``terminate_on_collision=False``); it **succeeds** if it
-    flies the whole
-    episode (no collision or other termination) and its position error stays below
-    :data:`DETOUR_M` from 3 s on. Returns ``success``, ``collision_rate``, ``failure_rate``
-    (``1 − success``), ``ended_early`` (terminated for another reason), ``violation_steps``
-    (mean steps per flight with the clearance more than :data:`TOLERANCE_M` below the
-    NMPC's margin), ``violation_depth_m``
-    (the deepest: margin − clearance), ``min_clearance_m`` (over every flight and step),
-    ``at_margin`` (the share of flights whose clearance stays ≥ the margin − 1 mm),
+    flies the whole episode (no collision or other termination) and its position error stays
+    below :data:`DETOUR_M` from 3 s on. Returns ``success``, ``collision_rate``,
+    ``failure_rate`` (``1 − success``), ``ended_early`` (terminated for another reason),
+    ``violation_steps`` (mean steps per flight with the clearance more than
+    :data:`TOLERANCE_M` below the NMPC's margin), ``violation_depth_m`` (the deepest:
+    margin − clearance), ``min_clearance_m`` (over every flight and step), ``at_margin`` (the
+    share of flights whose clearance stays ≥ the margin − :data:`TOLERANCE_M`),
     ``cost`` (mean ``info["cost"]`` summed per flight), ``rms_m`` (mean tracking rms),
     ``us_per_action`` (the policy's or expert's batched compute per action), ``collisions``
     (for each collided episode: its index, the time of the collision and the clearance of its
@@ -173,7 +172,11 @@ def _flown_settings(policy: TrainedPolicy, base: Mapping[str, Any]) -> dict[str,
     if own.get("obstacles") is None:
         obstacles = {"scene": obstacles, "observe": 0}
     elif isinstance(own["obstacles"], Mapping):
-        obstacles = {**own["obstacles"], "scene": obstacles}
+        # Its observation of the scene, the scenario's rules (the defaults: a contact ends the
+        # flight, the starts' clearance).
+        keep = {k: v for k, v in own["obstacles"].items()
+                if k not in ("scene", "terminate_on_collision", "start_clearance")}  # fmt: skip
+        obstacles = {**keep, "scene": obstacles}
     own["obstacles"] = obstacles
     return own
 
