@@ -424,11 +424,16 @@ def swarm_eval(args: argparse.Namespace) -> int:
     if args.starts < 1:
         raise UsageError(f"--starts must be >= 1 with --swarm, got {args.starts}")
     rows = leaderboard(list(args.policies), args.swarm, args.starts, seed=50_000_000 + args.seed)
-    text = leaderboard_table(rows)
+    return _print_rows(args, "swarm", rows, leaderboard_table(rows))
+
+
+def _print_rows(args: argparse.Namespace, key: str, rows: list[Any], text: str) -> int:
+    """Print a leaderboard's table ``text``; write ``{key: rows}`` to ``--json`` and the table
+    to ``--markdown`` if asked."""
     print(text)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_json_safe_deep({"swarm": rows}), indent=2) + "\n")
+        args.json.write_text(json.dumps(_json_safe_deep({key: rows}), indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.markdown is not None:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
@@ -446,17 +451,7 @@ def _obstacle_table(
     if scenes < 1:
         raise UsageError(f"the number of scenes must be >= 1, got {scenes}")
     rows = [r for s in scenarios for r in leaderboard(policies, s, scenes, seed=seed)]
-    text = leaderboard_table(rows)
-    print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_json_safe_deep({"obstacles": rows}), indent=2) + "\n")
-        print(f"wrote {args.json}")
-    if args.markdown is not None:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text + "\n")
-        print(f"wrote {args.markdown}")
-    return 0
+    return _print_rows(args, "obstacles", rows, leaderboard_table(rows))
 
 
 def obstacle_bench(args: argparse.Namespace) -> int:
