@@ -32,7 +32,9 @@ use quadnmpc_plant::{
 };
 
 use crate::qp::{Layout, QpOutcome, QpStatus};
-use crate::stages::{bound_rows, expand, InputVec, StageBlocks, StageQ, StageR, StageS};
+use crate::stages::{
+    bound_rows, expand, IneqEntries, InputVec, StageBlocks, StageQ, StageR, StageS,
+};
 
 /// Rounds of working-set changes before leaving the QP to Clarabel (as the condensed shortcut).
 const MAX_ACTIVE_SET_ROUNDS: usize = 16;
@@ -45,6 +47,8 @@ pub(crate) struct RiccatiQp {
     blocks: StageBlocks,
     /// Per inequality row: `Some((4k + j, ±1))` for a bound row `±U_{k,j} ≤ b`.
     bound_row: Vec<Option<(usize, f64)>>,
+    /// Where the inequality rows have entries (their values `A_ineq z` each round).
+    ineq: IneqEntries,
     /// Per input column `4k + j`: the bound row (index among the inequality rows) and sign it
     /// is fixed by.
     fixed: Vec<Option<(usize, f64)>>,
@@ -68,8 +72,6 @@ pub(crate) struct RiccatiQp {
     wy: Vec<f64>,
     /// The states of the last forward pass (`X_0 = 0` at index 0).
     xs: Vec<State>,
-    /// `A z` over all rows.
-    az: Vec<f64>,
     /// The stage blocks are those of the last [`Self::solve`]'s `P`.
     built: bool,
     /// Full primal–dual solution of the sparse QP (valid after a successful solve).
@@ -86,6 +88,7 @@ impl RiccatiQp {
             lay: lay.clone(),
             blocks: StageBlocks::new(lay),
             bound_row: bound_rows(lay, a),
+            ineq: IneqEntries::new(lay, a),
             fixed: vec![None; NU * n],
             m: vec![StageR::zeros(); n],
             g_mat: vec![StageS::zeros(); n],
@@ -99,7 +102,6 @@ impl RiccatiQp {
             w: vec![0.0; NU * n + lay.ns * n],
             wy: vec![0.0; lay.mineq],
             xs: vec![State::zeros(); n + 1],
-            az: vec![0.0; lay.m()],
             built: false,
             x: vec![0.0; lay.nz],
             y: vec![0.0; lay.m()],
@@ -175,6 +177,7 @@ impl RiccatiQp {
             &self.blocks,
             q,
             a,
+            &self.ineq,
             b,
             ja,
             jb,
@@ -223,10 +226,9 @@ impl RiccatiQp {
             }
 
             // Primal feasibility: every violated bound row joins the working set.
-            mul(a, &self.x, &mut self.az);
             let mut added = false;
             for r in 0..self.lay.mineq {
-                let (v, br) = (self.az[meq + r], b[meq + r]);
+                let (v, br) = (self.ineq.row_value(a, r, &self.x), b[meq + r]);
                 if v <= br + tol(br) {
                     continue;
                 }
@@ -303,7 +305,8 @@ impl RiccatiQp {
         }
         for k in (0..top).rev() {
             let bl = &self.blocks;
-            let pn = self.pmat[k + 1];
+            let (p_here, p_next) = self.pmat.split_at_mut(k + 1);
+            let pn = &p_next[0];
             let bk = &jb[k];
             let pb = pn * bk;
             let m = bl.hr[k] + bk.tr_mul(&pb);
@@ -336,16 +339,22 @@ impl RiccatiQp {
                     return false;
                 };
                 self.gain[k] = -chol.solve(&gp);
-                let atp = step_jacobian_tr_mul(&ja[k], &pn);
-                let atpa = step_jacobian_tr_mul(&ja[k], &atp.transpose());
-                let pk = bl.hq[k] + atpa - wl.tr_mul(&wl);
+                let pk = &mut p_here[k];
+                sandwich(&ja[k], pn, pk);
+                *pk += &bl.hq[k];
+                pk.gemm_tr(-1.0, &wl, &wl, 1.0);
                 // (Symmetric in exact arithmetic; kept so in floating point.)
-                let pk = (pk + pk.transpose()) * 0.5;
+                for i in 0..NX {
+                    for j in 0..i {
+                        let v = 0.5 * (pk[(i, j)] + pk[(j, i)]);
+                        pk[(i, j)] = v;
+                        pk[(j, i)] = v;
+                    }
+                }
                 if !pk.iter().all(|v| v.is_finite()) {
                     self.factored_below = n;
                     return false;
                 }
-                self.pmat[k] = pk;
             } else {
                 self.gain[k] = Gain::zeros();
             }
@@ -434,12 +443,69 @@ impl RiccatiQp {
     }
 }
 
-/// `out = A z` (all rows).
-fn mul(a: &CscMatrix<f64>, z: &[f64], out: &mut [f64]) {
-    out.iter_mut().for_each(|v| *v = 0.0);
-    for (j, zj) in z.iter().enumerate().take(a.n) {
-        for p in a.colptr[j]..a.colptr[j + 1] {
-            out[a.rowval[p]] += a.nzval[p] * zj;
+/// `out = aᵀ p a` for a step Jacobian `a` (the structure of [`has_step_jacobian_structure`]:
+/// its known blocks are not read) and a symmetric `p`, by 3 × 3 blocks: with the column blocks
+/// `a₀ = [I; 0; 0; 0]`, `a₁ = [B₀₁; I; B₂₁; 0]`, `a₂ = [D; 0; I; 0]` (`D` diagonal),
+/// `a₃ = [B₀₃; B₁₃; B₂₃; B₃₃]`, first `p aⱼ`, then `aᵢᵀ (p aⱼ)` for `i ≤ j`, mirrored.
+fn sandwich(a: &StateJacobian, p: &StageQ, out: &mut StageQ) {
+    use nalgebra::{Matrix3, SMatrix};
+    type Col3 = SMatrix<f64, NX, 3>;
+    let blk = |i: usize, j: usize| a.fixed_view::<3, 3>(3 * i, 3 * j).into_owned();
+    let pc = |j: usize| p.fixed_columns::<3>(3 * j).into_owned();
+    let d = Matrix3::from_diagonal(&nalgebra::Vector3::new(a[(0, 6)], a[(1, 7)], a[(2, 8)]));
+    let (b01, b21) = (blk(0, 1), blk(2, 1));
+    let (b03, b13, b23, b33) = (blk(0, 3), blk(1, 3), blk(2, 3), blk(3, 3));
+    let (p0, p1, p2, p3) = (pc(0), pc(1), pc(2), pc(3));
+    // p aⱼ, j = 0..3.
+    let pa: [Col3; 4] = [
+        p0,
+        p0 * b01 + p1 + p2 * b21,
+        p0 * d + p2,
+        p0 * b03 + p1 * b13 + p2 * b23 + p3 * b33,
+    ];
+    // aᵢᵀ m for a 12 × 3 block column m.
+    let at = |i: usize, m: &Col3| -> Matrix3<f64> {
+        let r = |k: usize| m.fixed_rows::<3>(3 * k).into_owned();
+        match i {
+            0 => r(0),
+            1 => b01.tr_mul(&r(0)) + r(1) + b21.tr_mul(&r(2)),
+            2 => d * r(0) + r(2),
+            _ => b03.tr_mul(&r(0)) + b13.tr_mul(&r(1)) + b23.tr_mul(&r(2)) + b33.tr_mul(&r(3)),
         }
+    };
+    for (j, paj) in pa.iter().enumerate() {
+        for i in 0..=j {
+            let blk_ij = at(i, paj);
+            out.fixed_view_mut::<3, 3>(3 * i, 3 * j).copy_from(&blk_ij);
+            if i != j {
+                out.fixed_view_mut::<3, 3>(3 * j, 3 * i)
+                    .copy_from(&blk_ij.transpose());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use quadnmpc_plant::{step_jacobians, Input, Integrator, QuadParams, Wrench};
+
+    #[test]
+    fn the_sandwich_is_the_dense_product() {
+        let x = State::from_fn(|i, _| 0.1 * i as f64 - 0.4);
+        let u = Input::new(3.0, 6.0, 4.0, 5.5);
+        let (_, a, _) = step_jacobians(
+            Integrator::Rk4,
+            &QuadParams::default(),
+            &x,
+            &u,
+            &Wrench::ZERO,
+            0.1,
+        );
+        let m = StageQ::from_fn(|i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
+        let p = m * m.transpose();
+        let mut out = StageQ::zeros();
+        sandwich(&a, &p, &mut out);
+        approx::assert_relative_eq!(out, a.transpose() * p * a, epsilon = 1e-9);
     }
 }

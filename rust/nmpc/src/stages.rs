@@ -111,6 +111,57 @@ pub(crate) fn bound_rows(lay: &Layout, a: &CscMatrix<f64>) -> Vec<Option<(usize,
         .collect()
 }
 
+/// Where the inequality rows of the sparse QP's constraint matrix `a` (rows `lay.meq..`) have
+/// entries, as positions into `a.nzval` (the pattern is fixed at setup; the values may change
+/// between QPs): by row, for the rows' values `A_ineq z`, and on the state columns, for the
+/// state part of `A_ineqᵀ μ`. With input bounds only (the presets' default), the second is empty.
+#[derive(Debug, Clone)]
+pub(crate) struct IneqEntries {
+    /// Row `r`'s entries are `by_row[row_start[r]..row_start[r + 1]]`, each `(column, position)`.
+    row_start: Vec<usize>,
+    by_row: Vec<(usize, usize)>,
+    /// Entries on state columns: `(column, position)`.
+    on_states: Vec<(usize, usize)>,
+}
+
+impl IneqEntries {
+    pub fn new(lay: &Layout, a: &CscMatrix<f64>) -> Self {
+        let mut rows: Vec<Vec<(usize, usize)>> = vec![Vec::new(); lay.mineq];
+        let mut on_states = Vec::new();
+        for c in 0..a.n {
+            for p in a.colptr[c]..a.colptr[c + 1] {
+                let r = a.rowval[p];
+                if r < lay.meq {
+                    continue;
+                }
+                rows[r - lay.meq].push((c, p));
+                if matches!(classify(lay, c), Var::X(..)) {
+                    on_states.push((c, p));
+                }
+            }
+        }
+        let mut row_start = Vec::with_capacity(lay.mineq + 1);
+        row_start.push(0);
+        for r in &rows {
+            row_start.push(row_start.last().copied().unwrap_or(0) + r.len());
+        }
+        Self {
+            row_start,
+            by_row: rows.concat(),
+            on_states,
+        }
+    }
+
+    /// `(A z)` of inequality row `r` (counted from `lay.meq`).
+    #[inline]
+    pub fn row_value(&self, a: &CscMatrix<f64>, r: usize, z: &[f64]) -> f64 {
+        self.by_row[self.row_start[r]..self.row_start[r + 1]]
+            .iter()
+            .map(|&(c, p)| a.nzval[p] * z[c])
+            .sum()
+    }
+}
+
 /// Whether a shortcut's working set `ws` (per input column, the bound row and sign it is fixed
 /// by) fits a QP whose bound rows are `bound_row` and which has `columns` input columns.
 pub(crate) fn working_set_fits(
@@ -129,14 +180,15 @@ pub(crate) fn working_set_fits(
 /// (`[U₀ … U_{N−1}, slacks]`) and inequality multipliers `wy`: the states by forward simulation
 /// of the linear model (defect rows `X_{k+1} − A_k X_k − B_k U_k = c_k`, `c_k = b[12k..]`), the
 /// defect multipliers by the backward recursion of stationarity in `X_k`,
-/// `λ_{k−1} = A_kᵀ λ_k − (Q_k X_k + S_kᵀ U_k + q_{X_k} + (A_ineqᵀ μ)_{X_k})`. `work` has `lay.nz`
-/// entries.
+/// `λ_{k−1} = A_kᵀ λ_k − (Q_k X_k + S_kᵀ U_k + q_{X_k} + (A_ineqᵀ μ)_{X_k})`; `ineq` is
+/// [`IneqEntries::new`] of `a`'s pattern. `work` has `lay.nz` entries.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn expand(
     lay: &Layout,
     blocks: &StageBlocks,
     q: &[f64],
     a: &CscMatrix<f64>,
+    ineq: &IneqEntries,
     b: &[f64],
     ja: &[StateJacobian],
     jb: &[InputJacobian],
@@ -167,12 +219,14 @@ pub(crate) fn expand(
     // Inequality multipliers as solved; defect multipliers from stationarity in X_k.
     y[..meq].iter_mut().for_each(|v| *v = 0.0);
     y[meq..].copy_from_slice(wy);
-    for (j, o) in work.iter_mut().enumerate() {
-        let mut acc = 0.0;
-        for idx in a.colptr[j]..a.colptr[j + 1] {
-            acc += a.nzval[idx] * y[a.rowval[idx]];
-        }
-        *o = acc;
+    // `(A_ineqᵀ μ)` on the state columns (the only entries read below; the defect rows'
+    // multipliers are still zero here).
+    for k in 1..=n {
+        let ox = lay.x(k);
+        work[ox..ox + NX].iter_mut().for_each(|v| *v = 0.0);
+    }
+    for &(c, p) in &ineq.on_states {
+        work[c] += a.nzval[p] * y[a.rowval[p]];
     }
     let mut lam = State::zeros();
     for k in (1..=n).rev() {

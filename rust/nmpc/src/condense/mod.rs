@@ -31,7 +31,9 @@ use quadnmpc_plant::{
 
 use crate::qp::{HessianValues, Layout, PatternMatrix, QpBackend, QpOutcome, QpStatus, STAGE};
 use crate::settings::QpSettings;
-use crate::stages::{bound_rows, classify, expand, InputVec, StageBlocks, StageQ, StageR, Var};
+use crate::stages::{
+    bound_rows, classify, expand, IneqEntries, InputVec, StageBlocks, StageQ, StageR, Var,
+};
 
 mod shortcut;
 
@@ -76,6 +78,8 @@ pub(crate) struct CondensedQp {
     a_lookup: Vec<u32>,
     /// Per inequality row: `Some((column, ±1))` if it is a bound row `±w_col ≤ b`.
     bound_row: Vec<Option<(usize, f64)>>,
+    /// The sparse QP's inequality entries (for [`expand`]).
+    ineq: IneqEntries,
     /// Active-set work: the bound row (and its sign) each input column is fixed by, and the
     /// free columns.
     fixed: Vec<Option<(usize, f64)>>,
@@ -144,6 +148,7 @@ impl CondensedQp {
         let a = PatternMatrix::new(mineq, nw, &rows, &cols, &vals);
 
         let bound_row = bound_rows(lay, a_sparse);
+        let ineq = IneqEntries::new(lay, a_sparse);
 
         // Hessian pattern: dense upper triangle of the inputs, diagonal of the slacks; triplet
         // (r, c) of the input block is at c(c+1)/2 + r, the order PatternMatrix sorts into.
@@ -175,6 +180,7 @@ impl CondensedQp {
             b: vec![0.0; mineq],
             a_lookup,
             bound_row,
+            ineq,
             fixed: vec![None; nuw],
             fixed_cols: Vec::with_capacity(nuw),
             free: Vec::with_capacity(nuw),
@@ -442,6 +448,7 @@ impl CondensedQp {
             &self.blocks,
             q,
             a,
+            &self.ineq,
             b,
             ja,
             jb,
