@@ -251,9 +251,9 @@ impl RiccatiQp {
             let mut released = false;
             for k in 0..n {
                 let uk = InputVec::from_column_slice(&self.w[NU * k..NU * (k + 1)]);
-                let mut grad = &self.m[k] * uk + self.g_vec[k];
+                let mut grad = self.m[k] * uk + self.g_vec[k];
                 if k > 0 {
-                    grad += &self.g_mat[k] * &self.xs[k];
+                    grad += self.g_mat[k] * self.xs[k];
                 }
                 for j in 0..NU {
                     let c = NU * k + j;
@@ -382,7 +382,7 @@ impl RiccatiQp {
         for k in (0..n).rev() {
             let lay = &self.lay;
             let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
-            let h = &self.pmat[k + 1] * c + self.pvec[k + 1];
+            let h = self.pmat[k + 1] * c + self.pvec[k + 1];
             let g = InputVec::from_column_slice(&q[lay.u(k)..lay.u(k) + NU]) + jb[k].tr_mul(&h);
             let (is_fixed, ufix) = self.fixed_inputs(k, b);
             let mut gv = g;
@@ -428,13 +428,13 @@ impl RiccatiQp {
             let u = if k == 0 {
                 self.kff[0]
             } else {
-                &self.gain[k] * xk + self.kff[k]
+                self.gain[k] * xk + self.kff[k]
             };
             let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
             let next = if k == 0 {
-                &jb[0] * u + c
+                jb[0] * u + c
             } else {
-                step_jacobian_mul(&ja[k], &xk) + &jb[k] * u + c
+                step_jacobian_mul(&ja[k], &xk) + jb[k] * u + c
             };
             self.xs[k + 1] = next;
             self.w[NU * k..NU * (k + 1)].copy_from_slice(u.as_slice());

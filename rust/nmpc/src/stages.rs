@@ -208,9 +208,9 @@ pub(crate) fn expand(
         let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
         let uk = u(k);
         xk = if k == 0 {
-            &jb[0] * uk + c
+            jb[0] * uk + c
         } else {
-            &ja[k] * xk + &jb[k] * uk + c
+            ja[k] * xk + jb[k] * uk + c
         };
         x[lay.u(k)..lay.u(k) + NU].copy_from_slice(uk.as_slice());
         x[lay.x(k + 1)..lay.x(k + 1) + NX].copy_from_slice(xk.as_slice());
@@ -232,7 +232,7 @@ pub(crate) fn expand(
     for k in (1..=n).rev() {
         let ox = lay.x(k);
         let xk = State::from_column_slice(&x[ox..ox + NX]);
-        let mut g = &blocks.hq[k] * xk
+        let mut g = blocks.hq[k] * xk
             + State::from_column_slice(&q[ox..ox + NX])
             + State::from_column_slice(&work[ox..ox + NX]);
         if k < n {

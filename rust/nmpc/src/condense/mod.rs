@@ -403,7 +403,7 @@ impl CondensedQp {
         let xq = |k: usize| State::from_column_slice(&q[lay.x(k)..lay.x(k) + NX]);
         self.v[n + 1] = State::zeros();
         for l in (1..=n).rev() {
-            let mut v = &self.blocks.hq[l] * &self.xbar[l] + xq(l);
+            let mut v = self.blocks.hq[l] * self.xbar[l] + xq(l);
             if l < n {
                 v += ja[l].tr_mul(&self.v[l + 1]);
             }
@@ -413,7 +413,7 @@ impl CondensedQp {
             let mut g = InputVec::from_column_slice(&q[lay.u(i)..lay.u(i) + NU])
                 + self.gamma[tri(i + 1, i)].tr_mul(&self.v[i + 1]);
             if i > 0 {
-                g += &self.blocks.hs[i] * &self.xbar[i];
+                g += self.blocks.hs[i] * self.xbar[i];
             }
             self.q[NU * i..NU * (i + 1)].copy_from_slice(g.as_slice());
         }
