@@ -398,6 +398,10 @@ pub fn dynamics_jacobians(p: &QuadParams, x: &State, u: &Input) -> (StateJacobia
     (a.dense(), b)
 }
 
+/// Columns of an RK4 stage's tangent ([`StateJacobianBlocks::tangent`]): the state after the
+/// position, then the inputs.
+pub(crate) const TANGENT: usize = NX - PHI + NU;
+
 /// `∂f/∂X` of [`dynamics`] as the two blocks it has beyond the kinematic identities
 /// `∂(position, angles)˙/∂(velocity, rates) = I`: every other entry is zero by construction of
 /// the seed's model (no state enters the translational equations but the angles, none enters
@@ -424,6 +428,24 @@ impl StateJacobianBlocks {
         a.fixed_view_mut::<3, 3>(PHI_DOT, PHI_DOT)
             .copy_from(&self.gyro);
         a
+    }
+
+    /// `[self · E, b]` with `E` the columns of the state after the position (`∂f/∂X` without
+    /// its position columns, which are zero: the forces do not depend on where the vehicle is)
+    /// and `b = ∂f/∂U`: the tangent of one RK4 stage with respect to `(φ … ψ̇, U)`.
+    #[inline]
+    pub fn tangent(&self, b: &InputJacobian) -> SMatrix<f64, NX, TANGENT> {
+        let mut t = SMatrix::<f64, NX, TANGENT>::zeros();
+        // ∂(x, y, z, φ, θ, ψ)/∂(ẋ … ψ̇) = I (state columns 6..12 are tangent columns 3..9).
+        for i in 0..6 {
+            t[(i, i + 3)] = 1.0;
+        }
+        t.fixed_view_mut::<3, 3>(X_DOT, 0)
+            .copy_from(&self.accel_angles);
+        t.fixed_view_mut::<3, 3>(PHI_DOT, PHI_DOT - PHI)
+            .copy_from(&self.gyro);
+        t.fixed_columns_mut::<NU>(NX - PHI).copy_from(b);
+        t
     }
 
     /// `selfᵀ · v` for a vector `v` (a vector–Jacobian product).

@@ -5,7 +5,8 @@ use nalgebra::{SMatrix, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{
-    dynamics, dynamics_with_jacobians, Input, InputJacobian, State, StateJacobian, Wrench, NX,
+    dynamics, dynamics_with_jacobians, Input, InputJacobian, State, StateJacobian, Wrench, NU, NX,
+    PHI,
 };
 use crate::params::QuadParams;
 
@@ -131,20 +132,21 @@ pub fn step_jacobians(
             let (k4, a4, b4) = dynamics_with_jacobians(p, &x4, u, w);
 
             // dk_i/dX and dk_i/dU by the chain rule through the stage points
-            // (dk_{i+1}/dX = a_{i+1} (I + c_i dk_i/dX), with a_i's block structure).
-            let dk1x = a1.dense();
-            let dk1u = b1;
-            let dk2x = a2.dense() + a2.mul(&dk1x) * (0.5 * h);
-            let dk2u = a2.mul(&dk1u) * (0.5 * h) + b2;
-            let dk3x = a3.dense() + a3.mul(&dk2x) * (0.5 * h);
-            let dk3u = a3.mul(&dk2u) * (0.5 * h) + b3;
-            let dk4x = a4.dense() + a4.mul(&dk3x) * h;
-            let dk4u = a4.mul(&dk3u) * h + b4;
+            // (dk_{i+1}/dX = a_{i+1} (I + c_i dk_i/dX), with a_i's block structure), as one
+            // tangent `[dk_i/dX without the position columns, dk_i/dU]`: no force depends on
+            // the position, so those columns of every dk_i/dX are zero.
+            let dk1 = a1.tangent(&b1);
+            let dk2 = a2.tangent(&b2) + a2.mul(&dk1) * (0.5 * h);
+            let dk3 = a3.tangent(&b3) + a3.mul(&dk2) * (0.5 * h);
+            let dk4 = a4.tangent(&b4) + a4.mul(&dk3) * h;
 
             let c = h / 6.0;
             let xn = x + (k1 + (k2 + k3) * 2.0 + k4) * c;
-            let ax = eye + (dk1x + (dk2x + dk3x) * 2.0 + dk4x) * c;
-            let bu = (dk1u + (dk2u + dk3u) * 2.0 + dk4u) * c;
+            let sum = (dk1 + (dk2 + dk3) * 2.0 + dk4) * c;
+            let mut ax = eye;
+            let mut moving = ax.fixed_columns_mut::<{ NX - PHI }>(PHI);
+            moving += sum.fixed_columns::<{ NX - PHI }>(0);
+            let bu = sum.fixed_columns::<NU>(NX - PHI).into_owned();
             (xn, ax, bu)
         }
     }
