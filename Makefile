@@ -15,7 +15,7 @@ ifneq ($(CPU),)
 export RUSTFLAGS += -C target-cpu=$(CPU)
 endif
 
-.PHONY: run test setup setup-test lint bench fmt sync-docs clean mutants mutants-rust mutants-py setup-mutants
+.PHONY: run test setup setup-test lint bench fmt sync-docs clean mutants mutants-rust mutants-py mutants-learn setup-mutants
 
 $(VENV)/.created:
 	python3 -m venv $(VENV)
@@ -57,7 +57,7 @@ bench: setup-test
 
 ## mutants: mutation testing, scoped to fit well under an hour on 2 cores (not part of `test`);
 ## scores and the surviving mutants judged harmless are in docs/testing.md
-mutants: mutants-rust mutants-py
+mutants: mutants-rust mutants-py mutants-learn
 
 # cargo-mutants edits the tree in place (one mutant at a time, restored after each) so the
 # `mutants` profile's incremental build in target/ is reused: do not edit rust/ during a run.
@@ -88,6 +88,22 @@ mutants-py: setup-mutants
 	cp -r tests oracles pyproject.toml $(MUTMUT_DIR)/
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 1 $(MUTMUT_NAMES)
 	cd $(MUTMUT_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
+
+# The learning layer (DAgger/BC, PPO recipes, the leaderboard and its suite, Minari data), in a
+# staging copy of its own; the table formatting (`heatmap`, `tables`) is left out. The shm and
+# Ray label paths are not in it: their tests start a server or a Ray cluster per run, which
+# mutmut's per-test timeouts do not account for (docs/testing.md).
+MUTMUT_LEARN_DIR := target/mutmut-learn
+MUTMUT_LEARN := 'quadnmpc.learn.imitate.*' 'quadnmpc.learn.train.*' 'quadnmpc.learn.data.*' \
+                'quadnmpc.learn.suite.*' 'quadnmpc.learn.leaderboard.x_[!ht]*' \
+                'quadnmpc.learn.leaderboard.x_trajectory_cost*' 'quadnmpc.learn.leaderboard.xǁ*'
+mutants-learn: setup-mutants
+	rm -rf $(MUTMUT_LEARN_DIR) && mkdir -p $(MUTMUT_LEARN_DIR)
+	cp -r python $(MUTMUT_LEARN_DIR)/src
+	cp -r tests oracles pyproject.toml $(MUTMUT_LEARN_DIR)/
+	sed -i 's/^timeout_constant = 1.0$$/timeout_constant = 20.0/' $(MUTMUT_LEARN_DIR)/pyproject.toml
+	cd $(MUTMUT_LEARN_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 2 $(MUTMUT_LEARN)
+	cd $(MUTMUT_LEARN_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
 ## sync-docs: copy the docstrings of python/quadnmpc/_core.pyi into the Rust bindings' /// docs
 ## (the run-time __doc__); rebuild (make setup) to see them in help()

@@ -192,6 +192,17 @@ def test_the_suite_references_are_smooth_flyable_and_reproducible():
     assert {t for seg in steps for t, f in seg if np.any(f)} == {10.0, 20.0}
 
 
+def test_suite_cases_are_built_afresh_and_unknown_suites_are_refused():
+    from quadnmpc.learn.suite import SUITES, cases
+
+    for name in ("seed", "full"):
+        got = cases(name)
+        assert list(got) == list(SUITES[name]) and got is not SUITES[name]
+        assert [c.label for c in got.values()] == [c.label for c in SUITES[name].values()]
+    with pytest.raises(KeyError, match="unknown suite 'bogus'"):
+        cases("bogus")
+
+
 def test_the_full_suite_has_a_row_per_scenario_a_summary_and_a_heatmap(policy, tmp_path):
     from quadnmpc.learn.leaderboard import evaluate_policies, heatmap, tables
     from quadnmpc.learn.suite import SUITES

@@ -31,7 +31,7 @@ from quadnmpc._core import Nmpc, Plant, Reference, SimResult, simulate
 from quadnmpc._progress import Progress
 from quadnmpc.benchmark import CONTROLLERS, record
 from quadnmpc.envs._common import make_core
-from quadnmpc.learn.suite import SUITES
+from quadnmpc.learn.suite import cases as suite_cases
 
 __all__ = [
     "LearnedController",
@@ -197,10 +197,10 @@ def evaluate_policies(
     progress: bool | None = None,
 ) -> dict[str, Any]:
     """Every row of the leaderboard (see the module docstring) over the scenarios of ``suite``
-    (:data:`quadnmpc.learn.suite.SUITES`: ``"seed"`` or ``"full"``). ``progress``: closed
+    (:func:`quadnmpc.learn.suite.cases`: ``"seed"`` or ``"full"``). ``progress``: closed
     loops flown so far, as a bar or plain lines (see :mod:`quadnmpc._progress`; ``False``:
     none)."""
-    cases = SUITES[suite]
+    cases = suite_cases(suite)
     records, runs = [], {}
     total = len(names) * (len(cases) + 2 * starts)
     bar = Progress(total, "quadnmpc eval", "flight", enabled=progress)

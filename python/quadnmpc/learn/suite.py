@@ -23,7 +23,7 @@ import numpy as np
 from quadnmpc._core import Disturbance, Plant, QuadParams, Reference
 from quadnmpc.benchmark import SCENARIOS
 
-__all__ = ["NOISE_SIGMA", "SUITES", "Case", "random_reference"]
+__all__ = ["NOISE_SIGMA", "SUITES", "Case", "cases", "random_reference"]
 
 #: σ of the measurement noise per state component (m, rad, m/s, rad/s).
 NOISE_SIGMA = np.repeat([0.01, 0.01, 0.02, 0.02], 3)
@@ -134,8 +134,21 @@ def _full() -> dict[str, Case]:
     return cases
 
 
-#: name -> scenarios; ``seed`` is the seed's three (the default), ``full`` everything above.
-SUITES: dict[str, dict[str, Case]] = {
-    "seed": {name: Case(sc.task, sc.disturbance, sc.label) for name, sc in SCENARIOS.items()},
-    "full": _full(),
-}
+def _seed() -> dict[str, Case]:
+    return {name: Case(sc.task, sc.disturbance, sc.label) for name, sc in SCENARIOS.items()}
+
+
+def cases(suite: str) -> dict[str, Case]:
+    """The scenarios of ``suite``, built afresh: ``"seed"`` (the seed's three, the default) or
+    ``"full"`` (everything above).
+
+    Raises:
+        KeyError: another name."""
+    builders = {"seed": _seed, "full": _full}
+    if suite not in builders:
+        raise KeyError(f"unknown suite {suite!r}: one of {sorted(builders)}")
+    return builders[suite]()
+
+
+#: name -> scenarios (:func:`cases` of each suite, built at import).
+SUITES: dict[str, dict[str, Case]] = {"seed": cases("seed"), "full": cases("full")}
