@@ -133,7 +133,31 @@ def test_relabel_labels_stored_episodes_along_their_trajectories(tmp_path, monke
         assert both.mean() > 0.8
         expected = np.array([core.input_to_action(u) for u in cold.u], dtype=np.float32)
         np.testing.assert_allclose(y[both], expected[both], atol=2e-3)
-    with pytest.raises(InvalidParameterError):
+    with pytest.raises(InvalidParameterError, match="a list of episodes needs env_config"):
         relabel(episodes, "tuned")
-    with pytest.raises(InvalidParameterError):
+    with pytest.raises(InvalidParameterError, match="needs an NMPC preset, got 'pid'"):
         relabel(data, "pid")
+    # The default expert is the tuned NMPC; a list of episodes with its configuration gets the
+    # dataset's labels.
+    for got in (relabel(data), relabel(episodes, "tuned", env_config=config)):
+        for a, b in zip(got, labels, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_the_relabelling_expert_is_the_envs_own_nmpc():
+    from quadnmpc import Nmpc
+    from quadnmpc.learn.data import expert_nmpc
+
+    config = QuadEnv(task="hover", dt=0.05, params={"mass": 2.4, "ixx": 1.5},
+                     action_mode="relative", action_scale=0.5).config  # fmt: skip
+    for preset in ("paper", "tuned"):
+        nmpc, core = expert_nmpc(preset, config)
+        assert nmpc.dt == 0.05
+        assert nmpc.params.mass == 2.4 and nmpc.params.ixx == 1.5
+        lo, hi = core.input_bounds
+        assert (lo, hi) == pytest.approx((0.5, 1.5) * np.array(core.hover_input))
+        assert nmpc.settings["u_min"] == [lo] * 4 and nmpc.settings["u_max"] == [hi] * 4
+        own = Nmpc(preset).settings
+        assert nmpc.settings["q_diag"] == own["q_diag"]
+        assert nmpc.settings["r_diag"] == own["r_diag"]
+        assert core.num_envs == 1

@@ -3,6 +3,8 @@ every visited state with the expert, and both save runs that reload and fine-tun
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -105,11 +107,32 @@ def test_bc_trains_from_a_minari_dataset(tmp_path, monkeypatch):
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     data = collect("hover", "pid", 4, progress=False, env_kwargs={"action_scale": 1.0})
+    started = time.perf_counter()
     policy = bc(data, epochs=3, out=tmp_path / "bc")
-    assert policy.info["pairs"] == data.total_steps + data.total_episodes
-    assert policy.info["losses"][-1] < policy.info["losses"][0]
+    info = policy.info
+    assert info["pairs"] == data.total_steps + data.total_episodes
+    assert info["losses"][-1] < info["losses"][0] and len(info["losses"]) == 3
     assert policy.settings["action_scale"] == 1.0
     assert load(tmp_path / "bc").info["method"] == "bc"
+    assert (info["task"], info["seed"], info["epochs"], info["evaluations"]) == ("hover", 0, 3, [])
+    assert info["dataset"] == data.spec.dataset_id
+    assert 0.0 < info["wall_s"] <= time.perf_counter() - started
+    assert {"steps", "final_error_m"} <= set(info["final"])
+    # The observation statistics are the dataset's.
+    obs = np.concatenate([ep.observations for ep in data.iterate_episodes()])
+    np.testing.assert_allclose(policy.obs_rms.mean, obs.mean(axis=0), rtol=1e-5, atol=1e-6)
+
+    # By id, on the first episodes only; the defaults (30 epochs, seed 0); the seed decides the
+    # weights (the same seed, the same policy).
+    first = bc(data.spec.dataset_id, epochs=1, max_episodes=2)
+    episodes = list(data.iterate_episodes())[:2]
+    assert first.info["pairs"] == sum(len(ep.observations) for ep in episodes)
+    default = bc(data)
+    assert (default.info["epochs"], default.info["seed"]) == (30, 0)
+    a, b, c = (bc(data, epochs=1, seed=s) for s in (5, 5, 6))
+    probe = obs[:50]
+    np.testing.assert_array_equal(a.predict(probe), b.predict(probe))
+    assert not np.allclose(a.predict(probe), c.predict(probe))
 
 
 def test_dagger_splits_each_round_into_seed_phase_zero_and_random_phase_starts(monkeypatch):
