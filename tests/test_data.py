@@ -85,10 +85,20 @@ def test_a_minari_dataset_round_trips_and_rebuilds_its_env(tmp_path, monkeypatch
     obs, _ = env.reset(seed=5)
     first = next(back.iterate_episodes())
     np.testing.assert_array_equal(obs, first.observations[0])
-    with pytest.raises(InvalidParameterError, match="exists"):
+    # Each episode keeps its index and the seed that replays it.
+    meta = list(back.storage.get_episode_metadata(range(6)))
+    assert [(int(m["id"]), m["seed"]) for m in meta] == [(k, 5 + k) for k in range(6)]
+    with pytest.raises(InvalidParameterError, match="exists") as refused:
         collect("hover", "pid", 1, progress=False)
+    assert str(tmp_path) in str(refused.value) and "overwrite=True" in str(refused.value)
     collect("hover", "pid", 2, progress=False, overwrite=True)
-    assert minari.load_dataset(name).total_episodes == 2
+    again = minari.load_dataset(name)
+    assert again.total_episodes == 2
+    # The defaults: no noise (the executed action is the label), seeds from 0.
+    clean = list(rollouts("hover", "pid", 2, n_envs=64, seed=0))
+    for ep, e in zip(again.iterate_episodes(), clean, strict=True):
+        np.testing.assert_array_equal(ep.actions, e.actions)
+        np.testing.assert_array_equal(ep.actions, ep.infos["expert_action"][: len(ep.actions)])
     assert isinstance(gym.spec(env_id("hover")), gym.envs.registration.EnvSpec)
 
 

@@ -98,6 +98,52 @@ def test_random_starts_lie_around_the_reference_and_repeat():
     assert np.abs(a[:, :3] - ref[:3]).max() <= 0.5 and np.abs(a[:, 3:6]).max() <= 0.2
     assert np.abs(a[:, 6:9] - ref[6:9]).max() <= 0.5
     assert np.abs(a - ref).max() > 0.3  # random, not the reference itself
+    # Offsets of both signs on every component, each start its own; the default seed is 0.
+    off = random_starts("spiral", 200) - ref
+    assert np.all(off.min(axis=0) < 0.0) and np.all(off.max(axis=0) > 0.0)
+    np.testing.assert_array_equal(random_starts("spiral", 200), random_starts("spiral", 200, 0))
+    assert not np.array_equal(random_starts("spiral", 20, 0), a)
+
+
+class _Flight:
+    """What ``_success`` reads of a ``SimResult``: 300 samples at T = 0.1 s."""
+
+    def __init__(self, errors: np.ndarray) -> None:
+        self.dt = 0.1
+        self.t = np.arange(300) * 0.1
+        self.position_errors = errors
+
+    def max_error_from(self, t0: float) -> float:
+        return float(np.max(self.position_errors[self.t >= t0 - 1e-9]))
+
+
+@pytest.mark.parametrize(
+    ("changes", "ok", "last"),
+    [
+        ({}, True, 0.1),  # on the threshold: within it
+        ({30: 4.99}, True, 0.1),  # far off early, inside the 5 m box
+        ({30: 5.0}, False, 0.1),  # at the box's edge: left it
+        ({30: 5.5}, False, 0.1),
+        ({199: 0.5}, True, 0.1),  # just before the last 10 s
+        ({195: 0.5}, True, 0.1),
+        ({200: 0.5}, False, 0.5),  # the first sample of the last 10 s
+        ({250: 0.5}, False, 0.5),
+        ({120: 0.5}, True, 0.1),
+        ({299: 0.10001}, False, 0.10001),
+        ({40: np.nan}, False, 0.1),  # a non-finite error early
+        ({260: np.nan}, False, float("inf")),
+    ],
+)
+def test_success_is_the_whole_flight_in_the_box_and_the_last_10_s_within_0_1_m(changes, ok, last):
+    from quadnmpc.learn.leaderboard import SUCCESS_ERROR_M, _success
+
+    assert SUCCESS_ERROR_M == 0.1
+    e = np.full(300, 0.1)
+    e[:20] = 1.0  # the start, 1 m off
+    for k, v in changes.items():
+        e[k] = v
+    got_ok, got_last = _success(_Flight(e))
+    assert got_ok is ok and got_last == pytest.approx(last)
 
 
 def test_the_leaderboard_has_every_row(policy, tmp_path, capsys):
