@@ -235,6 +235,11 @@ def test_the_suite_references_are_smooth_flyable_and_reproducible():
     steps = [c.disturbance().segments for n, c in full.items() if "step" in n]
     forces = {tuple(np.sign(f).astype(int)) for seg in steps for _, f in seg if np.any(f)}
     assert len(forces) == 6  # +-x, +-y, +-z
+    # Each step is the seed's 5 N along one axis, nothing on the others.
+    for seg in steps:
+        pushes = [np.asarray(f) for _, f in seg if np.any(f)]
+        assert len(pushes) == 1 and np.count_nonzero(pushes[0]) == 1
+        assert np.abs(pushes[0]).max() == 5.0
     assert {t for seg in steps for t, f in seg if np.any(f)} == {10.0, 20.0}
 
 
