@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from quadnmpc import Plant, simulate  # noqa: E402
+from quadnmpc import Plant, QuadParams, Reference, simulate  # noqa: E402
 from quadnmpc.cli import main  # noqa: E402
 from quadnmpc.envs import V1_KWARGS, QuadEnv  # noqa: E402
 from quadnmpc.learn.imitate import _Normalizer, new_policy  # noqa: E402
@@ -235,6 +235,23 @@ def test_the_suite_references_are_smooth_flyable_and_reproducible():
     steps = [c.disturbance().segments for n, c in full.items() if "step" in n]
     forces = {tuple(np.sign(f).astype(int)) for seg in steps for _, f in seg if np.any(f)}
     assert len(forces) == 6  # +-x, +-y, +-z
+    # The plants: the named parameters scaled (the inertia: all three), the others nominal.
+    base = QuadParams()
+    for name, keys in (("mass", ("mass",)), ("inertia", ("ixx", "iyy", "izz")),
+                       ("thrust", ("thrust_coeff",))):  # fmt: skip
+        for f in (0.8, 1.2):
+            got = full[f"figure8-{name}x{f}"].plant().params
+            for k in ("mass", "ixx", "iyy", "izz", "thrust_coeff", "arm_length", "drag_coeff"):
+                want = getattr(base, k) * (f if k in keys else 1.0)
+                assert getattr(got, k) == pytest.approx(want), (name, f, k)
+    assert full["hover"].task == "hover"
+    assert all(c.task == "figure8" for n, c in full.items() if n.startswith("figure8-"))
+    # The held-out lemniscates are the seed's figure-8 shape, scaled in size and in time.
+    ts = np.arange(0.0, 40.0, 0.05)  # the samples the references are built from
+    for name, size, rate in (("lemniscate-1.5x-slow", 1.5, 0.6), ("lemniscate-fast", 1.0, 1.3)):
+        got = full[name].flown().position(ts)
+        want = size * Reference.figure8().position(rate * ts)
+        np.testing.assert_allclose(got[:, :2], want[:, :2], atol=1e-9)
     # Each step is the seed's 5 N along one axis, nothing on the others.
     for seg in steps:
         pushes = [np.asarray(f) for _, f in seg if np.any(f)]
