@@ -91,6 +91,35 @@ def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
     np.testing.assert_array_equal(np.asarray(first.states), np.asarray(again.states))
 
 
+def test_a_learned_controller_starts_a_new_run_on_a_new_reference_or_when_the_clock_goes_back(
+    policy,
+):
+    from quadnmpc.learn.suite import helix
+
+    ctrl = LearnedController(policy, "figure8")
+    assert ctrl.policy is policy
+    a, b = Reference.figure8(), helix()
+    s = np.zeros(12)
+    s[:3] = (0.2, -0.1, 0.9)
+    u0 = ctrl(0.0, s, a)
+    assert ctrl(0.0, s, a) == u0  # the same time again: a new run, from the env's start
+    ctrl(0.1, s, a)
+    later = ctrl(0.2, s, a)  # the env's clock went on: the reference 0.2 s later
+    assert later != u0
+    fresh = LearnedController(policy, "figure8")
+    assert ctrl(0.3, s, b) == fresh(0.0, s, b)  # another reference: a new run on it
+
+
+def test_the_held_out_helix_is_sampled_every_50_ms_for_40_s():
+    from quadnmpc.learn.suite import helix
+
+    ts = np.arange(0.0, 40.0 + 1e-9, 0.05)
+    want = np.c_[1.5 * np.sin(0.5 * ts), 1.5 * np.cos(0.5 * ts), 1 + 0.1 * ts]
+    np.testing.assert_allclose(helix().position(ts), want, atol=1e-12)
+    # Held after its last sample (40 s).
+    np.testing.assert_allclose(helix().position(45.0), want[-1], atol=1e-12)
+
+
 def test_random_starts_lie_around_the_reference_and_repeat():
     a, b = random_starts("spiral", 20, seed=1), random_starts("spiral", 20, seed=1)
     np.testing.assert_array_equal(a, b)
