@@ -110,6 +110,23 @@ def test_a_learned_controller_starts_a_new_run_on_a_new_reference_or_when_the_cl
     assert ctrl(0.3, s, b) == fresh(0.0, s, b)  # another reference: a new run on it
 
 
+def test_batched_costs_are_seconds_per_action(policy, tmp_path):
+    """Units, not speed: one batched call divided by its actions (generous bounds: a busy
+    host is slow, but not 100x; a cost that is a total, or a clock reading, is far outside)."""
+    from quadnmpc.learn.leaderboard import batched_cost
+
+    run = tmp_path / "learned"
+    save(policy, run)
+    states = random_starts("figure8", 16, seed=3)
+    times = np.zeros(16)
+    nmpc = batched_cost("nmpc-tuned", states, times, "figure8")
+    assert 1e-6 < nmpc < 0.05
+    pid = batched_cost("pid", states, times, "figure8")
+    assert 1e-9 < pid < 1e-4
+    learned = batched_cost(str(run), states, times, "figure8")
+    assert 1e-9 < learned < 1e-3
+
+
 def test_the_held_out_helix_is_sampled_every_50_ms_for_40_s():
     from quadnmpc.learn.suite import helix
 
