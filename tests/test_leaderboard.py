@@ -113,7 +113,7 @@ def test_a_learned_controller_starts_a_new_run_on_a_new_reference_or_when_the_cl
 def test_batched_costs_are_seconds_per_action(policy, tmp_path):
     """Units, not speed: one batched call divided by its actions (generous bounds: a busy
     host is slow, but not 100x; a cost that is a total, or a clock reading, is far outside)."""
-    from quadnmpc.learn.leaderboard import batched_cost
+    from quadnmpc.learn.leaderboard import batched_cost, trajectory_cost
 
     run = tmp_path / "learned"
     save(policy, run)
@@ -125,6 +125,9 @@ def test_batched_costs_are_seconds_per_action(policy, tmp_path):
     assert 1e-9 < pid < 1e-4
     learned = batched_cost(str(run), states, times, "figure8")
     assert 1e-9 < learned < 1e-3
+    warm = trajectory_cost("nmpc-tuned", states, 0.1 * np.arange(16), "figure8")
+    assert 1e-6 < warm < 0.05
+    assert trajectory_cost("pid", states, times, "figure8") is None
 
 
 def test_the_held_out_helix_is_sampled_every_50_ms_for_40_s():
