@@ -130,6 +130,40 @@ def test_batched_costs_are_seconds_per_action(policy, tmp_path):
     assert trajectory_cost("pid", states, times, "figure8") is None
 
 
+def test_every_flight_of_the_leaderboard_is_the_one_it_reports(monkeypatch):
+    """The suite's flights last ``duration`` on the scenario's reference (a held-out one is
+    recorded as flown on samples); the random-start flights start from ``random_starts``
+    of the given seed, on the nominal plant."""
+    import quadnmpc.learn.leaderboard as lb
+    from quadnmpc.learn.suite import cases
+
+    calls = []
+    real = lb.simulate
+
+    def spy(ctrl, ref, **kwargs):
+        calls.append((ref, kwargs))
+        return real(ctrl, ref, **kwargs)
+
+    monkeypatch.setattr(lb, "simulate", spy)
+    out = lb.evaluate_policies(["pid"], starts=2, duration=3.0, seed=7, suite="full",
+                               progress=False)  # fmt: skip
+    full = cases("full")
+    suite_calls, start_calls = calls[: len(full)], calls[len(full):]
+    assert all(kw["duration"] == 3.0 for _, kw in calls)
+    for (name, case), rec in zip(full.items(), out["records"], strict=True):
+        assert rec["scenario"] == name
+        assert rec["task"] == (case.task if case.reference is None else "samples")
+    for (ref, kw), name in zip(suite_calls, full, strict=True):
+        if full[name].reference is None:
+            assert ref == full[name].task
+    assert [ref for ref, _ in start_calls] == ["figure8"] * 2 + ["spiral"] * 2
+    for i, (ref, kw) in enumerate(start_calls):
+        want = lb.random_starts(ref, 2, 7)[i % 2]
+        np.testing.assert_array_equal(kw["initial_state"], want)
+        assert isinstance(kw["plant"], Plant) and kw["plant"].params == QuadParams()
+    assert [r["starts"] for r in out["success"]] == [2, 2]
+
+
 def test_the_held_out_helix_is_sampled_every_50_ms_for_40_s():
     from quadnmpc.learn.suite import helix
 
