@@ -153,7 +153,7 @@ def test_every_flight_of_the_leaderboard_is_the_one_it_reports(monkeypatch):
     for (name, case), rec in zip(full.items(), out["records"], strict=True):
         assert rec["scenario"] == name
         assert rec["task"] == (case.task if case.reference is None else "samples")
-    for (ref, kw), name in zip(suite_calls, full, strict=True):
+    for (ref, _), name in zip(suite_calls, full, strict=True):
         if full[name].reference is None:
             assert ref == full[name].task
     assert [ref for ref, _ in start_calls] == ["figure8"] * 2 + ["spiral"] * 2
