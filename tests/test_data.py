@@ -3,6 +3,8 @@ them."""
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -63,8 +65,10 @@ def test_a_minari_dataset_round_trips_and_rebuilds_its_env(tmp_path, monkeypatch
     pytest.importorskip("h5py")
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     kwargs = {"action_scale": 1.0, "domain_randomization": {"mass": (0.9, 1.1)}}
-    data = collect("hover", "pid", 6, n_envs=4, seed=5, noise=0.05, env_kwargs=kwargs,
-                   progress=False)  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # collect silences Minari's permalink/e-mail warnings
+        data = collect("hover", "pid", 6, n_envs=4, seed=5, noise=0.05, env_kwargs=kwargs,
+                       progress=False)  # fmt: skip
     name = dataset_id("hover", "pid")
     assert name == "quadnmpc/hover/pid-v0" and name in minari.list_local_datasets()
     back = minari.load_dataset(name)
@@ -85,6 +89,14 @@ def test_a_minari_dataset_round_trips_and_rebuilds_its_env(tmp_path, monkeypatch
     obs, _ = env.reset(seed=5)
     first = next(back.iterate_episodes())
     np.testing.assert_array_equal(obs, first.observations[0])
+    # What the dataset says of itself.
+    meta = back.storage.metadata
+    assert meta["algorithm_name"] == "pid expert, DART noise σ=0.05"
+    assert meta["author"] == {"quadnmpc"} and meta["requirements"] == ["quadnmpc"]
+    assert meta["description"] == (
+        "6 episodes of the pid expert on quadnmpc/Hover-v1 (random starts, action noise "
+        "σ=0.05); infos: the expert's clean action, the true state and the time per step."
+    )
     # Each episode keeps its index and the seed that replays it.
     meta = list(back.storage.get_episode_metadata(range(6)))
     assert [(int(m["id"]), m["seed"]) for m in meta] == [(k, 5 + k) for k in range(6)]
@@ -94,6 +106,8 @@ def test_a_minari_dataset_round_trips_and_rebuilds_its_env(tmp_path, monkeypatch
     collect("hover", "pid", 2, progress=False, overwrite=True)
     again = minari.load_dataset(name)
     assert again.total_episodes == 2
+    assert again.storage.metadata["algorithm_name"] == "pid expert"
+    assert "random starts)" in again.storage.metadata["description"]
     # The defaults: no noise (the executed action is the label), seeds from 0.
     clean = list(rollouts("hover", "pid", 2, n_envs=64, seed=0))
     for ep, e in zip(again.iterate_episodes(), clean, strict=True):
