@@ -302,7 +302,7 @@ def test_a_policy_that_leaves_after_the_step_fails_the_disturbed_row(monkeypatch
 
 
 def test_the_suite_references_are_smooth_flyable_and_reproducible():
-    from quadnmpc.learn.suite import SUITES, helix, random_reference
+    from quadnmpc.learn.suite import SUITES, cases, helix, random_reference
 
     t = np.linspace(0.0, 30.0, 601)
     a, b = random_reference(7), random_reference(7)
@@ -311,7 +311,7 @@ def test_the_suite_references_are_smooth_flyable_and_reproducible():
     for ref, vmax in ((a, 1.5), (helix(), 0.8)):
         assert np.linalg.norm(ref.velocity(t), axis=1).max() <= vmax * 1.01
     np.testing.assert_allclose(a.position(0.0), [0.0, 0.0, 1.0], atol=1e-12)
-    full = SUITES["full"]
+    full = cases("full")  # built now (SUITES is built at import)
     assert set(SUITES["seed"]) <= set(full) and len(full) >= 20
     mass = full["figure8-massx1.2"].plant().params.mass
     assert mass == pytest.approx(1.2 * 2.0)
