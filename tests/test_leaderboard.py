@@ -164,6 +164,33 @@ def test_every_flight_of_the_leaderboard_is_the_one_it_reports(monkeypatch):
     assert [r["starts"] for r in out["success"]] == [2, 2]
 
 
+def test_the_summary_counts_each_policys_own_rows_against_the_tuned_nmpc():
+    from quadnmpc.learn.leaderboard import summary
+
+    def rec(ctrl, scenario, passed, rms):
+        return {"controller": ctrl, "scenario": scenario, "passed": passed, "rms_error_m": rms}
+
+    result = {
+        "records": [
+            rec("nmpc-tuned", "a", True, 0.1), rec("nmpc-tuned", "b", True, 0.2),
+            rec("nmpc-tuned", "c", True, 0.4),
+            rec("learned", "a", True, 0.2), rec("learned", "b", False, 0.8),
+            rec("learned", "c", None, None),  # not flown
+        ],
+        "compute": [{"policy": "learned", "latency_p50_ms": 0.02, "batched_us_per_action": 7.0}],
+    }  # fmt: skip
+    rows = {r["policy"]: r for r in summary(result)}
+    assert list(rows) == ["nmpc-tuned", "learned"]
+    assert (rows["learned"]["passed"], rows["learned"]["flown"]) == (1, 2)
+    assert rows["learned"]["share_passed"] == 0.5
+    assert rows["learned"]["median_rms_vs_tuned_nmpc"] == pytest.approx(3.0)  # median(2, 4)
+    assert (rows["learned"]["latency_p50_ms"], rows["learned"]["batched_us_per_action"]) == (
+        0.02, 7.0)  # fmt: skip
+    assert rows["nmpc-tuned"]["share_passed"] == 1.0
+    assert rows["nmpc-tuned"]["median_rms_vs_tuned_nmpc"] == 1.0
+    assert rows["nmpc-tuned"]["latency_p50_ms"] is None
+
+
 def test_the_held_out_helix_is_sampled_every_50_ms_for_40_s():
     from quadnmpc.learn.suite import helix
 
