@@ -272,6 +272,21 @@ def test_bad_arguments_are_refused():
         dagger("figure8", "pid", beta=1.5)
     with pytest.raises(InvalidParameterError):
         dagger("figure8", "pid", seed_start=-0.1)
+    for counts in ({"episodes": 0}, {"epochs": 0}, {"iterations": 0}):
+        with pytest.raises(InvalidParameterError, match=r"^iterations, episodes and epochs must be"):
+            dagger("figure8", "pid", **counts)
+    with pytest.raises(InvalidParameterError, match=r"^beta must be in \[0, 1\], got -0.5$"):
+        dagger("figure8", "pid", beta=-0.5)
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.0])
+def test_dagger_takes_the_edges_of_its_ranges(beta):
+    # One episode of one step per round, beta at either end of [0, 1].
+    policy = dagger("figure8", "pid", iterations=2, episodes=1, epochs=1, beta=beta,
+                    max_steps=1, validation=0, seed_start=0.0, phase_zero=1.0,
+                    progress=False, env_kwargs={"action_scale": 1.0})  # fmt: skip
+    assert [e["p_expert"] for e in policy.info["evaluations"]] == [1.0, beta]
+    assert policy.info["relabels"] == [1, 1]
 
 
 def test_the_cli_runs_dagger_and_refuses_bc_without_a_dataset(tmp_path, capsys):
