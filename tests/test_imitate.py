@@ -273,7 +273,7 @@ def test_bad_arguments_are_refused():
     with pytest.raises(InvalidParameterError):
         dagger("figure8", "pid", seed_start=-0.1)
     for counts in ({"episodes": 0}, {"epochs": 0}, {"iterations": 0}):
-        with pytest.raises(InvalidParameterError, match=r"^iterations, episodes and epochs must be"):
+        with pytest.raises(InvalidParameterError, match=r"^iterations, episodes and epochs must"):
             dagger("figure8", "pid", **counts)
     with pytest.raises(InvalidParameterError, match=r"^beta must be in \[0, 1\], got -0.5$"):
         dagger("figure8", "pid", beta=-0.5)
