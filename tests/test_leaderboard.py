@@ -162,6 +162,10 @@ def test_every_flight_of_the_leaderboard_is_the_one_it_reports(monkeypatch):
         np.testing.assert_array_equal(kw["initial_state"], want)
         assert isinstance(kw["plant"], Plant) and kw["plant"].params == QuadParams()
     assert [r["starts"] for r in out["success"]] == [2, 2]
+    # One random start per task is a random-start row too; none is none.
+    one = lb.evaluate_policies(["pid"], starts=1, duration=2.0, progress=False)
+    assert [(r["task"], r["starts"]) for r in one["success"]] == [("figure8", 1), ("spiral", 1)]
+    assert lb.evaluate_policies(["pid"], starts=0, duration=2.0, progress=False)["success"] == []
 
 
 def test_the_summary_counts_each_policys_own_rows_against_the_tuned_nmpc():
