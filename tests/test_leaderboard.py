@@ -162,6 +162,12 @@ def test_every_flight_of_the_leaderboard_is_the_one_it_reports(monkeypatch):
         np.testing.assert_array_equal(kw["initial_state"], want)
         assert isinstance(kw["plant"], Plant) and kw["plant"].params == QuadParams()
     assert [r["starts"] for r in out["success"]] == [2, 2]
+    assert out["suite"] == "full"
+    (compute,) = out["compute"]
+    control = np.asarray(out["runs"]["figure8"]["pid"].control_time)
+    assert compute["latency_p50_ms"] == pytest.approx(np.percentile(control * 1e3, 50))
+    assert 1e-3 < compute["batched_us_per_action"] < 100.0  # µs per action of a batched PID
+    assert compute["trajectory_us_per_action"] is None
     # One random start per task is a random-start row too; none is none.
     one = lb.evaluate_policies(["pid"], starts=1, duration=2.0, progress=False)
     assert [(r["task"], r["starts"]) for r in one["success"]] == [("figure8", 1), ("spiral", 1)]
