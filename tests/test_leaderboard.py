@@ -339,7 +339,7 @@ def test_a_policy_that_leaves_after_the_step_fails_the_disturbed_row(monkeypatch
 
 
 def test_the_suite_references_are_smooth_flyable_and_reproducible():
-    from quadnmpc.learn.suite import SUITES, cases, helix, random_reference
+    from quadnmpc.learn.suite import NOISE_SIGMA, SUITES, cases, helix, random_reference
 
     t = np.linspace(0.0, 30.0, 601)
     a, b = random_reference(7), random_reference(7)
@@ -365,6 +365,13 @@ def test_the_suite_references_are_smooth_flyable_and_reproducible():
                 want = getattr(base, k) * (f if k in keys else 1.0)
                 assert getattr(got, k) == pytest.approx(want), (name, f, k)
     assert full["hover"].task == "hover"
+    assert {c.task for c in full.values()} == {"hover", "spiral", "figure8"}
+    held_out = {n for n, c in full.items() if c.reference is not None}
+    assert held_out == {"helix", "lemniscate-1.5x-slow", "lemniscate-fast", "random-reference"}
+    np.testing.assert_array_equal(full["random-reference"].flown().position(t),
+                                  random_reference().position(t))  # fmt: skip
+    np.testing.assert_array_equal(full["helix"].flown().position(t), helix().position(t))
+    assert full["figure8-noise"].noise == tuple(NOISE_SIGMA)
     assert all(c.task == "figure8" for n, c in full.items() if n.startswith("figure8-"))
     # The held-out lemniscates are the seed's figure-8 shape, scaled in size and in time.
     ts = np.arange(0.0, 40.0, 0.05)  # the samples the references are built from
