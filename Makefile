@@ -101,7 +101,9 @@ mutants-learn: setup-mutants
 	rm -rf $(MUTMUT_LEARN_DIR) && mkdir -p $(MUTMUT_LEARN_DIR)
 	cp -r python $(MUTMUT_LEARN_DIR)/src
 	cp -r tests oracles pyproject.toml $(MUTMUT_LEARN_DIR)/
-	sed -i 's/^timeout_constant = 1.0$$/timeout_constant = 20.0/' $(MUTMUT_LEARN_DIR)/pyproject.toml
+	sed -i -e 's/^timeout_constant = 1.0$$/timeout_constant = 20.0/' \
+	       -e 's/^process_isolation = "fork"$$/process_isolation = "forkserver"/' \
+	       $(MUTMUT_LEARN_DIR)/pyproject.toml
 	cd $(MUTMUT_LEARN_DIR) && $(abspath $(VENV))/bin/mutmut run --max-children 2 $(MUTMUT_LEARN)
 	cd $(MUTMUT_LEARN_DIR) && $(abspath $(VENV))/bin/mutmut results --all true
 
