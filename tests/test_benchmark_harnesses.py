@@ -40,6 +40,8 @@ QUICK = {
     "dagger_success.py": (["RUN", "--starts", "2"], {"runs"}),
     "dagger_swarm.py": (["SWARMRUN", "--worlds", "1"], {"policy", "expert"}),
     "ppo_seeds.py": (["RUN"], {"runs"}),
+    "ppo_defaults.py": (["--timesteps", "64", "--starts", "1", "--jobs", "1", "--only", "Hover-v1"],
+                        {"rows"}),  # fmt: skip
 }
 
 
@@ -76,7 +78,8 @@ def swarm_run_folder(tmp_path_factory):
 def test_the_harness_runs_quickly_and_writes_its_json(harness, tmp_path, request):
     args, keys = QUICK[harness]
     if "bench_ray" in harness or "RUN" in args or harness in ("bench_policy.py",
-                                                                "learning_ablation.py"):
+                                                                "learning_ablation.py",
+                                                                "ppo_defaults.py"):
         pytest.importorskip("stable_baselines3" if "ray" not in harness else "ray")
     if "RUN" in args:
         run = request.getfixturevalue("run_folder")

@@ -71,6 +71,21 @@ def test_action_to_input_inverts_the_relative_map():
     np.testing.assert_array_equal(core.input_to_action(np.full(4, 100.0)), 1.0)
 
 
+def test_action_gain_bends_the_relative_map_and_inverts():
+    env = QuadVectorEnv(1, action_mode="relative", action_scale=0.8, action_gain=0.25)
+    core = env.core
+    for a in (-1.0, -0.6, -0.1, 0.0, 0.05, 0.5, 1.0):
+        u = core.action_to_input(np.full(4, a, np.float32))
+        want = UH * (1 + 0.8 * (0.25 * a + 0.75 * a**3))
+        np.testing.assert_allclose(u, want, rtol=1e-6)
+        np.testing.assert_allclose(core.input_to_action(u), a, atol=1e-6)
+    # The ends and the experts' bounds are the linear map's.
+    assert core.input_bounds == pytest.approx((UH * 0.2, UH * 1.8))
+    for bad in (0.0, -0.5, 1.5, float("nan")):
+        with pytest.raises(InvalidParameterError, match="action_gain"):
+            QuadEnv(action_mode="relative", action_gain=bad)
+
+
 def test_tracking_reward_terms_sum_to_the_reward_and_follow_the_formula():
     n = 64
     env = QuadVectorEnv(n, task="figure8", **V1_KWARGS, autoreset_mode="SameStep")
@@ -100,6 +115,22 @@ def test_tracking_reward_terms_sum_to_the_reward_and_follow_the_formula():
         # Flying always pays: the default weights keep every step's reward above 0.
         assert (rew[live] > 0).all()
     assert ended > 0, "the test should see episodes end"
+
+
+def test_position_scale_steepens_the_position_term():
+    n = 16
+    weights = {"position": 0.5, "position_scale": 0.1}
+    env = QuadVectorEnv(n, task="hover", **V1_KWARGS, tracking_weights=weights)
+    env.reset(seed=3)
+    _, _, _, _, info = env.step(np.zeros((n, 4), np.float32))
+    e_p = np.linalg.norm(info["state"][:, :3] - info["reference"][:, :3], axis=1)
+    assert (e_p > 0.01).all()
+    # σ(e / 0.1) = e / (0.1 + e): half the weight at 0.1 m.
+    np.testing.assert_allclose(info["reward_position"], -0.5 * e_p / (0.1 + e_p), atol=1e-12)
+    assert env.core.config()["reward"]["position_scale"] == 0.1
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(InvalidParameterError, match="position_scale"):
+            QuadEnv(reward="tracking", tracking_weights={"position_scale": bad})
 
 
 def test_cost_reward_keeps_the_new_terms_at_zero():

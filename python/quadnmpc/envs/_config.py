@@ -44,6 +44,7 @@ _TRACK_LIMITS = ("duration", "max_speed", "max_accel", "max_jerk", "vertical_sca
 _TRACKING_KEYS = {
     "alive": "alive",
     "position": "w_position",
+    "position_scale": "position_scale",
     "velocity": "w_velocity",
     "attitude": "w_attitude",
     "input": "w_input",
@@ -302,6 +303,7 @@ def build_config(
     lookahead_stride: int | None = None,
     action_mode: str = "normalized",
     action_scale: float | None = None,
+    action_gain: float | None = None,
     randomize_init: bool = False,
     init_noise: Mapping[str, float] | None = None,
     random_phase: bool | None = None,
@@ -369,6 +371,8 @@ def build_config(
     cfg["action_mode"] = "normalized" if action_mode == "normalised" else action_mode
     if action_scale is not None:
         cfg["action_scale"] = _number("action_scale", action_scale)
+    if action_gain is not None:
+        cfg["action_gain"] = _number("action_gain", action_gain)
     for key, value in (
         ("lookahead", lookahead),
         ("lookahead_stride", lookahead_stride),

@@ -151,11 +151,12 @@ class QuadEnv(gym.Env):
 
     ``reward="tracking"`` (the ``-v1`` ids) pays for tracking and for staying in the air:
 
-    ``reward = alive − w_p·σ(|e_p|) − w_v·σ(|e_v|) − w_a·σ(|e_a|) − w_u·mean((U/U_hover − 1)²)``
+    ``reward = alive − w_p·σ(|e_p|/s_p) − w_v·σ(|e_v|) − w_a·σ(|e_a|) − w_u·mean((U/U_hover − 1)²)``
 
     with ``σ(e) = e / (1 + e)`` (linear near 0, below 1; errors in m, m/s, rad), ``e_v`` the
     velocity error and the weights of ``tracking_weights`` (``alive`` 1, ``position`` 0.6,
-    ``velocity`` 0.15, ``attitude`` 0.15, ``input`` 0.1): every step flown earns more than 0, so
+    ``velocity`` 0.15, ``attitude`` 0.15, ``input`` 0.1; ``position_scale`` ``s_p`` 1 m, the
+    error that costs half of ``w_p``): every step flown earns more than 0, so
     ending an episode early never pays, and the ``-v1`` ids need no termination penalty (they set
     it to 0). The
     seed's cost terms stay in ``info`` under either reward, so ``J`` is always reported.
@@ -216,6 +217,7 @@ class QuadEnv(gym.Env):
     | `lookahead_stride`     | int                     | 1              | spacing of those points in control periods |
     | `action_mode`          | str                     | `"normalized"` | `"normalized"` ([-1, 1] map), `"raw"` (U itself) or `"relative"` (U = U_hover·(1 + action_scale·a); the `-v1` ids) |
     | `action_scale`         | float                   | 0.5            | with `"relative"`: input change per unit of action, relative to hover |
+    | `action_gain`          | float                   | 1.0            | with `"relative"`: slope at hover, as a share of `action_scale`: U = U_hover·(1 + action_scale·(g·a + (1 − g)·a³)), g in (0, 1] |
     | `randomize_init`       | bool                    | `False`        | seed's X(0) = 0 (False) or a random state and phase (True) |
     | `init_noise`           | dict                    | see above      | half-widths: `position`, `attitude`, `velocity`, `rates` |
     | `random_phase`         | bool                    | `True`         | with `randomize_init`, draw the trajectory phase |
@@ -235,7 +237,7 @@ class QuadEnv(gym.Env):
     | `reward_scale`         | float                   | 0.01           | cost → reward multiplier |
     | `termination_penalty`  | float                   | 1              | per remaining step, subtracted on the terminating step |
     | `reward`               | str                     | `"cost"`       | `"cost"` (the seed's stage cost, the `-v0` ids) or `"tracking"` (the `-v1` ids, see Rewards) |
-    | `tracking_weights`     | dict                    | see Rewards    | tracking reward: `alive` 1, `position` 0.6, `velocity` 0.15, `attitude` 0.15, `input` 0.1 |
+    | `tracking_weights`     | dict                    | see Rewards    | tracking reward: `alive` 1, `position` 0.6, `velocity` 0.15, `attitude` 0.15, `input` 0.1, `position_scale` 1 |
     | `max_tilt`             | float                   | 1.4            | tilt limit [rad] |
     | `max_position_error`   | float                   | 5              | position error limit [m] |
     | `u_min`, `u_max`       | float                   | 0, 100         | input bounds [rad²/s²] |
@@ -282,6 +284,7 @@ class QuadEnv(gym.Env):
         lookahead_stride: int | None = None,
         action_mode: str = "normalized",
         action_scale: float | None = None,
+        action_gain: float | None = None,
         randomize_init: bool = False,
         init_noise: Mapping[str, float] | None = None,
         random_phase: bool | None = None,
@@ -330,6 +333,7 @@ class QuadEnv(gym.Env):
             lookahead_stride=lookahead_stride,
             action_mode=action_mode,
             action_scale=action_scale,
+            action_gain=action_gain,
             randomize_init=randomize_init,
             init_noise=init_noise,
             random_phase=random_phase,

@@ -224,14 +224,15 @@ pub enum RewardKind {
     #[default]
     Cost,
     /// Tracking with a survival bonus (the `-v1` envs):
-    /// `alive − w_position·σ(|e_p|) − w_velocity·σ(|e_v|) − w_attitude·σ(|e_a|) −
-    /// w_input·mean((U/U_hover − 1)²)` with `σ(e) = e / (1 + e)` (linear near 0, below 1).
+    /// `alive − w_position·σ(|e_p| / position_scale) − w_velocity·σ(|e_v|) −
+    /// w_attitude·σ(|e_a|) − w_input·mean((U/U_hover − 1)²)` with `σ(e) = e / (1 + e)` (linear
+    /// near 0, below 1).
     Tracking,
 }
 
 /// Reward settings. [`RewardKind::Cost`]:
 /// `reward = −scale·(e_pᵀ Q_p e_p + e_aᵀ Q_a e_a + r·UᵀU)`; [`RewardKind::Tracking`]:
-/// `alive − w_position·σ(|e_p|) − w_velocity·σ(|e_v|) − w_attitude·σ(|e_a|) −
+/// `alive − w_position·σ(|e_p| / position_scale) − w_velocity·σ(|e_v|) − w_attitude·σ(|e_a|) −
 /// w_input·mean((U/U_hover − 1)²)`, `σ(e) = e / (1 + e)`. Both subtract `termination_penalty · max(max_episode_steps − k, 1)` on the step `k` that
 /// terminates. The signed terms are reported in the order position, attitude, input,
 /// termination, velocity, alive, and sum to the reward in that order.
@@ -257,8 +258,12 @@ pub struct RewardConfig {
     pub termination_penalty: f64,
     /// Tracking: bonus per step flown. Default 1.
     pub alive: f64,
-    /// Tracking: weight on `σ(|e_p|)`, `e_p` in m (1 m error costs half the weight). Default 0.6.
+    /// Tracking: weight on `σ(|e_p| / position_scale)`, `e_p` in m (an error of
+    /// `position_scale` costs half the weight). Default 0.6.
     pub w_position: f64,
+    /// Tracking: the position error [m] that costs half of `w_position`; smaller makes the
+    /// position term steeper near 0 (the `-v2` ids: 0.1). Default 1.
+    pub position_scale: f64,
     /// Tracking: weight on `σ(|e_v|)`, `e_v` in m/s. Default 0.15.
     pub w_velocity: f64,
     /// Tracking: weight on `σ(|(φ, θ, ψ − ψ_ref)|)`, in rad. Default 0.15.
@@ -279,6 +284,7 @@ impl Default for RewardConfig {
             termination_penalty: 1.0,
             alive: 1.0,
             w_position: 0.6,
+            position_scale: 1.0,
             w_velocity: 0.15,
             w_attitude: 0.15,
             w_input: 0.1,
@@ -636,6 +642,11 @@ pub struct EnvConfig {
     /// (`U = U_hover · (1 + action_scale · a)`). Default 0.5: `a ∈ [−1, 1]` spans half to one and
     /// a half times the hover input.
     pub action_scale: f64,
+    /// Slope at `a = 0` of the relative map's curve, as a share of `action_scale`: with
+    /// [`ActionMode::Relative`], `U = U_hover · (1 + action_scale · (g·a + (1 − g)·a³))`, `g` in
+    /// (0, 1]. The ends stay at `U_hover · (1 ± action_scale)`; a smaller `g` gives finer control
+    /// near hover and keeps an action's noise there small (the `-v2` ids: 0.25). Default 1 (linear).
+    pub action_gain: f64,
     /// Lower input bound `U_min` per rotor [rad²/s²]. Default the seed's 0.
     pub u_min: f64,
     /// Upper input bound `U_max` per rotor [rad²/s²]. Default the seed's 100.
@@ -681,6 +692,7 @@ impl Default for EnvConfig {
             history: 0,
             action_mode: ActionMode::default(),
             action_scale: 0.5,
+            action_gain: 1.0,
             u_min: 0.0,
             u_max: 100.0,
             params: QuadParams::default(),
@@ -839,6 +851,9 @@ impl EnvConfig {
                 "must be in (0, 100]",
             ));
         }
+        if !(self.action_gain.is_finite() && self.action_gain > 0.0 && self.action_gain <= 1.0) {
+            return Err(bad("action_gain", self.action_gain, "must be in (0, 1]"));
+        }
         let r = &self.reward;
         let weights = r
             .q_position
@@ -857,6 +872,13 @@ impl EnvConfig {
                 "reward",
                 r,
                 "weights and scale must be finite and >= 0",
+            ));
+        }
+        if !(r.position_scale.is_finite() && r.position_scale > 0.0) {
+            return Err(bad(
+                "reward.position_scale",
+                r.position_scale,
+                "must be finite and > 0",
             ));
         }
         if !r.termination_penalty.is_finite() {

@@ -132,7 +132,8 @@ impl Ctx {
             }
             ActionMode::Raw => (a[i] as f64).clamp(lo, hi),
             ActionMode::Relative => {
-                (h * (1.0 + self.cfg.action_scale * (a[i] as f64).clamp(-1.0, 1.0))).clamp(lo, hi)
+                let v = relative_curve((a[i] as f64).clamp(-1.0, 1.0), self.cfg.action_gain);
+                (h * (1.0 + self.cfg.action_scale * v)).clamp(lo, hi)
             }
         })
     }
@@ -152,7 +153,10 @@ impl Ctx {
             }
             ActionMode::Raw => u as f32,
             // Inputs beyond the relative range map onto its ends.
-            ActionMode::Relative => ((u / h - 1.0) / self.cfg.action_scale).clamp(-1.0, 1.0) as f32,
+            ActionMode::Relative => {
+                let v = ((u / h - 1.0) / self.cfg.action_scale).clamp(-1.0, 1.0);
+                relative_curve_inverse(v, self.cfg.action_gain) as f32
+            }
         }
     }
 
@@ -714,7 +718,7 @@ impl Ctx {
                     .sum::<f64>()
                     / 4.0;
                 [
-                    -rw.w_position * sat(err2),
+                    -rw.w_position * sat(err2 / (rw.position_scale * rw.position_scale)),
                     -rw.w_attitude * norm(e_a),
                     -rw.w_input * du,
                     penalty,
@@ -746,6 +750,35 @@ fn draw_reference(spec: &TrackSpec, rng: &mut Xoshiro256PlusPlus) -> Reference {
     }
     // (The limits were validated with the config: a seed cannot make the draw fail.)
     Reference::random(rng.next_u64(), &spec.limits).unwrap_or(Reference::Figure8)
+}
+
+/// The relative map's curve `g·a + (1 − g)·a³` on `a ∈ [−1, 1]` (onto [−1, 1], odd, increasing
+/// for `g ∈ (0, 1]`; `g = 1` is the identity).
+#[inline]
+fn relative_curve(a: f64, g: f64) -> f64 {
+    if g == 1.0 {
+        a
+    } else {
+        a * (g + (1.0 - g) * a * a)
+    }
+}
+
+/// The `a ∈ [−1, 1]` with `relative_curve(a, g) = v`, `v ∈ [−1, 1]`: Cardano's root of the
+/// depressed cubic `a³ + p·a − v/(1 − g)`, `p = g/(1 − g) > 0` (one real root), polished by two
+/// Newton steps (the two cube roots nearly cancel as `g → 1`).
+#[inline]
+fn relative_curve_inverse(v: f64, g: f64) -> f64 {
+    if g == 1.0 {
+        return v;
+    }
+    let (p, q) = (g / (1.0 - g), -v / (1.0 - g));
+    let d = (q * q / 4.0 + p * p * p / 27.0).sqrt();
+    let mut a = (-q / 2.0 + d).cbrt() + (-q / 2.0 - d).cbrt();
+    for _ in 0..2 {
+        let slope = g + 3.0 * (1.0 - g) * a * a;
+        a -= (relative_curve(a, g) - v) / slope;
+    }
+    a.clamp(-1.0, 1.0)
 }
 
 /// The reward: the terms added in their order.
@@ -784,7 +817,25 @@ fn tilted(phi: f64, theta: f64, cos_max: f64) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::tilted;
+    use super::{relative_curve, relative_curve_inverse, tilted};
+
+    /// The inverse undoes the curve on a grid of actions and gains, the curve keeps its ends and
+    /// its slope at 0 is `g`.
+    #[test]
+    fn the_relative_curve_inverts() {
+        for g in [1e-3, 0.1, 0.25, 0.5, 0.9, 0.999_999, 1.0] {
+            assert_eq!(relative_curve(1.0, g), 1.0);
+            assert_eq!(relative_curve(-1.0, g), -1.0);
+            let h = 1e-6;
+            let slope = (relative_curve(h, g) - relative_curve(-h, g)) / (2.0 * h);
+            assert!((slope - g).abs() < 1e-9, "{g}: slope {slope}");
+            for i in -100..=100 {
+                let a = i as f64 / 100.0;
+                let back = relative_curve_inverse(relative_curve(a, g), g);
+                assert!((back - a).abs() < 1e-12, "{g} {a} -> {back}");
+            }
+        }
+    }
 
     /// The small-angle shortcut answers as the cosines do, on a grid through the limits.
     #[test]
