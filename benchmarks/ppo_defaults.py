@@ -31,6 +31,7 @@ from typing import Any
 #: name -> (env id, settings on top of the id's own).
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "Hover-v1": ("quadnmpc/Hover-v1", {}),
+    "Hover-v2": ("quadnmpc/Hover-v2", {}),
     "Hover-v1, action scale 0.3": ("quadnmpc/Hover-v1", {"action_scale": 0.3}),
     "Hover-v1, action gain 0.25": ("quadnmpc/Hover-v1", {"action_gain": 0.25}),
     "Hover-v1, action gain 0.25, position scale 0.1": (

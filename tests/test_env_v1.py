@@ -10,7 +10,7 @@ import pytest
 import quadnmpc  # noqa: F401  (registers the ids)
 from oracles.numpy_model import hover_input
 from quadnmpc import InvalidParameterError
-from quadnmpc.envs import V1_KWARGS, QuadEnv
+from quadnmpc.envs import V1_KWARGS, V2_KWARGS, QuadEnv, task_settings
 from quadnmpc.vector import QuadVectorEnv
 
 UH = hover_input()
@@ -38,6 +38,17 @@ def test_v1_ids_use_the_relative_map_the_tracking_reward_and_random_starts(task)
     assert v0.config["action_mode"] == "normalized" and v0.config["reward"]["kind"] == "cost"
     assert not v0.config["init"]["randomize"]
     assert set(V1_KWARGS) <= set(gym.spec(f"quadnmpc/{name}-v1").kwargs)
+
+
+@pytest.mark.parametrize("name", ["Hover", "Figure8", "Spiral", "Track"])
+def test_v2_ids_are_v1_with_the_action_map_bent_near_hover(name):
+    v1 = gym.make(f"quadnmpc/{name}-v1").unwrapped.config
+    v2 = gym.make(f"quadnmpc/{name}-v2").unwrapped.config
+    assert v1["action_gain"] == 1.0 and v2["action_gain"] == V2_KWARGS["action_gain"] == 0.25
+    assert {**v2, "action_gain": 1.0} == v1
+    assert task_settings(f"quadnmpc/{name}-v2") == gym.spec(f"quadnmpc/{name}-v2").kwargs
+    with pytest.raises(InvalidParameterError, match="-v0"):
+        task_settings("quadnmpc/Hover-v0")
 
 
 @pytest.mark.parametrize("scale", [0.5, 0.2])

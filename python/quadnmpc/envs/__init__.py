@@ -1,7 +1,8 @@
 """Gymnasium environments of quadnmpc: ``quadnmpc/Spiral-v0``, ``quadnmpc/Figure8-v0``,
 ``quadnmpc/Hover-v0`` (the seed's problem: its cost as the reward) and their ``-v1`` versions for
 learning (a symmetric action map around hover, a tracking reward with a survival bonus, random
-starts); registered by ``import quadnmpc``; see :class:`QuadEnv`."""
+starts), and ``-v2`` (``-v1`` with the action map bent near hover, for PPO at its defaults);
+registered by ``import quadnmpc``; see :class:`QuadEnv`."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ __all__ = [
     "OBSTACLE_TASKS",
     "SEED_STEP",
     "V1_KWARGS",
+    "V2_KWARGS",
     "QuadEnv",
     "observation_names",
     "register_envs",
@@ -36,6 +38,10 @@ ENV_IDS: dict[str, str] = {
     "quadnmpc/Figure8Pillars-v1": "figure8",
     "quadnmpc/Gates-v1": "line",
     "quadnmpc/Track-v1": "track",
+    "quadnmpc/Spiral-v2": "spiral",
+    "quadnmpc/Figure8-v2": "figure8",
+    "quadnmpc/Hover-v2": "hover",
+    "quadnmpc/Track-v2": "track",
 }
 
 #: The obstacle ids' own arguments (on top of ``V1_KWARGS``): the task ``"line"`` is a straight
@@ -66,6 +72,13 @@ V1_KWARGS: dict[str, object] = {
     "randomize_init": True,
 }
 
+#: What the ``-v2`` ids change against ``-v1``: the relative action map bent near hover
+#: (``action_gain``: ``U = U_hover·(1 + g·a + (1 − g)·a³)``, the same ends) so that an action's
+#: noise around hover moves the inputs ``g`` times as much, for a standard PPO at its defaults
+#: (one env, no normalisation, initial action std 1). The learning recipes stay on ``-v1``, where
+#: they were measured. Why: ``docs/learning.md``, "A standard PPO at its defaults".
+V2_KWARGS: dict[str, object] = {**V1_KWARGS, "action_gain": 0.25}
+
 #: Episode length of every id (the Rust default, 300 steps: 30 s at T = 0.1 s, the seed's
 #: simulation); ``gym.make`` gives it to ``TimeLimit``, ``gym.make_vec`` to the vector env.
 MAX_EPISODE_STEPS: int = ENV_DEFAULTS["max_episode_steps"]
@@ -80,6 +93,7 @@ def register_envs() -> None:
         kwargs: dict[str, object] = {
             "task": task,
             **(V1_KWARGS if env_id.endswith("-v1") else {}),
+            **(V2_KWARGS if env_id.endswith("-v2") else {}),
             **OBSTACLE_KWARGS.get(env_id, {}),
         }
         gym.register(
@@ -94,13 +108,16 @@ def register_envs() -> None:
 def task_settings(task: str) -> dict[str, object]:
     """The ``-v1`` env settings of a learning task: for a task name (``"figure8"``, ``"line"``,
     ...) ``{"task": task, **V1_KWARGS}``; for an obstacle task of :data:`OBSTACLE_TASKS` or a
-    registered ``-v1`` id, that id's arguments (its task, ``V1_KWARGS`` and its obstacles).
+    registered ``-v1`` id, that id's arguments (its task, ``V1_KWARGS`` and its obstacles); for a
+    ``-v2`` id its task and ``V2_KWARGS``.
 
     Raises:
-        InvalidParameterError: a registered id that is not a ``-v1`` one."""
+        InvalidParameterError: a registered id that is neither ``-v1`` nor ``-v2``."""
     env_id = OBSTACLE_TASKS.get(task, task)
     if env_id in ENV_IDS:
+        if env_id.endswith("-v2"):
+            return {"task": ENV_IDS[env_id], **V2_KWARGS}
         if not env_id.endswith("-v1"):
-            raise InvalidParameterError(f"{env_id!r} is not a -v1 id (learning uses -v1)")
+            raise InvalidParameterError(f"{env_id!r} is not a -v1 or -v2 id (learning uses them)")
         return {"task": ENV_IDS[env_id], **V1_KWARGS, **OBSTACLE_KWARGS.get(env_id, {})}
     return {"task": task, **V1_KWARGS}
