@@ -262,7 +262,7 @@ pub struct RewardConfig {
     /// `position_scale` costs half the weight). Default 0.6.
     pub w_position: f64,
     /// Tracking: the position error [m] that costs half of `w_position`; smaller makes the
-    /// position term steeper near 0 (the `-v2` ids: 0.1). Default 1.
+    /// position term steeper near 0. Default 1.
     pub position_scale: f64,
     /// Tracking: weight on `σ(|e_v|)`, `e_v` in m/s. Default 0.15.
     pub w_velocity: f64,
