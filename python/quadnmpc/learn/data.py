@@ -192,8 +192,11 @@ def collect(
             )
         minari.delete_dataset(name)
     kwargs = dict(env_kwargs or {})
-    env = gym.make(env_id(task), **kwargs)
-    eval_env = gym.make(env_id(task), **{**kwargs, "randomize_init": False})
+    with warnings.catch_warnings():
+        # The datasets are of the -v1 ids on purpose: Gymnasium's "out of date" (-v2 exists).
+        warnings.filterwarnings("ignore", message=r".*is out of date", category=DeprecationWarning)
+        env = gym.make(env_id(task), **kwargs)
+        eval_env = gym.make(env_id(task), **{**kwargs, "randomize_init": False})
     items = rollouts(task, expert, episodes, noise=noise, n_envs=n_envs, seed=seed,
                      env_kwargs=kwargs)  # fmt: skip
     buffers = []
