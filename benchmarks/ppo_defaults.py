@@ -6,7 +6,8 @@ action std 1), as a user who has never read our recipes would train it. Each var
 flown deterministically from ``--starts`` random starts (``reset(seed=10000 + i)``, seeds no
 training episode draws) for the whole 300-step episode and reports:
 
-* ``final_error_m``: the median distance to the hover point at the last step (and the worst);
+* ``final_error_m``: the median distance to the hover point at the last step (and the worst),
+  a crashed flight counting as infinite; ``within_0.05_m`` counts the flights ending within it;
 * ``max_last10_m``: the median of each flight's largest error over its last 10 s;
 * ``clipped``: the share of the deterministic action components outside ``[-1, 1]`` (which the
   env clips) over those flights, and the policy's action std at the end.
