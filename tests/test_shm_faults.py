@@ -234,13 +234,37 @@ def test_a_clean_shutdown_leaves_nothing_and_cleanup_removes_a_killed_servers_fi
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert "removed the resources of" in out.stdout, (out.stdout, out.stderr)
-    # Status 1 reports nodes iceoryx2 could not clean. Those are not this test's: a
-    # half-created node of a process killed between its service tag and its details (iceoryx2
-    # cannot remove it, and it outlives every run on this machine), or, with another test run
-    # beside this one, its nodes caught mid-creation; and that run's servers may clean the
-    # killed server first (iceoryx2 cleans dead nodes when a node is created), so the count of
-    # removed nodes is not this test's either. What the killed server left is gone, whoever
+    # Status 1 reports nodes iceoryx2 could not clean. Those are not this test's: with another
+    # test run beside this one, its nodes caught mid-creation; and that run's servers may clean
+    # the killed server first (iceoryx2 cleans dead nodes when a node is created), so the count
+    # of removed nodes is not this test's either. What the killed server left is gone, whoever
     # removed it.
     failed = int(re.search(r"\((\d+) failed\)", out.stdout).group(1))
     assert out.returncode == (0 if failed == 0 else 1), (out.returncode, out.stdout)
     assert not iox_files({srv.pid}), sorted(iox_files({srv.pid}))
+
+
+def test_cleanup_removes_a_server_killed_while_it_wrote_a_service_tag():
+    """A server SIGKILLed while it opens a service (a client's event service, after a response)
+    leaves a service tag iceoryx2 had not finished: read-write, where finished files are
+    read-only, and so skipped by iceoryx2's own cleanup, which then fails on the node's directory
+    on every run. ``--cleanup`` removes it and the node with it. (Found in CI: this test's
+    predecessor failed when the kill landed there; here the unfinished tag is made by hand.)"""
+    srv = Server().start()
+    nodes = {Path(f).parent for f in iox_files({srv.pid}) if f.endswith("node.details")}
+    assert nodes, sorted(iox_files({srv.pid}))
+    folder = sorted(nodes)[0]
+    tag = folder / f"iox2_{'0123456789abcdef' * 2}01234567.service_tag"
+    tag.touch(mode=0o600)
+    os.chmod(tag, 0o600)
+    os.kill(srv.pid, signal.SIGKILL)
+    srv.process.wait()
+    srv.stop()
+    assert tag in {Path(f) for f in iox_files({srv.pid})}
+    out = subprocess.run(
+        [sys.executable, "-m", "quadnmpc", "serve", "--cleanup"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert "removed the resources of" in out.stdout, (out.stdout, out.stderr)
+    assert not iox_files({srv.pid}), sorted(iox_files({srv.pid}))
+    assert not tag.exists() and not folder.exists()

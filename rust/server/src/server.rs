@@ -444,7 +444,53 @@ pub fn cleanup_dead() -> (u64, u64) {
         return (0, 0);
     };
     let s = node.try_cleanup_dead_nodes();
+    if s.failed_cleanups > 0 && remove_unfinished_files(&node) > 0 {
+        // The nodes those files held back can go now.
+        let again = node.try_cleanup_dead_nodes();
+        return (s.cleanups + again.cleanups, again.failed_cleanups);
+    }
     (s.cleanups, s.failed_cleanups)
+}
+
+/// Remove the files a dead node was killed writing; returns how many were removed.
+///
+/// iceoryx2 writes a node's own files (its details, service and port tags) with the owner's
+/// read-write permission and makes them read-only once written, and its listing skips a file
+/// that is still read-write. So a process killed while it wrote one (a server killed while it
+/// opens a client's event service, for example) leaves a file that no cleanup lists, and the
+/// node's directory fails to be removed for ever (iceoryx2 0.10 reports the node as a failed
+/// cleanup on every run). A tag is written before the node joins the service or port it names
+/// and details before the node is announced, so nothing refers to such a file: removing it is
+/// what the cleanup would have done. Only the directories of nodes iceoryx2 reports dead are
+/// touched, and in them only read-write files of iceoryx2's prefix.
+fn remove_unfinished_files(node: &Node<ipc::Service>) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let config = node.config();
+    let root = std::path::PathBuf::from(config.global.node_dir().to_string());
+    let prefix = config.global.prefix.to_string();
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(v) = state {
+            dead.push(v.id().value());
+        }
+        CallbackProgression::Continue
+    });
+    let mut removed = 0;
+    for id in dead {
+        let Ok(entries) = std::fs::read_dir(root.join(id.to_string())) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let unfinished = entry
+                .metadata()
+                .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o777 == 0o600);
+            let ours = entry.file_name().to_string_lossy().starts_with(&prefix);
+            if unfinished && ours && std::fs::remove_file(entry.path()).is_ok() {
+                removed += 1;
+            }
+        }
+    }
+    removed
 }
 
 /// [`cleanup_dead`], as `quadnmpc serve --cleanup` runs it.
