@@ -40,6 +40,8 @@ QUICK = {
     "dagger_success.py": (["RUN", "--starts", "2"], {"runs"}),
     "dagger_swarm.py": (["SWARMRUN", "--worlds", "1"], {"policy", "expert"}),
     "ppo_seeds.py": (["RUN"], {"runs"}),
+    "bc_obstacles.py": (["--episodes", "2", "--scenes", "1", "--epochs", "1", "--margins", "0.2"],
+                        {"rows"}),  # fmt: skip
     "ppo_defaults.py": (["--timesteps", "64", "--starts", "1", "--jobs", "1", "--only", "Hover-v1"],
                         {"rows"}),  # fmt: skip
 }
@@ -78,6 +80,7 @@ def swarm_run_folder(tmp_path_factory):
 def test_the_harness_runs_quickly_and_writes_its_json(harness, tmp_path, request):
     args, keys = QUICK[harness]
     if "bench_ray" in harness or "RUN" in args or harness in ("bench_policy.py",
+                                                                "bc_obstacles.py",
                                                                 "learning_ablation.py",
                                                                 "ppo_defaults.py"):
         pytest.importorskip("stable_baselines3" if "ray" not in harness else "ray")

@@ -102,6 +102,33 @@ def test_bad_obstacles_are_typed_errors() -> None:
         QuadEnv(obstacles={"scene": "forest", "range": -1.0})
     with pytest.raises(q.InvalidParameterError, match="radius"):
         QuadEnv(obstacles={"scene": {"forest": {"spec": {"radius": [-1.0, 0.2]}}}})
+    for margin in (-0.1, 1.5, float("nan")):
+        with pytest.raises(q.InvalidParameterError, match="obstacles.expert_margin"):
+            QuadEnv(obstacles={"scene": "forest", "expert_margin": margin})
+
+
+def test_the_experts_margin_is_the_envs_expert_margin() -> None:
+    """``expert_margin`` is the clearance the env's NMPC expert keeps: the default (the NMPC's
+    0.1 m) is held to the solver's tolerance through the forest; asked for 0.3 m it keeps well
+    clear of 0.1 m (the dense forest makes it use its slack: 0.20-0.21 m on these seeds)."""
+    def least(**obstacles):
+        env = gym.make("quadnmpc/Forest-v1", max_episode_steps=150,
+                       obstacles={"scene": "forest", **obstacles})  # fmt: skip
+        out = []
+        for seed in (0, 1):
+            env.reset(seed=seed)
+            clearances = []
+            while True:
+                _, _, term, trunc, info = env.step(env.unwrapped.expert_action())
+                clearances.append(info["clearance"])
+                if term or trunc:
+                    break
+            assert trunc
+            out.append(min(clearances))
+        return out
+
+    assert all(0.095 < c < 0.11 for c in least()), least()
+    assert all(c > 0.15 for c in least(expert_margin=0.3))
 
 
 @pytest.mark.parametrize("env_id", ["quadnmpc/Forest-v1", "quadnmpc/Figure8Pillars-v1"])

@@ -207,8 +207,8 @@ def obstacle_config(obstacles: Any) -> dict[str, Any]:
     """``obstacles=`` -> the Rust ``ObstacleConfig`` mapping: a source name (``"forest"``,
     ``"pillars"``, ``"gates"``: a new random scene per episode), a :class:`Scene` (the same in
     every episode), or the mapping itself (``{"scene": …, "observe": 4, "range": 3.0,
-    "terminate_on_collision": True, "start_clearance": 0.3}``, a ``"scene"`` given by name or
-    as a ``Scene`` too).
+    "terminate_on_collision": True, "start_clearance": 0.3, "expert_margin": 0.1}``, a
+    ``"scene"`` given by name or as a ``Scene`` too).
 
     Raises:
         InvalidParameterError: an unknown name or a value of another type.

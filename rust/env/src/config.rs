@@ -4,6 +4,7 @@
 //! Every default lives in the [`Default`] impls of this module (and nowhere else); the Python
 //! environment passes its constructor arguments through unchanged.
 
+use quadnmpc_nmpc::ObstacleConstraints;
 use quadnmpc_plant::reference::RandomLimits;
 use quadnmpc_plant::scene::{ForestSpec, GateSpec, Scene};
 use quadnmpc_plant::{Integrator, QuadParams, Reference, NX};
@@ -584,6 +585,11 @@ pub struct ObstacleConfig {
     /// ground plane aside) is below this [m], so that no episode starts in, or right at, an
     /// obstacle. Default 0.3.
     pub start_clearance: f64,
+    /// Clearance the env's NMPC expert keeps from every surface, on top of the vehicle radius
+    /// (its `soft.obstacles.margin`) [m], in [0, 1.5). A learner imitating an expert that skims
+    /// the obstacles at this distance collides at its first small error: a wider margin for the
+    /// labels leaves it room. Default 0.1 (the NMPC's own).
+    pub expert_margin: f64,
 }
 
 impl Default for ObstacleConfig {
@@ -594,6 +600,7 @@ impl Default for ObstacleConfig {
             range: 3.0,
             terminate_on_collision: true,
             start_clearance: 0.3,
+            expert_margin: ObstacleConstraints::default().margin,
         }
     }
 }
@@ -802,6 +809,14 @@ impl EnvConfig {
                 "obstacles.start_clearance",
                 o.start_clearance,
                 "must be finite and >= 0",
+            ));
+        }
+        let reach = ObstacleConstraints::default().reach;
+        if !(o.expert_margin.is_finite() && (0.0..reach).contains(&o.expert_margin)) {
+            return Err(bad(
+                "obstacles.expert_margin",
+                o.expert_margin,
+                "must be finite, >= 0 and < 1.5 (the expert's reach)",
             ));
         }
         // Every source must build (a bad spec is an error here, not at a reset), and the

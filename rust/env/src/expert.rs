@@ -340,6 +340,7 @@ fn adapted(kind: ExpertKind, env: &BatchEnv) -> ExpertKind {
             let (lo, hi) = cfg.input_bounds();
             settings.u_min = [lo; 4];
             settings.u_max = [hi; 4];
+            settings.soft.obstacles.margin = cfg.obstacles.expert_margin;
             if cfg.swarm.is_multi() {
                 // Room for the nearest neighbours at every stage.
                 let o = &mut settings.soft.obstacles;
