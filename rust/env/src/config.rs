@@ -586,9 +586,9 @@ pub struct ObstacleConfig {
     /// obstacle. Default 0.3.
     pub start_clearance: f64,
     /// Clearance the env's NMPC expert keeps from every surface, on top of the vehicle radius
-    /// (its `soft.obstacles.margin`) [m], in [0, 1.5). A learner imitating an expert that skims
-    /// the obstacles at this distance collides at its first small error: a wider margin for the
-    /// labels leaves it room. Default 0.1 (the NMPC's own).
+    /// (its `soft.obstacles.margin`) [m], in [0, 1.5): the labels of DAgger and `collect` on
+    /// an obstacle task keep this much room. A wide one can leave the expert no way through
+    /// (the default gates' 1 m opening leaves 0.2 m at its centre). Default 0.1 (the NMPC's).
     pub expert_margin: f64,
 }
 
