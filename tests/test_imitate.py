@@ -298,3 +298,23 @@ def test_the_cli_runs_dagger_and_refuses_bc_without_a_dataset(tmp_path, capsys):
     assert main(args) == 0
     assert "round 0:" in capsys.readouterr().out and (out / "model.zip").exists()
     assert main(["imitate", "bc"]) == 2
+
+
+def test_dagger_on_an_obstacle_task_validates_by_the_safety_leaderboards_success(monkeypatch):
+    """validate's 0.1 m over the last 10 s fails the expert itself round a pillar: on an
+    obstacle task the held-out success is :func:`quadnmpc.learn.obstacles.evaluate`'s (no
+    contact, the whole episode, a detour within 1.5 m), over the same held-out seeds."""
+    from quadnmpc.learn import imitate, obstacles
+
+    calls = []
+
+    def spy(policy, settings, scenes, *, seed=30_000_000, expert="tuned"):
+        calls.append((settings.get("obstacles"), scenes, seed))
+        return {"success": 0.625}
+
+    monkeypatch.setattr(obstacles, "evaluate", spy)
+    monkeypatch.setattr(imitate, "validate", lambda *a, **k: pytest.fail("validate was used"))
+    policy = dagger("gates", "pid", iterations=1, episodes=2, epochs=1, max_steps=2,
+                    validation=3, progress=False)  # fmt: skip
+    assert policy.info["evaluations"][0]["validation_success"] == 0.625
+    assert len(calls) == 1 and calls[0][0] is not None and calls[0][1:] == (3, 0 + 1 * 2)

@@ -202,8 +202,9 @@ def dagger(
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts) on
     ``task`` (a task name, an obstacle task such as ``"forest"`` or a ``-v1`` id:
-    :func:`quadnmpc.envs.task_settings`; with obstacles the expert avoids each episode's scene
-    and a collision ends the episode, so it fails validation).
+    :func:`quadnmpc.envs.task_settings`; with obstacles the expert avoids each episode's scene,
+    a collision ends the episode, and the validation is the safety leaderboard's success:
+    :func:`quadnmpc.learn.obstacles.evaluate`).
 
     Round 0 flies the expert; round ``k ≥ 1`` flies the learner and executes the expert's action
     with probability ``beta ** k`` per env and step. A ``seed_start`` fraction of each round's
@@ -300,8 +301,17 @@ def dagger(
                   "wall_s": time.perf_counter() - started, **evaluate(current)}  # fmt: skip
         if validation:
             # held out: seeds no training round uses
-            held_out = [seed + iterations * episodes + i for i in range(validation)]
-            record["validation_success"] = validate(current, held_out)
+            first = seed + iterations * episodes
+            if settings.get("obstacles") is None:
+                held_out = list(range(first, first + validation))
+                record["validation_success"] = validate(current, held_out)
+            else:
+                # The safety leaderboard's success: a detour round an obstacle is not a
+                # failure (the expert's own errors there exceed validate's 0.1 m).
+                from quadnmpc.learn.obstacles import evaluate as fly_scenes
+
+                record["validation_success"] = fly_scenes(current, settings, validation,
+                                                          seed=first)["success"]  # fmt: skip
         evaluations.append(record)
         # Keep the best round's learner (DAgger's guarantee is for the best of the sequence):
         # the most held-out starts flown, the longest flight from the seed's start, then the
