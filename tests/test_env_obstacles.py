@@ -107,6 +107,19 @@ def test_bad_obstacles_are_typed_errors() -> None:
             QuadEnv(obstacles={"scene": "forest", "expert_margin": margin})
 
 
+def fly_the_expert(env, seed: int) -> tuple[list[float], list[str], bool]:
+    """One episode of ``env`` flown by its expert from ``reset(seed=seed)``: each step's
+    clearance and done reason, and whether it ended by truncation."""
+    env.reset(seed=seed)
+    clearances, reasons = [], []
+    while True:
+        _, _, term, trunc, info = env.step(env.unwrapped.expert_action())
+        clearances.append(info["clearance"])
+        reasons.append(info["done_reason"])
+        if term or trunc:
+            return clearances, reasons, bool(trunc)
+
+
 def test_the_experts_margin_is_the_envs_expert_margin() -> None:
     """``expert_margin`` is the clearance the env's NMPC expert keeps: the default (the NMPC's
     0.1 m) is held to the solver's tolerance through the forest; asked for 0.3 m it keeps well
@@ -116,19 +129,15 @@ def test_the_experts_margin_is_the_envs_expert_margin() -> None:
                        obstacles={"scene": "forest", **obstacles})  # fmt: skip
         out = []
         for seed in (0, 1):
-            env.reset(seed=seed)
-            clearances = []
-            while True:
-                _, _, term, trunc, info = env.step(env.unwrapped.expert_action())
-                clearances.append(info["clearance"])
-                if term or trunc:
-                    break
-            assert trunc
+            clearances, _, truncated = fly_the_expert(env, seed)
+            assert truncated
             out.append(min(clearances))
         return out
 
-    assert all(0.095 < c < 0.11 for c in least()), least()
-    assert all(c > 0.15 for c in least(expert_margin=0.3))
+    default = least()
+    assert all(0.095 < c < 0.11 for c in default), default
+    wide = least(expert_margin=0.3)
+    assert all(c > 0.15 for c in wide), wide
 
 
 @pytest.mark.parametrize("env_id", ["quadnmpc/Forest-v1", "quadnmpc/Figure8Pillars-v1"])
@@ -136,15 +145,9 @@ def test_the_envs_nmpc_expert_avoids_the_episodes_obstacles(env_id) -> None:
     """The expert is built with each episode's scene: flying its actions never collides."""
     env = gym.make(env_id, max_episode_steps=150)
     for seed in (0, 1):
-        env.reset(seed=seed)
-        clearances = []
-        while True:
-            _, _, term, trunc, info = env.step(env.unwrapped.expert_action())
-            clearances.append(info["clearance"])
-            assert info["done_reason"] != "collision"
-            if term or trunc:
-                break
-        assert trunc and min(clearances) > 0.0
+        clearances, reasons, truncated = fly_the_expert(env, seed)
+        assert "collision" not in reasons
+        assert truncated and min(clearances) > 0.0
 
 
 def test_the_shared_memory_env_carries_the_obstacles_bit_for_bit() -> None:
