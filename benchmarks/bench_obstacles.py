@@ -35,6 +35,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -130,11 +131,21 @@ def scenario(name: str, preset: str, seeds: range) -> dict:
     }
 
 
-def timing(repeats: int) -> dict:
-    """p50 solve time with a dense forest in reach vs without a scene, on the same states."""
+def timing(repeats: int, states_file: Path | None = None) -> dict:
+    """p50 solve time with a dense forest in reach vs without a scene, on the same states.
+
+    The states are those of the tuned NMPC's flight through the forest; with `states_file`
+    they are read from it if it exists, else flown and written to it (so that two builds are
+    timed on the same states: their flights differ at the solvers' tolerance).
+    """
     line = q.Reference.line([0, 0, 1], [1, 0, 0], 20.0)
     scene = q.Scene.forest(line, 11, count=40, band=1.0, gap=0.7)
-    states = fly("tuned", scene, line, 20.0)["states"]
+    if states_file is not None and states_file.exists():
+        states = np.load(states_file)
+    else:
+        states = fly("tuned", scene, line, 20.0)["states"]
+        if states_file is not None:
+            np.save(states_file, states)
     rows = {}
     in_reach = []
     for p in states[:-1, :3]:
@@ -171,14 +182,20 @@ def main() -> None:
     ap.add_argument("--presets", nargs="+", default=["tuned", "paper"])
     ap.add_argument("--repeats", type=int, default=3, help="timing rounds")
     ap.add_argument("--no-timing", action="store_true")
+    ap.add_argument("--timing-only", action="store_true", help="the timing rows alone")
+    ap.add_argument("--states", type=Path, help="timing states (.npy): read, or flown and written")
     ap.add_argument("--quick", action="store_true", help="4 forests, 2 figure-8 scenes, 1 round")
-    ap.add_argument("--json", type=Path, default=RESULTS / "bench_obstacles.json")
+    ap.add_argument("--json", type=Path, help="default results/bench_obstacles.json "
+                    "(with --timing-only results/bench_obstacles_timing.json)")  # fmt: skip
     args = ap.parse_args()
     if args.quick:
         args.forests, args.pillar_seeds, args.repeats = 4, 2, 1
+    if args.json is None:
+        name = "bench_obstacles_timing.json" if args.timing_only else "bench_obstacles.json"
+        args.json = RESULTS / name
     started = time.time()
     table = []
-    for preset in args.presets:
+    for preset in [] if args.timing_only else args.presets:
         table.append(scenario("forest", preset, range(args.forests)))
         table.append(scenario("figure8-pillars", preset, range(args.pillar_seeds)))
     print(f"{'scenario':<16} {'preset':<6} {'flights':>7} {'collide':>8} {'success':>8} "
@@ -190,7 +207,7 @@ def main() -> None:
               f"{r['rms_error_m']:>7.3f} {r['blind_rms_error_m']:>9.3f}")  # fmt: skip
     timed = None
     if not args.no_timing:
-        timed = timing(args.repeats)
+        timed = timing(args.repeats, args.states)
         print(f"\ntiming on {timed['scene']}: pillars in reach of the path p50 "
               f"{timed['pillars_in_reach_p50']:.0f}, "
               f"max {timed['pillars_in_reach_max']}")  # fmt: skip
@@ -203,8 +220,7 @@ def main() -> None:
         json.dumps(
             {
                 "benchmark": "bench_obstacles",
-                "command": "python benchmarks/bench_obstacles.py"
-                + (" --quick" if args.quick else ""),
+                "command": " ".join(["python benchmarks/bench_obstacles.py", *sys.argv[1:]]),
                 "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
                 "elapsed_s": time.time() - started,
                 "scenarios": table,

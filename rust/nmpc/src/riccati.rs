@@ -23,6 +23,25 @@
 //! rounds); a point that satisfies every row of the QP with non-negative multipliers is its
 //! exact optimum. The defect multipliers follow from [`crate::stages::expand`], as on the
 //! condensed path, so both paths hand the SQP the same primal–dual solution.
+//!
+//! Rows other than input bounds (obstacle rows, the soft constraints' rows: each with its
+//! slack) join the working set too, held as equalities `C z = d` with their slacks at zero, by
+//! the range-space method on the recursion's factor part: the response `z_i` to row `i`'s
+//! entries as the linear term (defects and fixed inputs zero: one vector pass and one forward
+//! pass) gives column `i` of `S = C [z_1 … z_m]` (`= −C H⁻¹ Cᵀ` on the free inputs), the
+//! multipliers solve `−S μ = C z_0 − d` for the solution `z_0` without the rows, and a last pass
+//! on `q + Cᵀμ` gives the solution. Such a row leaves the working set when its multiplier is
+//! negative; the point is optimal only if every slack's sign row keeps a non-negative
+//! multiplier (the slack's linear weight covers the rows' multipliers: else the slack would
+//! leave zero: it is freed, and `s = −D⁻¹(q_s + Eᵀμ)` by stationarity adds `E D⁻¹ Eᵀ` to the
+//! Schur matrix). The factor part does not depend on these rows, so a change of them costs
+//! `m + 1` vector passes (and one more for a step of iterative refinement: rows at neighbouring
+//! stages make the Schur matrix ill-conditioned), not a factorisation. Per round the most
+//! violated general row of each stage joins, and bound rows join only in rounds without a
+//! violated general row (joined together, the bounds fix the inputs the rows need and the
+//! working set turns degenerate); a row dependent on the others is dropped. After at most
+//! [`MAX_GENERAL_ROUNDS`] rounds of joins the QP goes to Clarabel, and the next QPs start from
+//! the rows that bind in Clarabel's solution ([`RiccatiQp::seed`]).
 
 use clarabel::algebra::CscMatrix;
 use nalgebra::SMatrix;
@@ -38,6 +57,26 @@ use crate::stages::{
 
 /// Rounds of working-set changes before leaving the QP to Clarabel (as the condensed shortcut).
 const MAX_ACTIVE_SET_ROUNDS: usize = 16;
+
+/// Most general rows (rows other than input bounds) the working set holds at once.
+const MAX_GENERAL_ROWS: usize = 24;
+
+/// Rounds in which general rows join before leaving the QP to Clarabel: the working set that
+/// the QP before left ([`RiccatiQp::seed`] after a miss) is mostly right, and a long search
+/// costs more than Clarabel.
+const MAX_GENERAL_ROUNDS: usize = 3;
+
+/// A slack of another solver's solution is free in [`RiccatiQp::seed`]'s working set above
+/// this value [-].
+const SEED_SLACK: f64 = 1e-6;
+
+/// A general row whose Cholesky pivot falls below this share of its Schur diagonal is taken as
+/// dependent on the rows before it ([`solve_skipping_dependent`]) [-].
+const DEPENDENT_PIVOT: f64 = 1e-12;
+
+/// How closely a general row of the working set must hold as an equality (relative to
+/// `1 + |b|`) for the point to count as the QP's optimum.
+const GENERAL_ROW_TOL: f64 = 1e-7;
 
 type Gain = SMatrix<f64, NU, NX>;
 
@@ -72,6 +111,18 @@ pub(crate) struct RiccatiQp {
     wy: Vec<f64>,
     /// The states of the last forward pass (`X_0 = 0` at index 0).
     xs: Vec<State>,
+    /// The general rows (inequality rows other than input bounds, e.g. obstacle rows) held as
+    /// equalities with their slacks at zero, their multipliers, and the linear term with the
+    /// multipliers folded in (`q + Cᵀμ`); empty at the start of every QP.
+    general: Vec<usize>,
+    general_mu: Vec<f64>,
+    q_mod: Vec<f64>,
+    /// Per slack: whether it is free (its sign row `−s ≤ 0` out of the working set; only a
+    /// slack of a general row of the working set can be) and its value.
+    slack_free: Vec<bool>,
+    slack: Vec<f64>,
+    /// Violated general rows of a round: (stage, row, violation over the row's norm).
+    candidates: Vec<(usize, usize, f64)>,
     /// The stage blocks are those of the last [`Self::solve`]'s `P`.
     built: bool,
     /// Full primal–dual solution of the sparse QP (valid after a successful solve).
@@ -102,6 +153,12 @@ impl RiccatiQp {
             w: vec![0.0; NU * n + lay.ns * n],
             wy: vec![0.0; lay.mineq],
             xs: vec![State::zeros(); n + 1],
+            general: Vec::new(),
+            general_mu: Vec::new(),
+            q_mod: vec![0.0; lay.nz],
+            slack_free: vec![false; lay.ns * n],
+            slack: vec![0.0; lay.ns * n],
+            candidates: Vec::new(),
             built: false,
             x: vec![0.0; lay.nz],
             y: vec![0.0; lay.m()],
@@ -111,9 +168,81 @@ impl RiccatiQp {
 
     /// Forget the working set and the stage blocks (see [`crate::condense::CondensedQp::reset`]).
     pub fn reset(&mut self) {
-        self.fixed.iter_mut().for_each(|f| *f = None);
+        self.forget_working_set();
         self.built = false;
+    }
+
+    fn forget_working_set(&mut self) {
+        self.fixed.iter_mut().for_each(|f| *f = None);
+        self.general.clear();
+        self.slack_free.iter_mut().for_each(|f| *f = false);
         self.factored_below = self.lay.n;
+    }
+
+    /// Take the general part of the working set from another solver's primal–dual solution
+    /// `(x, y)` of a QP of this pattern (Clarabel's, after the shortcut missed): the general
+    /// rows whose multiplier exceeds [`crate::stages::seed_threshold`] and the slacks above
+    /// [`SEED_SLACK`], and with them the binding bounds; without a binding general row the
+    /// working set starts empty, as after any miss (a QP of input bounds alone settles in a
+    /// few rounds, and the flights without obstacle rows stay bit for bit as they were). The
+    /// next QPs of an SQP solve (and of the next steps) are mostly the same, so the shortcut
+    /// answers them from these rows.
+    pub fn seed(&mut self, a: &CscMatrix<f64>, x: &[f64], y: &[f64]) {
+        let (n, meq) = (self.lay.n, self.lay.meq);
+        let body = crate::qp::STAGE * n;
+        let signs = self.lay.row_slack - meq..self.lay.row_slack - meq + self.lay.ns * n;
+        self.forget_working_set();
+        let ineq = &y[meq..meq + self.lay.mineq];
+        let least = crate::stages::seed_threshold(ineq);
+        for (r, &mu) in ineq.iter().enumerate() {
+            if mu > least
+                && self.bound_row[r].is_none()
+                && !signs.contains(&r)
+                && self.general.len() < MAX_GENERAL_ROWS
+                && acts_on_the_plan(&self.ineq, a, r, body)
+            {
+                self.general.push(r);
+            }
+        }
+        for (free, &s) in self.slack_free.iter_mut().zip(&x[body..]) {
+            *free = s > SEED_SLACK;
+        }
+        // With general rows, the bounds that bind beside them too (alone, they would have to
+        // join again by the rounds, and the working sets turn degenerate on the way).
+        if !self.general.is_empty() {
+            for (r, &mu) in ineq.iter().enumerate() {
+                if let Some((c, sign)) = self.bound_row[r] {
+                    if mu > least && self.fixed[c].is_none() {
+                        self.fixed[c] = Some((r, sign));
+                    }
+                }
+            }
+        }
+    }
+
+    /// The general part of the working set: the general rows held as equalities and, per
+    /// slack, whether it is free.
+    pub fn general_working_set(&self) -> (&[usize], &[bool]) {
+        (&self.general, &self.slack_free)
+    }
+
+    /// Restore [`Self::general_working_set`]; false (and nothing changed) if it does not fit
+    /// this QP (a row that is an input bound, a sign row or out of range, or another number of
+    /// slacks).
+    pub fn set_general_working_set(&mut self, rows: &[usize], free: &[bool]) -> bool {
+        let signs = self.lay.row_slack - self.lay.meq
+            ..self.lay.row_slack - self.lay.meq + self.lay.ns * self.lay.n;
+        let fits = free.len() == self.slack_free.len()
+            && rows.len() <= MAX_GENERAL_ROWS
+            && rows
+                .iter()
+                .all(|&r| r < self.lay.mineq && self.bound_row[r].is_none() && !signs.contains(&r));
+        if fits {
+            self.general.clear();
+            self.general.extend_from_slice(rows);
+            self.slack_free.copy_from_slice(free);
+        }
+        fits
     }
 
     /// The working set: per input column, the bound row and sign it is fixed by (the same
@@ -134,8 +263,9 @@ impl RiccatiQp {
 
     /// Solve the sparse QP `min ½zᵀPz + qᵀz s.t. Az + s = b` (defect rows
     /// `X_{k+1} − ja[k] X_k − jb[k] U_k = b[12k..]`) by the shortcut; `None` if it does not
-    /// settle (a row other than an input bound binds, a slack's weight is negative, the rounds
-    /// run out, or a factorisation fails). On success the full solution is in `self.x`, `self.y`.
+    /// settle (a slack's weight is negative, the rounds or the general rows' budget run out, a
+    /// row cannot be held, or a factorisation fails). On success the full solution is in
+    /// `self.x`, `self.y`.
     #[allow(clippy::too_many_arguments)]
     pub fn solve(
         &mut self,
@@ -168,8 +298,7 @@ impl RiccatiQp {
         }
         let ok = self.working_set_solve(q, a, b, ja, jb);
         if !ok {
-            self.fixed.iter_mut().for_each(|f| *f = None);
-            self.factored_below = self.lay.n;
+            self.forget_working_set();
             return None;
         }
         expand(
@@ -216,39 +345,102 @@ impl RiccatiQp {
         }
         debug_assert!(ja.iter().all(has_step_jacobian_structure));
         let tol = |b: f64| 1e-9 * (1.0 + b.abs());
+        let signs = self.lay.row_slack - meq..self.lay.row_slack - meq + self.lay.ns * n;
+        self.general_mu.clear();
+        // A general row kept from the last QP may have lost its entries (an obstacle slot
+        // now unused: the pattern is fixed, the values are zero).
+        let ineq = &self.ineq;
+        self.general.retain(|&r| acts_on_the_plan(ineq, a, r, body));
+        let mut general_rounds = 0;
         for _round in 0..MAX_ACTIVE_SET_ROUNDS {
-            if !(self.factor(ja, jb) && self.vector_pass(q, b, ja, jb)) {
+            if !(self.factor(ja, jb) && self.pass(q, a, b, ja, jb)) {
                 return false;
             }
-            self.forward(b, ja, jb);
             if !self.x.iter().all(|v| v.is_finite()) {
                 return false;
             }
 
-            // Primal feasibility: every violated bound row joins the working set.
-            let mut added = false;
+            // The general rows of the working set hold as equalities (to the accuracy of the
+            // small Schur system that made them so).
+            for &r in &self.general {
+                let (v, br) = (self.ineq.row_value(a, r, &self.x), b[meq + r]);
+                if (v - br).abs() > GENERAL_ROW_TOL * (1.0 + br.abs()) {
+                    return false;
+                }
+            }
+
+            // Primal feasibility. Violated general rows (rows with entries on the inputs or
+            // states other than input bounds) join the working set first, the most violated of
+            // each stage (measured in the row's norm) in a round; the violated bound rows join
+            // when no general row is violated (joined at once, they would fix inputs the rows
+            // need, and the working set would turn degenerate). A free slack below zero is
+            // fixed at zero again.
+            let mut changed = false;
+            self.candidates.clear();
             for r in 0..self.lay.mineq {
                 let (v, br) = (self.ineq.row_value(a, r, &self.x), b[meq + r]);
-                if v <= br + tol(br) {
+                if v <= br + tol(br) || self.general.contains(&r) {
+                    continue;
+                }
+                if signs.contains(&r) {
+                    if !self.slack_free[r - signs.start] {
+                        return false;
+                    }
+                    self.slack_free[r - signs.start] = false;
+                    changed = true;
+                } else if self.bound_row[r].is_none() {
+                    let (mut norm, mut stage) = (0.0, None);
+                    for &(c, p) in self.ineq.row(r) {
+                        if c < body && a.nzval[p] != 0.0 {
+                            norm += a.nzval[p] * a.nzval[p];
+                            stage = Some(c / crate::qp::STAGE);
+                        }
+                    }
+                    let Some(stage) = stage else {
+                        return false;
+                    };
+                    let excess = (v - br) / norm.sqrt();
+                    match self.candidates.iter_mut().find(|(k, _, _)| *k == stage) {
+                        Some(best) if best.2 < excess => *best = (stage, r, excess),
+                        Some(_) => {}
+                        None => self.candidates.push((stage, r, excess)),
+                    }
+                }
+            }
+            if !self.candidates.is_empty() {
+                general_rounds += 1;
+                if self.general.len() + self.candidates.len() > MAX_GENERAL_ROWS
+                    || general_rounds > MAX_GENERAL_ROUNDS
+                {
+                    return false;
+                }
+                self.general
+                    .extend(self.candidates.iter().map(|(_, r, _)| *r));
+                continue;
+            }
+            for r in 0..self.lay.mineq {
+                let (v, br) = (self.ineq.row_value(a, r, &self.x), b[meq + r]);
+                if v <= br + tol(br) || self.general.contains(&r) || signs.contains(&r) {
                     continue;
                 }
                 match self.bound_row[r] {
                     Some((c, sign)) if self.fixed[c].is_none() => {
                         self.fixed[c] = Some((r, sign));
                         self.factored_below = self.factored_below.max(c / NU + 1);
-                        added = true;
+                        changed = true;
                     }
                     _ => return false,
                 }
             }
-            if added {
+            if changed {
                 continue;
             }
 
-            // Dual feasibility: a fixed input whose multiplier is negative leaves the working
-            // set; the multipliers are written to `wy` (zero elsewhere).
+            // Dual feasibility: a fixed input or a general row whose multiplier is negative
+            // leaves the working set, and a slack at zero whose sign row's multiplier is
+            // negative (its linear weight does not cover the rows' multipliers) is freed; the
+            // multipliers are written to `wy` (zero elsewhere).
             self.wy.iter_mut().for_each(|v| *v = 0.0);
-            let mut released = false;
             for k in 0..n {
                 let uk = InputVec::from_column_slice(&self.w[NU * k..NU * (k + 1)]);
                 let mut grad = self.m[k] * uk + self.g_vec[k];
@@ -265,30 +457,207 @@ impl RiccatiQp {
                     if mu < -1e-9 * (1.0 + grad[j].abs()) {
                         self.fixed[c] = None;
                         self.factored_below = self.factored_below.max(k + 1);
-                        released = true;
+                        changed = true;
                     }
                 }
             }
-            if released {
+            // The sign rows: by stationarity in a slack at zero, its linear weight plus the
+            // general rows' share.
+            self.wy[signs.clone()].copy_from_slice(&q[body..body + signs.len()]);
+            for (&r, &mu) in self.general.iter().zip(&self.general_mu) {
+                self.wy[r] = mu;
+                for &(c, p) in self.ineq.row(r) {
+                    if c >= body {
+                        self.wy[signs.start + c - body] += a.nzval[p] * mu;
+                    }
+                }
+            }
+            for i in 0..signs.len() {
+                let y = &mut self.wy[signs.start + i];
+                if self.slack_free[i] {
+                    *y = 0.0;
+                } else if *y < -tol(q[body + i]) {
+                    self.slack_free[i] = true;
+                    changed = true;
+                }
+            }
+            let before = self.general.len();
+            let mut i = 0;
+            self.general.retain(|_| {
+                i += 1;
+                self.general_mu[i - 1] >= -1e-9
+            });
+            if changed || self.general.len() < before {
                 continue;
             }
-
-            // Optimal: the slacks' sign rows carry the slacks' linear weights.
-            let (row0, ns) = (self.lay.row_slack - meq, self.lay.ns * n);
-            self.wy[row0..row0 + ns].copy_from_slice(&q[body..body + ns]);
             return true;
         }
         false
     }
 
-    /// The working set's inputs of stage k and their bound values.
-    fn fixed_inputs(&self, k: usize, b: &[f64]) -> ([bool; NU], InputVec) {
+    /// The vector part and the forward pass on the current factor part, with the general rows
+    /// of the working set held as equalities `C z + E s = d` (the free slacks `s`; the others
+    /// at zero): each row's response (the solution for its entries as the linear term, with
+    /// zero defects and fixed inputs at zero) gives a column of `S = −C H⁻¹ Cᵀ`; the free
+    /// slacks, with `s = −D⁻¹(q_s + Eᵀμ)` by stationarity (`D` their Hessian diagonal), add
+    /// `−E D⁻¹ Eᵀ`, and the rows' multipliers solve `(E D⁻¹ Eᵀ − S) μ = C z₀ − d − E D⁻¹ q_s` for
+    /// the solution `z₀` without the rows; the last pass is on `q + Cᵀμ`. False if a value is
+    /// not finite, a free slack has no curvature, or the rows are linearly dependent.
+    fn pass(
+        &mut self,
+        q: &[f64],
+        a: &CscMatrix<f64>,
+        b: &[f64],
+        ja: &[StateJacobian],
+        jb: &[InputJacobian],
+    ) -> bool {
+        let m = self.general.len();
+        let (meq, body) = (self.lay.meq, crate::qp::STAGE * self.lay.n);
+        self.slack.iter_mut().for_each(|v| *v = 0.0);
+        if m == 0 {
+            self.general_mu.clear();
+            if !self.vector_pass(q, Some(b), ja, jb) {
+                return false;
+            }
+            self.forward(Some(b), ja, jb);
+            return self.free_slacks(q);
+        }
+        let mut q_mod = std::mem::take(&mut self.q_mod);
+        let mut schur = nalgebra::DMatrix::<f64>::zeros(m, m);
+        let mut ok = true;
+        for i in 0..m {
+            q_mod.iter_mut().for_each(|v| *v = 0.0);
+            for &(c, p) in self.ineq.row(self.general[i]) {
+                if c < body {
+                    q_mod[c] = a.nzval[p];
+                }
+            }
+            ok = ok && self.vector_pass(&q_mod, None, ja, jb);
+            if !ok {
+                break;
+            }
+            self.forward(None, ja, jb);
+            for j in 0..m {
+                schur[(j, i)] = -self.ineq.row_value(a, self.general[j], &self.x);
+            }
+        }
+        ok = ok && self.vector_pass(q, Some(b), ja, jb);
+        if !ok {
+            self.q_mod = q_mod;
+            return false;
+        }
+        self.forward(Some(b), ja, jb);
+        let mut rhs = nalgebra::DVector::from_fn(m, |j, _| {
+            let r = self.general[j];
+            self.ineq.row_value(a, r, &self.x) - b[meq + r]
+        });
+        // The free slacks' part (E's entries are the rows' slack entries).
+        for (i, &ri) in self.general.iter().enumerate() {
+            for &(ci, pi) in self.ineq.row(ri) {
+                if ci < body || !self.slack_free[ci - body] {
+                    continue;
+                }
+                let d = self.blocks.hslack[ci - body];
+                if d.is_nan() || d <= 0.0 {
+                    self.q_mod = q_mod;
+                    return false;
+                }
+                rhs[i] -= a.nzval[pi] * q[ci] / d;
+                for (j, &rj) in self.general.iter().enumerate() {
+                    for &(cj, pj) in self.ineq.row(rj) {
+                        if cj == ci {
+                            schur[(j, i)] += a.nzval[pj] * a.nzval[pi] / d;
+                        }
+                    }
+                }
+            }
+        }
+        // (Symmetric in exact arithmetic; kept so in floating point.)
+        let schur = 0.5 * (&schur + schur.transpose());
+        let Some((mut mu, keep)) = solve_skipping_dependent(&schur, &rhs) else {
+            self.q_mod = q_mod;
+            return false;
+        };
+        // The last pass on `q + Cᵀμ`; then once more after one step of iterative refinement
+        // (the rows' residual through the recursion is `rhs − (E D⁻¹ Eᵀ − S) μ`): rows at
+        // neighbouring stages make the Schur system ill-conditioned.
+        for refine in 0..2 {
+            q_mod.copy_from_slice(q);
+            self.slack.iter_mut().for_each(|v| *v = 0.0);
+            for (i, &r) in self.general.iter().enumerate() {
+                for &(c, p) in self.ineq.row(r) {
+                    if c < body {
+                        q_mod[c] += a.nzval[p] * mu[i];
+                    } else if self.slack_free[c - body] {
+                        // s = −(q_s + Eᵀμ)/D, accumulated as Eᵀμ first.
+                        self.slack[c - body] += a.nzval[p] * mu[i];
+                    }
+                }
+            }
+            if !self.vector_pass(&q_mod, Some(b), ja, jb) {
+                self.q_mod = q_mod;
+                return false;
+            }
+            self.forward(Some(b), ja, jb);
+            if !self.free_slacks(q) {
+                self.q_mod = q_mod;
+                return false;
+            }
+            if refine == 1 {
+                break;
+            }
+            let res = nalgebra::DVector::from_fn(m, |j, _| {
+                let r = self.general[j];
+                if keep[j] {
+                    self.ineq.row_value(a, r, &self.x) - b[meq + r]
+                } else {
+                    0.0
+                }
+            });
+            match solve_skipping_dependent(&schur, &res) {
+                Some((step, _)) => mu += step,
+                None => break,
+            }
+        }
+        self.q_mod = q_mod;
+        // Rows implied by the others leave the working set (their multipliers are zero).
+        self.general_mu.clear();
+        let mut i = 0;
+        self.general.retain(|_| {
+            i += 1;
+            keep[i - 1]
+        });
+        self.general_mu
+            .extend(mu.iter().zip(&keep).filter(|(_, k)| **k).map(|(v, _)| *v));
+        true
+    }
+
+    /// The free slacks by stationarity, `s = −(q_s + Eᵀμ)/D` (`self.slack` holds `Eᵀμ`), into
+    /// `x` and `w`; false if a free slack has no curvature.
+    fn free_slacks(&mut self, q: &[f64]) -> bool {
+        let (nuw, body) = (NU * self.lay.n, crate::qp::STAGE * self.lay.n);
+        for (i, s) in self.slack.iter_mut().enumerate() {
+            if self.slack_free[i] {
+                let d = self.blocks.hslack[i];
+                if d.is_nan() || d <= 0.0 {
+                    return false;
+                }
+                *s = -(*s + q[body + i]) / d;
+                self.x[body + i] = *s;
+                self.w[nuw + i] = *s;
+            }
+        }
+        true
+    }
+
+    /// The working set's inputs of stage k and their bound values (zero without `b`).
+    fn fixed_inputs(&self, k: usize, b: Option<&[f64]>) -> ([bool; NU], InputVec) {
         let mut is_fixed = [false; NU];
         let mut ufix = InputVec::zeros();
         for j in 0..NU {
             if let Some((r, sign)) = self.fixed[NU * k + j] {
                 is_fixed[j] = true;
-                ufix[j] = b[self.lay.meq + r] / sign;
+                ufix[j] = b.map_or(0.0, |b| b[self.lay.meq + r] / sign);
             }
         }
         (is_fixed, ufix)
@@ -368,11 +737,11 @@ impl RiccatiQp {
     }
 
     /// The vector part of the backward recursion (every stage, on the current factor part);
-    /// false if a value is not finite.
+    /// without `b`, the defects and the fixed inputs are zero. False if a value is not finite.
     fn vector_pass(
         &mut self,
         q: &[f64],
-        b: &[f64],
+        b: Option<&[f64]>,
         ja: &[StateJacobian],
         jb: &[InputJacobian],
     ) -> bool {
@@ -381,8 +750,10 @@ impl RiccatiQp {
         self.pvec[n] = State::from_column_slice(&q[lay.x(n)..lay.x(n) + NX]);
         for k in (0..n).rev() {
             let lay = &self.lay;
-            let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
-            let h = self.pmat[k + 1] * c + self.pvec[k + 1];
+            let h = match b {
+                Some(b) => self.pmat[k + 1] * State::from_column_slice(&b[k * NX..(k + 1) * NX]),
+                None => State::zeros(),
+            } + self.pvec[k + 1];
             let g = InputVec::from_column_slice(&q[lay.u(k)..lay.u(k) + NU]) + jb[k].tr_mul(&h);
             let (is_fixed, ufix) = self.fixed_inputs(k, b);
             let mut gv = g;
@@ -418,8 +789,9 @@ impl RiccatiQp {
         true
     }
 
-    /// The forward pass: inputs and states into `w`, `xs` and the sparse `x` (slacks zero).
-    fn forward(&mut self, b: &[f64], ja: &[StateJacobian], jb: &[InputJacobian]) {
+    /// The forward pass: inputs and states into `w`, `xs` and the sparse `x` (slacks zero);
+    /// without `b`, the defects are zero.
+    fn forward(&mut self, b: Option<&[f64]>, ja: &[StateJacobian], jb: &[InputJacobian]) {
         let lay = &self.lay;
         let n = lay.n;
         self.xs[0] = State::zeros();
@@ -430,7 +802,9 @@ impl RiccatiQp {
             } else {
                 self.gain[k] * xk + self.kff[k]
             };
-            let c = State::from_column_slice(&b[k * NX..(k + 1) * NX]);
+            let c = b.map_or_else(State::zeros, |b| {
+                State::from_column_slice(&b[k * NX..(k + 1) * NX])
+            });
             let next = if k == 0 {
                 jb[0] * u + c
             } else {
@@ -445,6 +819,67 @@ impl RiccatiQp {
         let body = crate::qp::STAGE * n;
         self.x[body..].iter_mut().for_each(|v| *v = 0.0);
     }
+}
+
+/// `s μ = rhs` for a symmetric positive semidefinite `s` by a Cholesky factorisation that skips
+/// each row dependent on the rows before it (its pivot below [`DEPENDENT_PIVOT`] of its
+/// diagonal): such a row gets `μ = 0` and `false` in the returned mask. `None` if a value is not
+/// finite.
+fn solve_skipping_dependent(
+    s: &nalgebra::DMatrix<f64>,
+    rhs: &nalgebra::DVector<f64>,
+) -> Option<(nalgebra::DVector<f64>, Vec<bool>)> {
+    let m = s.nrows();
+    let mut l = nalgebra::DMatrix::<f64>::zeros(m, m);
+    let mut keep = vec![false; m];
+    for j in 0..m {
+        let d = s[(j, j)]
+            - (0..j)
+                .filter(|&k| keep[k])
+                .map(|k| l[(j, k)].powi(2))
+                .sum::<f64>();
+        if !(s[(j, j)] > 0.0 && d > DEPENDENT_PIVOT * s[(j, j)]) {
+            continue;
+        }
+        let ljj = d.sqrt();
+        l[(j, j)] = ljj;
+        keep[j] = true;
+        for i in j + 1..m {
+            let v = s[(i, j)]
+                - (0..j)
+                    .filter(|&k| keep[k])
+                    .map(|k| l[(i, k)] * l[(j, k)])
+                    .sum::<f64>();
+            l[(i, j)] = v / ljj;
+        }
+    }
+    let mut y = nalgebra::DVector::<f64>::zeros(m);
+    for j in (0..m).filter(|&j| keep[j]) {
+        let v = rhs[j]
+            - (0..j)
+                .filter(|&k| keep[k])
+                .map(|k| l[(j, k)] * y[k])
+                .sum::<f64>();
+        y[j] = v / l[(j, j)];
+    }
+    let mut mu = nalgebra::DVector::<f64>::zeros(m);
+    for j in (0..m).rev().filter(|&j| keep[j]) {
+        let v = y[j]
+            - (j + 1..m)
+                .filter(|&k| keep[k])
+                .map(|k| l[(k, j)] * mu[k])
+                .sum::<f64>();
+        mu[j] = v / l[(j, j)];
+    }
+    mu.iter().all(|v| v.is_finite()).then_some((mu, keep))
+}
+
+/// Whether inequality row `r` has a non-zero entry on an input or a state (the plan's columns,
+/// below `body`).
+fn acts_on_the_plan(ineq: &IneqEntries, a: &CscMatrix<f64>, r: usize, body: usize) -> bool {
+    ineq.row(r)
+        .iter()
+        .any(|&(c, p)| c < body && a.nzval[p] != 0.0)
 }
 
 /// `out = aᵀ p a` for a step Jacobian `a` (the structure of [`has_step_jacobian_structure`]:

@@ -128,7 +128,10 @@ pub struct QpSettings {
     /// reach a point that satisfies every row with non-negative multipliers — such a point is
     /// the QP's exact optimum ([`crate::condense`]) [-]. Default true (measured in
     /// `rust/nmpc/ABLATION.md`: 3–13× faster per step; on the seed's tasks almost no QP has an
-    /// active bound). Its linear algebra is [`Self::shortcut_solver`].
+    /// active bound). Its linear algebra is [`Self::shortcut_solver`]; the Riccati recursion's
+    /// working set also holds the other inequality rows (obstacle and soft-constraint rows,
+    /// their slacks at zero or free), starting from those of Clarabel's last solution
+    /// ([`crate::riccati`]).
     pub unconstrained_shortcut: bool,
     /// How the shortcut solves its equality-constrained QPs [-]: on the condensed `4N × 4N`
     /// Hessian (`O(N³)`, at most [`MAX_CONDENSED_HORIZON`] stages) or by a Riccati recursion on

@@ -152,14 +152,28 @@ impl IneqEntries {
         }
     }
 
+    /// Inequality row `r`'s entries (counted from `lay.meq`): `(column, position in a.nzval)`.
+    #[inline]
+    pub fn row(&self, r: usize) -> &[(usize, usize)] {
+        &self.by_row[self.row_start[r]..self.row_start[r + 1]]
+    }
+
     /// `(A z)` of inequality row `r` (counted from `lay.meq`).
     #[inline]
     pub fn row_value(&self, a: &CscMatrix<f64>, r: usize, z: &[f64]) -> f64 {
-        self.by_row[self.row_start[r]..self.row_start[r + 1]]
-            .iter()
-            .map(|&(c, p)| a.nzval[p] * z[c])
-            .sum()
+        self.row(r).iter().map(|&(c, p)| a.nzval[p] * z[c]).sum()
     }
+}
+
+/// A row of another solver's solution joins a shortcut's working set when its multiplier
+/// exceeds this share of the largest inequality multiplier (at least 1) [-].
+pub(crate) const SEED_MULTIPLIER: f64 = 1e-6;
+
+/// The least multiplier of a working-set row taken from the inequality multipliers `y_ineq` of
+/// another solver's solution ([`SEED_MULTIPLIER`] of the largest, at least 1) by
+/// [`crate::riccati::RiccatiQp::seed`].
+pub(crate) fn seed_threshold(y_ineq: &[f64]) -> f64 {
+    SEED_MULTIPLIER * y_ineq.iter().fold(1.0, |m: f64, v| m.max(v.abs()))
 }
 
 /// Whether a shortcut's working set `ws` (per input column, the bound row and sign it is fixed

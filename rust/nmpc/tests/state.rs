@@ -24,10 +24,25 @@ fn same(a: &NmpcSolution, b: &NmpcSolution) {
 }
 
 fn history_then_compare(s: NmpcSettings, reference: Reference, n_before: usize, n_after: usize) {
+    flown_then_compare(
+        Nmpc::new(s, QuadParams::default()).unwrap(),
+        State::zeros(),
+        reference,
+        n_before,
+        n_after,
+    );
+}
+
+fn flown_then_compare(
+    mut a: Nmpc,
+    x0: State,
+    reference: Reference,
+    n_before: usize,
+    n_after: usize,
+) {
     let plant = Plant::default();
     let push = Wrench::from_force(Vector3::new(3.0, -1.0, 0.0));
-    let mut a = Nmpc::new(s, QuadParams::default()).unwrap();
-    let mut x = State::zeros();
+    let mut x = x0;
     for k in 0..n_before {
         let t = 0.1 * k as f64;
         let sol = a.solve(&x, t, ReferenceWindow::Trajectory(&reference));
@@ -35,6 +50,9 @@ fn history_then_compare(s: NmpcSettings, reference: Reference, n_before: usize, 
     }
     let json = serde_json::to_string(&a.state()).unwrap();
     let mut b = Nmpc::from_state(serde_json::from_str(&json).unwrap()).unwrap();
+    // Everything saved is restored (the shortcut's working sets too: a solve from another
+    // working set may end bit for bit the same).
+    assert_eq!(serde_json::to_string(&b.state()).unwrap(), json);
     assert_eq!(a.last_solution(), b.last_solution());
     assert_eq!(a.disturbance_estimate(), b.disturbance_estimate());
     for k in n_before..n_before + n_after {
@@ -83,6 +101,26 @@ fn active_bounds_and_soft_constraints_restore_bit_for_bit() {
     let mut s = NmpcSettings::paper().rti();
     s.u_max = [12.0; 4];
     history_then_compare(s, Reference::Spiral, 12, 8);
+}
+
+#[test]
+fn obstacle_rows_of_the_working_set_restore_bit_for_bit() {
+    // Pillars across the line: the Riccati shortcut holds obstacle rows (and free slacks)
+    // in its working set when the state is saved, and they carry over with the scene.
+    use quadnmpc_plant::scene::{Obstacle, Scene};
+    let pillar = |x: f64, y: f64| Obstacle::Cylinder {
+        center: [x, y],
+        radius: 0.2,
+        height: None,
+    };
+    let scene = Scene::new(vec![pillar(1.0, 0.05), pillar(1.8, -0.1)], None, 0.1).unwrap();
+    let line = Reference::line([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 10.0).unwrap();
+    let mut x0 = State::zeros();
+    x0[2] = 1.0;
+    for (s, before) in [(NmpcSettings::tuned(), 8), (NmpcSettings::paper(), 9)] {
+        let a = Nmpc::with_scene(s, QuadParams::default(), scene.clone()).unwrap();
+        flown_then_compare(a, x0, line.clone(), before, 10);
+    }
 }
 
 #[test]

@@ -27,8 +27,9 @@
 //!    the true bounds. The QP is first tried by the shortcut of
 //!    [`crate::QpSettings::unconstrained_shortcut`] (a verified working set of input bounds with
 //!    the slacks at zero — the exact optimum whenever it settles — solved by a Riccati recursion
-//!    in `O(N)`, or by Cholesky solves of the condensed Hessian, see
-//!    [`crate::QpSettings::shortcut_solver`]), else solved by Clarabel;
+//!    in `O(N)`, which also holds obstacle and soft-constraint rows and frees their slacks, or by
+//!    Cholesky solves of the condensed Hessian, see [`crate::QpSettings::shortcut_solver`]),
+//!    else solved by Clarabel, whose binding rows the recursion starts from next;
 //! 4. backtracking line search on the ℓ1 merit `φ(z) = J(z) + μ‖c(z)‖₁` (`c` = shooting
 //!    defects, `μ = max(μ, 1.1‖λ‖∞)`), Armijo condition with the directional derivative
 //!    `∇Jᵀ Δz − μ‖c‖₁`; full step in RTI mode;

@@ -62,6 +62,10 @@ pub struct NmpcState {
     p_in_solver: SolverHessian,
     p_stale: bool,
     working_set: Option<Vec<Option<(usize, f64)>>>,
+    /// The Riccati shortcut's general rows and free slacks (absent in states saved before
+    /// they existed: none).
+    #[serde(default)]
+    general_working_set: Option<(Vec<usize>, Vec<bool>)>,
     /// Memory of the transient weights (absent in states saved before they existed).
     #[serde(default)]
     transient: TransientMemory,
@@ -96,6 +100,10 @@ impl Nmpc {
             p_in_solver: self.p_in_solver,
             p_stale: self.solvers.p_stale,
             working_set: self.solvers.working_set().map(<[_]>::to_vec),
+            general_working_set: self
+                .solvers
+                .general_working_set()
+                .map(|(r, f)| (r.to_vec(), f.to_vec())),
             transient: self.mem.transient,
             scene: self.scene.clone(),
         }
@@ -141,6 +149,12 @@ impl Nmpc {
             (None, false) => {}
             (None, true) => return Err(shape("state.working_set", expected, 0)),
             (Some(ws), false) => return Err(shape("state.working_set", 0, ws.len())),
+        }
+        if let Some((rows, free)) = &s.general_working_set {
+            let slacks = c.solvers.general_working_set().map_or(0, |(_, f)| f.len());
+            if c.solvers.set_general_working_set(rows, free) != Some(true) {
+                return Err(shape("state.general_working_set", slacks, free.len()));
+            }
         }
         c.mem.plan_z = s.plan_z;
         c.mem.plan_y = s.plan_y;

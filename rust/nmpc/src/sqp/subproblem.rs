@@ -205,7 +205,13 @@ impl QpSolvers {
         } else {
             HessianValues::Unchanged
         };
-        self.backend.solve(&data.p.csc, q, &data.a.csc, b, hessian)
+        let out = self.backend.solve(&data.p.csc, q, &data.a.csc, b, hessian);
+        // The shortcut missed (or was not asked): its next QPs start from this one's general
+        // rows and free slacks.
+        if let (Some(r), true) = (self.riccati.as_mut(), out.ok()) {
+            r.seed(&data.a.csc, &self.backend.x, &self.backend.y);
+        }
+        out
     }
 
     /// The QP with linear term `q` and right-hand side `b` (true input bounds) on the `P`,
@@ -260,6 +266,19 @@ impl QpSolvers {
             (None, Some(c)) => Some(c.set_working_set(ws)),
             (None, None) => None,
         }
+    }
+
+    /// The Riccati shortcut's general rows and free slacks ([`RiccatiQp::general_working_set`]).
+    pub fn general_working_set(&self) -> Option<(&[usize], &[bool])> {
+        self.riccati.as_ref().map(RiccatiQp::general_working_set)
+    }
+
+    /// Restore [`Self::general_working_set`]: `None` without the Riccati shortcut, else whether
+    /// it fits (nothing changed if not).
+    pub fn set_general_working_set(&mut self, rows: &[usize], free: &[bool]) -> Option<bool> {
+        self.riccati
+            .as_mut()
+            .map(|r| r.set_general_working_set(rows, free))
     }
 
     /// Forget the shortcut's working set.

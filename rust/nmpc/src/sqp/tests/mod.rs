@@ -739,6 +739,8 @@ mod residual {
 
 mod jacobian_reuse;
 
+mod obstacle_shortcut;
+
 mod deadline;
 
 /// The exact Hessian convexified block by block of its structure is the one convexified
