@@ -112,8 +112,9 @@ pub(crate) struct RiccatiQp {
     /// The states of the last forward pass (`X_0 = 0` at index 0).
     xs: Vec<State>,
     /// The general rows (inequality rows other than input bounds, e.g. obstacle rows) held as
-    /// equalities with their slacks at zero, their multipliers, and the linear term with the
-    /// multipliers folded in (`q + Cᵀμ`); empty at the start of every QP.
+    /// equalities, their multipliers, and the linear term with the multipliers folded in
+    /// (`q + Cᵀμ`); the rows are kept between QPs (and saved with the controller's state), and
+    /// taken from Clarabel's solution after a miss ([`Self::seed`]).
     general: Vec<usize>,
     general_mu: Vec<f64>,
     q_mod: Vec<f64>,
@@ -501,8 +502,9 @@ impl RiccatiQp {
     /// zero defects and fixed inputs at zero) gives a column of `S = −C H⁻¹ Cᵀ`; the free
     /// slacks, with `s = −D⁻¹(q_s + Eᵀμ)` by stationarity (`D` their Hessian diagonal), add
     /// `−E D⁻¹ Eᵀ`, and the rows' multipliers solve `(E D⁻¹ Eᵀ − S) μ = C z₀ − d − E D⁻¹ q_s` for
-    /// the solution `z₀` without the rows; the last pass is on `q + Cᵀμ`. False if a value is
-    /// not finite, a free slack has no curvature, or the rows are linearly dependent.
+    /// the solution `z₀` without the rows; the last pass is on `q + Cᵀμ`. A row dependent on
+    /// the rows before it leaves the working set. False if a value is not finite or a free
+    /// slack has no curvature.
     fn pass(
         &mut self,
         q: &[f64],
@@ -928,6 +930,29 @@ fn sandwich(a: &StateJacobian, p: &StageQ, out: &mut StageQ) {
 mod tests {
     use super::*;
     use quadnmpc_plant::{step_jacobians, Input, Integrator, QuadParams, Wrench};
+
+    #[test]
+    fn a_dependent_row_is_skipped_and_the_rest_solved() {
+        use nalgebra::{DMatrix, DVector};
+        // Row 1 is row 0 again; rows 0 and 2 are independent.
+        let c = DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 1.0, 2.0, 0.5, -1.0]);
+        let s = &c * c.transpose();
+        let rhs = DVector::from_column_slice(&[3.0, 3.0, -1.0]);
+        let (mu, keep) = solve_skipping_dependent(&s, &rhs).unwrap();
+        assert_eq!(keep, vec![true, false, true]);
+        assert_eq!(mu[1], 0.0);
+        let kept = DMatrix::from_row_slice(2, 2, &[s[(0, 0)], s[(0, 2)], s[(2, 0)], s[(2, 2)]]);
+        let direct = kept
+            .lu()
+            .solve(&DVector::from_column_slice(&[3.0, -1.0]))
+            .unwrap();
+        approx::assert_relative_eq!(mu[0], direct[0], epsilon = 1e-12);
+        approx::assert_relative_eq!(mu[2], direct[1], epsilon = 1e-12);
+        // Nothing to keep: a zero matrix.
+        let (mu, keep) =
+            solve_skipping_dependent(&DMatrix::zeros(2, 2), &rhs.rows(0, 2).into()).unwrap();
+        assert_eq!((keep, mu.amax()), (vec![false, false], 0.0));
+    }
 
     #[test]
     fn the_sandwich_is_the_dense_product() {
