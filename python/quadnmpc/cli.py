@@ -227,6 +227,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw mass, inertia, thrust and drag factors in [1 - F, 1 + F] per episode",
     )  # fmt: skip
     c.add_argument("--disturbance", nargs="*", default=None, help="any of step, wind, gusts")
+    c.add_argument(
+        "--swarm", choices=["formation4", "swap8"], default=None,
+        help="a multi-vehicle scenario: --episodes worlds, one dataset episode per vehicle "
+        "(quadnmpc/TASK-LAYOUTM/EXPERT-v0)",
+    )  # fmt: skip
     c.add_argument("--dataset", default=None, help="dataset id (quadnmpc/TASK/EXPERT-v0)")
     c.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -596,18 +601,35 @@ def collect_cmd(args: argparse.Namespace) -> int:
     if args.disturbance:
         env_kwargs["disturbance"] = list(args.disturbance)
     start = time.perf_counter()
-    data = collect(
-        args.task,
-        args.expert,
-        args.episodes,
-        noise=args.noise,
-        n_envs=args.n_envs,
-        seed=args.seed,
-        env_kwargs=env_kwargs,
-        dataset=args.dataset,
-        progress=False if args.no_progress else None,
-        overwrite=args.overwrite,
-    )
+    if args.swarm is not None:
+        from quadnmpc.learn.swarm import SCENARIOS
+        from quadnmpc.learn.swarm import collect as collect_worlds
+
+        data = collect_worlds(
+            **SCENARIOS[args.swarm],
+            expert=args.expert,
+            worlds=args.episodes,
+            noise=args.noise,
+            worlds_at_once=max(1, args.n_envs // SCENARIOS[args.swarm]["vehicles"]),
+            seed=args.seed,
+            env_kwargs=env_kwargs,
+            dataset=args.dataset,
+            progress=False if args.no_progress else None,
+            overwrite=args.overwrite,
+        )
+    else:
+        data = collect(
+            args.task,
+            args.expert,
+            args.episodes,
+            noise=args.noise,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            env_kwargs=env_kwargs,
+            dataset=args.dataset,
+            progress=False if args.no_progress else None,
+            overwrite=args.overwrite,
+        )
     print(
         f"wrote {data.spec.dataset_id}: {data.total_episodes} episodes, {data.total_steps} "
         f"steps in {time.perf_counter() - start:.1f} s, to {data.spec.data_path}"

@@ -31,13 +31,16 @@ from quadnmpc.envs._common import check_expert, make_core
 
 __all__ = [
     "Episode",
+    "claim",
     "collect",
     "dataset_id",
+    "dataset_settings",
     "env_id",
     "expert_nmpc",
     "relabel",
     "rollouts",
     "seeded_core",
+    "write",
 ]
 
 _NAMES = {"hover": "Hover", "figure8": "Figure8", "spiral": "Spiral"}
@@ -107,8 +110,18 @@ def seeded_core(settings: Mapping[str, Any], seeds: list[int]) -> Any:
 
 
 def _batch(
-    settings: dict[str, Any], expert: str, seeds: list[int], noise: float, rng: Any
+    settings: Mapping[str, Any],
+    expert: str,
+    seeds: list[int],
+    noise: float,
+    rng: Any,
+    vehicles: int = 1,
 ) -> Iterator[Episode]:
+    """Fly the rows seeded ``seeds`` to their episodes' ends; one :class:`Episode` per row. With
+    ``vehicles = M > 1`` the rows are worlds of ``M`` consecutive vehicles: each episode's
+    ``infos`` also hold ``agent`` (the vehicle's index in its world, per step) and
+    ``world_states`` ``(T+1, M, 12)`` (every vehicle of its world), and its seed is the world's
+    (its first row's: ``MultiQuadEnv.reset(seed=...)`` replays the world's start)."""
     m = len(seeds)
     core = seeded_core(settings, seeds)
     obs = [np.array(core.reset())]
@@ -138,6 +151,17 @@ def _batch(
         ("r", rewards), ("te", terms), ("tr", truncs))}  # fmt: skip
     for i, s in enumerate(seeds):
         t = int(length[i])
+        infos = {
+            "expert_action": stack["label"][i, : t + 1].astype(np.float32),
+            "state": stack["state"][i, : t + 1],
+            "time": stack["time"][i, : t + 1],
+        }
+        if vehicles > 1:
+            first = i - i % vehicles
+            s = seeds[first]
+            infos["agent"] = np.full(t + 1, i % vehicles, dtype=np.int64)
+            world = stack["state"][first : first + vehicles, : t + 1]
+            infos["world_states"] = np.ascontiguousarray(world.transpose(1, 0, 2))
         yield Episode(
             seed=s,
             observations=stack["obs"][i, : t + 1],
@@ -145,11 +169,7 @@ def _batch(
             rewards=stack["r"][i, :t],
             terminations=stack["te"][i, :t],
             truncations=stack["tr"][i, :t],
-            infos={
-                "expert_action": stack["label"][i, : t + 1].astype(np.float32),
-                "state": stack["state"][i, : t + 1],
-                "time": stack["time"][i, : t + 1],
-            },
+            infos=infos,
         )
 
 
@@ -178,10 +198,42 @@ def collect(
         InvalidParameterError: a bad argument, or the dataset exists and not ``overwrite``.
     """
     import gymnasium as gym
-    import minari
-    from minari.data_collector import EpisodeBuffer
 
     name = dataset or dataset_id(task, expert)
+    claim(name, overwrite)
+    kwargs = dict(env_kwargs or {})
+    with warnings.catch_warnings():
+        # The datasets are of the -v1 ids on purpose: Gymnasium's "out of date" (-v2 exists).
+        warnings.filterwarnings("ignore", message=r".*is out of date", category=DeprecationWarning)
+        env = gym.make(env_id(task), **kwargs)
+        eval_env = gym.make(env_id(task), **{**kwargs, "randomize_init": False})
+    items = rollouts(task, expert, episodes, noise=noise, n_envs=n_envs, seed=seed,
+                     env_kwargs=kwargs)  # fmt: skip
+    bar = Progress(episodes, f"quadnmpc collect {expert} on {task}", "episode", enabled=progress)
+    description = (
+        f"{episodes} episodes of the {expert} expert on {env_id(task)} (random starts"
+        f"{', action noise σ=' + str(noise) if noise else ''}); infos: the expert's clean "
+        "action, the true state and the time per step."
+    )
+    data = write(name, items, bar, algorithm=_algorithm(expert, noise), description=description,
+                 env=env.spec, eval_env=eval_env.spec)  # fmt: skip
+    env.close()
+    eval_env.close()
+    return data
+
+
+def _algorithm(expert: str, noise: float) -> str:
+    return f"{expert} expert" + (f", DART noise σ={noise}" if noise else "")
+
+
+def claim(name: str, overwrite: bool) -> None:
+    """Make room for the Minari dataset ``name``: delete it with ``overwrite``, else refuse.
+
+    Raises:
+        InvalidParameterError: the dataset exists and not ``overwrite``.
+    """
+    import minari
+
     if name in minari.list_local_datasets():
         if not overwrite:
             from minari.storage import get_dataset_path
@@ -191,18 +243,32 @@ def collect(
                 "(--overwrite) to replace it, or another dataset id (--dataset)"
             )
         minari.delete_dataset(name)
-    kwargs = dict(env_kwargs or {})
-    with warnings.catch_warnings():
-        # The datasets are of the -v1 ids on purpose: Gymnasium's "out of date" (-v2 exists).
-        warnings.filterwarnings("ignore", message=r".*is out of date", category=DeprecationWarning)
-        env = gym.make(env_id(task), **kwargs)
-        eval_env = gym.make(env_id(task), **{**kwargs, "randomize_init": False})
-    items = rollouts(task, expert, episodes, noise=noise, n_envs=n_envs, seed=seed,
-                     env_kwargs=kwargs)  # fmt: skip
+
+
+def write(
+    name: str,
+    items: Iterator[Episode],
+    bar: Progress,
+    *,
+    algorithm: str,
+    description: str,
+    env: Any = None,
+    eval_env: Any = None,
+    spaces: tuple[Any, Any] | None = None,
+    settings: Mapping[str, Any] | None = None,
+) -> Any:
+    """Write ``items`` as the Minari dataset ``name`` (episode ``k`` has id ``k`` and the
+    episode's seed), counting them on ``bar``; ``env`` / ``eval_env`` are Gymnasium specs, or
+    ``spaces = (observation, action)`` for data of an env Gymnasium cannot make (the
+    multi-vehicle worlds). ``settings`` (the env's arguments, JSON-able) are kept in the
+    dataset's metadata as ``quadnmpc_settings`` (:func:`dataset_settings` reads them back)."""
+    import json
+
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
     buffers = []
-    with Progress(
-        episodes, f"quadnmpc collect {expert} on {task}", "episode", enabled=progress
-    ) as bar:
+    with bar:
         for k, e in enumerate(items):
             buffers.append(
                 EpisodeBuffer(
@@ -217,28 +283,43 @@ def collect(
                 )
             )
             bar.update(1)
-    algorithm = f"{expert} expert" + (f", DART noise σ={noise}" if noise else "")
-    description = (
-        f"{episodes} episodes of the {expert} expert on {env_id(task)} (random starts"
-        f"{', action noise σ=' + str(noise) if noise else ''}); infos: the expert's clean "
-        "action, the true state and the time per step."
-    )
+    observation_space, action_space = spaces or (None, None)
     with warnings.catch_warnings():
         # No permalink or e-mail to give for a locally collected dataset.
         warnings.filterwarnings("ignore", message=r"`(code_permalink|author_email)` is set to None")
+        if env is None:
+            # spaces instead (documented in the dataset's description and settings)
+            warnings.filterwarnings("ignore", message=r"`eval_env` is set to None")
+            warnings.filterwarnings("ignore", message=r"env_spec is None")
         data = minari.create_dataset_from_buffers(
             dataset_id=name,
             buffer=buffers,
-            env=env.spec,
-            eval_env=eval_env.spec,
+            env=env,
+            eval_env=eval_env,
             algorithm_name=algorithm,
             author="quadnmpc",
             description=description,
             requirements=["quadnmpc"],
+            observation_space=observation_space,
+            action_space=action_space,
         )
-    env.close()
-    eval_env.close()
+    if settings is not None:
+        data.storage.update_metadata({"quadnmpc_settings": json.dumps(dict(settings))})
     return data
+
+
+def dataset_settings(dataset: Any) -> dict[str, Any]:
+    """The env arguments a dataset of :func:`collect` or :func:`quadnmpc.learn.swarm.collect`
+    was flown with: its ``quadnmpc_settings`` metadata, else its env spec's arguments."""
+    import json
+
+    meta = dataset.storage.metadata
+    if "quadnmpc_settings" in meta:
+        return dict(json.loads(meta["quadnmpc_settings"]))
+    env = dataset.recover_environment()
+    settings = dict(env.spec.kwargs)
+    env.close()
+    return settings
 
 
 def expert_nmpc(preset: str, env_config: Mapping[str, Any]) -> tuple[Any, Any]:

@@ -30,12 +30,16 @@ from quadnmpc._core import InvalidParameterError
 from quadnmpc._progress import Progress
 from quadnmpc.envs import task_settings
 from quadnmpc.envs._common import check_expert, make_core
+from quadnmpc.learn.data import dataset_settings
 from quadnmpc.learn.train import TrainedPolicy, evaluate, make_vec_env, save
 
 __all__ = ["bc", "dagger", "fit", "new_policy"]
 
 #: The learner's network (actor and critic): wider than SB3's default 64-64, to hold an NMPC.
 NET_ARCH = {"pi": [256, 256], "vf": [256, 256]}
+#: Held-out worlds a behaviour-cloned multi-vehicle policy is flown over at the end
+#: (``info["final"]``, :func:`quadnmpc.learn.swarm.evaluate`).
+_BC_SWARM_WORLDS = 20
 
 
 #: What ``quadnmpc imitate dagger --robust`` trains under (on top of the task's ``-v1``
@@ -153,8 +157,7 @@ def bc(
         obs.append(ep.observations)
         labels.append(ep.infos["expert_action"])
     x, y = np.concatenate(obs), np.concatenate(labels)
-    env = data.recover_environment()
-    settings = {**dict(env.spec.kwargs)}
+    settings = dataset_settings(data)
     task = settings["task"]
     model = new_policy(task, settings, seed)
     rms = _Normalizer(x).rms
@@ -174,7 +177,13 @@ def bc(
         "wall_s": time.perf_counter() - started,
     }
     policy = _wrap(model, rms, settings, info)
-    info["final"] = evaluate(policy)
+    if int(dict(settings.get("swarm") or {}).get("vehicles", 1)) > 1:
+        from quadnmpc.learn.swarm import evaluate as fly_worlds
+
+        final = fly_worlds(policy, settings, _BC_SWARM_WORLDS)
+        info["final"] = {k: v for k, v in final.items() if k != "clean"}
+    else:
+        info["final"] = evaluate(policy)
     if out is not None:
         save(policy, out)
     return policy

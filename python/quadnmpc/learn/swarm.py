@@ -8,6 +8,10 @@ neighbours), trained by DAgger on the multi-vehicle NMPC expert's labels.
   call per step; the learner is refitted on all labels so far and validated on held-out worlds.
 - :func:`evaluate` — fly a policy (or the expert) alone over held-out worlds: the share that
   finishes without a contact or any termination, the tracking rms and the closest approach.
+- :func:`collect` — the expert's flights as a per-agent Minari dataset (one episode per vehicle
+  of each world, with its world's states), for behaviour cloning with parameter sharing
+  (:func:`quadnmpc.learn.imitate.bc`) or any offline learner; :func:`recover_env` rebuilds the
+  world as a :class:`~quadnmpc.envs.multi.MultiQuadEnv`.
 
 The learner, its normalisation and the run format are :mod:`quadnmpc.learn.imitate`'s; the
 saved ``run.json`` settings hold the ``swarm`` setting, so the policy is flown by
@@ -28,17 +32,20 @@ from quadnmpc._core import InvalidParameterError
 from quadnmpc._progress import Progress
 from quadnmpc.envs import V1_KWARGS
 from quadnmpc.envs._common import check_expert
-from quadnmpc.learn.data import seeded_core
+from quadnmpc.learn.data import _algorithm, _batch, claim, dataset_settings, seeded_core, write
 from quadnmpc.learn.imitate import _Normalizer, _set_std, _wrap, fit, new_policy, rollout
 from quadnmpc.learn.train import TrainedPolicy, save
 
 __all__ = [
     "SCENARIOS",
     "SWARM_INIT_NOISE",
+    "collect",
     "dagger",
+    "dataset_id",
     "evaluate",
     "leaderboard",
     "leaderboard_table",
+    "recover_env",
     "swarm_settings",
 ]
 
@@ -303,3 +310,94 @@ def dagger(
     if out is not None:
         save(policy, out)
     return policy
+
+
+def _layout_name(layout: str | Mapping[str, Any]) -> str:
+    return layout if isinstance(layout, str) else next(iter(layout), "formation")
+
+
+def dataset_id(task: str, vehicles: int, layout: str | Mapping[str, Any], expert: str) -> str:
+    """``quadnmpc/<task>-<layout><vehicles>/<expert>-v0``, e.g.
+    ``quadnmpc/figure8-formation4/tuned-v0``."""
+    return f"quadnmpc/{task}-{_layout_name(layout)}{vehicles}/{expert}-v0"
+
+
+def collect(
+    task: str = "figure8",
+    vehicles: int = 4,
+    layout: str | Mapping[str, Any] = "formation",
+    expert: str = "tuned",
+    worlds: int = 100,
+    *,
+    noise: float = 0.0,
+    worlds_at_once: int = 16,
+    seed: int = 0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    dataset: str | None = None,
+    progress: bool | None = None,
+    overwrite: bool = False,
+) -> Any:
+    """Fly the multi-vehicle ``expert`` over ``worlds`` worlds of a swarm task
+    (:func:`swarm_settings`: random starts of :data:`SWARM_INIT_NOISE`; ``worlds_at_once`` in one
+    Rust batch) and write the per-agent Minari dataset (default id :func:`dataset_id`).
+
+    Episode ``w·M + i`` is vehicle ``i`` of world ``w``: its own observations (neighbours
+    included), executed actions (the expert's plus optional DART noise ``noise``), rewards and
+    flags, and ``infos`` with the expert's clean action, the vehicle's state and the time, its
+    index ``agent`` and its world's ``world_states`` ``(T+1, M, 12)`` per step. Its seed is
+    the world's, ``seed + w·M``: ``recover_env(data).reset(seed=...)`` replays the world's
+    start. The env's arguments are in the metadata (``quadnmpc_settings``); Gymnasium cannot
+    make a multi-vehicle world, so the dataset has spaces and no env spec.
+
+    Raises:
+        InvalidParameterError: a bad argument, or the dataset exists and not ``overwrite``.
+    """
+    check_expert(expert)
+    if min(worlds, worlds_at_once, vehicles) < 1:
+        raise InvalidParameterError("worlds, worlds_at_once and vehicles must be >= 1")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise InvalidParameterError(f"noise must be a finite σ >= 0, got {noise!r}")
+    settings = swarm_settings(task, vehicles, layout, None, env_kwargs)
+    m = vehicles
+    probe = seeded_core(settings, _row_seeds(seed, 1, m))  # checks the settings first
+    from quadnmpc.envs._common import action_space, observation_space
+
+    spaces = (observation_space(probe), action_space(probe.config()))
+    name = dataset or dataset_id(task, m, layout, expert)
+    claim(name, overwrite)
+    rng = np.random.default_rng(seed)
+
+    def items() -> Any:
+        for start in range(0, worlds, worlds_at_once):
+            count = min(worlds_at_once, worlds - start)
+            seeds = _row_seeds(seed + start * m, count, m)
+            yield from _batch(settings, expert, seeds, noise, rng, vehicles=m)
+
+    bar = Progress(worlds * m, f"quadnmpc collect {expert} on {name}", "episode",
+                   enabled=progress)  # fmt: skip
+    description = (
+        f"{worlds} worlds of {m} vehicles ({_layout_name(layout)} on {task}) flown by the "
+        f"{expert} expert (random starts{', action noise σ=' + str(noise) if noise else ''}); "
+        f"episode w*{m}+i is vehicle i of world w; infos: the expert's clean action, the "
+        "vehicle's state, the time, its index `agent` and its world's `world_states` per step."
+    )
+    return write(name, items(), bar, algorithm=_algorithm(expert, noise),
+                 description=description, spaces=spaces, settings=settings)  # fmt: skip
+
+
+def recover_env(dataset: Any, **kwargs: Any) -> Any:
+    """The :class:`~quadnmpc.envs.multi.MultiQuadEnv` a dataset of :func:`collect` was flown in
+    (``kwargs`` override its arguments); ``reset(seed=episode.seed)`` replays that world.
+
+    Raises:
+        InvalidParameterError: the dataset holds no multi-vehicle settings.
+    """
+    from quadnmpc.envs.multi import MultiQuadEnv
+
+    settings = {**dataset_settings(dataset), **kwargs}
+    swarm = dict(settings.pop("swarm", None) or {})
+    if "vehicles" not in swarm:
+        raise InvalidParameterError(
+            f"dataset {dataset.spec.dataset_id!r} is not of several vehicles (no swarm setting)"
+        )
+    return MultiQuadEnv(**swarm, **settings)
