@@ -73,6 +73,45 @@ def test_bad_arguments_are_typed_errors():
         swarm.dagger(beta=2.0)
     with pytest.raises(InvalidParameterError):
         swarm.dagger(expert="oracle")
+    with pytest.raises(InvalidParameterError):
+        swarm.dagger(start_scale=0.0)
+
+
+def test_training_worlds_start_wider_and_fly_on_through_contacts(monkeypatch):
+    import quadnmpc.learn.swarm as module
+
+    seen, real = [], module.rollout
+    monkeypatch.setattr(module, "rollout",
+                        lambda part, *a, **k: seen.append(part) or real(part, *a, **k))  # fmt: skip
+    flown = []
+
+    def fake_evaluate(p, s, *a, **k):
+        flown.append(s)
+        return {"success": 0.0, "rms_m": 1.0}
+
+    monkeypatch.setattr(module, "evaluate", fake_evaluate)
+    policy = swarm.dagger(iterations=1, worlds=2, epochs=1, validation=1, max_steps=5,
+                          start_scale=2.0, through_contacts=True, progress=False)  # fmt: skip
+    assert len(seen) == 2 and policy.info["start_scale"] == 2.0
+    for part in seen:
+        assert part["init_noise"] == {k: 2 * v for k, v in swarm.SWARM_INIT_NOISE.items()}
+        assert part["swarm"]["terminate_on_collision"] is False
+    assert [p["random_phase"] for p in seen if "random_phase" in p] == [False]
+    # Validation and the saved run keep the task's own starts and contact rule.
+    for s in (flown[0], policy.settings):
+        assert s["init_noise"] == swarm.SWARM_INIT_NOISE
+        assert "terminate_on_collision" not in s["swarm"]
+    # Through a contact a training world flies on: two vehicles started on top of each other
+    # (offsets 0.1 m apart) are labelled for every step.
+    tight = {"swarm": {"vehicles": 2, "layout": {"formation": {"offsets": [[0, 0, 0],
+                                                                         [0.1, 0, 0]]}},
+                       "neighbours": 1, "terminate_on_collision": False}}  # fmt: skip
+    settings = swarm.swarm_settings("hover", 2, env_kwargs={**tight, "randomize_init": False})
+    x, _, _ = real(settings, "pid", [0, 1], None, 1.0, np.random.default_rng(0), 7)
+    assert len(x) == 2 * 7
+    settings["swarm"]["terminate_on_collision"] = True
+    x, _, _ = real(settings, "pid", [0, 1], None, 1.0, np.random.default_rng(0), 7)
+    assert len(x) == 2
 
 
 def test_the_swarm_leaderboard_shows_where_the_pid_collides(tmp_path, capsys):
@@ -92,3 +131,44 @@ def test_the_swarm_leaderboard_shows_where_the_pid_collides(tmp_path, capsys):
     assert main(["eval", "--swarm", "formation4", "--starts", "1", "nmpc-paper",
                  "--json", str(out)]) == 0  # fmt: skip
     assert "nmpc-paper" in capsys.readouterr().out and out.exists()
+
+
+def test_ppo_with_parameter_sharing_trains_on_worlds_and_flies_the_leaderboard(tmp_path):
+    small = {"n_steps": 8, "batch_size": 16}
+    policy = swarm.ppo("hover", 2, "formation", timesteps=64, seed=1, out=tmp_path / "run",
+                       hyperparameters=small, progress=False)  # fmt: skip
+    info = policy.info
+    # The hover recipe's 16 envs: 8 worlds of 2 vehicles, one sub-env each.
+    assert (info["method"], info["vehicles"], info["worlds"], info["n_envs"]) == (
+        "ppo-swarm", 2, 8, 16)
+    assert policy.settings["swarm"]["vehicles"] == 2
+    assert policy.settings["seed_start_probability"] == 0.0
+    assert policy.settings["init_noise"] == swarm.SWARM_INIT_NOISE
+    # Evaluations fly held-out worlds (the share flown cleanly), not one vehicle's start.
+    assert info["evaluations"] and all("success" in e and "steps" not in e
+                                       for e in info["evaluations"])  # fmt: skip
+    assert info["final"]["worlds"] == 8
+    loaded = load(tmp_path / "run")
+    assert loaded.info["method"] == "ppo-swarm"
+    obs = np.zeros((3, policy.model.observation_space.shape[0]), np.float32)
+    np.testing.assert_allclose(loaded.predict(obs), policy.predict(obs), atol=1e-6)
+    with pytest.raises(InvalidParameterError):
+        swarm.ppo(vehicles=0)
+    with pytest.raises(InvalidParameterError):
+        swarm.ppo(task="loop")
+
+
+def test_the_cli_trains_ppo_on_a_swarm_scenario_and_refuses_what_it_cannot(tmp_path, capsys):
+    from quadnmpc.cli import main
+
+    out = tmp_path / "ppo"
+    assert main(["train", "ppo", "--swarm", "formation4", "--timesteps", "16", "--n-envs", "4",
+                 "--eval-every", "4096", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "trained ppo on formation4" in text and "held-out worlds flown cleanly" in text
+    assert load(out).info["worlds"] == 1
+    for bad in (["--n-envs", "6"], ["--init", str(out)], ["--critic-warmup", "5"]):
+        assert main(["train", "ppo", "--swarm", "formation4", *bad, "--out",
+                     str(tmp_path / "x")]) == 2  # fmt: skip
+    assert main(["train", "sac", "--swarm", "swap8"]) == 2
+    assert not (tmp_path / "x").exists()

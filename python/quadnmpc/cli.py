@@ -205,6 +205,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="ppo: env steps whose updates train the critic alone (two rollouts with --init)",
     )
+    t.add_argument(
+        "--swarm", choices=["formation4", "swap8"], default=None,
+        help="ppo with parameter sharing on a multi-vehicle scenario (its own task; --n-envs "
+        "counts vehicles)",
+    )  # fmt: skip
     t.add_argument("--eval-every", type=int, default=None, help="steps between evaluations")
     t.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -640,6 +645,8 @@ def collect_cmd(args: argparse.Namespace) -> int:
 def train_cmd(args: argparse.Namespace) -> int:
     from quadnmpc.learn.train import train
 
+    if args.swarm is not None:
+        return swarm_train(args)
     out = args.out or Path("runs") / f"{args.algo}-{args.task}-{args.seed}"
     _check_run_folder(out, args.overwrite)
     if args.init is not None and not (args.init / "run.json").is_file():
@@ -667,6 +674,41 @@ def train_cmd(args: argparse.Namespace) -> int:
     print(
         f"trained {args.algo} on {args.task} in {policy.info['wall_s']:.0f} s; from the seed's "
         f"start it flies {f['steps']} steps, final error {f['final_error_m']:.3f} m; wrote {out}"
+    )
+    return 0
+
+
+def swarm_train(args: argparse.Namespace) -> int:
+    """``quadnmpc train ppo --swarm SCENARIO``: PPO with parameter sharing."""
+    from quadnmpc.learn.swarm import SCENARIOS, ppo
+
+    if args.algo != "ppo":
+        raise UsageError(f"--swarm trains ppo only, got {args.algo}")
+    given = [f for f in ("init", "critic_warmup", "tensorboard")
+             if getattr(args, f) is not None]  # fmt: skip
+    if given:
+        raise UsageError(f"--swarm does not take --{given[0].replace('_', '-')}")
+    spec = SCENARIOS[args.swarm]
+    if args.n_envs is not None and (args.n_envs < 1 or args.n_envs % spec["vehicles"]):
+        raise UsageError(
+            f"--n-envs {args.n_envs} is not a multiple of {args.swarm}'s {spec['vehicles']} "
+            "vehicles"
+        )
+    out = args.out or Path("runs") / f"ppo-{args.swarm}-{args.seed}"
+    _check_run_folder(out, args.overwrite)
+    worlds = None if args.n_envs is None else args.n_envs // spec["vehicles"]
+    policy = ppo(**spec, timesteps=args.timesteps, worlds=worlds, seed=args.seed, out=out,
+                 eval_every=args.eval_every,
+                 progress=False if args.no_progress else None)  # fmt: skip
+    for e in policy.info["evaluations"]:
+        print(
+            f"{e['timesteps']:>9} steps {e['wall_s']:7.1f} s: {e['success']:.0%} of "
+            f"{e['worlds']} held-out worlds flown cleanly, rms {e['rms_m']:.3f} m"
+        )
+    f = policy.info["final"]
+    print(
+        f"trained ppo on {args.swarm} in {policy.info['wall_s']:.0f} s; {f['success']:.0%} of "
+        f"{f['worlds']} held-out worlds flown cleanly, rms {f['rms_m']:.3f} m; wrote {out}"
     )
     return 0
 

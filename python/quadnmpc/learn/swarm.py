@@ -8,6 +8,8 @@ neighbours), trained by DAgger on the multi-vehicle NMPC expert's labels.
   call per step; the learner is refitted on all labels so far and validated on held-out worlds.
 - :func:`evaluate` — fly a policy (or the expert) alone over held-out worlds: the share that
   finishes without a contact or any termination, the tracking rms and the closest approach.
+- :func:`ppo` — SB3 PPO with parameter sharing over the vector form (one sub-env per vehicle),
+  the task's PPO recipe: the multi-agent RL baseline beside DAgger.
 - :func:`collect` — the expert's flights as a per-agent Minari dataset (one episode per vehicle
   of each world, with its world's states), for behaviour cloning with parameter sharing
   (:func:`quadnmpc.learn.imitate.bc`) or any offline learner; :func:`recover_env` rebuilds the
@@ -34,7 +36,7 @@ from quadnmpc.envs import V1_KWARGS
 from quadnmpc.envs._common import check_expert
 from quadnmpc.learn.data import _algorithm, _batch, claim, dataset_settings, seeded_core, write
 from quadnmpc.learn.imitate import _Normalizer, _set_std, _wrap, fit, new_policy, rollout
-from quadnmpc.learn.train import TrainedPolicy, save
+from quadnmpc.learn.train import TrainedPolicy, recipe, save, train
 
 __all__ = [
     "SCENARIOS",
@@ -45,6 +47,7 @@ __all__ = [
     "evaluate",
     "leaderboard",
     "leaderboard_table",
+    "ppo",
     "recover_env",
     "swarm_settings",
 ]
@@ -185,7 +188,7 @@ def leaderboard(
         else:
             raise InvalidParameterError(
                 f"no policy {name!r}: give {', '.join(_EXPERTS)} or a run folder of "
-                "quadnmpc.learn.swarm.dagger"
+                "quadnmpc.learn.swarm.dagger or .ppo"
             )
         rows.append({"policy": name, "scenario": scenario,
                      **{k: v for k, v in row.items() if k != "clean"}})  # fmt: skip
@@ -227,6 +230,8 @@ def dagger(
     lr: float = 5e-4,
     phase_zero: float = 0.5,
     validation: int = 50,
+    start_scale: float = 1.0,
+    through_contacts: bool = False,
     progress: bool | None = None,
 ) -> TrainedPolicy:
     """DAgger with parameter sharing: ``iterations`` rounds of ``worlds`` worlds of ``vehicles``
@@ -239,9 +244,15 @@ def dagger(
     the best round's (highest success, then lowest rms; ``info["best_iteration"]``,
     ``info["evaluations"]``).
 
+    ``start_scale`` widens (> 1) the training worlds' random starts (:data:`SWARM_INIT_NOISE`
+    times it; validation keeps the task's own), as the single-vehicle recipe's does;
+    ``through_contacts`` lets the training worlds fly on after a contact
+    (``terminate_on_collision=False``), so the expert labels the states where vehicles touch
+    and part again instead of the episode ending there.
+
     Raises:
-        InvalidParameterError: bad counts, ``beta`` or ``phase_zero`` outside [0, 1], or an
-            unknown expert.
+        InvalidParameterError: bad counts, ``beta`` or ``phase_zero`` outside [0, 1],
+            ``start_scale`` not > 0, or an unknown expert.
     """
     check_expert(expert)
     if min(iterations, worlds, epochs, vehicles) < 1 or validation < 0:
@@ -250,8 +261,15 @@ def dagger(
         raise InvalidParameterError(
             f"beta and phase_zero must be in [0, 1], got {beta!r}, {phase_zero!r}"
         )
+    if not (np.isfinite(start_scale) and start_scale > 0.0):
+        raise InvalidParameterError(f"start_scale must be > 0, got {start_scale!r}")
     settings = swarm_settings(task, vehicles, layout, None, env_kwargs)
     m = vehicles
+    train_settings = {
+        **settings,
+        "init_noise": {k: v * start_scale for k, v in settings["init_noise"].items()},
+        "swarm": {**settings["swarm"], "terminate_on_collision": not through_contacts},
+    }
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
@@ -263,7 +281,9 @@ def dagger(
                             "expert": expert, "vehicles": m, "iterations": iterations,
                             "worlds": worlds, "epochs": epochs, "beta": beta,
                             "phase_zero": phase_zero, "validation": validation,
-                            "max_steps": max_steps, "evaluations": evaluations}  # fmt: skip
+                            "max_steps": max_steps, "start_scale": start_scale,
+                            "through_contacts": through_contacts,
+                            "evaluations": evaluations}  # fmt: skip
     started = time.perf_counter()
     rounds = Progress(iterations, f"quadnmpc dagger-swarm {task}", "round", enabled=progress)
     n_zero = int(round(phase_zero * worlds))
@@ -273,8 +293,8 @@ def dagger(
         base = seed + k * worlds * m
         x, y = [], []
         for part, count, offset in (
-            ({**settings, "random_phase": False}, n_zero, 0),
-            (settings, worlds - n_zero, n_zero),
+            ({**train_settings, "random_phase": False}, n_zero, 0),
+            (train_settings, worlds - n_zero, n_zero),
         ):
             if count:
                 seeds = _row_seeds(base + offset * m, count, m)
@@ -401,3 +421,47 @@ def recover_env(dataset: Any, **kwargs: Any) -> Any:
             f"dataset {dataset.spec.dataset_id!r} is not of several vehicles (no swarm setting)"
         )
     return MultiQuadEnv(**swarm, **settings)
+
+
+def ppo(
+    task: str = "figure8",
+    vehicles: int = 4,
+    layout: str | Mapping[str, Any] = "formation",
+    *,
+    timesteps: int | None = None,
+    worlds: int | None = None,
+    seed: int = 0,
+    out: str | Path | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    hyperparameters: Mapping[str, Any] | None = None,
+    eval_every: int | None = None,
+    progress: bool | None = None,
+) -> TrainedPolicy:
+    """PPO with parameter sharing: one SB3 PPO policy trained over ``worlds`` worlds of
+    ``vehicles`` (:func:`swarm_settings`: the swarm tasks' random starts, no seed-start resets
+    — every vehicle at ``X(0) = 0`` would overlap), each vehicle one sub-env of the vector form
+    (``quadnmpc.sb3.QuadVecEnv(worlds · M, swarm=...)``, SuperSuit's layout), with the task's
+    PPO recipe (:func:`quadnmpc.learn.train.recipe`; default ``worlds``: the recipe's envs / M,
+    so a rollout has the recipe's size). Every vehicle's own reward; a contact terminates its
+    world. Each evaluation flies :data:`quadnmpc.learn.train.SWARM_EVAL_WORLDS` held-out
+    worlds (``info["evaluations"]``, every ``eval_every`` env steps: by default 10 per run);
+    the run flies in :func:`leaderboard` and ``quadnmpc eval
+    --swarm``.
+
+    Raises:
+        InvalidParameterError: bad counts, or an unknown task.
+    """
+    rec = recipe("ppo", task)
+    if vehicles < 1 or (worlds is not None and worlds < 1):
+        raise InvalidParameterError(f"vehicles and worlds must be >= 1, got {vehicles}, {worlds}")
+    n_worlds = max(1, rec.n_envs // vehicles) if worlds is None else worlds
+    extra = {"seed_start_probability": 0.0, **dict(env_kwargs or {})}
+    settings = swarm_settings(task, vehicles, layout, None, extra)
+    policy = train("ppo", task, timesteps=timesteps, seed=seed, out=out,
+                   n_envs=n_worlds * vehicles, env_kwargs=settings,
+                   hyperparameters=hyperparameters, eval_every=eval_every,
+                   progress=progress)  # fmt: skip
+    policy.info.update({"method": "ppo-swarm", "vehicles": vehicles, "worlds": n_worlds})
+    if out is not None:
+        save(policy, out)
+    return policy

@@ -274,6 +274,31 @@ def evaluate(policy: TrainedPolicy, *, task: str | None = None, **env_overrides:
     }
 
 
+#: Held-out worlds a multi-vehicle training run is flown over at each evaluation.
+SWARM_EVAL_WORLDS = 8
+
+
+def _judge(settings: Mapping[str, Any]) -> Any:
+    """A run's evaluation: :func:`evaluate` from the seed's start, or for worlds of several
+    vehicles (``swarm``) :func:`quadnmpc.learn.swarm.evaluate` over
+    :data:`SWARM_EVAL_WORLDS` held-out worlds (the share flown cleanly, rms, closest)."""
+    if int(dict(settings.get("swarm") or {}).get("vehicles", 1)) <= 1:
+        return evaluate
+    from quadnmpc.learn.swarm import evaluate as fly_worlds
+
+    def judge(policy: TrainedPolicy) -> dict[str, Any]:
+        row = fly_worlds(policy, settings, SWARM_EVAL_WORLDS)
+        return {k: v for k, v in row.items() if k != "clean"}
+
+    return judge
+
+
+def _note(record: Mapping[str, Any]) -> str:
+    if "success" in record:
+        return f"held-out worlds flown cleanly {record['success']:.0%}, rms {record['rms_m']:.3f} m"
+    return f"flew {record['steps']} steps, final error {record['final_error_m']:.3f} m"
+
+
 def train(
     algo: str,
     task: str,
@@ -333,6 +358,7 @@ def train(
     n_envs = int(rec.n_envs if n_envs is None else n_envs)
     hp = {**dict(rec.hyperparameters), **dict(hyperparameters or {})}
     settings = {**env_settings(task, rec), **dict(env_kwargs or {})}
+    judge = _judge(settings)
     venv = make_vec_env(settings, n_envs, seed)
     if rec.normalize if normalize is None else normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
@@ -388,7 +414,7 @@ def train(
                 self.next_eval += every
                 record = {"timesteps": int(self.num_timesteps),
                           "wall_s": time.perf_counter() - started,
-                          **evaluate(snapshot())}  # fmt: skip
+                          **judge(snapshot())}  # fmt: skip
                 evaluations.append(record)
                 for k, v in record.items():
                     self.logger.record(f"eval/{k}", v)
@@ -396,9 +422,7 @@ def train(
                     # A checkpoint as the finished run is saved: an interrupted run keeps it.
                     save(snapshot(), out, final=record, complete=False)
                 if lines is not None:
-                    lines.note = (
-                        f"flew {record['steps']} steps, final error {record['final_error_m']:.3f} m"
-                    )
+                    lines.note = _note(record)
             if lines is not None:
                 lines.update(int(self.num_timesteps) - lines.done)
             return True
@@ -439,7 +463,7 @@ def train(
         if lines is not None:
             lines.close()
     info["wall_s"] = time.perf_counter() - started
-    info["final"] = evaluate(snapshot())
+    info["final"] = judge(snapshot())
     info["complete"] = True
     policy = snapshot()
     if out is not None:
