@@ -352,8 +352,11 @@ pub struct ObstacleConstraints {
     /// Surfaces with a clearance below this at a stage's predicted position are constrained
     /// there [m], > `margin`. Default 1.5.
     pub reach: f64,
-    /// Linear (exact-penalty) weight of the obstacle slack [cost units per m]. Default 1e4
-    /// (safe-control-gym's acados MPC uses 1e4).
+    /// Linear (exact-penalty) weight of the obstacle slack [cost units per m]. Default 1e5:
+    /// where the margin cannot be kept (a start too close to a pillar) the plan's clearance
+    /// is then within millimetres of the largest any input sequence reaches
+    /// (`benchmarks/pillar_starts.py`); at 1e4 (safe-control-gym's acados MPC) the tracking
+    /// cost outweighed it and the plan touched a pillar it could have missed.
     pub l1_weight: f64,
     /// Quadratic weight of the obstacle slack [cost units per m²]. Default 1e4.
     pub l2_weight: f64,
@@ -365,7 +368,7 @@ impl Default for ObstacleConstraints {
             slots: 4,
             margin: 0.1,
             reach: 1.5,
-            l1_weight: 1e4,
+            l1_weight: 1e5,
             l2_weight: 1e4,
         }
     }
