@@ -74,9 +74,11 @@ def test_each_vehicle_is_an_episode_that_replays_in_the_pettingzoo_env(datasets)
     assert back.observation_space == env.observation_space("quad_0")
 
 
-def test_behaviour_cloning_with_parameter_sharing_reads_the_dataset(datasets):
+def test_behaviour_cloning_with_parameter_sharing_reads_the_dataset(datasets, tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
+    from quadnmpc.cli import main
     from quadnmpc.learn.imitate import bc
+    from quadnmpc.learn.train import load
 
     swarm.collect("hover", 2, "formation", "pid", 2, seed=3, env_kwargs=SHORT, progress=False)
     policy = bc("quadnmpc/hover-formation2/pid-v0", epochs=1)
@@ -84,6 +86,12 @@ def test_behaviour_cloning_with_parameter_sharing_reads_the_dataset(datasets):
     assert policy.info["pairs"] == 2 * 2 * 26
     final = policy.info["final"]
     assert final["worlds"] == 20 and 0.0 <= final["success"] <= 1.0
+    # The CLI's BC of the same data reports the worlds and writes a run the leaderboard flies.
+    out = tmp_path / "bc"
+    assert main(["imitate", "bc", "--dataset", "quadnmpc/hover-formation2/pid-v0", "--epochs",
+                 "1", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
+    assert "held-out worlds flown cleanly" in capsys.readouterr().out
+    assert load(out).settings["swarm"]["vehicles"] == 2
 
 
 def test_bad_arguments_change_nothing(datasets):

@@ -585,6 +585,12 @@ def imitate_cmd(args: argparse.Namespace) -> int:
                 + f" ({e['wall_s']:.0f} s)"
             )
     f = policy.info["final"]
+    if "success" in f:  # a multi-vehicle dataset: flown over held-out worlds
+        print(
+            f"{args.method}: {f['success']:.0%} of {f['worlds']} held-out worlds flown cleanly, "
+            f"rms {f['rms_m']:.3f} m; wrote {out}"
+        )
+        return 0
     print(
         f"{args.method}: from the seed's start the policy flies {f['steps']} steps, final "
         f"error {f['final_error_m']:.3f} m, rms {f['rms_error_m']:.3f} m; wrote {out}"
