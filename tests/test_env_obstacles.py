@@ -122,22 +122,27 @@ def fly_the_expert(env, seed: int) -> tuple[list[float], list[str], bool]:
 
 def test_the_experts_margin_is_the_envs_expert_margin() -> None:
     """``expert_margin`` is the clearance the env's NMPC expert keeps: the default (the NMPC's
-    0.1 m) is held to the solver's tolerance through the forest; asked for 0.3 m it keeps well
-    clear of 0.1 m (the dense forest makes it use its slack: 0.20-0.21 m on these seeds)."""
-    def least(**obstacles):
+    0.1 m) is held to the solver's tolerance through the forest; asked for 0.2 m it keeps that
+    and still gets through; asked for 0.3 m, more than the forest's gaps leave, it keeps the
+    margin and falls behind the reference (the env ends the episode on the position error)
+    rather than squeeze through on its slack (which it did, at 0.20-0.21 m, when the slack's
+    price was 1e4)."""
+    def least(margin=None):
+        extra = {} if margin is None else {"expert_margin": margin}
         env = gym.make("quadnmpc/Forest-v1", max_episode_steps=150,
-                       obstacles={"scene": "forest", **obstacles})  # fmt: skip
+                       obstacles={"scene": "forest", **extra})  # fmt: skip
         out = []
         for seed in (0, 1):
-            clearances, _, truncated = fly_the_expert(env, seed)
-            assert truncated
-            out.append(min(clearances))
+            clearances, reasons, truncated = fly_the_expert(env, seed)
+            out.append((min(clearances), truncated, reasons[-1]))
         return out
 
-    default = least()
-    assert all(0.095 < c < 0.11 for c in default), default
-    wide = least(expert_margin=0.3)
-    assert all(c > 0.15 for c in wide), wide
+    for margin in (None, 0.2):
+        kept = least(margin)
+        want = 0.1 if margin is None else margin
+        assert all(t and want - 0.005 < c < want + 0.01 for c, t, _ in kept), kept
+    wide = least(0.3)
+    assert all(c > 0.295 and r == "position_error" for c, _, r in wide), wide
 
 
 @pytest.mark.parametrize("env_id", ["quadnmpc/Forest-v1", "quadnmpc/Figure8Pillars-v1"])
