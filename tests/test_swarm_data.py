@@ -78,14 +78,14 @@ def test_behaviour_cloning_with_parameter_sharing_reads_the_dataset(datasets, tm
     pytest.importorskip("stable_baselines3")
     from quadnmpc.cli import main
     from quadnmpc.learn.imitate import bc
-    from quadnmpc.learn.train import load
+    from quadnmpc.learn.train import SWARM_EVAL_WORLDS, load
 
     swarm.collect("hover", 2, "formation", "pid", 2, seed=3, env_kwargs=SHORT, progress=False)
     policy = bc("quadnmpc/hover-formation2/pid-v0", epochs=1)
     assert policy.settings["swarm"]["vehicles"] == 2
     assert policy.info["pairs"] == 2 * 2 * 26
     final = policy.info["final"]
-    assert final["worlds"] == 20 and 0.0 <= final["success"] <= 1.0
+    assert final["worlds"] == SWARM_EVAL_WORLDS and 0.0 <= final["success"] <= 1.0
     # The CLI's BC of the same data reports the worlds and writes a run the leaderboard flies.
     out = tmp_path / "bc"
     assert main(["imitate", "bc", "--dataset", "quadnmpc/hover-formation2/pid-v0", "--epochs",

@@ -31,15 +31,12 @@ from quadnmpc._progress import Progress
 from quadnmpc.envs import task_settings
 from quadnmpc.envs._common import check_expert, make_core
 from quadnmpc.learn.data import dataset_settings
-from quadnmpc.learn.train import TrainedPolicy, evaluate, make_vec_env, save
+from quadnmpc.learn.train import TrainedPolicy, evaluate, judge, make_vec_env, save
 
 __all__ = ["bc", "dagger", "fit", "new_policy"]
 
 #: The learner's network (actor and critic): wider than SB3's default 64-64, to hold an NMPC.
 NET_ARCH = {"pi": [256, 256], "vf": [256, 256]}
-#: Held-out worlds a behaviour-cloned multi-vehicle policy is flown over at the end
-#: (``info["final"]``, :func:`quadnmpc.learn.swarm.evaluate`).
-_BC_SWARM_WORLDS = 20
 
 
 #: What ``quadnmpc imitate dagger --robust`` trains under (on top of the task's ``-v1``
@@ -177,13 +174,8 @@ def bc(
         "wall_s": time.perf_counter() - started,
     }
     policy = _wrap(model, rms, settings, info)
-    if int(dict(settings.get("swarm") or {}).get("vehicles", 1)) > 1:
-        from quadnmpc.learn.swarm import evaluate as fly_worlds
-
-        final = fly_worlds(policy, settings, _BC_SWARM_WORLDS)
-        info["final"] = {k: v for k, v in final.items() if k != "clean"}
-    else:
-        info["final"] = evaluate(policy)
+    # from the seed's start, or over held-out worlds for a multi-vehicle dataset
+    info["final"] = judge(settings)(policy)
     if out is not None:
         save(policy, out)
     return policy

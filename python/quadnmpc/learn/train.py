@@ -37,9 +37,11 @@ from quadnmpc.envs import V1_KWARGS
 __all__ = [
     "ALGOS",
     "RECIPES",
+    "SWARM_EVAL_WORLDS",
     "Recipe",
     "TrainedPolicy",
     "evaluate",
+    "judge",
     "load",
     "recipe",
     "train",
@@ -278,7 +280,7 @@ def evaluate(policy: TrainedPolicy, *, task: str | None = None, **env_overrides:
 SWARM_EVAL_WORLDS = 8
 
 
-def _judge(settings: Mapping[str, Any]) -> Any:
+def judge(settings: Mapping[str, Any]) -> Any:
     """A run's evaluation: :func:`evaluate` from the seed's start, or for worlds of several
     vehicles (``swarm``) :func:`quadnmpc.learn.swarm.evaluate` over
     :data:`SWARM_EVAL_WORLDS` held-out worlds (the share flown cleanly, rms, closest)."""
@@ -286,11 +288,11 @@ def _judge(settings: Mapping[str, Any]) -> Any:
         return evaluate
     from quadnmpc.learn.swarm import evaluate as fly_worlds
 
-    def judge(policy: TrainedPolicy) -> dict[str, Any]:
+    def over_worlds(policy: TrainedPolicy) -> dict[str, Any]:
         row = fly_worlds(policy, settings, SWARM_EVAL_WORLDS)
         return {k: v for k, v in row.items() if k != "clean"}
 
-    return judge
+    return over_worlds
 
 
 def _note(record: Mapping[str, Any]) -> str:
@@ -358,7 +360,7 @@ def train(
     n_envs = int(rec.n_envs if n_envs is None else n_envs)
     hp = {**dict(rec.hyperparameters), **dict(hyperparameters or {})}
     settings = {**env_settings(task, rec), **dict(env_kwargs or {})}
-    judge = _judge(settings)
+    judge_run = judge(settings)
     venv = make_vec_env(settings, n_envs, seed)
     if rec.normalize if normalize is None else normalize:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True)
@@ -414,7 +416,7 @@ def train(
                 self.next_eval += every
                 record = {"timesteps": int(self.num_timesteps),
                           "wall_s": time.perf_counter() - started,
-                          **judge(snapshot())}  # fmt: skip
+                          **judge_run(snapshot())}  # fmt: skip
                 evaluations.append(record)
                 for k, v in record.items():
                     self.logger.record(f"eval/{k}", v)
@@ -463,7 +465,7 @@ def train(
         if lines is not None:
             lines.close()
     info["wall_s"] = time.perf_counter() - started
-    info["final"] = judge(snapshot())
+    info["final"] = judge_run(snapshot())
     info["complete"] = True
     policy = snapshot()
     if out is not None:
