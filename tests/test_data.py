@@ -185,3 +185,34 @@ def test_the_relabelling_expert_is_the_envs_own_nmpc():
         assert nmpc.settings["q_diag"] == own["q_diag"]
         assert nmpc.settings["r_diag"] == own["r_diag"]
         assert core.num_envs == 1
+
+
+def test_an_obstacle_task_dataset_has_the_clearance_and_cost_and_replays_its_scene(
+    tmp_path, monkeypatch
+):
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    data = collect("gates", "tuned", 3, n_envs=3, seed=40, progress=False,
+                   env_kwargs={"max_episode_steps": 30})  # fmt: skip
+    assert data.spec.dataset_id == "quadnmpc/gates/tuned-v0"
+    assert "the clearance and the cost" in data.storage.metadata["description"]
+    back = minari.load_dataset("quadnmpc/gates/tuned-v0")
+    env = back.recover_environment()
+    assert env.spec.id == "quadnmpc/Gates-v1" and env.spec.max_episode_steps == 30
+    meta = list(back.storage.get_episode_metadata(range(3)))
+    for ep, m in zip(back.iterate_episodes(), meta, strict=True):
+        obs, info = env.reset(seed=m["seed"])
+        # The same scene and start: the env's clearance at the reset is the recorded one.
+        assert info["clearance"] == ep.infos["clearance"][0] < np.inf
+        np.testing.assert_array_equal(obs, ep.observations[0])
+        for t, a in enumerate(ep.actions):
+            obs, _, _, _, info = env.step(a)
+            np.testing.assert_array_equal(obs, ep.observations[t + 1])
+            assert info["clearance"] == ep.infos["clearance"][t + 1]
+            assert info["cost"] == ep.infos["cost"][t + 1]
+        # The expert keeps its margin through the gates: no step in collision.
+        assert ep.infos["cost"].sum() == 0 and ep.infos["clearance"].min() > 0.0
+    # A task without obstacles records neither.
+    plain = next(rollouts("hover", "pid", 1))
+    assert "clearance" not in plain.infos and "cost" not in plain.infos

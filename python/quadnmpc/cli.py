@@ -221,7 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly EXPERT on TASK (random starts, optional DART action noise) and write "
         "the Minari dataset quadnmpc/TASK/EXPERT-v0 (infos: expert action, state, time).",
     )
-    c.add_argument("--task", default="figure8", choices=["hover", "figure8", "spiral", "track"])
+    c.add_argument("--task", default="figure8",
+                   choices=["hover", "figure8", "spiral", "forest", "figure8-pillars",
+                            "gates"])  # fmt: skip
     c.add_argument("--expert", default="tuned", choices=["paper", "tuned", "pid"])
     c.add_argument("--episodes", type=int, default=1000)
     c.add_argument("--noise", type=float, default=0.0, help="σ of the action noise (0)")

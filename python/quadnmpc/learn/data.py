@@ -9,9 +9,11 @@ and the time (one entry more than actions: the reset's and every step's), so a l
 trained on the labels and evaluated on the states.
 
 The envs are the ``-v1`` ones (their action space is the one a learner acts in) with random
-starts; episode ``k`` is seeded ``seed + k`` the way ``QuadEnv.reset(seed=seed + k)`` seeds, so
+starts, the obstacle tasks' too (``--task forest``: a new scene per episode, the expert avoids
+it, and ``infos`` add the env's ``clearance`` and Safety-Gymnasium ``cost`` per step);
+episode ``k`` is seeded ``seed + k`` the way ``QuadEnv.reset(seed=seed + k)`` seeds, so
 ``dataset.recover_environment()`` rebuilds the env and reset with an episode's seed replays its
-start. Needs the ``data`` extra (``minari[hdf5]``).
+start (and its scene). Needs the ``data`` extra (``minari[hdf5]``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from gymnasium.utils.seeding import np_random
 
 from quadnmpc._core import InvalidParameterError
 from quadnmpc._progress import Progress
-from quadnmpc.envs import V1_KWARGS, rust_seed
+from quadnmpc.envs import OBSTACLE_TASKS, rust_seed, task_settings
 from quadnmpc.envs._common import check_expert, make_core
 
 __all__ = [
@@ -47,9 +49,14 @@ _NAMES = {"hover": "Hover", "figure8": "Figure8", "spiral": "Spiral"}
 
 
 def env_id(task: str) -> str:
-    """The ``-v1`` Gymnasium id of ``task``."""
+    """The ``-v1`` Gymnasium id of ``task`` (a task or an obstacle task of
+    :data:`quadnmpc.envs.OBSTACLE_TASKS`)."""
+    if task in OBSTACLE_TASKS:
+        return OBSTACLE_TASKS[task]
     if task not in _NAMES:
-        raise InvalidParameterError(f"unknown task {task!r}; expected one of {tuple(_NAMES)}")
+        raise InvalidParameterError(
+            f"unknown task {task!r}; expected one of {(*_NAMES, *OBSTACLE_TASKS)}"
+        )
     return f"quadnmpc/{_NAMES[task]}-v1"
 
 
@@ -93,8 +100,8 @@ def rollouts(
         raise InvalidParameterError("episodes and n_envs must be >= 1")
     if not (np.isfinite(noise) and noise >= 0):
         raise InvalidParameterError(f"noise must be a finite σ >= 0, got {noise!r}")
-    settings = {"task": task, **V1_KWARGS, **dict(env_kwargs or {})}
     env_id(task)
+    settings = {**task_settings(task), **dict(env_kwargs or {})}
     rng = np.random.default_rng(seed)
     for start in range(0, episodes, n_envs):
         seeds = list(range(seed + start, seed + min(episodes, start + n_envs)))
@@ -121,12 +128,23 @@ def _batch(
     ``vehicles = M > 1`` the rows are worlds of ``M`` consecutive vehicles: each episode's
     ``infos`` also hold ``agent`` (the vehicle's index in its world, per step) and
     ``world_states`` ``(T+1, M, 12)`` (every vehicle of its world), and its seed is the world's
-    (its first row's: ``MultiQuadEnv.reset(seed=...)`` replays the world's start)."""
+    (its first row's: ``MultiQuadEnv.reset(seed=...)`` replays the world's start). With
+    obstacles the ``infos`` also hold the env's ``clearance`` and ``cost`` per step."""
     m = len(seeds)
     core = seeded_core(settings, seeds)
     obs = [np.array(core.reset())]
     label = [np.array(core.expert_actions(expert))]
     states, times = [np.array(core.states())], [np.array(core.times())]
+    safety = settings.get("obstacles") is not None
+    clearance, cost = [], []
+
+    def record_safety() -> None:
+        if safety:
+            info = core.infos()
+            clearance.append(np.asarray(info["clearance"], dtype=np.float64))
+            cost.append(np.asarray(info["cost"], dtype=np.float64))
+
+    record_safety()
     actions, rewards, terms, truncs = [], [], [], []
     length = np.zeros(m, dtype=np.int64)
     alive = np.ones(m, dtype=bool)
@@ -143,12 +161,14 @@ def _batch(
         obs.append(np.array(o))
         states.append(np.array(core.states()))
         times.append(np.array(core.times()))
+        record_safety()
         length += alive
         alive &= ~(np.asarray(te) | np.asarray(tr))
         label.append(np.array(core.expert_actions(expert)))
     stack = {k: np.stack(v, axis=1) for k, v in (
         ("obs", obs), ("label", label), ("state", states), ("time", times), ("a", actions),
-        ("r", rewards), ("te", terms), ("tr", truncs))}  # fmt: skip
+        ("r", rewards), ("te", terms), ("tr", truncs), ("clearance", clearance),
+        ("cost", cost)) if v}  # fmt: skip
     for i, s in enumerate(seeds):
         t = int(length[i])
         infos = {
@@ -156,6 +176,9 @@ def _batch(
             "state": stack["state"][i, : t + 1],
             "time": stack["time"][i, : t + 1],
         }
+        if safety:  # Safety-Gymnasium's per-step cost and the clearance, as the env's info
+            infos["clearance"] = stack["clearance"][i, : t + 1]
+            infos["cost"] = stack["cost"][i, : t + 1]
         if vehicles > 1:
             first = i - i % vehicles
             s = seeds[first]
@@ -210,10 +233,12 @@ def collect(
     items = rollouts(task, expert, episodes, noise=noise, n_envs=n_envs, seed=seed,
                      env_kwargs=kwargs)  # fmt: skip
     bar = Progress(episodes, f"quadnmpc collect {expert} on {task}", "episode", enabled=progress)
+    kept = ("the true state, the time, the clearance and the cost" if task in OBSTACLE_TASKS
+            else "the true state and the time")  # fmt: skip
     description = (
         f"{episodes} episodes of the {expert} expert on {env_id(task)} (random starts"
         f"{', action noise σ=' + str(noise) if noise else ''}); infos: the expert's clean "
-        "action, the true state and the time per step."
+        f"action, {kept} per step."
     )
     data = write(name, items, bar, algorithm=_algorithm(expert, noise), description=description,
                  env=env.spec, eval_env=eval_env.spec)  # fmt: skip
