@@ -282,11 +282,11 @@ SWARM_EVAL_WORLDS = 8
 
 def judge(settings: Mapping[str, Any]) -> Any:
     """A run's evaluation: :func:`evaluate` from the seed's start, or for worlds of several
-    vehicles (``swarm``) :func:`quadnmpc.learn.swarm.evaluate` over
+    vehicles (``swarm``) :func:`quadnmpc.learn.worlds.evaluate` over
     :data:`SWARM_EVAL_WORLDS` held-out worlds (the share flown cleanly, rms, closest)."""
     if int(dict(settings.get("swarm") or {}).get("vehicles", 1)) <= 1:
         return evaluate
-    from quadnmpc.learn.swarm import evaluate as fly_worlds
+    from quadnmpc.learn.worlds import evaluate as fly_worlds
 
     def over_worlds(policy: TrainedPolicy) -> dict[str, Any]:
         row = fly_worlds(policy, settings, SWARM_EVAL_WORLDS)
