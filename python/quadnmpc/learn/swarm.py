@@ -206,7 +206,8 @@ def dagger(
     train_settings = {
         **settings,
         "init_noise": {k: v * start_scale for k, v in settings["init_noise"].items()},
-        "swarm": {**settings["swarm"], "terminate_on_collision": not through_contacts},
+        "swarm": {**settings["swarm"], "terminate_on_collision": (
+            not through_contacts and settings["swarm"].get("terminate_on_collision", True))},
     }
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
