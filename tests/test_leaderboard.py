@@ -70,6 +70,28 @@ def test_a_robust_policy_is_flown_with_its_history_and_without_its_training_nois
     np.testing.assert_allclose(np.asarray(result.states)[:n], states, atol=1e-9)
 
 
+def test_a_policy_that_observes_the_estimate_sees_the_force_simulate_applies():
+    """A policy with ``estimator=True`` flown by ``simulate`` under a force step: its controller
+    steps its own (undisturbed) env model and then sets the true state, and its estimate is the
+    one its env under the same step computes, so the flights agree."""
+    from quadnmpc import Disturbance
+
+    settings = {**SETTINGS, "estimator": True}
+    model = new_policy("figure8", settings, seed=5)
+    obs = np.random.default_rng(2).normal(0, 1, (100, 27 + 10))
+    observing = TrainedPolicy(model, _Normalizer(obs).rms, 10.0, 1e-8, settings,
+                              {"algo": "ppo", "task": "figure8"})  # fmt: skip
+    result = simulate(LearnedController(observing, "figure8"), "figure8",
+                      disturbance=Disturbance.seed_step(t_start=0.5), duration=2.0,
+                      plant=Plant(substeps=4))  # fmt: skip
+    env = QuadEnv(**{**settings, "randomize_init": False,
+                     "step_disturbance": (0.5, [5.0, 0.0, 0.0])})  # fmt: skip
+    states = _env_states(observing, env)
+    n = len(states)
+    assert n > 10
+    np.testing.assert_allclose(np.asarray(result.states)[:n], states, atol=1e-9)
+
+
 def test_a_learned_policy_flies_the_reference_simulate_gives_it(policy):
     from quadnmpc.learn.suite import helix
 

@@ -265,6 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument(
         "--history", type=int, default=None, help="dagger: past steps in the observation"
     )
+    im.add_argument(
+        "--estimator",
+        action="store_true",
+        help="dagger: end the observation with the tuned NMPC's disturbance estimate "
+        "(QuadEnv's estimator=True)",
+    )
     im.add_argument("--iterations", type=int, default=10, help="dagger rounds (10)")
     im.add_argument("--episodes", type=int, default=256, help="dagger episodes per round (256)")
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
@@ -558,6 +564,8 @@ def imitate_cmd(args: argparse.Namespace) -> int:
         env_kwargs = dict(ROBUST_KWARGS) if args.robust else {}
         if args.history is not None:
             env_kwargs["history"] = args.history
+        if args.estimator:
+            env_kwargs["estimator"] = True
         policy = dagger(
             args.task,
             args.expert,

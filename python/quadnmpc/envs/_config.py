@@ -7,6 +7,7 @@ reported by ``QuadEnv.config``. The mapping crosses into Rust through serde (``p
 
 from __future__ import annotations
 
+import functools
 import operator
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -18,6 +19,7 @@ from quadnmpc._core import (
     MAX_EPISODE_STEPS_LIMIT,
     SEED_STEP,
     InvalidParameterError,
+    Nmpc,
     Reference,
     ShapeError,
 )
@@ -29,6 +31,7 @@ __all__ = [
     "build_config",
     "count",
     "episode_limit",
+    "estimator_config",
     "line_reference",
     "obstacle_config",
     "swarm_config",
@@ -246,6 +249,32 @@ _SWARM_KEYS = ("vehicles", "layout", "radius", "terminate_on_collision", "end", 
 _LAYOUTS = ("formation", "swap")
 
 
+@functools.cache
+def _tuned_estimator() -> dict[str, Any]:
+    return dict(Nmpc("tuned").settings["estimator"])
+
+
+def estimator_config(estimator: Any) -> dict[str, Any] | None:
+    """``estimator=`` -> the Rust ``EstimatorSettings`` mapping (or ``None``: no observer):
+    ``True`` is the tuned NMPC's observer (force and input gains), a mapping overrides its
+    fields (``gain``, ``estimate_torque``, ``estimate_input_gains``, ``max_force``, ...).
+
+    Raises:
+        InvalidParameterError: for a value that is neither a bool nor a mapping (the Rust side
+            checks the fields).
+    """
+    if estimator is None or estimator is False:
+        return None
+    if estimator is True:
+        return _tuned_estimator()
+    if not isinstance(estimator, Mapping):
+        raise InvalidParameterError(
+            f"`estimator` must be True, False, None or a mapping of observer settings, got "
+            f"{estimator!r}"
+        )
+    return {**_tuned_estimator(), **{str(k): v for k, v in estimator.items()}}
+
+
 def swarm_config(swarm: Any) -> dict[str, Any]:
     """``swarm=`` -> the Rust ``SwarmConfig`` mapping: ``vehicles`` per world, ``layout``
     (``"formation"``, ``"swap"``, or ``{"formation": {"offsets": [...], "delays": [...]}}`` /
@@ -334,6 +363,7 @@ def build_config(
     parallel_threshold: int | None = None,
     obstacles: Any = None,
     history: int | None = None,
+    estimator: bool | Mapping[str, Any] | None = None,
     swarm: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Translate the environment arguments into the Rust ``EnvConfig`` mapping.
@@ -393,6 +423,8 @@ def build_config(
         cfg["obstacles"] = obstacle_config(obstacles)
     if swarm is not None:
         cfg["swarm"] = swarm_config(swarm)
+    if (observer := estimator_config(estimator)) is not None:
+        cfg["estimator"] = observer
     if integrator is not None:
         cfg["integrator"] = str(integrator).lower()
     if autoreset is not None:

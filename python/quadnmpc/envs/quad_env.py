@@ -28,13 +28,18 @@ __all__ = ["QuadEnv", "observation_names", "rust_seed"]
 
 
 def observation_names(
-    lookahead: int, obstacles: int = 0, history: int = 0, neighbours: int = 0
+    lookahead: int,
+    obstacles: int = 0,
+    history: int = 0,
+    neighbours: int = 0,
+    estimate: bool = False,
 ) -> list[str]:
     """Names of the observation entries, in order (see the observation table of :class:`QuadEnv`),
     with ``obstacles`` observed surfaces (``obstacles.observe`` of an obstacle env), then
     ``neighbours`` nearest other vehicles of the world (``nb{i}_dx … nb{i}_dvz``, ``nb{i}_present``;
     ``swarm.neighbours`` of a multi-vehicle env), then ``history`` past steps (``h{j}_a1 …
-    h{j}_a4``, ``h{j}_d_x_err …``, newest first)."""
+    h{j}_a4``, ``h{j}_d_x_err …``, newest first), then with ``estimate`` the observer's estimate
+    (``est_fx … est_k_yaw``, an env with ``estimator=``)."""
     names = [
         "x_err", "y_err", "z_err", "roll", "pitch", "yaw",
         "vx_err", "vy_err", "vz_err", "roll_rate", "pitch_rate", "yaw_rate",
@@ -47,6 +52,9 @@ def observation_names(
         names += [f"nb{i}_{e}" for e in ("dx", "dy", "dz", "dvx", "dvy", "dvz", "present")]
     for j in range(1, history + 1):
         names += [f"h{j}_a{r}" for r in range(1, 5)] + [f"h{j}_d_{n}" for n in names[:12]]
+    if estimate:
+        names += ["est_fx", "est_fy", "est_fz", "est_tx", "est_ty", "est_tz",
+                  "est_k_thrust", "est_k_roll", "est_k_pitch", "est_k_yaw"]  # fmt: skip
     return names
 
 
@@ -128,6 +136,16 @@ class QuadEnv(gym.Env):
     h{j}_d_yaw_rate``); zeros before an episode's first steps. A policy sees from them what the
     state alone does not show: a push (the velocity changes more than the thrust explains), a
     heavier vehicle, a weaker rotor. ``observation_names(K, obstacles=M, history=k)`` names them.
+
+    With ``estimator=True`` the observation ends with 10 more entries: the estimate of the tuned
+    NMPC's disturbance observer, run in the env on the measured states (noise included) with
+    the nominal model, as the NMPC expert runs it — the external force over the nominal mass
+    ``est_fx, est_fy, est_fz`` [m/s²], the torque over the nominal inertias ``est_tx … est_tz``
+    [rad/s²] (zero unless ``estimate_torque``) and the input-gain factors minus 1
+    ``est_k_thrust … est_k_yaw`` (thrust over mass and the moments over inertia relative to the
+    model: a lighter vehicle or stronger rotors read > 0). Zeros at an episode's start. A
+    policy then sees the push and the mismatched plant the expert reacts to, where ``history``
+    leaves it to infer them. A mapping sets the observer (e.g. ``{"gain": 0.5}``).
 
     ## Rewards
 
@@ -244,6 +262,7 @@ class QuadEnv(gym.Env):
     | `params`               | dict \| QuadParams      | seed's table   | nominal parameters |
     | `measurement_noise`    | float \| 12 floats      | 0              | σ of Gaussian noise on the state the observation is built from (m, rad, m/s, rad/s); info `state`, rewards and experts see the true state |
     | `history`              | int                     | 0              | `k` past steps at the end of the observation: each the action executed (clipped, in action units) and the change it made to entries 0–11, newest first (see History below) |
+    | `estimator`            | bool \| mapping         | None           | end the observation with the tuned NMPC's disturbance estimate (10 entries: force/mass, torque/inertia, input gains − 1), run on the measured states; a mapping overrides the observer's settings |
     | `obstacles`            | str, Scene or mapping   | None           | `"forest"`, `"pillars"`, `"gates"` (a new scene per episode from the env's RNG), a `Scene` (every episode), or the `ObstacleConfig` mapping (`scene`, `observe` = 4 nearest surfaces in the observation, `range` = 3 m, `terminate_on_collision` = True, `start_clearance` = 0.3 m: random starts redrawn until that clear of every obstacle, `expert_margin` = 0.1 m: the clearance the env's NMPC expert keeps); see Obstacles below |
     | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
     | `expert`               | str                     | `"tuned"`      | `"tuned"` / `"paper"` NMPC preset or `"pid"` (`"paper"` until 0.1: see CHANGELOG.md) |
@@ -313,6 +332,7 @@ class QuadEnv(gym.Env):
         measurement_noise: float | Sequence[float] | None = None,
         obstacles: Any = None,
         history: int | None = None,
+        estimator: bool | Mapping[str, Any] | None = None,
         expert_in_info: bool = False,
         expert: str = "tuned",
     ) -> None:
@@ -362,6 +382,7 @@ class QuadEnv(gym.Env):
             measurement_noise=measurement_noise,
             obstacles=obstacles,
             history=history,
+            estimator=estimator,
         )
         self._config: dict[str, Any] | None = None
         task_cfg = self.config["task"]

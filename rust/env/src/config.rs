@@ -4,7 +4,7 @@
 //! Every default lives in the [`Default`] impls of this module (and nowhere else); the Python
 //! environment passes its constructor arguments through unchanged.
 
-use quadnmpc_nmpc::ObstacleConstraints;
+use quadnmpc_nmpc::{EstimatorSettings, NmpcError, ObstacleConstraints};
 use quadnmpc_plant::reference::RandomLimits;
 use quadnmpc_plant::scene::{ForestSpec, GateSpec, Scene};
 use quadnmpc_plant::{Integrator, QuadParams, Reference, NX};
@@ -15,6 +15,10 @@ use crate::error::{EnvError, Result};
 /// Observation entries per past step of [`EnvConfig::history`]: the 4 action components, then
 /// the change of the 12 state-error entries.
 pub const HISTORY_BLOCK: usize = 16;
+/// Observation entries of [`EnvConfig::estimator`]'s estimate: the force over the nominal mass
+/// (3, inertial frame) [m/s²], the torque over the nominal inertias (3, body axes) [rad/s²] and
+/// the four input-gain factors minus 1 (thrust/mass, roll, pitch, yaw moment over inertia) [-].
+pub const ESTIMATE_BLOCK: usize = 10;
 /// Longest [`EnvConfig::history`].
 pub const MAX_HISTORY: usize = 64;
 /// Most gust segments one env's schedule may hold (see [`EnvConfig::gust_capacity`]).
@@ -643,6 +647,13 @@ pub struct EnvConfig {
     /// observation entries (errors, attitude, rates), so that a policy can infer what it cannot
     /// see (a force, a mismatched mass). Zeros before an episode's first steps. Default 0.
     pub history: usize,
+    /// A disturbance observer per env (the NMPC's, [`quadnmpc_nmpc::estimator`]) whose
+    /// estimate ends each observation row ([`ESTIMATE_BLOCK`] entries): after every step it
+    /// compares the measured state (with [`EnvConfig::measurement_noise`]) with the nominal
+    /// model's prediction from the previous measurement under the input applied, as the tuned
+    /// NMPC does, so that a policy sees the force and the mismatched plant the NMPC expert
+    /// sees. Zeros at an episode's start. `enabled` of the settings is ignored. Default none.
+    pub estimator: Option<EstimatorSettings>,
     /// Action map. Default [`ActionMode::Normalized`].
     pub action_mode: ActionMode,
     /// Relative change of a rotor's input per unit of action with [`ActionMode::Relative`]
@@ -697,6 +708,7 @@ impl Default for EnvConfig {
             lookahead: 5,
             lookahead_stride: 1,
             history: 0,
+            estimator: None,
             action_mode: ActionMode::default(),
             action_scale: 0.5,
             action_gain: 1.0,
@@ -739,8 +751,15 @@ fn check_range(name: &'static str, (lo, hi): (f64, f64), min: f64) -> Result<()>
 impl EnvConfig {
     /// Length of one observation row: `12 + 3·lookahead`, then the obstacles'
     /// ([`ObstacleConfig::obs_dim`]), the neighbours' ([`crate::swarm::SwarmConfig::obs_dim`]),
-    /// then `HISTORY_BLOCK · history`.
+    /// then `HISTORY_BLOCK · history`, then the estimate's [`ESTIMATE_BLOCK`] (with
+    /// [`EnvConfig::estimator`]).
     pub fn obs_dim(&self) -> usize {
+        self.estimate_offset() + self.estimator.as_ref().map_or(0, |_| ESTIMATE_BLOCK)
+    }
+
+    /// Offset of the estimate block ([`EnvConfig::estimator`]) in an observation row: the end
+    /// of the history block.
+    pub fn estimate_offset(&self) -> usize {
         self.history_offset() + HISTORY_BLOCK * self.history
     }
 
@@ -827,6 +846,16 @@ impl EnvConfig {
         }
         if self.history > MAX_HISTORY {
             return Err(bad("history", self.history, "must be <= 64"));
+        }
+        if let Some(e) = &self.estimator {
+            e.validate().map_err(|err| match err {
+                NmpcError::InvalidSetting {
+                    name,
+                    value,
+                    reason,
+                } => bad(name, value, reason),
+                _ => bad("estimator", e, "invalid observer settings"),
+            })?;
         }
         if self.lookahead > 100 || self.lookahead_stride == 0 {
             return Err(bad(

@@ -27,7 +27,7 @@ pub use batch::{
 pub use config::{
     ActionMode, AutoresetMode, DisturbanceConfig, DomainRandomization, EnvConfig, GustConfig,
     InitConfig, ObstacleConfig, RewardConfig, RewardKind, SceneSource, Task, TerminationConfig,
-    TrackSpec, DEFAULT_ENV_SUBSTEPS, DEFAULT_MAX_EPISODE_STEPS, HISTORY_BLOCK,
+    TrackSpec, DEFAULT_ENV_SUBSTEPS, DEFAULT_MAX_EPISODE_STEPS, ESTIMATE_BLOCK, HISTORY_BLOCK,
     MAX_EPISODE_STEPS_LIMIT, MAX_HISTORY,
 };
 pub use error::{EnvError, Result};

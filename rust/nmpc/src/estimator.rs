@@ -53,7 +53,10 @@ use crate::settings::EstimatorSettings;
 /// let d = est.update(&p, Integrator::Rk4, 4, &State::zeros(), &u, &x1, 0.1);
 /// approx::assert_abs_diff_eq!(d.force.x, 5.0, epsilon = 1e-9);
 /// ```
-#[derive(Debug, Clone, PartialEq)]
+///
+/// It serializes whole (settings, estimate, input gains and covariance), so that an env that
+/// observes its estimate (the env crate's `EnvConfig::estimator`) saves and restores it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DisturbanceEstimator {
     settings: EstimatorSettings,
     estimate: Wrench,

@@ -205,6 +205,61 @@ impl Default for EstimatorSettings {
     }
 }
 
+impl EstimatorSettings {
+    /// Check every field (the estimator part of [`NmpcSettings::validate`]); returns the first
+    /// violation.
+    ///
+    /// ```
+    /// use quadnmpc_nmpc::EstimatorSettings;
+    /// assert!(EstimatorSettings::default().validate().is_ok());
+    /// assert!(EstimatorSettings { gain: 0.0, ..Default::default() }.validate().is_err());
+    /// ```
+    pub fn validate(&self) -> Result<()> {
+        fn bad(name: &'static str, value: f64, reason: &'static str) -> Result<()> {
+            Err(NmpcError::InvalidSetting {
+                name,
+                value,
+                reason,
+            })
+        }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let e = self;
+        if !(e.gain > 0.0 && e.gain <= 1.0) {
+            return bad("estimator.gain", e.gain, "must be in (0, 1]");
+        }
+        if !nonneg(e.max_force) {
+            return bad(
+                "estimator.max_force",
+                e.max_force,
+                "must be finite and >= 0",
+            );
+        }
+        if !nonneg(e.max_torque) {
+            return bad(
+                "estimator.max_torque",
+                e.max_torque,
+                "must be finite and >= 0",
+            );
+        }
+        if !pos(e.input_gain_step_std) {
+            return bad(
+                "estimator.input_gain_step_std",
+                e.input_gain_step_std,
+                "must be finite and > 0",
+            );
+        }
+        if !(e.input_gain_max.is_finite() && e.input_gain_max > 1.0) {
+            return bad(
+                "estimator.input_gain_max",
+                e.input_gain_max,
+                "must be finite and > 1",
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Peak-aware weights: for `hold` seconds after the force estimate moves by more than
 /// `trigger_force` in one update, the OCP uses these weights instead of the settings' `q_diag`,
 /// `r_diag` and `terminal_scale` (a heavier position weight and a lighter input weight bring the
@@ -671,38 +726,7 @@ impl NmpcSettings {
         if !(self.min_step > 0.0 && self.min_step <= 1.0) {
             return bad("min_step", self.min_step, "must be in (0, 1]");
         }
-        let e = &self.estimator;
-        if !(e.gain > 0.0 && e.gain <= 1.0) {
-            return bad("estimator.gain", e.gain, "must be in (0, 1]");
-        }
-        if !nonneg(e.max_force) {
-            return bad(
-                "estimator.max_force",
-                e.max_force,
-                "must be finite and >= 0",
-            );
-        }
-        if !nonneg(e.max_torque) {
-            return bad(
-                "estimator.max_torque",
-                e.max_torque,
-                "must be finite and >= 0",
-            );
-        }
-        if !pos(e.input_gain_step_std) {
-            return bad(
-                "estimator.input_gain_step_std",
-                e.input_gain_step_std,
-                "must be finite and > 0",
-            );
-        }
-        if !(e.input_gain_max.is_finite() && e.input_gain_max > 1.0) {
-            return bad(
-                "estimator.input_gain_max",
-                e.input_gain_max,
-                "must be finite and > 1",
-            );
-        }
+        self.estimator.validate()?;
         if let Some(tw) = &self.transient {
             if !pos(tw.trigger_force) {
                 return bad(

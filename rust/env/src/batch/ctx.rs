@@ -8,7 +8,8 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 
 use super::*;
 use crate::config::{
-    ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource, Task, TrackSpec, HISTORY_BLOCK,
+    ActionMode, AutoresetMode, EnvConfig, RewardKind, SceneSource, Task, TrackSpec, ESTIMATE_BLOCK,
+    HISTORY_BLOCK,
 };
 use quadnmpc_plant::{Reference, Scene};
 
@@ -34,6 +35,8 @@ pub(super) struct Ctx {
     pub(super) obstacles_at: usize,
     /// Offset of the history entries in an observation row.
     pub(super) history_at: usize,
+    /// Offset of the estimate entries in an observation row (the end of the history entries).
+    pub(super) estimate_at: usize,
     /// Segments reserved for each env's gust schedule ([`EnvConfig::gust_capacity`]).
     pub(super) gust_cap: usize,
     /// Offset of the neighbour entries in an observation row.
@@ -108,6 +111,7 @@ impl Ctx {
             obs_dim: cfg.obs_dim(),
             obstacles_at: 12 + 3 * cfg.lookahead,
             history_at: cfg.history_offset(),
+            estimate_at: cfg.estimate_offset(),
             gust_cap: cfg.gust_capacity(),
             neighbours_at: cfg.neighbours_offset(),
             // (Validated with the configuration: building them cannot fail.)
@@ -188,6 +192,7 @@ impl Ctx {
 
     /// [`Self::write_obs`] of the measured state: `x` plus the configured measurement noise
     /// (drawn from `rng`; no draw when every σ is zero, so noise-free episodes are unchanged).
+    /// Returns whether every entry fitted in float32, and the measured state.
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub(super) fn observe(
@@ -199,17 +204,21 @@ impl Ctx {
         t: f64,
         obs: &mut [f32],
         refx: &mut [f64],
-    ) -> bool {
+    ) -> (bool, [f64; NX]) {
         let sigma = &self.cfg.measurement_noise;
-        if sigma.iter().all(|&s| s == 0.0) {
-            return self.write_obs(reference, x, phase, t, obs, refx);
-        }
         let mut measured = [0.0; NX];
-        for ((m, &v), &s) in measured.iter_mut().zip(x).zip(sigma) {
-            let z: f64 = StandardNormal.sample(rng);
-            *m = v + s * z;
+        measured.copy_from_slice(x);
+        if sigma.iter().all(|&s| s == 0.0) {
+            return (self.write_obs(reference, x, phase, t, obs, refx), measured);
         }
-        self.write_obs(reference, &measured, phase, t, obs, refx)
+        for (m, &s) in measured.iter_mut().zip(sigma) {
+            let z: f64 = StandardNormal.sample(rng);
+            *m += s * z;
+        }
+        (
+            self.write_obs(reference, &measured, phase, t, obs, refx),
+            measured,
+        )
     }
 
     /// Observation row (and 12-state reference row) of state `x` at episode time `t` of an env
@@ -413,7 +422,7 @@ impl Ctx {
     /// Observation, reference and clearance of a start state (episode time 0).
     pub(super) fn observe_start(&self, slot: &mut Slot, r: &mut Row<'_>) {
         let reference = episode_reference(self, &slot.reference, slot.vehicle);
-        self.observe(
+        let (_, measured) = self.observe(
             reference,
             &mut slot.rng,
             r.x,
@@ -423,6 +432,78 @@ impl Ctx {
             r.refx,
         );
         r.costs[COST_CLEARANCE] = self.sense(slot.scene.as_ref(), r.x, r.obs);
+        if let Some(settings) = &self.cfg.estimator {
+            // A fresh estimate from the start's measurement (reused in place after the first).
+            match slot.observer.as_mut() {
+                Some(o) => o.restart(measured),
+                None => slot.observer = Some(Box::new(Observer::new(settings, measured))),
+            }
+            let at = self.estimate_at;
+            r.obs[at..at + ESTIMATE_BLOCK].fill(0.0);
+        }
+    }
+
+    /// Update env `slot`'s disturbance observer ([`EnvConfig::estimator`]) with the step just
+    /// taken (input `u`, new measured state `measured`) and write its estimate into `obs`.
+    #[inline]
+    pub(super) fn estimate(
+        &self,
+        slot: &mut Slot,
+        u: &Input,
+        measured: [f64; NX],
+        obs: &mut [f32],
+    ) {
+        let Some(settings) = &self.cfg.estimator else {
+            return;
+        };
+        let o = slot
+            .observer
+            .get_or_insert_with(|| Box::new(Observer::new(settings, measured)));
+        o.before.clone_from(&o.estimator);
+        o.measured_before = o.measured;
+        o.input.copy_from_slice(u.as_slice());
+        self.update_observer(o, measured, obs);
+    }
+
+    /// [`BatchEnv::set_state`]'s part: after `steps ≥ 1` steps, redo `slot`'s last observer
+    /// update as if `x` had been measured after it; at the start, `x` is the start's
+    /// measurement. Writes the estimate into `obs`.
+    pub(super) fn remeasure(&self, slot: &mut Slot, steps: u32, x: &[f64], obs: &mut [f32]) {
+        let Some(o) = slot.observer.as_mut() else {
+            return;
+        };
+        let mut measured = [0.0; NX];
+        measured.copy_from_slice(x);
+        if steps == 0 {
+            o.measured = measured;
+            o.measured_before = measured;
+            return;
+        }
+        o.estimator.clone_from(&o.before);
+        self.update_observer(o, measured, obs);
+    }
+
+    /// One update of `o` from its `measured_before` under its `input` to `measured`, and its
+    /// estimate into `obs`'s block.
+    fn update_observer(&self, o: &mut Observer, measured: [f64; NX], obs: &mut [f32]) {
+        let cfg = &self.cfg;
+        let p = &cfg.params;
+        let (prev, now) = (State::from(o.measured_before), State::from(measured));
+        let u = Input::from(o.input);
+        o.estimator
+            .update(p, cfg.integrator, cfg.substeps, &prev, &u, &now, cfg.dt);
+        o.measured = measured;
+        let w = o.estimator.estimate();
+        let gains = o.estimator.input_gains();
+        let inertia = [p.ixx, p.iyy, p.izz];
+        let block = &mut obs[self.estimate_at..self.estimate_at + ESTIMATE_BLOCK];
+        for k in 0..3 {
+            block[k] = (w.force[k] / p.mass) as f32;
+            block[3 + k] = (w.torque[k] / inertia[k]) as f32;
+        }
+        for k in 0..4 {
+            block[6 + k] = (gains[k] - 1.0) as f32;
+        }
     }
 
     /// Draw a random start around `reference`'s state at `phase` into `x`.
@@ -495,8 +576,7 @@ impl Ctx {
     /// out): the action of input `u` and the change of the first 12 entries from `before`.
     #[inline]
     pub(super) fn record(&self, u: &Input, before: &[f32; 12], obs: &mut [f32]) {
-        let at = self.history_at;
-        let end = obs.len();
+        let (at, end) = (self.history_at, self.estimate_at);
         obs.copy_within(at..end - HISTORY_BLOCK, at + HISTORY_BLOCK);
         let (head, block) = obs.split_at_mut(at);
         for (k, b) in block[..4].iter_mut().enumerate() {
@@ -649,7 +729,7 @@ impl Ctx {
         let mut costs = [cp, ca, cu];
         let mut before = [0.0f32; 12];
         before.copy_from_slice(&r.obs[..12]);
-        let obs_fits = self.observe(
+        let (obs_fits, measured) = self.observe(
             reference,
             &mut slot.rng,
             r.x,
@@ -662,6 +742,7 @@ impl Ctx {
         if cfg.history > 0 {
             self.record(&u, &before, r.obs);
         }
+        self.estimate(slot, &u, measured, r.obs);
         // False for NaN too (an infinite error times a zero weight).
         let fits = |c: f64| c <= F32_CAP;
         if !obs_fits || !costs.iter().all(|&c| fits(c)) {

@@ -1,5 +1,6 @@
 //! [`BatchEnv`]: `n` independent quadcopter environments stepped together on contiguous buffers.
 
+use quadnmpc_nmpc::estimator::DisturbanceEstimator;
 use quadnmpc_plant::{simd, QuadParams, State, NX};
 use rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -142,6 +143,47 @@ struct Slot {
     /// stepped until the world resets.
     #[serde(default)]
     departed: bool,
+    /// The disturbance observer of [`crate::EnvConfig::estimator`] (None without one, and
+    /// before the first reset).
+    #[serde(default)]
+    observer: Option<Box<Observer>>,
+}
+
+/// An env's disturbance observer ([`crate::EnvConfig::estimator`]), the state it last
+/// measured, and what its last update started from (so that [`BatchEnv::set_state`] can
+/// re-take that update against the state given).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Observer {
+    estimator: DisturbanceEstimator,
+    /// The last observation's state (measurement noise included).
+    measured: [f64; NX],
+    /// The observer before its last update, the state measured before that step and the
+    /// input applied in it (the start's values before the first step).
+    before: DisturbanceEstimator,
+    measured_before: [f64; NX],
+    input: [f64; NA],
+}
+
+impl Observer {
+    fn new(settings: &quadnmpc_nmpc::EstimatorSettings, measured: [f64; NX]) -> Self {
+        let estimator = DisturbanceEstimator::new(settings.clone());
+        Self {
+            before: estimator.clone(),
+            estimator,
+            measured,
+            measured_before: measured,
+            input: [0.0; NA],
+        }
+    }
+
+    /// Forget every update: a fresh estimate at the measured start `measured`.
+    fn restart(&mut self, measured: [f64; NX]) {
+        self.estimator.reset();
+        self.before.clone_from(&self.estimator);
+        self.measured = measured;
+        self.measured_before = measured;
+        self.input = [0.0; NA];
+    }
 }
 
 /// A slot's own reference serialized as its [`crate::Task`] (every reference a track task
@@ -371,6 +413,7 @@ impl BatchEnv {
                 reference: None,
                 vehicle: (i % ctx.cfg.swarm.vehicles) as u32,
                 departed: false,
+                observer: None,
             });
         }
         let cur = StepBuffers::new(n, d)?;
@@ -844,7 +887,12 @@ impl BatchEnv {
         Ok([f.x, f.y, f.z])
     }
 
-    /// Overwrite env `i`'s state (12 finite values) and recompute its observation.
+    /// Overwrite env `i`'s state (12 finite values) and recompute its observation. As the
+    /// history's newest change, the estimate of [`crate::EnvConfig::estimator`] is re-taken:
+    /// after a step, the observer's update of that step is redone as if `x` had been measured
+    /// after it (so a caller that steps the env's own model and then sets the true state, as a
+    /// controller flown on another plant does, gets the true state's estimate); at an
+    /// episode's start the estimate stays zero.
     ///
     /// # Errors
     /// [`EnvError::Shape`] / [`EnvError::Plant`] (non-finite) for a bad state, and
@@ -884,6 +932,9 @@ impl BatchEnv {
                 obs[at + 4 + k] = ctx::delta(obs[at + 4 + k] + moved, 0.0);
             }
         }
+        // The last step's observer update is re-taken against the state given.
+        self.ctx
+            .remeasure(&mut self.slots[i], self.cur.steps[i], x, &mut obs);
         let row = self.cur.rows_mut().into_row(i, d);
         row.x.copy_from_slice(x);
         row.obs.copy_from_slice(&obs);
