@@ -300,6 +300,22 @@ def test_the_cli_runs_dagger_and_refuses_bc_without_a_dataset(tmp_path, capsys):
     assert main(["imitate", "bc"]) == 2
 
 
+def test_the_cli_trains_with_the_estimate_in_the_observation(tmp_path):
+    """``--estimator``: the run's env (and so every flight of the saved policy) observes the
+    observer's estimate, 10 entries more."""
+    from quadnmpc.cli import main
+    from quadnmpc.learn.train import load
+
+    out = tmp_path / "e"
+    args = ["imitate", "dagger", "--task", "hover", "--expert", "pid", "--iterations", "1",
+            "--episodes", "2", "--epochs", "1", "--validation", "0", "--estimator",
+            "--history", "1", "--no-progress", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    policy = load(out)
+    assert policy.settings["estimator"] is True and policy.settings["history"] == 1
+    assert policy.model.observation_space.shape == (27 + 16 + 10,)
+
+
 def test_dagger_on_an_obstacle_task_validates_by_the_safety_leaderboards_success(monkeypatch):
     """validate's 0.1 m over the last 10 s fails the expert itself round a pillar: on an
     obstacle task the held-out success is :func:`quadnmpc.learn.obstacles.evaluate`'s (no
