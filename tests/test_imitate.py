@@ -314,6 +314,29 @@ def test_the_cli_trains_with_the_estimate_in_the_observation(tmp_path):
     policy = load(out)
     assert policy.settings["estimator"] is True and policy.settings["history"] == 1
     assert policy.model.observation_space.shape == (27 + 16 + 10,)
+    assert not (out / "rounds").exists()
+
+
+def test_keep_rounds_saves_every_round_as_a_run(tmp_path):
+    """``--keep-rounds``: each round's learner in ``OUT/rounds/<k>``, loadable, as it was after
+    that round (the returned learner is the best round's)."""
+    import torch
+
+    from quadnmpc.cli import main
+    from quadnmpc.learn.train import load
+
+    out = tmp_path / "k"
+    args = ["imitate", "dagger", "--task", "hover", "--expert", "pid", "--iterations", "2",
+            "--episodes", "2", "--epochs", "1", "--validation", "0", "--max-steps", "3",
+            "--keep-rounds", "--no-progress", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    rounds = [load(out / "rounds" / str(k)) for k in range(2)]
+    assert [r.info["best_iteration"] for r in rounds] == [0, 1]
+    weights = [r.model.policy.state_dict() for r in rounds]
+    assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    best = load(out)
+    chosen = weights[best.info["best_iteration"]]
+    assert all(torch.equal(chosen[k], v) for k, v in best.model.policy.state_dict().items())
 
 
 def test_dagger_on_an_obstacle_task_validates_by_the_safety_leaderboards_success(monkeypatch):

@@ -266,6 +266,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--history", type=int, default=None, help="dagger: past steps in the observation"
     )
     im.add_argument(
+        "--keep-rounds",
+        action="store_true",
+        help="dagger: also save every round to OUT/rounds/<k>",
+    )
+    im.add_argument(
         "--estimator",
         action="store_true",
         help="dagger: end the observation with the tuned NMPC's disturbance estimate "
@@ -582,6 +587,7 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             max_steps=args.max_steps or None,
             start_scale=args.start_scale,
             progress=False if args.no_progress else None,
+            keep_rounds=args.keep_rounds,
         )
         for e in policy.info["evaluations"]:
             print(

@@ -200,6 +200,7 @@ def dagger(
     validation: int = 1000,
     start_scale: float = 1.3,
     progress: bool | None = None,
+    keep_rounds: bool = False,
 ) -> TrainedPolicy:
     """DAgger: ``iterations`` rounds of ``episodes`` batched episodes (random starts) on
     ``task`` (a task name, an obstacle task such as ``"forest"`` or a ``-v1`` id:
@@ -229,8 +230,10 @@ def dagger(
 
     With ``out``, every round that is the best so far is saved there as it ends (``run.json``
     has ``"complete": false`` until the run finishes), so an interrupted run keeps its best
-    round. ``progress``: a bar in a terminal, a plain line every 10 s in a log (``None``: on,
-    see :mod:`quadnmpc._progress`; ``False``: off).
+    round; with ``keep_rounds`` every round is also saved to ``out/rounds/<k>`` (a run each, for
+    choosing a round by another criterion than the validation's). ``progress``: a bar in a
+    terminal, a plain line every 10 s in a log (``None``: on, see :mod:`quadnmpc._progress`;
+    ``False``: off).
 
     Raises:
         InvalidParameterError: bad counts, ``beta``, ``seed_start`` or ``phase_zero`` outside
@@ -314,6 +317,8 @@ def dagger(
                 record["validation_success"] = fly_scenes(current, settings, validation,
                                                           seed=first)["success"]  # fmt: skip
         evaluations.append(record)
+        if keep_rounds and out is not None:
+            _checkpoint(model, rms, settings, info, record, log_std, Path(out) / "rounds" / str(k))
         # Keep the best round's learner (DAgger's guarantee is for the best of the sequence):
         # the most held-out starts flown, the longest flight from the seed's start, then the
         # smallest late error.
