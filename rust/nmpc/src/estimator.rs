@@ -116,6 +116,11 @@ impl DisturbanceEstimator {
         Cov::from_diagonal(&SVector::<f64, NP>::from(d))
     }
 
+    /// The settings it was built with.
+    pub fn settings(&self) -> &EstimatorSettings {
+        &self.settings
+    }
+
     /// Current input-gain factors `[k_T, k_x, k_y, k_z]` [-] (all 1 unless
     /// [`EstimatorSettings::estimate_input_gains`]).
     pub fn input_gains(&self) -> [f64; 4] {

@@ -337,7 +337,14 @@ impl TryFrom<Snapshot> for BatchEnv {
             && (s.fin.has_rows(s.n, d) || s.fin.has_rows(0, d))
             && s.slots
                 .iter()
-                .all(|sl| sl.gusts.is_empty() || sl.gust_cursor < sl.gusts.len());
+                .all(|sl| sl.gusts.is_empty() || sl.gust_cursor < sl.gusts.len())
+            // Each observer runs the configuration's settings (a snapshot's own copies are
+            // not trusted: an out-of-domain one could not be stepped).
+            && s.slots.iter().all(|sl| match (&sl.observer, &s.cfg.estimator) {
+                (None, _) => true,
+                (Some(o), Some(e)) => o.estimator.settings() == e && o.before.settings() == e,
+                (Some(_), None) => false,
+            });
         if !consistent {
             return Err(EnvError::InvalidConfig {
                 name: "snapshot",
@@ -1060,5 +1067,51 @@ fn shape(name: &'static str, expected: String, got: usize) -> EnvError {
         name,
         expected,
         got: format!("{got} values"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use quadnmpc_nmpc::EstimatorSettings;
+
+    /// A snapshot whose observer runs other settings than its configuration's is refused (an
+    /// out-of-domain copy, e.g. a negative force limit, would panic in the observer's clamp).
+    #[test]
+    fn a_snapshot_with_foreign_observer_settings_is_refused() {
+        let cfg = EnvConfig {
+            estimator: Some(EstimatorSettings::default()),
+            ..EnvConfig::default()
+        };
+        let mut env = BatchEnv::new(cfg, 2).unwrap();
+        env.reset(None).unwrap();
+        env.step(&[0.0; 8]).unwrap();
+        assert!(BatchEnv::try_from(Snapshot::from(env.clone())).is_ok());
+        let foreign = EstimatorSettings {
+            max_force: -1.0,
+            ..EstimatorSettings::default()
+        };
+        for before in [false, true] {
+            let mut bad = env.clone();
+            let o = bad.slots[1].observer.as_mut().unwrap();
+            let e = if before {
+                &mut o.before
+            } else {
+                &mut o.estimator
+            };
+            *e = DisturbanceEstimator::new(foreign.clone());
+            assert!(matches!(
+                BatchEnv::try_from(Snapshot::from(bad)),
+                Err(EnvError::InvalidConfig {
+                    name: "snapshot",
+                    ..
+                })
+            ));
+        }
+        // An observer without one in the configuration.
+        let mut plain = BatchEnv::new(EnvConfig::default(), 2).unwrap();
+        plain.reset(None).unwrap();
+        plain.slots[0].observer = env.slots[0].observer.clone();
+        assert!(BatchEnv::try_from(Snapshot::from(plain)).is_err());
     }
 }
