@@ -266,7 +266,7 @@ def estimator_config(estimator: Any) -> dict[str, Any] | None:
     if estimator is None or estimator is False:
         return None
     if estimator is True:
-        return _tuned_estimator()
+        return dict(_tuned_estimator())  # a copy: the cached one stays the preset's
     if not isinstance(estimator, Mapping):
         raise InvalidParameterError(
             f"`estimator` must be True, False, None or a mapping of observer settings, got "
