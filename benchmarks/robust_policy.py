@@ -7,8 +7,8 @@ observation its env would give, ``history`` and ``estimator`` included; nothing 
 noise, forces or plants). Rows:
 
 - **steps**: a 5 N step along each of ±x, ±y, ±z at each of ``--step-times`` on the figure-8
-  from the seed's ``X(0) = 0``, flown until 8 s after the step: whether it stayed in the 5 m
-  box (``crashed`` otherwise), its peak error after the step and that peak over the tuned
+  from the seed's ``X(0) = 0``, flown for 30 s and at least 8 s after the step: whether it
+  stayed in the 5 m box (``crashed`` otherwise), its peak error after the step and that peak over the tuned
   NMPC's on the same case (target ≤ 1.5), and its recovery: from the step until the error
   stays below 0.05 m to the end (target ≤ 3 s);
 - **plants**: mass, inertia (all three) and thrust coefficient ×0.8 and ×1.2, ``--starts``
@@ -58,7 +58,7 @@ def step_case(name: str, axis: int, sign: float, t_step: float) -> dict[str, Any
     """One step flight: crashed, peak after the step, recovery into the 0.05 m band."""
     force = [0.0, 0.0, 0.0]
     force[axis] = 5.0 * sign
-    r = simulate(_controller(name), "figure8", duration=t_step + 8.0,
+    r = simulate(_controller(name), "figure8", duration=max(30.0, t_step + 8.0),
                  disturbance=Disturbance.piecewise([(t_step, force)]))  # fmt: skip
     e, t = np.asarray(r.position_errors), np.asarray(r.t)
     after = t >= t_step - 1e-9
