@@ -8,9 +8,9 @@ noise, forces or plants). Rows:
 
 - **steps**: a 5 N step along each of ±x, ±y, ±z at each of ``--step-times`` on the figure-8
   from the seed's ``X(0) = 0``, flown for 30 s and at least 8 s after the step: whether it
-  stayed in the 5 m box (``crashed`` otherwise), its peak error after the step and that peak over the tuned
-  NMPC's on the same case (target ≤ 1.5), and its recovery: from the step until the error
-  stays below 0.05 m to the end (target ≤ 3 s);
+  stayed in the 5 m box (``crashed`` otherwise), its peak error after the step and that peak
+  over the tuned NMPC's on the same case (target ≤ 1.5), and its recovery: from the step until
+  the error stays below 0.05 m to the end (target ≤ 3 s);
 - **plants**: mass, inertia (all three) and thrust coefficient ×0.8 and ×1.2, ``--starts``
   random figure-8 starts each (the leaderboard's starts and success: the whole 30 s in the
   box and the last 10 s within 0.1 m; target ≥ 95 % on every plant);
