@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from quadnmpc import Disturbance, Nmpc, Plant, QuadParams, simulate
+from quadnmpc.cli import _json_safe_deep
 from quadnmpc.learn.leaderboard import LearnedController, _success, random_starts
 from quadnmpc.learn.suite import NOISE_SIGMA
 from quadnmpc.learn.train import load
@@ -142,16 +143,6 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return v
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+")
@@ -165,7 +156,7 @@ def main() -> None:
     print(table(result))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_json_safe(result), indent=2))
+        args.json.write_text(json.dumps(_json_safe_deep(result), indent=2))
         print(f"wrote {args.json}")
 
 

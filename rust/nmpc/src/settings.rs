@@ -224,35 +224,34 @@ impl EstimatorSettings {
         }
         let pos = |v: f64| v.is_finite() && v > 0.0;
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
-        let e = self;
-        if !(e.gain > 0.0 && e.gain <= 1.0) {
-            return bad("estimator.gain", e.gain, "must be in (0, 1]");
+        if !(self.gain > 0.0 && self.gain <= 1.0) {
+            return bad("estimator.gain", self.gain, "must be in (0, 1]");
         }
-        if !nonneg(e.max_force) {
+        if !nonneg(self.max_force) {
             return bad(
                 "estimator.max_force",
-                e.max_force,
+                self.max_force,
                 "must be finite and >= 0",
             );
         }
-        if !nonneg(e.max_torque) {
+        if !nonneg(self.max_torque) {
             return bad(
                 "estimator.max_torque",
-                e.max_torque,
+                self.max_torque,
                 "must be finite and >= 0",
             );
         }
-        if !pos(e.input_gain_step_std) {
+        if !pos(self.input_gain_step_std) {
             return bad(
                 "estimator.input_gain_step_std",
-                e.input_gain_step_std,
+                self.input_gain_step_std,
                 "must be finite and > 0",
             );
         }
-        if !(e.input_gain_max.is_finite() && e.input_gain_max > 1.0) {
+        if !(self.input_gain_max.is_finite() && self.input_gain_max > 1.0) {
             return bad(
                 "estimator.input_gain_max",
-                e.input_gain_max,
+                self.input_gain_max,
                 "must be finite and > 1",
             );
         }
