@@ -5,7 +5,7 @@
 use nalgebra::Vector3;
 use quadnmpc_nmpc::{Nmpc, NmpcSettings};
 use quadnmpc_plant::scene::{ForestSpec, Obstacle, Scene};
-use quadnmpc_plant::{simulate, Plant, QuadParams, Reference, SimConfig, SimResult, State};
+use quadnmpc_plant::{simulate, Plant, QuadParams, Reference, SimConfig, SimResult, State, Wrench};
 
 /// Closed loop of `settings` with `scene` on `reference` for `duration` s from `start`.
 fn fly(
@@ -98,13 +98,12 @@ fn pillars_on_the_figure8_are_flown_around() {
     }
 }
 
-/// Far from every obstacle the flight is the obstacle-free one to the QP solver's tolerance
-/// (not bit for bit: the QP still has its obstacle rows and slacks, and Clarabel's iterates
-/// depend on them; the closed loop carries those differences on). Measured: 1.08e-3 m (tuned)
-/// at the slack weight 1e5, below 1e-3 at 1e4; an obstacle row acting where none is in reach
-/// moves the plan by centimetres.
+/// Far from every obstacle the flight is the obstacle-free one bit for bit: while the plans
+/// stay out of every surface's reach the controller's obstacle-free twin answers (with the
+/// obstacle rows in the QP, Clarabel's iterates moved the flight by 1.08e-3 m over these 10 s).
+/// In both modes and both presets, and through a save and restore halfway.
 #[test]
-fn far_obstacles_change_the_flight_only_within_solver_tolerance() {
+fn far_obstacles_leave_the_flight_bit_for_bit_the_obstacle_free_one() {
     let far = Scene::new(
         vec![Obstacle::Sphere {
             center: [50.0, 0.0, 1.0],
@@ -114,19 +113,44 @@ fn far_obstacles_change_the_flight_only_within_solver_tolerance() {
         0.3,
     )
     .unwrap();
-    for settings in [NmpcSettings::tuned(), NmpcSettings::paper()] {
+    let mut soft = NmpcSettings::tuned();
+    // (Binding on the figure-8: the slacks of the soft constraints carry over as well.)
+    soft.soft.tilt_max = Some(0.05);
+    soft.soft.altitude_min = Some(0.5);
+    soft.soft.input_rate_max = Some(5.0);
+    for settings in [
+        NmpcSettings::tuned(),
+        NmpcSettings::paper(),
+        NmpcSettings::tuned().rti(),
+        soft,
+    ] {
         let a = fly(&settings, None, &Reference::Figure8, 10.0);
         let b = fly(&settings, Some(&far), &Reference::Figure8, 10.0);
-        let gap = a
-            .states
-            .iter()
-            .zip(&b.states)
-            .map(|(x, y)| (x - y).abs().max())
-            .fold(0.0, f64::max);
-        println!(
-            "{}: largest state difference {gap:e}",
-            settings.preset_name()
+        assert_eq!(a.states, b.states, "{}", settings.preset_name());
+        assert_eq!(a.inputs, b.inputs, "{}", settings.preset_name());
+    }
+    // Saved and restored (JSON) halfway, and reset once: still the scene-less controller's.
+    let params = QuadParams::default();
+    let plant = Plant::default();
+    let r = Reference::Figure8;
+    let mut free = Nmpc::new(NmpcSettings::tuned(), params).unwrap();
+    let mut with = Nmpc::with_scene(NmpcSettings::tuned(), params, far).unwrap();
+    let mut x = State::zeros();
+    for k in 0..80 {
+        let t = k as f64 * 0.1;
+        if k == 20 {
+            free.reset();
+            with.reset();
+        }
+        if k == 40 {
+            let json = serde_json::to_string(&with.state()).unwrap();
+            with = Nmpc::from_state(serde_json::from_str(&json).unwrap()).unwrap();
+        }
+        let (u, v) = (
+            free.solve(&x, t, (&r).into()).u,
+            with.solve(&x, t, (&r).into()).u,
         );
-        assert!(gap < 2e-3, "{gap}");
+        assert_eq!(u, v, "step {k}");
+        x = plant.step(&x, &u, 0.1, &Wrench::ZERO);
     }
 }

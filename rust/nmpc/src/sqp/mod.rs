@@ -47,11 +47,13 @@
 //! | `cost` | reference window, linear cost, `J` |
 //! | `merit` | ℓ1 merit, line search, KKT residual |
 //! | `obstacles` | the obstacle rows at the iterate and their violation |
+//! | `free` | the obstacle-free twin that answers while nothing is in reach |
 //! | `warm` | cold / warm start, fallback |
 //! | `state` | the controller's state across calls, as a serde value ([`NmpcState`]) |
 //! | `solve` | construction and the outer SQP loop |
 
 mod cost;
+mod free;
 mod hessian;
 mod linearize;
 mod merit;
@@ -117,6 +119,9 @@ pub struct Nmpc {
     /// Moving planes the plans keep to one side of, one per stage each (vehicle–vehicle
     /// separation: [`Nmpc::set_moving_planes`]).
     planes: MovingPlanes,
+    /// With a scene: the same controller without obstacle rows, which answers while the plans
+    /// stay out of every surface's reach (`free`: bit for bit the obstacle-free flight there).
+    free: Option<Box<Nmpc>>,
     /// What the `P` last given to a QP solver holds.
     p_in_solver: SolverHessian,
     /// The SQP iterate of the current solve.
@@ -365,6 +370,9 @@ impl Nmpc {
         self.solvers.reset();
         self.mem.transient = TransientMemory::default();
         self.load_weights(false, None);
+        if let Some(twin) = self.free.as_mut() {
+            twin.reset();
+        }
     }
 
     /// Whether [`crate::TransientWeights`] are on (always false without them).

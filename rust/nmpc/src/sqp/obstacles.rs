@@ -29,7 +29,7 @@ impl MovingPlanes {
     }
 
     /// The clearance from the nearest plane at stage `k` (+∞ without planes).
-    fn clearance(&self, n: usize, k: usize, p: &Vector3<f64>) -> f64 {
+    pub(super) fn clearance(&self, n: usize, k: usize, p: &Vector3<f64>) -> f64 {
         (0..self.count)
             .map(|j| self.surface(n, j, k, p, 0).clearance)
             .fold(f64::INFINITY, f64::min)
@@ -38,7 +38,7 @@ impl MovingPlanes {
 
 impl Nmpc {
     /// Predicted position of stage k (k = 1..N) in `z`.
-    fn position(&self, z: &[f64], k: usize) -> Vector3<f64> {
+    pub(super) fn position(&self, z: &[f64], k: usize) -> Vector3<f64> {
         let o = self.st.lay.x(k);
         Vector3::new(z[o + X], z[o + Y], z[o + Z])
     }

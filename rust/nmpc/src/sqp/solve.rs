@@ -79,7 +79,10 @@ impl Nmpc {
     /// [`Nmpc::new`] for a controller that keeps its plans out of the obstacles of `scene`
     /// (see [`crate::ObstacleConstraints`]): the OCP gets `settings.soft.obstacles.slots`
     /// obstacle rows per stage and one obstacle slack per stage. The scene can be replaced
-    /// later with [`Nmpc::set_scene`].
+    /// later with [`Nmpc::set_scene`]. While the measured position and the plans stay at least
+    /// [`crate::ObstacleConstraints::reach`] from every surface, an obstacle-free twin (the same
+    /// controller built by [`Nmpc::new`], given this one's memory) answers: a flight that never
+    /// comes within reach is bit for bit the flight without a scene.
     ///
     /// ```
     /// use nalgebra::Vector3;
@@ -114,6 +117,11 @@ impl Nmpc {
     ) -> Result<Self> {
         settings.validate()?;
         params.validate()?;
+        // (The twin gets the settings' copy before they move into the controller.)
+        let free = match scene {
+            Some(_) => Some(Box::new(Self::build(settings.clone(), params, None)?)),
+            None => None,
+        };
         let (st, init) = Structure::new(&settings, &params, scene.is_some());
         let lay = &st.lay;
         let (n, nz, m) = (lay.n, lay.nz, lay.m());
@@ -132,6 +140,7 @@ impl Nmpc {
             solvers,
             scene,
             planes: Default::default(),
+            free,
             p_in_solver: SolverHessian::CostOnly,
             reuse_in_warm_solves: false,
             it: Iterate {
@@ -234,6 +243,12 @@ impl Nmpc {
         interrupt: &mut dyn FnMut() -> bool,
     ) -> NmpcSolution {
         let start = Instant::now();
+        if self.free.is_some() {
+            // (A dropped attempt's time counts in this solve's.)
+            if let Some(sol) = self.solve_free(state, t, reference, interrupt) {
+                return sol;
+            }
+        }
         // (Model steps of the previous solve are for another state, model and wrench.)
         self.ws.adj.valid = false;
         let rejected = FallbackInfo {

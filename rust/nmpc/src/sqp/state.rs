@@ -5,7 +5,8 @@
 //! What is kept is everything a later solve reads before overwriting it: the configuration,
 //! the stored plan and its multipliers, the estimator's estimate, the last applied input, the
 //! last solution, the wrench of the last call (reported by a fallback), the shortcut's working
-//! set, what the QP solvers hold of `P` and the memory of the transient weights. The iterate, the workspace and the QP data are
+//! set, what the QP solvers hold of `P`, the memory of the transient weights and, with a scene,
+//! the obstacle-free twin's own state (`free.rs`). The iterate, the workspace and the QP data are
 //! rewritten at the start of every solve and are rebuilt by [`Nmpc::new`].
 //!
 //! The Clarabel solvers are not saved: [`Nmpc::new`] sets them up on the same hover QP as the
@@ -72,6 +73,10 @@ pub struct NmpcState {
     /// The scene of a controller built with one ([`Nmpc::with_scene`]).
     #[serde(default)]
     scene: Option<Scene>,
+    /// The obstacle-free twin of a controller with a scene (its QP solvers' memory; absent in
+    /// states saved before it existed: a fresh twin).
+    #[serde(default)]
+    free: Option<Box<NmpcState>>,
 }
 
 impl NmpcState {
@@ -106,6 +111,7 @@ impl Nmpc {
                 .map(|(r, f)| (r.to_vec(), f.to_vec())),
             transient: self.mem.transient,
             scene: self.scene.clone(),
+            free: self.free.as_ref().map(|twin| Box::new(twin.state())),
         }
     }
 
@@ -126,7 +132,26 @@ impl Nmpc {
                 reason: "unsupported state version (expected 1)",
             });
         }
+        let twin = match (s.free, s.scene.is_some()) {
+            (Some(f), true)
+                if f.scene.is_none() && f.settings == s.settings && f.params == s.params =>
+            {
+                Some(Box::new(Self::from_state(*f)?))
+            }
+            (None, _) => None,
+            (Some(_), _) => {
+                return Err(NmpcError::InvalidSetting {
+                    name: "state.free",
+                    value: f64::NAN,
+                    reason: "must be the state of the same controller without a scene, and only \
+                             with a scene",
+                })
+            }
+        };
         let mut c = Self::build(s.settings, s.params, s.scene)?;
+        if twin.is_some() {
+            c.free = twin;
+        }
         let (nz, m, n) = (c.st.lay.nz, c.st.lay.m(), c.st.lay.n);
         if s.plan_z.len() != nz {
             return Err(shape("state.plan_z", nz, s.plan_z.len()));
