@@ -32,6 +32,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -351,7 +352,12 @@ def main() -> None:
         ("A", 0.01, 4, "free"),
     ]
     if not args.quick:
-        cases += [("B", 0.1, 5, "free"), ("B", 0.1, 5, "rest"), ("B", 0.02, 5, "free")]
+        cases += [
+            ("B", 0.1, 5, "free"),
+            ("B", 0.1, 5, "rest"),
+            ("B", 0.02, 5, "free"),
+            ("B", 0.02, 5, "rest"),
+        ]
     if args.only:
         keep = set(args.only.split(","))
         cases = [c for c in cases if f"{c[0]}{c[1]:g}{c[3]}" in keep]
@@ -390,11 +396,7 @@ def main() -> None:
         )
     out = {
         "benchmark": "disturbance_bound",
-        "command": "python benchmarks/disturbance_bound.py"
-        + (" --quick" if args.quick else "")
-        + (f" --blind {args.blind}" if args.blind else "")
-        + (f" --recover-at {args.recover_at}" if args.recover_at else "")
-        + "".join(f" --param {item}" for item in args.param),
+        "command": " ".join(["python benchmarks/disturbance_bound.py", *sys.argv[1:]]),
         "force_N": FORCE,
         "target_m": TARGET,
         "params": p,

@@ -32,6 +32,8 @@ QUICK = {
     "bench_ocp_peers.py": (["--horizons", "18", "--states", "2", "--repeats", "1"], {"rows"}),
     "bench_obstacles.py": (["--quick", "--forests", "1", "--pillar-seeds", "1", "--presets",
                             "tuned", "--no-timing"], {"scenarios"}),  # fmt: skip
+    "bench_scene_scale.py": (["--sizes", "20", "40", "--repeats", "1", "--duration", "1"],
+                             {"rows", "same_inputs"}),  # fmt: skip
     "pillar_starts.py": (["--scenes", "2", "--also", "1", "--guesses", "0", "--window", "3"],
                          {"rows", "unavoidable"}),  # fmt: skip
     "bench_policy.py": (["--calls", "20", "--batch", "64", "--repeats", "1"], None),

@@ -151,6 +151,7 @@ def test_observation_names_cover_the_neighbour_block():
         {"vehicles": 2, "layout": {"formation": {"offsets": [[0, 0, 0]]}}},
         {"vehicles": 2, "task": "track"},
         {"vehicles": 2, "radius": -1.0},
+        {"vehicles": 2, "swarm": {"vehicles": 2}},
     ],
 )
 def test_bad_settings_are_typed_errors(kwargs):

@@ -123,3 +123,14 @@ def test_the_cli_trains_and_writes_the_run(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "trained sac on figure8" in text and str(out) in text
     assert load(out).info["algo"] == "sac"
+    assert "action_gain" not in load(out).settings  # -v1's map
+
+
+def test_the_cli_trains_on_the_v2_action_map(tmp_path):
+    from quadnmpc.envs import V2_KWARGS
+
+    out = tmp_path / "cli-v2"
+    code = main(["train", "ppo", "--task", "hover", "--timesteps", "32", "--n-envs", "2",
+                 "--out", str(out), "--no-progress", "--action-map", "v2"])  # fmt: skip
+    assert code == 0
+    assert load(out).settings["action_gain"] == V2_KWARGS["action_gain"]

@@ -210,6 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="ppo with parameter sharing on a multi-vehicle scenario (its own task; --n-envs "
         "counts vehicles)",
     )  # fmt: skip
+    t.add_argument(
+        "--action-map", choices=["v1", "v2"], default="v1",
+        help="the action map of the -v1 ids (the recipes') or of the -v2 ids (bent near hover, "
+        "for PPO at its defaults)",
+    )  # fmt: skip
     t.add_argument("--eval-every", type=int, default=None, help="steps between evaluations")
     t.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -685,6 +690,7 @@ def train_cmd(args: argparse.Namespace) -> int:
         eval_every=args.eval_every,
         progress=False if args.no_progress else None,
         tensorboard=args.tensorboard,
+        env_kwargs=_action_map(args.action_map),
     )
     for e in policy.info["evaluations"]:
         print(
@@ -698,6 +704,13 @@ def train_cmd(args: argparse.Namespace) -> int:
         f"start it flies {f['steps']} steps, final error {f['final_error_m']:.3f} m; wrote {out}"
     )
     return 0
+
+
+def _action_map(version: str) -> dict[str, Any]:
+    """The env settings ``--action-map`` changes: none for ``v1``, ``-v2``'s action gain."""
+    from quadnmpc.envs import V2_KWARGS
+
+    return {} if version == "v1" else {"action_gain": V2_KWARGS["action_gain"]}
 
 
 def swarm_train(args: argparse.Namespace) -> int:

@@ -76,6 +76,11 @@ class MultiQuadEnv(ParallelEnv):
     ) -> None:
         if render_mode is not None:
             raise InvalidParameterError("MultiQuadEnv does not render")
+        if "swarm" in kwargs:
+            raise InvalidParameterError(
+                "MultiQuadEnv builds its `swarm` setting itself: give vehicles=, layout=, "
+                "neighbours=, radius=, terminate_on_collision= and end= instead"
+            )
         m = count("vehicles", vehicles, minimum=1, maximum=64)
         if end not in ("world", "vehicle"):
             raise InvalidParameterError(f"`end` must be 'world' or 'vehicle', got {end!r}")

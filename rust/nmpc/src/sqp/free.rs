@@ -120,7 +120,7 @@ impl Nmpc {
         let (n, reach) = (self.st.lay.n, self.settings.soft.obstacles.reach);
         (1..=n).all(|k| {
             let p = p(k);
-            scene.clearance(&p) >= reach && self.planes.clearance(n, k, &p) >= reach
+            !scene.in_reach(&p, reach) && self.planes.clearance(n, k, &p) >= reach
         })
     }
 }

@@ -17,6 +17,7 @@
 //! value is always valid.
 
 pub mod generate;
+mod grid;
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -267,6 +268,8 @@ pub struct Scene {
     obstacles: Vec<Obstacle>,
     ground: Option<f64>,
     vehicle_radius: f64,
+    /// The obstacles' footprints on a grid, for the queries bounded by a reach (derived).
+    grid: grid::Grid,
 }
 
 /// The serde form of a [`Scene`] (checked into one by `TryFrom`).
@@ -311,11 +314,7 @@ impl From<Scene> for SceneData {
 impl Default for Scene {
     /// No obstacle, no ground, the default vehicle radius.
     fn default() -> Self {
-        Self {
-            obstacles: Vec::new(),
-            ground: None,
-            vehicle_radius: DEFAULT_VEHICLE_RADIUS,
-        }
+        Self::assemble(Vec::new(), None, DEFAULT_VEHICLE_RADIUS)
     }
 }
 
@@ -357,11 +356,17 @@ impl Scene {
                 reason: "must be finite and >= 0",
             });
         }
-        Ok(Self {
+        Ok(Self::assemble(obstacles, ground, vehicle_radius))
+    }
+
+    /// The scene of checked fields, with its grid.
+    fn assemble(obstacles: Vec<Obstacle>, ground: Option<f64>, vehicle_radius: f64) -> Self {
+        Self {
+            grid: grid::Grid::new(&obstacles),
             obstacles,
             ground,
             vehicle_radius,
-        })
+        }
     }
 
     /// The obstacles.
@@ -394,11 +399,7 @@ impl Scene {
     pub fn merged(&self, other: &Scene) -> Scene {
         let mut obstacles = self.obstacles.clone();
         obstacles.extend_from_slice(&other.obstacles);
-        Scene {
-            obstacles,
-            ground: self.ground.or(other.ground),
-            vehicle_radius: self.vehicle_radius,
-        }
+        Scene::assemble(obstacles, self.ground.or(other.ground), self.vehicle_radius)
     }
 
     /// Surface `index` ([`Surface::index`]) seen from position `p` [m].
@@ -425,10 +426,52 @@ impl Scene {
         (0..self.surface_count()).map(move |i| self.surface(i, p))
     }
 
-    /// The surface with the smallest clearance from `p` (None for an empty scene).
+    /// The surface with the smallest clearance from `p` (None for an empty scene; ties: the
+    /// lowest index). Scenes of many obstacles search their grid outwards from `p`.
     pub fn nearest(&self, p: &Vector3<f64>) -> Option<Surface> {
-        self.surfaces(p)
-            .min_by(|a, b| a.clearance.total_cmp(&b.clearance))
+        let better = |a: &Surface, b: &Surface| {
+            a.clearance
+                .total_cmp(&b.clearance)
+                .then(a.index.cmp(&b.index))
+                .is_lt()
+        };
+        let mut best: Option<Surface> = None;
+        let mut offer = |s: Surface| {
+            if best.as_ref().is_none_or(|b| better(&s, b)) {
+                best = Some(s);
+            }
+        };
+        if !(self.grid.is_built() && p.iter().all(|v| v.is_finite())) {
+            self.surfaces(p).for_each(offer);
+            return best;
+        }
+        if self.ground.is_some() {
+            offer(self.surface(self.obstacles.len(), p));
+        }
+        // Every obstacle within `d` of `p` is among the candidates of half-width `d`: once the
+        // best so far is that near, no other can be nearer; a square past every cell holds
+        // them all.
+        let mut d = self.grid.cell();
+        loop {
+            let mut found: Option<Surface> = None;
+            self.grid.candidates(p, d, |i| {
+                let s = self.surface(i, p);
+                if found.as_ref().is_none_or(|b| better(&s, b)) {
+                    found = Some(s);
+                }
+            });
+            let done = found
+                .as_ref()
+                .is_some_and(|s| s.clearance + self.vehicle_radius <= d)
+                || d >= self.grid.reach_all(p);
+            if done {
+                if let Some(s) = found {
+                    offer(s);
+                }
+                return best;
+            }
+            d *= 2.0;
+        }
     }
 
     /// Clearance [m] from `p` to the nearest surface (+∞ for an empty scene).
@@ -470,15 +513,57 @@ impl Scene {
     /// assert_eq!(near.iter().map(|s| s.index).collect::<Vec<_>>(), [1, 2]);
     /// # Ok::<(), quadnmpc_plant::PlantError>(())
     /// ```
+    ///
+    /// Scenes of many obstacles answer from a grid of their footprints (the same surfaces as a
+    /// scan of all of them, in the same order), so that the cost grows with the surfaces in
+    /// reach rather than with the scene.
     pub fn near(&self, p: &Vector3<f64>, k: usize, reach: f64, out: &mut Vec<Surface>) {
         out.clear();
-        out.extend(self.surfaces(p).filter(|s| s.clearance < reach));
+        self.within(p, reach, |s| out.push(s));
         out.sort_unstable_by(|a, b| {
             a.clearance
                 .total_cmp(&b.clearance)
                 .then(a.index.cmp(&b.index))
         });
         out.truncate(k);
+    }
+
+    /// Whether some surface's clearance from `p` is below `reach` [m] (`clearance(p) < reach`,
+    /// from the grid for scenes of many obstacles).
+    ///
+    /// ```
+    /// use nalgebra::Vector3;
+    /// use quadnmpc_plant::scene::{Obstacle, Scene};
+    /// let ball = Obstacle::Sphere { center: [2.0, 0.0, 0.0], radius: 0.5 };
+    /// let scene = Scene::new(vec![ball], None, 0.3)?;
+    /// assert!(scene.in_reach(&Vector3::zeros(), 1.5)); // clearance 1.2
+    /// assert!(!scene.in_reach(&Vector3::zeros(), 1.0));
+    /// # Ok::<(), quadnmpc_plant::PlantError>(())
+    /// ```
+    pub fn in_reach(&self, p: &Vector3<f64>, reach: f64) -> bool {
+        let mut found = false;
+        self.within(p, reach, |_| found = true);
+        found
+    }
+
+    /// Call `visit` for every surface whose clearance from `p` is below `reach`, the obstacles
+    /// from the grid when there is one and `reach` is finite (in no particular order).
+    fn within(&self, p: &Vector3<f64>, reach: f64, mut visit: impl FnMut(Surface)) {
+        let mut consider = |i: usize| {
+            let s = self.surface(i, p);
+            if s.clearance < reach {
+                visit(s);
+            }
+        };
+        if self.grid.is_built() && reach.is_finite() {
+            self.grid
+                .candidates(p, reach + self.vehicle_radius, &mut consider);
+        } else {
+            (0..self.obstacles.len()).for_each(&mut consider);
+        }
+        if self.ground.is_some() {
+            consider(self.obstacles.len());
+        }
     }
 
     /// Refuse a start position in collision: `Err` naming `what` if the clearance from `p` is
