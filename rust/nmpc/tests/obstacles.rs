@@ -154,3 +154,27 @@ fn far_obstacles_leave_the_flight_bit_for_bit_the_obstacle_free_one() {
         x = plant.step(&x, &u, 0.1, &Wrench::ZERO);
     }
 }
+
+/// A saved twin that is not the controller's own (other settings, a scene of its own, or one
+/// given to a controller without a scene) is refused by name; nothing is built.
+#[test]
+fn a_foreign_twin_in_a_saved_state_is_refused() {
+    let params = QuadParams::default();
+    let scene = Scene::new(vec![], None, 0.3).unwrap();
+    let with = Nmpc::with_scene(NmpcSettings::tuned(), params, scene.clone()).unwrap();
+    let good = serde_json::to_value(with.state()).unwrap();
+    let restore =
+        |v: &serde_json::Value| Nmpc::from_state(serde_json::from_value(v.clone()).unwrap());
+    assert!(restore(&good).is_ok());
+    let mut other_settings = good.clone();
+    other_settings["free"]["settings"]["horizon"] = 10.into();
+    let mut scened = good.clone();
+    scened["free"] = good.clone();
+    let mut sceneless =
+        serde_json::to_value(Nmpc::new(NmpcSettings::tuned(), params).unwrap().state()).unwrap();
+    sceneless["free"] = good["free"].clone();
+    for bad in [other_settings, scened, sceneless] {
+        let err = restore(&bad).unwrap_err().to_string();
+        assert!(err.contains("state.free"), "{err}");
+    }
+}
