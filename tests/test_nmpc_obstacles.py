@@ -15,10 +15,13 @@ N, T, MARGIN, VEHICLE = 18, 0.1, 0.1, 0.3
 
 
 def _converged(scene: q.Scene) -> q.Nmpc:
-    """The paper preset with ``scene``, solved to convergence (as the obstacle-free IPOPT check)."""
+    """The paper preset with ``scene``, solved to convergence (as the obstacle-free IPOPT check),
+    on the sampled OCP the oracle states: clearance >= margin at the stages, without the chord
+    tightening of ``between_samples`` (a lagged term the oracle does not model)."""
     return q.Nmpc(
         "paper",
         scene=scene,
+        soft={"obstacles": {"between_samples": False}},
         tol_kkt=1e-9,
         tol_step=1e-11,
         max_sqp_iterations=300,

@@ -869,7 +869,8 @@ class Nmpc:
             keeps a clearance of ``soft.obstacles.margin`` (0.1 m) from the surfaces in reach
             (``soft.obstacles.reach``, 1.5 m; at most ``soft.obstacles.slots``, 4, per stage),
             as soft constraints linearised at each SQP iteration (one slack per stage, weights
-            ``soft.obstacles.l1_weight`` and ``l2_weight``, 1e5 and 1e4). The reference may run
+            ``soft.obstacles.l1_weight`` and ``l2_weight``, 1e5 and 1e4), tightened for the
+            path between the stages (``soft.obstacles.between_samples``). The reference may run
             through the obstacles: the controller leaves it and comes back. Default None (no
             obstacle rows at all).
         **overrides: any field of ``quadnmpc_nmpc::NmpcSettings`` (see :attr:`settings`), e.g.

@@ -414,6 +414,21 @@ pub struct ObstacleConstraints {
     pub l1_weight: f64,
     /// Quadratic weight of the obstacle slack [cost units per m²]. Default 1e4.
     pub l2_weight: f64,
+    /// Keep the margin between the stages too: each stage's rows for the scene's obstacles
+    /// (not the ground plane, not moving planes: a chord cannot dip into a half-space) ask for
+    /// `margin + L²/(8(r + margin)) + |Δ²p|/8`, evaluated at the SQP iterate: `L²/(8(r +
+    /// margin))` is the sagitta of the longer of the stage's two chords (`L`: the distance from
+    /// its predicted position to its neighbours', the first stage's to the measured position;
+    /// `r`: the vehicle radius) — a chord between two points that keep that much from a convex
+    /// obstacle keeps `margin` from it (3.1 mm at 1 m/s and T = 0.1 s) —, and `|Δ²p|/8`, the
+    /// largest second difference of the predicted positions around the stage over 8, how far
+    /// a path of that acceleration leaves its chord (`a·T²/8`). Default false (the constraint at the
+    /// stages only, as stated); the tuned preset sets it: with it every tuned flight of
+    /// `benchmarks/bench_obstacles.py` keeps the margin along its dense path, without it the
+    /// path cut in by 1–2 mm between stages (docs/obstacles.md). (On the paper preset, whose
+    /// Euler model mispredicts the plant, it left 2 of 20 figure-8-pillars flights stuck
+    /// behind a pillar.)
+    pub between_samples: bool,
 }
 
 impl Default for ObstacleConstraints {
@@ -424,6 +439,7 @@ impl Default for ObstacleConstraints {
             reach: 1.5,
             l1_weight: 1e5,
             l2_weight: 1e4,
+            between_samples: false,
         }
     }
 }
@@ -624,7 +640,9 @@ impl NmpcSettings {
     ///   than the iterations they save, which are ≈1.1 per step already);
     ///
     /// (f) soft constraints (tilt limit, altitude floor, input-rate limit) are available in
-    /// [`SoftConstraints`] but off: they are inactive on the seed's tasks and cost QP time.
+    /// [`SoftConstraints`] but off: they are inactive on the seed's tasks and cost QP time;
+    /// with a scene, the obstacle rows keep the margin between the stages too
+    /// ([`ObstacleConstraints::between_samples`]).
     pub fn tuned() -> Self {
         Self {
             integrator: Integrator::Rk4,
@@ -644,6 +662,13 @@ impl NmpcSettings {
                 ..EstimatorSettings::default()
             },
             transient: Some(TransientWeights::default()),
+            soft: SoftConstraints {
+                obstacles: ObstacleConstraints {
+                    between_samples: true,
+                    ..ObstacleConstraints::default()
+                },
+                ..SoftConstraints::default()
+            },
             ..Self::default()
         }
     }

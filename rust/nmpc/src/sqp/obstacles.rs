@@ -2,10 +2,12 @@
 //! surfaces in reach of each stage's predicted position `p̄ = p(X_{k+1})`, nearest first, fill
 //! the stage's slots (ordered by surface index, so that a set that does not change keeps its
 //! rows and multipliers), each as the linearised constraint
-//! `c(p̄) + g·(p − p̄) + s_k ≥ margin`, i.e. the row `−g·p − s_k ≤ c(p̄) − g·p̄ − margin`, with
-//! `c` the clearance and `g` its gradient. A slot without a surface is `−s_k ≤ 1` (never
-//! active). The ℓ1 merit counts `Σ_k max(0, margin − c_min(p_k) − s_k)`, `c_min` the clearance
-//! to the nearest surface. Moving planes ([`Nmpc::set_moving_planes`]) are surfaces of their
+//! `c(p̄) + g·(p − p̄) + s_k ≥ margin + δ_k`, i.e. the row
+//! `−g·p − s_k ≤ c(p̄) − g·p̄ − margin − δ_k`, with `c` the clearance, `g` its gradient and
+//! `δ_k` the chord tightening of [`crate::ObstacleConstraints::between_samples`] (0 for the
+//! ground plane and moving planes). A slot without a surface is `−s_k ≤ 1` (never
+//! active). The ℓ1 merit counts `Σ_k max(0, margin − c_min(p_k) − s_k)`, `c_min` the smallest
+//! of the nearest obstacle's clearance less `δ_k`, the ground's and the planes'. Moving planes ([`Nmpc::set_moving_planes`]) are surfaces of their
 //! stage (indexed after the scene's surfaces, so that a plane keeps its slot).
 
 use nalgebra::Vector3;
@@ -43,6 +45,35 @@ impl Nmpc {
         Vector3::new(z[o + X], z[o + Y], z[o + Z])
     }
 
+    /// How much more than the margin stage `k`'s (0-based: position `X_{k+1}`) rows for the
+    /// scene's obstacles ask at `z` ([`crate::ObstacleConstraints::between_samples`]).
+    fn chord_tightening(&self, z: &[f64], k: usize) -> f64 {
+        let o = &self.settings.soft.obstacles;
+        let Some(scene) = self.scene.as_ref().filter(|_| o.between_samples) else {
+            return 0.0;
+        };
+        let n = self.st.lay.n;
+        // Positions P_0 (measured) … P_N; this stage is P_{k+1}.
+        let at = |j: usize| {
+            if j == 0 {
+                Vector3::new(self.it.x0[X], self.it.x0[Y], self.it.x0[Z])
+            } else {
+                self.position(z, j)
+            }
+        };
+        let j = k + 1;
+        let (lo, hi) = (j - 1, (j + 1).min(n));
+        // The longer chord, and the largest second difference of the positions around it
+        // (a path of acceleration a leaves its chord by a·T²/8 ≈ |P_{i+1} − 2P_i + P_{i−1}|/8).
+        let l2 = (lo..hi)
+            .map(|i| (at(i + 1) - at(i)).norm_squared())
+            .fold(0.0, f64::max);
+        let bend = (lo.max(1)..hi.min(n - 1) + 1)
+            .map(|i| (at(i + 1) - 2.0 * at(i) + at(i - 1)).norm())
+            .fold(0.0, f64::max);
+        l2 / (8.0 * (scene.vehicle_radius() + o.margin)) + bend / 8.0
+    }
+
     /// Write the obstacle rows linearised at `it.z` into `A`'s triplets and `b` (before
     /// `A` is scattered); returns [`Self::obstacle_violation`] at `it.z`. Nothing without a
     /// scene.
@@ -53,10 +84,14 @@ impl Nmpc {
         let lay = &self.st.lay;
         let o = &self.settings.soft.obstacles;
         let sp = &self.planes;
-        let base = scene.obstacles().len() + 1;
+        let obstacles = scene.obstacles().len();
+        let base = obstacles + 1;
         let mut violation = 0.0;
         for k in 0..lay.n {
             let p = self.position(&self.it.z, k + 1);
+            let extra = self.chord_tightening(&self.it.z, k);
+            // (The ground plane and the moving planes are not tightened.)
+            let tighten = |s: &Surface| if s.index < obstacles { extra } else { 0.0 };
             let near = &mut self.ws.near;
             scene.near(&p, o.slots, o.reach, near);
             if sp.count > 0 {
@@ -72,9 +107,13 @@ impl Nmpc {
                 });
                 near.truncate(o.slots);
             }
-            if let Some(s) = near.first() {
+            if !near.is_empty() {
                 let slack = self.it.z[lay.slack(k, sj)];
-                violation += (o.margin - s.clearance - slack).max(0.0);
+                let worst = near
+                    .iter()
+                    .map(|s| s.clearance - tighten(s))
+                    .fold(f64::INFINITY, f64::min);
+                violation += (o.margin - worst - slack).max(0.0);
             }
             near.sort_unstable_by_key(|s| s.index);
             let t0 = self.st.trip_obs[k];
@@ -85,7 +124,7 @@ impl Nmpc {
                     Some(s) => {
                         let g = s.gradient;
                         t.copy_from_slice(&[-g.x, -g.y, -g.z]);
-                        self.qp.b[row] = s.clearance - g.dot(&p) - o.margin;
+                        self.qp.b[row] = s.clearance - g.dot(&p) - o.margin - tighten(s);
                     }
                     None => {
                         t.fill(0.0);
@@ -105,11 +144,16 @@ impl Nmpc {
         };
         let lay = &self.st.lay;
         let o = &self.settings.soft.obstacles;
+        let ground = |p: &Vector3<f64>| {
+            scene
+                .ground()
+                .map_or(f64::INFINITY, |g| p.z - g - scene.vehicle_radius())
+        };
         (0..lay.n)
             .map(|k| {
                 let p = self.position(z, k + 1);
-                let c = scene
-                    .clearance(&p)
+                let c = (scene.obstacle_clearance(&p) - self.chord_tightening(z, k))
+                    .min(ground(&p))
                     .min(self.planes.clearance(lay.n, k + 1, &p));
                 (o.margin - c - z[lay.slack(k, sj)]).max(0.0)
             })

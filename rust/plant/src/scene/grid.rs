@@ -316,6 +316,8 @@ mod tests {
                 .min_by(|a, b| a.clearance.total_cmp(&b.clearance));
             let ground_free = Scene::new(scene.obstacles().to_vec(), None, 0.3).unwrap();
             prop_assert_eq!(ground_free.nearest(&p), scan);
+            let c = scan.map_or(f64::INFINITY, |s| s.clearance);
+            prop_assert_eq!(scene.obstacle_clearance(&p), c);
         }
     }
 

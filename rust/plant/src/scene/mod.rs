@@ -429,6 +429,11 @@ impl Scene {
     /// The surface with the smallest clearance from `p` (None for an empty scene; ties: the
     /// lowest index). Scenes of many obstacles search their grid outwards from `p`.
     pub fn nearest(&self, p: &Vector3<f64>) -> Option<Surface> {
+        self.nearest_of(p, true)
+    }
+
+    /// [`Self::nearest`] among the obstacles, and the ground plane if `ground`.
+    fn nearest_of(&self, p: &Vector3<f64>, ground: bool) -> Option<Surface> {
         let better = |a: &Surface, b: &Surface| {
             a.clearance
                 .total_cmp(&b.clearance)
@@ -441,11 +446,13 @@ impl Scene {
                 best = Some(s);
             }
         };
+        let with_ground = ground && self.ground.is_some();
         if !(self.grid.is_built() && p.iter().all(|v| v.is_finite())) {
-            self.surfaces(p).for_each(offer);
+            let count = self.obstacles.len() + usize::from(with_ground);
+            (0..count).for_each(|i| offer(self.surface(i, p)));
             return best;
         }
-        if self.ground.is_some() {
+        if with_ground {
             offer(self.surface(self.obstacles.len(), p));
         }
         // Every obstacle within `d` of `p` is among the candidates of half-width `d`: once the
@@ -494,9 +501,8 @@ impl Scene {
     /// # Ok::<(), quadnmpc_plant::PlantError>(())
     /// ```
     pub fn obstacle_clearance(&self, p: &Vector3<f64>) -> f64 {
-        (0..self.obstacles.len())
-            .map(|i| self.surface(i, p).clearance)
-            .fold(f64::INFINITY, f64::min)
+        self.nearest_of(p, false)
+            .map_or(f64::INFINITY, |s| s.clearance)
     }
 
     /// The at most `k` surfaces nearest to `p` whose clearance is below `reach` [m], nearest
