@@ -178,3 +178,37 @@ fn a_foreign_twin_in_a_saved_state_is_refused() {
         assert!(err.contains("state.free"), "{err}");
     }
 }
+
+/// Smallest clearance along the flight re-simulated at 10 ms steps under its inputs.
+fn dense_min_clearance(scene: &Scene, r: &SimResult) -> f64 {
+    let plant = Plant::default();
+    let mut c = f64::INFINITY;
+    for (x, u) in r.states.iter().zip(&r.inputs) {
+        let mut x = *x;
+        for _ in 0..10 {
+            x = plant.step(&x, u, 0.01, &Wrench::ZERO);
+            c = c.min(scene.clearance(&Vector3::new(x[0], x[1], x[2])));
+        }
+    }
+    c
+}
+
+/// With `between_samples` (the tuned preset's) the path between the control steps keeps the
+/// margin too; without it the same flights cut in between the steps (measured: by 1–1.5 mm).
+#[test]
+fn the_margin_holds_between_the_stages() {
+    let line = Reference::line([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 20.0).unwrap();
+    let tuned = NmpcSettings::tuned();
+    let margin = tuned.soft.obstacles.margin;
+    assert!(tuned.soft.obstacles.between_samples);
+    let mut without = tuned.clone();
+    without.soft.obstacles.between_samples = false;
+    for seed in 0..3 {
+        let scene = Scene::forest(&line, &ForestSpec::default(), seed).unwrap();
+        let with_it = dense_min_clearance(&scene, &fly(&tuned, Some(&scene), &line, 25.0));
+        let not = dense_min_clearance(&scene, &fly(&without, Some(&scene), &line, 25.0));
+        println!("forest {seed}: dense clearance {with_it:.5} m with, {not:.5} m without");
+        assert!(with_it >= margin, "seed {seed}: {with_it}");
+        assert!(not < margin, "seed {seed}: {not}");
+    }
+}
