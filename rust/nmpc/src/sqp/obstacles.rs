@@ -5,10 +5,11 @@
 //! `c(p̄) + g·(p − p̄) + s_k ≥ margin + δ_k`, i.e. the row
 //! `−g·p − s_k ≤ c(p̄) − g·p̄ − margin − δ_k`, with `c` the clearance, `g` its gradient and
 //! `δ_k` the chord tightening of [`crate::ObstacleConstraints::between_samples`] (0 for the
-//! ground plane and moving planes). A slot without a surface is `−s_k ≤ 1` (never
-//! active). The ℓ1 merit counts `Σ_k max(0, margin − c_min(p_k) − s_k)`, `c_min` the smallest
-//! of the nearest obstacle's clearance less `δ_k`, the ground's and the planes'. Moving planes ([`Nmpc::set_moving_planes`]) are surfaces of their
-//! stage (indexed after the scene's surfaces, so that a plane keeps its slot).
+//! ground plane and moving planes). A slot without a surface is `−s_k ≤ 1` (never active).
+//! The ℓ1 merit counts `Σ_k max(0, margin − c_min(p_k) − s_k)`, `c_min` the smallest of the
+//! nearest obstacle's clearance less `δ_k`, the ground's and the planes'. Moving planes
+//! ([`Nmpc::set_moving_planes`]) are surfaces of their stage (indexed after the scene's
+//! surfaces, so that a plane keeps its slot).
 
 use nalgebra::Vector3;
 use quadnmpc_plant::dynamics::{X, Y, Z};
