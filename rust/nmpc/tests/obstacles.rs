@@ -211,4 +211,15 @@ fn the_margin_holds_between_the_stages() {
         assert!(with_it >= margin, "seed {seed}: {with_it}");
         assert!(not < margin, "seed {seed}: {not}");
     }
+    // The figure-8 bends between the stages: the closest flights of `bench_obstacles.py`'s
+    // figure-8 pillars (the chord term alone left them up to 0.27 mm inside the margin).
+    let fig8 = Reference::Figure8;
+    for seed in [0, 12, 16] {
+        let scene =
+            Scene::random_pillars_on(&fig8, 2, [0.5, 6.0], 0.1, 0.5, 0.5, Some(0.0), 0.3, seed)
+                .unwrap();
+        let c = dense_min_clearance(&scene, &fly(&tuned, Some(&scene), &fig8, 20.0));
+        println!("figure-8 pillars {seed}: dense clearance {c:.5} m");
+        assert!(c >= margin, "figure-8 seed {seed}: {c}");
+    }
 }
