@@ -298,9 +298,7 @@ mod tests {
             let scan = scene.surfaces(&p).min_by(|a, b| a.clearance.total_cmp(&b.clearance));
             prop_assert_eq!(scene.nearest(&p), scan);
         }
-    }
 
-    proptest! {
         /// Few obstacles and points far outside the scene: the nearest is found rings away,
         /// where a square's corners hold farther candidates than its sides.
         #[test]
