@@ -21,7 +21,8 @@ _Policy: TypeAlias = Callable[[float, _FloatArray, Reference], _ArrayLike]
 
 _NmpcPreset: TypeAlias = Literal["paper", "tuned"]
 _ExpertName: TypeAlias = Literal[
-    "paper", "tuned", "pid", "paper-privileged", "tuned-privileged", "pid-privileged"
+    "paper", "tuned", "tuned-steady", "pid", "paper-privileged", "tuned-privileged",
+    "tuned-steady-privileged", "pid-privileged"
 ]
 _TaskName: TypeAlias = Literal["spiral", "figure8", "hover"]
 """The seed's tasks (names are also accepted case-insensitively and as ``"figure-8"``)."""
@@ -1435,7 +1436,9 @@ class BatchEnv:
         """The action that maps onto rotor inputs ``u`` (clipped to the bounds)."""
     def expert_actions(self, kind: _ExpertName = "tuned") -> _F32Array:
         """Actions ``(n, 4)`` of the expert ``kind`` (``"tuned"``, the default, / ``"paper"``
-        NMPC or ``"pid"``) for every env's current state, solved in parallel with the GIL
+        NMPC, ``"tuned-steady"``: the tuned NMPC without its transient weights, so its action
+        holds no timer since the last force step, or ``"pid"``) for every env's current state,
+        solved in parallel with the GIL
         released; from 32 envs Ctrl-C is checked every 50 ms (``KeyboardInterrupt``; the
         interrupted kind's controllers start afresh at the next call).
         With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses

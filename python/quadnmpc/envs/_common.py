@@ -33,7 +33,8 @@ __all__ = [
 ]
 
 #: Expert names accepted by ``expert`` / ``expert_actions``.
-EXPERTS = ("paper", "tuned", "pid", "paper-privileged", "tuned-privileged", "pid-privileged")
+EXPERTS = ("paper", "tuned", "tuned-steady", "pid", "paper-privileged", "tuned-privileged",
+           "tuned-steady-privileged", "pid-privileged")
 
 
 def check_expert(expert: Any) -> str:

@@ -41,6 +41,8 @@ fn closed_err() -> PyErr {
 const INTERRUPTIBLE_EXPERT_ENVS: usize = 32;
 
 /// The expert kinds `expert_actions` accepts, and their controllers: `"paper"`, `"tuned"`,
+/// `"tuned-steady"` (the tuned NMPC without its transient weights: its actions are a function
+/// of the state, the estimate and the warm start, not of a timer since the last force step),
 /// `"pid"` (nominal parameters), each also with `-privileged` (each env's true parameters).
 pub(crate) fn expert_kind(name: &str) -> PyResult<(ExpertKind, bool)> {
     let (base, privileged) = match name.strip_suffix("-privileged") {
@@ -50,11 +52,15 @@ pub(crate) fn expert_kind(name: &str) -> PyResult<(ExpertKind, bool)> {
     let kind = match base {
         "paper" => ExpertKind::Nmpc(Box::new(NmpcSettings::paper())),
         "tuned" => ExpertKind::Nmpc(Box::new(NmpcSettings::tuned())),
+        "tuned-steady" => ExpertKind::Nmpc(Box::new(NmpcSettings {
+            transient: None,
+            ..NmpcSettings::tuned()
+        })),
         "pid" => ExpertKind::Pid(PidGains::default()),
         _ => {
             return Err(Kind::InvalidParameter.err(format!(
-                "unknown expert `{name}`; expected \"paper\", \"tuned\" or \"pid\", each \
-                 optionally with \"-privileged\" (the envs' true parameters)"
+                "unknown expert `{name}`; expected \"paper\", \"tuned\", \"tuned-steady\" or \
+                 \"pid\", each optionally with \"-privileged\" (the envs' true parameters)"
             )))
         }
     };
@@ -607,7 +613,9 @@ impl PyBatchEnv {
     }
 
     /// Actions ``(n, 4)`` of the expert ``kind`` (``"tuned"``, the default, / ``"paper"``
-    /// NMPC or ``"pid"``) for every env's current state, solved in parallel with the GIL
+    /// NMPC, ``"tuned-steady"``: the tuned NMPC without its transient weights, so its action
+    /// holds no timer since the last force step, or ``"pid"``) for every env's current state,
+    /// solved in parallel with the GIL
     /// released; from 32 envs Ctrl-C is checked every 50 ms (``KeyboardInterrupt``; the
     /// interrupted kind's controllers start afresh at the next call).
     /// With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
