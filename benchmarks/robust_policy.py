@@ -19,7 +19,10 @@ noise, forces or plants). Rows:
   nominal figure-8's (target ≤ 0.05 m).
 
 Run: ``.venv/bin/python benchmarks/robust_policy.py RUN [RUN ...] --json OUT.json``
-(``--quick``: two step cases, one plant, three starts).
+(``--quick``: two step cases, one plant, three starts). Besides run folders, ``nmpc-tuned@S`` and
+``nmpc-tuned-steady@S`` fly the tuned NMPC (without its transient weights) with its inputs
+bounded to what a policy's relative action map of scale ``S`` reaches: what such a policy can
+reach at best (the ``-v1`` ids' map: ``S = 1``, ``U ≤ 2 U_hover``; the NMPC uses up to 7×).
 """
 
 from __future__ import annotations
@@ -46,7 +49,27 @@ PLANTS = [(key, f) for key in ("mass", "inertia", "thrust_coeff") for f in (0.8,
 
 
 def _controller(name: str) -> Any:
-    return Nmpc("tuned") if name == "nmpc-tuned" else LearnedController(load(name), "figure8")
+    """``nmpc-tuned``, an NMPC spec (:func:`_nmpc`) or a run folder."""
+    if name.startswith("nmpc-"):
+        return _nmpc(name)
+    return LearnedController(load(name), "figure8")
+
+
+def _nmpc(spec: str) -> Nmpc:
+    """``nmpc-tuned`` or ``nmpc-tuned-steady`` (no transient weights), optionally ``@S``: its
+    inputs bounded to what the relative action map of scale ``S`` reaches (``U_hover·(1 ± S)``,
+    the env's ``input_bounds``; the ``-v1`` ids: ``S = 1``) — the bar a policy acting through
+    that map can reach at best."""
+    from quadnmpc.envs._common import make_core
+
+    base, _, scale = spec.partition("@")
+    if base not in ("nmpc-tuned", "nmpc-tuned-steady"):
+        raise SystemExit(f"unknown controller {spec!r}: nmpc-tuned or nmpc-tuned-steady[@S]")
+    kw: dict[str, Any] = {"transient": None} if base == "nmpc-tuned-steady" else {}
+    if scale:
+        lo, hi = make_core(1, action_mode="relative", action_scale=float(scale)).input_bounds
+        kw.update(u_min=[lo] * 4, u_max=[hi] * 4)
+    return Nmpc("tuned", **kw)
 
 
 def _plant(key: str, factor: float) -> Plant:

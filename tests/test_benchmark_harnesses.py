@@ -42,7 +42,7 @@ QUICK = {
     "learning_ablation.py": (["--smoke", "--timesteps", "64", "--eval-every", "64", "--only",
                               "without VecNormalize"], {"rows"}),  # fmt: skip
     "dagger_success.py": (["RUN", "--starts", "2"], {"runs"}),
-    "robust_policy.py": (["RUN", "--quick"], {"policies", "step_times_s"}),
+    "robust_policy.py": (["RUN", "nmpc-tuned-steady@1", "--quick"], {"policies", "step_times_s"}),
     "dagger_swarm.py": (["SWARMRUN", "--worlds", "1"], {"policy", "expert"}),
     "ppo_seeds.py": (["RUN"], {"runs"}),
     "bc_obstacles.py": (["--episodes", "2", "--scenes", "1", "--epochs", "1", "--margins", "0.2"],

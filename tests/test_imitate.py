@@ -317,6 +317,29 @@ def test_the_cli_trains_with_the_estimate_in_the_observation(tmp_path):
     assert not (out / "rounds").exists()
 
 
+def test_the_cli_trains_on_a_wider_action_map(tmp_path):
+    """``--action-scale`` / ``--action-gain``: the run's env maps actions onto the wider range,
+    so its expert's labels and every flight of the saved policy use the same map."""
+    from quadnmpc.cli import main
+    from quadnmpc.envs._common import make_core
+    from quadnmpc.learn.train import load
+
+    out = tmp_path / "w"
+    args = ["imitate", "dagger", "--task", "hover", "--expert", "tuned-steady", "--iterations",
+            "1", "--episodes", "2", "--epochs", "1", "--validation", "0", "--max-steps", "3",
+            "--action-scale", "3", "--action-gain", "0.25", "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    policy = load(out)
+    assert policy.settings["action_scale"] == 3.0 and policy.settings["action_gain"] == 0.25
+    assert policy.info["expert"] == "tuned-steady"
+    core = make_core(1, **policy.settings)
+    lo, hi = core.input_bounds
+    v1 = make_core(1, action_mode="relative", action_scale=1.0).input_bounds[1]  # 2 U_hover
+    assert lo == 0.0 and hi == pytest.approx(2.0 * v1)
+    np.testing.assert_allclose(core.action_to_input([1.0, -1.0, 0.0, 0.5]),
+                               [hi, lo, hi / 4, hi / 4 * (1 + 3 * (0.125 + 0.75 * 0.125))])
+
+
 def test_keep_rounds_saves_every_round_as_a_run(tmp_path):
     """``--keep-rounds``: each round's learner in ``OUT/rounds/<k>``, loadable, as it was after
     that round (the returned learner is the best round's)."""

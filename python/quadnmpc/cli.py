@@ -281,6 +281,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="dagger: end the observation with the tuned NMPC's disturbance estimate "
         "(QuadEnv's estimator=True)",
     )
+    im.add_argument(
+        "--action-scale", type=float, default=None,
+        help="dagger: the relative action map's reach, U = U_hover (1 ± scale) at a = ±1 (the "
+        "-v1 ids: 1; the NMPC after a 5 N step uses up to 7x hover)",
+    )  # fmt: skip
+    im.add_argument(
+        "--action-gain", type=float, default=None,
+        help="dagger: the relative map's slope at a = 0 as a share of the scale (-v1: 1, -v2: "
+        "0.25)",
+    )  # fmt: skip
     im.add_argument("--iterations", type=int, default=10, help="dagger rounds (10)")
     im.add_argument("--episodes", type=int, default=256, help="dagger episodes per round (256)")
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
@@ -576,6 +586,10 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             env_kwargs["history"] = args.history
         if args.estimator:
             env_kwargs["estimator"] = True
+        if args.action_scale is not None:
+            env_kwargs["action_scale"] = args.action_scale
+        if args.action_gain is not None:
+            env_kwargs["action_gain"] = args.action_gain
         policy = dagger(
             args.task,
             args.expert,
