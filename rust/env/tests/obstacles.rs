@@ -68,6 +68,70 @@ fn the_observation_holds_the_nearest_surfaces() {
     assert_ne!(env.scene(0).unwrap(), env.scene(1).unwrap());
 }
 
+/// The observation a scan of every surface gives: the `k` nearest with clearance below
+/// `range`, nearest first, ties by index.
+fn scanned_block(scene: &Scene, p: &Vector3<f64>, k: usize, range: f64) -> Vec<f32> {
+    let mut all: Vec<_> = scene.surfaces(p).filter(|s| s.clearance < range).collect();
+    all.sort_by(|a, b| {
+        a.clearance
+            .total_cmp(&b.clearance)
+            .then(a.index.cmp(&b.index))
+    });
+    (0..k)
+        .flat_map(|j| match all.get(j) {
+            Some(s) => {
+                let to = -s.gradient * (s.clearance + scene.vehicle_radius());
+                [to.x as f32, to.y as f32, to.z as f32, s.clearance as f32]
+            }
+            None => [0.0, 0.0, 0.0, range as f32],
+        })
+        .collect()
+}
+
+#[test]
+fn in_a_large_forest_the_observation_is_a_scans() {
+    // 400 pillars (the scene's grid answers) across a wide band, six of them observed: along
+    // flights of changing actions every step's block and clearance equal a scan's.
+    let mut cfg = forest_config();
+    cfg.obstacles.scene = SceneSource::Forest {
+        spec: ForestSpec {
+            count: 400,
+            band: 6.0,
+            gap: 0.2,
+            radius: [0.1, 0.2],
+            ..ForestSpec::default()
+        },
+    };
+    cfg.obstacles.observe = 6;
+    cfg.obstacles.terminate_on_collision = false;
+    let n = 3;
+    let mut env = BatchEnv::new(cfg.clone(), n).unwrap();
+    env.seed(&[5, 6, 7]).unwrap();
+    env.reset(None).unwrap();
+    let mut compared = 0;
+    for t in 0..60 {
+        for i in 0..n {
+            let scene = env.scene(i).unwrap().unwrap().clone();
+            assert!(scene.obstacles().len() >= 100);
+            let x = &env.states()[i * 12..i * 12 + 3];
+            let p = Vector3::new(x[0], x[1], x[2]);
+            let expected = scanned_block(&scene, &p, 6, cfg.obstacles.range);
+            assert_eq!(block(&env, i), expected, "env {i}, step {t}");
+            let c = env.costs()[i * NCOST + COST_CLEARANCE];
+            let scan = scene
+                .surfaces(&p)
+                .map(|s| s.clearance)
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(c, scan);
+            compared += 1;
+        }
+        let a = (t as f32 * 0.37).sin() * 0.2;
+        let actions: Vec<f32> = (0..n).flat_map(|i| [a, -a, a * i as f32, 0.1]).collect();
+        env.step(&actions).unwrap();
+    }
+    assert_eq!(compared, 60 * n);
+}
+
 #[test]
 fn flying_into_an_obstacle_terminates_with_a_collision() {
     // A ball just below the start: falling with zero thrust hits it within a few steps.
