@@ -265,7 +265,7 @@ class QuadEnv(gym.Env):
     | `estimator`            | bool \| mapping         | None           | end the observation with the tuned NMPC's disturbance estimate (10 entries: force/mass, torque/inertia, input gains − 1), run on the measured states; a mapping overrides the observer's settings |
     | `obstacles`            | str, Scene or mapping   | None           | `"forest"`, `"pillars"`, `"gates"` (a new scene per episode from the env's RNG), a `Scene` (every episode), or the `ObstacleConfig` mapping (`scene`, `observe` = 4 nearest surfaces in the observation, `range` = 3 m, `terminate_on_collision` = True, `start_clearance` = 0.3 m: random starts redrawn until that clear of every obstacle, `expert_margin` = 0.1 m: the clearance the env's NMPC expert keeps); see Obstacles below |
     | `expert_in_info`       | bool                    | `False`        | add `info["expert_action"]`: the expert's action for the new state |
-    | `expert`               | str                     | `"tuned"`      | `"tuned"` / `"paper"` NMPC preset or `"pid"` (`"paper"` until 0.1: see CHANGELOG.md) |
+    | `expert`               | str                     | `"tuned"`      | `"tuned"` / `"paper"` NMPC preset, `"tuned-steady"` (no transient weights) or `"pid"`, each also `-privileged` (`"paper"` until 0.1: see CHANGELOG.md) |
 
     ## Info
 
