@@ -45,7 +45,8 @@ QUICK = {
     "robust_policy.py": (["RUN", "nmpc-tuned-steady@1", "--quick"], {"policies", "step_times_s"}),
     "dagger_swarm.py": (["SWARMRUN", "--worlds", "1"], {"policy", "expert"}),
     "ppo_seeds.py": (["RUN"], {"runs"}),
-    "bc_obstacles.py": (["--episodes", "2", "--scenes", "1", "--epochs", "1", "--margins", "0.2"],
+    "bc_obstacles.py": (["--episodes", "2", "--scenes", "1", "--epochs", "1", "--margins", "0.2",
+                         "--noise", "0.1", "--env", '{"obstacles": {"observe": 5}}'],
                         {"rows"}),  # fmt: skip
     "ppo_defaults.py": (["--timesteps", "64", "--starts", "1", "--jobs", "1", "--only", "Hover-v1"],
                         {"rows"}),  # fmt: skip

@@ -78,6 +78,29 @@ def test_dagger_labels_every_visited_state_with_the_experts_batch_call():
     assert 0 < learner_steps < k
 
 
+def test_perturbed_demonstrations_execute_noise_and_keep_clean_labels():
+    """``rollout(noise=σ)`` (DART): the expert flies with Gaussian noise on its actions; the
+    labels are its clean actions at the states the noisy flight visits."""
+    seeds = [3, 4]
+    x, y, executed = rollout(SETTINGS, "pid", seeds, None, 1.0, np.random.default_rng(1),
+                             max_steps=20, noise=0.3)  # fmt: skip
+    core = make_core(2, **SETTINGS)
+    core.seed([rust_seed(np_random(s)[0]) for s in seeds])
+    obs = np.array(core.reset())
+    moved = []
+    for k, a in enumerate(executed):
+        label = np.array(core.expert_actions("pid"))
+        np.testing.assert_array_equal(x[2 * k : 2 * k + 2], obs)
+        np.testing.assert_array_equal(y[2 * k : 2 * k + 2], label)
+        assert np.all(np.abs(a) <= 1.0)
+        moved.append(np.abs(a - np.clip(label, -1, 1)).mean())
+        obs = np.array(core.step(a)[0])
+    assert len(executed) == 20 and np.mean(moved) > 0.15  # σ 0.3: mean |noise| ≈ 0.24
+    _, y0, clean = rollout(SETTINGS, "pid", seeds, None, 1.0, np.random.default_rng(1),
+                           max_steps=20)  # fmt: skip
+    np.testing.assert_array_equal(clean.reshape(-1, 4), np.clip(y0, -1, 1))
+
+
 def test_dagger_saves_a_run_that_reloads_and_fine_tunes(tmp_path):
     out = tmp_path / "dagger"
     policy = dagger("figure8", "pid", iterations=2, episodes=4, epochs=2, out=out, max_steps=30,

@@ -427,11 +427,14 @@ def rollout(
     p_expert: float,
     rng: Any,
     max_steps: int | None = None,
+    noise: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fly ``len(seeds)`` envs (seeded as ``QuadEnv.reset(seed=s)``) until each episode ends,
     executing per env and step the expert's action with probability ``p_expert`` and the
-    learner's otherwise; returns every visited observation, the expert's action there (one
-    batched call per step) and the executed actions ``[steps, n, 4]``."""
+    learner's otherwise, plus zero-mean Gaussian noise of σ ``noise`` per action component
+    (DART's perturbed demonstrations; the labels stay the expert's clean actions); returns every
+    visited observation, the expert's action there (one batched call per step) and the
+    executed actions ``[steps, n, 4]``."""
     from quadnmpc.learn.data import seeded_core
 
     core = seeded_core(settings, seeds)
@@ -449,6 +452,8 @@ def rollout(
             mine = act(obs)
             use_expert = rng.random(len(seeds)) < p_expert
             action = np.where(use_expert[:, None], label, mine)
+        if noise > 0.0:
+            action = action + noise * rng.standard_normal(action.shape)
         action = np.clip(action, -1.0, 1.0).astype(np.float32)
         executed.append(action)
         o, _, te, tr = core.step(action)
