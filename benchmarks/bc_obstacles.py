@@ -46,7 +46,8 @@ def run(task: str, margin: float, episodes: int, scenes: int, epochs: int,
     from quadnmpc.learn.imitate import _Normalizer, _wrap, fit, new_policy, rollout
     from quadnmpc.learn.obstacles import evaluate
 
-    env = dict(env or {})
+    given = dict(env or {})
+    env = dict(given)
     obstacle_extra = dict(env.pop("obstacles", None) or {})
     task_base = task_settings(task)
     base = {**task_base, **env}
@@ -87,7 +88,7 @@ def run(task: str, margin: float, episodes: int, scenes: int, epochs: int,
             "collision_rate": flown["collision_rate"],
             "min_clearance_m": flown["min_clearance_m"], "rms_m": flown["rms_m"],
             "median_collision_s": float(np.median(hits)) if hits else None,
-            "noise": noise, "env": env or None, "no_pillars_success": bare["success"],
+            "noise": noise, "env": given or None, "no_pillars_success": bare["success"],
             "no_pillars_rms_m": bare["rms_m"]}
 
 
