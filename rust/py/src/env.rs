@@ -615,9 +615,9 @@ impl PyBatchEnv {
     /// Actions ``(n, 4)`` of the expert ``kind`` (``"tuned"``, the default, / ``"paper"``
     /// NMPC, ``"tuned-steady"``: the tuned NMPC without its transient weights, so its action
     /// holds no timer since the last force step, or ``"pid"``) for every env's current state,
-    /// solved in parallel with the GIL
-    /// released; from 32 envs Ctrl-C is checked every 50 ms (``KeyboardInterrupt``; the
-    /// interrupted kind's controllers start afresh at the next call).
+    /// solved in parallel with the GIL released; from 32 envs Ctrl-C is checked every 50 ms
+    /// (``KeyboardInterrupt``; the interrupted kind's controllers start afresh at the next
+    /// call).
     /// With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
     /// that env's true, domain-randomised parameters (rebuilt at every episode start) instead
     /// of the nominal ones: a privileged expert for imitation under domain randomisation.
