@@ -1440,7 +1440,9 @@ class BatchEnv:
         holds no timer since the last force step, or ``"pid"``) for every env's current state,
         solved in parallel with the GIL released; from 32 envs Ctrl-C is checked every 50 ms
         (``KeyboardInterrupt``; the interrupted kind's controllers start afresh at the next
-        call).
+        call). Each call advances the kind's controllers (an NMPC is warm-started from its
+        previous answer): asked twice at the same state, an NMPC expert's second answer comes
+        from its first's warm start and may differ from it.
         With the suffix ``-privileged`` (``"tuned-privileged"`` …) each env's controller uses
         that env's true, domain-randomised parameters (rebuilt at every episode start) instead
         of the nominal ones: a privileged expert for imitation under domain randomisation.
