@@ -540,28 +540,28 @@ impl Ctx {
         };
         let o = &self.cfg.obstacles;
         let p = Vector3::new(x[0], x[1], x[2]);
-        // The `observe` nearest surfaces within range, nearest first, ties by index (insertion
-        // into a small sorted array; a scene of many obstacles visits only those near `p`).
-        let mut near = [(f64::INFINITY, usize::MAX, Vector3::zeros()); MAX_OBSERVED];
+        // The `observe` nearest surfaces within range, nearest first (insertion into a small
+        // sorted array; ties keep the lower index).
+        let mut near = [(f64::INFINITY, Vector3::zeros()); MAX_OBSERVED];
         let (k, mut count) = (o.observe.min(MAX_OBSERVED), 0usize);
-        let nearest = if k == 0 {
-            scene.clearance(&p)
-        } else {
-            scene.visit_near(&p, o.range, |s| {
-                let key = (s.clearance, s.index);
-                let at = near[..count].partition_point(|(c, i, _)| (*c, *i) < key);
-                if at < k {
-                    let end = count.min(k - 1);
-                    near.copy_within(at..end, at + 1);
-                    near[at] = (s.clearance, s.index, s.gradient);
-                    count = (count + 1).min(k);
-                }
-            })
-        };
+        let mut nearest = f64::INFINITY;
+        for s in scene.surfaces(&p) {
+            nearest = nearest.min(s.clearance);
+            if k == 0 || s.clearance >= o.range {
+                continue;
+            }
+            let at = near[..count].partition_point(|(c, _)| *c <= s.clearance);
+            if at < k {
+                let end = count.min(k - 1);
+                near.copy_within(at..end, at + 1);
+                near[at] = (s.clearance, s.gradient);
+                count = (count + 1).min(k);
+            }
+        }
         let cells = &mut obs[self.obstacles_at..self.obstacles_at + 4 * o.observe];
         for (j, cell) in cells.chunks_exact_mut(4).enumerate() {
             if j < count {
-                let (c, _, g) = near[j];
+                let (c, g) = near[j];
                 // From the vehicle's centre to the surface's nearest point.
                 let to = -g * (c + scene.vehicle_radius());
                 cell.copy_from_slice(&[to.x as f32, to.y as f32, to.z as f32, c as f32]);

@@ -552,38 +552,6 @@ impl Scene {
         found
     }
 
-    /// Call `visit` for every surface whose clearance from `p` is below `reach` [m] (in no
-    /// particular order) and return the clearance of the nearest surface, however far (+∞ for
-    /// an empty scene): one pass over the surfaces of a small scene, the grid for a scene of
-    /// many obstacles (what an env's obstacle observation reads at every step).
-    ///
-    /// ```
-    /// use nalgebra::Vector3;
-    /// use quadnmpc_plant::scene::{Obstacle, Scene};
-    /// let ball = |x: f64| Obstacle::Sphere { center: [x, 0.0, 0.0], radius: 0.1 };
-    /// let scene = Scene::new(vec![ball(3.0), ball(1.0), ball(2.0)], None, 0.0)?;
-    /// let mut seen = Vec::new();
-    /// let nearest = scene.visit_near(&Vector3::zeros(), 2.5, |s| seen.push(s.index));
-    /// seen.sort();
-    /// assert_eq!(seen, [1, 2]);
-    /// approx::assert_abs_diff_eq!(nearest, 0.9, epsilon = 1e-12);
-    /// # Ok::<(), quadnmpc_plant::PlantError>(())
-    /// ```
-    pub fn visit_near(&self, p: &Vector3<f64>, reach: f64, mut visit: impl FnMut(Surface)) -> f64 {
-        if self.grid.is_built() && p.iter().all(|v| v.is_finite()) {
-            self.within(p, reach, visit);
-            return self.clearance(p);
-        }
-        let mut nearest = f64::INFINITY;
-        for s in self.surfaces(p) {
-            nearest = nearest.min(s.clearance);
-            if s.clearance < reach {
-                visit(s);
-            }
-        }
-        nearest
-    }
-
     /// Call `visit` for every surface whose clearance from `p` is below `reach`, the obstacles
     /// from the grid when there is one and `reach` is finite (in no particular order).
     fn within(&self, p: &Vector3<f64>, reach: f64, mut visit: impl FnMut(Surface)) {
