@@ -105,3 +105,26 @@ def test_the_harness_runs_quickly_and_writes_its_json(harness, tmp_path, request
     assert data, harness
     if keys:
         assert keys <= set(data), (harness, sorted(data))
+
+
+def test_robust_policy_bounds_the_nmpc_to_a_policys_action_range():
+    """``nmpc-tuned[-steady]@S`` in ``robust_policy.py``: the tuned NMPC with its inputs held to
+    what the relative action map of scale ``S`` reaches, and without transient weights for
+    ``-steady`` (the bar it reports for a policy acting through that map)."""
+    import importlib.util
+
+    from quadnmpc.envs._common import make_core
+
+    spec = importlib.util.spec_from_file_location("robust_policy", BENCH / "robust_policy.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    lo, hi = make_core(1, action_mode="relative", action_scale=3.0).input_bounds
+    bounded = module._nmpc("nmpc-tuned-steady@3").settings
+    assert list(bounded["u_min"]) == [lo] * 4 and list(bounded["u_max"]) == [hi] * 4
+    assert bounded["transient"] is None
+    full = module._nmpc("nmpc-tuned").settings
+    assert full["transient"] is not None and list(full["u_max"]) == [100.0] * 4
+    assert hi == pytest.approx(2.0 * make_core(1, action_mode="relative",
+                                                action_scale=1.0).input_bounds[1])
+    with pytest.raises(SystemExit):
+        module._nmpc("nmpc-paper@1")
