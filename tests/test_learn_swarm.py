@@ -140,7 +140,7 @@ def test_ppo_with_parameter_sharing_trains_on_worlds_and_flies_the_leaderboard(t
     info = policy.info
     # The hover recipe's 16 envs: 8 worlds of 2 vehicles, one sub-env each.
     assert (info["method"], info["vehicles"], info["worlds"], info["n_envs"]) == (
-        "ppo-swarm", 2, 8, 16)
+        "ppo-swarm", 2, 8, 16)  # fmt: skip
     assert policy.settings["swarm"]["vehicles"] == 2
     assert policy.settings["seed_start_probability"] == 0.0
     assert policy.settings["init_noise"] == swarm.SWARM_INIT_NOISE
@@ -172,3 +172,80 @@ def test_the_cli_trains_ppo_on_a_swarm_scenario_and_refuses_what_it_cannot(tmp_p
                      str(tmp_path / "x")]) == 2  # fmt: skip
     assert main(["train", "sac", "--swarm", "swap8"]) == 2
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("extra", [{}, {"history": 2, "estimator": True}])
+def test_a_lone_vehicle_padded_is_a_swarm_vehicle_with_every_neighbour_absent(extra):
+    from quadnmpc.envs import observation_names
+    from quadnmpc.learn.data import seeded_core
+
+    # Two vehicles on the same reference, no contact radius: vehicle 0 of the world flies as
+    # a lone vehicle seeded alike (docs/multi.md); only its neighbour block tells them apart.
+    twin = {"formation": {"offsets": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]}}
+    settings = swarm.swarm_settings("figure8", 2, twin, env_kwargs=extra)
+    settings["swarm"]["radius"] = 0.0
+    lone = {k: v for k, v in settings.items() if k != "swarm"}
+    world, single = seeded_core(settings, [7, 8]), seeded_core(lone, [7])
+    names = observation_names(
+        world.config()["lookahead"],
+        neighbours=1,
+        history=extra.get("history", 0),
+        estimate="estimator" in extra,
+    )
+    block = [i for i, n in enumerate(names) if n.startswith("nb1_")]
+    obs, obs1 = np.array(world.reset()), np.array(single.reset())
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        assert obs.shape[1] == len(names)
+        padded = swarm.pad_neighbours(obs1, settings)
+        assert padded.shape == (1, len(names))
+        assert not padded[0, block].any()
+        want = obs[0].copy()
+        assert want[block].any()  # the neighbour is present in the world
+        want[block] = 0.0
+        np.testing.assert_array_equal(padded[0], want)
+        a = rng.uniform(-0.3, 0.3, (2, 4)).astype(np.float32)
+        obs = np.array(world.step(a)[0])
+        obs1 = np.array(single.step(a[:1])[0])
+
+
+def test_solo_episodes_join_every_round_with_the_single_vehicle_starts(monkeypatch):
+    import quadnmpc.learn.swarm as module
+    from quadnmpc.envs._common import make_core
+
+    seen, real = [], module.rollout
+
+    def spy(part, expert, seeds, learner, *a, **k):
+        seen.append((part, learner))
+        x, y, e = real(part, expert, seeds, learner, *a, **k)
+        return x, y, e
+
+    monkeypatch.setattr(module, "rollout", spy)
+    monkeypatch.setattr(module, "evaluate", lambda *a, **k: {"success": 0.0, "rms_m": 1.0})
+    policy = swarm.dagger(iterations=2, worlds=2, epochs=1, validation=1, max_steps=6, solo=3,
+                          solo_scale=1.5, progress=False)  # fmt: skip
+    assert policy.info["solo"] == 3 and policy.info["solo_scale"] == 1.5
+    # Per round: 2 worlds × 4 vehicles and 3 lone vehicles, 6 steps each (none ends so early).
+    assert [e["pairs"] for e in policy.info["evaluations"]] == [66, 132]
+    lone = [(part, learner) for part, learner in seen if "swarm" not in part]
+    assert len(lone) == 4  # the phase-zero share and the rest, in each round
+    widths = make_core(1, **lone[0][0]).config()["init"]
+    v1 = {k: widths[k] for k in ("position", "attitude", "velocity", "rates")}
+    # the single-vehicle env's own widths (-v1: 0.5 m), not the swarm's narrow ones
+    assert v1["position"] > swarm.SWARM_INIT_NOISE["position"]
+    part0 = {k: v for k, v in lone[0][0].items() if k != "init_noise"}
+    for part, _ in lone:
+        assert part["init_noise"] == pytest.approx({k: 1.5 * v for k, v in
+                                                    make_core(1, **part0).config()["init"].items()
+                                                    if k in v1})  # fmt: skip
+    # Round 1 flies the shared learner on the lone vehicles through the padding.
+    assert lone[0][1] is None and lone[2][1] is not None
+    obs = np.zeros((5, len(np.array(make_core(1, **part0).reset())[0])), dtype=np.float32)
+    assert lone[2][1].predict(obs).shape == (5, 4)
+
+
+def test_bad_solo_arguments_are_typed_errors():
+    with pytest.raises(InvalidParameterError, match="solo"):
+        swarm.dagger(solo=-1)
+    with pytest.raises(InvalidParameterError, match="solo_scale"):
+        swarm.dagger(solo=4, solo_scale=0.0)

@@ -33,7 +33,7 @@ import numpy as np
 from quadnmpc._core import InvalidParameterError
 from quadnmpc._progress import Progress
 from quadnmpc.envs import V1_KWARGS
-from quadnmpc.envs._common import check_expert
+from quadnmpc.envs._common import check_expert, make_core
 from quadnmpc.learn.data import _algorithm, _batch, claim, dataset_settings, seeded_core, write
 from quadnmpc.learn.imitate import _Normalizer, _set_std, _wrap, fit, new_policy, rollout
 from quadnmpc.learn.train import TrainedPolicy, recipe, save, train
@@ -48,6 +48,7 @@ __all__ = [
     "evaluate",
     "leaderboard",
     "leaderboard_table",
+    "pad_neighbours",
     "ppo",
     "recover_env",
     "swarm_settings",
@@ -170,6 +171,8 @@ def dagger(
     validation: int = 50,
     start_scale: float = 1.0,
     through_contacts: bool = False,
+    solo: int = 0,
+    solo_scale: float = 1.3,
     progress: bool | None = None,
 ) -> TrainedPolicy:
     """DAgger with parameter sharing: ``iterations`` rounds of ``worlds`` worlds of ``vehicles``
@@ -188,27 +191,42 @@ def dagger(
     (``terminate_on_collision=False``), so the expert labels the states where vehicles touch
     and part again instead of the episode ending there.
 
+    ``solo`` adds that many lone-vehicle episodes to every round, flown as the single-vehicle
+    recipe flies its own (:func:`quadnmpc.learn.imitate.dagger`: the task's ``-v1`` random
+    starts, ``solo_scale`` times as wide, the same ``phase_zero`` split, the same learner and
+    mixing): a vehicle with no neighbour is a state of the task too (its neighbour slots are
+    all zeros, "absent"), and the expert's label there is the single-vehicle NMPC's. They teach
+    the tracking the swarm worlds' narrow starts do not reach (docs/multi.md).
+
     Raises:
         InvalidParameterError: bad counts, ``beta`` or ``phase_zero`` outside [0, 1],
-            ``start_scale`` not > 0, or an unknown expert.
+            ``start_scale`` or ``solo_scale`` not > 0, or an unknown expert.
     """
     check_expert(expert)
-    if min(iterations, worlds, epochs, vehicles) < 1 or validation < 0:
-        raise InvalidParameterError("iterations, worlds, epochs and vehicles must be >= 1")
+    if min(iterations, worlds, epochs, vehicles) < 1 or min(validation, solo) < 0:
+        raise InvalidParameterError(
+            "iterations, worlds, epochs and vehicles must be >= 1, validation and solo >= 0"
+        )
     if not (0.0 <= beta <= 1.0 and 0.0 <= phase_zero <= 1.0):
         raise InvalidParameterError(
             f"beta and phase_zero must be in [0, 1], got {beta!r}, {phase_zero!r}"
         )
-    if not (np.isfinite(start_scale) and start_scale > 0.0):
-        raise InvalidParameterError(f"start_scale must be > 0, got {start_scale!r}")
+    for name, scale in (("start_scale", start_scale), ("solo_scale", solo_scale)):
+        if not (np.isfinite(scale) and scale > 0.0):
+            raise InvalidParameterError(f"{name} must be > 0, got {scale!r}")
     settings = swarm_settings(task, vehicles, layout, None, env_kwargs)
     m = vehicles
     train_settings = {
         **settings,
         "init_noise": {k: v * start_scale for k, v in settings["init_noise"].items()},
-        "swarm": {**settings["swarm"], "terminate_on_collision": (
-            not through_contacts and settings["swarm"].get("terminate_on_collision", True))},
+        "swarm": {
+            **settings["swarm"],
+            "terminate_on_collision": (
+                not through_contacts and settings["swarm"].get("terminate_on_collision", True)
+            ),
+        },
     }
+    lone = _solo_settings(settings, solo_scale) if solo else None
     model = new_policy(task, settings, seed)
     rng = np.random.default_rng(seed)
     xs: list[np.ndarray] = []
@@ -221,8 +239,8 @@ def dagger(
                             "worlds": worlds, "epochs": epochs, "beta": beta,
                             "phase_zero": phase_zero, "validation": validation,
                             "max_steps": max_steps, "start_scale": start_scale,
-                            "through_contacts": through_contacts,
-                            "evaluations": evaluations}  # fmt: skip
+                            "through_contacts": through_contacts, "solo": solo,
+                            "solo_scale": solo_scale, "evaluations": evaluations}  # fmt: skip
     started = time.perf_counter()
     rounds = Progress(iterations, f"quadnmpc dagger-swarm {task}", "round", enabled=progress)
     n_zero = int(round(phase_zero * worlds))
@@ -240,6 +258,19 @@ def dagger(
                 px, py, _ = rollout(part, expert, seeds, learner, p_expert, rng, max_steps)
                 x.append(px)
                 y.append(py)
+        if lone is not None:
+            n_lone = int(round(phase_zero * solo))
+            first = seed + iterations * worlds * m + 2_000_000 + k * solo
+            padded = None if learner is None else _Padded(learner, settings)
+            for part, lo, hi in (
+                ({**lone, "random_phase": False}, 0, n_lone),
+                (lone, n_lone, solo),
+            ):
+                if hi > lo:
+                    seeds = list(range(first + lo, first + hi))
+                    px, py, _ = rollout(part, expert, seeds, padded, p_expert, rng, max_steps)
+                    x.append(pad_neighbours(px, settings))
+                    y.append(py)
         xs.append(np.concatenate(x))
         ys.append(np.concatenate(y))
         allx, ally = np.concatenate(xs), np.concatenate(ys)
@@ -269,6 +300,42 @@ def dagger(
     if out is not None:
         save(policy, out)
     return policy
+
+
+def _solo_settings(settings: Mapping[str, Any], scale: float) -> dict[str, Any]:
+    """A lone vehicle of the swarm task ``settings``: its ``-v1`` settings without the swarm,
+    random starts of the single-vehicle env's widths times ``scale``."""
+    lone = {k: v for k, v in settings.items() if k not in ("swarm", "init_noise")}
+    widths = make_core(1, **lone).config()["init"]
+    keys = ("position", "attitude", "velocity", "rates")
+    return {**lone, "init_noise": {key: widths[key] * scale for key in keys}}
+
+
+def pad_neighbours(obs: np.ndarray, settings: Mapping[str, Any]) -> np.ndarray:
+    """Lone-vehicle observations ``obs`` (rows of the settings without ``swarm``) in the layout
+    of the swarm ``settings``: the neighbour block (``7·K`` entries, after any obstacle
+    entries and before the history and the estimate, :func:`quadnmpc.envs.observation_names`)
+    inserted as all zeros — every neighbour absent."""
+    k = int(dict(settings.get("swarm") or {}).get("neighbours", 0))
+    tail = 16 * int(settings.get("history") or 0) + (10 if settings.get("estimator") else 0)
+    at = obs.shape[1] - tail
+    zeros = np.zeros((obs.shape[0], 7 * k), dtype=obs.dtype)
+    return np.concatenate([obs[:, :at], zeros, obs[:, at:]], axis=1)
+
+
+class _Padded:
+    """A swarm learner flown on a lone vehicle: its observations padded by
+    :func:`pad_neighbours` (``rollout``'s learner interface: ``to_mlp`` or ``predict``)."""
+
+    def __init__(self, policy: TrainedPolicy, settings: Mapping[str, Any]) -> None:
+        self._act = policy.to_mlp() or policy.predict
+        self._settings = settings
+
+    def to_mlp(self) -> Any:
+        return lambda obs: self._act(pad_neighbours(np.asarray(obs), self._settings))
+
+    def predict(self, obs: Any) -> np.ndarray:
+        return np.asarray(self.to_mlp()(obs))
 
 
 def _layout_name(layout: str | Mapping[str, Any]) -> str:
