@@ -23,6 +23,9 @@ def test_dagger_runs_saves_and_flies_the_pettingzoo_env(tmp_path, monkeypatch):
                           out=tmp_path / "run", progress=False)  # fmt: skip
     evals = policy.info["evaluations"]
     assert [e["iteration"] for e in evals] == [0, 1]
+    # each round's validation: why its failed worlds failed
+    assert all(0 <= e["validation_contacts"] <= 2 and 0 <= e["validation_ended_early"] <= 2
+               for e in evals)  # fmt: skip
     # Round 0 labels every vehicle of every world for its 20 steps.
     assert evals[0]["pairs"] == 2 * 4 * 20
     assert all(0.0 <= e["validation_success"] <= 1.0 for e in evals)
@@ -87,7 +90,7 @@ def test_training_worlds_start_wider_and_fly_on_through_contacts(monkeypatch):
 
     def fake_evaluate(p, s, *a, **k):
         flown.append(s)
-        return {"success": 0.0, "rms_m": 1.0}
+        return {"success": 0.0, "rms_m": 1.0, "worlds_with_contact": 1, "worlds_ended_early": 0}
 
     monkeypatch.setattr(module, "evaluate", fake_evaluate)
     policy = swarm.dagger(iterations=1, worlds=2, epochs=1, validation=1, max_steps=5,
@@ -221,7 +224,8 @@ def test_solo_episodes_join_every_round_with_the_single_vehicle_starts(monkeypat
         return x, y, e
 
     monkeypatch.setattr(module, "rollout", spy)
-    monkeypatch.setattr(module, "evaluate", lambda *a, **k: {"success": 0.0, "rms_m": 1.0})
+    fake = {"success": 0.0, "rms_m": 1.0, "worlds_with_contact": 0, "worlds_ended_early": 1}
+    monkeypatch.setattr(module, "evaluate", lambda *a, **k: fake)
     policy = swarm.dagger(iterations=2, worlds=2, epochs=1, validation=1, max_steps=6, solo=3,
                           solo_scale=1.5, progress=False)  # fmt: skip
     assert policy.info["solo"] == 3 and policy.info["solo_scale"] == 1.5
@@ -249,3 +253,26 @@ def test_bad_solo_arguments_are_typed_errors():
         swarm.dagger(solo=-1)
     with pytest.raises(InvalidParameterError, match="solo_scale"):
         swarm.dagger(solo=4, solo_scale=0.0)
+
+
+def test_the_cli_runs_swarm_dagger_and_refuses_what_it_cannot(tmp_path, capsys):
+    from quadnmpc.cli import main
+
+    out = tmp_path / "dagger"
+    assert main(["imitate", "dagger", "--swarm", "formation4", "--iterations", "1",
+                 "--episodes", "1", "--epochs", "1", "--validation", "1", "--max-steps", "5",
+                 "--solo", "2", "--start-scale", "1.5", "--out", str(out),
+                 "--no-progress"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "round 0:" in text and "quadnmpc eval --swarm formation4" in text
+    run = load(out)
+    info = run.info
+    assert (info["vehicles"], info["worlds"], info["solo"], info["start_scale"]) == (4, 1, 2, 1.5)
+    assert info["evaluations"][0]["pairs"] == 4 * 5 + 2 * 5
+    assert run.settings["swarm"]["layout"] == "formation"
+    for bad in (["--robust"], ["--keep-rounds"], ["--expert", "tuned-steady"],
+                ["--seed-start", "0.5"], ["--history", "2"]):  # fmt: skip
+        assert main(["imitate", "dagger", "--swarm", "swap8", *bad, "--out",
+                     str(tmp_path / "x")]) == 2  # fmt: skip
+    assert main(["imitate", "dagger", "--solo", "4", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()

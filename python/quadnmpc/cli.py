@@ -292,7 +292,10 @@ def build_parser() -> argparse.ArgumentParser:
         "0.25)",
     )  # fmt: skip
     im.add_argument("--iterations", type=int, default=10, help="dagger rounds (10)")
-    im.add_argument("--episodes", type=int, default=256, help="dagger episodes per round (256)")
+    im.add_argument(
+        "--episodes", type=int, default=None,
+        help="dagger episodes per round (256; --swarm: worlds per round, 64)",
+    )  # fmt: skip
     im.add_argument("--beta", type=float, default=0.5, help="dagger: P(expert) = beta**round")
     im.add_argument("--epochs", type=int, default=None, help="passes per fit (bc 30, dagger 15)")
     im.add_argument(
@@ -310,8 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument(
         "--validation",
         type=int,
-        default=1000,
-        help="dagger: pick the round that flies most of N held-out random starts (1000)",
+        default=None,
+        help="dagger: pick the round that flies most of N held-out random starts (1000; "
+        "--swarm: worlds, 100)",
     )
     im.add_argument(
         "--max-steps",
@@ -322,9 +326,18 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument(
         "--start-scale",
         type=float,
-        default=1.3,
-        help="dagger: widen the training random starts (init_noise times this; 1.3)",
+        default=None,
+        help="dagger: widen the training random starts (init_noise times this; 1.3; --swarm: 2)",
     )
+    im.add_argument(
+        "--swarm", choices=["formation4", "swap8"], default=None,
+        help="dagger with parameter sharing on a multi-vehicle scenario "
+        "(quadnmpc.learn.swarm.dagger; flown by quadnmpc eval --swarm)",
+    )  # fmt: skip
+    im.add_argument(
+        "--solo", type=int, default=None,
+        help="dagger --swarm: lone-vehicle episodes per round, neighbours absent (256)",
+    )  # fmt: skip
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
     im.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
@@ -575,9 +588,13 @@ def imitate_cmd(args: argparse.Namespace) -> int:
         out = args.out or Path("runs") / f"bc-{args.dataset.replace('/', '-')}-{args.seed}"
         _check_run_folder(out, args.overwrite)
         policy = bc(args.dataset, epochs=args.epochs or 30, seed=args.seed, out=out)
+    elif args.swarm is not None:
+        return swarm_dagger(args)
     else:
         from quadnmpc.learn.imitate import ROBUST_KWARGS
 
+        if args.solo is not None:
+            raise UsageError("--solo needs --swarm")
         robust = "-robust" if args.robust else ""
         out = args.out or Path("runs") / f"dagger-{args.task}{robust}-{args.expert}-{args.seed}"
         _check_run_folder(out, args.overwrite)
@@ -595,16 +612,16 @@ def imitate_cmd(args: argparse.Namespace) -> int:
             args.expert,
             env_kwargs=env_kwargs,
             iterations=args.iterations,
-            episodes=args.episodes,
+            episodes=256 if args.episodes is None else args.episodes,
             epochs=args.epochs or 15,
             beta=args.beta,
             seed=args.seed,
             out=out,
             seed_start=args.seed_start,
             phase_zero=args.phase_zero,
-            validation=args.validation,
+            validation=1000 if args.validation is None else args.validation,
             max_steps=args.max_steps or None,
-            start_scale=args.start_scale,
+            start_scale=1.3 if args.start_scale is None else args.start_scale,
             progress=False if args.no_progress else None,
             keep_rounds=args.keep_rounds,
         )
@@ -630,6 +647,58 @@ def imitate_cmd(args: argparse.Namespace) -> int:
         f"{args.method}: from the seed's start the policy flies {f['steps']} steps, final "
         f"error {f['final_error_m']:.3f} m, rms {f['rms_error_m']:.3f} m; wrote {out}"
     )
+    return 0
+
+
+def swarm_dagger(args: argparse.Namespace) -> int:
+    """``quadnmpc imitate dagger --swarm SCENARIO``: DAgger with parameter sharing, the
+    recipe's defaults (``quadnmpc.learn.swarm.dagger``) where an option is not given."""
+    from quadnmpc.learn.swarm import SCENARIOS, dagger
+
+    single = {"robust": args.robust, "history": args.history is not None,
+              "keep_rounds": args.keep_rounds, "estimator": args.estimator,
+              "action_scale": args.action_scale is not None,
+              "action_gain": args.action_gain is not None,
+              "seed_start": args.seed_start != 0.25}  # fmt: skip
+    given = [name for name, on in single.items() if on]
+    if given:
+        raise UsageError(f"--swarm does not take --{given[0].replace('_', '-')}")
+    if args.expert not in ("paper", "tuned", "pid"):
+        raise UsageError(f"--swarm labels with paper, tuned or pid, got {args.expert}")
+    out = args.out or Path("runs") / f"dagger-{args.swarm}-{args.expert}-{args.seed}"
+    _check_run_folder(out, args.overwrite)
+    chosen = {"worlds": args.episodes, "epochs": args.epochs, "validation": args.validation,
+              "start_scale": args.start_scale, "solo": args.solo}  # fmt: skip
+    policy = dagger(
+        **SCENARIOS[args.swarm],
+        expert=args.expert,
+        iterations=args.iterations,
+        beta=args.beta,
+        seed=args.seed,
+        phase_zero=args.phase_zero,
+        max_steps=args.max_steps or None,
+        out=out,
+        progress=False if args.no_progress else None,
+        **{k: v for k, v in chosen.items() if v is not None},
+    )
+    for e in policy.info["evaluations"]:
+        print(
+            f"round {e['iteration']}: {e['pairs']:>8} labels"
+            + (
+                f", held-out worlds flown cleanly {e['validation_success']:.0%}, rms "
+                f"{e['validation_rms_m']:.3f} m"
+                if "validation_success" in e
+                else ""
+            )
+            + f" ({e['wall_s']:.0f} s)"
+        )
+    best = policy.info["evaluations"][policy.info["best_iteration"]]
+    print(
+        f"dagger: best round {best['iteration']} of {args.swarm}"
+        + (f", {best['validation_success']:.0%} of held-out worlds flown cleanly"
+           if "validation_success" in best else "")
+        + f"; wrote {out} (fly it: quadnmpc eval --swarm {args.swarm} {out})"
+    )  # fmt: skip
     return 0
 
 

@@ -282,7 +282,9 @@ def dagger(
             held = seed + iterations * worlds * m + 1_000_000
             ev = evaluate(_wrap(model, rms, settings, info), settings, validation, seed=held,
                           expert=expert)  # fmt: skip
-            record.update({"validation_success": ev["success"], "validation_rms_m": ev["rms_m"]})
+            record.update({"validation_success": ev["success"], "validation_rms_m": ev["rms_m"],
+                           "validation_contacts": ev["worlds_with_contact"],
+                           "validation_ended_early": ev["worlds_ended_early"]})  # fmt: skip
         evaluations.append(record)
         score = (record.get("validation_success", 0.0), -record.get("validation_rms_m", 0.0))
         if best is None or score > best[0]:
