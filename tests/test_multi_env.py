@@ -151,12 +151,32 @@ def test_observation_names_cover_the_neighbour_block():
         {"vehicles": 2, "layout": {"formation": {"offsets": [[0, 0, 0]]}}},
         {"vehicles": 2, "task": "track"},
         {"vehicles": 2, "radius": -1.0},
+        {"vehicles": 2, "neighbour_range": 0.0},
+        {"vehicles": 2, "neighbour_range": float("inf")},
+        {"vehicles": 2, "neighbour_range": "near"},
         {"vehicles": 2, "swarm": {"vehicles": 2}},
     ],
 )
 def test_bad_settings_are_typed_errors(kwargs):
     with pytest.raises(InvalidParameterError):
         MultiQuadEnv(**kwargs)
+
+
+def test_a_sensing_range_hides_the_far_neighbours_and_pickles():
+    import pickle
+
+    # The default ring of 4: neighbours 1 m apart, the opposite vehicle 1.41 m away.
+    kwargs = {"task": "hover", "neighbours": 3}
+    near, every = MultiQuadEnv(4, neighbour_range=1.2, **kwargs), MultiQuadEnv(4, **kwargs)
+    assert near.config["swarm"]["neighbour_range"] == 1.2
+    names = observation_names(5, neighbours=3)
+    present = [names.index(f"nb{i}_present") for i in (1, 2, 3)]
+    for env in (near, every, pickle.loads(pickle.dumps(near))):
+        obs, _ = env.reset(seed=0)
+        flags = [obs["quad_0"][i] for i in present]
+        assert flags == ([1.0, 1.0, 0.0] if env is not every else [1.0, 1.0, 1.0])
+        dist = np.linalg.norm(obs["quad_0"][names.index("nb1_dx"):][:3])
+        assert dist == pytest.approx(1.0, abs=1e-6)
 
 
 def test_the_vector_form_needs_whole_worlds():

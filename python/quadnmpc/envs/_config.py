@@ -245,7 +245,8 @@ def obstacle_config(obstacles: Any) -> dict[str, Any]:
     )
 
 
-_SWARM_KEYS = ("vehicles", "layout", "radius", "terminate_on_collision", "end", "neighbours")
+_SWARM_KEYS = ("vehicles", "layout", "radius", "terminate_on_collision", "end", "neighbours",
+               "neighbour_range")  # fmt: skip
 _LAYOUTS = ("formation", "swap")
 
 
@@ -279,7 +280,8 @@ def swarm_config(swarm: Any) -> dict[str, Any]:
     """``swarm=`` -> the Rust ``SwarmConfig`` mapping: ``vehicles`` per world, ``layout``
     (``"formation"``, ``"swap"``, or ``{"formation": {"offsets": [...], "delays": [...]}}`` /
     ``{"swap": {"radius", "height", "duration"}}``), ``radius``, ``terminate_on_collision``,
-    ``end`` (``"world"`` or ``"vehicle"``) and ``neighbours``.
+    ``end`` (``"world"`` or ``"vehicle"``), ``neighbours`` and ``neighbour_range`` (metres, or
+    ``None``: others farther than it are absent from the neighbour block).
 
     Raises:
         InvalidParameterError: for an unknown key or layout, or a non-mapping.
@@ -296,6 +298,8 @@ def swarm_config(swarm: Any) -> dict[str, Any]:
             value = count(f"swarm[{key!r}]", value, maximum=2**32)
         elif key == "radius":
             value = _number("swarm['radius']", value)
+        elif key == "neighbour_range":
+            value = None if value is None else _number("swarm['neighbour_range']", value)
         elif key == "terminate_on_collision":
             value = bool(value)
         elif key == "layout":

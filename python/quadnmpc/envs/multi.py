@@ -37,7 +37,9 @@ class MultiQuadEnv(ParallelEnv):
     observation of :class:`quadnmpc.envs.QuadEnv` against its own reference, then (with
     ``neighbours = K``) the ``K`` nearest other vehicles: their position and velocity relative
     to it and a presence flag (7 entries each, nearest first; ``observation_names(...,
-    neighbours=K)``). Actions and rewards are the single-vehicle ones.
+    neighbours=K)``); with ``neighbour_range = r`` only the others within ``r`` metres (a
+    sensing range: farther ones are absent, all zeros). Actions and rewards are the
+    single-vehicle ones.
 
     Layouts: ``"formation"`` (the task's reference translated per vehicle: by default a
     horizontal ring whose neighbours are 1 m apart, or ``{"formation": {"offsets": [[x, y, z],
@@ -68,6 +70,7 @@ class MultiQuadEnv(ParallelEnv):
         *,
         layout: str | Mapping[str, Any] = "formation",
         neighbours: int | None = None,
+        neighbour_range: float | None = None,
         radius: float | None = None,
         terminate_on_collision: bool = True,
         end: str = "world",
@@ -79,7 +82,8 @@ class MultiQuadEnv(ParallelEnv):
         if "swarm" in kwargs:
             raise InvalidParameterError(
                 "MultiQuadEnv builds its `swarm` setting itself: give vehicles=, layout=, "
-                "neighbours=, radius=, terminate_on_collision= and end= instead"
+                "neighbours=, neighbour_range=, radius=, terminate_on_collision= and end= "
+                "instead"
             )
         m = count("vehicles", vehicles, minimum=1, maximum=64)
         if end not in ("world", "vehicle"):
@@ -94,6 +98,8 @@ class MultiQuadEnv(ParallelEnv):
         }
         if radius is not None:
             swarm["radius"] = radius
+        if neighbour_range is not None:
+            swarm["neighbour_range"] = neighbour_range
         self._core = make_core(m, autoreset="disabled", swarm=swarm, **kwargs)
         self.render_mode = None
         self.config: dict[str, Any] = self._core.config()

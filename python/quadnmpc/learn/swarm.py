@@ -76,12 +76,16 @@ def swarm_settings(
     layout: str | Mapping[str, Any] = "formation",
     neighbours: int | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    neighbour_range: float | None = None,
 ) -> dict[str, Any]:
     """The env settings of a swarm task: ``task``'s ``-v1`` settings (relative actions, tracking
     reward, random starts of :data:`SWARM_INIT_NOISE`) and ``swarm = {vehicles, layout,
-    neighbours}`` (default ``min(3, vehicles − 1)`` neighbours), ``env_kwargs`` on top."""
+    neighbours}`` (default ``min(3, vehicles − 1)`` neighbours; with ``neighbour_range``, only
+    those within it), ``env_kwargs`` on top."""
     k = min(3, vehicles - 1) if neighbours is None else neighbours
-    swarm = {"vehicles": vehicles, "layout": layout, "neighbours": k}
+    swarm: dict[str, Any] = {"vehicles": vehicles, "layout": layout, "neighbours": k}
+    if neighbour_range is not None:
+        swarm["neighbour_range"] = neighbour_range
     return {"task": task, **V1_KWARGS, "init_noise": dict(SWARM_INIT_NOISE), "swarm": swarm,
             **dict(env_kwargs or {})}  # fmt: skip
 
@@ -173,6 +177,7 @@ def dagger(
     through_contacts: bool = False,
     solo: int = 0,
     solo_scale: float = 1.3,
+    neighbour_range: float | None = None,
     progress: bool | None = None,
 ) -> TrainedPolicy:
     """DAgger with parameter sharing: ``iterations`` rounds of ``worlds`` worlds of ``vehicles``
@@ -197,6 +202,8 @@ def dagger(
     mixing): a vehicle with no neighbour is a state of the task too (its neighbour slots are
     all zeros, "absent"), and the expert's label there is the single-vehicle NMPC's. They teach
     the tracking the swarm worlds' narrow starts do not reach (docs/multi.md).
+    ``neighbour_range`` observes only the neighbours within it (the learner's sensing range;
+    saved with the run's settings).
 
     Raises:
         InvalidParameterError: bad counts, ``beta`` or ``phase_zero`` outside [0, 1],
@@ -214,7 +221,7 @@ def dagger(
     for name, scale in (("start_scale", start_scale), ("solo_scale", solo_scale)):
         if not (np.isfinite(scale) and scale > 0.0):
             raise InvalidParameterError(f"{name} must be > 0, got {scale!r}")
-    settings = swarm_settings(task, vehicles, layout, None, env_kwargs)
+    settings = swarm_settings(task, vehicles, layout, None, env_kwargs, neighbour_range)
     m = vehicles
     train_settings = {
         **settings,
@@ -240,7 +247,8 @@ def dagger(
                             "phase_zero": phase_zero, "validation": validation,
                             "max_steps": max_steps, "start_scale": start_scale,
                             "through_contacts": through_contacts, "solo": solo,
-                            "solo_scale": solo_scale, "evaluations": evaluations}  # fmt: skip
+                            "solo_scale": solo_scale, "neighbour_range": neighbour_range,
+                            "evaluations": evaluations}  # fmt: skip
     started = time.perf_counter()
     rounds = Progress(iterations, f"quadnmpc dagger-swarm {task}", "round", enabled=progress)
     n_zero = int(round(phase_zero * worlds))

@@ -124,6 +124,10 @@ pub struct SwarmConfig {
     /// ([`NEIGHBOUR_BLOCK`] entries each, nearest first, after the obstacle entries and before
     /// the history); at most `M − 1`. Default 0.
     pub neighbours: usize,
+    /// A sensing range [m]: only other vehicles whose centres are at most this far are
+    /// observed as neighbours; farther ones are absent (all zeros), as a departed one is.
+    /// Contact and clearance still see every vehicle. Default `None`: no range.
+    pub neighbour_range: Option<f64>,
 }
 
 impl Default for SwarmConfig {
@@ -135,6 +139,7 @@ impl Default for SwarmConfig {
             terminate_on_collision: true,
             end: EndScope::World,
             neighbours: 0,
+            neighbour_range: None,
         }
     }
 }
@@ -171,6 +176,11 @@ impl SwarmConfig {
                 self.neighbours,
                 "must be at most vehicles - 1",
             ));
+        }
+        if let Some(r) = self.neighbour_range {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(bad("swarm.neighbour_range", r, "must be finite and > 0 m"));
+            }
         }
         if !(self.radius.is_finite() && self.radius >= 0.0 && self.radius <= 100.0) {
             return Err(bad("swarm.radius", self.radius, "must be in [0, 100] m"));

@@ -202,6 +202,80 @@ fn neighbours_are_the_nearest_others_relative_to_the_vehicle() {
     }
 }
 
+#[test]
+fn a_sensing_range_hides_the_neighbours_beyond_it() {
+    let (m, k, range) = (5, 3, 1.1);
+    let cfg = |neighbour_range| EnvConfig {
+        task: Task::Hover,
+        init: random_init(),
+        swarm: SwarmConfig {
+            neighbours: k,
+            neighbour_range,
+            ..swarm(m, Layout::default())
+        },
+        ..EnvConfig::default()
+    };
+    let (near, all) = (cfg(Some(range)), cfg(None));
+    let mut envs = [
+        BatchEnv::new(near.clone(), 4 * m).unwrap(),
+        BatchEnv::new(all, 4 * m).unwrap(),
+    ];
+    for env in &mut envs {
+        env.seed(&(0..4 * m as u64).collect::<Vec<_>>()).unwrap();
+        env.reset(None).unwrap();
+    }
+    let (d, at) = (envs[0].obs_dim(), near.neighbours_offset());
+    let (mut hidden, mut seen) = (0, 0);
+    for step in 0..6 {
+        if step > 0 {
+            for env in &mut envs {
+                env.step(&actions(step, 4 * m)).unwrap();
+            }
+        }
+        // The same flight: the range changes the observation only.
+        assert_eq!(envs[0].states(), envs[1].states());
+        assert_eq!(envs[0].costs(), envs[1].costs());
+        for row in 0..4 * m {
+            let cells =
+                |e: &BatchEnv| e.observations()[row * d + at..row * d + at + 7 * k].to_vec();
+            let (a, b) = (cells(&envs[0]), cells(&envs[1]));
+            let mut want = vec![0.0f32; 7 * k];
+            let mut c = 0;
+            // In range: the unlimited block's entries, in its order (nearest first).
+            for cell in b.chunks(7) {
+                let dist = (cell[0] as f64).hypot(cell[1] as f64).hypot(cell[2] as f64);
+                if dist <= range {
+                    want[7 * c..7 * c + 7].copy_from_slice(cell);
+                    c += 1;
+                    seen += 1;
+                } else {
+                    hidden += 1;
+                }
+            }
+            assert_eq!(a, want, "row {row}, step {step}");
+            assert_eq!(
+                &envs[0].observations()[row * d..row * d + at],
+                &envs[1].observations()[row * d..row * d + at]
+            );
+        }
+    }
+    assert!(hidden > 0 && seen > 0, "{hidden} hidden, {seen} seen");
+    let bad = |r: f64| {
+        EnvConfig {
+            task: Task::Hover,
+            swarm: SwarmConfig {
+                neighbours: 1,
+                neighbour_range: Some(r),
+                ..swarm(2, Layout::default())
+            },
+            ..EnvConfig::default()
+        }
+        .validate()
+        .is_err()
+    };
+    assert!(bad(0.0) && bad(-1.0) && bad(f64::NAN) && bad(f64::INFINITY) && !bad(0.5));
+}
+
 fn two_close(end: EndScope, terminate: bool) -> BatchEnv {
     let m = 3;
     let cfg = EnvConfig {

@@ -133,6 +133,7 @@ impl Ctx {
         let (m, d) = (slots.len(), self.obs_dim);
         let sw = &self.cfg.swarm;
         let (k, at) = (sw.neighbours, self.neighbours_at);
+        let range = sw.neighbour_range.unwrap_or(f64::INFINITY);
         let contact = 2.0 * sw.radius;
         let mut touching = 0u64;
         for i in 0..m {
@@ -146,7 +147,7 @@ impl Ctx {
             for j in (0..m).filter(|&j| j != i && !slots[j].departed) {
                 let dj = dist(pi, vec3(rows.states, j, 0));
                 nearest = nearest.min(dj);
-                if k == 0 {
+                if k == 0 || dj > range {
                     continue;
                 }
                 let pos = near[..count].partition_point(|(c, _)| *c <= dj);
