@@ -8,11 +8,12 @@ training round used: world ``w``'s vehicle ``i`` seeded ``--seed + w·M + i``, r
 training, one whole episode each), first the policy alone, then the run's expert from the same
 starts (``quadnmpc.learn.swarm.evaluate``). Reported for both: the share of worlds that finish
 without a contact or any termination, the tracking rms and the closest approach; and the rms
-ratio policy / expert.
+ratio policy / expert. With ``--blind`` also the policy with its neighbour block zeroed (every
+neighbour absent: its tracking alone, ``quadnmpc.learn.swarm.Blind``).
 
 Prints a Markdown table and writes JSON (default ``benchmarks/results/dagger_swarm.json``).
 
-    .venv/bin/python benchmarks/dagger_swarm.py RUN [--worlds K] [--seed S] [--json PATH]
+    .venv/bin/python benchmarks/dagger_swarm.py RUN [--worlds K] [--seed S] [--blind] [--json PATH]
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ def main() -> None:
     p.add_argument("run", type=Path)
     p.add_argument("--worlds", type=int, default=100)
     p.add_argument("--seed", type=int, default=50_000_000)
+    p.add_argument("--blind", action="store_true", help="also fly the policy neighbour-blind")
     p.add_argument("--json", type=Path, default=HERE / "results" / "dagger_swarm.json")
     args = p.parse_args()
     policy = load(args.run)
@@ -42,9 +44,14 @@ def main() -> None:
     learned = swarm.evaluate(policy, policy.settings, args.worlds, seed=args.seed, expert=expert)
     nmpc = swarm.evaluate(None, policy.settings, args.worlds, seed=args.seed, expert=expert)
     ratio = learned["rms_m"] / nmpc["rms_m"]
+    rows = [("DAgger policy", learned), (f"NMPC expert ({expert})", nmpc)]
+    blind = None
+    if args.blind:
+        blind = swarm.evaluate(swarm.Blind(policy), policy.settings, args.worlds, seed=args.seed)
+        rows.insert(1, ("DAgger policy, neighbours hidden", blind))
     print("| flown by | worlds | without contact or early end | rms [m] | closest [m] |")
     print("|---|---:|---:|---:|---:|")
-    for name, r in (("DAgger policy", learned), (f"NMPC expert ({expert})", nmpc)):
+    for name, r in rows:
         closest = "—" if r["closest_m"] is None else f"{r['closest_m']:.3f}"
         print(f"| {name} | {r['worlds']} | {r['success']:.0%} | {r['rms_m']:.4f} | {closest} |")
     print(f"\nrms ratio policy / expert: {ratio:.2f}")
@@ -62,6 +69,8 @@ def main() -> None:
         "expert": {k: v for k, v in nmpc.items() if k != "clean"},
         "rms_ratio": ratio,
     }
+    if blind is not None:
+        out["policy_neighbours_hidden"] = {k: v for k, v in blind.items() if k != "clean"}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=2))
     print(f"wrote {args.json}")

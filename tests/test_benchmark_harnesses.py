@@ -43,7 +43,8 @@ QUICK = {
                               "without VecNormalize"], {"rows"}),  # fmt: skip
     "dagger_success.py": (["RUN", "--starts", "2"], {"runs"}),
     "robust_policy.py": (["RUN", "nmpc-tuned-steady@1", "--quick"], {"policies", "step_times_s"}),
-    "dagger_swarm.py": (["SWARMRUN", "--worlds", "1"], {"policy", "expert"}),
+    "dagger_swarm.py": (["SWARMRUN", "--worlds", "1", "--blind"],
+                        {"policy", "expert", "policy_neighbours_hidden"}),  # fmt: skip
     "ppo_seeds.py": (["RUN"], {"runs"}),
     "bc_obstacles.py": (["--episodes", "2", "--scenes", "1", "--epochs", "1", "--margins", "0.2",
                          "--noise", "0.1", "--env", '{"obstacles": {"observe": 5}}'],

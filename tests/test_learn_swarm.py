@@ -196,6 +196,7 @@ def test_a_lone_vehicle_padded_is_a_swarm_vehicle_with_every_neighbour_absent(ex
         estimate="estimator" in extra,
     )
     block = [i for i, n in enumerate(names) if n.startswith("nb1_")]
+    assert list(range(len(names)))[swarm.neighbour_columns(settings, len(names))] == block
     obs, obs1 = np.array(world.reset()), np.array(single.reset())
     rng = np.random.default_rng(0)
     for _ in range(4):
@@ -276,3 +277,27 @@ def test_the_cli_runs_swarm_dagger_and_refuses_what_it_cannot(tmp_path, capsys):
                      str(tmp_path / "x")]) == 2  # fmt: skip
     assert main(["imitate", "dagger", "--solo", "4", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
+
+
+def test_a_blind_policy_sees_no_neighbour_and_nothing_else_changes():
+    settings = swarm.swarm_settings("figure8", 4)
+    seen = []
+
+    class Spy:
+        def __init__(self):
+            self.settings = settings
+
+        def to_mlp(self):
+            return None
+
+        def predict(self, obs):
+            seen.append(np.array(obs))
+            return np.zeros((len(obs), 4), dtype=np.float32)
+
+    obs = np.random.default_rng(0).normal(size=(3, 48)).astype(np.float32)
+    swarm.Blind(Spy()).predict(obs)
+    cols = swarm.neighbour_columns(settings, 48)
+    assert (cols.start, cols.stop) == (27, 48)
+    assert not seen[0][:, cols].any()
+    np.testing.assert_array_equal(seen[0][:, :27], obs[:, :27])
+    assert obs[:, cols].any()  # the caller's array is left as it was

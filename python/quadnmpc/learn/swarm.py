@@ -41,6 +41,7 @@ from quadnmpc.learn.worlds import _row_seeds, _vehicles, evaluate
 
 __all__ = [
     "SCENARIOS",
+    "Blind",
     "SWARM_INIT_NOISE",
     "collect",
     "dagger",
@@ -48,6 +49,7 @@ __all__ = [
     "evaluate",
     "leaderboard",
     "leaderboard_table",
+    "neighbour_columns",
     "pad_neighbours",
     "ppo",
     "recover_env",
@@ -327,10 +329,43 @@ def pad_neighbours(obs: np.ndarray, settings: Mapping[str, Any]) -> np.ndarray:
     entries and before the history and the estimate, :func:`quadnmpc.envs.observation_names`)
     inserted as all zeros — every neighbour absent."""
     k = int(dict(settings.get("swarm") or {}).get("neighbours", 0))
-    tail = 16 * int(settings.get("history") or 0) + (10 if settings.get("estimator") else 0)
-    at = obs.shape[1] - tail
+    at = obs.shape[1] - _tail(settings)
     zeros = np.zeros((obs.shape[0], 7 * k), dtype=obs.dtype)
     return np.concatenate([obs[:, :at], zeros, obs[:, at:]], axis=1)
+
+
+def _tail(settings: Mapping[str, Any]) -> int:
+    """Observation entries after the neighbour block: the history's and the estimate's."""
+    return 16 * int(settings.get("history") or 0) + (10 if settings.get("estimator") else 0)
+
+
+def neighbour_columns(settings: Mapping[str, Any], obs_dim: int) -> slice:
+    """The neighbour block's columns in an observation of ``obs_dim`` entries of the swarm
+    ``settings``."""
+    k = int(dict(settings.get("swarm") or {}).get("neighbours", 0))
+    end = obs_dim - _tail(settings)
+    return slice(end - 7 * k, end)
+
+
+class Blind:
+    """``policy`` flown with every neighbour absent (its neighbour block zeroed): what the
+    policy does from its own tracking alone, for telling its tracking and its use of the
+    neighbours apart (``benchmarks/dagger_swarm.py --blind``)."""
+
+    def __init__(self, policy: TrainedPolicy) -> None:
+        self._act = policy.to_mlp() or policy.predict
+        self._settings = policy.settings
+
+    def to_mlp(self) -> Any:
+        def act(obs: Any) -> np.ndarray:
+            obs = np.array(obs, dtype=np.float32)
+            obs[:, neighbour_columns(self._settings, obs.shape[1])] = 0.0
+            return np.asarray(self._act(obs))
+
+        return act
+
+    def predict(self, obs: Any) -> np.ndarray:
+        return self.to_mlp()(obs)
 
 
 class _Padded:
