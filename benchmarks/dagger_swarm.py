@@ -9,7 +9,9 @@ training, one whole episode each), first the policy alone, then the run's expert
 starts (``quadnmpc.learn.swarm.evaluate``). Reported for both: the share of worlds that finish
 without a contact or any termination, the tracking rms and the closest approach; and the rms
 ratio policy / expert. With ``--blind`` also the policy with its neighbour block zeroed (every
-neighbour absent: its tracking alone, ``quadnmpc.learn.swarm.Blind``).
+neighbour absent: its tracking alone, ``quadnmpc.learn.swarm.Blind``). A single-vehicle run
+(``quadnmpc imitate dagger``, no ``swarm`` setting) is flown by every vehicle of its task's
+formation of ``--vehicles`` (default 4), seeing no neighbour.
 
 Prints a Markdown table and writes JSON (default ``benchmarks/results/dagger_swarm.json``).
 
@@ -37,17 +39,28 @@ def main() -> None:
     p.add_argument("--worlds", type=int, default=100)
     p.add_argument("--seed", type=int, default=50_000_000)
     p.add_argument("--blind", action="store_true", help="also fly the policy neighbour-blind")
+    p.add_argument("--vehicles", type=int, default=4,
+                   help="a single-vehicle run: the formation's vehicles (4)")  # fmt: skip
     p.add_argument("--json", type=Path, default=HERE / "results" / "dagger_swarm.json")
     args = p.parse_args()
     policy = load(args.run)
     expert = policy.info.get("expert", "tuned")
-    learned = swarm.evaluate(policy, policy.settings, args.worlds, seed=args.seed, expert=expert)
-    nmpc = swarm.evaluate(None, policy.settings, args.worlds, seed=args.seed, expert=expert)
+    settings = dict(policy.settings)
+    if "swarm" not in settings:
+        # A single-vehicle run: every vehicle of the task's formation flies it, seeing no
+        # neighbour (its own observation settings, the swarm tasks' starts).
+        drop = ("init_noise", "randomize_init", "seed_start_probability", "random_phase")
+        base = swarm.swarm_settings(settings["task"], args.vehicles, "formation", neighbours=0)
+        settings = {**{k: v for k, v in settings.items() if k not in drop},
+                    "init_noise": base["init_noise"], "swarm": base["swarm"]}  # fmt: skip
+        args.blind = False
+    learned = swarm.evaluate(policy, settings, args.worlds, seed=args.seed, expert=expert)
+    nmpc = swarm.evaluate(None, settings, args.worlds, seed=args.seed, expert=expert)
     ratio = learned["rms_m"] / nmpc["rms_m"]
     rows = [("DAgger policy", learned), (f"NMPC expert ({expert})", nmpc)]
     blind = None
     if args.blind:
-        blind = swarm.evaluate(swarm.Blind(policy), policy.settings, args.worlds, seed=args.seed)
+        blind = swarm.evaluate(swarm.Blind(policy), settings, args.worlds, seed=args.seed)
         rows.insert(1, ("DAgger policy, neighbours hidden", blind))
     print("| flown by | worlds | without contact or early end | rms [m] | closest [m] |")
     print("|---|---:|---:|---:|---:|")
@@ -62,7 +75,7 @@ def main() -> None:
         "run": str(args.run),
         "run_info": {k: v for k, v in policy.info.items() if k != "evaluations"},
         "training": policy.info.get("evaluations"),
-        "settings": policy.settings,
+        "settings": settings,
         "worlds": args.worlds,
         "seed": args.seed,
         "policy": {k: v for k, v in learned.items() if k != "clean"},

@@ -129,3 +129,17 @@ def test_robust_policy_bounds_the_nmpc_to_a_policys_action_range():
                                                 action_scale=1.0).input_bounds[1])
     with pytest.raises(SystemExit):
         module._nmpc("nmpc-paper@1")
+
+
+def test_dagger_swarm_flies_a_single_vehicle_run_in_the_formation(run_folder, tmp_path):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "out.json"
+    cmd = [sys.executable, str(BENCH / "dagger_swarm.py"), str(run_folder), "--worlds", "2",
+           "--vehicles", "3", "--blind", "--json", str(out)]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads(out.read_text())
+    # every vehicle runs the single-vehicle policy on its own observation: no neighbour block
+    assert data["settings"]["swarm"] == {"vehicles": 3, "layout": "formation", "neighbours": 0}
+    assert data["settings"]["init_noise"] == data["settings"]["init_noise"] | {"position": 0.2}
+    assert data["policy"]["worlds"] == 2 and "policy_neighbours_hidden" not in data
