@@ -262,8 +262,8 @@ def test_the_cli_runs_swarm_dagger_and_refuses_what_it_cannot(tmp_path, capsys):
     out = tmp_path / "dagger"
     assert main(["imitate", "dagger", "--swarm", "formation4", "--iterations", "1",
                  "--episodes", "1", "--epochs", "1", "--validation", "1", "--max-steps", "5",
-                 "--solo", "2", "--start-scale", "1.5", "--out", str(out),
-                 "--no-progress"]) == 0  # fmt: skip
+                 "--solo", "2", "--start-scale", "1.5", "--through-contacts",
+                 "--neighbour-range", "0.9", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
     text = capsys.readouterr().out
     assert "round 0:" in text and "quadnmpc eval --swarm formation4" in text
     run = load(out)
@@ -271,11 +271,13 @@ def test_the_cli_runs_swarm_dagger_and_refuses_what_it_cannot(tmp_path, capsys):
     assert (info["vehicles"], info["worlds"], info["solo"], info["start_scale"]) == (4, 1, 2, 1.5)
     assert info["evaluations"][0]["pairs"] == 4 * 5 + 2 * 5
     assert run.settings["swarm"]["layout"] == "formation"
+    assert run.settings["swarm"]["neighbour_range"] == 0.9 and info["through_contacts"] is True
     for bad in (["--robust"], ["--keep-rounds"], ["--expert", "tuned-steady"],
                 ["--seed-start", "0.5"], ["--history", "2"]):  # fmt: skip
         assert main(["imitate", "dagger", "--swarm", "swap8", *bad, "--out",
                      str(tmp_path / "x")]) == 2  # fmt: skip
-    assert main(["imitate", "dagger", "--solo", "4", "--out", str(tmp_path / "x")]) == 2
+    for bad in (["--solo", "4"], ["--through-contacts"], ["--neighbour-range", "1"]):
+        assert main(["imitate", "dagger", *bad, "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
 
 

@@ -315,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="dagger: pick the round that flies most of N held-out random starts (1000; "
-        "--swarm: worlds, 100)",
+        "--swarm: worlds, 50)",
     )
     im.add_argument(
         "--max-steps",
@@ -327,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--start-scale",
         type=float,
         default=None,
-        help="dagger: widen the training random starts (init_noise times this; 1.3; --swarm: 2)",
+        help="dagger: widen the training random starts (init_noise times this; 1.3; --swarm: 1)",
     )
     im.add_argument(
         "--swarm", choices=["formation4", "swap8"], default=None,
@@ -335,8 +335,16 @@ def build_parser() -> argparse.ArgumentParser:
         "(quadnmpc.learn.swarm.dagger; flown by quadnmpc eval --swarm)",
     )  # fmt: skip
     im.add_argument(
+        "--through-contacts", action="store_true",
+        help="dagger --swarm: training worlds fly on through contacts",
+    )
+    im.add_argument(
+        "--neighbour-range", type=float, default=None,
+        help="dagger --swarm: observe only the neighbours within this many metres",
+    )  # fmt: skip
+    im.add_argument(
         "--solo", type=int, default=None,
-        help="dagger --swarm: lone-vehicle episodes per round, neighbours absent (256)",
+        help="dagger --swarm: lone-vehicle episodes per round, neighbours absent (0)",
     )  # fmt: skip
     im.add_argument("--seed", type=int, default=0)
     im.add_argument("--out", type=Path, default=None, help="folder (runs/METHOD-TASK-SEED)")
@@ -593,8 +601,11 @@ def imitate_cmd(args: argparse.Namespace) -> int:
     else:
         from quadnmpc.learn.imitate import ROBUST_KWARGS
 
-        if args.solo is not None:
-            raise UsageError("--solo needs --swarm")
+        swarm_only = {"solo": args.solo is not None, "through_contacts": args.through_contacts,
+                      "neighbour_range": args.neighbour_range is not None}  # fmt: skip
+        for name, on in swarm_only.items():
+            if on:
+                raise UsageError(f"--{name.replace('_', '-')} needs --swarm")
         robust = "-robust" if args.robust else ""
         out = args.out or Path("runs") / f"dagger-{args.task}{robust}-{args.expert}-{args.seed}"
         _check_run_folder(out, args.overwrite)
@@ -668,7 +679,9 @@ def swarm_dagger(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"dagger-{args.swarm}-{args.expert}-{args.seed}"
     _check_run_folder(out, args.overwrite)
     chosen = {"worlds": args.episodes, "epochs": args.epochs, "validation": args.validation,
-              "start_scale": args.start_scale, "solo": args.solo}  # fmt: skip
+              "start_scale": args.start_scale, "solo": args.solo,
+              "neighbour_range": args.neighbour_range,
+              "through_contacts": args.through_contacts or None}  # fmt: skip
     policy = dagger(
         **SCENARIOS[args.swarm],
         expert=args.expert,
