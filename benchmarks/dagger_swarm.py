@@ -67,6 +67,10 @@ def main() -> None:
     for name, r in rows:
         closest = "—" if r["closest_m"] is None else f"{r['closest_m']:.3f}"
         print(f"| {name} | {r['worlds']} | {r['success']:.0%} | {r['rms_m']:.4f} | {closest} |")
+    for name, r in rows:
+        if r["failed_at_s"]:
+            times = ", ".join(f"{t:.1f}" for t in r["failed_at_s"])
+            print(f"{name}: worlds failed at (s) {times}")
     print(f"\nrms ratio policy / expert: {ratio:.2f}")
     out = {
         "benchmark": "dagger_swarm",

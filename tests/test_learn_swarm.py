@@ -65,8 +65,11 @@ def test_the_expert_flies_held_out_formations_cleanly_and_a_bad_policy_does_not(
         def predict(self, obs):
             return -np.ones((len(obs), 4), dtype=np.float32)
 
+    assert expert["failed_at_s"] == []
     bad = swarm.evaluate(Falling(), settings, 4)
     assert bad["success"] == 0.0
+    # every world fails, falling from 1 m: after some steps, not at the first one
+    assert len(bad["failed_at_s"]) == 4 and all(0.1 < t < 3.0 for t in bad["failed_at_s"])
 
 
 def test_bad_arguments_are_typed_errors():

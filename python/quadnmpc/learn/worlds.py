@@ -34,8 +34,9 @@ def evaluate(
     ``settings`` (random starts, one whole episode each, in one batch; world ``w``'s vehicle
     ``i`` seeded as ``QuadEnv`` seed ``seed + w·M + i``). Returns ``success`` (the share of
     worlds that finish without a contact or any termination), ``rms_m`` (tracking rms over
-    every vehicle and step of the worlds, mean), ``closest_m`` (smallest centre distance) and
-    the per-world flags."""
+    every vehicle and step of the worlds, mean), ``closest_m`` (smallest centre distance),
+    ``failed_at_s`` (the flight time at which each failed world first had a contact or a
+    termination, sorted) and the per-world flags."""
     m = _vehicles(settings)
     settings = {**settings, "randomize_init": True, "seed_start_probability": 0.0}
     core = seeded_core(settings, _row_seeds(seed, worlds, m))
@@ -47,6 +48,8 @@ def evaluate(
     ended = np.zeros(worlds, dtype=bool)
     sq, count = np.zeros(worlds), np.zeros(worlds)
     closest = np.full(worlds, np.inf)
+    failed_at = np.full(worlds, np.nan)
+    dt, steps = float(core.config()["dt"]), 0
     while alive.any():
         a = core.expert_actions(expert) if act is None else act(obs)
         o, _, te, tr = core.step(np.clip(a, -1.0, 1.0).astype(np.float32))
@@ -61,7 +64,10 @@ def evaluate(
             closest = np.where(alive, np.minimum(closest, d.min(axis=(1, 2))), closest)
         contact = np.asarray(core.costs())[:, 3].reshape(worlds, m).max(1) > 0
         term = np.asarray(te).reshape(worlds, m).any(1)
-        clean &= ~(alive & (contact | term))
+        steps += 1
+        failed = alive & (contact | term) & clean
+        failed_at[failed] = steps * dt
+        clean &= ~failed
         touched |= alive & contact
         ended |= alive & term
         alive &= ~(term | np.asarray(tr).reshape(worlds, m).any(1))
@@ -73,5 +79,6 @@ def evaluate(
         "closest_m": float(closest.min()) if m > 1 else None,
         "worlds_with_contact": int(touched.sum()),
         "worlds_ended_early": int(ended.sum()),
+        "failed_at_s": sorted(round(float(t), 6) for t in failed_at[~clean]),
         "clean": clean.tolist(),
     }
