@@ -180,7 +180,7 @@ def test_the_cli_trains_ppo_on_a_swarm_scenario_and_refuses_what_it_cannot(tmp_p
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.parametrize("extra", [{}, {"history": 2, "estimator": True}])
+@pytest.mark.parametrize("extra", [{}, {"history": 2, "estimator": True}, {"estimator": {}}])
 def test_a_lone_vehicle_padded_is_a_swarm_vehicle_with_every_neighbour_absent(extra):
     from quadnmpc.envs import observation_names
     from quadnmpc.learn.data import seeded_core

@@ -336,7 +336,8 @@ def pad_neighbours(obs: np.ndarray, settings: Mapping[str, Any]) -> np.ndarray:
 
 def _tail(settings: Mapping[str, Any]) -> int:
     """Observation entries after the neighbour block: the history's and the estimate's."""
-    return 16 * int(settings.get("history") or 0) + (10 if settings.get("estimator") else 0)
+    estimate = settings.get("estimator") not in (None, False)  # True or a mapping (even {})
+    return 16 * int(settings.get("history") or 0) + (10 if estimate else 0)
 
 
 def neighbour_columns(settings: Mapping[str, Any], obs_dim: int) -> slice:
