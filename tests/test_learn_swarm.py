@@ -306,3 +306,24 @@ def test_a_blind_policy_sees_no_neighbour_and_nothing_else_changes():
     assert not seen[0][:, cols].any()
     np.testing.assert_array_equal(seen[0][:, :27], obs[:, :27])
     assert obs[:, cols].any()  # the caller's array is left as it was
+
+
+def test_an_interrupted_run_keeps_its_best_round(tmp_path, monkeypatch):
+    import quadnmpc.learn.swarm as module
+
+    calls, real = [], module.fit
+
+    def fit_then_fail(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(module, "fit", fit_then_fail)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        swarm.dagger(iterations=3, worlds=1, epochs=1, validation=1, max_steps=4, out=out,
+                     progress=False)  # fmt: skip
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["complete"] is False and meta["best_iteration"] == 0
+    assert load(out).settings["swarm"]["vehicles"] == 4

@@ -35,7 +35,15 @@ from quadnmpc._progress import Progress
 from quadnmpc.envs import V1_KWARGS
 from quadnmpc.envs._common import check_expert, make_core
 from quadnmpc.learn.data import _algorithm, _batch, claim, dataset_settings, seeded_core, write
-from quadnmpc.learn.imitate import _Normalizer, _set_std, _wrap, fit, new_policy, rollout
+from quadnmpc.learn.imitate import (
+    _checkpoint,
+    _Normalizer,
+    _set_std,
+    _wrap,
+    fit,
+    new_policy,
+    rollout,
+)
 from quadnmpc.learn.train import TrainedPolicy, recipe, save, train
 from quadnmpc.learn.worlds import _row_seeds, _vehicles, evaluate
 
@@ -190,7 +198,8 @@ def dagger(
     learner is trained for ``epochs`` passes over all of it. After each round the learner is
     flown alone over ``validation`` held-out worlds (:func:`evaluate`); the returned learner is
     the best round's (highest success, then lowest rms; ``info["best_iteration"]``,
-    ``info["evaluations"]``).
+    ``info["evaluations"]``). With ``out``, every round that is the best so far is saved there
+    as it ends (``"complete": false`` until the run finishes).
 
     ``start_scale`` widens (> 1) the training worlds' random starts (:data:`SWARM_INIT_NOISE`
     times it; validation keeps the task's own), as the single-vehicle recipe's does;
@@ -299,6 +308,8 @@ def dagger(
         score = (record.get("validation_success", 0.0), -record.get("validation_rms_m", 0.0))
         if best is None or score > best[0]:
             best = (score, k, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(rms))
+            if out is not None:  # an interrupted run keeps its best round
+                _checkpoint(model, rms, settings, info, record, log_std, out)
         rounds.update(1, f"round {k}: held-out worlds flown cleanly "
                          f"{record.get('validation_success', float('nan')):.0%}")  # fmt: skip
     rounds.close()
