@@ -21,6 +21,7 @@ from quadnmpc.vector import QuadVectorEnv  # noqa: E402
     [
         {"vehicles": 4, "task": "figure8"},
         {"vehicles": 8, "layout": "swap", "task": "hover", "randomize_init": True},
+        {"vehicles": 8, "layout": "swap", "task": "hover", "neighbour_range": 1.0},
         {"vehicles": 3, "end": "vehicle", **V1_KWARGS},
         {"vehicles": 1, "task": "spiral"},
     ],
